@@ -1,0 +1,378 @@
+"""Typed configuration: one frozen dataclass per component, one root loaded from TOML.
+
+Every gain of the method is a key here with the default of the paper's Table II (see
+`../shared/spec/ASMADO.md`); none is a literal in the algorithms. Values are in the paper's units:
+position in degrees, velocity in deg/s, force in the paper's force units.
+
+`load_config(path, overrides)` reads a TOML file, applies `KEY=VALUE` overrides on top and checks
+every value; a bad key or value raises `ConfigError` with a one-line message naming it and what is
+allowed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, get_type_hints
+
+from .errors import ConfigError
+
+
+def fld(default: Any, doc: str = "", lo: float | None = None, hi: float | None = None,
+        choices: tuple[str, ...] | None = None, lo_open: bool = False):
+    """A config field with its documentation and allowed range or choices."""
+    meta = {"doc": doc, "lo": lo, "hi": hi, "choices": choices, "lo_open": lo_open}
+    if isinstance(default, (list, tuple)):
+        return field(default_factory=lambda: list(default), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+ESTIMATOR_KINDS = ("dob", "asmo", "smado", "asmado")
+DELAY_MODES = ("plain", "tdpa", "wave", "predict")
+
+
+@dataclass(frozen=True)
+class NominalConfig:
+    """The nominal model the estimators and the law use (Table II)."""
+    mass: float = fld(0.0025, "nominal inertia M_n", lo=0.0, lo_open=True)
+    damping: float = fld(0.04, "nominal viscous friction B_n", lo=0.0)
+    force_coeff: float = fld(1.0, "force coefficient k of (1), k(m) = k(s)", lo=0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """The true simulated plant (1); may differ from the nominal model."""
+    mass: float = fld(0.0025, "true inertia M", lo=0.0, lo_open=True)
+    damping: float = fld(0.04, "true viscous friction B", lo=0.0)
+    force_coeff: float = fld(1.0, "true force coefficient k", lo=0.0, lo_open=True)
+    coulomb: float = fld(0.0, "Coulomb friction magnitude (force units)", lo=0.0)
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """The force estimators. ASMADO gains are Table II; the others are the spec's readings."""
+    kind: str = fld("asmado", "which estimator runs", choices=ESTIMATOR_KINDS)
+    dob_gain: float = fld(100.0, "DOB bandwidth ς (rad/s)", lo=0.0, lo_open=True)
+    r1: float = fld(1.0, "ASMADO gain r1", lo=0.0)
+    alpha1: float = fld(1.0, "ASMADO exponent α1 (≥ 1; ≤ 1.5 is safe with forward Euler)", lo=1.0)
+    gamma: float = fld(3.8, "ASMADO gain Γ = Γ1 + Γ2", lo=0.0)
+    r3: float = fld(1.0, "ASMADO gain r3", lo=0.0)
+    r4: float = fld(2.0, "ASMADO gain r4", lo=0.0)
+    alpha2: float = fld(0.1, "ASMADO exponent α2", lo=0.0, hi=1.0)
+    psi_leak: float = fld(100.0, "adaptive gain ε (leakage of ψ̂)", lo=0.0)
+    slope: float = fld(1.0, "sliding-surface slope λ of (11)", lo=0.0)
+    reach_gain: float = fld(1.0, "reaching-law gain κ of (13)", lo=0.0)
+    adapt_gain1: float = fld(0.5, "adaptive gain ϖ1 of (14)", lo=0.0)
+    adapt_gain2: float = fld(0.5, "adaptive gain ϖ2 of (14)", lo=0.0)
+    adapt_threshold: float = fld(0.13, "adaptive threshold υ of (14)", lo=0.0)
+    adapt_floor: float = fld(0.001, "adaptive floor ϱ of (14)", lo=0.0)
+    phi_max: float = fld(0.5, "clamp on φ̂ (discrete-time guard, not in the paper)", lo=0.0)
+    smado_gain: float = fld(0.014, "SMADO fixed switching gain φ_SMADO", lo=0.0)
+    asmo_c: float = fld(1.0, "ASMO linear injection gain c", lo=0.0)
+    asmo_gamma: float = fld(20.0, "ASMO adaptation rate γ", lo=0.0)
+    asmo_leak: float = fld(10.0, "ASMO gain leakage ε_L", lo=0.0)
+
+
+@dataclass(frozen=True)
+class BilateralConfig:
+    """The four-channel law (16) and its network extensions."""
+    kp: float = fld(2.0, "position gain k_p", lo=0.0)
+    kd: float = fld(0.05, "velocity gain k_d", lo=0.0)
+    u_max: float = fld(20.0, "command saturation |u| ≤ u_max (force units)", lo=0.0, lo_open=True)
+    delay_mode: str = fld("plain", "delay handling: plain is the paper's (16)", choices=DELAY_MODES)
+
+
+@dataclass(frozen=True)
+class OperatorConfig:
+    """The operator model (43) on the master."""
+    kind: str = fld("table1", "desired-position profile", choices=("table1", "constant", "none"))
+    stiffness: float = fld(1.0, "operator stiffness K_h (per degree)", lo=0.0)
+    damping: float = fld(0.5, "operator damping D_h (per deg/s)", lo=0.0)
+    target_deg: float = fld(5.76, "constant push: desired position (kind=constant)")
+    start_s: float = fld(4.0, "constant push: operator on from this time", lo=0.0)
+    stop_s: float = fld(14.0, "constant push: operator off from this time", lo=0.0)
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """The environment on the slave: a unilateral Kelvin-Voigt wall."""
+    wall_position: float = fld(3.0, "wall position x_e (deg)")
+    stiffness: float = fld(200.0, "wall stiffness K_e (per degree)", lo=0.0)
+    damping: float = fld(0.05, "wall damping D_e (per deg/s)", lo=0.0)
+
+
+@dataclass(frozen=True)
+class MeasurementConfig:
+    """How the simulator measures its plant."""
+    mode: str = fld("exact", "exact states, or quantised position with filtered velocity",
+                    choices=("exact", "quantized", "realistic"))
+    counts_per_rev: int = fld(16384, "encoder counts per revolution (quantized)", lo=2)
+    velocity_cutoff_hz: float = fld(200.0, "low-pass cut-off of the velocity estimate (Hz)",
+                                    lo=0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class ChannelConfig:
+    """One direction of the network link: what is injected."""
+    delay_ms: float = fld(0.0, "fixed one-way delay (ms)", lo=0.0)
+    jitter_ms: float = fld(0.0, "extra delay drawn uniformly in [0, jitter_ms] per packet", lo=0.0)
+    loss: float = fld(0.0, "mean packet loss rate", lo=0.0, hi=1.0)
+    loss_model: str = fld("bernoulli", "independent losses, or bursts (Gilbert-Elliott)",
+                          choices=("bernoulli", "gilbert_elliott"))
+    burst_length: float = fld(3.0, "mean loss-burst length in packets (gilbert_elliott)", lo=1.0)
+
+
+LINK_ALIASES = ("delay_ms", "jitter_ms", "loss", "loss_model", "burst_length")
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """Both directions of the link. `link.delay_ms` etc. set both directions at once."""
+    m2s: ChannelConfig = field(default_factory=ChannelConfig,
+                               metadata={"doc": "master → slave"})
+    s2m: ChannelConfig = field(default_factory=ChannelConfig,
+                               metadata={"doc": "slave → master"})
+    seed: int = fld(1, "seed of the injected delay and loss", lo=0)
+    timeout_ms: float = fld(50.0, "remote state older than this puts a side in safe mode",
+                            lo=0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """The in-process simulator."""
+    duration_s: float = fld(20.0, "simulated time (s)", lo=0.0, lo_open=True)
+    dt_s: float = fld(0.001, "control period (s)", lo=0.0, lo_open=True)
+    integrator: str = fld("rk4", "plant integrator between samples", choices=("rk4", "euler"))
+    substeps: int = fld(2, "integrator sub-steps per control sample", lo=1)
+    seed: int = fld(0, "seed of the simulator's own randomness", lo=0)
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole resolved configuration."""
+    nominal: NominalConfig = field(default_factory=NominalConfig)
+    plant: PlantConfig = field(default_factory=PlantConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    bilateral: BilateralConfig = field(default_factory=BilateralConfig)
+    operator: OperatorConfig = field(default_factory=OperatorConfig)
+    env: EnvConfig = field(default_factory=EnvConfig)
+    measurement: MeasurementConfig = field(default_factory=MeasurementConfig)
+    link: LinkConfig = field(default_factory=LinkConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+
+
+def _is_section(tp: Any) -> bool:
+    return dataclasses.is_dataclass(tp)
+
+
+def _coerce(key: str, value: Any, tp: Any, meta: dict) -> Any:
+    """Convert a TOML or CLI value to the field's type and check its range."""
+    if tp is bool:
+        if isinstance(value, bool):
+            return value
+        raise ConfigError(f"config key {key!r}: expected true or false, got {value!r}")
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or (
+                isinstance(value, float) and not value.is_integer()):
+            raise ConfigError(f"config key {key!r}: expected an integer, got {value!r}")
+        value = int(value)
+    elif tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"config key {key!r}: expected a number, got {value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise ConfigError(f"config key {key!r}: expected a finite number, got {value!r}")
+    elif tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"config key {key!r}: expected a string, got {value!r}")
+    elif getattr(tp, "__origin__", None) is list:
+        if not isinstance(value, list):
+            raise ConfigError(f"config key {key!r}: expected a list, got {value!r}")
+        return list(value)
+    choices = meta.get("choices")
+    if choices and value not in choices:
+        raise ConfigError(f"config key {key!r}: {value!r} is not one of {', '.join(choices)}")
+    lo, hi = meta.get("lo"), meta.get("hi")
+    if lo is not None and (value < lo or (meta.get("lo_open") and value == lo)):
+        op = ">" if meta.get("lo_open") else "≥"
+        raise ConfigError(f"config key {key!r}: {value!r} is out of range (must be {op} {lo})")
+    if hi is not None and value > hi:
+        raise ConfigError(f"config key {key!r}: {value!r} is out of range (must be ≤ {hi})")
+    return value
+
+
+def _build(cls: type, data: dict, prefix: str) -> Any:
+    """Build dataclass `cls` from a nested dict, rejecting unknown keys."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"config key {prefix!r}: expected a table, got {data!r}")
+    hints = get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        allowed = ", ".join(sorted(fields))
+        where = f"in [{prefix}]" if prefix else "at top level"
+        raise ConfigError(f"unknown config key {unknown[0]!r} {where}; allowed: {allowed}")
+    kwargs = {}
+    for name, f in fields.items():
+        key = f"{prefix}.{name}" if prefix else name
+        if name in data:
+            tp = hints[name]
+            if _is_section(tp):
+                kwargs[name] = _build(tp, data[name], key)
+            else:
+                kwargs[name] = _coerce(key, data[name], tp, dict(f.metadata))
+    return cls(**kwargs)
+
+
+def to_dict(obj: Any) -> dict:
+    """The configuration as a nested dict of plain values."""
+    out = {}
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        out[f.name] = to_dict(v) if dataclasses.is_dataclass(v) else v
+    return out
+
+
+def parse_value(text: str) -> Any:
+    """A CLI value: a TOML literal where it parses as one, else the bare string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def _set_nested(data: dict, key: str, value: Any) -> None:
+    parts = key.split(".")
+    node = data
+    for p in parts[:-1]:
+        nxt = node.setdefault(p, {})
+        if not isinstance(nxt, dict):
+            raise ConfigError(f"config key {key!r}: {p!r} is a value, not a table")
+        node = nxt
+    node[parts[-1]] = value
+
+
+def _expand_link_aliases(data: dict) -> dict:
+    """`link.delay_ms` (and jitter_ms, loss, burst_length) set both directions."""
+    link = data.get("link")
+    if isinstance(link, dict):
+        for alias in LINK_ALIASES:
+            if alias in link:
+                v = link.pop(alias)
+                for d in ("m2s", "s2m"):
+                    ch = link.setdefault(d, {})
+                    if isinstance(ch, dict):
+                        ch.setdefault(alias, v)
+    return data
+
+
+def apply_overrides(data: dict, overrides: list[str] | tuple[str, ...]) -> dict:
+    """Apply `KEY=VALUE` strings to a nested dict (later ones win)."""
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected KEY=VALUE, e.g. env.stiffness=2000")
+        key, text = item.split("=", 1)
+        key = key.strip()
+        if not key:
+            raise ConfigError(f"--set {item!r}: empty key")
+        value = parse_value(text.strip())
+        if key.startswith("link.") and key.split(".", 1)[1] in LINK_ALIASES:
+            alias = key.split(".", 1)[1]
+            for d in ("m2s", "s2m"):
+                _set_nested(data, f"link.{d}.{alias}", value)
+        else:
+            _set_nested(data, key, value)
+    return data
+
+
+def from_dict(data: dict) -> Config:
+    """Check and build a Config from a nested dict."""
+    cfg = _build(Config, _expand_link_aliases(data), "")
+    _cross_check(cfg)
+    return cfg
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()) -> Config:
+    """Read a TOML file (optional), apply overrides, check everything."""
+    data: dict = {}
+    if path is not None:
+        p = Path(path)
+        try:
+            data = tomllib.loads(p.read_text())
+        except FileNotFoundError as err:
+            raise ConfigError(f"config file {str(p)!r} not found") from err
+        except tomllib.TOMLDecodeError as err:
+            raise ConfigError(f"config file {str(p)!r} is not valid TOML: {err}") from err
+        except OSError as err:
+            raise ConfigError(f"config file {str(p)!r} cannot be read: {err.strerror}") from err
+    data = _expand_link_aliases(data)
+    apply_overrides(data, overrides)
+    return from_dict(data)
+
+
+def with_overrides(cfg: Config, overrides: list[str] | tuple[str, ...]) -> Config:
+    """A copy of `cfg` with `KEY=VALUE` overrides applied and checked."""
+    return from_dict(apply_overrides(to_dict(cfg), overrides))
+
+
+def _cross_check(cfg: Config) -> None:
+    if cfg.estimator.phi_max < cfg.estimator.adapt_floor:
+        raise ConfigError(f"config key 'estimator.phi_max': {cfg.estimator.phi_max} is below "
+                          f"estimator.adapt_floor = {cfg.estimator.adapt_floor}")
+    for d in ("m2s", "s2m"):
+        ch = getattr(cfg.link, d)
+        if ch.loss_model == "gilbert_elliott" and 0.0 < ch.loss < 1.0:
+            need = ch.loss / (1.0 - ch.loss)
+            if ch.burst_length < need:
+                raise ConfigError(f"config key 'link.{d}.burst_length': {ch.burst_length} is too "
+                                  f"short for loss {ch.loss} (must be ≥ {need:.3g})")
+    if cfg.operator.stop_s < cfg.operator.start_s:
+        raise ConfigError(f"config key 'operator.stop_s': {cfg.operator.stop_s} is before "
+                          f"operator.start_s = {cfg.operator.start_s}")
+
+
+def to_toml(cfg: Config) -> str:
+    """The whole resolved configuration as TOML, each key with its doc as a comment."""
+    lines: list[str] = ["# teleop configuration: every key with its value (defaults unless set)"]
+
+    def emit(obj: Any, prefix: str) -> None:
+        scalars, tables = [], []
+        for f in dataclasses.fields(obj):
+            v = getattr(obj, f.name)
+            (tables if dataclasses.is_dataclass(v) else scalars).append((f, v))
+        if scalars:
+            lines.append("")
+            lines.append(f"[{prefix}]")
+            for f, v in scalars:
+                doc = f.metadata.get("doc", "")
+                lines.append(f"{f.name} = {_toml_value(v)}" + (f"  # {doc}" if doc else ""))
+        for f, v in tables:
+            emit(v, f"{prefix}.{f.name}")
+
+    for f in dataclasses.fields(cfg):
+        emit(getattr(cfg, f.name), f.name)
+    return "\n".join(lines) + "\n"
+
+
+def _toml_value(v: Any) -> str:
+    import tomli_w
+    return tomli_w.dumps({"v": v}).split("=", 1)[1].strip()
+
+
+def all_keys(cfg: Config | None = None) -> list[str]:
+    """Every dotted key of the configuration."""
+    d = to_dict(cfg or Config())
+    out: list[str] = []
+
+    def walk(node: dict, prefix: str) -> None:
+        for k, v in node.items():
+            key = f"{prefix}.{k}" if prefix else k
+            if isinstance(v, dict):
+                walk(v, key)
+            else:
+                out.append(key)
+    walk(d, "")
+    return out

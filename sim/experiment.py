@@ -1,0 +1,277 @@
+"""The in-process experiment runner: both sides of the teleoperator in one vectorised loop.
+
+`run_batch(configs)` simulates any number of configurations at once. Runs that share the
+structural settings (estimator kind, measurement mode, timing, operator profile, delay mode) are
+advanced together as one numpy batch; every other key may differ from run to run.
+
+Per control sample n, exactly the spec's step order, for both sides:
+
+1. measure the true plant; read the newest *received* remote (x1, x2, u_f);
+2. estimator output from its state at n;
+3. the law's half, saturated, held over the period;
+4. send own (x1, x2, u_f) of sample n;
+5. estimator update with the applied command;
+
+then the true plant is integrated over [t_n, t_{n+1}) with the command held. Master and slave are
+stacked in one array of 2B so each estimator call serves both sides.
+
+The exchange follows the link: a packet sent at sample k is usable from sample k + ceil(d_k/dt),
+d_k its drawn one-way delay; a lost packet never arrives; a side uses the newest packet it has
+received, so at zero delay it uses the other side's values of the same sample.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, replace
+from typing import Any, Callable
+
+import numpy as np
+
+from common.config import Config
+from common.estimators import (EstimatorParams, estimator_params, make_estimator, stack_params)
+from common.law import LawParams, law_params, master_command, saturate, slave_command
+from transport.channel import (delay_samples, max_lag_samples, newest_received, sample_delays_s,
+                               sample_losses)
+
+from .metrics import OnlineMetrics
+from .models import (MeasureParams, OperatorParams, PlantParams, WallParams, integrate,
+                     measure, measure_init, measure_params, operator_force, operator_params,
+                     operator_target, plant_params, wall_force, wall_params)
+
+TRACE_SIGNALS = (
+    "t", "x_m", "v_m", "x_s", "v_s", "x1_m", "x2_m", "x1_s", "x2_s", "x_h",
+    "u_m", "u_s", "uf_m", "uf_s", "f_m", "f_s", "that_m", "that_s",
+    "sigma_m", "sigma_s", "phihat_m", "phihat_s", "psihat_m", "psihat_s",
+    "age_m", "age_s",
+)
+
+
+@dataclass
+class RunResult:
+    """The outcome of one simulated run."""
+    config: Config
+    metrics: dict[str, Any]
+    traces: dict[str, np.ndarray] | None = None
+    link: dict[str, Any] = field(default_factory=dict)
+
+
+def _group_key(cfg: Config) -> tuple:
+    return (cfg.estimator.kind, cfg.measurement.mode, cfg.sim.duration_s, cfg.sim.dt_s,
+            cfg.sim.integrator, cfg.sim.substeps, cfg.operator.kind, cfg.bilateral.delay_mode)
+
+
+def _stack(objs: list[Any], double: bool) -> Any:
+    """A dataclass of per-run parameters: equal fields stay scalars, others become arrays."""
+    kw = {}
+    for f in fields(objs[0]):
+        vals = [getattr(o, f.name) for o in objs]
+        if all(v == vals[0] for v in vals) or isinstance(vals[0], (str, bool)):
+            kw[f.name] = vals[0]
+        else:
+            a = np.asarray(vals, dtype=float)
+            kw[f.name] = np.concatenate([a, a]) if double else a
+    return type(objs[0])(**kw)
+
+
+def _channel_tables(cfgs: list[Config], direction: str, n_steps: int, dt: float
+                    ) -> tuple[np.ndarray, int, dict[str, np.ndarray]]:
+    """Newest-received table (B × N), the ring size needed, and what the draws injected."""
+    newest = np.empty((len(cfgs), n_steps), dtype=np.int64)
+    lag = 0
+    lost_frac = np.zeros(len(cfgs))
+    for i, c in enumerate(cfgs):
+        ch = getattr(c.link, direction)
+        rng = np.random.default_rng([c.link.seed, 0 if direction == "m2s" else 1])
+        d = delay_samples(sample_delays_s(rng, n_steps, ch), dt)
+        lost = sample_losses(rng, n_steps, ch)
+        arrival = np.arange(n_steps) + d
+        newest[i] = newest_received(arrival, lost, n_steps)
+        lag = max(lag, max_lag_samples(ch, dt))
+        lost_frac[i] = lost.mean()
+    return newest, lag + 1, {"loss": lost_frac}
+
+
+def run_batch(cfgs: list[Config], record: bool = False,
+              progress: Callable[[int, int], None] | None = None) -> list[RunResult]:
+    """Simulate every configuration; results in the same order."""
+    groups: dict[tuple, list[int]] = {}
+    for i, c in enumerate(cfgs):
+        groups.setdefault(_group_key(c), []).append(i)
+    results: list[RunResult | None] = [None] * len(cfgs)
+    done = [0]
+    total_steps = sum(len(ix) * round(cfgs[ix[0]].sim.duration_s / cfgs[ix[0]].sim.dt_s)
+                      for ix in groups.values())
+
+    def tick(steps: int, batch: int) -> None:
+        done[0] += steps * batch
+        if progress:
+            progress(done[0], total_steps)
+
+    for idx in groups.values():
+        for i, r in zip(idx, _run_group([cfgs[i] for i in idx], record, tick)):
+            results[i] = r
+    return results  # type: ignore[return-value]
+
+
+def run(cfg: Config, record: bool = False) -> RunResult:
+    """Simulate one configuration."""
+    return run_batch([cfg], record=record)[0]
+
+
+def _run_group(cfgs: list[Config], record: bool, tick: Callable[[int, int], None]) -> list[RunResult]:
+    c0 = cfgs[0]
+    B = len(cfgs)
+    dt = c0.sim.dt_s
+    n_steps = int(round(c0.sim.duration_s / dt))
+    est = make_estimator(c0.estimator.kind)
+
+    ep: EstimatorParams = _stack([estimator_params(c) for c in cfgs], double=True)
+    lp: LawParams = _stack([law_params(c) for c in cfgs], double=False)
+    pp: PlantParams = _stack([plant_params(c) for c in cfgs], double=True)
+    op: OperatorParams = _stack([operator_params(c) for c in cfgs], double=False)
+    wp: WallParams = _stack([wall_params(c) for c in cfgs], double=False)
+    mp: MeasureParams = _stack([measure_params(c) for c in cfgs], double=True)
+
+    new_m2s, ring_m2s, inj_m2s = _channel_tables(cfgs, "m2s", n_steps, dt)
+    new_s2m, ring_s2m, inj_s2m = _channel_tables(cfgs, "s2m", n_steps, dt)
+    R = max(ring_m2s, ring_s2m)
+    fwd_delay = np.array([int(round(c.link.m2s.delay_ms * 1e-3 / dt)) for c in cfgs])
+    Rm = int(fwd_delay.max()) + 1
+
+    # true plant of both sides, stacked [master | slave]
+    x = np.zeros(2 * B)
+    v = np.zeros(2 * B)
+    ms = measure_init(mp, x, v)
+    x1, x2 = x.copy(), v.copy()
+    es = est.init(ep, x1, x2)
+    ring = np.zeros((R, 3, 2 * B))           # sent (x1, x2, u_f) per sample, both sides
+    held_m = np.zeros((3, B))                # what the master holds of the slave
+    held_s = np.zeros((3, B))                # what the slave holds of the master
+    last_m = np.full(B, -1)
+    last_s = np.full(B, -1)
+    xm_hist = np.zeros((Rm, B))
+    cols = np.arange(B)
+    metrics = OnlineMetrics(B, dt)
+    tr = {k: np.zeros((n_steps, B)) for k in TRACE_SIGNALS} if record else None
+    plant = StackedPlant(pp, op, wp, B, dt, c0.sim.substeps, c0.sim.integrator)
+
+    chunk = max(1, n_steps // 100)
+    with np.errstate(all="ignore"):
+        for n in range(n_steps):
+            t = n * dt
+            # 1. measure
+            ms, x1, x2 = measure(mp, ms, x, v, dt)
+            # 2. estimator output (both sides)
+            o = est.output(ep, es, x1, x2)
+            uf = o.u_f
+            # 4 (values of sample n are what gets sent; at zero delay they are usable now)
+            slot = n % R
+            ring[slot, 0] = x1
+            ring[slot, 1] = x2
+            ring[slot, 2] = uf
+            k_s = new_s2m[:, n]                 # newest slave packet the master has
+            upd = k_s > last_m
+            if upd.any():
+                got = ring[k_s[upd] % R, :, B + cols[upd]]
+                held_m[:, upd] = got.T
+                last_m = np.where(upd, k_s, last_m)
+            k_m = new_m2s[:, n]
+            upd = k_m > last_s
+            if upd.any():
+                got = ring[k_m[upd] % R, :, cols[upd]]
+                held_s[:, upd] = got.T
+                last_s = np.where(upd, k_m, last_s)
+            # 3. the law, saturated
+            um = master_command(lp, x1[:B], x2[:B], held_m[0], held_m[1], held_m[2])
+            us = slave_command(lp, x1[B:], x2[B:], held_s[0], held_s[1], held_s[2])
+            u = np.concatenate([saturate(um, lp.u_max), saturate(us, lp.u_max)])
+            # metrics at sample n, on true states and true forces
+            fm = operator_force(op, x[:B], v[:B], t)
+            fs = wall_force(wp, x[B:], v[B:])
+            xm_hist[n % Rm] = x[:B]
+            xmd = xm_hist[(n - np.minimum(fwd_delay, n)) % Rm, cols]
+            metrics.add(x[:B], x[B:], xmd, fm, fs, uf[:B], uf[B:])
+            if tr is not None:
+                row = {
+                    "t": t, "x_m": x[:B], "v_m": v[:B], "x_s": x[B:], "v_s": v[B:],
+                    "x1_m": x1[:B], "x2_m": x2[:B], "x1_s": x1[B:], "x2_s": x2[B:],
+                    "x_h": operator_target(op, t)[1], "u_m": u[:B], "u_s": u[B:],
+                    "uf_m": uf[:B], "uf_s": uf[B:], "f_m": fm, "f_s": fs,
+                    "that_m": o.t_hat[:B], "that_s": o.t_hat[B:],
+                    "sigma_m": o.sigma[:B], "sigma_s": o.sigma[B:],
+                    "phihat_m": o.phi_hat[:B], "phihat_s": o.phi_hat[B:],
+                    "psihat_m": o.psi_hat[:B], "psihat_s": o.psi_hat[B:],
+                    "age_m": (n - last_m) * dt, "age_s": (n - last_s) * dt,
+                }
+                for k, val in row.items():
+                    tr[k][n] = val
+            # 5. estimator update with the applied command
+            es = est.update(ep, es, o, x1, x2, u, dt)
+            # true plant over [t_n, t_n+1)
+            x, v = plant.step(x, v, u, t)
+            if (n + 1) % chunk == 0 or n + 1 == n_steps:
+                tick(chunk if (n + 1) % chunk == 0 else (n + 1) % chunk, B)
+
+    res = metrics.result()
+    out = []
+    for i, c in enumerate(cfgs):
+        link = {"m2s_loss": float(inj_m2s["loss"][i]), "s2m_loss": float(inj_s2m["loss"][i])}
+        traces = {k: a[:, i].copy() for k, a in tr.items()} if tr is not None else None
+        out.append(RunResult(c, res[i], traces, link))
+    return out
+
+
+class StackedPlant:
+    """Both true plants, stacked [master | slave], integrated with the command held.
+
+    The same dynamics as `models.integrate` with `models.operator_force` on the master and
+    `models.wall_force` on the slave (a test checks they agree), written with fewer numpy calls
+    because this is the simulator's inner loop.
+    """
+
+    def __init__(self, pp: PlantParams, op: OperatorParams, wp: WallParams, B: int, dt: float,
+                 substeps: int, method: str):
+        self.pp, self.op, self.wp, self.B = pp, op, wp, B
+        self.h = dt / substeps
+        self.substeps = substeps
+        self.method = method
+        self.inv_m = 1.0 / np.broadcast_to(np.asarray(pp.mass, dtype=float), (2 * B,))
+        self.coulomb = np.any(pp.coulomb)
+
+    def accel(self, x: np.ndarray, v: np.ndarray, ku: np.ndarray, t: float) -> np.ndarray:
+        B, op, wp, pp = self.B, self.op, self.wp, self.pp
+        a = ku - pp.damping * v
+        if self.coulomb:
+            a -= pp.coulomb * np.sign(v)
+        active, x_h = operator_target(op, t)
+        if np.any(active):
+            a[:B] += active * (op.stiffness * (x_h - x[:B]) - op.damping * v[:B])
+        xs = x[B:]
+        pen = xs - wp.position
+        push = np.maximum(wp.stiffness * pen + wp.damping * v[B:], 0.0)
+        a[B:] -= push * (pen > 0.0)
+        a *= self.inv_m
+        return a
+
+    def step(self, x: np.ndarray, v: np.ndarray, u: np.ndarray, t0: float
+             ) -> tuple[np.ndarray, np.ndarray]:
+        ku = self.pp.force_coeff * u
+        h = self.h
+        t = t0
+        for _ in range(self.substeps):
+            if self.method == "rk4":
+                a1 = self.accel(x, v, ku, t)
+                vb = v + (0.5 * h) * a1
+                a2 = self.accel(x + (0.5 * h) * v, vb, ku, t + 0.5 * h)
+                vc = v + (0.5 * h) * a2
+                a3 = self.accel(x + (0.5 * h) * vb, vc, ku, t + 0.5 * h)
+                vd = v + h * a3
+                a4 = self.accel(x + h * vc, vd, ku, t + h)
+                x = x + (h / 6.0) * (v + 2.0 * (vb + vc) + vd)
+                v = v + (h / 6.0) * (a1 + 2.0 * (a2 + a3) + a4)
+            else:
+                v = v + h * self.accel(x, v, ku, t)
+                x = x + h * v
+            t += h
+        return x, v

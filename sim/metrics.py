@@ -1,0 +1,121 @@
+"""The spec's metrics, accumulated online over a batch of runs, or computed from traces.
+
+Online accumulation keeps a 256-run batch in a few arrays instead of full traces. The same
+formulas are used on traces read back from MCAP logs (`metrics_from_traces`).
+
+- ``max_sync_error_deg``, ``rms_sync_error_deg``: of |x1(m) − x1(s)| (true positions).
+- ``max_sync_error_comp_deg``, ``rms_sync_error_comp_deg``: the delay-compensated error, slave now
+  against the master one nominal forward delay ago; equal to the raw one at zero delay.
+- ``max_resultant_force``, ``rms_resultant_force``: of T_f(m) + T_f(s) (true forces).
+- ``force_estimation_error_rms`` (both sides pooled), ``..._master``, ``..._slave``: of u_f − T_f.
+- ``chattering``: Σ|u_f(s)[n] − u_f(s)[n−1]| / duration; ``chattering_hf_rms``: RMS of u_f(s)
+  through a 2nd-order Butterworth high-pass at 50 Hz.
+- ``stable``: no state left |x| ≤ 1 rad and every value stayed finite.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+DEG_BOUND = 180.0 / math.pi   # 1 rad, in degrees
+HP_CUTOFF_HZ = 50.0
+
+METRIC_NAMES = (
+    "max_sync_error_deg", "rms_sync_error_deg",
+    "max_sync_error_comp_deg", "rms_sync_error_comp_deg",
+    "max_resultant_force", "rms_resultant_force",
+    "force_estimation_error_rms", "force_estimation_error_rms_master",
+    "force_estimation_error_rms_slave",
+    "chattering", "chattering_hf_rms", "stable",
+)
+
+
+def highpass_coeffs(fc: float, dt: float) -> tuple[float, float, float, float, float]:
+    """2nd-order Butterworth high-pass by the bilinear transform: (b0, b1, b2, a1, a2)."""
+    k = math.tan(math.pi * min(fc * dt, 0.49))
+    norm = 1.0 / (1.0 + math.sqrt(2.0) * k + k * k)
+    return norm, -2.0 * norm, norm, 2.0 * (k * k - 1.0) * norm, (1.0 - math.sqrt(2.0) * k + k * k) * norm
+
+
+class OnlineMetrics:
+    """Accumulates the metrics of B runs one sample at a time (simulator-internal)."""
+
+    def __init__(self, batch: int, dt: float):
+        z = lambda: np.zeros(batch)  # noqa: E731
+        self.dt = dt
+        self.n = 0
+        self.alive = np.ones(batch, dtype=bool)
+        self.max_sync, self.ss_sync = z(), z()
+        self.max_comp, self.ss_comp = z(), z()
+        self.max_res, self.ss_res = z(), z()
+        self.ss_fe_m, self.ss_fe_s = z(), z()
+        self.tv = z()
+        self.prev_uf = z()
+        self.hp = highpass_coeffs(HP_CUTOFF_HZ, dt)
+        self.hx1, self.hx2, self.hy1, self.hy2 = z(), z(), z(), z()
+        self.ss_hp = z()
+
+    def add(self, xm, xs, xm_delayed, tm, ts, ufm, ufs) -> None:
+        ok = np.isfinite(xm) & np.isfinite(xs) & (np.abs(xm) <= DEG_BOUND) & (np.abs(xs) <= DEG_BOUND)
+        ok &= np.isfinite(ufm) & np.isfinite(ufs)
+        self.alive &= ok
+        a = self.alive
+        with np.errstate(all="ignore"):
+            e = np.where(a, np.abs(xm - xs), 0.0)
+            ec = np.where(a, np.abs(xm_delayed - xs), 0.0)
+            r = np.where(a, np.abs(tm + ts), 0.0)
+            fem = np.where(a, ufm - tm, 0.0)
+            fes = np.where(a, ufs - ts, 0.0)
+            ufs_a = np.where(a, ufs, 0.0)
+        np.maximum(self.max_sync, e, out=self.max_sync)
+        self.ss_sync += e * e
+        np.maximum(self.max_comp, ec, out=self.max_comp)
+        self.ss_comp += ec * ec
+        np.maximum(self.max_res, r, out=self.max_res)
+        self.ss_res += r * r
+        self.ss_fe_m += fem * fem
+        self.ss_fe_s += fes * fes
+        if self.n > 0:
+            self.tv += np.abs(ufs_a - self.prev_uf)
+        self.prev_uf = ufs_a
+        b0, b1, b2, a1, a2 = self.hp
+        y = b0 * ufs_a + b1 * self.hx1 + b2 * self.hx2 - a1 * self.hy1 - a2 * self.hy2
+        self.hx2, self.hx1 = self.hx1, ufs_a
+        self.hy2, self.hy1 = self.hy1, y
+        self.ss_hp += y * y
+        self.n += 1
+
+    def result(self) -> list[dict[str, Any]]:
+        n = max(self.n, 1)
+        dur = n * self.dt
+        out = []
+        for i in range(len(self.alive)):
+            rm, rs = math.sqrt(self.ss_fe_m[i] / n), math.sqrt(self.ss_fe_s[i] / n)
+            out.append({
+                "max_sync_error_deg": float(self.max_sync[i]),
+                "rms_sync_error_deg": math.sqrt(self.ss_sync[i] / n),
+                "max_sync_error_comp_deg": float(self.max_comp[i]),
+                "rms_sync_error_comp_deg": math.sqrt(self.ss_comp[i] / n),
+                "max_resultant_force": float(self.max_res[i]),
+                "rms_resultant_force": math.sqrt(self.ss_res[i] / n),
+                "force_estimation_error_rms": math.sqrt((self.ss_fe_m[i] + self.ss_fe_s[i]) / (2 * n)),
+                "force_estimation_error_rms_master": rm,
+                "force_estimation_error_rms_slave": rs,
+                "chattering": float(self.tv[i] / dur),
+                "chattering_hf_rms": math.sqrt(self.ss_hp[i] / n),
+                "stable": bool(self.alive[i]),
+            })
+        return out
+
+
+def metrics_from_traces(xm, xs, tm, ts, ufm, ufs, dt: float, xm_delayed=None) -> dict[str, Any]:
+    """The metrics of one run from its sampled traces (1-D arrays of equal length)."""
+    arrs = [np.asarray(a, dtype=float) for a in (xm, xs, tm, ts, ufm, ufs)]
+    xmd = arrs[0] if xm_delayed is None else np.asarray(xm_delayed, dtype=float)
+    m = OnlineMetrics(1, dt)
+    for i in range(len(arrs[0])):
+        m.add(*(np.array([a[i]]) for a in (arrs[0], arrs[1], xmd, arrs[2], arrs[3], arrs[4], arrs[5])))
+    return m.result()[0]

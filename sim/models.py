@@ -1,0 +1,172 @@
+"""Plant, operator, environment and measurement models of the simulator (vectorised).
+
+All in the paper's units: degrees, deg/s, force units. Every function works on floats or on numpy
+arrays of a batch; parameters may be floats or arrays of the batch's shape.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Callable, NamedTuple
+
+import numpy as np
+
+from common.config import Config
+
+DEG_PER_RAD = 180.0 / math.pi
+
+
+# -- operator (43) with Table I -----------------------------------------------------------------
+
+def table1_target(t: float) -> float:
+    """The operator's desired position x_h(t) of Table I (deg), for 4 < t ≤ 14."""
+    if 8.0 < t <= 10.0:
+        return math.sin(math.pi * (t - 8.0)) + 5.76
+    return -0.24 * (t - 9.0) ** 2 + 6.0
+
+
+@dataclass(frozen=True)
+class OperatorParams:
+    kind: str
+    stiffness: Any
+    damping: Any
+    target_deg: Any
+    start_s: Any
+    stop_s: Any
+
+
+def operator_params(cfg: Config) -> OperatorParams:
+    o = cfg.operator
+    return OperatorParams(o.kind, o.stiffness, o.damping, o.target_deg, o.start_s, o.stop_s)
+
+
+def operator_target(p: OperatorParams, t: float) -> tuple[Any, Any]:
+    """(active, x_h) at time t: whether the operator acts and where it wants to be."""
+    if p.kind == "table1":
+        active = 4.0 < t <= 14.0
+        return (1.0 if active else 0.0), (table1_target(t) if active else 0.0)
+    if p.kind == "constant":
+        active = (t > p.start_s) & (t <= p.stop_s)
+        return active * 1.0, p.target_deg
+    return 0.0, 0.0
+
+
+def operator_force(p: OperatorParams, x: Any, v: Any, t: float) -> Any:
+    """T_f(m) of (43): K_h (x_h − x) − D_h v while the operator acts, else 0."""
+    active, x_h = operator_target(p, t)
+    return active * (p.stiffness * (x_h - x) - p.damping * v)
+
+
+# -- environment: unilateral Kelvin-Voigt wall ---------------------------------------------------
+
+@dataclass(frozen=True)
+class WallParams:
+    position: Any
+    stiffness: Any
+    damping: Any
+
+
+def wall_params(cfg: Config) -> WallParams:
+    e = cfg.env
+    return WallParams(e.wall_position, e.stiffness, e.damping)
+
+
+def wall_force(p: WallParams, x: Any, v: Any) -> Any:
+    """T_f(s): −(K_e (x − x_e) + D_e v) while x > x_e and that is ≤ 0 (the wall only pushes)."""
+    pen = x - p.position
+    f = -(p.stiffness * pen + p.damping * v)
+    if type(x) is float:
+        return f if (pen > 0.0 and f <= 0.0) else 0.0
+    return np.where(pen > 0.0, np.minimum(f, 0.0), 0.0)
+
+
+# -- plant (1) ----------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class PlantParams:
+    mass: Any
+    damping: Any
+    force_coeff: Any
+    coulomb: Any
+
+
+def plant_params(cfg: Config) -> PlantParams:
+    p = cfg.plant
+    return PlantParams(p.mass, p.damping, p.force_coeff, p.coulomb)
+
+
+def plant_accel(p: PlantParams, v: Any, u: Any, f_ext: Any) -> Any:
+    """ẍ of (1): (k u + T_f − B ẋ − F_c sign(ẋ)) / M."""
+    a = p.force_coeff * u + f_ext - p.damping * v
+    if type(v) is float:
+        if p.coulomb:
+            a -= p.coulomb * (1.0 if v > 0 else (-1.0 if v < 0 else 0.0))
+    elif np.any(p.coulomb):
+        a = a - p.coulomb * np.sign(v)
+    return a / p.mass
+
+
+def integrate(p: PlantParams, x: Any, v: Any, u: Any, force: Callable[[Any, Any, float], Any],
+              t0: float, dt: float, substeps: int, method: str) -> tuple[Any, Any]:
+    """Advance the plant over one control period with the command held (ZOH)."""
+    h = dt / substeps
+    t = t0
+    for _ in range(substeps):
+        if method == "rk4":
+            a1 = plant_accel(p, v, u, force(x, v, t))
+            xb, vb = x + 0.5 * h * v, v + 0.5 * h * a1
+            a2 = plant_accel(p, vb, u, force(xb, vb, t + 0.5 * h))
+            xc, vc = x + 0.5 * h * vb, v + 0.5 * h * a2
+            a3 = plant_accel(p, vc, u, force(xc, vc, t + 0.5 * h))
+            xd, vd = x + h * vc, v + h * a3
+            a4 = plant_accel(p, vd, u, force(xd, vd, t + h))
+            x = x + (h / 6.0) * (v + 2.0 * vb + 2.0 * vc + vd)
+            v = v + (h / 6.0) * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        else:  # semi-implicit Euler
+            v = v + h * plant_accel(p, v, u, force(x, v, t))
+            x = x + h * v
+        t += h
+    return x, v
+
+
+# -- measurement --------------------------------------------------------------------------------
+
+class MeasureState(NamedTuple):
+    q_prev: Any     # previous quantised position
+    v_filt: Any     # filtered velocity
+
+
+@dataclass(frozen=True)
+class MeasureParams:
+    quantized: bool
+    resolution_deg: Any
+    alpha: Any        # low-pass coefficient per sample
+
+
+def measure_params(cfg: Config) -> MeasureParams:
+    m = cfg.measurement
+    quantized = m.mode in ("quantized", "realistic")
+    res = 360.0 / m.counts_per_rev
+    alpha = 1.0 - math.exp(-2.0 * math.pi * m.velocity_cutoff_hz * cfg.sim.dt_s)
+    return MeasureParams(quantized, res, alpha)
+
+
+def quantize(p: MeasureParams, x: Any) -> Any:
+    return np.round(x / p.resolution_deg) * p.resolution_deg
+
+
+def measure_init(p: MeasureParams, x: Any, v: Any) -> MeasureState:
+    q = quantize(p, x) if p.quantized else x
+    return MeasureState(q, v * 0.0)
+
+
+def measure(p: MeasureParams, s: MeasureState, x: Any, v: Any, dt: float
+            ) -> tuple[MeasureState, Any, Any]:
+    """(new state, measured position, measured velocity) from the true state."""
+    if not p.quantized:
+        return s, x, v
+    q = quantize(p, x)
+    v_raw = (q - s.q_prev) / dt
+    v_f = s.v_filt + p.alpha * (v_raw - s.v_filt)
+    return MeasureState(q, v_f), q, v_f
