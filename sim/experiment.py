@@ -30,7 +30,8 @@ import numpy as np
 
 from common.config import Config
 from common.estimators import (EstimatorParams, estimator_params, make_estimator, stack_params)
-from common.law import LawParams, law_params, master_command, saturate, slave_command
+from common.bilateral import DIAG_NAMES, Packet, coupling_params, make_mode
+from common.law import saturate
 from transport.channel import (delay_samples, max_lag_samples, newest_received, sample_delays_s,
                                sample_losses)
 
@@ -44,7 +45,7 @@ TRACE_SIGNALS = (
     "u_m", "u_s", "uf_m", "uf_s", "f_m", "f_s", "that_m", "that_s",
     "sigma_m", "sigma_s", "phihat_m", "phihat_s", "psihat_m", "psihat_s",
     "age_m", "age_s",
-)
+) + tuple(f"{d}_{side}" for d in DIAG_NAMES for side in "ms")
 
 
 @dataclass
@@ -127,7 +128,10 @@ def _run_group(cfgs: list[Config], record: bool, tick: Callable[[int, int], None
     est = make_estimator(c0.estimator.kind)
 
     ep: EstimatorParams = _stack([estimator_params(c) for c in cfgs], double=True)
-    lp: LawParams = _stack([law_params(c) for c in cfgs], double=False)
+    cps = [coupling_params(c) for c in cfgs]
+    lp = _stack([c.law for c in cps], double=False)
+    cp = type(cps[0])(law=lp, dt=dt)
+    mode = make_mode(c0.bilateral.delay_mode)
     pp: PlantParams = _stack([plant_params(c) for c in cfgs], double=True)
     op: OperatorParams = _stack([operator_params(c) for c in cfgs], double=False)
     wp: WallParams = _stack([wall_params(c) for c in cfgs], double=False)
@@ -145,9 +149,12 @@ def _run_group(cfgs: list[Config], record: bool, tick: Callable[[int, int], None
     ms = measure_init(mp, x, v)
     x1, x2 = x.copy(), v.copy()
     es = est.init(ep, x1, x2)
-    ring = np.zeros((R, 3, 2 * B))           # sent (x1, x2, u_f) per sample, both sides
-    held_m = np.zeros((3, B))                # what the master holds of the slave
-    held_s = np.zeros((3, B))                # what the slave holds of the master
+    W = len(Packet._fields)
+    ring = np.zeros((R, W, 2 * B))           # sent packets per sample, both sides
+    held_m = np.zeros((W, B))                # what the master holds of the slave
+    held_s = np.zeros((W, B))                # what the slave holds of the master
+    cs_m = mode.init(cp, np.zeros(B))
+    cs_s = mode.init(cp, np.zeros(B))
     last_m = np.full(B, -1)
     last_s = np.full(B, -1)
     xm_hist = np.zeros((Rm, B))
@@ -170,6 +177,10 @@ def _run_group(cfgs: list[Config], record: bool, tick: Callable[[int, int], None
             ring[slot, 0] = x1
             ring[slot, 1] = x2
             ring[slot, 2] = uf
+            for j, (am, as_) in enumerate(zip(mode.aux(cp, "master", cs_m),
+                                              mode.aux(cp, "slave", cs_s))):
+                ring[slot, 3 + j, :B] = am
+                ring[slot, 3 + j, B:] = as_
             k_s = new_s2m[:, n]                 # newest slave packet the master has
             upd = k_s > last_m
             if upd.any():
@@ -183,8 +194,10 @@ def _run_group(cfgs: list[Config], record: bool, tick: Callable[[int, int], None
                 held_s[:, upd] = got.T
                 last_s = np.where(upd, k_m, last_s)
             # 3. the law, saturated
-            um = master_command(lp, x1[:B], x2[:B], held_m[0], held_m[1], held_m[2])
-            us = slave_command(lp, x1[B:], x2[B:], held_s[0], held_s[1], held_s[2])
+            loc_m = Packet(*ring[slot, :, :B])
+            loc_s = Packet(*ring[slot, :, B:])
+            cs_m, um, dg_m = mode.command(cp, "master", cs_m, loc_m, Packet(*held_m), 1.0, dt)
+            cs_s, us, dg_s = mode.command(cp, "slave", cs_s, loc_s, Packet(*held_s), 1.0, dt)
             u = np.concatenate([saturate(um, lp.u_max), saturate(us, lp.u_max)])
             # metrics at sample n, on true states and true forces
             fm = operator_force(op, x[:B], v[:B], t)
@@ -204,6 +217,8 @@ def _run_group(cfgs: list[Config], record: bool, tick: Callable[[int, int], None
                     "psihat_m": o.psi_hat[:B], "psihat_s": o.psi_hat[B:],
                     "age_m": (n - last_m) * dt, "age_s": (n - last_s) * dt,
                 }
+                for name, a, b in zip(DIAG_NAMES, dg_m, dg_s):
+                    row[f"{name}_m"], row[f"{name}_s"] = a, b
                 for k, val in row.items():
                     tr[k][n] = val
             # 5. estimator update with the applied command

@@ -1,0 +1,88 @@
+"""One side's half of the bilateral coupling, with the network-delay modes behind one interface.
+
+What a side sends each sample is a `Packet`: its measured position and velocity, its force value
+``u_f`` and three mode-specific values ``aux`` (cumulative energies, wave variables, ...). Every
+field of the packet of sample n is known from the state at n alone, so at zero delay each side
+can use the other's packet of the same sample, as in the paper's single-computer experiment.
+
+A mode is three pure functions, chosen by name from `MODES` (config ``bilateral.delay_mode``):
+
+- ``init(p, like) -> state``  (``like``: a float or an array giving the batch shape)
+- ``aux(p, role, state) -> (a0, a1, a2)``: the mode's values of the packet of sample n
+- ``command(p, role, state, local, remote, gain, dt) -> (new state, u, diag)``: the unsaturated
+  command of sample n from the local packet and the newest received remote packet; ``diag`` is
+  a tuple of `DIAG_NAMES` values for logging.
+
+``plain`` is the paper's (16).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable, NamedTuple
+
+from .config import DELAY_MODES, Config
+from .errors import ConfigError
+from .law import HALVES, LawParams, law_params
+
+
+class Packet(NamedTuple):
+    """What one side sends the other every sample."""
+    x1: Any
+    x2: Any
+    u_f: Any
+    a0: Any = 0.0
+    a1: Any = 0.0
+    a2: Any = 0.0
+
+
+DIAG_NAMES = ("energy_in", "energy_out", "dissipated")
+
+
+@dataclass(frozen=True, slots=True)
+class CouplingParams:
+    law: LawParams
+    dt: float
+
+
+def coupling_params(cfg: Config) -> CouplingParams:
+    return CouplingParams(law=law_params(cfg), dt=cfg.sim.dt_s)
+
+
+# -- plain: the paper's (16) ---------------------------------------------------------------------
+
+def plain_init(p: CouplingParams, like: Any) -> tuple:
+    return ()
+
+
+def plain_aux(p: CouplingParams, role: str, s: tuple) -> tuple[Any, Any, Any]:
+    return (0.0, 0.0, 0.0)
+
+
+def plain_command(p: CouplingParams, role: str, s: tuple, local: Packet, remote: Packet,
+                  gain: Any, dt: float) -> tuple[tuple, Any, tuple]:
+    u = HALVES[role](p.law, local.x1, local.x2, remote.x1, remote.x2, remote.u_f, gain)
+    return s, u, (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class ModeSpec:
+    name: str
+    init: Callable[..., Any]
+    aux: Callable[..., tuple]
+    command: Callable[..., tuple]
+
+
+MODES: dict[str, ModeSpec] = {
+    "plain": ModeSpec("plain", plain_init, plain_aux, plain_command),
+}
+
+
+def make_mode(name: str) -> ModeSpec:
+    """The delay mode called `name`; an unknown or unbuilt one lists the valid ones."""
+    if name not in MODES:
+        if name in DELAY_MODES:
+            raise ConfigError(f"bilateral.delay_mode {name!r} is not implemented yet; "
+                              f"available: {', '.join(MODES)}")
+        raise ConfigError(f"bilateral.delay_mode {name!r} is not one of {', '.join(MODES)}")
+    return MODES[name]

@@ -1,0 +1,85 @@
+"""`teleop`: the command line. Subcommands are chosen by name from a table and imported lazily.
+
+Each subcommand module exposes ``add_arguments(parser)`` and ``run(args) -> int``. A user
+mistake (a bad config value, a missing file) is one line on stderr and exit code 2, never a
+traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import sys
+
+from .errors import TeleopError
+
+# "name" or "group name" -> (module, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "sim": ("sim.cli", "one run of the reference experiment in the in-process simulator"),
+    "compare": ("sim.cli_compare", "the four estimators side by side on the paper's experiment"),
+    "sweep": ("sim.cli_sweep", "a grid over config keys, run as one vectorised batch"),
+    "config show": ("common.cli_config", "the whole resolved configuration as TOML"),
+    "bench sim": ("sim.bench", "cost of an estimator step and simulator throughput"),
+    "bench link": ("transport.bench", "round-trip time over Zenoh against a UDP baseline"),
+    "master": ("master_side.main", "run the master process"),
+    "slave": ("slave_side.main", "run the slave process"),
+    "demo": ("common.demo", "master and slave as two processes over Zenoh, then a summary"),
+    "log info": ("common.cli_log", "summarise an MCAP log"),
+    "plot": ("sim.cli_plot", "draw the paper's panels from one or both MCAP logs"),
+    "can scan": ("common.motors.cli_scan", "which motors answer on a CAN bus"),
+    "can check": ("common.motors.cli_check", "enable, small torque, read back, disable, report"),
+}
+
+def _spec(module: str) -> bool:
+    try:
+        return importlib.util.find_spec(module) is not None
+    except ModuleNotFoundError:
+        return False
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="teleop",
+        description="Force-feedback bilateral teleoperation with ASMADO force observers.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    groups: dict[str, argparse._SubParsersAction] = {}
+    for name, (module, help_) in COMMANDS.items():
+        if not _spec(module):
+            continue
+        mod = importlib.import_module(module)
+        if " " in name:
+            group, leaf = name.split(" ", 1)
+            if group not in groups:
+                gp = sub.add_parser(group, help=f"{group} subcommands")
+                groups[group] = gp.add_subparsers(dest="subcommand", metavar="SUBCOMMAND")
+                gp.set_defaults(_group_parser=gp)
+            p = groups[group].add_parser(leaf, help=help_, description=help_)
+        else:
+            p = sub.add_parser(name, help=help_, description=help_)
+        mod.add_arguments(p)
+        p.set_defaults(_run=mod.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not hasattr(args, "_run"):
+        if hasattr(args, "_group_parser"):
+            args._group_parser.print_help()
+        else:
+            parser.print_help()
+        return 2
+    try:
+        return int(args._run(args) or 0)
+    except TeleopError as err:
+        print(f"teleop: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("teleop: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
