@@ -44,7 +44,11 @@ def _select_f(cond: bool, a: float, b: float) -> float:
 
 
 _FLOAT_OPS = (_sign_f, _clip_f, _select_f)
-_ARRAY_OPS = (np.sign, np.clip, np.where)
+def _clip_a(x: Any, lo: Any, hi: Any) -> Any:
+    return np.minimum(np.maximum(x, lo), hi)     # np.clip's wrapper costs more than both
+
+
+_ARRAY_OPS = (np.sign, _clip_a, np.where)
 
 
 def _ops(x: Any) -> tuple[Callable, Callable, Callable]:

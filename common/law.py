@@ -52,7 +52,7 @@ def saturate(u: Any, u_max: Any) -> Any:
     """Clip the command to ±u_max (float or array)."""
     if type(u) is float:
         return -u_max if u < -u_max else (u_max if u > u_max else u)
-    return np.clip(u, -u_max, u_max)
+    return np.minimum(np.maximum(u, -u_max), u_max)
 
 
 HALVES = {"master": master_command, "slave": slave_command}

@@ -22,21 +22,20 @@ received, so at zero delay it uses the other side's values of the same sample.
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, fields
 from typing import Any, Callable
 
 import numpy as np
 
 from common.config import Config
-from common.estimators import (EstimatorParams, estimator_params, make_estimator, stack_params)
+from common.estimators import EstimatorOutput, estimator_params, make_estimator
 from common.bilateral import DIAG_NAMES, Packet, coupling_params, make_mode
 from common.law import saturate
 from transport.channel import (delay_samples, max_lag_samples, newest_received, sample_delays_s,
                                sample_losses)
 
 from .metrics import OnlineMetrics
-from .models import (MeasureParams, OperatorParams, PlantParams, WallParams, integrate,
+from .models import (MeasureParams, OperatorParams, PlantParams, WallParams,
                      measure, measure_init, measure_params, operator_force, operator_params,
                      operator_target, plant_params, wall_force, wall_params)
 
@@ -44,7 +43,8 @@ TRACE_SIGNALS = (
     "t", "x_m", "v_m", "x_s", "v_s", "x1_m", "x2_m", "x1_s", "x2_s", "x_h",
     "u_m", "u_s", "uf_m", "uf_s", "f_m", "f_s", "that_m", "that_s",
     "sigma_m", "sigma_s", "phihat_m", "phihat_s", "psihat_m", "psihat_s",
-    "age_m", "age_s",
+    "age_m", "age_s", "uraw_m", "uraw_s",
+    "rx1_m", "rx2_m", "ruf_m", "rx1_s", "rx2_s", "ruf_s", "uc_m", "uc_s", "chi_m", "chi_s",
 ) + tuple(f"{d}_{side}" for d in DIAG_NAMES for side in "ms")
 
 
@@ -58,7 +58,7 @@ class RunResult:
 
 
 def _group_key(cfg: Config) -> tuple:
-    return (cfg.estimator.kind, cfg.measurement.mode, cfg.sim.duration_s, cfg.sim.dt_s,
+    return (cfg.measurement.mode, cfg.sim.duration_s, cfg.sim.dt_s,
             cfg.sim.integrator, cfg.sim.substeps, cfg.operator.kind, cfg.bilateral.delay_mode)
 
 
@@ -77,8 +77,8 @@ def _stack(objs: list[Any], double: bool) -> Any:
 
 def _channel_tables(cfgs: list[Config], direction: str, n_steps: int, dt: float
                     ) -> tuple[np.ndarray, int, dict[str, np.ndarray]]:
-    """Newest-received table (B × N), the ring size needed, and what the draws injected."""
-    newest = np.empty((len(cfgs), n_steps), dtype=np.int64)
+    """Newest-received table (N × B), the ring size needed, and what the draws injected."""
+    newest = np.empty((n_steps, len(cfgs)), dtype=np.int64)   # row n: what each run has at n
     lag = 0
     lost_frac = np.zeros(len(cfgs))
     for i, c in enumerate(cfgs):
@@ -87,7 +87,7 @@ def _channel_tables(cfgs: list[Config], direction: str, n_steps: int, dt: float
         d = delay_samples(sample_delays_s(rng, n_steps, ch), dt)
         lost = sample_losses(rng, n_steps, ch)
         arrival = np.arange(n_steps) + d
-        newest[i] = newest_received(arrival, lost, n_steps)
+        newest[:, i] = newest_received(arrival, lost, n_steps)
         lag = max(lag, max_lag_samples(ch, dt))
         lost_frac[i] = lost.mean()
     return newest, lag + 1, {"loss": lost_frac}
@@ -125,13 +125,12 @@ def _run_group(cfgs: list[Config], record: bool, tick: Callable[[int, int], None
     B = len(cfgs)
     dt = c0.sim.dt_s
     n_steps = int(round(c0.sim.duration_s / dt))
-    est = make_estimator(c0.estimator.kind)
-
-    ep: EstimatorParams = _stack([estimator_params(c) for c in cfgs], double=True)
+    bank = EstimatorBank(cfgs)
     cps = [coupling_params(c) for c in cfgs]
     lp = _stack([c.law for c in cps], double=False)
     cp = type(cps[0])(law=lp, dt=dt)
     mode = make_mode(c0.bilateral.delay_mode)
+    has_aux = mode.name != "plain"      # plain sends no mode values: the ring stays zero there
     pp: PlantParams = _stack([plant_params(c) for c in cfgs], double=True)
     op: OperatorParams = _stack([operator_params(c) for c in cfgs], double=False)
     wp: WallParams = _stack([wall_params(c) for c in cfgs], double=False)
@@ -140,6 +139,9 @@ def _run_group(cfgs: list[Config], record: bool, tick: Callable[[int, int], None
     new_m2s, ring_m2s, inj_m2s = _channel_tables(cfgs, "m2s", n_steps, dt)
     new_s2m, ring_s2m, inj_s2m = _channel_tables(cfgs, "s2m", n_steps, dt)
     R = max(ring_m2s, ring_s2m)
+    # zero delay, no loss on a direction: every run uses the packet of the same sample
+    same_slot_m2s = bool((new_m2s == np.arange(n_steps)[:, None]).all())
+    same_slot_s2m = bool((new_s2m == np.arange(n_steps)[:, None]).all())
     fwd_delay = np.array([int(round(c.link.m2s.delay_ms * 1e-3 / dt)) for c in cfgs])
     Rm = int(fwd_delay.max()) + 1
 
@@ -148,7 +150,7 @@ def _run_group(cfgs: list[Config], record: bool, tick: Callable[[int, int], None
     v = np.zeros(2 * B)
     ms = measure_init(mp, x, v)
     x1, x2 = x.copy(), v.copy()
-    es = est.init(ep, x1, x2)
+    es = bank.init(x1, x2)
     W = len(Packet._fields)
     ring = np.zeros((R, W, 2 * B))           # sent packets per sample, both sides
     held_m = np.zeros((W, B))                # what the master holds of the slave
@@ -170,29 +172,34 @@ def _run_group(cfgs: list[Config], record: bool, tick: Callable[[int, int], None
             # 1. measure
             ms, x1, x2 = measure(mp, ms, x, v, dt)
             # 2. estimator output (both sides)
-            o = est.output(ep, es, x1, x2)
+            o = bank.output(es, x1, x2, full=tr is not None)
             uf = o.u_f
             # 4 (values of sample n are what gets sent; at zero delay they are usable now)
             slot = n % R
             ring[slot, 0] = x1
             ring[slot, 1] = x2
             ring[slot, 2] = uf
-            for j, (am, as_) in enumerate(zip(mode.aux(cp, "master", cs_m),
-                                              mode.aux(cp, "slave", cs_s))):
-                ring[slot, 3 + j, :B] = am
-                ring[slot, 3 + j, B:] = as_
-            k_s = new_s2m[:, n]                 # newest slave packet the master has
-            upd = k_s > last_m
-            if upd.any():
-                got = ring[k_s[upd] % R, :, B + cols[upd]]
-                held_m[:, upd] = got.T
-                last_m = np.where(upd, k_s, last_m)
-            k_m = new_m2s[:, n]
-            upd = k_m > last_s
-            if upd.any():
-                got = ring[k_m[upd] % R, :, cols[upd]]
-                held_s[:, upd] = got.T
-                last_s = np.where(upd, k_m, last_s)
+            if has_aux:
+                for j, (am, as_) in enumerate(zip(mode.aux(cp, "master", cs_m),
+                                                  mode.aux(cp, "slave", cs_s))):
+                    ring[slot, 3 + j, :B] = am
+                    ring[slot, 3 + j, B:] = as_
+            k_s = new_s2m[n]                    # newest slave packet the master has
+            if same_slot_s2m:
+                held_m[:] = ring[slot, :, B:]
+            else:
+                upd = k_s > last_m
+                if upd.any():
+                    held_m[:, upd] = ring[k_s[upd] % R, :, B + cols[upd]].T
+            last_m = k_s
+            k_m = new_m2s[n]
+            if same_slot_m2s:
+                held_s[:] = ring[slot, :, :B]
+            else:
+                upd = k_m > last_s
+                if upd.any():
+                    held_s[:, upd] = ring[k_m[upd] % R, :, cols[upd]].T
+            last_s = k_m
             # 3. the law, saturated
             loc_m = Packet(*ring[slot, :, :B])
             loc_s = Packet(*ring[slot, :, B:])
@@ -203,7 +210,7 @@ def _run_group(cfgs: list[Config], record: bool, tick: Callable[[int, int], None
             fm = operator_force(op, x[:B], v[:B], t)
             fs = wall_force(wp, x[B:], v[B:])
             xm_hist[n % Rm] = x[:B]
-            xmd = xm_hist[(n - np.minimum(fwd_delay, n)) % Rm, cols]
+            xmd = x[:B] if Rm == 1 else xm_hist[(n - np.minimum(fwd_delay, n)) % Rm, cols]
             metrics.add(x[:B], x[B:], xmd, fm, fs, uf[:B], uf[B:])
             if tr is not None:
                 row = {
@@ -216,13 +223,17 @@ def _run_group(cfgs: list[Config], record: bool, tick: Callable[[int, int], None
                     "phihat_m": o.phi_hat[:B], "phihat_s": o.phi_hat[B:],
                     "psihat_m": o.psi_hat[:B], "psihat_s": o.psi_hat[B:],
                     "age_m": (n - last_m) * dt, "age_s": (n - last_s) * dt,
+                    "uraw_m": um, "uraw_s": us,
+                    "rx1_m": held_m[0], "rx2_m": held_m[1], "ruf_m": held_m[2],
+                    "rx1_s": held_s[0], "rx2_s": held_s[1], "ruf_s": held_s[2],
+                    "uc_m": o.u_c[:B], "uc_s": o.u_c[B:], "chi_m": o.chi[:B], "chi_s": o.chi[B:],
                 }
                 for name, a, b in zip(DIAG_NAMES, dg_m, dg_s):
                     row[f"{name}_m"], row[f"{name}_s"] = a, b
                 for k, val in row.items():
                     tr[k][n] = val
             # 5. estimator update with the applied command
-            es = est.update(ep, es, o, x1, x2, u, dt)
+            es = bank.update(es, o, x1, x2, u, dt)
             # true plant over [t_n, t_n+1)
             x, v = plant.step(x, v, u, t)
             if (n + 1) % chunk == 0 or n + 1 == n_steps:
@@ -235,6 +246,57 @@ def _run_group(cfgs: list[Config], record: bool, tick: Callable[[int, int], None
         traces = {k: a[:, i].copy() for k, a in tr.items()} if tr is not None else None
         out.append(RunResult(c, res[i], traces, link))
     return out
+
+
+class EstimatorBank:
+    """The estimators of a batch, where runs may use different kinds.
+
+    With one kind the whole stacked array goes through it; otherwise each kind runs on the
+    indices of its runs (both sides), and the outputs are scattered back.
+    """
+
+    def __init__(self, cfgs: list[Config]):
+        B = len(cfgs)
+        kinds = list(dict.fromkeys(c.estimator.kind for c in cfgs))
+        self.parts = []
+        for k in kinds:
+            runs = np.array([i for i, c in enumerate(cfgs) if c.estimator.kind == k])
+            idx = np.concatenate([runs, runs + B])
+            ep = _stack([estimator_params(cfgs[i]) for i in runs], double=True)
+            self.parts.append((make_estimator(k), idx, ep))
+        self.single = len(self.parts) == 1
+        self.n = 2 * B
+
+    def init(self, x1: np.ndarray, x2: np.ndarray) -> list:
+        return [spec.init(ep, x1[idx], x2[idx]) for spec, idx, ep in self.parts]
+
+    def output(self, es: list, x1: np.ndarray, x2: np.ndarray, full: bool) -> Any:
+        if self.single:
+            spec, _, ep = self.parts[0]
+            return spec.output(ep, es[0], x1, x2)
+        outs = [spec.output(ep, s, x1[idx], x2[idx]) for (spec, idx, ep), s in zip(self.parts, es)]
+        names = EstimatorOutput._fields if full else ("u_f",)
+        merged = {}
+        for name in names:
+            a = np.empty(self.n)
+            for (_, idx, _), o in zip(self.parts, outs):
+                a[idx] = getattr(o, name)
+            merged[name] = a
+        return _Merged(merged, outs)
+
+    def update(self, es: list, o: Any, x1: np.ndarray, x2: np.ndarray, u: np.ndarray, dt: float
+               ) -> list:
+        if self.single:
+            spec, _, ep = self.parts[0]
+            return [spec.update(ep, es[0], o, x1, x2, u, dt)]
+        return [spec.update(ep, s, ok, x1[idx], x2[idx], u[idx], dt)
+                for (spec, idx, ep), s, ok in zip(self.parts, es, o.parts)]
+
+
+class _Merged:
+    def __init__(self, fields_: dict[str, np.ndarray], parts: list):
+        self.__dict__.update(fields_)
+        self.parts = parts
 
 
 class StackedPlant:
@@ -260,12 +322,17 @@ class StackedPlant:
         if self.coulomb:
             a -= pp.coulomb * np.sign(v)
         active, x_h = operator_target(op, t)
-        if np.any(active):
+        if type(active) is float:
+            if active:
+                a[:B] += op.stiffness * (x_h - x[:B]) - op.damping * v[:B]
+        elif active.any():
             a[:B] += active * (op.stiffness * (x_h - x[:B]) - op.damping * v[:B])
-        xs = x[B:]
-        pen = xs - wp.position
-        push = np.maximum(wp.stiffness * pen + wp.damping * v[B:], 0.0)
-        a[B:] -= push * (pen > 0.0)
+        pen = x[B:] - wp.position
+        push = wp.stiffness * pen
+        push += wp.damping * v[B:]
+        np.maximum(push, 0.0, out=push)
+        push *= pen > 0.0
+        a[B:] -= push
         a *= self.inv_m
         return a
 

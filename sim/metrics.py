@@ -59,17 +59,22 @@ class OnlineMetrics:
         self.ss_hp = z()
 
     def add(self, xm, xs, xm_delayed, tm, ts, ufm, ufs) -> None:
-        ok = np.isfinite(xm) & np.isfinite(xs) & (np.abs(xm) <= DEG_BOUND) & (np.abs(xs) <= DEG_BOUND)
-        ok &= np.isfinite(ufm) & np.isfinite(ufs)
+        with np.errstate(all="ignore"):
+            ok = (np.abs(xm) <= DEG_BOUND) & (np.abs(xs) <= DEG_BOUND)  # False for nan too
+            ok &= np.isfinite(ufm) & np.isfinite(ufs)
         self.alive &= ok
         a = self.alive
-        with np.errstate(all="ignore"):
-            e = np.where(a, np.abs(xm - xs), 0.0)
-            ec = np.where(a, np.abs(xm_delayed - xs), 0.0)
-            r = np.where(a, np.abs(tm + ts), 0.0)
-            fem = np.where(a, ufm - tm, 0.0)
-            fes = np.where(a, ufs - ts, 0.0)
-            ufs_a = np.where(a, ufs, 0.0)
+        if a.all():
+            e, ec, r = np.abs(xm - xs), np.abs(xm_delayed - xs), np.abs(tm + ts)
+            fem, fes, ufs_a = ufm - tm, ufs - ts, ufs
+        else:
+            with np.errstate(all="ignore"):
+                e = np.where(a, np.abs(xm - xs), 0.0)
+                ec = np.where(a, np.abs(xm_delayed - xs), 0.0)
+                r = np.where(a, np.abs(tm + ts), 0.0)
+                fem = np.where(a, ufm - tm, 0.0)
+                fes = np.where(a, ufs - ts, 0.0)
+                ufs_a = np.where(a, ufs, 0.0)
         np.maximum(self.max_sync, e, out=self.max_sync)
         self.ss_sync += e * e
         np.maximum(self.max_comp, ec, out=self.max_comp)

@@ -1,0 +1,107 @@
+"""Arguments and output helpers shared by the subcommands."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any, Iterable
+
+from .config import Config, load_config
+
+
+def add_config_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", metavar="FILE.toml", help="configuration file (TOML)")
+    p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="overrides",
+                   help="override one config key, e.g. env.stiffness=2000 (repeatable)")
+
+
+def resolve_config(args: argparse.Namespace, extra: Iterable[str] = ()) -> Config:
+    return load_config(getattr(args, "config", None), [*extra, *args.overrides])
+
+
+def jsonable(obj: Any) -> Any:
+    """Plain JSON values: floats that are not finite become null."""
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if hasattr(obj, "item"):
+        return jsonable(obj.item())
+    return obj
+
+
+def print_json(obj: Any) -> None:
+    print(json.dumps(jsonable(obj), indent=2))
+
+
+def out_dir(path: str | None) -> Path | None:
+    if not path:
+        return None
+    p = Path(path)
+    p.mkdir(parents=True, exist_ok=True)
+    return p
+
+
+def fmt(v: Any) -> str:
+    if isinstance(v, bool):
+        return "yes" if v else "NO"
+    if isinstance(v, float):
+        if v == 0.0:
+            return "0"
+        a = abs(v)
+        return f"{v:.4g}" if 1e-3 <= a < 1e5 else f"{v:.3e}"
+    return str(v)
+
+
+def table(rows: list[list[Any]], header: list[str]) -> str:
+    cells = [[fmt(c) for c in r] for r in rows]
+    widths = [max(len(h), *(len(r[i]) for r in cells)) if cells else len(h)
+              for i, h in enumerate(header)]
+    line = lambda r: "  ".join(c.rjust(w) if i else c.ljust(w)  # noqa: E731
+                               for i, (c, w) in enumerate(zip(r, widths)))
+    return "\n".join([line(header), line(["-" * w for w in widths]), *map(line, cells)])
+
+
+class Progress:
+    """A progress line on stderr: redrawn in place on a terminal, every 10 % otherwise."""
+
+    def __init__(self, label: str, enabled: bool = True, min_interval_s: float = 0.5):
+        self.label = label
+        self.enabled = enabled
+        self.tty = sys.stderr.isatty()
+        self.t0 = time.monotonic()
+        self.last = 0.0
+        self.last_decile = -1
+        self.min_interval_s = min_interval_s
+
+    def __call__(self, done: float, total: float) -> None:
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        frac = done / total if total else 1.0
+        if self.tty:
+            if now - self.last < self.min_interval_s and done < total:
+                return
+        else:
+            decile = int(frac * 10)
+            if decile == self.last_decile:
+                return
+            self.last_decile = decile
+        self.last = now
+        el = now - self.t0
+        eta = el / frac - el if frac > 0 else float("nan")
+        text = (f"{self.label}: {100 * frac:5.1f} %  {el:5.1f} s elapsed"
+                + (f", ~{eta:.0f} s left" if frac < 1 and math.isfinite(eta) else ""))
+        sys.stderr.write(f"\r{text}   " if self.tty else text + "\n")
+        sys.stderr.flush()
+
+    def done(self) -> None:
+        if self.enabled and self.tty:
+            sys.stderr.write("\n")
+            sys.stderr.flush()

@@ -1,0 +1,246 @@
+"""MCAP logging beside the loop, and reading logs back (also from a writer that was killed).
+
+`McapSink` owns an `mcap.writer.Writer` on its own thread, fed by a bounded queue: the control
+loop only does a non-blocking `put`, never waits on disk; when the queue is full a message is
+dropped and counted. Chunks are closed (``Writer.flush``) every `flush_interval_s`, so a SIGKILL
+loses at most that much, and what is on disk stays readable by a streaming reader
+(`read_log`). Messages are JSON with a JSON Schema per channel, which Foxglove can plot.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+
+from .errors import LogError
+
+PROFILE = "teleop"
+
+# One tick of one side: what the loop used and produced, enough to replay the step.
+TICK_FIELDS: dict[str, str] = {
+    "t_s": "number", "seq": "integer",
+    "x1": "number", "x2": "number",                      # measured position (deg), velocity
+    "x_true": "number", "v_true": "number", "f_ext_true": "number",
+    "x_h": "number",                                    # operator target (master, simulated)
+    "u": "number", "u_raw": "number",                   # applied (saturated) and raw command
+    "u_f": "number", "t_hat": "number", "u_c": "number",
+    "sigma": "number", "phi_hat": "number", "psi_hat": "number", "chi": "number",
+    "remote_x1": "number", "remote_x2": "number", "remote_uf": "number",
+    "remote_a0": "number", "remote_a1": "number", "remote_a2": "number",
+    "remote_seq": "integer", "remote_age_s": "number",
+    "gain": "number", "safe": "integer",
+    "energy_in": "number", "energy_out": "number", "dissipated": "number",
+    "compute_us": "number", "lateness_us": "number",
+}
+
+EVENT_FIELDS = {"t_s": "number", "kind": "string", "detail": "string"}
+STATS_FIELDS_NOTE = "free-form numeric statistics"
+
+
+def json_schema(name: str, props: dict[str, str]) -> bytes:
+    return json.dumps({
+        "title": name, "type": "object",
+        "properties": {k: {"type": v} for k, v in props.items()},
+    }).encode()
+
+
+def _default(o: Any) -> Any:
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def _encode(record: dict) -> bytes:
+    # NaN/inf are not JSON; they become null so any JSON reader (Foxglove) can read the log
+    try:
+        return json.dumps(record, allow_nan=False, default=_default).encode()
+    except ValueError:
+        clean = {k: (None if isinstance(v, float) and (v != v or v in (float("inf"), float("-inf")))
+                     else v) for k, v in record.items()}
+        return json.dumps(clean, default=_default).encode()
+
+
+class McapSink:
+    """An MCAP file written from a bounded queue on its own thread."""
+
+    def __init__(self, path: str | Path, metadata: dict[str, dict[str, str]] | None = None,
+                 chunk_size: int = 256 * 1024, flush_interval_s: float = 0.5,
+                 queue_size: int = 20000, threaded: bool = True):
+        from mcap.writer import CompressionType, Writer
+        self.path = Path(path)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._f = open(self.path, "wb")
+        except OSError as err:
+            raise LogError(f"cannot write MCAP log {str(self.path)!r}: {err.strerror}") from err
+        self._w = Writer(self._f, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._w.start(profile=PROFILE, library="teleop")
+        for name, md in (metadata or {}).items():
+            self._w.add_metadata(name, {str(k): str(v) for k, v in md.items()})
+        self._f.flush()
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._q: queue.Queue = queue.Queue(maxsize=queue_size)
+        self.dropped = 0
+        self.written = 0
+        self.flush_interval_s = flush_interval_s
+        self._closed = False
+        self._lock = threading.Lock()
+        self._thread: threading.Thread | None = None
+        if threaded:
+            self._thread = threading.Thread(target=self._drain, name="mcap-writer", daemon=True)
+            self._thread.start()
+
+    def channel(self, topic: str, schema_name: str, props: dict[str, str]) -> int:
+        """Register a JSON channel (idempotent per topic); returns its id."""
+        with self._lock:
+            if topic in self._channels:
+                return self._channels[topic]
+            if schema_name not in self._schemas:
+                self._schemas[schema_name] = self._w.register_schema(
+                    name=schema_name, encoding="jsonschema", data=json_schema(schema_name, props))
+            cid = self._w.register_channel(topic=topic, message_encoding="json",
+                                           schema_id=self._schemas[schema_name])
+            self._channels[topic] = cid
+            return cid
+
+    def put(self, channel_id: int, log_time_ns: int, record: dict) -> bool:
+        """Queue one message; never blocks. False (and counted) if the queue is full."""
+        if self._thread is None:
+            self._write(channel_id, log_time_ns, record)
+            return True
+        try:
+            self._q.put_nowait((channel_id, log_time_ns, record))
+            return True
+        except queue.Full:
+            self.dropped += 1
+            return False
+
+    def metadata(self, name: str, md: dict[str, Any]) -> None:
+        self._q.put(("meta", name, {str(k): str(v) for k, v in md.items()})) if self._thread \
+            else self._w.add_metadata(name, {str(k): str(v) for k, v in md.items()})
+
+    def attachment(self, name: str, media_type: str, data: bytes) -> None:
+        now = time.time_ns()
+        with self._lock:
+            self._w.add_attachment(create_time=now, log_time=now, name=name,
+                                   media_type=media_type, data=data)
+
+    def _write(self, cid: int, t: int, record: dict) -> None:
+        with self._lock:
+            self._w.add_message(channel_id=cid, log_time=t, publish_time=t, data=_encode(record))
+        self.written += 1
+
+    def _drain(self) -> None:
+        last_flush = time.monotonic()
+        while True:
+            try:
+                item = self._q.get(timeout=0.1)
+            except queue.Empty:
+                item = None
+            if item is not None:
+                if item is _STOP:
+                    break
+                if item[0] == "meta":
+                    with self._lock:
+                        self._w.add_metadata(item[1], item[2])
+                else:
+                    self._write(*item)
+            now = time.monotonic()
+            if now - last_flush >= self.flush_interval_s:
+                with self._lock:
+                    self._w.flush()
+                    self._f.flush()
+                last_flush = now
+
+    def close(self) -> None:
+        """Drain what is queued, write the summary, close the file. Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._thread is not None:
+            self._q.put(_STOP)
+            self._thread.join(timeout=30)
+        with self._lock:
+            self._w.finish()
+            self._f.close()
+
+    def __enter__(self) -> "McapSink":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+_STOP = object()
+
+
+@dataclass
+class LogData:
+    """What a log holds: messages per topic as (log_time_ns, dict), metadata, attachments."""
+    path: str
+    messages: dict[str, list[tuple[int, dict]]] = field(default_factory=dict)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    attachments: dict[str, bytes] = field(default_factory=dict)
+    complete: bool = True           # False if the file ended early (writer killed)
+
+    def arrays(self, topic: str) -> dict[str, np.ndarray]:
+        """One topic as a dict of numpy arrays, one per field (null → nan)."""
+        msgs = self.messages.get(topic, [])
+        if not msgs:
+            return {}
+        keys = list(msgs[0][1])
+        out = {"log_time_ns": np.array([t for t, _ in msgs], dtype=np.int64)}
+        for k in keys:
+            vals = [m.get(k) for _, m in msgs]
+            if all(isinstance(v, str) for v in vals):
+                out[k] = np.array(vals)
+            else:
+                out[k] = np.array([np.nan if v is None else v for v in vals], dtype=float)
+        return out
+
+    def topics(self) -> list[str]:
+        return sorted(self.messages)
+
+
+def read_log(path: str | Path, topics: Iterable[str] | None = None) -> LogData:
+    """Read every message of a log with a streaming reader (works on truncated files)."""
+    from mcap.records import Attachment, Channel, Footer, Message, Metadata
+    from mcap.stream_reader import StreamReader
+    p = Path(path)
+    want = set(topics) if topics is not None else None
+    data = LogData(path=str(p), complete=False)
+    channels: dict[int, str] = {}
+    try:
+        f = open(p, "rb")
+    except OSError as err:
+        raise LogError(f"cannot open MCAP log {str(p)!r}: {err.strerror}") from err
+    with f:
+        try:
+            for rec in StreamReader(f, skip_magic=False).records:
+                if isinstance(rec, Channel):
+                    channels[rec.id] = rec.topic
+                elif isinstance(rec, Message):
+                    topic = channels.get(rec.channel_id, "?")
+                    if want is None or topic in want:
+                        data.messages.setdefault(topic, []).append(
+                            (rec.log_time, json.loads(rec.data)))
+                elif isinstance(rec, Metadata):
+                    data.metadata[rec.name] = dict(rec.metadata)
+                elif isinstance(rec, Attachment):
+                    data.attachments[rec.name] = bytes(rec.data)
+                elif isinstance(rec, Footer):
+                    data.complete = True
+        except Exception as err:  # the truncated tail of a killed writer
+            if not data.messages and not channels:
+                raise LogError(f"{str(p)!r} is not a readable MCAP log: {err}") from err
+    for msgs in data.messages.values():
+        msgs.sort(key=lambda m: m[0])
+    return data

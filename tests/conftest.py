@@ -1,0 +1,21 @@
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+@pytest.fixture(scope="session")
+def compare_results():
+    """The four estimators on the reference experiment, recorded (shared by several tests)."""
+    from common.config import load_config
+    from sim.cli_compare import compare
+    return compare(load_config(), record=True)
+
+
+def teleop_cmd():
+    exe = Path(sys.executable).with_name("teleop")
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", "common.cli"]

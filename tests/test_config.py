@@ -1,0 +1,89 @@
+import subprocess
+import tomllib
+
+import pytest
+
+from common.config import Config, all_keys, load_config, to_toml, with_overrides
+from common.errors import ConfigError
+
+from conftest import teleop_cmd
+
+
+def test_defaults_are_table_ii():
+    c = Config()
+    assert (c.nominal.mass, c.nominal.damping, c.bilateral.kp, c.bilateral.kd) == (0.0025, 0.04, 2.0, 0.05)
+    assert (c.estimator.dob_gain, c.estimator.gamma, c.estimator.psi_leak) == (100.0, 3.8, 100.0)
+    assert (c.estimator.adapt_threshold, c.estimator.adapt_floor, c.estimator.phi_max) == (0.13, 0.001, 0.5)
+
+
+@pytest.mark.parametrize("item, words", [
+    ("env.stiffnes=3", ["stiffnes", "env"]),
+    ("env.stiffness=abc", ["env.stiffness", "abc"]),
+    ("env.stiffness=-1", ["env.stiffness", "-1"]),
+    ("estimator.kind=foo", ["estimator.kind", "foo", "asmado"]),
+    ("link.loss=1.5", ["link.m2s.loss", "1.5"]),
+    ("sim.substeps=1.5", ["sim.substeps", "1.5"]),
+    ("nosuch.key=1", ["nosuch"]),
+    ("novalue", ["KEY=VALUE"]),
+])
+def test_bad_keys_and_values_name_the_key(item, words):
+    with pytest.raises(ConfigError) as ei:
+        load_config(overrides=[item])
+    msg = str(ei.value)
+    assert "\n" not in msg
+    for w in words:
+        assert w in msg
+
+
+def test_link_alias_sets_both_directions_and_direction_override_wins():
+    c = load_config(overrides=["link.delay_ms=7", "link.s2m.delay_ms=3"])
+    assert c.link.m2s.delay_ms == 7.0 and c.link.s2m.delay_ms == 3.0
+
+
+def test_toml_round_trip(tmp_path):
+    c = load_config(overrides=["env.stiffness=2000", "estimator.kind=dob", "link.loss=0.1"])
+    p = tmp_path / "c.toml"
+    p.write_text(to_toml(c))
+    assert load_config(p) == c
+    assert set(all_keys(c)) >= {"estimator.kind", "env.stiffness", "env.wall_position", "env.damping",
+                                "plant.mass", "plant.damping", "link.m2s.delay_ms", "measurement.mode",
+                                "sim.duration_s"}
+
+
+def test_file_errors(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[env\nstiffness = 1")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_config(bad)
+    with pytest.raises(ConfigError, match="not found"):
+        load_config(tmp_path / "missing.toml")
+
+
+def test_cross_checks():
+    with pytest.raises(ConfigError, match="phi_max"):
+        load_config(overrides=["estimator.phi_max=0.0001"])
+    with pytest.raises(ConfigError, match="burst_length"):
+        load_config(overrides=["link.loss=0.8", "link.loss_model=gilbert_elliott",
+                               "link.burst_length=1"])
+
+
+def test_with_overrides_keeps_the_rest():
+    c = with_overrides(load_config(overrides=["env.stiffness=20"]), ["estimator.kind=dob"])
+    assert c.env.stiffness == 20.0 and c.estimator.kind == "dob"
+
+
+def test_cli_config_error_is_one_line_exit_2():
+    r = subprocess.run([*teleop_cmd(), "sim", "--set", "env.stiffness=oops"], capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 2
+    assert r.stderr.strip().count("\n") == 0 and "env.stiffness" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_config_show_parses_back():
+    r = subprocess.run([*teleop_cmd(), "config", "show", "--set", "env.stiffness=2000"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0
+    data = tomllib.loads(r.stdout)
+    assert data["env"]["stiffness"] == 2000.0
+    assert data["estimator"]["kind"] == "asmado"
