@@ -88,12 +88,16 @@ class BilateralConfig:
 @dataclass(frozen=True)
 class OperatorConfig:
     """The operator model (43) on the master."""
-    kind: str = fld("table1", "desired-position profile", choices=("table1", "constant", "none"))
+    kind: str = fld("table1", "desired-position profile: Table I, a constant push, a script of "
+                              "(t, x_h) points, or none", choices=("table1", "constant", "script", "none"))
     stiffness: float = fld(1.0, "operator stiffness K_h (per degree)", lo=0.0)
     damping: float = fld(0.5, "operator damping D_h (per deg/s)", lo=0.0)
     target_deg: float = fld(5.76, "constant push: desired position (kind=constant)")
     start_s: float = fld(4.0, "constant push: operator on from this time", lo=0.0)
     stop_s: float = fld(14.0, "constant push: operator off from this time", lo=0.0)
+    script: list = fld([[4.0, 0.0], [6.0, 5.0], [12.0, 5.0], [14.0, 0.0]],
+                       "script: [[t_s, x_h_deg], ...] interpolated linearly, operator on between the "
+                       "first and last time")
 
 
 @dataclass(frozen=True)
@@ -151,6 +155,41 @@ class SimConfig:
 
 
 @dataclass(frozen=True)
+class RuntimeConfig:
+    """The master and slave processes."""
+    period_s: float = fld(0.001, "control period of the loop (s)", lo=1e-5, hi=1.0)
+    duration_s: float = fld(20.0, "experiment time to run once coupled (s); 0 = until stopped",
+                            lo=0.0)
+    wait_for_peer_s: float = fld(30.0, "give up if the other side is not heard within this (s)",
+                                 lo=0.0, lo_open=True)
+    ramp_s: float = fld(0.2, "coupling gains ramp in over this time (s)", lo=0.0)
+    safe_damping: float = fld(0.05, "safe mode: local damping (force per deg/s)", lo=0.0)
+    hold_stiffness: float = fld(0.5, "slave safe mode: stiffness toward the held position "
+                                     "(force per deg)", lo=0.0)
+    linger_s: float = fld(0.3, "after the experiment ends, keep publishing this long (s) so the "
+                               "other side sees the stop flag", lo=0.0)
+    rt_priority: int = fld(10, "SCHED_FIFO priority of the loop thread (0 = do not ask)", lo=0, hi=99)
+    cpu: int = fld(-1, "pin the process to this CPU (-1 = no pinning)", lo=-1)
+    lock_memory: bool = fld(True, "mlockall the process memory when allowed")
+    gc: str = fld("freeze", "garbage collector during the loop", choices=("freeze", "disable", "default"))
+    spin_us: float = fld(100.0, "busy-wait the last part of each period (µs) for a sharp wake-up",
+                         lo=0.0)
+    switch_interval_s: float = fld(1e-4, "sys.setswitchinterval: how soon the loop thread gets "
+                                         "the GIL back from the logger", lo=1e-6)
+    log_dir: str = fld("out/logs", "where the MCAP log of each process goes")
+    log_flush_interval_s: float = fld(0.5, "close an MCAP chunk this often (bounds the loss on a "
+                                           "crash)", lo=0.01)
+    log_queue: int = fld(20000, "messages the log queue holds before it drops (counted)", lo=100)
+
+
+@dataclass(frozen=True)
+class ActuatorConfig:
+    """Which actuator a process drives."""
+    kind: str = fld("sim", "sim: the simulated plant; mit or odrive: a motor over CAN",
+                    choices=("sim", "mit", "odrive"))
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole resolved configuration."""
     nominal: NominalConfig = field(default_factory=NominalConfig)
@@ -162,6 +201,8 @@ class Config:
     measurement: MeasurementConfig = field(default_factory=MeasurementConfig)
     link: LinkConfig = field(default_factory=LinkConfig)
     sim: SimConfig = field(default_factory=SimConfig)
+    runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+    actuator: ActuatorConfig = field(default_factory=ActuatorConfig)
 
 
 def _is_section(tp: Any) -> bool:
@@ -329,6 +370,13 @@ def _cross_check(cfg: Config) -> None:
             if ch.burst_length < need:
                 raise ConfigError(f"config key 'link.{d}.burst_length': {ch.burst_length} is too "
                                   f"short for loss {ch.loss} (must be ≥ {need:.3g})")
+    pts = cfg.operator.script
+    if not pts or not all(isinstance(q, list) and len(q) == 2 and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in q) for q in pts):
+        raise ConfigError(f"config key 'operator.script': {pts!r} must be a list of [t_s, x_h_deg] pairs")
+    ts = [q[0] for q in pts]
+    if ts != sorted(ts):
+        raise ConfigError(f"config key 'operator.script': times {ts} must be increasing")
     if cfg.operator.stop_s < cfg.operator.start_s:
         raise ConfigError(f"config key 'operator.stop_s': {cfg.operator.stop_s} is before "
                           f"operator.start_s = {cfg.operator.start_s}")

@@ -59,7 +59,8 @@ class RunResult:
 
 def _group_key(cfg: Config) -> tuple:
     return (cfg.measurement.mode, cfg.sim.duration_s, cfg.sim.dt_s,
-            cfg.sim.integrator, cfg.sim.substeps, cfg.operator.kind, cfg.bilateral.delay_mode)
+            cfg.sim.integrator, cfg.sim.substeps, cfg.operator.kind, str(cfg.operator.script),
+            cfg.bilateral.delay_mode)
 
 
 def _stack(objs: list[Any], double: bool) -> Any:

@@ -34,11 +34,14 @@ class OperatorParams:
     target_deg: Any
     start_s: Any
     stop_s: Any
+    script_t: tuple = ()
+    script_x: tuple = ()
 
 
 def operator_params(cfg: Config) -> OperatorParams:
     o = cfg.operator
-    return OperatorParams(o.kind, o.stiffness, o.damping, o.target_deg, o.start_s, o.stop_s)
+    return OperatorParams(o.kind, o.stiffness, o.damping, o.target_deg, o.start_s, o.stop_s,
+                          tuple(float(q[0]) for q in o.script), tuple(float(q[1]) for q in o.script))
 
 
 def operator_target(p: OperatorParams, t: float) -> tuple[Any, Any]:
@@ -49,6 +52,10 @@ def operator_target(p: OperatorParams, t: float) -> tuple[Any, Any]:
     if p.kind == "constant":
         active = (t > p.start_s) & (t <= p.stop_s)
         return active * 1.0, p.target_deg
+    if p.kind == "script":
+        if not (p.script_t[0] < t <= p.script_t[-1]):
+            return 0.0, 0.0
+        return 1.0, float(np.interp(t, p.script_t, p.script_x))
     return 0.0, 0.0
 
 

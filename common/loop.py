@@ -1,0 +1,166 @@
+"""One loop pacer for both sides: absolute deadlines, jitter and compute-time statistics.
+
+`Pacer.wait()` sleeps to the next absolute deadline on ``time.perf_counter_ns()`` (coarse
+``time.sleep``, then a busy-wait of the last ``spin_us``), never a relative ``sleep(period)``.
+A tick that starts a whole period late is an overrun; the pacer then skips the missed deadlines
+instead of bursting to catch up. Statistics go into fixed histograms (1 µs bins), so memory stays
+bounded however long the loop runs and nothing is allocated per tick.
+
+`configure_process()` asks for real-time scheduling, CPU affinity, locked memory and a
+garbage-collector policy, each only when configured and allowed, and returns one-line warnings
+for what was refused.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import gc
+import os
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+HIST_US = 100_000           # histogram range: 0 .. 100 ms in 1 µs bins (the last bin is overflow)
+
+
+class Histogram:
+    """Counts of integer microseconds, with exact max; percentiles to 1 µs."""
+
+    def __init__(self, size: int = HIST_US):
+        self.counts = np.zeros(size, dtype=np.int64)
+        self.size = size
+        self.n = 0
+        self.max = 0
+
+    def add(self, us: int) -> None:
+        if us < 0:
+            us = 0
+        if us > self.max:
+            self.max = us
+        self.counts[us if us < self.size else self.size - 1] += 1
+        self.n += 1
+
+    def percentile(self, q: float) -> float:
+        if self.n == 0:
+            return float("nan")
+        c = np.cumsum(self.counts)
+        return float(np.searchsorted(c, q / 100.0 * self.n, side="left"))
+
+    def summary(self) -> dict[str, float]:
+        return {"p50": self.percentile(50), "p99": self.percentile(99),
+                "max": float(self.max) if self.n else float("nan"), "n": self.n}
+
+
+class Pacer:
+    """Paces a loop at a fixed period on absolute deadlines."""
+
+    def __init__(self, period_s: float, spin_us: float = 100.0):
+        self.period_ns = int(round(period_s * 1e9))
+        self.spin_ns = int(spin_us * 1e3)
+        self.next_ns = 0
+        self.last_start = 0
+        self.ticks = 0
+        self.overruns = 0
+        self.period_jitter = Histogram()     # |actual period − nominal|, µs
+        self.lateness = Histogram()          # tick start − deadline, µs
+        self.compute = Histogram()           # tick start → end of work, µs
+        self._work_start = 0
+
+    def start(self) -> int:
+        now = time.perf_counter_ns()
+        self.next_ns = now
+        self.last_start = 0
+        return now
+
+    def wait(self) -> int:
+        """Mark the end of this tick's work, sleep to the next deadline; returns the new tick's
+        start time (ns)."""
+        now = time.perf_counter_ns()
+        if self._work_start:
+            self.compute.add((now - self._work_start) // 1000)
+        self.next_ns += self.period_ns
+        if now > self.next_ns + self.period_ns:
+            # a whole period late: count it and re-anchor instead of bursting to catch up
+            missed = (now - self.next_ns) // self.period_ns
+            self.overruns += int(missed)
+            self.next_ns += missed * self.period_ns
+        remaining = self.next_ns - now - self.spin_ns
+        if remaining > 0:
+            time.sleep(remaining * 1e-9)
+        while True:
+            now = time.perf_counter_ns()
+            if now >= self.next_ns:
+                break
+        self.lateness.add((now - self.next_ns) // 1000)
+        if self.last_start:
+            self.period_jitter.add(abs(now - self.last_start - self.period_ns) // 1000)
+        self.last_start = now
+        self._work_start = now
+        self.ticks += 1
+        return now
+
+    def summary(self) -> dict:
+        return {"period_us": self.period_ns / 1e3, "ticks": self.ticks, "overruns": self.overruns,
+                "period_jitter_us": self.period_jitter.summary(),
+                "lateness_us": self.lateness.summary(),
+                "compute_us": self.compute.summary()}
+
+
+@dataclass
+class ProcessSetup:
+    warnings: list[str]
+    applied: list[str]
+
+
+def configure_process(rt_priority: int, cpu: int, lock_memory: bool, switch_interval_s: float
+                      ) -> ProcessSetup:
+    """Real-time scheduling, affinity, locked memory for this process, when allowed."""
+    warnings: list[str] = []
+    applied: list[str] = []
+    sys.setswitchinterval(switch_interval_s)
+    if cpu >= 0:
+        try:
+            os.sched_setaffinity(0, {cpu})
+            applied.append(f"pinned to CPU {cpu}")
+        except (OSError, ValueError) as err:
+            warnings.append(f"cannot pin to CPU {cpu} ({err}); running unpinned")
+    if lock_memory:
+        try:
+            libc = ctypes.CDLL("libc.so.6", use_errno=True)
+            MCL_CURRENT, MCL_FUTURE = 1, 2
+            if libc.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
+                e = ctypes.get_errno()
+                warnings.append(f"cannot lock memory ({os.strerror(e)}); page faults may add latency")
+            else:
+                applied.append("memory locked")
+        except OSError as err:
+            warnings.append(f"cannot lock memory ({err})")
+    if rt_priority > 0:
+        try:
+            # the calling thread only: threads started before this (zenoh, the logger) stay normal
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
+            applied.append(f"SCHED_FIFO priority {rt_priority}")
+        except (PermissionError, OSError, AttributeError) as err:
+            warnings.append(f"real-time priority {rt_priority} refused ({err}); "
+                            "jitter will be higher (run as root or grant CAP_SYS_NICE)")
+    return ProcessSetup(warnings, applied)
+
+
+def apply_gc_policy(policy: str) -> None:
+    """Keep the collector from pausing the loop: freeze what exists, or disable it."""
+    if policy == "default":
+        return
+    gc.collect()
+    gc.freeze()
+    if policy == "disable":
+        gc.disable()
+    else:
+        gc.set_threshold(100_000, 50, 100)
+
+
+def restore_gc() -> None:
+    gc.enable()
+    gc.unfreeze()
+    gc.set_threshold(700, 10, 10)

@@ -1,0 +1,79 @@
+"""The simulated plant behind the actuator interface, for the master and slave processes.
+
+Each tick the process reads the measured state and commands a force; the command is held over one
+period and the true plant (sim/models.py) is integrated over it, so a real-time run advances the
+plant exactly like the in-process simulator. The master's plant is pushed by the operator model,
+the slave's by the wall. The experiment clock (the operator's profile) starts at
+`start_experiment()`; before it, the plant still integrates but the profile stays at t = 0.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+from common.actuator import ActuatorBase, Feedback
+from common.config import Config
+
+from .models import (integrate, measure, measure_init, measure_params, operator_force,
+                     operator_params, operator_target, plant_params, wall_force, wall_params)
+
+
+class SimActuator(ActuatorBase):
+    """A simulated joint: the true plant (1), its environment and its measurement."""
+
+    def __init__(self, cfg: Config, role: str):
+        self.name = f"sim-{role}"
+        self.role = role
+        self.pp = plant_params(cfg)
+        self.op = operator_params(cfg)
+        self.wp = wall_params(cfg)
+        self.mp = measure_params(cfg)
+        self.dt = cfg.runtime.period_s
+        self.substeps = cfg.sim.substeps
+        self.method = cfg.sim.integrator
+        self.x = 0.0
+        self.v = 0.0
+        self.t = 0.0
+        self.clock_running = False
+        self.enabled = False
+        self.ms = measure_init(self.mp, self.x, self.v)
+        self.ms, self.x1, self.x2 = measure(self.mp, self.ms, self.x, self.v, self.dt)
+
+    def _force(self, x: float, v: float, t: float) -> float:
+        if self.role == "master":
+            return operator_force(self.op, x, v, t)
+        return wall_force(self.wp, x, v)
+
+    def start_experiment(self) -> None:
+        self.clock_running = True
+
+    def enable(self) -> None:
+        self.enabled = True
+
+    def disable(self) -> None:
+        self.enabled = False
+
+    def read(self) -> Feedback:
+        return Feedback(self.x1, self.x2, math.nan, time.perf_counter_ns(), True)
+
+    def command(self, u: float) -> None:
+        u = u if self.enabled else 0.0
+        t0 = self.t
+        dt = self.dt if self.clock_running else 0.0
+        # before the experiment starts the profile time stays at 0 but the plant still moves
+        force = self._force if self.clock_running else (lambda x, v, t: self._force(x, v, 0.0))
+        self.x, self.v = integrate(self.pp, self.x, self.v, float(u), force, t0, self.dt,
+                                   self.substeps, self.method)
+        self.t = t0 + dt
+        self.ms, self.x1, self.x2 = measure(self.mp, self.ms, self.x, self.v, self.dt)
+
+    def truth(self) -> dict[str, float]:
+        t = self.t
+        xh = operator_target(self.op, t)[1] if self.role == "master" else math.nan
+        return {"x": self.x, "v": self.v, "f_ext": float(self._force(self.x, self.v, t)),
+                "x_h": float(xh), "t": t}
+
+
+def make_sim_actuator(cfg: Config, role: str) -> SimActuator:
+    return SimActuator(cfg, role)
