@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -138,6 +139,37 @@ class LinkConfig:
     seed: int = fld(1, "seed of the injected delay and loss", lo=0)
     timeout_ms: float = fld(50.0, "remote state older than this puts a side in safe mode",
                             lo=0.0, lo_open=True)
+    session: str = fld("default", "name of this master/slave pair; pairs with different names "
+                       "share one network without crosstalk (letters, digits, '-', '_', '.')")
+    shared_clock: bool = fld(True, "both sides read one CLOCK_MONOTONIC (same host): ages are "
+                             "exact; false: ages are estimated from round trip / 2")
+    stats_window: int = fld(60000, "most recent samples kept for the delay percentiles", lo=16)
+
+
+ZENOH_MODES = ("peer", "client")
+SCOUTING = ("auto", "on", "off")
+
+
+@dataclass(frozen=True)
+class ZenohConfig:
+    """The Zenoh session of one process. Empty endpoint lists and scouting auto: discover peers."""
+    mode: str = fld("peer", "Zenoh session mode", choices=ZENOH_MODES)
+    listen: list[str] = fld([], "endpoints this process listens on, e.g. tcp/0.0.0.0:7447")
+    connect: list[str] = fld([], "endpoints this process connects to, e.g. tcp/10.0.0.2:7447")
+    scouting: str = fld("auto", "multicast scouting: auto = off whenever endpoints are given",
+                        choices=SCOUTING)
+    config_file: str = fld("", "Zenoh JSON5 file used as the base; keys set here win (\"\" = none)")
+    tls_root_ca: str = fld("", "CA certificate (PEM) that peers' certificates must chain to")
+    tls_cert: str = fld("", "this process's certificate (PEM), presented when listening on tls/ "
+                        "(and when connecting, with tls_mtls)")
+    tls_key: str = fld("", "private key (PEM) of tls_cert")
+    tls_mtls: bool = fld(False, "mutual TLS: both sides present certificates")
+    lowlatency: bool = fld(False, "Zenoh lowlatency transport (qos off; both sides must agree)")
+    connect_retry_ms: int = fld(200, "retry period while a connect endpoint is not up", lo=1)
+    lease_ms: int = fld(2000, "a silent link is declared dead after this", lo=100)
+    switch_interval_us: float = fld(100.0, "sys.setswitchinterval while a link is open, so the "
+                                    "receive thread gets the GIL quickly (0 = leave Python's)",
+                                    lo=0.0)
 
 
 @dataclass(frozen=True)
@@ -161,6 +193,7 @@ class Config:
     env: EnvConfig = field(default_factory=EnvConfig)
     measurement: MeasurementConfig = field(default_factory=MeasurementConfig)
     link: LinkConfig = field(default_factory=LinkConfig)
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     sim: SimConfig = field(default_factory=SimConfig)
 
 
@@ -329,9 +362,45 @@ def _cross_check(cfg: Config) -> None:
             if ch.burst_length < need:
                 raise ConfigError(f"config key 'link.{d}.burst_length': {ch.burst_length} is too "
                                   f"short for loss {ch.loss} (must be ≥ {need:.3g})")
+    _check_link(cfg)
     if cfg.operator.stop_s < cfg.operator.start_s:
         raise ConfigError(f"config key 'operator.stop_s': {cfg.operator.stop_s} is before "
                           f"operator.start_s = {cfg.operator.start_s}")
+
+
+SESSION_RE = re.compile(r"[A-Za-z0-9_.-]{1,64}")
+ENDPOINT_RE = re.compile(r"(tcp|udp|tls|quic|ws|unixsock-stream)/\S+")
+
+
+def _check_link(cfg: Config) -> None:
+    """Session name and Zenoh settings; file existence is checked when a link opens."""
+    if not SESSION_RE.fullmatch(cfg.link.session):
+        raise ConfigError(f"config key 'link.session': {cfg.link.session!r} is not a session name "
+                          f"(1-64 letters, digits, '-', '_' or '.')")
+    z = cfg.zenoh
+    for name in ("listen", "connect"):
+        for ep in getattr(z, name):
+            if not isinstance(ep, str) or not ENDPOINT_RE.fullmatch(ep):
+                raise ConfigError(f"config key 'zenoh.{name}': {ep!r} is not a Zenoh endpoint "
+                                  f"(expected e.g. tcp/127.0.0.1:7447)")
+    if z.scouting == "off" and not (z.listen or z.connect or z.config_file):
+        raise ConfigError("config key 'zenoh.scouting': 'off' with no zenoh.listen or "
+                          "zenoh.connect endpoint leaves nothing to connect to")
+    if z.mode == "client" and z.listen:
+        raise ConfigError(f"config key 'zenoh.listen': a client does not listen, got {z.listen!r}"
+                          f" (use zenoh.mode = \"peer\" or drop the endpoints)")
+    if any(ep.startswith("tls/") for ep in z.listen) or (z.tls_mtls and z.connect):
+        for key in ("tls_cert", "tls_key"):
+            if not getattr(z, key):
+                raise ConfigError(f"config key 'zenoh.{key}' is needed to listen on tls/ "
+                                  f"(or to connect with zenoh.tls_mtls)")
+    if any(ep.startswith("tls/") for ep in z.connect) or z.tls_mtls:
+        if not z.tls_root_ca:
+            raise ConfigError("config key 'zenoh.tls_root_ca' is needed to connect to tls/ "
+                              "endpoints (or for zenoh.tls_mtls)")
+    if bool(z.tls_cert) != bool(z.tls_key):
+        raise ConfigError("config keys 'zenoh.tls_cert' and 'zenoh.tls_key' go together: "
+                          f"got tls_cert={z.tls_cert!r}, tls_key={z.tls_key!r}")
 
 
 def to_toml(cfg: Config) -> str:
