@@ -1,0 +1,141 @@
+"""Link emulation and the in-process link, on a simulated clock (no wall-clock timing)."""
+
+import numpy as np
+import pytest
+
+from common.bilateral import Packet
+from common.config import load_config
+from common.errors import ConfigError, LinkError
+from transport.channel import delay_samples, newest_received, sample_delays_s, sample_losses
+from transport.emulation import BLOCK
+from transport.link import InProcessLink, Received, inproc_pair, open_link, open_links
+from transport.wire import Message, encode, session_id
+
+MS = 1_000_000
+N = 10_000
+
+
+def run(cfg, n=N, both=False):
+    """1 kHz exchange for n ticks; per tick the slave's newest (seq, age)."""
+    seqs, ages = np.zeros(n, dtype=np.int64), np.full(n, np.nan)
+    with inproc_pair(cfg) as (m, s):
+        for k in range(n):
+            now = k * MS
+            m.publish(Packet(float(k), 0.0, 0.0), now_ns=now)
+            s.publish(Packet(-float(k), 0.0, 0.0), now_ns=now)
+            r = s.newest(now_ns=now)
+            m.newest(now_ns=now)
+            if r is not None:
+                seqs[k], ages[k] = r.seq, r.age_s
+                assert r.packet.x1 == r.seq - 1     # values belong to their seq
+        return seqs, ages, s.stats(), m.stats()
+
+
+def cfg_of(*sets):
+    return load_config(None, list(sets))
+
+
+def test_bernoulli_loss_is_seen():
+    _, _, st, _ = run(cfg_of("link.m2s.loss=0.1", "link.seed=3"))
+    assert st["injected"]["dropped"] > 0
+    assert abs(st["loss"] - 0.10) <= 0.015
+    assert abs(st["injected"]["loss"] - 0.10) <= 0.015
+    # every drop is one missing seq, except drops before the first or after the last delivery
+    assert 0 <= st["injected"]["dropped"] - st["gap_missing"] <= 3
+
+
+def test_fixed_delay_is_the_age_of_the_newest_sample():
+    seqs, ages, st, mst = run(cfg_of("link.delay_ms=20"))
+    steady = ages[25:]
+    assert np.all(np.abs(steady - 0.020) <= 0.002)
+    assert abs(st["one_way_ms"]["p50"] - 20.0) <= 2.0
+    assert abs(st["one_way_ms"]["p99"] - 20.0) <= 2.0
+    # both directions delayed 20 ms: the echo fields see a 40 ms round trip on both sides
+    assert abs(st["rtt_ms"]["p50"] - 40.0) <= 2.0
+    assert abs(mst["rtt_ms"]["p50"] - 40.0) <= 2.0
+    assert st["loss"] == 0.0 and st["gaps"] == 0
+    assert seqs[19] == 0 and seqs[20] == 1      # the first packet is usable 20 samples later
+
+
+def test_gilbert_elliott_mean_burst_length():
+    # Burst lengths are geometric with mean L = 3 (std √6 ≈ 2.45). At 10 % loss over 10,000
+    # packets there are ≈ 330 bursts, so the mean burst has a standard error ≈ 0.13; ±0.6 is
+    # ≈ 4.5 standard errors. Independent losses at the same rate would give bursts of ≈ 1.1.
+    _, _, st, _ = run(cfg_of("link.m2s.loss=0.1", "link.m2s.loss_model=\"gilbert_elliott\"",
+                             "link.m2s.burst_length=3", "link.seed=5"))
+    assert st["gaps"] > 150
+    assert abs(st["gap_mean"] - 3.0) <= 0.6
+    assert abs(st["loss"] - 0.10) <= 0.03
+    _, _, st_b, _ = run(cfg_of("link.m2s.loss=0.1", "link.seed=5"))
+    assert st_b["gap_mean"] < 1.3
+
+
+def test_same_semantics_as_the_simulator_exchange():
+    """Jitter reorders, losses drop: the newest seq per tick is channel.newest_received's."""
+    cfg = cfg_of("link.m2s.delay_ms=3", "link.m2s.jitter_ms=7", "link.m2s.loss=0.2",
+                 "link.m2s.loss_model=\"gilbert_elliott\"", "link.m2s.burst_length=2",
+                 "link.seed=11")
+    n = 3000
+    seqs, _, st, _ = run(cfg, n)
+    rng = np.random.default_rng([11, 0])
+    ch = cfg.link.m2s
+    d = delay_samples(sample_delays_s(rng, BLOCK, ch), 1e-3)[:n]
+    lost = sample_losses(rng, BLOCK, ch)[:n]
+    expect = newest_received(np.arange(n) + d, lost, n) + 1    # packet index k is seq k + 1
+    assert np.array_equal(seqs, expect)
+    assert st["reordered"] > 0                       # jitter did deliver older after newer
+
+
+def test_garbage_only_moves_rejection_counters():
+    cfg = cfg_of("link.session=\"s1\"")
+    clean = run(cfg, 200)[2]
+    with inproc_pair(cfg) as (m, s):
+        foreign = Message("master", session_id("s2"), 10**9, 0, 0, 0, 0, Packet(9e9, 9e9, 9e9))
+        for k in range(200):
+            now = k * MS
+            m.publish(Packet(float(k), 0.0, 0.0), now_ns=now)
+            s.receive_bytes(b"\x00" * (k % 100), now)
+            s.receive_bytes(encode(foreign), now)
+            s.receive_bytes(encode(foreign._replace(session_id=session_id("s1"), role="slave")), now)
+            r = s.newest(now_ns=now)
+            assert r.packet.x1 == r.seq - 1
+        st = s.stats()
+    assert st["rejections"]["session"] == 200 and st["rejections"]["role"] == 200
+    assert st["rejections"]["size"] == 200
+    for key in ("rx", "delivered", "newest_seq", "loss", "gaps"):
+        assert st[key] == clean[key], key
+
+
+def test_stats_reset_and_received_fields():
+    with inproc_pair(cfg_of("link.session=\"r\"")) as (m, s):
+        assert s.newest(now_ns=0) is None
+        m.publish(Packet(1.0, 2.0, 3.0, 4.0, 5.0, 6.0), flags=5, now_ns=1 * MS)
+        r = s.newest(now_ns=3 * MS)
+        assert isinstance(r, Received)
+        assert (r.packet, r.seq, r.send_ns, r.flags) == (Packet(1.0, 2.0, 3.0, 4.0, 5.0, 6.0), 1,
+                                                         1 * MS, 5)
+        assert r.age_s == pytest.approx(0.002)
+        assert s.stats(reset=True)["rx"] == 1
+        assert s.stats()["rx"] == 0
+        m.publish(Packet(0.0, 0.0, 0.0), now_ns=4 * MS)
+        m.publish(Packet(0.0, 0.0, 0.0), now_ns=5 * MS)
+        assert s.stats()["rx"] == 2 and s.stats()["loss"] == 0.0
+
+
+def test_open_close_and_errors():
+    cfg = cfg_of("link.session=\"t\"")
+    with pytest.raises(ConfigError, match="inproc, zenoh"):
+        open_link("carrier-pigeon", cfg, "master")
+    with pytest.raises(ConfigError, match="'boss'"):
+        open_link("inproc", cfg, "boss")
+    a = open_link("inproc", cfg, "master")
+    with pytest.raises(LinkError, match="already has a master"):
+        open_link("inproc", cfg, "master")
+    a.close()
+    a.close()
+    with pytest.raises(LinkError, match="closed"):
+        a.publish(Packet(0.0, 0.0, 0.0))
+    with open_link("inproc", cfg, "slave") as b:
+        with pytest.raises(LinkError, match="cannot encode"):
+            b.publish(Packet(0.0, 0.0, 0.0), flags=-1)
+    assert b.closed and not open_links()

@@ -1,0 +1,301 @@
+"""The link between master and slave: publish own state, read the newest remote state.
+
+`open_link(kind, cfg, role)` picks an implementation from `LINK_KINDS`:
+
+- ``inproc``: `InProcessLink`, two ends in one process sharing memory (tests, the simulator);
+- ``zenoh``: `transport.zenoh_link.ZenohLink`, the real network.
+
+Every implementation shares the logic of `Link`: messages are encoded with `transport.wire`,
+checked by a `wire.Decoder` (rejections counted, never raised), passed through the receiving
+direction's `ChannelEmulator` (``link.m2s`` / ``link.s2m``), and the newest delivered one is kept.
+Nothing here blocks or waits: ``publish`` sends and returns, ``newest`` returns what is there.
+
+Delivery time is arrival time plus the injected delay. The measured one-way delay is delivery
+minus send time when both sides share one clock (``link.shared_clock``), else it is estimated as
+the time held locally plus half the smoothed round trip. Round trips come from the echo fields.
+"""
+
+from __future__ import annotations
+
+import importlib
+import struct
+import threading
+import time
+import weakref
+from collections import deque
+from typing import Any, NamedTuple
+
+from common.bilateral import Packet
+from common.config import Config
+from common.errors import ConfigError, LinkError
+
+from . import wire
+from .emulation import ChannelEmulator, percentiles
+from .keys import check_role, peer_role
+from .wire import Decoder, Message, encode, session_id
+
+RTT_SMOOTHING = 1.0 / 8.0   # gain of the smoothed round trip, as TCP's SRTT (RFC 6298)
+
+
+class Received(NamedTuple):
+    """The newest remote state, as `Link.newest` gives it."""
+    packet: Packet
+    seq: int
+    send_ns: int          # remote's monotonic_ns at send (meaningful locally only if shared clock)
+    age_s: float          # how old the values are now
+    flags: int
+    delivered_ns: int     # local monotonic_ns at which it became available
+    gap: int              # remote messages skipped between the previous newest and this one
+
+
+_OPEN: "weakref.WeakSet[Link]" = weakref.WeakSet()
+
+
+def open_links() -> list["Link"]:
+    """Links opened in this process and not closed yet (for leak checks)."""
+    return [ln for ln in list(_OPEN) if not ln.closed]
+
+
+class Link:
+    """Shared logic of every link implementation; subclasses provide `_send` and `_close`."""
+
+    kind = "base"
+
+    def __init__(self, cfg: Config, role: str):
+        self.role = check_role(role)
+        self.peer = peer_role(role)
+        self.session = cfg.link.session
+        self._sid = session_id(self.session)
+        self._shared_clock = cfg.link.shared_clock
+        self._decoder = Decoder(self.session, self.peer)
+        incoming = "m2s" if self.peer == "master" else "s2m"
+        window = cfg.link.stats_window
+        self._emu = ChannelEmulator(getattr(cfg.link, incoming), cfg.link.seed, incoming, window)
+        self._lock = threading.Lock()
+        self._seq = 0
+        self._newest: Message | None = None
+        self._newest_delivered_ns = 0
+        self._newest_arrival_ns = 0
+        self._newest_gap = 0
+        self._srtt_ns: float | None = None
+        self._last_echo = 0
+        self._window = window
+        self._reset_counters()
+        self.closed = False
+        _OPEN.add(self)
+
+    def _reset_counters(self) -> None:
+        self._tx = 0
+        self._tx_errors = 0
+        self._delivered = 0
+        self._reordered = 0
+        self._base_seq = None if self._newest is None else self._newest.seq  # expected: newest − base
+        self._gaps = 0
+        self._missing = 0
+        self._gap_max = 0
+        self._owd_ns: deque[float] = deque(maxlen=self._window)
+        self._rtt_ns: deque[int] = deque(maxlen=self._window)
+
+    # -- the interface -------------------------------------------------------------------------
+
+    def publish(self, packet: Packet, flags: int = 0, now_ns: int | None = None) -> int:
+        """Send own state; returns its sequence number. Never blocks."""
+        if self.closed:
+            raise LinkError(f"{self.kind} link ({self.role}, session {self.session!r}) is closed")
+        now = time.monotonic_ns() if now_ns is None else now_ns
+        with self._lock:
+            self._advance(now)
+            self._seq += 1
+            seq = self._seq
+            m = self._newest
+            echo = (m.seq, m.send_ns, max(0, now - self._newest_delivered_ns)) if m else (0, 0, 0)
+        try:
+            data = encode(Message(self.role, self._sid, seq, now, echo[0], echo[1], echo[2],
+                                  packet, flags))
+        except (TypeError, ValueError, OverflowError, struct.error) as err:
+            raise LinkError(f"cannot encode state {tuple(packet)!r} flags {flags!r}: {err}") from err
+        self._tx += 1
+        self._send(data, now)
+        return seq
+
+    def newest(self, now_ns: int | None = None) -> Received | None:
+        """The newest remote state delivered by now, or None before the first. Never waits."""
+        now = time.monotonic_ns() if now_ns is None else now_ns
+        with self._lock:
+            self._advance(now)
+            m = self._newest
+            if m is None:
+                return None
+            if self._shared_clock:
+                age_ns = now - m.send_ns
+            else:
+                age_ns = now - self._newest_arrival_ns + (self._srtt_ns or 0.0) / 2.0
+            return Received(m.packet, m.seq, m.send_ns, age_ns * 1e-9, m.flags,
+                            self._newest_delivered_ns, self._newest_gap)
+
+    def stats(self, reset: bool = False) -> dict[str, Any]:
+        """Counters and measured delays since open (or the last reset)."""
+        with self._lock:
+            span = self._newest.seq - self._base_seq if self._newest and self._base_seq is not None else 0
+            out = {
+                "kind": self.kind, "role": self.role, "session": self.session,
+                "tx": self._tx, "tx_errors": self._tx_errors,
+                "rx": self._decoder.accepted, "delivered": self._delivered,
+                "reordered": self._reordered,
+                "rejections": dict(self._decoder.rejections),
+                "newest_seq": self._newest.seq if self._newest else 0,
+                "loss": max(0.0, 1.0 - self._delivered / span) if span > 0 else 0.0,
+                "gaps": self._gaps, "gap_missing": self._missing,
+                "gap_mean": self._missing / self._gaps if self._gaps else 0.0,
+                "gap_max": self._gap_max,
+                "one_way_from": "clock" if self._shared_clock else "rtt/2",
+                "one_way_ms": percentiles(self._owd_ns, 1e-6),
+                "rtt_ms": percentiles(self._rtt_ns, 1e-6),
+                "held": self._emu.held,
+                "injected": self._emu.injected(),
+            }
+            if reset:
+                self._decoder.accepted = 0
+                self._decoder.rejections = dict.fromkeys(wire.REJECTION_KINDS, 0)
+                self._emu.reset_stats()
+                self._reset_counters()
+        return out
+
+    def close(self) -> None:
+        """Release the link; safe to call more than once."""
+        if self.closed:
+            return
+        self.closed = True
+        self._close()
+
+    def __enter__(self) -> "Link":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    # -- for implementations -------------------------------------------------------------------
+
+    def _on_bytes(self, data: Any, arrival_ns: int) -> None:
+        """One received payload (any thread): check, emulate, deliver what is due."""
+        with self._lock:
+            m = self._decoder.decode(data)
+            if m is not None:
+                self._emu.offer(m.seq, arrival_ns, m)
+            self._advance(arrival_ns)
+
+    def _advance(self, now_ns: int) -> None:
+        for due, arrival, m in self._emu.due(now_ns):
+            self._delivered += 1
+            if self._shared_clock:
+                self._owd_ns.append(due - m.send_ns)
+            elif self._srtt_ns is not None:
+                self._owd_ns.append(due - arrival + self._srtt_ns / 2.0)
+            if m.echo_seq > self._last_echo:
+                self._last_echo = m.echo_seq
+                rtt = due - m.echo_send_ns - m.hold_ns
+                if rtt >= 0:
+                    self._rtt_ns.append(rtt)
+                    self._srtt_ns = rtt if self._srtt_ns is None else (
+                        self._srtt_ns + RTT_SMOOTHING * (rtt - self._srtt_ns))
+            old = self._newest
+            if old is None or m.seq > old.seq:
+                gap = m.seq - old.seq - 1 if old is not None else 0
+                if gap > 0:
+                    self._gaps += 1
+                    self._missing += gap
+                    self._gap_max = max(self._gap_max, gap)
+                if self._base_seq is None:
+                    self._base_seq = m.seq - 1
+                self._newest, self._newest_delivered_ns = m, due
+                self._newest_arrival_ns, self._newest_gap = arrival, gap
+            else:
+                self._reordered += 1
+
+    def _send(self, data: bytes, now_ns: int) -> None:
+        raise NotImplementedError
+
+    def _close(self) -> None:
+        pass
+
+
+# -- in-process -------------------------------------------------------------------------------
+
+_BUSES: dict[str, dict[str, "InProcessLink"]] = {}
+_BUSES_LOCK = threading.Lock()
+
+
+class InProcessLink(Link):
+    """One end of an in-process pair: a publish is received by the other end at once.
+
+    The two ends of a session find each other by ``link.session`` within the process.
+    """
+
+    kind = "inproc"
+
+    def __init__(self, cfg: Config, role: str):
+        super().__init__(cfg, role)
+        with _BUSES_LOCK:
+            ends = _BUSES.setdefault(self.session, {})
+            if role in ends:
+                self.closed = True
+                raise LinkError(f"inproc link: session {self.session!r} already has a {role} end "
+                                f"open in this process; close it or use another link.session")
+            ends[role] = self
+
+    def _send(self, data: bytes, now_ns: int) -> None:
+        other = _BUSES.get(self.session, {}).get(self.peer)
+        if other is not None:
+            other._on_bytes(data, now_ns)
+
+    def receive_bytes(self, data: Any, arrival_ns: int | None = None) -> None:
+        """Feed raw bytes to this end as if they came from the network (tests, replay)."""
+        self._on_bytes(data, time.monotonic_ns() if arrival_ns is None else arrival_ns)
+
+    def _close(self) -> None:
+        with _BUSES_LOCK:
+            ends = _BUSES.get(self.session, {})
+            if ends.get(self.role) is self:
+                del ends[self.role]
+            if not ends:
+                _BUSES.pop(self.session, None)
+
+
+class LinkPair(NamedTuple):
+    """Both ends of an in-process link; a context manager closing both."""
+    master: InProcessLink
+    slave: InProcessLink
+
+    def __enter__(self) -> "LinkPair":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.master.close()
+        self.slave.close()
+
+
+def inproc_pair(cfg: Config) -> LinkPair:
+    """(master end, slave end) of an in-process link."""
+    m = InProcessLink(cfg, "master")
+    try:
+        return LinkPair(m, InProcessLink(cfg, "slave"))
+    except BaseException:
+        m.close()
+        raise
+
+
+# -- the table --------------------------------------------------------------------------------
+
+LINK_KINDS: dict[str, str] = {
+    "inproc": "transport.link:InProcessLink",
+    "zenoh": "transport.zenoh_link:ZenohLink",
+}
+
+
+def open_link(kind: str, cfg: Config, role: str) -> Link:
+    """Open the `role` end of a link of `kind` (one of `LINK_KINDS`)."""
+    if kind not in LINK_KINDS:
+        raise ConfigError(f"link kind {kind!r} is not one of {', '.join(LINK_KINDS)}")
+    check_role(role)
+    module, name = LINK_KINDS[kind].split(":")
+    return getattr(importlib.import_module(module), name)(cfg, role)
