@@ -1,0 +1,196 @@
+"""The link over Zenoh: one session per process, one publisher, one callback subscriber.
+
+Publisher: ``express=True`` (no batching), ``Priority.REAL_TIME``, ``CongestionControl.DROP``
+(stale state is useless, and BLOCK could stall the control thread behind a hung peer).
+
+Subscriber: a callback that decodes into the lock-protected newest slot of `Link` and counts
+every message, so loss and gap statistics see all of them; it does the latest-value job of a
+``RingChannel(1)`` without losing the counts. The callback runs on zenoh-python's own (non-daemon)
+thread, which keeps the interpreter alive until the session closes (STACK-NOTES §1.7): every
+link closes its session in `close`, and links still open at interpreter shutdown are closed from
+a ``threading._register_atexit`` hook, which runs before non-daemon threads are joined.
+
+While a link is open, ``sys.setswitchinterval`` is lowered to ``zenoh.switch_interval_us`` so the
+receive thread gets the GIL within that time even if the control thread is busy (§1.7: a
+CPU-bound thread otherwise adds up to the default 5 ms).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from common.config import Config, ZenohConfig
+from common.errors import ConfigError, LinkError
+
+from .keys import state_key
+from .link import Link
+
+_ACTIVE: list["ZenohLink"] = []
+_ACTIVE_LOCK = threading.Lock()
+_SAVED_SWITCH: list[float] = []
+_HOOKED = False
+
+
+def _one_line(err: BaseException) -> str:
+    text = re.sub(r"\s+at /\S+:\d+\.?\s*$", "", str(err))
+    return " ".join(text.split())
+
+
+def _check_file(key: str, path: str) -> str:
+    if path and not Path(path).is_file():
+        raise ConfigError(f"config key 'zenoh.{key}': file {path!r} not found")
+    return path
+
+
+def zenoh_config(z: ZenohConfig) -> zenoh.Config:
+    """The zenoh.Config of a process from its [zenoh] section (files are checked here)."""
+    for key in ("config_file", "tls_root_ca", "tls_cert", "tls_key"):
+        _check_file(key, getattr(z, key))
+    try:
+        conf = zenoh.Config.from_file(z.config_file) if z.config_file else zenoh.Config()
+    except zenoh.ZError as err:
+        raise ConfigError(f"config key 'zenoh.config_file': {z.config_file!r} is not a valid "
+                          f"Zenoh configuration: {_one_line(err)}") from err
+
+    def put(key: str, value: Any) -> None:
+        try:
+            conf.insert_json5(key, json.dumps(value))
+        except zenoh.ZError as err:
+            raise ConfigError(f"Zenoh configuration key {key!r} = {value!r} rejected: "
+                              f"{_one_line(err)}") from err
+
+    put("mode", z.mode)
+    if z.listen:
+        put("listen/endpoints", list(z.listen))
+    if z.connect:
+        put("connect/endpoints", list(z.connect))
+        put("connect/retry", {"period_init_ms": z.connect_retry_ms,
+                              "period_max_ms": z.connect_retry_ms,
+                              "period_increase_factor": 1.0})
+    scouting = z.scouting
+    if scouting == "auto":
+        scouting = "off" if (z.listen or z.connect) else "on"
+    put("scouting/multicast/enabled", scouting == "on")
+    if scouting == "off":
+        put("scouting/gossip/enabled", False)
+    put("transport/link/tx/lease", z.lease_ms)
+    if z.lowlatency:
+        put("transport/unicast/lowlatency", True)
+        put("transport/unicast/qos/enabled", False)
+    if z.tls_root_ca:
+        put("transport/link/tls/root_ca_certificate", z.tls_root_ca)
+    if z.tls_cert:
+        put("transport/link/tls/listen_certificate", z.tls_cert)
+        put("transport/link/tls/listen_private_key", z.tls_key)
+        if z.tls_mtls:
+            put("transport/link/tls/connect_certificate", z.tls_cert)
+            put("transport/link/tls/connect_private_key", z.tls_key)
+    if z.tls_mtls:
+        put("transport/link/tls/enable_mtls", True)
+    return conf
+
+
+def _close_all_at_exit() -> None:
+    with _ACTIVE_LOCK:
+        links = list(_ACTIVE)
+    for ln in links:
+        ln.close()
+
+
+def _register(link: "ZenohLink", switch_interval_us: float) -> None:
+    global _HOOKED
+    with _ACTIVE_LOCK:
+        if not _ACTIVE and switch_interval_us > 0.0:
+            _SAVED_SWITCH.append(sys.getswitchinterval())
+            sys.setswitchinterval(switch_interval_us * 1e-6)
+        _ACTIVE.append(link)
+        if not _HOOKED:
+            hook = getattr(threading, "_register_atexit", None)
+            if hook is not None:
+                hook(_close_all_at_exit)
+            _HOOKED = True
+
+
+def _unregister(link: "ZenohLink") -> None:
+    with _ACTIVE_LOCK:
+        if link in _ACTIVE:
+            _ACTIVE.remove(link)
+        if not _ACTIVE and _SAVED_SWITCH:
+            sys.setswitchinterval(_SAVED_SWITCH.pop())
+
+
+def open_sessions() -> int:
+    """Zenoh links of this process still open (for leak checks)."""
+    with _ACTIVE_LOCK:
+        return len(_ACTIVE)
+
+
+class ZenohLink(Link):
+    """One side of the link over a Zenoh session of its own."""
+
+    kind = "zenoh"
+
+    def __init__(self, cfg: Config, role: str):
+        super().__init__(cfg, role)
+        self._session = self._pub = self._sub = None
+        z = cfg.zenoh
+        try:
+            conf = zenoh_config(z)
+            tx_key, rx_key = state_key(self.session, self.role), state_key(self.session, self.peer)
+        except BaseException:
+            self.closed = True
+            raise
+        try:
+            self._session = zenoh.open(conf)
+        except zenoh.ZError as err:
+            self.closed = True
+            raise LinkError(f"cannot open the Zenoh session ({z.mode}, listen {z.listen}, "
+                            f"connect {z.connect}): {_one_line(err)}") from err
+        _register(self, z.switch_interval_us)
+        try:
+            self._pub = self._session.declare_publisher(
+                tx_key, express=True, priority=zenoh.Priority.REAL_TIME,
+                congestion_control=zenoh.CongestionControl.DROP)
+            self._sub = self._session.declare_subscriber(rx_key, self._on_sample)
+        except zenoh.ZError as err:
+            self.close()
+            raise LinkError(f"cannot declare Zenoh publisher/subscriber on {tx_key!r}/"
+                            f"{rx_key!r}: {_one_line(err)}") from err
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        self._on_bytes(sample.payload.to_bytes(), time.monotonic_ns())
+
+    def _send(self, data: bytes, now_ns: int) -> None:
+        try:
+            self._pub.put(data)
+        except zenoh.ZError:
+            self._tx_errors += 1
+
+    def peers(self) -> int:
+        """Sessions this one is connected to (a quick health check, not for the loop)."""
+        if self._session is None or self.closed:
+            return 0
+        info = self._session.info
+        return len(list(info.peers_zid())) + len(list(info.routers_zid()))
+
+    def _close(self) -> None:
+        try:
+            for ent in (self._sub, self._pub):
+                if ent is not None:
+                    try:
+                        ent.undeclare()
+                    except zenoh.ZError:
+                        pass
+            if self._session is not None:
+                self._session.close()
+        finally:
+            self._sub = self._pub = self._session = None
+            _unregister(self)
