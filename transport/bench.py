@@ -1,0 +1,257 @@
+"""`teleop bench link`: round-trip time over Zenoh against a plain UDP socket pair.
+
+Two processes (this one as master, a child started with ``python -m transport.bench --echo``
+as slave) exchange state at 1 kHz each way, exactly as the control loops do: every tick each
+side publishes its state and reads the newest remote one. The round trip is measured by the
+link itself from the echo fields (``now − echo_send − hold``), so it is the network plus the
+receive path, excluding how long a side held the message until its next tick. The same
+exchange is then run over a UDP socket pair (a receive thread per side, the same wire format
+and link logic) as the baseline, and the p50 ratio is reported.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+import subprocess
+import sys
+import threading
+import time
+from typing import Any
+
+from common.bilateral import Packet
+from common.config import Config, load_config
+from common.errors import LinkError
+
+from .link import Link, open_link
+
+PERIOD_NS = 1_000_000
+WARMUP_S = 0.3
+CONNECT_WAIT_S = 10.0
+CHILD_GRACE_S = 30.0
+UDP_POLL_S = 0.05
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seconds", type=float, default=3.0, help="measured exchange time (s)")
+    p.add_argument("--json", action="store_true", help="print the figures as JSON")
+    p.add_argument("--lowlatency", action="store_true", help="Zenoh lowlatency transport")
+    p.add_argument("--spin-us", type=float, default=0.0,
+                   help="busy-wait the last N µs before each tick instead of sleeping")
+    p.add_argument("--skip-udp", action="store_true", help="Zenoh only (no baseline, no ratio)")
+    p.add_argument("--pin", action="store_true",
+                   help="both processes on CPU 0 (os.sched_setaffinity)")
+    # the child's side of the exchange
+    p.add_argument("--echo", choices=("zenoh", "udp"), help=argparse.SUPPRESS)
+    p.add_argument("--port", type=int, help=argparse.SUPPRESS)
+    p.add_argument("--peer-port", type=int, help=argparse.SUPPRESS)
+
+
+class UdpLink(Link):
+    """The baseline: the same link logic over one UDP socket, with a receive thread."""
+
+    kind = "udp"
+
+    def __init__(self, cfg: Config, role: str, port: int, peer_port: int):
+        super().__init__(cfg, role)
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self._sock.bind(("127.0.0.1", port))
+        except OSError as err:
+            self._sock.close()
+            self.closed = True
+            raise LinkError(f"udp bench link: cannot bind 127.0.0.1:{port}: {err.strerror}") from err
+        self._sock.settimeout(UDP_POLL_S)
+        self._peer = ("127.0.0.1", peer_port)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._rx, name="udp-link-rx", daemon=True)
+        self._thread.start()
+
+    def _rx(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data = self._sock.recv(2048)
+            except socket.timeout:
+                continue
+            except OSError:
+                return
+            self._on_bytes(data, time.monotonic_ns())
+
+    def _send(self, data: bytes, now_ns: int) -> None:
+        try:
+            self._sock.sendto(data, self._peer)
+        except OSError:
+            self._tx_errors += 1
+
+    def _close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=1.0)
+        self._sock.close()
+
+
+def free_port() -> int:
+    """A TCP/UDP port free on 127.0.0.1 right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _sleep_until(target_ns: int, spin_ns: int) -> None:
+    d = target_ns - spin_ns - time.monotonic_ns()
+    if d > 0:
+        time.sleep(d * 1e-9)
+    while time.monotonic_ns() < target_ns:
+        pass
+
+
+def exchange(link: Link, seconds: float, spin_us: float) -> dict[str, Any]:
+    """Warm up until the remote is heard (bounded), then exchange at 1 kHz; the link's stats."""
+    spin_ns = int(spin_us * 1000)
+    t = time.monotonic_ns()
+    heard_by = t + int(CONNECT_WAIT_S * 1e9)
+    warm_until = None
+    k = 0
+    while True:
+        link.publish(Packet(k * 1e-3, 1.0, -1.0))
+        now = time.monotonic_ns()
+        if warm_until is None and link.newest(now) is not None:
+            warm_until = now + int(WARMUP_S * 1e9)
+        if (warm_until is not None and now >= warm_until) or now >= heard_by:
+            break
+        t += PERIOD_NS
+        k += 1
+        _sleep_until(t, spin_ns)
+    link.stats(reset=True)
+    n = int(round(seconds * 1e9 / PERIOD_NS))
+    for _ in range(n):
+        link.publish(Packet(k * 1e-3, 1.0, -1.0))
+        link.newest()
+        t += PERIOD_NS
+        k += 1
+        _sleep_until(t, spin_ns)
+    return link.stats()
+
+
+def _overrides(kind: str, role: str, port: int, lowlatency: bool) -> list[str]:
+    if kind == "udp":
+        return ["link.session=\"bench\""]
+    ep = f"[\"tcp/127.0.0.1:{port}\"]"
+    return ["link.session=\"bench\"", f"zenoh.{'listen' if role == 'master' else 'connect'}={ep}",
+            "zenoh.scouting=\"off\"", f"zenoh.lowlatency={'true' if lowlatency else 'false'}"]
+
+
+def _open(kind: str, role: str, port: int, peer_port: int, lowlatency: bool) -> Link:
+    cfg = load_config(None, _overrides(kind, role, port, lowlatency))
+    if kind == "udp":
+        return UdpLink(cfg, role, port, peer_port)
+    return open_link("zenoh", cfg, role)
+
+
+def _pin() -> None:
+    try:
+        import os
+        os.sched_setaffinity(0, {0})
+    except (OSError, AttributeError):
+        pass
+
+
+def _child(args: argparse.Namespace) -> int:
+    if args.pin:
+        _pin()
+    with _open(args.echo, "slave", args.port, args.peer_port, args.lowlatency) as link:
+        st = exchange(link, args.seconds, args.spin_us)
+    print(json.dumps(st), flush=True)
+    return 0
+
+
+def _run_pair(kind: str, args: argparse.Namespace) -> tuple[dict, dict]:
+    """(master's stats, slave's stats) of one exchange between this process and a child."""
+    port, peer_port = free_port(), free_port()
+    cmd = [sys.executable, "-m", "transport.bench", "--echo", kind, "--seconds",
+           str(args.seconds), "--spin-us", str(args.spin_us)]
+    if kind == "udp":
+        cmd += ["--port", str(peer_port), "--peer-port", str(port)]
+    else:
+        cmd += ["--port", str(port)]
+    if args.lowlatency:
+        cmd.append("--lowlatency")
+    if args.pin:
+        cmd.append("--pin")
+    with _open(kind, "master", port, peer_port, args.lowlatency) as link:
+        child = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            mine = exchange(link, args.seconds, args.spin_us)
+            out, err = child.communicate(timeout=args.seconds + CHILD_GRACE_S)
+        except BaseException:
+            child.kill()
+            child.communicate()
+            raise
+    if child.returncode != 0 or not out.strip():
+        tail = err.strip().splitlines()[-1:] or ["no output"]
+        raise LinkError(f"bench link: the {kind} echo process failed "
+                        f"(exit {child.returncode}): {tail[0]}")
+    return mine, json.loads(out.strip().splitlines()[-1])
+
+
+def _summary(mine: dict, theirs: dict) -> dict[str, Any]:
+    r = mine["rtt_ms"]
+    us = {k: (round(r[k] * 1000, 1) if r[k] is not None else None) for k in ("p50", "p90", "p99", "max")}
+    ow = {d: {k: (round(s["one_way_ms"][k] * 1000, 1) if s["one_way_ms"][k] is not None else None)
+              for k in ("p50", "p99", "max")} for d, s in (("m2s", theirs), ("s2m", mine))}
+    return {"rtt_us": us, "rtt_n": r["n"], "one_way_us": ow,
+            "loss_m2s": theirs["loss"], "loss_s2m": mine["loss"],
+            "loss": (theirs["loss"] + mine["loss"]) / 2.0,
+            "rx": {"m2s": theirs["rx"], "s2m": mine["rx"]}}
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.echo:
+        return _child(args)
+    if args.pin:
+        _pin()
+    results: dict[str, Any] = {}
+    for kind in (("zenoh",) if args.skip_udp else ("udp", "zenoh")):
+        results[kind] = _summary(*_run_pair(kind, args))
+    z = results["zenoh"]
+    out: dict[str, Any] = {
+        "zenoh_rtt_us": z["rtt_us"], "loss": z["loss"],
+        "zenoh": z, "seconds": args.seconds, "rate_hz": 1e9 / PERIOD_NS,
+        "options": {"lowlatency": args.lowlatency, "spin_us": args.spin_us, "pin": args.pin},
+    }
+    if "udp" in results:
+        u = results["udp"]
+        out["udp_rtt_us"] = u["rtt_us"]
+        out["udp"] = u
+        zp, up = z["rtt_us"]["p50"], u["rtt_us"]["p50"]
+        out["ratio_p50"] = round(zp / up, 2) if zp and up else None
+    if args.json:
+        print(json.dumps(out, indent=2))
+        return 0
+    opts = ", ".join(f"{k}={v}" for k, v in out["options"].items())
+    print(f"link bench: {args.seconds:g} s at 1 kHz each way on loopback ({opts})")
+    print(f"{'round trip (µs)':<18}{'p50':>8}{'p90':>8}{'p99':>8}{'max':>9}{'loss':>9}  one-way p50 m2s/s2m")
+    for kind, res in results.items():
+        r = res["rtt_us"]
+        ow = res["one_way_us"]
+        print(f"{kind:<18}" + "".join(f"{_fmt(r[k]):>8}" for k in ("p50", "p90", "p99"))
+              + f"{_fmt(r['max']):>9}{res['loss']:>9.2%}  {_fmt(ow['m2s']['p50'])}/"
+              f"{_fmt(ow['s2m']['p50'])}")
+    if out.get("ratio_p50") is not None:
+        verdict = "met" if out["ratio_p50"] <= 2.0 else "NOT met"
+        print(f"zenoh / udp p50 ratio: {out['ratio_p50']:.2f} (target ≤ 2: {verdict})")
+    return 0
+
+
+def _fmt(v: float | None) -> str:
+    return "-" if v is None else f"{v:.0f}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m transport.bench")
+    add_arguments(p)
+    return run(p.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
