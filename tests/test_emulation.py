@@ -8,7 +8,8 @@ from common.config import load_config
 from common.errors import ConfigError, LinkError
 from transport.channel import delay_samples, newest_received, sample_delays_s, sample_losses
 from transport.emulation import BLOCK
-from transport.link import InProcessLink, Received, inproc_pair, open_link, open_links
+from link_support import no_leaks  # noqa: F401  (fixture)
+from transport.link import Received, inproc_pair, open_link, open_links
 from transport.wire import Message, encode, session_id
 
 MS = 1_000_000

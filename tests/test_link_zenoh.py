@@ -1,0 +1,152 @@
+"""Real Zenoh sessions between real processes on loopback (explicit endpoints, no scouting)."""
+
+import shutil
+import subprocess
+
+import pytest
+
+from common.bilateral import Packet
+from common.config import load_config
+from common.errors import ConfigError, LinkError
+from link_support import children, no_leaks  # noqa: F401  (fixtures)
+from transport.bench import free_port
+from transport.link import open_link
+from transport.zenoh_link import zenoh_config
+
+TICKS = "1500"
+WAIT_S = "15"
+
+
+def ep(proto, port, host="127.0.0.1"):
+    return f'["{proto}/{host}:{port}"]'
+
+
+def peer_args(role, session, listen=None, connect=None, tag=1, expect=1, ticks=TICKS,
+              wait_s=WAIT_S, extra=()):
+    sets = [f'link.session="{session}"', 'zenoh.scouting="off"']
+    if listen:
+        sets.append(f"zenoh.listen={listen}")
+    if connect:
+        sets.append(f"zenoh.connect={connect}")
+    return (role, ticks, wait_s, str(tag), str(expect), *sets, *extra)
+
+
+def check_pair(m, s):
+    for side in (m, s):
+        assert side["mismatches"] == 0
+        assert side["first_seq"] is not None
+        assert side["newest_seq"] > side["first_seq"]      # the remote's sequence advanced
+        assert side["distinct"] > 100
+        assert side["stats"]["rx"] > 0
+
+
+@pytest.mark.timeout(120)
+def test_two_processes_exchange_state(children):
+    port = free_port()
+    m = children.start("link_peer.py", *peer_args("master", "pair-a", listen=ep("tcp", port)))
+    s = children.start("link_peer.py", *peer_args("slave", "pair-a", connect=ep("tcp", port)))
+    rm, rs = children.result(m), children.result(s)
+    check_pair(rm, rs)
+    for side in (rm, rs):
+        assert sum(side["stats"]["rejections"].values()) == 0
+        assert side["stats"]["rtt_ms"]["n"] > 0
+
+
+@pytest.mark.timeout(120)
+def test_garbage_and_foreign_sessions_only_count_rejections(children):
+    pm, ps = free_port(), free_port()
+    m = children.start("link_peer.py", *peer_args("master", "pair-g", listen=ep("tcp", pm)))
+    s = children.start("link_peer.py", *peer_args("slave", "pair-g", listen=ep("tcp", ps),
+                                                  connect=ep("tcp", pm)))
+    g = children.start("link_garbage.py", "pair-g", "2.5", f"tcp/127.0.0.1:{pm}",
+                       f"tcp/127.0.0.1:{ps}")
+    rm, rs, rg = children.result(m), children.result(s), children.result(g)
+    check_pair(rm, rs)
+    assert all(v > 0 for v in rg["sent"].values())
+    for side in (rm, rs):
+        rej = side["stats"]["rejections"]
+        for kind in ("size", "magic", "checksum", "session", "role", "nonfinite", "stale"):
+            assert rej[kind] > 0, (kind, rej)
+        assert rej["version"] == 0
+        # nothing foreign was accepted: the huge sequence numbers never became the newest
+        assert side["newest_seq"] < 10**6
+
+
+def make_certs(d, name):
+    """A CA and a cert for localhost/127.0.0.1 signed by it, in directory d."""
+    d.mkdir()
+    ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
+    run = lambda *a: subprocess.run(["openssl", *a], cwd=d, check=True, capture_output=True,
+                                    timeout=30)
+    run("req", "-x509", *ec, "-keyout", "ca.key", "-out", "ca.pem", "-days", "2",
+        "-subj", f"/CN={name} test CA", "-addext", "basicConstraints=critical,CA:TRUE",
+        "-addext", "keyUsage=critical,keyCertSign,cRLSign")
+    run("req", *ec, "-keyout", "peer.key", "-out", "peer.csr", "-subj", "/CN=localhost")
+    (d / "ext.cnf").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
+    run("x509", "-req", "-in", "peer.csr", "-CA", "ca.pem", "-CAkey", "ca.key",
+        "-CAcreateserial", "-out", "peer.pem", "-days", "2", "-extfile", "ext.cnf")
+    return {k: str(d / f) for k, f in (("ca", "ca.pem"), ("cert", "peer.pem"),
+                                        ("key", "peer.key"))}
+
+
+def tls_sets(certs, listen=False, mtls=False, ca=None):
+    out = [f'zenoh.tls_root_ca="{ca or certs["ca"]}"']
+    if listen or mtls:
+        out += [f'zenoh.tls_cert="{certs["cert"]}"', f'zenoh.tls_key="{certs["key"]}"']
+    if mtls:
+        out.append("zenoh.tls_mtls=true")
+    return tuple(out)
+
+
+needs_openssl = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl")
+
+
+@needs_openssl
+@pytest.mark.timeout(150)
+@pytest.mark.parametrize("mtls", [False, True], ids=["tls", "mtls"])
+def test_tls_link_and_a_peer_without_the_ca(children, tmp_path, mtls):
+    good, other = make_certs(tmp_path / "good", "good"), make_certs(tmp_path / "other", "other")
+    port = free_port()
+    m = children.start("link_peer.py", *peer_args(
+        "master", "pair-t", listen=ep("tls", port), extra=tls_sets(good, listen=True, mtls=mtls)))
+    s = children.start("link_peer.py", *peer_args(
+        "slave", "pair-t", connect=ep("tls", port, "localhost"),
+        extra=tls_sets(good, mtls=mtls)))
+    # same session and role as the good slave, but without the right CA: with TLS it trusts
+    # only the other CA (so it rejects the master); with mTLS it trusts the right CA but
+    # presents a certificate of the other CA (so the master rejects it). Its values carry tag
+    # 2, so the master would notice a single accepted message.
+    bad_sets = tls_sets(other, mtls=True, ca=good["ca"]) if mtls else tls_sets(other)
+    bad = children.start("link_peer.py", *peer_args(
+        "slave", "pair-t", connect=ep("tls", port, "localhost"), tag=2, ticks="800",
+        wait_s="0", extra=bad_sets))
+    rm, rs, rb = children.result(m), children.result(s), children.result(bad)
+    check_pair(rm, rs)
+    assert rb["stats"]["rx"] == 0 and rb["first_seq"] is None
+
+
+def test_config_errors_are_one_line(tmp_path):
+    cfg = load_config(None, ['zenoh.listen=["tls/127.0.0.1:1"]',
+                             f'zenoh.tls_cert="{tmp_path}/nope.pem"',
+                             f'zenoh.tls_key="{tmp_path}/nope.key"'])
+    with pytest.raises(ConfigError, match=r"'zenoh.tls_cert': file '.*nope.pem' not found"):
+        open_link("zenoh", cfg, "master")
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{mode: ")
+    with pytest.raises(ConfigError) as err:
+        zenoh_config(load_config(None, [f'zenoh.config_file="{bad}"']).zenoh)
+    assert "zenoh.config_file" in str(err.value) and "\n" not in str(err.value)
+    with pytest.raises(ConfigError, match="zenoh.tls_root_ca"):
+        load_config(None, ['zenoh.connect=["tls/localhost:1"]'])
+    with pytest.raises(ConfigError, match="not a Zenoh endpoint"):
+        load_config(None, ['zenoh.connect=["localhost:7447"]'])
+
+
+def test_port_in_use_is_a_link_error():
+    port = free_port()
+    sets = [f"zenoh.listen={ep('tcp', port)}", 'link.session="busy"']
+    with open_link("zenoh", load_config(None, sets), "master") as a:
+        with pytest.raises(LinkError, match="cannot open the Zenoh session"):
+            open_link("zenoh", load_config(None, sets), "slave")
+        a.publish(Packet(0.0, 0.0, 0.0))
+        assert a.newest() is None
