@@ -22,7 +22,7 @@ from typing import Any
 
 from common.bilateral import Packet
 from common.config import Config, load_config
-from common.errors import LinkError
+from common.errors import ConfigError, LinkError
 
 from .link import Link, open_link
 
@@ -206,6 +206,10 @@ def _summary(mine: dict, theirs: dict) -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
+    if not args.seconds > 0.0:
+        raise ConfigError(f"bench link --seconds: {args.seconds!r} must be > 0")
+    if not 0.0 <= args.spin_us < PERIOD_NS / 1000:
+        raise ConfigError(f"bench link --spin-us: {args.spin_us!r} must be in [0, 1000)")
     if args.echo:
         return _child(args)
     if args.pin:
