@@ -58,6 +58,24 @@ def test_fixed_delay_is_the_age_of_the_newest_sample():
     assert seqs[19] == 0 and seqs[20] == 1      # the first packet is usable 20 samples later
 
 
+def test_unshared_clock_estimates_age_from_round_trip():
+    # Ages from time since delivery + smoothed RTT / 2, not from the remote's send times
+    # (the in-process pair shares one simulated clock, so both must agree here).
+    cfg = cfg_of("link.delay_ms=20", "link.shared_clock=false")
+    with inproc_pair(cfg) as (m, s):
+        for k in range(200):
+            now = k * MS
+            m.publish(Packet(0.0, 0.0, 0.0), now_ns=now)
+            s.publish(Packet(0.0, 0.0, 0.0), now_ns=now)
+            m.newest(now_ns=now)
+            r = s.newest(now_ns=now)
+        st = s.stats()
+    assert r.age_s == pytest.approx(0.020, abs=0.002)
+    assert st["one_way_from"] == "rtt/2"
+    assert abs(st["one_way_ms"]["p50"] - 20.0) <= 2.0
+    assert abs(st["rtt_ms"]["p50"] - 40.0) <= 2.0
+
+
 def test_gilbert_elliott_mean_burst_length():
     # Burst lengths are geometric with mean L = 3 (std √6 ≈ 2.45). At 10 % loss over 10,000
     # packets there are ≈ 330 bursts, so the mean burst has a standard error ≈ 0.13; ±0.6 is

@@ -11,8 +11,9 @@ direction's `ChannelEmulator` (``link.m2s`` / ``link.s2m``), and the newest deli
 Nothing here blocks or waits: ``publish`` sends and returns, ``newest`` returns what is there.
 
 Delivery time is arrival time plus the injected delay. The measured one-way delay is delivery
-minus send time when both sides share one clock (``link.shared_clock``), else it is estimated as
-the time held locally plus half the smoothed round trip. Round trips come from the echo fields.
+minus send time when both sides share one clock (``link.shared_clock``), else half of each round
+trip (symmetric-path assumption), and an age is then the time since delivery plus half the
+smoothed round trip. Round trips come from the echo fields.
 """
 
 from __future__ import annotations
@@ -129,7 +130,7 @@ class Link:
             if self._shared_clock:
                 age_ns = now - m.send_ns
             else:
-                age_ns = now - self._newest_arrival_ns + (self._srtt_ns or 0.0) / 2.0
+                age_ns = now - self._newest_delivered_ns + (self._srtt_ns or 0.0) / 2.0
             return Received(m.packet, m.seq, m.send_ns, age_ns * 1e-9, m.flags,
                             self._newest_delivered_ns, self._newest_gap)
 
@@ -189,13 +190,13 @@ class Link:
             self._delivered += 1
             if self._shared_clock:
                 self._owd_ns.append(due - m.send_ns)
-            elif self._srtt_ns is not None:
-                self._owd_ns.append(due - arrival + self._srtt_ns / 2.0)
             if m.echo_seq > self._last_echo:
                 self._last_echo = m.echo_seq
                 rtt = due - m.echo_send_ns - m.hold_ns
                 if rtt >= 0:
                     self._rtt_ns.append(rtt)
+                    if not self._shared_clock:
+                        self._owd_ns.append(rtt / 2.0)
                     self._srtt_ns = rtt if self._srtt_ns is None else (
                         self._srtt_ns + RTT_SMOOTHING * (rtt - self._srtt_ns))
             old = self._newest
