@@ -117,10 +117,38 @@ class OnlineMetrics:
 
 
 def metrics_from_traces(xm, xs, tm, ts, ufm, ufs, dt: float, xm_delayed=None) -> dict[str, Any]:
-    """The metrics of one run from its sampled traces (1-D arrays of equal length)."""
-    arrs = [np.asarray(a, dtype=float) for a in (xm, xs, tm, ts, ufm, ufs)]
-    xmd = arrs[0] if xm_delayed is None else np.asarray(xm_delayed, dtype=float)
-    m = OnlineMetrics(1, dt)
-    for i in range(len(arrs[0])):
-        m.add(*(np.array([a[i]]) for a in (arrs[0], arrs[1], xmd, arrs[2], arrs[3], arrs[4], arrs[5])))
-    return m.result()[0]
+    """The metrics of one run from its sampled traces (1-D arrays of equal length).
+
+    The same formulas as `OnlineMetrics`, vectorised; a run is cut where it first goes unstable.
+    """
+    xm, xs, tm, ts, ufm, ufs = (np.asarray(a, dtype=float) for a in (xm, xs, tm, ts, ufm, ufs))
+    xmd = xm if xm_delayed is None else np.asarray(xm_delayed, dtype=float)
+    with np.errstate(all="ignore"):
+        ok = (np.abs(xm) <= DEG_BOUND) & (np.abs(xs) <= DEG_BOUND) & np.isfinite(ufm) & np.isfinite(ufs)
+    n = len(xm)
+    bad = np.flatnonzero(~ok)
+    stop = int(bad[0]) if len(bad) else n
+    z = lambda a: np.where(np.arange(n) < stop, a, 0.0)  # noqa: E731
+    with np.errstate(all="ignore"):
+        e, ec, r = z(np.abs(xm - xs)), z(np.abs(xmd - xs)), z(np.abs(tm + ts))
+        fem, fes, u = z(ufm - tm), z(ufs - ts), z(ufs)
+    nn = max(n, 1)
+    b0, b1, b2, a1, a2 = highpass_coeffs(HP_CUTOFF_HZ, dt)
+    x1 = x2 = y1 = y2 = 0.0
+    ss_hp = 0.0
+    for xv in u.tolist():
+        y = b0 * xv + b1 * x1 + b2 * x2 - a1 * y1 - a2 * y2
+        x2, x1, y2, y1 = x1, xv, y1, y
+        ss_hp += y * y
+    mx = lambda a: float(a.max()) if n else 0.0  # noqa: E731
+    return {
+        "max_sync_error_deg": mx(e), "rms_sync_error_deg": math.sqrt(float(np.sum(e * e)) / nn),
+        "max_sync_error_comp_deg": mx(ec), "rms_sync_error_comp_deg": math.sqrt(float(np.sum(ec * ec)) / nn),
+        "max_resultant_force": mx(r), "rms_resultant_force": math.sqrt(float(np.sum(r * r)) / nn),
+        "force_estimation_error_rms": math.sqrt(float(np.sum(fem * fem) + np.sum(fes * fes)) / (2 * nn)),
+        "force_estimation_error_rms_master": math.sqrt(float(np.sum(fem * fem)) / nn),
+        "force_estimation_error_rms_slave": math.sqrt(float(np.sum(fes * fes)) / nn),
+        "chattering": float(np.sum(np.abs(np.diff(u)))) / (nn * dt),
+        "chattering_hf_rms": math.sqrt(ss_hp / nn),
+        "stable": stop == n,
+    }

@@ -1,0 +1,258 @@
+"""The thin I/O shell around `side_step`: one process, one side, one actuator, one link, one log.
+
+Every tick: read the actuator, take the newest remote state from the link, run the pure
+`side_step`, command the actuator, publish own state, hand a record to the MCAP sink. Nothing in
+the loop prints, formats text, waits on the network or touches the disk.
+
+Start: the side ticks in WAITING (safe behaviour) until it hears the other side, then the
+coupling ramps in and the experiment clock starts. Stop: at the end of `runtime.duration_s` of
+experiment time, on SIGINT/SIGTERM, or when the other side announces that it stops; the actuator
+is disabled and the log closed on every path, including an exception.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import signal
+import socket
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from . import side as sd
+from .actuator import open_actuator
+from .config import Config, to_dict, to_toml
+from .errors import LinkTimeout, TeleopError
+from .loop import Pacer, apply_gc_policy, configure_process, restore_gc
+from .mcaplog import EVENT_FIELDS, TICK_FIELDS, McapSink
+
+from transport.wire import FLAG_REMOTE_TIMEOUT, FLAG_SAFE  # noqa: E402  (the wire's own bits)
+
+FLAG_STOPPING = 1 << 16       # the sender ends its run; the receiver ends too, without alarm
+
+STATS_PROPS = {"json": "string"}
+
+
+def _boot_id() -> str:
+    try:
+        return Path("/proc/sys/kernel/random/boot_id").read_text().strip()
+    except OSError:
+        return ""
+
+
+def versions() -> dict[str, str]:
+    import importlib.metadata as md
+    out = {"python": platform.python_version()}
+    for pkg in ("teleop", "eclipse-zenoh", "mcap", "python-can", "numpy"):
+        try:
+            out[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:
+            out[pkg] = "?"
+    return out
+
+
+@dataclass
+class StopFlag:
+    """Set by SIGINT/SIGTERM; the loop checks it every tick."""
+    reason: str = ""
+    _event: threading.Event = field(default_factory=threading.Event)
+
+    def set(self, reason: str) -> None:
+        if not self._event.is_set():
+            self.reason = reason
+            self._event.set()
+
+    def __bool__(self) -> bool:
+        return self._event.is_set()
+
+
+def install_signal_handlers(stop: StopFlag) -> None:
+    def handler(signum: int, frame: Any) -> None:
+        stop.set(signal.Signals(signum).name)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, handler)
+
+
+def log_path(cfg: Config, role: str, path: str | None) -> Path:
+    if path:
+        return Path(path)
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return Path(cfg.runtime.log_dir) / f"{role}-{cfg.link.session}-{stamp}.mcap"
+
+
+def run_side(role: str, cfg: Config, log_file: str | None = None, link_kind: str = "zenoh",
+             stop: StopFlag | None = None, quiet: bool = False) -> dict[str, Any]:
+    """Run one side until its experiment ends or it is stopped; returns the summary."""
+    from transport.link import open_link
+
+    stop = stop if stop is not None else StopFlag()
+    rt = cfg.runtime
+    p = sd.side_params(cfg, role)
+    path = log_path(cfg, role, log_file)
+    say = (lambda msg: None) if quiet else (lambda msg: print(f"{role}: {msg}", file=sys.stderr, flush=True))
+    meta = {
+        "run": {"role": role, "session": cfg.link.session, "host": socket.gethostname(),
+                "boot_id": _boot_id(), "pid": str(os.getpid()), "actuator": cfg.actuator.kind,
+                "estimator": cfg.estimator.kind, "delay_mode": cfg.bilateral.delay_mode,
+                "period_s": str(rt.period_s)},
+        "versions": versions(),
+    }
+    events: list[tuple[float, str, str]] = []
+    summary: dict[str, Any] = {"role": role, "log": str(path)}
+    sink = McapSink(path, metadata=meta, flush_interval_s=rt.log_flush_interval_s,
+                    queue_size=rt.log_queue)
+    sink.attachment("config.toml", "application/toml", to_toml(cfg).encode())
+    sink.attachment("config.json", "application/json", json.dumps(to_dict(cfg)).encode())
+    tick_ch = sink.channel(f"/{role}/tick", "teleop.Tick", TICK_FIELDS)
+    ev_ch = sink.channel(f"/{role}/events", "teleop.Event", EVENT_FIELDS)
+    link_ch = sink.channel(f"/{role}/link", "teleop.LinkStats", STATS_PROPS)
+    loop_ch = sink.channel(f"/{role}/loop", "teleop.LoopStats", STATS_PROPS)
+
+    def event(kind: str, detail: str = "", t_s: float = math.nan) -> None:
+        events.append((t_s, kind, detail))
+        sink.put(ev_ch, time.monotonic_ns(), {"t_s": t_s, "kind": kind, "detail": detail})
+
+    pacer = Pacer(rt.period_s, rt.spin_us)
+    act = None
+    link = None
+    try:
+        act = open_actuator(cfg.actuator.kind, cfg, role)
+        link = open_link(link_kind, cfg, role)
+        setup = configure_process(rt.rt_priority, rt.cpu, rt.lock_memory, rt.switch_interval_s)
+        for w in setup.warnings:
+            say(f"warning: {w}")
+            event("warning", w)
+        event("start", "; ".join(setup.applied) or "no real-time settings applied")
+        act.enable()
+        fb = act.read()
+        state = sd.side_init(p, fb.position, fb.velocity)
+        apply_gc_policy(rt.gc)
+        summary.update(_loop(role, cfg, p, act, link, sink, tick_ch, link_ch, loop_ch, pacer,
+                             state, stop, event))
+    except TeleopError as err:
+        event("error", str(err))
+        summary["error"] = str(err)
+        raise
+    finally:
+        restore_gc()
+        if act is not None:
+            try:
+                act.close()
+            except Exception as err:  # the disable path must not hide the first error
+                event("error", f"actuator close: {err}")
+        if link is not None:
+            summary["link"] = link.stats()
+            sink.put(link_ch, time.monotonic_ns(), {"json": json.dumps(summary["link"])})
+            link.close()
+        summary["loop"] = pacer.summary()
+        summary["events"] = [{"t_s": t, "kind": k, "detail": d} for t, k, d in events]
+        summary["log_dropped"] = sink.dropped
+        sink.metadata("summary", {"json": json.dumps(_jsonable(summary))})
+        sink.close()
+    return summary
+
+
+def _jsonable(o: Any) -> Any:
+    if isinstance(o, dict):
+        return {str(k): _jsonable(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_jsonable(v) for v in o]
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return o
+
+
+def _loop(role, cfg, p, act, link, sink, tick_ch, link_ch, loop_ch, pacer, state, stop, event
+          ) -> dict[str, Any]:
+    rt = cfg.runtime
+    dt = rt.period_s
+    duration_ticks = int(round(rt.duration_s / dt)) if rt.duration_s > 0 else -1
+    wait_ticks = int(round(rt.wait_for_peer_s / dt))
+    linger_ticks = int(round(rt.linger_s / dt))
+    stats_every = max(1, int(round(1.0 / dt)))
+    start_exp = getattr(act, "start_experiment", None)
+    exp_tick = -1                 # ticks of experiment time; -1 until first coupled
+    stopping_left = -1            # ticks left to publish the stop flag
+    n = 0
+    reason = ""
+    put = sink.put
+    mono = time.monotonic_ns
+    pacer.start()
+    while True:
+        t_start = pacer.wait()
+        if stop and stopping_left < 0:
+            reason = f"signal {stop.reason}"
+            stopping_left = linger_ticks
+        fb = act.read()
+        truth = act.truth()
+        rx = link.newest()
+        if rx is not None:
+            remote, age = rx.packet, rx.age_s
+            if rx.flags & FLAG_STOPPING and stopping_left < 0 and exp_tick >= 0:
+                reason = "the other side stopped"
+                stopping_left = 0
+        else:
+            remote, age = None, None
+        state, out = sd.side_step(p, state, fb.position, fb.velocity, remote, age)
+        act.command(out.u)
+        flags = 0 if state.phase in (sd.RAMP, sd.COUPLED) else FLAG_SAFE
+        if state.phase == sd.SAFE:
+            flags |= FLAG_REMOTE_TIMEOUT
+        if stopping_left >= 0:
+            flags |= FLAG_STOPPING
+        link.publish(out.packet, flags)
+        if out.event:
+            if out.event == 1 and exp_tick < 0:
+                exp_tick = 0
+                if start_exp is not None:
+                    start_exp()
+            event(sd.PHASES[state.phase], sd.EVENTS[out.event], exp_tick * dt if exp_tick >= 0 else math.nan)
+        o = out.est
+        rec = {
+            "t_s": exp_tick * dt if exp_tick >= 0 else -1.0, "seq": n,
+            "x1": fb.position, "x2": fb.velocity,
+            "x_true": truth["x"] if truth else math.nan, "v_true": truth["v"] if truth else math.nan,
+            "f_ext_true": truth["f_ext"] if truth else math.nan,
+            "x_h": truth.get("x_h", math.nan) if truth else math.nan,
+            "u": out.u, "u_raw": out.u_raw, "u_f": o.u_f, "t_hat": o.t_hat, "u_c": o.u_c,
+            "sigma": o.sigma, "phi_hat": o.phi_hat, "psi_hat": o.psi_hat, "chi": o.chi,
+            "remote_x1": remote.x1 if remote else math.nan,
+            "remote_x2": remote.x2 if remote else math.nan,
+            "remote_uf": remote.u_f if remote else math.nan,
+            "remote_a0": remote.a0 if remote else math.nan,
+            "remote_a1": remote.a1 if remote else math.nan,
+            "remote_a2": remote.a2 if remote else math.nan,
+            "remote_seq": rx.seq if rx else -1, "remote_age_s": age if age is not None else math.nan,
+            "gain": state.gain, "safe": state.phase,
+            "energy_in": out.diag[0], "energy_out": out.diag[1], "dissipated": out.diag[2],
+            "compute_us": (time.perf_counter_ns() - t_start) / 1e3,
+            "lateness_us": (t_start - pacer.next_ns) / 1e3,
+        }
+        put(tick_ch, mono(), rec)
+        if n % stats_every == stats_every - 1:
+            put(loop_ch, mono(), {"json": json.dumps(_jsonable(pacer.summary()))})
+            put(link_ch, mono(), {"json": json.dumps(_jsonable(link.stats()))})
+        n += 1
+        if exp_tick >= 0:
+            exp_tick += 1
+            if stopping_left < 0 and exp_tick == duration_ticks:
+                reason = "experiment done"
+                stopping_left = linger_ticks
+        elif n >= wait_ticks and stopping_left < 0:
+            raise LinkTimeout(f"{role}: the other side (session {cfg.link.session!r}) was not heard "
+                              f"within runtime.wait_for_peer_s = {rt.wait_for_peer_s} s; check that "
+                              f"it runs and the zenoh endpoints (listen {list(cfg.zenoh.listen)}, "
+                              f"connect {list(cfg.zenoh.connect)})")
+        if stopping_left >= 0:
+            if stopping_left == 0:
+                break
+            stopping_left -= 1
+    event("stop", reason, exp_tick * dt if exp_tick >= 0 else math.nan)
+    done = max(exp_tick, 0) if duration_ticks < 0 else min(max(exp_tick, 0), duration_ticks)
+    return {"stop_reason": reason, "ticks": n, "experiment_s": done * dt}

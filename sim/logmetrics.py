@@ -1,0 +1,92 @@
+"""The spec's metrics from the two processes' MCAP logs.
+
+The two logs are aligned on their log times (CLOCK_MONOTONIC) when they come from one host (the
+same boot id), else on their experiment times. Only the experiment window counts (from coupling
+to `runtime.duration_s`). The slave's true state is interpolated at the master's tick times.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from common.errors import LogError
+from common.mcaplog import LogData, read_log
+
+from .metrics import metrics_from_traces
+
+
+def load_pair(paths: list[str]) -> dict[str, LogData]:
+    """The master's and the slave's logs among `paths` (a file may hold both, as sim logs do)."""
+    out: dict[str, LogData] = {}
+    for p in paths:
+        d = read_log(p)
+        for role in ("master", "slave"):
+            if f"/{role}/tick" in d.messages:
+                out.setdefault(role, d)
+    return out
+
+
+def _window(a: dict[str, np.ndarray], duration_s: float | None) -> np.ndarray:
+    ok = a["t_s"] >= 0
+    if duration_s:
+        ok &= a["t_s"] < duration_s - 1e-9
+    return ok
+
+
+def pair_traces(master: LogData, slave: LogData, duration_s: float | None = None
+                ) -> dict[str, np.ndarray]:
+    m = master.arrays("/master/tick")
+    s = slave.arrays("/slave/tick")
+    if not m or not s:
+        raise LogError("need the master's and the slave's ticks (/master/tick, /slave/tick)")
+    mw, sw = _window(m, duration_s), _window(s, duration_s)
+    same_host = (master.metadata.get("run", {}).get("boot_id")
+                 and master.metadata.get("run", {}).get("boot_id") == slave.metadata.get("run", {}).get("boot_id"))
+    if same_host:
+        tm = m["log_time_ns"][mw] * 1e-9
+        ts = s["log_time_ns"][sw] * 1e-9
+    else:
+        tm, ts = m["t_s"][mw], s["t_s"][sw]
+    keep = (tm >= ts[0]) & (tm <= ts[-1])
+    interp = lambda k: np.interp(tm[keep], ts, s[k][sw])  # noqa: E731
+    return {
+        "t": m["t_s"][mw][keep], "x_m": m["x_true"][mw][keep], "x_s": interp("x_true"),
+        "f_m": m["f_ext_true"][mw][keep], "f_s": interp("f_ext_true"),
+        "uf_m": m["u_f"][mw][keep], "uf_s": interp("u_f"),
+        "v_m": m["v_true"][mw][keep], "x_h": m["x_h"][mw][keep],
+        "sigma_m": m["sigma"][mw][keep], "sigma_s": interp("sigma"),
+        "phihat_m": m["phi_hat"][mw][keep], "phihat_s": interp("phi_hat"),
+        "age_m": m["remote_age_s"][mw][keep], "age_s": interp("remote_age_s"),
+    }
+
+
+def measured_delays(master: LogData, slave: LogData, duration_s: float | None = None) -> dict[str, Any]:
+    """Age of the remote values each side used: p50/p99 per direction, in ms."""
+    out = {}
+    for role, d, direction in (("slave", slave, "m2s"), ("master", master, "s2m")):
+        a = d.arrays(f"/{role}/tick")
+        w = _window(a, duration_s)
+        age = a["remote_age_s"][w]
+        age = age[np.isfinite(age)] * 1e3
+        out[direction] = {"p50_ms": float(np.percentile(age, 50)) if len(age) else math.nan,
+                          "p99_ms": float(np.percentile(age, 99)) if len(age) else math.nan,
+                          "max_ms": float(age.max()) if len(age) else math.nan}
+    return out
+
+
+def pair_metrics(paths: list[str], dt: float, duration_s: float | None = None) -> dict[str, Any]:
+    logs = load_pair(paths)
+    if set(logs) != {"master", "slave"}:
+        raise LogError(f"need both a master and a slave log; got {sorted(logs) or 'neither'} "
+                       f"in {paths}")
+    tr = pair_traces(logs["master"], logs["slave"], duration_s)
+    delays = measured_delays(logs["master"], logs["slave"], duration_s)
+    d_fwd = int(round(delays["m2s"]["p50_ms"] * 1e-3 / dt)) if math.isfinite(delays["m2s"]["p50_ms"]) else 0
+    xmd = np.concatenate([np.full(d_fwd, tr["x_m"][0]), tr["x_m"][:len(tr["x_m"]) - d_fwd]]) if d_fwd else None
+    m = metrics_from_traces(tr["x_m"], tr["x_s"], tr["f_m"], tr["f_s"], tr["uf_m"], tr["uf_s"], dt,
+                            xm_delayed=xmd)
+    m["one_way_delay_ms"] = delays
+    return {"metrics": m, "traces": tr}
