@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
-import os
 import signal
 import socket
 import subprocess
@@ -19,7 +17,7 @@ import sys
 import time
 from pathlib import Path
 
-from .cli_common import (Progress, add_config_arguments, jsonable, print_json, resolve_config, table)
+from .cli_common import Progress, add_config_arguments, print_json, resolve_config, table
 from .config import with_overrides
 from .errors import TeleopError
 

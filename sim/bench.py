@@ -14,7 +14,7 @@ import time
 import numpy as np
 
 from common.cli_common import add_config_arguments, print_json, resolve_config, table
-from common.config import ESTIMATOR_KINDS, with_overrides
+from common.config import ESTIMATOR_KINDS
 from common.estimators import estimator_params, make_estimator
 
 

@@ -1,0 +1,86 @@
+"""`teleop log info FILE`: what an MCAP log holds, in a few lines."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+import numpy as np
+
+from .cli_common import fmt, print_json
+from .mcaplog import read_log
+
+PHASE_NAMES = ("waiting", "ramp", "coupled", "safe")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("files", nargs="+", metavar="FILE.mcap")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+
+def info(path: str) -> dict:
+    d = read_log(path)
+    out: dict = {"file": path, "complete": d.complete, "metadata": d.metadata.get("run", {}),
+                 "versions": d.metadata.get("versions", {}), "topics": {}}
+    for topic, msgs in sorted(d.messages.items()):
+        t = [m[0] for m in msgs]
+        out["topics"][topic] = {"messages": len(msgs), "span_s": (t[-1] - t[0]) * 1e-9 if t else 0.0}
+        if topic.endswith("/events"):
+            out["events"] = [m[1] for m in msgs]
+        if topic.endswith("/tick"):
+            a = d.arrays(topic)
+            age = a["remote_age_s"][np.isfinite(a["remote_age_s"])] * 1e3
+            phase = a["safe"].astype(int)
+            out["ticks"] = {
+                "experiment_s": float(np.nanmax(a["t_s"])) if len(a["t_s"]) else 0.0,
+                "remote_age_ms": {"p50": float(np.percentile(age, 50)), "p99": float(np.percentile(age, 99)),
+                                  "max": float(age.max())} if len(age) else {},
+                "ticks_per_phase": {PHASE_NAMES[i]: int(np.sum(phase == i)) for i in range(4)},
+                "max_abs_u": float(np.nanmax(np.abs(a["u"]))),
+            }
+    if "summary" in d.metadata:
+        s = json.loads(d.metadata["summary"]["json"])
+        out["loop"] = s.get("loop")
+        out["stop_reason"] = s.get("stop_reason")
+        lk = s.get("link") or {}
+        out["link"] = {k: lk.get(k) for k in ("rx", "tx", "loss", "gaps", "rejections", "one_way_ms", "rtt_ms")}
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    infos = [info(f) for f in args.files]
+    if args.json:
+        print_json(infos if len(infos) > 1 else infos[0])
+        return 0
+    for i in infos:
+        md = i["metadata"]
+        print(f"{i['file']}: {'complete' if i['complete'] else 'TRUNCATED (writer did not finish; readable up to its last chunk)'}")
+        if md:
+            print(f"  {md.get('role', '?')} on {md.get('host', '?')}, session {md.get('session', '?')}, "
+                  f"estimator {md.get('estimator', '?')}, delay mode {md.get('delay_mode', '?')}, "
+                  f"actuator {md.get('actuator', '?')}")
+        for topic, t in i["topics"].items():
+            print(f"  {topic:22s} {t['messages']:7d} messages over {t['span_s']:.2f} s")
+        if "ticks" in i:
+            tk = i["ticks"]
+            age = tk["remote_age_ms"]
+            print(f"  experiment {tk['experiment_s']:.2f} s; remote age p50/p99/max "
+                  + (f"{age['p50']:.2f}/{age['p99']:.2f}/{age['max']:.2f} ms" if age else "n/a")
+                  + "; ticks per phase " + ", ".join(f"{k} {v}" for k, v in tk["ticks_per_phase"].items()))
+        if i.get("loop"):
+            lp = i["loop"]
+            j = lp["period_jitter_us"]
+            print(f"  loop: {lp['ticks']} ticks, period jitter p50/p99/max {fmt(j['p50'])}/{fmt(j['p99'])}/"
+                  f"{fmt(j['max'])} µs, {lp['overruns']} overruns; stopped: {i.get('stop_reason')}")
+        if i.get("link"):
+            lk = i["link"]
+            ow = lk.get("one_way_ms") or {}
+            rej = ", ".join(f"{k} {v}" for k, v in (lk.get("rejections") or {}).items() if v)
+            print(f"  link: rx {lk['rx']}, loss {fmt(lk['loss'] or 0.0)}, one-way p50/p99 "
+                  f"{fmt(ow.get('p50', math.nan))}/{fmt(ow.get('p99', math.nan))} ms, "
+                  f"rejections: {rej or 'none'}")
+        for e in i.get("events", []):
+            t = e.get("t_s")
+            print(f"  event {'' if t is None else f't={t:.3f} s '}{e['kind']}: {e['detail']}")
+    return 0

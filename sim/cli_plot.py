@@ -1,0 +1,40 @@
+"""`teleop plot FILE...`: the paper's panels from one or both MCAP logs."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from common.errors import LogError
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("files", nargs="+", metavar="FILE.mcap", help="a master log, a slave log, or both")
+    p.add_argument("--out", metavar="FILE.png", help="where the PNG goes (default: beside the first log)")
+    p.add_argument("--duration", type=float, help="experiment seconds to draw (default: all)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from sim.logmetrics import load_pair, pair_traces
+    from sim.plots import plot_run
+    logs = load_pair(args.files)
+    if not logs:
+        raise LogError(f"no /master/tick or /slave/tick in {', '.join(args.files)}")
+    out = Path(args.out) if args.out else Path(args.files[0]).with_suffix(".png")
+    if set(logs) == {"master", "slave"}:
+        tr = pair_traces(logs["master"], logs["slave"], args.duration)
+        title = "master and slave"
+    else:
+        role = next(iter(logs))
+        a = logs[role].arrays(f"/{role}/tick")
+        w = a["t_s"] >= 0
+        s, o = ("m", "s") if role == "master" else ("s", "m")
+        tr = {"t": a["t_s"][w], f"x_{s}": a["x_true"][w], f"x_{o}": a["remote_x1"][w],
+              f"f_{s}": a["f_ext_true"][w], f"uf_{s}": a["u_f"][w], f"f_{o}": np.full(w.sum(), np.nan),
+              f"uf_{o}": a["remote_uf"][w], f"sigma_{s}": a["sigma"][w], f"sigma_{o}": np.full(w.sum(), np.nan),
+              f"phihat_{s}": a["phi_hat"][w], f"phihat_{o}": np.full(w.sum(), np.nan), "x_h": a["x_h"][w]}
+        title = f"{role} log only (the other side as received)"
+    print(f"wrote {plot_run(tr, out, title)}")
+    return 0
