@@ -13,7 +13,7 @@ A mode is three pure functions, chosen by name from `MODES` (config ``bilateral.
   command of sample n from the local packet and the newest received remote packet; ``diag`` is
   a tuple of `DIAG_NAMES` values for logging.
 
-``plain`` is the paper's (16).
+``plain`` is the paper's (16); the delay-robust modes are in `common.delay_modes`.
 """
 
 from __future__ import annotations
@@ -21,6 +21,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Callable, NamedTuple
 
+import numpy as np
+
+from . import delay_modes as dm
 from .config import DELAY_MODES, Config
 from .errors import ConfigError
 from .law import HALVES, LawParams, law_params
@@ -41,12 +44,31 @@ DIAG_NAMES = ("energy_in", "energy_out", "dissipated")
 
 @dataclass(frozen=True, slots=True)
 class CouplingParams:
+    """Parameters of every delay mode; floats, or arrays of the batch's shape."""
     law: LawParams
     dt: float
+    assumed_delay_ms: Any = 0.0          # predict: one-way delay until the echo measures it
+    wave_impedance: Any = 0.5            # wave: b
+    predict_cutoff_factor: Any = 0.5     # predict: ω_c = factor / round trip
+    predict_velocity_delay_s: Any = 0.004
+
+
+_EXTRA = ("assumed_delay_ms", "wave_impedance", "predict_cutoff_factor", "predict_velocity_delay_s")
 
 
 def coupling_params(cfg: Config) -> CouplingParams:
-    return CouplingParams(law=law_params(cfg), dt=cfg.sim.dt_s)
+    b = cfg.bilateral
+    return CouplingParams(law=law_params(cfg), dt=cfg.sim.dt_s,
+                          **{k: getattr(b, k) for k in _EXTRA})
+
+
+def stack_coupling_params(cps: list[CouplingParams], law: LawParams, dt: float) -> CouplingParams:
+    """One parameter set for a batch (law already stacked): equal fields stay floats."""
+    kw = {}
+    for k in _EXTRA:
+        vals = [getattr(c, k) for c in cps]
+        kw[k] = vals[0] if all(v == vals[0] for v in vals) else np.asarray(vals, dtype=float)
+    return CouplingParams(law=law, dt=dt, **kw)
 
 
 # -- plain: the paper's (16) ---------------------------------------------------------------------
@@ -75,7 +97,11 @@ class ModeSpec:
 
 MODES: dict[str, ModeSpec] = {
     "plain": ModeSpec("plain", plain_init, plain_aux, plain_command),
+    "tdpa": ModeSpec("tdpa", dm.tdpa_init, dm.tdpa_aux, dm.tdpa_command),
+    "wave": ModeSpec("wave", dm.wave_init, dm.wave_aux, dm.wave_command),
+    "predict": ModeSpec("predict", dm.predict_init, dm.predict_aux, dm.predict_command),
 }
+assert set(MODES) == set(DELAY_MODES)
 
 
 def make_mode(name: str) -> ModeSpec:

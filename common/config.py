@@ -82,7 +82,17 @@ class BilateralConfig:
     kp: float = fld(2.0, "position gain k_p", lo=0.0)
     kd: float = fld(0.05, "velocity gain k_d", lo=0.0)
     u_max: float = fld(20.0, "command saturation |u| ≤ u_max (force units)", lo=0.0, lo_open=True)
-    delay_mode: str = fld("plain", "delay handling: plain is the paper's (16)", choices=DELAY_MODES)
+    delay_mode: str = fld("plain", "delay handling: plain is the paper's (16); tdpa, wave, predict "
+                          "are the delay-robust modes (docs/delay-modes.md)", choices=DELAY_MODES)
+    assumed_delay_ms: float = fld(0.0, "nominal one-way delay (ms), used by predict only until the "
+                                  "packet echo has measured the real one", lo=0.0)
+    wave_impedance: float = fld(0.5, "wave impedance b of the wave mode (force per deg/s)",
+                                lo=0.0, lo_open=True)
+    predict_cutoff_factor: float = fld(0.5, "predict: received-force low-pass cut-off "
+                                       "ω_c = factor / measured round trip (rad/s per 1/s)",
+                                       lo=0.0, lo_open=True)
+    predict_velocity_delay_s: float = fld(0.004, "predict: remote velocity weight in the PD is "
+                                          "1/(1 + round trip / this)", lo=0.0, lo_open=True)
 
 
 @dataclass(frozen=True)

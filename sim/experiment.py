@@ -29,7 +29,8 @@ import numpy as np
 
 from common.config import Config
 from common.estimators import EstimatorOutput, estimator_params, make_estimator
-from common.bilateral import DIAG_NAMES, Packet, coupling_params, make_mode
+from common.bilateral import (DIAG_NAMES, Packet, coupling_params, make_mode,
+                              stack_coupling_params)
 from common.law import saturate
 from transport.channel import (delay_samples, max_lag_samples, newest_received, sample_delays_s,
                                sample_losses)
@@ -128,7 +129,7 @@ def _run_group(cfgs: list[Config], record: bool, tick: Callable[[int, int], None
     bank = EstimatorBank(cfgs)
     cps = [coupling_params(c) for c in cfgs]
     lp = _stack([c.law for c in cps], double=False)
-    cp = type(cps[0])(law=lp, dt=dt)
+    cp = stack_coupling_params(cps, lp, dt)
     mode = make_mode(c0.bilateral.delay_mode)
     has_aux = mode.name != "plain"      # plain sends no mode values: the ring stays zero there
     pp: PlantParams = _stack([plant_params(c) for c in cfgs], double=True)

@@ -1,0 +1,195 @@
+"""Delay-robust bilateral coupling modes: TDPA, wave variables, delay-scheduled force filtering.
+
+Each mode is the ``init/aux/command`` triple of `common.bilateral` (see there), pure and written
+for Python floats (one joint, the real-time path) and numpy arrays (a simulated batch) alike.
+The study that chose between them is `docs/delay-modes.md` (`python -m sim.delay_study`).
+
+All three modes keep the paper's four-channel structure in common: each side adds the other
+side's force value ``u_f`` and a PD on the position error. They differ in how the force channel
+is made safe under delay.
+
+- ``tdpa``: the Time Domain Passivity Approach (Ryu, Artigas) on the two force channels. Each
+  force channel is a delayed two-port whose ports are (force sent, velocity received) at the
+  sender and (force received, own velocity) at the receiver. The sender accumulates the energy
+  that enters the channel, ``E_in = Σ max(u_f · v_remote, 0) dt``, and sends it as a cumulative
+  value (a lost or late packet only makes the receiver use an older, smaller budget). The
+  receiver's passivity observer compares its net output ``E_out − D`` with the newest received
+  ``E_in``; its passivity controller scales the received force toward zero (never reverses it)
+  until the deficit is dissipated: ``D_n = min(deficit, max(p_n, 0) dt)``. The observer is one
+  sample behind (the packet of sample n carries ``E_in`` up to n − 1), so at zero delay both
+  sums hold exactly the same terms and the controller never acts.
+- ``wave``: Niemeyer–Slotine wave variables with wave integrals (position drift-free under loss).
+  The wave channel replaces both cross channels of (16); ``u_f`` is not fed across.
+- ``predict``: the delay is measured from a packet echo; the received force is low-passed with a
+  cut-off scheduled on the measured round trip, and the remote velocity in the PD is blended out
+  as the delay grows. At a measured one-way delay of zero the law is exactly (16).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, NamedTuple
+
+from .estimators import _ops
+from .law import HALVES
+
+
+def _like(x: Any) -> Any:
+    """A zero of the shape of `x` (float or array)."""
+    return 0.0 * x if type(x) is not float else 0.0
+
+
+# -- tdpa ---------------------------------------------------------------------------------------
+
+class TdpaState(NamedTuple):
+    e_in: Any    # energy into the channel this side sends force into (cumulative, sent)
+    e_out: Any   # energy the received force channel asked to deliver here (cumulative)
+    diss: Any    # energy the passivity controller dissipated here (cumulative)
+
+
+def tdpa_init(p: Any, like: Any) -> TdpaState:
+    z = _like(like)
+    return TdpaState(z + 0.0, z + 0.0, z + 0.0)
+
+
+def tdpa_aux(p: Any, role: str, s: TdpaState) -> tuple[Any, Any, Any]:
+    return (s.e_in, 0.0, 0.0)
+
+
+def tdpa_passivity_controller(f_recv: Any, v: Any, e_in_recv: Any, e_out: Any, diss: Any,
+                              dt: float) -> tuple[Any, Any, Any, Any]:
+    """One sample of the observer and controller at a force-receiving port.
+
+    Returns (applied force, new E_out, new D, dissipated this sample). The deficit is measured
+    before this sample's output (E_out and D up to n − 1 against the received E_in up to the
+    remote's n − 1), and dissipated from this sample's output, never more than the output itself.
+    """
+    _, clip, select = _ops(v)
+    p_out = f_recv * v                           # power the received force puts into this device
+    out = select(p_out > 0.0, p_out * dt, 0.0)
+    deficit = e_out - diss - e_in_recv
+    d = clip(deficit, 0.0, out)
+    # scale the force so its power drops by d/dt: f (1 − d / (p dt)); f unchanged where d = 0
+    scale = select(d > 0.0, 1.0 - d / select(out > 0.0, out, 1.0), 1.0)
+    return f_recv * scale, e_out + out, diss + d, d
+
+
+def tdpa_command(p: Any, role: str, s: TdpaState, local: Any, remote: Any, gain: Any,
+                 dt: float) -> tuple[TdpaState, Any, tuple]:
+    select = _ops(local.x2)[2]
+    f, e_out, diss, _ = tdpa_passivity_controller(remote.u_f, local.x2, remote.a0, s.e_out,
+                                                  s.diss, dt)
+    p_in = local.u_f * remote.x2                 # power this side's force puts into its channel
+    e_in = s.e_in + select(p_in > 0.0, p_in * dt, 0.0)
+    u = HALVES[role](p.law, local.x1, local.x2, remote.x1, remote.x2, f, gain)
+    return TdpaState(e_in, e_out, diss), u, (remote.a0, e_out, diss)
+
+
+# -- wave variables with wave integrals ---------------------------------------------------------
+
+def wave_master_port(b: Any, x2: Any, v_in: Any) -> tuple[Any, Any]:
+    """Master end: (force the channel puts on the master, outgoing wave).
+
+    τ = b ẋ − √(2b) v,  u = (b ẋ + τ)/√(2b) = √(2b) ẋ − v; the device feels −τ.
+    Power into the channel ẋ τ = (u² − v²)/2 exactly.
+    """
+    r = (2.0 * b) ** 0.5
+    tau = b * x2 - r * v_in
+    return tau, r * x2 - v_in
+
+
+def wave_slave_port(b: Any, u_in: Any, tau: Any) -> tuple[Any, Any]:
+    """Slave end: (velocity command, outgoing wave) from the incoming wave and the slave's force.
+
+    ẋ_d = (√(2b) u − τ)/b,  v = (b ẋ_d − τ)/√(2b); power out of the channel ẋ_d τ = (u² − v²)/2.
+    """
+    r = (2.0 * b) ** 0.5
+    xd = (r * u_in - tau) / b
+    return xd, (b * xd - tau) / r
+
+
+class WaveState(NamedTuple):
+    w: Any       # outgoing wave of the previous sample (sent in the packet of this sample)
+    w_int: Any   # its integral
+    xsd: Any     # slave: desired position from the wave integral
+    mom: Any     # slave: ∫τ_s dt
+
+
+def wave_init(p: Any, like: Any) -> WaveState:
+    z = _like(like)
+    return WaveState(z + 0.0, z + 0.0, z + 0.0, z + 0.0)
+
+
+def wave_aux(p: Any, role: str, s: WaveState) -> tuple[Any, Any, Any]:
+    return (s.w, s.w_int, 0.0)
+
+
+def wave_command(p: Any, role: str, s: WaveState, local: Any, remote: Any, gain: Any,
+                 dt: float) -> tuple[WaveState, Any, tuple]:
+    b = p.wave_impedance
+    r = (2.0 * b) ** 0.5
+    law = p.law
+    if role == "master":
+        tau, w = wave_master_port(b, local.x2, remote.a0)
+        w_int = r * local.x1 - remote.a1              # U = √(2b) x − V, drift-free
+        u = -gain * tau / law.force_coeff
+        e = (local.x2 * tau) * dt                     # energy into the channel this sample
+        return WaveState(w, w_int, s.xsd, s.mom), u, (e, 0.0 * e, 0.0 * e)
+    # slave: the desired position comes from the wave integral, so lost packets cause no drift
+    xsd = (r * remote.a1 - s.mom) / b
+    xsd_dot = (xsd - s.xsd) / dt
+    tau = law.kp * (xsd - local.x1) + law.kd * (xsd_dot - local.x2)
+    _, w = wave_slave_port(b, remote.a0, tau)
+    w_int = r * xsd - remote.a1
+    u = gain * tau / law.force_coeff
+    e = (xsd_dot * tau) * dt                          # energy out of the channel this sample
+    return WaveState(w, w_int, xsd, s.mom + tau * dt), u, (0.0 * e, e, 0.0 * e)
+
+
+# -- predict: echo-measured delay, delay-scheduled force filter ----------------------------------
+
+class PredictState(NamedTuple):
+    n: Any       # own sample counter (sent)
+    echo: Any    # newest remote counter received (echoed back)
+    f: Any       # filtered received force
+    rtt: Any     # measured round trip (samples), for logging
+
+
+def predict_init(p: Any, like: Any) -> PredictState:
+    z = _like(like)
+    return PredictState(z + 0.0, z - 1.0, z + 0.0, z + 0.0)
+
+
+def predict_aux(p: Any, role: str, s: PredictState) -> tuple[Any, Any, Any]:
+    return (s.n, s.echo, 0.0)
+
+
+def measured_one_way_samples(n: Any, echo_of_own: Any) -> Any:
+    """One-way delay (samples) from the echo: round trip n − echo, less the one sample the echo
+    spends in the remote's state; 0 when co-located (the remote echoes the previous sample)."""
+    return 0.5 * (n - echo_of_own - 1.0)
+
+
+def predict_command(p: Any, role: str, s: PredictState, local: Any, remote: Any, gain: Any,
+                    dt: float) -> tuple[PredictState, Any, tuple]:
+    _, clip, select = _ops(local.x2)
+    d = measured_one_way_samples(s.n, remote.a1)
+    d = select(remote.a1 < 0.0, p.assumed_delay_ms * 1e-3 / dt, d)   # nothing echoed yet
+    delayed = d > 0.25
+    rtt_s = (2.0 * d + 1.0) * dt
+    # first-order low-pass, cut-off ω_c = c / RTT (rad/s); exact pass-through at zero delay
+    a = 1.0 - _exp(-p.predict_cutoff_factor * dt / rtt_s)
+    f = select(delayed, s.f + a * (remote.u_f - s.f), remote.u_f)
+    # remote velocity in the PD: weight 1 at zero delay, fading as the delay grows
+    wv = select(delayed, 1.0 / (1.0 + rtt_s / p.predict_velocity_delay_s), 1.0)
+    u = HALVES[role](p.law, local.x1, local.x2, remote.x1, wv * remote.x2
+                     + (1.0 - wv) * local.x2, f, gain)
+    z = 0.0 * f
+    return PredictState(s.n + 1.0, remote.a0 + 0.0, f, 2.0 * d + 1.0), u, (z, z, z)
+
+
+def _exp(x: Any) -> Any:
+    if type(x) is float:
+        return math.exp(x)
+    import numpy as np
+    return np.exp(x)

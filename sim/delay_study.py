@@ -1,0 +1,68 @@
+"""The delay-robustness study: every delay mode over a delay × wall-stiffness grid.
+
+    python -m sim.delay_study [--modes plain,tdpa,wave,predict] [--estimators asmado,dob]
+                              [--delays-ms 0,1,2,5,10,20,50,100] [--stiffness 20,200,2000]
+                              [--set KEY=VALUE ...]
+
+prints one markdown row per run (the tables of `docs/delay-modes.md`). All runs go through one
+`run_batch` call, so runs that share a mode and an estimator advance together.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+from common.config import load_config
+from sim.experiment import run_batch
+
+COLUMNS = ("stable", "settled", "max_sync_error_deg", "max_sync_error_comp_deg", "chattering",
+           "force_estimation_error_rms", "max_resultant_force", "dissipated_energy")
+
+
+def grid(modes, estimators, delays_ms, stiffness, extra=()):
+    """(label, config) for every cell of the grid."""
+    out = []
+    for mode in modes:
+        for est in estimators:
+            for d in delays_ms:
+                for k in stiffness:
+                    over = [f'bilateral.delay_mode="{mode}"', f'estimator.kind="{est}"',
+                            f"link.delay_ms={d}", f"env.stiffness={k}", *extra]
+                    out.append(((mode, est, d, k), load_config(None, over)))
+    return out
+
+
+def _fmt(v) -> str:
+    if isinstance(v, bool):
+        return "yes" if v else "NO"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return "" if v is None else str(v)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--modes", default="plain,tdpa,wave,predict")
+    ap.add_argument("--estimators", default="asmado,dob")
+    ap.add_argument("--delays-ms", default="0,1,2,5,10,20,50,100")
+    ap.add_argument("--stiffness", default="20,200,2000")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    a = ap.parse_args(argv)
+    cells = grid(a.modes.split(","), a.estimators.split(","),
+                 [float(x) for x in a.delays_ms.split(",")],
+                 [float(x) for x in a.stiffness.split(",")], a.set)
+    t0 = time.perf_counter()
+    res = run_batch([c for _, c in cells])
+    print("| mode | estimator | delay ms | stiffness | " + " | ".join(COLUMNS) + " |")
+    print("|" + "---|" * (4 + len(COLUMNS)))
+    for (label, _), r in zip(cells, res):
+        vals = [_fmt(r.metrics.get(c)) for c in COLUMNS]
+        print("| " + " | ".join(_fmt(x) for x in label) + " | " + " | ".join(vals) + " |")
+    print(f"\n{len(cells)} runs in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
