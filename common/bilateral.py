@@ -49,7 +49,7 @@ class CouplingParams:
     dt: float
     assumed_delay_ms: Any = 0.0          # predict: one-way delay until the echo measures it
     wave_impedance: Any = 0.5            # wave: b
-    predict_cutoff_factor: Any = 0.5     # predict: ω_c = factor / round trip
+    predict_cutoff_factor: Any = 2.0     # predict: ω_c = factor / round trip
     predict_velocity_delay_s: Any = 0.004
 
 
@@ -100,6 +100,8 @@ MODES: dict[str, ModeSpec] = {
     "tdpa": ModeSpec("tdpa", dm.tdpa_init, dm.tdpa_aux, dm.tdpa_command),
     "wave": ModeSpec("wave", dm.wave_init, dm.wave_aux, dm.wave_command),
     "predict": ModeSpec("predict", dm.predict_init, dm.predict_aux, dm.predict_command),
+    "filtered_tdpa": ModeSpec("filtered_tdpa", dm.filtered_tdpa_init, dm.filtered_tdpa_aux,
+                              dm.filtered_tdpa_command),
 }
 assert set(MODES) == set(DELAY_MODES)
 

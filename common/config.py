@@ -31,7 +31,7 @@ def fld(default: Any, doc: str = "", lo: float | None = None, hi: float | None =
 
 
 ESTIMATOR_KINDS = ("dob", "asmo", "smado", "asmado")
-DELAY_MODES = ("plain", "tdpa", "wave", "predict")
+DELAY_MODES = ("plain", "tdpa", "wave", "predict", "filtered_tdpa")
 
 
 @dataclass(frozen=True)
@@ -88,7 +88,7 @@ class BilateralConfig:
                                   "packet echo has measured the real one", lo=0.0)
     wave_impedance: float = fld(0.5, "wave impedance b of the wave mode (force per deg/s)",
                                 lo=0.0, lo_open=True)
-    predict_cutoff_factor: float = fld(0.5, "predict: received-force low-pass cut-off "
+    predict_cutoff_factor: float = fld(2.0, "predict: received-force low-pass cut-off "
                                        "ω_c = factor / measured round trip (rad/s per 1/s)",
                                        lo=0.0, lo_open=True)
     predict_velocity_delay_s: float = fld(0.004, "predict: remote velocity weight in the PD is "

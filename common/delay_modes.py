@@ -180,10 +180,10 @@ def predict_command(p: Any, role: str, s: PredictState, local: Any, remote: Any,
     # first-order low-pass, cut-off ω_c = c / RTT (rad/s); exact pass-through at zero delay
     a = 1.0 - _exp(-p.predict_cutoff_factor * dt / rtt_s)
     f = select(delayed, s.f + a * (remote.u_f - s.f), remote.u_f)
-    # remote velocity in the PD: weight 1 at zero delay, fading as the delay grows
+    # remote velocity in the PD: weight 1 at zero delay, fading as the delay grows (the local
+    # velocity keeps its damping k_d, so the PD tends to a delayed spring plus a local damper)
     wv = select(delayed, 1.0 / (1.0 + rtt_s / p.predict_velocity_delay_s), 1.0)
-    u = HALVES[role](p.law, local.x1, local.x2, remote.x1, wv * remote.x2
-                     + (1.0 - wv) * local.x2, f, gain)
+    u = HALVES[role](p.law, local.x1, local.x2, remote.x1, wv * remote.x2, f, gain)
     z = 0.0 * f
     return PredictState(s.n + 1.0, remote.a0 + 0.0, f, 2.0 * d + 1.0), u, (z, z, z)
 
@@ -193,3 +193,34 @@ def _exp(x: Any) -> Any:
         return math.exp(x)
     import numpy as np
     return np.exp(x)
+
+
+# -- filtered_tdpa: predict's delay-scheduled force filter, then TDPA's passivity controller ------
+
+class FilteredTdpaState(NamedTuple):
+    pr: PredictState
+    td: TdpaState
+
+
+def filtered_tdpa_init(p: Any, like: Any) -> FilteredTdpaState:
+    return FilteredTdpaState(predict_init(p, like), tdpa_init(p, like))
+
+
+def filtered_tdpa_aux(p: Any, role: str, s: FilteredTdpaState) -> tuple[Any, Any, Any]:
+    return (s.pr.n, s.pr.echo, s.td.e_in)
+
+
+def filtered_tdpa_command(p: Any, role: str, s: FilteredTdpaState, local: Any, remote: Any,
+                          gain: Any, dt: float) -> tuple[FilteredTdpaState, Any, tuple]:
+    """The received force is filtered (predict), then passed through TDPA's controller; the
+    filter is part of the channel, so the energy that enters it is the unfiltered one."""
+    select = _ops(local.x2)[2]
+    pr, _, _ = predict_command(p, role, s.pr, local, remote, gain, dt)
+    f, e_out, diss, _ = tdpa_passivity_controller(pr.f, local.x2, remote.a2, s.td.e_out,
+                                                  s.td.diss, dt)
+    p_in = local.u_f * remote.x2
+    e_in = s.td.e_in + select(p_in > 0.0, p_in * dt, 0.0)
+    d = 0.5 * (pr.rtt - 1.0)
+    wv = select(d > 0.25, 1.0 / (1.0 + pr.rtt * dt / p.predict_velocity_delay_s), 1.0)
+    u = HALVES[role](p.law, local.x1, local.x2, remote.x1, wv * remote.x2, f, gain)
+    return FilteredTdpaState(pr, TdpaState(e_in, e_out, diss)), u, (remote.a2 + 0.0, e_out, diss)

@@ -1,0 +1,139 @@
+"""The delay-robust coupling modes: exactness at zero delay, TDPA's passivity under delay, jitter
+and loss, the wave transform's passivity, stability where the paper's law (16) fails."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from common.bilateral import MODES, Packet, coupling_params, make_mode
+from common.config import DELAY_MODES, load_config
+from common.delay_modes import (measured_one_way_samples, tdpa_passivity_controller,
+                                wave_master_port, wave_slave_port)
+from common.errors import ConfigError
+from sim.experiment import run, run_batch
+
+SHORT = ["sim.duration_s=12"]
+METRICS = ("max_sync_error_deg", "rms_sync_error_deg", "chattering", "force_estimation_error_rms",
+           "max_resultant_force")
+
+
+def cfg(*over):
+    return load_config(None, [*SHORT, *over])
+
+
+def test_every_declared_mode_is_built_and_unknown_names_are_refused():
+    assert set(MODES) == set(DELAY_MODES)
+    with pytest.raises(ConfigError, match="not one of"):
+        make_mode("smith")
+
+
+@pytest.mark.timeout(120)
+def test_zero_delay_tdpa_and_filtered_tdpa_equal_plain_and_never_dissipate():
+    modes = ("plain", "tdpa", "filtered_tdpa", "predict")
+    res = run_batch([cfg(f'bilateral.delay_mode="{m}"', "env.stiffness=2000") for m in modes],
+                    record=True)
+    ref = res[0]
+    for r in res[1:]:
+        for k in METRICS:
+            assert r.metrics[k] == ref.metrics[k], (r.config.bilateral.delay_mode, k)
+        np.testing.assert_array_equal(r.traces["u_s"], ref.traces["u_s"])
+    for r in res[1:3]:
+        assert np.all(r.traces["dissipated_m"] == 0.0) and np.all(r.traces["dissipated_s"] == 0.0)
+        assert r.traces["energy_out_s"][-1] > 0.0      # the observer did run
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("link", [
+    ["link.delay_ms=10"],
+    ["link.delay_ms=5", "link.jitter_ms=8", "link.loss=0.2", 'link.loss_model="gilbert_elliott"'],
+])
+def test_tdpa_port_is_passive_under_delay_jitter_and_loss(link):
+    r = run(cfg('bilateral.delay_mode="tdpa"', "env.stiffness=2000", *link), record=True)
+    tr = r.traces
+    for side in "ms":
+        e_in, e_out, diss = tr[f"energy_in_{side}"], tr[f"energy_out_{side}"], tr[f"dissipated_{side}"]
+        # The observer is one sample behind, so the net output (E_out − D) may exceed the newest
+        # received input by at most one sample's requested output, never more, and never drifts.
+        step_out = np.diff(np.concatenate([[0.0], e_out]))
+        excess = (e_out - diss) - e_in
+        assert np.all(excess <= np.maximum.accumulate(step_out) + 1e-12), side
+        assert excess[-1] <= step_out.max() + 1e-12
+        assert np.all(np.diff(e_in) >= 0.0) and np.all(np.diff(diss) >= 0.0)
+        assert np.all(np.diff(e_out) >= 0.0)
+        # without the controller the delayed channel would at times have put out more than came
+        # in, by many samples' worth: the controller had work to do
+        assert np.max(e_out - e_in) > 3.0 * step_out.max() and diss[-1] > 0.0, side
+
+
+@settings(max_examples=200, deadline=None)
+@given(f=st.floats(-50, 50), v=st.floats(-50, 50), e_in=st.floats(0, 10), e_out=st.floats(0, 10),
+       diss=st.floats(0, 10))
+def test_passivity_controller_never_reverses_the_force_and_dissipates_what_it_says(f, v, e_in,
+                                                                                  e_out, diss):
+    dt = 1e-3
+    f2, e_out2, diss2, d = tdpa_passivity_controller(f, v, e_in, e_out, diss, dt)
+    assert d >= 0.0 and diss2 == diss + d
+    assert abs(f2) <= abs(f) and f2 * f >= 0.0
+    p_req = max(f * v, 0.0) * dt
+    assert d <= p_req + 1e-15
+    assert math.isclose(max(f2 * v, 0.0) * dt, p_req - d, rel_tol=1e-9, abs_tol=1e-12)
+    if e_out - diss > e_in:       # a deficit is taken out of this sample's output, up to all of it
+        assert math.isclose(d, min(e_out - diss - e_in, p_req), rel_tol=1e-9, abs_tol=1e-15)
+
+
+def test_passivity_controller_is_the_same_on_floats_and_arrays():
+    args = (np.array([1.0, -2.0, 3.0]), np.array([0.5, -1.0, 0.0]), np.array([0.0, 1e-3, 0.0]),
+            np.array([2e-3, 3e-3, 1.0]), np.array([0.0, 0.0, 0.0]))
+    out_a = tdpa_passivity_controller(*args, 1e-3)
+    for i in range(3):
+        out_f = tdpa_passivity_controller(*(float(a[i]) for a in args), 1e-3)
+        for a, b in zip(out_a, out_f):
+            assert type(b) is float and a[i] == pytest.approx(b)
+
+
+@settings(max_examples=200, deadline=None)
+@given(b=st.floats(0.01, 10), x2=st.floats(-100, 100), v_in=st.floats(-100, 100),
+       tau=st.floats(-100, 100), u_in=st.floats(-100, 100))
+def test_wave_transform_is_passive_per_sample(b, x2, v_in, tau, u_in):
+    # master end: power into the channel equals (u_out² − v_in²)/2
+    tau_m, u_out = wave_master_port(b, x2, v_in)
+    assert math.isclose(x2 * tau_m, 0.5 * (u_out ** 2 - v_in ** 2), rel_tol=1e-9, abs_tol=1e-6)
+    # slave end: power out of the channel equals (u_in² − v_out²)/2
+    xd, v_out = wave_slave_port(b, u_in, tau)
+    assert math.isclose(xd * tau, 0.5 * (u_in ** 2 - v_out ** 2), rel_tol=1e-9, abs_tol=1e-6)
+
+
+def test_echo_measures_the_one_way_delay():
+    assert measured_one_way_samples(100.0, 99.0) == 0.0      # co-located
+    assert measured_one_way_samples(100.0, 79.0) == 10.0     # 10 samples each way
+
+
+def test_modes_run_on_python_floats_one_joint():
+    p = coupling_params(load_config(None, ["link.delay_ms=0"]))
+    for name, mode in MODES.items():
+        s = mode.init(p, 0.0)
+        for n in range(5):
+            aux = mode.aux(p, "slave", s)
+            loc = Packet(0.1 * n, 0.2, 0.05, *aux)
+            rem = Packet(0.1 * n + 0.01, 0.25, 0.3, *(float(a) for a in aux))
+            s, u, diag = mode.command(p, "slave", s, loc, rem, 1.0, 1e-3)
+            assert type(u) is float and math.isfinite(u), name
+            assert len(diag) == 3 and all(type(float(x)) is float for x in diag)
+
+
+@pytest.mark.timeout(120)
+def test_filtered_tdpa_stable_at_50ms_on_the_stiff_wall_where_plain_is_not():
+    over = ("link.delay_ms=50", "env.stiffness=2000")
+    plain, robust, zero = run_batch([cfg('bilateral.delay_mode="plain"', *over),
+                                     cfg('bilateral.delay_mode="filtered_tdpa"', *over),
+                                     cfg('bilateral.delay_mode="plain"', "env.stiffness=2000")])
+    # plain falls into a sustained high-frequency limit cycle on the wall (it stays bounded)
+    assert plain.metrics["chattering"] > 20 * robust.metrics["chattering"]
+    assert robust.metrics["stable"]
+    assert robust.metrics["chattering"] <= 2.0 * zero.metrics["chattering"]
+    assert robust.metrics["force_estimation_error_rms"] < 0.2 * plain.metrics["force_estimation_error_rms"]
