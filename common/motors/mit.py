@@ -1,0 +1,315 @@
+"""The MIT mini-cheetah CAN protocol as one pure codec with vendor/model profiles.
+
+Spec: `shared/spec/CAN.md` §1. Command: 8 bytes, p16 v12 kp12 kd12 t12 packed big-endian (§1.3);
+reply: byte 0 id (or Damiao ``status<<4 | id``), p16 v12 t12, then two vendor bytes (§1.4).
+Floats map to unsigned ints with Katz's clamp-then-truncate formula (§1.2), so a decoded value is
+below the encoded one by less than one LSB, and 0 is not exactly representable.
+
+Vendor differences carried by `MitProfile`: default ranges, reply arbitration id, what byte 0 of
+the reply holds, what bytes 6 and 7 hold, and the reply length. Everything here is pure: a typed
+command becomes a `Frame`, a frame's bytes become a typed `MitFeedback`.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass, replace
+from typing import NamedTuple
+
+from .frame import Frame
+
+P_BITS, V_BITS, K_BITS, T_BITS = 16, 12, 12, 12
+
+# Special frames (§1.5), built once.
+ENABLE = bytes([0xFF] * 7 + [0xFC])
+DISABLE = bytes([0xFF] * 7 + [0xFD])
+ZERO_POSITION = bytes([0xFF] * 7 + [0xFE])
+CLEAR_ERROR = bytes([0xFF] * 7 + [0xFB])        # Damiao only
+SPECIAL = {ENABLE: "enable", DISABLE: "disable", ZERO_POSITION: "zero", CLEAR_ERROR: "clear"}
+
+# Damiao service frames on 0x7FF (§1.8.2)
+DM_SERVICE_ID = 0x7FF
+DM_OP_REFRESH, DM_OP_READ, DM_OP_WRITE, DM_OP_SAVE = 0xCC, 0x33, 0x55, 0xAA
+DM_RID_MST_ID, DM_RID_ESC_ID, DM_RID_TIMEOUT, DM_RID_CTRL_MODE = 7, 8, 9, 10
+DM_RID_PMAX, DM_RID_VMAX, DM_RID_TMAX = 21, 22, 23
+DM_UINT_RIDS = frozenset(list(range(7, 11)) + list(range(13, 17)) + [35, 36])
+DM_MODE_MIT = 1
+
+# Damiao status nibble (byte 0 high nibble), §1.8.2
+DM_STATUS = {
+    0x0: "disabled", 0x1: "enabled", 0x8: "over-voltage", 0x9: "under-voltage",
+    0xA: "over-current", 0xB: "MOSFET over-temperature", 0xC: "coil over-temperature",
+    0xD: "communication lost (drive timeout)", 0xE: "overload",
+}
+DM_DISABLED, DM_ENABLED, DM_TIMEOUT = 0x0, 0x1, 0xD
+DM_OVER_TEMPERATURE = (0xB, 0xC)
+
+# CubeMars error byte (byte 7), §1.8.1
+CUBEMARS_ERRORS = {
+    0: "none", 1: "over-temperature", 2: "over-current", 3: "over-voltage", 4: "under-voltage",
+    5: "encoder fault", 6: "phase-current unbalance",
+}
+CUBEMARS_OVER_TEMPERATURE = 1
+
+
+@dataclass(frozen=True)
+class MitLimits:
+    """Ranges the drive's firmware maps the integer fields onto (rad, rad/s, N·m)."""
+    p_max: float
+    v_max: float
+    t_max: float
+    kp_max: float = 500.0
+    kd_max: float = 5.0
+
+
+@dataclass(frozen=True)
+class MitProfile:
+    """A model on a vendor's firmware: ranges plus the vendor's framing."""
+    name: str
+    vendor: str                  # "damiao", "cubemars", "katz", "myactuator"
+    limits: MitLimits
+    cmd_id_base: int = 0         # command arbitration id = cmd_id_base + motor_id
+    reply_id_offset: int | None = None  # reply id = motor_id + offset (None: reply_id_fixed)
+    reply_id_fixed: int = 0      # reply arbitration id when no per-motor offset
+    byte0: str = "id"            # "id": byte 0 = motor id; "status_id": Damiao status<<4 | id&0xF
+    tail: str = "none"           # bytes 6/7: "temp_err" (CubeMars), "temps" (Damiao), "none"
+    reply_dlc: int = 8
+    match_arbitration: bool = True   # Damiao: match replies on arbitration id (ids > 15)
+
+    def cmd_id(self, motor_id: int) -> int:
+        return self.cmd_id_base + motor_id
+
+    def reply_id(self, motor_id: int) -> int:
+        if self.reply_id_offset is not None:
+            return motor_id + self.reply_id_offset
+        return self.reply_id_fixed
+
+    def with_limits(self, **overrides: float) -> "MitProfile":
+        """A copy with some ranges replaced (0 or None keeps the profile's value)."""
+        kw = {k: v for k, v in overrides.items() if v}
+        return replace(self, limits=replace(self.limits, **kw)) if kw else self
+
+
+def _dm(name: str, p: float, v: float, t: float) -> MitProfile:
+    return MitProfile(name, "damiao", MitLimits(p, v, t), reply_id_offset=0x10,
+                      byte0="status_id", tail="temps")
+
+
+def _ak(name: str, v: float, t: float, p: float = 12.5) -> MitProfile:
+    # CubeMars V1.x/V2 MIT firmware: drivers match data[0] == motor id; reply id is the host's
+    # (Katz CAN_MASTER, default 0) — §1.6.
+    return MitProfile(name, "cubemars", MitLimits(p, v, t), reply_id_fixed=0x000, byte0="id",
+                      tail="temp_err", match_arbitration=False)
+
+
+# Ranges: CAN.md §1.7 (CubeMars manual V1.0.8 p.50; Damiao per openarm_can / LeRobot).
+PROFILES: dict[str, MitProfile] = {p.name: p for p in (
+    _dm("dm-j4310", 12.5, 30.0, 10.0),
+    _dm("dm-j4310-48v", 12.5, 50.0, 10.0),
+    _dm("dm-j4340", 12.5, 10.0, 28.0),
+    _dm("dm-j6006", 12.5, 45.0, 20.0),
+    _dm("dm-j8006", 12.5, 45.0, 40.0),
+    _dm("dm-j8009", 12.5, 45.0, 54.0),
+    _ak("ak10-9", 50.0, 65.0),
+    _ak("ak60-6", 45.0, 15.0),
+    _ak("ak70-10", 50.0, 25.0),
+    _ak("ak80-6", 76.0, 12.0),
+    _ak("ak80-9", 50.0, 18.0),
+    MitProfile("katz", "katz", MitLimits(12.5, 65.0, 18.0), reply_id_fixed=0x000, byte0="id",
+               tail="none", reply_dlc=6, match_arbitration=False),
+    MitProfile("myactuator", "myactuator", MitLimits(12.5, 45.0, 10.0), cmd_id_base=0x400,
+               reply_id_offset=0x500, byte0="id", tail="none"),
+)}
+
+
+class MitCommand(NamedTuple):
+    """Setpoints of the drive's law τ = kp(p − p_des)… in rad, rad/s, N·m/rad, N·m·s/rad, N·m."""
+    p: float = 0.0
+    v: float = 0.0
+    kp: float = 0.0
+    kd: float = 0.0
+    t: float = 0.0
+
+
+class MitFeedback(NamedTuple):
+    """One decoded reply."""
+    motor_id: int            # byte 0 (Damiao: its low nibble)
+    status: int | None       # Damiao status nibble, else None
+    p: float                 # rad, within ±p_max (wraps)
+    v: float                 # rad/s
+    t: float                 # N·m (the drive's estimate from i_q)
+    temperature_c: float | None       # CubeMars motor temp, Damiao MOSFET temp
+    temperature2_c: float | None      # Damiao rotor temp
+    error: int | None        # CubeMars error code
+
+
+def f2u(x: float, lo: float, hi: float, bits: int) -> int:
+    """Clamp, then truncate (Katz `float_to_uint` with the clamp CubeMars' pack_cmd adds)."""
+    x = min(max(x, lo), hi)
+    return int((x - lo) * ((1 << bits) - 1) / (hi - lo))
+
+
+def u2f(u: int, lo: float, hi: float, bits: int) -> float:
+    return u * (hi - lo) / ((1 << bits) - 1) + lo
+
+
+def lsb(lo: float, hi: float, bits: int) -> float:
+    """The value of one step of a field."""
+    return (hi - lo) / ((1 << bits) - 1)
+
+
+def pack_command(lim: MitLimits, cmd: MitCommand) -> bytes:
+    """The 8 data bytes of a command (classic order P16 V12 KP12 KD12 T12)."""
+    pi = f2u(cmd.p, -lim.p_max, lim.p_max, P_BITS)
+    vi = f2u(cmd.v, -lim.v_max, lim.v_max, V_BITS)
+    kpi = f2u(cmd.kp, 0.0, lim.kp_max, K_BITS)
+    kdi = f2u(cmd.kd, 0.0, lim.kd_max, K_BITS)
+    ti = f2u(cmd.t, -lim.t_max, lim.t_max, T_BITS)
+    data = bytes((pi >> 8, pi & 0xFF, vi >> 4, ((vi & 0xF) << 4) | (kpi >> 8), kpi & 0xFF,
+                  kdi >> 4, ((kdi & 0xF) << 4) | (ti >> 8), ti & 0xFF))
+    if data[:7] == ENABLE[:7]:
+        # p, v, kp and kd all at their maxima would read as a special frame: one kd LSB less.
+        kdi -= 1
+        data = data[:5] + bytes((kdi >> 4, ((kdi & 0xF) << 4) | (ti >> 8), ti & 0xFF))
+    return data
+
+
+def unpack_command(lim: MitLimits, d: bytes) -> MitCommand:
+    """A command's bytes back to values (what the simulated drive does)."""
+    pi = (d[0] << 8) | d[1]
+    vi = (d[2] << 4) | (d[3] >> 4)
+    kpi = ((d[3] & 0xF) << 8) | d[4]
+    kdi = (d[5] << 4) | (d[6] >> 4)
+    ti = ((d[6] & 0xF) << 8) | d[7]
+    return MitCommand(u2f(pi, -lim.p_max, lim.p_max, P_BITS), u2f(vi, -lim.v_max, lim.v_max, V_BITS),
+                      u2f(kpi, 0.0, lim.kp_max, K_BITS), u2f(kdi, 0.0, lim.kd_max, K_BITS),
+                      u2f(ti, -lim.t_max, lim.t_max, T_BITS))
+
+
+def command_frame(prof: MitProfile, motor_id: int, cmd: MitCommand) -> Frame:
+    return Frame(prof.cmd_id(motor_id), pack_command(prof.limits, cmd))
+
+
+def torque_frame(prof: MitProfile, motor_id: int, t_nm: float) -> Frame:
+    """Pure torque mode: kp = kd = 0, p = v = 0."""
+    return Frame(prof.cmd_id(motor_id), pack_command(prof.limits, MitCommand(t=t_nm)))
+
+
+def special_frame(prof: MitProfile, motor_id: int, data: bytes) -> Frame:
+    return Frame(prof.cmd_id(motor_id), data)
+
+
+def special_kind(data: bytes) -> str | None:
+    """'enable', 'disable', 'zero', 'clear' for a special frame, else None."""
+    return SPECIAL.get(bytes(data)) if len(data) == 8 else None
+
+
+def pack_reply(prof: MitProfile, motor_id: int, p: float, v: float, t: float, *,
+               status: int = DM_ENABLED, temperature_c: float = 0.0,
+               temperature2_c: float = 0.0, error: int = 0, dlc: int | None = None) -> bytes:
+    """A reply's bytes (what the simulated drive sends)."""
+    lim = prof.limits
+    pi = f2u(p, -lim.p_max, lim.p_max, P_BITS)
+    vi = f2u(v, -lim.v_max, lim.v_max, V_BITS)
+    ti = f2u(t, -lim.t_max, lim.t_max, T_BITS)
+    b0 = ((status & 0xF) << 4) | (motor_id & 0xF) if prof.byte0 == "status_id" else motor_id & 0xFF
+    d = bytes((b0, pi >> 8, pi & 0xFF, vi >> 4, ((vi & 0xF) << 4) | (ti >> 8), ti & 0xFF))
+    if prof.tail == "temp_err":
+        d += bytes((_u8(temperature_c), error & 0xFF))
+    elif prof.tail == "temps":
+        d += bytes((_u8(temperature_c), _u8(temperature2_c)))
+    else:
+        d += bytes(2)
+    n = prof.reply_dlc if dlc is None else dlc
+    return d[:n]
+
+
+def _u8(x: float) -> int:
+    return int(min(max(round(x), 0), 255))
+
+
+def unpack_reply(prof: MitProfile, d: bytes) -> MitFeedback:
+    """Decode a 6- or 8-byte reply; raises ValueError on any other length."""
+    if len(d) not in (6, 8):
+        raise ValueError(f"MIT reply must have 6 or 8 data bytes, got {len(d)}")
+    lim = prof.limits
+    pi = (d[1] << 8) | d[2]
+    vi = (d[3] << 4) | (d[4] >> 4)
+    ti = ((d[4] & 0xF) << 8) | d[5]
+    if prof.byte0 == "status_id":
+        mid, status = d[0] & 0xF, d[0] >> 4
+    else:
+        mid, status = d[0], None
+    temp = temp2 = err = None
+    if len(d) == 8:
+        if prof.tail == "temp_err":
+            temp, err = float(d[6]), d[7]
+        elif prof.tail == "temps":
+            temp, temp2 = float(d[6]), float(d[7])
+    return MitFeedback(mid, status, u2f(pi, -lim.p_max, lim.p_max, P_BITS),
+                       u2f(vi, -lim.v_max, lim.v_max, V_BITS), u2f(ti, -lim.t_max, lim.t_max, T_BITS),
+                       temp, temp2, err)
+
+
+def reply_matches(prof: MitProfile, motor_id: int, reply_id: int, arbitration_id: int,
+                  data: bytes) -> bool:
+    """Whether a received frame is this motor's reply (§1.6 robust rule)."""
+    if arbitration_id == prof.cmd_id(motor_id) or len(data) not in (6, 8):
+        return False                           # our own command (udp_multicast echoes it)
+    if arbitration_id != reply_id:
+        return False
+    if prof.match_arbitration:
+        return True
+    return data[0] == (motor_id & 0xFF)
+
+
+def reply_frame(prof: MitProfile, motor_id: int, reply_id: int, data: bytes) -> Frame:
+    return Frame(reply_id, data)
+
+
+# -- Damiao service frames (0x7FF) -----------------------------------------------------------
+
+def dm_service(motor_id: int, op: int, rid: int = 0, value: bytes = bytes(4)) -> Frame:
+    return Frame(DM_SERVICE_ID, bytes((motor_id & 0xFF, (motor_id >> 8) & 0xFF, op, rid)) + value)
+
+
+def dm_refresh(motor_id: int) -> Frame:
+    """Ask for a state reply without commanding anything (harmless: used by `can scan`)."""
+    return dm_service(motor_id, DM_OP_REFRESH)
+
+
+def dm_read_register(motor_id: int, rid: int) -> Frame:
+    return dm_service(motor_id, DM_OP_READ, rid)
+
+
+def dm_register_value(rid: int, value: float | int) -> bytes:
+    return struct.pack("<I", int(value)) if rid in DM_UINT_RIDS else struct.pack("<f", float(value))
+
+
+def dm_decode_register_value(rid: int, raw: bytes) -> float | int:
+    return struct.unpack("<I", raw)[0] if rid in DM_UINT_RIDS else struct.unpack("<f", raw)[0]
+
+
+def dm_write_register(motor_id: int, rid: int, value: float | int) -> Frame:
+    return dm_service(motor_id, DM_OP_WRITE, rid, dm_register_value(rid, value))
+
+
+def dm_parse_service(data: bytes) -> tuple[int, int, int, bytes] | None:
+    """(motor_id, op, rid, value bytes) of a 0x7FF request or a register reply, else None."""
+    if len(data) != 8 or data[2] not in (DM_OP_REFRESH, DM_OP_READ, DM_OP_WRITE, DM_OP_SAVE):
+        return None
+    return data[0] | (data[1] << 8), data[2], data[3], bytes(data[4:8])
+
+
+def describe_fault(prof: MitProfile, fb: MitFeedback, enabled: bool) -> str:
+    """Why a reply says the drive is in fault, or '' (pure: the driver adds the motor's name)."""
+    if prof.byte0 == "status_id" and fb.status is not None:
+        if fb.status not in (DM_DISABLED, DM_ENABLED):
+            name = DM_STATUS.get(fb.status, "unknown")
+            return f"drive status 0x{fb.status:X} ({name})"
+        if enabled and fb.status == DM_DISABLED:
+            return "drive reports disabled (status 0x0) while enabled"
+    if fb.error:
+        name = CUBEMARS_ERRORS.get(fb.error, "unknown")
+        return f"drive error code {fb.error} ({name})"
+    return ""
