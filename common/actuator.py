@@ -73,6 +73,8 @@ class ActuatorBase:
 # name -> "module:factory"; each factory takes (cfg, role) and returns an Actuator
 ACTUATORS: dict[str, str] = {
     "sim": "sim.actuator:make_sim_actuator",
+    "mit": "common.motors.driver:make_mit_actuator",
+    "odrive": "common.motors.driver:make_odrive_actuator",
 }
 
 

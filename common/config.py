@@ -150,6 +150,103 @@ class SimConfig:
     seed: int = fld(0, "seed of the simulator's own randomness", lo=0)
 
 
+ACTUATOR_KINDS = ("sim", "mit", "odrive")
+MIT_PROFILES = ("dm-j4310", "dm-j4310-48v", "dm-j4340", "dm-j6006", "dm-j8006", "dm-j8009",
+                "ak10-9", "ak60-6", "ak70-10", "ak80-6", "ak80-9", "katz", "myactuator")
+SIM_CAN_FAULTS = ("none", "no_reply", "error", "over_temperature", "bus_error")
+
+
+@dataclass(frozen=True)
+class ActuatorConfig:
+    """Which actuator a side drives."""
+    kind: str = fld("sim", "sim (the simulated plant), mit or odrive (a motor over CAN)",
+                    choices=ACTUATOR_KINDS)
+
+
+@dataclass(frozen=True)
+class CanConfig:
+    """One motor over CAN: bus, protocol, unit conversion, limits, safety and its simulator.
+
+    Controller units are deg, deg/s and force units; the drive speaks rad, rad/s and N·m:
+    position_deg = direction · rad · position_deg_per_rad − zero_offset_deg,
+    torque_nm = direction · u · torque_nm_per_unit.
+    """
+    interface: str = fld("virtual", "python-can interface name (virtual, udp_multicast, "
+                         "socketcan, pcan, …)")
+    channel: str = fld("teleop-can", "python-can channel (virtual: any name; udp_multicast: a "
+                       "multicast group such as 239.74.163.2; socketcan: can0)")
+    bitrate: int = fld(0, "bus bitrate in bit/s passed to the interface (0: do not pass)", lo=0)
+    bus_options: list[str] = fld([], "extra python-can Bus arguments as KEY=VALUE "
+                                 "(e.g. port=43113 for udp_multicast)")
+    profile: str = fld("dm-j4310", "MIT model profile (ranges and vendor framing)",
+                       choices=MIT_PROFILES)
+    p_max_rad: float = fld(0.0, "MIT position range ±P_MAX (0: the profile's)", lo=0.0)
+    v_max_rad_s: float = fld(0.0, "MIT velocity range ±V_MAX (0: the profile's)", lo=0.0)
+    t_max_nm: float = fld(0.0, "MIT torque range ±T_MAX (0: the profile's)", lo=0.0)
+    kp_max: float = fld(0.0, "MIT kp range (0: the profile's)", lo=0.0)
+    kd_max: float = fld(0.0, "MIT kd range (0: the profile's)", lo=0.0)
+    motor_id: int = fld(1, "MIT motor (ESC) id", lo=0, hi=0x7FF)
+    reply_id: int = fld(-1, "MIT reply arbitration id (-1: the profile's: Damiao id+0x10, "
+                        "CubeMars/Katz 0x000, MyActuator 0x500+id)", lo=-1, hi=0x7FF)
+    node_id: int = fld(0, "ODrive node id", lo=0, hi=63)
+    odrive_firmware: str = fld("0.6", "ODrive firmware family (heartbeat/error layouts)",
+                               choices=("0.6", "0.5"))
+    odrive_poll_encoder: bool = fld(False, "ODrive: RTR-request Encoder_Estimates after each "
+                                    "torque command (else rely on the cyclic message)")
+    torque_nm_per_unit: float = fld(0.1, "N·m at the drive per controller force unit",
+                                    lo=0.0, lo_open=True)
+    position_deg_per_rad: float = fld(180.0 / math.pi, "controller degrees per drive radian "
+                                      "(include any gearing here)", lo=0.0, lo_open=True)
+    direction: int = fld(1, "+1, or −1 if the drive's positive sense is the controller's "
+                         "negative", lo=-1, hi=1)
+    zero_offset_deg: float = fld(0.0, "controller position = direction·drive − this (deg)")
+    unwrap_position: bool = fld(True, "unwrap the MIT position that wraps at ±P_MAX")
+    max_torque_nm: float = fld(2.0, "commands are clamped to ±this at the drive",
+                               lo=0.0, lo_open=True)
+    max_velocity_rad_s: float = fld(20.0, "measured |velocity| above this is a safe stop",
+                                    lo=0.0, lo_open=True)
+    position_min_deg: float = fld(-720.0, "soft limit: controller position below this is a "
+                                  "safe stop")
+    position_max_deg: float = fld(720.0, "soft limit: controller position above this is a "
+                                  "safe stop")
+    max_temperature_c: float = fld(80.0, "reported drive temperature above this is a safe "
+                                   "stop", lo=0.0)
+    watchdog_timeout_s: float = fld(0.05, "host watchdog: no command() for this long while "
+                                    "enabled is a safe stop", lo=0.0, lo_open=True)
+    drive_timeout_ms: float = fld(0.0, "Damiao: write the drive's own TIMEOUT register at "
+                                  "enable (ms; 0: leave it)", lo=0.0)
+    reply_timeout_s: float = fld(0.005, "a reply (ODrive: an encoder estimate) later than this "
+                                 "counts as missed", lo=0.0, lo_open=True)
+    max_missed_replies: int = fld(20, "consecutive missed replies beyond this are a safe stop",
+                                  lo=0)
+    max_bus_errors: int = fld(10, "bus errors (error frames, failed sends/receives) beyond "
+                              "this are a safe stop", lo=0)
+    enable_timeout_s: float = fld(0.5, "enable() fails if the drive has not answered by then",
+                                  lo=0.0, lo_open=True)
+    send_timeout_s: float = fld(0.0005, "wait at most this for TX-queue space per frame",
+                                lo=0.0)
+    io_poll_s: float = fld(0.001, "the bus thread wakes at least this often to check timers",
+                           lo=0.0, lo_open=True)
+    sim_reply_latency_s: float = fld(0.0002, "simulated drive: delay before each reply",
+                                     lo=0.0)
+    sim_timeout_s: float = fld(0.05, "simulated drive: no command for this long disables it "
+                               "(Damiao status 0xD, ODrive watchdog); 0: keep the last "
+                               "command (CubeMars-like)", lo=0.0)
+    sim_temperature_c: float = fld(35.0, "simulated drive: reported temperature", lo=0.0)
+    sim_fault: str = fld("none", "simulated drive: injected fault", choices=SIM_CAN_FAULTS)
+    sim_fault_after_s: float = fld(0.0, "simulated drive: inject the fault this long after "
+                                   "enable", lo=0.0)
+    sim_fault_temperature_c: float = fld(100.0, "simulated drive: temperature during an "
+                                         "over_temperature fault", lo=0.0)
+    sim_reply_dlc: int = fld(0, "simulated MIT drive: reply length 6 or 8 (0: the "
+                             "profile's)", lo=0, hi=8)
+    sim_wall: bool = fld(False, "simulated drive: the env wall acts on the plant")
+    sim_heartbeat_period_s: float = fld(0.1, "simulated ODrive: heartbeat period",
+                                        lo=0.0, lo_open=True)
+    sim_encoder_period_s: float = fld(0.001, "simulated ODrive: Encoder_Estimates period "
+                                      "(0: only on request)", lo=0.0)
+
+
 @dataclass(frozen=True)
 class Config:
     """The whole resolved configuration."""
@@ -162,6 +259,8 @@ class Config:
     measurement: MeasurementConfig = field(default_factory=MeasurementConfig)
     link: LinkConfig = field(default_factory=LinkConfig)
     sim: SimConfig = field(default_factory=SimConfig)
+    actuator: ActuatorConfig = field(default_factory=ActuatorConfig)
+    can: CanConfig = field(default_factory=CanConfig)
 
 
 def _is_section(tp: Any) -> bool:
@@ -329,9 +428,34 @@ def _cross_check(cfg: Config) -> None:
             if ch.burst_length < need:
                 raise ConfigError(f"config key 'link.{d}.burst_length': {ch.burst_length} is too "
                                   f"short for loss {ch.loss} (must be ≥ {need:.3g})")
+    _check_can(cfg.can)
     if cfg.operator.stop_s < cfg.operator.start_s:
         raise ConfigError(f"config key 'operator.stop_s': {cfg.operator.stop_s} is before "
                           f"operator.start_s = {cfg.operator.start_s}")
+
+
+def _check_can(c: CanConfig) -> None:
+    if c.direction not in (1, -1):
+        raise ConfigError(f"config key 'can.direction': {c.direction} must be 1 or -1")
+    if c.position_min_deg >= c.position_max_deg:
+        raise ConfigError(f"config key 'can.position_min_deg': {c.position_min_deg} is not "
+                          f"below can.position_max_deg = {c.position_max_deg}")
+    if c.sim_reply_dlc not in (0, 6, 8):
+        raise ConfigError(f"config key 'can.sim_reply_dlc': {c.sim_reply_dlc} is not 0, 6 or 8")
+    for item in c.bus_options:
+        if "=" not in item or not item.split("=", 1)[0].strip():
+            raise ConfigError(f"config key 'can.bus_options': {item!r} is not KEY=VALUE")
+    from .motors.mit import PROFILES       # pure module: no python-can import
+    prof = PROFILES[c.profile]
+    t_max = c.t_max_nm or prof.limits.t_max
+    if c.max_torque_nm > t_max:
+        raise ConfigError(f"config key 'can.max_torque_nm': {c.max_torque_nm} N·m exceeds the "
+                          f"{c.profile} torque range ±{t_max} N·m (raise can.t_max_nm only if "
+                          f"the firmware really has that range)")
+    reply = c.reply_id if c.reply_id >= 0 else prof.reply_id(c.motor_id)
+    if reply == prof.cmd_id(c.motor_id):
+        raise ConfigError(f"config key 'can.reply_id': 0x{reply:X} equals the command id of "
+                          f"motor {c.motor_id}; replies and commands need different ids")
 
 
 def to_toml(cfg: Config) -> str:

@@ -1,0 +1,626 @@
+"""Real motors over python-can: `MitMotor` and `OdriveMotor`, both `common.actuator.Actuator`s.
+
+One background thread per motor owns the bus's receive side: it decodes replies into the newest
+`Feedback`, runs the host watchdog and counts missed replies and bus errors. The caller's thread
+sends its own command frames (under a lock, so a safe stop can never be overtaken by a command),
+and `read()` only copies the newest feedback: it never waits on the bus.
+
+Safety: commands are clamped to ±`can.max_torque_nm`; a measured velocity above
+`can.max_velocity_rad_s`, a position outside the soft limits, a temperature above
+`can.max_temperature_c`, a drive fault flag, more than `can.max_missed_replies` missed replies in a
+row, more than `can.max_bus_errors` bus errors, or no `command()` for `can.watchdog_timeout_s`
+while enabled: each is a *safe stop* — the disable frames go out at once, `read().fault` holds a
+one-line reason naming the motor, the value and the limit, and the next `command()` raises
+`ActuatorError` with it. `close()` (idempotent, also the context manager's exit and an `atexit`
+hook) disables, stops the thread and releases the bus. After SIGKILL only the drive's own
+watchdog helps: set `can.drive_timeout_ms` (Damiao) or the ODrive's watchdog.
+"""
+
+from __future__ import annotations
+
+import atexit
+import logging
+import math
+import signal
+import threading
+import time
+import weakref
+from collections import deque
+from typing import Any, Callable
+
+import can
+
+from common.actuator import ActuatorBase, Feedback
+from common.config import CanConfig, Config, parse_value
+from common.errors import ActuatorError, ConfigError
+
+from . import mit, odrive as od
+from .frame import Frame
+
+log = logging.getLogger("teleop.can")
+TWO_PI = 2.0 * math.pi
+NS = 1e9
+
+_LIVE: "weakref.WeakSet[CanMotor]" = weakref.WeakSet()
+
+
+@atexit.register
+def _close_all() -> None:
+    """Nothing stays enabled when the interpreter exits normally or on an exception."""
+    for m in list(_LIVE):
+        try:
+            m.close()
+        except Exception:          # noqa: BLE001 - exit path: keep closing the others
+            log.exception("closing %s at exit failed", m.label)
+
+
+def raise_on_sigterm() -> None:
+    """Make SIGTERM raise SystemExit in the main thread, so `finally`/`with`/atexit disable.
+
+    Only installed if SIGTERM still has its default action (a process that set its own handler
+    keeps it)."""
+    if threading.current_thread() is not threading.main_thread():
+        return
+    if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+        def _exit(signum: int, frame: Any) -> None:
+            raise SystemExit(128 + signum)
+        signal.signal(signal.SIGTERM, _exit)
+
+
+# -- bus and frames --------------------------------------------------------------------------
+
+def bus_kwargs(c: CanConfig) -> dict[str, Any]:
+    kw: dict[str, Any] = {}
+    for item in c.bus_options:
+        k, v = item.split("=", 1)
+        kw[k.strip()] = parse_value(v.strip())
+    if c.bitrate:
+        kw["bitrate"] = c.bitrate
+    return kw
+
+
+def open_bus(c: CanConfig) -> can.BusABC:
+    """The python-can bus the config names; a bad name or a failure is one line."""
+    valid = sorted(can.interfaces.VALID_INTERFACES)
+    if c.interface not in valid:
+        raise ConfigError(f"config key 'can.interface': {c.interface!r} is not a python-can "
+                          f"interface; valid: {', '.join(valid)}")
+    try:
+        return can.Bus(interface=c.interface, channel=c.channel, **bus_kwargs(c))
+    except (can.CanError, OSError, ValueError, TypeError, ImportError, NotImplementedError) as err:
+        raise ActuatorError(f"CAN bus {c.interface}:{c.channel} cannot be opened: "
+                            f"{type(err).__name__}: {err}") from err
+
+
+def to_message(f: Frame) -> can.Message:
+    if f.is_remote_frame:
+        return can.Message(arbitration_id=f.arbitration_id, is_extended_id=f.is_extended_id,
+                           is_remote_frame=True, dlc=f.dlc or 0)
+    return can.Message(arbitration_id=f.arbitration_id, data=f.data,
+                       is_extended_id=f.is_extended_id)
+
+
+def mit_profile(c: CanConfig) -> mit.MitProfile:
+    """The configured profile with the config's range overrides."""
+    return mit.PROFILES[c.profile].with_limits(p_max=c.p_max_rad, v_max=c.v_max_rad_s,
+                                               t_max=c.t_max_nm, kp_max=c.kp_max,
+                                               kd_max=c.kd_max)
+
+
+def mit_reply_id(c: CanConfig, prof: mit.MitProfile) -> int:
+    return c.reply_id if c.reply_id >= 0 else prof.reply_id(c.motor_id)
+
+
+# -- unit conversion (pure) ------------------------------------------------------------------
+
+def to_controller(c: CanConfig, p_rad: float, v_rad_s: float, t_nm: float
+                  ) -> tuple[float, float, float]:
+    """Drive (rad, rad/s, N·m) → controller (deg, deg/s, force units)."""
+    d = c.direction
+    return (d * p_rad * c.position_deg_per_rad - c.zero_offset_deg,
+            d * v_rad_s * c.position_deg_per_rad, d * t_nm / c.torque_nm_per_unit)
+
+
+def to_drive(c: CanConfig, x_deg: float, v_deg_s: float, u: float) -> tuple[float, float, float]:
+    """Controller (deg, deg/s, force units) → drive (rad, rad/s, N·m); inverse of to_controller."""
+    d = c.direction
+    return (d * (x_deg + c.zero_offset_deg) / c.position_deg_per_rad,
+            d * v_deg_s / c.position_deg_per_rad, d * u * c.torque_nm_per_unit)
+
+
+class Unwrapper:
+    """Counts wraps of a position confined to ±half_span (MIT: ±P_MAX)."""
+
+    def __init__(self, half_span: float) -> None:
+        self.half = half_span
+        self.turns = 0
+        self.last: float | None = None
+
+    def __call__(self, p: float) -> float:
+        if self.last is not None:
+            d = p - self.last
+            if d > self.half:
+                self.turns -= 1
+            elif d < -self.half:
+                self.turns += 1
+        self.last = p
+        return p + self.turns * 2.0 * self.half
+
+
+# -- the shared driver -----------------------------------------------------------------------
+
+class CanMotor(ActuatorBase):
+    """What MIT and ODrive drivers share: bus thread, limits, watchdog, safe stop."""
+    kind = "can"
+
+    def __init__(self, cfg: Config, role: str, bus: can.BusABC | None = None) -> None:
+        self.c = cfg.can
+        self.role = role
+        self.name = role
+        self.label = self._label()
+        self._own_bus = bus is None
+        self._bus = open_bus(self.c) if bus is None else bus
+        self._send_lock = threading.Lock()
+        self._cond = threading.Condition()
+        self._enabled = False
+        self._fault = ""
+        self._stop = threading.Event()
+        self._tripping = False
+        self.counters = dict(sent=0, replies=0, missed=0, bus_errors=0, send_errors=0,
+                             clamped=0, foreign=0)
+        self._consec_missed = 0
+        self._last_cmd_ns = 0
+        self._fb = (math.nan, math.nan, math.nan, 0)
+        self._fresh = False
+        self.temperature_c = math.nan
+        _LIVE.add(self)
+        self._thread = threading.Thread(target=self._io_loop, name=f"can-{role}", daemon=True)
+        self._thread.start()
+
+    # subclass hooks
+    def _label(self) -> str:
+        raise NotImplementedError
+
+    def _on_frame(self, msg: can.Message, now_ns: int) -> None:
+        raise NotImplementedError
+
+    def _check_replies(self, now_ns: int) -> None:
+        """Count missed replies (protocol-specific)."""
+
+    def _disable_frames(self) -> list[Frame]:
+        raise NotImplementedError
+
+    def _torque_frames(self, t_nm: float) -> list[Frame]:
+        raise NotImplementedError
+
+    def _enable_sequence(self) -> None:
+        raise NotImplementedError
+
+    # -- Actuator --------------------------------------------------------------------------
+
+    def enable(self) -> None:
+        """Bring the drive up (all-zero command first), or raise ActuatorError saying why."""
+        if self._closed:
+            raise ActuatorError(f"{self.label}: enable() after close()")
+        if self._fault:
+            raise ActuatorError(self._fault)
+        with self._cond:
+            self._last_cmd_ns = 0           # no host watchdog until the drive is up
+        self._enable_sequence()
+        if self._fault:
+            raise ActuatorError(self._fault)
+        x = self._fb[0]
+        if not (self.c.position_min_deg <= x <= self.c.position_max_deg):
+            self.disable()
+            raise ActuatorError(f"{self.label}: position {x:.3f} deg is outside the soft limits "
+                                f"[{self.c.position_min_deg}, {self.c.position_max_deg}] deg; "
+                                f"not enabling")
+        with self._cond:
+            self._last_cmd_ns = time.perf_counter_ns()
+            self._consec_missed = 0
+        log.info("%s enabled", self.label)
+
+    def read(self) -> Feedback:
+        with self._cond:
+            x, v, u, t_ns = self._fb
+            fresh, self._fresh = self._fresh, False
+            return Feedback(x, v, u, t_ns, fresh, self._fault)
+
+    def command(self, u: float) -> None:
+        """Send the torque for `u` force units (clamped); ActuatorError after a safe stop."""
+        if not math.isfinite(u):
+            self._trip(f"{self.label}: non-finite command {u!r}")
+            raise ActuatorError(self._fault)
+        t_nm = self.c.direction * u * self.c.torque_nm_per_unit
+        lim = self.c.max_torque_nm
+        if abs(t_nm) > lim:
+            t_nm = math.copysign(lim, t_nm)
+            self.counters["clamped"] += 1
+        frames = self._torque_frames(t_nm)
+        with self._send_lock:
+            if self._fault:
+                raise ActuatorError(self._fault)
+            if not self._enabled:
+                raise ActuatorError(f"{self.label}: command({u!r}) while disabled; call "
+                                    f"enable() first")
+            now = time.perf_counter_ns()
+            with self._cond:
+                self._last_cmd_ns = now
+                self._note_request(now)
+            for f in frames:
+                self._send(f)
+
+    def disable(self) -> None:
+        """Send the disable frames (always, even if already disabled); never raises."""
+        with self._send_lock:
+            self._enabled = False
+            for f in self._disable_frames():
+                self._send(f, count=False)
+
+    def _release(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(timeout=1.0)
+        if self._own_bus:
+            try:
+                self._bus.shutdown()
+            except Exception:      # noqa: BLE001 - exit path
+                log.exception("%s: bus shutdown failed", self.label)
+        _LIVE.discard(self)
+
+    def status(self) -> dict[str, Any]:
+        """Counters, state and fault, for reports and logs (not for the loop)."""
+        with self._cond:
+            return dict(self.counters, enabled=self._enabled, fault=self._fault,
+                        temperature_c=self.temperature_c)
+
+    @property
+    def fault(self) -> str:
+        return self._fault
+
+    # -- internals ---------------------------------------------------------------------------
+
+    def _note_request(self, now_ns: int) -> None:
+        """Called (under _cond) when a command that expects a reply goes out."""
+
+    def _send(self, f: Frame, count: bool = True) -> bool:
+        try:
+            self._bus.send(to_message(f), timeout=self.c.send_timeout_s)
+            self.counters["sent"] += 1
+            return True
+        except (can.CanError, OSError, ValueError) as err:
+            self.counters["send_errors"] += 1
+            if count:
+                self._bus_error(f"send of {f.hex()} failed: {err}")
+            else:
+                log.warning("%s: send of %s failed: %s", self.label, f.hex(), err)
+            return False
+
+    def _bus_error(self, what: str) -> None:
+        self.counters["bus_errors"] += 1
+        n = self.counters["bus_errors"]
+        if n > self.c.max_bus_errors:
+            self._trip(f"{self.label}: {n} bus errors (max_bus_errors {self.c.max_bus_errors}); "
+                       f"last: {what}")
+
+    def _trip(self, reason: str) -> None:
+        """The safe stop: record the reason once, send the disable frames at once."""
+        with self._cond:
+            if self._fault:
+                return
+            self._fault = reason
+            self._cond.notify_all()
+        log.error("safe stop: %s", reason)
+        self.disable()
+
+    def _wait(self, pred: Callable[[], bool], what: str, timeout_s: float | None = None) -> None:
+        t = self.c.enable_timeout_s if timeout_s is None else timeout_s
+        with self._cond:
+            ok = self._cond.wait_for(lambda: pred() or bool(self._fault), timeout=t)
+        if self._fault:
+            raise ActuatorError(self._fault)
+        if not ok:
+            self.disable()
+            raise ActuatorError(f"{self.label}: no answer to {what} within {t} s (check power, "
+                                f"wiring, bitrate, ids and can.profile)")
+
+    def _update(self, p_rad: float, v_rad_s: float, t_nm: float, now_ns: int,
+                temperature_c: float | None) -> None:
+        x, v, u = to_controller(self.c, p_rad, v_rad_s, t_nm)
+        with self._cond:
+            self._fb = (x, v, u, now_ns)
+            self._fresh = True
+            self.counters["replies"] += 1
+            self._consec_missed = 0
+            if temperature_c is not None:
+                self.temperature_c = temperature_c
+            enabled = self._enabled
+            self._cond.notify_all()
+        c = self.c
+        if temperature_c is not None and temperature_c > c.max_temperature_c:
+            self._trip(f"{self.label}: temperature {temperature_c:.0f} °C above "
+                       f"max_temperature_c {c.max_temperature_c:g} °C")
+        elif enabled and abs(v_rad_s) > c.max_velocity_rad_s:
+            self._trip(f"{self.label}: velocity {v_rad_s:.3f} rad/s beyond "
+                       f"max_velocity_rad_s {c.max_velocity_rad_s:g}")
+        elif enabled and not (c.position_min_deg <= x <= c.position_max_deg):
+            self._trip(f"{self.label}: position {x:.3f} deg outside the soft limits "
+                       f"[{c.position_min_deg:g}, {c.position_max_deg:g}] deg")
+
+    def _io_loop(self) -> None:
+        poll = self.c.io_poll_s
+        while not self._stop.is_set():
+            try:
+                try:
+                    msg = self._bus.recv(timeout=poll)
+                except (can.CanError, OSError, ValueError) as err:
+                    if self._stop.is_set():
+                        break
+                    self._bus_error(f"receive failed: {err}")
+                    self._stop.wait(poll)
+                    continue
+                now = time.perf_counter_ns()
+                if msg is not None:
+                    if msg.is_error_frame:
+                        self._bus_error(f"error frame 0x{msg.arbitration_id:X} "
+                                        f"{bytes(msg.data).hex(' ')}".rstrip())
+                    else:
+                        self._on_frame(msg, now)
+                if self._enabled:
+                    last = self._last_cmd_ns
+                    if last and now - last > self.c.watchdog_timeout_s * NS:
+                        self._trip(f"{self.label}: no command for {(now - last) / NS:.3f} s "
+                                   f"(watchdog_timeout_s {self.c.watchdog_timeout_s:g})")
+                    self._check_replies(now)
+            except Exception as err:     # noqa: BLE001 - the monitor must not die silently
+                self._trip(f"{self.label}: bus thread failed: {type(err).__name__}: {err}")
+                log.exception("%s: bus thread", self.label)
+                self._stop.wait(poll)
+
+
+class MitMotor(CanMotor):
+    """A motor speaking the MIT mini-cheetah protocol (Damiao, CubeMars AK, Katz, MyActuator)."""
+    kind = "mit"
+
+    def __init__(self, cfg: Config, role: str, bus: can.BusABC | None = None) -> None:
+        self.prof = mit_profile(cfg.can)
+        self.reply_id = mit_reply_id(cfg.can, self.prof)
+        self.cmd_id = self.prof.cmd_id(cfg.can.motor_id)
+        self._pending: deque[int] = deque(maxlen=1024)
+        self._unwrap = Unwrapper(self.prof.limits.p_max) if cfg.can.unwrap_position else None
+        self.last_reply: mit.MitFeedback | None = None
+        self._reg_pending = False
+        mid = cfg.can.motor_id
+        self._f_disable = mit.special_frame(self.prof, mid, mit.DISABLE)
+        self._f_enable = mit.special_frame(self.prof, mid, mit.ENABLE)
+        self._f_clear = mit.special_frame(self.prof, mid, mit.CLEAR_ERROR)
+        self._f_limp = mit.torque_frame(self.prof, mid, 0.0)
+        super().__init__(cfg, role, bus)
+
+    def _label(self) -> str:
+        return (f"motor {self.role!r} ({self.c.profile} id 0x{self.c.motor_id:02X} on "
+                f"{self.c.interface}:{self.c.channel})")
+
+    def _torque_frames(self, t_nm: float) -> list[Frame]:
+        return [mit.torque_frame(self.prof, self.c.motor_id, t_nm)]
+
+    def _disable_frames(self) -> list[Frame]:
+        return [self._f_limp, self._f_disable]
+
+    def _note_request(self, now_ns: int) -> None:
+        self._pending.append(now_ns)
+
+    def _request(self, f: Frame, what: str) -> None:
+        """Send a frame that gets one reply, and wait for it."""
+        with self._cond:
+            n = self.counters["replies"]
+            self._note_request(time.perf_counter_ns())
+        with self._send_lock:
+            self._send(f)
+        self._wait(lambda: self.counters["replies"] > n, what)
+
+    def _enable_sequence(self) -> None:
+        c = self.c
+        self._request(self._f_disable, "disable (FD)")
+        st = self.last_reply.status if self.last_reply else None
+        if st == mit.DM_TIMEOUT:
+            # a previous host stopped commanding: that latch is expected, clear it
+            self._request(self._f_clear, "clear error (FB)")
+            st = self.last_reply.status
+        if st is not None and st not in (mit.DM_DISABLED, mit.DM_ENABLED):
+            raise ActuatorError(f"{self.label}: drive in fault before enable: status 0x{st:X} "
+                                f"({mit.DM_STATUS.get(st, 'unknown')}); clear it and retry")
+        if self.prof.vendor == "damiao" and c.drive_timeout_ms > 0:
+            ticks = round(c.drive_timeout_ms * 20)          # 50 µs ticks
+            self._reg_pending = True
+            self._request(mit.dm_write_register(c.motor_id, mit.DM_RID_TIMEOUT, ticks),
+                          "write of the TIMEOUT register")
+            self._reg_pending = False
+        self._request(self._f_limp, "the all-zero command")
+        with self._send_lock:
+            self._enabled = True            # replies to FC are judged as an enabled drive
+        try:
+            self._request(self._f_enable, "enable (FC)")
+        except ActuatorError:
+            self._enabled = False
+            raise
+        if self.prof.byte0 == "status_id" and self.last_reply.status != mit.DM_ENABLED:
+            self.disable()
+            raise ActuatorError(f"{self.label}: drive did not enable (status "
+                                f"0x{self.last_reply.status:X}); is CTRL_MODE MIT?")
+
+    def _on_frame(self, msg: can.Message, now_ns: int) -> None:
+        data = bytes(msg.data)
+        if msg.is_remote_frame or msg.is_extended_id:
+            self.counters["foreign"] += 1
+            return
+        if self._reg_pending and msg.arbitration_id == self.reply_id:
+            svc = mit.dm_parse_service(data)
+            if svc is not None and svc[0] == self.c.motor_id and \
+                    svc[1] in (mit.DM_OP_READ, mit.DM_OP_WRITE):
+                self._reg_pending = False
+                self._on_register_reply(now_ns)
+                return
+        if not mit.reply_matches(self.prof, self.c.motor_id, self.reply_id,
+                                 msg.arbitration_id, data):
+            self.counters["foreign"] += 1
+            return
+        fb = mit.unpack_reply(self.prof, data)
+        with self._cond:
+            if self._pending:
+                self._pending.popleft()
+            self.last_reply = fb
+            enabled = self._enabled
+        p = self._unwrap(fb.p) if self._unwrap else fb.p
+        temps = [t for t in (fb.temperature_c, fb.temperature2_c) if t is not None]
+        self._update(p, fb.v, fb.t, now_ns, max(temps) if temps else None)
+        why = mit.describe_fault(self.prof, fb, enabled)
+        if why and enabled:
+            self._trip(f"{self.label}: {why}")
+
+    def _on_register_reply(self, now_ns: int) -> None:
+        with self._cond:
+            if self._pending:
+                self._pending.popleft()
+            self.counters["replies"] += 1
+            self._consec_missed = 0
+            self._cond.notify_all()
+
+    def _check_replies(self, now_ns: int) -> None:
+        limit = self.c.reply_timeout_s * NS
+        with self._cond:
+            while self._pending and now_ns - self._pending[0] > limit:
+                self._pending.popleft()
+                self.counters["missed"] += 1
+                self._consec_missed += 1
+            n = self._consec_missed
+        if n > self.c.max_missed_replies:
+            self._trip(f"{self.label}: {n} replies missed in a row (max_missed_replies "
+                       f"{self.c.max_missed_replies}, reply_timeout_s {self.c.reply_timeout_s:g})")
+
+
+class OdriveMotor(CanMotor):
+    """An ODrive axis over CANSimple in torque control."""
+    kind = "odrive"
+
+    def __init__(self, cfg: Config, role: str, bus: can.BusABC | None = None) -> None:
+        c = cfg.can
+        self.node = c.node_id
+        self.version = c.odrive_firmware
+        self.heartbeat: od.Heartbeat | None = None
+        self._hb_count = 0
+        self._last_enc_ns = 0
+        self._torque_est = math.nan
+        self._armed = False                 # closed loop seen since enable()
+        self._f_idle = od.set_axis_state(c.node_id, od.AxisState.IDLE)
+        self._f_zero = od.set_input_torque(c.node_id, 0.0)
+        self._f_poll = od.request(c.node_id, od.Cmd.GET_ENCODER_ESTIMATES)
+        super().__init__(cfg, role, bus)
+
+    def _label(self) -> str:
+        return (f"motor {self.role!r} (odrive node {self.c.node_id} on "
+                f"{self.c.interface}:{self.c.channel})")
+
+    def _torque_frames(self, t_nm: float) -> list[Frame]:
+        f = od.set_input_torque(self.node, t_nm)
+        return [f, self._f_poll] if self.c.odrive_poll_encoder else [f]
+
+    def _disable_frames(self) -> list[Frame]:
+        return [self._f_zero, self._f_idle]
+
+    def _enable_sequence(self) -> None:
+        n = self.node
+        with self._send_lock:
+            for f in (od.clear_errors(n, self.version),
+                      od.set_controller_mode(n, od.ControlMode.TORQUE_CONTROL,
+                                             od.InputMode.PASSTHROUGH),
+                      self._f_zero, od.request(n, od.Cmd.HEARTBEAT)):
+                self._send(f)
+        self._armed = False
+        hb0 = self._hb_count
+        self._wait(lambda: self._hb_count > hb0, "a heartbeat request")
+        with self._send_lock:
+            self._enabled = True
+            self._send(od.set_axis_state(n, od.AxisState.CLOSED_LOOP_CONTROL))
+            self._send(od.request(n, od.Cmd.HEARTBEAT))
+            self._send(self._f_poll)
+        try:
+            hb1 = self._hb_count
+            self._wait(lambda: self._hb_count > hb1 and self.heartbeat is not None
+                       and self.heartbeat.axis_state == od.AxisState.CLOSED_LOOP_CONTROL
+                       and self._last_enc_ns > 0, "closed-loop control (Set_Axis_State 8)")
+            self._armed = True
+        except ActuatorError:
+            self._enabled = False
+            raise
+
+    def _on_frame(self, msg: can.Message, now_ns: int) -> None:
+        node, cmd = od.split_id(msg.arbitration_id)
+        if node != self.node or msg.is_extended_id or msg.is_remote_frame or len(msg.data) < 8:
+            self.counters["foreign"] += 1    # includes our own echoed requests and commands
+            return
+        data = bytes(msg.data)
+        if cmd == od.Cmd.GET_ENCODER_ESTIMATES:
+            pos, vel = od.decode_encoder_estimates(data)
+            self._last_enc_ns = now_ns
+            self._update(pos * TWO_PI, vel * TWO_PI, self._torque_est, now_ns, None)
+        elif cmd == od.Cmd.HEARTBEAT:
+            hb = od.decode_heartbeat(data, self.version)
+            with self._cond:
+                self.heartbeat = hb
+                self._hb_count += 1
+                enabled = self._enabled
+                self._cond.notify_all()
+            if enabled and hb.axis_error:
+                self._trip(f"{self.label}: axis error 0x{hb.axis_error:08X} "
+                           f"({od.error_names(hb.axis_error, self.version)}), state "
+                           f"{_state_name(hb.axis_state)}")
+            elif enabled and self._armed and hb.axis_state != od.AxisState.CLOSED_LOOP_CONTROL:
+                self._trip(f"{self.label}: axis left closed-loop control (state "
+                           f"{_state_name(hb.axis_state)})")
+        elif cmd == od.Cmd.GET_TEMPERATURE and self.version == "0.6":
+            fet, motor = od.decode_temperature(data)
+            t = max(fet, motor)
+            with self._cond:
+                self.temperature_c = t
+            if t > self.c.max_temperature_c:
+                self._trip(f"{self.label}: temperature {t:.0f} °C above max_temperature_c "
+                           f"{self.c.max_temperature_c:g} °C")
+        elif cmd == od.Cmd.GET_TORQUES and self.version == "0.6":
+            self._torque_est = od.decode_torques(data)[1]
+        elif cmd == od.Cmd.GET_ERROR and self.version == "0.6":
+            active, _ = od.decode_error(data)
+            if active and self._enabled:
+                self._trip(f"{self.label}: active errors 0x{active:08X} "
+                           f"({od.error_names(active)})")
+        else:
+            self.counters["foreign"] += 1
+
+    def _check_replies(self, now_ns: int) -> None:
+        last = self._last_enc_ns
+        if not last:
+            return
+        n = int((now_ns - last) / (self.c.reply_timeout_s * NS))
+        with self._cond:
+            if n > self._consec_missed:
+                self.counters["missed"] += n - self._consec_missed
+                self._consec_missed = n
+        if n > self.c.max_missed_replies:
+            self._trip(f"{self.label}: no encoder estimate for {(now_ns - last) / NS:.3f} s "
+                       f"({n} × reply_timeout_s {self.c.reply_timeout_s:g} > "
+                       f"max_missed_replies {self.c.max_missed_replies})")
+
+
+def _state_name(state: int) -> str:
+    try:
+        return f"{state} {od.AxisState(state).name}"
+    except ValueError:
+        return str(state)
+
+
+def make_mit_actuator(cfg: Config, role: str) -> MitMotor:
+    return MitMotor(cfg, role)
+
+
+def make_odrive_actuator(cfg: Config, role: str) -> OdriveMotor:
+    return OdriveMotor(cfg, role)

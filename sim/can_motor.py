@@ -1,0 +1,508 @@
+"""Simulated CAN motors that answer exactly like the real drives (same frames, ids and replies).
+
+`SimMitMotor` (CAN.md §1.11) and `SimOdrive` (§2.8) listen on a python-can bus in a thread, decode
+what they receive with the same pure codecs the drivers use, drive the plant of `sim/models.py`
+and answer after `can.sim_reply_latency_s`. They keep their own watchdog (`can.sim_timeout_s`),
+and faults can be injected (`can.sim_fault`, or `inject()` at run time): no reply, drive error
+flags, over-temperature, bus error frames.
+
+The plant is the paper's (1), in controller units, seen through the same scale factors the
+driver uses (`common.motors.driver.to_drive`), so a CAN pair behaves like the in-process
+simulator. Optionally the env wall acts on it (`can.sim_wall`).
+
+As a process (for a pair of teleoperation processes over udp_multicast):
+    python -m sim.can_motor --interface udp_multicast --channel 239.74.163.2 \
+        --protocol mit --profile dm-j4310 --motor-id 1 --duration-s 60
+It prints one line ``ready`` when it listens, and ends by itself after --duration-s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+import threading
+import time
+from typing import Any
+
+import can
+
+from common.config import Config, load_config
+from common.errors import TeleopError
+from common.motors import mit, odrive as od
+from common.motors.driver import mit_profile, mit_reply_id, open_bus, to_controller, to_drive, \
+    to_message
+from common.motors.frame import Frame
+
+from .models import integrate, plant_params, wall_force, wall_params
+
+FAULTS = ("none", "no_reply", "error", "over_temperature", "bus_error")
+ERROR_FRAME_ID = 0x20000004     # linux can/error.h: CAN_ERR_CRTL (controller problems)
+
+
+class SimCanMotor:
+    """The plant, the reply timing and the fault switch the two drive kinds share."""
+
+    def __init__(self, cfg: Config, bus: can.BusABC | None = None) -> None:
+        self.cfg = cfg
+        self.c = cfg.can
+        self._own_bus = bus is None
+        self.bus = open_bus(self.c) if bus is None else bus
+        self.plant = plant_params(cfg)
+        self.wall = wall_params(cfg) if self.c.sim_wall else None
+        self.x = 0.0          # controller units: deg, deg/s
+        self.v = 0.0
+        self.t_last = time.perf_counter()
+        self.sim_t = 0.0
+        self.fault = self.c.sim_fault
+        self.fault_after_s = self.c.sim_fault_after_s
+        self.enabled_at: float | None = None
+        self.received = 0
+        self.replies = 0
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    # -- life cycle --------------------------------------------------------------------------
+
+    def start(self) -> "SimCanMotor":
+        self._thread = threading.Thread(target=self.run, name="sim-can-motor", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=2.0)
+        if self._own_bus:
+            self.bus.shutdown()
+
+    def __enter__(self) -> "SimCanMotor":
+        return self.start()
+
+    def __exit__(self, *exc: Any) -> None:
+        self.stop()
+
+    def inject(self, fault: str, after_s: float = 0.0) -> None:
+        """Switch a fault on (or "none" off), `after_s` after enable (0: now)."""
+        if fault not in FAULTS:
+            raise ValueError(f"fault {fault!r} is not one of {', '.join(FAULTS)}")
+        with self._lock:
+            self.fault = fault
+            self.fault_after_s = after_s
+
+    def run(self, duration_s: float | None = None) -> None:
+        deadline = None if duration_s is None else time.perf_counter() + duration_s
+        poll = self.c.io_poll_s
+        while not self._stop.is_set() and (deadline is None or time.perf_counter() < deadline):
+            try:
+                msg = self.bus.recv(timeout=min(poll, self._next_event_s()))
+            except (can.CanError, OSError, ValueError):
+                if self._stop.is_set():
+                    break
+                time.sleep(poll)
+                continue
+            now = time.perf_counter()
+            with self._lock:
+                self._advance(now)
+                replies = self._handle(msg, now) if msg is not None and \
+                    not msg.is_error_frame else []
+                cyclic = self._timers(now)
+            if replies:
+                self._send(replies, delay=True)
+            if cyclic:
+                self._send(cyclic, delay=False)
+
+    # -- shared parts ------------------------------------------------------------------------
+
+    def _next_event_s(self) -> float:
+        return self.c.io_poll_s
+
+    def fault_active(self, now: float) -> str:
+        """The injected fault in force now: `fault_after_s` counts from the last enable."""
+        if self.fault == "none" or self.fault_after_s <= 0:
+            return self.fault
+        if self.enabled_at is None:
+            return "none"
+        return self.fault if now - self.enabled_at >= self.fault_after_s else "none"
+
+    def _send(self, frames: list[Frame], delay: bool) -> None:
+        lat = self.c.sim_reply_latency_s
+        if delay and lat > 0:
+            time.sleep(lat)
+        for f in frames:
+            try:
+                self.bus.send(to_message(f), timeout=self.c.send_timeout_s)
+                self.replies += 1
+            except (can.CanError, OSError, ValueError):
+                pass
+        if self.fault_active(time.perf_counter()) == "bus_error":
+            try:
+                self.bus.send(can.Message(arbitration_id=ERROR_FRAME_ID, is_error_frame=True,
+                                          is_extended_id=True, data=bytes(8)))
+            except (can.CanError, OSError, ValueError):
+                pass
+
+    def torque_units(self, now: float) -> float:
+        """Force units the drive applies now (subclasses)."""
+        return 0.0
+
+    def _advance(self, now: float) -> None:
+        """Integrate the plant from the last call to now, the drive's torque law per step."""
+        dt_total = min(now - self.t_last, 0.05)     # a stalled thread must not blow up the plant
+        self.t_last = now
+        if dt_total <= 0:
+            return
+        h = self.cfg.sim.dt_s
+        n = max(1, math.ceil(dt_total / h))
+        h = dt_total / n
+        force = (lambda x, v, t: wall_force(self.wall, x, v)) if self.wall else (lambda x, v, t: 0.0)
+        for _ in range(n):
+            u = self.torque_units(now)
+            self.x, self.v = integrate(self.plant, self.x, self.v, u, force, self.sim_t, h,
+                                       self.cfg.sim.substeps, self.cfg.sim.integrator)
+            self.sim_t += h
+
+    def drive_state(self) -> tuple[float, float]:
+        """(p rad, v rad/s) the drive's encoder reads."""
+        p, v, _ = to_drive(self.c, self.x, self.v, 0.0)
+        return p, v
+
+    def _handle(self, msg: can.Message, now: float) -> list[Frame]:
+        raise NotImplementedError
+
+    def _timers(self, now: float) -> list[Frame]:
+        return []
+
+
+class SimMitMotor(SimCanMotor):
+    """An MIT-protocol drive: one reply per frame addressed to it (§1.11)."""
+
+    def __init__(self, cfg: Config, bus: can.BusABC | None = None) -> None:
+        super().__init__(cfg, bus)
+        self.prof = mit_profile(self.c)
+        self.id = self.c.motor_id
+        self.cmd_id = self.prof.cmd_id(self.id)
+        self.reply_id = mit_reply_id(self.c, self.prof)
+        self.dlc = self.c.sim_reply_dlc or self.prof.reply_dlc
+        self.enabled = False
+        self.cmd = mit.MitCommand()
+        self.last_cmd = 0.0
+        self.latched = 0                 # Damiao fault status / CubeMars error, until cleared
+        self.p_zero = 0.0                # rad, set by FE while disabled
+        lim = self.prof.limits
+        self.registers: dict[int, float | int] = {
+            mit.DM_RID_MST_ID: self.reply_id, mit.DM_RID_ESC_ID: self.id,
+            mit.DM_RID_TIMEOUT: round(self.c.sim_timeout_s / 50e-6),
+            mit.DM_RID_CTRL_MODE: mit.DM_MODE_MIT,
+            mit.DM_RID_PMAX: lim.p_max, mit.DM_RID_VMAX: lim.v_max, mit.DM_RID_TMAX: lim.t_max}
+
+    def timeout_s(self) -> float:
+        if self.prof.vendor == "damiao":
+            return self.registers[mit.DM_RID_TIMEOUT] * 50e-6
+        return self.c.sim_timeout_s
+
+    def tau_nm(self) -> float:
+        if not self.enabled:
+            return 0.0
+        p, v = self.drive_state()
+        c = self.cmd
+        tau = c.kp * (c.p - (p - self.p_zero)) + c.kd * (c.v - v) + c.t
+        lim = self.prof.limits.t_max
+        return max(-lim, min(lim, tau))
+
+    def torque_units(self, now: float) -> float:
+        return to_controller(self.c, 0.0, 0.0, self.tau_nm())[2]
+
+    def _fault_codes(self, now: float) -> tuple[int, float]:
+        """(latched code or 0, temperature) after applying an active fault."""
+        f = self.fault_active(now)
+        temp = self.c.sim_temperature_c
+        dm = self.prof.vendor == "damiao"
+        if f == "error" and not self.latched:
+            self.latched = 0xA if dm else 2                   # over-current
+            self.enabled = False
+        elif f == "over_temperature":
+            temp = self.c.sim_fault_temperature_c
+            if not self.latched:
+                self.latched = mit.DM_OVER_TEMPERATURE[0] if dm else mit.CUBEMARS_OVER_TEMPERATURE
+                self.enabled = False
+        return self.latched, temp
+
+    def reply(self, now: float) -> Frame:
+        code, temp = self._fault_codes(now)
+        p, v = self.drive_state()
+        p -= self.p_zero
+        half = self.prof.limits.p_max
+        p = (p + half) % (2 * half) - half                   # the drive's position wraps
+        tau = self.tau_nm()
+        if self.prof.vendor == "damiao":
+            status = code or (mit.DM_ENABLED if self.enabled else mit.DM_DISABLED)
+            data = mit.pack_reply(self.prof, self.id, p, v, tau, status=status,
+                                  temperature_c=temp, temperature2_c=temp - 2, dlc=self.dlc)
+        else:
+            data = mit.pack_reply(self.prof, self.id, p, v, tau, temperature_c=temp,
+                                  error=code if self.prof.tail == "temp_err" else 0, dlc=self.dlc)
+        return Frame(self.reply_id, data)
+
+    def _handle(self, msg: can.Message, now: float) -> list[Frame]:
+        if msg.is_remote_frame or msg.is_extended_id:
+            return []
+        data = bytes(msg.data)
+        if msg.arbitration_id == mit.DM_SERVICE_ID and self.prof.vendor == "damiao":
+            return self._service(data, now)
+        if msg.arbitration_id != self.cmd_id or len(data) != 8:
+            return []                   # not for us (also our own replies on udp_multicast)
+        self.received += 1
+        kind = mit.special_kind(data)
+        if kind == "enable":
+            if not self.latched:
+                self.enabled = True
+                self.enabled_at = now
+                self.last_cmd = now
+        elif kind == "disable":
+            self.enabled = False
+            self.cmd = mit.MitCommand()
+        elif kind == "zero":
+            if not self.enabled:
+                self.p_zero = self.drive_state()[0]
+        elif kind == "clear":
+            if self.prof.vendor == "damiao":
+                self.latched = 0
+        else:
+            self.last_cmd = now
+            if self.enabled:
+                self.cmd = mit.unpack_command(self.prof.limits, data)
+        if self.fault_active(now) == "no_reply":
+            return []
+        return [self.reply(now)]
+
+    def _service(self, data: bytes, now: float) -> list[Frame]:
+        svc = mit.dm_parse_service(data)
+        if svc is None or svc[0] != self.id:
+            return []
+        _, op, rid, raw = svc
+        if self.fault_active(now) == "no_reply":
+            return []
+        if op == mit.DM_OP_REFRESH:
+            return [self.reply(now)]
+        if op == mit.DM_OP_WRITE and rid in self.registers:
+            self.registers[rid] = mit.dm_decode_register_value(rid, raw)
+        if op in (mit.DM_OP_READ, mit.DM_OP_WRITE) and rid in self.registers:
+            value = mit.dm_register_value(rid, self.registers[rid])
+            return [Frame(self.reply_id, bytes((self.id & 0xFF, self.id >> 8, op, rid)) + value)]
+        return []
+
+    def _timers(self, now: float) -> list[Frame]:
+        t = self.timeout_s()
+        if self.enabled and t > 0 and now - self.last_cmd > t:
+            if self.prof.vendor == "damiao":
+                self.enabled = False                  # disables and latches 0xD
+                self.latched = mit.DM_TIMEOUT
+            else:
+                self.cmd = mit.MitCommand()           # Katz-like: zero commands
+        return []
+
+
+class SimOdrive(SimCanMotor):
+    """An ODrive axis on CANSimple (§2.8): cyclic heartbeat/encoder, RTR answers, watchdog."""
+
+    def __init__(self, cfg: Config, bus: can.BusABC | None = None) -> None:
+        super().__init__(cfg, bus)
+        self.node = self.c.node_id
+        self.version = self.c.odrive_firmware
+        self.bits = od.error_bits(self.version)
+        self.state = od.AxisState.IDLE
+        self.control_mode = od.ControlMode.POSITION_CONTROL
+        self.input_mode = od.InputMode.PASSTHROUGH
+        self.input_torque = 0.0
+        self.axis_error = 0
+        self.disarm_reason = 0
+        self.last_feed = time.perf_counter()
+        self.t_max = self.c.t_max_nm or mit_profile(self.c).limits.t_max
+        now = time.perf_counter()
+        self.next_hb = now
+        self.next_enc = now
+
+    def _next_event_s(self) -> float:
+        now = time.perf_counter()
+        nxt = min(self.next_hb, self.next_enc if self.c.sim_encoder_period_s > 0 else math.inf)
+        return max(0.0, nxt - now)
+
+    def tau_nm(self) -> float:
+        if self.state != od.AxisState.CLOSED_LOOP_CONTROL or \
+                self.control_mode != od.ControlMode.TORQUE_CONTROL:
+            return 0.0
+        return max(-self.t_max, min(self.t_max, self.input_torque))
+
+    def torque_units(self, now: float) -> float:
+        return to_controller(self.c, 0.0, 0.0, self.tau_nm())[2]
+
+    def _disarm(self, bit: int) -> None:
+        self.state = od.AxisState.IDLE
+        self.axis_error |= bit
+        self.disarm_reason = self.axis_error
+
+    def _apply_fault(self, now: float) -> float:
+        f = self.fault_active(now)
+        if f == "error" and self.state == od.AxisState.CLOSED_LOOP_CONTROL:
+            self._disarm(0x20 if self.version == "0.6" else 0x40)     # DRV_FAULT / MOTOR_FAILED
+        if f == "over_temperature":
+            if self.state == od.AxisState.CLOSED_LOOP_CONTROL:
+                self._disarm(self.bits["over_temperature"])
+            return self.c.sim_fault_temperature_c
+        return self.c.sim_temperature_c
+
+    def message(self, cmd: int, now: float) -> Frame | None:
+        temp = self._apply_fault(now)
+        n = self.node
+        if cmd == od.Cmd.HEARTBEAT:
+            return od.encode_heartbeat(n, od.Heartbeat(self.axis_error, int(self.state), 0, True),
+                                       self.version)
+        if cmd == od.Cmd.GET_ENCODER_ESTIMATES:
+            p, v = self.drive_state()
+            return od.encode_encoder_estimates(n, p / (2 * math.pi), v / (2 * math.pi))
+        if cmd == od.Cmd.GET_ERROR:
+            return od.encode_error(n, self.axis_error, self.disarm_reason)
+        if cmd == od.Cmd.GET_TEMPERATURE and self.version == "0.6":
+            return od.encode_temperature(n, temp, temp)
+        if cmd == od.Cmd.GET_TORQUES and self.version == "0.6":
+            return od.encode_torques(n, self.input_torque, self.tau_nm())
+        return None
+
+    def _handle(self, msg: can.Message, now: float) -> list[Frame]:
+        node, cmd = od.split_id(msg.arbitration_id)
+        if node != self.node or msg.is_extended_id:
+            return []
+        data = bytes(msg.data)
+        is_request = msg.is_remote_frame or len(data) == 0
+        host_cmds = (od.Cmd.ESTOP, od.Cmd.SET_AXIS_STATE, od.Cmd.SET_CONTROLLER_MODE,
+                     od.Cmd.SET_INPUT_POS, od.Cmd.SET_INPUT_VEL, od.Cmd.SET_INPUT_TORQUE,
+                     od.Cmd.SET_LIMITS, od.Cmd.CLEAR_ERRORS, od.Cmd.REBOOT)
+        if not is_request and cmd not in host_cmds:
+            return []                    # our own cyclic frames, echoed by udp_multicast
+        self.received += 1
+        if od.feeds_watchdog(cmd, self.version):
+            self.last_feed = now
+        if cmd == od.Cmd.ESTOP:
+            self._disarm(self.bits["estop"])
+        elif cmd == od.Cmd.CLEAR_ERRORS:
+            self.axis_error = 0
+            self.disarm_reason = 0
+        elif cmd == od.Cmd.SET_AXIS_STATE and not is_request:
+            want = od.decode_u32(data)
+            if want == od.AxisState.CLOSED_LOOP_CONTROL and not self.axis_error:
+                self.state = od.AxisState.CLOSED_LOOP_CONTROL
+                self.enabled_at = now
+                self.last_feed = now
+            elif want == od.AxisState.IDLE:
+                self.state = od.AxisState.IDLE
+        elif cmd == od.Cmd.SET_CONTROLLER_MODE and not is_request:
+            if self.state == od.AxisState.IDLE:
+                self.control_mode, self.input_mode = od.decode_set_controller_mode(data)
+        elif cmd == od.Cmd.SET_INPUT_TORQUE and not is_request:
+            self.input_torque = od.decode_f32(data)
+        elif is_request:
+            if self.fault_active(now) == "no_reply":
+                return []
+            f = self.message(cmd, now)
+            return [f] if f is not None else []
+        return []
+
+    def _timers(self, now: float) -> list[Frame]:
+        out: list[Frame] = []
+        t = self.c.sim_timeout_s
+        if self.state == od.AxisState.CLOSED_LOOP_CONTROL and t > 0 and now - self.last_feed > t:
+            self._disarm(self.bits["watchdog"])
+        silent = self.fault_active(now) == "no_reply"
+        if now >= self.next_hb:
+            self.next_hb = now + self.c.sim_heartbeat_period_s
+            if not silent:
+                for cmd in (od.Cmd.HEARTBEAT, od.Cmd.GET_TEMPERATURE, od.Cmd.GET_TORQUES):
+                    f = self.message(cmd, now)
+                    if f is not None:
+                        out.append(f)
+        if self.c.sim_encoder_period_s > 0 and now >= self.next_enc:
+            self.next_enc = max(self.next_enc + self.c.sim_encoder_period_s, now)
+            if not silent:
+                out.append(self.message(od.Cmd.GET_ENCODER_ESTIMATES, now))
+        return out
+
+
+SIM_MOTORS = {"mit": SimMitMotor, "odrive": SimOdrive}
+
+
+def make_sim_can_motor(protocol: str, cfg: Config, bus: can.BusABC | None = None) -> SimCanMotor:
+    try:
+        cls = SIM_MOTORS[protocol]
+    except KeyError:
+        raise TeleopError(f"simulated CAN motor protocol {protocol!r} is not one of "
+                          f"{', '.join(SIM_MOTORS)}") from None
+    return cls(cfg, bus)
+
+
+# -- the process -----------------------------------------------------------------------------
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m sim.can_motor", description=__doc__.split("\n")[0])
+    p.add_argument("--config", help="TOML file (its [can] section is used)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="config override, repeatable")
+    p.add_argument("--protocol", choices=tuple(SIM_MOTORS), default="mit")
+    p.add_argument("--interface")
+    p.add_argument("--channel")
+    p.add_argument("--bus-option", action="append", default=[], metavar="KEY=VALUE",
+                   help="extra python-can Bus argument, e.g. port=43113")
+    p.add_argument("--profile")
+    p.add_argument("--motor-id", type=int)
+    p.add_argument("--reply-id", type=int)
+    p.add_argument("--node-id", type=int)
+    p.add_argument("--fault", choices=FAULTS)
+    p.add_argument("--fault-after-s", type=float)
+    p.add_argument("--latency-s", type=float, help="reply latency (can.sim_reply_latency_s)")
+    p.add_argument("--timeout-s", type=float, help="drive watchdog (can.sim_timeout_s)")
+    p.add_argument("--wall", action="store_true", help="the env wall acts on the plant")
+    p.add_argument("--duration-s", type=float, default=30.0, help="end by itself after this")
+    return p
+
+
+def config_from_args(args: argparse.Namespace) -> Config:
+    sets = list(args.set)
+    pairs = [("interface", args.interface), ("channel", args.channel), ("profile", args.profile),
+             ("motor_id", args.motor_id), ("reply_id", args.reply_id), ("node_id", args.node_id),
+             ("sim_fault", args.fault), ("sim_fault_after_s", args.fault_after_s),
+             ("sim_reply_latency_s", args.latency_s), ("sim_timeout_s", args.timeout_s)]
+    for key, val in pairs:
+        if val is not None:
+            sets.append(f"can.{key}={val!r}" if isinstance(val, str) else f"can.{key}={val}")
+    if args.bus_option:
+        sets.append("can.bus_options=[" + ", ".join(repr(o) for o in args.bus_option) + "]")
+    if args.wall:
+        sets.append("can.sim_wall=true")
+    return load_config(args.config, [s.replace("'", '"') for s in sets])
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    stop = threading.Event()
+
+    def _stop(signum: int, frame: Any) -> None:
+        stop.set()
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    try:
+        cfg = config_from_args(args)
+        motor = make_sim_can_motor(args.protocol, cfg)
+    except TeleopError as err:
+        print(f"sim.can_motor: error: {err}", file=sys.stderr)
+        return 2
+    with motor:
+        print("ready", flush=True)
+        stop.wait(args.duration_s)
+    print(f"done received={motor.received} replies={motor.replies}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
