@@ -1,0 +1,144 @@
+"""Across processes over python-can's udp_multicast: a simulated drive in a subprocess answers
+the driver in this process; and a driver in a subprocess is stopped by SIGTERM or by an uncaught
+exception, and its disable frame is seen on the bus. udp_multicast echoes one's own frames, so
+both sides filter by arbitration id. Each test has its own multicast group and port."""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import can
+import pytest
+
+from common.motors import mit, odrive as od
+from common.motors.driver import MitMotor, OdriveMotor
+
+from conftest_can import can_cfg, drain, run_for
+
+pytestmark = pytest.mark.timeout(60)
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def group():
+    return f"239.74.{random.randint(100, 250)}.{random.randint(1, 250)}", random.randint(40000, 59999)
+
+
+def start(args: list[str], duration_s: float = 15.0) -> subprocess.Popen:
+    p = subprocess.Popen(["timeout", "-s", "KILL", str(duration_s + 10), sys.executable, *args],
+                         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    return p
+
+
+def wait_line(p: subprocess.Popen, want: str, timeout_s: float = 10.0) -> None:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        line = p.stdout.readline()
+        if want in line:
+            return
+        if not line and p.poll() is not None:
+            raise AssertionError(f"process ended: {p.stderr.read()}")
+    raise AssertionError(f"no {want!r} within {timeout_s} s")
+
+
+def sim_process(protocol, grp, port, *extra):
+    p = start(["-m", "sim.can_motor", "--interface", "udp_multicast", "--channel", grp,
+               "--bus-option", f"port={port}", "--protocol", protocol, "--duration-s", "15", *extra])
+    wait_line(p, "ready")
+    return p
+
+
+def stop(p: subprocess.Popen) -> str:
+    if p.poll() is None:
+        p.send_signal(signal.SIGTERM)
+    out, err = p.communicate(timeout=15)
+    return out + err
+
+
+def udp_cfg(grp, port, **keys):
+    return can_cfg(channel=grp, interface="udp_multicast", bus_options=[f"port={port}"], **keys)
+
+
+@pytest.mark.parametrize("protocol,profile", [("mit", "dm-j4310"), ("mit", "ak80-6"),
+                                              ("odrive", "dm-j4310")])
+def test_driver_here_simulated_drive_in_another_process(group, protocol, profile):
+    grp, port = group
+    sim = sim_process(protocol, grp, port, "--profile", profile)
+    cfg = udp_cfg(grp, port, profile=profile, reply_timeout_s=0.02)
+    spy = can.Bus(interface="udp_multicast", channel=grp, port=port)
+    try:
+        with (MitMotor if protocol == "mit" else OdriveMotor)(cfg, "master") as m:
+            m.enable()
+            x0 = m.read().position
+            run_for(m, 2.0, 0.25)
+            fb = m.read()
+            assert fb.position > x0 + 0.5 and fb.velocity > 0 and not fb.fault
+            assert m.status()["missed"] <= m.status()["sent"] // 10
+            drain(spy, 0.0)        # keep the spy's UDP buffer from overflowing before close
+        msgs = drain(spy, 0.2)
+        if protocol == "mit":
+            assert any(x.arbitration_id == 0x001 and bytes(x.data) == mit.DISABLE for x in msgs)
+        else:
+            idle = od.set_axis_state(0, od.AxisState.IDLE)
+            assert any(x.arbitration_id == idle.arbitration_id and bytes(x.data) == idle.data
+                       for x in msgs)
+    finally:
+        spy.shutdown()
+        out = stop(sim)
+    assert "done received=" in out
+
+
+DRIVER = textwrap.dedent("""
+    import sys, time
+    from common.config import load_config
+    from common.motors.driver import MitMotor, raise_on_sigterm
+    grp, port, how = sys.argv[1], sys.argv[2], sys.argv[3]
+    cfg = load_config(None, ['can.interface="udp_multicast"', f'can.channel="{grp}"',
+                             f'can.bus_options=["port={port}"]', 'can.reply_timeout_s=0.05'])
+    raise_on_sigterm()
+    m = MitMotor(cfg, "master")          # no `with`: the exit paths must still disable
+    m.enable()
+    print("enabled", flush=True)
+    end = time.monotonic() + 10
+    i = 0
+    while time.monotonic() < end:
+        m.command(0.5)
+        time.sleep(0.001)
+        i += 1
+        if how == "exception" and i == 100:
+            raise RuntimeError("boom in the loop")
+""")
+
+
+@pytest.mark.parametrize("how", ["sigterm", "exception"])
+def test_exit_paths_of_a_driver_process_disable_the_motor(group, how):
+    grp, port = group
+    sim = sim_process("mit", grp, port, "--timeout-s", "0")   # CubeMars-like: never stops itself
+    spy = can.Bus(interface="udp_multicast", channel=grp, port=port)
+    drv = start(["-c", DRIVER, grp, str(port), how])
+    try:
+        wait_line(drv, "enabled")
+        if how == "sigterm":
+            time.sleep(0.1)
+            drain(spy, 0.0)
+            drv.send_signal(signal.SIGTERM)
+        rc = drv.wait(timeout=10)
+        msgs = drain(spy, 0.2)
+        assert rc == (143 if how == "sigterm" else 1), drv.stderr.read()
+        assert any(x.arbitration_id == 0x001 and bytes(x.data) == mit.DISABLE for x in msgs)
+        if how == "exception":
+            assert "boom in the loop" in drv.stderr.read()
+    finally:
+        if drv.poll() is None:
+            drv.kill()
+        drv.communicate(timeout=10)
+        spy.shutdown()
+        stop(sim)
