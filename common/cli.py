@@ -29,6 +29,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "plot": ("sim.cli_plot", "draw the paper's panels from one or both MCAP logs"),
     "can scan": ("common.motors.cli_scan", "which motors answer on a CAN bus"),
     "can check": ("common.motors.cli_check", "enable, small torque, read back, disable, report"),
+    "bench can": ("common.motors.bench", "CAN cycle time command → reply with a simulated drive"),
 }
 
 def _spec(module: str) -> bool:
