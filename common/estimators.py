@@ -210,7 +210,8 @@ def asmado_update(p: EstimatorParams, s: AsmadoState, o: EstimatorOutput, x1: An
     chi, tau, t_hat = o.chi, o.tau, o.t_hat
     sgn_chi = sign(chi)
     abs_tau = abs(tau)
-    sig_chi = abs(chi) ** p.alpha1 * sgn_chi
+    a1 = p.alpha1
+    sig_chi = chi if (type(a1) is float and a1 == 1.0) else abs(chi) ** a1 * sgn_chi   # sig^1 = id
     sgn_tau = sign(tau)
     sig_tau = abs_tau ** p.alpha2 * sgn_tau
     phi = s.phi + dt * (ku + t_hat - p.damping * x2 + p.r1 * sig_chi + o.r2 * sgn_chi) / p.mass

@@ -315,28 +315,38 @@ class StackedPlant:
         self.h = dt / substeps
         self.substeps = substeps
         self.method = method
-        self.inv_m = 1.0 / np.broadcast_to(np.asarray(pp.mass, dtype=float), (2 * B,))
+        full = lambda a: np.broadcast_to(np.asarray(a, dtype=float), (2 * B,)).copy()  # noqa: E731
+        half = lambda a: np.broadcast_to(np.asarray(a, dtype=float), (B,))  # noqa: E731
+        self.inv_m = 1.0 / full(pp.mass)
+        self.damping = full(pp.damping)
         self.coulomb = np.any(pp.coulomb)
+        # one spring-damper per joint: the operator's on the master, the wall's on the slave
+        self.k = np.concatenate([half(op.stiffness), half(wp.stiffness)])
+        self.d = np.concatenate([half(op.damping), half(wp.damping)])
+        self.x0 = np.concatenate([np.zeros(B), half(wp.position)])
+        self.wall = half(wp.position)
 
     def accel(self, x: np.ndarray, v: np.ndarray, ku: np.ndarray, t: float) -> np.ndarray:
-        B, op, wp, pp = self.B, self.op, self.wp, self.pp
-        a = ku - pp.damping * v
-        if self.coulomb:
-            a -= pp.coulomb * np.sign(v)
-        active, x_h = operator_target(op, t)
+        B = self.B
+        active, x_h = operator_target(self.op, t)
+        self.x0[:B] = x_h
+        f = self.x0 - x
+        f *= self.k
+        f -= self.d * v
+        fs = f[B:]
+        np.minimum(fs, 0.0, out=fs)          # the wall only pushes ...
+        fs *= x[B:] > self.wall              # ... and only while penetrated
         if type(active) is float:
-            if active:
-                a[:B] += op.stiffness * (x_h - x[:B]) - op.damping * v[:B]
-        elif active.any():
-            a[:B] += active * (op.stiffness * (x_h - x[:B]) - op.damping * v[:B])
-        pen = x[B:] - wp.position
-        push = wp.stiffness * pen
-        push += wp.damping * v[B:]
-        np.maximum(push, 0.0, out=push)
-        push *= pen > 0.0
-        a[B:] -= push
-        a *= self.inv_m
-        return a
+            if not active:
+                f[:B] = 0.0
+        else:
+            f[:B] *= active
+        f += ku
+        f -= self.damping * v
+        if self.coulomb:
+            f -= self.pp.coulomb * np.sign(v)
+        f *= self.inv_m
+        return f
 
     def step(self, x: np.ndarray, v: np.ndarray, u: np.ndarray, t0: float
              ) -> tuple[np.ndarray, np.ndarray]:
