@@ -52,7 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
         if " " in name:
             group, leaf = name.split(" ", 1)
             if group not in groups:
-                gp = sub.add_parser(group, help=f"{group} subcommands")
+                leaves = [n.split(" ", 1)[1] for n in COMMANDS if n.startswith(group + " ")]
+                gp = sub.add_parser(group, help=f"{group} {'|'.join(leaves)}: see teleop {group} -h")
                 groups[group] = gp.add_subparsers(dest="subcommand", metavar="SUBCOMMAND")
                 gp.set_defaults(_group_parser=gp)
             p = groups[group].add_parser(leaf, help=help_, description=help_)
