@@ -194,8 +194,11 @@ def _loop(role, cfg, p, act, link, sink, tick_ch, link_ch, loop_ch, pacer, state
         rx = link.newest()
         if rx is not None:
             remote, age = rx.packet, rx.age_s
-            if rx.flags & FLAG_STOPPING and stopping_left < 0 and exp_tick >= 0:
-                reason = "the other side stopped"
+            if rx.flags & FLAG_STOPPING and stopping_left != 0 and exp_tick >= 0:
+                # the other side ends (or has seen our stop flag and ends): end now, so its
+                # silence during our linger is not taken for a lost link
+                if stopping_left < 0:
+                    reason = "the other side stopped"
                 stopping_left = 0
         else:
             remote, age = None, None
