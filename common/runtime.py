@@ -144,8 +144,11 @@ def run_side(role: str, cfg: Config, log_file: str | None = None, link_kind: str
         if act is not None:
             try:
                 act.close()
+                event("disabled", f"actuator {act.name} disabled")
+                summary["actuator_disabled"] = True
             except Exception as err:  # the disable path must not hide the first error
                 event("error", f"actuator close: {err}")
+                summary["actuator_disabled"] = False
         if link is not None:
             summary["link"] = link.stats()
             sink.put(link_ch, time.monotonic_ns(), {"json": json.dumps(summary["link"])})
