@@ -1,8 +1,16 @@
 """The spec's metrics from the two processes' MCAP logs.
 
-The two logs are aligned on their log times (CLOCK_MONOTONIC) when they come from one host (the
-same boot id), else on their experiment times. Only the experiment window counts (from coupling
-to `runtime.duration_s`). The slave's true state is interpolated at the master's tick times.
+The two logs are put on one time axis (`ALIGNMENTS`):
+
+- ``clock``: their log times (CLOCK_MONOTONIC), exact when both come from one kernel (the same
+  boot id: one host, or network namespaces of one host);
+- ``seq``: the slave's log times shifted by the clock offset `clock_offset` estimates from the
+  packets each side used (NTP-like, assumes equal delays both ways); for two hosts;
+- ``experiment``: their experiment times. Each side counts its own ticks, so the two drift apart
+  by the difference of their overruns: a rough fallback.
+
+``auto`` takes ``clock`` for one boot id, else ``seq``. Only the experiment window counts (from
+coupling to `runtime.duration_s`). The slave's true state is interpolated at the master's ticks.
 """
 
 from __future__ import annotations
@@ -36,18 +44,64 @@ def _window(a: dict[str, np.ndarray], duration_s: float | None) -> np.ndarray:
     return ok
 
 
-def pair_traces(master: LogData, slave: LogData, duration_s: float | None = None
-                ) -> dict[str, np.ndarray]:
+ALIGNMENTS = ("auto", "clock", "seq", "experiment")
+MIN_OFFSET_SAMPLES = 16
+
+
+def same_boot(master: LogData, slave: LogData) -> bool:
+    """Both logs were written under one kernel, so their CLOCK_MONOTONIC log times compare."""
+    bm = master.metadata.get("run", {}).get("boot_id")
+    return bool(bm) and bm == slave.metadata.get("run", {}).get("boot_id")
+
+
+def _first_use(rx: dict[str, np.ndarray], tx: dict[str, np.ndarray]) -> np.ndarray:
+    """For each remote packet `rx` first used: (its log time) − (the sender's log time of it), ns.
+
+    A tick publishes link sequence number `seq + 1` (links count from 1, ticks from 0)."""
+    rseq = rx["remote_seq"]
+    new = np.flatnonzero((rseq > 0) & np.concatenate([[True], np.diff(rseq) > 0]))
+    sent_seq = tx["seq"] + 1
+    order = np.argsort(sent_seq)
+    sorted_seq = sent_seq[order]
+    idx = np.searchsorted(sorted_seq, rseq[new])
+    ok = idx < len(sorted_seq)
+    ok[ok] &= sorted_seq[idx[ok]] == rseq[new][ok]
+    t_sent = tx["log_time_ns"][order][idx[ok]]
+    return (rx["log_time_ns"][new][ok] - t_sent).astype(float)
+
+
+def clock_offset(master: LogData, slave: LogData) -> dict[str, float]:
+    """The master's log clock minus the slave's, estimated from the logs alone.
+
+    Master-side first use of a slave packet minus its send time is d_s2m + θ; slave-side, d_m2s
+    − θ (each plus up to one period of waiting for the next tick). With equal delays both ways
+    θ is half the difference of their medians, and the one-way delay half their sum."""
+    m, s = master.arrays("/master/tick"), slave.arrays("/slave/tick")
+    a, b = _first_use(m, s), _first_use(s, m)
+    if len(a) < MIN_OFFSET_SAMPLES or len(b) < MIN_OFFSET_SAMPLES:
+        raise LogError(f"too few packets matched between the logs to estimate their clock offset "
+                       f"({len(a)} slave→master, {len(b)} master→slave; need "
+                       f"{MIN_OFFSET_SAMPLES} each)")
+    am, bm = float(np.median(a)), float(np.median(b))
+    return {"offset_ms": (am - bm) / 2e6, "one_way_ms": (am + bm) / 2e6,
+            "n_s2m": float(len(a)), "n_m2s": float(len(b))}
+
+
+def pair_traces(master: LogData, slave: LogData, duration_s: float | None = None,
+                align: str = "auto") -> dict[str, np.ndarray]:
+    if align not in ALIGNMENTS:
+        raise LogError(f"alignment {align!r} is not one of {', '.join(ALIGNMENTS)}")
     m = master.arrays("/master/tick")
     s = slave.arrays("/slave/tick")
     if not m or not s:
         raise LogError("need the master's and the slave's ticks (/master/tick, /slave/tick)")
     mw, sw = _window(m, duration_s), _window(s, duration_s)
-    same_host = (master.metadata.get("run", {}).get("boot_id")
-                 and master.metadata.get("run", {}).get("boot_id") == slave.metadata.get("run", {}).get("boot_id"))
-    if same_host:
+    if align == "auto":
+        align = "clock" if same_boot(master, slave) else "seq"
+    if align in ("clock", "seq"):
+        shift = clock_offset(master, slave)["offset_ms"] * 1e-3 if align == "seq" else 0.0
         tm = m["log_time_ns"][mw] * 1e-9
-        ts = s["log_time_ns"][sw] * 1e-9
+        ts = s["log_time_ns"][sw] * 1e-9 + shift
     else:
         tm, ts = m["t_s"][mw], s["t_s"][sw]
     keep = (tm >= ts[0]) & (tm <= ts[-1])
@@ -77,16 +131,20 @@ def measured_delays(master: LogData, slave: LogData, duration_s: float | None = 
     return out
 
 
-def pair_metrics(paths: list[str], dt: float, duration_s: float | None = None) -> dict[str, Any]:
+def pair_metrics(paths: list[str], dt: float, duration_s: float | None = None,
+                 align: str = "auto") -> dict[str, Any]:
+    """The spec's metrics of a two-process run; `align` is one of `ALIGNMENTS`."""
     logs = load_pair(paths)
     if set(logs) != {"master", "slave"}:
         raise LogError(f"need both a master and a slave log; got {sorted(logs) or 'neither'} "
                        f"in {paths}")
-    tr = pair_traces(logs["master"], logs["slave"], duration_s)
+    if align == "auto":
+        align = "clock" if same_boot(logs["master"], logs["slave"]) else "seq"
+    tr = pair_traces(logs["master"], logs["slave"], duration_s, align)
     delays = measured_delays(logs["master"], logs["slave"], duration_s)
     d_fwd = int(round(delays["m2s"]["p50_ms"] * 1e-3 / dt)) if math.isfinite(delays["m2s"]["p50_ms"]) else 0
     xmd = np.concatenate([np.full(d_fwd, tr["x_m"][0]), tr["x_m"][:len(tr["x_m"]) - d_fwd]]) if d_fwd else None
     m = metrics_from_traces(tr["x_m"], tr["x_s"], tr["f_m"], tr["f_s"], tr["uf_m"], tr["uf_s"], dt,
                             xm_delayed=xmd)
     m["one_way_delay_ms"] = delays
-    return {"metrics": m, "traces": tr}
+    return {"metrics": m, "traces": tr, "align": align}
