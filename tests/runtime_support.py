@@ -32,12 +32,13 @@ class Sides:
         self.procs: dict[str, subprocess.Popen] = {}
         self._files: list = []
 
-    def start(self, role: str, *sets: str, name: str | None = None) -> subprocess.Popen:
+    def start(self, role: str, *sets: str, name: str | None = None,
+              config: Path | None = None) -> subprocess.Popen:
         name = name or role
         err = open(self.tmp / f"{name}.stderr.txt", "w")
         self._files.append(err)
-        argv = [*teleop_cmd(), role, *sum((["--set", s] for s in sets), []),
-                "--log", str(self.log(name)), "--summary", str(self.tmp / f"{name}-summary.json")]
+        argv = [*teleop_cmd(), role, *(["--config", str(config)] if config else []),
+                *sum((["--set", s] for s in sets), []), "--log", str(self.log(name)), "--summary", str(self.tmp / f"{name}-summary.json")]
         p = subprocess.Popen(argv, stdout=err, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                              start_new_session=True)
         self.procs[name] = p

@@ -1,0 +1,146 @@
+"""deploy/: every config loads, the router and client configs carry a real pair, the unit checks.
+
+The configs hold placeholder addresses (RFC 5737, 192.0.2.x); the tests substitute loopback
+addresses in the files' text, so what runs is the files' own structure.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from common.config import load_config
+from common.mcaplog import read_log
+from runtime_support import Sides, events, free_port
+
+ROOT = Path(__file__).resolve().parents[1]
+DEPLOY = ROOT / "deploy"
+TOMLS = sorted(DEPLOY.glob("*.toml"))
+MASTER_ADDR, ROUTER_ADDR = "192.0.2.10", "192.0.2.30"
+PORT = 7447
+
+pytestmark = pytest.mark.timeout(120)
+
+
+def substituted(src: Path, dst_dir: Path, addr: str, port: int) -> Path:
+    dst = dst_dir / src.name
+    text = src.read_text()
+    for placeholder in (MASTER_ADDR, ROUTER_ADDR):
+        text = text.replace(f"{placeholder}:{PORT}", f"{addr}:{port}")
+    dst.write_text(text)
+    return dst
+
+
+def test_the_expected_files_are_there():
+    names = {p.name for p in DEPLOY.iterdir()}
+    assert {"master.toml", "slave.toml", "master-tls.toml", "slave-tls.toml", "master-client.toml",
+            "slave-client.toml", "zenoh-router.json5", "teleop@.service", "netns-pair.sh",
+            "README.md"} <= names
+
+
+@pytest.mark.parametrize("path", TOMLS, ids=lambda p: p.name)
+def test_every_config_loads_for_two_hosts(path, tmp_path):
+    cfg = load_config(path)
+    assert cfg.link.shared_clock is False
+    assert cfg.zenoh.scouting == "off"
+    assert cfg.link.session == "lab-pair-1"
+    role = path.name.split("-")[0].split(".")[0]
+    eps = list(cfg.zenoh.listen) + list(cfg.zenoh.connect)
+    assert len(eps) == 1 and eps[0].endswith(f":{PORT}")
+    if role == "master" and cfg.zenoh.mode == "peer":
+        assert cfg.zenoh.listen and not cfg.zenoh.connect
+    else:
+        assert cfg.zenoh.connect and not cfg.zenoh.listen
+    if "tls" in path.name:
+        assert eps[0].startswith("tls/") and cfg.zenoh.tls_mtls and cfg.zenoh.tls_root_ca
+    sub = load_config(substituted(path, tmp_path, "10.77.0.1", 7500))
+    assert [e.split("/", 1)[1] for e in list(sub.zenoh.listen) + list(sub.zenoh.connect)] == \
+        ["10.77.0.1:7500"]
+
+
+def test_master_and_slave_configs_agree():
+    for a, b in (("master", "slave"), ("master-tls", "slave-tls")):
+        m, s = load_config(DEPLOY / f"{a}.toml"), load_config(DEPLOY / f"{b}.toml")
+        assert m.link == s.link and m.zenoh.lowlatency == s.zenoh.lowlatency
+        assert m.zenoh.listen == s.zenoh.connect
+        assert m.runtime.duration_s == s.runtime.duration_s
+
+
+def test_router_config_is_a_valid_zenoh_router_config():
+    import zenoh
+    conf = zenoh.Config.from_file(str(DEPLOY / "zenoh-router.json5"))
+    assert json.loads(conf.get_json("mode")) == "router"
+    assert json.loads(conf.get_json("listen/endpoints")) == [f"tcp/{ROUTER_ADDR}:{PORT}"]
+    assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
+
+
+ROUTER = """
+import signal, sys, zenoh
+signal.alarm(60)                      # bounded, whatever happens to the test
+with zenoh.open(zenoh.Config.from_file(sys.argv[1])):
+    print("up", flush=True)
+    sys.stdin.read()                  # until the test closes our stdin
+"""
+
+
+def test_pair_through_a_router_with_the_client_configs(tmp_path):
+    port = free_port()
+    router_conf = substituted(DEPLOY / "zenoh-router.json5", tmp_path, "127.0.0.1", port)
+    router = subprocess.Popen([sys.executable, "-c", ROUTER, str(router_conf)],
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    sides = Sides(tmp_path)
+    try:
+        assert router.stdout.readline().strip() == "up"
+        sets = ["runtime.duration_s=1.0", "runtime.wait_for_peer_s=15", "runtime.rt_priority=0"]
+        for role in ("master", "slave"):
+            sides.start(role, *sets, config=substituted(DEPLOY / f"{role}-client.toml", tmp_path,
+                                                        "127.0.0.1", port))
+        for role in ("master", "slave"):
+            assert sides.wait(role, 30) == 0, sides.stderr(role)
+            log = read_log(sides.log(role))
+            assert log.complete
+            assert "coupled" in [e["kind"] for e in events(log, role)]
+            cfg = json.loads(log.attachments["config.json"])
+            assert cfg["zenoh"]["mode"] == "client"
+    finally:
+        sides.cleanup()
+        router.stdin.close()
+        try:
+            router.wait(10)
+        except subprocess.TimeoutExpired:
+            router.kill()
+            router.wait(5)
+
+
+UNIT = DEPLOY / "teleop@.service"
+
+
+def test_unit_has_restart_policy_rt_limits_and_paths():
+    text = UNIT.read_text()
+    for line in ("Restart=on-failure", "LimitRTPRIO=", "LimitMEMLOCK=infinity",
+                 "WorkingDirectory=/var/lib/teleop", "KillSignal=SIGTERM",
+                 "RestartPreventExitStatus=2"):
+        assert line in text, line
+    exec_start = next(ln for ln in text.splitlines() if ln.startswith("ExecStart="))
+    assert " %i " in exec_start and "--config /etc/teleop/%i.toml" in exec_start
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze not installed")
+def test_unit_passes_systemd_analyze_verify(tmp_path):
+    teleop = Path(sys.executable).with_name("teleop")
+    (tmp_path / UNIT.name).write_text(
+        UNIT.read_text().replace("/opt/teleop/.venv/bin/teleop", str(teleop)))
+    p = subprocess.run(["systemd-analyze", "verify", str(tmp_path / "teleop@master.service")],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0 and p.stderr.strip() == "", p.stderr
+
+
+def test_netns_script_is_valid_bash_with_strict_mode():
+    text = (DEPLOY / "netns-pair.sh").read_text()
+    assert "set -euo pipefail" in text and "trap cleanup EXIT" in text and "timeout" in text
+    subprocess.run(["bash", "-n", str(DEPLOY / "netns-pair.sh")], check=True, timeout=10)
