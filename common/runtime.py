@@ -73,7 +73,12 @@ class StopFlag:
 
 
 def install_signal_handlers(stop: StopFlag) -> None:
+    """The first SIGINT/SIGTERM sets `stop` (the loop ends, then the actuator is disabled); a
+    second one raises SystemExit in the main thread, so a process stuck outside the loop still
+    unwinds through run_side's `finally` and disables its motor."""
     def handler(signum: int, frame: Any) -> None:
+        if stop:
+            raise SystemExit(128 + signum)
         stop.set(signal.Signals(signum).name)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, handler)
@@ -146,6 +151,9 @@ def run_side(role: str, cfg: Config, log_file: str | None = None, link_kind: str
                 act.close()
             except Exception as err:  # the disable path must not hide the first error
                 event("error", f"actuator close: {err}")
+            status = getattr(act, "status", None)
+            if status is not None:      # CAN drivers: counters, fault, cycle time
+                summary["actuator"] = status()
         if link is not None:
             summary["link"] = link.stats()
             sink.put(link_ch, time.monotonic_ns(), {"json": json.dumps(summary["link"])})
