@@ -287,6 +287,8 @@ class CanConfig:
     sim_reply_dlc: int = fld(0, "simulated MIT drive: reply length 6 or 8 (0: the "
                              "profile's)", lo=0, hi=8)
     sim_wall: bool = fld(False, "simulated drive: the env wall acts on the plant")
+    sim_operator: bool = fld(False, "simulated drive: the operator model (operator.*) pushes "
+                             "the plant; its profile clock starts at the drive's first enable")
     sim_heartbeat_period_s: float = fld(0.1, "simulated ODrive: heartbeat period",
                                         lo=0.0, lo_open=True)
     sim_encoder_period_s: float = fld(0.001, "simulated ODrive: Encoder_Estimates period "

@@ -8,7 +8,17 @@ flags, over-temperature, bus error frames.
 
 The plant is the paper's (1), in controller units, seen through the same scale factors the
 driver uses (`common.motors.driver.to_drive`), so a CAN pair behaves like the in-process
-simulator. Optionally the env wall acts on it (`can.sim_wall`).
+simulator. Optionally the env wall acts on it (`can.sim_wall`, a slave's drive), and/or the
+operator model of Table I (`can.sim_operator`, a master's drive). The operator's profile clock
+starts at the drive's first enable (MIT FC, ODrive closed loop): the drive cannot see the
+runtime's experiment clock, and the runtime enables its motor just before it starts waiting for
+the other side, so the profile runs ahead of the runtime's `t_s` by the (short) wait for the peer;
+Table I is at rest until 4 s, so this only shifts the run, it does not change it.
+
+`trace()` (the process's --trace FILE.mcap) records the drive's true state and external force on
+channel ``/drive/truth`` (`TRUTH_FIELDS`) at every frame addressed to it, stamped with
+CLOCK_MONOTONIC: the ground truth for the metrics of a CAN-driven run, whose own tick log has
+x_true = nan (`sim.logmetrics.pair_metrics(..., truth=...)`).
 
 As a process (for a pair of teleoperation processes over udp_multicast):
     python -m sim.can_motor --interface udp_multicast --channel 239.74.163.2 \
@@ -35,10 +45,14 @@ from common.motors.driver import mit_profile, mit_reply_id, open_bus, to_control
     to_message
 from common.motors.frame import Frame
 
-from .models import integrate, plant_params, wall_force, wall_params
+from .models import (integrate, operator_force, operator_params, operator_target, plant_params,
+                     wall_force, wall_params)
 
 FAULTS = ("none", "no_reply", "error", "over_temperature", "bus_error")
 ERROR_FRAME_ID = 0x20000004     # linux can/error.h: CAN_ERR_CRTL (controller problems)
+TRUTH_TOPIC = "/drive/truth"
+TRUTH_FIELDS = {"x": "number", "v": "number", "f_ext": "number", "u": "number", "x_h": "number",
+                "t_op_s": "number", "enabled": "integer"}
 
 
 class SimCanMotor:
@@ -51,6 +65,8 @@ class SimCanMotor:
         self.bus = open_bus(self.c) if bus is None else bus
         self.plant = plant_params(cfg)
         self.wall = wall_params(cfg) if self.c.sim_wall else None
+        self.op = operator_params(cfg) if self.c.sim_operator else None
+        self.op_t0: float | None = None      # sim_t of the first enable: the profile's t = 0
         self.x = 0.0          # controller units: deg, deg/s
         self.v = 0.0
         self.t_last = time.perf_counter()
@@ -63,6 +79,8 @@ class SimCanMotor:
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._sink: Any = None
+        self._truth_ch = 0
 
     # -- life cycle --------------------------------------------------------------------------
 
@@ -77,6 +95,16 @@ class SimCanMotor:
             self._thread.join(timeout=2.0)
         if self._own_bus:
             self.bus.shutdown()
+        if self._sink is not None:
+            self._sink.close()
+
+    def trace(self, path: str) -> None:
+        """Record the true state to an MCAP file at `path` (before start())."""
+        from common.mcaplog import McapSink
+        self._sink = McapSink(path, metadata={"drive": {
+            "kind": type(self).__name__, "wall": str(self.wall is not None),
+            "operator": str(self.op is not None)}})
+        self._truth_ch = self._sink.channel(TRUTH_TOPIC, "teleop.DriveTruth", TRUTH_FIELDS)
 
     def __enter__(self) -> "SimCanMotor":
         return self.start()
@@ -106,9 +134,12 @@ class SimCanMotor:
             now = time.perf_counter()
             with self._lock:
                 self._advance(now)
+                seen = self.received
                 replies = self._handle(msg, now) if msg is not None and \
                     not msg.is_error_frame else []
                 cyclic = self._timers(now)
+                if self._sink is not None and self.received != seen:
+                    self._sink.put(self._truth_ch, time.monotonic_ns(), self.truth(now))
             if replies:
                 self._send(replies, delay=True)
             if cyclic:
@@ -148,6 +179,34 @@ class SimCanMotor:
         """Force units the drive applies now (subclasses)."""
         return 0.0
 
+    def op_time(self, sim_t: float) -> float:
+        """The operator profile's time at plant time `sim_t` (0 until the first enable)."""
+        return 0.0 if self.op_t0 is None else sim_t - self.op_t0
+
+    def env_force(self, x: float, v: float, sim_t: float) -> float:
+        """External force on the plant (force units): the wall and/or the operator, or none."""
+        f = 0.0
+        if self.wall is not None:
+            f += wall_force(self.wall, x, v)
+        if self.op is not None:
+            f += operator_force(self.op, x, v, self.op_time(sim_t))
+        return float(f)
+
+    def started(self) -> None:
+        """Called (under the lock) when the drive enables: the first one starts the operator."""
+        if self.op_t0 is None:
+            self.op_t0 = self.sim_t
+
+    def is_enabled(self) -> bool:
+        return False
+
+    def truth(self, now: float) -> dict[str, float]:
+        t_op = self.op_time(self.sim_t)
+        x_h = operator_target(self.op, t_op)[1] if self.op is not None else math.nan
+        return {"x": self.x, "v": self.v, "f_ext": self.env_force(self.x, self.v, self.sim_t),
+                "u": self.torque_units(now), "x_h": float(x_h), "t_op_s": t_op,
+                "enabled": int(self.is_enabled())}
+
     def _advance(self, now: float) -> None:
         """Integrate the plant from the last call to now, the drive's torque law per step."""
         dt_total = min(now - self.t_last, 0.05)     # a stalled thread must not blow up the plant
@@ -157,7 +216,7 @@ class SimCanMotor:
         h = self.cfg.sim.dt_s
         n = max(1, math.ceil(dt_total / h))
         h = dt_total / n
-        force = (lambda x, v, t: wall_force(self.wall, x, v)) if self.wall else (lambda x, v, t: 0.0)
+        force = self.env_force
         for _ in range(n):
             u = self.torque_units(now)
             self.x, self.v = integrate(self.plant, self.x, self.v, u, force, self.sim_t, h,
@@ -197,6 +256,9 @@ class SimMitMotor(SimCanMotor):
             mit.DM_RID_TIMEOUT: round(self.c.sim_timeout_s / 50e-6),
             mit.DM_RID_CTRL_MODE: mit.DM_MODE_MIT,
             mit.DM_RID_PMAX: lim.p_max, mit.DM_RID_VMAX: lim.v_max, mit.DM_RID_TMAX: lim.t_max}
+
+    def is_enabled(self) -> bool:
+        return self.enabled
 
     def timeout_s(self) -> float:
         if self.prof.vendor == "damiao":
@@ -261,6 +323,7 @@ class SimMitMotor(SimCanMotor):
                 self.enabled = True
                 self.enabled_at = now
                 self.last_cmd = now
+                self.started()
         elif kind == "disable":
             self.enabled = False
             self.cmd = mit.MitCommand()
@@ -324,6 +387,9 @@ class SimOdrive(SimCanMotor):
         now = time.perf_counter()
         self.next_hb = now
         self.next_enc = now
+
+    def is_enabled(self) -> bool:
+        return self.state == od.AxisState.CLOSED_LOOP_CONTROL
 
     def _next_event_s(self) -> float:
         now = time.perf_counter()
@@ -396,6 +462,7 @@ class SimOdrive(SimCanMotor):
                 self.state = od.AxisState.CLOSED_LOOP_CONTROL
                 self.enabled_at = now
                 self.last_feed = now
+                self.started()
             elif want == od.AxisState.IDLE:
                 self.state = od.AxisState.IDLE
         elif cmd == od.Cmd.SET_CONTROLLER_MODE and not is_request:
@@ -463,6 +530,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--latency-s", type=float, help="reply latency (can.sim_reply_latency_s)")
     p.add_argument("--timeout-s", type=float, help="drive watchdog (can.sim_timeout_s)")
     p.add_argument("--wall", action="store_true", help="the env wall acts on the plant")
+    p.add_argument("--operator", action="store_true",
+                   help="the operator model pushes the plant (clock from the first enable)")
+    p.add_argument("--trace", metavar="FILE.mcap",
+                   help="record the true state and force on /drive/truth")
     p.add_argument("--duration-s", type=float, default=30.0, help="end by itself after this")
     return p
 
@@ -480,6 +551,8 @@ def config_from_args(args: argparse.Namespace) -> Config:
         sets.append("can.bus_options=[" + ", ".join(repr(o) for o in args.bus_option) + "]")
     if args.wall:
         sets.append("can.sim_wall=true")
+    if args.operator:
+        sets.append("can.sim_operator=true")
     return load_config(args.config, [s.replace("'", '"') for s in sets])
 
 
@@ -494,6 +567,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = config_from_args(args)
         motor = make_sim_can_motor(args.protocol, cfg)
+        if args.trace:
+            motor.trace(args.trace)
     except TeleopError as err:
         print(f"sim.can_motor: error: {err}", file=sys.stderr)
         return 2
