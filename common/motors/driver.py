@@ -67,6 +67,53 @@ def raise_on_sigterm() -> None:
         signal.signal(signal.SIGTERM, _exit)
 
 
+class CycleHistogram:
+    """CAN cycle times (command sent → its reply received) in bounded memory.
+
+    Fixed bins of `BIN_US` up to `MAX_US` plus an overflow count; percentiles are the upper
+    edge of their bin (so they are exact to `BIN_US`), the max is exact."""
+    BIN_US = 10
+    MAX_US = 50_000
+
+    def __init__(self) -> None:
+        self.bins = [0] * (self.MAX_US // self.BIN_US)
+        self.n = 0
+        self.overflow = 0
+        self.sum_ns = 0
+        self.max_ns = 0
+
+    def add(self, dt_ns: int) -> None:
+        if dt_ns < 0:
+            return
+        self.n += 1
+        self.sum_ns += dt_ns
+        self.max_ns = max(self.max_ns, dt_ns)
+        i = int(dt_ns // (self.BIN_US * 1000))
+        if i < len(self.bins):
+            self.bins[i] += 1
+        else:
+            self.overflow += 1
+
+    def percentile_us(self, q: float) -> float:
+        if not self.n:
+            return math.nan
+        want = q * self.n
+        acc = 0
+        for i, c in enumerate(self.bins):
+            acc += c
+            if acc >= want and c:
+                return float((i + 1) * self.BIN_US)
+        return self.max_ns / 1e3
+
+    def summary(self) -> dict[str, float]:
+        if not self.n:
+            return {"n": 0}
+        return {"n": self.n, "mean_us": round(self.sum_ns / self.n / 1e3, 1),
+                "p50_us": self.percentile_us(0.5), "p90_us": self.percentile_us(0.9),
+                "p99_us": self.percentile_us(0.99), "max_us": round(self.max_ns / 1e3, 1),
+                "over_max": self.overflow, "bin_us": self.BIN_US}
+
+
 # -- bus and frames --------------------------------------------------------------------------
 
 def bus_kwargs(c: CanConfig) -> dict[str, Any]:
@@ -169,6 +216,7 @@ class CanMotor(ActuatorBase):
         self.counters = dict(sent=0, replies=0, missed=0, bus_errors=0, send_errors=0,
                              clamped=0, foreign=0)
         self._consec_missed = 0
+        self.cycle = CycleHistogram()          # command → reply, for status() (not the loop)
         self._last_cmd_ns = 0
         self._fb = (math.nan, math.nan, math.nan, 0)
         self._fresh = False
@@ -272,7 +320,7 @@ class CanMotor(ActuatorBase):
         """Counters, state and fault, for reports and logs (not for the loop)."""
         with self._cond:
             return dict(self.counters, enabled=self._enabled, fault=self._fault,
-                        temperature_c=self.temperature_c)
+                        temperature_c=self.temperature_c, cycle_us=self.cycle.summary())
 
     @property
     def fault(self) -> str:
@@ -468,7 +516,7 @@ class MitMotor(CanMotor):
         fb = mit.unpack_reply(self.prof, data)
         with self._cond:
             if self._pending:
-                self._pending.popleft()
+                self.cycle.add(now_ns - self._pending.popleft())
             self.last_reply = fb
             enabled = self._enabled
         p = self._unwrap(fb.p) if self._unwrap else fb.p
@@ -512,6 +560,7 @@ class OdriveMotor(CanMotor):
         self._last_enc_ns = 0
         self._torque_est = math.nan
         self._armed = False                 # closed loop seen since enable()
+        self._pending: deque[int] = deque(maxlen=1024)   # polled encoder requests (cycle time)
         self._f_idle = od.set_axis_state(c.node_id, od.AxisState.IDLE)
         self._f_zero = od.set_input_torque(c.node_id, 0.0)
         self._f_poll = od.request(c.node_id, od.Cmd.GET_ENCODER_ESTIMATES)
@@ -527,6 +576,10 @@ class OdriveMotor(CanMotor):
 
     def _disable_frames(self) -> list[Frame]:
         return [self._f_zero, self._f_idle]
+
+    def _note_request(self, now_ns: int) -> None:
+        if self.c.odrive_poll_encoder:
+            self._pending.append(now_ns)
 
     def _enable_sequence(self) -> None:
         n = self.node
@@ -563,6 +616,12 @@ class OdriveMotor(CanMotor):
         if cmd == od.Cmd.GET_ENCODER_ESTIMATES:
             pos, vel = od.decode_encoder_estimates(data)
             self._last_enc_ns = now_ns
+            with self._cond:
+                stale = now_ns - self.c.reply_timeout_s * NS      # requests that got no answer
+                while self._pending and self._pending[0] < stale:
+                    self._pending.popleft()
+                if self._pending:
+                    self.cycle.add(now_ns - self._pending.popleft())
             self._update(pos * TWO_PI, vel * TWO_PI, self._torque_est, now_ns, None)
         elif cmd == od.Cmd.HEARTBEAT:
             hb = od.decode_heartbeat(data, self.version)
