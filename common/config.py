@@ -273,6 +273,10 @@ class CanConfig:
                                 lo=0.0)
     io_poll_s: float = fld(0.001, "the bus thread wakes at least this often to check timers",
                            lo=0.0, lo_open=True)
+    io_rt_priority: int = fld(0, "SCHED_FIFO priority of the driver's CAN bus thread; "
+                              "0 = normal scheduling", lo=0, hi=99)
+    sim_rt_priority: int = fld(0, "simulated drive: SCHED_FIFO priority of its bus thread "
+                               "(it stands for hardware; 0 = normal scheduling)", lo=0, hi=99)
     sim_reply_latency_s: float = fld(0.0002, "simulated drive: delay before each reply",
                                      lo=0.0)
     sim_timeout_s: float = fld(0.05, "simulated drive: no command for this long disables it "

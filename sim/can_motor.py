@@ -41,7 +41,7 @@ import can
 from common.config import Config, load_config
 from common.errors import TeleopError
 from common.motors import mit, odrive as od
-from common.motors.driver import mit_profile, mit_reply_id, open_bus, to_controller, to_drive, \
+from common.motors.driver import bus_thread_priority, mit_profile, mit_reply_id, open_bus, to_controller, to_drive, \
     to_message
 from common.motors.frame import Frame
 
@@ -101,7 +101,9 @@ class SimCanMotor:
     def trace(self, path: str) -> None:
         """Record the true state to an MCAP file at `path` (before start())."""
         from common.mcaplog import McapSink
-        self._sink = McapSink(path, metadata={"drive": {
+        # written from the bus thread itself (no writer thread: a normal-priority thread holding
+        # the GIL would delay a SCHED_FIFO bus thread); ~10 µs a record, a chunk every ~2 s
+        self._sink = McapSink(path, threaded=False, metadata={"drive": {
             "kind": type(self).__name__, "wall": str(self.wall is not None),
             "operator": str(self.op is not None)}})
         self._truth_ch = self._sink.channel(TRUTH_TOPIC, "teleop.DriveTruth", TRUTH_FIELDS)
@@ -121,6 +123,7 @@ class SimCanMotor:
             self.fault_after_s = after_s
 
     def run(self, duration_s: float | None = None) -> None:
+        bus_thread_priority(self.c.sim_rt_priority, "simulated drive")
         deadline = None if duration_s is None else time.perf_counter() + duration_s
         poll = self.c.io_poll_s
         while not self._stop.is_set() and (deadline is None or time.perf_counter() < deadline):

@@ -21,6 +21,7 @@ from __future__ import annotations
 import atexit
 import logging
 import math
+import os
 import signal
 import threading
 import time
@@ -112,6 +113,16 @@ class CycleHistogram:
                 "p50_us": self.percentile_us(0.5), "p90_us": self.percentile_us(0.9),
                 "p99_us": self.percentile_us(0.99), "max_us": round(self.max_ns / 1e3, 1),
                 "over_max": self.overflow, "bin_us": self.BIN_US}
+
+
+def bus_thread_priority(priority: int, label: str) -> None:
+    """Give the calling (bus) thread SCHED_FIFO `priority` when > 0 and allowed."""
+    if priority <= 0:
+        return
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError, AttributeError) as err:
+        log.warning("%s: bus thread priority %d refused (%s)", label, priority, err)
 
 
 # -- bus and frames --------------------------------------------------------------------------
@@ -396,6 +407,7 @@ class CanMotor(ActuatorBase):
                        f"[{c.position_min_deg:g}, {c.position_max_deg:g}] deg")
 
     def _io_loop(self) -> None:
+        bus_thread_priority(self.c.io_rt_priority, self.label)
         poll = self.c.io_poll_s
         while not self._stop.is_set():
             try:
