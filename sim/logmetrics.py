@@ -3,6 +3,11 @@
 The two logs are aligned on their log times (CLOCK_MONOTONIC) when they come from one host (the
 same boot id), else on their experiment times. Only the experiment window counts (from coupling
 to `runtime.duration_s`). The slave's true state is interpolated at the master's tick times.
+
+A side that drives a CAN motor logs x_true = nan (its driver does not know the truth); pass the
+simulated drive's own trace (`sim.can_motor` --trace, channel /drive/truth) as `truth`, and its
+true position, velocity, external force and operator target, interpolated at the side's tick
+log times (CLOCK_MONOTONIC on one host), stand in for the tick log's.
 """
 
 from __future__ import annotations
@@ -29,6 +34,22 @@ def load_pair(paths: list[str]) -> dict[str, LogData]:
     return out
 
 
+TRUTH_KEYS = (("x_true", "x"), ("v_true", "v"), ("f_ext_true", "f_ext"), ("x_h", "x_h"))
+
+
+def with_truth(ticks: dict[str, np.ndarray], truth: LogData) -> dict[str, np.ndarray]:
+    """The tick arrays with the true values of a simulated drive's trace at the tick times."""
+    tr = truth.arrays("/drive/truth")
+    if not tr:
+        raise LogError(f"{truth.path!r} holds no /drive/truth trace of a simulated drive")
+    out = dict(ticks)
+    t = ticks["log_time_ns"].astype(float)
+    tt = tr["log_time_ns"].astype(float)
+    for tick_key, key in TRUTH_KEYS:
+        out[tick_key] = np.interp(t, tt, tr[key])
+    return out
+
+
 def _window(a: dict[str, np.ndarray], duration_s: float | None) -> np.ndarray:
     ok = a["t_s"] >= 0
     if duration_s:
@@ -36,12 +57,17 @@ def _window(a: dict[str, np.ndarray], duration_s: float | None) -> np.ndarray:
     return ok
 
 
-def pair_traces(master: LogData, slave: LogData, duration_s: float | None = None
-                ) -> dict[str, np.ndarray]:
+def pair_traces(master: LogData, slave: LogData, duration_s: float | None = None,
+                truth: dict[str, LogData] | None = None) -> dict[str, np.ndarray]:
     m = master.arrays("/master/tick")
     s = slave.arrays("/slave/tick")
     if not m or not s:
         raise LogError("need the master's and the slave's ticks (/master/tick, /slave/tick)")
+    truth = truth or {}
+    if "master" in truth:
+        m = with_truth(m, truth["master"])
+    if "slave" in truth:
+        s = with_truth(s, truth["slave"])
     mw, sw = _window(m, duration_s), _window(s, duration_s)
     same_host = (master.metadata.get("run", {}).get("boot_id")
                  and master.metadata.get("run", {}).get("boot_id") == slave.metadata.get("run", {}).get("boot_id"))
@@ -77,12 +103,15 @@ def measured_delays(master: LogData, slave: LogData, duration_s: float | None = 
     return out
 
 
-def pair_metrics(paths: list[str], dt: float, duration_s: float | None = None) -> dict[str, Any]:
+def pair_metrics(paths: list[str], dt: float, duration_s: float | None = None,
+                 truth: dict[str, str] | None = None) -> dict[str, Any]:
+    """The spec's metrics of a two-process run; `truth`: role → a simulated drive's trace."""
     logs = load_pair(paths)
     if set(logs) != {"master", "slave"}:
         raise LogError(f"need both a master and a slave log; got {sorted(logs) or 'neither'} "
                        f"in {paths}")
-    tr = pair_traces(logs["master"], logs["slave"], duration_s)
+    truths = {role: read_log(p) for role, p in (truth or {}).items()}
+    tr = pair_traces(logs["master"], logs["slave"], duration_s, truths)
     delays = measured_delays(logs["master"], logs["slave"], duration_s)
     d_fwd = int(round(delays["m2s"]["p50_ms"] * 1e-3 / dt)) if math.isfinite(delays["m2s"]["p50_ms"]) else 0
     xmd = np.concatenate([np.full(d_fwd, tr["x_m"][0]), tr["x_m"][:len(tr["x_m"]) - d_fwd]]) if d_fwd else None
