@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 from .cli_common import Progress, add_config_arguments, print_json, resolve_config, table
-from .config import with_overrides
+from .config import Config, with_overrides
 from .errors import TeleopError
 
 
@@ -28,6 +28,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_config_arguments(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", metavar="DIR", default="out/demo", help="logs and plots (default out/demo)")
+    p.add_argument("--can", choices=("odrive", "mit"), help="each side drives a simulated CAN motor "
+                   "of this protocol in its own process, over udp_multicast (configs "
+                   "deploy/master-can-sim.toml, deploy/slave-can-sim.toml; --config is ignored)")
 
 
 def free_port() -> int:
@@ -51,11 +54,16 @@ def _stop(proc: subprocess.Popen, grace_s: float = 3.0) -> None:
             proc.wait(5)
 
 
-def run_pair(cfg, overrides: list[str], config_file: str | None, out: Path, progress: Progress | None
-             ) -> dict:
-    """Start slave and master, wait for both, return their summaries and log paths."""
+def run_pair(cfg, overrides: list[str], config_file: str | None, out: Path, progress: Progress | None,
+             role_args: dict[str, list[str]] | None = None, order: tuple[str, ...] = ("master", "slave"),
+             procs_out: list | None = None) -> dict:
+    """Start slave and master, wait for both, return their summaries and log paths.
+
+    `role_args`: extra arguments per role (e.g. its own --config); `order`: which starts first;
+    `procs_out`: every process started is also appended there (for a caller's clean-up)."""
     port = free_port()
     common = [*( ["--config", config_file] if config_file else []), *sum((["--set", o] for o in overrides), [])]
+    role_args = role_args or {}
     logs = {r: out / f"{r}.mcap" for r in ("master", "slave")}
     sums = {r: out / f"{r}-summary.json" for r in ("master", "slave")}
     errs = {r: out / f"{r}.stderr.txt" for r in ("master", "slave")}
@@ -67,12 +75,14 @@ def run_pair(cfg, overrides: list[str], config_file: str | None, out: Path, prog
     budget = cfg.runtime.duration_s + cfg.runtime.linger_s + 15.0
     t0 = time.monotonic()
     try:
-        for role in ("master", "slave"):
+        for role in order:
             files[role] = open(errs[role], "w")
             procs[role] = subprocess.Popen(
-                [*teleop_argv(), role, *common, *role_sets[role], "--log", str(logs[role]),
-                 "--summary", str(sums[role])],
+                [*teleop_argv(), role, *role_args.get(role, []), *common, *role_sets[role],
+                 "--log", str(logs[role]), "--summary", str(sums[role])],
                 stdout=files[role], stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+            if procs_out is not None:
+                procs_out.append(procs[role])
         while any(p.poll() is None for p in procs.values()):
             el = time.monotonic() - t0
             if progress:
@@ -95,32 +105,86 @@ def run_pair(cfg, overrides: list[str], config_file: str | None, out: Path, prog
             "stderr": errs}
 
 
-def run(args: argparse.Namespace) -> int:
+def run_can_pair(protocol: str, overrides: list[str], out: Path, progress: Progress | None,
+                 procs: list | None = None) -> tuple[Config, dict]:
+    """Both simulated drives, then slave and master driving them; the pair plus the drives' traces.
+
+    The slave starts first, so the master (whose drive's enable starts the operator's clock)
+    hears it soon after it enables."""
+    from common.config import load_config
+    from sim.can_pair import ROLE_CONFIGS, bus_sets, start_drive, stop_process, unique_bus
+
+    procs = procs if procs is not None else []
+    group, port = unique_bus()
+    sets = {r: bus_sets(r, group, port, protocol) + list(overrides) for r in ("master", "slave")}
+    cfg = load_config(ROLE_CONFIGS["master"], sets["master"])
+    bound = cfg.runtime.duration_s + cfg.runtime.wait_for_peer_s + 30.0
+    traces = {r: out / f"{r}-drive.mcap" for r in ("master", "slave")}
+    drives = []
+    try:
+        for role in ("slave", "master"):
+            drives.append(start_drive(role, protocol, sets[role], traces[role], bound, procs,
+                                      out / f"{role}-drive.stderr.txt"))
+        role_args = {r: ["--config", str(ROLE_CONFIGS[r]), *sum((["--set", x] for x in
+                                                                   bus_sets(r, group, port, protocol)), [])]
+                     for r in ("master", "slave")}
+        pair = run_pair(cfg, list(overrides), None, out, progress, role_args=role_args,
+                        order=("slave", "master"), procs_out=procs)
+    finally:
+        for d in drives:
+            stop_process(d)
+    pair["truth"] = {r: str(p) for r, p in traces.items()}
+    pair["bus"] = {"interface": cfg.can.interface, "channel": group, "port": port}
+    return cfg, pair
+
+
+def _can_info(cfg: Config, pair: dict) -> dict:
+    from common.mcaplog import read_log
+    from sim.can_pair import can_measurement_age_s, operator_clock_lead_s
+    dt = cfg.runtime.period_s
+    act = {r: s.get("actuator", {}) for r, s in pair["summaries"].items()}
+    cyc = {r: a.get("cycle_us", {}) for r, a in act.items()}
+    ages = {r: can_measurement_age_s(c["p50_us"], dt) if c.get("n") else dt for r, c in cyc.items()}
+    lead = operator_clock_lead_s(read_log(pair["logs"]["master"]), read_log(pair["truth"]["master"]))
+    return {"protocol": cfg.actuator.kind, "bus": pair["bus"], "cycle_us": cyc,
+            "counters": {r: {k: a.get(k) for k in ("sent", "replies", "missed", "bus_errors",
+                                                   "clamped", "fault")} for r, a in act.items()},
+            "measurement_age_ms": {r: a * 1e3 for r, a in ages.items()},
+            "measurement_age_samples": {r: max(0, int(round(a / dt))) for r, a in ages.items()},
+            "operator_clock_lead_s": lead, "truth": pair["truth"]}
+
+
+def summarize(cfg: Config, pair: dict, out: Path, can: str | None = None) -> dict:
+    """The pair's metrics beside the in-process simulator's at the measured delay (JSON-able)."""
     from sim.experiment import run as run_sim
     from sim.logmetrics import pair_metrics
-    from sim.metrics import METRIC_NAMES
     from sim.plots import plot_run
 
-    overrides = list(args.overrides)
-    if args.duration is not None:
-        overrides.append(f"runtime.duration_s={args.duration}")
-    cfg = resolve_config(argparse.Namespace(config=args.config, overrides=overrides))
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    prog = Progress("demo: master and slave over Zenoh, real time", enabled=not args.json)
-    pair = run_pair(cfg, overrides, args.config, out, prog)
-    prog.done()
+    how = f"over CAN ({can}, udp_multicast) and Zenoh" if can else "over Zenoh"
     dt = cfg.runtime.period_s
-    pm = pair_metrics([str(p) for p in pair["logs"].values()], dt, cfg.runtime.duration_s)
+    pm = pair_metrics([str(p) for p in pair["logs"].values()], dt, cfg.runtime.duration_s,
+                      truth=pair.get("truth"))
     two = pm["metrics"]
     delays = two.pop("one_way_delay_ms")
     samples = {d: max(0, int(round(delays[d]["p50_ms"] * 1e-3 / dt))) for d in ("m2s", "s2m")}
-    sim_cfg = with_overrides(cfg, [f"sim.duration_s={cfg.runtime.duration_s}", f"sim.dt_s={dt}",
-                                   f"link.m2s.delay_ms={samples['m2s'] * dt * 1e3}",
-                                   f"link.s2m.delay_ms={samples['s2m'] * dt * 1e3}"])
-    inproc = run_sim(sim_cfg).metrics
+    can_info = _can_info(cfg, pair) if can else None
+
+    def in_process(smp: dict[str, int]) -> dict:
+        sim_cfg = with_overrides(cfg, [f"sim.duration_s={cfg.runtime.duration_s}", f"sim.dt_s={dt}",
+                                       f"link.m2s.delay_ms={smp['m2s'] * dt * 1e3}",
+                                       f"link.s2m.delay_ms={smp['s2m'] * dt * 1e3}"])
+        return run_sim(sim_cfg).metrics
+
+    zenoh_samples = dict(samples)
+    inproc_zenoh_only = None
+    if can_info:
+        # the remote values are also as old as the sender's CAN measurement
+        extra = can_info["measurement_age_samples"]
+        samples = {"m2s": samples["m2s"] + extra["master"], "s2m": samples["s2m"] + extra["slave"]}
+        inproc_zenoh_only = in_process(zenoh_samples)
+    inproc = in_process(samples)
     plot = plot_run(pm["traces"], out / "demo.png",
-                    f"two processes over Zenoh: {cfg.estimator.kind.upper()}, "
+                    f"two processes {how}: {cfg.estimator.kind.upper()}, "
                     f"delay mode {cfg.bilateral.delay_mode}")
     loops = {}
     for role, s in pair["summaries"].items():
@@ -130,10 +194,41 @@ def run(args: argparse.Namespace) -> int:
     result = {
         "two_process": two, "in_process": inproc, "loop": loops,
         "link": {"one_way_delay_ms": delays, "delay_samples_used_in_process": samples,
+                 "zenoh_delay_samples": zenoh_samples,
                  "loss": {r: s.get("link", {}).get("loss") for r, s in pair["summaries"].items()}},
         "files": {"master_log": str(pair["logs"]["master"]), "slave_log": str(pair["logs"]["slave"]),
                   "plot": str(plot)},
     }
+    if can_info:
+        result["can"] = can_info
+        result["in_process_zenoh_delay_only"] = inproc_zenoh_only
+    return result
+
+
+def run(args: argparse.Namespace) -> int:
+    from sim.metrics import METRIC_NAMES
+
+    overrides = list(args.overrides)
+    if args.duration is not None:
+        overrides.append(f"runtime.duration_s={args.duration}")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    can = getattr(args, "can", None)
+    how = f"over CAN ({can}, udp_multicast) and Zenoh" if can else "over Zenoh"
+    prog = Progress(f"demo: master and slave {how}, real time", enabled=not args.json)
+    if can:
+        cfg, pair = run_can_pair(can, overrides, out, prog)
+    else:
+        cfg = resolve_config(argparse.Namespace(config=args.config, overrides=overrides))
+        pair = run_pair(cfg, overrides, args.config, out, prog)
+    prog.done()
+    result = summarize(cfg, pair, out, can)
+    dt = cfg.runtime.period_s
+    two, inproc, delays = result["two_process"], result["in_process"], result["link"]["one_way_delay_ms"]
+    samples, can_info = result["link"]["delay_samples_used_in_process"], result.get("can")
+    inproc_zenoh_only = result.get("in_process_zenoh_delay_only")
+    plot = result["files"]["plot"]
+    loops = result["loop"]
     if args.json:
         print_json(result)
         return 0
@@ -143,8 +238,22 @@ def run(args: argparse.Namespace) -> int:
           f"m→s {delays['m2s']['p50_ms']:.2f}/{delays['m2s']['p99_ms']:.2f} ms, "
           f"s→m {delays['s2m']['p50_ms']:.2f}/{delays['s2m']['p99_ms']:.2f} ms; "
           f"in-process run uses {samples['m2s']}/{samples['s2m']} samples")
+    if can_info:
+        for role, c in can_info["cycle_us"].items():
+            if c.get("n"):
+                print(f"{role} CAN cycle (command → reply, {can}): p50/p90/p99/max {c['p50_us']:.0f}/"
+                      f"{c['p90_us']:.0f}/{c['p99_us']:.0f}/{c['max_us']:.0f} µs over {c['n']} "
+                      f"cycles; {can_info['counters'][role]['missed']} missed")
+        print(f"CAN measurement age {can_info['measurement_age_samples']} samples added to the "
+              f"link delay; operator clock {can_info['operator_clock_lead_s']:.3f} s ahead of "
+              f"the runtime's")
     rows = [[k, two[k], inproc[k]] for k in METRIC_NAMES]
-    print(table(rows, ["metric", "two processes (Zenoh)", "in-process sim"]))
+    head = ["metric", f"two processes ({'CAN + ' if can else ''}Zenoh)", "in-process sim"]
+    if inproc_zenoh_only is not None:
+        for r, k in zip(rows, METRIC_NAMES):
+            r.append(inproc_zenoh_only[k])
+        head.append("in-process, Zenoh delay only")
+    print(table(rows, head))
     for role, lp in loops.items():
         j = lp["period_jitter_us"]
         print(f"{role} loop at {1 / dt:.0f} Hz: period jitter p50/p99/max {j['p50']:.0f}/"
