@@ -1,0 +1,100 @@
+"""A full teleoperation run over CAN: two simulated drives (python -m sim.can_motor) on
+udp_multicast buses of their own per test, `teleop slave` and `teleop master` driving them with
+actuator.kind = odrive / mit and talking over Zenoh on loopback; the synchronisation error from
+the logs (true state from the drives' traces) against the in-process simulator's at the delay
+the logs show (Zenoh age + the CAN measurement age, in samples). And SIGTERM to the master ends
+both sides and both drives see their disable frame."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+
+import pytest
+
+from common.demo import free_port, run_can_pair, summarize, teleop_argv
+from common.mcaplog import read_log
+from sim.can_pair import ROLE_CONFIGS, bus_sets, kill_group, spawn, start_drive, stop_process, \
+    unique_bus
+
+pytestmark = pytest.mark.timeout(120)
+
+
+@pytest.fixture
+def procs():
+    """Every process a test starts; whatever is still alive at the end is killed (its group)."""
+    started: list = []
+    yield started
+    for p in started:
+        if p.poll() is None:
+            kill_group(p)
+
+
+def last_enabled(trace_path) -> list[int]:
+    tr = read_log(trace_path).arrays("/drive/truth")
+    return [int(v) for v in tr["enabled"][-3:]]
+
+
+@pytest.mark.parametrize("protocol", ["odrive", "mit"])
+def test_can_pair_matches_the_simulator_at_the_measured_delay(tmp_path, procs, protocol):
+    cfg, pair = run_can_pair(protocol, ["runtime.duration_s=9", "estimator.kind=dob"], tmp_path,
+                             None, procs)
+    r = summarize(cfg, pair, tmp_path, protocol)
+    two, inp, can = r["two_process"], r["in_process"], r["can"]
+    print(json.dumps({"protocol": protocol, "max_sync_two": two["max_sync_error_deg"],
+                      "max_sync_inproc": inp["max_sync_error_deg"],
+                      "max_sync_inproc_zenoh_only":
+                          r["in_process_zenoh_delay_only"]["max_sync_error_deg"],
+                      "samples": r["link"]["delay_samples_used_in_process"],
+                      "cycle_us": can["cycle_us"], "lead_s": can["operator_clock_lead_s"]}))
+    # the run is the paper's: the operator acted only once coupled, the contact is in the window
+    assert can["operator_clock_lead_s"] < 4.0 - cfg.runtime.ramp_s
+    assert two["stable"] and inp["stable"]
+    assert two["max_sync_error_deg"] > 0.003
+    assert abs(two["max_sync_error_deg"] - inp["max_sync_error_deg"]) \
+        <= 0.25 * inp["max_sync_error_deg"], r
+    for role in ("master", "slave"):
+        assert can["cycle_us"][role]["n"] > 8000          # a CAN cycle per tick, measured
+        assert can["counters"][role]["fault"] == ""
+        assert r["loop"][role]["ticks"] > 8000
+        assert last_enabled(pair["truth"][role])[-1] == 0  # the drive saw the disable frame
+    assert sum(r["link"]["delay_samples_used_in_process"].values()) >= 2   # CAN adds a sample each
+
+
+def test_sigterm_to_the_master_stops_both_sides_and_disables_both_drives(tmp_path, procs):
+    protocol = "mit"
+    group, port = unique_bus()
+    sets = {r: bus_sets(r, group, port, protocol) for r in ("master", "slave")}
+    traces = {r: tmp_path / f"{r}-drive.mcap" for r in sets}
+    drives = [start_drive(r, protocol, sets[r], traces[r], 60, procs, tmp_path / f"{r}-drive.txt")
+              for r in ("slave", "master")]
+    ep = f'"tcp/127.0.0.1:{free_port()}"'
+    zen = {"master": f"zenoh.listen=[{ep}]", "slave": f"zenoh.connect=[{ep}]"}
+    sides = {}
+    for role in ("slave", "master"):
+        argv = [*teleop_argv(), role, "--config", str(ROLE_CONFIGS[role]),
+                *sum((["--set", s] for s in [*sets[role], zen[role], "runtime.duration_s=30"]), []),
+                "--log", str(tmp_path / f"{role}.mcap"),
+                "--summary", str(tmp_path / f"{role}.json")]
+        err = open(tmp_path / f"{role}.txt", "w")
+        sides[role] = spawn(argv, 60, procs, stdout=err, stderr=subprocess.STDOUT)
+        err.close()
+    # wait until the master's drive is commanded while enabled (coupled or not), then SIGTERM
+    end = time.monotonic() + 30
+    while time.monotonic() < end and not (tmp_path / "master.mcap").exists():
+        time.sleep(0.1)
+    time.sleep(3.0)
+    os.kill(sides["master"].pid, signal.SIGTERM)      # `timeout` passes it on to teleop
+    rcs = {r: p.wait(timeout=30) for r, p in sides.items()}
+    for d in drives:
+        stop_process(d)
+    assert rcs == {"master": 0, "slave": 0}, [(tmp_path / f"{r}.txt").read_text() for r in rcs]
+    summ = {r: json.loads((tmp_path / f"{r}.json").read_text()) for r in rcs}
+    assert summ["master"]["stop_reason"] == "signal SIGTERM"
+    assert summ["slave"]["stop_reason"] == "the other side stopped"
+    for r in rcs:
+        assert summ[r]["actuator"]["enabled"] is False and summ[r]["actuator"]["fault"] == ""
+        assert last_enabled(traces[r])[-1] == 0        # the drive got the disable frame
