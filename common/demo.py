@@ -112,7 +112,8 @@ def run_can_pair(protocol: str, overrides: list[str], out: Path, progress: Progr
     The slave starts first, so the master (whose drive's enable starts the operator's clock)
     hears it soon after it enables."""
     from common.config import load_config
-    from sim.can_pair import ROLE_CONFIGS, bus_sets, start_drive, stop_process, unique_bus
+    from sim.can_pair import DRIVE_DRAIN_S, ROLE_CONFIGS, bus_sets, start_drive, stop_process, \
+        unique_bus
 
     procs = procs if procs is not None else []
     group, port = unique_bus()
@@ -131,6 +132,8 @@ def run_can_pair(protocol: str, overrides: list[str], out: Path, progress: Progr
         pair = run_pair(cfg, list(overrides), None, out, progress, role_args=role_args,
                         order=("slave", "master"), procs_out=procs)
     finally:
+        if drives:
+            time.sleep(DRIVE_DRAIN_S)       # the disable frames are in flight: let them land
         for d in drives:
             stop_process(d)
     pair["truth"] = {r: str(p) for r, p in traces.items()}

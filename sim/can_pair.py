@@ -41,6 +41,7 @@ ROLE_CONFIGS = {"master": ROOT / "deploy" / "master-can-sim.toml",
 PROTOCOLS = ("odrive", "mit")
 READY_TIMEOUT_S = 20.0          # a drive process prints "ready" when it listens
 KILL_GRACE_S = 10.0             # `timeout -s KILL` margin beyond a process's own bound
+DRIVE_DRAIN_S = 1.0             # after the sides end, let the drives work off frames in flight
 
 
 def unique_bus() -> tuple[str, int]:

@@ -17,7 +17,7 @@ import pytest
 
 from common.demo import free_port, run_can_pair, summarize, teleop_argv
 from common.mcaplog import read_log
-from sim.can_pair import ROLE_CONFIGS, bus_sets, kill_group, spawn, start_drive, stop_process, \
+from sim.can_pair import DRIVE_DRAIN_S, ROLE_CONFIGS, bus_sets, kill_group, spawn, start_drive, stop_process, \
     unique_bus
 
 pytestmark = pytest.mark.timeout(120)
@@ -38,30 +38,58 @@ def last_enabled(trace_path) -> list[int]:
     return [int(v) for v in tr["enabled"][-3:]]
 
 
-@pytest.mark.parametrize("protocol", ["odrive", "mit"])
-def test_can_pair_matches_the_simulator_at_the_measured_delay(tmp_path, procs, protocol):
-    cfg, pair = run_can_pair(protocol, ["runtime.duration_s=9", "estimator.kind=dob"], tmp_path,
-                             None, procs)
-    r = summarize(cfg, pair, tmp_path, protocol)
-    two, inp, can = r["two_process"], r["in_process"], r["can"]
-    print(json.dumps({"protocol": protocol, "max_sync_two": two["max_sync_error_deg"],
-                      "max_sync_inproc": inp["max_sync_error_deg"],
+@pytest.fixture(scope="module", params=["odrive", "mit"])
+def can_run(request, tmp_path_factory):
+    """One 9 s run over CAN per protocol (shared by the tests below); leftovers killed."""
+    protocol = request.param
+    out = tmp_path_factory.mktemp(f"can-{protocol}")
+    started: list = []
+    try:
+        cfg, pair = run_can_pair(protocol, ["runtime.duration_s=9", "estimator.kind=dob"], out,
+                                 None, started)
+        r = summarize(cfg, pair, out, protocol)
+    finally:
+        for p in started:
+            if p.poll() is None:
+                kill_group(p)
+    print(json.dumps({"protocol": protocol, "max_sync_two": r["two_process"]["max_sync_error_deg"],
+                      "max_sync_inproc": r["in_process"]["max_sync_error_deg"],
                       "max_sync_inproc_zenoh_only":
                           r["in_process_zenoh_delay_only"]["max_sync_error_deg"],
                       "samples": r["link"]["delay_samples_used_in_process"],
-                      "cycle_us": can["cycle_us"], "lead_s": can["operator_clock_lead_s"]}))
+                      "zenoh_samples": r["link"]["zenoh_delay_samples"],
+                      "loss": r["link"]["loss"], "cycle_us": r["can"]["cycle_us"],
+                      "lead_s": r["can"]["operator_clock_lead_s"]}))
+    return cfg, pair, r
+
+
+def test_can_pair_runs_the_experiment_and_measures_every_cycle(can_run):
+    cfg, pair, r = can_run
+    two, can = r["two_process"], r["can"]
     # the run is the paper's: the operator acted only once coupled, the contact is in the window
     assert can["operator_clock_lead_s"] < 4.0 - cfg.runtime.ramp_s
-    assert two["stable"] and inp["stable"]
-    assert two["max_sync_error_deg"] > 0.003
-    assert abs(two["max_sync_error_deg"] - inp["max_sync_error_deg"]) \
-        <= 0.25 * inp["max_sync_error_deg"], r
+    assert two["max_sync_error_deg"] > 0.003 and r["in_process"]["stable"]
     for role in ("master", "slave"):
         assert can["cycle_us"][role]["n"] > 8000          # a CAN cycle per tick, measured
+        assert can["cycle_us"][role]["p50_us"] <= can["cycle_us"][role]["max_us"]
         assert can["counters"][role]["fault"] == ""
         assert r["loop"][role]["ticks"] > 8000
         assert last_enabled(pair["truth"][role])[-1] == 0  # the drive saw the disable frame
-    assert sum(r["link"]["delay_samples_used_in_process"].values()) >= 2   # CAN adds a sample each
+    # each direction's in-process delay is the Zenoh age plus the CAN measurement age
+    for d in ("m2s", "s2m"):
+        assert r["link"]["delay_samples_used_in_process"][d] == \
+            r["link"]["zenoh_delay_samples"][d] + 1
+
+
+@pytest.mark.skipif((os.cpu_count() or 1) < 4, reason="four processes with real-time threads "
+                    "(two sides, two drives) need four CPUs to keep 1 kHz; on fewer the Zenoh "
+                    "link and the CAN cycle stall and the comparison measures the host's load")
+def test_can_pair_matches_the_simulator_at_the_measured_delay(can_run):
+    cfg, pair, r = can_run
+    two, inp = r["two_process"], r["in_process"]
+    assert two["stable"] and inp["stable"]
+    assert abs(two["max_sync_error_deg"] - inp["max_sync_error_deg"]) \
+        <= 0.25 * inp["max_sync_error_deg"], r
 
 
 def test_sigterm_to_the_master_stops_both_sides_and_disables_both_drives(tmp_path, procs):
@@ -89,6 +117,7 @@ def test_sigterm_to_the_master_stops_both_sides_and_disables_both_drives(tmp_pat
     time.sleep(3.0)
     os.kill(sides["master"].pid, signal.SIGTERM)      # `timeout` passes it on to teleop
     rcs = {r: p.wait(timeout=30) for r, p in sides.items()}
+    time.sleep(DRIVE_DRAIN_S)                          # let the drives work off frames in flight
     for d in drives:
         stop_process(d)
     assert rcs == {"master": 0, "slave": 0}, [(tmp_path / f"{r}.txt").read_text() for r in rcs]
