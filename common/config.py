@@ -265,6 +265,8 @@ class CanConfig:
                                  "counts as missed", lo=0.0, lo_open=True)
     max_missed_replies: int = fld(20, "consecutive missed replies beyond this are a safe stop",
                                   lo=0)
+    disable_repeats: int = fld(3, "send the disable frames this many times on every exit path "
+                               "(idempotent; covers a bus that can drop a frame)", lo=1, hi=20)
     max_bus_errors: int = fld(10, "bus errors (error frames, failed sends/receives) beyond "
                               "this are a safe stop", lo=0)
     enable_timeout_s: float = fld(0.5, "enable() fails if the drive has not answered by then",

@@ -72,13 +72,25 @@ class StopFlag:
         return self._event.is_set()
 
 
+ESCALATE_AFTER_S = 1.0
+
+
 def install_signal_handlers(stop: StopFlag) -> None:
     """The first SIGINT/SIGTERM sets `stop` (the loop ends, then the actuator is disabled); a
-    second one raises SystemExit in the main thread, so a process stuck outside the loop still
-    unwinds through run_side's `finally` and disables its motor."""
+    second one, at least `ESCALATE_AFTER_S` later, raises SystemExit in the main thread, so a
+    process stuck outside the loop still unwinds through run_side's `finally` and disables its
+    motor. A repeat within that time is the same request delivered twice (`timeout` signals its
+    child and then its whole process group; Ctrl-C reaches every process of the terminal's group)
+    and is ignored."""
+    first = [0.0]
+
     def handler(signum: int, frame: Any) -> None:
+        now = time.monotonic()
         if stop:
-            raise SystemExit(128 + signum)
+            if now - first[0] >= ESCALATE_AFTER_S:
+                raise SystemExit(128 + signum)
+            return
+        first[0] = now
         stop.set(signal.Signals(signum).name)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, handler)

@@ -310,11 +310,15 @@ class CanMotor(ActuatorBase):
                 self._send(f)
 
     def disable(self) -> None:
-        """Send the disable frames (always, even if already disabled); never raises."""
+        """Send the disable frames (always, even if already disabled); never raises.
+
+        They go out `can.disable_repeats` times: disabling is idempotent, and a bus without
+        hardware retransmission (udp_multicast, a lossy gateway) can drop a single frame."""
         with self._send_lock:
             self._enabled = False
-            for f in self._disable_frames():
-                self._send(f, count=False)
+            for _ in range(self.c.disable_repeats):
+                for f in self._disable_frames():
+                    self._send(f, count=False)
 
     def _release(self) -> None:
         self._stop.set()
