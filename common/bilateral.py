@@ -51,9 +51,17 @@ class CouplingParams:
     wave_impedance: Any = 0.5            # wave: b
     predict_cutoff_factor: Any = 2.0     # predict: ω_c = factor / round trip
     predict_velocity_delay_s: Any = 0.004
+    matched_history_ms: float = 500.0    # matched: how far back the master keeps its own states
+    matched_master_cutoff_factor: Any = 2.0   # matched: cut-off factor of the force the master gets
+    matched_slave_cutoff_factor: Any = 2.0    # matched: ... of the force the slave gets
+    matched_env_stiffness: Any = 200.0        # matched: K̂ of the master's contact damping K̂·RTT
+    matched_damping_max: Any = 3.0            # matched: cap on that damping (per deg/s)
+    matched_contact_force: Any = 0.5          # matched: force at which the prediction is fully on
 
 
-_EXTRA = ("assumed_delay_ms", "wave_impedance", "predict_cutoff_factor", "predict_velocity_delay_s")
+_EXTRA = ("assumed_delay_ms", "wave_impedance", "predict_cutoff_factor", "predict_velocity_delay_s",
+          "matched_history_ms", "matched_master_cutoff_factor", "matched_slave_cutoff_factor",
+          "matched_env_stiffness", "matched_damping_max", "matched_contact_force")
 
 
 def coupling_params(cfg: Config) -> CouplingParams:
@@ -102,6 +110,7 @@ MODES: dict[str, ModeSpec] = {
     "predict": ModeSpec("predict", dm.predict_init, dm.predict_aux, dm.predict_command),
     "filtered_tdpa": ModeSpec("filtered_tdpa", dm.filtered_tdpa_init, dm.filtered_tdpa_aux,
                               dm.filtered_tdpa_command),
+    "matched": ModeSpec("matched", dm.matched_init, dm.matched_aux, dm.matched_command),
 }
 assert set(MODES) == set(DELAY_MODES)
 

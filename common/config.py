@@ -32,7 +32,7 @@ def fld(default: Any, doc: str = "", lo: float | None = None, hi: float | None =
 
 
 ESTIMATOR_KINDS = ("dob", "asmo", "smado", "asmado")
-DELAY_MODES = ("plain", "tdpa", "wave", "predict", "filtered_tdpa")
+DELAY_MODES = ("plain", "tdpa", "wave", "predict", "filtered_tdpa", "matched")
 
 
 @dataclass(frozen=True)
@@ -94,6 +94,23 @@ class BilateralConfig:
                                        lo=0.0, lo_open=True)
     predict_velocity_delay_s: float = fld(0.004, "predict: remote velocity weight in the PD is "
                                           "1/(1 + round trip / this)", lo=0.0, lo_open=True)
+    matched_history_ms: float = fld(500.0, "matched: how far back the master keeps its own "
+                                    "states (ms); a longer round trip uses the oldest kept one",
+                                    lo=1.0)
+    matched_master_cutoff_factor: float = fld(2.0, "matched: low-pass cut-off of the slave force "
+                                              "the master receives, ω_c = factor / round trip",
+                                              lo=0.0, lo_open=True)
+    matched_env_stiffness: float = fld(200.0, "matched: environment stiffness K̂ (per degree) "
+                                       "of the master's contact damping K̂ · round trip; 0 turns "
+                                       "it off", lo=0.0)
+    matched_damping_max: float = fld(3.0, "matched: cap on the contact damping (force per deg/s); "
+                                     "keep below 2 M_n / dt (5 at Table II, 1 ms)", lo=0.0)
+    matched_contact_force: float = fld(0.5, "matched: received slave force (force units, pushing "
+                                       "back) at which the prediction is fully on; it fades in "
+                                       "linearly from 0", lo=0.0, lo_open=True)
+    matched_slave_cutoff_factor: float = fld(2.0, "matched: low-pass cut-off of the master force "
+                                             "the slave receives, ω_c = factor / round trip",
+                                             lo=0.0, lo_open=True)
 
 
 @dataclass(frozen=True)

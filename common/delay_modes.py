@@ -224,3 +224,116 @@ def filtered_tdpa_command(p: Any, role: str, s: FilteredTdpaState, local: Any, r
     wv = select(d > 0.25, 1.0 / (1.0 + pr.rtt * dt / p.predict_velocity_delay_s), 1.0)
     u = HALVES[role](p.law, local.x1, local.x2, remote.x1, wv * remote.x2, f, gain)
     return FilteredTdpaState(pr, TdpaState(e_in, e_out, diss)), u, (remote.a2 + 0.0, e_out, diss)
+
+
+# -- matched: delay-matched position error on the master, filtered_tdpa's force channel ----------
+
+class History(NamedTuple):
+    """A ring of a side's own recent (x1, x2), indexed by sample counter; a tuple of floats on the
+    real-time path, an (R, batch) array in the simulator (copied on write: the state stays pure)."""
+    x1: Any
+    x2: Any
+
+
+def history_init(size: int, like: Any) -> History:
+    if type(like) is float:
+        z = (0.0,) * size
+        return History(z, z)
+    import numpy as np
+    z = np.zeros((size,) + np.shape(like))
+    return History(z, z.copy())
+
+
+def _ring_put(ring: Any, n: Any, x: Any) -> Any:
+    if type(ring) is tuple:
+        i = int(n) % len(ring)
+        return ring[:i] + (x,) + ring[i + 1:]
+    import numpy as np
+    out = ring.copy()
+    cols = np.arange(ring.shape[1])
+    out[(np.asarray(n, dtype=np.int64) % ring.shape[0]) + 0 * cols, cols] = x
+    return out
+
+
+def _ring_get(ring: Any, k: Any) -> Any:
+    if type(ring) is tuple:
+        return ring[int(k) % len(ring)]
+    import numpy as np
+    cols = np.arange(ring.shape[1])
+    return ring[(np.asarray(k, dtype=np.int64) % ring.shape[0]) + 0 * cols, cols]
+
+
+def history_lookup(h: History, n: Any, k: Any, x1_now: Any, x2_now: Any) -> tuple[Any, Any]:
+    """Own (x1, x2) of sample k, with the ring already holding sample n: the current values for
+    k ≥ n (or no echo yet), the oldest kept sample for k older than the ring."""
+    _, clip, select = _ops(x1_now)
+    size = len(h.x1) if type(h.x1) is tuple else h.x1.shape[0]
+    kk = clip(k, n - (size - 1), n)
+    x1 = _ring_get(h.x1, kk)
+    x2 = _ring_get(h.x2, kk)
+    now = (k >= n) | (k < 0.0) if type(k) is not float else (k >= n or k < 0.0)
+    return select(now, x1_now, x1), select(now, x2_now, x2)
+
+
+class MatchedState(NamedTuple):
+    ft: FilteredTdpaState
+    hist: History
+
+
+def matched_init(p: Any, like: Any) -> MatchedState:
+    hist_ms = p.matched_history_ms if type(p.matched_history_ms) is float else max(p.matched_history_ms)
+    size = max(2, int(math.ceil(hist_ms * 1e-3 / p.dt)) + 1)
+    return MatchedState(filtered_tdpa_init(p, like), history_init(size, like))
+
+
+def matched_aux(p: Any, role: str, s: MatchedState) -> tuple[Any, Any, Any]:
+    return filtered_tdpa_aux(p, role, s.ft)
+
+
+def matched_command(p: Any, role: str, s: MatchedState, local: Any, remote: Any, gain: Any,
+                    dt: float) -> tuple[MatchedState, Any, tuple]:
+    """filtered_tdpa's force channel (its own cut-off per side); the master's PD compares the
+    received slave state with the master's OWN state of the sample the slave was answering (its
+    echo + 1), not with its state now, so the PD reacts to tracking error only, not to the
+    transport lag 2·v·d. The slave's PD is (16)'s (x_m received − x_s). Neither side fades the
+    remote velocity. At zero delay echo + 1 = n and the law is exactly (16)."""
+    select = _ops(local.x2)[2]
+    ft = s.ft
+    n = ft.pr.n
+    hist = s.hist
+    if role == "master":
+        hist = History(_ring_put(hist.x1, n, local.x1), _ring_put(hist.x2, n, local.x2))
+        x1_ref, x2_ref = history_lookup(hist, n, remote.a1 + 1.0, local.x1, local.x2)
+        pf = _with_cutoff(p, p.matched_master_cutoff_factor)
+    else:
+        x1_ref, x2_ref = local.x1, local.x2
+        pf = _with_cutoff(p, p.matched_slave_cutoff_factor)
+    pr, _, _ = predict_command(pf, role, ft.pr, local, remote, gain, dt)
+    f, e_out, diss, _ = tdpa_passivity_controller(pr.f, local.x2, remote.a2, ft.td.e_out,
+                                                  ft.td.diss, dt)
+    p_in = local.u_f * remote.x2
+    e_in = ft.td.e_in + select(p_in > 0.0, p_in * dt, 0.0)
+    if role == "master":
+        # contact damping: in contact the slave's force would change by −K̂ per degree the master
+        # moves, and the master only hears of it one round trip later; the low-frequency part of
+        # that prediction, −K̂ · RTT · v_m, is a local damper (no delay in its loop), capped for
+        # the discrete-time loop. Zero at zero delay (the measured round trip is then not used).
+        _, clip, _ = _ops(local.x2)
+        contact = clip(-f / p.matched_contact_force, 0.0, 1.0)
+        damp = clip(p.matched_env_stiffness * (pr.rtt * dt), 0.0, p.matched_damping_max)
+        f = select(pr.rtt > 1.5, f - contact * damp * local.x2, f)
+    u = HALVES[role](p.law, x1_ref, x2_ref, remote.x1, remote.x2, f, gain)
+    new = MatchedState(FilteredTdpaState(pr, TdpaState(e_in, e_out, diss)), hist)
+    return new, u, (remote.a2 + 0.0, e_out, diss)
+
+
+class _Cutoff(NamedTuple):
+    assumed_delay_ms: Any
+    predict_cutoff_factor: Any
+    predict_velocity_delay_s: Any
+    law: Any
+
+
+def _with_cutoff(p: Any, factor: Any) -> _Cutoff:
+    """The few fields predict_command reads, with another cut-off factor."""
+    return _Cutoff(p.assumed_delay_ms, factor, p.predict_velocity_delay_s, p.law)

@@ -96,8 +96,15 @@ def _channel_tables(cfgs: list[Config], direction: str, n_steps: int, dt: float
 
 
 def run_batch(cfgs: list[Config], record: bool = False,
-              progress: Callable[[int, int], None] | None = None) -> list[RunResult]:
-    """Simulate every configuration; results in the same order."""
+              progress: Callable[[int, int], None] | None = None,
+              oracle_force: bool = False) -> list[RunResult]:
+    """Simulate every configuration; results in the same order.
+
+    ``oracle_force`` is for studies only (the delay bound of `docs/delay-modes.md`): each side
+    gets the other side's force value ``u_f`` of the *same* sample whatever the link, while the
+    positions, velocities and mode values still go through the delayed link. No real system can
+    do this; it shows what a perfect force channel would buy.
+    """
     groups: dict[tuple, list[int]] = {}
     for i, c in enumerate(cfgs):
         groups.setdefault(_group_key(c), []).append(i)
@@ -112,7 +119,7 @@ def run_batch(cfgs: list[Config], record: bool = False,
             progress(done[0], total_steps)
 
     for idx in groups.values():
-        for i, r in zip(idx, _run_group([cfgs[i] for i in idx], record, tick)):
+        for i, r in zip(idx, _run_group([cfgs[i] for i in idx], record, tick, oracle_force)):
             results[i] = r
     return results  # type: ignore[return-value]
 
@@ -122,7 +129,8 @@ def run(cfg: Config, record: bool = False) -> RunResult:
     return run_batch([cfg], record=record)[0]
 
 
-def _run_group(cfgs: list[Config], record: bool, tick: Callable[[int, int], None]) -> list[RunResult]:
+def _run_group(cfgs: list[Config], record: bool, tick: Callable[[int, int], None],
+               oracle_force: bool = False) -> list[RunResult]:
     c0 = cfgs[0]
     B = len(cfgs)
     dt = c0.sim.dt_s
@@ -202,6 +210,9 @@ def _run_group(cfgs: list[Config], record: bool, tick: Callable[[int, int], None
                 if upd.any():
                     held_s[:, upd] = ring[k_m[upd] % R, :, cols[upd]].T
             last_s = k_m
+            if oracle_force:                    # study only: a zero-delay force channel
+                held_m[2] = ring[slot, 2, B:]
+                held_s[2] = ring[slot, 2, :B]
             # 3. the law, saturated
             loc_m = Packet(*ring[slot, :, :B])
             loc_s = Packet(*ring[slot, :, B:])
