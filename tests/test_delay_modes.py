@@ -12,7 +12,8 @@ from hypothesis import strategies as st
 
 from common.bilateral import MODES, Packet, coupling_params, make_mode
 from common.config import DELAY_MODES, load_config
-from common.delay_modes import (measured_one_way_samples, tdpa_passivity_controller,
+from common.delay_modes import (History, _ring_put, history_init, history_lookup,
+                                measured_one_way_samples, tdpa_passivity_controller,
                                 wave_master_port, wave_slave_port)
 from common.errors import ConfigError
 from sim.experiment import run, run_batch
@@ -34,7 +35,7 @@ def test_every_declared_mode_is_built_and_unknown_names_are_refused():
 
 @pytest.mark.timeout(120)
 def test_zero_delay_tdpa_and_filtered_tdpa_equal_plain_and_never_dissipate():
-    modes = ("plain", "tdpa", "filtered_tdpa", "predict")
+    modes = ("plain", "tdpa", "filtered_tdpa", "matched", "predict")
     res = run_batch([cfg(f'bilateral.delay_mode="{m}"', "env.stiffness=2000") for m in modes],
                     record=True)
     ref = res[0]
@@ -42,7 +43,7 @@ def test_zero_delay_tdpa_and_filtered_tdpa_equal_plain_and_never_dissipate():
         for k in METRICS:
             assert r.metrics[k] == ref.metrics[k], (r.config.bilateral.delay_mode, k)
         np.testing.assert_array_equal(r.traces["u_s"], ref.traces["u_s"])
-    for r in res[1:3]:
+    for r in res[1:4]:
         assert np.all(r.traces["dissipated_m"] == 0.0) and np.all(r.traces["dissipated_s"] == 0.0)
         assert r.traces["energy_out_s"][-1] > 0.0      # the observer did run
 
@@ -137,3 +138,68 @@ def test_filtered_tdpa_stable_at_50ms_on_the_stiff_wall_where_plain_is_not():
     assert robust.metrics["stable"]
     assert robust.metrics["chattering"] <= 2.0 * zero.metrics["chattering"]
     assert robust.metrics["force_estimation_error_rms"] < 0.2 * plain.metrics["force_estimation_error_rms"]
+
+
+def test_history_gives_the_own_state_of_the_echoed_sample_on_floats_and_arrays():
+    size = 8
+    hf = history_init(size, 0.0)
+    ha = history_init(size, np.zeros(2))
+    for n in range(20):
+        hf = History(_ring_put(hf.x1, float(n), 10.0 * n), _ring_put(hf.x2, float(n), -1.0 * n))
+        ha = History(_ring_put(ha.x1, np.full(2, float(n)), np.full(2, 10.0 * n)),
+                     _ring_put(ha.x2, np.full(2, float(n)), np.full(2, -1.0 * n)))
+    n = 19.0
+    # sample 15 is kept; one older than the ring gives the oldest kept (12); the current sample,
+    # no echo yet, or a future one give the current values (bit-identical to (16) at zero delay)
+    for k, want in ((15.0, 150.0), (18.0, 180.0), (3.0, 120.0), (19.0, 999.0), (-1.0, 999.0),
+                    (25.0, 999.0)):
+        x1, x2 = history_lookup(hf, n, k, 999.0, 0.0)
+        assert type(x1) is float and x1 == want, k
+        a1, _ = history_lookup(ha, np.full(2, n), np.array([k, k]), np.full(2, 999.0), np.zeros(2))
+        np.testing.assert_array_equal(a1, [want, want])
+
+
+@pytest.mark.timeout(120)
+def test_matched_at_10ms_beats_plain_dob_without_plain_asmados_limit_cycle():
+    # 8 s covers the first contact (t ≈ 6.03 s) and its transient, where the maximum occurs
+    c = lambda *o: load_config(None, ["sim.duration_s=8", "env.stiffness=200", *o])
+    d10 = "link.delay_ms=10"
+    matched, no_damp, ftdpa, plain, dob, zero = run_batch([
+        c('bilateral.delay_mode="matched"', d10),
+        c('bilateral.delay_mode="matched"', d10, "bilateral.matched_env_stiffness=0"),
+        c('bilateral.delay_mode="filtered_tdpa"', d10),
+        c('bilateral.delay_mode="plain"', d10),
+        c('bilateral.delay_mode="plain"', 'estimator.kind="dob"', d10),
+        c('bilateral.delay_mode="plain"')], record=True)
+    comp = "max_sync_error_comp_deg"
+    assert plain.metrics["chattering"] > 20 * zero.metrics["chattering"]     # plain's limit cycle
+    assert matched.metrics["stable"]
+    assert matched.metrics["chattering"] <= 2.0 * zero.metrics["chattering"]
+    assert matched.metrics[comp] < dob.metrics[comp]
+    assert matched.metrics[comp] < 0.3 * plain.metrics[comp]
+    # the contact damping buys part of it ...
+    assert matched.metrics[comp] < 0.75 * no_damp.metrics[comp]
+    # ... the delay-matched error the rest: in free motion (4.5–5.9 s) filtered_tdpa's master PD
+    # fights the transport lag 2·v·d, the delay-matched error does not
+    t = matched.traces["t"]
+    free = ((t > 4.5) & (t < 5.9))[10:]
+
+    def free_comp(r):
+        xm, xs = r.traces["x_m"], r.traces["x_s"]
+        return np.max(np.abs(xm[:-10] - xs[10:])[free])
+    assert free_comp(matched) < 0.5 * free_comp(ftdpa)
+
+
+@pytest.mark.timeout(120)
+def test_matched_force_channel_keeps_the_tdpa_energy_bound_under_jitter_and_loss():
+    r = run(cfg('bilateral.delay_mode="matched"', "env.stiffness=2000", "link.delay_ms=5",
+                "link.jitter_ms=8", "link.loss=0.2", 'link.loss_model="gilbert_elliott"'),
+            record=True)
+    assert r.metrics["stable"]
+    tr = r.traces
+    for side in "ms":
+        e_in, e_out, diss = tr[f"energy_in_{side}"], tr[f"energy_out_{side}"], tr[f"dissipated_{side}"]
+        step_out = np.diff(np.concatenate([[0.0], e_out]))
+        excess = (e_out - diss) - e_in
+        assert np.all(excess <= np.maximum.accumulate(step_out) + 1e-12), side
+        assert np.all(np.diff(diss) >= 0.0)
