@@ -44,7 +44,7 @@ def _fmt(v) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--modes", default="plain,tdpa,wave,predict,filtered_tdpa")
+    ap.add_argument("--modes", default="plain,tdpa,wave,predict,filtered_tdpa,matched")
     ap.add_argument("--estimators", default="asmado,dob")
     ap.add_argument("--delays-ms", default="0,1,2,5,10,20,50,100")
     ap.add_argument("--stiffness", default="20,200,2000")
