@@ -64,9 +64,10 @@ _EXTRA = ("assumed_delay_ms", "wave_impedance", "predict_cutoff_factor", "predic
           "matched_env_stiffness", "matched_damping_max", "matched_contact_force")
 
 
-def coupling_params(cfg: Config) -> CouplingParams:
+def coupling_params(cfg: Config, dt: float | None = None) -> CouplingParams:
+    """The coupling's parameters; `dt` is the control period (default: the simulator's)."""
     b = cfg.bilateral
-    return CouplingParams(law=law_params(cfg), dt=cfg.sim.dt_s,
+    return CouplingParams(law=law_params(cfg), dt=cfg.sim.dt_s if dt is None else dt,
                           **{k: getattr(b, k) for k in _EXTRA})
 
 
@@ -113,6 +114,17 @@ MODES: dict[str, ModeSpec] = {
     "matched": ModeSpec("matched", dm.matched_init, dm.matched_aux, dm.matched_command),
 }
 assert set(MODES) == set(DELAY_MODES)
+
+
+def resolve_mode(cfg: Config, networked: bool) -> str:
+    """The delay mode that runs: ``auto`` is the robust mode over a network (the two processes,
+    or a simulated link with delay or jitter), and the paper's plain law when co-located."""
+    b = cfg.bilateral
+    if b.delay_mode != "auto":
+        return b.delay_mode
+    lk = cfg.link
+    delayed = any(ch.delay_ms > 0 or ch.jitter_ms > 0 for ch in (lk.m2s, lk.s2m))
+    return b.robust_mode if (networked or delayed) else "plain"
 
 
 def make_mode(name: str) -> ModeSpec:

@@ -33,6 +33,7 @@ def fld(default: Any, doc: str = "", lo: float | None = None, hi: float | None =
 
 ESTIMATOR_KINDS = ("dob", "asmo", "smado", "asmado")
 DELAY_MODES = ("plain", "tdpa", "wave", "predict", "filtered_tdpa", "matched")
+ROBUST_MODES = tuple(m for m in DELAY_MODES if m != "plain")
 
 
 @dataclass(frozen=True)
@@ -83,8 +84,11 @@ class BilateralConfig:
     kp: float = fld(2.0, "position gain k_p", lo=0.0)
     kd: float = fld(0.05, "velocity gain k_d", lo=0.0)
     u_max: float = fld(20.0, "command saturation |u| ≤ u_max (force units)", lo=0.0, lo_open=True)
-    delay_mode: str = fld("plain", "delay handling: plain is the paper's (16); tdpa, wave, predict "
-                          "are the delay-robust modes (docs/delay-modes.md)", choices=DELAY_MODES)
+    delay_mode: str = fld("auto", "delay handling: plain is the paper's (16); the others are the "
+                          "delay-robust modes (docs/delay-modes.md); auto = robust_mode for the "
+                          "two processes and for simulated runs with delay, else plain",
+                          choices=("auto", *DELAY_MODES))
+    robust_mode: str = fld("matched", "the delay-robust mode that auto selects", choices=ROBUST_MODES)
     assumed_delay_ms: float = fld(0.0, "nominal one-way delay (ms), used by predict only until the "
                                   "packet echo has measured the real one", lo=0.0)
     wave_impedance: float = fld(0.5, "wave impedance b of the wave mode (force per deg/s)",

@@ -166,8 +166,17 @@ def predict_aux(p: Any, role: str, s: PredictState) -> tuple[Any, Any, Any]:
 
 def measured_one_way_samples(n: Any, echo_of_own: Any) -> Any:
     """One-way delay (samples) from the echo: round trip n − echo, less the one sample the echo
-    spends in the remote's state; 0 when co-located (the remote echoes the previous sample)."""
-    return 0.5 * (n - echo_of_own - 1.0)
+    spends in the remote's state; 0 when co-located (the remote echoes the previous sample).
+
+    Never negative: two processes start their counters at different times, so for the first
+    round trip the echo may be of a counter value not yet passed here."""
+    d = 0.5 * (n - echo_of_own - 1.0)
+    return d if type(d) is float and d > 0.0 else (0.0 if type(d) is float else _maximum0(d))
+
+
+def _maximum0(x: Any) -> Any:
+    import numpy as np
+    return np.maximum(x, 0.0)
 
 
 def predict_command(p: Any, role: str, s: PredictState, local: Any, remote: Any, gain: Any,

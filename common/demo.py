@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 from .cli_common import Progress, add_config_arguments, print_json, resolve_config, table
+from .bilateral import resolve_mode
 from .config import Config, with_overrides
 from .errors import TeleopError
 
@@ -174,6 +175,7 @@ def summarize(cfg: Config, pair: dict, out: Path, can: str | None = None) -> dic
 
     def in_process(smp: dict[str, int]) -> dict:
         sim_cfg = with_overrides(cfg, [f"sim.duration_s={cfg.runtime.duration_s}", f"sim.dt_s={dt}",
+                                       f"bilateral.delay_mode={resolve_mode(cfg, networked=True)}",
                                        f"link.m2s.delay_ms={smp['m2s'] * dt * 1e3}",
                                        f"link.s2m.delay_ms={smp['s2m'] * dt * 1e3}"])
         return run_sim(sim_cfg).metrics
@@ -188,7 +190,7 @@ def summarize(cfg: Config, pair: dict, out: Path, can: str | None = None) -> dic
     inproc = in_process(samples)
     plot = plot_run(pm["traces"], out / "demo.png",
                     f"two processes {how}: {cfg.estimator.kind.upper()}, "
-                    f"delay mode {cfg.bilateral.delay_mode}")
+                    f"delay mode {resolve_mode(cfg, networked=True)}")
     loops = {}
     for role, s in pair["summaries"].items():
         lp = s["loop"]
@@ -236,7 +238,7 @@ def run(args: argparse.Namespace) -> int:
         print_json(result)
         return 0
     print(f"Paper's experiment, {cfg.estimator.kind.upper()}, wall K_e={cfg.env.stiffness}, "
-          f"delay mode {cfg.bilateral.delay_mode}, {cfg.runtime.duration_s:g} s in real time")
+          f"delay mode {resolve_mode(cfg, networked=True)}, {cfg.runtime.duration_s:g} s in real time")
     print(f"measured one-way delay (age of the remote values used), p50/p99: "
           f"m→s {delays['m2s']['p50_ms']:.2f}/{delays['m2s']['p99_ms']:.2f} ms, "
           f"s→m {delays['s2m']['p50_ms']:.2f}/{delays['s2m']['p99_ms']:.2f} ms; "

@@ -27,6 +27,7 @@ from typing import Any
 
 from . import side as sd
 from .actuator import open_actuator
+from .bilateral import resolve_mode
 from .config import Config, to_dict, to_toml
 from .errors import LinkTimeout, TeleopError
 from .loop import Pacer, apply_gc_policy, configure_process, restore_gc
@@ -116,7 +117,7 @@ def run_side(role: str, cfg: Config, log_file: str | None = None, link_kind: str
     meta = {
         "run": {"role": role, "session": cfg.link.session, "host": socket.gethostname(),
                 "boot_id": _boot_id(), "pid": str(os.getpid()), "actuator": cfg.actuator.kind,
-                "estimator": cfg.estimator.kind, "delay_mode": cfg.bilateral.delay_mode,
+                "estimator": cfg.estimator.kind, "delay_mode": resolve_mode(cfg, networked=True),
                 "period_s": str(rt.period_s)},
         "versions": versions(),
     }

@@ -23,7 +23,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
-from .bilateral import CouplingParams, ModeSpec, Packet, coupling_params, make_mode
+from .bilateral import CouplingParams, ModeSpec, Packet, coupling_params, make_mode, resolve_mode
 from .config import Config
 from .estimators import EstimatorOutput, EstimatorParams, EstimatorSpec, estimator_params, make_estimator
 from .law import saturate
@@ -55,7 +55,7 @@ def side_params(cfg: Config, role: str, dt: float | None = None) -> SideParams:
     dt = cfg.runtime.period_s if dt is None else dt
     return SideParams(
         role=role, est=make_estimator(cfg.estimator.kind), ep=estimator_params(cfg),
-        mode=make_mode(cfg.bilateral.delay_mode), cp=coupling_params(cfg),
+        mode=make_mode(resolve_mode(cfg, networked=True)), cp=coupling_params(cfg, dt),
         u_max=cfg.bilateral.u_max, dt=dt, timeout_s=cfg.link.timeout_ms * 1e-3,
         ramp_s=r.ramp_s, safe_damping=r.safe_damping, hold_stiffness=r.hold_stiffness)
 
@@ -116,9 +116,14 @@ def side_step(p: SideParams, s: SideState, x1: float, x2: float, remote: Packet 
     hold_x = s.hold_x if phase in (WAITING, SAFE) and s.phase in (WAITING, SAFE) else x1
     coupling = s.coupling
     diag: tuple = (0.0, 0.0, 0.0)
-    if gain > 0.0 and remote is not None:
+    if remote is not None:
+        # the mode runs on every tick with remote data, so its own state (sample counter and
+        # echo for delay measurement, energies, history) stays current in ramp and safe mode too
         coupling, u_c, diag = p.mode.command(p.cp, p.role, s.coupling, packet, remote, 1.0, p.dt)
-        u_raw = gain * u_c + (1.0 - gain) * safe_command(p, x1, x2, hold_x) if gain < 1.0 else u_c
+    if gain >= 1.0:
+        u_raw = u_c
+    elif gain > 0.0:
+        u_raw = gain * u_c + (1.0 - gain) * safe_command(p, x1, x2, hold_x)
     else:
         u_raw = safe_command(p, x1, x2, hold_x)
     u = saturate(u_raw, p.u_max)

@@ -29,7 +29,7 @@ import numpy as np
 
 from common.config import Config
 from common.estimators import EstimatorOutput, estimator_params, make_estimator
-from common.bilateral import (DIAG_NAMES, Packet, coupling_params, make_mode,
+from common.bilateral import (DIAG_NAMES, Packet, coupling_params, make_mode, resolve_mode,
                               stack_coupling_params)
 from common.law import saturate
 from transport.channel import (delay_samples, max_lag_samples, newest_received, sample_delays_s,
@@ -61,7 +61,7 @@ class RunResult:
 def _group_key(cfg: Config) -> tuple:
     return (cfg.measurement.mode, cfg.sim.duration_s, cfg.sim.dt_s,
             cfg.sim.integrator, cfg.sim.substeps, cfg.operator.kind, str(cfg.operator.script),
-            cfg.bilateral.delay_mode)
+            resolve_mode(cfg, networked=False))
 
 
 def _stack(objs: list[Any], double: bool) -> Any:
@@ -139,7 +139,7 @@ def _run_group(cfgs: list[Config], record: bool, tick: Callable[[int, int], None
     cps = [coupling_params(c) for c in cfgs]
     lp = _stack([c.law for c in cps], double=False)
     cp = stack_coupling_params(cps, lp, dt)
-    mode = make_mode(c0.bilateral.delay_mode)
+    mode = make_mode(resolve_mode(c0, networked=False))
     has_aux = mode.name != "plain"      # plain sends no mode values: the ring stays zero there
     pp: PlantParams = _stack([plant_params(c) for c in cfgs], double=True)
     op: OperatorParams = _stack([operator_params(c) for c in cfgs], double=False)
