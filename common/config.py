@@ -172,7 +172,8 @@ class LinkConfig:
     s2m: ChannelConfig = field(default_factory=ChannelConfig,
                                metadata={"doc": "slave → master"})
     seed: int = fld(1, "seed of the injected delay and loss", lo=0)
-    timeout_ms: float = fld(50.0, "remote state older than this puts a side in safe mode",
+    timeout_ms: float = fld(50.0, "remote state older than this (beyond any injected delay and "
+                                  "jitter) puts a side in safe mode",
                             lo=0.0, lo_open=True)
     session: str = fld("default", "name of this master/slave pair; pairs with different names "
                        "share one network without crosstalk (letters, digits, '-', '_', '.')")

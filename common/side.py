@@ -56,8 +56,15 @@ def side_params(cfg: Config, role: str, dt: float | None = None) -> SideParams:
     return SideParams(
         role=role, est=make_estimator(cfg.estimator.kind), ep=estimator_params(cfg),
         mode=make_mode(resolve_mode(cfg, networked=True)), cp=coupling_params(cfg, dt),
-        u_max=cfg.bilateral.u_max, dt=dt, timeout_s=cfg.link.timeout_ms * 1e-3,
+        u_max=cfg.bilateral.u_max, dt=dt, timeout_s=link_timeout_s(cfg, role),
         ramp_s=r.ramp_s, safe_damping=r.safe_damping, hold_stiffness=r.hold_stiffness)
+
+
+def link_timeout_s(cfg: Config, role: str) -> float:
+    """How old the remote state may be before safe mode: `link.timeout_ms` beyond the delay
+    injected on the direction this side receives (an emulated 50 ms link is not a lost one)."""
+    ch = cfg.link.s2m if role == "master" else cfg.link.m2s
+    return (cfg.link.timeout_ms + ch.delay_ms + ch.jitter_ms) * 1e-3
 
 
 class SideState(NamedTuple):
