@@ -559,12 +559,19 @@ def config_from_args(args: argparse.Namespace) -> Config:
     return load_config(args.config, [s.replace("'", '"') for s in sets])
 
 
+STOP_POLL_S = 0.05      # the main thread checks for a stop signal this often
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    stop = threading.Event()
+    # The handler only stores the signal (no lock, no Event.set(): a handler calling Event.set()
+    # deadlocked on the Event's own lock when a second SIGTERM — `timeout` forwards it, then
+    # signals its group — interrupted the first one inside set(); the drive never exited and was
+    # SIGKILLed with its trace unfinished). The main thread polls the flag.
+    stopping: list[int] = []
 
     def _stop(signum: int, frame: Any) -> None:
-        stop.set()
+        stopping.append(signum)
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
     try:
@@ -577,7 +584,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     with motor:
         print("ready", flush=True)
-        stop.wait(args.duration_s)
+        end = time.monotonic() + args.duration_s
+        while not stopping and time.monotonic() < end:
+            time.sleep(min(STOP_POLL_S, max(0.0, end - time.monotonic())))
     print(f"done received={motor.received} replies={motor.replies}", flush=True)
     return 0
 
