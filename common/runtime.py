@@ -19,9 +19,8 @@ import platform
 import signal
 import socket
 import sys
-import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -59,17 +58,21 @@ def versions() -> dict[str, str]:
 
 @dataclass
 class StopFlag:
-    """Set by SIGINT/SIGTERM; the loop checks it every tick."""
+    """Set by SIGINT/SIGTERM; the loop checks it every tick.
+
+    A plain attribute, no lock: the signal handler sets it, and a handler can interrupt itself
+    (a repeated signal), so it must not take a lock (threading.Event.set() does, and deadlocks
+    when re-entered)."""
     reason: str = ""
-    _event: threading.Event = field(default_factory=threading.Event)
+    _set: bool = False
 
     def set(self, reason: str) -> None:
-        if not self._event.is_set():
+        if not self._set:
             self.reason = reason
-            self._event.set()
+            self._set = True
 
     def __bool__(self) -> bool:
-        return self._event.is_set()
+        return self._set
 
 
 ESCALATE_AFTER_S = 1.0
