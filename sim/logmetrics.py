@@ -174,5 +174,12 @@ def pair_metrics(paths: list[str], dt: float, duration_s: float | None = None,
     xmd = np.concatenate([np.full(d_fwd, tr["x_m"][0]), tr["x_m"][:len(tr["x_m"]) - d_fwd]]) if d_fwd else None
     m = metrics_from_traces(tr["x_m"], tr["x_s"], tr["f_m"], tr["f_s"], tr["uf_m"], tr["uf_s"], dt,
                             xm_delayed=xmd)
+    # chattering is a property of the slave's own u_f samples: resampling them onto the master's
+    # ticks (half a period apart, on average) would average a Nyquist oscillation away
+    s = logs["slave"].arrays("/slave/tick")
+    uf_own = s["u_f"][_window(s, duration_s)]
+    own = metrics_from_traces(np.zeros(len(uf_own)), np.zeros(len(uf_own)), np.zeros(len(uf_own)),
+                              np.zeros(len(uf_own)), np.zeros(len(uf_own)), uf_own, dt)
+    m["chattering"], m["chattering_hf_rms"] = own["chattering"], own["chattering_hf_rms"]
     m["one_way_delay_ms"] = delays
     return {"metrics": m, "traces": tr, "align": align}
