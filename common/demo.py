@@ -170,7 +170,9 @@ def summarize(cfg: Config, pair: dict, out: Path, can: str | None = None) -> dic
                       truth=pair.get("truth"))
     two = pm["metrics"]
     delays = two.pop("one_way_delay_ms")
-    samples = {d: max(0, int(round(delays[d]["p50_ms"] * 1e-3 / dt))) for d in ("m2s", "s2m")}
+    # two processes cannot use each other's values of the same sample (the simulator's delay 0):
+    # whatever the loops' phase, the newest remote value is at least one tick old
+    samples = {d: max(1, int(round(delays[d]["p50_ms"] * 1e-3 / dt))) for d in ("m2s", "s2m")}
     can_info = _can_info(cfg, pair) if can else None
 
     def in_process(smp: dict[str, int]) -> dict:

@@ -20,7 +20,9 @@ from runtime_support import Sides, events, free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 DEPLOY = ROOT / "deploy"
-TOMLS = sorted(DEPLOY.glob("*.toml"))
+ALL_TOMLS = sorted(DEPLOY.glob("*.toml"))
+# the two-host pair configs; the CAN ones describe a motor on one host (`-can-` in the name)
+TOMLS = [p for p in ALL_TOMLS if "-can-" not in p.name]
 MASTER_ADDR, ROUTER_ADDR = "192.0.2.10", "192.0.2.30"
 PORT = 7447
 
@@ -41,6 +43,12 @@ def test_the_expected_files_are_there():
     assert {"master.toml", "slave.toml", "master-tls.toml", "slave-tls.toml", "master-client.toml",
             "slave-client.toml", "zenoh-router.json5", "teleop@.service", "netns-pair.sh",
             "README.md"} <= names
+
+
+@pytest.mark.parametrize("path", ALL_TOMLS, ids=lambda p: p.name)
+def test_every_deploy_config_loads(path):
+    cfg = load_config(path)
+    assert cfg.actuator.kind in ("sim", "mit", "odrive")
 
 
 @pytest.mark.parametrize("path", TOMLS, ids=lambda p: p.name)
