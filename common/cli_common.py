@@ -49,6 +49,8 @@ def out_dir(path: str | None) -> Path | None:
 
 
 def fmt(v: Any) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "n/a"
     if isinstance(v, bool):
         return "yes" if v else "NO"
     if isinstance(v, float):
