@@ -36,7 +36,33 @@ from transport.wire import FLAG_REMOTE_TIMEOUT, FLAG_SAFE  # noqa: E402  (the wi
 
 FLAG_STOPPING = 1 << 16       # the sender ends its run; the receiver ends too, without alarm
 
-STATS_PROPS = {"json": "string"}
+def flatten(d: dict, prefix: str = "") -> dict[str, Any]:
+    """Nested statistics as one level of dotted numeric keys (what Foxglove's plot panel reads);
+    strings and other non-numbers are left out."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(flatten(v, key + "."))
+        elif isinstance(v, bool):
+            out[key] = int(v)
+        elif isinstance(v, (int, float)):
+            out[key] = v if math.isfinite(v) else None
+    return out
+
+
+class StatsChannel:
+    """A statistics topic whose JSON Schema is the flattened keys of its first message."""
+
+    def __init__(self, sink: McapSink, topic: str, schema: str):
+        self.sink, self.topic, self.schema, self.cid = sink, topic, schema, None
+
+    def put(self, t_ns: int, stats: dict) -> None:
+        rec = flatten(stats)
+        if self.cid is None:
+            self.cid = self.sink.channel(self.topic, self.schema,
+                                         {k: "number" for k in rec})
+        self.sink.put(self.cid, t_ns, rec)
 
 
 def _boot_id() -> str:
@@ -132,8 +158,8 @@ def run_side(role: str, cfg: Config, log_file: str | None = None, link_kind: str
     sink.attachment("config.json", "application/json", json.dumps(to_dict(cfg)).encode())
     tick_ch = sink.channel(f"/{role}/tick", "teleop.Tick", TICK_FIELDS)
     ev_ch = sink.channel(f"/{role}/events", "teleop.Event", EVENT_FIELDS)
-    link_ch = sink.channel(f"/{role}/link", "teleop.LinkStats", STATS_PROPS)
-    loop_ch = sink.channel(f"/{role}/loop", "teleop.LoopStats", STATS_PROPS)
+    link_ch = StatsChannel(sink, f"/{role}/link", "teleop.LinkStats")
+    loop_ch = StatsChannel(sink, f"/{role}/loop", "teleop.LoopStats")
 
     def event(kind: str, detail: str = "", t_s: float = math.nan) -> None:
         events.append((t_s, kind, detail))
@@ -175,7 +201,7 @@ def run_side(role: str, cfg: Config, log_file: str | None = None, link_kind: str
                 summary["actuator"] = status()
         if link is not None:
             summary["link"] = link.stats()
-            sink.put(link_ch, time.monotonic_ns(), {"json": json.dumps(summary["link"])})
+            link_ch.put(time.monotonic_ns(), summary["link"])
             link.close()
         summary["loop"] = pacer.summary()
         summary["events"] = [{"t_s": t, "kind": k, "detail": d} for t, k, d in events]
@@ -266,8 +292,8 @@ def _loop(role, cfg, p, act, link, sink, tick_ch, link_ch, loop_ch, pacer, state
         }
         put(tick_ch, mono(), rec)
         if n % stats_every == stats_every - 1:
-            put(loop_ch, mono(), {"json": json.dumps(_jsonable(pacer.summary()))})
-            put(link_ch, mono(), {"json": json.dumps(_jsonable(link.stats()))})
+            loop_ch.put(mono(), pacer.summary())
+            link_ch.put(mono(), link.stats())
         n += 1
         if exp_tick >= 0:
             exp_tick += 1
