@@ -51,6 +51,17 @@ def flatten(d: dict, prefix: str = "") -> dict[str, Any]:
     return out
 
 
+def flatten_config(d: dict, prefix: str = "") -> dict[str, Any]:
+    """Every config key as dotted name → value (the MCAP metadata record `config`)."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(flatten_config(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
 class StatsChannel:
     """A statistics topic whose JSON Schema is the flattened keys of its first message."""
 
@@ -149,6 +160,7 @@ def run_side(role: str, cfg: Config, log_file: str | None = None, link_kind: str
                 "estimator": cfg.estimator.kind, "delay_mode": resolve_mode(cfg, networked=True),
                 "period_s": str(rt.period_s)},
         "versions": versions(),
+        "config": {k: json.dumps(v) for k, v in flatten_config(to_dict(cfg)).items()},
     }
     events: list[tuple[float, str, str]] = []
     summary: dict[str, Any] = {"role": role, "log": str(path)}
