@@ -1,6 +1,5 @@
 """The simulator: the paper's comparison, the exchange semantics, batches equal single runs."""
 
-import math
 
 import numpy as np
 import pytest
