@@ -299,6 +299,15 @@ class CanConfig:
                            lo=0.0, lo_open=True)
     io_rt_priority: int = fld(0, "SCHED_FIFO priority of the driver's CAN bus thread; "
                               "0 = normal scheduling", lo=0, hi=99)
+    io_mode: str = fld("thread", "who receives from the bus: 'thread' = the driver's bus thread "
+                       "(replies are decoded as they arrive, read() copies the newest); 'poll' = "
+                       "the caller's thread drains the bus in read() (no GIL hand-off per frame; "
+                       "the background thread only runs the host watchdog)",
+                       choices=("thread", "poll"))
+    io_poll_max_frames: int = fld(64, "poll mode: at most this many frames are drained per read()",
+                                  lo=1)
+    io_watchdog_period_s: float = fld(0.005, "poll mode: the background thread checks the host "
+                                      "watchdog this often", lo=0.0, lo_open=True)
     sim_rt_priority: int = fld(0, "simulated drive: SCHED_FIFO priority of its bus thread "
                                "(it stands for hardware; 0 = normal scheduling)", lo=0, hi=99)
     sim_reply_latency_s: float = fld(0.0002, "simulated drive: delay before each reply",

@@ -48,7 +48,9 @@ def drive_until_fault(motor, u: float, limit_s: float = 3.0) -> str:
 
 
 def run_for(motor, u: float, seconds: float) -> None:
+    """A control loop at about 1 kHz: read (in `can.io_mode = "poll"` that receives), command."""
     end = time.perf_counter() + seconds
     while time.perf_counter() < end:
+        motor.read()
         motor.command(u)
         time.sleep(0.001)

@@ -43,11 +43,13 @@ def disable_seen(kind: str, cfg, msgs) -> bool:
     return any(m.arbitration_id == idle.arbitration_id and bytes(m.data) == idle.data for m in msgs)
 
 
-@pytest.fixture
+@pytest.fixture(params=["thread", "poll"])
 def rig(request):
+    """Every driver test runs in both `can.io_mode`s (bus thread, or the caller's thread polls)."""
     made = []
 
     def _make(kind, **keys):
+        keys.setdefault("io_mode", request.param)
         cfg = can_cfg(**keys)
         sim, motor, spy = make(kind, cfg)
         made.append((sim, motor, spy))
@@ -282,3 +284,39 @@ def test_six_byte_replies_are_accepted(rig):
     motor.enable()
     run_for(motor, 2.0, 0.1)
     assert motor.read().velocity > 0 and math.isnan(motor.status()["temperature_c"])
+
+
+# -- can.io_mode = "poll": the caller's thread owns the bus -------------------------------------
+
+@pytest.mark.parametrize("kind", ["mit", "odrive"])
+def test_poll_mode_receives_only_in_read_and_stops_safely_without_replies(kind):
+    cfg = can_cfg(io_mode="poll", max_missed_replies=5, odrive_poll_encoder=True)
+    sim, motor, spy = make(kind, cfg)
+    try:
+        motor.enable()                         # pumps the bus itself while it waits
+        x0 = motor.read().position
+        replies = motor.status()["replies"]
+        motor.command(2.0)
+        time.sleep(0.05)                       # the reply is on the bus, nobody has read it
+        assert motor.status()["replies"] == replies
+        fb = motor.read()                      # this receives it
+        assert fb.fresh and motor.status()["replies"] > replies
+        run_for(motor, 2.0, 0.15)
+        fb = motor.read()
+        assert fb.position > x0 + 0.5 and not fb.fault
+        assert motor.status()["cycle_us"]["n"] > 50
+        drain(spy, 0.0)
+        sim.inject("no_reply")
+        msg = drive_until_fault(motor, 0.5)
+        assert re.search(r"replies missed in a row|no encoder estimate", msg), msg
+        assert disable_seen(kind, cfg, drain(spy))
+        assert motor.read().fault == msg
+    finally:
+        motor.close()
+        sim.stop()
+        spy.shutdown()
+
+
+def test_io_mode_is_checked():
+    with pytest.raises(ConfigError, match="io_mode"):
+        can_cfg(io_mode="interrupt")

@@ -1,9 +1,15 @@
 """Real motors over python-can: `MitMotor` and `OdriveMotor`, both `common.actuator.Actuator`s.
 
-One background thread per motor owns the bus's receive side: it decodes replies into the newest
-`Feedback`, runs the host watchdog and counts missed replies and bus errors. The caller's thread
-sends its own command frames (under a lock, so a safe stop can never be overtaken by a command),
-and `read()` only copies the newest feedback: it never waits on the bus.
+With `can.io_mode = "thread"` (the default) one background thread per motor owns the bus's
+receive side: it decodes replies into the newest `Feedback`, runs the host watchdog and counts
+missed replies and bus errors; `read()` only copies the newest feedback and never waits on the bus.
+With `can.io_mode = "poll"` the caller's thread owns the bus (python-can's recommended pattern for
+a request/response loop): `read()` drains it without waiting (`recv(timeout=0)`, at most
+`can.io_poll_max_frames` frames) through the same frame, error and missed-reply handling, then
+returns the newest feedback; `enable()` pumps the bus while it waits for replies; the background
+thread never receives and only runs the host watchdog every `can.io_watchdog_period_s`. This saves
+a GIL hand-off per received frame. In both modes the caller's thread sends its own command frames
+(under a lock, so a safe stop can never be overtaken by a command).
 
 Safety: commands are clamped to ±`can.max_torque_nm`; a measured velocity above
 `can.max_velocity_rad_s`, a position outside the soft limits, a temperature above
@@ -232,8 +238,11 @@ class CanMotor(ActuatorBase):
         self._fb = (math.nan, math.nan, math.nan, 0)
         self._fresh = False
         self.temperature_c = math.nan
+        self._poll = self.c.io_mode == "poll"
+        self._rx_lock = threading.Lock()       # poll mode: one receiver at a time
         _LIVE.add(self)
-        self._thread = threading.Thread(target=self._io_loop, name=f"can-{role}", daemon=True)
+        target = self._watchdog_loop if self._poll else self._io_loop
+        self._thread = threading.Thread(target=target, name=f"can-{role}", daemon=True)
         self._thread.start()
 
     # subclass hooks
@@ -280,6 +289,8 @@ class CanMotor(ActuatorBase):
         log.info("%s enabled", self.label)
 
     def read(self) -> Feedback:
+        if self._poll and not self._stop.is_set():
+            self._pump(0.0)
         with self._cond:
             x, v, u, t_ns = self._fb
             fresh, self._fresh = self._fresh, False
@@ -324,11 +335,14 @@ class CanMotor(ActuatorBase):
         self._stop.set()
         if self._thread.is_alive() and self._thread is not threading.current_thread():
             self._thread.join(timeout=1.0)
+        got_rx = self._rx_lock.acquire(timeout=1.0)     # poll mode: no recv() during shutdown
         if self._own_bus:
             try:
                 self._bus.shutdown()
             except Exception:      # noqa: BLE001 - exit path
                 log.exception("%s: bus shutdown failed", self.label)
+        if got_rx:
+            self._rx_lock.release()
         _LIVE.discard(self)
 
     def status(self) -> dict[str, Any]:
@@ -378,8 +392,11 @@ class CanMotor(ActuatorBase):
 
     def _wait(self, pred: Callable[[], bool], what: str, timeout_s: float | None = None) -> None:
         t = self.c.enable_timeout_s if timeout_s is None else timeout_s
-        with self._cond:
-            ok = self._cond.wait_for(lambda: pred() or bool(self._fault), timeout=t)
+        if self._poll:
+            ok = self._pump_until(pred, t)
+        else:
+            with self._cond:
+                ok = self._cond.wait_for(lambda: pred() or bool(self._fault), timeout=t)
         if self._fault:
             raise ActuatorError(self._fault)
         if not ok:
@@ -410,6 +427,20 @@ class CanMotor(ActuatorBase):
             self._trip(f"{self.label}: position {x:.3f} deg outside the soft limits "
                        f"[{c.position_min_deg:g}, {c.position_max_deg:g}] deg")
 
+    def _handle(self, msg: can.Message, now: int) -> None:
+        """One received frame: an error frame counts as a bus error, the rest is the protocol's."""
+        if msg.is_error_frame:
+            self._bus_error(f"error frame 0x{msg.arbitration_id:X} "
+                            f"{bytes(msg.data).hex(' ')}".rstrip())
+        else:
+            self._on_frame(msg, now)
+
+    def _check_watchdog(self, now: int) -> None:
+        last = self._last_cmd_ns
+        if last and now - last > self.c.watchdog_timeout_s * NS:
+            self._trip(f"{self.label}: no command for {(now - last) / NS:.3f} s "
+                       f"(watchdog_timeout_s {self.c.watchdog_timeout_s:g})")
+
     def _io_loop(self) -> None:
         bus_thread_priority(self.c.io_rt_priority, self.label)
         poll = self.c.io_poll_s
@@ -425,21 +456,71 @@ class CanMotor(ActuatorBase):
                     continue
                 now = time.perf_counter_ns()
                 if msg is not None:
-                    if msg.is_error_frame:
-                        self._bus_error(f"error frame 0x{msg.arbitration_id:X} "
-                                        f"{bytes(msg.data).hex(' ')}".rstrip())
-                    else:
-                        self._on_frame(msg, now)
+                    self._handle(msg, now)
                 if self._enabled:
-                    last = self._last_cmd_ns
-                    if last and now - last > self.c.watchdog_timeout_s * NS:
-                        self._trip(f"{self.label}: no command for {(now - last) / NS:.3f} s "
-                                   f"(watchdog_timeout_s {self.c.watchdog_timeout_s:g})")
+                    self._check_watchdog(now)
                     self._check_replies(now)
             except Exception as err:     # noqa: BLE001 - the monitor must not die silently
                 self._trip(f"{self.label}: bus thread failed: {type(err).__name__}: {err}")
                 log.exception("%s: bus thread", self.label)
                 self._stop.wait(poll)
+
+    # -- poll mode: the caller's thread owns the bus ------------------------------------------
+
+    def _pump(self, first_timeout_s: float) -> int:
+        """Drain the bus: the first recv waits up to `first_timeout_s`, the rest not at all, at
+        most `can.io_poll_max_frames` frames; once empty, count missed replies. Returns frames seen."""
+        if not self._rx_lock.acquire(blocking=False):
+            return 0                    # another thread is draining right now
+        n = 0
+        try:
+            timeout = first_timeout_s
+            drained = False
+            while n < self.c.io_poll_max_frames:
+                try:
+                    msg = self._bus.recv(timeout=timeout)
+                except (can.CanError, OSError, ValueError) as err:
+                    if not self._stop.is_set():
+                        self._bus_error(f"receive failed: {err}")
+                    break
+                if msg is None:
+                    drained = True
+                    break
+                n += 1
+                timeout = 0.0
+                self._handle(msg, time.perf_counter_ns())
+            if drained and self._enabled:
+                # only once the queue is empty: a reply still queued is late, not missed
+                self._check_replies(time.perf_counter_ns())
+        except Exception as err:         # noqa: BLE001 - same as the bus thread: a safe stop
+            self._trip(f"{self.label}: bus receive failed: {type(err).__name__}: {err}")
+            log.exception("%s: bus receive", self.label)
+        finally:
+            self._rx_lock.release()
+        return n
+
+    def _pump_until(self, pred: Callable[[], bool], timeout_s: float) -> bool:
+        """Poll mode's wait for replies: pump the bus until `pred()` (or a fault) or timeout."""
+        deadline = time.perf_counter() + timeout_s
+        while True:
+            with self._cond:
+                if pred() or self._fault:
+                    return True
+            left = deadline - time.perf_counter()
+            if left <= 0:
+                return False
+            self._pump(min(left, self.c.io_poll_s))
+
+    def _watchdog_loop(self) -> None:
+        """Poll mode's background thread: the host watchdog only; it never receives."""
+        period = self.c.io_watchdog_period_s
+        while not self._stop.wait(period):
+            try:
+                if self._enabled:
+                    self._check_watchdog(time.perf_counter_ns())
+            except Exception as err:     # noqa: BLE001 - the monitor must not die silently
+                self._trip(f"{self.label}: watchdog thread failed: {type(err).__name__}: {err}")
+                log.exception("%s: watchdog thread", self.label)
 
 
 class MitMotor(CanMotor):
