@@ -488,7 +488,8 @@ class CanMotor(ActuatorBase):
                     break
                 n += 1
                 timeout = 0.0
-                self._handle(msg, time.perf_counter_ns())
+                now = time.perf_counter_ns()
+                self._handle(msg, _arrival_ns(msg, now, time.time_ns()))
             if drained and self._enabled:
                 # only once the queue is empty: a reply still queued is late, not missed
                 self._check_replies(time.perf_counter_ns())
@@ -521,6 +522,18 @@ class CanMotor(ActuatorBase):
             except Exception as err:     # noqa: BLE001 - the monitor must not die silently
                 self._trip(f"{self.label}: watchdog thread failed: {type(err).__name__}: {err}")
                 log.exception("%s: watchdog thread", self.label)
+
+
+def _arrival_ns(msg: can.Message, now_ns: int, wall_ns: int) -> int:
+    """When a frame polled at `now_ns` (perf_counter) reached the bus: its receive timestamp
+    (wall clock: the kernel's on socketcan and udp_multicast, the send's on virtual) moved to
+    perf_counter. So the CAN cycle and the feedback time do not include the wait for read().
+    A timestamp in the future or more than `_MAX_QUEUED_NS` old is not trusted: `now_ns`."""
+    age = wall_ns - int(msg.timestamp * NS)
+    return now_ns - age if 0 <= age <= _MAX_QUEUED_NS else now_ns
+
+
+_MAX_QUEUED_NS = int(1 * NS)
 
 
 class MitMotor(CanMotor):
