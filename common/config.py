@@ -297,8 +297,8 @@ class CanConfig:
                                 lo=0.0)
     io_poll_s: float = fld(0.001, "the bus thread wakes at least this often to check timers",
                            lo=0.0, lo_open=True)
-    io_rt_priority: int = fld(0, "SCHED_FIFO priority of the driver's CAN bus thread; "
-                              "0 = normal scheduling", lo=0, hi=99)
+    io_rt_priority: int = fld(0, "SCHED_FIFO priority of the driver's CAN bus thread "
+                              "(io_mode 'thread' only); 0 = normal scheduling", lo=0, hi=99)
     io_mode: str = fld("thread", "who receives from the bus: 'thread' = the driver's bus thread "
                        "(replies are decoded as they arrive, read() copies the newest); 'poll' = "
                        "the caller's thread drains the bus in read() (no GIL hand-off per frame; "
