@@ -83,9 +83,9 @@ def test_can_pair_runs_the_experiment_and_measures_every_cycle(can_run):
 
 @pytest.mark.skipif((os.cpu_count() or 1) < 4 and not os.environ.get("TELEOP_CAN_COMPARE"),
                     reason="known gap, not hidden: on 2 CPUs the four processes (two sides, two "
-                    "simulated drives, ~0.6 CPU each) overrun 15-27 % of ticks and the sync error "
-                    "comes out 1-10x the simulator's (the drives starve the Zenoh link); set "
-                    "TELEOP_CAN_COMPARE=1 to run it anyway")
+                    "simulated drives) still overrun 2-4 % of ticks with can.io_mode = poll and "
+                    "the sync error comes out 0.7-2.7x the simulator's (8 of 12 runs within 25 %); "
+                    "set TELEOP_CAN_COMPARE=1 to run it anyway")
 def test_can_pair_matches_the_simulator_at_the_measured_delay(can_run):
     cfg, pair, r = can_run
     two, inp = r["two_process"], r["in_process"]
