@@ -470,7 +470,9 @@ class CanMotor(ActuatorBase):
     def _pump(self, first_timeout_s: float) -> int:
         """Drain the bus: the first recv waits up to `first_timeout_s`, the rest not at all, at
         most `can.io_poll_max_frames` frames; once empty, count missed replies. Returns frames seen."""
-        if not self._rx_lock.acquire(blocking=False):
+        got = (self._rx_lock.acquire(timeout=first_timeout_s) if first_timeout_s > 0
+               else self._rx_lock.acquire(blocking=False))
+        if not got:
             return 0                    # another thread is draining right now
         n = 0
         try:
