@@ -48,6 +48,18 @@ def test_zero_delay_tdpa_and_filtered_tdpa_equal_plain_and_never_dissipate():
         assert r.traces["energy_out_s"][-1] > 0.0      # the observer did run
 
 
+def assert_tdpa_energy_bound(tr, side):
+    """The TDPA observer is one sample behind, so the net output (E_out − D) may exceed the newest
+    received input by at most one sample's requested output, never more, and never drifts; the
+    dissipated energy only grows. Returns the series for further checks."""
+    e_in, e_out, diss = tr[f"energy_in_{side}"], tr[f"energy_out_{side}"], tr[f"dissipated_{side}"]
+    step_out = np.diff(np.concatenate([[0.0], e_out]))
+    excess = (e_out - diss) - e_in
+    assert np.all(excess <= np.maximum.accumulate(step_out) + 1e-12), side
+    assert np.all(np.diff(diss) >= 0.0), side
+    return e_in, e_out, diss, step_out, excess
+
+
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize("link", [
     ["link.delay_ms=10"],
@@ -57,14 +69,9 @@ def test_tdpa_port_is_passive_under_delay_jitter_and_loss(link):
     r = run(cfg('bilateral.delay_mode="tdpa"', "env.stiffness=2000", *link), record=True)
     tr = r.traces
     for side in "ms":
-        e_in, e_out, diss = tr[f"energy_in_{side}"], tr[f"energy_out_{side}"], tr[f"dissipated_{side}"]
-        # The observer is one sample behind, so the net output (E_out − D) may exceed the newest
-        # received input by at most one sample's requested output, never more, and never drifts.
-        step_out = np.diff(np.concatenate([[0.0], e_out]))
-        excess = (e_out - diss) - e_in
-        assert np.all(excess <= np.maximum.accumulate(step_out) + 1e-12), side
+        e_in, e_out, diss, step_out, excess = assert_tdpa_energy_bound(tr, side)
         assert excess[-1] <= step_out.max() + 1e-12
-        assert np.all(np.diff(e_in) >= 0.0) and np.all(np.diff(diss) >= 0.0)
+        assert np.all(np.diff(e_in) >= 0.0)
         assert np.all(np.diff(e_out) >= 0.0)
         # without the controller the delayed channel would at times have put out more than came
         # in, by many samples' worth: the controller had work to do
@@ -198,8 +205,4 @@ def test_matched_force_channel_keeps_the_tdpa_energy_bound_under_jitter_and_loss
     assert r.metrics["stable"]
     tr = r.traces
     for side in "ms":
-        e_in, e_out, diss = tr[f"energy_in_{side}"], tr[f"energy_out_{side}"], tr[f"dissipated_{side}"]
-        step_out = np.diff(np.concatenate([[0.0], e_out]))
-        excess = (e_out - diss) - e_in
-        assert np.all(excess <= np.maximum.accumulate(step_out) + 1e-12), side
-        assert np.all(np.diff(diss) >= 0.0)
+        assert_tdpa_energy_bound(tr, side)
