@@ -46,6 +46,23 @@ def step_cost_us(kind: str, cfg, joints: int, steps: int) -> float:
     return float(np.median(best))
 
 
+def side_step_us(cfg, mode: str, steps: int) -> float:
+    """µs per whole side step (estimator, coupling in this delay mode, supervisor) on floats."""
+    from common.bilateral import Packet
+    from common.config import with_overrides
+    from common.side import side_init, side_params, side_step
+    p = side_params(with_overrides(cfg, [f"bilateral.delay_mode={mode}"]), "master")
+    remote = Packet(0.1, 0.2, 0.3, 5.0, 3.0, 0.0)
+    best = []
+    for _ in range(3):
+        s = side_init(p, 0.0, 0.0)
+        t0 = time.perf_counter_ns()
+        for _ in range(steps):
+            s, _o = side_step(p, s, 0.1, 0.2, remote, 0.001)
+        best.append((time.perf_counter_ns() - t0) / steps / 1e3)
+    return float(np.median(best))
+
+
 def throughput(cfg, batch: int) -> float:
     from sim.experiment import run_batch
     t0 = time.perf_counter()
@@ -56,9 +73,11 @@ def throughput(cfg, batch: int) -> float:
 def run(args: argparse.Namespace) -> int:
     cfg = resolve_config(args)
     steps = {k: {str(j): step_cost_us(k, cfg, j, args.steps) for j in (1, 6)} for k in ESTIMATOR_KINDS}
+    from common.config import DELAY_MODES
+    sides = {m: side_step_us(cfg, m, args.steps) for m in DELAY_MODES}
     single = throughput(cfg, 1)
     batch = throughput(cfg, args.batch)
-    res = {"estimator_step_us": steps,
+    res = {"estimator_step_us": steps, "side_step_us": sides,
            "sim_seconds_per_second": {"single": single, f"batch_{args.batch}": batch},
            "duration_s": cfg.sim.duration_s}
     if args.json:
@@ -66,6 +85,8 @@ def run(args: argparse.Namespace) -> int:
         return 0
     print(table([[k, v["1"], v["6"]] for k, v in steps.items()],
                 ["estimator", "step µs, 1 joint (floats)", "step µs, 6 joints (numpy)"]))
+    print("\nwhole side step (ASMADO, floats), µs: "
+          + ", ".join(f"{m} {v:.1f}" for m, v in sides.items()))
     print(f"\nsimulator: {single:.1f} simulated s per wall s (one run), "
           f"{batch:.0f} (batch of {args.batch}), {cfg.sim.duration_s:g} s experiment")
     return 0

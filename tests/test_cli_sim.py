@@ -58,4 +58,5 @@ def test_bench_sim_json_reports_its_figures():
     d = json.loads(r.stdout)
     assert set(d["estimator_step_us"]) == {"dob", "asmo", "smado", "asmado"}
     assert all(v["1"] > 0 and v["6"] > 0 for v in d["estimator_step_us"].values())
+    assert set(d["side_step_us"]) >= {"plain", "matched"} and all(v > 0 for v in d["side_step_us"].values())
     assert d["sim_seconds_per_second"]["single"] > 0 and d["sim_seconds_per_second"]["batch_4"] > 0
