@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
@@ -118,20 +119,38 @@ DRIVER = textwrap.dedent("""
 """)
 
 
+def _collect(bus, out: list, running) -> None:
+    while running.is_set():
+        m = bus.recv(timeout=0.01)
+        if m is not None:
+            out.append(m)
+
+
 @pytest.mark.parametrize("how", ["sigterm", "exception"])
 def test_exit_paths_of_a_driver_process_disable_the_motor(group, how):
     grp, port = group
     sim = sim_process("mit", grp, port, "--timeout-s", "0")   # CubeMars-like: never stops itself
     spy = can.Bus(interface="udp_multicast", channel=grp, port=port)
     drv = start(["-c", DRIVER, grp, str(port), how])
+    seen: list = []
+    reading = threading.Event()
+    # read the spy all the time: at ~2000 frames/s its socket buffer would overflow while the
+    # driver process winds down, dropping exactly the last frames (the disable)
     try:
         wait_line(drv, "enabled")
         if how == "sigterm":
             time.sleep(0.1)
-            drain(spy, 0.0)
+        drain(spy, 0.0)                 # what came before (the enable sequence) does not count
+        reading.set()
+        reader_loop = threading.Thread(target=_collect, args=(spy, seen, reading), daemon=True)
+        reader_loop.start()
+        if how == "sigterm":
             drv.send_signal(signal.SIGTERM)
         rc = drv.wait(timeout=10)
-        msgs = drain(spy, 0.2)
+        time.sleep(0.2)
+        reading.clear()
+        reader_loop.join(timeout=2)
+        msgs = seen
         assert rc == (143 if how == "sigterm" else 1), drv.stderr.read()
         assert any(x.arbitration_id == 0x001 and bytes(x.data) == mit.DISABLE for x in msgs)
         if how == "exception":
