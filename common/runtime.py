@@ -27,6 +27,7 @@ from typing import Any
 from . import side as sd
 from .actuator import open_actuator
 from .bilateral import resolve_mode
+from .cli_common import jsonable
 from .config import Config, to_dict, to_toml
 from .errors import LinkTimeout, TeleopError
 from .loop import Pacer, apply_gc_policy, configure_process, restore_gc
@@ -37,28 +38,25 @@ from transport.wire import FLAG_REMOTE_TIMEOUT, FLAG_SAFE  # noqa: E402  (the wi
 FLAG_STOPPING = 1 << 16       # the sender ends its run; the receiver ends too, without alarm
 
 def flatten(d: dict, prefix: str = "") -> dict[str, Any]:
-    """Nested statistics as one level of dotted numeric keys (what Foxglove's plot panel reads);
-    strings and other non-numbers are left out."""
+    """A nested dict as one level of dotted keys, e.g. ``{"a": {"b": 1}}`` → ``{"a.b": 1}``."""
     out: dict[str, Any] = {}
     for k, v in d.items():
-        key = f"{prefix}{k}"
         if isinstance(v, dict):
-            out.update(flatten(v, key + "."))
-        elif isinstance(v, bool):
-            out[key] = int(v)
-        elif isinstance(v, (int, float)):
-            out[key] = v if math.isfinite(v) else None
+            out.update(flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
     return out
 
 
-def flatten_config(d: dict, prefix: str = "") -> dict[str, Any]:
-    """Every config key as dotted name → value (the MCAP metadata record `config`)."""
+def numeric_stats(d: dict) -> dict[str, Any]:
+    """Nested statistics as flat numeric fields (what Foxglove's plot panel reads): booleans as
+    0/1, non-finite numbers as null, strings and other values left out."""
     out: dict[str, Any] = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(flatten_config(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
+    for k, v in flatten(d).items():
+        if isinstance(v, bool):
+            out[k] = int(v)
+        elif isinstance(v, (int, float)):
+            out[k] = v if math.isfinite(v) else None
     return out
 
 
@@ -69,7 +67,7 @@ class StatsChannel:
         self.sink, self.topic, self.schema, self.cid = sink, topic, schema, None
 
     def put(self, t_ns: int, stats: dict) -> None:
-        rec = flatten(stats)
+        rec = numeric_stats(stats)
         if self.cid is None:
             self.cid = self.sink.channel(self.topic, self.schema,
                                          {k: "number" for k in rec})
@@ -160,7 +158,7 @@ def run_side(role: str, cfg: Config, log_file: str | None = None, link_kind: str
                 "estimator": cfg.estimator.kind, "delay_mode": resolve_mode(cfg, networked=True),
                 "period_s": str(rt.period_s)},
         "versions": versions(),
-        "config": {k: json.dumps(v) for k, v in flatten_config(to_dict(cfg)).items()},
+        "config": {k: json.dumps(v) for k, v in flatten(to_dict(cfg)).items()},
     }
     events: list[tuple[float, str, str]] = []
     summary: dict[str, Any] = {"role": role, "log": str(path)}
@@ -218,19 +216,9 @@ def run_side(role: str, cfg: Config, log_file: str | None = None, link_kind: str
         summary["loop"] = pacer.summary()
         summary["events"] = [{"t_s": t, "kind": k, "detail": d} for t, k, d in events]
         summary["log_dropped"] = sink.dropped
-        sink.metadata("summary", {"json": json.dumps(_jsonable(summary))})
+        sink.metadata("summary", {"json": json.dumps(jsonable(summary))})
         sink.close()
     return summary
-
-
-def _jsonable(o: Any) -> Any:
-    if isinstance(o, dict):
-        return {str(k): _jsonable(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_jsonable(v) for v in o]
-    if isinstance(o, float) and not math.isfinite(o):
-        return None
-    return o
 
 
 def _loop(role, cfg, p, act, link, sink, tick_ch, link_ch, loop_ch, pacer, state, stop, event
