@@ -174,12 +174,24 @@ def pair_metrics(paths: list[str], dt: float, duration_s: float | None = None,
     xmd = np.concatenate([np.full(d_fwd, tr["x_m"][0]), tr["x_m"][:len(tr["x_m"]) - d_fwd]]) if d_fwd else None
     m = metrics_from_traces(tr["x_m"], tr["x_s"], tr["f_m"], tr["f_s"], tr["uf_m"], tr["uf_s"], dt,
                             xm_delayed=xmd)
-    # chattering is a property of the slave's own u_f samples: resampling them onto the master's
-    # ticks (half a period apart, on average) would average a Nyquist oscillation away
-    s = logs["slave"].arrays("/slave/tick")
-    uf_own = s["u_f"][_window(s, duration_s)]
-    own = metrics_from_traces(np.zeros(len(uf_own)), np.zeros(len(uf_own)), np.zeros(len(uf_own)),
-                              np.zeros(len(uf_own)), np.zeros(len(uf_own)), uf_own, dt)
-    m["chattering"], m["chattering_hf_rms"] = own["chattering"], own["chattering_hf_rms"]
+    # chattering and the force-estimation error are properties of each side's own samples:
+    # resampling the slave's u_f onto the master's ticks (a fraction of a period apart, which
+    # depends on the alignment) would average a Nyquist oscillation away and mix in the
+    # estimator's one-sample lag by that fraction
+    own = {}
+    for role in ("master", "slave"):
+        a = logs[role].arrays(f"/{role}/tick")
+        if role in truths:
+            a = with_truth(a, truths[role])
+        w = _window(a, duration_s)
+        uf, fe = a["u_f"][w], a["f_ext_true"][w]
+        z = np.zeros(len(uf))
+        own[role] = metrics_from_traces(z, z, z, fe, z, uf, dt)
+    m["chattering"] = own["slave"]["chattering"]
+    m["chattering_hf_rms"] = own["slave"]["chattering_hf_rms"]
+    rm = own["master"]["force_estimation_error_rms_slave"]
+    rs = own["slave"]["force_estimation_error_rms_slave"]
+    m["force_estimation_error_rms_master"], m["force_estimation_error_rms_slave"] = rm, rs
+    m["force_estimation_error_rms"] = math.sqrt((rm * rm + rs * rs) / 2)
     m["one_way_delay_ms"] = delays
     return {"metrics": m, "traces": tr, "align": align}

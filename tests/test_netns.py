@@ -143,7 +143,9 @@ def test_pair_metrics_across_alignments(run):
     # the two-host alignment (estimated offset) agrees with the exact one
     a, b = res["auto"]["metrics"], res["seq"]["metrics"]
     assert b["rms_sync_error_deg"] == pytest.approx(a["rms_sync_error_deg"], rel=0.3)
-    assert b["force_estimation_error_rms"] == pytest.approx(a["force_estimation_error_rms"], rel=0.3)
+    # each side's force-estimation error comes from its own samples: no alignment moves it
+    for r in res.values():
+        assert r["metrics"]["force_estimation_error_rms"] == a["force_estimation_error_rms"]
 
 
 def test_non_root_gets_one_line_error(tmp_path):
