@@ -57,6 +57,10 @@ class ActuatorBase:
     def truth(self) -> dict[str, float] | None:
         return None
 
+    def skipped(self, periods: int) -> None:
+        """The loop missed `periods` deadlines since the last command. A real motor kept that
+        command on meanwhile by itself; a simulated plant must be told (`sim.actuator`)."""
+
     def close(self) -> None:
         if self._closed:
             return

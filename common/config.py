@@ -34,6 +34,7 @@ def fld(default: Any, doc: str = "", lo: float | None = None, hi: float | None =
 ESTIMATOR_KINDS = ("dob", "asmo", "smado", "asmado")
 DELAY_MODES = ("plain", "tdpa", "wave", "predict", "filtered_tdpa", "matched")
 ROBUST_MODES = tuple(m for m in DELAY_MODES if m != "plain")
+PLAYOUT_MODES = ("newest", "steady")
 
 
 @dataclass(frozen=True)
@@ -180,6 +181,13 @@ class LinkConfig:
     shared_clock: bool = fld(True, "both sides read one CLOCK_MONOTONIC (same host): ages are "
                              "exact; false: ages are estimated from round trip / 2")
     stats_window: int = fld(60000, "most recent samples kept for the delay percentiles", lo=16)
+    playout: str = fld("newest", "which remote sample a side uses: the newest, or the one at a "
+                       "steady lag that follows the delay's playout_quantile (a de-jitter "
+                       "buffer, transport/playout.py)", choices=PLAYOUT_MODES)
+    playout_quantile: float = fld(0.99, "share of ticks whose target sample has arrived "
+                                  "(steady playout)", lo=0.5, hi=0.9999)
+    playout_max_ms: float = fld(20.0, "most delay the steady playout adds beyond the newest "
+                                "sample (ms)", lo=0.0)
 
 
 ZENOH_MODES = ("peer", "client")
@@ -203,6 +211,8 @@ class ZenohConfig:
     lowlatency: bool = fld(False, "Zenoh lowlatency transport (qos off; both sides must agree)")
     connect_retry_ms: int = fld(200, "retry period while a connect endpoint is not up", lo=1)
     lease_ms: int = fld(2000, "a silent link is declared dead after this", lo=100)
+    rt_priority: int = fld(9, "SCHED_FIFO priority of Zenoh's own threads (receive, send, "
+                           "network), just below the loop's; 0 = normal scheduling", lo=0, hi=99)
     switch_interval_us: float = fld(100.0, "sys.setswitchinterval while a link is open, so the "
                                     "receive thread gets the GIL quickly (0 = leave Python's)",
                                     lo=0.0)

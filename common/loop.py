@@ -60,6 +60,7 @@ class Pacer:
         self.period_ns = int(round(period_s * 1e9))
         self.spin_ns = int(spin_us * 1e3)
         self.next_ns = 0
+        self.start_ns = 0
         self.last_start = 0
         self.ticks = 0
         self.overruns = 0
@@ -71,8 +72,15 @@ class Pacer:
     def start(self) -> int:
         now = time.perf_counter_ns()
         self.next_ns = now
+        self.start_ns = now
         self.last_start = 0
         return now
+
+    @property
+    def index(self) -> int:
+        """The current tick's deadline number since `start`, overrun deadlines included (a
+        clock both sides advance at one rate, whatever either skips)."""
+        return (self.next_ns - self.start_ns) // self.period_ns
 
     def wait(self) -> int:
         """Mark the end of this tick's work, sleep to the next deadline; returns the new tick's
@@ -164,3 +172,49 @@ def restore_gc() -> None:
     gc.enable()
     gc.unfreeze()
     gc.set_threshold(700, 10, 10)
+
+
+ZENOH_THREAD_PREFIXES = ("rx-", "tx-", "net-", "acc-", "app-")   # zenoh's runtimes, as named in 1.x
+
+
+class ThreadPriority:
+    """SCHED_FIFO for the threads, named by prefix, that some library starts and that the loop
+    depends on (Zenoh's receive and send runtimes: normal threads wait behind two real-time loops
+    on two CPUs, and the link's delay and loss grow). Zenoh starts some only once a peer
+    connects, so `apply` is called again from time to time; each thread is set once."""
+
+    def __init__(self, priority: int, prefixes: tuple[str, ...] = ZENOH_THREAD_PREFIXES,
+                 what: str = "zenoh"):
+        self.priority, self.prefixes, self.what = priority, prefixes, what
+        self.done: set[int] = set()
+        self.warning = ""
+
+    def apply(self) -> int:
+        """Raise the new matching threads; returns how many were raised now."""
+        if self.priority <= 0 or self.warning:
+            return 0
+        raised = 0
+        try:
+            tids = os.listdir("/proc/self/task")
+        except OSError:
+            return 0
+        for t in tids:
+            tid = int(t)
+            if tid in self.done:
+                continue
+            try:
+                with open(f"/proc/self/task/{t}/comm") as f:
+                    name = f.read().strip()
+            except OSError:
+                continue
+            if not name.startswith(self.prefixes):
+                continue
+            self.done.add(tid)
+            try:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(self.priority))
+                raised += 1
+            except (PermissionError, OSError) as err:
+                self.warning = (f"real-time priority {self.priority} for the {self.what} threads "
+                                f"refused ({err}); the link will see more delay under load")
+                return raised
+        return raised

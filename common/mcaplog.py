@@ -34,7 +34,9 @@ TICK_FIELDS: dict[str, str] = {
     "sigma": "number", "phi_hat": "number", "psi_hat": "number", "chi": "number",
     "remote_x1": "number", "remote_x2": "number", "remote_uf": "number",
     "remote_a0": "number", "remote_a1": "number", "remote_a2": "number",
-    "remote_seq": "integer", "remote_age_s": "number",
+    "remote_seq": "integer", "remote_age_s": "number",  # the remote sample used, its age
+    "newest_seq": "integer", "playout_late": "integer",  # newest delivered; ticks held (playout)
+    "playout_behind": "integer",                         # ticks the one used is behind the newest
     "gain": "number", "safe": "integer",
     "energy_in": "number", "energy_out": "number", "dissipated": "number",
     "compute_us": "number", "lateness_us": "number",

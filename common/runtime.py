@@ -30,9 +30,10 @@ from .bilateral import resolve_mode
 from .cli_common import jsonable
 from .config import Config, to_dict, to_toml
 from .errors import LinkTimeout, TeleopError
-from .loop import Pacer, apply_gc_policy, configure_process, restore_gc
+from .loop import Pacer, ThreadPriority, apply_gc_policy, configure_process, restore_gc
 from .mcaplog import EVENT_FIELDS, TICK_FIELDS, McapSink
 
+from transport.playout import Playout, playout_params, tick_flags  # noqa: E402
 from transport.wire import FLAG_REMOTE_TIMEOUT, FLAG_SAFE  # noqa: E402  (the wire's own bits)
 
 FLAG_STOPPING = 1 << 16       # the sender ends its run; the receiver ends too, without alarm
@@ -182,6 +183,11 @@ def run_side(role: str, cfg: Config, log_file: str | None = None, link_kind: str
         act = open_actuator(cfg.actuator.kind, cfg, role)
         link = open_link(link_kind, cfg, role)
         setup = configure_process(rt.rt_priority, rt.cpu, rt.lock_memory, rt.switch_interval_s)
+        io_prio = ThreadPriority(cfg.zenoh.rt_priority if link_kind == "zenoh" else 0)
+        if io_prio.apply():
+            setup.applied.append(f"zenoh threads at SCHED_FIFO {cfg.zenoh.rt_priority}")
+        if io_prio.warning:
+            setup.warnings.append(io_prio.warning)
         for w in setup.warnings:
             say(f"warning: {w}")
             event("warning", w)
@@ -190,7 +196,7 @@ def run_side(role: str, cfg: Config, log_file: str | None = None, link_kind: str
         fb = act.read()
         state = sd.side_init(p, fb.position, fb.velocity)
         apply_gc_policy(rt.gc)
-        summary.update(_loop(role, cfg, p, act, link, sink, tick_ch, link_ch, loop_ch, pacer,
+        summary.update(_loop(role, cfg, p, act, link, sink, tick_ch, link_ch, loop_ch, pacer, io_prio,
                              state, stop, event))
     except TeleopError as err:
         event("error", str(err))
@@ -221,7 +227,7 @@ def run_side(role: str, cfg: Config, log_file: str | None = None, link_kind: str
     return summary
 
 
-def _loop(role, cfg, p, act, link, sink, tick_ch, link_ch, loop_ch, pacer, state, stop, event
+def _loop(role, cfg, p, act, link, sink, tick_ch, link_ch, loop_ch, pacer, io_prio, state, stop, event
           ) -> dict[str, Any]:
     rt = cfg.runtime
     dt = rt.period_s
@@ -230,21 +236,35 @@ def _loop(role, cfg, p, act, link, sink, tick_ch, link_ch, loop_ch, pacer, state
     linger_ticks = int(round(rt.linger_s / dt))
     stats_every = max(1, int(round(1.0 / dt)))
     start_exp = getattr(act, "start_experiment", None)
-    exp_tick = -1                 # ticks of experiment time; -1 until first coupled
+    exp_tick = -1                 # loop deadlines of experiment time; -1 until first coupled
+    last_tick = -1
     stopping_left = -1            # ticks left to publish the stop flag
     n = 0
     reason = ""
     put = sink.put
     mono = time.monotonic_ns
+    playout = Playout(playout_params(cfg))
+    newest_seq = -1
+    warned_io = bool(io_prio.warning)     # said at start already
     pacer.start()
     while True:
         t_start = pacer.wait()
         if stop and stopping_left < 0:
             reason = f"signal {stop.reason}"
             stopping_left = linger_ticks
+        tick = pacer.index
+        missed = tick - last_tick - 1 if last_tick >= 0 else 0
+        last_tick = tick
+        if missed > 0:
+            act.skipped(missed)
+            if exp_tick >= 0:
+                exp_tick += missed     # experiment time is wall time, as the plant's is
         fb = act.read()
         truth = act.truth()
-        rx = link.newest()
+        arrivals = link.drain()
+        rx = playout.step(tick, mono(), arrivals)
+        if arrivals:
+            newest_seq = arrivals[-1].seq
         if rx is not None:
             remote, age = rx.packet, rx.age_s
             if rx.flags & FLAG_STOPPING and stopping_left != 0 and exp_tick >= 0:
@@ -262,7 +282,7 @@ def _loop(role, cfg, p, act, link, sink, tick_ch, link_ch, loop_ch, pacer, state
             flags |= FLAG_REMOTE_TIMEOUT
         if stopping_left >= 0:
             flags |= FLAG_STOPPING
-        link.publish(out.packet, flags)
+        link.publish(out.packet, flags | tick_flags(tick))
         if out.event:
             if out.event == 1 and exp_tick < 0:
                 exp_tick = 0
@@ -285,6 +305,7 @@ def _loop(role, cfg, p, act, link, sink, tick_ch, link_ch, loop_ch, pacer, state
             "remote_a1": remote.a1 if remote else math.nan,
             "remote_a2": remote.a2 if remote else math.nan,
             "remote_seq": rx.seq if rx else -1, "remote_age_s": age if age is not None else math.nan,
+            "newest_seq": newest_seq, "playout_late": playout.late, "playout_behind": playout.behind,
             "gain": state.gain, "safe": state.phase,
             "energy_in": out.diag[0], "energy_out": out.diag[1], "dissipated": out.diag[2],
             "compute_us": (time.perf_counter_ns() - t_start) / 1e3,
@@ -294,10 +315,16 @@ def _loop(role, cfg, p, act, link, sink, tick_ch, link_ch, loop_ch, pacer, state
         if n % stats_every == stats_every - 1:
             loop_ch.put(mono(), pacer.summary())
             link_ch.put(mono(), link.stats())
+            # zenoh starts its receive and send threads once the peer connects
+            if io_prio.apply():
+                event("realtime", f"{len(io_prio.done)} zenoh threads at SCHED_FIFO {io_prio.priority}")
+            elif io_prio.warning and not warned_io:
+                warned_io = True
+                event("warning", io_prio.warning)
         n += 1
         if exp_tick >= 0:
             exp_tick += 1
-            if stopping_left < 0 and exp_tick == duration_ticks:
+            if stopping_left < 0 and exp_tick >= duration_ticks >= 0:
                 reason = "experiment done"
                 stopping_left = linger_ticks
         elif n >= wait_ticks and stopping_left < 0:
@@ -311,4 +338,6 @@ def _loop(role, cfg, p, act, link, sink, tick_ch, link_ch, loop_ch, pacer, state
             stopping_left -= 1
     event("stop", reason, exp_tick * dt if exp_tick >= 0 else math.nan)
     done = max(exp_tick, 0) if duration_ticks < 0 else min(max(exp_tick, 0), duration_ticks)
-    return {"stop_reason": reason, "ticks": n, "experiment_s": done * dt}
+    return {"stop_reason": reason, "ticks": n, "experiment_s": done * dt,
+            "playout": {"mode": cfg.link.playout, "late_ticks": playout.late,
+                        "invalid_messages": playout.invalid}}

@@ -2,7 +2,9 @@
 
 Each tick the process reads the measured state and commands a force; the command is held over one
 period and the true plant (sim/models.py) is integrated over it, so a real-time run advances the
-plant exactly like the in-process simulator. The master's plant is pushed by the operator model,
+plant exactly like the in-process simulator. When the loop misses deadlines (`skipped`) the
+plant goes on over them under the last command, as a real motor would: the two processes' plants
+stay on one wall-clock time axis whatever each loop misses. The master's plant is pushed by the operator model,
 the slave's by the wall. The experiment clock (the operator's profile) starts at
 `start_experiment()`; before it, the plant still integrates but the profile stays at t = 0.
 """
@@ -37,6 +39,7 @@ class SimActuator(ActuatorBase):
         self.t = 0.0
         self.clock_running = False
         self.enabled = False
+        self.u = 0.0
         self.ms = measure_init(self.mp, self.x, self.v)
         self.ms, self.x1, self.x2 = measure(self.mp, self.ms, self.x, self.v, self.dt)
 
@@ -58,15 +61,24 @@ class SimActuator(ActuatorBase):
         return Feedback(self.x1, self.x2, math.nan, time.perf_counter_ns(), True)
 
     def command(self, u: float) -> None:
-        u = u if self.enabled else 0.0
-        t0 = self.t
-        dt = self.dt if self.clock_running else 0.0
-        # before the experiment starts the profile time stays at 0 but the plant still moves
-        force = self._force if self.clock_running else (lambda x, v, t: self._force(x, v, 0.0))
-        self.x, self.v = integrate(self.pp, self.x, self.v, float(u), force, t0, self.dt,
-                                   self.substeps, self.method)
-        self.t = t0 + dt
-        self.ms, self.x1, self.x2 = measure(self.mp, self.ms, self.x, self.v, self.dt)
+        self.u = u if self.enabled else 0.0
+        self._hold(1)
+
+    def skipped(self, periods: int) -> None:
+        # the plant lives in wall time, as a motor does: over the deadlines the loop missed it
+        # kept the last command, and the operator's profile went on
+        self._hold(periods)
+
+    def _hold(self, periods: int) -> None:
+        for _ in range(periods):
+            t0 = self.t
+            dt = self.dt if self.clock_running else 0.0
+            # before the experiment starts the profile time stays at 0 but the plant still moves
+            force = self._force if self.clock_running else (lambda x, v, t: self._force(x, v, 0.0))
+            self.x, self.v = integrate(self.pp, self.x, self.v, float(self.u), force, t0, self.dt,
+                                       self.substeps, self.method)
+            self.t = t0 + dt
+            self.ms, self.x1, self.x2 = measure(self.mp, self.ms, self.x, self.v, self.dt)
 
     def truth(self) -> dict[str, float]:
         t = self.t

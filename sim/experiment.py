@@ -17,7 +17,9 @@ stacked in one array of 2B so each estimator call serves both sides.
 
 The exchange follows the link: a packet sent at sample k is usable from sample k + ceil(d_k/dt),
 d_k its drawn one-way delay; a lost packet never arrives; a side uses the newest packet it has
-received, so at zero delay it uses the other side's values of the same sample.
+received, so at zero delay it uses the other side's values of the same sample (with jitter and
+``link.playout = "steady"``, the packet the processes' de-jitter buffer would pick instead,
+`transport.playout.playout_newest`).
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from common.estimators import EstimatorOutput, estimator_params, make_estimator
 from common.bilateral import (DIAG_NAMES, Packet, coupling_params, make_mode, resolve_mode,
                               stack_coupling_params)
 from common.law import saturate
+from transport.playout import playout_newest, playout_params
 from transport.channel import (delay_samples, max_lag_samples, newest_received, sample_delays_s,
                                sample_losses)
 
@@ -89,8 +92,14 @@ def _channel_tables(cfgs: list[Config], direction: str, n_steps: int, dt: float
         d = delay_samples(sample_delays_s(rng, n_steps, ch), dt)
         lost = sample_losses(rng, n_steps, ch)
         arrival = np.arange(n_steps) + d
-        newest[:, i] = newest_received(arrival, lost, n_steps)
-        lag = max(lag, max_lag_samples(ch, dt))
+        pp = playout_params(c)
+        if pp.steady and ch.jitter_ms > 0:
+            # the processes' de-jitter buffer (with no jitter it picks the newest anyway)
+            newest[:, i] = playout_newest(arrival, lost, n_steps, pp)
+            lag = max(lag, max_lag_samples(ch, dt) + pp.max_extra)
+        else:
+            newest[:, i] = newest_received(arrival, lost, n_steps)
+            lag = max(lag, max_lag_samples(ch, dt))
         lost_frac[i] = lost.mean()
     return newest, lag + 1, {"loss": lost_frac}
 

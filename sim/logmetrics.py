@@ -78,8 +78,10 @@ def same_boot(master: LogData, slave: LogData) -> bool:
 def _first_use(rx: dict[str, np.ndarray], tx: dict[str, np.ndarray]) -> np.ndarray:
     """For each remote packet `rx` first used: (its log time) − (the sender's log time of it), ns.
 
-    A tick publishes link sequence number `seq + 1` (links count from 1, ticks from 0)."""
-    rseq = rx["remote_seq"]
+    A tick publishes link sequence number `seq + 1` (links count from 1, ticks from 0). The
+    newest delivered packet (`newest_seq`, logs since the playout buffer) times the link; the
+    one used (`remote_seq`) may be held back a tick by the buffer."""
+    rseq = rx.get("newest_seq", rx["remote_seq"])
     new = np.flatnonzero((rseq > 0) & np.concatenate([[True], np.diff(rseq) > 0]))
     sent_seq = tx["seq"] + 1
     order = np.argsort(sent_seq)

@@ -70,10 +70,12 @@ def test_can_pair_runs_the_experiment_and_measures_every_cycle(can_run):
     assert can["operator_clock_lead_s"] < 4.0 - cfg.runtime.ramp_s
     assert two["max_sync_error_deg"] > 0.003 and r["in_process"]["stable"]
     for role in ("master", "slave"):
-        assert can["cycle_us"][role]["n"] > 8000          # a CAN cycle per tick, measured
+        lp = r["loop"][role]
+        # the loop met or counted every deadline of the 9 s, and made a CAN cycle per tick
+        assert lp["ticks"] + lp["overruns"] > 0.97 * 9.0 / cfg.runtime.period_s
+        assert can["cycle_us"][role]["n"] >= 0.95 * lp["ticks"] - 400   # ticks before enable
         assert can["cycle_us"][role]["p50_us"] <= can["cycle_us"][role]["max_us"]
         assert can["counters"][role]["fault"] == ""
-        assert r["loop"][role]["ticks"] > 8000
         assert last_enabled(pair["truth"][role])[-1] == 0  # the drive saw the disable frame
     # each direction's in-process delay is the Zenoh age plus the CAN measurement age
     for d in ("m2s", "s2m"):

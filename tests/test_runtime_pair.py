@@ -57,7 +57,8 @@ def test_two_processes_match_the_simulator_at_the_measured_delay(tmp_path, kind)
     assert within(d), f"(two-process, in-process, master overruns, slave overruns) per attempt: {tried}"
     for role in ("master", "slave"):
         lp = d["loop"][role]
-        assert lp["ticks"] > 8000 and "p99" in lp["period_jitter_us"]
+        # experiment time is wall time: ticks run plus deadlines missed cover the 9 s
+        assert lp["ticks"] + lp["overruns"] > 0.97 * 9000 and "p99" in lp["period_jitter_us"]
     assert d["link"]["delay_samples_used_in_process"]["m2s"] >= 1   # two loops: at least a sample
 
 

@@ -36,6 +36,7 @@ from .keys import check_role, peer_role
 from .wire import Decoder, Message, encode, session_id
 
 RTT_SMOOTHING = 1.0 / 8.0   # gain of the smoothed round trip, as TCP's SRTT (RFC 6298)
+ARRIVALS_KEPT = 256         # newest-so-far messages kept for `Link.drain` (a quarter second)
 
 
 class Received(NamedTuple):
@@ -79,6 +80,7 @@ class Link:
         self._newest_arrival_ns = 0
         self._newest_gap = 0
         self._srtt_ns: float | None = None
+        self._arrivals: deque[tuple[Message, int, int]] = deque(maxlen=ARRIVALS_KEPT)
         self._last_echo = 0
         self._window = window
         self._reset_counters()
@@ -127,12 +129,24 @@ class Link:
             m = self._newest
             if m is None:
                 return None
-            if self._shared_clock:
-                age_ns = now - m.send_ns
-            else:
-                age_ns = now - self._newest_delivered_ns + (self._srtt_ns or 0.0) / 2.0
-            return Received(m.packet, m.seq, m.send_ns, age_ns * 1e-9, m.flags,
-                            self._newest_delivered_ns, self._newest_gap)
+            return self._received(m, self._newest_delivered_ns, self._newest_gap, now)
+
+    def drain(self, now_ns: int | None = None) -> list[Received]:
+        """Every message that became the newest since the last call, oldest first (at most
+        `ARRIVALS_KEPT`), their ages at `now_ns`. Never waits."""
+        now = time.monotonic_ns() if now_ns is None else now_ns
+        with self._lock:
+            self._advance(now)
+            out = [self._received(m, due, gap, now) for m, due, gap in self._arrivals]
+            self._arrivals.clear()
+        return out
+
+    def _received(self, m: Message, delivered_ns: int, gap: int, now: int) -> Received:
+        if self._shared_clock:
+            age_ns = now - m.send_ns
+        else:
+            age_ns = now - delivered_ns + (self._srtt_ns or 0.0) / 2.0
+        return Received(m.packet, m.seq, m.send_ns, age_ns * 1e-9, m.flags, delivered_ns, gap)
 
     def stats(self, reset: bool = False) -> dict[str, Any]:
         """Counters and measured delays since open (or the last reset)."""
@@ -210,6 +224,7 @@ class Link:
                     self._base_seq = m.seq - 1
                 self._newest, self._newest_delivered_ns = m, due
                 self._newest_arrival_ns, self._newest_gap = arrival, gap
+                self._arrivals.append((m, due, gap))
             else:
                 self._reordered += 1
 
