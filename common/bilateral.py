@@ -51,6 +51,7 @@ class CouplingParams:
     wave_impedance: Any = 0.5            # wave: b
     predict_cutoff_factor: Any = 2.0     # predict: ω_c = factor / round trip
     predict_velocity_delay_s: Any = 0.004
+    delay_smoothing_s: Any = 0.2         # predict & co: time constant of the scheduled delay
     matched_history_ms: float = 500.0    # matched: how far back the master keeps its own states
     matched_master_cutoff_factor: Any = 2.0   # matched: cut-off factor of the force the master gets
     matched_slave_cutoff_factor: Any = 2.0    # matched: ... of the force the slave gets
@@ -60,6 +61,7 @@ class CouplingParams:
 
 
 _EXTRA = ("assumed_delay_ms", "wave_impedance", "predict_cutoff_factor", "predict_velocity_delay_s",
+          "delay_smoothing_s",
           "matched_history_ms", "matched_master_cutoff_factor", "matched_slave_cutoff_factor",
           "matched_env_stiffness", "matched_damping_max", "matched_contact_force")
 

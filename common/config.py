@@ -99,6 +99,9 @@ class BilateralConfig:
                                        lo=0.0, lo_open=True)
     predict_velocity_delay_s: float = fld(0.004, "predict: remote velocity weight in the PD is "
                                           "1/(1 + round trip / this)", lo=0.0, lo_open=True)
+    delay_smoothing_s: float = fld(0.2, "predict, filtered_tdpa, matched: time constant of the "
+                                   "measured delay their gains are scheduled on (0 = each "
+                                   "sample's own: follows every tick of jitter)", lo=0.0)
     matched_history_ms: float = fld(500.0, "matched: how far back the master keeps its own "
                                     "states (ms); a longer round trip uses the oldest kept one",
                                     lo=1.0)

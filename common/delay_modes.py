@@ -152,12 +152,34 @@ class PredictState(NamedTuple):
     n: Any       # own sample counter (sent)
     echo: Any    # newest remote counter received (echoed back)
     f: Any       # filtered received force
-    rtt: Any     # measured round trip (samples), for logging
+    rtt: Any     # round trip the gains are scheduled on (samples): 2·dh + 1
+    dh: Any      # smoothed one-way delay (samples); −1 until the first echo
 
 
 def predict_init(p: Any, like: Any) -> PredictState:
     z = _like(like)
-    return PredictState(z + 0.0, z - 1.0, z + 0.0, z + 0.0)
+    return PredictState(z + 0.0, z - 1.0, z + 0.0, z + 0.0, z - 1.0)
+
+
+def smoothed_delay(p: Any, dh: Any, d: Any, echoed: Any, dt: float) -> Any:
+    """The delay the gains are scheduled on: each sample's measurement `d` through a first-order
+    filter of time constant `delay_smoothing_s`, started at the first echoed measurement. Two
+    processes see the delay jump by a sample from tick to tick (a packet lands just before or
+    after the other's tick) and by several in a stall; a schedule that followed each would switch
+    the force filter and the contact damping every tick. A constant delay gives the same value
+    as unsmoothed; co-located (d ≡ 0) it stays 0, so zero delay is still exactly (16)."""
+    select = _ops(d if type(d) is not float else dh)[2]
+    k = 1.0 - _exp(-dt / _maxeps(p.delay_smoothing_s))     # 1 for a time constant of 0
+    started = dh >= 0.0
+    new = select(started, dh + k * (d - dh), d)
+    return select(echoed, new, dh)
+
+
+def _maxeps(x: Any) -> Any:
+    if type(x) is float:
+        return max(x, 1e-12)
+    import numpy as np
+    return np.maximum(x, 1e-12)
 
 
 def predict_aux(p: Any, role: str, s: PredictState) -> tuple[Any, Any, Any]:
@@ -182,8 +204,9 @@ def _maximum0(x: Any) -> Any:
 def predict_command(p: Any, role: str, s: PredictState, local: Any, remote: Any, gain: Any,
                     dt: float) -> tuple[PredictState, Any, tuple]:
     _, clip, select = _ops(local.x2)
-    d = measured_one_way_samples(s.n, remote.a1)
-    d = select(remote.a1 < 0.0, p.assumed_delay_ms * 1e-3 / dt, d)   # nothing echoed yet
+    echoed = remote.a1 >= 0.0
+    dh = smoothed_delay(p, s.dh, measured_one_way_samples(s.n, remote.a1), echoed, dt)
+    d = select(echoed, dh, p.assumed_delay_ms * 1e-3 / dt)   # nothing echoed yet: assumed
     delayed = d > 0.25
     rtt_s = (2.0 * d + 1.0) * dt
     # first-order low-pass, cut-off ω_c = c / RTT (rad/s); exact pass-through at zero delay
@@ -194,7 +217,7 @@ def predict_command(p: Any, role: str, s: PredictState, local: Any, remote: Any,
     wv = select(delayed, 1.0 / (1.0 + rtt_s / p.predict_velocity_delay_s), 1.0)
     u = HALVES[role](p.law, local.x1, local.x2, remote.x1, wv * remote.x2, f, gain)
     z = 0.0 * f
-    return PredictState(s.n + 1.0, remote.a0 + 0.0, f, 2.0 * d + 1.0), u, (z, z, z)
+    return PredictState(s.n + 1.0, remote.a0 + 0.0, f, 2.0 * d + 1.0, dh), u, (z, z, z)
 
 
 def _exp(x: Any) -> Any:
@@ -340,9 +363,11 @@ class _Cutoff(NamedTuple):
     assumed_delay_ms: Any
     predict_cutoff_factor: Any
     predict_velocity_delay_s: Any
+    delay_smoothing_s: Any
     law: Any
 
 
 def _with_cutoff(p: Any, factor: Any) -> _Cutoff:
     """The few fields predict_command reads, with another cut-off factor."""
-    return _Cutoff(p.assumed_delay_ms, factor, p.predict_velocity_delay_s, p.law)
+    return _Cutoff(p.assumed_delay_ms, factor, p.predict_velocity_delay_s, p.delay_smoothing_s,
+                   p.law)

@@ -63,7 +63,10 @@ def rig(request):
 
 @pytest.mark.parametrize("kind,profile,fw", KINDS)
 def test_enable_torque_read_back_disable(rig, kind, profile, fw):
-    cfg, sim, motor, spy = rig(kind, profile=profile, odrive_firmware=fw)
+    # the watchdogs have their own tests; here a 50 ms VM stall between two commands must not
+    # fire one (it did, once: "no command for 0.053 s")
+    cfg, sim, motor, spy = rig(kind, profile=profile, odrive_firmware=fw,
+                               watchdog_timeout_s=0.5, sim_timeout_s=0.5)
     motor.enable()
     x0 = motor.read().position
     run_for(motor, 2.0, 0.15)

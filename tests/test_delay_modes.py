@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from common.bilateral import MODES, Packet, coupling_params, make_mode
 from common.config import DELAY_MODES, load_config
-from common.delay_modes import (History, _ring_put, history_init, history_lookup,
+from common.delay_modes import (History, _ring_put, history_init, history_lookup, smoothed_delay,
                                 measured_one_way_samples, tdpa_passivity_controller,
                                 wave_master_port, wave_slave_port)
 from common.errors import ConfigError
@@ -206,3 +206,35 @@ def test_matched_force_channel_keeps_the_tdpa_energy_bound_under_jitter_and_loss
     tr = r.traces
     for side in "ms":
         assert_tdpa_energy_bound(tr, side)
+
+
+def test_the_scheduled_delay_ignores_tick_to_tick_jitter_but_follows_a_real_change():
+    cp = coupling_params(load_config(None, ["bilateral.delay_smoothing_s=0.2"]), 0.001)
+    raw = coupling_params(load_config(None, ["bilateral.delay_smoothing_s=0"]), 0.001)
+    rng = np.random.default_rng(7)
+    # two processes: the measured one-way delay is 0.5 or 1.0 samples from tick to tick
+    d = np.where(rng.random(3000) < 0.3, 1.0, 0.5)
+    d[2000:] += 10.0                                     # then the path gets 10 ms slower
+    dh = dr = -1.0
+    sched, follow = [], []
+    for v in d.tolist():
+        dh = smoothed_delay(cp, dh, v, True, 0.001)
+        dr = smoothed_delay(raw, dr, v, True, 0.001)
+        sched.append(dh)
+        follow.append(dr)
+    sched = np.array(sched)
+    assert np.array_equal(np.array(follow), d)           # a time constant of 0: each sample's own
+    steady = sched[1000:2000]
+    assert steady.max() - steady.min() < 0.06            # not 0.5: the jitter is filtered out
+    assert abs(steady.mean() - d[:2000].mean()) < 0.05
+    assert abs(sched[-1] - d[2000:].mean()) < 0.1        # a 10-sample change: followed within 1 s
+    # nothing echoed yet: held at its start value; a constant delay is passed through exactly
+    assert smoothed_delay(cp, -1.0, 3.0, False, 0.001) == -1.0
+    h = -1.0
+    for _ in range(50):
+        h = smoothed_delay(cp, h, 3.0, True, 0.001)
+    assert h == 3.0
+    # the batch path gives the same numbers
+    arr = smoothed_delay(cp, np.array([-1.0, 0.5]), np.array([2.0, 1.0]), np.array([True, True]), 0.001)
+    assert arr[0] == smoothed_delay(cp, -1.0, 2.0, True, 0.001)
+    assert arr[1] == smoothed_delay(cp, 0.5, 1.0, True, 0.001)

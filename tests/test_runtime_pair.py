@@ -25,10 +25,10 @@ def within(d, margin=0.25):
 
 def demo_matching(tmp_path, *sets, attempts=3):
     """A real-time run on this shared 2-CPU VM can be hit by a multi-millisecond stall right at
-    the contact, which sets the maximum error (measured on a quiet machine: 1 ASMADO run in 4-5
-    lands past the margin, ratios 0.89-1.25); such a run is repeated, up to three attempts. The
-    comparison itself is never loosened, and every attempt's figures are kept for the failure
-    message."""
+    the contact, which sets the maximum error (measured: 8 of 11 ASMADO runs and 4 of 5 DOB runs
+    within the margin, the others 1.3-1.9x, while the VM overran 1-4 % of ticks); such a run is
+    repeated, up to three attempts. The comparison itself is never loosened, and every
+    attempt's figures are kept for the failure message."""
     tried = []
     for i in range(attempts):
         d = demo(tmp_path / f"try{i}", *sets)
@@ -41,10 +41,12 @@ def demo_matching(tmp_path, *sets, attempts=3):
 
 ASMADO_GAP = pytest.mark.skipif(
     not os.environ.get("TELEOP_STRICT_REALTIME"),
-    reason="known gap, not hidden: ASMADO's contact transient is sensitive to the exact delay; "
-           "the processes see 1-2 samples (ages vary tick to tick) and the comparison at the "
-           "rounded 1 sample gave ratios 0.89, 0.98, 1.25, 0.94, 1.29, 1.85, 1.41 on this VM; "
-           "set TELEOP_STRICT_REALTIME=1 to run it")
+    reason="known gap, not hidden: between two real processes the delay each side sees jumps "
+           "between 1 and 2 samples from tick to tick; ASMADO's contact transient is sensitive "
+           "to that (in the simulator, 0.5 ms + up to 1 ms of jitter gives 1.35-1.41x the "
+           "1-sample maximum error), so against the in-process run at the rounded 1 sample it "
+           "passed 8 of 11 quiet runs (others 1.4-1.9x) but failed 3 attempts in a row "
+           "(1.35, 1.54, 4.7x) inside the loaded test suite; set TELEOP_STRICT_REALTIME=1 to run it")
 
 
 @pytest.mark.parametrize("kind", ["dob", pytest.param("asmado", marks=ASMADO_GAP)])
