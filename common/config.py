@@ -214,8 +214,9 @@ class ZenohConfig:
     lowlatency: bool = fld(False, "Zenoh lowlatency transport (qos off; both sides must agree)")
     connect_retry_ms: int = fld(200, "retry period while a connect endpoint is not up", lo=1)
     lease_ms: int = fld(2000, "a silent link is declared dead after this", lo=100)
-    rt_priority: int = fld(9, "SCHED_FIFO priority of Zenoh's own threads (receive, send, "
-                           "network), just below the loop's; 0 = normal scheduling", lo=0, hi=99)
+    rt_priority: int = fld(0, "SCHED_FIFO priority of Zenoh's own threads (receive, send, "
+                           "network), e.g. 9, just below the loop's; 0 = normal scheduling",
+                           lo=0, hi=99)
     switch_interval_us: float = fld(100.0, "sys.setswitchinterval while a link is open, so the "
                                     "receive thread gets the GIL quickly (0 = leave Python's)",
                                     lo=0.0)

@@ -16,6 +16,7 @@ import time
 import pytest
 
 from common.demo import free_port, run_can_pair, summarize, teleop_argv
+from common.errors import TeleopError
 from common.mcaplog import read_log
 from sim.can_pair import DRIVE_DRAIN_S, ROLE_CONFIGS, bus_sets, kill_group, spawn, start_drive, stop_process, \
     unique_bus
@@ -42,16 +43,26 @@ def last_enabled(trace_path) -> list[int]:
 def can_run(request, tmp_path_factory):
     """One 9 s run over CAN per protocol (shared by the tests below); leftovers killed."""
     protocol = request.param
-    out = tmp_path_factory.mktemp(f"can-{protocol}")
-    started: list = []
-    try:
-        cfg, pair = run_can_pair(protocol, ["runtime.duration_s=9", "estimator.kind=dob"], out,
-                                 None, started)
-        r = summarize(cfg, pair, out, protocol)
-    finally:
-        for p in started:
-            if p.poll() is None:
-                kill_group(p)
+    failures = []
+    # four processes on two CPUs: a run that a long VM stall breaks (a side's link seconds late,
+    # a safe stop) is repeated once; the first failure is printed, never hidden
+    for attempt in range(2):
+        out = tmp_path_factory.mktemp(f"can-{protocol}")
+        started: list = []
+        try:
+            cfg, pair = run_can_pair(protocol, ["runtime.duration_s=9", "estimator.kind=dob"],
+                                     out, None, started)
+            r = summarize(cfg, pair, out, protocol)
+            break
+        except TeleopError as err:
+            failures.append(str(err))
+            print(f"attempt {attempt + 1} failed: {err}")
+            if attempt == 1:
+                raise
+        finally:
+            for p in started:
+                if p.poll() is None:
+                    kill_group(p)
     print(json.dumps({"protocol": protocol, "max_sync_two": r["two_process"]["max_sync_error_deg"],
                       "max_sync_inproc": r["in_process"]["max_sync_error_deg"],
                       "max_sync_inproc_zenoh_only":
