@@ -275,7 +275,7 @@ def _loop(role, cfg, p, act, link, sink, tick_ch, link_ch, loop_ch, pacer, io_pr
                 stopping_left = 0
         else:
             remote, age = None, None
-        state, out = sd.side_step(p, state, fb.position, fb.velocity, remote, age)
+        state, out = sd.side_step(p, state, fb.position, fb.velocity, remote, age, missed)
         act.command(out.u)
         flags = 0 if state.phase in (sd.RAMP, sd.COUPLED) else FLAG_SAFE
         if state.phase == sd.SAFE:

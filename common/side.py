@@ -1,7 +1,7 @@
 """One side's whole control step, pure: estimator, coupling, supervisor, saturation.
 
-``side_step(p, state, x1, x2, remote, remote_age_s) -> (state, SideOutput)`` is what a process
-runs every tick, in the spec's step order: the estimator output from its state at n, the half of
+``side_step(p, state, x1, x2, remote, remote_age_s, missed) -> (state, SideOutput)`` is what a
+process runs every tick, in the spec's step order: the estimator output from its state at n, the half of
 the law (through the configured delay mode) blended with the side's safe behaviour by the
 coupling gain, saturation, and the estimator update with the *applied* command. The returned
 output holds the packet to send and everything the log needs.
@@ -73,6 +73,27 @@ class SideState(NamedTuple):
     phase: int
     gain: float
     hold_x: float
+    last: tuple = ()          # (x1, x2, u) of the previous step, for `catch_up`
+
+
+MAX_CATCH_UP = 100            # most missed samples the estimator is run over (100 ms at 1 kHz)
+
+
+def catch_up(p: SideParams, est: Any, last: tuple, x1: float, x2: float, missed: int) -> Any:
+    """The estimator over `missed` samples the loop skipped since `last`: the plant kept the
+    last command on meanwhile (a motor does; `sim.actuator` does), so the estimator is run
+    over those samples with that command and measurements interpolated between the previous
+    one and this one. Without it the estimator integrates one period while the plant moved
+    for several, and the sliding variable jumps (measured between two processes: σ up to 3 in
+    contact against 0.03 in the simulator, exciting a ~10 Hz contact oscillation)."""
+    x1p, x2p, u = last
+    m = min(missed, MAX_CATCH_UP)
+    for j in range(1, m + 1):
+        f = j / (m + 1)
+        xi1, xi2 = x1p + f * (x1 - x1p), x2p + f * (x2 - x2p)
+        o = p.est.output(p.ep, est, xi1, xi2)
+        est = p.est.update(p.ep, est, o, xi1, xi2, u, p.dt)
+    return est
 
 
 class SideOutput(NamedTuple):
@@ -114,8 +135,10 @@ def safe_command(p: SideParams, x1: float, x2: float, hold_x: float) -> float:
 
 
 def side_step(p: SideParams, s: SideState, x1: float, x2: float, remote: Packet | None,
-              remote_age_s: float | None) -> tuple[SideState, SideOutput]:
-    o = p.est.output(p.ep, s.est, x1, x2)
+              remote_age_s: float | None, missed: int = 0) -> tuple[SideState, SideOutput]:
+    """One tick; `missed`: loop deadlines skipped since the previous step (see `catch_up`)."""
+    est0 = catch_up(p, s.est, s.last, x1, x2, missed) if missed > 0 and s.last else s.est
+    o = p.est.output(p.ep, est0, x1, x2)
     a0, a1, a2 = p.mode.aux(p.cp, p.role, s.coupling)
     packet = Packet(x1, x2, o.u_f, a0, a1, a2)
     fresh = remote is not None and remote_age_s is not None and remote_age_s <= p.timeout_s
@@ -134,6 +157,6 @@ def side_step(p: SideParams, s: SideState, x1: float, x2: float, remote: Packet 
     else:
         u_raw = safe_command(p, x1, x2, hold_x)
     u = saturate(u_raw, p.u_max)
-    est = p.est.update(p.ep, s.est, o, x1, x2, u, p.dt)
-    return (SideState(est, coupling, phase, gain, hold_x),
+    est = p.est.update(p.ep, est0, o, x1, x2, u, p.dt)
+    return (SideState(est, coupling, phase, gain, hold_x, (x1, x2, u)),
             SideOutput(u, u_raw, packet, o, diag, event))

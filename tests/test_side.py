@@ -1,5 +1,6 @@
 """The pure side step: supervisor phases, ramp, safe behaviour, applied command to the estimator."""
 
+import numpy as np
 import pytest
 
 from common.bilateral import Packet
@@ -78,3 +79,44 @@ def test_timeout_counts_beyond_the_injected_delay():
     cfg = load_config(overrides=["link.m2s.delay_ms=40", "link.m2s.jitter_ms=5"])
     assert link_timeout_s(cfg, "slave") == pytest.approx(0.095)
     assert link_timeout_s(cfg, "master") == pytest.approx(0.050)
+
+
+def _skipping_run(kind, skips, catch):
+    """A master on the simulated plant, the operator pushing, whose loop misses `skips[n]`
+    deadlines before tick n (the plant goes on under the last command meanwhile)."""
+    from common import side as sd
+    from sim.actuator import SimActuator
+    cfg = load_config(None, [f"estimator.kind={kind}"])
+    p = sd.side_params(cfg, "master")
+    act = SimActuator(cfg, "master")
+    act.enable()
+    act.start_experiment()
+    fb = act.read()
+    s = sd.side_init(p, fb.position, fb.velocity)
+    err = []
+    for n in range(7000):
+        missed = skips.get(n, 0)
+        if missed:
+            act.skipped(missed)
+        fb = act.read()
+        s, o = sd.side_step(p, s, fb.position, fb.velocity, None, None, missed if catch else 0)
+        err.append(abs(o.est.u_f - act.truth()["f_ext"]))
+        act.command(o.u)
+    return np.array(err)
+
+
+@pytest.mark.parametrize("kind", ["asmado", "dob"])
+def test_missed_deadlines_are_caught_up_by_the_estimator(kind):
+    skips = {4500: 5, 6000: 20}
+    ref = _skipping_run(kind, {}, True)
+    caught = _skipping_run(kind, skips, True)
+    blind = _skipping_run(kind, skips, False)
+    for k in skips:
+        w = slice(k, k + 50)
+        # with the catch-up the force estimate after a stall is as good as without any stall
+        assert caught[w].max() <= 1.2 * ref[w].max() + 1e-4
+        # without it (one period integrated for several) the sliding terms jump; DOB's slow
+        # filter barely notices a short stall
+        if kind == "asmado" or skips[k] >= 20:
+            assert blind[w].max() > 2.5 * caught[w].max()
+    assert np.array_equal(_skipping_run(kind, {}, False), ref)    # no stall: no difference
