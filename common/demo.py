@@ -194,14 +194,19 @@ def summarize(cfg: Config, pair: dict, out: Path, can: str | None = None) -> dic
                     f"two processes {how}: {cfg.estimator.kind.upper()}, "
                     f"delay mode {resolve_mode(cfg, networked=True)}")
     loops = {}
+    link_lost = {}
     for role, s in pair["summaries"].items():
         lp = s["loop"]
         loops[role] = {"period_jitter_us": lp["period_jitter_us"], "lateness_us": lp["lateness_us"],
                        "compute_us": lp["compute_us"], "overruns": lp["overruns"], "ticks": lp["ticks"]}
+        # safe-mode entries inside the experiment: the simulator's run never loses the link
+        link_lost[role] = sum(1 for e in s.get("events", []) if e.get("kind") == "safe"
+                              and isinstance(e.get("t_s"), (int, float))
+                              and 0 <= e["t_s"] < cfg.runtime.duration_s)
     result = {
         "two_process": two, "in_process": inproc, "loop": loops,
         "link": {"one_way_delay_ms": delays, "delay_samples_used_in_process": samples,
-                 "zenoh_delay_samples": zenoh_samples,
+                 "zenoh_delay_samples": zenoh_samples, "link_lost_events": link_lost,
                  "loss": {r: s.get("link", {}).get("loss") for r, s in pair["summaries"].items()}},
         "files": {"master_log": str(pair["logs"]["master"]), "slave_log": str(pair["logs"]["slave"]),
                   "plot": str(plot)},
@@ -261,6 +266,12 @@ def run(args: argparse.Namespace) -> int:
             r.append(inproc_zenoh_only[k])
         head.append("in-process, Zenoh delay only")
     print(table(rows, head))
+    lost = result["link"]["link_lost_events"]
+    if any(lost.values()):
+        print(f"warning: the link was lost (remote state older than link.timeout_ms = "
+              f"{cfg.link.timeout_ms:g} ms) {lost['master']} times at the master and "
+              f"{lost['slave']} at the slave; each safe-mode spell and ramp back is in the "
+              f"two-process figures and not in the simulator's")
     for role, lp in loops.items():
         j = lp["period_jitter_us"]
         print(f"{role} loop at {1 / dt:.0f} Hz: period jitter p50/p99/max {j['p50']:.0f}/"

@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import subprocess
 
 import pytest
@@ -33,7 +34,8 @@ def demo_matching(tmp_path, *sets, attempts=3):
     for i in range(attempts):
         d = demo(tmp_path / f"try{i}", *sets)
         tried.append((d["two_process"]["max_sync_error_deg"], d["in_process"]["max_sync_error_deg"],
-                      d["loop"]["master"]["overruns"], d["loop"]["slave"]["overruns"]))
+                      d["loop"]["master"]["overruns"], d["loop"]["slave"]["overruns"],
+                      d["link"]["link_lost_events"]))
         if within(d):
             return d, tried
     return d, tried
@@ -56,7 +58,7 @@ def test_two_processes_match_the_simulator_at_the_measured_delay(tmp_path, kind)
     assert two["stable"] and inp["stable"]
     # the contact at t ≈ 6 s is inside the 9 s window: the error is the contact transient's
     assert two["max_sync_error_deg"] > 0.003
-    assert within(d), f"(two-process, in-process, master overruns, slave overruns) per attempt: {tried}"
+    assert within(d), f"(two-process, in-process, master overruns, slave overruns, link losses) per attempt: {tried}"
     for role in ("master", "slave"):
         lp = d["loop"][role]
         # experiment time is wall time: ticks run plus deadlines missed cover the 9 s
@@ -72,4 +74,18 @@ def test_injected_10ms_delay_is_measured_and_matches_the_delayed_simulation(tmp_
     assert d["link"]["delay_samples_used_in_process"]["m2s"] in (10, 11, 12)
     two, inp = d["two_process"], d["in_process"]
     assert two["stable"] and inp["stable"]
-    assert within(d), f"(two-process, in-process, master overruns, slave overruns) per attempt: {tried}"
+    assert within(d), f"(two-process, in-process, master overruns, slave overruns, link losses) per attempt: {tried}"
+
+
+def test_a_run_that_loses_the_link_says_so_beside_the_comparison(tmp_path):
+    # 20-packet loss bursts against a 5 ms timeout: the sides go to safe mode now and then
+    sets = ["estimator.kind=dob", "link.timeout_ms=5", "link.loss=0.2",
+            "link.loss_model=gilbert_elliott", "link.burst_length=20"]
+    r = subprocess.run([*teleop_cmd(), "demo", "--duration", "3", "--out", str(tmp_path),
+                        *sum((["--set", s] for s in sets), [])],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    warn = [ln for ln in r.stdout.splitlines() if ln.startswith("warning: the link was lost")]
+    assert len(warn) == 1, r.stdout
+    m = re.search(r"lost \(.*\) (\d+) times at the master and (\d+) at the slave", warn[0])
+    assert m and int(m.group(1)) > 0 and int(m.group(2)) > 0, warn
