@@ -66,8 +66,10 @@ def test_two_processes_match_the_simulator_at_the_measured_delay(tmp_path, kind)
     assert d["link"]["delay_samples_used_in_process"]["m2s"] >= 1   # two loops: at least a sample
 
 
-def test_injected_10ms_delay_is_measured_and_matches_the_delayed_simulation(tmp_path):
-    d, tried = demo_matching(tmp_path, "estimator.kind=dob", "link.delay_ms=10")
+@pytest.mark.parametrize("kind", ["dob", "asmado"])
+def test_injected_10ms_delay_is_measured_and_matches_the_delayed_simulation(tmp_path, kind):
+    # at 10 ms the delay, not the tick-to-tick jitter of ±1 sample, sets ASMADO's error
+    d, tried = demo_matching(tmp_path, f"estimator.kind={kind}", "link.delay_ms=10")
     ow = d["link"]["one_way_delay_ms"]
     for direction in ("m2s", "s2m"):
         assert 10.0 <= ow[direction]["p50_ms"] <= 12.5, ow
