@@ -366,6 +366,9 @@ class RuntimeConfig:
     gc: str = fld("freeze", "garbage collector during the loop", choices=("freeze", "disable", "default"))
     spin_us: float = fld(100.0, "busy-wait the last part of each period (µs) for a sharp wake-up",
                          lo=0.0)
+    align_ticks: bool = fld(True, "put the deadlines on multiples of the period of "
+                            "CLOCK_MONOTONIC, so two processes on one host tick together "
+                            "and each sees the other's previous sample, every tick")
     switch_interval_s: float = fld(1e-4, "sys.setswitchinterval: how soon the loop thread gets "
                                          "the GIL back from the logger", lo=1e-6)
     log_dir: str = fld("out/logs", "where the MCAP log of each process goes")

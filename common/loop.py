@@ -56,8 +56,9 @@ class Histogram:
 class Pacer:
     """Paces a loop at a fixed period on absolute deadlines."""
 
-    def __init__(self, period_s: float, spin_us: float = 100.0):
+    def __init__(self, period_s: float, spin_us: float = 100.0, align: bool = False):
         self.period_ns = int(round(period_s * 1e9))
+        self.align = align
         self.spin_ns = int(spin_us * 1e3)
         self.next_ns = 0
         self.start_ns = 0
@@ -71,8 +72,11 @@ class Pacer:
 
     def start(self) -> int:
         now = time.perf_counter_ns()
-        self.next_ns = now
-        self.start_ns = now
+        # deadlines on multiples of the period of CLOCK_MONOTONIC (what perf_counter reads on
+        # Linux): two loops on one host then tick together, whoever started first
+        base = now - now % self.period_ns if self.align else now
+        self.next_ns = base
+        self.start_ns = base
         self.last_start = 0
         return now
 

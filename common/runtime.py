@@ -176,7 +176,7 @@ def run_side(role: str, cfg: Config, log_file: str | None = None, link_kind: str
         events.append((t_s, kind, detail))
         sink.put(ev_ch, time.monotonic_ns(), {"t_s": t_s, "kind": kind, "detail": detail})
 
-    pacer = Pacer(rt.period_s, rt.spin_us)
+    pacer = Pacer(rt.period_s, rt.spin_us, rt.align_ticks)
     act = None
     link = None
     try:
