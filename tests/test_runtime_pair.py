@@ -43,12 +43,11 @@ def demo_matching(tmp_path, *sets, attempts=3):
 
 ASMADO_GAP = pytest.mark.skipif(
     not os.environ.get("TELEOP_STRICT_REALTIME"),
-    reason="known gap, not hidden: between two real processes the delay each side sees jumps "
-           "between 1 and 2 samples from tick to tick; ASMADO's contact transient is sensitive "
-           "to that (in the simulator, 0.5 ms + up to 1 ms of jitter gives 1.35-1.41x the "
-           "1-sample maximum error), so against the in-process run at the rounded 1 sample it "
-           "passed 8 of 11 quiet runs (others 1.4-1.9x) but failed 3 attempts in a row "
-           "(1.35, 1.54, 4.7x) inside the loaded test suite; set TELEOP_STRICT_REALTIME=1 to run it")
+    reason="known gap, not hidden: ASMADO's maximum error is set by the first contact, and a "
+           "VM stall of a few ms there or in free motion (this 2-CPU VM has them every few "
+           "seconds) moves it by 30-130 %; with aligned loops 7 of 15 9-s runs were within 25 % "
+           "(ratios 0.95-1.2 when no stall hits; the 20-s make demo 1.04), too few for CI even "
+           "with three attempts; set TELEOP_STRICT_REALTIME=1 to run it")
 
 
 @pytest.mark.parametrize("kind", ["dob", pytest.param("asmado", marks=ASMADO_GAP)])
