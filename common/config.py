@@ -187,8 +187,9 @@ class LinkConfig:
     playout: str = fld("newest", "which remote sample a side uses: the newest, or the one at a "
                        "steady lag that follows the delay's playout_quantile (a de-jitter "
                        "buffer, transport/playout.py)", choices=PLAYOUT_MODES)
-    playout_quantile: float = fld(0.99, "share of ticks whose target sample has arrived "
-                                  "(steady playout)", lo=0.5, hi=0.9999)
+    playout_quantile: float = fld(0.99, "steady playout: the lag is this quantile of the recent "
+                                  "messages' delays (the share that arrive in time)",
+                                  lo=0.5, hi=0.9999)
     playout_max_ms: float = fld(20.0, "most delay the steady playout adds beyond the newest "
                                 "sample (ms)", lo=0.0)
 
