@@ -3,8 +3,9 @@
 Each tick the process reads the measured state and commands a force; the command is held over one
 period and the true plant (sim/models.py) is integrated over it, so a real-time run advances the
 plant exactly like the in-process simulator. When the loop misses deadlines (`skipped`) the
-plant goes on over them under the last command, as a real motor would: the two processes' plants
-stay on one wall-clock time axis whatever each loop misses. The master's plant is pushed by the operator model,
+plant goes on over them under the last command, as a real motor would: the two processes'
+plants stay on one wall-clock time axis whatever each loop misses. The master's plant is pushed
+by the operator model,
 the slave's by the wall. The experiment clock (the operator's profile) starts at
 `start_experiment()`; before it, the plant still integrates but the profile stays at t = 0.
 """

@@ -11,14 +11,14 @@ each way and 0.0123-0.0139° with the same mean delay drawn as 0 or 1 sample
 The buffer (``link.playout = "steady"``) trades a fraction of a sample of delay for a constant
 one: every tick it uses the remote sample sent `lag` loop ticks ago, where `lag` is the
 `link.playout_quantile` quantile of the delays (own tick at arrival − the message's tick) of the
-last `WINDOW` messages, so a rare late packet neither moves it nor is waited for. Ticks count loop deadlines (overruns
-included), not messages, so a side that skips ticks does not shift the other's lag: each message
+last `WINDOW` messages, so a rare late packet neither moves it nor is waited for. Ticks count
+loop deadlines (overruns included), not messages, so a side that skips ticks does not shift the other's lag: each message
 carries its sender's deadline number mod 256 in bits 24-31 of `flags` (`docs/wire.md`). The
 target sample missing (lost, or later than usual) holds the newest older one and counts as
 late; the buffer never adds more than `link.playout_max_ms` beyond the newest sample.
 
 `Playout.step(own_tick, now_ns, arrivals) → chosen` reads no clock and does no I/O: the runtime
-feeds it what the link delivered since the last tick, the simulator (`playout_table`) the
+feeds it what the link delivered since the last tick, the simulator (`playout_newest`) the
 arrivals its drawn delays give.
 """
 
@@ -36,7 +36,6 @@ from .link import Received
 
 TICK_SHIFT = 24
 TICK_MASK = 0xFF
-TICK_FLAGS = TICK_MASK << TICK_SHIFT
 WINDOW = 1000         # arrivals whose delays (in ticks) the lag is the quantile of
 TICK_SLACK = 32       # most ticks a message's number may differ from its send time's (jitter)
 
@@ -121,11 +120,17 @@ class Playout:
         self.behind = 0          # ticks the last choice was behind the newest sample
         self._last = -(1 << 62)  # tick of the last choice
         self.invalid = 0         # messages whose tick number did not advance (old peers)
+        self._held: tuple | None = None   # newest mode: (Received, at_ns) of the newest
 
     def step(self, own_tick: int, now_ns: int, arrivals: Sequence) -> Any:
         """Take this tick's arrivals (delivery order, each newer than the last) and return the
         remote sample to use, its `age_s` brought to `now_ns`; None before the first."""
         p, buf = self.p, self._buf
+        if not p.steady:
+            # the newest sample: no tick numbers, no window (this runs every tick)
+            if arrivals:
+                self._held = (arrivals[-1], now_ns)
+            return None if self._held is None else _aged(*self._held, now_ns)
         fallback = False
         for rx in arrivals:
             byte = (rx.flags >> TICK_SHIFT) & TICK_MASK
@@ -139,16 +144,15 @@ class Playout:
             else:
                 tick = byte
             buf.append((tick, rx, now_ns))
-            if p.steady:
-                # the delay of this message, in ticks: a silent stretch adds nothing
-                self.lag = self._lags.add(own_tick - tick)
+            # the delay of this message, in ticks: a silent stretch adds nothing
+            self.lag = self._lags.add(own_tick - tick)
         if not buf:
             return None
         newest = buf[-1]
         while buf[0][0] < newest[0] - p.max_extra:
             buf.popleft()
         chosen = newest
-        if p.steady and not fallback and self.lag is not None:
+        if not fallback and self.lag is not None:
             # never back in the remote's time: a lag that grows holds the last sample instead
             target = max(target_tick(self.lag, own_tick, newest[0], p.max_extra), self._last)
             for e in buf:
@@ -158,8 +162,12 @@ class Playout:
             self.late += chosen[0] < own_tick - self.lag     # the sample aimed at is not here
         self.behind = newest[0] - chosen[0]
         self._last = chosen[0]
-        _, rx, at = chosen
-        return rx._replace(age_s=rx.age_s + (now_ns - at) * 1e-9)
+        return _aged(chosen[1], chosen[2], now_ns)
+
+
+def _aged(rx: Any, at_ns: int, now_ns: int) -> Any:
+    """`rx` with its age (true at `at_ns`) brought to `now_ns`."""
+    return rx._replace(age_s=rx.age_s + (now_ns - at_ns) * 1e-9)
 
 
 def playout_newest(arrival: np.ndarray, lost: np.ndarray, n_steps: int, p: PlayoutParams
