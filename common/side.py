@@ -3,8 +3,9 @@
 ``side_step(p, state, x1, x2, remote, remote_age_s, missed) -> (state, SideOutput)`` is what a
 process runs every tick, in the spec's step order: the estimator output from its state at n
 (first run over any deadlines the loop missed, `catch_up`), the half of the law (through the
-configured delay mode) blended with the side's safe behaviour by the coupling gain, saturation, and the estimator update with the *applied* command. The returned
-output holds the packet to send and everything the log needs.
+configured delay mode) blended with the side's safe behaviour by the coupling gain,
+saturation, and the estimator update with the *applied* command. The returned output holds the
+packet to send and everything the log needs.
 
 The supervisor, also pure, decides how much the side couples:
 
