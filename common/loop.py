@@ -42,15 +42,21 @@ class Histogram:
         self.counts[us if us < self.size else self.size - 1] += 1
         self.n += 1
 
-    def percentile(self, q: float) -> float:
+    def percentiles(self, qs: tuple[float, ...]) -> list[float]:
+        """Several percentiles from one cumulative sum over the bins up to the max (a few
+        thousand in a run that never stalled: tens of µs, not the ms of all 100,000 bins)."""
         if self.n == 0:
-            return float("nan")
-        c = np.cumsum(self.counts)
-        return float(np.searchsorted(c, q / 100.0 * self.n, side="left"))
+            return [float("nan")] * len(qs)
+        c = np.cumsum(self.counts[:min(self.max, self.size - 1) + 1])
+        return [float(np.searchsorted(c, q / 100.0 * self.n, side="left")) for q in qs]
+
+    def percentile(self, q: float) -> float:
+        return self.percentiles((q,))[0]
 
     def summary(self) -> dict[str, float]:
-        return {"p50": self.percentile(50), "p99": self.percentile(99),
-                "max": float(self.max) if self.n else float("nan"), "n": self.n}
+        p50, p99 = self.percentiles((50, 99))
+        return {"p50": p50, "p99": p99, "max": float(self.max) if self.n else float("nan"),
+                "n": self.n}
 
 
 class Pacer:

@@ -313,8 +313,10 @@ def _loop(role, cfg, p, act, link, sink, tick_ch, link_ch, loop_ch, pacer, io_pr
         }
         put(tick_ch, mono(), rec)
         if n % stats_every == stats_every - 1:
+            # counters only: the delay percentiles cost milliseconds here (a stall every
+            # second, measured); each tick's record has its remote age, the end of run the rest
             loop_ch.put(mono(), pacer.summary())
-            link_ch.put(mono(), link.stats())
+            link_ch.put(mono(), link.stats(delays=False))
             # zenoh starts its receive and send threads once the peer connects
             if io_prio.apply():
                 event("realtime", f"{len(io_prio.done)} zenoh threads at SCHED_FIFO {io_prio.priority}")

@@ -35,3 +35,22 @@ def test_unaligned_deadlines_follow_the_start():
     t0 = p.start()
     p.wait()
     assert p.next_ns == t0 + p.period_ns
+
+
+def test_histogram_percentiles_are_those_of_the_samples_to_the_microsecond():
+    import numpy as np
+
+    from common.loop import HIST_US, Histogram
+    rng = np.random.default_rng(7)
+    samples = np.concatenate([rng.integers(0, 80, 5000), rng.integers(300, 20000, 60),
+                              [HIST_US + 5]])         # one beyond the range: the overflow bin
+    h = Histogram()
+    for us in samples.tolist():
+        h.add(us)
+    clipped = np.minimum(samples, HIST_US - 1)
+    for q in (50, 90, 99, 99.9):
+        # the smallest value with at least q % of the samples at or below it
+        want = np.sort(clipped)[int(np.ceil(q / 100 * len(samples))) - 1]
+        assert h.percentile(q) == want
+    assert h.summary()["max"] == HIST_US + 5 and h.summary()["n"] == len(samples)
+    assert np.isnan(Histogram().summary()["p50"])

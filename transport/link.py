@@ -148,8 +148,10 @@ class Link:
             age_ns = now - delivered_ns + (self._srtt_ns or 0.0) / 2.0
         return Received(m.packet, m.seq, m.send_ns, age_ns * 1e-9, m.flags, delivered_ns, gap)
 
-    def stats(self, reset: bool = False) -> dict[str, Any]:
-        """Counters and measured delays since open (or the last reset)."""
+    def stats(self, reset: bool = False, delays: bool = True) -> dict[str, Any]:
+        """Counters and measured delays since open (or the last reset). `delays=False` leaves
+        out the delay percentiles (a sort of up to 3 × `link.stats_window` samples, milliseconds
+        of work under the receive lock): what a control loop asks for while it runs."""
         with self._lock:
             span = self._newest.seq - self._base_seq if self._newest and self._base_seq is not None else 0
             out = {
@@ -164,11 +166,12 @@ class Link:
                 "gap_mean": self._missing / self._gaps if self._gaps else 0.0,
                 "gap_max": self._gap_max,
                 "one_way_from": "clock" if self._shared_clock else "rtt/2",
-                "one_way_ms": percentiles(self._owd_ns, 1e-6),
-                "rtt_ms": percentiles(self._rtt_ns, 1e-6),
                 "held": self._emu.held,
-                "injected": self._emu.injected(),
             }
+            if delays:
+                out["one_way_ms"] = percentiles(self._owd_ns, 1e-6)
+                out["rtt_ms"] = percentiles(self._rtt_ns, 1e-6)
+                out["injected"] = self._emu.injected()
             if reset:
                 self._decoder.accepted = 0
                 self._decoder.rejections = dict.fromkeys(wire.REJECTION_KINDS, 0)
