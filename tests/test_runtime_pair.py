@@ -1,7 +1,6 @@
 """Master and slave as two real processes over Zenoh on loopback, against the simulator."""
 
 import json
-import os
 import re
 import subprocess
 
@@ -26,10 +25,11 @@ def within(d, margin=0.25):
 
 def demo_matching(tmp_path, *sets, attempts=3):
     """A real-time run on this shared 2-CPU VM can be hit by a multi-millisecond stall right at
-    the contact, which sets the maximum error (measured: 8 of 11 ASMADO runs and 4 of 5 DOB runs
-    within the margin, the others 1.3-1.9x, while the VM overran 1-4 % of ticks); such a run is
-    repeated, up to three attempts. The comparison itself is never loosened, and every
-    attempt's figures are kept for the failure message."""
+    the contact, which sets the maximum error; such a run is repeated, up to three attempts.
+    Measured once the loop's own once-a-second stall was gone: 10 of 10 ASMADO runs (0.91-1.01x)
+    and 4 of 4 DOB runs (0.97-1.15x) within the margin; before it 7 of 15 ASMADO runs. The
+    comparison itself is never loosened, and every attempt's figures are kept for the failure
+    message."""
     tried = []
     for i in range(attempts):
         d = demo(tmp_path / f"try{i}", *sets)
@@ -41,16 +41,7 @@ def demo_matching(tmp_path, *sets, attempts=3):
     return d, tried
 
 
-ASMADO_GAP = pytest.mark.skipif(
-    not os.environ.get("TELEOP_STRICT_REALTIME"),
-    reason="known gap, not hidden: ASMADO's maximum error is set by the first contact, and a "
-           "VM stall of a few ms there or in free motion (this 2-CPU VM has them every few "
-           "seconds) moves it by 30-130 %; with aligned loops 7 of 15 9-s runs were within 25 % "
-           "(ratios 0.95-1.2 when no stall hits; the 20-s make demo 1.04), too few for CI even "
-           "with three attempts; set TELEOP_STRICT_REALTIME=1 to run it")
-
-
-@pytest.mark.parametrize("kind", ["dob", pytest.param("asmado", marks=ASMADO_GAP)])
+@pytest.mark.parametrize("kind", ["dob", "asmado"])
 def test_two_processes_match_the_simulator_at_the_measured_delay(tmp_path, kind):
     d, tried = demo_matching(tmp_path, f"estimator.kind={kind}")
     two, inp = d["two_process"], d["in_process"]
