@@ -26,6 +26,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "slave": ("slave_side.main", "run the slave process"),
     "demo": ("common.demo", "master and slave as two processes over Zenoh, then a summary"),
     "log info": ("common.cli_log", "summarise an MCAP log"),
+    "log replay": ("sim.replay", "re-run a two-process run from its logs in one process, on its "
+                   "own timing"),
     "plot": ("sim.cli_plot", "draw the paper's panels from one or both MCAP logs"),
     "can scan": ("common.motors.cli_scan", "which motors answer on a CAN bus"),
     "can check": ("common.motors.cli_check", "enable, small torque, read back, disable, report"),

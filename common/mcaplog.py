@@ -27,6 +27,7 @@ PROFILE = "teleop"
 # One tick of one side: what the loop used and produced, enough to replay the step.
 TICK_FIELDS: dict[str, str] = {
     "t_s": "number", "seq": "integer",
+    "missed": "integer", "tx_seq": "integer",          # deadlines missed before it; seq sent
     "x1": "number", "x2": "number",                      # measured position (deg), velocity
     "x_true": "number", "v_true": "number", "f_ext_true": "number",
     "x_h": "number",                                    # operator target (master, simulated)

@@ -282,7 +282,7 @@ def _loop(role, cfg, p, act, link, sink, tick_ch, link_ch, loop_ch, pacer, io_pr
             flags |= FLAG_REMOTE_TIMEOUT
         if stopping_left >= 0:
             flags |= FLAG_STOPPING
-        link.publish(out.packet, flags | tick_flags(tick))
+        tx_seq = link.publish(out.packet, flags | tick_flags(tick))
         if out.event:
             if out.event == 1 and exp_tick < 0:
                 exp_tick = 0
@@ -291,7 +291,8 @@ def _loop(role, cfg, p, act, link, sink, tick_ch, link_ch, loop_ch, pacer, io_pr
             event(sd.PHASES[state.phase], sd.EVENTS[out.event], exp_tick * dt if exp_tick >= 0 else math.nan)
         o = out.est
         rec = {
-            "t_s": exp_tick * dt if exp_tick >= 0 else -1.0, "seq": n,
+            "t_s": exp_tick * dt if exp_tick >= 0 else -1.0, "seq": n, "missed": missed,
+            "tx_seq": tx_seq,
             "x1": fb.position, "x2": fb.velocity,
             "x_true": truth["x"] if truth else math.nan, "v_true": truth["v"] if truth else math.nan,
             "f_ext_true": truth["f_ext"] if truth else math.nan,

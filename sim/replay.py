@@ -1,0 +1,264 @@
+"""A two-process run replayed in one process, on the timing its logs recorded.
+
+`replay(logs)` takes the master's and the slave's tick logs of a run over simulated plants
+(``actuator.kind = "sim"``) and runs both sides again with the same code the processes ran
+(`common.side.side_step`, `sim.actuator.SimActuator`, each side's configuration from its log's
+metadata), in the order they ran: each tick after the deadlines its loop missed before it
+(``missed``), with the remote packet it used (by the sender's sequence number, ``remote_seq``)
+at the age it had. Nothing else can differ, so the replayed true states equal the logged ones
+bit for bit; a difference means the processes did not run the code or the configuration the logs
+say. With ``link="ideal"`` every tick uses the other side's packet of the previous deadline
+instead (what the in-process simulator's one-sample exchange does), keeping the missed deadlines:
+the error that remains is the loops' own stalls', the rest was the link's.
+
+`timing(logs)` lists what the loops missed: per side the missed deadlines with their experiment
+time, and the ticks whose remote sample was older than 1.5 periods.
+
+``teleop log replay MASTER.mcap SLAVE.mcap`` prints both. It found, for instance, that the
+once-a-second statistics tick stalled both loops for 3-4 ms (listed as a missed deadline every
+1.00 s on each side).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from typing import Any
+
+import numpy as np
+
+from common.cli_common import print_json
+from common.config import Config, from_dict, with_overrides
+from common.errors import LogError
+from common.mcaplog import LogData
+
+ROLES = ("master", "slave")
+NO_TICK = -(10 ** 9)
+
+
+def log_config(d: LogData) -> Config:
+    """The resolved configuration a process logged (metadata ``config``: dotted key → JSON)."""
+    flat = d.metadata.get("config")
+    if not flat:
+        raise LogError(f"{d.path!r} holds no 'config' metadata record (not a teleop side's log?)")
+    nested: dict = {}
+    for key, value in flat.items():
+        cur = nested
+        *head, leaf = key.split(".")
+        for part in head:
+            cur = cur.setdefault(part, {})
+        cur[leaf] = json.loads(value)
+    return from_dict(nested)
+
+
+def _ticks(logs: dict[str, LogData]) -> dict[str, dict[str, np.ndarray]]:
+    out = {}
+    for role in ROLES:
+        if role not in logs:
+            raise LogError(f"no {role} tick log among the files given (need both sides' logs)")
+        a = logs[role].arrays(f"/{role}/tick")
+        if not a or not len(a["seq"]):
+            raise LogError(f"{logs[role].path!r} holds no {role} ticks")
+        out[role] = a
+    return out
+
+
+def _missed(a: dict[str, np.ndarray], dt: float) -> np.ndarray:
+    """Deadlines missed before each tick: logged (``missed``), or from the experiment clock."""
+    if "missed" in a:
+        return np.nan_to_num(a["missed"]).astype(np.int64)
+    t = a["t_s"]
+    m = np.zeros(len(t), dtype=np.int64)
+    both = (t[1:] >= 0) & (t[:-1] >= 0)
+    m[1:][both] = np.maximum(0, np.round((t[1:] - t[:-1])[both] / dt).astype(np.int64) - 1)
+    return m
+
+
+def _tx_seq(a: dict[str, np.ndarray]) -> np.ndarray:
+    """The wire sequence number each tick published (the n-th publish is n + 1)."""
+    if "tx_seq" in a:
+        return np.nan_to_num(a["tx_seq"]).astype(np.int64)
+    return a["seq"].astype(np.int64) + 1
+
+
+def _deadlines(ticks: dict[str, dict[str, np.ndarray]], dt: float) -> dict[str, np.ndarray]:
+    """Each experiment tick's deadline number on one axis (the master's experiment clock; the
+    slave's shifted by the two sides' start times), NO_TICK before the experiment."""
+    m, s = ticks["master"], ticks["slave"]
+    im, is_ = m["t_s"] >= 0, s["t_s"] >= 0
+    if not im.any() or not is_.any():
+        raise LogError("the logs hold no coupled experiment (the sides never heard each other)")
+    off = int(round((s["log_time_ns"][is_][0] - m["log_time_ns"][im][0]) * 1e-9 / dt))
+    return {"master": np.where(im, np.round(m["t_s"] / dt), NO_TICK).astype(np.int64),
+            "slave": np.where(is_, np.round(s["t_s"] / dt) + off, NO_TICK).astype(np.int64)}
+
+
+def _order(ticks: dict[str, dict[str, np.ndarray]], tx: dict[str, np.ndarray]) -> list[tuple[str, int]]:
+    """The ticks of both sides in an order that respects causality: by log time, except that
+    a tick waits until the packet it used has been produced (log times are taken after the
+    publish, so a receiver can log before its sender)."""
+    pos = {r: 0 for r in ROLES}
+    n = {r: len(ticks[r]["seq"]) for r in ROLES}
+    done = {r: 0 for r in ROLES}          # newest sequence number each side has produced
+    order = []
+    while pos["master"] < n["master"] or pos["slave"] < n["slave"]:
+        cands = sorted((int(ticks[r]["log_time_ns"][pos[r]]), r) for r in ROLES if pos[r] < n[r])
+        for _, r in cands:
+            other = "slave" if r == "master" else "master"
+            q = int(ticks[r]["remote_seq"][pos[r]])
+            if q <= done[other] or pos[other] >= n[other]:
+                order.append((r, pos[r]))
+                done[r] = int(tx[r][pos[r]])
+                pos[r] += 1
+                break
+        else:
+            raise LogError("the logs are inconsistent: each side used a packet the other had "
+                           "not sent yet")
+    return order
+
+
+def replay(logs: dict[str, LogData], link: str = "logged", overrides: list[str] | tuple = ()
+           ) -> dict[str, Any]:
+    """Both sides re-run on the logged timing; returns the replayed true positions per side
+    (one per tick of its log) and their largest difference from the logged ones. `overrides`
+    (``KEY=VALUE``) change both sides' configuration: the same timing with, say, another
+    estimator."""
+    from common import side as sd
+
+    from .actuator import SimActuator
+
+    if link not in ("logged", "ideal"):
+        raise ValueError(f"link must be 'logged' or 'ideal', not {link!r}")
+    ticks = _ticks(logs)
+    cfgs = {r: with_overrides(log_config(logs[r]), list(overrides)) for r in ROLES}
+    for r in ROLES:
+        if cfgs[r].actuator.kind != "sim":
+            raise LogError(f"{logs[r].path!r}: a replay needs a run over simulated plants; this "
+                           f"{r} drove actuator.kind = {cfgs[r].actuator.kind!r}")
+    dt = cfgs["master"].runtime.period_s
+    tx = {r: _tx_seq(ticks[r]) for r in ROLES}
+    missed = {r: _missed(ticks[r], dt) for r in ROLES}
+    dl = _deadlines(ticks, dt)
+    # for the ideal link: the sequence number each side published at each deadline
+    sent_at = {}
+    for r in ROLES:
+        sel = dl[r] != NO_TICK
+        sent_at[r] = (dl[r][sel], tx[r][sel])
+    params = {r: sd.side_params(cfgs[r], r) for r in ROLES}
+    acts = {r: SimActuator(cfgs[r], r) for r in ROLES}
+    states = {}
+    for r in ROLES:
+        acts[r].enable()
+        fb = acts[r].read()
+        states[r] = sd.side_init(params[r], fb.position, fb.velocity)
+    packets: dict[str, dict[int, Any]] = {r: {} for r in ROLES}
+    x_true = {r: np.full(len(ticks[r]["seq"]), np.nan) for r in ROLES}
+    started = {r: False for r in ROLES}
+    for r, i in _order(ticks, tx):
+        a, other = ticks[r], ("slave" if r == "master" else "master")
+        act = acts[r]
+        if missed[r][i] > 0:
+            act.skipped(int(missed[r][i]))
+        fb = act.read()
+        x_true[r][i] = act.truth()["x"]
+        q, age = int(a["remote_seq"][i]), float(a["remote_age_s"][i])
+        if link == "ideal" and dl[r][i] != NO_TICK and q > 0:
+            at, seqs = sent_at[other]
+            j = int(np.searchsorted(at, dl[r][i])) - 1      # the other's newest earlier deadline
+            if j >= 0 and int(seqs[j]) in packets[other]:
+                q = int(seqs[j])
+                age = (dl[r][i] - at[j]) * dt
+        remote = packets[other].get(q) if q > 0 else None
+        if q > 0 and remote is None:
+            raise LogError(f"{r} tick {i} used packet {q} of the {other}, which its log lacks")
+        states[r], out = sd.side_step(params[r], states[r], fb.position, fb.velocity, remote,
+                                      age if remote is not None else None, int(missed[r][i]))
+        act.command(out.u)
+        packets[r][int(tx[r][i])] = out.packet
+        if out.event == 1 and not started[r]:
+            started[r] = True
+            act.start_experiment()
+    diff = {r: float(np.nanmax(np.abs(x_true[r] - ticks[r]["x_true"]))) for r in ROLES}
+    return {"x_true": x_true, "max_abs_diff_deg": diff, "ticks": ticks, "deadlines": dl, "dt": dt}
+
+
+def sync_error(ticks: dict[str, dict[str, np.ndarray]], dl: dict[str, np.ndarray],
+               x: dict[str, np.ndarray]) -> dict[str, float]:
+    """Max and RMS |x_m − x_s| (deg) over the deadlines both sides ran (their true states at
+    the same deadline, no interpolation)."""
+    n = int(max(dl["master"].max(), dl["slave"].max())) + 1
+    grid = {}
+    for r in ROLES:
+        g = np.full(n, np.nan)
+        sel = dl[r] >= 0
+        g[dl[r][sel]] = x[r][sel]
+        grid[r] = g
+    e = np.abs(grid["master"] - grid["slave"])
+    e = e[np.isfinite(e)]
+    return {"max_deg": float(e.max()) if len(e) else float("nan"),
+            "rms_deg": float(np.sqrt(np.mean(e ** 2))) if len(e) else float("nan"), "n": int(len(e))}
+
+
+def timing(logs: dict[str, LogData], longest: int = 8) -> dict[str, Any]:
+    """What each loop missed (deadlines, when) and how often its remote sample was stale."""
+    ticks = _ticks(logs)
+    dt = log_config(logs["master"]).runtime.period_s
+    out = {}
+    for r in ROLES:
+        a = ticks[r]
+        m = _missed(a, dt)
+        exp = a["t_s"] >= 0
+        idx = np.flatnonzero((m > 0) & exp)
+        stalls = sorted(((int(m[i]), round(float(a["t_s"][i]), 3)) for i in idx), reverse=True)
+        age = a["remote_age_s"][exp]
+        age = age[np.isfinite(age)]
+        out[r] = {"missed_deadlines": int(m[exp].sum()), "stalls": len(idx),
+                  "longest": [{"missed": k, "t_s": t} for k, t in stalls[:longest]],
+                  "stale_remote_ticks": int(np.sum(age > 1.5 * dt)),
+                  "ticks": int(exp.sum())}
+    return out
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("files", nargs=2, metavar="LOG", help="the master's and the slave's MCAP logs")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="replay with this configuration change on both sides (repeatable), "
+                        "e.g. estimator.kind=dob: the same timing, another estimator")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+
+
+def run(args: argparse.Namespace) -> int:
+    from .logmetrics import load_pair
+
+    logs = load_pair(list(args.files))
+    logged = replay(logs, "logged", args.overrides)
+    ideal = replay(logs, "ideal", args.overrides)
+    ticks, dl = logged["ticks"], logged["deadlines"]
+    result = {
+        "max_abs_diff_deg": logged["max_abs_diff_deg"],
+        "sync_error": {"logged": sync_error(ticks, dl, {r: ticks[r]["x_true"] for r in ROLES}),
+                       "replayed": sync_error(ticks, dl, logged["x_true"]),
+                       "ideal_link": sync_error(ticks, dl, ideal["x_true"])},
+        "timing": timing(logs),
+    }
+    if args.json:
+        print_json(result)
+        return 0
+    d = result["max_abs_diff_deg"]
+    same = all(v == 0.0 for v in d.values())
+    what = f" with {', '.join(args.overrides)}" if args.overrides else ""
+    print(f"replayed on the logged timing{what}: true positions "
+          f"{'identical to' if same else 'differ from'} the logs (max |difference| master "
+          f"{d['master']:.3g}, slave {d['slave']:.3g} deg)")
+    se = result["sync_error"]
+    print(f"max/RMS sync error: run {se['logged']['max_deg']:.5f}/{se['logged']['rms_deg']:.5f} deg, "
+          f"replay {se['replayed']['max_deg']:.5f}/{se['replayed']['rms_deg']:.5f}, with an ideal "
+          f"one-sample link (same missed deadlines) {se['ideal_link']['max_deg']:.5f}/"
+          f"{se['ideal_link']['rms_deg']:.5f}")
+    for r, t in result["timing"].items():
+        worst = ", ".join(f"{s['missed']} at {s['t_s']:.3f} s" for s in t["longest"]) or "none"
+        print(f"{r}: {t['missed_deadlines']} deadlines missed in {t['stalls']} stalls over "
+              f"{t['ticks']} ticks (longest: {worst}); remote sample older than 1.5 periods on "
+              f"{t['stale_remote_ticks']} ticks")
+    # a difference is the finding when the configuration was changed on purpose
+    return 0 if same or args.overrides else 1

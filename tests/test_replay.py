@@ -1,0 +1,45 @@
+"""A two-process run replayed in one process on its logged timing (`teleop log replay`)."""
+
+import json
+import subprocess
+
+import numpy as np
+
+from conftest import teleop_cmd
+from sim.logmetrics import load_pair
+from sim.replay import replay, timing
+
+
+def test_a_two_process_run_replays_bit_for_bit_and_another_estimator_does_not(tmp_path):
+    # 7 s: the operator starts at 4 s, so the run moves and reaches the wall
+    r = subprocess.run([*teleop_cmd(), "demo", "--json", "--duration", "7", "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=150)
+    assert r.returncode == 0, r.stderr[-2000:]
+    demo = json.loads(r.stdout)
+    logs = load_pair([str(tmp_path / "master.mcap"), str(tmp_path / "slave.mcap")])
+    for role in ("master", "slave"):
+        a = logs[role].arrays(f"/{role}/tick")
+        # every deadline the pacer counted as missed is on the tick that followed it
+        assert int(a["missed"].sum()) == demo["loop"][role]["overruns"]
+        assert np.nanmax(np.abs(a["x_true"])) > 1.0          # the plants moved
+    same = replay(logs)
+    assert same["max_abs_diff_deg"] == {"master": 0.0, "slave": 0.0}
+    other = replay(logs, overrides=["estimator.kind=dob"])
+    assert min(other["max_abs_diff_deg"].values()) > 1e-4
+    t = timing(logs)
+    for role in ("master", "slave"):
+        a = logs[role].arrays(f"/{role}/tick")
+        assert t[role]["missed_deadlines"] == int(a["missed"][a["t_s"] >= 0].sum())
+        assert t[role]["ticks"] == int(np.sum(a["t_s"] >= 0))
+    out = subprocess.run([*teleop_cmd(), "log", "replay", str(tmp_path / "master.mcap"),
+                          str(tmp_path / "slave.mcap"), "--json"], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    res = json.loads(out.stdout)
+    assert res["sync_error"]["replayed"] == res["sync_error"]["logged"]
+
+
+def test_replay_refuses_a_log_pair_it_cannot_replay(tmp_path):
+    r = subprocess.run([*teleop_cmd(), "log", "replay", str(tmp_path / "none.mcap"),
+                        str(tmp_path / "none2.mcap")], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "none.mcap" in r.stderr and "Traceback" not in r.stderr
