@@ -249,6 +249,9 @@ def _loop(role, cfg, p, act, link, sink, tick_ch, link_ch, loop_ch, pacer, io_pr
     pacer.start()
     while True:
         t_start = pacer.wait()
+        # the tick's record is stamped with its deadline: the time the states it holds belong
+        # to (a stall between here and the put must not shift them on the time axis)
+        deadline_ns = pacer.next_ns
         if stop and stopping_left < 0:
             reason = f"signal {stop.reason}"
             stopping_left = linger_ticks
@@ -312,7 +315,7 @@ def _loop(role, cfg, p, act, link, sink, tick_ch, link_ch, loop_ch, pacer, io_pr
             "compute_us": (time.perf_counter_ns() - t_start) / 1e3,
             "lateness_us": (t_start - pacer.next_ns) / 1e3,
         }
-        put(tick_ch, mono(), rec)
+        put(tick_ch, deadline_ns, rec)
         if n % stats_every == stats_every - 1:
             # counters only: the delay percentiles cost milliseconds here (a stall every
             # second, measured); each tick's record has its remote age, the end of run the rest

@@ -22,6 +22,11 @@ def test_a_two_process_run_replays_bit_for_bit_and_another_estimator_does_not(tm
         # every deadline the pacer counted as missed is on the tick that followed it
         assert int(a["missed"].sum()) == demo["loop"][role]["overruns"]
         assert np.nanmax(np.abs(a["x_true"])) > 1.0          # the plants moved
+        # records are stamped with their deadline: on the 1 ms grid of CLOCK_MONOTONIC
+        # (runtime.align_ticks), one period apart plus the deadlines missed in between
+        t = a["log_time_ns"].astype(np.int64)
+        assert np.all(t % 1_000_000 == 0)
+        assert np.array_equal(np.diff(t), (a["missed"][1:].astype(np.int64) + 1) * 1_000_000)
     same = replay(logs)
     assert same["max_abs_diff_deg"] == {"master": 0.0, "slave": 0.0}
     other = replay(logs, overrides=["estimator.kind=dob"])
