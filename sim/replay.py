@@ -5,7 +5,9 @@
 (`common.side.side_step`, `sim.actuator.SimActuator`, each side's configuration from its log's
 metadata), in the order they ran: each tick after the deadlines its loop missed before it
 (``missed``), with the remote packet it used (by the sender's sequence number, ``remote_seq``)
-at the age it had. Nothing else can differ, so the replayed true states equal the logged ones
+at the age it had. A side's steps depend only on its own earlier steps and the packets it used,
+so any order in which every packet exists before it is used gives the same result: logs of two
+hosts, whose clocks differ, replay as exactly. Nothing else can differ, so the replayed true states equal the logged ones
 bit for bit; a difference means the processes did not run the code or the configuration the logs
 say. With ``link="ideal"`` every tick uses the other side's packet of the previous deadline
 instead (what the in-process simulator's one-sample exchange does), keeping the missed deadlines:
@@ -81,14 +83,20 @@ def _tx_seq(a: dict[str, np.ndarray]) -> np.ndarray:
     return a["seq"].astype(np.int64) + 1
 
 
-def _deadlines(ticks: dict[str, dict[str, np.ndarray]], dt: float) -> dict[str, np.ndarray]:
+def _deadlines(logs: dict[str, LogData], ticks: dict[str, dict[str, np.ndarray]], dt: float
+               ) -> dict[str, np.ndarray]:
     """Each experiment tick's deadline number on one axis (the master's experiment clock; the
-    slave's shifted by the two sides' start times), NO_TICK before the experiment."""
+    slave's shifted by the two sides' start times, on two hosts with their clocks' offset as
+    `sim.logmetrics.clock_offset` estimates it), NO_TICK before the experiment."""
+    from .logmetrics import clock_offset, same_boot
+
     m, s = ticks["master"], ticks["slave"]
     im, is_ = m["t_s"] >= 0, s["t_s"] >= 0
     if not im.any() or not is_.any():
         raise LogError("the logs hold no coupled experiment (the sides never heard each other)")
-    off = int(round((s["log_time_ns"][is_][0] - m["log_time_ns"][im][0]) * 1e-9 / dt))
+    shift_ns = 0.0 if same_boot(logs["master"], logs["slave"]) else \
+        clock_offset(logs["master"], logs["slave"])["offset_ms"] * 1e6
+    off = int(round((s["log_time_ns"][is_][0] + shift_ns - m["log_time_ns"][im][0]) * 1e-9 / dt))
     return {"master": np.where(im, np.round(m["t_s"] / dt), NO_TICK).astype(np.int64),
             "slave": np.where(is_, np.round(s["t_s"] / dt) + off, NO_TICK).astype(np.int64)}
 
@@ -138,7 +146,7 @@ def replay(logs: dict[str, LogData], link: str = "logged", overrides: list[str] 
     dt = cfgs["master"].runtime.period_s
     tx = {r: _tx_seq(ticks[r]) for r in ROLES}
     missed = {r: _missed(ticks[r], dt) for r in ROLES}
-    dl = _deadlines(ticks, dt)
+    dl = _deadlines(logs, ticks, dt)
     # for the ideal link: the sequence number each side published at each deadline
     sent_at = {}
     for r in ROLES:

@@ -2,6 +2,7 @@
 
 import json
 import subprocess
+from dataclasses import replace
 
 import numpy as np
 
@@ -31,6 +32,13 @@ def test_a_two_process_run_replays_bit_for_bit_and_another_estimator_does_not(tm
     assert same["max_abs_diff_deg"] == {"master": 0.0, "slave": 0.0}
     other = replay(logs, overrides=["estimator.kind=dob"])
     assert min(other["max_abs_diff_deg"].values()) > 1e-4
+    # as if from two hosts (other boot ids: log clocks not comparable): the slave's deadlines
+    # come from the clock offset the packets give, which on one host is ~0: the same grid
+    two_hosts = {r: replace(d, metadata=dict(d.metadata, run=dict(d.metadata["run"], boot_id=r)))
+                 for r, d in logs.items()}
+    apart = replay(two_hosts)
+    assert apart["max_abs_diff_deg"] == {"master": 0.0, "slave": 0.0}
+    assert np.array_equal(apart["deadlines"]["slave"], same["deadlines"]["slave"])
     t = timing(logs)
     for role in ("master", "slave"):
         a = logs[role].arrays(f"/{role}/tick")
