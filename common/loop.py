@@ -26,10 +26,17 @@ HIST_US = 100_000           # histogram range: 0 .. 100 ms in 1 µs bins (the la
 
 
 class Histogram:
-    """Counts of integer microseconds, with exact max; percentiles to 1 µs."""
+    """Counts of integer microseconds, with exact max; percentiles to 1 µs.
+
+    Also counted per block of `BLOCK_US`, so a percentile is two short cumulative sums (the
+    blocks, then one block's bins): tens of µs whatever the max, where a cumulative sum over all
+    100,000 bins took milliseconds, too long for the loop's once-a-second statistics."""
+
+    BLOCK_US = 1000
 
     def __init__(self, size: int = HIST_US):
         self.counts = np.zeros(size, dtype=np.int64)
+        self.blocks = np.zeros(-(-size // self.BLOCK_US), dtype=np.int64)
         self.size = size
         self.n = 0
         self.max = 0
@@ -39,16 +46,25 @@ class Histogram:
             us = 0
         if us > self.max:
             self.max = us
-        self.counts[us if us < self.size else self.size - 1] += 1
+        i = us if us < self.size else self.size - 1
+        self.counts[i] += 1
+        self.blocks[i // self.BLOCK_US] += 1
         self.n += 1
 
     def percentiles(self, qs: tuple[float, ...]) -> list[float]:
-        """Several percentiles from one cumulative sum over the bins up to the max (a few
-        thousand in a run that never stalled: tens of µs, not the ms of all 100,000 bins)."""
+        """The smallest value with at least q % of the samples at or below it, for each q."""
         if self.n == 0:
             return [float("nan")] * len(qs)
-        c = np.cumsum(self.counts[:min(self.max, self.size - 1) + 1])
-        return [float(np.searchsorted(c, q / 100.0 * self.n, side="left")) for q in qs]
+        cb = np.cumsum(self.blocks)
+        out = []
+        for q in qs:
+            k = q / 100.0 * self.n
+            b = min(int(np.searchsorted(cb, k, side="left")), len(cb) - 1)
+            before = int(cb[b - 1]) if b > 0 else 0
+            lo = b * self.BLOCK_US
+            c = np.cumsum(self.counts[lo:lo + self.BLOCK_US])
+            out.append(float(lo + np.searchsorted(c, k - before, side="left")))
+        return out
 
     def percentile(self, q: float) -> float:
         return self.percentiles((q,))[0]

@@ -68,6 +68,14 @@ def _encode(record: dict) -> bytes:
     return orjson.dumps(record, option=orjson.OPT_SERIALIZE_NUMPY, default=_default)
 
 
+def _decode(data: bytes) -> Any:
+    try:
+        return orjson.loads(data)
+    except orjson.JSONDecodeError:
+        # logs written before orjson could hold NaN/Infinity literals, which json reads
+        return json.loads(data)
+
+
 class McapSink:
     """An MCAP file written from a bounded queue on its own thread."""
 
@@ -232,7 +240,7 @@ def read_log(path: str | Path, topics: Iterable[str] | None = None) -> LogData:
                     topic = channels.get(rec.channel_id, "?")
                     if want is None or topic in want:
                         data.messages.setdefault(topic, []).append(
-                            (rec.log_time, orjson.loads(rec.data)))
+                            (rec.log_time, _decode(rec.data)))
                 elif isinstance(rec, Metadata):
                     data.metadata[rec.name] = dict(rec.metadata)
                 elif isinstance(rec, Attachment):

@@ -83,34 +83,43 @@ def _tx_seq(a: dict[str, np.ndarray]) -> np.ndarray:
     return a["seq"].astype(np.int64) + 1
 
 
-def _deadlines(logs: dict[str, LogData], ticks: dict[str, dict[str, np.ndarray]], dt: float
-               ) -> dict[str, np.ndarray]:
-    """Each experiment tick's deadline number on one axis (the master's experiment clock; the
-    slave's shifted by the two sides' start times, on two hosts with their clocks' offset as
-    `sim.logmetrics.clock_offset` estimates it), NO_TICK before the experiment."""
+def _slave_shift_ns(logs: dict[str, LogData]) -> float:
+    """What to add to the slave's log times to put them on the master's clock: 0 on one host,
+    else the offset `sim.logmetrics.clock_offset` estimates from the packets."""
     from .logmetrics import clock_offset, same_boot
 
+    if same_boot(logs["master"], logs["slave"]):
+        return 0.0
+    return -clock_offset(logs["master"], logs["slave"])["offset_ms"] * 1e6
+
+
+def _deadlines(ticks: dict[str, dict[str, np.ndarray]], dt: float, shift_ns: float
+               ) -> dict[str, np.ndarray]:
+    """Each experiment tick's deadline number on one axis (the master's experiment clock; the
+    slave's shifted by the two sides' start times), NO_TICK before the experiment."""
     m, s = ticks["master"], ticks["slave"]
     im, is_ = m["t_s"] >= 0, s["t_s"] >= 0
     if not im.any() or not is_.any():
         raise LogError("the logs hold no coupled experiment (the sides never heard each other)")
-    shift_ns = 0.0 if same_boot(logs["master"], logs["slave"]) else \
-        clock_offset(logs["master"], logs["slave"])["offset_ms"] * 1e6
     off = int(round((s["log_time_ns"][is_][0] + shift_ns - m["log_time_ns"][im][0]) * 1e-9 / dt))
     return {"master": np.where(im, np.round(m["t_s"] / dt), NO_TICK).astype(np.int64),
             "slave": np.where(is_, np.round(s["t_s"] / dt) + off, NO_TICK).astype(np.int64)}
 
 
-def _order(ticks: dict[str, dict[str, np.ndarray]], tx: dict[str, np.ndarray]) -> list[tuple[str, int]]:
-    """The ticks of both sides in an order that respects causality: by log time, except that
-    a tick waits until the packet it used has been produced (log times are taken after the
-    publish, so a receiver can log before its sender)."""
+def _order(ticks: dict[str, dict[str, np.ndarray]], tx: dict[str, np.ndarray], shift_ns: float
+           ) -> list[tuple[str, int]]:
+    """The ticks of both sides in an order that respects causality: by time (the slave's log
+    times moved onto the master's clock), except that a tick waits until the packet it used
+    has been produced. Where a side's log ends (a killed process) or lacks a record (a full
+    log queue), the other side's ticks that used a packet not in it come last."""
     pos = {r: 0 for r in ROLES}
     n = {r: len(ticks[r]["seq"]) for r in ROLES}
+    shift = {"master": 0.0, "slave": shift_ns}
     done = {r: 0 for r in ROLES}          # newest sequence number each side has produced
     order = []
     while pos["master"] < n["master"] or pos["slave"] < n["slave"]:
-        cands = sorted((int(ticks[r]["log_time_ns"][pos[r]]), r) for r in ROLES if pos[r] < n[r])
+        cands = sorted((float(ticks[r]["log_time_ns"][pos[r]]) + shift[r], r)
+                       for r in ROLES if pos[r] < n[r])
         for _, r in cands:
             other = "slave" if r == "master" else "master"
             q = int(ticks[r]["remote_seq"][pos[r]])
@@ -120,8 +129,11 @@ def _order(ticks: dict[str, dict[str, np.ndarray]], tx: dict[str, np.ndarray]) -
                 pos[r] += 1
                 break
         else:
-            raise LogError("the logs are inconsistent: each side used a packet the other had "
-                           "not sent yet")
+            # both wait on a packet: one is missing from a log; let the earlier one go on
+            r = cands[0][1]
+            order.append((r, pos[r]))
+            done[r] = int(tx[r][pos[r]])
+            pos[r] += 1
     return order
 
 
@@ -146,7 +158,8 @@ def replay(logs: dict[str, LogData], link: str = "logged", overrides: list[str] 
     dt = cfgs["master"].runtime.period_s
     tx = {r: _tx_seq(ticks[r]) for r in ROLES}
     missed = {r: _missed(ticks[r], dt) for r in ROLES}
-    dl = _deadlines(logs, ticks, dt)
+    shift_ns = _slave_shift_ns(logs)
+    dl = _deadlines(ticks, dt, shift_ns)
     # for the ideal link: the sequence number each side published at each deadline
     sent_at = {}
     for r in ROLES:
@@ -162,7 +175,11 @@ def replay(logs: dict[str, LogData], link: str = "logged", overrides: list[str] 
     packets: dict[str, dict[int, Any]] = {r: {} for r in ROLES}
     x_true = {r: np.full(len(ticks[r]["seq"]), np.nan) for r in ROLES}
     started = {r: False for r in ROLES}
-    for r, i in _order(ticks, tx):
+    stopped: dict[str, Any] = {}
+    fallbacks = 0
+    for r, i in _order(ticks, tx, shift_ns):
+        if r in stopped:
+            continue
         a, other = ticks[r], ("slave" if r == "master" else "master")
         act = acts[r]
         if missed[r][i] > 0:
@@ -176,9 +193,14 @@ def replay(logs: dict[str, LogData], link: str = "logged", overrides: list[str] 
             if j >= 0 and int(seqs[j]) in packets[other]:
                 q = int(seqs[j])
                 age = (dl[r][i] - at[j]) * dt
+            else:
+                fallbacks += 1          # not produced yet in this order: the logged one
         remote = packets[other].get(q) if q > 0 else None
         if q > 0 and remote is None:
-            raise LogError(f"{r} tick {i} used packet {q} of the {other}, which its log lacks")
+            # the other's log lacks it (ended, or a dropped record): this side cannot go on
+            stopped[r] = {"tick": i, "t_s": float(a["t_s"][i]), "missing_packet": q,
+                          "ticks_left": len(a["seq"]) - i}
+            continue
         states[r], out = sd.side_step(params[r], states[r], fb.position, fb.velocity, remote,
                                       age if remote is not None else None, int(missed[r][i]))
         act.command(out.u)
@@ -187,18 +209,21 @@ def replay(logs: dict[str, LogData], link: str = "logged", overrides: list[str] 
             started[r] = True
             act.start_experiment()
     diff = {r: float(np.nanmax(np.abs(x_true[r] - ticks[r]["x_true"]))) for r in ROLES}
-    return {"x_true": x_true, "max_abs_diff_deg": diff, "ticks": ticks, "deadlines": dl, "dt": dt}
+    return {"x_true": x_true, "max_abs_diff_deg": diff, "ticks": ticks, "deadlines": dl, "dt": dt,
+            "stopped": stopped, "ideal_fallbacks": fallbacks}
 
 
 def sync_error(ticks: dict[str, dict[str, np.ndarray]], dl: dict[str, np.ndarray],
-               x: dict[str, np.ndarray]) -> dict[str, float]:
+               x: dict[str, np.ndarray], n_max: int | None = None) -> dict[str, float]:
     """Max and RMS |x_m − x_s| (deg) over the deadlines both sides ran (their true states at
-    the same deadline, no interpolation)."""
+    the same deadline, no interpolation), the first `n_max` of the experiment if given."""
     n = int(max(dl["master"].max(), dl["slave"].max())) + 1
+    n = n if n_max is None else min(n, n_max)
     grid = {}
     for r in ROLES:
         g = np.full(n, np.nan)
         sel = dl[r] >= 0
+        sel &= dl[r] < n
         g[dl[r][sel]] = x[r][sel]
         grid[r] = g
     e = np.abs(grid["master"] - grid["slave"])
@@ -242,22 +267,32 @@ def run(args: argparse.Namespace) -> int:
     logged = replay(logs, "logged", args.overrides)
     ideal = replay(logs, "ideal", args.overrides)
     ticks, dl = logged["ticks"], logged["deadlines"]
+    rt = log_config(logs["master"]).runtime
+    n_max = int(round(rt.duration_s / rt.period_s)) if rt.duration_s > 0 else None
     result = {
         "max_abs_diff_deg": logged["max_abs_diff_deg"],
-        "sync_error": {"logged": sync_error(ticks, dl, {r: ticks[r]["x_true"] for r in ROLES}),
-                       "replayed": sync_error(ticks, dl, logged["x_true"]),
-                       "ideal_link": sync_error(ticks, dl, ideal["x_true"])},
+        "sync_error": {"logged": sync_error(ticks, dl, {r: ticks[r]["x_true"] for r in ROLES}, n_max),
+                       "replayed": sync_error(ticks, dl, logged["x_true"], n_max),
+                       "ideal_link": sync_error(ticks, dl, ideal["x_true"], n_max)},
         "timing": timing(logs),
+        "stopped": logged["stopped"],
+        "ideal_link_fallbacks": ideal["ideal_fallbacks"],
     }
-    if args.json:
-        print_json(result)
-        return 0
     d = result["max_abs_diff_deg"]
     same = all(v == 0.0 for v in d.values())
+    # a difference is the finding when the configuration was changed on purpose
+    status = 0 if same or args.overrides else 1
+    if args.json:
+        print_json(result)
+        return status
     what = f" with {', '.join(args.overrides)}" if args.overrides else ""
     print(f"replayed on the logged timing{what}: true positions "
           f"{'identical to' if same else 'differ from'} the logs (max |difference| master "
           f"{d['master']:.3g}, slave {d['slave']:.3g} deg)")
+    for r, st in result["stopped"].items():
+        print(f"{r}: replayed up to its tick {st['tick']} (t = {st['t_s']:.3f} s): it used packet "
+              f"{st['missing_packet']}, which the other log lacks (it ended there, or dropped "
+              f"records); {st['ticks_left']} ticks not replayed")
     se = result["sync_error"]
     print(f"max/RMS sync error: run {se['logged']['max_deg']:.5f}/{se['logged']['rms_deg']:.5f} deg, "
           f"replay {se['replayed']['max_deg']:.5f}/{se['replayed']['rms_deg']:.5f}, with an ideal "
@@ -268,5 +303,4 @@ def run(args: argparse.Namespace) -> int:
         print(f"{r}: {t['missed_deadlines']} deadlines missed in {t['stalls']} stalls over "
               f"{t['ticks']} ticks (longest: {worst}); remote sample older than 1.5 periods on "
               f"{t['stale_remote_ticks']} ticks")
-    # a difference is the finding when the configuration was changed on purpose
-    return 0 if same or args.overrides else 1
+    return status

@@ -39,6 +39,14 @@ def test_a_two_process_run_replays_bit_for_bit_and_another_estimator_does_not(tm
     apart = replay(two_hosts)
     assert apart["max_abs_diff_deg"] == {"master": 0.0, "slave": 0.0}
     assert np.array_equal(apart["deadlines"]["slave"], same["deadlines"]["slave"])
+    # the slave killed at its tick 5000 (its log ends there): both replay up to that point
+    cut = dict(logs, slave=replace(logs["slave"], messages=dict(
+        logs["slave"].messages, **{"/slave/tick": logs["slave"].messages["/slave/tick"][:5000]})))
+    part = replay(cut)
+    assert part["max_abs_diff_deg"] == {"master": 0.0, "slave": 0.0}
+    assert set(part["stopped"]) == {"master"}
+    assert part["stopped"]["master"]["missing_packet"] > int(cut["slave"].arrays("/slave/tick")["tx_seq"][-1])
+    assert np.isfinite(part["x_true"]["slave"]).all()
     t = timing(logs)
     for role in ("master", "slave"):
         a = logs[role].arrays(f"/{role}/tick")
