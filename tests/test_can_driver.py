@@ -294,9 +294,10 @@ def test_six_byte_replies_are_accepted(rig):
 @pytest.mark.parametrize("kind", ["mit", "odrive"])
 def test_poll_mode_receives_only_in_read_and_stops_safely_without_replies(kind):
     # the test pauses 50 ms without commanding (to show nothing is received outside read()): a
-    # host watchdog of the same 50 ms would race it; the watchdog has its own tests
+    # host or drive watchdog of the same 50 ms would race it (the drive's did, once in CI: it
+    # disabled itself, status 0xD); the watchdogs have their own tests
     cfg = can_cfg(io_mode="poll", max_missed_replies=5, odrive_poll_encoder=True,
-                  watchdog_timeout_s=0.5)
+                  watchdog_timeout_s=0.5, sim_timeout_s=0.5)
     sim, motor, spy = make(kind, cfg)
     try:
         motor.enable()                         # pumps the bus itself while it waits
