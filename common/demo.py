@@ -214,7 +214,33 @@ def summarize(cfg: Config, pair: dict, out: Path, can: str | None = None) -> dic
     if can_info:
         result["can"] = can_info
         result["in_process_zenoh_delay_only"] = inproc_zenoh_only
+    else:
+        result["replay"] = _replay(pair, dt, cfg.runtime.duration_s)
     return result
+
+
+def _replay(pair: dict, dt: float, duration_s: float) -> dict:
+    """The pair re-run in one process on its logged timing (`sim.replay`): whether that gives
+    the logged run again, and the sync error with an ideal one-sample link instead of the
+    measured one, the part of a difference from the simulator that the loops' own stalls make."""
+    from sim.logmetrics import load_pair
+    from sim.replay import ROLES, replay, sync_error
+
+    try:
+        logs = load_pair([str(p) for p in pair["logs"].values()])
+        same = replay(logs)
+        ideal = replay(logs, "ideal")
+    except TeleopError as err:
+        return {"error": str(err)}
+    except Exception as err:  # noqa: BLE001 - a diagnostic after the run must not lose its summary
+        return {"error": f"{type(err).__name__}: {err}"}
+    n = int(round(duration_s / dt)) if duration_s > 0 else None
+    return {"identical": all(v == 0.0 for v in same["max_abs_diff_deg"].values()) and not same["stopped"],
+            "max_abs_diff_deg": same["max_abs_diff_deg"],
+            "ideal_link_max_sync_error_deg": sync_error(same["ticks"], same["deadlines"],
+                                                        ideal["x_true"], n)["max_deg"],
+            "missed_deadlines": {r: int(same["ticks"][r]["missed"][same["ticks"][r]["t_s"] >= 0].sum())
+                                 if "missed" in same["ticks"][r] else None for r in ROLES}}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -272,6 +298,14 @@ def run(args: argparse.Namespace) -> int:
               f"{cfg.link.timeout_ms:g} ms) {lost['master']} times at the master and "
               f"{lost['slave']} at the slave; each safe-mode spell and ramp back is in the "
               f"two-process figures and not in the simulator's")
+    rp = result.get("replay")
+    if rp and "error" in rp:
+        print(f"replay of the logs: not possible ({rp['error']})")
+    elif rp:
+        print(f"replayed in one process on the logged timing: "
+              f"{'identical to the run' if rp['identical'] else 'DIFFERS from the run (a bug: please report)'}"
+              f"; with an ideal one-sample link instead, max sync error "
+              f"{rp['ideal_link_max_sync_error_deg']:.4g} deg (teleop log replay for more)")
     for role, lp in loops.items():
         j = lp["period_jitter_us"]
         print(f"{role} loop at {1 / dt:.0f} Hz: period jitter p50/p99/max {j['p50']:.0f}/"

@@ -54,6 +54,8 @@ def test_two_processes_match_the_simulator_at_the_measured_delay(tmp_path, kind)
         # experiment time is wall time: ticks run plus deadlines missed cover the 9 s
         assert lp["ticks"] + lp["overruns"] > 0.97 * 9000 and "p99" in lp["period_jitter_us"]
     assert d["link"]["delay_samples_used_in_process"]["m2s"] >= 1   # two loops: at least a sample
+    # the processes ran the simulator's code on their timing: the replay gives the run again
+    assert d["replay"]["identical"], d["replay"]
 
 
 @pytest.mark.parametrize("kind", ["dob", "asmado"])
@@ -64,6 +66,7 @@ def test_injected_10ms_delay_is_measured_and_matches_the_delayed_simulation(tmp_
     for direction in ("m2s", "s2m"):
         assert 10.0 <= ow[direction]["p50_ms"] <= 12.5, ow
     assert d["link"]["delay_samples_used_in_process"]["m2s"] in (10, 11, 12)
+    assert d["replay"]["identical"], d["replay"]
     two, inp = d["two_process"], d["in_process"]
     assert two["stable"] and inp["stable"]
     assert within(d), f"(two-process, in-process, master overruns, slave overruns, link losses) per attempt: {tried}"
