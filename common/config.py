@@ -527,6 +527,15 @@ def from_dict(data: dict) -> Config:
     return cfg
 
 
+def from_flat(flat: dict[str, Any]) -> Config:
+    """Check and build a Config from dotted keys (``{"env.stiffness": 200.0, ...}``), the form
+    a side's log keeps its resolved configuration in."""
+    data: dict = {}
+    for key, value in flat.items():
+        _set_nested(data, key, value)
+    return from_dict(data)
+
+
 def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()) -> Config:
     """Read a TOML file (optional), apply overrides, check everything."""
     data: dict = {}

@@ -215,32 +215,26 @@ def summarize(cfg: Config, pair: dict, out: Path, can: str | None = None) -> dic
         result["can"] = can_info
         result["in_process_zenoh_delay_only"] = inproc_zenoh_only
     else:
-        result["replay"] = _replay(pair, dt, cfg.runtime.duration_s)
+        result["replay"] = _replay(pair)
     return result
 
 
-def _replay(pair: dict, dt: float, duration_s: float) -> dict:
-    """The pair re-run in one process on its logged timing (`sim.replay`): whether that gives
-    the logged run again, and the sync error with an ideal one-sample link instead of the
+def _replay(pair: dict) -> dict:
+    """The pair re-run in one process on its logged timing (`sim.replay.check`): whether that
+    gives the logged run again, and the sync error with an ideal one-sample link instead of the
     measured one, the part of a difference from the simulator that the loops' own stalls make."""
     from sim.logmetrics import load_pair
-    from sim.replay import ROLES, replay, sync_error
+    from sim.replay import check
 
     try:
-        logs = load_pair([str(p) for p in pair["logs"].values()])
-        same = replay(logs)
-        ideal = replay(logs, "ideal")
+        c = check(load_pair([str(p) for p in pair["logs"].values()]))
     except TeleopError as err:
         return {"error": str(err)}
     except Exception as err:  # noqa: BLE001 - a diagnostic after the run must not lose its summary
         return {"error": f"{type(err).__name__}: {err}"}
-    n = int(round(duration_s / dt)) if duration_s > 0 else None
-    return {"identical": all(v == 0.0 for v in same["max_abs_diff_deg"].values()) and not same["stopped"],
-            "max_abs_diff_deg": same["max_abs_diff_deg"],
-            "ideal_link_max_sync_error_deg": sync_error(same["ticks"], same["deadlines"],
-                                                        ideal["x_true"], n)["max_deg"],
-            "missed_deadlines": {r: int(same["ticks"][r]["missed"][same["ticks"][r]["t_s"] >= 0].sum())
-                                 if "missed" in same["ticks"][r] else None for r in ROLES}}
+    return {"identical": c["identical"], "max_abs_diff_deg": c["max_abs_diff_deg"],
+            "ideal_link_max_sync_error_deg": c["sync_error"]["ideal_link"]["max_deg"],
+            "missed_deadlines": {r: t["missed_deadlines"] for r, t in c["timing"].items()}}
 
 
 def run(args: argparse.Namespace) -> int:

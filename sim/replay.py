@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from common.cli_common import print_json
-from common.config import Config, from_dict, with_overrides
+from common.config import Config, from_flat, with_overrides
 from common.errors import LogError
 from common.mcaplog import LogData
 
@@ -43,14 +43,7 @@ def log_config(d: LogData) -> Config:
     flat = d.metadata.get("config")
     if not flat:
         raise LogError(f"{d.path!r} holds no 'config' metadata record (not a teleop side's log?)")
-    nested: dict = {}
-    for key, value in flat.items():
-        cur = nested
-        *head, leaf = key.split(".")
-        for part in head:
-            cur = cur.setdefault(part, {})
-        cur[leaf] = json.loads(value)
-    return from_dict(nested)
+    return from_flat({key: json.loads(value) for key, value in flat.items()})
 
 
 def _ticks(logs: dict[str, LogData]) -> dict[str, dict[str, np.ndarray]]:
@@ -260,17 +253,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="machine-readable output")
 
 
-def run(args: argparse.Namespace) -> int:
-    from .logmetrics import load_pair
-
-    logs = load_pair(list(args.files))
-    logged = replay(logs, "logged", args.overrides)
-    ideal = replay(logs, "ideal", args.overrides)
+def check(logs: dict[str, LogData], overrides: list[str] | tuple = ()) -> dict[str, Any]:
+    """The replay on the logged timing and with an ideal link, against the run (JSON-able):
+    whether the true states came out identical, the three sync errors over the experiment
+    window, the loops' missed deadlines, and where a cut log stopped the replay."""
+    logged = replay(logs, "logged", overrides)
+    ideal = replay(logs, "ideal", overrides)
     ticks, dl = logged["ticks"], logged["deadlines"]
     rt = log_config(logs["master"]).runtime
     n_max = int(round(rt.duration_s / rt.period_s)) if rt.duration_s > 0 else None
-    result = {
-        "max_abs_diff_deg": logged["max_abs_diff_deg"],
+    diff = logged["max_abs_diff_deg"]
+    return {
+        "identical": all(v == 0.0 for v in diff.values()) and not logged["stopped"],
+        "max_abs_diff_deg": diff,
         "sync_error": {"logged": sync_error(ticks, dl, {r: ticks[r]["x_true"] for r in ROLES}, n_max),
                        "replayed": sync_error(ticks, dl, logged["x_true"], n_max),
                        "ideal_link": sync_error(ticks, dl, ideal["x_true"], n_max)},
@@ -278,6 +273,12 @@ def run(args: argparse.Namespace) -> int:
         "stopped": logged["stopped"],
         "ideal_link_fallbacks": ideal["ideal_fallbacks"],
     }
+
+
+def run(args: argparse.Namespace) -> int:
+    from .logmetrics import load_pair
+
+    result = check(load_pair(list(args.files)), args.overrides)
     d = result["max_abs_diff_deg"]
     same = all(v == 0.0 for v in d.values())
     # a difference is the finding when the configuration was changed on purpose
