@@ -313,7 +313,7 @@ def _loop(role, cfg, p, act, link, sink, tick_ch, link_ch, loop_ch, pacer, io_pr
             "gain": state.gain, "safe": state.phase,
             "energy_in": out.diag[0], "energy_out": out.diag[1], "dissipated": out.diag[2],
             "compute_us": (time.perf_counter_ns() - t_start) / 1e3,
-            "lateness_us": (t_start - pacer.next_ns) / 1e3,
+            "lateness_us": (t_start - deadline_ns) / 1e3,
         }
         put(tick_ch, deadline_ns, rec)
         if n % stats_every == stats_every - 1:

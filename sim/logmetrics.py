@@ -75,15 +75,23 @@ def same_boot(master: LogData, slave: LogData) -> bool:
     return bool(bm) and bm == slave.metadata.get("run", {}).get("boot_id")
 
 
+def sent_seqs(ticks: dict[str, np.ndarray]) -> np.ndarray:
+    """The link sequence number each tick published: logged (``tx_seq``), or for logs from
+    before it the tick count + 1 (links count from 1, ticks from 0)."""
+    if "tx_seq" in ticks:
+        return np.nan_to_num(ticks["tx_seq"]).astype(np.int64)
+    return ticks["seq"].astype(np.int64) + 1
+
+
 def _first_use(rx: dict[str, np.ndarray], tx: dict[str, np.ndarray]) -> np.ndarray:
     """For each remote packet `rx` first used: (its log time) − (the sender's log time of it), ns.
 
-    A tick publishes link sequence number `seq + 1` (links count from 1, ticks from 0). The
-    newest delivered packet (`newest_seq`, logs since the playout buffer) times the link; the
-    one used (`remote_seq`) may be held back a tick by the buffer."""
+    A tick's published sequence number is `sent_seqs`'. The newest delivered packet
+    (`newest_seq`, logs since the playout buffer) times the link; the one used (`remote_seq`)
+    may be held back a tick by the buffer."""
     rseq = rx.get("newest_seq", rx["remote_seq"])
     new = np.flatnonzero((rseq > 0) & np.concatenate([[True], np.diff(rseq) > 0]))
-    sent_seq = tx["seq"] + 1
+    sent_seq = sent_seqs(tx)
     order = np.argsort(sent_seq)
     sorted_seq = sent_seq[order]
     idx = np.searchsorted(sorted_seq, rseq[new])

@@ -34,6 +34,8 @@ from common.config import Config, from_flat, with_overrides
 from common.errors import LogError
 from common.mcaplog import LogData
 
+from .logmetrics import clock_offset, load_pair, same_boot, sent_seqs
+
 ROLES = ("master", "slave")
 NO_TICK = -(10 ** 9)
 
@@ -69,18 +71,9 @@ def _missed(a: dict[str, np.ndarray], dt: float) -> np.ndarray:
     return m
 
 
-def _tx_seq(a: dict[str, np.ndarray]) -> np.ndarray:
-    """The wire sequence number each tick published (the n-th publish is n + 1)."""
-    if "tx_seq" in a:
-        return np.nan_to_num(a["tx_seq"]).astype(np.int64)
-    return a["seq"].astype(np.int64) + 1
-
-
 def _slave_shift_ns(logs: dict[str, LogData]) -> float:
     """What to add to the slave's log times to put them on the master's clock: 0 on one host,
     else the offset `sim.logmetrics.clock_offset` estimates from the packets."""
-    from .logmetrics import clock_offset, same_boot
-
     if same_boot(logs["master"], logs["slave"]):
         return 0.0
     return -clock_offset(logs["master"], logs["slave"])["offset_ms"] * 1e6
@@ -149,7 +142,7 @@ def replay(logs: dict[str, LogData], link: str = "logged", overrides: list[str] 
             raise LogError(f"{logs[r].path!r}: a replay needs a run over simulated plants; this "
                            f"{r} drove actuator.kind = {cfgs[r].actuator.kind!r}")
     dt = cfgs["master"].runtime.period_s
-    tx = {r: _tx_seq(ticks[r]) for r in ROLES}
+    tx = {r: sent_seqs(ticks[r]) for r in ROLES}
     missed = {r: _missed(ticks[r], dt) for r in ROLES}
     shift_ns = _slave_shift_ns(logs)
     dl = _deadlines(ticks, dt, shift_ns)
@@ -276,8 +269,6 @@ def check(logs: dict[str, LogData], overrides: list[str] | tuple = ()) -> dict[s
 
 
 def run(args: argparse.Namespace) -> int:
-    from .logmetrics import load_pair
-
     result = check(load_pair(list(args.files)), args.overrides)
     d = result["max_abs_diff_deg"]
     same = all(v == 0.0 for v in d.values())
