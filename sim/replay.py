@@ -195,7 +195,7 @@ def replay(logs: dict[str, LogData], link: str = "logged", overrides: list[str] 
             started[r] = True
             act.start_experiment()
     diff = {r: float(np.nanmax(np.abs(x_true[r] - ticks[r]["x_true"]))) for r in ROLES}
-    return {"x_true": x_true, "max_abs_diff_deg": diff, "ticks": ticks, "deadlines": dl, "dt": dt,
+    return {"x_true": x_true, "max_abs_diff_deg": diff, "ticks": ticks, "deadlines": dl,
             "stopped": stopped, "ideal_fallbacks": fallbacks}
 
 
