@@ -15,6 +15,7 @@ import importlib
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 from .errors import ConfigError
+from .signals import exit_path
 
 
 class Feedback(NamedTuple):
@@ -65,10 +66,11 @@ class ActuatorBase:
         if self._closed:
             return
         self._closed = True
-        try:
-            self.disable()
-        finally:
-            self._release()
+        with exit_path():           # a repeated SIGTERM must not cut the disable short
+            try:
+                self.disable()
+            finally:
+                self._release()
 
     def _release(self) -> None:
         """Free resources (bus, threads) after the final disable."""

@@ -32,6 +32,7 @@ from .config import Config, to_dict, to_toml
 from .errors import LinkTimeout, TeleopError
 from .loop import Pacer, ThreadPriority, apply_gc_policy, configure_process, restore_gc
 from .mcaplog import EVENT_FIELDS, TICK_FIELDS, McapSink
+from .signals import closing, exit_path
 
 from transport.playout import Playout, playout_params, tick_flags  # noqa: E402
 from transport.wire import FLAG_REMOTE_TIMEOUT, FLAG_SAFE  # noqa: E402  (the wire's own bits)
@@ -121,13 +122,16 @@ def install_signal_handlers(stop: StopFlag) -> None:
     process stuck outside the loop still unwinds through run_side's `finally` and disables its
     motor. A repeat within that time is the same request delivered twice (`timeout` signals its
     child and then its whole process group; Ctrl-C reaches every process of the terminal's group)
-    and is ignored."""
+    and is ignored. It raises once at most, and never inside an exit path (`common.signals`:
+    run_side's `finally`, an actuator's close), which runs whole: the disable and the log."""
     first = [0.0]
+    raised = [False]
 
     def handler(signum: int, frame: Any) -> None:
         now = time.monotonic()
         if stop:
-            if now - first[0] >= ESCALATE_AFTER_S:
+            if now - first[0] >= ESCALATE_AFTER_S and not raised[0] and not closing():
+                raised[0] = True
                 raise SystemExit(128 + signum)
             return
         first[0] = now
@@ -203,27 +207,28 @@ def run_side(role: str, cfg: Config, log_file: str | None = None, link_kind: str
         summary["error"] = str(err)
         raise
     finally:
-        restore_gc()
-        if act is not None:
-            try:
-                act.close()
-                event("disabled", f"actuator {act.name} disabled")
-                summary["actuator_disabled"] = True
-            except Exception as err:  # the disable path must not hide the first error
-                event("error", f"actuator close: {err}")
-                summary["actuator_disabled"] = False
-            status = getattr(act, "status", None)
-            if status is not None:      # CAN drivers: counters, fault, cycle time
-                summary["actuator"] = status()
-        if link is not None:
-            summary["link"] = link.stats()
-            link_ch.put(time.monotonic_ns(), summary["link"])
-            link.close()
-        summary["loop"] = pacer.summary()
-        summary["events"] = [{"t_s": t, "kind": k, "detail": d} for t, k, d in events]
-        summary["log_dropped"] = sink.dropped
-        sink.metadata("summary", {"json": json.dumps(jsonable(summary))})
-        sink.close()
+        with exit_path():
+            restore_gc()
+            if act is not None:
+                try:
+                    act.close()
+                    event("disabled", f"actuator {act.name} disabled")
+                    summary["actuator_disabled"] = True
+                except Exception as err:  # the disable path must not hide the first error
+                    event("error", f"actuator close: {err}")
+                    summary["actuator_disabled"] = False
+                status = getattr(act, "status", None)
+                if status is not None:      # CAN drivers: counters, fault, cycle time
+                    summary["actuator"] = status()
+            if link is not None:
+                summary["link"] = link.stats()
+                link_ch.put(time.monotonic_ns(), summary["link"])
+                link.close()
+            summary["loop"] = pacer.summary()
+            summary["events"] = [{"t_s": t, "kind": k, "detail": d} for t, k, d in events]
+            summary["log_dropped"] = sink.dropped
+            sink.metadata("summary", {"json": json.dumps(jsonable(summary))})
+            sink.close()
     return summary
 
 

@@ -14,7 +14,7 @@ from common.actuator import open_actuator
 from common.errors import ActuatorError
 
 from .cli_common import add_bus_arguments, config_from, protocol_of
-from .driver import raise_on_sigterm
+from common.signals import raise_on_sigterm
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

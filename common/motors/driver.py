@@ -28,7 +28,6 @@ import atexit
 import logging
 import math
 import os
-import signal
 import threading
 import time
 import weakref
@@ -40,6 +39,7 @@ import can
 from common.actuator import ActuatorBase, Feedback
 from common.config import CanConfig, Config, parse_value
 from common.errors import ActuatorError, ConfigError
+from common.signals import exit_path
 
 from . import mit, odrive as od
 from .frame import Frame
@@ -54,24 +54,12 @@ _LIVE: "weakref.WeakSet[CanMotor]" = weakref.WeakSet()
 @atexit.register
 def _close_all() -> None:
     """Nothing stays enabled when the interpreter exits normally or on an exception."""
-    for m in list(_LIVE):
-        try:
-            m.close()
-        except Exception:          # noqa: BLE001 - exit path: keep closing the others
-            log.exception("closing %s at exit failed", m.label)
-
-
-def raise_on_sigterm() -> None:
-    """Make SIGTERM raise SystemExit in the main thread, so `finally`/`with`/atexit disable.
-
-    Only installed if SIGTERM still has its default action (a process that set its own handler
-    keeps it)."""
-    if threading.current_thread() is not threading.main_thread():
-        return
-    if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
-        def _exit(signum: int, frame: Any) -> None:
-            raise SystemExit(128 + signum)
-        signal.signal(signal.SIGTERM, _exit)
+    with exit_path():
+        for m in list(_LIVE):
+            try:
+                m.close()
+            except Exception:      # noqa: BLE001 - exit path: keep closing the others
+                log.exception("closing %s at exit failed", m.label)
 
 
 class CycleHistogram:
