@@ -41,15 +41,21 @@ def check_pair(m, s):
 
 
 @pytest.mark.timeout(120)
-def test_two_processes_exchange_state(children):
+@pytest.mark.parametrize("receive", ["callback", "poll"])
+def test_two_processes_exchange_state(children, receive):
     port = free_port()
-    m = children.start("link_peer.py", *peer_args("master", "pair-a", listen=ep("tcp", port)))
-    s = children.start("link_peer.py", *peer_args("slave", "pair-a", connect=ep("tcp", port)))
+    mode = (f'zenoh.receive="{receive}"',)
+    m = children.start("link_peer.py", *peer_args("master", "pair-a", listen=ep("tcp", port),
+                                                  extra=mode))
+    s = children.start("link_peer.py", *peer_args("slave", "pair-a", connect=ep("tcp", port),
+                                                  extra=mode))
     rm, rs = children.result(m), children.result(s)
     check_pair(rm, rs)
     for side in (rm, rs):
         assert sum(side["stats"]["rejections"].values()) == 0
         assert side["stats"]["rtt_ms"]["n"] > 0
+        # nearly every message the other side sent was delivered, in either receive mode
+        assert side["stats"]["loss"] < 0.2, side["stats"]
 
 
 @pytest.mark.timeout(120)

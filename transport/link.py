@@ -125,6 +125,7 @@ class Link:
         """The newest remote state delivered by now, or None before the first. Never waits."""
         now = time.monotonic_ns() if now_ns is None else now_ns
         with self._lock:
+            self._pull(now)
             self._advance(now)
             m = self._newest
             if m is None:
@@ -136,6 +137,7 @@ class Link:
         `ARRIVALS_KEPT`), their ages at `now_ns`. Never waits."""
         now = time.monotonic_ns() if now_ns is None else now_ns
         with self._lock:
+            self._pull(now)
             self._advance(now)
             out = [self._received(m, due, gap, now) for m, due, gap in self._arrivals]
             self._arrivals.clear()
@@ -197,10 +199,18 @@ class Link:
     def _on_bytes(self, data: Any, arrival_ns: int) -> None:
         """One received payload (any thread): check, emulate, deliver what is due."""
         with self._lock:
-            m = self._decoder.decode(data)
-            if m is not None:
-                self._emu.offer(m.seq, arrival_ns, m)
+            self._take(data, arrival_ns)
             self._advance(arrival_ns)
+
+    def _take(self, data: Any, arrival_ns: int) -> None:
+        """Check one payload and hand it to the emulator (under the lock)."""
+        m = self._decoder.decode(data)
+        if m is not None:
+            self._emu.offer(m.seq, arrival_ns, m)
+
+    def _pull(self, now_ns: int) -> None:
+        """Receive what the transport holds, stamped `now_ns` (under the lock; a transport whose
+        receive is polled by the loop overrides it, one with a callback has nothing to do)."""
 
     def _advance(self, now_ns: int) -> None:
         for due, arrival, m in self._emu.due(now_ns):

@@ -1,4 +1,4 @@
-"""The link over Zenoh: one session per process, one publisher, one callback subscriber.
+"""The link over Zenoh: one session per process, one publisher, one subscriber.
 
 Publisher: ``express=True`` (no batching), ``Priority.REAL_TIME``, ``CongestionControl.DROP``
 (stale state is useless, and BLOCK could stall the control thread behind a hung peer).
@@ -9,6 +9,14 @@ every message, so loss and gap statistics see all of them; it does the latest-va
 thread, which keeps the interpreter alive until the session closes (STACK-NOTES §1.7): every
 link closes its session in `close`, and links still open at interpreter shutdown are closed from
 a ``threading._register_atexit`` hook, which runs before non-daemon threads are joined.
+
+With ``zenoh.receive = "poll"`` the subscriber is a ``RingChannel(zenoh.receive_ring)`` instead,
+emptied by the loop thread itself at each `newest()`/`drain()` (STACK-NOTES §0: "read the newest
+remote state with RingChannel(1).try_recv(), never waiting inside the tick"): no Python receive
+thread, so no GIL hand-off per sample; arrival is stamped at the tick that takes it, so a
+delivery counts from the first tick after it arrived (identical for injected delays that are whole
+periods; RTT and two-host ages read up to one period longer). Gaps still show in the sequence
+numbers, so loss statistics see what the ring dropped.
 
 While a link is open, ``sys.setswitchinterval`` is lowered to ``zenoh.switch_interval_us`` so the
 receive thread gets the GIL within that time even if the control thread is busy (§1.7: a
@@ -142,6 +150,8 @@ class ZenohLink(Link):
         super().__init__(cfg, role)
         self._session = self._pub = self._sub = None
         z = cfg.zenoh
+        self._poll = False
+        self._ring = z.receive_ring
         try:
             conf = zenoh_config(z)
             tx_key, rx_key = state_key(self.session, self.role), state_key(self.session, self.peer)
@@ -159,7 +169,10 @@ class ZenohLink(Link):
             self._pub = self._session.declare_publisher(
                 tx_key, express=True, priority=zenoh.Priority.REAL_TIME,
                 congestion_control=zenoh.CongestionControl.DROP)
-            self._sub = self._session.declare_subscriber(rx_key, self._on_sample)
+            self._poll = z.receive == "poll"
+            self._sub = self._session.declare_subscriber(
+                rx_key, zenoh.handlers.RingChannel(z.receive_ring) if self._poll
+                else self._on_sample)
         except zenoh.ZError as err:
             self.close()
             raise LinkError(f"cannot declare Zenoh publisher/subscriber on {tx_key!r}/"
@@ -167,6 +180,15 @@ class ZenohLink(Link):
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         self._on_bytes(sample.payload.to_bytes(), time.monotonic_ns())
+
+    def _pull(self, now_ns: int) -> None:
+        if not self._poll or self._sub is None:
+            return
+        for _ in range(self._ring):          # bounded: at most what the ring can hold
+            sample = self._sub.try_recv()
+            if sample is None:
+                return
+            self._take(sample.payload.to_bytes(), now_ns)
 
     def _send(self, data: bytes, now_ns: int) -> None:
         try:
