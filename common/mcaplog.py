@@ -10,7 +10,7 @@ loses at most that much, and what is on disk stays readable by a streaming reade
 from __future__ import annotations
 
 import json
-import queue
+from collections import deque
 import threading
 import time
 from dataclasses import dataclass, field
@@ -96,7 +96,12 @@ class McapSink:
         self._f.flush()
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
-        self._q: queue.Queue = queue.Queue(maxsize=queue_size)
+        # a deque, not a queue.Queue: append/popleft are atomic and take no Python lock, and
+        # the writer wakes every DRAIN_PERIOD_S instead of at each put (a Queue's put woke it
+        # once a tick: a GIL hand-off and two context switches per tick in the control process)
+        self._q: deque = deque()
+        self._max = queue_size
+        self._stopping = False
         self.dropped = 0
         self.written = 0
         self.flush_interval_s = flush_interval_s
@@ -125,16 +130,19 @@ class McapSink:
         if self._thread is None:
             self._write(channel_id, log_time_ns, record)
             return True
-        try:
-            self._q.put_nowait((channel_id, log_time_ns, record))
-            return True
-        except queue.Full:
+        if len(self._q) >= self._max:
             self.dropped += 1
             return False
+        self._q.append((channel_id, log_time_ns, record))
+        return True
 
     def metadata(self, name: str, md: dict[str, Any]) -> None:
-        self._q.put(("meta", name, {str(k): str(v) for k, v in md.items()})) if self._thread \
-            else self._w.add_metadata(name, {str(k): str(v) for k, v in md.items()})
+        md = {str(k): str(v) for k, v in md.items()}
+        if self._thread is not None:
+            self._q.append(("meta", name, md))      # never dropped
+        else:
+            with self._lock:
+                self._w.add_metadata(name, md)
 
     def attachment(self, name: str, media_type: str, data: bytes) -> None:
         now = time.time_ns()
@@ -147,27 +155,30 @@ class McapSink:
             self._w.add_message(channel_id=cid, log_time=t, publish_time=t, data=_encode(record))
         self.written += 1
 
+    def _drain_once(self) -> None:
+        q = self._q
+        while q:
+            item = q.popleft()
+            if item[0] == "meta":
+                with self._lock:
+                    self._w.add_metadata(item[1], item[2])
+            else:
+                self._write(*item)
+
     def _drain(self) -> None:
         last_flush = time.monotonic()
         while True:
-            try:
-                item = self._q.get(timeout=0.1)
-            except queue.Empty:
-                item = None
-            if item is not None:
-                if item is _STOP:
-                    break
-                if item[0] == "meta":
-                    with self._lock:
-                        self._w.add_metadata(item[1], item[2])
-                else:
-                    self._write(*item)
+            stopping = self._stopping           # read before emptying: nothing put is left
+            self._drain_once()
+            if stopping:
+                break
             now = time.monotonic()
             if now - last_flush >= self.flush_interval_s:
                 with self._lock:
                     self._w.flush()
                     self._f.flush()
                 last_flush = now
+            time.sleep(DRAIN_PERIOD_S)
 
     def close(self) -> None:
         """Drain what is queued, write the summary, close the file. Idempotent."""
@@ -175,8 +186,10 @@ class McapSink:
             return
         self._closed = True
         if self._thread is not None:
-            self._q.put(_STOP)
+            self._stopping = True
             self._thread.join(timeout=30)
+            if not self._thread.is_alive():
+                self._drain_once()
         with self._lock:
             self._w.finish()
             self._f.close()
@@ -188,7 +201,7 @@ class McapSink:
         self.close()
 
 
-_STOP = object()
+DRAIN_PERIOD_S = 0.02     # the writer thread empties the queue this often
 
 
 @dataclass
