@@ -218,6 +218,13 @@ class ZenohConfig:
     rt_priority: int = fld(0, "SCHED_FIFO priority of Zenoh's own threads (receive, send, "
                            "network), e.g. 9, just below the loop's; 0 = normal scheduling",
                            lo=0, hi=99)
+    receive: str = fld("callback", "how remote state reaches the loop: 'callback' = zenoh-python's "
+                       "callback thread decodes each sample as it arrives (takes the GIL once a "
+                       "sample); 'poll' = a RingChannel the loop thread empties at each tick (no "
+                       "Python thread, no GIL hand-off; arrival stamped at the tick)",
+                       choices=("callback", "poll"))
+    receive_ring: int = fld(256, "receive = 'poll': samples the ring keeps between two ticks "
+                            "(older ones are dropped and counted as gaps)", lo=1)
     switch_interval_us: float = fld(100.0, "sys.setswitchinterval while a link is open, so the "
                                     "receive thread gets the GIL quickly (0 = leave Python's)",
                                     lo=0.0)

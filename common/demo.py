@@ -32,6 +32,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--can", choices=("odrive", "mit"), help="each side drives a simulated CAN motor "
                    "of this protocol in its own process, over udp_multicast (configs "
                    "deploy/master-can-sim.toml, deploy/slave-can-sim.toml; --config is ignored)")
+    p.add_argument("--can-drives", choices=("shared", "separate"), default="shared",
+                   help="with --can: both simulated drives in one process, one thread serving "
+                   "both buses (default: fewer wake-ups on a small machine), or one process "
+                   "each")
 
 
 def free_port() -> int:
@@ -107,14 +111,14 @@ def run_pair(cfg, overrides: list[str], config_file: str | None, out: Path, prog
 
 
 def run_can_pair(protocol: str, overrides: list[str], out: Path, progress: Progress | None,
-                 procs: list | None = None) -> tuple[Config, dict]:
+                 procs: list | None = None, drives: str = "shared") -> tuple[Config, dict]:
     """Both simulated drives, then slave and master driving them; the pair plus the drives' traces.
 
     The slave starts first, so the master (whose drive's enable starts the operator's clock)
     hears it soon after it enables."""
     from common.config import load_config
-    from sim.can_pair import DRIVE_DRAIN_S, ROLE_CONFIGS, bus_sets, start_drive, stop_process, \
-        unique_bus
+    from sim.can_pair import DRIVE_DRAIN_S, ROLE_CONFIGS, bus_sets, start_drive, start_drives, \
+        stop_process, unique_bus
 
     procs = procs if procs is not None else []
     group, port = unique_bus()
@@ -122,21 +126,28 @@ def run_can_pair(protocol: str, overrides: list[str], out: Path, progress: Progr
     cfg = load_config(ROLE_CONFIGS["master"], sets["master"])
     bound = cfg.runtime.duration_s + cfg.runtime.wait_for_peer_s + 30.0
     traces = {r: out / f"{r}-drive.mcap" for r in ("master", "slave")}
-    drives = []
+    if drives not in ("shared", "separate"):
+        raise TeleopError(f"simulated drives {drives!r}: not one of shared, separate")
+    started = []
     try:
-        for role in ("slave", "master"):
-            drives.append(start_drive(role, protocol, sets[role], traces[role], bound, procs,
-                                      out / f"{role}-drive.stderr.txt"))
+        if drives == "shared":
+            started.append(start_drives(protocol, group, port, list(overrides), traces, bound,
+                                        procs, out / "drives.stderr.txt"))
+        else:
+            for role in ("slave", "master"):
+                started.append(start_drive(role, protocol, sets[role], traces[role], bound, procs,
+                                           out / f"{role}-drive.stderr.txt"))
         role_args = {r: ["--config", str(ROLE_CONFIGS[r]), *sum((["--set", x] for x in
                                                                    bus_sets(r, group, port, protocol)), [])]
                      for r in ("master", "slave")}
         pair = run_pair(cfg, list(overrides), None, out, progress, role_args=role_args,
                         order=("slave", "master"), procs_out=procs)
     finally:
-        if drives:
+        if started:
             time.sleep(DRIVE_DRAIN_S)       # the disable frames are in flight: let them land
-        for d in drives:
+        for d in started:
             stop_process(d)
+    pair["drives"] = drives
     pair["truth"] = {r: str(p) for r, p in traces.items()}
     pair["bus"] = {"interface": cfg.can.interface, "channel": group, "port": port}
     return cfg, pair
@@ -183,12 +194,16 @@ def summarize(cfg: Config, pair: dict, out: Path, can: str | None = None) -> dic
         return run_sim(sim_cfg).metrics
 
     zenoh_samples = dict(samples)
-    inproc_zenoh_only = None
+    inproc_can_age = None
     if can_info:
-        # the remote values are also as old as the sender's CAN measurement
+        # The reference is the simulated-plant run: the in-process simulator at the Zenoh delay,
+        # which the two-process simulated-plant pair matches (teleop demo). Beside it, the same
+        # with the CAN measurement age added to both directions (a side's position is the
+        # drive's reply to the previous command): an upper bound, not a model; the pair came out
+        # at 0.5-0.9 of it in the runs where nothing stalled.
         extra = can_info["measurement_age_samples"]
-        samples = {"m2s": samples["m2s"] + extra["master"], "s2m": samples["s2m"] + extra["slave"]}
-        inproc_zenoh_only = in_process(zenoh_samples)
+        inproc_can_age = in_process({"m2s": samples["m2s"] + extra["master"],
+                                     "s2m": samples["s2m"] + extra["slave"]})
     inproc = in_process(samples)
     plot = plot_run(pm["traces"], out / "demo.png",
                     f"two processes {how}: {cfg.estimator.kind.upper()}, "
@@ -213,7 +228,10 @@ def summarize(cfg: Config, pair: dict, out: Path, can: str | None = None) -> dic
     }
     if can_info:
         result["can"] = can_info
-        result["in_process_zenoh_delay_only"] = inproc_zenoh_only
+        result["in_process_with_can_age"] = inproc_can_age
+        result["link"]["delay_samples_with_can_age"] = {
+            "m2s": samples["m2s"] + can_info["measurement_age_samples"]["master"],
+            "s2m": samples["s2m"] + can_info["measurement_age_samples"]["slave"]}
     else:
         result["replay"] = _replay(pair)
     return result
@@ -249,7 +267,7 @@ def run(args: argparse.Namespace) -> int:
     how = f"over CAN ({can}, udp_multicast) and Zenoh" if can else "over Zenoh"
     prog = Progress(f"demo: master and slave {how}, real time", enabled=not args.json)
     if can:
-        cfg, pair = run_can_pair(can, overrides, out, prog)
+        cfg, pair = run_can_pair(can, overrides, out, prog, drives=args.can_drives)
     else:
         cfg = resolve_config(argparse.Namespace(config=args.config, overrides=overrides))
         pair = run_pair(cfg, overrides, args.config, out, prog)
@@ -258,7 +276,7 @@ def run(args: argparse.Namespace) -> int:
     dt = cfg.runtime.period_s
     two, inproc, delays = result["two_process"], result["in_process"], result["link"]["one_way_delay_ms"]
     samples, can_info = result["link"]["delay_samples_used_in_process"], result.get("can")
-    inproc_zenoh_only = result.get("in_process_zenoh_delay_only")
+    inproc_can_age = result.get("in_process_with_can_age")
     plot = result["files"]["plot"]
     loops = result["loop"]
     if args.json:
@@ -276,15 +294,15 @@ def run(args: argparse.Namespace) -> int:
                 print(f"{role} CAN cycle (command → reply, {can}): p50/p90/p99/max {c['p50_us']:.0f}/"
                       f"{c['p90_us']:.0f}/{c['p99_us']:.0f}/{c['max_us']:.0f} µs over {c['n']} "
                       f"cycles; {can_info['counters'][role]['missed']} missed")
-        print(f"CAN measurement age {can_info['measurement_age_samples']} samples added to the "
-              f"link delay; operator clock {can_info['operator_clock_lead_s']:.3f} s ahead of "
-              f"the runtime's")
+        print(f"CAN measurement age {can_info['measurement_age_samples']} samples (last column: "
+              f"added to the link delay); operator clock {can_info['operator_clock_lead_s']:.3f} s "
+              f"ahead of the runtime's")
     rows = [[k, two[k], inproc[k]] for k in METRIC_NAMES]
     head = ["metric", f"two processes ({'CAN + ' if can else ''}Zenoh)", "in-process sim"]
-    if inproc_zenoh_only is not None:
+    if inproc_can_age is not None:
         for r, k in zip(rows, METRIC_NAMES):
-            r.append(inproc_zenoh_only[k])
-        head.append("in-process, Zenoh delay only")
+            r.append(inproc_can_age[k])
+        head.append("in-process, + CAN age")
     print(table(rows, head))
     lost = result["link"]["link_lost_events"]
     if any(lost.values()):

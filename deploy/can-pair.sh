@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # A full teleoperation run over CAN without hardware, on this host: two simulated drives
-# (python -m sim.can_motor) on udp_multicast, `teleop slave` and `teleop master` driving them over
+# (python -m sim.can_pair: one process, one thread serving both buses) on udp_multicast, `teleop slave` and `teleop master` driving them over
 # Zenoh on loopback (deploy/{master,slave}-can-sim.toml). Every process is bounded by `timeout`
 # and all are ended on exit. Logs go to OUT (default out/can-pair).
 #   deploy/can-pair.sh [odrive|mit] [DURATION_S] [OUT]
@@ -14,14 +14,11 @@ mkdir -p "$OUT"
 pids=()
 cleanup() { for p in "${pids[@]}"; do kill -TERM "$p" 2>/dev/null || true; done; wait 2>/dev/null || true; }
 trap cleanup EXIT INT TERM
-for role in slave master; do
-  timeout -s KILL "$BOUND" "$PY" -m sim.can_motor --config "deploy/$role-can-sim.toml" \
-      --protocol "$PROTO" --trace "$OUT/$role-drive.mcap" --duration-s "$BOUND" \
-      > "$OUT/$role-drive.txt" 2>&1 &
-  pids+=($!)
-done
-for _ in $(seq 100); do grep -q ready "$OUT/slave-drive.txt" "$OUT/master-drive.txt" 2>/dev/null \
-  && [ "$(grep -l ready "$OUT"/*-drive.txt | wc -l)" = 2 ] && break; sleep 0.1; done
+timeout -s KILL "$BOUND" "$PY" -m sim.can_pair --protocol "$PROTO" --group 239.74.163.2 \
+    --port 43113 --trace "master=$OUT/master-drive.mcap" --trace "slave=$OUT/slave-drive.mcap" \
+    --duration-s "$BOUND" > "$OUT/drives.txt" 2>&1 &
+pids+=($!)
+for _ in $(seq 100); do grep -q ready "$OUT/drives.txt" 2>/dev/null && break; sleep 0.1; done
 for role in slave master; do
   timeout -s KILL "$BOUND" "$TELEOP" "$role" --config "deploy/$role-can-sim.toml" \
       --set actuator.kind="\"$PROTO\"" --set runtime.duration_s="$DUR" \
@@ -29,7 +26,7 @@ for role in slave master; do
   pids+=($!)
 done
 rc=0
+wait "${pids[1]}" || rc=$?
 wait "${pids[2]}" || rc=$?
-wait "${pids[3]}" || rc=$?
 echo "can-pair: logs in $OUT (sides exit $rc)"
 exit "$rc"

@@ -134,19 +134,23 @@ class SimCanMotor:
                     break
                 time.sleep(poll)
                 continue
-            now = time.perf_counter()
-            with self._lock:
-                self._advance(now)
-                seen = self.received
-                replies = self._handle(msg, now) if msg is not None and \
-                    not msg.is_error_frame else []
-                cyclic = self._timers(now)
-                if self._sink is not None and self.received != seen:
-                    self._sink.put(self._truth_ch, time.monotonic_ns(), self.truth(now))
-            if replies:
-                self._send(replies, delay=True)
-            if cyclic:
-                self._send(cyclic, delay=False)
+            self.step(msg, time.perf_counter())
+
+    def step(self, msg: can.Message | None, now: float) -> None:
+        """One received frame (or None: only the timers) at `now` (perf_counter s): integrate
+        the plant up to now, answer, run the timers, record the truth."""
+        with self._lock:
+            self._advance(now)
+            seen = self.received
+            replies = self._handle(msg, now) if msg is not None and \
+                not msg.is_error_frame else []
+            cyclic = self._timers(now)
+            if self._sink is not None and self.received != seen:
+                self._sink.put(self._truth_ch, time.monotonic_ns(), self.truth(now))
+        if replies:
+            self._send(replies, delay=True)
+        if cyclic:
+            self._send(cyclic, delay=False)
 
     # -- shared parts ------------------------------------------------------------------------
 
@@ -502,6 +506,77 @@ class SimOdrive(SimCanMotor):
 
 SIM_MOTORS = {"mit": SimMitMotor, "odrive": SimOdrive}
 
+HOST_MAX_FRAMES = 64        # frames one bus may hand a `DriveHost` per wake-up
+
+
+class DriveHost:
+    """Several simulated drives, each on its own bus, served by one thread that waits on all
+    their sockets at once (`select` on the buses' file descriptors).
+
+    The same frames and replies as one thread per drive, for a fraction of the wake-ups: the two
+    sides of a pair tick together, so both commands usually arrive in one wake-up, and each
+    drive's own reply comes back (udp_multicast echoes it) before the thread sleeps again. For
+    buses whose python-can interface has a file descriptor (udp_multicast, socketcan)."""
+
+    def __init__(self, motors: list[SimCanMotor]) -> None:
+        self.motors = motors
+        self._fds: dict[int, SimCanMotor] = {}
+        for m in motors:
+            fd = m.bus.fileno()
+            if fd < 0:
+                raise TeleopError(f"a DriveHost needs buses with a file descriptor; "
+                                  f"{m.c.interface!r} has none (use one thread per drive)")
+            self._fds[fd] = m
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> "DriveHost":
+        self._thread = threading.Thread(target=self.run, name="sim-can-drives", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=2.0)
+        for m in self.motors:
+            m.stop()
+
+    def run(self, duration_s: float | None = None) -> None:
+        import select
+        c = self.motors[0].c
+        bus_thread_priority(c.sim_rt_priority, "simulated drives")
+        deadline = None if duration_s is None else time.perf_counter() + duration_s
+        fds = list(self._fds)
+        poll = min(m.c.io_poll_s for m in self.motors)
+        last = {id(m): time.perf_counter() for m in self.motors}
+        while not self._stop.is_set() and (deadline is None or time.perf_counter() < deadline):
+            wait = min(poll, *(m._next_event_s() for m in self.motors))
+            try:
+                ready, _, _ = select.select(fds, [], [], wait)
+            except (OSError, ValueError):
+                if self._stop.is_set():
+                    break
+                time.sleep(poll)
+                continue
+            for fd in ready:
+                m = self._fds[fd]
+                for _ in range(HOST_MAX_FRAMES):
+                    try:
+                        msg = m.bus.recv(timeout=0)
+                    except (can.CanError, OSError, ValueError):
+                        break
+                    if msg is None:
+                        break
+                    now = time.perf_counter()
+                    m.step(msg, now)
+                    last[id(m)] = now
+            now = time.perf_counter()
+            for m in self.motors:          # the timers of a drive that heard nothing
+                if now - last[id(m)] >= m.c.io_poll_s or m._next_event_s() <= 0:
+                    m.step(None, now)
+                    last[id(m)] = now
+
 
 def make_sim_can_motor(protocol: str, cfg: Config, bus: can.BusABC | None = None) -> SimCanMotor:
     try:
@@ -562,18 +637,32 @@ def config_from_args(args: argparse.Namespace) -> Config:
 STOP_POLL_S = 0.05      # the main thread checks for a stop signal this often
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    # The handler only stores the signal (no lock, no Event.set(): a handler calling Event.set()
-    # deadlocked on the Event's own lock when a second SIGTERM — `timeout` forwards it, then
-    # signals its group — interrupted the first one inside set(); the drive never exited and was
-    # SIGKILLed with its trace unfinished). The main thread polls the flag.
+def stop_on_signals() -> list[int]:
+    """SIGTERM/SIGINT only append to the returned list, which the main thread polls.
+
+    No lock, no Event.set(): a handler calling Event.set() deadlocked on the Event's own lock
+    when a second SIGTERM — `timeout` forwards it, then signals its group — interrupted the first
+    one inside set(); the drive never exited and was SIGKILLed with its trace unfinished."""
     stopping: list[int] = []
 
     def _stop(signum: int, frame: Any) -> None:
         stopping.append(signum)
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
+    return stopping
+
+
+def serve(stopping: list[int], duration_s: float) -> None:
+    """Print ``ready``, then return after `duration_s` or at a stop signal."""
+    print("ready", flush=True)
+    end = time.monotonic() + duration_s
+    while not stopping and time.monotonic() < end:
+        time.sleep(min(STOP_POLL_S, max(0.0, end - time.monotonic())))
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    stopping = stop_on_signals()
     try:
         cfg = config_from_args(args)
         motor = make_sim_can_motor(args.protocol, cfg)
@@ -583,10 +672,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sim.can_motor: error: {err}", file=sys.stderr)
         return 2
     with motor:
-        print("ready", flush=True)
-        end = time.monotonic() + args.duration_s
-        while not stopping and time.monotonic() < end:
-            time.sleep(min(STOP_POLL_S, max(0.0, end - time.monotonic())))
+        serve(stopping, args.duration_s)
     print(f"done received={motor.received} replies={motor.replies}", flush=True)
     return 0
 

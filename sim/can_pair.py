@@ -76,6 +76,22 @@ def start_drive(role: str, protocol: str, sets: list[str], trace: Path, duration
     argv = [sys.executable, "-m", "sim.can_motor", "--config", str(ROLE_CONFIGS[role]),
             "--protocol", protocol, "--trace", str(trace), "--duration-s", f"{duration_s:g}",
             *sum((["--set", s] for s in sets), [])]
+    return _wait_ready(argv, duration_s, procs, log, f"{role} drive")
+
+
+def start_drives(protocol: str, group: str, port: int, overrides: list[str], traces: dict[str, Path],
+                 duration_s: float, procs: list[subprocess.Popen], log: Path) -> subprocess.Popen:
+    """Both simulated drives of a pair in one process (`python -m sim.can_pair`, a `DriveHost`),
+    listening when this returns."""
+    argv = [sys.executable, "-m", "sim.can_pair", "--protocol", protocol, "--group", group,
+            "--port", str(port), "--duration-s", f"{duration_s:g}",
+            *sum((["--trace", f"{r}={t}"] for r, t in traces.items()), []),
+            *sum((["--set", s] for s in overrides), [])]
+    return _wait_ready(argv, duration_s, procs, log, "drives")
+
+
+def _wait_ready(argv: list[str], duration_s: float, procs: list[subprocess.Popen], log: Path,
+                what: str) -> subprocess.Popen:
     err = open(log, "w")
     p = spawn(argv, duration_s, procs, stdout=subprocess.PIPE, stderr=err, text=True)
     err.close()
@@ -87,7 +103,7 @@ def start_drive(role: str, protocol: str, sets: list[str], trace: Path, duration
         if not line and p.poll() is not None:
             break
     stop_process(p)
-    raise TeleopError(f"the simulated {role} drive did not start within {READY_TIMEOUT_S} s: "
+    raise TeleopError(f"the simulated {what} did not start within {READY_TIMEOUT_S} s: "
                       + " | ".join(log.read_text().strip().splitlines()[-3:]))
 
 
@@ -134,3 +150,48 @@ def operator_clock_lead_s(master_log: Any, master_truth: Any) -> float:
     i = on[0]
     t_op0_ns = tr["log_time_ns"][i] - tr["t_op_s"][i] * 1e9
     return float((ramp[0] - t_op0_ns) * 1e-9)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Both simulated drives of a pair, one process, one thread (`sim.can_motor.DriveHost`)."""
+    import argparse
+
+    from common.config import load_config
+    from .can_motor import DriveHost, make_sim_can_motor, serve, stop_on_signals
+
+    p = argparse.ArgumentParser(prog="python -m sim.can_pair", description=main.__doc__)
+    p.add_argument("--protocol", choices=PROTOCOLS, default="mit")
+    p.add_argument("--group", required=True, help="multicast group of both buses")
+    p.add_argument("--port", type=int, required=True, help="the master's bus; the slave's is +1")
+    p.add_argument("--trace", action="append", default=[], metavar="ROLE=FILE.mcap",
+                   help="record that drive's true state (repeatable)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="config override for both drives, repeatable")
+    p.add_argument("--duration-s", type=float, default=30.0, help="end by itself after this")
+    args = p.parse_args(argv)
+    stopping = stop_on_signals()
+    try:
+        traces = dict(t.split("=", 1) for t in args.trace)
+        motors = []
+        for role in ("master", "slave"):
+            cfg = load_config(ROLE_CONFIGS[role], bus_sets(role, args.group, args.port,
+                                                           args.protocol) + args.set)
+            m = make_sim_can_motor(args.protocol, cfg)
+            if traces.get(role):
+                m.trace(traces[role])
+            motors.append(m)
+        host = DriveHost(motors).start()
+    except (TeleopError, ValueError) as err:
+        print(f"sim.can_pair: error: {err}", file=sys.stderr)
+        return 2
+    try:
+        serve(stopping, args.duration_s)
+    finally:
+        host.stop()
+    for role, m in zip(("master", "slave"), motors):
+        print(f"{role} done received={m.received} replies={m.replies}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,8 +1,8 @@
 """A full teleoperation run over CAN: two simulated drives (python -m sim.can_motor) on
 udp_multicast buses of their own per test, `teleop slave` and `teleop master` driving them with
 actuator.kind = odrive / mit and talking over Zenoh on loopback; the synchronisation error from
-the logs (true state from the drives' traces) against the in-process simulator's at the delay
-the logs show (Zenoh age + the CAN measurement age, in samples). And SIGTERM to the master ends
+the logs (true state from the drives' traces) against the simulated-plant run: the in-process
+simulator at the Zenoh delay the logs show. The two drives share one process (`sim.can_pair`). And SIGTERM to the master ends
 both sides and both drives see their disable frame."""
 
 from __future__ import annotations
@@ -65,8 +65,8 @@ def can_run(request, tmp_path_factory):
                     kill_group(p)
     print(json.dumps({"protocol": protocol, "max_sync_two": r["two_process"]["max_sync_error_deg"],
                       "max_sync_inproc": r["in_process"]["max_sync_error_deg"],
-                      "max_sync_inproc_zenoh_only":
-                          r["in_process_zenoh_delay_only"]["max_sync_error_deg"],
+                      "max_sync_inproc_can_age":
+                          r["in_process_with_can_age"]["max_sync_error_deg"],
                       "samples": r["link"]["delay_samples_used_in_process"],
                       "zenoh_samples": r["link"]["zenoh_delay_samples"],
                       "loss": r["link"]["loss"], "cycle_us": r["can"]["cycle_us"],
@@ -88,16 +88,16 @@ def test_can_pair_runs_the_experiment_and_measures_every_cycle(can_run):
         assert can["cycle_us"][role]["p50_us"] <= can["cycle_us"][role]["max_us"]
         assert can["counters"][role]["fault"] == ""
         assert last_enabled(pair["truth"][role])[-1] == 0  # the drive saw the disable frame
-    # each direction's in-process delay is the Zenoh age plus the CAN measurement age
+    # the reference runs at the Zenoh age; the bound beside it adds the CAN measurement age
     for d in ("m2s", "s2m"):
-        assert r["link"]["delay_samples_used_in_process"][d] == \
-            r["link"]["zenoh_delay_samples"][d] + 1
+        assert r["link"]["delay_samples_used_in_process"][d] == r["link"]["zenoh_delay_samples"][d]
+        assert r["link"]["delay_samples_with_can_age"][d] == r["link"]["zenoh_delay_samples"][d] + 1
 
 
 @pytest.mark.skipif((os.cpu_count() or 1) < 4 and not os.environ.get("TELEOP_CAN_COMPARE"),
-                    reason="known gap, not hidden: on 2 CPUs the four processes (two sides, two "
-                    "simulated drives) still overrun 2-4 % of ticks with can.io_mode = poll and "
-                    "the sync error comes out 0.7-2.7x the simulator's (8 of 12 runs within 25 %); "
+                    reason="known gap, not hidden: on 2 CPUs the three processes (two sides, the "
+                    "drives' host) need ~180 % of the CPUs; 7 of 11 MIT runs came within 25 % of "
+                    "the simulated-plant run, the others 1.9-11x or a safe stop at the contact; "
                     "set TELEOP_CAN_COMPARE=1 to run it anyway")
 def test_can_pair_matches_the_simulator_at_the_measured_delay(can_run):
     cfg, pair, r = can_run

@@ -162,3 +162,34 @@ def test_exit_paths_of_a_driver_process_disable_the_motor(group, how):
         drv.communicate(timeout=10)
         spy.shutdown()
         stop(sim)
+
+
+def test_one_drive_host_thread_answers_two_buses_like_two_drives(group):
+    """`sim.can_motor.DriveHost`: one thread, select() over both buses' sockets; each driver sees
+    its own drive move, and each drive its driver's disable."""
+    from sim.can_motor import DriveHost, SimMitMotor, SimOdrive
+
+    grp, port = group
+    cfgs = {"mit": udp_cfg(grp, port, profile="dm-j4310", reply_timeout_s=0.02),
+            "odrive": udp_cfg(grp, port + 1, profile="dm-j4310", reply_timeout_s=0.02)}
+    host = DriveHost([SimMitMotor(cfgs["mit"]), SimOdrive(cfgs["odrive"])]).start()
+    try:
+        with MitMotor(cfgs["mit"], "master") as a, OdriveMotor(cfgs["odrive"], "slave") as b:
+            a.enable()
+            b.enable()
+            x0 = (a.read().position, b.read().position)
+            end = time.perf_counter() + 1.5
+            while time.perf_counter() < end:
+                for m, u in ((a, 0.25), (b, -0.25)):
+                    m.read()
+                    m.command(u)
+                time.sleep(0.001)
+            fa, fb = a.read(), b.read()
+            assert fa.position > x0[0] + 0.2 and fb.position < x0[1] - 0.2     # each its own way
+            for m in (a, b):
+                assert m.status()["missed"] <= m.status()["sent"] // 10 and not m.read().fault
+        time.sleep(0.2)
+        assert [d.is_enabled() for d in host.motors] == [False, False]        # both disabled
+        assert all(d.received > 500 for d in host.motors)
+    finally:
+        host.stop()
