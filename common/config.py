@@ -330,6 +330,11 @@ class CanConfig:
                                   lo=1)
     io_watchdog_period_s: float = fld(0.005, "poll mode: the background thread checks the host "
                                       "watchdog this often", lo=0.0, lo_open=True)
+    torque_rounding: str = fld("dither", "MIT torque field (12 bit, the drive truncates): "
+                               "'truncate' sends the command as is (decodes up to 1 LSB low, "
+                               "0 N·m as -0.5 LSB), 'nearest' rounds to the nearest level, "
+                               "'dither' carries each frame's quantisation error into the next "
+                               "(no mean bias)", choices=("truncate", "nearest", "dither"))
     sim_rt_priority: int = fld(0, "simulated drive: SCHED_FIFO priority of its bus thread "
                                "(it stands for hardware; 0 = normal scheduling)", lo=0, hi=99)
     sim_reply_latency_s: float = fld(0.0002, "simulated drive: delay before each reply",

@@ -141,3 +141,36 @@ def test_reply_round_trip_within_one_lsb(name, data):
     _check(p, fb.p, -lim.p_max, lim.p_max, 16)
     _check(v, fb.v, -lim.v_max, lim.v_max, 12)
     _check(t, fb.t, -lim.t_max, lim.t_max, 12)
+
+
+def _decoded_torque(lim, t_send):
+    return mit.unpack_command(lim, mit.pack_command(lim, MitCommand(t=t_send))).t
+
+
+@settings(max_examples=60, deadline=None)
+@given(name=st.sampled_from(sorted(PROFILES)), frac=st.floats(-0.98, 0.98))
+def test_torque_rounding_bounds_each_frame_and_dither_removes_the_mean_bias(name, frac):
+    lim = PROFILES[name].limits
+    one = mit.lsb(-lim.t_max, lim.t_max, mit.T_BITS)
+    t = frac * lim.t_max
+    trunc = _decoded_torque(lim, mit.torque_to_send(lim, t, "truncate")[0])
+    assert -one - 1e-9 <= trunc - t <= 1e-9                   # the drive truncates: at most 1 low
+    near = _decoded_torque(lim, mit.torque_to_send(lim, t, "nearest")[0])
+    assert abs(near - t) <= 0.5 * one + 1e-9
+    r, got = 0.0, []
+    for _ in range(400):
+        send, r = mit.torque_to_send(lim, t, "dither", r)
+        got.append(_decoded_torque(lim, send))
+        assert abs(got[-1] - t) <= one + 1e-9                  # never more than an LSB off
+    assert abs(sum(got) / len(got) - t) < 0.02 * one           # and no bias on average
+
+
+def test_zero_torque_decodes_below_zero_unless_dithered():
+    lim = DM.limits
+    one = mit.lsb(-lim.t_max, lim.t_max, mit.T_BITS)
+    assert _decoded_torque(lim, 0.0) == pytest.approx(-0.5 * one)     # CAN.md §1.2
+    r, total = 0.0, 0.0
+    for _ in range(100):
+        send, r = mit.torque_to_send(lim, 0.0, "dither", r)
+        total += _decoded_torque(lim, send)
+    assert abs(total / 100) < 0.02 * one

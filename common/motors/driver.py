@@ -538,6 +538,7 @@ class MitMotor(CanMotor):
         self._unwrap = Unwrapper(self.prof.limits.p_max) if cfg.can.unwrap_position else None
         self.last_reply: mit.MitFeedback | None = None
         self._reg_pending = False
+        self._t_residual = 0.0               # can.torque_rounding = dither: carried error (N·m)
         mid = cfg.can.motor_id
         self._f_disable = mit.special_frame(self.prof, mid, mit.DISABLE)
         self._f_enable = mit.special_frame(self.prof, mid, mit.ENABLE)
@@ -550,7 +551,9 @@ class MitMotor(CanMotor):
                 f"{self.c.interface}:{self.c.channel})")
 
     def _torque_frames(self, t_nm: float) -> list[Frame]:
-        return [mit.torque_frame(self.prof, self.c.motor_id, t_nm)]
+        send, self._t_residual = mit.torque_to_send(self.prof.limits, t_nm, self.c.torque_rounding,
+                                                    self._t_residual)
+        return [mit.torque_frame(self.prof, self.c.motor_id, send)]
 
     def _disable_frames(self) -> list[Frame]:
         return [self._f_limp, self._f_disable]

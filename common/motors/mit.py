@@ -195,6 +195,33 @@ def torque_frame(prof: MitProfile, motor_id: int, t_nm: float) -> Frame:
     return Frame(prof.cmd_id(motor_id), pack_command(prof.limits, MitCommand(t=t_nm)))
 
 
+TORQUE_ROUNDING = ("truncate", "nearest", "dither")
+
+
+def torque_to_send(lim: MitLimits, t_nm: float, rounding: str, residual: float = 0.0
+                   ) -> tuple[float, float]:
+    """(torque to put in the frame, new residual) so that the drive's decoded torque is the
+    command as nearly as the 12-bit field allows (§1.2: `float_to_uint` truncates, so a plain
+    command decodes up to 1 LSB low, 0.5 LSB on average, and 0 N·m as −0.5 LSB).
+
+    - ``truncate``: the command as it is (the reference codecs' behaviour);
+    - ``nearest``: half an LSB added, so truncation rounds to the nearest level (error ±0.5 LSB);
+    - ``dither``: first-order error feedback: the quantisation error of each frame is added to
+      the next, so the decoded torque averages to the command over a few frames (no bias at
+      any torque, 0 N·m included; the price is a ±1 LSB alternation at the frame rate).
+    """
+    step = lsb(-lim.t_max, lim.t_max, T_BITS)
+    if rounding == "truncate":
+        return t_nm, 0.0
+    target = t_nm + (residual if rounding == "dither" else 0.0)
+    send = target + 0.5 * step
+    if rounding != "dither":
+        return send, 0.0
+    got = u2f(f2u(send, -lim.t_max, lim.t_max, T_BITS), -lim.t_max, lim.t_max, T_BITS)
+    # at a torque limit the error cannot be paid back: keep the residual within an LSB
+    return send, max(-step, min(step, target - got))
+
+
 def special_frame(prof: MitProfile, motor_id: int, data: bytes) -> Frame:
     return Frame(prof.cmd_id(motor_id), data)
 
