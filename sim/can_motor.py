@@ -55,8 +55,29 @@ TRUTH_FIELDS = {"x": "number", "v": "number", "f_ext": "number", "u": "number", 
                 "t_op_s": "number", "enabled": "integer"}
 
 
-class SimCanMotor:
+class _Served:
+    """`start()` runs `self.run` in a daemon thread; `_join()` asks it to end and waits."""
+    _thread_name = "sim-can"
+    _thread: threading.Thread | None = None
+    _stop: threading.Event
+
+    def start(self) -> Any:
+        self._thread = threading.Thread(target=self.run, name=self._thread_name, daemon=True)
+        self._thread.start()
+        return self
+
+    def _join(self) -> None:
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=2.0)
+
+    def run(self, duration_s: float | None = None) -> None:
+        raise NotImplementedError
+
+
+class SimCanMotor(_Served):
     """The plant, the reply timing and the fault switch the two drive kinds share."""
+    _thread_name = "sim-can-motor"
 
     def __init__(self, cfg: Config, bus: can.BusABC | None = None) -> None:
         self.cfg = cfg
@@ -84,15 +105,8 @@ class SimCanMotor:
 
     # -- life cycle --------------------------------------------------------------------------
 
-    def start(self) -> "SimCanMotor":
-        self._thread = threading.Thread(target=self.run, name="sim-can-motor", daemon=True)
-        self._thread.start()
-        return self
-
     def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None and self._thread is not threading.current_thread():
-            self._thread.join(timeout=2.0)
+        self._join()
         if self._own_bus:
             self.bus.shutdown()
         if self._sink is not None:
@@ -509,7 +523,7 @@ SIM_MOTORS = {"mit": SimMitMotor, "odrive": SimOdrive}
 HOST_MAX_FRAMES = 64        # frames one bus may hand a `DriveHost` per wake-up
 
 
-class DriveHost:
+class DriveHost(_Served):
     """Several simulated drives, each on its own bus, served by one thread that waits on all
     their sockets at once (`select` on the buses' file descriptors).
 
@@ -517,6 +531,8 @@ class DriveHost:
     sides of a pair tick together, so both commands usually arrive in one wake-up, and each
     drive's own reply comes back (udp_multicast echoes it) before the thread sleeps again. For
     buses whose python-can interface has a file descriptor (udp_multicast, socketcan)."""
+
+    _thread_name = "sim-can-drives"
 
     def __init__(self, motors: list[SimCanMotor]) -> None:
         self.motors = motors
@@ -528,17 +544,9 @@ class DriveHost:
                                   f"{m.c.interface!r} has none (use one thread per drive)")
             self._fds[fd] = m
         self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-
-    def start(self) -> "DriveHost":
-        self._thread = threading.Thread(target=self.run, name="sim-can-drives", daemon=True)
-        self._thread.start()
-        return self
 
     def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None and self._thread is not threading.current_thread():
-            self._thread.join(timeout=2.0)
+        self._join()
         for m in self.motors:
             m.stop()
 
