@@ -244,6 +244,7 @@ ACTUATOR_KINDS = ("sim", "mit", "odrive")
 MIT_PROFILES = ("dm-j4310", "dm-j4310-48v", "dm-j4340", "dm-j6006", "dm-j8006", "dm-j8009",
                 "ak10-9", "ak60-6", "ak70-10", "ak80-6", "ak80-9", "katz", "myactuator")
 SIM_CAN_FAULTS = ("none", "no_reply", "error", "over_temperature", "bus_error")
+TORQUE_ROUNDING = ("truncate", "nearest", "dither")      # common.motors.mit.torque_to_send
 
 
 @dataclass(frozen=True)
@@ -334,7 +335,7 @@ class CanConfig:
                                "'truncate' sends the command as is (decodes up to 1 LSB low, "
                                "0 N·m as -0.5 LSB), 'nearest' rounds to the nearest level, "
                                "'dither' carries each frame's quantisation error into the next "
-                               "(no mean bias)", choices=("truncate", "nearest", "dither"))
+                               "(no mean bias)", choices=TORQUE_ROUNDING)
     sim_rt_priority: int = fld(0, "simulated drive: SCHED_FIFO priority of its bus thread "
                                "(it stands for hardware; 0 = normal scheduling)", lo=0, hi=99)
     sim_reply_latency_s: float = fld(0.0002, "simulated drive: delay before each reply",

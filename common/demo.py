@@ -147,7 +147,6 @@ def run_can_pair(protocol: str, overrides: list[str], out: Path, progress: Progr
             time.sleep(DRIVE_DRAIN_S)       # the disable frames are in flight: let them land
         for d in started:
             stop_process(d)
-    pair["drives"] = drives
     pair["truth"] = {r: str(p) for r, p in traces.items()}
     pair["bus"] = {"interface": cfg.can.interface, "channel": group, "port": port}
     return cfg, pair
@@ -193,8 +192,7 @@ def summarize(cfg: Config, pair: dict, out: Path, can: str | None = None) -> dic
                                        f"link.s2m.delay_ms={smp['s2m'] * dt * 1e3}"])
         return run_sim(sim_cfg).metrics
 
-    zenoh_samples = dict(samples)
-    inproc_can_age = None
+    can_age_samples = inproc_can_age = None
     if can_info:
         # The reference is the simulated-plant run: the in-process simulator at the Zenoh delay,
         # which the two-process simulated-plant pair matches (teleop demo). Beside it, the same
@@ -202,8 +200,9 @@ def summarize(cfg: Config, pair: dict, out: Path, can: str | None = None) -> dic
         # drive's reply to the previous command): an upper bound, not a model; the pair came out
         # at 0.5-0.9 of it in the runs where nothing stalled.
         extra = can_info["measurement_age_samples"]
-        inproc_can_age = in_process({"m2s": samples["m2s"] + extra["master"],
-                                     "s2m": samples["s2m"] + extra["slave"]})
+        can_age_samples = {"m2s": samples["m2s"] + extra["master"],
+                           "s2m": samples["s2m"] + extra["slave"]}
+        inproc_can_age = in_process(can_age_samples)
     inproc = in_process(samples)
     plot = plot_run(pm["traces"], out / "demo.png",
                     f"two processes {how}: {cfg.estimator.kind.upper()}, "
@@ -221,7 +220,7 @@ def summarize(cfg: Config, pair: dict, out: Path, can: str | None = None) -> dic
     result = {
         "two_process": two, "in_process": inproc, "loop": loops,
         "link": {"one_way_delay_ms": delays, "delay_samples_used_in_process": samples,
-                 "zenoh_delay_samples": zenoh_samples, "link_lost_events": link_lost,
+                 "zenoh_delay_samples": dict(samples), "link_lost_events": link_lost,
                  "loss": {r: s.get("link", {}).get("loss") for r, s in pair["summaries"].items()}},
         "files": {"master_log": str(pair["logs"]["master"]), "slave_log": str(pair["logs"]["slave"]),
                   "plot": str(plot)},
@@ -229,9 +228,7 @@ def summarize(cfg: Config, pair: dict, out: Path, can: str | None = None) -> dic
     if can_info:
         result["can"] = can_info
         result["in_process_with_can_age"] = inproc_can_age
-        result["link"]["delay_samples_with_can_age"] = {
-            "m2s": samples["m2s"] + can_info["measurement_age_samples"]["master"],
-            "s2m": samples["s2m"] + can_info["measurement_age_samples"]["slave"]}
+        result["link"]["delay_samples_with_can_age"] = can_age_samples
     else:
         result["replay"] = _replay(pair)
     return result

@@ -195,14 +195,12 @@ def torque_frame(prof: MitProfile, motor_id: int, t_nm: float) -> Frame:
     return Frame(prof.cmd_id(motor_id), pack_command(prof.limits, MitCommand(t=t_nm)))
 
 
-TORQUE_ROUNDING = ("truncate", "nearest", "dither")
-
-
 def torque_to_send(lim: MitLimits, t_nm: float, rounding: str, residual: float = 0.0
                    ) -> tuple[float, float]:
-    """(torque to put in the frame, new residual) so that the drive's decoded torque is the
-    command as nearly as the 12-bit field allows (§1.2: `float_to_uint` truncates, so a plain
-    command decodes up to 1 LSB low, 0.5 LSB on average, and 0 N·m as −0.5 LSB).
+    """(torque to put in the frame, new residual) for `rounding` (`common.config.TORQUE_ROUNDING`),
+    so that the drive's decoded torque is the command as nearly as the 12-bit field allows
+    (§1.2: `float_to_uint` truncates, so a plain command decodes up to 1 LSB low, 0.5 LSB on
+    average, and 0 N·m as −0.5 LSB).
 
     - ``truncate``: the command as it is (the reference codecs' behaviour);
     - ``nearest``: half an LSB added, so truncation rounds to the nearest level (error ±0.5 LSB);
