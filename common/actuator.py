@@ -14,8 +14,8 @@ from __future__ import annotations
 import importlib
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
-from .errors import ConfigError
-from .signals import exit_path
+from common.errors import ConfigError
+from common.runtime.signals import exit_path
 
 
 class Feedback(NamedTuple):

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, get_type_hints
 
-from .errors import ConfigError
+from common.errors import ConfigError
 
 
 def fld(default: Any, doc: str = "", lo: float | None = None, hi: float | None = None,
@@ -641,7 +641,7 @@ def _check_can(c: CanConfig) -> None:
     for item in c.bus_options:
         if "=" not in item or not item.split("=", 1)[0].strip():
             raise ConfigError(f"config key 'can.bus_options': {item!r} is not KEY=VALUE")
-    from .motors.mit import PROFILES       # pure module: no python-can import
+    from common.motors.mit import PROFILES       # pure module: no python-can import
     prof = PROFILES[c.profile]
     t_max = c.t_max_nm or prof.limits.t_max
     if c.max_torque_nm > t_max:

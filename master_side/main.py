@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from common.runtime_cli import add_side_arguments, run_side_cli
+from common.runtime.cli import add_side_arguments, run_side_cli
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

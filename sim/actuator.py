@@ -18,7 +18,7 @@ import time
 from common.actuator import ActuatorBase, Feedback
 from common.config import Config
 
-from .models import (integrate, measure, measure_init, measure_params, operator_force,
+from sim.models import (integrate, measure, measure_init, measure_params, operator_force,
                      operator_params, operator_target, plant_params, wall_force, wall_params)
 
 

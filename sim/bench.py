@@ -13,9 +13,9 @@ import time
 
 import numpy as np
 
-from common.cli_common import add_config_arguments, print_json, resolve_config, table
+from common.cli.helpers import add_config_arguments, print_json, resolve_config, table
 from common.config import ESTIMATOR_KINDS
-from common.estimators import estimator_params, make_estimator
+from common.control.estimators import estimator_params, make_estimator
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -48,9 +48,9 @@ def step_cost_us(kind: str, cfg, joints: int, steps: int) -> float:
 
 def side_step_us(cfg, mode: str, steps: int) -> float:
     """µs per whole side step (estimator, coupling in this delay mode, supervisor) on floats."""
-    from common.bilateral import Packet
+    from common.packet import Packet
     from common.config import with_overrides
-    from common.side import side_init, side_params, side_step
+    from common.control.side import side_init, side_params, side_step
     p = side_params(with_overrides(cfg, [f"bilateral.delay_mode={mode}"]), "master")
     remote = Packet(0.1, 0.2, 0.3, 5.0, 3.0, 0.0)
     best = []

@@ -45,7 +45,7 @@ from common.motors.driver import bus_thread_priority, mit_profile, mit_reply_id,
     to_message
 from common.motors.frame import Frame
 
-from .models import (integrate, operator_force, operator_params, operator_target, plant_params,
+from sim.models import (integrate, operator_force, operator_params, operator_target, plant_params,
                      wall_force, wall_params)
 
 FAULTS = ("none", "no_reply", "error", "over_temperature", "bus_error")
@@ -114,7 +114,7 @@ class SimCanMotor(_Served):
 
     def trace(self, path: str) -> None:
         """Record the true state to an MCAP file at `path` (before start())."""
-        from common.mcaplog import McapSink
+        from common.log.mcaplog import McapSink
         # written from the bus thread itself (no writer thread: a normal-priority thread holding
         # the GIL would delay a SCHED_FIFO bus thread); ~10 µs a record, a chunk every ~2 s
         self._sink = McapSink(path, threaded=False, metadata={"drive": {

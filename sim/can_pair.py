@@ -157,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
     import argparse
 
     from common.config import load_config
-    from .can_motor import DriveHost, make_sim_can_motor, serve, stop_on_signals
+    from sim.can_motor import DriveHost, make_sim_can_motor, serve, stop_on_signals
 
     p = argparse.ArgumentParser(prog="python -m sim.can_pair", description=main.__doc__)
     p.add_argument("--protocol", choices=PROTOCOLS, default="mit")

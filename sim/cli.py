@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from common.cli_common import add_config_arguments, fmt, out_dir, print_json, resolve_config
+from common.cli.helpers import add_config_arguments, fmt, out_dir, print_json, resolve_config
 from common.config import ESTIMATOR_KINDS
 from sim.metrics import METRIC_NAMES
 

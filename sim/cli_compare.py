@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from common.cli_common import (Progress, add_config_arguments, out_dir, print_json,
+from common.cli.helpers import (Progress, add_config_arguments, out_dir, print_json,
                                resolve_config, table)
 from common.config import ESTIMATOR_KINDS, with_overrides
 

@@ -11,7 +11,7 @@ import argparse
 import csv
 import itertools
 
-from common.cli_common import (Progress, add_config_arguments, out_dir, print_json,
+from common.cli.helpers import (Progress, add_config_arguments, out_dir, print_json,
                                resolve_config, table)
 from common.config import all_keys, parse_value, with_overrides
 from common.errors import ConfigError

@@ -76,7 +76,7 @@ def two_process(a: argparse.Namespace) -> int:
     import json
     import subprocess
     from pathlib import Path
-    from common.demo import teleop_argv
+    from sim.demo import teleop_argv
     print("| mode | estimator | delay ms | stiffness | " + " | ".join(COLUMNS)
           + " | in-process max_sync_error_comp_deg | in-process chattering |")
     print("|" + "---|" * (6 + len(COLUMNS)))

@@ -30,16 +30,17 @@ from typing import Any, Callable
 import numpy as np
 
 from common.config import Config
-from common.estimators import EstimatorOutput, estimator_params, make_estimator
-from common.bilateral import (DIAG_NAMES, Packet, coupling_params, make_mode, resolve_mode,
+from common.control.estimators import EstimatorOutput, estimator_params, make_estimator
+from common.packet import Packet
+from common.control.coupling import (DIAG_NAMES, coupling_params, make_mode, resolve_mode,
                               stack_coupling_params)
-from common.law import saturate
+from common.control.law import saturate
 from transport.playout import playout_newest, playout_params
 from transport.channel import (delay_samples, max_lag_samples, newest_received, sample_delays_s,
                                sample_losses)
 
-from .metrics import OnlineMetrics
-from .models import (MeasureParams, OperatorParams, PlantParams, WallParams,
+from sim.metrics import OnlineMetrics
+from sim.models import (MeasureParams, OperatorParams, PlantParams, WallParams,
                      measure, measure_init, measure_params, operator_force, operator_params,
                      operator_target, plant_params, wall_force, wall_params)
 

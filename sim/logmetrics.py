@@ -26,9 +26,9 @@ from typing import Any
 import numpy as np
 
 from common.errors import LogError
-from common.mcaplog import LogData, read_log
+from common.log.mcaplog import LogData, read_log
 
-from .metrics import metrics_from_traces
+from sim.metrics import metrics_from_traces
 
 
 def load_pair(paths: list[str]) -> dict[str, LogData]:

@@ -2,7 +2,7 @@
 
 `replay(logs)` takes the master's and the slave's tick logs of a run over simulated plants
 (``actuator.kind = "sim"``) and runs both sides again with the same code the processes ran
-(`common.side.side_step`, `sim.actuator.SimActuator`, each side's configuration from its log's
+(`common.control.side.side_step`, `sim.actuator.SimActuator`, each side's configuration from its log's
 metadata), in the order they ran: each tick after the deadlines its loop missed before it
 (``missed``), with the remote packet it used (by the sender's sequence number, ``remote_seq``)
 at the age it had. A side's steps depend only on its own earlier steps and the packets it used,
@@ -29,12 +29,12 @@ from typing import Any
 
 import numpy as np
 
-from common.cli_common import print_json
+from common.cli.helpers import print_json
 from common.config import Config, from_flat, with_overrides
 from common.errors import LogError
-from common.mcaplog import LogData
+from common.log.mcaplog import LogData
 
-from .logmetrics import clock_offset, load_pair, same_boot, sent_seqs
+from sim.logmetrics import clock_offset, load_pair, same_boot, sent_seqs
 
 ROLES = ("master", "slave")
 NO_TICK = -(10 ** 9)
@@ -129,9 +129,9 @@ def replay(logs: dict[str, LogData], link: str = "logged", overrides: list[str] 
     (one per tick of its log) and their largest difference from the logged ones. `overrides`
     (``KEY=VALUE``) change both sides' configuration: the same timing with, say, another
     estimator."""
-    from common import side as sd
+    from common.control import side as sd
 
-    from .actuator import SimActuator
+    from sim.actuator import SimActuator
 
     if link not in ("logged", "ideal"):
         raise ValueError(f"link must be 'logged' or 'ideal', not {link!r}")

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 
 from common.config import to_dict, to_toml
-from common.mcaplog import TICK_FIELDS, McapSink
+from common.log.mcaplog import TICK_FIELDS, McapSink
 
-from .experiment import RunResult
+from sim.experiment import RunResult
 
 # tick field -> trace name, per side ("{s}" is m or s)
 _MAP = {

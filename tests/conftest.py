@@ -17,4 +17,4 @@ def compare_results():
 
 def teleop_cmd():
     exe = Path(sys.executable).with_name("teleop")
-    return [str(exe)] if exe.exists() else [sys.executable, "-m", "common.cli"]
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", "common.cli.main"]

@@ -12,7 +12,7 @@ import time
 
 import zenoh
 
-from common.bilateral import Packet
+from common.packet import Packet
 from transport.keys import ROLES, state_key
 from transport.wire import Message, encode, session_id
 

@@ -9,7 +9,7 @@ import json
 import sys
 import time
 
-from common.bilateral import Packet
+from common.packet import Packet
 from common.config import load_config
 from transport.link import open_link
 

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Callable
 
 from common.errors import LogError
-from common.mcaplog import read_log
+from common.log.mcaplog import read_log
 
 from conftest import teleop_cmd
 

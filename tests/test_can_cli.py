@@ -8,7 +8,7 @@ import uuid
 
 import pytest
 
-from common.cli import main
+from common.cli.main import main
 from common.config import load_config
 from sim.can_motor import SimMitMotor, SimOdrive
 

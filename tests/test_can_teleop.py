@@ -15,9 +15,9 @@ import time
 
 import pytest
 
-from common.demo import free_port, run_can_pair, summarize, teleop_argv
+from sim.demo import free_port, run_can_pair, summarize, teleop_argv
 from common.errors import TeleopError
-from common.mcaplog import read_log
+from common.log.mcaplog import read_log
 from sim.can_pair import DRIVE_DRAIN_S, ROLE_CONFIGS, bus_sets, kill_group, spawn, start_drive, stop_process, \
     unique_bus
 

@@ -101,7 +101,7 @@ DRIVER = textwrap.dedent("""
     import sys, time
     from common.config import load_config
     from common.motors.driver import MitMotor
-    from common.signals import raise_on_sigterm
+    from common.runtime.signals import raise_on_sigterm
     grp, port, how = sys.argv[1], sys.argv[2], sys.argv[3]
     cfg = load_config(None, ['can.interface="udp_multicast"', f'can.channel="{grp}"',
                              f'can.bus_options=["port={port}"]', 'can.reply_timeout_s=0.05'])

@@ -22,7 +22,7 @@ def test_sim_json_has_the_spec_metric_names_and_out_writes_mcap_and_png(tmp_path
     m = json.loads(r.stdout)
     assert set(METRIC_NAMES) <= set(m)
     assert m["stable"] is True and 0 < m["max_sync_error_deg"] < 0.1
-    from common.mcaplog import read_log
+    from common.log.mcaplog import read_log
     log = read_log(tmp_path / "sim-dob.mcap")
     assert log.complete
     ticks = log.arrays("/slave/tick")

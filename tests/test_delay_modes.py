@@ -10,9 +10,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from common.bilateral import MODES, Packet, coupling_params, make_mode
+from common.packet import Packet
+from common.control.coupling import MODES, coupling_params, make_mode
 from common.config import DELAY_MODES, load_config
-from common.delay_modes import (History, _ring_put, history_init, history_lookup, smoothed_delay,
+from common.control.delay_modes import (History, _ring_put, history_init, history_lookup, smoothed_delay,
                                 measured_one_way_samples, tdpa_passivity_controller,
                                 wave_master_port, wave_slave_port)
 from common.errors import ConfigError

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from common.config import load_config
-from common.mcaplog import read_log
+from common.log.mcaplog import read_log
 from runtime_support import Sides, events, free_port
 
 ROOT = Path(__file__).resolve().parents[1]

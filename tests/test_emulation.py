@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from common.bilateral import Packet
+from common.packet import Packet
 from common.config import load_config
 from common.errors import ConfigError, LinkError
 from transport.channel import delay_samples, newest_received, sample_delays_s, sample_losses

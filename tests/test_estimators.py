@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from common.config import ESTIMATOR_KINDS, load_config
-from common.estimators import estimator_params, make_estimator
-from common.law import law_params, master_command, saturate, slave_command
+from common.control.estimators import estimator_params, make_estimator
+from common.control.law import law_params, master_command, saturate, slave_command
 from sim.models import PlantParams, integrate
 
 DT = 0.001

@@ -5,7 +5,7 @@ import subprocess
 
 import pytest
 
-from common.bilateral import Packet
+from common.packet import Packet
 from common.config import load_config
 from common.errors import ConfigError, LinkError
 from link_support import children, no_leaks  # noqa: F401  (fixtures)

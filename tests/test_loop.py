@@ -2,7 +2,7 @@
 
 import time
 
-from common.loop import Pacer
+from common.runtime.pacer import Pacer
 
 
 def test_aligned_deadlines_sit_on_multiples_of_the_period_and_count_missed_ones():
@@ -40,7 +40,7 @@ def test_unaligned_deadlines_follow_the_start():
 def test_histogram_percentiles_are_those_of_the_samples_to_the_microsecond():
     import numpy as np
 
-    from common.loop import HIST_US, Histogram
+    from common.runtime.pacer import HIST_US, Histogram
     rng = np.random.default_rng(7)
     samples = np.concatenate([rng.integers(0, 80, 5000), rng.integers(300, 20000, 60),
                               [HIST_US + 5]])         # one beyond the range: the overflow bin

@@ -3,7 +3,7 @@ counts instead of blocking; nothing queued before close() is lost."""
 
 from __future__ import annotations
 
-from common.mcaplog import McapSink, read_log
+from common.log.mcaplog import McapSink, read_log
 
 
 def test_every_record_put_before_close_is_in_the_file_in_order(tmp_path):

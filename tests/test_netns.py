@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.mcaplog import read_log
+from common.log.mcaplog import read_log
 from sim.logmetrics import clock_offset, pair_metrics
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -6,7 +6,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from common.bilateral import Packet
+from common.packet import Packet
 from common.config import load_config
 from transport.link import Received
 from transport.playout import (TICK_MASK, LagWindow, Playout, PlayoutParams, playout_params,

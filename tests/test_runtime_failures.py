@@ -17,7 +17,7 @@ import time
 import numpy as np
 import pytest
 
-from common.mcaplog import read_log
+from common.log.mcaplog import read_log
 from runtime_support import Sides, events, free_port, wait_for_event
 
 pytestmark = pytest.mark.timeout(120)

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from common.bilateral import Packet
+from common.packet import Packet
 from common.config import load_config
-from common.side import COUPLED, RAMP, SAFE, WAITING, link_timeout_s, side_init, side_params, side_step
+from common.control.side import COUPLED, RAMP, SAFE, WAITING, link_timeout_s, side_init, side_params, side_step
 
 
 def steps(p, s, n, remote, age, x1=0.0, x2=0.0):
@@ -84,7 +84,7 @@ def test_timeout_counts_beyond_the_injected_delay():
 def _skipping_run(kind, skips, catch):
     """A master on the simulated plant, the operator pushing, whose loop misses `skips[n]`
     deadlines before tick n (the plant goes on under the last command meanwhile)."""
-    from common import side as sd
+    from common.control import side as sd
     from sim.actuator import SimActuator
     cfg = load_config(None, [f"estimator.kind={kind}"])
     p = sd.side_params(cfg, "master")

@@ -1,4 +1,4 @@
-"""A repeated SIGTERM never cuts an exit path short (common.signals), in a real subprocess: the
+"""A repeated SIGTERM never cuts an exit path short (common.runtime.signals), in a real subprocess: the
 first one unwinds, the ones that arrive while the motor is being disabled are ignored."""
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 SCRIPT = textwrap.dedent("""
     import sys, time
-    from common.signals import exit_path, raise_on_sigterm
-    from common.runtime import StopFlag, install_signal_handlers, ESCALATE_AFTER_S
+    from common.runtime.signals import exit_path, raise_on_sigterm
+    from common.runtime.shell import StopFlag, install_signal_handlers, ESCALATE_AFTER_S
     mode = sys.argv[1]
     stop = StopFlag()
     if mode == "script":

@@ -5,9 +5,9 @@ import time
 
 import pytest
 
-from common.bilateral import Packet
+from common.packet import Packet
 from common.config import load_config
-from common.loop import ThreadPriority
+from common.runtime.pacer import ThreadPriority
 from transport.bench import free_port
 from transport.link import open_link
 

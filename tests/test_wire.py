@@ -7,7 +7,7 @@ import zlib
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from common.bilateral import Packet
+from common.packet import Packet
 from transport import wire
 from transport.wire import Decoder, Message, encode, session_id
 

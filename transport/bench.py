@@ -20,11 +20,11 @@ import threading
 import time
 from typing import Any
 
-from common.bilateral import Packet
+from common.packet import Packet
 from common.config import Config, load_config
 from common.errors import ConfigError, LinkError
 
-from .link import Link, open_link
+from transport.link import Link, open_link
 
 PERIOD_NS = 1_000_000
 WARMUP_S = 0.3

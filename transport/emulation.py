@@ -23,7 +23,7 @@ import numpy as np
 
 from common.config import ChannelConfig
 
-from .channel import sample_delays_s, sample_losses
+from transport.channel import sample_delays_s, sample_losses
 
 DIRECTIONS = ("m2s", "s2m")
 BLOCK = 1 << 16   # packets per block of draws (65 s at 1 kHz); bursts are cut only at block ends

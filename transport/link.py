@@ -26,14 +26,14 @@ import weakref
 from collections import deque
 from typing import Any, NamedTuple
 
-from common.bilateral import Packet
+from common.packet import Packet
 from common.config import Config
 from common.errors import ConfigError, LinkError
 
-from . import wire
-from .emulation import ChannelEmulator, percentiles
-from .keys import check_role, peer_role
-from .wire import Decoder, Message, encode, session_id
+from transport import wire
+from transport.emulation import ChannelEmulator, percentiles
+from transport.keys import check_role, peer_role
+from transport.wire import Decoder, Message, encode, session_id
 
 RTT_SMOOTHING = 1.0 / 8.0   # gain of the smoothed round trip, as TCP's SRTT (RFC 6298)
 ARRIVALS_KEPT = 256         # newest-so-far messages kept for `Link.drain` (a quarter second)

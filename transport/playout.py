@@ -31,18 +31,12 @@ from typing import Any, NamedTuple, Sequence
 import numpy as np
 
 from common.config import Config
+from common.packet import TICK_MASK, TICK_SHIFT, tick_flags
 
-from .link import Received
+from transport.link import Received
 
-TICK_SHIFT = 24
-TICK_MASK = 0xFF
 WINDOW = 1000         # arrivals whose delays (in ticks) the lag is the quantile of
 TICK_SLACK = 32       # most ticks a message's number may differ from its send time's (jitter)
-
-
-def tick_flags(tick: int) -> int:
-    """The `flags` bits that carry a sender's loop deadline number."""
-    return (tick & TICK_MASK) << TICK_SHIFT
 
 
 class PlayoutParams(NamedTuple):

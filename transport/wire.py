@@ -23,7 +23,7 @@ import struct
 import zlib
 from typing import NamedTuple
 
-from common.bilateral import Packet
+from common.packet import Packet
 
 MAGIC = 0x504F4C54              # b"TLOP" read as a little-endian u32
 VERSION = 1
@@ -38,9 +38,6 @@ SIZE = _BODY.size + _CRC.size   # 108
 REJECTION_KINDS = ("size", "magic", "version", "session", "role", "checksum", "nonfinite",
                    "stale")
 
-# Status flag bits a side may set (the runtime may define more in the upper 16 bits).
-FLAG_SAFE = 1 << 0              # the sender is in safe mode (its command is not the law's)
-FLAG_REMOTE_TIMEOUT = 1 << 1    # the sender has not heard from its remote within link.timeout_ms
 
 
 class Message(NamedTuple):

@@ -38,8 +38,8 @@ import zenoh
 from common.config import Config, ZenohConfig
 from common.errors import ConfigError, LinkError
 
-from .keys import state_key
-from .link import Link
+from transport.keys import state_key
+from transport.link import Link
 
 _ACTIVE: list["ZenohLink"] = []
 _ACTIVE_LOCK = threading.Lock()

@@ -13,8 +13,8 @@ import time
 from common.actuator import open_actuator
 from common.errors import ActuatorError
 
-from .cli_common import add_bus_arguments, config_from, protocol_of
-from common.signals import raise_on_sigterm
+from common.motors.cli_common import add_bus_arguments, config_from, protocol_of
+from common.runtime.signals import raise_on_sigterm
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -13,9 +13,9 @@ import time
 
 from common.errors import ConfigError
 
-from . import mit, odrive as od
-from .cli_common import add_bus_arguments, config_from, protocol_of
-from .driver import mit_profile, open_bus, to_message
+from common.motors import mit, odrive as od
+from common.motors.cli_common import add_bus_arguments, config_from, protocol_of
+from common.motors.driver import mit_profile, open_bus, to_message
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -39,10 +39,10 @@ import can
 from common.actuator import ActuatorBase, Feedback
 from common.config import CanConfig, Config, parse_value
 from common.errors import ActuatorError, ConfigError
-from common.signals import exit_path
+from common.runtime.signals import exit_path
 
-from . import mit, odrive as od
-from .frame import Frame
+from common.motors import mit, odrive as od
+from common.motors.frame import Frame
 
 log = logging.getLogger("teleop.can")
 TWO_PI = 2.0 * math.pi

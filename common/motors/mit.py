@@ -16,7 +16,7 @@ import struct
 from dataclasses import dataclass, replace
 from typing import NamedTuple
 
-from .frame import Frame
+from common.motors.frame import Frame
 
 P_BITS, V_BITS, K_BITS, T_BITS = 16, 12, 12, 12
 

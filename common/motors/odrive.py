@@ -13,7 +13,7 @@ import struct
 from enum import IntEnum
 from typing import NamedTuple
 
-from .frame import Frame
+from common.motors.frame import Frame
 
 VERSIONS = ("0.6", "0.5")
 DLC = 8

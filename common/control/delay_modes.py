@@ -1,6 +1,6 @@
 """Delay-robust bilateral coupling modes: TDPA, wave variables, delay-scheduled force filtering.
 
-Each mode is the ``init/aux/command`` triple of `common.bilateral` (see there), pure and written
+Each mode is the ``init/aux/command`` triple of `common.control.coupling` (see there), pure and written
 for Python floats (one joint, the real-time path) and numpy arrays (a simulated batch) alike.
 The study that chose between them is `docs/delay-modes.md` (`python -m sim.delay_study`).
 
@@ -30,8 +30,8 @@ from __future__ import annotations
 import math
 from typing import Any, NamedTuple
 
-from .estimators import _ops
-from .law import HALVES
+from common.control.estimators import _ops
+from common.control.law import HALVES
 
 
 def _like(x: Any) -> Any:

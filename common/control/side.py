@@ -24,10 +24,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
-from .bilateral import CouplingParams, ModeSpec, Packet, coupling_params, make_mode, resolve_mode
-from .config import Config
-from .estimators import EstimatorOutput, EstimatorParams, EstimatorSpec, estimator_params, make_estimator
-from .law import saturate
+from common.control.coupling import CouplingParams, ModeSpec, coupling_params, make_mode, resolve_mode
+from common.packet import Packet
+from common.config import Config
+from common.control.estimators import EstimatorOutput, EstimatorParams, EstimatorSpec, estimator_params, make_estimator
+from common.control.law import saturate
 
 WAITING, RAMP, COUPLED, SAFE = 0, 1, 2, 3
 PHASES = ("waiting", "ramp", "coupled", "safe")

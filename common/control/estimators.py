@@ -25,8 +25,8 @@ from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
-from .config import ESTIMATOR_KINDS, Config
-from .errors import ConfigError
+from common.config import ESTIMATOR_KINDS, Config
+from common.errors import ConfigError
 
 
 # -- operations that differ between floats and arrays -------------------------------------------

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from .cli_common import add_config_arguments, resolve_config
-from .config import to_toml
+from common.cli.helpers import add_config_arguments, resolve_config
+from common.config import to_toml
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -20,7 +20,7 @@ from typing import Any, Iterable
 import numpy as np
 import orjson
 
-from .errors import LogError
+from common.errors import LogError
 
 PROFILE = "teleop"
 

@@ -8,8 +8,8 @@ import math
 
 import numpy as np
 
-from .cli_common import fmt, print_json
-from .mcaplog import read_log
+from common.cli.helpers import fmt, print_json
+from common.log.mcaplog import read_log
 
 PHASE_NAMES = ("waiting", "ramp", "coupled", "safe")
 

@@ -13,7 +13,7 @@ A mode is three pure functions, chosen by name from `MODES` (config ``bilateral.
   command of sample n from the local packet and the newest received remote packet; ``diag`` is
   a tuple of `DIAG_NAMES` values for logging.
 
-``plain`` is the paper's (16); the delay-robust modes are in `common.delay_modes`.
+``plain`` is the paper's (16); the delay-robust modes are in `common.control.delay_modes`.
 """
 
 from __future__ import annotations
@@ -23,20 +23,11 @@ from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
-from . import delay_modes as dm
-from .config import DELAY_MODES, Config
-from .errors import ConfigError
-from .law import HALVES, LawParams, law_params
-
-
-class Packet(NamedTuple):
-    """What one side sends the other every sample."""
-    x1: Any
-    x2: Any
-    u_f: Any
-    a0: Any = 0.0
-    a1: Any = 0.0
-    a2: Any = 0.0
+from common.control import delay_modes as dm
+from common.config import DELAY_MODES, Config
+from common.errors import ConfigError
+from common.packet import Packet
+from common.control.law import HALVES, LawParams, law_params
 
 
 DIAG_NAMES = ("energy_in", "energy_out", "dissipated")

@@ -12,26 +12,26 @@ import importlib
 import importlib.util
 import sys
 
-from .errors import TeleopError
+from common.errors import TeleopError
 
 # "name" or "group name" -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("sim.cli", "one run of the reference experiment in the in-process simulator"),
     "compare": ("sim.cli_compare", "the four estimators side by side on the paper's experiment"),
     "sweep": ("sim.cli_sweep", "a grid over config keys, run as one vectorised batch"),
-    "config show": ("common.cli_config", "the whole resolved configuration as TOML"),
+    "config show": ("common.cli.config_cmd", "the whole resolved configuration as TOML"),
     "bench sim": ("sim.bench", "cost of an estimator step and simulator throughput"),
     "bench link": ("transport.bench", "round-trip time over Zenoh against a UDP baseline"),
     "master": ("master_side.main", "run the master process"),
     "slave": ("slave_side.main", "run the slave process"),
-    "demo": ("common.demo", "master and slave as two processes over Zenoh, then a summary"),
-    "log info": ("common.cli_log", "summarise an MCAP log"),
+    "demo": ("sim.demo", "master and slave as two processes over Zenoh, then a summary"),
+    "log info": ("common.log.cli", "summarise an MCAP log"),
     "log replay": ("sim.replay", "re-run a two-process run from its logs in one process, on its "
                    "own timing"),
     "plot": ("sim.cli_plot", "draw the paper's panels from one or both MCAP logs"),
     "can scan": ("common.motors.cli_scan", "which motors answer on a CAN bus"),
     "can check": ("common.motors.cli_check", "enable, small torque, read back, disable, report"),
-    "bench can": ("common.motors.bench", "CAN cycle time command → reply with a simulated drive"),
+    "bench can": ("sim.can_bench", "CAN cycle time command → reply with a simulated drive"),
 }
 
 def _spec(module: str) -> bool:

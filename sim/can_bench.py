@@ -19,7 +19,7 @@ from pathlib import Path
 
 from common.config import load_config
 
-from .driver import MitMotor, OdriveMotor
+from common.motors.driver import MitMotor, OdriveMotor
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from .cli_common import add_config_arguments, jsonable, resolve_config
+from common.cli.helpers import add_config_arguments, jsonable, resolve_config
 
 
 def add_side_arguments(p: argparse.ArgumentParser, role: str) -> None:
@@ -18,7 +18,7 @@ def add_side_arguments(p: argparse.ArgumentParser, role: str) -> None:
 
 
 def run_side_cli(role: str, args: argparse.Namespace) -> int:
-    from .runtime import install_signal_handlers, run_side, StopFlag
+    from common.runtime.shell import install_signal_handlers, run_side, StopFlag
     cfg = resolve_config(args)
     stop = StopFlag()
     install_signal_handlers(stop)

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 from typing import Any, Iterable
 
-from .config import Config, load_config
+from common.config import Config, load_config
 
 
 def add_config_arguments(p: argparse.ArgumentParser) -> None:

@@ -24,20 +24,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from . import side as sd
-from .actuator import open_actuator
-from .bilateral import resolve_mode
-from .cli_common import jsonable
-from .config import Config, to_dict, to_toml
-from .errors import LinkTimeout, TeleopError
-from .loop import Pacer, ThreadPriority, apply_gc_policy, configure_process, restore_gc
-from .mcaplog import EVENT_FIELDS, TICK_FIELDS, McapSink
-from .signals import closing, exit_path
+from common.control import side as sd
+from common.actuator import open_actuator
+from common.control.coupling import resolve_mode
+from common.cli.helpers import jsonable
+from common.config import Config, to_dict, to_toml
+from common.errors import LinkTimeout, TeleopError
+from common.runtime.pacer import Pacer, ThreadPriority, apply_gc_policy, configure_process, restore_gc
+from common.log.mcaplog import EVENT_FIELDS, TICK_FIELDS, McapSink
+from common.runtime.signals import closing, exit_path
 
-from transport.playout import Playout, playout_params, tick_flags  # noqa: E402
-from transport.wire import FLAG_REMOTE_TIMEOUT, FLAG_SAFE  # noqa: E402  (the wire's own bits)
-
-FLAG_STOPPING = 1 << 16       # the sender ends its run; the receiver ends too, without alarm
+from common.packet import FLAG_REMOTE_TIMEOUT, FLAG_SAFE, FLAG_STOPPING, tick_flags
 
 def flatten(d: dict, prefix: str = "") -> dict[str, Any]:
     """A nested dict as one level of dotted keys, e.g. ``{"a": {"b": 1}}`` → ``{"a.b": 1}``."""
@@ -122,7 +119,7 @@ def install_signal_handlers(stop: StopFlag) -> None:
     process stuck outside the loop still unwinds through run_side's `finally` and disables its
     motor. A repeat within that time is the same request delivered twice (`timeout` signals its
     child and then its whole process group; Ctrl-C reaches every process of the terminal's group)
-    and is ignored. It raises once at most, and never inside an exit path (`common.signals`:
+    and is ignored. It raises once at most, and never inside an exit path (`common.runtime.signals`:
     run_side's `finally`, an actuator's close), which runs whole: the disable and the log."""
     first = [0.0]
     raised = [False]

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from .config import Config
+from common.config import Config
 
 
 @dataclass(frozen=True, slots=True)

@@ -17,10 +17,10 @@ import sys
 import time
 from pathlib import Path
 
-from .cli_common import Progress, add_config_arguments, print_json, resolve_config, table
-from .bilateral import resolve_mode
-from .config import Config, with_overrides
-from .errors import TeleopError
+from common.cli.helpers import Progress, add_config_arguments, print_json, resolve_config, table
+from common.control.coupling import resolve_mode
+from common.config import Config, with_overrides
+from common.errors import TeleopError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -46,7 +46,7 @@ def free_port() -> int:
 
 def teleop_argv() -> list[str]:
     exe = Path(sys.executable).with_name("teleop")
-    return [str(exe)] if exe.exists() else [sys.executable, "-m", "common.cli"]
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", "common.cli.main"]
 
 
 def _stop(proc: subprocess.Popen, grace_s: float = 3.0) -> None:
@@ -153,7 +153,7 @@ def run_can_pair(protocol: str, overrides: list[str], out: Path, progress: Progr
 
 
 def _can_info(cfg: Config, pair: dict) -> dict:
-    from common.mcaplog import read_log
+    from common.log.mcaplog import read_log
     from sim.can_pair import can_measurement_age_s, operator_clock_lead_s
     dt = cfg.runtime.period_s
     act = {r: s.get("actuator", {}) for r, s in pair["summaries"].items()}

@@ -1,0 +1,37 @@
+"""What one side sends the other every sample, and the status bits beside it.
+
+The control core builds a `Packet`; the transport encodes it (`transport.wire`) with the
+`FLAG_*` bits in the message's ``flags`` word. Both take them from here, so neither pulls in
+the other.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+
+class Packet(NamedTuple):
+    """A side's state of one sample: measured position and velocity, its force value ``u_f``,
+    and three values of the delay mode that runs (`common.control.coupling.ModeSpec.aux_names`
+    names them per mode; 0 where the mode sends none)."""
+    x1: Any
+    x2: Any
+    u_f: Any
+    a0: Any = 0.0
+    a1: Any = 0.0
+    a2: Any = 0.0
+
+
+# status bits of a message's `flags` word (docs/wire.md)
+FLAG_SAFE = 1 << 0              # the sender is in safe mode (its command is not the law's)
+FLAG_REMOTE_TIMEOUT = 1 << 1    # the sender has not heard from its remote within link.timeout_ms
+FLAG_STOPPING = 1 << 16         # the sender ends its run; the receiver ends too, without alarm
+
+# bits 24-31 carry the sender's loop deadline number mod 256 (the playout buffer reads it)
+TICK_SHIFT = 24
+TICK_MASK = 0xFF
+
+
+def tick_flags(tick: int) -> int:
+    """The `flags` bits that carry a sender's loop deadline number."""
+    return (tick & TICK_MASK) << TICK_SHIFT
