@@ -22,6 +22,17 @@ class Packet(NamedTuple):
     a2: Any = 0.0
 
 
+class Received(NamedTuple):
+    """A remote state as the link delivers it."""
+    packet: Packet
+    seq: int
+    send_ns: int          # remote's monotonic_ns at send (meaningful locally only if shared clock)
+    age_s: float          # how old the values are now
+    flags: int
+    delivered_ns: int     # local monotonic_ns at which it became available
+    gap: int              # remote messages skipped between the previous newest and this one
+
+
 # status bits of a message's `flags` word (docs/wire.md)
 FLAG_SAFE = 1 << 0              # the sender is in safe mode (its command is not the law's)
 FLAG_REMOTE_TIMEOUT = 1 << 1    # the sender has not heard from its remote within link.timeout_ms

@@ -51,7 +51,8 @@ def side_step_us(cfg, mode: str, steps: int) -> float:
     from common.packet import Packet
     from common.config import with_overrides
     from common.control.side import side_init, side_params, side_step
-    p = side_params(with_overrides(cfg, [f"bilateral.delay_mode={mode}"]), "master")
+    from master_side.role import MASTER
+    p = side_params(with_overrides(cfg, [f"bilateral.delay_mode={mode}"]), MASTER)
     remote = Packet(0.1, 0.2, 0.3, 5.0, 3.0, 0.0)
     best = []
     for _ in range(3):

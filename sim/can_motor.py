@@ -40,6 +40,7 @@ import can
 
 from common.config import Config, load_config
 from common.errors import TeleopError
+from common.runtime.signals import StopFlag, install_signal_handlers
 from common.motors import mit, odrive as od
 from common.motors.driver import bus_thread_priority, mit_profile, mit_reply_id, open_bus, to_controller, to_drive, \
     to_message
@@ -645,22 +646,15 @@ def config_from_args(args: argparse.Namespace) -> Config:
 STOP_POLL_S = 0.05      # the main thread checks for a stop signal this often
 
 
-def stop_on_signals() -> list[int]:
-    """SIGTERM/SIGINT only append to the returned list, which the main thread polls.
-
-    No lock, no Event.set(): a handler calling Event.set() deadlocked on the Event's own lock
-    when a second SIGTERM — `timeout` forwards it, then signals its group — interrupted the first
-    one inside set(); the drive never exited and was SIGKILLed with its trace unfinished."""
-    stopping: list[int] = []
-
-    def _stop(signum: int, frame: Any) -> None:
-        stopping.append(signum)
-    signal.signal(signal.SIGTERM, _stop)
-    signal.signal(signal.SIGINT, _stop)
-    return stopping
+def stop_on_signals() -> StopFlag:
+    """A stop flag SIGTERM/SIGINT set, which the main thread polls (no escalation: a drive has
+    nothing to unwind but its thread)."""
+    stop = StopFlag()
+    install_signal_handlers(stop, escalate=False)
+    return stop
 
 
-def serve(stopping: list[int], duration_s: float) -> None:
+def serve(stopping: StopFlag, duration_s: float) -> None:
     """Print ``ready``, then return after `duration_s` or at a stop signal."""
     print("ready", flush=True)
     end = time.monotonic() + duration_s

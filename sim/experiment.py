@@ -4,16 +4,18 @@
 structural settings (estimator kind, measurement mode, timing, operator profile, delay mode) are
 advanced together as one numpy batch; every other key may differ from run to run.
 
-Per control sample n, exactly the spec's step order, for both sides:
+Per control sample n, both sides run the processes' own side step (`common.control.side`) in
+its two stages, so every equation has one implementation:
 
-1. measure the true plant; read the newest *received* remote (x1, x2, u_f);
-2. estimator output from its state at n;
-3. the law's half, saturated, held over the period;
-4. send own (x1, x2, u_f) of sample n;
-5. estimator update with the applied command;
+1. measure the true plant;
+2. `side_output`: estimator output from its state at n, and the packet of sample n;
+3. the link: each side gets the newest packet it has *received* (at zero delay, the other
+   side's packet of the same sample);
+4. `side_command`: the role's half of the law through the delay mode, saturated, held over the
+   period, and the estimator update with the applied command;
 
 then the true plant is integrated over [t_n, t_{n+1}) with the command held. Master and slave are
-stacked in one array of 2B so each estimator call serves both sides.
+stacked in one array of 2B (`sim.pair.stacked_role`) so each call serves both sides.
 
 The exchange follows the link: a packet sent at sample k is usable from sample k + ceil(d_k/dt),
 d_k its drawn one-way delay; a lost packet never arrives; a side uses the newest packet it has
@@ -30,16 +32,16 @@ from typing import Any, Callable
 import numpy as np
 
 from common.config import Config
-from common.control.estimators import EstimatorOutput, estimator_params, make_estimator
+from common.control.coupling import DIAG_NAMES, coupling_params, make_mode, resolve_mode, stack_coupling_params
+from common.control.estimators import EstimatorOutput, EstimatorSpec, estimator_params, make_estimator
+from common.control.side import COUPLED, SideParams, side_command, side_init, side_output
 from common.packet import Packet
-from common.control.coupling import (DIAG_NAMES, coupling_params, make_mode, resolve_mode,
-                              stack_coupling_params)
-from common.control.law import saturate
 from transport.playout import playout_newest, playout_params
 from transport.channel import (delay_samples, max_lag_samples, newest_received, sample_delays_s,
                                sample_losses)
 
 from sim.metrics import OnlineMetrics
+from sim.pair import stacked_role
 from sim.models import (MeasureParams, OperatorParams, PlantParams, WallParams,
                      measure, measure_init, measure_params, operator_force, operator_params,
                      operator_target, plant_params, wall_force, wall_params)
@@ -145,12 +147,8 @@ def _run_group(cfgs: list[Config], record: bool, tick: Callable[[int, int], None
     B = len(cfgs)
     dt = c0.sim.dt_s
     n_steps = int(round(c0.sim.duration_s / dt))
-    bank = EstimatorBank(cfgs)
-    cps = [coupling_params(c) for c in cfgs]
-    lp = _stack([c.law for c in cps], double=False)
-    cp = stack_coupling_params(cps, lp, dt)
-    mode = make_mode(resolve_mode(c0, networked=False))
-    has_aux = mode.name != "plain"      # plain sends no mode values: the ring stays zero there
+    sp = _side_params(cfgs, dt, full_output=record)
+    has_aux = sp.mode.name != "plain"      # plain sends no mode values: the ring stays zero there
     pp: PlantParams = _stack([plant_params(c) for c in cfgs], double=True)
     op: OperatorParams = _stack([operator_params(c) for c in cfgs], double=False)
     wp: WallParams = _stack([wall_params(c) for c in cfgs], double=False)
@@ -170,13 +168,11 @@ def _run_group(cfgs: list[Config], record: bool, tick: Callable[[int, int], None
     v = np.zeros(2 * B)
     ms = measure_init(mp, x, v)
     x1, x2 = x.copy(), v.copy()
-    es = bank.init(x1, x2)
+    ss = side_init(sp, x1, x2, phase=COUPLED)
     W = len(Packet._fields)
     ring = np.zeros((R, W, 2 * B))           # sent packets per sample, both sides
-    held_m = np.zeros((W, B))                # what the master holds of the slave
-    held_s = np.zeros((W, B))                # what the slave holds of the master
-    cs_m = mode.init(cp, np.zeros(B))
-    cs_s = mode.init(cp, np.zeros(B))
+    held = np.zeros((W, 2 * B))              # [what the master holds of the slave | the reverse]
+    held_m, held_s = held[:, :B], held[:, B:]
     last_m = np.full(B, -1)
     last_s = np.full(B, -1)
     xm_hist = np.zeros((Rm, B))
@@ -191,19 +187,18 @@ def _run_group(cfgs: list[Config], record: bool, tick: Callable[[int, int], None
             t = n * dt
             # 1. measure
             ms, x1, x2 = measure(mp, ms, x, v, dt)
-            # 2. estimator output (both sides)
-            o = bank.output(es, x1, x2, full=tr is not None)
-            uf = o.u_f
-            # 4 (values of sample n are what gets sent; at zero delay they are usable now)
+            # 2. estimator output and the packet of sample n (both sides)
+            sent = side_output(sp, ss, x1, x2)
+            pk = sent.packet
             slot = n % R
-            ring[slot, 0] = x1
-            ring[slot, 1] = x2
-            ring[slot, 2] = uf
+            ring[slot, 0] = pk.x1
+            ring[slot, 1] = pk.x2
+            ring[slot, 2] = pk.u_f
             if has_aux:
-                for j, (am, as_) in enumerate(zip(mode.aux(cp, "master", cs_m),
-                                                  mode.aux(cp, "slave", cs_s))):
-                    ring[slot, 3 + j, :B] = am
-                    ring[slot, 3 + j, B:] = as_
+                ring[slot, 3] = pk.a0
+                ring[slot, 4] = pk.a1
+                ring[slot, 5] = pk.a2
+            # 3. what each side has received by now
             k_s = new_s2m[n]                    # newest slave packet the master has
             if same_slot_s2m:
                 held_m[:] = ring[slot, :, B:]
@@ -223,52 +218,71 @@ def _run_group(cfgs: list[Config], record: bool, tick: Callable[[int, int], None
             if oracle_force:                    # study only: a zero-delay force channel
                 held_m[2] = ring[slot, 2, B:]
                 held_s[2] = ring[slot, 2, :B]
-            # 3. the law, saturated
-            loc_m = Packet(*ring[slot, :, :B])
-            loc_s = Packet(*ring[slot, :, B:])
-            cs_m, um, dg_m = mode.command(cp, "master", cs_m, loc_m, Packet(*held_m), 1.0, dt)
-            cs_s, us, dg_s = mode.command(cp, "slave", cs_s, loc_s, Packet(*held_s), 1.0, dt)
-            u = np.concatenate([saturate(um, lp.u_max), saturate(us, lp.u_max)])
+            # 4. the law, saturated, and the estimator update with the applied command
+            ss, out = side_command(sp, ss, sent, Packet(*held), 0.0)
+            u = out.u
             # metrics at sample n, on true states and true forces
+            o = sent.out
+            uf = o.u_f
             fm = operator_force(op, x[:B], v[:B], t)
             fs = wall_force(wp, x[B:], v[B:])
             xm_hist[n % Rm] = x[:B]
             xmd = x[:B] if Rm == 1 else xm_hist[(n - np.minimum(fwd_delay, n)) % Rm, cols]
             metrics.add(x[:B], x[B:], xmd, fm, fs, uf[:B], uf[B:])
             if tr is not None:
-                row = {
-                    "t": t, "x_m": x[:B], "v_m": v[:B], "x_s": x[B:], "v_s": v[B:],
-                    "x1_m": x1[:B], "x2_m": x2[:B], "x1_s": x1[B:], "x2_s": x2[B:],
-                    "x_h": operator_target(op, t)[1], "u_m": u[:B], "u_s": u[B:],
-                    "uf_m": uf[:B], "uf_s": uf[B:], "f_m": fm, "f_s": fs,
-                    "that_m": o.t_hat[:B], "that_s": o.t_hat[B:],
-                    "sigma_m": o.sigma[:B], "sigma_s": o.sigma[B:],
-                    "phihat_m": o.phi_hat[:B], "phihat_s": o.phi_hat[B:],
-                    "psihat_m": o.psi_hat[:B], "psihat_s": o.psi_hat[B:],
-                    "age_m": (n - last_m) * dt, "age_s": (n - last_s) * dt,
-                    "uraw_m": um, "uraw_s": us,
-                    "rx1_m": held_m[0], "rx2_m": held_m[1], "ruf_m": held_m[2],
-                    "rx1_s": held_s[0], "rx2_s": held_s[1], "ruf_s": held_s[2],
-                    "uc_m": o.u_c[:B], "uc_s": o.u_c[B:], "chi_m": o.chi[:B], "chi_s": o.chi[B:],
-                }
-                for name, a, b in zip(DIAG_NAMES, dg_m, dg_s):
-                    row[f"{name}_m"], row[f"{name}_s"] = a, b
-                for k, val in row.items():
-                    tr[k][n] = val
-            # 5. estimator update with the applied command
-            es = bank.update(es, o, x1, x2, u, dt)
+                _record(tr, n, t, dt, B, x, v, x1, x2, u, out, o, fm, fs, op, held, last_m, last_s)
             # true plant over [t_n, t_n+1)
             x, v = plant.step(x, v, u, t)
             if (n + 1) % chunk == 0 or n + 1 == n_steps:
                 tick(chunk if (n + 1) % chunk == 0 else (n + 1) % chunk, B)
 
     res = metrics.result()
-    out = []
+    out_ = []
     for i, c in enumerate(cfgs):
         link = {"m2s_loss": float(inj_m2s["loss"][i]), "s2m_loss": float(inj_s2m["loss"][i])}
         traces = {k: a[:, i].copy() for k, a in tr.items()} if tr is not None else None
-        out.append(RunResult(c, res[i], traces, link))
-    return out
+        out_.append(RunResult(c, res[i], traces, link))
+    return out_
+
+
+def _side_params(cfgs: list[Config], dt: float, full_output: bool) -> SideParams:
+    """One `SideParams` for both sides of every run of a group, stacked [master | slave]: always
+    coupled (the simulated link never times out), the estimators of the runs behind one bank."""
+    B = len(cfgs)
+    cps = [coupling_params(c) for c in cfgs]
+    law = _stack([c.law for c in cps], double=True)
+    bank = EstimatorBank(cfgs, full_output)
+    c0 = cfgs[0]
+    return SideParams(
+        role=stacked_role(B), est=bank.spec, ep=None,
+        mode=make_mode(resolve_mode(c0, networked=False)),
+        cp=stack_coupling_params(cps + cps, law, dt), u_max=law.u_max, dt=dt,
+        timeout_s=float("inf"), ramp_s=c0.runtime.ramp_s, safe_damping=c0.runtime.safe_damping,
+        hold_stiffness=c0.runtime.hold_stiffness)
+
+
+def _half(v: Any, B: int, side: int) -> Any:
+    return v[side * B:(side + 1) * B] if isinstance(v, np.ndarray) and v.shape[-1] == 2 * B else v
+
+
+def _record(tr: dict, n: int, t: float, dt: float, B: int, x: np.ndarray, v: np.ndarray, x1: np.ndarray,
+            x2: np.ndarray, u: np.ndarray, out: Any, o: Any, fm: Any, fs: Any, op: Any,
+            held: np.ndarray, last_m: np.ndarray, last_s: np.ndarray) -> None:
+    """Row n of the traces (`TRACE_SIGNALS`)."""
+    row = {"t": t, "x_h": operator_target(op, t)[1], "f_m": fm, "f_s": fs}
+    for side, s in ((0, "m"), (1, "s")):
+        sl = slice(side * B, (side + 1) * B)
+        row.update({
+            f"x_{s}": x[sl], f"v_{s}": v[sl], f"x1_{s}": x1[sl], f"x2_{s}": x2[sl], f"u_{s}": u[sl],
+            f"uf_{s}": o.u_f[sl], f"that_{s}": o.t_hat[sl], f"sigma_{s}": o.sigma[sl],
+            f"phihat_{s}": o.phi_hat[sl], f"psihat_{s}": o.psi_hat[sl], f"uc_{s}": o.u_c[sl],
+            f"chi_{s}": o.chi[sl], f"uraw_{s}": _half(out.u_raw, B, side),
+            f"rx1_{s}": held[0, sl], f"rx2_{s}": held[1, sl], f"ruf_{s}": held[2, sl]})
+        for name, d in zip(DIAG_NAMES, out.diag):
+            row[f"{name}_{s}"] = _half(d, B, side)
+    row["age_m"], row["age_s"] = (n - last_m) * dt, (n - last_s) * dt
+    for k, val in row.items():
+        tr[k][n] = val
 
 
 class EstimatorBank:
@@ -278,8 +292,9 @@ class EstimatorBank:
     indices of its runs (both sides), and the outputs are scattered back.
     """
 
-    def __init__(self, cfgs: list[Config]):
+    def __init__(self, cfgs: list[Config], full: bool = False):
         B = len(cfgs)
+        self.full = full              # every output field merged (for traces), else u_f alone
         kinds = list(dict.fromkeys(c.estimator.kind for c in cfgs))
         self.parts = []
         for k in kinds:
@@ -290,15 +305,22 @@ class EstimatorBank:
         self.single = len(self.parts) == 1
         self.n = 2 * B
 
+    @property
+    def spec(self) -> EstimatorSpec:
+        """The bank as one estimator (its parameters are its own: `ep` is not used)."""
+        return EstimatorSpec("bank", lambda ep, x1, x2: self.init(x1, x2),
+                             lambda ep, es, x1, x2: self.output(es, x1, x2),
+                             lambda ep, es, o, x1, x2, u, dt: self.update(es, o, x1, x2, u, dt))
+
     def init(self, x1: np.ndarray, x2: np.ndarray) -> list:
         return [spec.init(ep, x1[idx], x2[idx]) for spec, idx, ep in self.parts]
 
-    def output(self, es: list, x1: np.ndarray, x2: np.ndarray, full: bool) -> Any:
+    def output(self, es: list, x1: np.ndarray, x2: np.ndarray) -> Any:
         if self.single:
             spec, _, ep = self.parts[0]
             return spec.output(ep, es[0], x1, x2)
         outs = [spec.output(ep, s, x1[idx], x2[idx]) for (spec, idx, ep), s in zip(self.parts, es)]
-        names = EstimatorOutput._fields if full else ("u_f",)
+        names = EstimatorOutput._fields if self.full else ("u_f",)
         merged = {}
         for name in names:
             a = np.empty(self.n)

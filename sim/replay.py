@@ -132,6 +132,7 @@ def replay(logs: dict[str, LogData], link: str = "logged", overrides: list[str] 
     from common.control import side as sd
 
     from sim.actuator import SimActuator
+    from sim.pair import ROLES as ROLE_OF
 
     if link not in ("logged", "ideal"):
         raise ValueError(f"link must be 'logged' or 'ideal', not {link!r}")
@@ -151,7 +152,7 @@ def replay(logs: dict[str, LogData], link: str = "logged", overrides: list[str] 
     for r in ROLES:
         sel = dl[r] != NO_TICK
         sent_at[r] = (dl[r][sel], tx[r][sel])
-    params = {r: sd.side_params(cfgs[r], r) for r in ROLES}
+    params = {r: sd.side_params(cfgs[r], ROLE_OF[r]) for r in ROLES}
     acts = {r: SimActuator(cfgs[r], r) for r in ROLES}
     states = {}
     for r in ROLES:
@@ -191,7 +192,7 @@ def replay(logs: dict[str, LogData], link: str = "logged", overrides: list[str] 
                                       age if remote is not None else None, int(missed[r][i]))
         act.command(out.u)
         packets[r][int(tx[r][i])] = out.packet
-        if out.event == 1 and not started[r]:
+        if out.event == sd.Event.PEER_HEARD and not started[r]:
             started[r] = True
             act.start_experiment()
     diff = {r: float(np.nanmax(np.abs(x_true[r] - ticks[r]["x_true"]))) for r in ROLES}

@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 
 from common.config import to_dict, to_toml
-from common.log.mcaplog import TICK_FIELDS, McapSink
+from common.log.mcaplog import McapSink
+from common.runtime.records import TICK_FIELDS
 
 from sim.experiment import RunResult
 
@@ -43,7 +44,7 @@ def write_run_mcap(res: RunResult, path: str | Path, source: str = "sim") -> Pat
                 rec = {k: 0.0 for k in TICK_FIELDS}
                 rec.update({k: float(a[i]) for k, a in cols.items()})
                 rec.update(t_s=float(t[i]), seq=i, x_h=float(xh[i]), remote_seq=-1, gain=1.0,
-                           safe=0, compute_us=0.0, lateness_us=0.0,
+                           phase=2, compute_us=0.0, lateness_us=0.0,
                            remote_a0=0.0, remote_a1=0.0, remote_a2=0.0)
                 sink.put(cid, int(round(t[i] * 1e9)), rec)
     return Path(path)

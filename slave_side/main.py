@@ -1,15 +1,17 @@
-"""`teleop slave`: the slave process (the environment's side)."""
+"""`teleop slave`: the slave process (the environment's side): its role, over Zenoh."""
 
 from __future__ import annotations
 
 import argparse
 
 from common.runtime.cli import add_side_arguments, run_side_cli
+from slave_side.role import SLAVE
+from transport.link import open_link
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    add_side_arguments(p, "slave")
+    add_side_arguments(p, SLAVE.name)
 
 
 def run(args: argparse.Namespace) -> int:
-    return run_side_cli("slave", args)
+    return run_side_cli(SLAVE, args, lambda cfg, role: open_link("zenoh", cfg, role))

@@ -13,10 +13,13 @@ from hypothesis import strategies as st
 from common.packet import Packet
 from common.control.coupling import MODES, coupling_params, make_mode
 from common.config import DELAY_MODES, load_config
-from common.control.delay_modes import (History, _ring_put, history_init, history_lookup, smoothed_delay,
-                                measured_one_way_samples, tdpa_passivity_controller,
-                                wave_master_port, wave_slave_port)
+from common.control.delay_modes import (History, _ring_put, history_init, history_lookup,
+                                        measured_one_way_samples, smoothed_delay,
+                                        tdpa_passivity_controller)
+from master_side.modes import wave_master_port
+from slave_side.modes import wave_slave_port
 from common.errors import ConfigError
+from slave_side.role import SLAVE
 from sim.experiment import run, run_batch
 
 SHORT = ["sim.duration_s=12"]
@@ -127,10 +130,10 @@ def test_modes_run_on_python_floats_one_joint():
     for name, mode in MODES.items():
         s = mode.init(p, 0.0)
         for n in range(5):
-            aux = mode.aux(p, "slave", s)
+            aux = mode.aux(p, SLAVE, s)
             loc = Packet(0.1 * n, 0.2, 0.05, *aux)
             rem = Packet(0.1 * n + 0.01, 0.25, 0.3, *(float(a) for a in aux))
-            s, u, diag = mode.command(p, "slave", s, loc, rem, 1.0, 1e-3)
+            s, u, diag = mode.command(p, SLAVE, s, loc, rem, 1.0, 1e-3)
             assert type(u) is float and math.isfinite(u), name
             assert len(diag) == 3 and all(type(float(x)) is float for x in diag)
 

@@ -8,7 +8,9 @@ from hypothesis import given, settings, strategies as st
 
 from common.config import ESTIMATOR_KINDS, load_config
 from common.control.estimators import estimator_params, make_estimator
-from common.control.law import law_params, master_command, saturate, slave_command
+from common.control.law import law_params, saturate
+from master_side.law import master_command
+from slave_side.law import slave_command
 from sim.models import PlantParams, integrate
 
 DT = 0.001

@@ -82,9 +82,9 @@ def test_both_coupled_and_stopped_cleanly(run):
         a, w = ticks(log, role)
         # coupled nearly all the time; a loaded 2-vCPU machine may stall a loop past the
         # timeout now and then, which safe mode then catches (counted, not hidden)
-        assert (a["safe"][w] == 2).any()
-        assert np.isin(a["safe"][w], (1, 2)).mean() > 1 - MAX_SAFE_FRACTION
-        assert (a["safe"][w] == 3).mean() < MAX_SAFE_FRACTION
+        assert (a["phase"][w] == 2).any()
+        assert np.isin(a["phase"][w], (1, 2)).mean() > 1 - MAX_SAFE_FRACTION
+        assert (a["phase"][w] == 3).mean() < MAX_SAFE_FRACTION
         cfg = json.loads(log.attachments["config.json"])
         assert cfg["link"]["shared_clock"] is False and cfg["zenoh"]["scouting"] == "off"
         summary = json.loads(log.metadata["summary"]["json"])

@@ -65,7 +65,7 @@ def test_slave_killed_master_goes_safe_then_stops_cleanly(sides):
     assert ("safe", "link lost: safe mode") in kinds
     assert kinds[-1][0] == "disabled" and ("stop", "signal SIGTERM") in kinds
     a = m.arrays("/master/tick")
-    t, seq, age, phase = a["log_time_ns"], a["remote_seq"], a["remote_age_s"], a["safe"]
+    t, seq, age, phase = a["log_time_ns"], a["remote_seq"], a["remote_age_s"], a["phase"]
     assert (phase == 2).any(), "the master never coupled"
     last = seq.max()
     arrived = np.flatnonzero(seq == last)[0]          # the tick that first used the last packet
@@ -83,7 +83,7 @@ def test_slave_killed_master_goes_safe_then_stops_cleanly(sides):
     s = read_log(sides.log("slave"))
     assert not s.complete
     st = s.arrays("/slave/tick")
-    assert (st["safe"] == 2).any()
+    assert (st["phase"] == 2).any()
     lost_s = (kill_ns - st["log_time_ns"][-1]) * 1e-9
     assert 0.0 <= lost_s <= FLUSH_LOSS_S, lost_s
     # what the slave logged is what the master received, up to its last flush
@@ -106,7 +106,7 @@ def test_peer_that_never_comes_is_one_line_exit_2(sides):
     assert log.complete and p.returncode == 2
     kinds = [e["kind"] for e in events(log, "master")]
     assert "error" in kinds and kinds[-1] == "disabled"
-    assert not (log.arrays("/master/tick")["safe"] != 0).any()   # never left WAITING
+    assert not (log.arrays("/master/tick")["phase"] != 0).any()   # never left WAITING
 
 
 @pytest.mark.parametrize("sig_master,sig_slave", [(signal.SIGINT, signal.SIGTERM)])
@@ -134,7 +134,7 @@ def test_signals_mid_run_stop_both_cleanly(sides, sig_master, sig_slave):
         t_stop = stop[0]["t_s"]
         assert not [e for e in evs if e["kind"] == "safe" and e["t_s"] >= t_stop]
         a = log.arrays(f"/{role}/tick")
-        assert not (a["safe"][a["t_s"] >= t_stop] == 3).any()
+        assert not (a["phase"][a["t_s"] >= t_stop] == 3).any()
         summary = json.loads((sides.tmp / f"{role}-summary.json").read_text())
         assert summary["actuator_disabled"] is True
         assert json.loads(log.metadata["summary"]["json"])["actuator_disabled"] is True

@@ -5,6 +5,8 @@ import pytest
 
 from common.packet import Packet
 from common.config import load_config
+from master_side.role import MASTER
+from slave_side.role import SLAVE
 from common.control.side import COUPLED, RAMP, SAFE, WAITING, link_timeout_s, side_init, side_params, side_step
 
 
@@ -18,7 +20,7 @@ def steps(p, s, n, remote, age, x1=0.0, x2=0.0):
 
 def test_waiting_then_ramp_then_coupled_then_safe_then_back():
     cfg = load_config(overrides=["runtime.ramp_s=0.01", "bilateral.delay_mode=plain"])
-    p = side_params(cfg, "slave")
+    p = side_params(cfg, SLAVE)
     s = side_init(p, 0.0, 0.0)
     s, _ = steps(p, s, 5, None, None)
     assert s.phase == WAITING and s.gain == 0.0
@@ -39,7 +41,7 @@ def test_waiting_then_ramp_then_coupled_then_safe_then_back():
 
 def test_gain_ramps_linearly_over_ramp_s():
     cfg = load_config(overrides=["runtime.ramp_s=0.1"])
-    p = side_params(cfg, "master")
+    p = side_params(cfg, MASTER)
     s = side_init(p, 0.0, 0.0)
     gains = []
     for _ in range(120):
@@ -51,7 +53,7 @@ def test_gain_ramps_linearly_over_ramp_s():
 
 def test_slave_safe_mode_holds_the_position_it_had():
     cfg = load_config(overrides=["runtime.ramp_s=0"])
-    p = side_params(cfg, "slave")
+    p = side_params(cfg, SLAVE)
     s = side_init(p, 0.0, 0.0)
     s, _ = steps(p, s, 3, Packet(0.0, 0.0, 0.0), 0.001, x1=2.0)
     s, outs = steps(p, s, 1, Packet(0.0, 0.0, 0.0), 1.0, x1=2.0)      # link lost at 2 deg
@@ -61,7 +63,7 @@ def test_slave_safe_mode_holds_the_position_it_had():
 
 
 def test_master_safe_mode_is_local_damping_only():
-    p = side_params(load_config(), "master")
+    p = side_params(load_config(), MASTER)
     s = side_init(p, 0.0, 0.0)
     s, outs = steps(p, s, 1, None, None, x1=1.0, x2=2.0)
     assert outs[0].u == pytest.approx(-p.safe_damping * 2.0)
@@ -69,7 +71,7 @@ def test_master_safe_mode_is_local_damping_only():
 
 def test_estimator_gets_the_saturated_command():
     cfg = load_config(overrides=["bilateral.u_max=0.1", "runtime.ramp_s=0", "bilateral.delay_mode=plain"])
-    p = side_params(cfg, "slave")
+    p = side_params(cfg, SLAVE)
     s = side_init(p, 0.0, 0.0)
     s, outs = steps(p, s, 1, Packet(5.0, 0.0, 0.0), 0.001)
     assert outs[0].u_raw > 1.0 and outs[0].u == pytest.approx(0.1)
@@ -77,8 +79,8 @@ def test_estimator_gets_the_saturated_command():
 
 def test_timeout_counts_beyond_the_injected_delay():
     cfg = load_config(overrides=["link.m2s.delay_ms=40", "link.m2s.jitter_ms=5"])
-    assert link_timeout_s(cfg, "slave") == pytest.approx(0.095)
-    assert link_timeout_s(cfg, "master") == pytest.approx(0.050)
+    assert link_timeout_s(cfg, SLAVE) == pytest.approx(0.095)
+    assert link_timeout_s(cfg, MASTER) == pytest.approx(0.050)
 
 
 def _skipping_run(kind, skips, catch):
@@ -87,7 +89,7 @@ def _skipping_run(kind, skips, catch):
     from common.control import side as sd
     from sim.actuator import SimActuator
     cfg = load_config(None, [f"estimator.kind={kind}"])
-    p = sd.side_params(cfg, "master")
+    p = sd.side_params(cfg, MASTER)
     act = SimActuator(cfg, "master")
     act.enable()
     act.start_experiment()

@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = textwrap.dedent("""
     import sys, time
     from common.runtime.signals import exit_path, raise_on_sigterm
-    from common.runtime.shell import StopFlag, install_signal_handlers, ESCALATE_AFTER_S
+    from common.runtime.signals import StopFlag, install_signal_handlers, ESCALATE_AFTER_S
     mode = sys.argv[1]
     stop = StopFlag()
     if mode == "script":

@@ -10,6 +10,7 @@ from common.config import load_config
 from common.runtime.pacer import ThreadPriority
 from transport.bench import free_port
 from transport.link import open_link
+from transport.zenoh_link import ZENOH_THREAD_PREFIXES
 
 
 def zenoh_threads():
@@ -32,7 +33,7 @@ def test_zenoh_threads_started_on_connect_are_raised_too():
     m_cfg = load_config(None, [*base, f"zenoh.listen={ep}"])
     s_cfg = load_config(None, [*base, f"zenoh.connect={ep}"])
     with open_link("zenoh", m_cfg, "master") as m:
-        prio = ThreadPriority(3)
+        prio = ThreadPriority(3, ZENOH_THREAD_PREFIXES)
         first = prio.apply()                     # before the peer: the session's own threads
         with open_link("zenoh", s_cfg, "slave") as s:
             end = time.monotonic() + 10

@@ -13,6 +13,7 @@ from common.errors import ConfigError
 PREFIX = "teleop"
 ROLES = ("master", "slave")
 _PEER = {"master": "slave", "slave": "master"}
+RECEIVES = {"master": "s2m", "slave": "m2s"}      # the link direction each role receives on
 
 
 def check_role(role: str) -> str:

@@ -26,28 +26,18 @@ import weakref
 from collections import deque
 from typing import Any, NamedTuple
 
-from common.packet import Packet
+from common.packet import Packet, Received
 from common.config import Config
 from common.errors import ConfigError, LinkError
 
 from transport import wire
 from transport.emulation import ChannelEmulator, percentiles
-from transport.keys import check_role, peer_role
+from transport.keys import RECEIVES, check_role, peer_role
+from transport.playout import Playout, playout_params
 from transport.wire import Decoder, Message, encode, session_id
 
 RTT_SMOOTHING = 1.0 / 8.0   # gain of the smoothed round trip, as TCP's SRTT (RFC 6298)
 ARRIVALS_KEPT = 256         # newest-so-far messages kept for `Link.drain` (a quarter second)
-
-
-class Received(NamedTuple):
-    """The newest remote state, as `Link.newest` gives it."""
-    packet: Packet
-    seq: int
-    send_ns: int          # remote's monotonic_ns at send (meaningful locally only if shared clock)
-    age_s: float          # how old the values are now
-    flags: int
-    delivered_ns: int     # local monotonic_ns at which it became available
-    gap: int              # remote messages skipped between the previous newest and this one
 
 
 _OPEN: "weakref.WeakSet[Link]" = weakref.WeakSet()
@@ -62,6 +52,7 @@ class Link:
     """Shared logic of every link implementation; subclasses provide `_send` and `_close`."""
 
     kind = "base"
+    io_thread_prefixes: tuple[str, ...] = ()     # names of the I/O threads a transport starts
 
     def __init__(self, cfg: Config, role: str):
         self.role = check_role(role)
@@ -70,7 +61,7 @@ class Link:
         self._sid = session_id(self.session)
         self._shared_clock = cfg.link.shared_clock
         self._decoder = Decoder(self.session, self.peer)
-        incoming = "m2s" if self.peer == "master" else "s2m"
+        incoming = RECEIVES[self.role]
         window = cfg.link.stats_window
         self._emu = ChannelEmulator(getattr(cfg.link, incoming), cfg.link.seed, incoming, window)
         self._lock = threading.Lock()
@@ -84,6 +75,8 @@ class Link:
         self._last_echo = 0
         self._window = window
         self._reset_counters()
+        self.playout = Playout(playout_params(cfg))
+        self.newest_seq = -1          # of the newest message delivered so far
         self.closed = False
         _OPEN.add(self)
 
@@ -142,6 +135,15 @@ class Link:
             out = [self._received(m, due, gap, now) for m, due, gap in self._arrivals]
             self._arrivals.clear()
         return out
+
+    def receive(self, tick: int, now_ns: int | None = None) -> Received | None:
+        """The remote sample to use at own loop deadline `tick`: what was delivered since the
+        last call, through the playout buffer (`transport.playout`). Never waits."""
+        now = time.monotonic_ns() if now_ns is None else now_ns
+        arrivals = self.drain(now)
+        if arrivals:
+            self.newest_seq = arrivals[-1].seq
+        return self.playout.step(tick, now, arrivals)
 
     def _received(self, m: Message, delivered_ns: int, gap: int, now: int) -> Received:
         if self._shared_clock:

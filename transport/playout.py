@@ -31,9 +31,8 @@ from typing import Any, NamedTuple, Sequence
 import numpy as np
 
 from common.config import Config
-from common.packet import TICK_MASK, TICK_SHIFT, tick_flags
+from common.packet import TICK_MASK, TICK_SHIFT, Received, tick_flags
 
-from transport.link import Received
 
 WINDOW = 1000         # arrivals whose delays (in ticks) the lag is the quantile of
 TICK_SLACK = 32       # most ticks a message's number may differ from its send time's (jitter)

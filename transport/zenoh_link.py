@@ -41,6 +41,8 @@ from common.errors import ConfigError, LinkError
 from transport.keys import state_key
 from transport.link import Link
 
+ZENOH_THREAD_PREFIXES = ("rx-", "tx-", "net-", "acc-", "app-")   # zenoh's runtimes, as named in 1.x
+
 _ACTIVE: list["ZenohLink"] = []
 _ACTIVE_LOCK = threading.Lock()
 _SAVED_SWITCH: list[float] = []
@@ -145,6 +147,7 @@ class ZenohLink(Link):
     """One side of the link over a Zenoh session of its own."""
 
     kind = "zenoh"
+    io_thread_prefixes = ZENOH_THREAD_PREFIXES
 
     def __init__(self, cfg: Config, role: str):
         super().__init__(cfg, role)

@@ -27,7 +27,7 @@ from common.control import delay_modes as dm
 from common.config import DELAY_MODES, Config
 from common.errors import ConfigError
 from common.packet import Packet
-from common.control.law import HALVES, LawParams, law_params
+from common.control.law import LawParams, law_params
 
 
 DIAG_NAMES = ("energy_in", "energy_out", "dissipated")
@@ -79,13 +79,13 @@ def plain_init(p: CouplingParams, like: Any) -> tuple:
     return ()
 
 
-def plain_aux(p: CouplingParams, role: str, s: tuple) -> tuple[Any, Any, Any]:
+def plain_aux(p: CouplingParams, role: Any, s: tuple) -> tuple[Any, Any, Any]:
     return (0.0, 0.0, 0.0)
 
 
-def plain_command(p: CouplingParams, role: str, s: tuple, local: Packet, remote: Packet,
+def plain_command(p: CouplingParams, role: Any, s: tuple, local: Packet, remote: Packet,
                   gain: Any, dt: float) -> tuple[tuple, Any, tuple]:
-    u = HALVES[role](p.law, local.x1, local.x2, remote.x1, remote.x2, remote.u_f, gain)
+    u = role.half(p.law, local.x1, local.x2, remote.x1, remote.x2, remote.u_f, gain)
     return s, u, (0.0, 0.0, 0.0)
 
 
@@ -95,16 +95,20 @@ class ModeSpec:
     init: Callable[..., Any]
     aux: Callable[..., tuple]
     command: Callable[..., tuple]
+    aux_names: tuple[str, str, str]     # what the packet's a0, a1, a2 hold in this mode
 
 
 MODES: dict[str, ModeSpec] = {
-    "plain": ModeSpec("plain", plain_init, plain_aux, plain_command),
-    "tdpa": ModeSpec("tdpa", dm.tdpa_init, dm.tdpa_aux, dm.tdpa_command),
-    "wave": ModeSpec("wave", dm.wave_init, dm.wave_aux, dm.wave_command),
-    "predict": ModeSpec("predict", dm.predict_init, dm.predict_aux, dm.predict_command),
+    "plain": ModeSpec("plain", plain_init, plain_aux, plain_command, ("", "", "")),
+    "tdpa": ModeSpec("tdpa", dm.tdpa_init, dm.tdpa_aux, dm.tdpa_command, ("energy_in", "", "")),
+    "wave": ModeSpec("wave", dm.wave_init, dm.wave_aux, dm.wave_command,
+                     ("wave", "wave_integral", "")),
+    "predict": ModeSpec("predict", dm.predict_init, dm.predict_aux, dm.predict_command,
+                        ("sample", "echo", "")),
     "filtered_tdpa": ModeSpec("filtered_tdpa", dm.filtered_tdpa_init, dm.filtered_tdpa_aux,
-                              dm.filtered_tdpa_command),
-    "matched": ModeSpec("matched", dm.matched_init, dm.matched_aux, dm.matched_command),
+                              dm.filtered_tdpa_command, ("sample", "echo", "energy_in")),
+    "matched": ModeSpec("matched", dm.matched_init, dm.matched_aux, dm.matched_command,
+                        ("sample", "echo", "energy_in")),
 }
 assert set(MODES) == set(DELAY_MODES)
 

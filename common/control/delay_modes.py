@@ -31,7 +31,6 @@ import math
 from typing import Any, NamedTuple
 
 from common.control.estimators import _ops
-from common.control.law import HALVES
 
 
 def _like(x: Any) -> Any:
@@ -52,7 +51,7 @@ def tdpa_init(p: Any, like: Any) -> TdpaState:
     return TdpaState(z + 0.0, z + 0.0, z + 0.0)
 
 
-def tdpa_aux(p: Any, role: str, s: TdpaState) -> tuple[Any, Any, Any]:
+def tdpa_aux(p: Any, role: Any, s: TdpaState) -> tuple[Any, Any, Any]:
     return (s.e_in, 0.0, 0.0)
 
 
@@ -74,39 +73,18 @@ def tdpa_passivity_controller(f_recv: Any, v: Any, e_in_recv: Any, e_out: Any, d
     return f_recv * scale, e_out + out, diss + d, d
 
 
-def tdpa_command(p: Any, role: str, s: TdpaState, local: Any, remote: Any, gain: Any,
+def tdpa_command(p: Any, role: Any, s: TdpaState, local: Any, remote: Any, gain: Any,
                  dt: float) -> tuple[TdpaState, Any, tuple]:
     select = _ops(local.x2)[2]
     f, e_out, diss, _ = tdpa_passivity_controller(remote.u_f, local.x2, remote.a0, s.e_out,
                                                   s.diss, dt)
     p_in = local.u_f * remote.x2                 # power this side's force puts into its channel
     e_in = s.e_in + select(p_in > 0.0, p_in * dt, 0.0)
-    u = HALVES[role](p.law, local.x1, local.x2, remote.x1, remote.x2, f, gain)
+    u = role.half(p.law, local.x1, local.x2, remote.x1, remote.x2, f, gain)
     return TdpaState(e_in, e_out, diss), u, (remote.a0, e_out, diss)
 
 
 # -- wave variables with wave integrals ---------------------------------------------------------
-
-def wave_master_port(b: Any, x2: Any, v_in: Any) -> tuple[Any, Any]:
-    """Master end: (force the channel puts on the master, outgoing wave).
-
-    τ = b ẋ − √(2b) v,  u = (b ẋ + τ)/√(2b) = √(2b) ẋ − v; the device feels −τ.
-    Power into the channel ẋ τ = (u² − v²)/2 exactly.
-    """
-    r = (2.0 * b) ** 0.5
-    tau = b * x2 - r * v_in
-    return tau, r * x2 - v_in
-
-
-def wave_slave_port(b: Any, u_in: Any, tau: Any) -> tuple[Any, Any]:
-    """Slave end: (velocity command, outgoing wave) from the incoming wave and the slave's force.
-
-    ẋ_d = (√(2b) u − τ)/b,  v = (b ẋ_d − τ)/√(2b); power out of the channel ẋ_d τ = (u² − v²)/2.
-    """
-    r = (2.0 * b) ** 0.5
-    xd = (r * u_in - tau) / b
-    return xd, (b * xd - tau) / r
-
 
 class WaveState(NamedTuple):
     w: Any       # outgoing wave of the previous sample (sent in the packet of this sample)
@@ -120,30 +98,14 @@ def wave_init(p: Any, like: Any) -> WaveState:
     return WaveState(z + 0.0, z + 0.0, z + 0.0, z + 0.0)
 
 
-def wave_aux(p: Any, role: str, s: WaveState) -> tuple[Any, Any, Any]:
+def wave_aux(p: Any, role: Any, s: WaveState) -> tuple[Any, Any, Any]:
     return (s.w, s.w_int, 0.0)
 
 
-def wave_command(p: Any, role: str, s: WaveState, local: Any, remote: Any, gain: Any,
+def wave_command(p: Any, role: Any, s: WaveState, local: Any, remote: Any, gain: Any,
                  dt: float) -> tuple[WaveState, Any, tuple]:
-    b = p.wave_impedance
-    r = (2.0 * b) ** 0.5
-    law = p.law
-    if role == "master":
-        tau, w = wave_master_port(b, local.x2, remote.a0)
-        w_int = r * local.x1 - remote.a1              # U = √(2b) x − V, drift-free
-        u = -gain * tau / law.force_coeff
-        e = (local.x2 * tau) * dt                     # energy into the channel this sample
-        return WaveState(w, w_int, s.xsd, s.mom), u, (e, 0.0 * e, 0.0 * e)
-    # slave: the desired position comes from the wave integral, so lost packets cause no drift
-    xsd = (r * remote.a1 - s.mom) / b
-    xsd_dot = (xsd - s.xsd) / dt
-    tau = law.kp * (xsd - local.x1) + law.kd * (xsd_dot - local.x2)
-    _, w = wave_slave_port(b, remote.a0, tau)
-    w_int = r * xsd - remote.a1
-    u = gain * tau / law.force_coeff
-    e = (xsd_dot * tau) * dt                          # energy out of the channel this sample
-    return WaveState(w, w_int, xsd, s.mom + tau * dt), u, (0.0 * e, e, 0.0 * e)
+    """Each end of the wave channel is its role's own (`Role.wave_end`)."""
+    return role.wave_end(p, s, local, remote, gain, dt)
 
 
 # -- predict: echo-measured delay, delay-scheduled force filter ----------------------------------
@@ -182,7 +144,7 @@ def _maxeps(x: Any) -> Any:
     return np.maximum(x, 1e-12)
 
 
-def predict_aux(p: Any, role: str, s: PredictState) -> tuple[Any, Any, Any]:
+def predict_aux(p: Any, role: Any, s: PredictState) -> tuple[Any, Any, Any]:
     return (s.n, s.echo, 0.0)
 
 
@@ -201,7 +163,7 @@ def _maximum0(x: Any) -> Any:
     return np.maximum(x, 0.0)
 
 
-def predict_command(p: Any, role: str, s: PredictState, local: Any, remote: Any, gain: Any,
+def predict_command(p: Any, role: Any, s: PredictState, local: Any, remote: Any, gain: Any,
                     dt: float) -> tuple[PredictState, Any, tuple]:
     _, clip, select = _ops(local.x2)
     echoed = remote.a1 >= 0.0
@@ -215,7 +177,7 @@ def predict_command(p: Any, role: str, s: PredictState, local: Any, remote: Any,
     # remote velocity in the PD: weight 1 at zero delay, fading as the delay grows (the local
     # velocity keeps its damping k_d, so the PD tends to a delayed spring plus a local damper)
     wv = select(delayed, 1.0 / (1.0 + rtt_s / p.predict_velocity_delay_s), 1.0)
-    u = HALVES[role](p.law, local.x1, local.x2, remote.x1, wv * remote.x2, f, gain)
+    u = role.half(p.law, local.x1, local.x2, remote.x1, wv * remote.x2, f, gain)
     z = 0.0 * f
     return PredictState(s.n + 1.0, remote.a0 + 0.0, f, 2.0 * d + 1.0, dh), u, (z, z, z)
 
@@ -238,11 +200,11 @@ def filtered_tdpa_init(p: Any, like: Any) -> FilteredTdpaState:
     return FilteredTdpaState(predict_init(p, like), tdpa_init(p, like))
 
 
-def filtered_tdpa_aux(p: Any, role: str, s: FilteredTdpaState) -> tuple[Any, Any, Any]:
+def filtered_tdpa_aux(p: Any, role: Any, s: FilteredTdpaState) -> tuple[Any, Any, Any]:
     return (s.pr.n, s.pr.echo, s.td.e_in)
 
 
-def filtered_tdpa_command(p: Any, role: str, s: FilteredTdpaState, local: Any, remote: Any,
+def filtered_tdpa_command(p: Any, role: Any, s: FilteredTdpaState, local: Any, remote: Any,
                           gain: Any, dt: float) -> tuple[FilteredTdpaState, Any, tuple]:
     """The received force is filtered (predict), then passed through TDPA's controller; the
     filter is part of the channel, so the energy that enters it is the unfiltered one."""
@@ -254,7 +216,7 @@ def filtered_tdpa_command(p: Any, role: str, s: FilteredTdpaState, local: Any, r
     e_in = s.td.e_in + select(p_in > 0.0, p_in * dt, 0.0)
     d = 0.5 * (pr.rtt - 1.0)
     wv = select(d > 0.25, 1.0 / (1.0 + pr.rtt * dt / p.predict_velocity_delay_s), 1.0)
-    u = HALVES[role](p.law, local.x1, local.x2, remote.x1, wv * remote.x2, f, gain)
+    u = role.half(p.law, local.x1, local.x2, remote.x1, wv * remote.x2, f, gain)
     return FilteredTdpaState(pr, TdpaState(e_in, e_out, diss)), u, (remote.a2 + 0.0, e_out, diss)
 
 
@@ -318,43 +280,27 @@ def matched_init(p: Any, like: Any) -> MatchedState:
     return MatchedState(filtered_tdpa_init(p, like), history_init(size, like))
 
 
-def matched_aux(p: Any, role: str, s: MatchedState) -> tuple[Any, Any, Any]:
+def matched_aux(p: Any, role: Any, s: MatchedState) -> tuple[Any, Any, Any]:
     return filtered_tdpa_aux(p, role, s.ft)
 
 
-def matched_command(p: Any, role: str, s: MatchedState, local: Any, remote: Any, gain: Any,
+def matched_command(p: Any, role: Any, s: MatchedState, local: Any, remote: Any, gain: Any,
                     dt: float) -> tuple[MatchedState, Any, tuple]:
-    """filtered_tdpa's force channel (its own cut-off per side); the master's PD compares the
-    received slave state with the master's OWN state of the sample the slave was answering (its
-    echo + 1), not with its state now, so the PD reacts to tracking error only, not to the
-    transport lag 2·v·d. The slave's PD is (16)'s (x_m received − x_s). Neither side fades the
-    remote velocity. At zero delay echo + 1 = n and the law is exactly (16)."""
+    """filtered_tdpa's force channel (its own cut-off per side); each role chooses the own state
+    its PD compares the received one with (`Role.matched_reference`: the master's of the sample
+    the slave was answering, the slave's of now) and what it adds to the received force
+    (`Role.matched_force`: the master's contact damping). Neither side fades the remote
+    velocity. At zero delay the law is exactly (16)."""
     select = _ops(local.x2)[2]
     ft = s.ft
-    n = ft.pr.n
-    hist = s.hist
-    if role == "master":
-        hist = History(_ring_put(hist.x1, n, local.x1), _ring_put(hist.x2, n, local.x2))
-        x1_ref, x2_ref = history_lookup(hist, n, remote.a1 + 1.0, local.x1, local.x2)
-        pf = _with_cutoff(p, p.matched_master_cutoff_factor)
-    else:
-        x1_ref, x2_ref = local.x1, local.x2
-        pf = _with_cutoff(p, p.matched_slave_cutoff_factor)
-    pr, _, _ = predict_command(pf, role, ft.pr, local, remote, gain, dt)
+    hist, x1_ref, x2_ref, factor = role.matched_reference(p, s.hist, ft.pr.n, local, remote)
+    pr, _, _ = predict_command(_with_cutoff(p, factor), role, ft.pr, local, remote, gain, dt)
     f, e_out, diss, _ = tdpa_passivity_controller(pr.f, local.x2, remote.a2, ft.td.e_out,
                                                   ft.td.diss, dt)
     p_in = local.u_f * remote.x2
     e_in = ft.td.e_in + select(p_in > 0.0, p_in * dt, 0.0)
-    if role == "master":
-        # contact damping: in contact the slave's force would change by −K̂ per degree the master
-        # moves, and the master only hears of it one round trip later; the low-frequency part of
-        # that prediction, −K̂ · RTT · v_m, is a local damper (no delay in its loop), capped for
-        # the discrete-time loop. Zero at zero delay (the measured round trip is then not used).
-        _, clip, _ = _ops(local.x2)
-        contact = clip(-f / p.matched_contact_force, 0.0, 1.0)
-        damp = clip(p.matched_env_stiffness * (pr.rtt * dt), 0.0, p.matched_damping_max)
-        f = select(pr.rtt > 1.5, f - contact * damp * local.x2, f)
-    u = HALVES[role](p.law, x1_ref, x2_ref, remote.x1, remote.x2, f, gain)
+    f = role.matched_force(p, f, pr.rtt, local)
+    u = role.half(p.law, x1_ref, x2_ref, remote.x1, remote.x2, f, gain)
     new = MatchedState(FilteredTdpaState(pr, TdpaState(e_in, e_out, diss)), hist)
     return new, u, (remote.a2 + 0.0, e_out, diss)
 

@@ -2,10 +2,19 @@
 
 ``side_step(p, state, x1, x2, remote, remote_age_s, missed) -> (state, SideOutput)`` is what a
 process runs every tick, in the spec's step order: the estimator output from its state at n
-(first run over any deadlines the loop missed, `catch_up`), the half of the law (through the
-configured delay mode) blended with the side's safe behaviour by the coupling gain,
-saturation, and the estimator update with the *applied* command. The returned output holds the
-packet to send and everything the log needs.
+(first run over any deadlines the loop missed, `catch_up`), the side's half of the law (through
+the configured delay mode) blended with its safe behaviour by the coupling gain, saturation, and
+the estimator update with the *applied* command. The returned output holds the packet to send
+and everything the log needs.
+
+It is two stages, because every field of the packet of sample n is known before the remote
+packet is read: `side_output` (estimator output and the packet to send) and `side_command` (the
+rest, given the remote packet). The processes and the replay call `side_step`, their
+composition; the batch simulator calls the two stages, so that at zero delay each side uses the
+other's packet of the same sample, as in the paper's single-computer experiment.
+
+What makes the side a master or a slave is the `Role` it is handed (`p.role`): its half of the
+law, its safe behaviour and its end of the asymmetric delay modes.
 
 The supervisor, also pure, decides how much the side couples:
 
@@ -16,43 +25,64 @@ The supervisor, also pure, decides how much the side couples:
 - ``SAFE``: the newest remote state is older than ``timeout_s``: master, force channel off and
   local damping; slave, hold the position it had with damping. Fresh data leads back to RAMP.
 
-A transition is reported in ``SideOutput.event`` (a code of `EVENTS`), for the shell to log.
+A transition is reported in ``SideOutput.event`` (an `Event`), for the shell to log.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import IntEnum
 from typing import Any, NamedTuple
 
-from common.control.coupling import CouplingParams, ModeSpec, coupling_params, make_mode, resolve_mode
-from common.packet import Packet
 from common.config import Config
-from common.control.estimators import EstimatorOutput, EstimatorParams, EstimatorSpec, estimator_params, make_estimator
+from common.control.coupling import CouplingParams, ModeSpec, coupling_params, make_mode, resolve_mode
+from common.control.estimators import (EstimatorOutput, EstimatorParams, EstimatorSpec, estimator_params,
+                                       make_estimator)
 from common.control.law import saturate
+from common.control.role import Role
+from common.packet import Packet
 
-WAITING, RAMP, COUPLED, SAFE = 0, 1, 2, 3
-PHASES = ("waiting", "ramp", "coupled", "safe")
-NO_EVENT = 0
-EVENTS = {1: "peer heard: coupling ramps in", 2: "coupled", 3: "link lost: safe mode",
-          4: "link back: coupling ramps in"}
+
+class Phase(IntEnum):
+    WAITING = 0
+    RAMP = 1
+    COUPLED = 2
+    SAFE = 3
+
+
+WAITING, RAMP, COUPLED, SAFE = Phase.WAITING, Phase.RAMP, Phase.COUPLED, Phase.SAFE
+PHASES = tuple(ph.name.lower() for ph in Phase)      # log names, by value
+
+
+class Event(IntEnum):
+    NONE = 0
+    PEER_HEARD = 1
+    COUPLED = 2
+    LINK_LOST = 3
+    LINK_BACK = 4
+
+
+NO_EVENT = Event.NONE
+EVENTS = {Event.PEER_HEARD: "peer heard: coupling ramps in", Event.COUPLED: "coupled",
+          Event.LINK_LOST: "link lost: safe mode", Event.LINK_BACK: "link back: coupling ramps in"}
 
 
 @dataclass(frozen=True)
 class SideParams:
-    role: str                    # "master" or "slave"
+    role: Role
     est: EstimatorSpec
     ep: EstimatorParams
     mode: ModeSpec
     cp: CouplingParams
-    u_max: float
+    u_max: Any
     dt: float
     timeout_s: float
     ramp_s: float
-    safe_damping: float          # force per deg/s
-    hold_stiffness: float        # slave: force per deg toward the held position
+    safe_damping: Any            # force per deg/s
+    hold_stiffness: Any          # slave: force per deg toward the held position
 
 
-def side_params(cfg: Config, role: str, dt: float | None = None) -> SideParams:
+def side_params(cfg: Config, role: Role, dt: float | None = None) -> SideParams:
     r = cfg.runtime
     dt = cfg.runtime.period_s if dt is None else dt
     return SideParams(
@@ -62,10 +92,10 @@ def side_params(cfg: Config, role: str, dt: float | None = None) -> SideParams:
         ramp_s=r.ramp_s, safe_damping=r.safe_damping, hold_stiffness=r.hold_stiffness)
 
 
-def link_timeout_s(cfg: Config, role: str) -> float:
+def link_timeout_s(cfg: Config, role: Role) -> float:
     """How old the remote state may be before safe mode: `link.timeout_ms` beyond the delay
     injected on the direction this side receives (an emulated 50 ms link is not a lost one)."""
-    ch = cfg.link.s2m if role == "master" else cfg.link.m2s
+    ch = getattr(cfg.link, role.receives)
     return (cfg.link.timeout_ms + ch.delay_ms + ch.jitter_ms) * 1e-3
 
 
@@ -86,8 +116,7 @@ def catch_up(p: SideParams, est: Any, last: tuple, x1: float, x2: float, missed:
     last command on meanwhile (a motor does; `sim.actuator` does), so the estimator is run
     over those samples with that command and measurements interpolated between the previous
     one and this one. Without it the estimator integrates one period while the plant moved
-    for several, and the sliding variable jumps (measured between two processes: σ up to 3 in
-    contact against 0.03 in the simulator, exciting a ~10 Hz contact oscillation)."""
+    for several, and the sliding variable jumps, which excites the contact (docs/design.md)."""
     x1p, x2p, u = last
     m = min(missed, MAX_CATCH_UP)
     for j in range(1, m + 1):
@@ -107,9 +136,11 @@ class SideOutput(NamedTuple):
     event: int
 
 
-def side_init(p: SideParams, x1: float, x2: float) -> SideState:
+def side_init(p: SideParams, x1: Any, x2: Any, phase: Phase = WAITING) -> SideState:
+    """The state before the first tick; `phase` COUPLED (gain 1) for a run that starts coupled,
+    as the simulator's does."""
     return SideState(est=p.est.init(p.ep, x1, x2), coupling=p.mode.init(p.cp, x1),
-                     phase=WAITING, gain=0.0, hold_x=x1)
+                     phase=phase, gain=1.0 if phase == COUPLED else 0.0, hold_x=x1)
 
 
 def supervise(p: SideParams, phase: int, gain: float, fresh: bool) -> tuple[int, float, int]:
@@ -117,32 +148,40 @@ def supervise(p: SideParams, phase: int, gain: float, fresh: bool) -> tuple[int,
     if phase in (WAITING, SAFE):
         if not fresh:
             return phase, 0.0, NO_EVENT
-        event = 1 if phase == WAITING else 4
+        event = Event.PEER_HEARD if phase == WAITING else Event.LINK_BACK
         phase, gain = RAMP, 0.0
     elif not fresh:
-        return SAFE, 0.0, 3
+        return SAFE, 0.0, Event.LINK_LOST
     else:
         event = NO_EVENT
     if phase == RAMP:
         gain = min(1.0, gain + (p.dt / p.ramp_s if p.ramp_s > 0 else 1.0))
         if gain >= 1.0:
-            return COUPLED, 1.0, 2 if event == NO_EVENT else event
+            return COUPLED, 1.0, Event.COUPLED if event == NO_EVENT else event
     return phase, gain, event
 
 
-def safe_command(p: SideParams, x1: float, x2: float, hold_x: float) -> float:
-    if p.role == "master":
-        return -p.safe_damping * x2
-    return p.hold_stiffness * (hold_x - x1) - p.safe_damping * x2
+class Outgoing(NamedTuple):
+    """What `side_output` knows of sample n before the remote packet is read."""
+    est: Any                  # the estimator state the output is taken from (after catch-up)
+    out: EstimatorOutput
+    packet: Packet            # what to send for this sample
 
 
-def side_step(p: SideParams, s: SideState, x1: float, x2: float, remote: Packet | None,
-              remote_age_s: float | None, missed: int = 0) -> tuple[SideState, SideOutput]:
-    """One tick; `missed`: loop deadlines skipped since the previous step (see `catch_up`)."""
+def side_output(p: SideParams, s: SideState, x1: Any, x2: Any, missed: int = 0) -> Outgoing:
+    """Stage one: the estimator output of sample n and the packet to send."""
     est0 = catch_up(p, s.est, s.last, x1, x2, missed) if missed > 0 and s.last else s.est
     o = p.est.output(p.ep, est0, x1, x2)
     a0, a1, a2 = p.mode.aux(p.cp, p.role, s.coupling)
-    packet = Packet(x1, x2, o.u_f, a0, a1, a2)
+    return Outgoing(est0, o, Packet(x1, x2, o.u_f, a0, a1, a2))
+
+
+def side_command(p: SideParams, s: SideState, sent: Outgoing, remote: Packet | None,
+                 remote_age_s: float | None) -> tuple[SideState, SideOutput]:
+    """Stage two: supervisor, the role's half through the delay mode, saturation, estimator
+    update with the applied command."""
+    packet = sent.packet
+    x1, x2 = packet.x1, packet.x2
     fresh = remote is not None and remote_age_s is not None and remote_age_s <= p.timeout_s
     phase, gain, event = supervise(p, s.phase, s.gain, fresh)
     hold_x = s.hold_x if phase in (WAITING, SAFE) and s.phase in (WAITING, SAFE) else x1
@@ -155,10 +194,16 @@ def side_step(p: SideParams, s: SideState, x1: float, x2: float, remote: Packet 
     if gain >= 1.0:
         u_raw = u_c
     elif gain > 0.0:
-        u_raw = gain * u_c + (1.0 - gain) * safe_command(p, x1, x2, hold_x)
+        u_raw = gain * u_c + (1.0 - gain) * p.role.safe(p, x1, x2, hold_x)
     else:
-        u_raw = safe_command(p, x1, x2, hold_x)
+        u_raw = p.role.safe(p, x1, x2, hold_x)
     u = saturate(u_raw, p.u_max)
-    est = p.est.update(p.ep, est0, o, x1, x2, u, p.dt)
+    est = p.est.update(p.ep, sent.est, sent.out, x1, x2, u, p.dt)
     return (SideState(est, coupling, phase, gain, hold_x, (x1, x2, u)),
-            SideOutput(u, u_raw, packet, o, diag, event))
+            SideOutput(u, u_raw, packet, sent.out, diag, event))
+
+
+def side_step(p: SideParams, s: SideState, x1: Any, x2: Any, remote: Packet | None,
+              remote_age_s: float | None, missed: int = 0) -> tuple[SideState, SideOutput]:
+    """One tick; `missed`: loop deadlines skipped since the previous step (see `catch_up`)."""
+    return side_command(p, s, side_output(p, s, x1, x2, missed), remote, remote_age_s)

@@ -11,7 +11,7 @@ import numpy as np
 from common.cli.helpers import fmt, print_json
 from common.log.mcaplog import read_log
 
-PHASE_NAMES = ("waiting", "ramp", "coupled", "safe")
+from common.control.side import PHASES as PHASE_NAMES
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -31,7 +31,7 @@ def info(path: str) -> dict:
         if topic.endswith("/tick"):
             a = d.arrays(topic)
             age = a["remote_age_s"][np.isfinite(a["remote_age_s"])] * 1e3
-            phase = a["safe"].astype(int)
+            phase = a["phase"].astype(int)
             out["ticks"] = {
                 "experiment_s": float(np.nanmax(a["t_s"])) if len(a["t_s"]) else 0.0,
                 "remote_age_ms": {"p50": float(np.percentile(age, 50)), "p99": float(np.percentile(age, 99)),

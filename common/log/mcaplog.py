@@ -24,26 +24,6 @@ from common.errors import LogError
 
 PROFILE = "teleop"
 
-# One tick of one side: what the loop used and produced, enough to replay the step.
-TICK_FIELDS: dict[str, str] = {
-    "t_s": "number", "seq": "integer",
-    "missed": "integer", "tx_seq": "integer",          # deadlines missed before it; seq sent
-    "x1": "number", "x2": "number",                      # measured position (deg), velocity
-    "x_true": "number", "v_true": "number", "f_ext_true": "number",
-    "x_h": "number",                                    # operator target (master, simulated)
-    "u": "number", "u_raw": "number",                   # applied (saturated) and raw command
-    "u_f": "number", "t_hat": "number", "u_c": "number",
-    "sigma": "number", "phi_hat": "number", "psi_hat": "number", "chi": "number",
-    "remote_x1": "number", "remote_x2": "number", "remote_uf": "number",
-    "remote_a0": "number", "remote_a1": "number", "remote_a2": "number",
-    "remote_seq": "integer", "remote_age_s": "number",  # the remote sample used, its age
-    "newest_seq": "integer", "playout_late": "integer",  # newest delivered; ticks held (playout)
-    "playout_behind": "integer",                         # ticks the one used is behind the newest
-    "gain": "number", "safe": "integer",
-    "energy_in": "number", "energy_out": "number", "dissipated": "number",
-    "compute_us": "number", "lateness_us": "number",
-}
-
 EVENT_FIELDS = {"t_s": "number", "kind": "string", "detail": "string"}
 STATS_FIELDS_NOTE = "free-form numeric statistics"
 
@@ -61,10 +41,12 @@ def _default(o: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
-def _encode(record: dict) -> bytes:
+def _encode(record: Any) -> bytes:
     # orjson: ~1 µs a tick record against 15-25 µs for json.dumps (which also had to encode a
     # record twice when it held a NaN); NaN/inf become null so any JSON reader (Foxglove) can
     # read the log
+    if isinstance(record, tuple):        # a typed record (`common.runtime.records`): its fields
+        record = record._asdict()        # type: ignore[attr-defined]
     return orjson.dumps(record, option=orjson.OPT_SERIALIZE_NUMPY, default=_default)
 
 
@@ -226,6 +208,8 @@ class LogData:
                 out[k] = np.array(vals)
             else:
                 out[k] = np.array([np.nan if v is None else v for v in vals], dtype=float)
+        if "safe" in out and "phase" not in out:      # tick logs before the field's rename
+            out["phase"] = out.pop("safe")
         return out
 
     def topics(self) -> list[str]:

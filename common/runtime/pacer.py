@@ -200,7 +200,6 @@ def restore_gc() -> None:
     gc.set_threshold(700, 10, 10)
 
 
-ZENOH_THREAD_PREFIXES = ("rx-", "tx-", "net-", "acc-", "app-")   # zenoh's runtimes, as named in 1.x
 
 
 class ThreadPriority:
@@ -209,7 +208,7 @@ class ThreadPriority:
     on two CPUs, and the link's delay and loss grow). Zenoh starts some only once a peer
     connects, so `apply` is called again from time to time; each thread is set once."""
 
-    def __init__(self, priority: int, prefixes: tuple[str, ...] = ZENOH_THREAD_PREFIXES,
+    def __init__(self, priority: int, prefixes: tuple[str, ...],
                  what: str = "zenoh"):
         self.priority, self.prefixes, self.what = priority, prefixes, what
         self.done: set[int] = set()

@@ -1,8 +1,11 @@
 """The thin I/O shell around `side_step`: one process, one side, one actuator, one link, one log.
 
-Every tick: read the actuator, take the newest remote state from the link, run the pure
-`side_step`, command the actuator, publish own state, hand a record to the MCAP sink. Nothing in
-the loop prints, formats text, waits on the network or touches the disk.
+Every tick: read the actuator, take the remote sample for this tick from the link, run the pure
+`side_step`, command the actuator, publish own state, hand a `TickRecord` to the MCAP sink.
+Nothing in the loop prints, formats text, waits on the network or touches the disk.
+
+The shell is handed its role, and how to open its link: it knows the link and the actuator by
+their interfaces only (`publish`/`receive`/`stats`/`close`, `common.actuator.Actuator`).
 
 Start: the side ticks in WAITING (safe behaviour) until it hears the other side, then the
 coupling ramps in and the experiment clock starts. Stop: at the end of `runtime.duration_s` of
@@ -16,25 +19,27 @@ import json
 import math
 import os
 import platform
-import signal
 import socket
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
-from common.control import side as sd
 from common.actuator import open_actuator
-from common.control.coupling import resolve_mode
 from common.cli.helpers import jsonable
 from common.config import Config, to_dict, to_toml
+from common.control import side as sd
+from common.control.coupling import resolve_mode
+from common.control.role import Role
 from common.errors import LinkTimeout, TeleopError
-from common.runtime.pacer import Pacer, ThreadPriority, apply_gc_policy, configure_process, restore_gc
-from common.log.mcaplog import EVENT_FIELDS, TICK_FIELDS, McapSink
-from common.runtime.signals import closing, exit_path
-
+from common.log.mcaplog import EVENT_FIELDS, McapSink
 from common.packet import FLAG_REMOTE_TIMEOUT, FLAG_SAFE, FLAG_STOPPING, tick_flags
+from common.runtime.pacer import Pacer, ThreadPriority, apply_gc_policy, configure_process, restore_gc
+from common.runtime.records import TICK_FIELDS, EventKind, TickRecord
+from common.runtime.signals import StopFlag, exit_path
+
+NAN = math.nan
+
 
 def flatten(d: dict, prefix: str = "") -> dict[str, Any]:
     """A nested dict as one level of dotted keys, e.g. ``{"a": {"b": 1}}`` → ``{"a.b": 1}``."""
@@ -91,52 +96,6 @@ def versions() -> dict[str, str]:
     return out
 
 
-@dataclass
-class StopFlag:
-    """Set by SIGINT/SIGTERM; the loop checks it every tick.
-
-    A plain attribute, no lock: the signal handler sets it, and a handler can interrupt itself
-    (a repeated signal), so it must not take a lock (threading.Event.set() does, and deadlocks
-    when re-entered)."""
-    reason: str = ""
-    _set: bool = False
-
-    def set(self, reason: str) -> None:
-        if not self._set:
-            self.reason = reason
-            self._set = True
-
-    def __bool__(self) -> bool:
-        return self._set
-
-
-ESCALATE_AFTER_S = 1.0
-
-
-def install_signal_handlers(stop: StopFlag) -> None:
-    """The first SIGINT/SIGTERM sets `stop` (the loop ends, then the actuator is disabled); a
-    second one, at least `ESCALATE_AFTER_S` later, raises SystemExit in the main thread, so a
-    process stuck outside the loop still unwinds through run_side's `finally` and disables its
-    motor. A repeat within that time is the same request delivered twice (`timeout` signals its
-    child and then its whole process group; Ctrl-C reaches every process of the terminal's group)
-    and is ignored. It raises once at most, and never inside an exit path (`common.runtime.signals`:
-    run_side's `finally`, an actuator's close), which runs whole: the disable and the log."""
-    first = [0.0]
-    raised = [False]
-
-    def handler(signum: int, frame: Any) -> None:
-        now = time.monotonic()
-        if stop:
-            if now - first[0] >= ESCALATE_AFTER_S and not raised[0] and not closing():
-                raised[0] = True
-                raise SystemExit(128 + signum)
-            return
-        first[0] = now
-        stop.set(signal.Signals(signum).name)
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, handler)
-
-
 def log_path(cfg: Config, role: str, path: str | None) -> Path:
     if path:
         return Path(path)
@@ -144,208 +103,265 @@ def log_path(cfg: Config, role: str, path: str | None) -> Path:
     return Path(cfg.runtime.log_dir) / f"{role}-{cfg.link.session}-{stamp}.mcap"
 
 
-def run_side(role: str, cfg: Config, log_file: str | None = None, link_kind: str = "zenoh",
-             stop: StopFlag | None = None, quiet: bool = False) -> dict[str, Any]:
-    """Run one side until its experiment ends or it is stopped; returns the summary."""
-    from transport.link import open_link
+class SideLog:
+    """A side's MCAP log: metadata and config at open, the tick, event and statistics channels,
+    and the events kept for the summary."""
 
+    def __init__(self, cfg: Config, role: str, path: Path):
+        rt = cfg.runtime
+        meta = {
+            "run": {"role": role, "session": cfg.link.session, "host": socket.gethostname(),
+                    "boot_id": _boot_id(), "pid": str(os.getpid()), "actuator": cfg.actuator.kind,
+                    "estimator": cfg.estimator.kind, "delay_mode": resolve_mode(cfg, networked=True),
+                    "period_s": str(rt.period_s)},
+            "versions": versions(),
+            "config": {k: json.dumps(v) for k, v in flatten(to_dict(cfg)).items()},
+        }
+        self.path = path
+        self.sink = McapSink(path, metadata=meta, flush_interval_s=rt.log_flush_interval_s,
+                             queue_size=rt.log_queue)
+        self.sink.attachment("config.toml", "application/toml", to_toml(cfg).encode())
+        self.sink.attachment("config.json", "application/json", json.dumps(to_dict(cfg)).encode())
+        self.tick = self.sink.channel(f"/{role}/tick", "teleop.Tick", TICK_FIELDS)
+        self._events_ch = self.sink.channel(f"/{role}/events", "teleop.Event", EVENT_FIELDS)
+        self.link = StatsChannel(self.sink, f"/{role}/link", "teleop.LinkStats")
+        self.loop = StatsChannel(self.sink, f"/{role}/loop", "teleop.LoopStats")
+        self.events: list[tuple[float, str, str]] = []
+
+    def event(self, kind: str, detail: str = "", t_s: float = NAN) -> None:
+        self.events.append((t_s, kind, detail))
+        self.sink.put(self._events_ch, time.monotonic_ns(), {"t_s": t_s, "kind": kind, "detail": detail})
+
+    def close(self, summary: dict[str, Any]) -> None:
+        summary["events"] = [{"t_s": t, "kind": k, "detail": d} for t, k, d in self.events]
+        summary["log_dropped"] = self.sink.dropped
+        self.sink.metadata("summary", {"json": json.dumps(jsonable(summary))})
+        self.sink.close()
+
+
+OpenLink = Callable[[Config, str], Any]
+
+
+def run_side(role: Role, cfg: Config, open_link: OpenLink, log_file: str | None = None,
+             stop: StopFlag | None = None, quiet: bool = False) -> dict[str, Any]:
+    """Run one side until its experiment ends or it is stopped; returns the summary.
+    `open_link(cfg, role_name)` opens this side's end of the link."""
     stop = stop if stop is not None else StopFlag()
     rt = cfg.runtime
     p = sd.side_params(cfg, role)
-    path = log_path(cfg, role, log_file)
-    say = (lambda msg: None) if quiet else (lambda msg: print(f"{role}: {msg}", file=sys.stderr, flush=True))
-    meta = {
-        "run": {"role": role, "session": cfg.link.session, "host": socket.gethostname(),
-                "boot_id": _boot_id(), "pid": str(os.getpid()), "actuator": cfg.actuator.kind,
-                "estimator": cfg.estimator.kind, "delay_mode": resolve_mode(cfg, networked=True),
-                "period_s": str(rt.period_s)},
-        "versions": versions(),
-        "config": {k: json.dumps(v) for k, v in flatten(to_dict(cfg)).items()},
-    }
-    events: list[tuple[float, str, str]] = []
-    summary: dict[str, Any] = {"role": role, "log": str(path)}
-    sink = McapSink(path, metadata=meta, flush_interval_s=rt.log_flush_interval_s,
-                    queue_size=rt.log_queue)
-    sink.attachment("config.toml", "application/toml", to_toml(cfg).encode())
-    sink.attachment("config.json", "application/json", json.dumps(to_dict(cfg)).encode())
-    tick_ch = sink.channel(f"/{role}/tick", "teleop.Tick", TICK_FIELDS)
-    ev_ch = sink.channel(f"/{role}/events", "teleop.Event", EVENT_FIELDS)
-    link_ch = StatsChannel(sink, f"/{role}/link", "teleop.LinkStats")
-    loop_ch = StatsChannel(sink, f"/{role}/loop", "teleop.LoopStats")
-
-    def event(kind: str, detail: str = "", t_s: float = math.nan) -> None:
-        events.append((t_s, kind, detail))
-        sink.put(ev_ch, time.monotonic_ns(), {"t_s": t_s, "kind": kind, "detail": detail})
-
+    log = SideLog(cfg, role.name, log_path(cfg, role.name, log_file))
+    say = (lambda msg: None) if quiet else (
+        lambda msg: print(f"{role.name}: {msg}", file=sys.stderr, flush=True))
+    summary: dict[str, Any] = {"role": role.name, "log": str(log.path)}
     pacer = Pacer(rt.period_s, rt.spin_us, rt.align_ticks)
-    act = None
-    link = None
+    act = link = None
     try:
-        act = open_actuator(cfg.actuator.kind, cfg, role)
-        link = open_link(link_kind, cfg, role)
-        setup = configure_process(rt.rt_priority, rt.cpu, rt.lock_memory, rt.switch_interval_s)
-        io_prio = ThreadPriority(cfg.zenoh.rt_priority if link_kind == "zenoh" else 0)
-        if io_prio.apply():
-            setup.applied.append(f"zenoh threads at SCHED_FIFO {cfg.zenoh.rt_priority}")
-        if io_prio.warning:
-            setup.warnings.append(io_prio.warning)
-        for w in setup.warnings:
-            say(f"warning: {w}")
-            event("warning", w)
-        event("start", "; ".join(setup.applied) or "no real-time settings applied")
+        act = open_actuator(cfg.actuator.kind, cfg, role.name)
+        link = open_link(cfg, role.name)
+        io_prio = _configure(cfg, link, log, say)
         act.enable()
         fb = act.read()
         state = sd.side_init(p, fb.position, fb.velocity)
         apply_gc_policy(rt.gc)
-        summary.update(_loop(role, cfg, p, act, link, sink, tick_ch, link_ch, loop_ch, pacer, io_prio,
-                             state, stop, event))
+        loop = SideLoop(role.name, cfg, p, act, link, log, pacer, io_prio, stop)
+        summary.update(loop.run(state))
     except TeleopError as err:
-        event("error", str(err))
+        log.event(EventKind.ERROR.value, str(err))
         summary["error"] = str(err)
         raise
     finally:
         with exit_path():
             restore_gc()
-            if act is not None:
-                try:
-                    act.close()
-                    event("disabled", f"actuator {act.name} disabled")
-                    summary["actuator_disabled"] = True
-                except Exception as err:  # the disable path must not hide the first error
-                    event("error", f"actuator close: {err}")
-                    summary["actuator_disabled"] = False
-                status = getattr(act, "status", None)
-                if status is not None:      # CAN drivers: counters, fault, cycle time
-                    summary["actuator"] = status()
-            if link is not None:
-                summary["link"] = link.stats()
-                link_ch.put(time.monotonic_ns(), summary["link"])
-                link.close()
-            summary["loop"] = pacer.summary()
-            summary["events"] = [{"t_s": t, "kind": k, "detail": d} for t, k, d in events]
-            summary["log_dropped"] = sink.dropped
-            sink.metadata("summary", {"json": json.dumps(jsonable(summary))})
-            sink.close()
+            _release(act, link, log, pacer, summary)
     return summary
 
 
-def _loop(role, cfg, p, act, link, sink, tick_ch, link_ch, loop_ch, pacer, io_prio, state, stop, event
-          ) -> dict[str, Any]:
+def _configure(cfg: Config, link: Any, log: SideLog, say: Callable[[str], None]) -> ThreadPriority:
+    """The process's real-time settings and the link's I/O threads' priority, each logged."""
     rt = cfg.runtime
-    dt = rt.period_s
-    duration_ticks = int(round(rt.duration_s / dt)) if rt.duration_s > 0 else -1
-    wait_ticks = int(round(rt.wait_for_peer_s / dt))
-    linger_ticks = int(round(rt.linger_s / dt))
-    stats_every = max(1, int(round(1.0 / dt)))
-    start_exp = getattr(act, "start_experiment", None)
-    exp_tick = -1                 # loop deadlines of experiment time; -1 until first coupled
-    last_tick = -1
-    stopping_left = -1            # ticks left to publish the stop flag
-    n = 0
-    reason = ""
-    put = sink.put
-    mono = time.monotonic_ns
-    playout = Playout(playout_params(cfg))
-    newest_seq = -1
-    warned_io = bool(io_prio.warning)     # said at start already
-    pacer.start()
-    while True:
-        t_start = pacer.wait()
-        # the tick's record is stamped with its deadline: the time the states it holds belong
-        # to (a stall between here and the put must not shift them on the time axis)
-        deadline_ns = pacer.next_ns
-        if stop and stopping_left < 0:
-            reason = f"signal {stop.reason}"
-            stopping_left = linger_ticks
-        tick = pacer.index
-        missed = tick - last_tick - 1 if last_tick >= 0 else 0
-        last_tick = tick
+    setup = configure_process(rt.rt_priority, rt.cpu, rt.lock_memory, rt.switch_interval_s)
+    prefixes = getattr(link, "io_thread_prefixes", ())
+    io_prio = ThreadPriority(cfg.zenoh.rt_priority if prefixes else 0, prefixes)
+    if io_prio.apply():
+        setup.applied.append(f"zenoh threads at SCHED_FIFO {cfg.zenoh.rt_priority}")
+    if io_prio.warning:
+        setup.warnings.append(io_prio.warning)
+    for w in setup.warnings:
+        say(f"warning: {w}")
+        log.event(EventKind.WARNING.value, w)
+    log.event(EventKind.START.value, "; ".join(setup.applied) or "no real-time settings applied")
+    return io_prio
+
+
+def _release(act: Any, link: Any, log: SideLog, pacer: Pacer, summary: dict[str, Any]) -> None:
+    """Disable the actuator, close the link and the log (the exit path: runs whole)."""
+    if act is not None:
+        try:
+            act.close()
+            log.event(EventKind.DISABLED.value, f"actuator {act.name} disabled")
+            summary["actuator_disabled"] = True
+        except Exception as err:  # the disable path must not hide the first error
+            log.event(EventKind.ERROR.value, f"actuator close: {err}")
+            summary["actuator_disabled"] = False
+        status = getattr(act, "status", None)
+        if status is not None:      # CAN drivers: counters, fault, cycle time
+            summary["actuator"] = status()
+    if link is not None:
+        summary["link"] = link.stats()
+        log.link.put(time.monotonic_ns(), summary["link"])
+        link.close()
+    summary["loop"] = pacer.summary()
+    log.close(summary)
+
+
+class SideLoop:
+    """The loop's own state between ticks, and one tick as a small state machine: the side
+    waits for its peer (until `runtime.wait_for_peer_s`), runs the experiment clock from the
+    first ramp-in, and on a stop request publishes the stop flag for `runtime.linger_s` before
+    it ends (at once when the other side stops too)."""
+
+    def __init__(self, role: str, cfg: Config, p: sd.SideParams, act: Any, link: Any,
+                 log: SideLog, pacer: Pacer, io_prio: ThreadPriority, stop: StopFlag):
+        self.role, self.cfg, self.p, self.act, self.link, self.log = role, cfg, p, act, link, log
+        self.pacer, self.io_prio, self.stop = pacer, io_prio, stop
+        rt = cfg.runtime
+        self.dt = rt.period_s
+        self.duration_ticks = int(round(rt.duration_s / self.dt)) if rt.duration_s > 0 else None
+        self.wait_ticks = int(round(rt.wait_for_peer_s / self.dt))
+        self.linger_ticks = int(round(rt.linger_s / self.dt))
+        self.stats_every = max(1, int(round(1.0 / self.dt)))
+        self.n = 0                                # ticks run
+        self.last_tick: int | None = None         # the pacer's index of the previous tick
+        self.exp_tick: int | None = None          # experiment ticks; None until first ramp-in
+        self.stopping_left: int | None = None     # ticks left to publish the stop flag
+        self.finished = False
+        self.reason = ""
+        self.warned_io = bool(io_prio.warning)    # said at start already
+
+    def exp_time(self) -> float:
+        return self.exp_tick * self.dt if self.exp_tick is not None else NAN
+
+    def run(self, state: sd.SideState) -> dict[str, Any]:
+        self.pacer.start()
+        while not self.finished:
+            state = self.tick(state)
+        self.log.event(EventKind.STOP.value, self.reason, self.exp_time())
+        done = max(self.exp_tick or 0, 0)
+        if self.duration_ticks is not None:
+            done = min(done, self.duration_ticks)
+        pl = self.link.playout
+        return {"stop_reason": self.reason, "ticks": self.n, "experiment_s": done * self.dt,
+                "playout": {"mode": self.cfg.link.playout, "late_ticks": pl.late,
+                            "invalid_messages": pl.invalid}}
+
+    def request_stop(self, reason: str) -> None:
+        if self.stopping_left is None:
+            self.reason = reason
+            self.stopping_left = self.linger_ticks
+
+    def tick(self, state: sd.SideState) -> sd.SideState:
+        t_start = self.pacer.wait()
+        # the record is stamped with its deadline: the time the states it holds belong to (a
+        # stall between here and the put must not shift them on the time axis)
+        deadline_ns = self.pacer.next_ns
+        if self.stop:
+            self.request_stop(f"signal {self.stop.reason}")
+        tick = self.pacer.index
+        missed = tick - self.last_tick - 1 if self.last_tick is not None else 0
+        self.last_tick = tick
         if missed > 0:
-            act.skipped(missed)
-            if exp_tick >= 0:
-                exp_tick += missed     # experiment time is wall time, as the plant's is
-        fb = act.read()
-        truth = act.truth()
-        arrivals = link.drain()
-        rx = playout.step(tick, mono(), arrivals)
-        if arrivals:
-            newest_seq = arrivals[-1].seq
-        if rx is not None:
-            remote, age = rx.packet, rx.age_s
-            if rx.flags & FLAG_STOPPING and stopping_left != 0 and exp_tick >= 0:
-                # the other side ends (or has seen our stop flag and ends): end now, so its
-                # silence during our linger is not taken for a lost link
-                if stopping_left < 0:
-                    reason = "the other side stopped"
-                stopping_left = 0
-        else:
-            remote, age = None, None
-        state, out = sd.side_step(p, state, fb.position, fb.velocity, remote, age, missed)
-        act.command(out.u)
-        flags = 0 if state.phase in (sd.RAMP, sd.COUPLED) else FLAG_SAFE
-        if state.phase == sd.SAFE:
-            flags |= FLAG_REMOTE_TIMEOUT
-        if stopping_left >= 0:
-            flags |= FLAG_STOPPING
-        tx_seq = link.publish(out.packet, flags | tick_flags(tick))
+            self.act.skipped(missed)
+            if self.exp_tick is not None:
+                self.exp_tick += missed     # experiment time is wall time, as the plant's is
+        fb = self.act.read()
+        truth = self.act.truth()          # the true state the reading belongs to
+        rx = self.link.receive(tick)
+        if rx is not None and rx.flags & FLAG_STOPPING:
+            self.peer_stopping()
+        state, out = sd.side_step(self.p, state, fb.position, fb.velocity,
+                                  rx.packet if rx else None, rx.age_s if rx else None, missed)
+        self.act.command(out.u)
+        tx_seq = self.link.publish(out.packet, self.flags(state.phase) | tick_flags(tick))
         if out.event:
-            if out.event == 1 and exp_tick < 0:
-                exp_tick = 0
-                if start_exp is not None:
-                    start_exp()
-            event(sd.PHASES[state.phase], sd.EVENTS[out.event], exp_tick * dt if exp_tick >= 0 else math.nan)
+            self.on_event(state.phase, out.event)
+        rec = self.record(fb, truth, rx, state, out, missed, tx_seq, t_start, deadline_ns)
+        self.log.sink.put(self.log.tick, deadline_ns, rec)
+        if self.n % self.stats_every == self.stats_every - 1:
+            self.periodic()
+        self.n += 1
+        self.advance()
+        return state
+
+    def peer_stopping(self) -> None:
+        """The other side ends (or has seen our stop flag and ends): end now, so its silence
+        during our linger is not taken for a lost link."""
+        if self.stopping_left != 0 and self.exp_tick is not None:
+            if self.stopping_left is None:
+                self.reason = "the other side stopped"
+            self.stopping_left = 0
+
+    def flags(self, phase: int) -> int:
+        flags = 0 if phase in (sd.RAMP, sd.COUPLED) else FLAG_SAFE
+        if phase == sd.SAFE:
+            flags |= FLAG_REMOTE_TIMEOUT
+        if self.stopping_left is not None:
+            flags |= FLAG_STOPPING
+        return flags
+
+    def on_event(self, phase: int, event: int) -> None:
+        if event == sd.Event.PEER_HEARD and self.exp_tick is None:
+            self.exp_tick = 0
+            start_exp = getattr(self.act, "start_experiment", None)
+            if start_exp is not None:
+                start_exp()
+        self.log.event(sd.PHASES[phase], sd.EVENTS[event], self.exp_time())
+
+    def record(self, fb: Any, truth: dict | None, rx: Any, state: sd.SideState,
+               out: sd.SideOutput, missed: int, tx_seq: int, t_start: int, deadline_ns: int
+               ) -> TickRecord:
         o = out.est
-        rec = {
-            "t_s": exp_tick * dt if exp_tick >= 0 else -1.0, "seq": n, "missed": missed,
-            "tx_seq": tx_seq,
-            "x1": fb.position, "x2": fb.velocity,
-            "x_true": truth["x"] if truth else math.nan, "v_true": truth["v"] if truth else math.nan,
-            "f_ext_true": truth["f_ext"] if truth else math.nan,
-            "x_h": truth.get("x_h", math.nan) if truth else math.nan,
-            "u": out.u, "u_raw": out.u_raw, "u_f": o.u_f, "t_hat": o.t_hat, "u_c": o.u_c,
-            "sigma": o.sigma, "phi_hat": o.phi_hat, "psi_hat": o.psi_hat, "chi": o.chi,
-            "remote_x1": remote.x1 if remote else math.nan,
-            "remote_x2": remote.x2 if remote else math.nan,
-            "remote_uf": remote.u_f if remote else math.nan,
-            "remote_a0": remote.a0 if remote else math.nan,
-            "remote_a1": remote.a1 if remote else math.nan,
-            "remote_a2": remote.a2 if remote else math.nan,
-            "remote_seq": rx.seq if rx else -1, "remote_age_s": age if age is not None else math.nan,
-            "newest_seq": newest_seq, "playout_late": playout.late, "playout_behind": playout.behind,
-            "gain": state.gain, "safe": state.phase,
-            "energy_in": out.diag[0], "energy_out": out.diag[1], "dissipated": out.diag[2],
-            "compute_us": (time.perf_counter_ns() - t_start) / 1e3,
-            "lateness_us": (t_start - deadline_ns) / 1e3,
-        }
-        put(tick_ch, deadline_ns, rec)
-        if n % stats_every == stats_every - 1:
-            # counters only: the delay percentiles cost milliseconds here (a stall every
-            # second, measured); each tick's record has its remote age, the end of run the rest
-            loop_ch.put(mono(), pacer.summary())
-            link_ch.put(mono(), link.stats(delays=False))
-            # zenoh starts its receive and send threads once the peer connects
-            if io_prio.apply():
-                event("realtime", f"{len(io_prio.done)} zenoh threads at SCHED_FIFO {io_prio.priority}")
-            elif io_prio.warning and not warned_io:
-                warned_io = True
-                event("warning", io_prio.warning)
-        n += 1
-        if exp_tick >= 0:
-            exp_tick += 1
-            if stopping_left < 0 and exp_tick >= duration_ticks >= 0:
-                reason = "experiment done"
-                stopping_left = linger_ticks
-        elif n >= wait_ticks and stopping_left < 0:
-            raise LinkTimeout(f"{role}: the other side (session {cfg.link.session!r}) was not heard "
-                              f"within runtime.wait_for_peer_s = {rt.wait_for_peer_s} s; check that "
-                              f"it runs and the zenoh endpoints (listen {list(cfg.zenoh.listen)}, "
-                              f"connect {list(cfg.zenoh.connect)})")
-        if stopping_left >= 0:
-            if stopping_left == 0:
-                break
-            stopping_left -= 1
-    event("stop", reason, exp_tick * dt if exp_tick >= 0 else math.nan)
-    done = max(exp_tick, 0) if duration_ticks < 0 else min(max(exp_tick, 0), duration_ticks)
-    return {"stop_reason": reason, "ticks": n, "experiment_s": done * dt,
-            "playout": {"mode": cfg.link.playout, "late_ticks": playout.late,
-                        "invalid_messages": playout.invalid}}
+        r = rx.packet if rx is not None else None
+        pl = self.link.playout
+        return TickRecord(
+            self.exp_time() if self.exp_tick is not None else -1.0, self.n, missed, tx_seq,
+            fb.position, fb.velocity,
+            truth["x"] if truth else NAN, truth["v"] if truth else NAN,
+            truth["f_ext"] if truth else NAN, truth.get("x_h", NAN) if truth else NAN,
+            out.u, out.u_raw, o.u_f, o.t_hat, o.u_c, o.sigma, o.phi_hat, o.psi_hat, o.chi,
+            r.x1 if r else NAN, r.x2 if r else NAN, r.u_f if r else NAN,
+            r.a0 if r else NAN, r.a1 if r else NAN, r.a2 if r else NAN,
+            rx.seq if rx else -1, rx.age_s if rx else NAN,
+            self.link.newest_seq, pl.late, pl.behind, state.gain, int(state.phase),
+            out.diag[0], out.diag[1], out.diag[2],
+            (time.perf_counter_ns() - t_start) / 1e3, (t_start - deadline_ns) / 1e3)
+
+    def periodic(self) -> None:
+        """Once a second: counters only (the delay percentiles cost milliseconds here; each
+        tick's record has its remote age, the end of the run the rest)."""
+        now = time.monotonic_ns()
+        self.log.loop.put(now, self.pacer.summary())
+        self.log.link.put(now, self.link.stats(delays=False))
+        # zenoh starts its receive and send threads once the peer connects
+        if self.io_prio.apply():
+            self.log.event(EventKind.REALTIME.value, f"{len(self.io_prio.done)} zenoh threads at "
+                                                     f"SCHED_FIFO {self.io_prio.priority}")
+        elif self.io_prio.warning and not self.warned_io:
+            self.warned_io = True
+            self.log.event(EventKind.WARNING.value, self.io_prio.warning)
+
+    def advance(self) -> None:
+        """The experiment clock, the wait for the peer, and the stop countdown."""
+        if self.exp_tick is not None:
+            self.exp_tick += 1
+            if self.duration_ticks is not None and self.exp_tick >= self.duration_ticks:
+                self.request_stop("experiment done")
+        elif self.n >= self.wait_ticks and self.stopping_left is None:
+            c, rt = self.cfg, self.cfg.runtime
+            raise LinkTimeout(
+                f"{self.role}: the other side (session {c.link.session!r}) was not heard within "
+                f"runtime.wait_for_peer_s = {rt.wait_for_peer_s} s; check that it runs and the "
+                f"zenoh endpoints (listen {list(c.zenoh.listen)}, connect {list(c.zenoh.connect)})")
+        if self.stopping_left == 0:
+            self.finished = True
+        elif self.stopping_left is not None:
+            self.stopping_left -= 1

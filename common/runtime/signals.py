@@ -8,7 +8,9 @@ the middle of sending the disable frames or closing the log. So:
 - `exit_path()` marks the code that must run whole (disable, release the bus, close the log);
   a signal that arrives inside it is logged and otherwise ignored;
 - `raise_on_sigterm()` (for scripts and `teleop can check`) raises SystemExit once; repeats are
-  ignored.
+  ignored;
+- `install_signal_handlers(stop)` (for loops: the sides, the simulated drives) only sets a
+  `StopFlag` the loop polls; with `escalate`, a later second signal raises as above.
 
 Process-shell code only: nothing in the control algorithms looks at signals.
 """
@@ -18,6 +20,7 @@ from __future__ import annotations
 import logging
 import signal
 import threading
+import time
 from contextlib import contextmanager
 from typing import Any, Iterator
 
@@ -62,3 +65,50 @@ def raise_on_sigterm() -> None:
         raised[0] = True
         raise SystemExit(128 + signum)
     signal.signal(signal.SIGTERM, _exit)
+
+
+class StopFlag:
+    """Set by SIGINT/SIGTERM; a loop checks it every tick.
+
+    A plain attribute, no lock: the signal handler sets it, and a handler can interrupt itself
+    (a repeated signal), so it must not take a lock (threading.Event.set() does, and deadlocks
+    when re-entered)."""
+
+    def __init__(self) -> None:
+        self.reason = ""
+        self._set = False
+
+    def set(self, reason: str) -> None:
+        if not self._set:
+            self.reason = reason
+            self._set = True
+
+    def __bool__(self) -> bool:
+        return self._set
+
+
+ESCALATE_AFTER_S = 1.0
+
+
+def install_signal_handlers(stop: StopFlag, escalate: bool = True) -> None:
+    """The first SIGINT/SIGTERM sets `stop` (the loop ends, then the actuator is disabled).
+
+    With `escalate`, a second one at least `ESCALATE_AFTER_S` later raises SystemExit in the
+    main thread, so a process stuck outside its loop still unwinds through its `finally` and
+    disables its motor. A repeat within that time is the same request delivered twice and is
+    ignored. It raises once at most, and never inside an exit path, which runs whole."""
+    first = [0.0]
+    raised = [False]
+
+    def handler(signum: int, frame: Any) -> None:
+        now = time.monotonic()
+        if stop:
+            if (escalate and now - first[0] >= ESCALATE_AFTER_S and not raised[0]
+                    and not closing()):
+                raised[0] = True
+                raise SystemExit(128 + signum)
+            return
+        first[0] = now
+        stop.set(signal.Signals(signum).name)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, handler)
