@@ -201,7 +201,8 @@ def test_command_table_lists_every_subcommand_and_only_those():
 
 
 @pytest.mark.parametrize("page", ["design.md", "results.md", "benchmarks.md", "delay-modes.md",
-                                  "wire.md", "two-machines.md"])
+                                  "wire.md", "two-machines.md", "motors-can.md", "spec/ASMADO.md",
+                                  "spec/CAN.md"])
 def test_readme_links_each_docs_page(page):
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
     assert f"(docs/{page}" in readme, f"README does not link docs/{page}"
