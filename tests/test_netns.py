@@ -11,8 +11,10 @@ import json
 import math
 import os
 import re
+import shutil
 import signal
 import subprocess
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -150,12 +152,20 @@ def test_pair_metrics_across_alignments(run):
 
 def test_non_root_gets_one_line_error(tmp_path):
     if os.geteuid() != 0:
-        argv = ["bash", str(SCRIPT), "-o", str(tmp_path)]
+        p = subprocess.run(["bash", str(SCRIPT), "-o", str(tmp_path)], capture_output=True,
+                           text=True, timeout=30)
     else:
-        argv = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups",
-                "bash", str(SCRIPT), "-o", str(tmp_path)]
-    p = subprocess.run(argv, capture_output=True, text=True, timeout=30)
-    assert p.returncode == 2
+        # root runs the script as nobody. A clone only its owner can read (root's home, umask
+        # 077) is closed to nobody, so nobody runs a copy in a directory open to all, from there
+        with tempfile.TemporaryDirectory() as d:
+            os.chmod(d, 0o755)
+            script = Path(d) / SCRIPT.name
+            shutil.copyfile(SCRIPT, script)
+            script.chmod(0o644)
+            p = subprocess.run(["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups",
+                                "bash", str(script), "-o", str(Path(d) / "out")],
+                               capture_output=True, text=True, timeout=30, cwd=d)
+    assert p.returncode == 2, p.stderr
     assert p.stderr.count("\n") == 1 and "must run as root" in p.stderr
     assert p.stdout == ""
 
