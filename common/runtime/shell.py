@@ -231,6 +231,7 @@ def run_side(role: str, cfg: Config, log_file: str | None = None, link_kind: str
 
 def _loop(role, cfg, p, act, link, sink, tick_ch, link_ch, loop_ch, pacer, io_prio, state, stop, event
           ) -> dict[str, Any]:
+    from transport.playout import Playout, playout_params
     rt = cfg.runtime
     dt = rt.period_s
     duration_ticks = int(round(rt.duration_s / dt)) if rt.duration_s > 0 else -1
