@@ -1,7 +1,14 @@
 """The MCAP sink: what is put is read back, in order, with its metadata; a full queue drops and
-counts instead of blocking; nothing queued before close() is lost."""
+counts instead of blocking; nothing queued before close() is lost; a field without a value is
+left out of the message and read back as None."""
 
 from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+from mcap.reader import make_reader
 
 from common.log.mcaplog import McapSink, read_log
 
@@ -31,3 +38,19 @@ def test_a_full_queue_drops_and_counts_and_never_blocks(tmp_path):
     got = read_log(tmp_path / "b.mcap").arrays("/t")
     assert len(got["i"]) == sink.written == results.count(True)
     assert list(got["i"]) == sorted(got["i"])                    # kept ones in order
+
+
+def test_a_field_without_a_value_is_left_out_and_read_back_as_none(tmp_path):
+    path = tmp_path / "c.mcap"
+    with McapSink(path, threaded=False) as sink:
+        ch = sink.channel("/t", "teleop.T", {"i": "integer", "x": "number", "y": "number"})
+        for i, y in enumerate([1.5, math.nan, math.inf, -math.inf, None, np.float64("nan"),
+                               np.float32("nan")]):
+            sink.put(ch, i, {"i": i, "x": 0.25, "y": y})
+    with open(path, "rb") as f:
+        raw = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages()]
+    assert raw[0] == {"i": 0, "x": 0.25, "y": 1.5}
+    assert all(m == {"i": i, "x": 0.25} for i, m in enumerate(raw[1:], 1))
+    got = read_log(path)
+    assert [m["y"] for _, m in got.messages["/t"]] == [1.5] + [None] * 6
+    assert np.isnan(got.arrays("/t")["y"][1:]).all()

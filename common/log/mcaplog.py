@@ -5,11 +5,18 @@ loop only does a non-blocking `put`, never waits on disk; when the queue is full
 dropped and counted. Chunks are closed (``Writer.flush``) every `flush_interval_s`, so a SIGKILL
 loses at most that much, and what is on disk stays readable by a streaming reader
 (`read_log`). Messages are JSON with a JSON Schema per channel, which Foxglove can plot.
+
+A field with no value (a NaN: no remote sample yet, no simulated truth on real motors) is left
+out of the message rather than written as null: Foxglove's JSON Schema reader takes one type per
+field and rejects a channel whose schema says ``["number", "null"]``, while a schema that says
+``"number"`` is broken by a null. No field is required, so the message matches its schema, and
+`read_log` gives every field the schema names back, a missing one as None.
 """
 
 from __future__ import annotations
 
 import json
+import math
 from collections import deque
 import threading
 import time
@@ -48,11 +55,10 @@ EVENT_FIELDS = {"t_s": "number", "kind": "string", "detail": "string"}
 STATS_FIELDS_NOTE = "free-form numeric statistics"
 
 
-def json_schema(name: str, props: dict[str, str]) -> bytes:
-    return json.dumps({
-        "title": name, "type": "object",
-        "properties": {k: {"type": v} for k, v in props.items()},
-    }).encode()
+def json_schema(name: str, props: dict[str, str]) -> dict[str, Any]:
+    """A flat record's JSON Schema: one JSON type per field, none required (see the module)."""
+    return {"title": name, "type": "object",
+            "properties": {k: {"type": v} for k, v in props.items()}}
 
 
 def _default(o: Any) -> Any:
@@ -61,11 +67,20 @@ def _default(o: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
+_FLOATS = (float, np.floating)
+
+
 def _encode(record: dict) -> bytes:
-    # orjson: ~1 µs a tick record against 15-25 µs for json.dumps (which also had to encode a
-    # record twice when it held a NaN); NaN/inf become null so any JSON reader (Foxglove) can
-    # read the log
-    return orjson.dumps(record, option=orjson.OPT_SERIALIZE_NUMPY, default=_default)
+    # orjson: ~1 µs a tick record against 15-25 µs for json.dumps. A field without a value
+    # (None, NaN, inf: orjson writes each as null) is left out (see the module docstring); the
+    # filter costs more than the encoding, so it runs only on a record that needs it
+    out = orjson.dumps(record, option=orjson.OPT_SERIALIZE_NUMPY, default=_default)
+    if b"null" not in out:
+        return out
+    isfinite = math.isfinite
+    return orjson.dumps({k: v for k, v in record.items()
+                         if v is not None and not (isinstance(v, _FLOATS) and not isfinite(v))},
+                        option=orjson.OPT_SERIALIZE_NUMPY, default=_default)
 
 
 def _decode(data: bytes) -> Any:
@@ -113,13 +128,19 @@ class McapSink:
             self._thread.start()
 
     def channel(self, topic: str, schema_name: str, props: dict[str, str]) -> int:
-        """Register a JSON channel (idempotent per topic); returns its id."""
+        """Register a JSON channel of flat records (idempotent per topic); returns its id."""
+        return self.schema_channel(topic, json_schema(schema_name, props))
+
+    def schema_channel(self, topic: str, schema: dict[str, Any]) -> int:
+        """Register a JSON channel with a whole JSON Schema, named by its ``title`` (a Foxglove
+        schema such as ``foxglove.Log`` is recognised by that name); returns its id."""
+        schema_name = schema["title"]
         with self._lock:
             if topic in self._channels:
                 return self._channels[topic]
             if schema_name not in self._schemas:
                 self._schemas[schema_name] = self._w.register_schema(
-                    name=schema_name, encoding="jsonschema", data=json_schema(schema_name, props))
+                    name=schema_name, encoding="jsonschema", data=json.dumps(schema).encode())
             cid = self._w.register_channel(topic=topic, message_encoding="json",
                                            schema_id=self._schemas[schema_name])
             self._channels[topic] = cid
@@ -234,12 +255,14 @@ class LogData:
 
 def read_log(path: str | Path, topics: Iterable[str] | None = None) -> LogData:
     """Read every message of a log with a streaming reader (works on truncated files)."""
-    from mcap.records import Attachment, Channel, Footer, Message, Metadata
+    from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
     from mcap.stream_reader import StreamReader
     p = Path(path)
     want = set(topics) if topics is not None else None
     data = LogData(path=str(p), complete=False)
     channels: dict[int, str] = {}
+    schema_fields: dict[int, tuple[str, ...]] = {}     # schema id -> the fields it names
+    fields: dict[int, tuple[str, ...]] = {}            # channel id -> the same
     try:
         f = open(p, "rb")
     except OSError as err:
@@ -247,13 +270,19 @@ def read_log(path: str | Path, topics: Iterable[str] | None = None) -> LogData:
     with f:
         try:
             for rec in StreamReader(f, skip_magic=False).records:
-                if isinstance(rec, Channel):
+                if isinstance(rec, Schema):
+                    schema_fields[rec.id] = _schema_fields(rec)
+                elif isinstance(rec, Channel):
                     channels[rec.id] = rec.topic
+                    fields[rec.id] = schema_fields.get(rec.schema_id, ())
                 elif isinstance(rec, Message):
                     topic = channels.get(rec.channel_id, "?")
                     if want is None or topic in want:
-                        data.messages.setdefault(topic, []).append(
-                            (rec.log_time, _decode(rec.data)))
+                        msg = _decode(rec.data)
+                        names = fields.get(rec.channel_id, ())
+                        if len(msg) < len(names):       # fields left out for want of a value
+                            msg = {**msg, **{k: None for k in names if k not in msg}}
+                        data.messages.setdefault(topic, []).append((rec.log_time, msg))
                 elif isinstance(rec, Metadata):
                     data.metadata[rec.name] = dict(rec.metadata)
                 elif isinstance(rec, Attachment):
@@ -266,3 +295,13 @@ def read_log(path: str | Path, topics: Iterable[str] | None = None) -> LogData:
     for msgs in data.messages.values():
         msgs.sort(key=lambda m: m[0])
     return data
+
+
+def _schema_fields(rec: Any) -> tuple[str, ...]:
+    """The top-level fields a JSON Schema record names (none for another encoding)."""
+    if rec.encoding != "jsonschema":
+        return ()
+    try:
+        return tuple(json.loads(rec.data).get("properties", {}))
+    except (ValueError, AttributeError):
+        return ()
