@@ -1,11 +1,11 @@
 """Every message of a real two-process run matches its channel's JSON Schema, as stored in the
-MCAP file."""
+MCAP file; the events are also in Foxglove's `foxglove.Log`."""
 
 from __future__ import annotations
 
 import json
 import math
-from collections import Counter
+from collections import Counter, defaultdict
 from pathlib import Path
 
 import jsonschema
@@ -18,6 +18,23 @@ from runtime_support import Sides, free_port
 pytestmark = pytest.mark.timeout(120)
 
 ROLES = ("master", "slave")
+
+# foxglove.Log as https://docs.foxglove.dev/docs/visualization/message-schemas/log describes it,
+# written out here independently of the copy the logger stores
+FOXGLOVE_LOG = {
+    "type": "object",
+    "properties": {
+        "timestamp": {"type": "object", "required": ["sec", "nsec"],
+                      "properties": {"sec": {"type": "integer", "minimum": 0},
+                                     "nsec": {"type": "integer", "minimum": 0,
+                                              "maximum": 999_999_999}}},
+        "level": {"enum": [0, 1, 2, 3, 4, 5]},     # UNKNOWN DEBUG INFO WARNING ERROR FATAL
+        "message": {"type": "string"}, "name": {"type": "string"}, "file": {"type": "string"},
+        "line": {"type": "integer", "minimum": 0},
+    },
+    "required": ["timestamp", "level", "message", "name", "file", "line"],
+}
+
 
 @pytest.fixture(scope="module")
 def pair(tmp_path_factory):
@@ -52,7 +69,7 @@ def raw_messages(path: Path) -> list[tuple[str, str, dict, dict]]:
 def test_every_message_of_every_channel_matches_its_stored_schema(pair, role):
     msgs = raw_messages(pair[role])
     topics = Counter(t for t, *_ in msgs)
-    assert {f"/{role}/{c}" for c in ("tick", "events", "link", "loop")} <= set(topics), topics
+    assert {f"/{role}/{c}" for c in ("tick", "events", "log", "link", "loop")} <= set(topics), topics
     validators = {}
     for topic, name, schema, msg in msgs:
         if topic not in validators:
@@ -69,3 +86,28 @@ def test_every_message_of_every_channel_matches_its_stored_schema(pair, role):
     if role == "slave":
         ticks = read_log(pair[role]).arrays("/slave/tick")
         assert len(ticks["x_h"]) == topics["/slave/tick"] and all(map(math.isnan, ticks["x_h"]))
+
+
+@pytest.mark.parametrize("role", ROLES)
+def test_events_are_foxglove_log_messages_too(pair, role):
+    msgs = raw_messages(pair[role])
+    logs = [(n, m) for t, n, _, m in msgs if t == f"/{role}/log"]
+    events = [m for t, _, _, m in msgs if t == f"/{role}/events"]
+    assert {n for n, _ in logs} == {"foxglove.Log"}
+    ref = jsonschema.Draft202012Validator(FOXGLOVE_LOG)
+    for _, m in logs:
+        ref.validate(m)
+    # one Log message per event, in the same order, named after the side, at the level its kind
+    # has (a warning or the safe phase WARNING, an error ERROR, the rest INFO)
+    assert len(logs) == len(events) and [e["kind"] for e in events][-1] == "disabled"
+    for (_, m), e in zip(logs, events):
+        assert m["message"].startswith(e["kind"]) and e["detail"] in m["message"], (m, e)
+        assert m["name"] == role
+        assert m["level"] == {"warning": 3, "safe": 3, "error": 4}.get(e["kind"], 2), (m, e)
+    # its timestamp is the log time of the event record beside it
+    times = defaultdict(list)
+    with open(pair[role], "rb") as f:
+        for _, channel, message in make_reader(f).iter_messages():
+            times[channel.topic].append(message.log_time)
+    stamps = [m["timestamp"]["sec"] * 1_000_000_000 + m["timestamp"]["nsec"] for _, m in logs]
+    assert stamps == times[f"/{role}/log"] == times[f"/{role}/events"]

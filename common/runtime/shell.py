@@ -31,7 +31,8 @@ from common.cli.helpers import jsonable
 from common.config import Config, to_dict, to_toml
 from common.errors import LinkTimeout, TeleopError
 from common.runtime.pacer import Pacer, ThreadPriority, apply_gc_policy, configure_process, restore_gc
-from common.log.mcaplog import EVENT_FIELDS, TICK_FIELDS, McapSink
+from common.log.events import EventLog
+from common.log.mcaplog import TICK_FIELDS, McapSink
 from common.runtime.signals import closing, exit_path
 
 from common.packet import FLAG_REMOTE_TIMEOUT, FLAG_SAFE, FLAG_STOPPING, tick_flags
@@ -169,13 +170,13 @@ def run_side(role: str, cfg: Config, log_file: str | None = None, link_kind: str
     sink.attachment("config.toml", "application/toml", to_toml(cfg).encode())
     sink.attachment("config.json", "application/json", json.dumps(to_dict(cfg)).encode())
     tick_ch = sink.channel(f"/{role}/tick", "teleop.Tick", TICK_FIELDS)
-    ev_ch = sink.channel(f"/{role}/events", "teleop.Event", EVENT_FIELDS)
+    ev_log = EventLog(sink, role)
     link_ch = StatsChannel(sink, f"/{role}/link", "teleop.LinkStats")
     loop_ch = StatsChannel(sink, f"/{role}/loop", "teleop.LoopStats")
 
     def event(kind: str, detail: str = "", t_s: float = math.nan) -> None:
         events.append((t_s, kind, detail))
-        sink.put(ev_ch, time.monotonic_ns(), {"t_s": t_s, "kind": kind, "detail": detail})
+        ev_log.put(time.monotonic_ns(), kind, detail, t_s)
 
     pacer = Pacer(rt.period_s, rt.spin_us, rt.align_ticks)
     act = None
