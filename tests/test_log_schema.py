@@ -1,10 +1,12 @@
 """Every message of a real two-process run matches its channel's JSON Schema, as stored in the
-MCAP file; the events are also in Foxglove's `foxglove.Log`."""
+MCAP file; the events are also in Foxglove's `foxglove.Log`; docs/foxglove-layout.json names only
+topics and fields the logs hold."""
 
 from __future__ import annotations
 
 import json
 import math
+import re
 from collections import Counter, defaultdict
 from pathlib import Path
 
@@ -17,6 +19,8 @@ from runtime_support import Sides, free_port
 
 pytestmark = pytest.mark.timeout(120)
 
+ROOT = Path(__file__).resolve().parents[1]
+LAYOUT = ROOT / "docs" / "foxglove-layout.json"
 ROLES = ("master", "slave")
 
 # foxglove.Log as https://docs.foxglove.dev/docs/visualization/message-schemas/log describes it,
@@ -111,3 +115,39 @@ def test_events_are_foxglove_log_messages_too(pair, role):
             times[channel.topic].append(message.log_time)
     stamps = [m["timestamp"]["sec"] * 1_000_000_000 + m["timestamp"]["nsec"] for _, m in logs]
     assert stamps == times[f"/{role}/log"] == times[f"/{role}/events"]
+
+
+def plot_paths(layout: dict) -> list[str]:
+    return [p["value"] for k, c in layout["configById"].items() if k.startswith("Plot!")
+            for p in c["paths"]]
+
+
+def test_the_foxglove_layout_names_only_what_the_logs_hold(pair):
+    layout = json.loads(LAYOUT.read_text())
+    fields: dict[str, tuple[str, set[str]]] = {}
+    for role in ROLES:
+        for topic, name, schema, _ in raw_messages(pair[role]):
+            fields[topic] = (name, set(schema.get("properties", {})))
+    scripts = {}
+    for node in layout["userNodes"].values():
+        src = node["sourceCode"]
+        inputs = json.loads(re.search(r"export const inputs = (\[.*?\]);", src).group(1))
+        output = re.search(r'export const output = "([^"]+)";', src).group(1)
+        out_fields = set(re.findall(r"(\w+): number", re.search(r"type Output = \{(.*?)\}", src).group(1)))
+        used = set(re.findall(r"event\.message\.(\w+)", src))
+        for topic in inputs:
+            assert topic in fields and used <= fields[topic][1], (topic, used)
+        scripts[output] = out_fields
+    panels = set()
+    for path in plot_paths(layout):
+        topic, _, field = path.partition(".")
+        have = scripts[topic] if topic in scripts else fields[topic][1]
+        assert field in have, path
+        panels.add(topic)
+    assert {"/master/tick", "/slave/tick", "/studio_script/sync_error"} <= panels
+    logs = [c["topicToRender"] for k, c in layout["configById"].items() if k.startswith("RosOut!")]
+    assert sorted(logs) == ["/master/log", "/slave/log"]
+    assert all(fields[t][0] == "foxglove.Log" for t in logs)
+    # every panel in the configuration is placed in the mosaic, and only those
+    placed = set(re.findall(r'"(\w+![\w-]+)"', json.dumps(layout["layout"])))
+    assert placed == set(layout["configById"])
