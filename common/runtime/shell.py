@@ -32,7 +32,8 @@ from common.control import side as sd
 from common.control.coupling import resolve_mode
 from common.control.role import Role
 from common.errors import LinkTimeout, TeleopError
-from common.log.mcaplog import EVENT_FIELDS, McapSink
+from common.log.events import EventLog
+from common.log.mcaplog import McapSink
 from common.packet import FLAG_REMOTE_TIMEOUT, FLAG_SAFE, FLAG_STOPPING, tick_flags
 from common.runtime.pacer import Pacer, ThreadPriority, apply_gc_policy, configure_process, restore_gc
 from common.runtime.records import TICK_FIELDS, EventKind, TickRecord
@@ -123,14 +124,14 @@ class SideLog:
         self.sink.attachment("config.toml", "application/toml", to_toml(cfg).encode())
         self.sink.attachment("config.json", "application/json", json.dumps(to_dict(cfg)).encode())
         self.tick = self.sink.channel(f"/{role}/tick", "teleop.Tick", TICK_FIELDS)
-        self._events_ch = self.sink.channel(f"/{role}/events", "teleop.Event", EVENT_FIELDS)
+        self._events = EventLog(self.sink, role)
         self.link = StatsChannel(self.sink, f"/{role}/link", "teleop.LinkStats")
         self.loop = StatsChannel(self.sink, f"/{role}/loop", "teleop.LoopStats")
         self.events: list[tuple[float, str, str]] = []
 
     def event(self, kind: str, detail: str = "", t_s: float = NAN) -> None:
         self.events.append((t_s, kind, detail))
-        self.sink.put(self._events_ch, time.monotonic_ns(), {"t_s": t_s, "kind": kind, "detail": detail})
+        self._events.put(time.monotonic_ns(), kind, detail, t_s)
 
     def close(self, summary: dict[str, Any]) -> None:
         summary["events"] = [{"t_s": t, "kind": k, "detail": d} for t, k, d in self.events]
