@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import json
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -21,6 +20,7 @@ from common.cli.helpers import Progress, add_config_arguments, print_json, resol
 from common.control.coupling import resolve_mode
 from common.config import Config, with_overrides
 from common.errors import TeleopError
+from transport.ports import free_port
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -36,12 +36,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="with --can: both simulated drives in one process, one thread serving "
                    "both buses (default: fewer wake-ups on a small machine), or one process "
                    "each")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def teleop_argv() -> list[str]:

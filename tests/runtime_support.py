@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import signal
-import socket
 import subprocess
 import time
 from pathlib import Path
@@ -14,14 +11,10 @@ from common.errors import LogError
 from common.log.mcaplog import read_log
 
 from conftest import teleop_cmd
+from sim.can_pair import kill_group
+from transport.ports import free_port  # noqa: F401  (the tests take it from here)
 
 POLL_S = 0.1
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Sides:
@@ -60,11 +53,7 @@ class Sides:
     def cleanup(self) -> None:
         for p in self.procs.values():
             if p.poll() is None:
-                try:
-                    os.killpg(p.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
-                p.wait(10)
+                kill_group(p)
         for f in self._files:
             f.close()
 

@@ -15,7 +15,8 @@ import time
 
 import pytest
 
-from sim.demo import free_port, run_can_pair, summarize, teleop_argv
+from transport.ports import free_port
+from sim.demo import run_can_pair, summarize, teleop_argv
 from common.errors import TeleopError
 from common.log.mcaplog import read_log
 from sim.can_pair import DRIVE_DRAIN_S, ROLE_CONFIGS, bus_sets, kill_group, spawn, start_drive, stop_process, \

@@ -9,7 +9,7 @@ from common.packet import Packet
 from common.config import load_config
 from common.errors import ConfigError, LinkError
 from link_support import children, no_leaks  # noqa: F401  (fixtures)
-from transport.bench import free_port
+from transport.ports import free_port
 from transport.link import open_link
 from transport.zenoh_link import zenoh_config
 

@@ -8,7 +8,7 @@ import pytest
 from common.packet import Packet
 from common.config import load_config
 from common.runtime.pacer import ThreadPriority
-from transport.bench import free_port
+from transport.ports import free_port
 from transport.link import open_link
 from transport.zenoh_link import ZENOH_THREAD_PREFIXES
 

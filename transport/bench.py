@@ -25,6 +25,7 @@ from common.config import Config, load_config
 from common.errors import ConfigError, LinkError
 
 from transport.link import Link, open_link
+from transport.ports import free_port
 
 PERIOD_NS = 1_000_000
 WARMUP_S = 0.3
@@ -88,13 +89,6 @@ class UdpLink(Link):
         self._stop.set()
         self._thread.join(timeout=1.0)
         self._sock.close()
-
-
-def free_port() -> int:
-    """A TCP/UDP port free on 127.0.0.1 right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _sleep_until(target_ns: int, spin_ns: int) -> None:

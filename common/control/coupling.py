@@ -19,7 +19,7 @@ A mode is three pure functions, chosen by name from `MODES` (config ``bilateral.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Callable, NamedTuple
+from typing import Any, Callable
 
 import numpy as np
 

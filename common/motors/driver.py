@@ -39,6 +39,7 @@ import can
 from common.actuator import ActuatorBase, Feedback
 from common.config import CanConfig, Config, parse_value
 from common.errors import ActuatorError, ConfigError
+from common.runtime.histogram import CycleHistogram
 from common.runtime.signals import exit_path
 
 from common.motors import mit, odrive as od
@@ -60,53 +61,6 @@ def _close_all() -> None:
                 m.close()
             except Exception:      # noqa: BLE001 - exit path: keep closing the others
                 log.exception("closing %s at exit failed", m.label)
-
-
-class CycleHistogram:
-    """CAN cycle times (command sent → its reply received) in bounded memory.
-
-    Fixed bins of `BIN_US` up to `MAX_US` plus an overflow count; percentiles are the upper
-    edge of their bin (so they are exact to `BIN_US`), the max is exact."""
-    BIN_US = 10
-    MAX_US = 50_000
-
-    def __init__(self) -> None:
-        self.bins = [0] * (self.MAX_US // self.BIN_US)
-        self.n = 0
-        self.overflow = 0
-        self.sum_ns = 0
-        self.max_ns = 0
-
-    def add(self, dt_ns: int) -> None:
-        if dt_ns < 0:
-            return
-        self.n += 1
-        self.sum_ns += dt_ns
-        self.max_ns = max(self.max_ns, dt_ns)
-        i = int(dt_ns // (self.BIN_US * 1000))
-        if i < len(self.bins):
-            self.bins[i] += 1
-        else:
-            self.overflow += 1
-
-    def percentile_us(self, q: float) -> float:
-        if not self.n:
-            return math.nan
-        want = q * self.n
-        acc = 0
-        for i, c in enumerate(self.bins):
-            acc += c
-            if acc >= want and c:
-                return float((i + 1) * self.BIN_US)
-        return self.max_ns / 1e3
-
-    def summary(self) -> dict[str, float]:
-        if not self.n:
-            return {"n": 0}
-        return {"n": self.n, "mean_us": round(self.sum_ns / self.n / 1e3, 1),
-                "p50_us": self.percentile_us(0.5), "p90_us": self.percentile_us(0.9),
-                "p99_us": self.percentile_us(0.99), "max_us": round(self.max_ns / 1e3, 1),
-                "over_max": self.overflow, "bin_us": self.BIN_US}
 
 
 def bus_thread_priority(priority: int, label: str) -> None:
@@ -619,7 +573,7 @@ class MitMotor(CanMotor):
         fb = mit.unpack_reply(self.prof, data)
         with self._cond:
             if self._pending:
-                self.cycle.add(now_ns - self._pending.popleft())
+                self.cycle.add_ns(now_ns - self._pending.popleft())
             self.last_reply = fb
             enabled = self._enabled
         p = self._unwrap(fb.p) if self._unwrap else fb.p
@@ -724,7 +678,7 @@ class OdriveMotor(CanMotor):
                 while self._pending and self._pending[0] < stale:
                     self._pending.popleft()
                 if self._pending:
-                    self.cycle.add(now_ns - self._pending.popleft())
+                    self.cycle.add_ns(now_ns - self._pending.popleft())
             self._update(pos * TWO_PI, vel * TWO_PI, self._torque_est, now_ns, None)
         elif cmd == od.Cmd.HEARTBEAT:
             hb = od.decode_heartbeat(data, self.version)
