@@ -141,6 +141,58 @@ def run(cfg: Config, record: bool = False) -> RunResult:
     return run_batch([cfg], record=record)[0]
 
 
+class PacketExchange:
+    """The simulated link of a batch: every packet sent, and what each side holds of the
+    other's at each sample (the newest received, per the drawn delays and losses)."""
+
+    def __init__(self, cfgs: list[Config], n_steps: int, dt: float, aux: bool):
+        B = self.B = len(cfgs)
+        self.new_m2s, ring_m2s, self.inj_m2s = _channel_tables(cfgs, "m2s", n_steps, dt)
+        self.new_s2m, ring_s2m, self.inj_s2m = _channel_tables(cfgs, "s2m", n_steps, dt)
+        self.R = max(ring_m2s, ring_s2m)
+        # zero delay, no loss on a direction: every run uses the packet of the same sample
+        self.same_m2s = bool((self.new_m2s == np.arange(n_steps)[:, None]).all())
+        self.same_s2m = bool((self.new_s2m == np.arange(n_steps)[:, None]).all())
+        self.aux = aux                    # plain sends no mode values: the ring stays zero there
+        W = len(Packet._fields)
+        self.ring = np.zeros((self.R, W, 2 * B))     # sent packets per sample, both sides
+        self.held = np.zeros((W, 2 * B))    # [what the master holds of the slave | the reverse]
+        self.held_m, self.held_s = self.held[:, :B], self.held[:, B:]
+        self.last_m = np.full(B, -1)        # sample of the packet each side holds
+        self.last_s = np.full(B, -1)
+        self.cols = np.arange(B)
+
+    def send(self, n: int, pk: Packet) -> None:
+        slot = self.ring[n % self.R]
+        slot[0], slot[1], slot[2] = pk.x1, pk.x2, pk.u_f
+        if self.aux:
+            slot[3], slot[4], slot[5] = pk.a0, pk.a1, pk.a2
+
+    def receive(self, n: int, oracle_force: bool = False) -> Packet:
+        """What each side holds at sample n, stacked [master's | slave's]."""
+        B, R, ring, cols, slot = self.B, self.R, self.ring, self.cols, n % self.R
+        k_s = self.new_s2m[n]                    # newest slave packet the master has
+        if self.same_s2m:
+            self.held_m[:] = ring[slot, :, B:]
+        else:
+            upd = k_s > self.last_m
+            if upd.any():
+                self.held_m[:, upd] = ring[k_s[upd] % R, :, B + cols[upd]].T
+        self.last_m = k_s
+        k_m = self.new_m2s[n]
+        if self.same_m2s:
+            self.held_s[:] = ring[slot, :, :B]
+        else:
+            upd = k_m > self.last_s
+            if upd.any():
+                self.held_s[:, upd] = ring[k_m[upd] % R, :, cols[upd]].T
+        self.last_s = k_m
+        if oracle_force:                         # study only: a zero-delay force channel
+            self.held_m[2] = ring[slot, 2, B:]
+            self.held_s[2] = ring[slot, 2, :B]
+        return Packet(*self.held)
+
+
 def _run_group(cfgs: list[Config], record: bool, tick: Callable[[int, int], None],
                oracle_force: bool = False) -> list[RunResult]:
     c0 = cfgs[0]
@@ -148,100 +200,52 @@ def _run_group(cfgs: list[Config], record: bool, tick: Callable[[int, int], None
     dt = c0.sim.dt_s
     n_steps = int(round(c0.sim.duration_s / dt))
     sp = _side_params(cfgs, dt, full_output=record)
-    has_aux = sp.mode.name != "plain"      # plain sends no mode values: the ring stays zero there
     pp: PlantParams = _stack([plant_params(c) for c in cfgs], double=True)
     op: OperatorParams = _stack([operator_params(c) for c in cfgs], double=False)
     wp: WallParams = _stack([wall_params(c) for c in cfgs], double=False)
     mp: MeasureParams = _stack([measure_params(c) for c in cfgs], double=True)
-
-    new_m2s, ring_m2s, inj_m2s = _channel_tables(cfgs, "m2s", n_steps, dt)
-    new_s2m, ring_s2m, inj_s2m = _channel_tables(cfgs, "s2m", n_steps, dt)
-    R = max(ring_m2s, ring_s2m)
-    # zero delay, no loss on a direction: every run uses the packet of the same sample
-    same_slot_m2s = bool((new_m2s == np.arange(n_steps)[:, None]).all())
-    same_slot_s2m = bool((new_s2m == np.arange(n_steps)[:, None]).all())
+    link = PacketExchange(cfgs, n_steps, dt, aux=sp.mode.name != "plain")
     fwd_delay = np.array([int(round(c.link.m2s.delay_ms * 1e-3 / dt)) for c in cfgs])
     Rm = int(fwd_delay.max()) + 1
+    xm_hist = np.zeros((Rm, B))               # the master's true positions, for the comp. error
+    cols = np.arange(B)
 
     # true plant of both sides, stacked [master | slave]
     x = np.zeros(2 * B)
     v = np.zeros(2 * B)
     ms = measure_init(mp, x, v)
-    x1, x2 = x.copy(), v.copy()
-    ss = side_init(sp, x1, x2, phase=COUPLED)
-    W = len(Packet._fields)
-    ring = np.zeros((R, W, 2 * B))           # sent packets per sample, both sides
-    held = np.zeros((W, 2 * B))              # [what the master holds of the slave | the reverse]
-    held_m, held_s = held[:, :B], held[:, B:]
-    last_m = np.full(B, -1)
-    last_s = np.full(B, -1)
-    xm_hist = np.zeros((Rm, B))
-    cols = np.arange(B)
+    ss = side_init(sp, x.copy(), v.copy(), phase=COUPLED)
     metrics = OnlineMetrics(B, dt)
     tr = {k: np.zeros((n_steps, B)) for k in TRACE_SIGNALS} if record else None
     plant = StackedPlant(pp, op, wp, B, dt, c0.sim.substeps, c0.sim.integrator)
-
     chunk = max(1, n_steps // 100)
     with np.errstate(all="ignore"):
         for n in range(n_steps):
             t = n * dt
-            # 1. measure
             ms, x1, x2 = measure(mp, ms, x, v, dt)
-            # 2. estimator output and the packet of sample n (both sides)
-            sent = side_output(sp, ss, x1, x2)
-            pk = sent.packet
-            slot = n % R
-            ring[slot, 0] = pk.x1
-            ring[slot, 1] = pk.x2
-            ring[slot, 2] = pk.u_f
-            if has_aux:
-                ring[slot, 3] = pk.a0
-                ring[slot, 4] = pk.a1
-                ring[slot, 5] = pk.a2
-            # 3. what each side has received by now
-            k_s = new_s2m[n]                    # newest slave packet the master has
-            if same_slot_s2m:
-                held_m[:] = ring[slot, :, B:]
-            else:
-                upd = k_s > last_m
-                if upd.any():
-                    held_m[:, upd] = ring[k_s[upd] % R, :, B + cols[upd]].T
-            last_m = k_s
-            k_m = new_m2s[n]
-            if same_slot_m2s:
-                held_s[:] = ring[slot, :, :B]
-            else:
-                upd = k_m > last_s
-                if upd.any():
-                    held_s[:, upd] = ring[k_m[upd] % R, :, cols[upd]].T
-            last_s = k_m
-            if oracle_force:                    # study only: a zero-delay force channel
-                held_m[2] = ring[slot, 2, B:]
-                held_s[2] = ring[slot, 2, :B]
-            # 4. the law, saturated, and the estimator update with the applied command
-            ss, out = side_command(sp, ss, sent, Packet(*held), 0.0)
+            sent = side_output(sp, ss, x1, x2)            # the packet of sample n, both sides
+            link.send(n, sent.packet)
+            ss, out = side_command(sp, ss, sent, link.receive(n, oracle_force), 0.0)
             u = out.u
             # metrics at sample n, on true states and true forces
-            o = sent.out
-            uf = o.u_f
+            uf = sent.out.u_f
             fm = operator_force(op, x[:B], v[:B], t)
             fs = wall_force(wp, x[B:], v[B:])
             xm_hist[n % Rm] = x[:B]
             xmd = x[:B] if Rm == 1 else xm_hist[(n - np.minimum(fwd_delay, n)) % Rm, cols]
             metrics.add(x[:B], x[B:], xmd, fm, fs, uf[:B], uf[B:])
             if tr is not None:
-                _record(tr, n, t, dt, B, x, v, x1, x2, u, out, o, fm, fs, op, held, last_m, last_s)
-            # true plant over [t_n, t_n+1)
-            x, v = plant.step(x, v, u, t)
+                _record(tr, n, t, dt, B, x, v, x1, x2, u, out, sent.out, fm, fs, op, link)
+            x, v = plant.step(x, v, u, t)                  # true plant over [t_n, t_n+1)
             if (n + 1) % chunk == 0 or n + 1 == n_steps:
                 tick(chunk if (n + 1) % chunk == 0 else (n + 1) % chunk, B)
 
     res = metrics.result()
     out_ = []
     for i, c in enumerate(cfgs):
-        link = {"m2s_loss": float(inj_m2s["loss"][i]), "s2m_loss": float(inj_s2m["loss"][i])}
+        lk = {"m2s_loss": float(link.inj_m2s["loss"][i]), "s2m_loss": float(link.inj_s2m["loss"][i])}
         traces = {k: a[:, i].copy() for k, a in tr.items()} if tr is not None else None
-        out_.append(RunResult(c, res[i], traces, link))
+        out_.append(RunResult(c, res[i], traces, lk))
     return out_
 
 
@@ -267,8 +271,9 @@ def _half(v: Any, B: int, side: int) -> Any:
 
 def _record(tr: dict, n: int, t: float, dt: float, B: int, x: np.ndarray, v: np.ndarray, x1: np.ndarray,
             x2: np.ndarray, u: np.ndarray, out: Any, o: Any, fm: Any, fs: Any, op: Any,
-            held: np.ndarray, last_m: np.ndarray, last_s: np.ndarray) -> None:
+            link: PacketExchange) -> None:
     """Row n of the traces (`TRACE_SIGNALS`)."""
+    held = link.held
     row = {"t": t, "x_h": operator_target(op, t)[1], "f_m": fm, "f_s": fs}
     for side, s in ((0, "m"), (1, "s")):
         sl = slice(side * B, (side + 1) * B)
@@ -280,7 +285,7 @@ def _record(tr: dict, n: int, t: float, dt: float, B: int, x: np.ndarray, v: np.
             f"rx1_{s}": held[0, sl], f"rx2_{s}": held[1, sl], f"ruf_{s}": held[2, sl]})
         for name, d in zip(DIAG_NAMES, out.diag):
             row[f"{name}_{s}"] = _half(d, B, side)
-    row["age_m"], row["age_s"] = (n - last_m) * dt, (n - last_s) * dt
+    row["age_m"], row["age_s"] = (n - link.last_m) * dt, (n - link.last_s) * dt
     for k, val in row.items():
         tr[k][n] = val
 
