@@ -29,7 +29,7 @@ from common.actuator import open_actuator
 from common.cli.helpers import jsonable
 from common.config import Config, to_dict, to_toml
 from common.control import side as sd
-from common.control.coupling import resolve_mode
+from common.control.coupling import make_mode, resolve_mode
 from common.control.role import Role
 from common.errors import LinkTimeout, TeleopError
 from common.log.events import EventLog
@@ -114,7 +114,9 @@ class SideLog:
             "run": {"role": role, "session": cfg.link.session, "host": socket.gethostname(),
                     "boot_id": _boot_id(), "pid": str(os.getpid()), "actuator": cfg.actuator.kind,
                     "estimator": cfg.estimator.kind, "delay_mode": resolve_mode(cfg, networked=True),
-                    "period_s": str(rt.period_s)},
+                    "period_s": str(rt.period_s),
+                    # what the tick records' remote_a0..a2 hold in this delay mode
+                    "aux_names": ",".join(make_mode(resolve_mode(cfg, networked=True)).aux_names)},
             "versions": versions(),
             "config": {k: json.dumps(v) for k, v in flatten(to_dict(cfg)).items()},
         }
