@@ -35,6 +35,8 @@ ESTIMATOR_KINDS = ("dob", "asmo", "smado", "asmado")
 DELAY_MODES = ("plain", "tdpa", "wave", "predict", "filtered_tdpa", "matched")
 ROBUST_MODES = tuple(m for m in DELAY_MODES if m != "plain")
 PLAYOUT_MODES = ("newest", "steady")
+MIT_PROFILES = ("dm-j4310", "dm-j4310-48v", "dm-j4340", "dm-j6006", "dm-j8006", "dm-j8009",
+                "ak10-9", "ak60-6", "ak70-10", "ak80-6", "ak80-9", "katz", "myactuator")
 
 
 @dataclass(frozen=True)
@@ -43,6 +45,9 @@ class NominalConfig:
     mass: float = fld(0.0025, "nominal inertia M_n", lo=0.0, lo_open=True)
     damping: float = fld(0.04, "nominal viscous friction B_n", lo=0.0)
     force_coeff: float = fld(1.0, "force coefficient k of (1), k(m) = k(s)", lo=0.0, lo_open=True)
+    model_error: float = fld(0.0, "fraction by which the M_n and B_n the controller uses differ "
+                             "from the values above (0.2: both 20 % high; the real joint's "
+                             "model is never exact)", lo=-0.9, hi=10.0)
 
 
 @dataclass(frozen=True)
@@ -52,6 +57,14 @@ class PlantConfig:
     damping: float = fld(0.04, "true viscous friction B", lo=0.0)
     force_coeff: float = fld(1.0, "true force coefficient k", lo=0.0, lo_open=True)
     coulomb: float = fld(0.0, "Coulomb friction magnitude (force units)", lo=0.0)
+    viscous_extra: float = fld(0.0, "viscous friction of the real joint beyond plant.damping "
+                               "(force per deg/s); the nominal model does not know it", lo=0.0)
+    force_coeff_error: float = fld(0.0, "torque-constant error: the true k is "
+                                   "plant.force_coeff · (1 + this)", lo=-0.9, hi=10.0)
+    cogging: float = fld(0.0, "cogging ripple amplitude (force units): −this · sin(2π x / "
+                         "cogging_period_deg) acts on the joint", lo=0.0)
+    cogging_period_deg: float = fld(4.0, "cogging period at the joint (deg): 360 / (slots · "
+                                    "gear ratio) for a geared motor", lo=0.0, lo_open=True)
 
 
 @dataclass(frozen=True)
@@ -74,6 +87,8 @@ class EstimatorConfig:
     adapt_floor: float = fld(0.001, "adaptive floor ϱ of (14)", lo=0.0)
     phi_max: float = fld(0.5, "clamp on φ̂ (discrete-time guard, not in the paper)", lo=0.0)
     smado_gain: float = fld(0.014, "SMADO fixed switching gain φ_SMADO", lo=0.0)
+    boundary_layer: float = fld(0.0, "SMADO/ASMADO: the assist's sign(σ) becomes sat(σ/δ) with "
+                                "this δ (deg/s; 0 = the paper's sign)", lo=0.0)
     asmo_c: float = fld(1.0, "ASMO linear injection gain c", lo=0.0)
     asmo_gamma: float = fld(20.0, "ASMO adaptation rate γ", lo=0.0)
     asmo_leak: float = fld(10.0, "ASMO gain leakage ε_L", lo=0.0)
@@ -144,14 +159,80 @@ class EnvConfig:
     damping: float = fld(0.05, "wall damping D_e (per deg/s)", lo=0.0)
 
 
+STATE_ESTIMATES = ("measured", "luenberger", "levant")   # common.control.state_estimate
+FIELD_PROFILES = ("none", *MIT_PROFILES)
+
+
 @dataclass(frozen=True)
 class MeasurementConfig:
-    """How the simulator measures its plant."""
+    """How a side senses its joint (the simulator's sensor model) and what state estimate its
+    controller lives on. `preset` fills in every other key of this table from
+    `MEASUREMENT_PRESETS`; a key given explicitly overrides its preset's value."""
+    preset: str = fld("exact", "sensor model named after the hardware it models "
+                      "(docs/real-sensors.md): exact, encoder14, encoder17, mit-dm-j4310",
+                      choices=("exact", "encoder14", "encoder17", "mit-dm-j4310"))
     mode: str = fld("exact", "exact states, or quantised position with filtered velocity",
                     choices=("exact", "quantized", "realistic"))
     counts_per_rev: int = fld(16384, "encoder counts per revolution (quantized)", lo=2)
-    velocity_cutoff_hz: float = fld(200.0, "low-pass cut-off of the velocity estimate (Hz)",
+    gear_ratio: float = fld(1.0, "the encoder sits on the rotor behind this reduction: the joint "
+                            "sees counts_per_rev · gear_ratio counts per revolution", lo=1.0)
+    velocity_cutoff_hz: float = fld(200.0, "low-pass cut-off of the sensor's velocity (a "
+                                    "filtered difference; Hz)", lo=0.0, lo_open=True)
+    fields: str = fld("none", "the position and velocity reach the side through this MIT "
+                      "profile's reply fields (16-bit position over ±P_MAX, 12-bit velocity "
+                      "over ±V_MAX, truncated as the firmware does); none = not quantised",
+                      choices=FIELD_PROFILES)
+    delay_samples: int = fld(0, "age of the measurement in control samples (a CAN reply "
+                             "answers the previous command)", lo=0, hi=100)
+    state_estimate: str = fld("measured", "the (x1, x2) the estimators and the law use: the "
+                              "measurement as is, a Luenberger extended-state observer on the "
+                              "nominal model driven by the applied command, or Levant's robust "
+                              "exact differentiator of the measured position",
+                              choices=STATE_ESTIMATES)
+    observer_bandwidth_hz: float = fld(10.0, "luenberger: the observer's triple pole (Hz)",
+                                       lo=0.0, lo_open=True)
+    levant_accel_bound: float = fld(2000.0, "levant: bound L on |acceleration| (deg/s²)",
                                     lo=0.0, lo_open=True)
+
+
+# Each preset sets every key of [measurement] but `preset` (docs/real-sensors.md gives the sources).
+MEASUREMENT_PRESETS: dict[str, dict[str, Any]] = {
+    # the paper's plant read without error: today's default, to the bit
+    "exact": {"mode": "exact", "counts_per_rev": 16384, "gear_ratio": 1.0,
+              "velocity_cutoff_hz": 200.0, "fields": "none", "delay_samples": 0,
+              "state_estimate": "measured", "observer_bandwidth_hz": 10.0,
+              "levant_accel_bound": 2000.0},
+    # a 14-bit absolute magnetic encoder on the joint (AS5047P/MT6835 class), read every sample
+    "encoder14": {"mode": "quantized", "counts_per_rev": 16384, "gear_ratio": 1.0,
+                  "velocity_cutoff_hz": 200.0, "fields": "none", "delay_samples": 0,
+                  "state_estimate": "luenberger", "observer_bandwidth_hz": 10.0,
+                  "levant_accel_bound": 2000.0},
+    # a 17-bit absolute encoder on the joint (servo-drive class)
+    "encoder17": {"mode": "quantized", "counts_per_rev": 131072, "gear_ratio": 1.0,
+                  "velocity_cutoff_hz": 200.0, "fields": "none", "delay_samples": 0,
+                  "state_estimate": "luenberger", "observer_bandwidth_hz": 10.0,
+                  "levant_accel_bound": 2000.0},
+    # Damiao DM-J4310-2EC: 14-bit rotor encoder behind 10:1, the drive's filtered-difference
+    # velocity, the MIT reply's 16/12-bit fields at the factory ranges, one sample old
+    "mit-dm-j4310": {"mode": "quantized", "counts_per_rev": 16384, "gear_ratio": 10.0,
+                     "velocity_cutoff_hz": 200.0, "fields": "dm-j4310", "delay_samples": 1,
+                     "state_estimate": "luenberger", "observer_bandwidth_hz": 10.0,
+                     "levant_accel_bound": 2000.0},
+}
+
+
+def _fill_measurement_preset(data: dict) -> None:
+    """Fill the [measurement] keys not given from the preset's table (in place)."""
+    m = data.get("measurement")
+    if m is None:
+        m = data["measurement"] = {}
+    if not isinstance(m, dict):
+        return                          # _build names the key
+    preset = m.get("preset", "exact")
+    if preset not in MEASUREMENT_PRESETS:
+        return                          # _coerce names the key and lists the presets
+    for k, v in MEASUREMENT_PRESETS[preset].items():
+        m.setdefault(k, v)
 
 
 @dataclass(frozen=True)
@@ -241,8 +322,6 @@ class SimConfig:
 
 
 ACTUATOR_KINDS = ("sim", "mit", "odrive")
-MIT_PROFILES = ("dm-j4310", "dm-j4310-48v", "dm-j4340", "dm-j6006", "dm-j8006", "dm-j8009",
-                "ak10-9", "ak60-6", "ak70-10", "ak80-6", "ak80-9", "katz", "myactuator")
 SIM_CAN_FAULTS = ("none", "no_reply", "error", "over_temperature", "bus_error")
 TORQUE_ROUNDING = ("truncate", "nearest", "dither")      # common.motors.mit.torque_to_send
 
@@ -535,7 +614,9 @@ def apply_overrides(data: dict, overrides: list[str] | tuple[str, ...]) -> dict:
 
 def from_dict(data: dict) -> Config:
     """Check and build a Config from a nested dict."""
-    cfg = _build(Config, _expand_link_aliases(data), "")
+    data = _expand_link_aliases(data)
+    _fill_measurement_preset(data)
+    cfg = _build(Config, data, "")
     _cross_check(cfg)
     return cfg
 
@@ -568,8 +649,18 @@ def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str
 
 
 def with_overrides(cfg: Config, overrides: list[str] | tuple[str, ...]) -> Config:
-    """A copy of `cfg` with `KEY=VALUE` overrides applied and checked."""
-    return from_dict(apply_overrides(to_dict(cfg), overrides))
+    """A copy of `cfg` with `KEY=VALUE` overrides applied and checked.
+
+    An override of `measurement.preset` replaces the measurement keys that still hold the old
+    preset's values (a key set to a value of its own stays)."""
+    data = to_dict(cfg)
+    if any(o.split("=", 1)[0].strip() == "measurement.preset" for o in overrides):
+        old = MEASUREMENT_PRESETS[cfg.measurement.preset]
+        m = data["measurement"]
+        for k, v in old.items():
+            if m.get(k) == v:
+                del m[k]
+    return from_dict(apply_overrides(data, overrides))
 
 
 def _cross_check(cfg: Config) -> None:

@@ -35,12 +35,13 @@ from common.packet import Packet
 from common.control.coupling import (DIAG_NAMES, coupling_params, make_mode, resolve_mode,
                               stack_coupling_params)
 from common.control.law import saturate
+from common.control.state_estimate import make_state_estimate, state_estimate_params
 from transport.playout import playout_newest, playout_params
 from transport.channel import (delay_samples, max_lag_samples, newest_received, sample_delays_s,
                                sample_losses)
 
 from sim.metrics import OnlineMetrics
-from sim.models import (MeasureParams, OperatorParams, PlantParams, WallParams,
+from sim.models import (MeasureParams, OperatorParams, PlantParams, WallParams, cogging_force,
                      measure, measure_init, measure_params, operator_force, operator_params,
                      operator_target, plant_params, wall_force, wall_params)
 
@@ -63,7 +64,8 @@ class RunResult:
 
 
 def _group_key(cfg: Config) -> tuple:
-    return (cfg.measurement.mode, cfg.sim.duration_s, cfg.sim.dt_s,
+    m = cfg.measurement
+    return (m.mode, m.fields != "none", m.delay_samples, m.state_estimate, cfg.sim.duration_s, cfg.sim.dt_s,
             cfg.sim.integrator, cfg.sim.substeps, cfg.operator.kind, str(cfg.operator.script),
             resolve_mode(cfg, networked=False))
 
@@ -155,6 +157,8 @@ def _run_group(cfgs: list[Config], record: bool, tick: Callable[[int, int], None
     op: OperatorParams = _stack([operator_params(c) for c in cfgs], double=False)
     wp: WallParams = _stack([wall_params(c) for c in cfgs], double=False)
     mp: MeasureParams = _stack([measure_params(c) for c in cfgs], double=True)
+    se_spec = make_state_estimate(c0.measurement.state_estimate)
+    sp = _stack([state_estimate_params(c, dt) for c in cfgs], double=True)
 
     new_m2s, ring_m2s, inj_m2s = _channel_tables(cfgs, "m2s", n_steps, dt)
     new_s2m, ring_s2m, inj_s2m = _channel_tables(cfgs, "s2m", n_steps, dt)
@@ -170,6 +174,8 @@ def _run_group(cfgs: list[Config], record: bool, tick: Callable[[int, int], None
     v = np.zeros(2 * B)
     ms = measure_init(mp, x, v)
     x1, x2 = x.copy(), v.copy()
+    se = se_spec.init(sp, x1, x2)
+    u = np.zeros(2 * B)                      # the command applied over the previous period
     es = bank.init(x1, x2)
     W = len(Packet._fields)
     ring = np.zeros((R, W, 2 * B))           # sent packets per sample, both sides
@@ -190,7 +196,8 @@ def _run_group(cfgs: list[Config], record: bool, tick: Callable[[int, int], None
         for n in range(n_steps):
             t = n * dt
             # 1. measure
-            ms, x1, x2 = measure(mp, ms, x, v, dt)
+            ms, y1, y2 = measure(mp, ms, x, v, dt)
+            se, x1, x2 = se_spec.step(sp, se, y1, y2, u, dt)
             # 2. estimator output (both sides)
             o = bank.output(es, x1, x2, full=tr is not None)
             uf = o.u_f
@@ -341,6 +348,7 @@ class StackedPlant:
         self.inv_m = 1.0 / full(pp.mass)
         self.damping = full(pp.damping)
         self.coulomb = np.any(pp.coulomb)
+        self.cogging = np.any(pp.cogging)
         # one spring-damper per joint: the operator's on the master, the wall's on the slave
         self.k = np.concatenate([half(op.stiffness), half(wp.stiffness)])
         self.d = np.concatenate([half(op.damping), half(wp.damping)])
@@ -366,6 +374,8 @@ class StackedPlant:
         f -= self.damping * v
         if self.coulomb:
             f -= self.pp.coulomb * np.sign(v)
+        if self.cogging:
+            f += cogging_force(self.pp, x)
         f *= self.inv_m
         return f
 

@@ -93,24 +93,38 @@ def wall_force(p: WallParams, x: Any, v: Any) -> Any:
 @dataclass(frozen=True)
 class PlantParams:
     mass: Any
-    damping: Any
-    force_coeff: Any
+    damping: Any          # all viscous friction of the true joint
+    force_coeff: Any      # the true k, torque-constant error included
     coulomb: Any
+    cogging: Any = 0.0    # ripple amplitude
+    cogging_period_deg: Any = 4.0
 
 
 def plant_params(cfg: Config) -> PlantParams:
     p = cfg.plant
-    return PlantParams(p.mass, p.damping, p.force_coeff, p.coulomb)
+    damping = p.damping + p.viscous_extra if p.viscous_extra else p.damping
+    k = p.force_coeff * (1.0 + p.force_coeff_error) if p.force_coeff_error else p.force_coeff
+    return PlantParams(p.mass, damping, k, p.coulomb, p.cogging, p.cogging_period_deg)
 
 
-def plant_accel(p: PlantParams, v: Any, u: Any, f_ext: Any) -> Any:
-    """ẍ of (1): (k u + T_f − B ẋ − F_c sign(ẋ)) / M."""
+def cogging_force(p: PlantParams, x: Any) -> Any:
+    """The cogging ripple on the joint at position x: −A sin(2π x / period)."""
+    return -p.cogging * np.sin((2.0 * math.pi) * x / p.cogging_period_deg)
+
+
+def plant_accel(p: PlantParams, v: Any, u: Any, f_ext: Any, x: Any = 0.0) -> Any:
+    """ẍ of (1): (k u + T_f − B ẋ − F_c sign(ẋ) + cogging(x)) / M."""
     a = p.force_coeff * u + f_ext - p.damping * v
     if type(v) is float:
         if p.coulomb:
             a -= p.coulomb * (1.0 if v > 0 else (-1.0 if v < 0 else 0.0))
-    elif np.any(p.coulomb):
-        a = a - p.coulomb * np.sign(v)
+        if p.cogging:
+            a += float(cogging_force(p, x))
+    else:
+        if np.any(p.coulomb):
+            a = a - p.coulomb * np.sign(v)
+        if np.any(p.cogging):
+            a = a + cogging_force(p, x)
     return a / p.mass
 
 
@@ -121,17 +135,17 @@ def integrate(p: PlantParams, x: Any, v: Any, u: Any, force: Callable[[Any, Any,
     t = t0
     for _ in range(substeps):
         if method == "rk4":
-            a1 = plant_accel(p, v, u, force(x, v, t))
+            a1 = plant_accel(p, v, u, force(x, v, t), x)
             xb, vb = x + 0.5 * h * v, v + 0.5 * h * a1
-            a2 = plant_accel(p, vb, u, force(xb, vb, t + 0.5 * h))
+            a2 = plant_accel(p, vb, u, force(xb, vb, t + 0.5 * h), xb)
             xc, vc = x + 0.5 * h * vb, v + 0.5 * h * a2
-            a3 = plant_accel(p, vc, u, force(xc, vc, t + 0.5 * h))
+            a3 = plant_accel(p, vc, u, force(xc, vc, t + 0.5 * h), xc)
             xd, vd = x + h * vc, v + h * a3
-            a4 = plant_accel(p, vd, u, force(xd, vd, t + h))
+            a4 = plant_accel(p, vd, u, force(xd, vd, t + h), xd)
             x = x + (h / 6.0) * (v + 2.0 * vb + 2.0 * vc + vd)
             v = v + (h / 6.0) * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
         else:  # semi-implicit Euler
-            v = v + h * plant_accel(p, v, u, force(x, v, t))
+            v = v + h * plant_accel(p, v, u, force(x, v, t), x)
             x = x + h * v
         t += h
     return x, v
@@ -142,38 +156,73 @@ def integrate(p: PlantParams, x: Any, v: Any, u: Any, force: Callable[[Any, Any,
 class MeasureState(NamedTuple):
     q_prev: Any     # previous quantised position
     v_filt: Any     # filtered velocity
+    queue: tuple = ()   # (position, velocity) of the last `delay_samples` samples, oldest first
 
 
 @dataclass(frozen=True)
 class MeasureParams:
     quantized: bool
-    resolution_deg: Any
-    alpha: Any        # low-pass coefficient per sample
+    resolution_deg: Any   # one encoder count at the joint
+    alpha: Any            # low-pass coefficient per sample
+    fields: bool = False  # through the MIT reply's 16/12-bit fields
+    p_max_deg: Any = 0.0
+    v_max_dps: Any = 0.0
+    delay_samples: int = 0
+
+
+P_FIELD_BITS, V_FIELD_BITS = 16, 12     # the MIT reply (common.motors.mit)
 
 
 def measure_params(cfg: Config) -> MeasureParams:
     m = cfg.measurement
     quantized = m.mode in ("quantized", "realistic")
-    res = 360.0 / m.counts_per_rev
+    res = 360.0 / (m.counts_per_rev * m.gear_ratio)
     alpha = 1.0 - math.exp(-2.0 * math.pi * m.velocity_cutoff_hz * cfg.sim.dt_s)
-    return MeasureParams(quantized, res, alpha)
+    p_max = v_max = 0.0
+    if m.fields != "none":
+        from common.motors.mit import PROFILES    # pure module
+        lim = PROFILES[m.fields].limits
+        p_max, v_max = lim.p_max * DEG_PER_RAD, lim.v_max * DEG_PER_RAD
+    return MeasureParams(quantized, res, alpha, m.fields != "none", p_max, v_max,
+                         m.delay_samples)
 
 
 def quantize(p: MeasureParams, x: Any) -> Any:
     return np.round(x / p.resolution_deg) * p.resolution_deg
 
 
+def mit_field(x: Any, span: Any, bits: int) -> Any:
+    """x through an MIT field over ±span: clamped, truncated to `bits` (`mit.f2u`), decoded."""
+    steps = (1 << bits) - 1
+    lsb = 2.0 * span / steps
+    return np.floor((np.minimum(np.maximum(x, -span), span) + span) / lsb) * lsb - span
+
+
 def measure_init(p: MeasureParams, x: Any, v: Any) -> MeasureState:
     q = quantize(p, x) if p.quantized else x
-    return MeasureState(q, v * 0.0)
+    z = v * 0.0
+    return MeasureState(q, z, ((q, z),) * p.delay_samples)
 
 
 def measure(p: MeasureParams, s: MeasureState, x: Any, v: Any, dt: float
             ) -> tuple[MeasureState, Any, Any]:
     """(new state, measured position, measured velocity) from the true state."""
-    if not p.quantized:
+    if not p.quantized and not p.fields and not p.delay_samples:
         return s, x, v
-    q = quantize(p, x)
-    v_raw = (q - s.q_prev) / dt
-    v_f = s.v_filt + p.alpha * (v_raw - s.v_filt)
-    return MeasureState(q, v_f), q, v_f
+    if p.quantized:
+        q = quantize(p, x)
+        v_raw = (q - s.q_prev) / dt
+        v_f = s.v_filt + p.alpha * (v_raw - s.v_filt)
+    else:
+        q, v_f = x, v
+    y1, y2 = q, v_f
+    if p.fields:
+        y1, y2 = mit_field(y1, p.p_max_deg, P_FIELD_BITS), mit_field(y2, p.v_max_dps, V_FIELD_BITS)
+        if type(x) is float:
+            y1, y2 = float(y1), float(y2)
+    if p.delay_samples:
+        queue = s.queue[1:] + ((y1, y2),)
+        y1, y2 = s.queue[0]
+    else:
+        queue = s.queue
+    return MeasureState(q, v_f, queue), y1, y2

@@ -55,6 +55,15 @@ def _ops(x: Any) -> tuple[Callable, Callable, Callable]:
     return _FLOAT_OPS if type(x) is float else _ARRAY_OPS
 
 
+def _switch(p: "EstimatorParams", sigma: Any) -> Any:
+    """sign(σ), or sat(σ/δ) with a boundary layer δ > 0 (a run with δ = 0 keeps the sign)."""
+    sign, clip, select = _ops(sigma)
+    d = p.boundary_layer
+    if type(d) is float:
+        return sign(sigma) if d == 0.0 else clip(sigma / d, -1.0, 1.0)
+    return select(d > 0.0, clip(sigma / np.maximum(d, 1e-300), -1.0, 1.0), sign(sigma))
+
+
 # -- parameters ---------------------------------------------------------------------------------
 
 @dataclass(frozen=True, slots=True)
@@ -79,6 +88,7 @@ class EstimatorParams:
     adapt_floor: Any = 0.001      # ϱ
     phi_max: Any = 0.5
     smado_gain: Any = 0.014       # φ_SMADO
+    boundary_layer: Any = 0.0     # δ: sign(σ) → sat(σ/δ) in the assist (0: the paper's sign)
     asmo_c: Any = 1.0
     asmo_gamma: Any = 20.0
     asmo_leak: Any = 10.0
@@ -88,7 +98,8 @@ def estimator_params(cfg: Config) -> EstimatorParams:
     """The estimator parameters of a configuration."""
     e, n = cfg.estimator, cfg.nominal
     kw = {f.name: getattr(e, f.name) for f in fields(EstimatorParams) if hasattr(e, f.name)}
-    kw.update(mass=n.mass, damping=n.damping, force_coeff=n.force_coeff)
+    f = 1.0 + n.model_error
+    kw.update(mass=n.mass * f, damping=n.damping * f, force_coeff=n.force_coeff)
     return EstimatorParams(**kw)
 
 
@@ -159,7 +170,7 @@ def smado_output(p: EstimatorParams, s: SmadoState, x1: Any, x2: Any) -> Estimat
     ed = x2 - s.x2n
     sigma = p.slope * (x1 - s.x1n) + ed
     phi = p.smado_gain + 0.0 * sigma
-    u_c = phi * sign(sigma) + p.reach_gain * sigma + (p.mass * p.slope - p.damping) * ed
+    u_c = phi * _switch(p, sigma) + p.reach_gain * sigma + (p.mass * p.slope - p.damping) * ed
     z = 0.0 * t_hat
     return EstimatorOutput(u_c + t_hat, t_hat, u_c, sigma, phi, z, z, z, z)
 
@@ -199,7 +210,7 @@ def asmado_output(p: EstimatorParams, s: AsmadoState, x1: Any, x2: Any) -> Estim
     tau = r2 * sign(chi)
     ed = x2 - s.x2n
     sigma = p.slope * (x1 - s.x1n) + ed
-    u_c = s.phi_hat * sign(sigma) + p.reach_gain * sigma + (p.mass * p.slope - p.damping) * ed
+    u_c = s.phi_hat * _switch(p, sigma) + p.reach_gain * sigma + (p.mass * p.slope - p.damping) * ed
     return EstimatorOutput(u_c + t_hat, t_hat, u_c, sigma, s.phi_hat, s.psi, chi, tau, r2)
 
 

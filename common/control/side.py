@@ -29,6 +29,8 @@ from common.packet import Packet
 from common.config import Config
 from common.control.estimators import EstimatorOutput, EstimatorParams, EstimatorSpec, estimator_params, make_estimator
 from common.control.law import saturate
+from common.control.state_estimate import (StateEstimateParams, StateEstimateSpec,
+                                           make_state_estimate, state_estimate_params)
 
 WAITING, RAMP, COUPLED, SAFE = 0, 1, 2, 3
 PHASES = ("waiting", "ramp", "coupled", "safe")
@@ -50,6 +52,8 @@ class SideParams:
     ramp_s: float
     safe_damping: float          # force per deg/s
     hold_stiffness: float        # slave: force per deg toward the held position
+    se: StateEstimateSpec | None = None      # the (x1, x2) the step lives on (state_estimate.py)
+    sp: StateEstimateParams | None = None
 
 
 def side_params(cfg: Config, role: str, dt: float | None = None) -> SideParams:
@@ -59,7 +63,8 @@ def side_params(cfg: Config, role: str, dt: float | None = None) -> SideParams:
         role=role, est=make_estimator(cfg.estimator.kind), ep=estimator_params(cfg),
         mode=make_mode(resolve_mode(cfg, networked=True)), cp=coupling_params(cfg, dt),
         u_max=cfg.bilateral.u_max, dt=dt, timeout_s=link_timeout_s(cfg, role),
-        ramp_s=r.ramp_s, safe_damping=r.safe_damping, hold_stiffness=r.hold_stiffness)
+        ramp_s=r.ramp_s, safe_damping=r.safe_damping, hold_stiffness=r.hold_stiffness,
+        se=make_state_estimate(cfg.measurement.state_estimate), sp=state_estimate_params(cfg, dt))
 
 
 def link_timeout_s(cfg: Config, role: str) -> float:
@@ -76,6 +81,7 @@ class SideState(NamedTuple):
     gain: float
     hold_x: float
     last: tuple = ()          # (x1, x2, u) of the previous step, for `catch_up`
+    obs: Any = ()             # the state estimate's own state
 
 
 MAX_CATCH_UP = 100            # most missed samples the estimator is run over (100 ms at 1 kHz)
@@ -108,8 +114,9 @@ class SideOutput(NamedTuple):
 
 
 def side_init(p: SideParams, x1: float, x2: float) -> SideState:
+    obs = p.se.init(p.sp, x1, x2) if p.se is not None else ()
     return SideState(est=p.est.init(p.ep, x1, x2), coupling=p.mode.init(p.cp, x1),
-                     phase=WAITING, gain=0.0, hold_x=x1)
+                     phase=WAITING, gain=0.0, hold_x=x1, obs=obs)
 
 
 def supervise(p: SideParams, phase: int, gain: float, fresh: bool) -> tuple[int, float, int]:
@@ -139,6 +146,9 @@ def safe_command(p: SideParams, x1: float, x2: float, hold_x: float) -> float:
 def side_step(p: SideParams, s: SideState, x1: float, x2: float, remote: Packet | None,
               remote_age_s: float | None, missed: int = 0) -> tuple[SideState, SideOutput]:
     """One tick; `missed`: loop deadlines skipped since the previous step (see `catch_up`)."""
+    obs = s.obs
+    if p.se is not None:      # measured (x1, x2) -> the state the step lives on
+        obs, x1, x2 = p.se.step(p.sp, s.obs, x1, x2, s.last[2] if s.last else 0.0, p.dt)
     est0 = catch_up(p, s.est, s.last, x1, x2, missed) if missed > 0 and s.last else s.est
     o = p.est.output(p.ep, est0, x1, x2)
     a0, a1, a2 = p.mode.aux(p.cp, p.role, s.coupling)
@@ -160,5 +170,5 @@ def side_step(p: SideParams, s: SideState, x1: float, x2: float, remote: Packet 
         u_raw = safe_command(p, x1, x2, hold_x)
     u = saturate(u_raw, p.u_max)
     est = p.est.update(p.ep, est0, o, x1, x2, u, p.dt)
-    return (SideState(est, coupling, phase, gain, hold_x, (x1, x2, u)),
+    return (SideState(est, coupling, phase, gain, hold_x, (x1, x2, u), obs),
             SideOutput(u, u_raw, packet, o, diag, event))
