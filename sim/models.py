@@ -201,7 +201,8 @@ def mit_field(x: Any, span: Any, bits: int) -> Any:
 def measure_init(p: MeasureParams, x: Any, v: Any) -> MeasureState:
     q = quantize(p, x) if p.quantized else x
     z = v * 0.0
-    return MeasureState(q, z, ((q, z),) * p.delay_samples)
+    y = float(q) if type(x) is float else q
+    return MeasureState(q, z, ((y, z),) * p.delay_samples)
 
 
 def measure(p: MeasureParams, s: MeasureState, x: Any, v: Any, dt: float
@@ -218,8 +219,8 @@ def measure(p: MeasureParams, s: MeasureState, x: Any, v: Any, dt: float
     y1, y2 = q, v_f
     if p.fields:
         y1, y2 = mit_field(y1, p.p_max_deg, P_FIELD_BITS), mit_field(y2, p.v_max_dps, V_FIELD_BITS)
-        if type(x) is float:
-            y1, y2 = float(y1), float(y2)
+    if type(x) is float:            # one joint: plain floats for the real-time path
+        y1, y2 = float(y1), float(y2)
     if p.delay_samples:
         queue = s.queue[1:] + ((y1, y2),)
         y1, y2 = s.queue[0]
