@@ -45,6 +45,11 @@ class NominalConfig:
     mass: float = fld(0.0025, "nominal inertia M_n", lo=0.0, lo_open=True)
     damping: float = fld(0.04, "nominal viscous friction B_n", lo=0.0)
     force_coeff: float = fld(1.0, "force coefficient k of (1), k(m) = k(s)", lo=0.0, lo_open=True)
+    coulomb: float = fld(0.0, "modelled Coulomb friction F̂_c: the estimators add it back to "
+                         "their lumped estimate so that u_f is the external force, as a "
+                         "reaction-force observer does", lo=0.0)
+    coulomb_band_dps: float = fld(1.0, "|velocity| (deg/s) over which the modelled friction "
+                                  "ramps through zero", lo=0.0, lo_open=True)
     model_error: float = fld(0.0, "fraction by which the M_n and B_n the controller uses differ "
                              "from the values above (0.2: both 20 % high; the real joint's "
                              "model is never exact)", lo=-0.9, hi=10.0)

@@ -231,3 +231,21 @@ def test_the_state_estimate_takes_the_noise_out_of_asmado(preset_runs, preset):
     assert est["stable"] and raw["stable"]
     assert est["force_estimation_error_rms"] <= 0.2 * raw["force_estimation_error_rms"]
     assert est["chattering"] <= 0.05 * raw["chattering"]
+
+
+@pytest.mark.parametrize("kind", ["dob", "asmado"])
+def test_modelled_friction_is_added_back_to_the_force_value(kind):
+    # a free joint sliding under a constant push: the lumped estimate is the friction, the
+    # external force (what u_f must be) is zero
+    from common.control.estimators import estimator_params, make_estimator
+    cfg = load_config(overrides=["plant.coulomb=0.2", "nominal.coulomb=0.2"])
+    ep, est, pp = estimator_params(cfg), make_estimator(kind), plant_params(cfg)
+    x = v = 0.0
+    s = est.init(ep, x, v)
+    for n in range(2000):
+        o = est.output(ep, s, x, v)
+        s = est.update(ep, s, o, x, v, 0.5, 0.001)
+        x, v = integrate(pp, x, v, 0.5, lambda a, b, t: 0.0, n * 0.001, 0.001, 2, "rk4")
+    assert v == pytest.approx((0.5 - 0.2) / 0.04)
+    assert o.t_hat == pytest.approx(-0.2, abs=0.02)
+    assert o.u_f == pytest.approx(0.0, abs=0.02)

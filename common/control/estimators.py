@@ -55,6 +55,17 @@ def _ops(x: Any) -> tuple[Callable, Callable, Callable]:
     return _FLOAT_OPS if type(x) is float else _ARRAY_OPS
 
 
+def _external(p: "EstimatorParams", lumped: Any, x2: Any) -> Any:
+    """The external force from the lumped disturbance estimate, as a reaction-force observer
+    forms it: the estimate is T_f − F_c sign(ẋ), so the modelled friction is added back (ramped
+    over ±coulomb_band so that velocity noise at rest does not flip it)."""
+    c = p.coulomb
+    if type(c) is float and c == 0.0:
+        return lumped
+    clip = _ops(x2)[1]
+    return lumped + c * clip(x2 / p.coulomb_band, -1.0, 1.0)
+
+
 def _switch(p: "EstimatorParams", sigma: Any) -> Any:
     """sign(σ), or sat(σ/δ) with a boundary layer δ > 0 (a run with δ = 0 keeps the sign)."""
     sign, clip, select = _ops(sigma)
@@ -89,6 +100,8 @@ class EstimatorParams:
     phi_max: Any = 0.5
     smado_gain: Any = 0.014       # φ_SMADO
     boundary_layer: Any = 0.0     # δ: sign(σ) → sat(σ/δ) in the assist (0: the paper's sign)
+    coulomb: Any = 0.0            # modelled Coulomb friction F̂_c, added back to u_f
+    coulomb_band: Any = 1.0       # |ẋ| (deg/s) over which F̂_c sign(ẋ) ramps through zero
     asmo_c: Any = 1.0
     asmo_gamma: Any = 20.0
     asmo_leak: Any = 10.0
@@ -99,7 +112,8 @@ def estimator_params(cfg: Config) -> EstimatorParams:
     e, n = cfg.estimator, cfg.nominal
     kw = {f.name: getattr(e, f.name) for f in fields(EstimatorParams) if hasattr(e, f.name)}
     f = 1.0 + n.model_error
-    kw.update(mass=n.mass * f, damping=n.damping * f, force_coeff=n.force_coeff)
+    kw.update(mass=n.mass * f, damping=n.damping * f, force_coeff=n.force_coeff,
+              coulomb=n.coulomb, coulomb_band=n.coulomb_band_dps)
     return EstimatorParams(**kw)
 
 
@@ -144,7 +158,7 @@ def dob_init(p: EstimatorParams, x1: Any, x2: Any) -> DobState:
 def dob_output(p: EstimatorParams, s: DobState, x1: Any, x2: Any) -> EstimatorOutput:
     t_hat = s.zeta + p.dob_gain * p.mass * x2
     z = 0.0 * t_hat
-    return EstimatorOutput(t_hat, t_hat, z, z, z, z, z, z, z)
+    return EstimatorOutput(_external(p, t_hat, x2), t_hat, z, z, z, z, z, z, z)
 
 
 def dob_update(p: EstimatorParams, s: DobState, o: EstimatorOutput, x1: Any, x2: Any, u: Any,
@@ -172,7 +186,7 @@ def smado_output(p: EstimatorParams, s: SmadoState, x1: Any, x2: Any) -> Estimat
     phi = p.smado_gain + 0.0 * sigma
     u_c = phi * _switch(p, sigma) + p.reach_gain * sigma + (p.mass * p.slope - p.damping) * ed
     z = 0.0 * t_hat
-    return EstimatorOutput(u_c + t_hat, t_hat, u_c, sigma, phi, z, z, z, z)
+    return EstimatorOutput(_external(p, u_c + t_hat, x2), t_hat, u_c, sigma, phi, z, z, z, z)
 
 
 def smado_update(p: EstimatorParams, s: SmadoState, o: EstimatorOutput, x1: Any, x2: Any, u: Any,
@@ -211,7 +225,8 @@ def asmado_output(p: EstimatorParams, s: AsmadoState, x1: Any, x2: Any) -> Estim
     ed = x2 - s.x2n
     sigma = p.slope * (x1 - s.x1n) + ed
     u_c = s.phi_hat * _switch(p, sigma) + p.reach_gain * sigma + (p.mass * p.slope - p.damping) * ed
-    return EstimatorOutput(u_c + t_hat, t_hat, u_c, sigma, s.phi_hat, s.psi, chi, tau, r2)
+    return EstimatorOutput(_external(p, u_c + t_hat, x2), t_hat, u_c, sigma, s.phi_hat, s.psi,
+                           chi, tau, r2)
 
 
 def asmado_update(p: EstimatorParams, s: AsmadoState, o: EstimatorOutput, x1: Any, x2: Any, u: Any,
@@ -260,7 +275,7 @@ def asmo_output(p: EstimatorParams, s: AsmoState, x1: Any, x2: Any) -> Estimator
     err = x2 - s.v_hat
     inj = s.gain * sign(err) + p.asmo_c * err
     z = 0.0 * err
-    return EstimatorOutput(s.force, s.force, z, z, s.gain, z, err, inj, z)
+    return EstimatorOutput(_external(p, s.force, x2), s.force, z, z, s.gain, z, err, inj, z)
 
 
 def asmo_update(p: EstimatorParams, s: AsmoState, o: EstimatorOutput, x1: Any, x2: Any, u: Any,
