@@ -45,8 +45,8 @@ from common.motors.driver import bus_thread_priority, mit_profile, mit_reply_id,
     to_message
 from common.motors.frame import Frame
 
-from sim.models import (integrate, operator_force, operator_params, operator_target, plant_params,
-                     wall_force, wall_params)
+from sim.models import (integrate, measure_params, operator_force, operator_params, operator_target,
+                        plant_params, quantize, wall_force, wall_params)
 
 FAULTS = ("none", "no_reply", "error", "over_temperature", "bus_error")
 ERROR_FRAME_ID = 0x20000004     # linux can/error.h: CAN_ERR_CRTL (controller problems)
@@ -90,6 +90,13 @@ class SimCanMotor(_Served):
         self.op_t0: float | None = None      # sim_t of the first enable: the profile's t = 0
         self.x = 0.0          # controller units: deg, deg/s
         self.v = 0.0
+        # the drive's own sensing (measurement.preset): its encoder's counts and the firmware's
+        # filtered difference; the reply's fields and age come from the codec and the bus
+        mp = measure_params(cfg)
+        self.encoder = mp if mp.quantized else None
+        self.enc_w = 2.0 * math.pi * cfg.measurement.velocity_cutoff_hz
+        self.enc_x = 0.0
+        self.enc_v = 0.0
         self.t_last = time.perf_counter()
         self.sim_t = 0.0
         self.fault = self.c.sim_fault
@@ -243,9 +250,17 @@ class SimCanMotor(_Served):
             self.x, self.v = integrate(self.plant, self.x, self.v, u, force, self.sim_t, h,
                                        self.cfg.sim.substeps, self.cfg.sim.integrator)
             self.sim_t += h
+            if self.encoder is not None:
+                q = float(quantize(self.encoder, self.x))
+                a = 1.0 - math.exp(-self.enc_w * h)
+                self.enc_v += a * ((q - self.enc_x) / h - self.enc_v)
+                self.enc_x = q
 
     def drive_state(self) -> tuple[float, float]:
         """(p rad, v rad/s) the drive's encoder reads."""
+        if self.encoder is not None:
+            p, v, _ = to_drive(self.c, self.enc_x, self.enc_v, 0.0)
+            return p, v
         p, v, _ = to_drive(self.c, self.x, self.v, 0.0)
         return p, v
 

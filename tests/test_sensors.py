@@ -249,3 +249,31 @@ def test_modelled_friction_is_added_back_to_the_force_value(kind):
     assert v == pytest.approx((0.5 - 0.2) / 0.04)
     assert o.t_hat == pytest.approx(-0.2, abs=0.02)
     assert o.u_f == pytest.approx(0.0, abs=0.02)
+
+
+def test_simulated_mit_drive_reads_its_rotor_encoder():
+    import can
+    from sim.can_motor import SimMitMotor
+    cfg = load_config(overrides=["measurement.preset=mit-dm-j4310", "can.sim_timeout_s=0"])
+    bus = can.Bus(interface="virtual", channel="test-sensors-sim-mit", receive_own_messages=False)
+    try:
+        drive = SimMitMotor(cfg, bus=bus)
+        res = 360.0 / (16384 * 10)
+        drive.v = 50.0
+        t = drive.t_last
+        for n in range(1, 400):              # coasting: v decays as exp(−B/M t)
+            drive._advance(t + n * 0.00025)
+        p_rad, v_rad_s = drive.drive_state()
+        x_deg = p_rad * DEG_PER_RAD
+        assert x_deg == pytest.approx(round(drive.x / res) * res, abs=1e-9)
+        assert x_deg != drive.x
+        assert v_rad_s * DEG_PER_RAD == pytest.approx(drive.v, abs=2.0)
+        assert exact_drive_state(drive) != (p_rad, v_rad_s)
+    finally:
+        bus.shutdown()
+
+
+def exact_drive_state(drive):
+    from common.motors.driver import to_drive
+    p, v, _ = to_drive(drive.c, drive.x, drive.v, 0.0)
+    return p, v
