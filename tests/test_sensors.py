@@ -198,18 +198,18 @@ def test_side_step_runs_the_presets_state_estimate():
     assert max(abs(e) for e in errs[300:]) <= 0.2 * max(speeds)
 
 
-# -- what the estimate buys on the presets (short runs: the contact starts at about 5.5 s) -------
+# -- what the estimate buys on the presets (short runs: the contact starts at about 5.5 s) --
 
 PRESETS = ("encoder14", "encoder17", "mit-dm-j4310")
 
 
 @pytest.fixture(scope="module")
 def preset_runs():
-    keys = [(p, k, se) for p in ("exact", *PRESETS) for k in ("dob", "asmado")
-            for se in ("default", "measured")]
+    keys = [("exact", k, "default") for k in ("dob", "asmado")]
+    keys += [(p, k, se) for p in PRESETS for k in ("dob", "asmado") for se in ("default", "measured")]
     cfgs = []
     for p, k, se in keys:
-        ov = [f"measurement.preset={p}", f"estimator.kind={k}", "sim.duration_s=9"]
+        ov = [f"measurement.preset={p}", f"estimator.kind={k}", "sim.duration_s=7"]
         if se != "default":
             ov.append(f"measurement.state_estimate={se}")
         cfgs.append(load_config(overrides=ov))
@@ -277,3 +277,11 @@ def exact_drive_state(drive):
     from common.motors.driver import to_drive
     p, v, _ = to_drive(drive.c, drive.x, drive.v, 0.0)
     return p, v
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_asmado_keeps_a_sync_lead_over_dob_on_the_estimate(preset_runs, preset):
+    # the part of the paper's ranking that holds on these sensors (docs/real-sensors.md)
+    dob = preset_runs[(preset, "dob", "default")]["max_sync_error_deg"]
+    asmado = preset_runs[(preset, "asmado", "default")]["max_sync_error_deg"]
+    assert asmado < dob
