@@ -65,7 +65,8 @@ class RunResult:
 
 def _group_key(cfg: Config) -> tuple:
     m = cfg.measurement
-    return (m.mode, m.fields != "none", m.delay_samples, m.state_estimate, cfg.sim.duration_s, cfg.sim.dt_s,
+    return (m.mode, m.fields != "none", m.delay_samples, m.state_estimate,
+            cfg.sim.duration_s, cfg.sim.dt_s,
             cfg.sim.integrator, cfg.sim.substeps, cfg.operator.kind, str(cfg.operator.script),
             resolve_mode(cfg, networked=False))
 
