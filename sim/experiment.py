@@ -35,6 +35,7 @@ from common.config import Config
 from common.control.coupling import DIAG_NAMES, coupling_params, make_mode, resolve_mode, stack_coupling_params
 from common.control.estimators import EstimatorOutput, EstimatorSpec, estimator_params, make_estimator
 from common.control.side import COUPLED, SideParams, side_command, side_init, side_output
+from common.control.state_estimate import make_state_estimate, state_estimate_params
 from common.packet import Packet
 from transport.playout import playout_newest, playout_params
 from transport.channel import (delay_samples, max_lag_samples, newest_received, sample_delays_s,
@@ -42,7 +43,7 @@ from transport.channel import (delay_samples, max_lag_samples, newest_received, 
 
 from sim.metrics import OnlineMetrics
 from sim.pair import stacked_role
-from sim.models import (MeasureParams, OperatorParams, PlantParams, WallParams,
+from sim.models import (MeasureParams, OperatorParams, PlantParams, WallParams, cogging_force,
                      measure, measure_init, measure_params, operator_force, operator_params,
                      operator_target, plant_params, wall_force, wall_params)
 
@@ -65,7 +66,9 @@ class RunResult:
 
 
 def _group_key(cfg: Config) -> tuple:
-    return (cfg.measurement.mode, cfg.sim.duration_s, cfg.sim.dt_s,
+    m = cfg.measurement
+    return (m.mode, m.fields != "none", m.delay_samples, m.state_estimate,
+            cfg.sim.duration_s, cfg.sim.dt_s,
             cfg.sim.integrator, cfg.sim.substeps, cfg.operator.kind, str(cfg.operator.script),
             resolve_mode(cfg, networked=False))
 
@@ -262,7 +265,9 @@ def _side_params(cfgs: list[Config], dt: float, full_output: bool) -> SideParams
         mode=make_mode(resolve_mode(c0, networked=False)),
         cp=stack_coupling_params(cps + cps, law, dt), u_max=law.u_max, dt=dt,
         timeout_s=float("inf"), ramp_s=c0.runtime.ramp_s, safe_damping=c0.runtime.safe_damping,
-        hold_stiffness=c0.runtime.hold_stiffness)
+        hold_stiffness=c0.runtime.hold_stiffness,
+        se=make_state_estimate(c0.measurement.state_estimate),
+        sp=_stack([state_estimate_params(c, dt) for c in cfgs], double=True))
 
 
 def _half(v: Any, B: int, side: int) -> Any:
@@ -368,6 +373,7 @@ class StackedPlant:
         self.inv_m = 1.0 / full(pp.mass)
         self.damping = full(pp.damping)
         self.coulomb = np.any(pp.coulomb)
+        self.cogging = np.any(pp.cogging)
         # one spring-damper per joint: the operator's on the master, the wall's on the slave
         self.k = np.concatenate([half(op.stiffness), half(wp.stiffness)])
         self.d = np.concatenate([half(op.damping), half(wp.damping)])
@@ -393,6 +399,8 @@ class StackedPlant:
         f -= self.damping * v
         if self.coulomb:
             f -= self.pp.coulomb * np.sign(v)
+        if self.cogging:
+            f += cogging_force(self.pp, x)
         f *= self.inv_m
         return f
 

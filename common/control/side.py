@@ -40,6 +40,8 @@ from common.control.estimators import (EstimatorOutput, EstimatorParams, Estimat
                                        make_estimator)
 from common.control.law import saturate
 from common.control.role import Role
+from common.control.state_estimate import (StateEstimateParams, StateEstimateSpec,
+                                           make_state_estimate, state_estimate_params)
 from common.packet import Packet
 
 
@@ -80,6 +82,8 @@ class SideParams:
     ramp_s: float
     safe_damping: Any            # force per deg/s
     hold_stiffness: Any          # slave: force per deg toward the held position
+    se: StateEstimateSpec | None = None      # the (x1, x2) the step lives on (state_estimate.py)
+    sp: StateEstimateParams | None = None
 
 
 def side_params(cfg: Config, role: Role, dt: float | None = None) -> SideParams:
@@ -89,7 +93,8 @@ def side_params(cfg: Config, role: Role, dt: float | None = None) -> SideParams:
         role=role, est=make_estimator(cfg.estimator.kind), ep=estimator_params(cfg),
         mode=make_mode(resolve_mode(cfg, networked=True)), cp=coupling_params(cfg, dt),
         u_max=cfg.bilateral.u_max, dt=dt, timeout_s=link_timeout_s(cfg, role),
-        ramp_s=r.ramp_s, safe_damping=r.safe_damping, hold_stiffness=r.hold_stiffness)
+        ramp_s=r.ramp_s, safe_damping=r.safe_damping, hold_stiffness=r.hold_stiffness,
+        se=make_state_estimate(cfg.measurement.state_estimate), sp=state_estimate_params(cfg, dt))
 
 
 def link_timeout_s(cfg: Config, role: Role) -> float:
@@ -106,6 +111,7 @@ class SideState(NamedTuple):
     gain: float
     hold_x: float
     last: tuple = ()          # (x1, x2, u) of the previous step, for `catch_up`
+    obs: Any = ()             # the state estimate's own state
 
 
 MAX_CATCH_UP = 100            # most missed samples the estimator is run over (100 ms at 1 kHz)
@@ -139,8 +145,9 @@ class SideOutput(NamedTuple):
 def side_init(p: SideParams, x1: Any, x2: Any, phase: Phase = WAITING) -> SideState:
     """The state before the first tick; `phase` COUPLED (gain 1) for a run that starts coupled,
     as the simulator's does."""
+    obs = p.se.init(p.sp, x1, x2) if p.se is not None else ()
     return SideState(est=p.est.init(p.ep, x1, x2), coupling=p.mode.init(p.cp, x1),
-                     phase=phase, gain=1.0 if phase == COUPLED else 0.0, hold_x=x1)
+                     phase=phase, gain=1.0 if phase == COUPLED else 0.0, hold_x=x1, obs=obs)
 
 
 def supervise(p: SideParams, phase: int, gain: float, fresh: bool) -> tuple[int, float, int]:
@@ -165,15 +172,21 @@ class Outgoing(NamedTuple):
     """What `side_output` knows of sample n before the remote packet is read."""
     est: Any                  # the estimator state the output is taken from (after catch-up)
     out: EstimatorOutput
-    packet: Packet            # what to send for this sample
+    packet: Packet            # what to send for this sample (x1, x2: the state estimate's)
+    obs: Any = ()             # the state estimate's state after this sample
 
 
 def side_output(p: SideParams, s: SideState, x1: Any, x2: Any, missed: int = 0) -> Outgoing:
-    """Stage one: the estimator output of sample n and the packet to send."""
+    """Stage one: the state the step lives on (the measured one through the configured state
+    estimate, driven by the command applied over the last period), the estimator output of
+    sample n and the packet to send."""
+    obs = s.obs
+    if p.se is not None:
+        obs, x1, x2 = p.se.step(p.sp, s.obs, x1, x2, s.last[2] if s.last else 0.0, p.dt)
     est0 = catch_up(p, s.est, s.last, x1, x2, missed) if missed > 0 and s.last else s.est
     o = p.est.output(p.ep, est0, x1, x2)
     a0, a1, a2 = p.mode.aux(p.cp, p.role, s.coupling)
-    return Outgoing(est0, o, Packet(x1, x2, o.u_f, a0, a1, a2))
+    return Outgoing(est0, o, Packet(x1, x2, o.u_f, a0, a1, a2), obs)
 
 
 def side_command(p: SideParams, s: SideState, sent: Outgoing, remote: Packet | None,
@@ -199,7 +212,7 @@ def side_command(p: SideParams, s: SideState, sent: Outgoing, remote: Packet | N
         u_raw = p.role.safe(p, x1, x2, hold_x)
     u = saturate(u_raw, p.u_max)
     est = p.est.update(p.ep, sent.est, sent.out, x1, x2, u, p.dt)
-    return (SideState(est, coupling, phase, gain, hold_x, (x1, x2, u)),
+    return (SideState(est, coupling, phase, gain, hold_x, (x1, x2, u), sent.obs),
             SideOutput(u, u_raw, packet, sent.out, diag, event))
 
 
