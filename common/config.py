@@ -192,6 +192,15 @@ class LinkConfig:
                                   lo=0.5, hi=0.9999)
     playout_max_ms: float = fld(20.0, "most delay the steady playout adds beyond the newest "
                                 "sample (ms)", lo=0.0)
+    key_file: str = fld("", "file holding the pair's message-authentication key (hex, mode "
+                        "0600; `teleop keygen --out FILE`); \"\" = $TELEOP_LINK_KEY, else none")
+    allow_unauthenticated: bool = fld(False, "let a side reachable from beyond loopback run "
+                                      "without a key (anyone who reaches it can move its motor)")
+    max_remote_speed_deg_s: float = fld(0.0, "a remote state whose velocity, or position change "
+                                        "since the previous one, is beyond this is rejected "
+                                        "(0 = can.max_velocity_rad_s in deg/s)", lo=0.0)
+    max_remote_force: float = fld(0.0, "a remote force estimate beyond this is rejected "
+                                  "(0 = twice bilateral.u_max)", lo=0.0)
 
 
 ZENOH_MODES = ("peer", "client")
@@ -584,6 +593,10 @@ def _cross_check(cfg: Config) -> None:
                 raise ConfigError(f"config key 'link.{d}.burst_length': {ch.burst_length} is too "
                                   f"short for loss {ch.loss} (must be ≥ {need:.3g})")
     _check_link(cfg)
+    if cfg.runtime.period_s * 1e3 >= cfg.link.timeout_ms:
+        raise ConfigError(f"config key 'runtime.period_s': {cfg.runtime.period_s} s is not below "
+                          f"link.timeout_ms = {cfg.link.timeout_ms} ms, so every remote state "
+                          f"would count as lost; shorten the period or raise the timeout")
     pts = cfg.operator.script
     if not pts or not all(isinstance(q, list) and len(q) == 2 and all(
             isinstance(v, (int, float)) and not isinstance(v, bool) for v in q) for q in pts):

@@ -1,3 +1,5 @@
+import os
+import secrets
 import sys
 from pathlib import Path
 
@@ -5,6 +7,10 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+# one ephemeral link key per test run, inherited by every process the tests start
+# (transport.auth: a side reachable beyond loopback does not start without one)
+os.environ.setdefault("TELEOP_LINK_KEY", secrets.token_hex(32))
 
 
 @pytest.fixture(scope="session")

@@ -22,8 +22,10 @@ def run(cfg, n=N, both=False):
     with inproc_pair(cfg) as (m, s):
         for k in range(n):
             now = k * MS
-            m.publish(Packet(float(k), 0.0, 0.0), now_ns=now)
+            # the slave first: the master's first message already echoes the slave's epoch,
+            # so the slave uses every master message from seq 1 (the link's pairing)
             s.publish(Packet(-float(k), 0.0, 0.0), now_ns=now)
+            m.publish(Packet(float(k), 0.0, 0.0), now_ns=now)
             r = s.newest(now_ns=now)
             m.newest(now_ns=now)
             if r is not None:
@@ -112,6 +114,7 @@ def test_garbage_only_moves_rejection_counters():
         foreign = Message("master", session_id("s2"), 10**9, 0, 0, 0, 0, Packet(9e9, 9e9, 9e9))
         for k in range(200):
             now = k * MS
+            s.publish(Packet(0.0, 0.0, 0.0), now_ns=now)
             m.publish(Packet(float(k), 0.0, 0.0), now_ns=now)
             s.receive_bytes(b"\x00" * (k % 100), now)
             s.receive_bytes(encode(foreign), now)
@@ -128,6 +131,7 @@ def test_garbage_only_moves_rejection_counters():
 def test_stats_reset_and_received_fields():
     with inproc_pair(cfg_of("link.session=\"r\"")) as (m, s):
         assert s.newest(now_ns=0) is None
+        s.publish(Packet(0.0, 0.0, 0.0), now_ns=0)   # pairs: the master then echoes its epoch
         m.publish(Packet(1.0, 2.0, 3.0, 4.0, 5.0, 6.0), flags=5, now_ns=1 * MS)
         r = s.newest(now_ns=3 * MS)
         assert isinstance(r, Received)

@@ -23,7 +23,9 @@ def ep(proto, port, host="127.0.0.1"):
 
 def peer_args(role, session, listen=None, connect=None, tag=1, expect=1, ticks=TICKS,
               wait_s=WAIT_S, extra=()):
-    sets = [f'link.session="{session}"', 'zenoh.scouting="off"']
+    # link_peer's values are functions of seq, not physics: no plausibility bounds
+    sets = [f'link.session="{session}"', 'zenoh.scouting="off"',
+            "link.max_remote_speed_deg_s=1e300", "link.max_remote_force=1e300"]
     if listen:
         sets.append(f"zenoh.listen={listen}")
     if connect:
@@ -59,23 +61,27 @@ def test_two_processes_exchange_state(children, receive):
 
 
 @pytest.mark.timeout(120)
-def test_garbage_and_foreign_sessions_only_count_rejections(children):
+def test_a_stranger_without_the_key_is_rejected_and_counted(children):
+    """Forged (another key), garbage and replayed messages on both roles' keys at 1 kHz: every
+    one is rejected and counted by kind, none is accepted, the genuine exchange goes on."""
     pm, ps = free_port(), free_port()
-    m = children.start("link_peer.py", *peer_args("master", "pair-g", listen=ep("tcp", pm)))
+    m = children.start("link_peer.py", *peer_args("master", "pair-g", listen=ep("tcp", pm),
+                                                  ticks="4000"))
     s = children.start("link_peer.py", *peer_args("slave", "pair-g", listen=ep("tcp", ps),
-                                                  connect=ep("tcp", pm)))
-    g = children.start("link_garbage.py", "pair-g", "2.5", f"tcp/127.0.0.1:{pm}",
+                                                  connect=ep("tcp", pm), ticks="4000"))
+    g = children.start("link_forger.py", "pair-g", "1.5", f"tcp/127.0.0.1:{pm}",
                        f"tcp/127.0.0.1:{ps}")
     rm, rs, rg = children.result(m), children.result(s), children.result(g)
     check_pair(rm, rs)
-    assert all(v > 0 for v in rg["sent"].values())
-    for side in (rm, rs):
-        rej = side["stats"]["rejections"]
-        for kind in ("size", "magic", "checksum", "session", "role", "nonfinite", "stale"):
-            assert rej[kind] > 0, (kind, rej)
-        assert rej["version"] == 0
-        # nothing foreign was accepted: the huge sequence numbers never became the newest
-        assert side["newest_seq"] < 10**6
+    for side, sender in ((rm, "slave"), (rs, "master")):
+        sent, rej = rg["sent"][sender], side["stats"]["rejections"]
+        assert sent["forged"] > 1000
+        assert rej["mac"] == sent["forged"], (rej, sent)
+        assert rej["size"] == sent["garbage"], (rej, sent)
+        assert rej["stale"] == sent["replay"], (rej, sent)      # the replay or its original
+        assert sum(rej.values()) == rej["mac"] + rej["size"] + rej["stale"]
+        # nothing forged was accepted: the huge sequence numbers never became the newest
+        assert side["newest_seq"] < 10**6 and side["mismatches"] == 0
 
 
 def make_certs(d, name):

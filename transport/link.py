@@ -10,6 +10,13 @@ checked by a `wire.Decoder` (rejections counted, never raised), passed through t
 direction's `ChannelEmulator` (``link.m2s`` / ``link.s2m``), and the newest delivered one is kept.
 Nothing here blocks or waits: ``publish`` sends and returns, ``newest`` returns what is there.
 
+Pairing (wire version 2): every message is authenticated with the pair's key
+(`transport.auth`), carries this process's epoch and echoes the peer's. A message becomes the
+remote state only once it echoes *this* process's epoch, so neither side counts as coupled before
+the other has heard this very process (replays from an earlier run echo an earlier epoch). A
+newer authenticated peer epoch is a peer restart: the newest state, the delay and sequence
+statistics start again, and `restarts` counts it for the runtime, which ramps in again.
+
 Delivery time is arrival time plus the injected delay. The measured one-way delay is delivery
 minus send time when both sides share one clock (``link.shared_clock``), else half of each round
 trip (symmetric-path assumption), and an age is then the time since delivery plus half the
@@ -19,6 +26,7 @@ smoothed round trip. Round trips come from the echo fields.
 from __future__ import annotations
 
 import importlib
+import math
 import struct
 import threading
 import time
@@ -33,8 +41,11 @@ from common.errors import ConfigError, LinkError
 from transport import wire
 from transport.emulation import ChannelEmulator, percentiles
 from transport.keys import check_role, peer_role
-from transport.wire import Decoder, Message, encode, session_id
+from transport.auth import link_security
+from transport.wire import Decoder, Limits, Message, encode, new_epoch, session_id
 
+REFUSAL_AFTER_S = 2.0       # unauthenticated traffic alone this long: say why, do not wait on
+FORCE_LIMIT_PER_U_MAX = 2.0  # default link.max_remote_force: this many times bilateral.u_max
 RTT_SMOOTHING = 1.0 / 8.0   # gain of the smoothed round trip, as TCP's SRTT (RFC 6298)
 ARRIVALS_KEPT = 256         # newest-so-far messages kept for `Link.drain` (a quarter second)
 
@@ -48,9 +59,20 @@ class Received(NamedTuple):
     flags: int
     delivered_ns: int     # local monotonic_ns at which it became available
     gap: int              # remote messages skipped between the previous newest and this one
+    epoch: int = 0        # the remote process's epoch (a change: the other side restarted)
 
 
 _OPEN: "weakref.WeakSet[Link]" = weakref.WeakSet()
+
+
+def remote_limits(cfg: Config) -> Limits:
+    """What a remote state may physically be: link.max_remote_* or, at 0, the actuator's
+    limits (its velocity limit; twice its command saturation, as an external force may exceed
+    what the motor pushes), with one loop period of slack between reading and sending."""
+    lk = cfg.link
+    speed = lk.max_remote_speed_deg_s or math.degrees(cfg.can.max_velocity_rad_s)
+    force = lk.max_remote_force or FORCE_LIMIT_PER_U_MAX * cfg.bilateral.u_max
+    return Limits(speed, force, cfg.runtime.period_s)
 
 
 def open_links() -> list["Link"]:
@@ -69,10 +91,17 @@ class Link:
         self.session = cfg.link.session
         self._sid = session_id(self.session)
         self._shared_clock = cfg.link.shared_clock
-        self._decoder = Decoder(self.session, self.peer)
+        self._key, self.warnings = link_security(cfg, self.exposure(cfg))
+        self.authenticated = self._key is not None
+        self.epoch = new_epoch()
+        self._decoder = Decoder(self.session, self.peer, self._key, remote_limits(cfg))
+        self._peer_epoch = 0
+        self.restarts = 0           # peer restarts seen (a newer epoch of the peer)
+        self.unpaired = 0           # authenticated messages not (yet) echoing this epoch
         incoming = "m2s" if self.peer == "master" else "s2m"
         window = cfg.link.stats_window
-        self._emu = ChannelEmulator(getattr(cfg.link, incoming), cfg.link.seed, incoming, window)
+        self._emu_args = (getattr(cfg.link, incoming), cfg.link.seed, incoming, window)
+        self._emu = ChannelEmulator(*self._emu_args)
         self._lock = threading.Lock()
         self._seq = 0
         self._newest: Message | None = None
@@ -99,6 +128,23 @@ class Link:
         self._owd_ns: deque[float] = deque(maxlen=self._window)
         self._rtt_ns: deque[int] = deque(maxlen=self._window)
 
+    def exposure(self, cfg: Config) -> str:
+        """Why this link can be reached from beyond this host ("" = it cannot)."""
+        return ""
+
+    def _peer_restarted(self) -> None:
+        """A newer peer epoch (under the lock): forget the old peer's state and timing."""
+        self.restarts += 1
+        self._newest = None
+        self._newest_delivered_ns = self._newest_arrival_ns = self._newest_gap = 0
+        self._srtt_ns = None
+        self._arrivals.clear()
+        self._last_echo = 0
+        self._base_seq = None
+        self._delivered = self._reordered = self._gaps = self._missing = self._gap_max = 0
+        # messages of the old epoch held by the emulated delay are dropped with it
+        self._emu = ChannelEmulator(*self._emu_args)
+
     # -- the interface -------------------------------------------------------------------------
 
     def publish(self, packet: Packet, flags: int = 0, now_ns: int | None = None) -> int:
@@ -112,9 +158,10 @@ class Link:
             seq = self._seq
             m = self._newest
             echo = (m.seq, m.send_ns, max(0, now - self._newest_delivered_ns)) if m else (0, 0, 0)
+            peer_epoch = self._peer_epoch
         try:
             data = encode(Message(self.role, self._sid, seq, now, echo[0], echo[1], echo[2],
-                                  packet, flags))
+                                  packet, flags, self.epoch, peer_epoch), self._key)
         except (TypeError, ValueError, OverflowError, struct.error) as err:
             raise LinkError(f"cannot encode state {tuple(packet)!r} flags {flags!r}: {err}") from err
         self._tx += 1
@@ -148,7 +195,8 @@ class Link:
             age_ns = now - m.send_ns
         else:
             age_ns = now - delivered_ns + (self._srtt_ns or 0.0) / 2.0
-        return Received(m.packet, m.seq, m.send_ns, age_ns * 1e-9, m.flags, delivered_ns, gap)
+        return Received(m.packet, m.seq, m.send_ns, age_ns * 1e-9, m.flags, delivered_ns, gap,
+                        m.epoch)
 
     def stats(self, reset: bool = False, delays: bool = True) -> dict[str, Any]:
         """Counters and measured delays since open (or the last reset). `delays=False` leaves
@@ -162,6 +210,9 @@ class Link:
                 "rx": self._decoder.accepted, "delivered": self._delivered,
                 "reordered": self._reordered,
                 "rejections": dict(self._decoder.rejections),
+                "authenticated": self.authenticated, "epoch": self.epoch,
+                "peer_epoch": self._peer_epoch, "peer_restarts": self.restarts,
+                "unpaired": self.unpaired,
                 "newest_seq": self._newest.seq if self._newest else 0,
                 "loss": max(0.0, 1.0 - self._delivered / span) if span > 0 else 0.0,
                 "gaps": self._gaps, "gap_missing": self._missing,
@@ -178,8 +229,26 @@ class Link:
                 self._decoder.accepted = 0
                 self._decoder.rejections = dict.fromkeys(wire.REJECTION_KINDS, 0)
                 self._emu.reset_stats()
+                self.unpaired = 0
                 self._reset_counters()
         return out
+
+    def refusal(self, waited_s: float) -> str:
+        """Why the other side is not heard although its key carries traffic: after
+        `REFUSAL_AFTER_S` of nothing authenticated but messages failing the MAC (another key)
+        or of wire version 1 (an older teleop), that, in one line; else ""."""
+        with self._lock:
+            if waited_s < REFUSAL_AFTER_S or self._decoder.accepted:
+                return ""
+            r = self._decoder.rejections
+            if r["mac"]:
+                return (f"{r['mac']} messages on the {self.peer}'s key failed authentication: "
+                        f"the two sides hold different link keys (link.key_file or "
+                        f"$TELEOP_LINK_KEY), or only one side has one")
+            if r["version"]:
+                return (f"{r['version']} messages from the {self.peer} are of another wire "
+                        f"version (an older teleop): run the same version on both sides")
+        return ""
 
     def close(self) -> None:
         """Release the link; safe to call more than once."""
@@ -205,8 +274,13 @@ class Link:
     def _take(self, data: Any, arrival_ns: int) -> None:
         """Check one payload and hand it to the emulator (under the lock)."""
         m = self._decoder.decode(data)
-        if m is not None:
-            self._emu.offer(m.seq, arrival_ns, m)
+        if m is None:
+            return
+        if m.epoch != self._peer_epoch:
+            if self._peer_epoch:
+                self._peer_restarted()
+            self._peer_epoch = m.epoch
+        self._emu.offer(m.seq, arrival_ns, m)
 
     def _pull(self, now_ns: int) -> None:
         """Receive what the transport holds, stamped `now_ns` (under the lock; a transport whose
@@ -214,6 +288,11 @@ class Link:
 
     def _advance(self, now_ns: int) -> None:
         for due, arrival, m in self._emu.due(now_ns):
+            if m.echo_epoch != self.epoch:
+                # authentic, but the peer has not yet heard this process (or this is an old
+                # recording): its echo is not ours, it pairs nothing and couples nothing
+                self.unpaired += 1
+                continue
             self._delivered += 1
             if self._shared_clock:
                 self._owd_ns.append(due - m.send_ns)

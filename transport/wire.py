@@ -1,9 +1,25 @@
-"""The state message on the wire: a fixed, versioned, little-endian binary layout.
+"""The state message on the wire: a fixed, versioned, little-endian, authenticated binary layout.
 
-Layout (version 1, 108 bytes; see ``docs/wire.md``): a 16-byte header (magic, version, role,
-session id, status flags), five u64 timing fields, the six float64 values of a `Packet`, and a
-CRC32 over everything before it. Flags sit in the header rather than after the values so every
-u64 and float64 is 8-byte aligned for readers in other languages.
+Layout (version 2, 136 bytes; see ``docs/wire.md``): a 16-byte header (magic, version, role,
+session id, status flags), seven u64 fields (the sender's epoch and sequence number, its send
+time, and the echo of the newest remote message it holds), the six float64 values of a
+`Packet`, and a 16-byte MAC over everything before it. Every u64 and float64 is 8-byte aligned
+for readers in other languages.
+
+Authentication: the MAC is keyed BLAKE2b-128 (``hashlib.blake2b(key=…, digest_size=16)``), the
+cheaper of the two standard-library choices per message (`teleop bench link --json` reports
+``mac_us``; figures in docs/wire.md). Without a key (``link.allow_unauthenticated``, in-process
+links) the same function runs unkeyed: it still detects corruption, like the CRC of version 1,
+but proves nothing about the sender. `Decoder.decode` checks the MAC before it gives any other
+field a meaning.
+
+Epochs: every process draws a fresh 64-bit epoch at start (`new_epoch`: milliseconds of wall
+clock in the high bits, random low bits), so a later start has a larger epoch. ``seq`` orders
+the messages of one epoch. The decoder follows the newest authenticated epoch of its peer: a
+newer one is a peer restart (counted in ``restarts``; sequence and plausibility state start
+again), an older one is a replay of an earlier run and is rejected. ``echo_epoch`` says which
+epoch of the receiver the sender has accepted, so each side can tell when the other has heard
+*this* process (`transport.link` couples only then).
 
 Timing fields make delay measurable without synchronised clocks: each message echoes the newest
 remote sequence number it has received, that message's send time (in the remote's clock) and how
@@ -11,33 +27,47 @@ long it was held before this send, so the remote computes a round trip in its ow
 ``now − echo_send_ns − hold_ns``. Send times are ``time.monotonic_ns()``: on one Linux host that
 clock is system-wide, so a same-host one-way delay is exact.
 
+Plausibility (`Limits`): an authenticated message whose velocity or position change since the
+previous accepted one implies a speed beyond ``max_speed``, or whose force estimate is beyond
+``max_force``, is rejected; what an accepted peer sends is still checked against physics.
+
 `Decoder.decode` never raises on bad bytes: it returns None and counts the reason in
-``rejections``. Sequence numbers start at 1 (``echo_seq = 0`` means nothing received yet) and must
-increase: a message not newer than the newest accepted is rejected as ``stale``.
+``rejections``.
 """
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import math
+import os
 import struct
+import time
 import zlib
 from typing import NamedTuple
 
 from common.packet import Packet
 
 MAGIC = 0x504F4C54              # b"TLOP" read as a little-endian u32
-VERSION = 1
+VERSION = 2
 ROLE_CODES = {"master": 1, "slave": 2}
 _ROLE_NAMES = {v: k for k, v in ROLE_CODES.items()}
 U64_MAX = (1 << 64) - 1
 
-_BODY = struct.Struct("<IHHII5Q6d")
-_CRC = struct.Struct("<I")
-SIZE = _BODY.size + _CRC.size   # 108
+_BODY = struct.Struct("<IHHII7Q6d")
+MAC_SIZE = 16                   # 128-bit tag
+SIZE = _BODY.size + MAC_SIZE    # 136
+_PERSON = b"teleop.state.v2"    # BLAKE2b personalisation: a tag for this message and no other
+KEY_MIN_BYTES = 16
+KEY_MAX_BYTES = 64              # BLAKE2b's longest key
 
-REJECTION_KINDS = ("size", "magic", "version", "session", "role", "checksum", "nonfinite",
-                   "stale")
+V1_SIZE = 108                   # a version-1 peer's messages are recognised, to say so
+_MAGIC_BYTES = struct.pack("<I", MAGIC)
 
+EPOCH_RANDOM_BITS = 22          # low bits of an epoch: random; high bits: wall-clock ms
+
+REJECTION_KINDS = ("size", "mac", "magic", "version", "session", "role", "nonfinite", "epoch",
+                   "stale", "speed", "force")
 
 
 class Message(NamedTuple):
@@ -51,6 +81,18 @@ class Message(NamedTuple):
     hold_ns: int        # how long the sender held it before this send
     packet: Packet
     flags: int = 0
+    epoch: int = 0      # the sender's process epoch
+    echo_epoch: int = 0  # the receiver's epoch the sender has accepted (0: none yet)
+
+
+class Limits(NamedTuple):
+    """What a remote state may physically be (inf: not checked)."""
+    max_speed: float = math.inf     # deg/s, reported or implied by successive positions
+    max_force: float = math.inf     # |u_f|, force units
+    slack_s: float = 0.0            # timing uncertainty between a sample's reading and its send
+
+
+NO_LIMITS = Limits()
 
 
 def session_id(name: str) -> int:
@@ -58,29 +100,74 @@ def session_id(name: str) -> int:
     return zlib.crc32(name.encode("utf-8")) & 0xFFFFFFFF
 
 
-def encode(msg: Message) -> bytes:
-    """The wire bytes of `msg` (raises ValueError/struct.error on out-of-range fields)."""
+def new_epoch(now_ns: int | None = None, rand: bytes | None = None) -> int:
+    """A fresh process epoch: wall-clock milliseconds above `EPOCH_RANDOM_BITS` random bits, so
+    a process started later draws a larger one (and two started in the same millisecond differ).
+    Never 0, which means "none" in ``echo_epoch``."""
+    ms = (time.time_ns() if now_ns is None else now_ns) // 1_000_000
+    r = int.from_bytes(os.urandom(4) if rand is None else rand, "little")
+    low = r & ((1 << EPOCH_RANDOM_BITS) - 1)
+    return (((ms << EPOCH_RANDOM_BITS) | low) & U64_MAX) or 1
+
+
+def mac(key: bytes | None, body: bytes | memoryview) -> bytes:
+    """The 16-byte tag of `body` under `key` (None: unkeyed, an integrity check only)."""
+    return hashlib.blake2b(body, key=key or b"", digest_size=MAC_SIZE, person=_PERSON).digest()
+
+
+def check_key(key: bytes) -> bytes:
+    if not KEY_MIN_BYTES <= len(key) <= KEY_MAX_BYTES:
+        raise ValueError(f"a link key has {KEY_MIN_BYTES}-{KEY_MAX_BYTES} bytes, got {len(key)}")
+    return key
+
+
+def encode(msg: Message, key: bytes | None = None) -> bytes:
+    """The wire bytes of `msg` under `key` (raises ValueError/struct.error on out-of-range fields)."""
     p = msg.packet
     body = _BODY.pack(MAGIC, VERSION, ROLE_CODES[msg.role], msg.session_id, msg.flags,
-                      msg.seq, msg.send_ns, msg.echo_seq, msg.echo_send_ns, msg.hold_ns,
+                      msg.epoch, msg.seq, msg.send_ns, msg.echo_epoch, msg.echo_seq,
+                      msg.echo_send_ns, msg.hold_ns,
                       float(p.x1), float(p.x2), float(p.u_f),
                       float(p.a0), float(p.a1), float(p.a2))
-    return body + _CRC.pack(zlib.crc32(body))
+    return body + mac(key, body)
+
+
+def plausible(limits: Limits, packet: Packet, prev: tuple[float, int] | None,
+              send_ns: int) -> str:
+    """"" if `packet` is physically possible after the previous accepted sample `prev`
+    = (x1, send_ns) of the same epoch, else the rejection kind ("speed" or "force")."""
+    vmax = limits.max_speed
+    if abs(packet.x2) > vmax:
+        return "speed"
+    if prev is not None and vmax < math.inf:
+        dt = max(send_ns - prev[1], 0) * 1e-9
+        if abs(packet.x1 - prev[0]) > vmax * (dt + limits.slack_s):
+            return "speed"
+    if abs(packet.u_f) > limits.max_force:
+        return "force"
+    return ""
 
 
 class Decoder:
     """Checks and decodes the messages of one remote role of one session.
 
-    Keeps the newest accepted sequence number; every rejection is counted by kind.
+    Follows the peer's newest epoch and, within it, the newest accepted sequence number;
+    every rejection is counted by kind.
     """
 
-    def __init__(self, session_name: str, expect_role: str):
+    def __init__(self, session_name: str, expect_role: str, key: bytes | None = None,
+                 limits: Limits = NO_LIMITS):
         if expect_role not in ROLE_CODES:
             raise ValueError(f"expect_role {expect_role!r} is not one of {', '.join(ROLE_CODES)}")
         self.session_id = session_id(session_name)
         self.expect_role = expect_role
         self._role_code = ROLE_CODES[expect_role]
+        self._key = None if key is None else check_key(bytes(key))
+        self.limits = limits
+        self.peer_epoch = 0           # the peer's epoch followed (0: none yet)
         self.newest_seq = 0
+        self.restarts = 0             # newer epochs after the first
+        self._prev: tuple[float, int] | None = None   # (x1, send_ns) of the newest accepted
         self.accepted = 0
         self.rejections: dict[str, int] = dict.fromkeys(REJECTION_KINDS, 0)
 
@@ -95,7 +182,12 @@ class Decoder:
             self._reject("size")
             return None
         if len(raw) != SIZE:
-            self._reject("size")
+            # a version-1 peer is named as such (a diagnosis only: nothing of it is used)
+            self._reject("version" if len(raw) == V1_SIZE and raw[:4] == _MAGIC_BYTES else "size")
+            return None
+        body = memoryview(raw)[:_BODY.size]
+        if not hmac.compare_digest(mac(self._key, body), raw[_BODY.size:]):
+            self._reject("mac")
             return None
         f = _BODY.unpack_from(raw)
         if f[0] != MAGIC:
@@ -104,23 +196,35 @@ class Decoder:
         if f[1] != VERSION:
             self._reject("version")
             return None
-        if _CRC.unpack_from(raw, _BODY.size)[0] != zlib.crc32(memoryview(raw)[:_BODY.size]):
-            self._reject("checksum")
-            return None
         if f[3] != self.session_id:
             self._reject("session")
             return None
         if f[2] != self._role_code:
             self._reject("role")
             return None
-        values = f[10:16]
+        values = f[12:18]
         if not all(math.isfinite(v) for v in values):
             self._reject("nonfinite")
             return None
-        seq = f[5]
-        if seq <= self.newest_seq:
+        epoch, seq, send_ns = f[5], f[6], f[7]
+        if epoch == 0 or epoch < self.peer_epoch:
+            self._reject("epoch")
+            return None
+        same = epoch == self.peer_epoch
+        if same and seq <= self.newest_seq:
             self._reject("stale")
             return None
+        packet = Packet(*values)
+        kind = plausible(self.limits, packet, self._prev if same else None, send_ns)
+        if kind:
+            self._reject(kind)
+            return None
+        if not same:
+            if self.peer_epoch:
+                self.restarts += 1
+            self.peer_epoch = epoch
         self.newest_seq = seq
+        self._prev = (packet.x1, send_ns)
         self.accepted += 1
-        return Message(_ROLE_NAMES[f[2]], f[3], seq, f[6], f[7], f[8], f[9], Packet(*values), f[4])
+        return Message(_ROLE_NAMES[f[2]], f[3], seq, send_ns, f[9], f[10], f[11], packet, f[4],
+                       epoch, f[8])

@@ -38,6 +38,7 @@ import zenoh
 from common.config import Config, ZenohConfig
 from common.errors import ConfigError, LinkError
 
+from transport.auth import exposure
 from transport.keys import state_key
 from transport.link import Link
 
@@ -177,6 +178,9 @@ class ZenohLink(Link):
             self.close()
             raise LinkError(f"cannot declare Zenoh publisher/subscriber on {tx_key!r}/"
                             f"{rx_key!r}: {_one_line(err)}") from err
+
+    def exposure(self, cfg: Config) -> str:
+        return exposure(cfg.zenoh)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         self._on_bytes(sample.payload.to_bytes(), time.monotonic_ns())

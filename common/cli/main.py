@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "config show": ("common.cli.config_cmd", "the whole resolved configuration as TOML"),
     "bench sim": ("sim.bench", "cost of an estimator step and simulator throughput"),
     "bench link": ("transport.bench", "round-trip time over Zenoh against a UDP baseline"),
+    "keygen": ("transport.auth", "a fresh link key for a master/slave pair (a file, mode 0600)"),
     "master": ("master_side.main", "run the master process"),
     "slave": ("slave_side.main", "run the slave process"),
     "demo": ("sim.demo", "master and slave as two processes over Zenoh, then a summary"),

@@ -130,6 +130,15 @@ def supervise(p: SideParams, phase: int, gain: float, fresh: bool) -> tuple[int,
     return phase, gain, event
 
 
+def peer_restarted(p: SideParams, s: SideState, x1: float) -> SideState:
+    """The state once the other side is a new process: the coupling state built with the old
+    one is void, so the side behaves safely (holding where it is) until fresh data from the new
+    process ramps the coupling in again, as at start."""
+    if s.phase in (WAITING, SAFE):
+        return s._replace(coupling=p.mode.init(p.cp, x1), gain=0.0)
+    return s._replace(coupling=p.mode.init(p.cp, x1), phase=SAFE, gain=0.0, hold_x=x1)
+
+
 def safe_command(p: SideParams, x1: float, x2: float, hold_x: float) -> float:
     if p.role == "master":
         return -p.safe_damping * x2

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
+from typing import Any
 
 from common.cli.helpers import add_config_arguments, jsonable, resolve_config
 
@@ -15,6 +17,47 @@ def add_side_arguments(p: argparse.ArgumentParser, role: str) -> None:
                                                       f"{role}-SESSION-TIME.mcap)")
     p.add_argument("--summary", metavar="FILE.json", help="also write the run summary as JSON here")
     p.add_argument("--quiet", action="store_true", help="no status lines on stderr")
+
+
+SPELL_STARTS = ("safe", "peer restarted")     # event kinds that put a side in safe behaviour
+SPELL_ENDS = ("ramp", "coupled", "stop")
+
+
+def safe_spells(events: list[dict[str, Any]], end_s: float) -> list[tuple[float, float, str]]:
+    """(start_s, duration_s, cause) of each spell in safe mode after the side first coupled,
+    from its events (experiment time; a spell open at the end lasts until `end_s`)."""
+    spells: list[tuple[float, float, str]] = []
+    start, cause = None, ""
+    for e in events:
+        t = e["t_s"]
+        if t is None or (isinstance(t, float) and math.isnan(t)):
+            continue
+        if e["kind"] in SPELL_STARTS and start is None:
+            start, cause = t, e["detail"].split(":")[0] if e["kind"] == "safe" else e["kind"]
+        elif e["kind"] in SPELL_ENDS and start is not None:
+            spells.append((start, max(0.0, t - start), cause))
+            start = None
+    if start is not None:
+        spells.append((start, max(0.0, end_s - start), cause))
+    return spells
+
+
+def link_line(summary: dict[str, Any]) -> str:
+    """What happened to the link, in one line: safe-mode spells and rejections by kind."""
+    spells = safe_spells(summary.get("events", []), summary.get("experiment_s", 0.0))
+    causes: dict[str, int] = {}
+    for _, _, c in spells:
+        causes[c] = causes.get(c, 0) + 1
+    text = (f"safe mode {len(spells)} times, {sum(d for _, d, _ in spells):.3f} s"
+            + (f" ({', '.join(f'{c} {n}' for c, n in causes.items())})" if causes else ""))
+    link = summary.get("link") or {}
+    rej = {k: v for k, v in link.get("rejections", {}).items() if v}
+    text += "; rejected " + (", ".join(f"{k} {v}" for k, v in rej.items()) if rej else "none")
+    if link.get("peer_restarts"):
+        text += f"; peer restarted {link['peer_restarts']} times"
+    if link and not link.get("authenticated", True):
+        text += "; unauthenticated"
+    return text
 
 
 def run_side_cli(role: str, args: argparse.Namespace) -> int:
@@ -33,4 +76,5 @@ def run_side_cli(role: str, args: argparse.Namespace) -> int:
               f"{summary.get('experiment_s', 0):.2f} s of experiment; period jitter p50/p99/max "
               f"{j['p50']:.0f}/{j['p99']:.0f}/{j['max']:.0f} µs, {lp['overruns']} overruns; "
               f"log {summary['log']}", file=sys.stderr)
+        print(f"{role}: link: {link_line(summary)}", file=sys.stderr)
     return 0

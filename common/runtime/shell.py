@@ -29,7 +29,7 @@ from common.actuator import open_actuator
 from common.control.coupling import resolve_mode
 from common.cli.helpers import jsonable
 from common.config import Config, to_dict, to_toml
-from common.errors import LinkTimeout, TeleopError
+from common.errors import ConfigError, LinkTimeout, TeleopError
 from common.runtime.pacer import Pacer, ThreadPriority, apply_gc_policy, configure_process, restore_gc
 from common.log.mcaplog import EVENT_FIELDS, TICK_FIELDS, McapSink
 from common.runtime.signals import closing, exit_path
@@ -181,9 +181,10 @@ def run_side(role: str, cfg: Config, log_file: str | None = None, link_kind: str
     act = None
     link = None
     try:
+        link = open_link(link_kind, cfg, role)      # first: a key error opens no motor
         act = open_actuator(cfg.actuator.kind, cfg, role)
-        link = open_link(link_kind, cfg, role)
         setup = configure_process(rt.rt_priority, rt.cpu, rt.lock_memory, rt.switch_interval_s)
+        setup.warnings[:0] = link.warnings
         io_prio = ThreadPriority(cfg.zenoh.rt_priority if link_kind == "zenoh" else 0)
         if io_prio.apply():
             setup.applied.append(f"zenoh threads at SCHED_FIFO {cfg.zenoh.rt_priority}")
@@ -231,6 +232,7 @@ def run_side(role: str, cfg: Config, log_file: str | None = None, link_kind: str
 
 def _loop(role, cfg, p, act, link, sink, tick_ch, link_ch, loop_ch, pacer, io_prio, state, stop, event
           ) -> dict[str, Any]:
+    from transport.playout import Playout, playout_params
     rt = cfg.runtime
     dt = rt.period_s
     duration_ticks = int(round(rt.duration_s / dt)) if rt.duration_s > 0 else -1
@@ -247,6 +249,7 @@ def _loop(role, cfg, p, act, link, sink, tick_ch, link_ch, loop_ch, pacer, io_pr
     mono = time.monotonic_ns
     playout = Playout(playout_params(cfg))
     newest_seq = -1
+    peer_epoch = 0
     warned_io = bool(io_prio.warning)     # said at start already
     pacer.start()
     while True:
@@ -267,6 +270,13 @@ def _loop(role, cfg, p, act, link, sink, tick_ch, link_ch, loop_ch, pacer, io_pr
         fb = act.read()
         truth = act.truth()
         arrivals = link.drain()
+        if arrivals and arrivals[-1].epoch != peer_epoch:
+            if peer_epoch:      # the other side is a new process: pair with it from scratch
+                playout = Playout(playout_params(cfg))
+                state = sd.peer_restarted(p, state, fb.position)
+                event("peer restarted", f"epoch {arrivals[-1].epoch:#018x}",
+                      exp_tick * dt if exp_tick >= 0 else math.nan)
+            peer_epoch = arrivals[-1].epoch
         rx = playout.step(tick, mono(), arrivals)
         if arrivals:
             newest_seq = arrivals[-1].seq
@@ -335,6 +345,8 @@ def _loop(role, cfg, p, act, link, sink, tick_ch, link_ch, loop_ch, pacer, io_pr
             if stopping_left < 0 and exp_tick >= duration_ticks >= 0:
                 reason = "experiment done"
                 stopping_left = linger_ticks
+        elif stopping_left < 0 and n % stats_every == 0 and (why := link.refusal(n * dt)):
+            raise ConfigError(f"{role}: {why}")
         elif n >= wait_ticks and stopping_left < 0:
             raise LinkTimeout(f"{role}: the other side (session {cfg.link.session!r}) was not heard "
                               f"within runtime.wait_for_peer_s = {rt.wait_for_peer_s} s; check that "
