@@ -97,6 +97,11 @@ trap 'exit 143' TERM
 mkdir -p "$out"
 out=$(cd "$out" && pwd)
 
+# both sides share a fresh link key for this run (the configs name /etc/teleop/link.key);
+# a --set link.key_file=... given to this script comes later and wins
+"${teleop[@]}" keygen --out "$out/link.key" --force 2>/dev/null
+sets=(--set "link.key_file=\"$out/link.key\"" "${sets[@]}")
+
 ip netns add "$ns_m"
 ip netns add "$ns_s"
 ip link add "$veth_m" netns "$ns_m" type veth peer name "$veth_s" netns "$ns_s"

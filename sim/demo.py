@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import socket
 import subprocess
@@ -59,6 +60,16 @@ def _stop(proc: subprocess.Popen, grace_s: float = 3.0) -> None:
             proc.wait(5)
 
 
+def pair_env(cfg: Config) -> dict[str, str]:
+    """The environment of the two sides: a fresh link key for this run (neither a file nor any
+    set-up needed), unless link.key_file or $TELEOP_LINK_KEY names one."""
+    from transport.auth import KEY_ENV, new_key_text
+    env = dict(os.environ)
+    if not cfg.link.key_file and not env.get(KEY_ENV):
+        env[KEY_ENV] = new_key_text().strip()
+    return env
+
+
 def run_pair(cfg, overrides: list[str], config_file: str | None, out: Path, progress: Progress | None,
              role_args: dict[str, list[str]] | None = None, order: tuple[str, ...] = ("master", "slave"),
              procs_out: list | None = None) -> dict:
@@ -77,6 +88,7 @@ def run_pair(cfg, overrides: list[str], config_file: str | None, out: Path, prog
                  "slave": ["--set", f"zenoh.connect=[{endpoint}]"]}
     procs: dict[str, subprocess.Popen] = {}
     files = {}
+    env = pair_env(cfg)
     budget = cfg.runtime.duration_s + cfg.runtime.linger_s + 15.0
     t0 = time.monotonic()
     try:
@@ -85,7 +97,7 @@ def run_pair(cfg, overrides: list[str], config_file: str | None, out: Path, prog
             procs[role] = subprocess.Popen(
                 [*teleop_argv(), role, *role_args.get(role, []), *common, *role_sets[role],
                  "--log", str(logs[role]), "--summary", str(sums[role])],
-                stdout=files[role], stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+                stdout=files[role], stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)
             if procs_out is not None:
                 procs_out.append(procs[role])
         while any(p.poll() is None for p in procs.values()):

@@ -63,7 +63,8 @@ def main() -> int:
     sent = {r: dict.fromkeys(KINDS, 0) for r in ROLES}
     with zenoh.open(conf) as z:
         pubs = {r: z.declare_publisher(state_key(a.session, r), express=True,
-                                       congestion_control=zenoh.CongestionControl.BLOCK)
+                                       congestion_control=zenoh.CongestionControl.BLOCK,
+                                       allowed_destination=zenoh.Locality.REMOTE)
                 for r in ROLES}
 
         def capture(role):
@@ -76,7 +77,9 @@ def main() -> int:
                         if a.record and len(recorded[role]) < RECORD_MAX:
                             recorded[role].append(data)
             return cb
-        subs = [z.declare_subscriber(state_key(a.session, r), capture(r)) for r in ROLES]
+        # only what the sides send: never its own messages (Zenoh delivers those locally too)
+        subs = [z.declare_subscriber(state_key(a.session, r), capture(r),
+                                     allowed_origin=zenoh.Locality.REMOTE) for r in ROLES]
         end = time.monotonic() + HEAR_WAIT_S
         while time.monotonic() < end:
             with lock:

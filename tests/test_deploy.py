@@ -17,6 +17,7 @@ import pytest
 from common.config import load_config
 from common.log.mcaplog import read_log
 from runtime_support import Sides, events, free_port
+from transport.auth import write_key
 
 ROOT = Path(__file__).resolve().parents[1]
 DEPLOY = ROOT / "deploy"
@@ -64,6 +65,7 @@ def test_every_config_loads_for_two_hosts(path, tmp_path):
         assert cfg.zenoh.listen and not cfg.zenoh.connect
     else:
         assert cfg.zenoh.connect and not cfg.zenoh.listen
+    assert cfg.link.key_file and not cfg.link.allow_unauthenticated    # two hosts: a key
     if "tls" in path.name:
         assert eps[0].startswith("tls/") and cfg.zenoh.tls_mtls and cfg.zenoh.tls_root_ca
     sub = load_config(substituted(path, tmp_path, "10.77.0.1", 7500))
@@ -104,7 +106,10 @@ def test_pair_through_a_router_with_the_client_configs(tmp_path):
     sides = Sides(tmp_path)
     try:
         assert router.stdout.readline().strip() == "up"
-        sets = ["runtime.duration_s=1.0", "runtime.wait_for_peer_s=15", "runtime.rt_priority=0"]
+        key = tmp_path / "link.key"             # the configs name /etc/teleop/link.key
+        write_key(str(key))
+        sets = ["runtime.duration_s=1.0", "runtime.wait_for_peer_s=15", "runtime.rt_priority=0",
+                f'link.key_file="{key}"']
         for role in ("master", "slave"):
             sides.start(role, *sets, config=substituted(DEPLOY / f"{role}-client.toml", tmp_path,
                                                         "127.0.0.1", port))

@@ -7,12 +7,20 @@ link itself from the echo fields (``now − echo_send − hold``), so it is the 
 receive path, excluding how long a side held the message until its next tick. The same
 exchange is then run over a UDP socket pair (a receive thread per side, the same wire format
 and link logic) as the baseline, and the p50 ratio is reported.
+
+`mac_cost` times what authentication adds per tick: one MAC to sign the message sent and one
+to verify the message received (``mac_us``), beside the same with HMAC-SHA-256 for the choice
+of `transport.wire.mac`. Both processes share an ephemeral key (``$TELEOP_LINK_KEY``).
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
+import hmac
 import json
+import os
+import secrets
 import socket
 import subprocess
 import sys
@@ -24,6 +32,8 @@ from common.packet import Packet
 from common.config import Config, load_config
 from common.errors import ConfigError, LinkError
 
+from transport import wire
+from transport.auth import KEY_ENV
 from transport.link import Link, open_link
 
 PERIOD_NS = 1_000_000
@@ -88,6 +98,37 @@ class UdpLink(Link):
         self._stop.set()
         self._thread.join(timeout=1.0)
         self._sock.close()
+
+
+MAC_ROUNDS = 20000
+
+
+def mac_cost(rounds: int = MAC_ROUNDS) -> dict[str, float]:
+    """µs per tick of sign + verify: keyed BLAKE2b-128 (what the wire uses) and HMAC-SHA-256
+    truncated to 128 bits (the alternative), best of three runs of `rounds` each."""
+    key = secrets.token_bytes(32)
+    body = wire.encode(wire.Message("master", 1, 1, 1, 1, 1, 1, Packet(1.0, 2.0, 3.0)), key)
+    body = body[:wire.SIZE - wire.MAC_SIZE]
+    tag = wire.mac(key, body)
+
+    def blake() -> None:
+        wire.mac(key, body)
+        hmac.compare_digest(wire.mac(key, body), tag)
+
+    def sha() -> None:
+        hmac.digest(key, body, hashlib.sha256)[:16]
+        hmac.compare_digest(hmac.digest(key, body, hashlib.sha256)[:16], tag)
+
+    out = {}
+    for name, fn in (("blake2b", blake), ("hmac_sha256", sha)):
+        best = float("inf")
+        for _ in range(3):
+            t0 = time.perf_counter_ns()
+            for _ in range(rounds):
+                fn()
+            best = min(best, (time.perf_counter_ns() - t0) / rounds / 1e3)
+        out[name] = round(best, 3)
+    return out
 
 
 def free_port() -> int:
@@ -214,6 +255,8 @@ def run(args: argparse.Namespace) -> int:
         return _child(args)
     if args.pin:
         _pin()
+    os.environ.setdefault(KEY_ENV, secrets.token_hex(32))    # the child inherits it
+    mac = mac_cost()
     results: dict[str, Any] = {}
     for kind in (("zenoh",) if args.skip_udp else ("udp", "zenoh")):
         results[kind] = _summary(*_run_pair(kind, args))
@@ -222,6 +265,7 @@ def run(args: argparse.Namespace) -> int:
         "zenoh_rtt_us": z["rtt_us"], "loss": z["loss"],
         "zenoh": z, "seconds": args.seconds, "rate_hz": 1e9 / PERIOD_NS,
         "options": {"lowlatency": args.lowlatency, "spin_us": args.spin_us, "pin": args.pin},
+        "mac_us": mac["blake2b"], "mac_us_hmac_sha256": mac["hmac_sha256"],
     }
     if "udp" in results:
         u = results["udp"]
@@ -241,6 +285,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"{kind:<18}" + "".join(f"{_fmt(r[k]):>8}" for k in ("p50", "p90", "p99"))
               + f"{_fmt(r['max']):>9}{res['loss']:>9.2%}  {_fmt(ow['m2s']['p50'])}/"
               f"{_fmt(ow['s2m']['p50'])}")
+    print(f"MAC sign + verify per tick: {mac['blake2b']:.2f} µs (BLAKE2b-128; HMAC-SHA-256 "
+          f"{mac['hmac_sha256']:.2f} µs)")
     if out.get("ratio_p50") is not None:
         verdict = "met" if out["ratio_p50"] <= 2.0 else "NOT met"
         print(f"zenoh / udp p50 ratio: {out['ratio_p50']:.2f} (target ≤ 2: {verdict})")
