@@ -117,13 +117,17 @@ def test_garbage_only_moves_rejection_counters():
             s.publish(Packet(0.0, 0.0, 0.0), now_ns=now)
             m.publish(Packet(float(k), 0.0, 0.0), now_ns=now)
             s.receive_bytes(b"\x00" * (k % 100), now)
-            s.receive_bytes(encode(foreign), now)
-            s.receive_bytes(encode(foreign._replace(session_id=session_id("s1"), role="slave")), now)
+            # signed with the pair's key (the tests' $TELEOP_LINK_KEY, or none), so the checks
+            # after the MAC are what rejects them
+            s.receive_bytes(encode(foreign, s._key), now)
+            s.receive_bytes(encode(foreign._replace(session_id=session_id("s1"), role="slave"),
+                                   s._key), now)
+            s.receive_bytes(encode(foreign._replace(session_id=session_id("s1")), b"k" * 32), now)
             r = s.newest(now_ns=now)
             assert r.packet.x1 == r.seq - 1
         st = s.stats()
     assert st["rejections"]["session"] == 200 and st["rejections"]["role"] == 200
-    assert st["rejections"]["size"] == 200
+    assert st["rejections"]["size"] == 200 and st["rejections"]["mac"] == 200
     for key in ("rx", "delivered", "newest_seq", "loss", "gaps"):
         assert st[key] == clean[key], key
 
@@ -162,3 +166,36 @@ def test_open_close_and_errors():
         with pytest.raises(LinkError, match="cannot encode"):
             b.publish(Packet(0.0, 0.0, 0.0), flags=-1)
     assert b.closed and not open_links()
+
+
+def test_a_restarted_end_is_a_new_peer_and_an_old_epoch_is_rejected():
+    from transport.link import InProcessLink
+    cfg = cfg_of("link.session=\"re\"")
+    m = InProcessLink(cfg, "master")
+    try:
+        s1 = InProcessLink(cfg, "slave")
+        for k in range(1, 50):
+            s1.publish(Packet(0.0, 0.0, 0.0), now_ns=k * MS)
+            m.publish(Packet(0.0, 0.0, 0.0), now_ns=k * MS)
+        r = m.newest(now_ns=50 * MS)
+        assert r is not None and r.epoch == s1.epoch
+        old = []
+        s1._send = lambda data, now: old.append(data)   # keep the old slave's next message
+        s1.publish(Packet(0.0, 0.0, 0.0), now_ns=50 * MS)
+        s1.close()
+        s2 = InProcessLink(cfg, "slave")                # a new process: a newer epoch
+        assert s2.epoch > s1.epoch
+        s2.publish(Packet(0.0, 0.0, 0.0), now_ns=60 * MS)   # seq 1, echoes no epoch yet
+        st = m.stats()
+        assert st["peer_restarts"] == 1 and st["peer_epoch"] == s2.epoch
+        assert m.newest(now_ns=60 * MS) is None         # not paired with the new one yet
+        m.publish(Packet(0.0, 0.0, 0.0), now_ns=61 * MS)    # echoes s2's epoch
+        s2.publish(Packet(0.0, 0.0, 0.0), now_ns=62 * MS)   # now echoes m's
+        r = m.newest(now_ns=62 * MS)
+        assert r is not None and r.seq == 2 and r.epoch == s2.epoch
+        m.receive_bytes(old[0], 63 * MS)                # the old process's traffic, replayed
+        assert m.stats()["rejections"]["epoch"] == 1 and m.newest(now_ns=63 * MS).seq == 2
+        assert s2.newest(now_ns=62 * MS) is not None
+        s2.close()
+    finally:
+        m.close()

@@ -297,3 +297,27 @@ def test_a_period_at_or_beyond_the_link_timeout_is_rejected_at_start(tmp_path):
     r, evs = run_side(tmp_path, "master", "runtime.period_s=0.06")
     line = one_line_error(r)
     assert "runtime.period_s" in line and "link.timeout_ms" in line and not evs
+
+
+def test_the_console_line_tells_safe_spells_and_rejections():
+    from common.runtime.cli import link_line, safe_spells
+    nan = float("nan")
+    evs = [{"t_s": nan, "kind": "start", "detail": ""},
+           {"t_s": 0.0, "kind": "ramp", "detail": "peer heard: coupling ramps in"},
+           {"t_s": 0.2, "kind": "coupled", "detail": "coupled"},
+           {"t_s": 1.0, "kind": "safe", "detail": "link lost: safe mode"},
+           {"t_s": 1.5, "kind": "peer restarted", "detail": "epoch 0x1"},     # same spell
+           {"t_s": 1.6, "kind": "ramp", "detail": "link back: coupling ramps in"},
+           {"t_s": 1.8, "kind": "coupled", "detail": "coupled"},
+           {"t_s": 3.0, "kind": "peer restarted", "detail": "epoch 0x2"},
+           {"t_s": 3.25, "kind": "ramp", "detail": "link back: coupling ramps in"},
+           {"t_s": 7.0, "kind": "safe", "detail": "link lost: safe mode"}]
+    spells = safe_spells(evs, 8.0)
+    assert [(round(a, 3), round(d, 3), c) for a, d, c in spells] == [
+        (1.0, 0.6, "link lost"), (3.0, 0.25, "peer restarted"), (7.0, 1.0, "link lost")]
+    line = link_line({"events": evs, "experiment_s": 8.0,
+                      "link": {"rejections": {"mac": 12, "size": 0, "epoch": 3},
+                               "peer_restarts": 2, "authenticated": True}})
+    assert line.startswith("safe mode 3 times, 1.850 s (link lost 2, peer restarted 1)")
+    assert "rejected mac 12, epoch 3" in line and "size" not in line
+    assert "peer restarted 2 times" in line

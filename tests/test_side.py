@@ -120,3 +120,21 @@ def test_missed_deadlines_are_caught_up_by_the_estimator(kind):
         if kind == "asmado" or skips[k] >= 20:
             assert blind[w].max() > 2.5 * caught[w].max()
     assert np.array_equal(_skipping_run(kind, {}, False), ref)    # no stall: no difference
+
+
+def test_a_peer_restart_goes_safe_holding_here_and_ramps_in_again():
+    from common.control.side import peer_restarted
+    cfg = load_config(overrides=["runtime.ramp_s=0.01", "bilateral.delay_mode=tdpa"])
+    p = side_params(cfg, "slave")
+    s = side_init(p, 0.0, 0.0)
+    s, _ = steps(p, s, 20, Packet(1.0, 0.0, 0.5), 0.001, x1=0.5)
+    assert s.phase == COUPLED
+    r = peer_restarted(p, s, 0.7)
+    assert r.phase == SAFE and r.gain == 0.0 and r.hold_x == 0.7
+    assert r.coupling == p.mode.init(p.cp, 0.7)          # nothing of the old peer's energies
+    assert r.est == s.est                                # the side's own observer goes on
+    s2, outs = steps(p, r, 1, Packet(1.0, 0.0, 0.5), 0.001, x1=0.7)
+    assert s2.phase == RAMP and outs[0].event == 4
+    # already safe (the peer died first): it keeps holding where the link was lost
+    lost, _ = steps(p, s, 1, Packet(1.0, 0.0, 0.5), 1.0, x1=0.5)
+    assert peer_restarted(p, lost, 0.9).hold_x == lost.hold_x == 0.5
