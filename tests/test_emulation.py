@@ -199,3 +199,23 @@ def test_a_restarted_end_is_a_new_peer_and_an_old_epoch_is_rejected():
         s2.close()
     finally:
         m.close()
+
+
+def test_implausible_states_are_rejected_and_named_as_the_cause_of_a_loss():
+    # max speed 100 deg/s: 1 deg per 1 ms sample is ten times too fast
+    cfg = cfg_of("link.session=\"pl\"", "link.max_remote_speed_deg_s=100",
+                 "link.max_remote_force=5")
+    with inproc_pair(cfg) as (m, s):
+        for k in range(10):
+            s.publish(Packet(0.0, 0.0, 0.0), now_ns=k * MS)
+            m.publish(Packet(0.01 * k, 10.0, 1.0), now_ns=k * MS)
+        assert s.newest(now_ns=10 * MS).seq == 10 and s.loss_cause() == ""
+        for k in range(10, 30):
+            s.publish(Packet(0.0, 0.0, 0.0), now_ns=k * MS)
+            # ten jumps of whole degrees, then ten plausible positions with too large a force
+            bad = Packet(float(k), 10.0, 1.0) if k < 20 else Packet(0.09, 0.0, 6.0)
+            m.publish(bad, now_ns=k * MS)
+        st = s.stats()
+        assert st["rejections"]["speed"] == 10 and st["rejections"]["force"] == 10
+        assert s.newest(now_ns=30 * MS).seq == 10       # nothing implausible became the state
+        assert s.loss_cause() == "; 20 messages rejected since the last accepted (speed 10, force 10)"

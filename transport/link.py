@@ -98,6 +98,7 @@ class Link:
         self._peer_epoch = 0
         self.restarts = 0           # peer restarts seen (a newer epoch of the peer)
         self.unpaired = 0           # authenticated messages not (yet) echoing this epoch
+        self._rejected_at_accept = dict(self._decoder.rejections)
         incoming = "m2s" if self.peer == "master" else "s2m"
         window = cfg.link.stats_window
         self._emu_args = (getattr(cfg.link, incoming), cfg.link.seed, incoming, window)
@@ -229,6 +230,7 @@ class Link:
                 self._decoder.accepted = 0
                 self._decoder.rejections = dict.fromkeys(wire.REJECTION_KINDS, 0)
                 self._emu.reset_stats()
+                self._rejected_at_accept = dict(self._decoder.rejections)
                 self.unpaired = 0
                 self._reset_counters()
         return out
@@ -249,6 +251,17 @@ class Link:
                 return (f"{r['version']} messages from the {self.peer} are of another wire "
                         f"version (an older teleop): run the same version on both sides")
         return ""
+
+    def loss_cause(self) -> str:
+        """What the receiver rejected since it last accepted a message, as a clause for the
+        "link lost" event ("" if nothing: the other side, or the network, went silent)."""
+        with self._lock:
+            now, then = self._decoder.rejections, self._rejected_at_accept
+            diff = {k: now[k] - then.get(k, 0) for k in now if now[k] > then.get(k, 0)}
+        if not diff:
+            return ""
+        kinds = ", ".join(f"{k} {n}" for k, n in sorted(diff.items(), key=lambda kv: -kv[1]))
+        return f"; {sum(diff.values())} messages rejected since the last accepted ({kinds})"
 
     def close(self) -> None:
         """Release the link; safe to call more than once."""
@@ -276,6 +289,7 @@ class Link:
         m = self._decoder.decode(data)
         if m is None:
             return
+        self._rejected_at_accept = dict(self._decoder.rejections)
         if m.epoch != self._peer_epoch:
             if self._peer_epoch:
                 self._peer_restarted()

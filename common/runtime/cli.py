@@ -33,7 +33,10 @@ def safe_spells(events: list[dict[str, Any]], end_s: float) -> list[tuple[float,
         if t is None or (isinstance(t, float) and math.isnan(t)):
             continue
         if e["kind"] in SPELL_STARTS and start is None:
-            start, cause = t, e["detail"].split(":")[0] if e["kind"] == "safe" else e["kind"]
+            cause = e["kind"]
+            if e["kind"] == "safe":
+                cause = e["detail"].split(":")[0] + (" (rejected)" if "rejected" in e["detail"] else "")
+            start = t
         elif e["kind"] in SPELL_ENDS and start is not None:
             spells.append((start, max(0.0, t - start), cause))
             start = None

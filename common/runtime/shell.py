@@ -303,7 +303,8 @@ def _loop(role, cfg, p, act, link, sink, tick_ch, link_ch, loop_ch, pacer, io_pr
                 exp_tick = 0
                 if start_exp is not None:
                     start_exp()
-            event(sd.PHASES[state.phase], sd.EVENTS[out.event], exp_tick * dt if exp_tick >= 0 else math.nan)
+            event(sd.PHASES[state.phase], sd.EVENTS[out.event] + (link.loss_cause() if out.event == 3 else ""),
+                  exp_tick * dt if exp_tick >= 0 else math.nan)
         o = out.est
         rec = {
             "t_s": exp_tick * dt if exp_tick >= 0 else -1.0, "seq": n, "missed": missed,
