@@ -321,3 +321,35 @@ def test_the_console_line_tells_safe_spells_and_rejections():
     assert line.startswith("safe mode 3 times, 1.850 s (link lost 2, peer restarted 1)")
     assert "rejected mac 12, epoch 3" in line and "size" not in line
     assert "peer restarted 2 times" in line
+
+
+@pytest.mark.skipif(__import__("shutil").which("openssl") is None, reason="needs openssl")
+@pytest.mark.parametrize("mtls", [False, True], ids=["wrong-ca", "certificate-refused"])
+def test_a_refused_tls_handshake_is_named_within_seconds(tmp_path, mtls):
+    from conftest import teleop_cmd
+    from test_link_zenoh import make_certs, tls_sets
+    good, other = make_certs(tmp_path / "good", "good"), make_certs(tmp_path / "other", "other")
+    port = free_port()
+    base = ["link.session=tls-refused", "runtime.wait_for_peer_s=60", "runtime.rt_priority=0"]
+    m_sets = [*base, f'zenoh.listen=["tls/127.0.0.1:{port}"]',
+              *tls_sets(good, listen=True, mtls=mtls)]
+    # wrong-ca: the slave trusts only the other CA; certificate-refused: it trusts the right CA
+    # but presents a certificate of the other one, which the mutual-TLS master refuses
+    s_sets = [*base, f'zenoh.connect=["tls/localhost:{port}"]',
+              *(tls_sets(other, mtls=True, ca=good["ca"]) if mtls else tls_sets(other))]
+    master = subprocess.Popen([*teleop_cmd(), "master", *sum((["--set", s] for s in m_sets), []),
+                               "--log", str(tmp_path / "master.mcap")], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)
+    try:
+        r, evs = run_side(tmp_path, "slave", *s_sets, timeout=40)   # well before the 60 s wait
+        line = one_line_error(r)
+        assert "TLS" in line and "refused" in line, line
+        assert ("zenoh.tls_cert" in line) if mtls else ("zenoh.tls_root_ca" in line), line
+        assert not any(e["kind"] in ("ramp", "coupled") for e in evs)
+    finally:
+        master.terminate()
+        try:
+            master.wait(15)
+        except subprocess.TimeoutExpired:
+            master.kill()
+            master.wait(5)

@@ -40,6 +40,7 @@ from common.errors import ConfigError, LinkError
 
 from transport.auth import exposure
 from transport.keys import state_key
+from transport.tls_probe import TlsProbe
 from transport.link import Link
 
 _ACTIVE: list["ZenohLink"] = []
@@ -150,6 +151,7 @@ class ZenohLink(Link):
     def __init__(self, cfg: Config, role: str):
         super().__init__(cfg, role)
         self._session = self._pub = self._sub = None
+        self._probe: TlsProbe | None = None
         z = cfg.zenoh
         self._poll = False
         self._ring = z.receive_ring
@@ -166,6 +168,7 @@ class ZenohLink(Link):
             raise LinkError(f"cannot open the Zenoh session ({z.mode}, listen {z.listen}, "
                             f"connect {z.connect}): {_one_line(err)}") from err
         _register(self, z.switch_interval_us)
+        self._probe = TlsProbe(z)
         try:
             self._pub = self._session.declare_publisher(
                 tx_key, express=True, priority=zenoh.Priority.REAL_TIME,
@@ -181,6 +184,12 @@ class ZenohLink(Link):
 
     def exposure(self, cfg: Config) -> str:
         return exposure(cfg.zenoh)
+
+    def refusal(self, waited_s: float) -> str:
+        """A refused TLS handshake (`transport.tls_probe`) first, then what `Link` sees."""
+        if self._probe is not None and self._probe.problem and not self._decoder.accepted:
+            return self._probe.problem
+        return super().refusal(waited_s)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         self._on_bytes(sample.payload.to_bytes(), time.monotonic_ns())
@@ -208,6 +217,8 @@ class ZenohLink(Link):
         return len(list(info.peers_zid())) + len(list(info.routers_zid()))
 
     def _close(self) -> None:
+        if self._probe is not None:
+            self._probe.close()
         try:
             for ent in (self._sub, self._pub):
                 if ent is not None:
