@@ -221,6 +221,9 @@ class ZenohConfig:
                         "(and when connecting, with tls_mtls)")
     tls_key: str = fld("", "private key (PEM) of tls_cert")
     tls_mtls: bool = fld(False, "mutual TLS: both sides present certificates")
+    tls_peer_common_name: str = fld("", "mutual TLS: the other side's certificate CN; set, Zenoh "
+                                    "access control lets only that peer publish the peer's "
+                                    "state key and subscribe to this side's, and denies the rest")
     lowlatency: bool = fld(False, "Zenoh lowlatency transport (qos off; both sides must agree)")
     connect_retry_ms: int = fld(200, "retry period while a connect endpoint is not up", lo=1)
     lease_ms: int = fld(2000, "a silent link is declared dead after this", lo=100)
@@ -640,6 +643,10 @@ def _check_link(cfg: Config) -> None:
         if not z.tls_root_ca:
             raise ConfigError("config key 'zenoh.tls_root_ca' is needed to connect to tls/ "
                               "endpoints (or for zenoh.tls_mtls)")
+    if z.tls_peer_common_name and not z.tls_mtls:
+        raise ConfigError(f"config key 'zenoh.tls_peer_common_name': "
+                          f"{z.tls_peer_common_name!r} needs zenoh.tls_mtls = true (the peer's "
+                          f"certificate names it)")
     if bool(z.tls_cert) != bool(z.tls_key):
         raise ConfigError("config keys 'zenoh.tls_cert' and 'zenoh.tls_key' go together: "
                           f"got tls_cert={z.tls_cert!r}, tls_key={z.tls_key!r}")

@@ -4,7 +4,10 @@
 # (link.shared_clock = false, scouting off, master listening on its address, slave connecting).
 # Both share this kernel, so CLOCK_MONOTONIC and the boot id are the same on both "hosts".
 #
-#   sudo deploy/netns-pair.sh [-d DURATION_S] [-o OUT_DIR] [-p PORT] [--set KEY=VALUE ...]
+#   sudo deploy/netns-pair.sh [-d DURATION_S] [-o OUT_DIR] [-p PORT] [--tls] [--set KEY=VALUE ...]
+#
+# --tls runs the mutual-TLS configs (deploy/*-tls.toml, with their access control) on a CA and
+# certificates made for this run by deploy/make-certs.sh.
 #
 # The namespaces and the veth pair are removed on every exit path (trap EXIT); each process runs
 # under `timeout`. TELEOP may name the teleop command (default: the repository's .venv, else PATH).
@@ -12,12 +15,14 @@ set -euo pipefail
 
 usage() {
     cat <<EOF
-usage: $0 [-d DURATION_S] [-o OUT_DIR] [-p PORT] [-m MASTER.toml] [-s SLAVE.toml] [--set KEY=VALUE ...]
+usage: $0 [-d DURATION_S] [-o OUT_DIR] [-p PORT] [--tls] [-m MASTER.toml] [-s SLAVE.toml] [--set KEY=VALUE ...]
   -d, --duration S   experiment time of the run (default 6)
   -o, --out DIR      logs, summaries and stderr of both processes (default out/netns)
   -p, --port N       TCP port the master listens on (default 7447)
-  -m, --master FILE  master config (default deploy/master.toml)
-  -s, --slave FILE   slave config (default deploy/slave.toml)
+  -t, --tls          mutual TLS: deploy/master-tls.toml and slave-tls.toml (unless -m/-s), with
+                     a CA and certificates made for this run (deploy/make-certs.sh)
+  -m, --master FILE  master config (default deploy/master.toml, with --tls master-tls.toml)
+  -s, --slave FILE   slave config (default deploy/slave.toml, with --tls slave-tls.toml)
       --set K=V      passed to both processes, after this script's own settings (repeatable)
 EOF
 }
@@ -27,14 +32,16 @@ repo=$(dirname "$here")
 duration=6
 out=out/netns
 port=7447
-master_conf=$here/master.toml
-slave_conf=$here/slave.toml
+master_conf=
+slave_conf=
+tls=0
 sets=()
 while (($#)); do
     case $1 in
         -d|--duration) duration=${2:?}; shift 2 ;;
         -o|--out) out=${2:?}; shift 2 ;;
         -p|--port) port=${2:?}; shift 2 ;;
+        -t|--tls) tls=1; shift ;;
         -m|--master) master_conf=${2:?}; shift 2 ;;
         -s|--slave) slave_conf=${2:?}; shift 2 ;;
         --set) sets+=(--set "${2:?}"); shift 2 ;;
@@ -43,6 +50,11 @@ while (($#)); do
         *) echo "netns-pair.sh: error: unknown argument '$1' (see --help)" >&2; exit 2 ;;
     esac
 done
+
+variant=
+((tls)) && variant=-tls
+master_conf=${master_conf:-$here/master$variant.toml}
+slave_conf=${slave_conf:-$here/slave$variant.toml}
 
 if [[ $(id -u) -ne 0 ]]; then
     echo "netns-pair.sh: error: must run as root to create network namespaces (try: sudo $0 ...)" >&2
@@ -101,6 +113,20 @@ out=$(cd "$out" && pwd)
 # a --set link.key_file=... given to this script comes later and wins
 "${teleop[@]}" keygen --out "$out/link.key" --force 2>/dev/null
 sets=(--set "link.key_file=\"$out/link.key\"" "${sets[@]}")
+proto=tcp
+tls_m=()
+tls_s=()
+if ((tls)); then
+    proto=tls
+    bash "$here/make-certs.sh" "$out/tls" "$addr_m" "$addr_s" 2 >/dev/null
+    tls_args() {    # the TLS files of side $1
+        echo "zenoh.tls_root_ca=\"$out/tls/ca.pem\""
+        echo "zenoh.tls_cert=\"$out/tls/$1.pem\""
+        echo "zenoh.tls_key=\"$out/tls/$1.key\""
+    }
+    while read -r kv; do tls_m+=(--set "$kv"); done < <(tls_args master)
+    while read -r kv; do tls_s+=(--set "$kv"); done < <(tls_args slave)
+fi
 
 ip netns add "$ns_m"
 ip netns add "$ns_s"
@@ -113,22 +139,24 @@ done
 ip -n "$ns_m" link set "$veth_m" up
 ip -n "$ns_s" link set "$veth_s" up
 
-# run ROLE NAMESPACE CONFIG ENDPOINT_SETTING: one side in its namespace with its own host name
+# run ROLE NAMESPACE CONFIG ENDPOINT_SETTING [ARG ...]: one side in its namespace with its own
+# host name; the ARGs go before the user's --set
 run() {
     local role=$1 ns=$2 conf=$3 endpoint=$4
+    shift 4
     ip netns exec "$ns" unshare --uts \
         sh -c 'hostname "$0" && exec "$@"' "$ns" \
         timeout --kill-after=5 "$budget_s" "${teleop[@]}" "$role" --config "$conf" \
         --set "$endpoint" --set "runtime.duration_s=$duration" \
         --set "runtime.wait_for_peer_s=$wait_peer_s" --set "runtime.log_dir=$out" \
-        "${sets[@]}" --log "$out/$role.mcap" --summary "$out/$role-summary.json" \
+        "$@" "${sets[@]}" --log "$out/$role.mcap" --summary "$out/$role-summary.json" \
         </dev/null >"$out/$role.stderr.txt" 2>&1 &
     pids+=($!)
 }
 
-echo "netns-pair: master in $ns_m ($addr_m, listening on tcp/$addr_m:$port), slave in $ns_s ($addr_s)"
-run master "$ns_m" "$master_conf" "zenoh.listen=[\"tcp/$addr_m:$port\"]"
-run slave "$ns_s" "$slave_conf" "zenoh.connect=[\"tcp/$addr_m:$port\"]"
+echo "netns-pair: master in $ns_m ($addr_m, listening on $proto/$addr_m:$port), slave in $ns_s ($addr_s)"
+run master "$ns_m" "$master_conf" "zenoh.listen=[\"$proto/$addr_m:$port\"]" "${tls_m[@]}"
+run slave "$ns_s" "$slave_conf" "zenoh.connect=[\"$proto/$addr_m:$port\"]" "${tls_s[@]}"
 
 rc_m=0
 rc_s=0

@@ -157,3 +157,27 @@ def test_netns_script_is_valid_bash_with_strict_mode():
     text = (DEPLOY / "netns-pair.sh").read_text()
     assert "set -euo pipefail" in text and "trap cleanup EXIT" in text and "timeout" in text
     subprocess.run(["bash", "-n", str(DEPLOY / "netns-pair.sh")], check=True, timeout=10)
+
+
+def test_make_certs_makes_a_ca_and_a_certificate_per_side(tmp_path):
+    out = tmp_path / "tls"
+    subprocess.run(["bash", str(DEPLOY / "make-certs.sh"), str(out), "10.1.0.1", "slave.lab",
+                    "2"], check=True, capture_output=True, timeout=60)
+    for side, san in (("master", "IP Address:10.1.0.1"), ("slave", "DNS:slave.lab")):
+        assert (out / f"{side}.key").stat().st_mode & 0o077 == 0
+        text = subprocess.run(["openssl", "x509", "-in", str(out / f"{side}.pem"), "-noout",
+                               "-subject", "-ext", "subjectAltName"], capture_output=True,
+                              text=True, timeout=30, check=True).stdout
+        assert f"CN = teleop-{side}" in text and san in text
+        subprocess.run(["openssl", "verify", "-CAfile", str(out / "ca.pem"),
+                        str(out / f"{side}.pem")], check=True, capture_output=True, timeout=30)
+    bad = subprocess.run(["bash", str(DEPLOY / "make-certs.sh"), str(out)], capture_output=True,
+                         text=True, timeout=30)
+    assert bad.returncode == 2 and "usage" in bad.stderr
+
+
+def test_the_tls_configs_name_each_other_for_access_control():
+    m, s = load_config(DEPLOY / "master-tls.toml"), load_config(DEPLOY / "slave-tls.toml")
+    assert (m.zenoh.tls_peer_common_name, s.zenoh.tls_peer_common_name) == \
+        ("teleop-slave", "teleop-master")
+    assert m.zenoh.tls_mtls and s.zenoh.tls_mtls

@@ -2,6 +2,7 @@
 
 import shutil
 import subprocess
+from pathlib import Path
 
 import pytest
 
@@ -13,6 +14,7 @@ from transport.bench import free_port
 from transport.link import open_link
 from transport.zenoh_link import zenoh_config
 
+ROOT = Path(__file__).resolve().parents[1]
 TICKS = "1500"
 WAIT_S = "15"
 
@@ -163,3 +165,41 @@ def test_port_in_use_is_a_link_error():
             open_link("zenoh", load_config(None, sets), "slave")
         a.publish(Packet(0.0, 0.0, 0.0))
         assert a.newest() is None
+
+
+def pair_certs(d):
+    """deploy/make-certs.sh's CA and pair, and an intruder's certificate from the same CA."""
+    subprocess.run(["bash", str(ROOT / "deploy" / "make-certs.sh"), str(d), "127.0.0.1",
+                    "localhost", "2"], check=True, capture_output=True, timeout=60)
+    ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
+    run = lambda *a: subprocess.run(["openssl", *a], cwd=d, check=True, capture_output=True,
+                                    timeout=30)
+    run("req", *ec, "-keyout", "intruder.key", "-out", "intruder.csr", "-subj", "/CN=teleop-intruder")
+    (d / "intruder.ext").write_text("subjectAltName=DNS:localhost\n")
+    run("x509", "-req", "-in", "intruder.csr", "-CA", "ca.pem", "-CAkey", "ca.key",
+        "-CAcreateserial", "-out", "intruder.pem", "-days", "2", "-extfile", "intruder.ext")
+    return {n: {"ca": str(d / "ca.pem"), "cert": str(d / f"{n}.pem"), "key": str(d / f"{n}.key")}
+            for n in ("master", "slave", "intruder")}
+
+
+@needs_openssl
+@pytest.mark.timeout(150)
+def test_access_control_admits_only_the_peer_named_by_its_certificate(children, tmp_path):
+    certs = pair_certs(tmp_path / "certs")
+    port = free_port()
+    acl = lambda cn: (f'zenoh.tls_peer_common_name="{cn}"',)
+    m = children.start("link_peer.py", *peer_args(
+        "master", "pair-acl", listen=ep("tls", port),
+        extra=tls_sets(certs["master"], listen=True, mtls=True) + acl("teleop-slave")))
+    s = children.start("link_peer.py", *peer_args(
+        "slave", "pair-acl", connect=ep("tls", port), extra=tls_sets(certs["slave"], mtls=True)
+        + acl("teleop-master")))
+    # the same CA signed it and it holds the link key: only the access control keeps it out.
+    # Its values carry tag 2, so the master would notice a single accepted message.
+    bad = children.start("link_peer.py", *peer_args(
+        "slave", "pair-acl", connect=ep("tls", port), tag=2, ticks="800", wait_s="0",
+        extra=tls_sets(certs["intruder"], mtls=True) + acl("teleop-master")))
+    rm, rs, rb = children.result(m), children.result(s), children.result(bad)
+    check_pair(rm, rs)
+    assert rm["mismatches"] == 0 and rm["stats"]["peer_restarts"] == 0
+    assert rb["stats"]["rx"] == 0 and rb["first_seq"] is None

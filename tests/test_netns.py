@@ -1,4 +1,5 @@
-"""deploy/netns-pair.sh: master and slave in two network namespaces ("two hosts") over a veth pair.
+"""deploy/netns-pair.sh: master and slave in two network namespaces ("two hosts") over a veth pair,
+over mutual TLS with Zenoh access control (deploy/*-tls.toml, certificates from deploy/make-certs.sh).
 
 Runs only as root (it creates namespaces). Both namespaces share one kernel, so the logs' log
 times are one CLOCK_MONOTONIC: that is used here as the truth against which the two-host
@@ -41,8 +42,9 @@ def run(tmp_path_factory):
     if os.geteuid() != 0:
         pytest.skip("creates network namespaces: needs root (CI runs as root)")
     out = tmp_path_factory.mktemp("netns")
+    # the mutual-TLS variant, with its access control: what two real hosts run by default
     p = subprocess.Popen(["bash", str(SCRIPT), "-d", str(DURATION_S), "-o", str(out), "-p", "7447",
-                          "--set", "runtime.rt_priority=10"],
+                          "--tls", "--set", "runtime.rt_priority=10"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          start_new_session=True)
     try:
@@ -99,9 +101,10 @@ def test_metadata_names_two_hosts_on_one_kernel(run):
     assert m["role"] == "master" and s["role"] == "slave"
     assert re.fullmatch(r"[0-9a-f-]{36}", m["boot_id"]) and m["boot_id"] == s["boot_id"]
     cfg = json.loads(run["master"].attachments["config.json"])
-    assert cfg["zenoh"]["listen"] == ["tcp/10.77.0.1:7447"]
+    assert cfg["zenoh"]["listen"] == ["tls/10.77.0.1:7447"]
+    assert cfg["zenoh"]["tls_mtls"] and cfg["zenoh"]["tls_peer_common_name"] == "teleop-slave"
     assert json.loads(run["slave"].attachments["config.json"])["zenoh"]["connect"] == \
-        ["tcp/10.77.0.1:7447"]
+        ["tls/10.77.0.1:7447"]
 
 
 @needs_root

@@ -39,7 +39,7 @@ from common.config import Config, ZenohConfig
 from common.errors import ConfigError, LinkError
 
 from transport.auth import exposure
-from transport.keys import state_key
+from transport.keys import peer_role, state_key
 from transport.tls_probe import TlsProbe
 from transport.link import Link
 
@@ -108,6 +108,22 @@ def zenoh_config(z: ZenohConfig) -> zenoh.Config:
     return conf
 
 
+def access_control(session: str, role: str, peer_cn: str) -> dict[str, Any]:
+    """Zenoh access control of one side: only the peer whose certificate CN is `peer_cn` may
+    publish the peer role's state key and subscribe to this side's; this side publishes and
+    subscribes to that peer only; everything else, from anyone, is denied."""
+    own, peer = state_key(session, role), state_key(session, peer_role(role))
+    rule = lambda rid, msg, flow, key: {"id": rid, "messages": [msg], "flows": [flow],
+                                        "permission": "allow", "key_exprs": [key]}
+    rules = [rule("peer state in", "put", "ingress", peer),
+             rule("peer subscribes to ours", "declare_subscriber", "ingress", own),
+             rule("our state out", "put", "egress", own),
+             rule("we subscribe to the peer's", "declare_subscriber", "egress", peer)]
+    return {"enabled": True, "default_permission": "deny", "rules": rules,
+            "subjects": [{"id": "peer", "cert_common_names": [peer_cn]}],
+            "policies": [{"id": "pair", "rules": [r["id"] for r in rules], "subjects": ["peer"]}]}
+
+
 def _close_all_at_exit() -> None:
     with _ACTIVE_LOCK:
         links = list(_ACTIVE)
@@ -157,6 +173,13 @@ class ZenohLink(Link):
         self._ring = z.receive_ring
         try:
             conf = zenoh_config(z)
+            if z.tls_peer_common_name:
+                acl = access_control(self.session, self.role, z.tls_peer_common_name)
+                try:
+                    conf.insert_json5("access_control", json.dumps(acl))
+                except zenoh.ZError as err:
+                    raise ConfigError(f"config key 'zenoh.tls_peer_common_name': Zenoh rejected "
+                                      f"the access control: {_one_line(err)}") from err
             tx_key, rx_key = state_key(self.session, self.role), state_key(self.session, self.peer)
         except BaseException:
             self.closed = True
