@@ -219,3 +219,26 @@ def test_implausible_states_are_rejected_and_named_as_the_cause_of_a_loss():
         assert st["rejections"]["speed"] == 10 and st["rejections"]["force"] == 10
         assert s.newest(now_ns=30 * MS).seq == 10       # nothing implausible became the state
         assert s.loss_cause() == "; 20 messages rejected since the last accepted (speed 10, force 10)"
+
+
+def test_an_unpaired_epoch_before_the_real_peer_is_no_restart():
+    """A receiver started while an earlier run is replayed at it takes that run's epoch first;
+    it never pairs with it, and the real (newer) peer then is no restart."""
+    cfg = cfg_of("link.session=\"un\"")
+    recorded = []
+    with inproc_pair(cfg) as (m1, s1):
+        s1.publish(Packet(0.0, 0.0, 0.0), now_ns=0)
+        s1._send = lambda data, now: recorded.append(data)
+        for k in range(1, 5):
+            m1.publish(Packet(0.0, 0.0, 0.0), now_ns=k * MS)
+            s1.publish(Packet(0.0, 0.0, 0.0), now_ns=k * MS)    # paired with m1: echoes m1
+    with inproc_pair(cfg) as (m2, s2):
+        for k, data in enumerate(recorded):
+            m2.receive_bytes(data, (10 + k) * MS)
+        assert m2.newest(now_ns=20 * MS) is None and m2.stats()["unpaired"] == len(recorded)
+        s2.publish(Packet(0.0, 0.0, 0.0), now_ns=21 * MS)      # the real peer, a newer epoch
+        m2.publish(Packet(0.0, 0.0, 0.0), now_ns=22 * MS)
+        s2.publish(Packet(0.0, 0.0, 0.0), now_ns=23 * MS)
+        r = m2.newest(now_ns=23 * MS)
+        assert r is not None and r.epoch == s2.epoch
+        assert m2.stats()["peer_restarts"] == 0

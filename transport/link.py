@@ -134,8 +134,10 @@ class Link:
         return ""
 
     def _peer_restarted(self) -> None:
-        """A newer peer epoch (under the lock): forget the old peer's state and timing."""
-        self.restarts += 1
+        """A newer peer epoch (under the lock): forget the old peer's state and timing. It counts
+        as a restart only if the old epoch had paired (an unpaired one was a recording)."""
+        if self._newest is not None:
+            self.restarts += 1
         self._newest = None
         self._newest_delivered_ns = self._newest_arrival_ns = self._newest_gap = 0
         self._srtt_ns = None
