@@ -1,11 +1,12 @@
 """A stranger on the pair's Zenoh network: it has read docs/wire.md but holds no key.
 
-Publishes, on both roles' state keys at 1 kHz for a bounded time, per role and tick:
+Publishes, on both roles' state keys for a bounded time, per role, at 1 kHz
 - ``forged``: a well-formed version-2 message signed with a key of its own, copying the genuine
   sender's epoch and echo (so only the MAC can tell), with a huge ``seq`` and an absurd state;
+and once every `OTHERS_EVERY` ticks each of
 - ``garbage``: random bytes of a length that is not a message's;
-- ``replay``: the newest genuine message it captured of that role (so it is stale, or the
-  genuine copy is);
+- ``replay``: the first genuine message it captured of that role in this run (stale: the
+  receiver has accepted newer ones of the same epoch);
 - ``old``: with ``--replay FILE``, the next genuine message recorded in an earlier run of the pair.
 It starts only once it has heard both roles (so the sides' subscriptions reach it) and waits for
 its messages to be sent before it closes. ``--record FILE`` keeps the genuine messages it heard.
@@ -33,6 +34,7 @@ HEAR_WAIT_S = 15.0
 SETTLE_S = 0.3
 RECORD_MAX = 4000          # genuine messages kept per role
 KINDS = ("forged", "garbage", "replay", "old")
+OTHERS_EVERY = 4            # ticks between two of each other kind
 _U64 = struct.Struct("<Q")
 
 
@@ -96,19 +98,21 @@ def main() -> int:
         while t < end:
             for role in ROLES:
                 with lock:
-                    genuine = newest[role]
+                    genuine, first = newest[role], newest[role + ":first"]
                 epoch, echo_epoch = _U64.unpack_from(genuine, 16)[0], _U64.unpack_from(genuine, 40)[0]
                 pub = pubs[role]
                 forged = Message(role, sid, 2 ** 62 + k, time.monotonic_ns(), 0, 0, 0,
                                  Packet(5.0, 0.0, 12.5), 0, epoch + (k % 2) * 2 ** 40, echo_epoch)
                 pub.put(encode(forged, own_key))
                 sent[role]["forged"] += 1
+                if k % OTHERS_EVERY:
+                    continue
                 n = 1 + (k * 37) % 200
                 if n in (wire.SIZE, wire.V1_SIZE):
                     n += 1
                 pub.put(os.urandom(n))
                 sent[role]["garbage"] += 1
-                pub.put(genuine)
+                pub.put(first)
                 sent[role]["replay"] += 1
                 if old[role]:
                     pub.put(old[role][k % len(old[role])])

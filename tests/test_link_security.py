@@ -1,8 +1,8 @@
 """A trustworthy link between real `teleop master` / `teleop slave` processes over Zenoh:
 
 (a) a stranger without the key (tests/link_forger.py), connected to both sides, publishes
-    forged, garbage and replayed messages on both roles' keys at 1 kHz, including a recording
-    of an earlier run of the same pair: every one is rejected and counted by kind, the pair
+    forged messages on both roles' keys at 1 kHz, and garbage, replays of this run and of a
+    recording of an earlier run of the same pair at 250 Hz each: every one is rejected and counted by kind, the pair
     never leaves coupling, and every remote state either side used is one the other really sent;
 (b) `kill -9` of either side and a restart with the same configuration: the survivor takes the
     new process as a restarted peer, both are coupled again within link.timeout_ms +
@@ -116,7 +116,7 @@ def test_a_stranger_and_replays_move_nothing(sides, tmp_path):
 
     # a timeout well beyond the stalls of a loaded shared machine: a safe spell here is the
     # stranger's doing (the lock-out of the issue lasted the rest of the run)
-    ports = start_pair(sides, session, 6.0, timeout_ms=250.0)
+    ports = start_pair(sides, session, 6.0, timeout_ms=500.0)
     for role in ("master", "slave"):
         wait_for_event(sides, role, role, lambda e: e["kind"] == "coupled", 30)
     sent = forger_result(forger(tmp_path, session, FORGE_S, ports, "--replay", str(rec)))["sent"]
@@ -131,11 +131,9 @@ def test_a_stranger_and_replays_move_nothing(sides, tmp_path):
         # each kind is counted as its own; the counts equal what arrived (exactly what was sent
         # at the link level, tests/test_link_zenoh.py: here four loaded processes share two
         # CPUs and the stranger's first or last milliseconds may not reach a side)
-        for kind, what in (("mac", "forged"), ("size", "garbage"), ("epoch", "old")):
+        for kind, what in (("mac", "forged"), ("size", "garbage"), ("stale", "replay"),
+                           ("epoch", "old")):
             assert 0.9 * n[what] <= rej[kind] <= n[what], (kind, rej, n)
-        # a replay of seq N is stale, or its original is; a genuine N-1 still on its way when
-        # the replayed N overtakes it (the two come in over different connections) is stale too
-        assert 0.9 * n["replay"] <= rej["stale"] <= 1.01 * n["replay"] + 5, (rej, n)
         assert sum(rej.values()) == rej["mac"] + rej["size"] + rej["stale"] + rej["epoch"]
         kinds = [e["kind"] for e in events(logs[role], role)]
         # coupled once, never in safe mode, never a restart: the stranger changed nothing

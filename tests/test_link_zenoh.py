@@ -80,8 +80,7 @@ def test_a_stranger_without_the_key_is_rejected_and_counted(children):
         assert sent["forged"] > 1000
         assert rej["mac"] == sent["forged"], (rej, sent)
         assert rej["size"] == sent["garbage"], (rej, sent)
-        # a replay of seq N is stale, or its original is (and a genuine N-1 the replay overtook)
-        assert sent["replay"] <= rej["stale"] <= 1.01 * sent["replay"] + 5, (rej, sent)
+        assert rej["stale"] == sent["replay"], (rej, sent)
         assert sum(rej.values()) == rej["mac"] + rej["size"] + rej["stale"]
         # nothing forged was accepted: the huge sequence numbers never became the newest
         assert side["newest_seq"] < 10**6 and side["mismatches"] == 0
