@@ -31,6 +31,7 @@ class Received(NamedTuple):
     flags: int
     delivered_ns: int     # local monotonic_ns at which it became available
     gap: int              # remote messages skipped between the previous newest and this one
+    epoch: int = 0        # the remote process's epoch (a change: the other side restarted)
 
 
 # status bits of a message's `flags` word (docs/wire.md)

@@ -17,6 +17,7 @@ import pytest
 from common.config import load_config
 from common.log.mcaplog import read_log
 from runtime_support import Sides, events, free_port
+from transport.auth import write_key
 
 ROOT = Path(__file__).resolve().parents[1]
 DEPLOY = ROOT / "deploy"
@@ -64,6 +65,7 @@ def test_every_config_loads_for_two_hosts(path, tmp_path):
         assert cfg.zenoh.listen and not cfg.zenoh.connect
     else:
         assert cfg.zenoh.connect and not cfg.zenoh.listen
+    assert cfg.link.key_file and not cfg.link.allow_unauthenticated    # two hosts: a key
     if "tls" in path.name:
         assert eps[0].startswith("tls/") and cfg.zenoh.tls_mtls and cfg.zenoh.tls_root_ca
     sub = load_config(substituted(path, tmp_path, "10.77.0.1", 7500))
@@ -104,7 +106,10 @@ def test_pair_through_a_router_with_the_client_configs(tmp_path):
     sides = Sides(tmp_path)
     try:
         assert router.stdout.readline().strip() == "up"
-        sets = ["runtime.duration_s=1.0", "runtime.wait_for_peer_s=15", "runtime.rt_priority=0"]
+        key = tmp_path / "link.key"             # the configs name /etc/teleop/link.key
+        write_key(str(key))
+        sets = ["runtime.duration_s=1.0", "runtime.wait_for_peer_s=15", "runtime.rt_priority=0",
+                f'link.key_file="{key}"']
         for role in ("master", "slave"):
             sides.start(role, *sets, config=substituted(DEPLOY / f"{role}-client.toml", tmp_path,
                                                         "127.0.0.1", port))
@@ -152,3 +157,27 @@ def test_netns_script_is_valid_bash_with_strict_mode():
     text = (DEPLOY / "netns-pair.sh").read_text()
     assert "set -euo pipefail" in text and "trap cleanup EXIT" in text and "timeout" in text
     subprocess.run(["bash", "-n", str(DEPLOY / "netns-pair.sh")], check=True, timeout=10)
+
+
+def test_make_certs_makes_a_ca_and_a_certificate_per_side(tmp_path):
+    out = tmp_path / "tls"
+    subprocess.run(["bash", str(DEPLOY / "make-certs.sh"), str(out), "10.1.0.1", "slave.lab",
+                    "2"], check=True, capture_output=True, timeout=60)
+    for side, san in (("master", "IP Address:10.1.0.1"), ("slave", "DNS:slave.lab")):
+        assert (out / f"{side}.key").stat().st_mode & 0o077 == 0
+        text = subprocess.run(["openssl", "x509", "-in", str(out / f"{side}.pem"), "-noout",
+                               "-subject", "-ext", "subjectAltName"], capture_output=True,
+                              text=True, timeout=30, check=True).stdout
+        assert f"CN = teleop-{side}" in text and san in text
+        subprocess.run(["openssl", "verify", "-CAfile", str(out / "ca.pem"),
+                        str(out / f"{side}.pem")], check=True, capture_output=True, timeout=30)
+    bad = subprocess.run(["bash", str(DEPLOY / "make-certs.sh"), str(out)], capture_output=True,
+                         text=True, timeout=30)
+    assert bad.returncode == 2 and "usage" in bad.stderr
+
+
+def test_the_tls_configs_name_each_other_for_access_control():
+    m, s = load_config(DEPLOY / "master-tls.toml"), load_config(DEPLOY / "slave-tls.toml")
+    assert (m.zenoh.tls_peer_common_name, s.zenoh.tls_peer_common_name) == \
+        ("teleop-slave", "teleop-master")
+    assert m.zenoh.tls_mtls and s.zenoh.tls_mtls

@@ -22,8 +22,10 @@ def run(cfg, n=N, both=False):
     with inproc_pair(cfg) as (m, s):
         for k in range(n):
             now = k * MS
-            m.publish(Packet(float(k), 0.0, 0.0), now_ns=now)
+            # the slave first: the master's first message already echoes the slave's epoch,
+            # so the slave uses every master message from seq 1 (the link's pairing)
             s.publish(Packet(-float(k), 0.0, 0.0), now_ns=now)
+            m.publish(Packet(float(k), 0.0, 0.0), now_ns=now)
             r = s.newest(now_ns=now)
             m.newest(now_ns=now)
             if r is not None:
@@ -112,15 +114,20 @@ def test_garbage_only_moves_rejection_counters():
         foreign = Message("master", session_id("s2"), 10**9, 0, 0, 0, 0, Packet(9e9, 9e9, 9e9))
         for k in range(200):
             now = k * MS
+            s.publish(Packet(0.0, 0.0, 0.0), now_ns=now)
             m.publish(Packet(float(k), 0.0, 0.0), now_ns=now)
             s.receive_bytes(b"\x00" * (k % 100), now)
-            s.receive_bytes(encode(foreign), now)
-            s.receive_bytes(encode(foreign._replace(session_id=session_id("s1"), role="slave")), now)
+            # signed with the pair's key (the tests' $TELEOP_LINK_KEY, or none), so the checks
+            # after the MAC are what rejects them
+            s.receive_bytes(encode(foreign, s._key), now)
+            s.receive_bytes(encode(foreign._replace(session_id=session_id("s1"), role="slave"),
+                                   s._key), now)
+            s.receive_bytes(encode(foreign._replace(session_id=session_id("s1")), b"k" * 32), now)
             r = s.newest(now_ns=now)
             assert r.packet.x1 == r.seq - 1
         st = s.stats()
     assert st["rejections"]["session"] == 200 and st["rejections"]["role"] == 200
-    assert st["rejections"]["size"] == 200
+    assert st["rejections"]["size"] == 200 and st["rejections"]["mac"] == 200
     for key in ("rx", "delivered", "newest_seq", "loss", "gaps"):
         assert st[key] == clean[key], key
 
@@ -128,6 +135,7 @@ def test_garbage_only_moves_rejection_counters():
 def test_stats_reset_and_received_fields():
     with inproc_pair(cfg_of("link.session=\"r\"")) as (m, s):
         assert s.newest(now_ns=0) is None
+        s.publish(Packet(0.0, 0.0, 0.0), now_ns=0)   # pairs: the master then echoes its epoch
         m.publish(Packet(1.0, 2.0, 3.0, 4.0, 5.0, 6.0), flags=5, now_ns=1 * MS)
         r = s.newest(now_ns=3 * MS)
         assert isinstance(r, Received)
@@ -158,3 +166,79 @@ def test_open_close_and_errors():
         with pytest.raises(LinkError, match="cannot encode"):
             b.publish(Packet(0.0, 0.0, 0.0), flags=-1)
     assert b.closed and not open_links()
+
+
+def test_a_restarted_end_is_a_new_peer_and_an_old_epoch_is_rejected():
+    from transport.link import InProcessLink
+    cfg = cfg_of("link.session=\"re\"")
+    m = InProcessLink(cfg, "master")
+    try:
+        s1 = InProcessLink(cfg, "slave")
+        for k in range(1, 50):
+            s1.publish(Packet(0.0, 0.0, 0.0), now_ns=k * MS)
+            m.publish(Packet(0.0, 0.0, 0.0), now_ns=k * MS)
+        r = m.newest(now_ns=50 * MS)
+        assert r is not None and r.epoch == s1.epoch
+        old = []
+        s1._send = lambda data, now: old.append(data)   # keep the old slave's next message
+        s1.publish(Packet(0.0, 0.0, 0.0), now_ns=50 * MS)
+        s1.close()
+        s2 = InProcessLink(cfg, "slave")                # a new process: a newer epoch
+        assert s2.epoch > s1.epoch
+        s2.publish(Packet(0.0, 0.0, 0.0), now_ns=60 * MS)   # seq 1, echoes no epoch yet
+        st = m.stats()
+        assert st["peer_restarts"] == 1 and st["peer_epoch"] == s2.epoch
+        assert m.newest(now_ns=60 * MS) is None         # not paired with the new one yet
+        m.publish(Packet(0.0, 0.0, 0.0), now_ns=61 * MS)    # echoes s2's epoch
+        s2.publish(Packet(0.0, 0.0, 0.0), now_ns=62 * MS)   # now echoes m's
+        r = m.newest(now_ns=62 * MS)
+        assert r is not None and r.seq == 2 and r.epoch == s2.epoch
+        m.receive_bytes(old[0], 63 * MS)                # the old process's traffic, replayed
+        assert m.stats()["rejections"]["epoch"] == 1 and m.newest(now_ns=63 * MS).seq == 2
+        assert s2.newest(now_ns=62 * MS) is not None
+        s2.close()
+    finally:
+        m.close()
+
+
+def test_implausible_states_are_rejected_and_named_as_the_cause_of_a_loss():
+    # max speed 100 deg/s: 1 deg per 1 ms sample is ten times too fast
+    cfg = cfg_of("link.session=\"pl\"", "link.max_remote_speed_deg_s=100",
+                 "link.max_remote_force=5")
+    with inproc_pair(cfg) as (m, s):
+        for k in range(10):
+            s.publish(Packet(0.0, 0.0, 0.0), now_ns=k * MS)
+            m.publish(Packet(0.01 * k, 10.0, 1.0), now_ns=k * MS)
+        assert s.newest(now_ns=10 * MS).seq == 10 and s.loss_cause() == ""
+        for k in range(10, 30):
+            s.publish(Packet(0.0, 0.0, 0.0), now_ns=k * MS)
+            # ten jumps of whole degrees, then ten plausible positions with too large a force
+            bad = Packet(float(k), 10.0, 1.0) if k < 20 else Packet(0.09, 0.0, 6.0)
+            m.publish(bad, now_ns=k * MS)
+        st = s.stats()
+        assert st["rejections"]["speed"] == 10 and st["rejections"]["force"] == 10
+        assert s.newest(now_ns=30 * MS).seq == 10       # nothing implausible became the state
+        assert s.loss_cause() == "; 20 messages rejected since the last accepted (speed 10, force 10)"
+
+
+def test_an_unpaired_epoch_before_the_real_peer_is_no_restart():
+    """A receiver started while an earlier run is replayed at it takes that run's epoch first;
+    it never pairs with it, and the real (newer) peer then is no restart."""
+    cfg = cfg_of("link.session=\"un\"")
+    recorded = []
+    with inproc_pair(cfg) as (m1, s1):
+        s1.publish(Packet(0.0, 0.0, 0.0), now_ns=0)
+        s1._send = lambda data, now: recorded.append(data)
+        for k in range(1, 5):
+            m1.publish(Packet(0.0, 0.0, 0.0), now_ns=k * MS)
+            s1.publish(Packet(0.0, 0.0, 0.0), now_ns=k * MS)    # paired with m1: echoes m1
+    with inproc_pair(cfg) as (m2, s2):
+        for k, data in enumerate(recorded):
+            m2.receive_bytes(data, (10 + k) * MS)
+        assert m2.newest(now_ns=20 * MS) is None and m2.stats()["unpaired"] == len(recorded)
+        s2.publish(Packet(0.0, 0.0, 0.0), now_ns=21 * MS)      # the real peer, a newer epoch
+        m2.publish(Packet(0.0, 0.0, 0.0), now_ns=22 * MS)
+        s2.publish(Packet(0.0, 0.0, 0.0), now_ns=23 * MS)
+        r = m2.newest(now_ns=23 * MS)
+        assert r is not None and r.epoch == s2.epoch
+        assert m2.stats()["peer_restarts"] == 0

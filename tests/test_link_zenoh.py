@@ -2,6 +2,7 @@
 
 import shutil
 import subprocess
+from pathlib import Path
 
 import pytest
 
@@ -13,6 +14,7 @@ from transport.ports import free_port
 from transport.link import open_link
 from transport.zenoh_link import zenoh_config
 
+ROOT = Path(__file__).resolve().parents[1]
 TICKS = "1500"
 WAIT_S = "15"
 
@@ -23,7 +25,9 @@ def ep(proto, port, host="127.0.0.1"):
 
 def peer_args(role, session, listen=None, connect=None, tag=1, expect=1, ticks=TICKS,
               wait_s=WAIT_S, extra=()):
-    sets = [f'link.session="{session}"', 'zenoh.scouting="off"']
+    # link_peer's values are functions of seq, not physics: no plausibility bounds
+    sets = [f'link.session="{session}"', 'zenoh.scouting="off"',
+            "link.max_remote_speed_deg_s=1e300", "link.max_remote_force=1e300"]
     if listen:
         sets.append(f"zenoh.listen={listen}")
     if connect:
@@ -59,23 +63,27 @@ def test_two_processes_exchange_state(children, receive):
 
 
 @pytest.mark.timeout(120)
-def test_garbage_and_foreign_sessions_only_count_rejections(children):
+def test_a_stranger_without_the_key_is_rejected_and_counted(children):
+    """Forged (another key), garbage and replayed messages on both roles' keys at 1 kHz: every
+    one is rejected and counted by kind, none is accepted, the genuine exchange goes on."""
     pm, ps = free_port(), free_port()
-    m = children.start("link_peer.py", *peer_args("master", "pair-g", listen=ep("tcp", pm)))
+    m = children.start("link_peer.py", *peer_args("master", "pair-g", listen=ep("tcp", pm),
+                                                  ticks="4000"))
     s = children.start("link_peer.py", *peer_args("slave", "pair-g", listen=ep("tcp", ps),
-                                                  connect=ep("tcp", pm)))
-    g = children.start("link_garbage.py", "pair-g", "2.5", f"tcp/127.0.0.1:{pm}",
+                                                  connect=ep("tcp", pm), ticks="4000"))
+    g = children.start("link_forger.py", "pair-g", "1.5", f"tcp/127.0.0.1:{pm}",
                        f"tcp/127.0.0.1:{ps}")
     rm, rs, rg = children.result(m), children.result(s), children.result(g)
     check_pair(rm, rs)
-    assert all(v > 0 for v in rg["sent"].values())
-    for side in (rm, rs):
-        rej = side["stats"]["rejections"]
-        for kind in ("size", "magic", "checksum", "session", "role", "nonfinite", "stale"):
-            assert rej[kind] > 0, (kind, rej)
-        assert rej["version"] == 0
-        # nothing foreign was accepted: the huge sequence numbers never became the newest
-        assert side["newest_seq"] < 10**6
+    for side, sender in ((rm, "slave"), (rs, "master")):
+        sent, rej = rg["sent"][sender], side["stats"]["rejections"]
+        assert sent["forged"] > 1000
+        assert rej["mac"] == sent["forged"], (rej, sent)
+        assert rej["size"] == sent["garbage"], (rej, sent)
+        assert rej["stale"] == sent["replay"], (rej, sent)
+        assert sum(rej.values()) == rej["mac"] + rej["size"] + rej["stale"]
+        # nothing forged was accepted: the huge sequence numbers never became the newest
+        assert side["newest_seq"] < 10**6 and side["mismatches"] == 0
 
 
 def make_certs(d, name):
@@ -156,3 +164,41 @@ def test_port_in_use_is_a_link_error():
             open_link("zenoh", load_config(None, sets), "slave")
         a.publish(Packet(0.0, 0.0, 0.0))
         assert a.newest() is None
+
+
+def pair_certs(d):
+    """deploy/make-certs.sh's CA and pair, and an intruder's certificate from the same CA."""
+    subprocess.run(["bash", str(ROOT / "deploy" / "make-certs.sh"), str(d), "127.0.0.1",
+                    "localhost", "2"], check=True, capture_output=True, timeout=60)
+    ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
+    run = lambda *a: subprocess.run(["openssl", *a], cwd=d, check=True, capture_output=True,
+                                    timeout=30)
+    run("req", *ec, "-keyout", "intruder.key", "-out", "intruder.csr", "-subj", "/CN=teleop-intruder")
+    (d / "intruder.ext").write_text("subjectAltName=DNS:localhost\n")
+    run("x509", "-req", "-in", "intruder.csr", "-CA", "ca.pem", "-CAkey", "ca.key",
+        "-CAcreateserial", "-out", "intruder.pem", "-days", "2", "-extfile", "intruder.ext")
+    return {n: {"ca": str(d / "ca.pem"), "cert": str(d / f"{n}.pem"), "key": str(d / f"{n}.key")}
+            for n in ("master", "slave", "intruder")}
+
+
+@needs_openssl
+@pytest.mark.timeout(150)
+def test_access_control_admits_only_the_peer_named_by_its_certificate(children, tmp_path):
+    certs = pair_certs(tmp_path / "certs")
+    port = free_port()
+    acl = lambda cn: (f'zenoh.tls_peer_common_name="{cn}"',)
+    m = children.start("link_peer.py", *peer_args(
+        "master", "pair-acl", listen=ep("tls", port),
+        extra=tls_sets(certs["master"], listen=True, mtls=True) + acl("teleop-slave")))
+    s = children.start("link_peer.py", *peer_args(
+        "slave", "pair-acl", connect=ep("tls", port), extra=tls_sets(certs["slave"], mtls=True)
+        + acl("teleop-master")))
+    # the same CA signed it and it holds the link key: only the access control keeps it out.
+    # Its values carry tag 2, so the master would notice a single accepted message.
+    bad = children.start("link_peer.py", *peer_args(
+        "slave", "pair-acl", connect=ep("tls", port), tag=2, ticks="800", wait_s="0",
+        extra=tls_sets(certs["intruder"], mtls=True) + acl("teleop-master")))
+    rm, rs, rb = children.result(m), children.result(s), children.result(bad)
+    check_pair(rm, rs)
+    assert rm["mismatches"] == 0 and rm["stats"]["peer_restarts"] == 0
+    assert rb["stats"]["rx"] == 0 and rb["first_seq"] is None

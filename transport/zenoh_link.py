@@ -38,7 +38,9 @@ import zenoh
 from common.config import Config, ZenohConfig
 from common.errors import ConfigError, LinkError
 
-from transport.keys import state_key
+from transport.auth import exposure
+from transport.keys import peer_role, state_key
+from transport.tls_probe import TlsProbe
 from transport.link import Link
 
 ZENOH_THREAD_PREFIXES = ("rx-", "tx-", "net-", "acc-", "app-")   # zenoh's runtimes, as named in 1.x
@@ -108,6 +110,22 @@ def zenoh_config(z: ZenohConfig) -> zenoh.Config:
     return conf
 
 
+def access_control(session: str, role: str, peer_cn: str) -> dict[str, Any]:
+    """Zenoh access control of one side: only the peer whose certificate CN is `peer_cn` may
+    publish the peer role's state key and subscribe to this side's; this side publishes and
+    subscribes to that peer only; everything else, from anyone, is denied."""
+    own, peer = state_key(session, role), state_key(session, peer_role(role))
+    rule = lambda rid, msg, flow, key: {"id": rid, "messages": [msg], "flows": [flow],
+                                        "permission": "allow", "key_exprs": [key]}
+    rules = [rule("peer state in", "put", "ingress", peer),
+             rule("peer subscribes to ours", "declare_subscriber", "ingress", own),
+             rule("our state out", "put", "egress", own),
+             rule("we subscribe to the peer's", "declare_subscriber", "egress", peer)]
+    return {"enabled": True, "default_permission": "deny", "rules": rules,
+            "subjects": [{"id": "peer", "cert_common_names": [peer_cn]}],
+            "policies": [{"id": "pair", "rules": [r["id"] for r in rules], "subjects": ["peer"]}]}
+
+
 def _close_all_at_exit() -> None:
     with _ACTIVE_LOCK:
         links = list(_ACTIVE)
@@ -152,11 +170,19 @@ class ZenohLink(Link):
     def __init__(self, cfg: Config, role: str):
         super().__init__(cfg, role)
         self._session = self._pub = self._sub = None
+        self._probe: TlsProbe | None = None
         z = cfg.zenoh
         self._poll = False
         self._ring = z.receive_ring
         try:
             conf = zenoh_config(z)
+            if z.tls_peer_common_name:
+                acl = access_control(self.session, self.role, z.tls_peer_common_name)
+                try:
+                    conf.insert_json5("access_control", json.dumps(acl))
+                except zenoh.ZError as err:
+                    raise ConfigError(f"config key 'zenoh.tls_peer_common_name': Zenoh rejected "
+                                      f"the access control: {_one_line(err)}") from err
             tx_key, rx_key = state_key(self.session, self.role), state_key(self.session, self.peer)
         except BaseException:
             self.closed = True
@@ -168,6 +194,7 @@ class ZenohLink(Link):
             raise LinkError(f"cannot open the Zenoh session ({z.mode}, listen {z.listen}, "
                             f"connect {z.connect}): {_one_line(err)}") from err
         _register(self, z.switch_interval_us)
+        self._probe = TlsProbe(z)
         try:
             self._pub = self._session.declare_publisher(
                 tx_key, express=True, priority=zenoh.Priority.REAL_TIME,
@@ -180,6 +207,15 @@ class ZenohLink(Link):
             self.close()
             raise LinkError(f"cannot declare Zenoh publisher/subscriber on {tx_key!r}/"
                             f"{rx_key!r}: {_one_line(err)}") from err
+
+    def exposure(self, cfg: Config) -> str:
+        return exposure(cfg.zenoh)
+
+    def refusal(self, waited_s: float) -> str:
+        """A refused TLS handshake (`transport.tls_probe`) first, then what `Link` sees."""
+        if self._probe is not None and self._probe.problem and not self._decoder.accepted:
+            return self._probe.problem
+        return super().refusal(waited_s)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         self._on_bytes(sample.payload.to_bytes(), time.monotonic_ns())
@@ -207,6 +243,8 @@ class ZenohLink(Link):
         return len(list(info.peers_zid())) + len(list(info.routers_zid()))
 
     def _close(self) -> None:
+        if self._probe is not None:
+            self._probe.close()
         try:
             for ent in (self._sub, self._pub):
                 if ent is not None:

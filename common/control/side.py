@@ -174,6 +174,13 @@ class Outgoing(NamedTuple):
     out: EstimatorOutput
     packet: Packet            # what to send for this sample (x1, x2: the state estimate's)
     obs: Any = ()             # the state estimate's state after this sample
+def peer_restarted(p: SideParams, s: SideState, x1: Any) -> SideState:
+    """The state once the other side is a new process: the coupling state built with the old
+    one is void, so the side behaves safely (holding where it is) until fresh data from the new
+    process ramps the coupling in again, as at start."""
+    if s.phase in (WAITING, SAFE):
+        return s._replace(coupling=p.mode.init(p.cp, x1), gain=0.0)
+    return s._replace(coupling=p.mode.init(p.cp, x1), phase=SAFE, gain=0.0, hold_x=x1)
 
 
 def side_output(p: SideParams, s: SideState, x1: Any, x2: Any, missed: int = 0) -> Outgoing:

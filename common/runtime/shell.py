@@ -31,7 +31,7 @@ from common.config import Config, to_dict, to_toml
 from common.control import side as sd
 from common.control.coupling import make_mode, resolve_mode
 from common.control.role import Role
-from common.errors import LinkTimeout, TeleopError
+from common.errors import ConfigError, LinkTimeout, TeleopError
 from common.log.events import EventLog
 from common.log.mcaplog import McapSink
 from common.packet import FLAG_REMOTE_TIMEOUT, FLAG_SAFE, FLAG_STOPPING, tick_flags
@@ -159,8 +159,8 @@ def run_side(role: Role, cfg: Config, open_link: OpenLink, log_file: str | None 
     pacer = Pacer(rt.period_s, rt.spin_us, rt.align_ticks)
     act = link = None
     try:
+        link = open_link(cfg, role.name)      # first: a key error opens no motor
         act = open_actuator(cfg.actuator.kind, cfg, role.name)
-        link = open_link(cfg, role.name)
         io_prio = _configure(cfg, link, log, say)
         act.enable()
         fb = act.read()
@@ -183,6 +183,7 @@ def _configure(cfg: Config, link: Any, log: SideLog, say: Callable[[str], None])
     """The process's real-time settings and the link's I/O threads' priority, each logged."""
     rt = cfg.runtime
     setup = configure_process(rt.rt_priority, rt.cpu, rt.lock_memory, rt.switch_interval_s)
+    setup.warnings[:0] = getattr(link, "warnings", [])
     prefixes = getattr(link, "io_thread_prefixes", ())
     io_prio = ThreadPriority(cfg.zenoh.rt_priority if prefixes else 0, prefixes)
     if io_prio.apply():
@@ -279,6 +280,9 @@ class SideLoop:
         fb = self.act.read()
         truth = self.act.truth()          # the true state the reading belongs to
         rx = self.link.receive(tick)
+        if self.link.peer_restart:     # the other side is a new process: ramp in again
+            state = sd.peer_restarted(self.p, state, fb.position)
+            self.log.event("peer restarted", f"epoch {self.link.peer_restart:#018x}", self.exp_time())
         if rx is not None and rx.flags & FLAG_STOPPING:
             self.peer_stopping()
         state, out = sd.side_step(self.p, state, fb.position, fb.velocity,
@@ -317,7 +321,10 @@ class SideLoop:
             start_exp = getattr(self.act, "start_experiment", None)
             if start_exp is not None:
                 start_exp()
-        self.log.event(sd.PHASES[phase], sd.EVENTS[event], self.exp_time())
+        detail = sd.EVENTS[event]
+        if event == sd.Event.LINK_LOST:
+            detail += self.link.loss_cause()
+        self.log.event(sd.PHASES[phase], detail, self.exp_time())
 
     def record(self, fb: Any, truth: dict | None, rx: Any, state: sd.SideState,
                out: sd.SideOutput, missed: int, tx_seq: int, t_start: int, deadline_ns: int
@@ -358,6 +365,9 @@ class SideLoop:
             self.exp_tick += 1
             if self.duration_ticks is not None and self.exp_tick >= self.duration_ticks:
                 self.request_stop("experiment done")
+        elif (self.stopping_left is None and self.n % self.stats_every == 0
+              and (why := self.link.refusal(self.n * self.dt))):
+            raise ConfigError(f"{self.role}: {why}")
         elif self.n >= self.wait_ticks and self.stopping_left is None:
             c, rt = self.cfg, self.cfg.runtime
             raise LinkTimeout(
