@@ -26,8 +26,8 @@ SCRIPT = textwrap.dedent("""
         raise_on_sigterm()
     else:
         install_signal_handlers(stop)
-    print("ready", flush=True)
     try:
+        print("ready", flush=True)       # inside the try: a signal from now on unwinds through it
         end = time.monotonic() + 20
         while time.monotonic() < end:
             time.sleep(0.01)
