@@ -159,8 +159,10 @@ def event_times(log, role: str, kind: str) -> list[int]:
 def test_kill_9_and_restart_couples_again_within_timeout_plus_ramp(sides, victim):
     survivor = "master" if victim == "slave" else "slave"
     pm = free_port()
-    sets = {"master": [*common_sets("restart-test", 6.0), f"zenoh.listen=[{ep(pm)}]"],
-            "slave": [*common_sets("restart-test", 6.0), f"zenoh.connect=[{ep(pm)}]"]}
+    # the survivor runs long enough for any start-up time of the new process (seconds on a
+    # loaded machine); the new one's shorter run ends both (its stop flag)
+    sets = {"master": [*common_sets("restart-test", 30.0), f"zenoh.listen=[{ep(pm)}]"],
+            "slave": [*common_sets("restart-test", 30.0), f"zenoh.connect=[{ep(pm)}]"]}
     for role in ("master", "slave"):
         sides.start(role, *sets[role])
     for role in ("master", "slave"):
@@ -171,7 +173,7 @@ def test_kill_9_and_restart_couples_again_within_timeout_plus_ramp(sides, victim
     wait_for_event(sides, survivor, survivor, lambda e: e["kind"] == "safe", 10)
     time.sleep(0.5)
     again = victim + "-again"
-    sides.start(victim, *sets[victim], name=again)
+    sides.start(victim, *sets[victim], "runtime.duration_s=3.0", name=again)
     assert sides.wait(again, 60) == 0, sides.stderr(again)
     assert sides.wait(survivor, 60) == 0, sides.stderr(survivor)
 

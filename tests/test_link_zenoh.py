@@ -67,10 +67,11 @@ def test_a_stranger_without_the_key_is_rejected_and_counted(children):
     """Forged (another key), garbage and replayed messages on both roles' keys at 1 kHz: every
     one is rejected and counted by kind, none is accepted, the genuine exchange goes on."""
     pm, ps = free_port(), free_port()
+    # the peers outlast the stranger's start-up (seconds on a loaded machine) and its 1.5 s
     m = children.start("link_peer.py", *peer_args("master", "pair-g", listen=ep("tcp", pm),
-                                                  ticks="4000"))
+                                                  ticks="9000"))
     s = children.start("link_peer.py", *peer_args("slave", "pair-g", listen=ep("tcp", ps),
-                                                  connect=ep("tcp", pm), ticks="4000"))
+                                                  connect=ep("tcp", pm), ticks="9000"))
     g = children.start("link_forger.py", "pair-g", "1.5", f"tcp/127.0.0.1:{pm}",
                        f"tcp/127.0.0.1:{ps}")
     rm, rs, rg = children.result(m), children.result(s), children.result(g)
