@@ -71,6 +71,7 @@ def run_pair(cfg, overrides: list[str], config_file: str | None, out: Path, prog
                  "slave": ["--set", f"zenoh.connect=[{endpoint}]"]}
     procs: dict[str, subprocess.Popen] = {}
     files = {}
+    cpu = CpuWindow(cfg.runtime.duration_s)
     budget = cfg.runtime.duration_s + cfg.runtime.linger_s + 15.0
     t0 = time.monotonic()
     try:
@@ -86,6 +87,7 @@ def run_pair(cfg, overrides: list[str], config_file: str | None, out: Path, prog
             el = time.monotonic() - t0
             if progress:
                 progress(min(el, cfg.runtime.duration_s), cfg.runtime.duration_s)
+            cpu.sample(el, procs)
             if el > budget:
                 raise TeleopError(f"demo: the processes did not finish within {budget:.0f} s; "
                                   f"see {errs['master']} and {errs['slave']}")
@@ -101,7 +103,38 @@ def run_pair(cfg, overrides: list[str], config_file: str | None, out: Path, prog
             raise TeleopError(f"demo: the {role} process failed (exit {p.returncode}): "
                               + " | ".join(tail))
     return {"logs": logs, "summaries": {r: json.loads(sums[r].read_text()) for r in sums},
-            "stderr": errs}
+            "stderr": errs, "cpu": cpu.result()}
+
+
+class CpuWindow:
+    """Each side process's CPU in steady state: its threads' /proc CPU time at two moments well
+    inside the experiment (after start-up and the ramp, before the stop), as fractions of one
+    core, in total and per thread name."""
+
+    def __init__(self, duration_s: float):
+        # the processes start their loops within about 2 s; the experiment ends at duration_s
+        self.at = (2.0 + 0.2 * duration_s, 1.0 + 0.9 * duration_s)
+        self.readings: list[tuple[float, dict]] = []
+
+    def sample(self, elapsed_s: float, procs: dict[str, subprocess.Popen]) -> None:
+        if len(self.readings) >= 2 or elapsed_s < self.at[len(self.readings)]:
+            return
+        from common.runtime.cpu import thread_cpu_s
+        self.readings.append((time.monotonic(), {r: thread_cpu_s(p.pid) for r, p in procs.items()
+                                                 if p.poll() is None}))
+
+    def result(self) -> dict:
+        from common.runtime.cpu import by_name
+        out: dict = {"window_s": [round(a, 2) for a in self.at], "threads": {}}
+        if len(self.readings) < 2:
+            return out
+        (t0, a), (t1, b) = self.readings
+        for role in ("master", "slave"):
+            if a.get(role) and b.get(role):
+                th = by_name(a[role], b[role], t1 - t0)
+                out[role] = round(sum(th.values()), 4)
+                out["threads"][role] = {k: round(v, 4) for k, v in th.items() if v >= 0.0005}
+        return out
 
 
 def run_can_pair(protocol: str, overrides: list[str], out: Path, progress: Progress | None,
@@ -216,6 +249,7 @@ def summarize(cfg: Config, pair: dict, out: Path, can: str | None = None) -> dic
         "link": {"one_way_delay_ms": delays, "delay_samples_used_in_process": samples,
                  "zenoh_delay_samples": dict(samples), "link_lost_events": link_lost,
                  "loss": {r: s.get("link", {}).get("loss") for r, s in pair["summaries"].items()}},
+        "cpu": pair.get("cpu", {}),
         "files": {"master_log": str(pair["logs"]["master"]), "slave_log": str(pair["logs"]["slave"]),
                   "plot": str(plot)},
     }
@@ -313,5 +347,9 @@ def run(args: argparse.Namespace) -> int:
         j = lp["period_jitter_us"]
         print(f"{role} loop at {1 / dt:.0f} Hz: period jitter p50/p99/max {j['p50']:.0f}/"
               f"{j['p99']:.0f}/{j['max']:.0f} µs, {lp['overruns']} overruns in {lp['ticks']} ticks")
+    cpu = result.get("cpu", {})
+    if "master" in cpu and "slave" in cpu:
+        print(f"CPU in steady state (fractions of one core): master {cpu['master']:.2f}, "
+              f"slave {cpu['slave']:.2f}")
     print(f"logs: {pair['logs']['master']} {pair['logs']['slave']}\nplot: {plot}")
     return 0

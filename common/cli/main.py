@@ -21,6 +21,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sweep": ("sim.cli_sweep", "a grid over config keys, run as one vectorised batch"),
     "config show": ("common.cli.config_cmd", "the whole resolved configuration as TOML"),
     "bench sim": ("sim.bench", "cost of an estimator step and simulator throughput"),
+    "bench side": ("sim.bench_side", "cost of a whole side tick (link, log, plant) beside the "
+                   "side step alone"),
     "bench link": ("transport.bench", "round-trip time over Zenoh against a UDP baseline"),
     "master": ("master_side.main", "run the master process"),
     "slave": ("slave_side.main", "run the slave process"),

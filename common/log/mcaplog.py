@@ -28,6 +28,7 @@ import numpy as np
 import orjson
 
 from common.errors import LogError
+from common.runtime.cpu import name_this_thread
 
 PROFILE = "teleop"
 
@@ -169,6 +170,7 @@ class McapSink:
                 self._write(*item)
 
     def _drain(self) -> None:
+        name_this_thread("mcap-writer")
         last_flush = time.monotonic()
         while True:
             stopping = self._stopping           # read before emptying: nothing put is left
