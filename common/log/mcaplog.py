@@ -104,6 +104,7 @@ class McapSink:
         self.written = 0
         self.flush_interval_s = flush_interval_s
         self._closed = False
+        self._clock: Any = None
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
         if threaded:
@@ -159,9 +160,27 @@ class McapSink:
             self._w.add_message(channel_id=cid, log_time=t, publish_time=t, data=_encode(record))
         self.written += 1
 
-    def _drain_once(self) -> None:
+    def gate(self, clock: Any) -> None:
+        """Write only between a loop's ticks: `clock` has the loop's coming deadline `next_ns`
+        and `period_ns` (a `Pacer`). The writer holds the GIL while it encodes; a loop that
+        wakes then waits for it (up to the switch interval) at its deadline. Gated, the writer
+        stops `GATE_GUARD` of a period (plus GATE_GUARD_NS) before each deadline and resumes once
+        the loop has asked for the next; a loop that stopped ticking no longer gates it."""
+        self._clock = clock
+
+    def _may_write(self) -> bool:
+        c = self._clock
+        if c is None:
+            return True
+        period = c.period_ns
+        left = c.next_ns - time.perf_counter_ns()
+        return left > GATE_GUARD * period + GATE_GUARD_NS or left < -period
+
+    def _drain_once(self, gated: bool = False) -> None:
         q = self._q
         while q:
+            if gated and not self._may_write():
+                return
             item = q.popleft()
             if item[0] == "meta":
                 with self._lock:
@@ -174,9 +193,13 @@ class McapSink:
         last_flush = time.monotonic()
         while True:
             stopping = self._stopping           # read before emptying: nothing put is left
-            self._drain_once()
+            self._drain_once(gated=not stopping)
             if stopping:
                 break
+            if self._q:
+                # stopped by the gate: resume just after the loop's next deadline
+                time.sleep(GATE_RETRY_S)
+                continue
             now = time.monotonic()
             if now - last_flush >= self.flush_interval_s:
                 with self._lock:
@@ -207,6 +230,9 @@ class McapSink:
 
 
 DRAIN_PERIOD_S = 0.02     # the writer thread empties the queue this often
+GATE_GUARD = 0.2          # gated: no writing in this part of the period before a deadline ...
+GATE_GUARD_NS = 50_000    # ... plus this (about one message's encoding and a GIL hand-off)
+GATE_RETRY_S = 0.0003     # gated: how soon the writer looks again
 
 
 @dataclass
