@@ -220,9 +220,11 @@ class ZenohConfig:
                            lo=0, hi=99)
     receive: str = fld("callback", "how remote state reaches the loop: 'callback' = zenoh-python's "
                        "callback thread decodes each sample as it arrives (takes the GIL once a "
-                       "sample); 'poll' = a RingChannel the loop thread empties at each tick (no "
-                       "Python thread, no GIL hand-off; arrival stamped at the tick)",
-                       choices=("callback", "poll"))
+                       "sample); 'direct' = the same callback run on Zenoh's own network thread "
+                       "(no Python thread between: one wake-up less a sample); 'poll' = a "
+                       "RingChannel the loop thread empties at each tick (no Python thread, no "
+                       "GIL hand-off; arrival stamped at the tick)",
+                       choices=("callback", "direct", "poll"))
     receive_ring: int = fld(256, "receive = 'poll': samples the ring keeps between two ticks "
                             "(older ones are dropped and counted as gaps)", lo=1)
     switch_interval_us: float = fld(100.0, "sys.setswitchinterval while a link is open, so the "
@@ -378,8 +380,10 @@ class RuntimeConfig:
     cpu: int = fld(-1, "pin the process to this CPU (-1 = no pinning)", lo=-1)
     lock_memory: bool = fld(True, "mlockall the process memory when allowed")
     gc: str = fld("freeze", "garbage collector during the loop", choices=("freeze", "disable", "default"))
-    spin_us: float = fld(100.0, "busy-wait the last part of each period (µs) for a sharp wake-up",
-                         lo=0.0)
+    spin_us: float = fld(100.0, "busy-wait at most this much (µs) before each deadline for a "
+                         "sharp wake-up", lo=0.0)
+    spin_adaptive: bool = fld(True, "busy-wait only the sleep's measured wake-up latency (a "
+                              "running 98th percentile, at most spin_us) instead of all of it")
     align_ticks: bool = fld(True, "put the deadlines on multiples of the period of "
                             "CLOCK_MONOTONIC, so two processes on one host tick together "
                             "and each sees the other's previous sample, every tick")

@@ -113,7 +113,8 @@ def bench(cfg: Config, ticks: int, link_kind: str, log_dir: Path) -> dict[str, A
     from sim.actuator import SimActuator
     from slave_side.role import SLAVE
     roles = {"master": MASTER, "slave": SLAVE}
-    pacer = Pacer(cfg.runtime.period_s, cfg.runtime.spin_us, cfg.runtime.align_ticks)
+    pacer = Pacer(cfg.runtime.period_s, cfg.runtime.spin_us, cfg.runtime.align_ticks,
+                  cfg.runtime.spin_adaptive)
     links = _open_links(cfg, link_kind)
     logs: dict[str, SideLog] = {}
     loops: dict[str, SideLoop] = {}
@@ -124,6 +125,7 @@ def bench(cfg: Config, ticks: int, link_kind: str, log_dir: Path) -> dict[str, A
             act = SimActuator(cfg, name)
             act.enable()
             logs[name] = SideLog(cfg, name, log_dir / f"{name}.mcap")
+            logs[name].sink.gate(pacer)
             loops[name] = SideLoop(name, cfg, p, act, link, logs[name], FollowerPacer(pacer),
                                    ThreadPriority(0, ()), StopFlag())
             fb = act.read()

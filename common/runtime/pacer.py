@@ -1,7 +1,8 @@
 """One loop pacer for both sides: absolute deadlines, jitter and compute-time statistics.
 
-`Pacer.wait()` sleeps to the next absolute deadline on ``time.perf_counter_ns()`` (coarse
-``time.sleep``, then a busy-wait of the last ``spin_us``), never a relative ``sleep(period)``.
+`Pacer.wait()` sleeps to the next absolute deadline on ``time.perf_counter_ns()`` (``time.sleep``
+to just before it, then a busy-wait of the sleep's measured wake-up latency, at most
+``spin_us``), never a relative ``sleep(period)``.
 A tick that starts a whole period late is an overrun; the pacer then skips the missed deadlines
 instead of bursting to catch up. Statistics go into fixed histograms (1 µs bins), so memory stays
 bounded however long the loop runs and nothing is allocated per tick.
@@ -23,13 +24,39 @@ from dataclasses import dataclass
 
 from common.runtime.histogram import HIST_US, Histogram  # noqa: F401  (the pacer's histograms)
 
+# The busy-wait covers the sleep's wake-up latency, not a fixed part of the period: a spin of a
+# tenth of the period is a tenth of a core per loop, while a real-time thread on this kind of
+# machine wakes within a few tens of µs of its timer. The pacer tracks the WAKE_QUANTILE
+# quantile of its own overshoots and wakes that much early (never more than `spin_us`).
+WAKE_QUANTILE = 0.98
+WAKE_STEP_NS = 2000.0
+WAKE_MIN_NS = 5000.0
+TIMER_SLACK_NS = 1000     # a normal thread's timers are otherwise rounded up to 50 µs late
+
+_PR_SET_TIMERSLACK = 29
+
+
+def set_timer_slack(ns: int) -> bool:
+    """The calling thread's timer slack (prctl PR_SET_TIMERSLACK); False where refused."""
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        return libc.prctl(_PR_SET_TIMERSLACK, ctypes.c_ulong(ns), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
 class Pacer:
     """Paces a loop at a fixed period on absolute deadlines."""
 
-    def __init__(self, period_s: float, spin_us: float = 100.0, align: bool = False):
+    def __init__(self, period_s: float, spin_us: float = 100.0, align: bool = False,
+                 adaptive: bool = True):
         self.period_ns = int(round(period_s * 1e9))
         self.align = align
-        self.spin_ns = int(spin_us * 1e3)
+        self.spin_ns = int(spin_us * 1e3)     # the most the wait busy-waits
+        self.adaptive = adaptive
+        # the wake-up latency of a sleep the busy-wait covers: a running WAKE_QUANTILE quantile
+        # of the measured overshoots, started at the cap (adaptive) or fixed at it
+        self.wake_ns = float(self.spin_ns)
         self.next_ns = 0
         self.start_ns = 0
         self.last_start = 0
@@ -41,6 +68,7 @@ class Pacer:
         self._work_start = 0
 
     def start(self) -> int:
+        set_timer_slack(TIMER_SLACK_NS)
         now = time.perf_counter_ns()
         # deadlines on multiples of the period of CLOCK_MONOTONIC (what perf_counter reads on
         # Linux): two loops on one host then tick together, whoever started first
@@ -68,9 +96,16 @@ class Pacer:
             missed = (now - self.next_ns) // self.period_ns
             self.overruns += int(missed)
             self.next_ns += missed * self.period_ns
-        remaining = self.next_ns - now - self.spin_ns
-        if remaining > 0:
-            time.sleep(remaining * 1e-9)
+        spin = self.wake_ns
+        wake = self.next_ns - int(spin)
+        if wake > now:
+            time.sleep((wake - now) * 1e-9)
+            if self.adaptive and self.spin_ns:
+                # stochastic quantile tracking: up by q·step on an overshoot above the estimate,
+                # down by (1 − q)·step otherwise; O(1) a tick, no history kept
+                over = time.perf_counter_ns() - wake
+                spin += WAKE_STEP_NS * (WAKE_QUANTILE if over > spin else WAKE_QUANTILE - 1.0)
+                self.wake_ns = min(max(spin, WAKE_MIN_NS), self.spin_ns)
         while True:
             now = time.perf_counter_ns()
             if now >= self.next_ns:
@@ -85,6 +120,7 @@ class Pacer:
 
     def summary(self) -> dict:
         return {"period_us": self.period_ns / 1e3, "ticks": self.ticks, "overruns": self.overruns,
+                "spin_us": round(self.wake_ns / 1e3, 1),
                 "period_jitter_us": self.period_jitter.summary(),
                 "lateness_us": self.lateness.summary(),
                 "compute_us": self.compute.summary()}

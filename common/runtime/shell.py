@@ -154,7 +154,7 @@ def run_side(role: Role, cfg: Config, open_link: OpenLink, log_file: str | None 
     say = (lambda msg: None) if quiet else (
         lambda msg: print(f"{role.name}: {msg}", file=sys.stderr, flush=True))
     summary: dict[str, Any] = {"role": role.name, "log": str(log.path)}
-    pacer = Pacer(rt.period_s, rt.spin_us, rt.align_ticks)
+    pacer = Pacer(rt.period_s, rt.spin_us, rt.align_ticks, rt.spin_adaptive)
     act = link = None
     try:
         act = open_actuator(cfg.actuator.kind, cfg, role.name)
@@ -164,6 +164,7 @@ def run_side(role: Role, cfg: Config, open_link: OpenLink, log_file: str | None 
         fb = act.read()
         state = sd.side_init(p, fb.position, fb.velocity)
         apply_gc_policy(rt.gc)
+        log.sink.gate(pacer)             # the writer works between ticks, not at a deadline
         loop = SideLoop(role.name, cfg, p, act, link, log, pacer, io_prio, stop)
         summary.update(loop.run(state))
     except TeleopError as err:
