@@ -229,9 +229,19 @@ class History(NamedTuple):
     x2: Any
 
 
+class Chunks(NamedTuple):
+    """A ring of `size` floats as a tuple of CHUNK-long tuples: a write copies one chunk and the
+    outer tuple (about 2·√size items) instead of the whole ring, and the ring stays immutable."""
+    size: int
+    chunks: tuple
+
+
+CHUNK = 32
+
+
 def history_init(size: int, like: Any) -> History:
     if type(like) is float:
-        z = (0.0,) * size
+        z = Chunks(size, ((0.0,) * CHUNK,) * -(-size // CHUNK))
         return History(z, z)
     import numpy as np
     z = np.zeros((size,) + np.shape(like))
@@ -239,6 +249,11 @@ def history_init(size: int, like: Any) -> History:
 
 
 def _ring_put(ring: Any, n: Any, x: Any) -> Any:
+    if type(ring) is Chunks:
+        c, o = divmod(int(n) % ring.size, CHUNK)
+        chunks = ring.chunks
+        old = chunks[c]
+        return Chunks(ring.size, chunks[:c] + (old[:o] + (x,) + old[o + 1:],) + chunks[c + 1:])
     if type(ring) is tuple:
         i = int(n) % len(ring)
         return ring[:i] + (x,) + ring[i + 1:]
@@ -250,6 +265,9 @@ def _ring_put(ring: Any, n: Any, x: Any) -> Any:
 
 
 def _ring_get(ring: Any, k: Any) -> Any:
+    if type(ring) is Chunks:
+        c, o = divmod(int(k) % ring.size, CHUNK)
+        return ring.chunks[c][o]
     if type(ring) is tuple:
         return ring[int(k) % len(ring)]
     import numpy as np
@@ -261,7 +279,8 @@ def history_lookup(h: History, n: Any, k: Any, x1_now: Any, x2_now: Any) -> tupl
     """Own (x1, x2) of sample k, with the ring already holding sample n: the current values for
     k ≥ n (or no echo yet), the oldest kept sample for k older than the ring."""
     _, clip, select = _ops(x1_now)
-    size = len(h.x1) if type(h.x1) is tuple else h.x1.shape[0]
+    size = h.x1.size if type(h.x1) is Chunks else (
+        len(h.x1) if type(h.x1) is tuple else h.x1.shape[0])
     kk = clip(k, n - (size - 1), n)
     x1 = _ring_get(h.x1, kk)
     x2 = _ring_get(h.x2, kk)
