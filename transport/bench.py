@@ -40,6 +40,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lowlatency", action="store_true", help="Zenoh lowlatency transport")
     p.add_argument("--spin-us", type=float, default=0.0,
                    help="busy-wait the last N µs before each tick instead of sleeping")
+    p.add_argument("--receive", choices=("callback", "direct", "poll"), default=None,
+                   help="zenoh.receive of both sides (default: the config's, what the loop uses)")
     p.add_argument("--skip-udp", action="store_true", help="Zenoh only (no baseline, no ratio)")
     p.add_argument("--pin", action="store_true",
                    help="both processes on CPU 0 (os.sched_setaffinity)")
@@ -127,16 +129,19 @@ def exchange(link: Link, seconds: float, spin_us: float) -> dict[str, Any]:
     return link.stats()
 
 
-def _overrides(kind: str, role: str, port: int, lowlatency: bool) -> list[str]:
+def _overrides(kind: str, role: str, port: int, lowlatency: bool, receive: str | None = None
+               ) -> list[str]:
     if kind == "udp":
         return ["link.session=\"bench\""]
     ep = f"[\"tcp/127.0.0.1:{port}\"]"
     return ["link.session=\"bench\"", f"zenoh.{'listen' if role == 'master' else 'connect'}={ep}",
-            "zenoh.scouting=\"off\"", f"zenoh.lowlatency={'true' if lowlatency else 'false'}"]
+            "zenoh.scouting=\"off\"", f"zenoh.lowlatency={'true' if lowlatency else 'false'}",
+            *([f"zenoh.receive=\"{receive}\""] if receive else [])]
 
 
-def _open(kind: str, role: str, port: int, peer_port: int, lowlatency: bool) -> Link:
-    cfg = load_config(None, _overrides(kind, role, port, lowlatency))
+def _open(kind: str, role: str, port: int, peer_port: int, lowlatency: bool,
+          receive: str | None = None) -> Link:
+    cfg = load_config(None, _overrides(kind, role, port, lowlatency, receive))
     if kind == "udp":
         return UdpLink(cfg, role, port, peer_port)
     return open_link("zenoh", cfg, role)
@@ -153,7 +158,8 @@ def _pin() -> None:
 def _child(args: argparse.Namespace) -> int:
     if args.pin:
         _pin()
-    with _open(args.echo, "slave", args.port, args.peer_port, args.lowlatency) as link:
+    with _open(args.echo, "slave", args.port, args.peer_port, args.lowlatency,
+               args.receive) as link:
         st = exchange(link, args.seconds, args.spin_us)
     print(json.dumps(st), flush=True)
     return 0
@@ -170,9 +176,11 @@ def _run_pair(kind: str, args: argparse.Namespace) -> tuple[dict, dict]:
         cmd += ["--port", str(port)]
     if args.lowlatency:
         cmd.append("--lowlatency")
+    if args.receive:
+        cmd += ["--receive", args.receive]
     if args.pin:
         cmd.append("--pin")
-    with _open(kind, "master", port, peer_port, args.lowlatency) as link:
+    with _open(kind, "master", port, peer_port, args.lowlatency, args.receive) as link:
         child = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
             mine = exchange(link, args.seconds, args.spin_us)
@@ -215,7 +223,8 @@ def run(args: argparse.Namespace) -> int:
     out: dict[str, Any] = {
         "zenoh_rtt_us": z["rtt_us"], "loss": z["loss"],
         "zenoh": z, "seconds": args.seconds, "rate_hz": 1e9 / PERIOD_NS,
-        "options": {"lowlatency": args.lowlatency, "spin_us": args.spin_us, "pin": args.pin},
+        "options": {"receive": args.receive or load_config(None, []).zenoh.receive,
+                    "lowlatency": args.lowlatency, "spin_us": args.spin_us, "pin": args.pin},
     }
     if "udp" in results:
         u = results["udp"]

@@ -173,13 +173,20 @@ class ZenohLink(Link):
                 tx_key, express=True, priority=zenoh.Priority.REAL_TIME,
                 congestion_control=zenoh.CongestionControl.DROP)
             self._poll = z.receive == "poll"
-            self._sub = self._session.declare_subscriber(
-                rx_key, zenoh.handlers.RingChannel(z.receive_ring) if self._poll
-                else self._on_sample)
+            self._sub = self._session.declare_subscriber(rx_key, self._handler(z))
         except zenoh.ZError as err:
             self.close()
             raise LinkError(f"cannot declare Zenoh publisher/subscriber on {tx_key!r}/"
                             f"{rx_key!r}: {_one_line(err)}") from err
+
+    def _handler(self, z: ZenohConfig) -> Any:
+        """The subscriber's handler for `zenoh.receive`."""
+        if z.receive == "poll":
+            return zenoh.handlers.RingChannel(z.receive_ring)
+        if z.receive == "direct":
+            # run by the network thread that read the sample: no hop to a Python thread
+            return zenoh.handlers.Callback(self._on_sample, indirect=False)
+        return self._on_sample
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         self._on_bytes(sample.payload.to_bytes(), time.monotonic_ns())
