@@ -218,7 +218,7 @@ class ZenohConfig:
     rt_priority: int = fld(0, "SCHED_FIFO priority of Zenoh's own threads (receive, send, "
                            "network), e.g. 9, just below the loop's; 0 = normal scheduling",
                            lo=0, hi=99)
-    receive: str = fld("callback", "how remote state reaches the loop: 'callback' = zenoh-python's "
+    receive: str = fld("poll", "how remote state reaches the loop: 'callback' = zenoh-python's "
                        "callback thread decodes each sample as it arrives (takes the GIL once a "
                        "sample); 'direct' = the same callback run on Zenoh's own network thread "
                        "(no Python thread between: one wake-up less a sample); 'poll' = a "

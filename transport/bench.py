@@ -5,8 +5,14 @@ as slave) exchange state at 1 kHz each way, exactly as the control loops do: eve
 side publishes its state and reads the newest remote one. The round trip is measured by the
 link itself from the echo fields (``now − echo_send − hold``), so it is the network plus the
 receive path, excluding how long a side held the message until its next tick. The same
-exchange is then run over a UDP socket pair (a receive thread per side, the same wire format
-and link logic) as the baseline, and the p50 ratio is reported.
+exchange is then run over a UDP socket pair (the same wire format and link logic) as the
+baseline, and the p50 ratio is reported.
+
+Both run in the receive mode the loop uses (``zenoh.receive``, or ``--receive``). With a
+callback mode each end stamps a message on arrival (Zenoh's callback; a receive thread for
+UDP). With ``poll`` a message is stamped when it is taken: each end then takes what arrived
+every ``--poll-us`` between ticks (Zenoh's ring; the UDP socket, non-blocking), so both round
+trips are measured to within that slice, not to the next tick.
 """
 
 from __future__ import annotations
@@ -42,6 +48,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="busy-wait the last N µs before each tick instead of sleeping")
     p.add_argument("--receive", choices=("callback", "direct", "poll"), default=None,
                    help="zenoh.receive of both sides (default: the config's, what the loop uses)")
+    p.add_argument("--poll-us", type=float, default=20.0,
+                   help="receive = poll: between ticks both ends (Zenoh's ring and the UDP "
+                        "socket alike) take what arrived every N µs (default 20)")
     p.add_argument("--skip-udp", action="store_true", help="Zenoh only (no baseline, no ratio)")
     p.add_argument("--pin", action="store_true",
                    help="both processes on CPU 0 (os.sched_setaffinity)")
@@ -56,7 +65,7 @@ class UdpLink(Link):
 
     kind = "udp"
 
-    def __init__(self, cfg: Config, role: str, port: int, peer_port: int):
+    def __init__(self, cfg: Config, role: str, port: int, peer_port: int, poll: bool = False):
         super().__init__(cfg, role)
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -65,11 +74,26 @@ class UdpLink(Link):
             self._sock.close()
             self.closed = True
             raise LinkError(f"udp bench link: cannot bind 127.0.0.1:{port}: {err.strerror}") from err
-        self._sock.settimeout(UDP_POLL_S)
         self._peer = ("127.0.0.1", peer_port)
         self._stop = threading.Event()
+        self._poll = poll
+        self._thread: threading.Thread | None = None
+        if poll:        # as zenoh.receive = "poll": the caller's thread empties the socket
+            self._sock.setblocking(False)
+            return
+        self._sock.settimeout(UDP_POLL_S)
         self._thread = threading.Thread(target=self._rx, name="udp-link-rx", daemon=True)
         self._thread.start()
+
+    def _pull(self, now_ns: int) -> None:
+        if not self._poll:
+            return
+        while True:
+            try:
+                data = self._sock.recv(2048)
+            except (BlockingIOError, OSError):
+                return
+            self._take(data, now_ns)
 
     def _rx(self) -> None:
         while not self._stop.is_set():
@@ -89,7 +113,8 @@ class UdpLink(Link):
 
     def _close(self) -> None:
         self._stop.set()
-        self._thread.join(timeout=1.0)
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
         self._sock.close()
 
 
@@ -101,9 +126,30 @@ def _sleep_until(target_ns: int, spin_ns: int) -> None:
         pass
 
 
-def exchange(link: Link, seconds: float, spin_us: float) -> dict[str, Any]:
-    """Warm up until the remote is heard (bounded), then exchange at 1 kHz; the link's stats."""
+def _poll_until(link: Link, target_ns: int, slice_ns: int) -> None:
+    """Wait to `target_ns` taking what arrived every `slice_ns` (a polled link stamps arrival
+    when it is taken: the transport's round trip is then measured to within a slice)."""
+    while True:
+        now = time.monotonic_ns()
+        link.newest(now)
+        if now >= target_ns:
+            return
+        time.sleep(min(slice_ns, target_ns - now) * 1e-9)
+
+
+def exchange(link: Link, seconds: float, spin_us: float, poll_us: float = 0.0) -> dict[str, Any]:
+    """Warm up until the remote is heard (bounded), then exchange at 1 kHz; the link's stats.
+    `poll_us` > 0: between ticks, take what arrived every `poll_us` instead of sleeping."""
     spin_ns = int(spin_us * 1000)
+    if poll_us > 0.0:
+        from common.runtime.pacer import TIMER_SLACK_NS, set_timer_slack
+        set_timer_slack(TIMER_SLACK_NS)
+        slice_ns = int(poll_us * 1000)
+
+        def wait(target: int, spin: int) -> None:
+            _poll_until(link, target, slice_ns)
+    else:
+        wait = _sleep_until
     t = time.monotonic_ns()
     heard_by = t + int(CONNECT_WAIT_S * 1e9)
     warm_until = None
@@ -117,7 +163,7 @@ def exchange(link: Link, seconds: float, spin_us: float) -> dict[str, Any]:
             break
         t += PERIOD_NS
         k += 1
-        _sleep_until(t, spin_ns)
+        wait(t, spin_ns)
     link.stats(reset=True)
     n = int(round(seconds * 1e9 / PERIOD_NS))
     for _ in range(n):
@@ -125,7 +171,7 @@ def exchange(link: Link, seconds: float, spin_us: float) -> dict[str, Any]:
         link.newest()
         t += PERIOD_NS
         k += 1
-        _sleep_until(t, spin_ns)
+        wait(t, spin_ns)
     return link.stats()
 
 
@@ -143,8 +189,17 @@ def _open(kind: str, role: str, port: int, peer_port: int, lowlatency: bool,
           receive: str | None = None) -> Link:
     cfg = load_config(None, _overrides(kind, role, port, lowlatency, receive))
     if kind == "udp":
-        return UdpLink(cfg, role, port, peer_port)
+        return UdpLink(cfg, role, port, peer_port, poll=_receive(receive) == "poll")
     return open_link("zenoh", cfg, role)
+
+
+def _receive(receive: str | None) -> str:
+    """The receive mode: the one asked for, else the loop's (the config's default)."""
+    return receive or load_config(None, []).zenoh.receive
+
+
+def _poll_us(args: argparse.Namespace) -> float:
+    return args.poll_us if _receive(args.receive) == "poll" else 0.0
 
 
 def _pin() -> None:
@@ -160,7 +215,7 @@ def _child(args: argparse.Namespace) -> int:
         _pin()
     with _open(args.echo, "slave", args.port, args.peer_port, args.lowlatency,
                args.receive) as link:
-        st = exchange(link, args.seconds, args.spin_us)
+        st = exchange(link, args.seconds, args.spin_us, _poll_us(args))
     print(json.dumps(st), flush=True)
     return 0
 
@@ -176,14 +231,13 @@ def _run_pair(kind: str, args: argparse.Namespace) -> tuple[dict, dict]:
         cmd += ["--port", str(port)]
     if args.lowlatency:
         cmd.append("--lowlatency")
-    if args.receive:
-        cmd += ["--receive", args.receive]
+    cmd += ["--receive", _receive(args.receive), "--poll-us", str(args.poll_us)]
     if args.pin:
         cmd.append("--pin")
     with _open(kind, "master", port, peer_port, args.lowlatency, args.receive) as link:
         child = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
-            mine = exchange(link, args.seconds, args.spin_us)
+            mine = exchange(link, args.seconds, args.spin_us, _poll_us(args))
             out, err = child.communicate(timeout=args.seconds + CHILD_GRACE_S)
         except BaseException:
             child.kill()
@@ -223,7 +277,7 @@ def run(args: argparse.Namespace) -> int:
     out: dict[str, Any] = {
         "zenoh_rtt_us": z["rtt_us"], "loss": z["loss"],
         "zenoh": z, "seconds": args.seconds, "rate_hz": 1e9 / PERIOD_NS,
-        "options": {"receive": args.receive or load_config(None, []).zenoh.receive,
+        "options": {"receive": _receive(args.receive), "poll_us": _poll_us(args),
                     "lowlatency": args.lowlatency, "spin_us": args.spin_us, "pin": args.pin},
     }
     if "udp" in results:

@@ -3,15 +3,15 @@
 Publisher: ``express=True`` (no batching), ``Priority.REAL_TIME``, ``CongestionControl.DROP``
 (stale state is useless, and BLOCK could stall the control thread behind a hung peer).
 
-Subscriber: a callback that decodes into the lock-protected newest slot of `Link` and counts
-every message, so loss and gap statistics see all of them; it does the latest-value job of a
+Subscriber (``zenoh.receive = "callback"``): a callback that decodes into the lock-protected
+newest slot of `Link` and counts every message, so loss and gap statistics see all of them; it does the latest-value job of a
 ``RingChannel(1)`` without losing the counts. The callback runs on zenoh-python's own (non-daemon)
 thread, which keeps the interpreter alive until the session closes (STACK-NOTES §1.7): every
 link closes its session in `close`, and links still open at interpreter shutdown are closed from
 a ``threading._register_atexit`` hook, which runs before non-daemon threads are joined.
 
-With ``zenoh.receive = "poll"`` the subscriber is a ``RingChannel(zenoh.receive_ring)`` instead,
-emptied by the loop thread itself at each `newest()`/`drain()` (STACK-NOTES §0: "read the newest
+With ``zenoh.receive = "poll"`` (the default) the subscriber is a
+``RingChannel(zenoh.receive_ring)`` instead, emptied by the loop thread itself at each `newest()`/`drain()` (STACK-NOTES §0: "read the newest
 remote state with RingChannel(1).try_recv(), never waiting inside the tick"): no Python receive
 thread, so no GIL hand-off per sample; arrival is stamped at the tick that takes it, so a
 delivery counts from the first tick after it arrived (identical for injected delays that are whole
