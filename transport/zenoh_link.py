@@ -3,15 +3,15 @@
 Publisher: ``express=True`` (no batching), ``Priority.REAL_TIME``, ``CongestionControl.DROP``
 (stale state is useless, and BLOCK could stall the control thread behind a hung peer).
 
-Subscriber: a callback that decodes into the lock-protected newest slot of `Link` and counts
-every message, so loss and gap statistics see all of them; it does the latest-value job of a
+Subscriber (``zenoh.receive = "callback"``): a callback that decodes into the lock-protected
+newest slot of `Link` and counts every message, so loss and gap statistics see all of them; it does the latest-value job of a
 ``RingChannel(1)`` without losing the counts. The callback runs on zenoh-python's own (non-daemon)
 thread, which keeps the interpreter alive until the session closes (STACK-NOTES §1.7): every
 link closes its session in `close`, and links still open at interpreter shutdown are closed from
 a ``threading._register_atexit`` hook, which runs before non-daemon threads are joined.
 
-With ``zenoh.receive = "poll"`` the subscriber is a ``RingChannel(zenoh.receive_ring)`` instead,
-emptied by the loop thread itself at each `newest()`/`drain()` (STACK-NOTES §0: "read the newest
+With ``zenoh.receive = "poll"`` (the default) the subscriber is a
+``RingChannel(zenoh.receive_ring)`` instead, emptied by the loop thread itself at each `newest()`/`drain()` (STACK-NOTES §0: "read the newest
 remote state with RingChannel(1).try_recv(), never waiting inside the tick"): no Python receive
 thread, so no GIL hand-off per sample; arrival is stamped at the tick that takes it, so a
 delivery counts from the first tick after it arrived (identical for injected delays that are whole
@@ -200,9 +200,7 @@ class ZenohLink(Link):
                 tx_key, express=True, priority=zenoh.Priority.REAL_TIME,
                 congestion_control=zenoh.CongestionControl.DROP)
             self._poll = z.receive == "poll"
-            self._sub = self._session.declare_subscriber(
-                rx_key, zenoh.handlers.RingChannel(z.receive_ring) if self._poll
-                else self._on_sample)
+            self._sub = self._session.declare_subscriber(rx_key, self._handler(z))
         except zenoh.ZError as err:
             self.close()
             raise LinkError(f"cannot declare Zenoh publisher/subscriber on {tx_key!r}/"
@@ -216,6 +214,14 @@ class ZenohLink(Link):
         if self._probe is not None and self._probe.problem and not self._decoder.accepted:
             return self._probe.problem
         return super().refusal(waited_s)
+    def _handler(self, z: ZenohConfig) -> Any:
+        """The subscriber's handler for `zenoh.receive`."""
+        if z.receive == "poll":
+            return zenoh.handlers.RingChannel(z.receive_ring)
+        if z.receive == "direct":
+            # run by the network thread that read the sample: no hop to a Python thread
+            return zenoh.handlers.Callback(self._on_sample, indirect=False)
+        return self._on_sample
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         self._on_bytes(sample.payload.to_bytes(), time.monotonic_ns())
