@@ -549,22 +549,57 @@ def from_flat(flat: dict[str, Any]) -> Config:
     return from_dict(data)
 
 
-def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()) -> Config:
-    """Read a TOML file (optional), apply overrides, check everything."""
+def _paths(paths: Any) -> list[Path]:
+    if paths is None:
+        return []
+    if isinstance(paths, (str, Path)):
+        return [Path(paths)]
+    return [Path(p) for p in paths]
+
+
+def _read_toml(p: Path) -> dict:
+    try:
+        return tomllib.loads(p.read_text())
+    except FileNotFoundError as err:
+        raise ConfigError(f"config file {str(p)!r} not found") from err
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"config file {str(p)!r} is not valid TOML: {err}") from err
+    except OSError as err:
+        raise ConfigError(f"config file {str(p)!r} cannot be read: {err.strerror}") from err
+
+
+def _merge(into: dict, data: dict, source: str, sources: dict[str, str], prefix: str = "") -> None:
+    """Merge `data` into `into` key by key (tables recursively, values and lists replaced),
+    recording `source` for every leaf key it sets."""
+    for k, v in data.items():
+        key = f"{prefix}.{k}" if prefix else k
+        if isinstance(v, dict) and isinstance(into.get(k, {}), dict):
+            _merge(into.setdefault(k, {}), v, source, sources, key)
+        else:
+            into[k] = v
+            sources[key] = source
+
+
+def load_layers(paths: Any = None, overrides: list[str] | tuple[str, ...] = ()
+                ) -> tuple[Config, dict[str, str]]:
+    """The configuration from TOML files applied in order (a later file wins key by key), then
+    `KEY=VALUE` overrides; and where each key's value came from: ``default``,
+    ``file PATH`` or ``--set``."""
     data: dict = {}
-    if path is not None:
-        p = Path(path)
-        try:
-            data = tomllib.loads(p.read_text())
-        except FileNotFoundError as err:
-            raise ConfigError(f"config file {str(p)!r} not found") from err
-        except tomllib.TOMLDecodeError as err:
-            raise ConfigError(f"config file {str(p)!r} is not valid TOML: {err}") from err
-        except OSError as err:
-            raise ConfigError(f"config file {str(p)!r} cannot be read: {err.strerror}") from err
-    data = _expand_link_aliases(data)
-    apply_overrides(data, overrides)
-    return from_dict(data)
+    sources: dict[str, str] = {}
+    for p in _paths(paths):
+        _merge(data, _expand_link_aliases(_read_toml(p)), f"file {p}", sources)
+    over: dict = {}
+    apply_overrides(over, overrides)
+    _merge(data, over, "--set", sources)
+    cfg = from_dict(data)
+    return cfg, {k: sources.get(k, "default") for k in all_keys(cfg)}
+
+
+def load_config(path: Any = None, overrides: list[str] | tuple[str, ...] = ()) -> Config:
+    """Read TOML files (none, one path or a list; later files win), apply overrides, check
+    everything."""
+    return load_layers(path, overrides)[0]
 
 
 def with_overrides(cfg: Config, overrides: list[str] | tuple[str, ...]) -> Config:
@@ -654,8 +689,9 @@ def _check_can(c: CanConfig) -> None:
                           f"motor {c.motor_id}; replies and commands need different ids")
 
 
-def to_toml(cfg: Config) -> str:
-    """The whole resolved configuration as TOML, each key with its doc as a comment."""
+def to_toml(cfg: Config, sources: dict[str, str] | None = None) -> str:
+    """The whole resolved configuration as TOML, each key with its doc as a comment, and with
+    `sources` (from `load_layers`) where its value came from."""
     lines: list[str] = ["# teleop configuration: every key with its value (defaults unless set)"]
 
     def emit(obj: Any, prefix: str) -> None:
@@ -668,6 +704,8 @@ def to_toml(cfg: Config) -> str:
             lines.append(f"[{prefix}]")
             for f, v in scalars:
                 doc = f.metadata.get("doc", "")
+                if sources is not None:
+                    doc = f"[{sources.get(f'{prefix}.{f.name}', 'default')}] {doc}".rstrip()
                 lines.append(f"{f.name} = {_toml_value(v)}" + (f"  # {doc}" if doc else ""))
         for f, v in tables:
             emit(v, f"{prefix}.{f.name}")

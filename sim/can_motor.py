@@ -599,7 +599,8 @@ def make_sim_can_motor(protocol: str, cfg: Config, bus: can.BusABC | None = None
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m sim.can_motor", description=__doc__.split("\n")[0])
-    p.add_argument("--config", help="TOML file (its [can] section is used)")
+    p.add_argument("--config", action="append", default=[],
+                   help="TOML file (its [can] section is used); repeatable, later files win")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="config override, repeatable")
     p.add_argument("--protocol", choices=tuple(SIM_MOTORS), default="mit")

@@ -59,7 +59,7 @@ def _stop(proc: subprocess.Popen, grace_s: float = 3.0) -> None:
             proc.wait(5)
 
 
-def run_pair(cfg, overrides: list[str], config_file: str | None, out: Path, progress: Progress | None,
+def run_pair(cfg, overrides: list[str], config_file: str | list[str] | None, out: Path, progress: Progress | None,
              role_args: dict[str, list[str]] | None = None, order: tuple[str, ...] = ("master", "slave"),
              procs_out: list | None = None) -> dict:
     """Start slave and master, wait for both, return their summaries and log paths.
@@ -67,7 +67,8 @@ def run_pair(cfg, overrides: list[str], config_file: str | None, out: Path, prog
     `role_args`: extra arguments per role (e.g. its own --config); `order`: which starts first;
     `procs_out`: every process started is also appended there (for a caller's clean-up)."""
     port = free_port()
-    common = [*( ["--config", config_file] if config_file else []), *sum((["--set", o] for o in overrides), [])]
+    files = [config_file] if isinstance(config_file, str) else list(config_file or [])
+    common = [*sum((["--config", f] for f in files), []), *sum((["--set", o] for o in overrides), [])]
     role_args = role_args or {}
     logs = {r: out / f"{r}.mcap" for r in ("master", "slave")}
     sums = {r: out / f"{r}-summary.json" for r in ("master", "slave")}

@@ -87,3 +87,42 @@ def test_config_show_parses_back():
     data = tomllib.loads(r.stdout)
     assert data["env"]["stiffness"] == 2000.0
     assert data["estimator"]["kind"] == "asmado"
+
+
+def test_config_files_compose_later_wins_and_set_wins_last(tmp_path):
+    a = tmp_path / "net.toml"
+    a.write_text('[link]\nshared_clock = false\ndelay_ms = 4\n[env]\nstiffness = 100.0\n'
+                 'wall_position = 2.0\n')
+    b = tmp_path / "motor.toml"
+    b.write_text('[env]\nstiffness = 300.0\n[link.s2m]\ndelay_ms = 9\n')
+    from common.config import load_layers
+    cfg, src = load_layers([a, b], ["env.wall_position=5"])
+    assert cfg.link.shared_clock is False and cfg.env.stiffness == 300.0
+    assert cfg.link.m2s.delay_ms == 4 and cfg.link.s2m.delay_ms == 9
+    assert cfg.env.wall_position == 5.0
+    assert src["link.shared_clock"] == f"file {a}" and src["env.stiffness"] == f"file {b}"
+    assert src["env.wall_position"] == "--set" and src["env.damping"] == "default"
+    assert src["link.s2m.delay_ms"] == f"file {b}" and src["link.m2s.delay_ms"] == f"file {a}"
+    # the order of the files is what decides
+    assert load_config([b, a]).env.stiffness == 100.0
+
+
+def test_config_show_says_where_each_value_came_from(tmp_path, capsys):
+    import json
+    from common.cli.main import main
+    a = tmp_path / "a.toml"
+    a.write_text('[env]\nstiffness = 123.0\n')
+    b = tmp_path / "b.toml"
+    b.write_text('[env]\ndamping = 0.5\n')
+    assert main(["config", "show", "--config", str(a), "--config", str(b),
+                 "--set", "env.damping=0.7", "--json"]) == 0
+    shown = json.loads(capsys.readouterr().out)
+    assert shown["env.stiffness"] == {"value": 123.0, "source": f"file {a}"}
+    assert shown["env.damping"] == {"value": 0.7, "source": "--set"}
+    assert shown["env.wall_position"]["source"] == "default"
+    assert main(["config", "show", "--config", str(a)]) == 0
+    toml_text = capsys.readouterr().out
+    line = next(ln for ln in toml_text.splitlines() if ln.startswith("stiffness = 123.0"))
+    assert f"[file {a}]" in line
+    assert main(["config", "show", "--config", str(tmp_path / "nope.toml")]) == 2
+    assert "nope.toml" in capsys.readouterr().err

@@ -10,17 +10,39 @@ import time
 from pathlib import Path
 from typing import Any, Iterable
 
-from common.config import Config, load_config
+from common.config import Config, load_layers
 
 
 def add_config_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", metavar="FILE.toml", help="configuration file (TOML)")
+    """`--config FILE` (repeatable: later files win key by key) and `--set KEY=VALUE`
+    (repeatable, applied after every file). The one config parser of every subcommand."""
+    p.add_argument("--config", metavar="FILE.toml", action="append", default=[],
+                   help="configuration file (TOML); repeatable, a later file wins key by key, "
+                        "e.g. --config deploy/master.toml --config deploy/master-can-dm4310.toml")
     p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="overrides",
-                   help="override one config key, e.g. env.stiffness=2000 (repeatable)")
+                   help="override one config key after all files, e.g. env.stiffness=2000 "
+                        "(repeatable)")
 
 
-def resolve_config(args: argparse.Namespace, extra: Iterable[str] = ()) -> Config:
-    return load_config(getattr(args, "config", None), [*extra, *args.overrides])
+def config_files(args: argparse.Namespace) -> list[str]:
+    """The --config files in order (a Namespace built by hand may hold one path or None)."""
+    files = getattr(args, "config", None)
+    if files is None:
+        return []
+    return [files] if isinstance(files, (str, Path)) else [str(f) for f in files]
+
+
+def resolve_layers(args: argparse.Namespace, extra: Iterable[str] = (),
+                   after: Iterable[str] = ()) -> tuple[Config, dict[str, str]]:
+    """The configuration of `args` and where each value came from (`common.config.load_layers`).
+    `extra` overrides go before the user's --set (defaults a command chooses), `after` ones after
+    it (dedicated options such as --channel, which name one key and so win)."""
+    return load_layers(config_files(args), [*extra, *args.overrides, *after])
+
+
+def resolve_config(args: argparse.Namespace, extra: Iterable[str] = (),
+                   after: Iterable[str] = ()) -> Config:
+    return resolve_layers(args, extra, after)[0]
 
 
 def jsonable(obj: Any) -> Any:

@@ -1,16 +1,16 @@
-"""Arguments the `teleop can …` and `teleop bench can` commands share: config file, overrides, bus."""
+"""Arguments the `teleop can …` and `teleop bench can` commands share: config files, overrides,
+bus. The config options are `common.cli.helpers.add_config_arguments`, as for every command."""
 
 from __future__ import annotations
 
 import argparse
 
-from common.config import Config, load_config
+from common.cli.helpers import add_config_arguments, resolve_config
+from common.config import Config
 
 
 def add_bus_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", help="TOML configuration file (its [can] section is used)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="config override, repeatable (e.g. can.motor_id=2)")
+    add_config_arguments(p)
     p.add_argument("--interface", help="python-can interface (can.interface)")
     p.add_argument("--channel", help="python-can channel (can.channel)")
     p.add_argument("--bus-option", action="append", default=[], metavar="KEY=VALUE",
@@ -21,14 +21,15 @@ def add_bus_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def config_from(args: argparse.Namespace, extra: list[str] = ()) -> Config:
-    sets = list(args.set)
+    """Files, then `extra`, then --set, then the dedicated bus options (they win)."""
+    after = []
     for key, val in (("interface", args.interface), ("channel", args.channel),
                      ("profile", args.profile)):
         if val is not None:
-            sets.append(f'can.{key}="{val}"')
+            after.append(f'can.{key}="{val}"')
     if args.bus_option:
-        sets.append("can.bus_options=[" + ", ".join(f'"{o}"' for o in args.bus_option) + "]")
-    return load_config(args.config, sets + list(extra))
+        after.append("can.bus_options=[" + ", ".join(f'"{o}"' for o in args.bus_option) + "]")
+    return resolve_config(args, extra, after)
 
 
 def protocol_of(args: argparse.Namespace, cfg: Config) -> str:
