@@ -17,18 +17,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sim.logmetrics import load_pair, pair_traces
+    from sim.logmetrics import load_pair, measured_if_no_truth, pair_traces
     from sim.plots import plot_run
     logs = load_pair(args.files)
     if not logs:
         raise LogError(f"no /master/tick or /slave/tick in {', '.join(args.files)}")
     out = Path(args.out) if args.out else Path(args.files[0]).with_suffix(".png")
     if set(logs) == {"master", "slave"}:
-        tr = pair_traces(logs["master"], logs["slave"], args.duration)
+        measured: list[str] = []
+        tr = pair_traces(logs["master"], logs["slave"], args.duration, measured=measured)
         title = "master and slave"
     else:
         role = next(iter(logs))
-        a = logs[role].arrays(f"/{role}/tick")
+        a, used = measured_if_no_truth(logs[role].arrays(f"/{role}/tick"))
+        measured = [role] if used else []
         w = a["t_s"] >= 0
         s, o = ("m", "s") if role == "master" else ("s", "m")
         tr = {"t": a["t_s"][w], f"x_{s}": a["x_true"][w], f"x_{o}": a["remote_x1"][w],
@@ -36,5 +38,8 @@ def run(args: argparse.Namespace) -> int:
               f"uf_{o}": a["remote_uf"][w], f"sigma_{s}": a["sigma"][w], f"sigma_{o}": np.full(w.sum(), np.nan),
               f"phihat_{s}": a["phi_hat"][w], f"phihat_{o}": np.full(w.sum(), np.nan), "x_h": a["x_h"][w]}
         title = f"{role} log only (the other side as received)"
+    if measured:
+        # a motor log: the drive reports no true state, so the measured one is drawn
+        title += f" (measured positions: {', '.join(measured)})"
     print(f"wrote {plot_run(tr, out, title)}")
     return 0

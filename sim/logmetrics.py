@@ -118,8 +118,20 @@ def clock_offset(master: LogData, slave: LogData) -> dict[str, float]:
             "n_s2m": float(len(a)), "n_m2s": float(len(b))}
 
 
+def measured_if_no_truth(ticks: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], bool]:
+    """The tick arrays with the measured position and velocity (x1, x2) as x_true and v_true
+    where the true ones are absent (all NaN: a motor's log, whose drive knows no truth), and
+    whether that was done."""
+    if ticks and "x_true" in ticks and len(ticks["x_true"]) and np.all(np.isnan(ticks["x_true"])):
+        return dict(ticks, x_true=ticks["x1"], v_true=ticks["x2"]), True
+    return ticks, False
+
+
 def pair_traces(master: LogData, slave: LogData, duration_s: float | None = None,
-                align: str = "auto", truth: dict[str, LogData] | None = None) -> dict[str, np.ndarray]:
+                align: str = "auto", truth: dict[str, LogData] | None = None,
+                measured: list[str] | None = None) -> dict[str, np.ndarray]:
+    """Both sides' traces on the master's time. With a list `measured`, a side without true
+    states contributes its measured ones, and its role is appended to that list."""
     if align not in ALIGNMENTS:
         raise LogError(f"alignment {align!r} is not one of {', '.join(ALIGNMENTS)}")
     m = master.arrays("/master/tick")
@@ -131,6 +143,10 @@ def pair_traces(master: LogData, slave: LogData, duration_s: float | None = None
         m = with_truth(m, truth["master"])
     if "slave" in truth:
         s = with_truth(s, truth["slave"])
+    if measured is not None:
+        m, mm = measured_if_no_truth(m)
+        s, sm = measured_if_no_truth(s)
+        measured += [r for r, used in (("master", mm), ("slave", sm)) if used]
     mw, sw = _window(m, duration_s), _window(s, duration_s)
     if align == "auto":
         align = "clock" if same_boot(master, slave) else "seq"

@@ -32,6 +32,17 @@ def test_scan_finds_exactly_the_mit_motors_present(capsys):
     assert [f["reply_id"] for f in found] == [0x11, 0x13]
 
 
+def test_scan_honours_the_configured_reply_id(capsys):
+    ch = chan()
+    with SimMitMotor(sim_cfg(ch, "can.reply_id=0")):          # a Damiao with MST_ID 0
+        assert main(["can", "scan", "--channel", ch, "--last-id", "3", "--json"]) == 1
+        capsys.readouterr()
+        assert main(["can", "scan", "--channel", ch, "--last-id", "3", "--set", "can.reply_id=0",
+                     "--json"]) == 0
+    found = json.loads(capsys.readouterr().out)["found"]
+    assert [(f["motor_id"], f["reply_id"]) for f in found] == [(1, 0)]
+
+
 def test_scan_cubemars_and_odrive(capsys):
     ch = chan()
     with SimMitMotor(sim_cfg(ch, 'can.profile="ak80-6"', "can.motor_id=2")):

@@ -2,7 +2,8 @@
 
 MIT: each id in the range gets one harmless request — Damiao a state refresh on 0x7FF, other
 vendors the disable frame (FD; a scan therefore disables any motor it finds) — and the reply is
-matched by the profile's rules. ODrive: listen for heartbeats.
+matched by the profile's rules, on `can.reply_id` when it is set (a drive whose MST_ID is not the
+profile's default), else on the profile's reply id. ODrive: listen for heartbeats.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ def scan_mit(bus, cfg, first: int, last: int, wait_s: float) -> list[dict]:
     prof = mit_profile(cfg.can)
     found = []
     for mid in range(first, last + 1):
-        reply_id = prof.reply_id(mid)
+        reply_id = cfg.can.reply_id if cfg.can.reply_id >= 0 else prof.reply_id(mid)
         if prof.vendor == "damiao":
             req = mit.dm_refresh(mid)
         else:
