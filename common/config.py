@@ -351,6 +351,14 @@ class CanConfig:
                                          "over_temperature fault", lo=0.0)
     sim_reply_dlc: int = fld(0, "simulated MIT drive: reply length 6 or 8 (0: the "
                              "profile's)", lo=0, hi=8)
+    sim_inertia_kg_m2: float = fld(0.0, "simulated drive: true inertia at the drive shaft "
+                                   "(kg·m²); > 0 makes the drive's plant this SI one (with "
+                                   "sim_damping_nm_s_rad, sim_coulomb_nm) instead of plant.* "
+                                   "in the paper's units", lo=0.0)
+    sim_damping_nm_s_rad: float = fld(0.0, "simulated drive: true viscous friction (N·m·s/rad; "
+                                      "with sim_inertia_kg_m2 > 0)", lo=0.0)
+    sim_coulomb_nm: float = fld(0.0, "simulated drive: true Coulomb friction (N·m; with "
+                                "sim_inertia_kg_m2 > 0)", lo=0.0)
     sim_wall: bool = fld(False, "simulated drive: the env wall acts on the plant")
     sim_operator: bool = fld(False, "simulated drive: the operator model (operator.*) pushes "
                              "the plant; its profile clock starts at the drive's first enable")

@@ -45,8 +45,21 @@ from common.motors.driver import bus_thread_priority, mit_profile, mit_reply_id,
     to_message
 from common.motors.frame import Frame
 
-from sim.models import (integrate, operator_force, operator_params, operator_target, plant_params,
+from sim.models import (PlantParams, integrate, operator_force, operator_params, operator_target, plant_params,
                      wall_force, wall_params)
+
+def sim_plant(cfg: Config) -> PlantParams:
+    """The drive's plant in controller units: plant.* (the paper's units), or, with
+    `can.sim_inertia_kg_m2` > 0, the SI inertia and friction at the shaft seen through the
+    driver's scale factors (torque_nm = u · torque_nm_per_unit, rad = deg / position_deg_per_rad):
+    M = J / (k_t · k_p), B = b / (k_t · k_p), F_c = c / k_t."""
+    c = cfg.can
+    if c.sim_inertia_kg_m2 <= 0:
+        return plant_params(cfg)
+    kt, kp = c.torque_nm_per_unit, c.position_deg_per_rad
+    return PlantParams(c.sim_inertia_kg_m2 / (kt * kp), c.sim_damping_nm_s_rad / (kt * kp), 1.0,
+                       c.sim_coulomb_nm / kt)
+
 
 FAULTS = ("none", "no_reply", "error", "over_temperature", "bus_error")
 ERROR_FRAME_ID = 0x20000004     # linux can/error.h: CAN_ERR_CRTL (controller problems)
@@ -84,7 +97,7 @@ class SimCanMotor(_Served):
         self.c = cfg.can
         self._own_bus = bus is None
         self.bus = open_bus(self.c) if bus is None else bus
-        self.plant = plant_params(cfg)
+        self.plant = sim_plant(cfg)
         self.wall = wall_params(cfg) if self.c.sim_wall else None
         self.op = operator_params(cfg) if self.c.sim_operator else None
         self.op_t0: float | None = None      # sim_t of the first enable: the profile's t = 0
@@ -281,6 +294,19 @@ class SimMitMotor(SimCanMotor):
     def is_enabled(self) -> bool:
         return self.enabled
 
+    def _set_register(self, rid: int, value: float | int) -> None:
+        """A register write: the ranges are what the drive packs and unpacks with, MST_ID is
+        where it replies, CTRL_MODE other than MIT makes it ignore MIT frames."""
+        self.registers[rid] = value
+        if rid in (mit.DM_RID_PMAX, mit.DM_RID_VMAX, mit.DM_RID_TMAX) and value > 0:
+            self.prof = self.prof.with_limits(p_max=self.registers[mit.DM_RID_PMAX],
+                                              v_max=self.registers[mit.DM_RID_VMAX],
+                                              t_max=self.registers[mit.DM_RID_TMAX])
+
+    def mit_mode(self) -> bool:
+        return self.prof.vendor != "damiao" or \
+            self.registers[mit.DM_RID_CTRL_MODE] == mit.DM_MODE_MIT
+
     def timeout_s(self) -> float:
         if self.prof.vendor == "damiao":
             return self.registers[mit.DM_RID_TIMEOUT] * 50e-6
@@ -338,6 +364,8 @@ class SimMitMotor(SimCanMotor):
         if msg.arbitration_id != self.cmd_id or len(data) != 8:
             return []                   # not for us (also our own replies on udp_multicast)
         self.received += 1
+        if not self.mit_mode():
+            return []                   # "fails silently with no movement or feedback" (§1.8.2)
         kind = mit.special_kind(data)
         if kind == "enable":
             if not self.latched:
@@ -371,11 +399,13 @@ class SimMitMotor(SimCanMotor):
             return []
         if op == mit.DM_OP_REFRESH:
             return [self.reply(now)]
-        if op == mit.DM_OP_WRITE and rid in self.registers:
-            self.registers[rid] = mit.dm_decode_register_value(rid, raw)
+        if op == mit.DM_OP_WRITE and rid in self.registers and not self.enabled:
+            self._set_register(rid, mit.dm_decode_register_value(rid, raw))
         if op in (mit.DM_OP_READ, mit.DM_OP_WRITE) and rid in self.registers:
             value = mit.dm_register_value(rid, self.registers[rid])
-            return [Frame(self.reply_id, bytes((self.id & 0xFF, self.id >> 8, op, rid)) + value)]
+            out = [Frame(self.reply_id, bytes((self.id & 0xFF, self.id >> 8, op, rid)) + value)]
+            self.reply_id = int(self.registers[mit.DM_RID_MST_ID])
+            return out
         return []
 
     def _timers(self, now: float) -> list[Frame]:
