@@ -84,6 +84,9 @@ def test_check_reports_a_faulty_motor(capsys):
 
 def test_check_with_no_motor_is_one_line(capsys):
     assert main(["can", "check", "--channel", chan(), "--set", "can.enable_timeout_s=0.1"]) == 1
+    assert "no answer to a register read on 0x7FF" in capsys.readouterr().out
+    assert main(["can", "check", "--channel", chan(), "--set", "can.enable_timeout_s=0.1",
+                 "--skip-registers"]) == 1
     assert "no answer to disable (FD) within 0.1 s" in capsys.readouterr().out
 
 

@@ -30,7 +30,11 @@ COMMANDS: dict[str, tuple[str, str]] = {
                    "own timing"),
     "plot": ("sim.cli_plot", "draw the paper's panels from one or both MCAP logs"),
     "can scan": ("common.motors.cli_scan", "which motors answer on a CAN bus"),
-    "can check": ("common.motors.cli_check", "enable, small torque, read back, disable, report"),
+    "can check": ("common.motors.cli_check", "registers, direction (--expect), a bounded torque "
+                  "ramp, brake, disable, report"),
+    "can zero": ("common.motors.cli_zero", "make the joint's present position its zero"),
+    "can regs": ("common.motors.cli_regs", "a Damiao drive's registers beside teleop's config "
+                 "(--write to write them)"),
     "bench can": ("sim.can_bench", "CAN cycle time command → reply with a simulated drive"),
 }
 

@@ -29,31 +29,43 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the result as JSON")
 
 
+def mit_request(bus, prof: mit.MitProfile, mid: int, reply_id: int, req, wait_s: float
+                ) -> tuple[int, mit.MitFeedback] | None:
+    """Send `req` to motor `mid` and wait for its state reply: (arbitration id, feedback)."""
+    while bus.recv(timeout=0.0) is not None:
+        pass
+    bus.send(to_message(req))
+    end = time.perf_counter() + wait_s
+    while (left := end - time.perf_counter()) > 0:
+        m = bus.recv(timeout=left)
+        if m is None or m.is_error_frame or m.is_remote_frame:
+            continue
+        data = bytes(m.data)
+        if mit.reply_matches(prof, mid, reply_id, m.arbitration_id, data) and \
+                mit.dm_parse_service(data) is None:
+            return m.arbitration_id, mit.unpack_reply(prof, data)
+    return None
+
+
+def harmless_request(prof: mit.MitProfile, mid: int):
+    """A frame that makes motor `mid` reply without moving: Damiao's refresh on 0x7FF, else the
+    disable frame."""
+    return mit.dm_refresh(mid) if prof.vendor == "damiao" else \
+        mit.special_frame(prof, mid, mit.DISABLE)
+
+
 def scan_mit(bus, cfg, first: int, last: int, wait_s: float) -> list[dict]:
     prof = mit_profile(cfg.can)
     found = []
     for mid in range(first, last + 1):
         reply_id = cfg.can.reply_id if cfg.can.reply_id >= 0 else prof.reply_id(mid)
-        if prof.vendor == "damiao":
-            req = mit.dm_refresh(mid)
-        else:
-            req = mit.special_frame(prof, mid, mit.DISABLE)
-        while bus.recv(timeout=0.0) is not None:
-            pass
-        bus.send(to_message(req))
-        end = time.perf_counter() + wait_s
-        while (left := end - time.perf_counter()) > 0:
-            m = bus.recv(timeout=left)
-            if m is None or m.is_error_frame or m.is_remote_frame:
-                continue
-            data = bytes(m.data)
-            if mit.reply_matches(prof, mid, reply_id, m.arbitration_id, data):
-                fb = mit.unpack_reply(prof, data)
-                found.append({"motor_id": mid, "reply_id": m.arbitration_id,
-                              "status": fb.status, "position_rad": round(fb.p, 4),
-                              "temperature_c": fb.temperature_c, "error": fb.error,
-                              "fault": mit.describe_fault(prof, fb, False)})
-                break
+        got = mit_request(bus, prof, mid, reply_id, harmless_request(prof, mid), wait_s)
+        if got is not None:
+            arb, fb = got
+            found.append({"motor_id": mid, "reply_id": arb,
+                          "status": fb.status, "position_rad": round(fb.p, 4),
+                          "temperature_c": fb.temperature_c, "error": fb.error,
+                          "fault": mit.describe_fault(prof, fb, False)})
     return found
 
 

@@ -583,6 +583,10 @@ class MitMotor(CanMotor):
                                 f"({mit.DM_STATUS.get(st, 'unknown')}); clear it and retry")
         if self.prof.vendor == "damiao" and c.drive_timeout_ms > 0:
             ticks = round(c.drive_timeout_ms * 20)          # 50 µs ticks
+            # a write to the drive is said, every time (it outlives this process in RAM)
+            log.warning("%s: writing the drive's TIMEOUT register (RID 9) = %d × 50 µs "
+                        "(%g ms, can.drive_timeout_ms; RAM)", self.label, ticks,
+                        c.drive_timeout_ms)
             self._reg_pending = True
             self._request(mit.dm_write_register(c.motor_id, mit.DM_RID_TIMEOUT, ticks),
                           "write of the TIMEOUT register")

@@ -1,0 +1,129 @@
+"""`teleop can check` bounds its own motion, checks the direction with --expect, reads the
+Damiao registers; `teleop can zero` and `teleop can regs`. Simulated drives on virtual buses."""
+
+from __future__ import annotations
+
+import json
+import uuid
+
+import pytest
+
+from common.cli.main import main
+from common.config import load_config
+from sim.can_motor import SimMitMotor, SimOdrive
+
+pytestmark = pytest.mark.timeout(60)
+
+LIGHT = ("can.sim_inertia_kg_m2=2e-4",)                 # an unloaded rotor, no friction
+HEAVY = ("can.sim_inertia_kg_m2=0.07", "can.sim_damping_nm_s_rad=0.05",
+         "can.sim_coulomb_nm=0.02")                      # 5x the paper's joint, with friction
+
+
+def chan() -> str:
+    return "chk-" + uuid.uuid4().hex[:8]
+
+
+def sim(proto: str, ch: str, *sets: str):
+    cfg = load_config(None, [f'can.channel="{ch}"', *sets])
+    return (SimMitMotor if proto == "mit" else SimOdrive)(cfg)
+
+
+def check(capsys, ch: str, *extra: str) -> tuple[int, dict]:
+    # a loaded 2-core test host can stall a loop for tens of ms: the host watchdog is not
+    # what these tests are about
+    rc = main(["can", "check", "--channel", ch, "--json", "--set", "can.watchdog_timeout_s=0.3", "--set", "can.reply_timeout_s=0.05",
+               *extra])
+    return rc, json.loads(capsys.readouterr().out)
+
+
+@pytest.mark.parametrize("proto", ["mit", "odrive"])
+@pytest.mark.parametrize("plant", [LIGHT, HEAVY], ids=["light", "heavy"])
+def test_check_passes_within_its_bounds(capsys, proto, plant):
+    ch = chan()
+    with sim(proto, ch, *plant):
+        rc, rep = check(capsys, ch, "--protocol", proto)
+    assert rc == 0, rep["problems"]
+    assert rep["fault"] == "" and rep["moved_deg"] > 0.3
+    assert rep["peak_speed_rad_s"] < 20.0                      # can.max_velocity_rad_s
+    assert abs(rep["final_deg"]) <= rep["max_angle_deg"]
+    # the light rotor is stopped by the speed bound, the heavy one by neither
+    assert rep["stop"] == ("speed bound" if plant is LIGHT else "ramp end")
+
+
+def test_check_refuses_a_torque_out_of_range(capsys):
+    for t in ("0", "1.5", "-3", "nan"):
+        assert main(["can", "check", "--channel", chan(), "--torque-nm", t]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith(f"teleop: error: --torque-nm {t}") and "\n" not in err
+
+
+@pytest.mark.parametrize("proto", ["mit", "odrive"])
+def test_expect_catches_a_wrong_direction(capsys, proto):
+    # the simulated operator stands for a hand moving the joint + from the enable on, then
+    # letting go
+    hand = ('operator.kind="script"', "operator.script=[[0.0, 0.0], [0.3, 8.0], [0.6, 8.0]]",
+            "can.sim_operator=true", *HEAVY)
+    ch = chan()
+    with sim(proto, ch, *hand):
+        rc, rep = check(capsys, ch, "--protocol", proto, "--expect", "+")
+    assert rc == 0, rep["problems"]
+    assert rep["hand_moved_deg"] >= 2.0
+    ch = chan()
+    with sim(proto, ch, *hand):
+        rc, rep = check(capsys, ch, "--protocol", proto, "--expect", "+",
+                        "--set", "can.direction=-1")
+    assert rc == 1
+    assert len(rep["problems"]) == 1
+    assert rep["problems"][0].startswith("wrong direction") and "can.direction = 1" in \
+        rep["problems"][0]
+
+
+def test_check_fails_on_a_register_range_mismatch(capsys):
+    ch = chan()
+    with sim("mit", ch, "can.p_max_rad=0.5", "can.t_max_nm=2.0"):   # the drive's registers
+        rc, rep = check(capsys, ch)                                  # teleop: 12.5 rad, 10 N·m
+    assert rc == 1 and "motor" not in rep                           # nothing was enabled
+    assert [p.split(" is ")[0] for p in rep["problems"]] == \
+        ["drive register PMAX (RID 21)", "drive register TMAX (RID 23)"]
+    assert "needs 12.5" in rep["problems"][0] and "can.p_max_rad" in rep["problems"][0]
+    ch = chan()
+    with sim("mit", ch, "can.reply_id=0x21"):
+        rc, rep = check(capsys, ch)
+    assert rc == 1 and rep["problems"][0].startswith("drive register MST_ID (RID 7) is 0x21")
+
+
+def test_regs_reads_and_writes_only_with_write(capsys):
+    ch = chan()
+    with sim("mit", ch, "can.p_max_rad=0.5", "can.sim_timeout_s=0") as drive:
+        assert main(["can", "regs", "--channel", ch, "--json"]) == 1
+        rep = json.loads(capsys.readouterr().out)
+        assert rep["registers"]["PMAX"]["drive"] == 0.5 and rep["wrote"] == []
+        assert rep["registers"]["PMAX"]["teleop"] == 12.5 and not rep["registers"]["PMAX"]["ok"]
+        assert drive.prof.limits.p_max == 0.5                  # read only: nothing changed
+        assert main(["can", "regs", "--channel", ch, "--write",
+                     "--set", "can.drive_timeout_ms=20"]) == 0
+        out = capsys.readouterr().out
+        assert "writing PMAX (RID 21): 0.5 -> 12.5" in out
+        assert "writing TIMEOUT (RID 9): 0 -> 400" in out
+        assert drive.prof.limits.p_max == 12.5 and drive.timeout_s() == pytest.approx(0.02)
+        rc, rep = check(capsys, ch, "--set", "can.drive_timeout_ms=20")
+        assert rc == 0, rep["problems"]
+
+
+@pytest.mark.parametrize("proto", ["mit", "odrive"])
+def test_zero(capsys, proto):
+    ch = chan()
+    with sim(proto, ch, *HEAVY) as drive:
+        drive.x = 30.0                                           # the joint sits at 30 deg
+        assert main(["can", "zero", "--channel", ch, "--protocol", proto, "--json"]) == 0
+        rep = json.loads(capsys.readouterr().out)
+        if proto == "mit":
+            assert rep["before_rad"] == pytest.approx(0.5236, abs=1e-3)
+            assert abs(rep["after_rad"]) < 1e-3
+        else:                                   # ODrive: the offset for the config instead
+            assert rep["zero_offset_deg"] == pytest.approx(30.0, abs=1e-3)
+        assert main(["can", "zero", "--channel", ch, "--protocol", proto, "--software"]) == 0
+        out = capsys.readouterr().out
+        assert "zero_offset_deg = " in out
+        off = float(out.split("zero_offset_deg = ")[1].split()[0])
+        assert off == pytest.approx(0.0 if proto == "mit" else 30.0, abs=0.05)   # the 16-bit field
