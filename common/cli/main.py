@@ -32,6 +32,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "can scan": ("common.motors.cli_scan", "which motors answer on a CAN bus"),
     "can check": ("common.motors.cli_check", "registers, direction (--expect), a bounded torque "
                   "ramp, brake, disable, report"),
+    "can identify": ("common.motors.cli_identify", "excite one motor within bounds, fit inertia, "
+                     "viscous and Coulomb friction, print a TOML fragment"),
     "can zero": ("common.motors.cli_zero", "make the joint's present position its zero"),
     "can regs": ("common.motors.cli_regs", "a Damiao drive's registers beside teleop's config "
                  "(--write to write them)"),

@@ -1,0 +1,163 @@
+"""`teleop can identify`: the pure relay and fit, and the command against simulated drives with
+known inertia and friction (both protocols), its bounds and its exit paths."""
+
+from __future__ import annotations
+
+import json
+import signal
+import threading
+import time
+import uuid
+
+import numpy as np
+import pytest
+
+from common.cli.main import main
+from common.config import load_config
+from common.motors import identify as ident
+from sim.can_motor import SimMitMotor, SimOdrive
+
+# (J kg·m², b N·m·s/rad, Fc N·m): a bare light rotor, a DM-J4310's own rotor through its gear,
+# the paper's joint at the shipped scale, 5× it
+PLANTS = [(2e-4, 0.002, 0.005), (1.8e-3, 0.01, 0.02), (0.0143, 0.03, 0.05), (0.07, 0.05, 0.1)]
+
+
+def simulate(j: float, b: float, c: float, p: ident.RelayParams, seconds: float, dt=1e-3):
+    """The relay on an exact plant (ZOH torque, fine Euler steps), sampled at each command."""
+    x = v = 0.0
+    st = ident.RelayState()
+    rec = []
+    sub = 20
+    for i in range(int(seconds / dt)):
+        t = i * dt
+        st, tau = ident.relay_step(st, p, t, x, v)
+        rec.append((t, tau, x, v))
+        for _ in range(sub):
+            h = dt / sub
+            a = (tau - b * v - c * np.sign(v)) / j
+            v += a * h
+            x += v * h
+    return np.array(rec)
+
+
+@pytest.mark.parametrize("plant", PLANTS)
+def test_relay_stays_inside_its_bounds_and_the_fit_is_exact(plant):
+    j, b, c = plant
+    p = ident.RelayParams(torque_nm=0.3, angle_rad=0.3, speed_rad_s=2.0, offset_nm=1.2 * c)
+    probe = ident.Probe(1.2 * c, j)
+    p = ident.main_pass(probe, p, 0.15, 0.3)
+    r = simulate(j, b, c, p, 4.0)
+    t, tau, x, v = r.T
+    assert np.abs(x).max() <= 0.3 * 1.05 and np.abs(v).max() <= 2.0 * 1.1
+    assert np.abs(tau).max() <= 0.3 + 1e-12
+    f = ident.fit(t, tau, t, x, v)
+    assert f.inertia_kg_m2 == pytest.approx(j, rel=0.01)
+    assert f.damping_nm_s_rad == pytest.approx(b, rel=0.02)
+    assert f.coulomb_nm == pytest.approx(c, rel=0.02)
+
+
+def chan() -> str:
+    return "id-" + uuid.uuid4().hex[:8]
+
+
+def drive(proto: str, ch: str, plant, *sets: str):
+    j, b, c = plant
+    # a loaded 2-core host stalls threads for tens of ms now and then: the drive's and the
+    # host's watchdogs are not what these tests are about
+    cfg = load_config(None, [f'can.channel="{ch}"', f"can.sim_inertia_kg_m2={j}",
+                             f"can.sim_damping_nm_s_rad={b}", f"can.sim_coulomb_nm={c}",
+                             "can.sim_timeout_s=0.5", *sets])
+    return (SimMitMotor if proto == "mit" else SimOdrive)(cfg)
+
+
+def identify(ch: str, proto: str, *extra: str) -> int:
+    return main(["can", "identify", "--channel", ch, "--protocol", proto,
+                 "--set", "can.watchdog_timeout_s=0.3", "--set", "can.reply_timeout_s=0.05",
+                 *extra])
+
+
+def energised(d) -> bool:
+    return bool(getattr(d, "enabled", False)) or getattr(d, "state", 1) != 1
+
+
+def ends_disabled(d, within_s: float = 1.0) -> bool:
+    """The drive is (or within a moment, once its thread has read the disable frames) off."""
+    end = time.monotonic() + within_s
+    while energised(d) and time.monotonic() < end:
+        time.sleep(0.002)
+    return not energised(d)
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("proto", ["mit", "odrive"])
+@pytest.mark.parametrize("plant", [PLANTS[0], PLANTS[1], PLANTS[3]], ids=["bare", "dm4310", "5x"])
+def test_identify_recovers_the_drive_within_5_percent(capsys, proto, plant):
+    ch = chan()
+    with drive(proto, ch, plant) as d:
+        assert identify(ch, proto, "--json") == 0
+        rep = json.loads(capsys.readouterr().out)
+        assert ends_disabled(d)
+    j, b, c = plant
+    assert rep["inertia_kg_m2"] == pytest.approx(j, rel=0.05)
+    assert rep["damping_nm_s_rad"] == pytest.approx(b, rel=0.05)
+    assert rep["coulomb_nm"] == pytest.approx(c, rel=0.05)
+    bounds = rep["bounds"]
+    assert rep["peak_angle_deg"] <= bounds["max_angle_deg"]
+    assert rep["peak_speed_rad_s"] <= bounds["max_speed_rad_s"]
+    assert rep["peak_torque_nm"] <= bounds["torque_nm"]
+    assert rep["fit_rms"] < 0.05 * bounds["torque_nm"]
+
+
+@pytest.mark.timeout(60)
+def test_identify_prints_a_fragment_that_loads(capsys, tmp_path):
+    ch = chan()
+    with drive("mit", ch, PLANTS[2]):
+        assert identify(ch, "mit", "--duration-s", "2") == 0
+    frag = capsys.readouterr().out
+    path = tmp_path / "motor.toml"
+    path.write_text(frag)
+    cfg = load_config(path)
+    # J = M · k_t · k_θ at the shipped scale
+    assert cfg.nominal.mass * 0.1 * 180 / np.pi == pytest.approx(PLANTS[2][0], rel=0.05)
+    assert cfg.can.sim_inertia_kg_m2 == pytest.approx(PLANTS[2][0], rel=0.05)
+
+
+@pytest.mark.timeout(60)
+def test_identify_refuses_torque_beyond_the_config(capsys):
+    assert main(["can", "identify", "--channel", chan(), "--torque-nm", "5"]) == 2
+    assert "--torque-nm 5.0: must be in (0, can.max_torque_nm = 2]" in capsys.readouterr().err
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("proto", ["mit", "odrive"])
+def test_a_drive_fault_stops_it_and_the_motor_is_off(capsys, proto):
+    ch = chan()
+    with drive(proto, ch, PLANTS[2], 'can.sim_fault="error"', "can.sim_fault_after_s=1.0") as d:
+        assert identify(ch, proto) == 1
+        out = capsys.readouterr().out
+        assert out.startswith("identify stopped, motor disabled:") and len(out.splitlines()) == 1
+        assert ends_disabled(d)
+
+
+@pytest.mark.timeout(60)
+def test_ctrl_c_stops_it_and_the_motor_is_off(capsys):
+    ch = chan()
+    main_thread = threading.main_thread().ident
+    with drive("mit", ch, PLANTS[2]) as d:
+        seen = []
+
+        def interrupt():
+            end = time.monotonic() + 10
+            while not energised(d) and time.monotonic() < end:
+                time.sleep(0.005)
+            seen.append(energised(d))
+            time.sleep(0.5)
+            signal.pthread_kill(main_thread, signal.SIGINT)
+        th = threading.Thread(target=interrupt)
+        th.start()
+        try:
+            assert identify(ch, "mit") == 130
+        finally:
+            th.join(timeout=15)
+        assert seen == [True]                          # it was running when interrupted
+        assert ends_disabled(d)
