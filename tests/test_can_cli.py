@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import time
 import uuid
+from pathlib import Path
 
 import pytest
 
@@ -13,6 +14,7 @@ from common.config import load_config
 from sim.can_motor import SimMitMotor, SimOdrive
 
 pytestmark = pytest.mark.timeout(60)
+DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
 
 
 def chan() -> str:
@@ -98,15 +100,17 @@ def test_bench_can_prints_figures(capsys):
     assert all(r["n"] + r["late"] == 50 and r["n"] > 0 for r in rows)
 
 
-@pytest.mark.parametrize("name", ["master-can-dm4310.toml", "slave-can-ak80-6.toml"])
+@pytest.mark.parametrize("name", sorted(p.name for p in DEPLOY.glob("*-can-*.toml")
+                                         if "-can-sim" not in p.name))
 def test_example_configs_load_and_drive_a_simulated_motor(name):
-    from pathlib import Path
-    from common.motors.driver import MitMotor
-    path = Path(__file__).resolve().parents[1] / "deploy" / name
+    path = DEPLOY / name
     cfg = load_config(path, ['can.interface="virtual"', f'can.channel="{chan()}"',
                              "can.watchdog_timeout_s=0.2"])
-    assert cfg.actuator.kind == "mit"
-    with SimMitMotor(cfg), MitMotor(cfg, "master") as m:
+    assert cfg.actuator.kind in ("mit", "odrive")
+    from common.actuator import open_actuator
+    from sim.can_motor import make_sim_can_motor
+    with make_sim_can_motor(cfg.actuator.kind, cfg), open_actuator(cfg.actuator.kind, cfg,
+                                                                    "master") as m:
         m.enable()
         m.command(1.0)
         assert not m.read().fault

@@ -152,3 +152,58 @@ def test_netns_script_is_valid_bash_with_strict_mode():
     text = (DEPLOY / "netns-pair.sh").read_text()
     assert "set -euo pipefail" in text and "trap cleanup EXIT" in text and "timeout" in text
     subprocess.run(["bash", "-n", str(DEPLOY / "netns-pair.sh")], check=True, timeout=10)
+
+
+# -- real-motor files: one master and one slave file per supported motor family ---------------
+
+FAMILIES = ("dm4310", "ak80-6", "odrive")
+
+
+def motor_file(role: str, family: str) -> Path:
+    return DEPLOY / f"{role}-can-{family}.toml"
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_motor_files_compose_with_the_network_file(family):
+    from common.config import load_layers
+    for role in ("master", "slave"):
+        net, motor = DEPLOY / f"{role}.toml", motor_file(role, family)
+        cfg, src = load_layers([net, motor])
+        assert cfg.actuator.kind == ("odrive" if family == "odrive" else "mit")
+        assert src["actuator.kind"] == f"file {motor}"            # the motor file wins
+        assert cfg.link.shared_clock is False and cfg.zenoh.scouting == "off"
+        assert src["link.shared_clock"] == f"file {net}"
+        # a motor file holds only the motor's keys: nothing of the network
+        assert not any(k.startswith(("link.", "zenoh.")) and s == f"file {motor}"
+                       for k, s in src.items())
+    m, s = (load_config([DEPLOY / f"{r}.toml", motor_file(r, family)]).can
+            for r in ("master", "slave"))
+    # the two sides' force and position units must be the same for the coupling to mean anything
+    for key in ("torque_nm_per_unit", "position_deg_per_rad", "max_torque_nm", "profile",
+                "p_max_rad", "v_max_rad_s", "t_max_nm"):
+        assert getattr(m, key) == getattr(s, key), key
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("family", FAMILIES)
+@pytest.mark.parametrize("role", ["master", "slave"])
+def test_each_motor_file_passes_can_check_on_a_simulated_drive(capsys, role, family):
+    """The shipped file as it is, only the bus substituted: its ranges match the simulated
+    drive's registers (built from the same file), its bounds let a check pass."""
+    import uuid
+    from common.cli.main import main
+    from sim.can_motor import make_sim_can_motor
+    files = [DEPLOY / f"{role}.toml", motor_file(role, family)]
+    bus = ['can.interface="virtual"', f'can.channel="deploy-{uuid.uuid4().hex[:8]}"']
+    # a loaded test host stalls threads for tens of ms: not what this test is about
+    lenient = ["can.watchdog_timeout_s=0.3", "can.reply_timeout_s=0.05",
+               "can.max_missed_replies=200"]
+    cfg = load_config(files, [*bus, "can.sim_inertia_kg_m2=0.0018", "can.sim_coulomb_nm=0.01",
+                              "can.sim_timeout_s=0.5"])
+    with make_sim_can_motor(cfg.actuator.kind, cfg):
+        rc = main(["can", "check", "--json", *sum((["--config", str(f)] for f in files), []),
+                   *sum((["--set", s] for s in [*bus, *lenient]), [])])
+    rep = json.loads(capsys.readouterr().out)
+    assert rc == 0, rep["problems"]
+    if family == "dm4310":
+        assert rep["registers"]["VMAX"] == 10.0 and rep["registers"]["TMAX"] == 4.0

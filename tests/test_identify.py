@@ -73,6 +73,7 @@ def drive(proto: str, ch: str, plant, *sets: str):
 def identify(ch: str, proto: str, *extra: str) -> int:
     return main(["can", "identify", "--channel", ch, "--protocol", proto,
                  "--set", "can.watchdog_timeout_s=0.3", "--set", "can.reply_timeout_s=0.05",
+                 "--set", "can.max_missed_replies=200",
                  *extra])
 
 
