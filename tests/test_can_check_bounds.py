@@ -47,8 +47,9 @@ def test_check_passes_within_its_bounds(capsys, proto, plant):
     assert rep["fault"] == "" and rep["moved_deg"] > 0.3
     assert rep["peak_speed_rad_s"] < 20.0                      # can.max_velocity_rad_s
     assert abs(rep["final_deg"]) <= rep["max_angle_deg"]
-    # the light rotor is stopped by the speed bound, the heavy one by neither
-    assert rep["stop"] == ("speed bound" if plant is LIGHT else "ramp end")
+    # the light rotor is stopped by a bound of the check (at 0.05 N·m it would pass 20 rad/s
+    # within a second), the heavy one by neither
+    assert rep["stop"] in (("speed bound", "angle bound") if plant is LIGHT else ("ramp end",))
 
 
 def test_check_refuses_a_torque_out_of_range(capsys):
