@@ -84,8 +84,9 @@ class Bounds:
                               f"half of --max-angle-deg")
         if not 0.0001 <= args.period_s <= 0.01:
             raise ConfigError(f"--period-s {args.period_s}: must be in [0.0001, 0.01] s")
-        if args.expect and not 0 < args.expect_deg < args.max_angle_deg * 10:
-            raise ConfigError(f"--expect-deg {args.expect_deg}: must be > 0")
+        if args.expect and not (0 < args.expect_deg <= 90 and 0 < args.expect_window_s <= 60):
+            raise ConfigError(f"--expect-deg {args.expect_deg} / --expect-window-s "
+                              f"{args.expect_window_s}: need 0 < deg ≤ 90, 0 < s ≤ 60")
         self.torque_nm = abs(t)
         self.sign = 1.0 if t > 0 else -1.0
         self.speed_rad_s = v
@@ -225,7 +226,6 @@ def run(args: argparse.Namespace) -> int:
                     expect_phase(loop, args, b, c, report, problems)
                 if not problems:
                     torque_phase(loop, args, b, c, report)
-                m.disable()
             except ActuatorError as err:
                 report["error"] = str(err)
                 problems.append(str(err))
@@ -239,6 +239,10 @@ def run(args: argparse.Namespace) -> int:
         problems.append(f"no motion in the commanded direction (moved {moved} deg, need "
                         f"{args.min_motion_deg:g}); check the load or the wiring, or use "
                         f"--no-motion")
+    if "final_deg" in report and abs(report["final_deg"]) > b.angle_deg:
+        problems.append(f"the joint ended {report['final_deg']} deg from its start, beyond "
+                        f"--max-angle-deg {b.angle_deg:g} (a load pulling it, or too little "
+                        f"braking torque)")
     if "peak_speed_rad_s" in report and report["peak_speed_rad_s"] >= c.max_velocity_rad_s:
         problems.append(f"the joint reached {report['peak_speed_rad_s']} rad/s, the velocity "
                         f"limit can.max_velocity_rad_s = {c.max_velocity_rad_s:g}")
