@@ -7,11 +7,12 @@
    has the wrong `can.direction`, which no motion under its own torque can reveal (the sign
    flips both the command and the measurement).
 3. A torque ramp toward + (toward − for a negative --torque-nm) from 0 to |--torque-nm| over
-   --duration-s, which stops as soon as the joint has turned --max-angle-deg / 2 or reaches
-   --max-speed-rad-s, then brakes (torque against the motion) until it is still, then disables.
-   Braking from the trigger point takes at most the distance the ramp took to get there, so the
-   joint stays within --max-angle-deg; a light unloaded rotor stops at the speed bound long
-   before the drive's velocity limit, a heavy one at the end of the ramp.
+   --duration-s, scaled down as the joint nears --max-angle-deg / 2 or --max-speed-rad-s and
+   stopped at 90 % of either, then braking (the ramp's torque against the motion) until the
+   joint is still, then disable. Braking from the trigger point takes at most the distance the
+   ramp took to get there, so the joint stays within --max-angle-deg; a light unloaded rotor
+   stops at the speed bound long before the drive's velocity limit, a heavy one at the end of
+   the ramp.
 
 Passes (exit 0) if every step did; the report names what failed otherwise, one line each.
 """
@@ -30,6 +31,7 @@ from common.motors.cli_common import add_bus_arguments, config_from, protocol_of
 from common.runtime.signals import raise_on_sigterm
 
 TORQUE_CAP_NM = 1.0          # a check needs little torque; more is an identify or a run
+TRIGGER = 0.9                # share of a bound at which the ramp stops (the push fades to it)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -179,15 +181,20 @@ def torque_phase(loop: _Loop, args, b: Bounds, c, report: dict) -> None:
     stop = "ramp end"
     level = 0.0
     fb = None
+    fb = loop.tick(0.0)
     for i in range(n):
         level = b.torque_nm * (i + 1) / n
-        fb = loop.tick(level * per_nm)
-        if abs(fb.position - x0) >= b.angle_deg / 2:
+        # the push fades out toward each bound: near one the torque is small, so a stall of the
+        # host (the drive holds the last torque meanwhile) cannot carry the joint far past it
+        angle_left = 1.0 - abs(fb.position - x0) / (b.angle_deg / 2)
+        speed_left = 1.0 - abs(fb.velocity) * loop.k / b.speed_rad_s
+        if angle_left <= 1.0 - TRIGGER:
             stop = "angle bound"
             break
-        if abs(fb.velocity) * loop.k >= b.speed_rad_s:
+        if speed_left <= 1.0 - TRIGGER:
             stop = "speed bound"
             break
+        fb = loop.tick(level * per_nm * max(0.0, angle_left) * max(0.0, speed_left))
     moved = fb.position - x0
     peak = loop.peak_speed
     # brake: torque against the motion, at most the level reached, until still or reversed

@@ -34,11 +34,13 @@ from common.motors.cli_common import add_bus_arguments, config_from, protocol_of
 from common.runtime.signals import raise_on_sigterm
 
 ANGLE_MARGIN = 0.6           # the relay aims at this share of the angle bound
-SPEED_MARGIN = 0.7           # and of the speed bound
+SPEED_MARGIN = 0.5           # and of the speed bound (a host stall, the torque held meanwhile,
+                            # must not carry it past the bound)
 PROBE_S = 2.0               # the probe ramp reaches --torque-nm in this time
 PROBE_SPEED = 0.3           # the probe ends at this share of the relay's speed
 PROBE_MOVING = 0.03         # share of the relay's speed that counts as moving
-ACCEL_TIME_S = 0.15
+ACCEL_TIME_S = 0.2
+STALE_TICKS = 5             # ticks without a fresh state after which the torque is held at 0
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -53,6 +55,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration-s", type=float, default=4.0, help="main pass length (1-30 s)")
     p.add_argument("--window-s", type=float, default=0.05, help="fit window (s)")
     p.add_argument("--period-s", type=float, default=0.001, help="command period")
+    p.add_argument("--skip-registers", action="store_true",
+                   help="Damiao: do not read and compare the drive's registers first")
     p.add_argument("--json", action="store_true")
 
 
@@ -97,12 +101,16 @@ class Run:
         self.peak_torque = 0.0
         self.next = time.perf_counter()
         self.x = self.v = 0.0
+        self.stale = 0
 
     def tick(self, tau_nm: float) -> None:
         fb = self.m.read()
         if fb.fault:
             raise ActuatorError(fb.fault)
         x, v = fb.position * self.k - self.x0, fb.velocity * self.k
+        self.stale = 0 if fb.fresh else self.stale + 1
+        if self.stale > STALE_TICKS:
+            tau_nm = 0.0            # no news of the joint: do not push it blind
         if fb.fresh:
             self.t_fb.append(fb.t_ns * 1e-9)
             self.xs.append(x)
@@ -253,6 +261,18 @@ def run(args: argparse.Namespace) -> int:
     c = cfg.can
     lim = Limits(args, c)
     raise_on_sigterm()
+    from common.motors.cli_check import read_registers
+    from common.motors.driver import mit_profile
+    if proto == "mit" and mit_profile(c).vendor == "damiao" and not args.skip_registers:
+        # ranges that differ from the drive's scale every torque and position: nothing to fit
+        regs: dict = {}
+        problems: list[str] = []
+        read_registers(cfg, regs, problems)
+        if problems:
+            msg = f"identify: not started: {problems[0]}"
+            print(json.dumps({"ok": False, "error": msg, "problems": problems}) if args.json
+                  else "\n".join([msg, *problems[1:]]))
+            return 1
     with open_actuator(proto, cfg, "identify") as m:
         try:
             rep = identify(m, c, lim, args)
