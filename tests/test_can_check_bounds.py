@@ -4,12 +4,17 @@ Damiao registers; `teleop can zero` and `teleop can regs`. Simulated drives on v
 from __future__ import annotations
 
 import json
+import time
 import uuid
 
+import can as pycan
 import pytest
 
 from common.cli.main import main
 from common.config import load_config
+from common.motors import mit
+from common.motors.driver import MitMotor, to_message
+from common.motors.frame import Frame
 from sim.can_motor import SimMitMotor, SimOdrive
 
 pytestmark = pytest.mark.timeout(60)
@@ -129,3 +134,26 @@ def test_zero(capsys, proto):
         assert "zero_offset_deg = " in out
         off = float(out.split("zero_offset_deg = ")[1].split()[0])
         assert off == pytest.approx(0.0 if proto == "mit" else 30.0, abs=0.05)   # the 16-bit field
+
+
+def test_a_late_register_reply_is_not_taken_for_a_state():
+    """A register reply on the drive's reply id while the driver runs (another tool's read
+    answered late) must not read as "drive reports disabled"."""
+    ch = chan()
+    cfg = load_config(None, [f'can.channel="{ch}"', "can.watchdog_timeout_s=0.3",
+                             "can.sim_inertia_kg_m2=0.0143", "can.reply_timeout_s=0.05",
+                             "can.max_missed_replies=200"])
+    spy = pycan.Bus(interface="virtual", channel=ch)
+    try:
+        with SimMitMotor(cfg), MitMotor(cfg, "master") as m:
+            m.enable()
+            for _ in range(20):
+                m.read()
+                m.command(0.1)
+                spy.send(to_message(Frame(0x11, bytes((1, 0, mit.DM_OP_READ, mit.DM_RID_PMAX))
+                                          + bytes(4))))
+                time.sleep(0.002)
+            assert m.read().fault == ""
+            assert m.status()["foreign"] >= 20
+    finally:
+        spy.shutdown()

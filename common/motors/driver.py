@@ -620,6 +620,13 @@ class MitMotor(CanMotor):
                                  msg.arbitration_id, data):
             self.counters["foreign"] += 1
             return
+        if self.prof.vendor == "damiao":
+            svc = mit.dm_parse_service(data)
+            if svc is not None and svc[0] == self.c.motor_id:
+                # a register reply nobody waits for (a `teleop can regs` or `can check` read
+                # answered late): not a state, whose byte 0 would read as status 0 (disabled)
+                self.counters["foreign"] += 1
+                return
         fb = mit.unpack_reply(self.prof, data)
         with self._cond:
             if self._pending:
