@@ -253,6 +253,9 @@ def run(args: argparse.Namespace) -> int:
     if "peak_speed_rad_s" in report and report["peak_speed_rad_s"] >= c.max_velocity_rad_s:
         problems.append(f"the joint reached {report['peak_speed_rad_s']} rad/s, the velocity "
                         f"limit can.max_velocity_rad_s = {c.max_velocity_rad_s:g}")
+    if not args.expect:
+        report["direction"] = ("not checked: can.direction is only checked with --expect + "
+                               "(or -) and a hand motion")
     report["ok"] = not problems
     report["problems"] = problems
     if args.json:
