@@ -122,8 +122,9 @@ def test_identify_recovers_the_drive_within_5_percent(capsys, proto, plant):
 @pytest.mark.timeout(60)
 def test_identify_prints_a_fragment_that_loads(capsys, tmp_path):
     ch = chan()
-    with drive("mit", ch, PLANTS[2]):
+    with drive("mit", ch, PLANTS[2]) as d:
         assert identify(ch, "mit", "--duration-s", "2") == 0
+        assert ends_disabled(d)                        # the normal exit path disables too
     frag = capsys.readouterr().out
     path = tmp_path / "motor.toml"
     path.write_text(frag)

@@ -174,13 +174,20 @@ class Run:
 
         MIT (request/response): a reply holds the drive's state when the command it answers
         arrived, which is also when that command's torque began: the state is stamped with that
-        command's time, so a reply delayed by the bus or a busy host shifts neither. ODrive's
-        cyclic estimates are stamped when they arrived."""
+        command's time, so a reply delayed by the bus or a busy host shifts neither. The command
+        it answers is the one sent closest to a median command → reply cycle before it arrived
+        (the last one before it, when the cycle is shorter than a period). ODrive's cyclic
+        estimates are stamped when they arrived."""
         end = len(self.t_cmd) if end_cmd is None else end_cmd
         t_all = np.asarray(self.t_cmd)
         t = np.asarray(self.t_fb)
         if getattr(self.m, "kind", "") == "mit":
-            k = np.searchsorted(t_all, t, side="right") - 1
+            cycle = _cycle_s(self.m)
+            sent = t - (cycle if math.isfinite(cycle) else 0.0)
+            k = np.searchsorted(t_all, sent, side="left")
+            lo, hi = np.clip(k - 1, 0, len(t_all) - 1), np.clip(k, 0, len(t_all) - 1)
+            k = np.where(np.abs(t_all[hi] - sent) < np.abs(t_all[lo] - sent), hi, lo)
+            k = np.minimum(k, np.searchsorted(t_all, t, side="right") - 1)   # sent before it
             t = np.where(k >= 0, t_all[np.maximum(k, 0)], -np.inf)
         t_cmd = t_all[first_cmd:end]
         sel = (t >= t_cmd[0]) & (t <= t_cmd[-1])
