@@ -97,23 +97,11 @@ class Bounds:
 
 def read_registers(cfg, report: dict, problems: list[str]) -> None:
     from common.motors import registers as regs
-    from common.motors.driver import open_bus
-    bus = open_bus(cfg.can)
-    try:
-        got = regs.read_all(bus, cfg.can.motor_id, cfg.can.enable_timeout_s / 5)
-    finally:
-        bus.shutdown()
-    have = {k: (r.value if r is not None else None) for k, r in got.items()}
-    report["registers"] = {k: v for k, v in have.items()}
-    if all(v is None for v in have.values()):
-        problems.append(f"no answer to a register read on 0x7FF from motor 0x{cfg.can.motor_id:02X}"
-                        f" (check power, ids and bitrate; --skip-registers if the firmware has "
-                        f"no register service)")
-        return
-    problems.extend(regs.mismatches(have, cfg.can))
-    if have.get("TIMEOUT") == 0 and cfg.can.drive_timeout_ms <= 0:
-        report["warning"] = ("the drive's own watchdog (TIMEOUT) is off and can.drive_timeout_ms "
-                             "is 0: a killed host leaves its last torque on")
+    have, found, warning = regs.check_config(cfg)
+    report["registers"] = have
+    problems.extend(found)
+    if warning:
+        report["warning"] = warning
 
 
 class _Loop:

@@ -268,13 +268,11 @@ def run(args: argparse.Namespace) -> int:
     c = cfg.can
     lim = Limits(args, c)
     raise_on_sigterm()
-    from common.motors.cli_check import read_registers
+    from common.motors import registers
     from common.motors.driver import mit_profile
     if proto == "mit" and mit_profile(c).vendor == "damiao" and not args.skip_registers:
         # ranges that differ from the drive's scale every torque and position: nothing to fit
-        regs: dict = {}
-        problems: list[str] = []
-        read_registers(cfg, regs, problems)
+        _, problems, _ = registers.check_config(cfg)
         if problems:
             msg = f"identify: not started: {problems[0]}"
             print(json.dumps({"ok": False, "error": msg, "problems": problems}) if args.json

@@ -129,3 +129,25 @@ def write(bus, motor_id: int, name: str, value: float | int, timeout_s: float
     rid = DM_REGISTERS[name][0]
     return _exchange(bus, motor_id, mit.dm_write_register(motor_id, rid, value), mit.DM_OP_WRITE,
                      rid, timeout_s)
+
+
+def check_config(cfg) -> tuple[dict[str, float | int | None], list[str], str]:
+    """Read the drive's registers on a bus of its own and compare them with `cfg`:
+    (values, one line per problem, a warning or ''). Nothing is enabled or written."""
+    from common.motors.driver import open_bus
+    c = cfg.can
+    bus = open_bus(c)
+    try:
+        got = read_all(bus, c.motor_id, c.enable_timeout_s / 5)
+    finally:
+        bus.shutdown()
+    have = {k: (r.value if r is not None else None) for k, r in got.items()}
+    if all(v is None for v in have.values()):
+        return have, [f"no answer to a register read on 0x7FF from motor 0x{c.motor_id:02X} "
+                      f"(check power, ids and bitrate; --skip-registers if the firmware has no "
+                      f"register service)"], ""
+    warning = ""
+    if have.get("TIMEOUT") == 0 and c.drive_timeout_ms <= 0:
+        warning = ("the drive's own watchdog (TIMEOUT) is off and can.drive_timeout_ms is 0: a "
+                   "killed host leaves its last torque on")
+    return have, mismatches(have, c), warning
