@@ -68,8 +68,8 @@ def test_check_refuses_a_torque_out_of_range(capsys):
 def test_expect_catches_a_wrong_direction(capsys, proto):
     # the simulated operator stands for a hand moving the joint + from the enable on, then
     # letting go
-    hand = ('operator.kind="script"', "operator.script=[[0.0, 0.0], [0.3, 8.0], [0.6, 8.0]]",
-            "can.sim_operator=true", *HEAVY)
+    hand = ('operator.kind="script"', "operator.script=[[0.0, 0.0], [0.3, 8.0], [0.5, 8.0]]",
+            "operator.stiffness=2.0", "operator.damping=0.1", "can.sim_operator=true", *HEAVY)
     ch = chan()
     with sim(proto, ch, *hand):
         rc, rep = check(capsys, ch, "--protocol", proto, "--expect", "+")

@@ -31,6 +31,7 @@ from common.motors.cli_common import add_bus_arguments, config_from, protocol_of
 from common.runtime.signals import raise_on_sigterm
 
 TORQUE_CAP_NM = 1.0          # a check needs little torque; more is an identify or a run
+LET_GO_S = 1.0               # after the hand motion, time to let go of the joint
 TRIGGER = 0.9                # share of a bound at which the ramp stops (the push fades to it)
 
 
@@ -152,11 +153,13 @@ def expect_phase(loop: _Loop, args, b: Bounds, c, report: dict, problems: list[s
         return
     if not args.json:
         print("direction OK; let go of the joint", flush=True)
+    # wait until the hand is off: a grace time first (a joint held still by the hand looks
+    # like a released one), then until it is still
     still = 0
-    for _ in range(round(2.0 / loop.period)):           # wait until the hand is off
+    for i in range(round((LET_GO_S + 2.0) / loop.period)):
         fb = loop.tick(0.0)
         still = still + 1 if abs(fb.velocity) * loop.k < 0.05 else 0
-        if still * loop.period >= 0.2:
+        if i * loop.period >= LET_GO_S and still * loop.period >= 0.2:
             break
 
 
