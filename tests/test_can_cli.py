@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import time
 import uuid
+from pathlib import Path
 
 import pytest
 
@@ -13,6 +14,7 @@ from common.config import load_config
 from sim.can_motor import SimMitMotor, SimOdrive
 
 pytestmark = pytest.mark.timeout(60)
+DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
 
 
 def chan() -> str:
@@ -30,6 +32,17 @@ def test_scan_finds_exactly_the_mit_motors_present(capsys):
     found = json.loads(capsys.readouterr().out)["found"]
     assert [f["motor_id"] for f in found] == [1, 3]
     assert [f["reply_id"] for f in found] == [0x11, 0x13]
+
+
+def test_scan_honours_the_configured_reply_id(capsys):
+    ch = chan()
+    with SimMitMotor(sim_cfg(ch, "can.reply_id=0")):          # a Damiao with MST_ID 0
+        assert main(["can", "scan", "--channel", ch, "--last-id", "3", "--json"]) == 1
+        capsys.readouterr()
+        assert main(["can", "scan", "--channel", ch, "--last-id", "3", "--set", "can.reply_id=0",
+                     "--json"]) == 0
+    found = json.loads(capsys.readouterr().out)["found"]
+    assert [(f["motor_id"], f["reply_id"]) for f in found] == [(1, 0)]
 
 
 def test_scan_cubemars_and_odrive(capsys):
@@ -73,6 +86,9 @@ def test_check_reports_a_faulty_motor(capsys):
 
 def test_check_with_no_motor_is_one_line(capsys):
     assert main(["can", "check", "--channel", chan(), "--set", "can.enable_timeout_s=0.1"]) == 1
+    assert "no answer to a register read on 0x7FF" in capsys.readouterr().out
+    assert main(["can", "check", "--channel", chan(), "--set", "can.enable_timeout_s=0.1",
+                 "--skip-registers"]) == 1
     assert "no answer to disable (FD) within 0.1 s" in capsys.readouterr().out
 
 
@@ -84,15 +100,17 @@ def test_bench_can_prints_figures(capsys):
     assert all(r["n"] + r["late"] == 50 and r["n"] > 0 for r in rows)
 
 
-@pytest.mark.parametrize("name", ["master-can-dm4310.toml", "slave-can-ak80-6.toml"])
+@pytest.mark.parametrize("name", sorted(p.name for p in DEPLOY.glob("*-can-*.toml")
+                                         if "-can-sim" not in p.name))
 def test_example_configs_load_and_drive_a_simulated_motor(name):
-    from pathlib import Path
-    from common.motors.driver import MitMotor
-    path = Path(__file__).resolve().parents[1] / "deploy" / name
+    path = DEPLOY / name
     cfg = load_config(path, ['can.interface="virtual"', f'can.channel="{chan()}"',
                              "can.watchdog_timeout_s=0.2"])
-    assert cfg.actuator.kind == "mit"
-    with SimMitMotor(cfg), MitMotor(cfg, "master") as m:
+    assert cfg.actuator.kind in ("mit", "odrive")
+    from common.actuator import open_actuator
+    from sim.can_motor import make_sim_can_motor
+    with make_sim_can_motor(cfg.actuator.kind, cfg), open_actuator(cfg.actuator.kind, cfg,
+                                                                    "master") as m:
         m.enable()
         m.command(1.0)
         assert not m.read().fault

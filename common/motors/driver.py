@@ -537,6 +537,10 @@ class MitMotor(CanMotor):
                                 f"({mit.DM_STATUS.get(st, 'unknown')}); clear it and retry")
         if self.prof.vendor == "damiao" and c.drive_timeout_ms > 0:
             ticks = round(c.drive_timeout_ms * 20)          # 50 µs ticks
+            # a write to the drive is said, every time (it outlives this process in RAM)
+            log.warning("%s: writing the drive's TIMEOUT register (RID 9) = %d × 50 µs "
+                        "(%g ms, can.drive_timeout_ms; RAM)", self.label, ticks,
+                        c.drive_timeout_ms)
             self._reg_pending = True
             self._request(mit.dm_write_register(c.motor_id, mit.DM_RID_TIMEOUT, ticks),
                           "write of the TIMEOUT register")
@@ -570,6 +574,13 @@ class MitMotor(CanMotor):
                                  msg.arbitration_id, data):
             self.counters["foreign"] += 1
             return
+        if self.prof.vendor == "damiao":
+            svc = mit.dm_parse_service(data)
+            if svc is not None and svc[0] == self.c.motor_id:
+                # a register reply nobody waits for (a `teleop can regs` or `can check` read
+                # answered late): not a state, whose byte 0 would read as status 0 (disabled)
+                self.counters["foreign"] += 1
+                return
         fb = mit.unpack_reply(self.prof, data)
         with self._cond:
             if self._pending:
