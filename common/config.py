@@ -198,31 +198,45 @@ class MeasurementConfig:
                                        lo=0.0, lo_open=True)
     levant_accel_bound: float = fld(2000.0, "levant: bound L on |acceleration| (deg/s²)",
                                     lo=0.0, lo_open=True)
+    estimate_feeds: str = fld("all", "what the state estimate feeds: all (estimator, law and "
+                              "packet) or estimators (the law and the packet keep the "
+                              "measurement)", choices=("all", "estimators"))
+    sigma_dead_zone_dps: float = fld(0.0, "SMADO/ASMADO: the assist (13) and the adaptive law "
+                                     "(14) see σ through a dead zone of this half-width, sized "
+                                     "to the sensor's noise floor (deg/s; 0 = σ itself)", lo=0.0)
+    chi_boundary_layer_dps: float = fld(0.0, "ASMADO: sign(χ) of (6)–(8) becomes sat(χ/δ) "
+                                        "with this δ (deg/s; 0 = the paper's sign)", lo=0.0)
 
 
-# Each preset sets every key of [measurement] but `preset` (docs/real-sensors.md gives the sources).
+# Each preset sets every key of [measurement] but `preset` (docs/real-sensors.md gives the sources;
+# the dead zone on σ and the layer on χ are the values of its sweep that miss the ranking
+# by the least factor).
 MEASUREMENT_PRESETS: dict[str, dict[str, Any]] = {
     # the paper's plant read without error: today's default, to the bit
     "exact": {"mode": "exact", "counts_per_rev": 16384, "gear_ratio": 1.0,
               "velocity_cutoff_hz": 200.0, "fields": "none", "delay_samples": 0,
               "state_estimate": "measured", "observer_bandwidth_hz": 10.0,
-              "levant_accel_bound": 2000.0},
+              "levant_accel_bound": 2000.0, "estimate_feeds": "all",
+              "sigma_dead_zone_dps": 0.0, "chi_boundary_layer_dps": 0.0},
     # a 14-bit absolute magnetic encoder on the joint (AS5047P/MT6835 class), read every sample
     "encoder14": {"mode": "quantized", "counts_per_rev": 16384, "gear_ratio": 1.0,
                   "velocity_cutoff_hz": 200.0, "fields": "none", "delay_samples": 0,
                   "state_estimate": "luenberger", "observer_bandwidth_hz": 10.0,
-                  "levant_accel_bound": 2000.0},
+                  "levant_accel_bound": 2000.0, "estimate_feeds": "all",
+                  "sigma_dead_zone_dps": 0.25, "chi_boundary_layer_dps": 2.0},
     # a 17-bit absolute encoder on the joint (servo-drive class)
     "encoder17": {"mode": "quantized", "counts_per_rev": 131072, "gear_ratio": 1.0,
                   "velocity_cutoff_hz": 200.0, "fields": "none", "delay_samples": 0,
                   "state_estimate": "luenberger", "observer_bandwidth_hz": 10.0,
-                  "levant_accel_bound": 2000.0},
+                  "levant_accel_bound": 2000.0, "estimate_feeds": "all",
+                  "sigma_dead_zone_dps": 0.1, "chi_boundary_layer_dps": 2.0},
     # Damiao DM-J4310-2EC: 14-bit rotor encoder behind 10:1, the drive's filtered-difference
     # velocity, the MIT reply's 16/12-bit fields at the factory ranges, one sample old
     "mit-dm-j4310": {"mode": "quantized", "counts_per_rev": 16384, "gear_ratio": 10.0,
                      "velocity_cutoff_hz": 200.0, "fields": "dm-j4310", "delay_samples": 1,
                      "state_estimate": "luenberger", "observer_bandwidth_hz": 10.0,
-                     "levant_accel_bound": 2000.0},
+                     "levant_accel_bound": 2000.0, "estimate_feeds": "all",
+                     "sigma_dead_zone_dps": 0.25, "chi_boundary_layer_dps": 2.0},
 }
 
 

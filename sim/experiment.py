@@ -67,7 +67,7 @@ class RunResult:
 
 def _group_key(cfg: Config) -> tuple:
     m = cfg.measurement
-    return (m.mode, m.fields != "none", m.delay_samples, m.state_estimate,
+    return (m.mode, m.fields != "none", m.delay_samples, m.state_estimate, m.estimate_feeds,
             cfg.sim.duration_s, cfg.sim.dt_s,
             cfg.sim.integrator, cfg.sim.substeps, cfg.operator.kind, str(cfg.operator.script),
             resolve_mode(cfg, networked=False))
@@ -267,7 +267,8 @@ def _side_params(cfgs: list[Config], dt: float, full_output: bool) -> SideParams
         timeout_s=float("inf"), ramp_s=c0.runtime.ramp_s, safe_damping=c0.runtime.safe_damping,
         hold_stiffness=c0.runtime.hold_stiffness,
         se=make_state_estimate(c0.measurement.state_estimate),
-        sp=_stack([state_estimate_params(c, dt) for c in cfgs], double=True))
+        sp=_stack([state_estimate_params(c, dt) for c in cfgs], double=True),
+        se_to_law=c0.measurement.estimate_feeds == "all")
 
 
 def _half(v: Any, B: int, side: int) -> Any:

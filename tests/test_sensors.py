@@ -208,11 +208,14 @@ PRESETS = ("encoder14", "encoder17", "mit-dm-j4310")
 def preset_runs():
     keys = [("exact", k, "default") for k in ("dob", "asmado")]
     keys += [(p, k, se) for p in PRESETS for k in ("dob", "asmado") for se in ("default", "measured")]
+    keys += [(p, "asmado", "paper") for p in PRESETS]
     cfgs = []
     for p, k, se in keys:
         ov = [f"measurement.preset={p}", f"estimator.kind={k}", "sim.duration_s=7"]
-        if se != "default":
+        if se == "measured":
             ov.append(f"measurement.state_estimate={se}")
+        elif se == "paper":      # the paper's sign terms, no dead zone
+            ov += ["measurement.sigma_dead_zone_dps=0", "measurement.chi_boundary_layer_dps=0"]
         cfgs.append(load_config(overrides=ov))
     return {key: r.metrics for key, r in zip(keys, run_batch(cfgs))}
 
@@ -286,3 +289,73 @@ def test_asmado_keeps_a_sync_lead_over_dob_on_the_estimate(preset_runs, preset):
     dob = preset_runs[(preset, "dob", "default")]["max_sync_error_deg"]
     asmado = preset_runs[(preset, "asmado", "default")]["max_sync_error_deg"]
     assert asmado < dob
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_dead_zone_and_chi_layer_quiet_asmado_on_the_estimate(preset_runs, preset):
+    # the presets' dead zone on σ and layer on χ: half the chattering of the paper's sign terms
+    # on the same estimate or less, no more force noise (on 2^17 the two are level), the sync
+    # lead over DOB kept (the test above; docs/real-sensors.md)
+    d = preset_runs[(preset, "asmado", "default")]
+    paper = preset_runs[(preset, "asmado", "paper")]
+    assert d["stable"]
+    assert d["chattering"] <= 0.5 * paper["chattering"]
+    assert d["force_estimation_error_rms"] <= 1.05 * paper["force_estimation_error_rms"]
+
+
+# -- the dead zone, the layer and the estimate's consumers ---------------------------------------
+
+def _asmado_params(**kw):
+    from common.control.estimators import EstimatorParams
+    return EstimatorParams(**kw)
+
+
+def test_sigma_dead_zone_silences_the_assist_inside_it():
+    from common.control.estimators import AsmadoState, asmado_output
+    p = _asmado_params(sigma_dead_zone=0.5)
+    ed_coef = p.mass * p.slope - p.damping
+    for ed, want_sigma in ((0.3, 0.0), (-0.5, 0.0), (0.8, 0.3), (-2.0, -1.5)):
+        s = AsmadoState(0.0, 0.0, 0.0, 0.0, 0.0, 0.01)
+        o = asmado_output(p, s, 0.0, ed)                     # e = 0, ė = ed
+        assert o.sigma == pytest.approx(want_sigma)
+        sw = 0.0 if want_sigma == 0.0 else math.copysign(1.0, want_sigma)
+        assert o.u_c == pytest.approx(0.01 * sw + p.reach_gain * want_sigma + ed_coef * ed)
+
+
+def test_dead_zone_and_chi_layer_agree_on_floats_and_arrays():
+    from common.control.estimators import asmado_init, asmado_output, asmado_update
+    pf = _asmado_params(sigma_dead_zone=0.25, chi_boundary_layer=2.0)
+    pa = _asmado_params(sigma_dead_zone=np.array([0.25, 0.0]), chi_boundary_layer=np.array([2.0, 0.0]))
+    p0 = _asmado_params()
+    rng = np.random.default_rng(5)
+    xs, vs, us = (np.cumsum(rng.normal(0, 0.01, 300)), rng.normal(0, 1.0, 300),
+                  rng.normal(0, 0.5, 300))
+    sf, s0, sa = asmado_init(pf, 0.0, 0.0), asmado_init(p0, 0.0, 0.0), asmado_init(pa, np.zeros(2), np.zeros(2))
+    for x, v, u in zip(xs, vs, us):
+        x, v, u = float(x), float(v), float(u)
+        of, o0 = asmado_output(pf, sf, x, v), asmado_output(p0, s0, x, v)
+        oa = asmado_output(pa, sa, np.full(2, x), np.full(2, v))
+        np.testing.assert_allclose([a[0] for a in oa], list(of), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose([a[1] for a in oa], list(o0), rtol=1e-12, atol=1e-12)
+        sf, s0 = asmado_update(pf, sf, of, x, v, u, 0.001), asmado_update(p0, s0, o0, x, v, u, 0.001)
+        sa = asmado_update(pa, sa, oa, np.full(2, x), np.full(2, v), np.full(2, u), 0.001)
+    assert sf != s0            # the layer and the dead zone act
+
+
+def test_estimate_feeding_the_estimators_only_keeps_the_measurement_for_the_law():
+    cfg = load_config(overrides=["measurement.preset=encoder14", "measurement.estimate_feeds=estimators"])
+    both = load_config(overrides=["measurement.preset=encoder14"])
+    p, q = side_params(cfg, SLAVE), side_params(both, SLAVE)
+    s, t = side_init(p, 0.0, 0.0), side_init(q, 0.0, 0.0)
+    obs = p.se.init(p.sp, 0.0, 0.0)
+    remote = Packet(0.5, 1.0, -0.2, 0.0, 0.0, 0.0)
+    for n in range(100):
+        x1, x2 = 0.022 * (n // 10), 3.0 * math.sin(0.05 * n)
+        obs, xe1, xe2 = p.se.step(p.sp, obs, x1, x2, s.last[2] if s.last else 0.0, p.dt)
+        want = p.est.output(p.ep, s.est, xe1, xe2)
+        s, o = side_step(p, s, x1, x2, remote, 0.001)
+        t, r = side_step(q, t, x1, x2, remote, 0.001)
+        assert (o.packet.x1, o.packet.x2) == (x1, x2)       # the law and the packet: measured
+        assert o.est == want                                 # the estimator: the estimate
+        assert s.last[:2] == (xe1, xe2)
+    assert r.packet.x2 != x2 and o.u != r.u

@@ -66,6 +66,22 @@ def _external(p: "EstimatorParams", lumped: Any, x2: Any) -> Any:
     return lumped + c * clip(x2 / p.coulomb_band, -1.0, 1.0)
 
 
+def _dead_zone(x: Any, d: Any) -> Any:
+    """x − d·sat(x/d): zero on |x| ≤ d, x ∓ d outside (d = 0 leaves x as is)."""
+    if type(d) is float:
+        return x if d == 0.0 else x - d * _ops(x)[1](x / d, -1.0, 1.0)
+    return x - d * _clip_a(x / np.maximum(d, 1e-300), -1.0, 1.0)
+
+
+def _chi_switch(p: "EstimatorParams", chi: Any) -> Any:
+    """sign(χ) of (6)–(8), or sat(χ/δ_χ) with a boundary layer δ_χ > 0."""
+    sign, clip, select = _ops(chi)
+    d = p.chi_boundary_layer
+    if type(d) is float:
+        return sign(chi) if d == 0.0 else clip(chi / d, -1.0, 1.0)
+    return select(d > 0.0, clip(chi / np.maximum(d, 1e-300), -1.0, 1.0), sign(chi))
+
+
 def _switch(p: "EstimatorParams", sigma: Any) -> Any:
     """sign(σ), or sat(σ/δ) with a boundary layer δ > 0 (a run with δ = 0 keeps the sign)."""
     sign, clip, select = _ops(sigma)
@@ -100,6 +116,8 @@ class EstimatorParams:
     phi_max: Any = 0.5
     smado_gain: Any = 0.014       # φ_SMADO
     boundary_layer: Any = 0.0     # δ: sign(σ) → sat(σ/δ) in the assist (0: the paper's sign)
+    sigma_dead_zone: Any = 0.0    # δ_σ: the assist and (14) see dz(σ, δ_σ) (0: σ itself)
+    chi_boundary_layer: Any = 0.0  # δ_χ: sign(χ) → sat(χ/δ_χ) in (6)–(8) (0: the paper's sign)
     coulomb: Any = 0.0            # modelled Coulomb friction F̂_c, added back to u_f
     coulomb_band: Any = 1.0       # |ẋ| (deg/s) over which F̂_c sign(ẋ) ramps through zero
     asmo_c: Any = 1.0
@@ -113,7 +131,9 @@ def estimator_params(cfg: Config) -> EstimatorParams:
     kw = {f.name: getattr(e, f.name) for f in fields(EstimatorParams) if hasattr(e, f.name)}
     f = 1.0 + n.model_error
     kw.update(mass=n.mass * f, damping=n.damping * f, force_coeff=n.force_coeff,
-              coulomb=n.coulomb, coulomb_band=n.coulomb_band_dps)
+              coulomb=n.coulomb, coulomb_band=n.coulomb_band_dps,
+              sigma_dead_zone=cfg.measurement.sigma_dead_zone_dps,
+              chi_boundary_layer=cfg.measurement.chi_boundary_layer_dps)
     return EstimatorParams(**kw)
 
 
@@ -182,7 +202,7 @@ def smado_output(p: EstimatorParams, s: SmadoState, x1: Any, x2: Any) -> Estimat
     sign = _ops(x1)[0]
     t_hat = s.zeta + p.dob_gain * p.mass * x2
     ed = x2 - s.x2n
-    sigma = p.slope * (x1 - s.x1n) + ed
+    sigma = _dead_zone(p.slope * (x1 - s.x1n) + ed, p.sigma_dead_zone)
     phi = p.smado_gain + 0.0 * sigma
     u_c = phi * _switch(p, sigma) + p.reach_gain * sigma + (p.mass * p.slope - p.damping) * ed
     z = 0.0 * t_hat
@@ -221,9 +241,9 @@ def asmado_output(p: EstimatorParams, s: AsmadoState, x1: Any, x2: Any) -> Estim
     chi = x2 - s.phi
     t_hat = s.zeta + p.dob_gain * p.mass * x2
     r2 = abs(t_hat) + p.gamma
-    tau = r2 * sign(chi)
+    tau = r2 * _chi_switch(p, chi)
     ed = x2 - s.x2n
-    sigma = p.slope * (x1 - s.x1n) + ed
+    sigma = _dead_zone(p.slope * (x1 - s.x1n) + ed, p.sigma_dead_zone)
     u_c = s.phi_hat * _switch(p, sigma) + p.reach_gain * sigma + (p.mass * p.slope - p.damping) * ed
     return EstimatorOutput(_external(p, u_c + t_hat, x2), t_hat, u_c, sigma, s.phi_hat, s.psi,
                            chi, tau, r2)
@@ -234,11 +254,13 @@ def asmado_update(p: EstimatorParams, s: AsmadoState, o: EstimatorOutput, x1: An
     sign, clip, select = _ops(x1)
     ku = p.force_coeff * u
     chi, tau, t_hat = o.chi, o.tau, o.t_hat
-    sgn_chi = sign(chi)
+    sgn_chi = _chi_switch(p, chi)
     abs_tau = abs(tau)
     a1 = p.alpha1
-    sig_chi = chi if (type(a1) is float and a1 == 1.0) else abs(chi) ** a1 * sgn_chi   # sig^1 = id
-    sgn_tau = sign(tau)
+    sig_chi = chi if (type(a1) is float and a1 == 1.0) else abs(chi) ** a1 * sign(chi)  # sig^1 = id
+    d = p.chi_boundary_layer
+    # in the layer τ = r̂2 sat(χ/δ_χ), and sign(τ) is smoothed the same way
+    sgn_tau = sign(tau) if (type(d) is float and d == 0.0) else sgn_chi
     sig_tau = abs_tau ** p.alpha2 * sgn_tau
     phi = s.phi + dt * (ku + t_hat - p.damping * x2 + p.r1 * sig_chi + o.r2 * sgn_chi) / p.mass
     zeta = s.zeta + dt * (-p.dob_gain * (ku - p.damping * x2 + t_hat)

@@ -84,6 +84,8 @@ class SideParams:
     hold_stiffness: Any          # slave: force per deg toward the held position
     se: StateEstimateSpec | None = None      # the (x1, x2) the step lives on (state_estimate.py)
     sp: StateEstimateParams | None = None
+    se_to_law: bool = True       # False: the estimate feeds the estimator only; law and packet
+                                 # keep the measurement (`measurement.estimate_feeds`)
 
 
 def side_params(cfg: Config, role: Role, dt: float | None = None) -> SideParams:
@@ -94,7 +96,8 @@ def side_params(cfg: Config, role: Role, dt: float | None = None) -> SideParams:
         mode=make_mode(resolve_mode(cfg, networked=True)), cp=coupling_params(cfg, dt),
         u_max=cfg.bilateral.u_max, dt=dt, timeout_s=link_timeout_s(cfg, role),
         ramp_s=r.ramp_s, safe_damping=r.safe_damping, hold_stiffness=r.hold_stiffness,
-        se=make_state_estimate(cfg.measurement.state_estimate), sp=state_estimate_params(cfg, dt))
+        se=make_state_estimate(cfg.measurement.state_estimate), sp=state_estimate_params(cfg, dt),
+        se_to_law=cfg.measurement.estimate_feeds == "all")
 
 
 def link_timeout_s(cfg: Config, role: Role) -> float:
@@ -174,6 +177,7 @@ class Outgoing(NamedTuple):
     out: EstimatorOutput
     packet: Packet            # what to send for this sample (x1, x2: the state estimate's)
     obs: Any = ()             # the state estimate's state after this sample
+    xe: tuple = ()            # the (x1, x2) the estimator used, when they differ from the packet's
 
 
 def side_output(p: SideParams, s: SideState, x1: Any, x2: Any, missed: int = 0) -> Outgoing:
@@ -181,12 +185,15 @@ def side_output(p: SideParams, s: SideState, x1: Any, x2: Any, missed: int = 0) 
     estimate, driven by the command applied over the last period), the estimator output of
     sample n and the packet to send."""
     obs = s.obs
+    y1, y2 = x1, x2
     if p.se is not None:
         obs, x1, x2 = p.se.step(p.sp, s.obs, x1, x2, s.last[2] if s.last else 0.0, p.dt)
     est0 = catch_up(p, s.est, s.last, x1, x2, missed) if missed > 0 and s.last else s.est
     o = p.est.output(p.ep, est0, x1, x2)
     a0, a1, a2 = p.mode.aux(p.cp, p.role, s.coupling)
-    return Outgoing(est0, o, Packet(x1, x2, o.u_f, a0, a1, a2), obs)
+    if p.se_to_law:
+        return Outgoing(est0, o, Packet(x1, x2, o.u_f, a0, a1, a2), obs)
+    return Outgoing(est0, o, Packet(y1, y2, o.u_f, a0, a1, a2), obs, (x1, x2))
 
 
 def side_command(p: SideParams, s: SideState, sent: Outgoing, remote: Packet | None,
@@ -211,8 +218,9 @@ def side_command(p: SideParams, s: SideState, sent: Outgoing, remote: Packet | N
     else:
         u_raw = p.role.safe(p, x1, x2, hold_x)
     u = saturate(u_raw, p.u_max)
-    est = p.est.update(p.ep, sent.est, sent.out, x1, x2, u, p.dt)
-    return (SideState(est, coupling, phase, gain, hold_x, (x1, x2, u), sent.obs),
+    xe1, xe2 = sent.xe if sent.xe else (x1, x2)
+    est = p.est.update(p.ep, sent.est, sent.out, xe1, xe2, u, p.dt)
+    return (SideState(est, coupling, phase, gain, hold_x, (xe1, xe2, u), sent.obs),
             SideOutput(u, u_raw, packet, sent.out, diag, event))
 
 
