@@ -494,6 +494,22 @@ class RuntimeConfig:
                                      "(force per deg)", lo=0.0)
     linger_s: float = fld(0.3, "after the experiment ends, keep publishing this long (s) so the "
                                "other side sees the stop flag", lo=0.0)
+    fault_linger_s: float = fld(0.02, "after a fault of its own, a side publishes the fault flag "
+                                      "this long (s) before it ends", lo=0.0)
+    guard_window_s: float = fld(0.2, "instability guard: the window its measures average over "
+                                     "(s); 0 = no guard", lo=0.0)
+    guard_saturation_fraction: float = fld(0.5, "instability guard: stop when the command is "
+                                                "saturated more than this share of the window",
+                                           lo=0.0, hi=1.0, lo_open=True)
+    guard_oscillation_fraction: float = fld(0.25, "instability guard: stop when the RMS of the "
+                                                  "command's high-passed part, while it "
+                                                  "alternates, exceeds this share of u_max",
+                                            lo=0.0, lo_open=True)
+    stop_hold_s: float = fld(0.0, "before the actuator is disabled at the end of a run, hold the "
+                                  "joint where it is (hold_stiffness, safe_damping) this long (s)",
+                             lo=0.0)
+    stop_max_drop_deg: float = fld(2.0, "during the stop hold, warn when the joint moves more than "
+                                        "this from where it was held (deg)", lo=0.0, lo_open=True)
     rt_priority: int = fld(10, "SCHED_FIFO priority of the loop thread (0 = do not ask)", lo=0, hi=99)
     cpu: int = fld(-1, "pin the process to this CPU (-1 = no pinning)", lo=-1)
     lock_memory: bool = fld(True, "mlockall the process memory when allowed")

@@ -38,6 +38,21 @@ class Received(NamedTuple):
 FLAG_SAFE = 1 << 0              # the sender is in safe mode (its command is not the law's)
 FLAG_REMOTE_TIMEOUT = 1 << 1    # the sender has not heard from its remote within link.timeout_ms
 FLAG_STOPPING = 1 << 16         # the sender ends its run; the receiver ends too, without alarm
+FLAG_FAULT = 1 << 17            # the sender stopped on a fault of its own; the receiver stops at once
+
+# bits 18-22: with FLAG_FAULT, what the fault was (`FAULT_KINDS`; 0 = another actuator fault)
+FAULT_SHIFT = 18
+FAULT_MASK = 0x1F
+FAULT_OTHER, FAULT_TEMPERATURE, FAULT_NO_REPLY, FAULT_POSITION_LIMIT, FAULT_VELOCITY_LIMIT, \
+    FAULT_DRIVE_ERROR, FAULT_BUS_ERROR, FAULT_HOST_WATCHDOG, FAULT_INSTABILITY, \
+    FAULT_BAD_COMMAND = range(10)
+FAULT_KINDS = {
+    FAULT_OTHER: "motor fault", FAULT_TEMPERATURE: "over temperature",
+    FAULT_NO_REPLY: "no reply from the drive", FAULT_POSITION_LIMIT: "position limit",
+    FAULT_VELOCITY_LIMIT: "velocity limit", FAULT_DRIVE_ERROR: "drive error",
+    FAULT_BUS_ERROR: "CAN bus errors", FAULT_HOST_WATCHDOG: "host watchdog (loop stalled)",
+    FAULT_INSTABILITY: "instability guard", FAULT_BAD_COMMAND: "non-finite command",
+}
 
 # bits 24-31 carry the sender's loop deadline number mod 256 (the playout buffer reads it)
 TICK_SHIFT = 24
@@ -47,3 +62,13 @@ TICK_MASK = 0xFF
 def tick_flags(tick: int) -> int:
     """The `flags` bits that carry a sender's loop deadline number."""
     return (tick & TICK_MASK) << TICK_SHIFT
+
+
+def fault_flags(kind: int) -> int:
+    """The `flags` bits that announce a fault of `kind` (`FAULT_KINDS`)."""
+    return FLAG_FAULT | ((kind & FAULT_MASK) << FAULT_SHIFT)
+
+
+def fault_kind(flags: int) -> int | None:
+    """The fault kind a `flags` word announces, or None when it announces none."""
+    return (flags >> FAULT_SHIFT) & FAULT_MASK if flags & FLAG_FAULT else None

@@ -2,7 +2,9 @@
 
 Each subcommand module exposes ``add_arguments(parser)`` and ``run(args) -> int``. A user
 mistake (a bad config value, a missing file) is one line on stderr and exit code 2, never a
-traceback.
+traceback. Exit codes (the `EXIT_*` constants, README): 0 done (also after Ctrl-C/SIGTERM in `master` and
+`slave`, which stop cleanly), 2 a user mistake or another error, 3 a motor fault or safety stop on
+either side (`ActuatorError`), 130 interrupted.
 """
 
 from __future__ import annotations
@@ -12,7 +14,11 @@ import importlib
 import importlib.util
 import sys
 
-from common.errors import TeleopError
+from common.errors import ActuatorError, TeleopError
+
+EXIT_ERROR = 2            # a bad config, a missing file or peer, a failed link
+EXIT_MOTOR_FAULT = 3      # a motor fault or a safety stop, this side's or the other side's
+EXIT_INTERRUPTED = 130
 
 # "name" or "group name" -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -86,12 +92,15 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return int(args._run(args) or 0)
+    except ActuatorError as err:
+        print(f"teleop: motor fault: {err}", file=sys.stderr)
+        return EXIT_MOTOR_FAULT
     except TeleopError as err:
         print(f"teleop: error: {err}", file=sys.stderr)
-        return 2
+        return EXIT_ERROR
     except KeyboardInterrupt:
         print("teleop: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -11,6 +11,7 @@ from typing import Any, Callable
 from common.cli.helpers import add_config_arguments, jsonable, resolve_config
 from common.config import Config
 from common.control.role import Role
+from common.errors import ActuatorError
 
 
 def add_side_arguments(p: argparse.ArgumentParser, role: str) -> None:
@@ -85,4 +86,7 @@ def run_side_cli(role: Role, args: argparse.Namespace, open_link: Callable[[Conf
               f"{j['p50']:.0f}/{j['p99']:.0f}/{j['max']:.0f} µs, {lp['overruns']} overruns; "
               f"log {summary['log']}", file=sys.stderr)
         print(f"{role.name}: link: {link_line(summary)}", file=sys.stderr)
+    if summary.get("fault"):
+        # after the summary is written: the exit code says motor fault (common.cli.main)
+        raise ActuatorError(summary["fault"])
     return 0

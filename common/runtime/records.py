@@ -66,4 +66,5 @@ class EventKind(str, Enum):
     REALTIME = "realtime"
     STOP = "stop"
     DISABLED = "disabled"
+    HOLD = "hold"           # the stop's hold before the disable (runtime.stop_hold_s)
     # phase changes are logged under the new phase's name (`common.control.side.PHASES`)

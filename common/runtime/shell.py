@@ -28,13 +28,16 @@ from typing import Any, Callable
 from common.actuator import open_actuator
 from common.cli.helpers import jsonable
 from common.config import Config, to_dict, to_toml
+from common.control import guard as gd
 from common.control import side as sd
 from common.control.coupling import make_mode, resolve_mode
 from common.control.role import Role
-from common.errors import ConfigError, LinkTimeout, TeleopError
+from common.errors import ActuatorError, ConfigError, LinkTimeout, TeleopError
 from common.log.events import EventLog
 from common.log.mcaplog import McapSink
-from common.packet import FLAG_REMOTE_TIMEOUT, FLAG_SAFE, FLAG_STOPPING, tick_flags
+from common.packet import FLAG_REMOTE_TIMEOUT, FLAG_SAFE, FLAG_STOPPING, fault_kind, tick_flags
+from common.runtime import faults as ft
+from common.runtime.safe_stop import FaultStop, hold_before_disable
 from common.runtime.pacer import Pacer, ThreadPriority, apply_gc_policy, configure_process, restore_gc
 from common.runtime.records import TICK_FIELDS, EventKind, TickRecord
 from common.runtime.signals import StopFlag, exit_path
@@ -242,6 +245,9 @@ class SideLoop:
         self.finished = False
         self.reason = ""
         self.warned_io = bool(io_prio.warning)    # said at start already
+        self.gp, self.guard = gd.guard_params(cfg), gd.guard_init()
+        self.fault = ""                           # this side's or its peer's fault, once known
+        self.fault_stop: FaultStop | None = None  # announcing our own fault
 
     def exp_time(self) -> float:
         return self.exp_tick * self.dt if self.exp_tick is not None else NAN
@@ -251,11 +257,18 @@ class SideLoop:
         while not self.finished:
             state = self.tick(state)
         self.log.event(EventKind.STOP.value, self.reason, self.exp_time())
+        hold = None
+        if self.cfg.runtime.stop_hold_s > 0 and (self.fault_stop is None or self.fault_stop.motor_ok):
+            hold = hold_before_disable(self.cfg, self.act, self.pacer)
+            self.log.event(EventKind.HOLD.value, f"held {hold['s']:.3f} s, moved at most "
+                           f"{hold['max_drop_deg']:.3f} deg" + (f"; {hold['error']}" if "error" in hold
+                                                                else ""), self.exp_time())
         done = max(self.exp_tick or 0, 0)
         if self.duration_ticks is not None:
             done = min(done, self.duration_ticks)
         pl = self.link.playout
         return {"stop_reason": self.reason, "ticks": self.n, "experiment_s": done * self.dt,
+                "fault": self.fault, "stop_hold": hold,
                 "playout": {"mode": self.cfg.link.playout, "late_ticks": pl.late,
                             "invalid_messages": pl.invalid}}
 
@@ -266,6 +279,9 @@ class SideLoop:
 
     def tick(self, state: sd.SideState) -> sd.SideState:
         t_start = self.pacer.wait()
+        if self.fault_stop is not None:
+            self.finished = self.fault_stop.tick(self.act, self.link, self.pacer.index)
+            return state
         # the record is stamped with its deadline: the time the states it holds belong to (a
         # stall between here and the put must not shift them on the time axis)
         deadline_ns = self.pacer.next_ns
@@ -286,9 +302,23 @@ class SideLoop:
             self.log.event("peer restarted", f"epoch {self.link.peer_restart:#018x}", self.exp_time())
         if rx is not None and rx.flags & FLAG_STOPPING:
             self.peer_stopping()
+        if rx is not None and (kind := fault_kind(rx.flags)) is not None:
+            self.fault = self.reason = ft.peer_reason(self.p.role.peer, kind)
+            self.log.event(EventKind.ERROR.value, self.fault, self.exp_time())
+            self.finished = True          # at once: the other side's motor is off already
+            return state
         state, out = sd.side_step(self.p, state, fb.position, fb.velocity,
                                   rx.packet if rx else None, rx.age_s if rx else None, missed)
-        self.act.command(out.u)
+        self.guard, why = gd.guard_step(self.gp, self.guard, out.u)
+        try:
+            if why:
+                raise ft.SafetyStop(f"{self.role}: {why}")
+            self.act.command(out.u)
+        except ActuatorError as err:
+            self.fault_stop = FaultStop(self.cfg, self.role, err, out.packet, fb.position)
+            self.fault = self.reason = self.fault_stop.reason
+            self.log.event(EventKind.ERROR.value, self.fault, self.exp_time())
+            return state
         tx_seq = self.link.publish(out.packet, self.flags(state.phase) | tick_flags(tick))
         if out.event:
             self.on_event(state.phase, out.event)
