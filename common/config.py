@@ -70,6 +70,8 @@ class PlantConfig:
                          "cogging_period_deg) acts on the joint", lo=0.0)
     cogging_period_deg: float = fld(4.0, "cogging period at the joint (deg): 360 / (slots · "
                                     "gear ratio) for a geared motor", lo=0.0, lo_open=True)
+    load: float = fld(0.0, "a constant load on the joint (force units, + toward +x), e.g. "
+                           "gravity on an arm held level; the nominal model does not know it")
 
 
 @dataclass(frozen=True)

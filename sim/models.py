@@ -98,13 +98,14 @@ class PlantParams:
     coulomb: Any
     cogging: Any = 0.0    # ripple amplitude
     cogging_period_deg: Any = 4.0
+    load: Any = 0.0       # constant load (gravity-like)
 
 
 def plant_params(cfg: Config) -> PlantParams:
     p = cfg.plant
     damping = p.damping + p.viscous_extra if p.viscous_extra else p.damping
     k = p.force_coeff * (1.0 + p.force_coeff_error) if p.force_coeff_error else p.force_coeff
-    return PlantParams(p.mass, damping, k, p.coulomb, p.cogging, p.cogging_period_deg)
+    return PlantParams(p.mass, damping, k, p.coulomb, p.cogging, p.cogging_period_deg, p.load)
 
 
 def cogging_force(p: PlantParams, x: Any) -> Any:
@@ -113,8 +114,8 @@ def cogging_force(p: PlantParams, x: Any) -> Any:
 
 
 def plant_accel(p: PlantParams, v: Any, u: Any, f_ext: Any, x: Any = 0.0) -> Any:
-    """ẍ of (1): (k u + T_f − B ẋ − F_c sign(ẋ) + cogging(x)) / M."""
-    a = p.force_coeff * u + f_ext - p.damping * v
+    """ẍ of (1): (k u + T_f − B ẋ − F_c sign(ẋ) + cogging(x) + load) / M."""
+    a = p.force_coeff * u + f_ext - p.damping * v + p.load
     if type(v) is float:
         if p.coulomb:
             a -= p.coulomb * (1.0 if v > 0 else (-1.0 if v < 0 else 0.0))

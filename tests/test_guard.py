@@ -1,0 +1,116 @@
+"""The instability guard (common/control/guard.py): the pure step on hand-made commands, on the
+simulator's command traces (the paper's experiment and the delay modes never trip it; the paper's
+gains on a 5× lighter joint do, within 0.5 s of the oscillation's onset), and in two real
+processes on simulated plants, where it is a safe stop with its reason and exit code 3."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from common.config import load_config
+from common.control.guard import guard_init, guard_params, guard_step, guard_trips, guard_update
+from common.log.mcaplog import read_log
+from sim.experiment import run_batch
+
+from runtime_support import Sides, free_port
+
+pytestmark = pytest.mark.timeout(240)
+LIGHT = ["plant.mass=0.0005", "nominal.mass=0.0005"]      # the paper's gains, a 5× lighter joint
+
+
+def feed(p, us):
+    s, why, n = guard_init(), "", None
+    for i, u in enumerate(us):
+        s, w = guard_step(p, s, float(u))
+        if w and not why:
+            why, n = w, i
+    return why, n
+
+
+def test_the_guard_trips_on_saturation_and_on_a_limit_cycle_only_after_a_window():
+    cfg = load_config(None, [])
+    p = guard_params(cfg)
+    u_max, win = cfg.bilateral.u_max, p.arm_ticks
+    why, n = feed(p, [u_max] * 3 * win)
+    assert "saturated" in why and "runtime.guard_saturation_fraction" in why and n == win - 1
+    t = np.arange(3 * win) * cfg.runtime.period_s
+    why, n = feed(p, 0.9 * u_max * np.sign(np.sin(2 * math.pi * 30 * t)))
+    assert "oscillates" in why and "runtime.guard_oscillation_fraction" in why
+    # a large steady push with a slow swing, and a small chatter alternating every tick: no trip
+    calm = 0.4 * u_max + 0.3 * u_max * np.sin(2 * math.pi * 0.5 * np.arange(20 * win) * 1e-3)
+    calm += 0.03 * u_max * (-1.0) ** np.arange(calm.size)
+    assert feed(p, calm) == ("", None)
+    off = guard_params(load_config(None, ["runtime.guard_window_s=0"]))
+    assert feed(off, [u_max] * 3 * win) == ("", None)
+
+
+def first_trips(cfgs, side):
+    """Per run: the time of the guard's first trip on `side`'s applied command, and of the
+    command's first saturation (nan where none)."""
+    res = run_batch(cfgs, record=True)
+    out = []
+    for cfg, r in zip(cfgs, res):
+        p = guard_params(cfg)
+        u = np.asarray(r.traces[f"u_{side}"], dtype=float).ravel()
+        s, trip = guard_init(), math.nan
+        for i, ui in enumerate(u):
+            s = guard_update(p, s, ui)
+            if guard_trips(p, s):
+                trip = i * cfg.sim.dt_s
+                break
+        sat = np.flatnonzero(np.abs(u) >= p.u_max)
+        out.append((trip, sat[0] * cfg.sim.dt_s if sat.size else math.nan))
+    return out
+
+
+CALM = [[f"estimator.kind={e}"] for e in ("dob", "asmo", "smado", "asmado")] + [
+    ["link.delay_ms=10"], ["link.delay_ms=100"]] + [
+    [f"bilateral.delay_mode={m}", "link.delay_ms=50"]
+    for m in ("tdpa", "predict", "filtered_tdpa", "matched")]
+
+
+def test_the_papers_experiment_and_the_delay_modes_never_trip_it_and_a_light_joint_does():
+    # 9 s: the operator's push from 4 s, the contact and the hold against the wall
+    cfgs = [load_config(None, [*s, "sim.duration_s=9"]) for s in CALM + [LIGHT]]
+    for side in ("m", "s"):
+        got = first_trips(cfgs, side)
+        for sets, (trip, _) in zip(CALM, got[:-1]):
+            assert math.isnan(trip), (sets, side, trip)
+        trip, onset = got[-1]
+        assert onset <= trip <= onset + 0.5, (side, onset, trip)
+
+
+def test_two_processes_on_a_light_joint_are_stopped_by_the_guard_with_its_reason(tmp_path):
+    sides = Sides(tmp_path)
+    try:
+        ep = f'"tcp/127.0.0.1:{free_port()}"'
+        # the receivers' plausibility bounds off: with the defaults the diverging force estimate
+        # is rejected first and the pair ends its run in safe mode; on drives whose oscillation
+        # stays within plausible values (issue 12's DM-J4310 pair) only the guard is left
+        common = ["link.session=guard-test", "runtime.duration_s=8", "runtime.wait_for_peer_s=20",
+                  "link.max_remote_force=1e12", "link.max_remote_speed_deg_s=1e12", *LIGHT]
+        sides.start("master", *common, f"zenoh.listen=[{ep}]")
+        sides.start("slave", *common, f"zenoh.connect=[{ep}]")
+        rcs = {r: sides.wait(r, 60) for r in ("master", "slave")}
+    finally:
+        sides.cleanup()
+    assert rcs == {"master": 3, "slave": 3}, [sides.stderr(r)[-800:] for r in rcs]
+    summ = {r: json.loads((tmp_path / f"{r}-summary.json").read_text()) for r in rcs}
+    own = [r for r in rcs if summ[r]["fault"].startswith(f"{r}: instability guard")]
+    assert own, summ
+    for r in rcs:
+        assert "instability guard" in summ[r]["fault"] and summ[r]["actuator_disabled"]
+        assert summ[r]["experiment_s"] < 8.0
+    r = own[0]
+    tick = read_log(tmp_path / f"{r}.mcap").arrays(f"/{r}/tick")
+    u, t = tick["u"], tick["t_s"]
+    cfg = load_config(None, [])
+    sat = np.flatnonzero(np.abs(u) >= cfg.bilateral.u_max)
+    # stopped within 0.5 s of experiment time of the first saturated command, the joint far
+    # inside any soft limit (the shipped CAN files use ±90°)
+    assert sat.size and t[-1] - t[sat[0]] <= 0.5, (t[sat[0]], t[-1])
+    assert np.nanmax(np.abs(tick["x1"])) < 90.0
