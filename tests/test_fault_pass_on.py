@@ -93,7 +93,7 @@ def test_a_slave_motor_fault_stops_the_master_with_its_reason_and_both_exit_3(tm
     assert summ["master"]["fault"].startswith("slave: motor fault: over temperature")
     assert summ["master"]["stop_reason"] == summ["master"]["fault"]
     for r in rcs:
-        assert "teleop: motor fault:" in out[r] and "Traceback" not in out[r]
+        assert "teleop: slave: motor fault: over temperature" in out[r] and "Traceback" not in out[r]
         assert summ[r]["actuator"]["enabled"] is False
         assert last_enabled(traces[r]) == 0            # both drives got their disable frame
     ev = {r: events(tmp_path / f"{r}.mcap", r) for r in rcs}

@@ -93,7 +93,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args._run(args) or 0)
     except ActuatorError as err:
-        print(f"teleop: motor fault: {err}", file=sys.stderr)
+        worded = getattr(err, "worded", False)      # a side's fault says "motor fault" itself
+        print(f"teleop: {'' if worded else 'motor fault: '}{err}", file=sys.stderr)
         return EXIT_MOTOR_FAULT
     except TeleopError as err:
         print(f"teleop: error: {err}", file=sys.stderr)

@@ -11,7 +11,7 @@ from typing import Any, Callable
 from common.cli.helpers import add_config_arguments, jsonable, resolve_config
 from common.config import Config
 from common.control.role import Role
-from common.errors import ActuatorError
+from common.runtime.faults import SideFault
 
 
 def add_side_arguments(p: argparse.ArgumentParser, role: str) -> None:
@@ -88,5 +88,5 @@ def run_side_cli(role: Role, args: argparse.Namespace, open_link: Callable[[Conf
         print(f"{role.name}: link: {link_line(summary)}", file=sys.stderr)
     if summary.get("fault"):
         # after the summary is written: the exit code says motor fault (common.cli.main)
-        raise ActuatorError(summary["fault"])
+        raise SideFault(summary["fault"])
     return 0

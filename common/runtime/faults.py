@@ -50,12 +50,20 @@ def classify(reason: str) -> int:
     return FAULT_OTHER
 
 
+class SideFault(ActuatorError):
+    """A side's run ended on a fault (its own or its peer's); the message is already worded
+    "<side>: motor fault: <kind> (...)", so the exit line adds nothing to it."""
+    worded = True
+
+
 def own_reason(role: str, reason: str) -> str:
-    """This side's fault as its summary and exit line give it."""
+    """This side's fault as its summary and exit line give it: "<role>: motor fault: <kind>
+    (<the actuator's reason>)", or "<role>: instability guard: ..." as the guard words it."""
     kind = classify(reason)
-    what = FAULT_KINDS[kind] if kind == FAULT_INSTABILITY else f"motor fault: {FAULT_KINDS[kind]}"
-    body = reason if reason.startswith(f"{role}") else f"{role}: {reason}"
-    return f"{role}: {what} ({body})" if not body.startswith(f"{role}: {what}") else body
+    if kind == FAULT_INSTABILITY:
+        return reason if reason.startswith(f"{role}: ") else f"{role}: {reason}"
+    detail = reason[len(role) + 2:] if reason.startswith(f"{role}: ") else reason
+    return f"{role}: motor fault: {FAULT_KINDS[kind]} ({detail})"
 
 
 def peer_reason(peer: str, kind: int) -> str:
