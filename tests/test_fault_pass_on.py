@@ -105,3 +105,24 @@ def test_a_slave_motor_fault_stops_the_master_with_its_reason_and_both_exit_3(tm
                                        ev["slave"]["log_time_ns"]) if k == "error")
     t_stop = max(t for k, t in zip(ev["master"]["kind"], ev["master"]["log_time_ns"]) if k == "stop")
     print(json.dumps({"master_stop_after_slave_fault_ms": (t_stop - t_fault) / 1e6}))
+
+
+def test_the_announcement_passes_the_receivers_plausibility_bounds_after_a_divergence():
+    """A fault found while the estimator diverged (a force estimate far beyond
+    link.max_remote_force) is still announced: the receiver must not drop the flag with the
+    values."""
+    from common.config import load_config
+    from common.errors import ActuatorError
+    from common.packet import FLAG_FAULT, Packet
+    from common.runtime.safe_stop import FaultStop
+    from transport.link import remote_limits
+    from transport.wire import plausible
+    cfg = load_config(None, [])
+    limits = remote_limits(cfg)
+    wild = Packet(1.5, 5e4, 4e3)
+    assert plausible(limits, wild, (1.4, 0), 1_000_000) != ""
+    fs = FaultStop(cfg, "slave", ActuatorError("velocity 30 rad/s beyond max_velocity_rad_s 20"),
+                   wild, 1.5)
+    assert fs.flags & FLAG_FAULT and fault_kind(fs.flags) == FAULT_VELOCITY_LIMIT
+    assert plausible(limits, fs.packet, (1.4, 0), 1_000_000) == ""
+    assert fs.packet.x1 == wild.x1

@@ -26,7 +26,10 @@ class FaultStop:
     def __init__(self, cfg: Config, role: str, err: ActuatorError, packet: Packet, x1: float):
         self.reason = ft.own_reason(role, str(err))
         self.flags = FLAG_SAFE | fault_flags(ft.classify(str(err)))
-        self.packet = packet
+        # the position as sent, no velocity and no force: the receiver's plausibility bounds
+        # (link.max_remote_*) must not drop the announcement of a fault whose last state, an
+        # oscillation's or a diverged estimator's, is beyond them
+        self.packet = Packet(packet.x1, 0.0, 0.0)
         self.motor_ok = isinstance(err, ft.SafetyStop)
         self.hp = sh.hold_params(cfg, x1)
         self.left = max(1, int(round(cfg.runtime.fault_linger_s / cfg.runtime.period_s)))
