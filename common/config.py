@@ -362,9 +362,22 @@ class CanConfig:
                          "socketcan, pcan, …)")
     channel: str = fld("teleop-can", "python-can channel (virtual: any name; udp_multicast: a "
                        "multicast group such as 239.74.163.2; socketcan: can0)")
-    bitrate: int = fld(0, "bus bitrate in bit/s passed to the interface (0: do not pass)", lo=0)
+    bitrate: int = fld(0, "bus (CAN FD: nominal) bitrate in bit/s passed to the interface (0: "
+                       "do not pass; an arm's bus-load check then assumes 1 Mbit/s)", lo=0)
     bus_options: list[str] = fld([], "extra python-can Bus arguments as KEY=VALUE "
                                  "(e.g. port=43113 for udp_multicast)")
+    fd: bool = fld(False, "CAN FD frames with bit-rate switch (Damiao drives speak it; the "
+                   "interface gets fd=True, and data_bitrate when bitrate is set)")
+    data_bitrate: int = fld(5_000_000, "CAN FD data-phase bitrate in bit/s (with can.fd)",
+                            lo=1)
+    max_bus_load: float = fld(0.8, "an arm refuses to start when a bus's computed load exceeds "
+                              "this fraction (common.motors.busload)", lo=0.0, lo_open=True,
+                              hi=1.0)
+    bus_load_stuffing: str = fld("none", "stuff bits in the bus-load model: 'none' (nominal "
+                                 "frame length) or 'worst' (the ISO 11898 bound per frame)",
+                                 choices=("none", "worst"))
+    collect_timeout_s: float = fld(0.0, "arm: read() waits up to this for every joint's reply "
+                                   "to the last command (0: take what has arrived)", lo=0.0)
     profile: str = fld("dm-j4310", "MIT model profile (ranges and vendor framing)",
                        choices=MIT_PROFILES)
     p_max_rad: float = fld(0.0, "MIT position range ±P_MAX (0: the profile's)", lo=0.0)

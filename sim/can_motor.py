@@ -160,6 +160,14 @@ class SimCanMotor(_Served):
     def step(self, msg: can.Message | None, now: float) -> None:
         """One received frame (or None: only the timers) at `now` (perf_counter s): integrate
         the plant up to now, answer, run the timers, record the truth."""
+        replies, cyclic = self.exchange(msg, now)
+        if replies:
+            self._send(replies, delay=True)
+        if cyclic:
+            self._send(cyclic, delay=False)
+
+    def exchange(self, msg: can.Message | None, now: float) -> tuple[list[Frame], list[Frame]]:
+        """`step` without the sending: (replies, cyclic frames) for a host that sends them."""
         with self._lock:
             self._advance(now)
             seen = self.received
@@ -168,10 +176,7 @@ class SimCanMotor(_Served):
             cyclic = self._timers(now)
             if self._sink is not None and self.received != seen:
                 self._sink.put(self._truth_ch, time.monotonic_ns(), self.truth(now))
-        if replies:
-            self._send(replies, delay=True)
-        if cyclic:
-            self._send(cyclic, delay=False)
+        return replies, cyclic
 
     # -- shared parts ------------------------------------------------------------------------
 
@@ -599,6 +604,91 @@ class DriveHost(_Served):
                 if now - last[id(m)] >= m.c.io_poll_s or m._next_event_s() <= 0:
                     m.step(None, now)
                     last[id(m)] = now
+
+
+class SimMitBus(_Served):
+    """Any number of simulated MIT drives on one bus, served by one thread: what an arm's bus
+    looks like to its host. Frames are routed by command id (Damiao service frames on 0x7FF to
+    every drive, each takes its own); the replies of all frames drained in one wake-up go out
+    together after one `can.sim_reply_latency_s`, as CAN FD frames when the bus is FD
+    (`can.fd` of the first drive: a Damiao drive set to CAN FD answers in FD)."""
+
+    _thread_name = "sim-can-bus"
+
+    def __init__(self, cfgs: list[Config], bus: can.BusABC | None = None) -> None:
+        if not cfgs:
+            raise TeleopError("a simulated bus needs at least one drive")
+        self.c = cfgs[0].can
+        self._own_bus = bus is None
+        self.bus = open_bus(self.c) if bus is None else bus
+        self.fd = self.c.fd
+        self.motors = [SimMitMotor(cfg, self.bus) for cfg in cfgs]
+        self.by_cmd: dict[int, SimMitMotor] = {}
+        for m in self.motors:
+            if m.cmd_id in self.by_cmd:
+                raise TeleopError(f"two simulated drives answer command id 0x{m.cmd_id:03X}")
+            self.by_cmd[m.cmd_id] = m
+        self.received = 0
+        self.replies = 0
+        self._stop = threading.Event()
+
+    def __enter__(self) -> "SimMitBus":
+        return self.start()
+
+    def __exit__(self, *exc: Any) -> None:
+        self.stop()
+
+    def stop(self) -> None:
+        self._join()
+        for m in self.motors:
+            m.stop()                    # their traces; the bus is not theirs
+        if self._own_bus:
+            self.bus.shutdown()
+
+    def _route(self, msg: can.Message) -> list[SimMitMotor]:
+        if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
+            return []
+        if msg.arbitration_id == mit.DM_SERVICE_ID:
+            return self.motors
+        m = self.by_cmd.get(msg.arbitration_id)
+        return [m] if m is not None else []
+
+    def run(self, duration_s: float | None = None) -> None:
+        bus_thread_priority(self.c.sim_rt_priority, "simulated bus")
+        deadline = None if duration_s is None else time.perf_counter() + duration_s
+        poll = self.c.io_poll_s
+        last_timers = time.perf_counter()
+        while not self._stop.is_set() and (deadline is None or time.perf_counter() < deadline):
+            out: list[Frame] = []
+            timeout = poll
+            for _ in range(HOST_MAX_FRAMES):
+                try:
+                    msg = self.bus.recv(timeout=timeout)
+                except (can.CanError, OSError, ValueError):
+                    break
+                if msg is None:
+                    break
+                timeout = 0.0
+                now = time.perf_counter()
+                for m in self._route(msg):
+                    replies, cyclic = m.exchange(msg, now)
+                    out += replies + cyclic
+                    self.received += 1
+            now = time.perf_counter()
+            if now - last_timers >= poll:         # every drive's watchdog and fault timers
+                last_timers = now
+                for m in self.motors:
+                    out += m.exchange(None, now)[1]
+            if out:
+                lat = self.c.sim_reply_latency_s
+                if lat > 0:
+                    time.sleep(lat)
+                for f in out:
+                    try:
+                        self.bus.send(to_message(f, self.fd), timeout=self.c.send_timeout_s)
+                        self.replies += 1
+                    except (can.CanError, OSError, ValueError):
+                        pass
 
 
 def make_sim_can_motor(protocol: str, cfg: Config, bus: can.BusABC | None = None) -> SimCanMotor:

@@ -82,6 +82,10 @@ def bus_kwargs(c: CanConfig) -> dict[str, Any]:
         kw[k.strip()] = parse_value(v.strip())
     if c.bitrate:
         kw["bitrate"] = c.bitrate
+    if c.fd:
+        kw["fd"] = True
+        if c.bitrate:
+            kw["data_bitrate"] = c.data_bitrate
     return kw
 
 
@@ -98,10 +102,14 @@ def open_bus(c: CanConfig) -> can.BusABC:
                             f"{type(err).__name__}: {err}") from err
 
 
-def to_message(f: Frame) -> can.Message:
+def to_message(f: Frame, fd: bool = False) -> can.Message:
+    """The python-can message of a frame; `fd`: a CAN FD frame with bit-rate switch."""
     if f.is_remote_frame:
         return can.Message(arbitration_id=f.arbitration_id, is_extended_id=f.is_extended_id,
                            is_remote_frame=True, dlc=f.dlc or 0)
+    if fd:
+        return can.Message(arbitration_id=f.arbitration_id, data=f.data,
+                           is_extended_id=f.is_extended_id, is_fd=True, bitrate_switch=True)
     return can.Message(arbitration_id=f.arbitration_id, data=f.data,
                        is_extended_id=f.is_extended_id)
 

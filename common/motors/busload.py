@@ -1,0 +1,180 @@
+"""How much of a CAN bus a side's motors take per tick, and the check that refuses too much.
+
+Pure: frame sizes, bitrates and the loop rate in, bus time and load out. The bit-count model
+(docs/can-arms.md has the derivation and the table of what fits):
+
+- Classic CAN 2.0 data frame, n data bytes: SOF 1 + identifier 11 (29-bit: 11 + SRR + IDE + 18)
+  + RTR 1 + IDE 1 + r0 1 + DLC 4 + 8n + CRC 15 + CRC delimiter 1 + ACK 2 + EOF 7, then the
+  intermission of 3 before the next frame: 47 + 8n bits (11-bit id), 67 + 8n (29-bit).
+  Stuffing can insert one bit after every 4 following the first of the 34 + 8n (54 + 8n)
+  bits from SOF to the end of the CRC.
+- CAN FD frame with bit-rate switch: at the nominal rate SOF, identifier, RRS, IDE, FDF, res,
+  BRS (17 bits, 11-bit id) and, after the data phase, CRC delimiter, ACK 2, EOF 7, intermission
+  3 (13 bits); at the data rate ESI, DLC 4, the data, the stuff count 4, CRC 17 (≤ 16 bytes) or
+  21, and the fixed stuff bits of the CRC field (one per 4 bits of stuff count + CRC: 6 or 7).
+  Payloads are padded to the next FD length (12, 16, 20, 24, 32, 48, 64). Without BRS every bit
+  runs at the nominal rate. Dynamic stuffing can add one bit per 4 from SOF to the data's end.
+- `stuffing = "none"` counts no stuff bits (the frame's nominal length: what bus-load figures
+  usually quote, and what the 80 % limit leaves room for); `"worst"` adds the ISO 11898 bound
+  for every frame (a guarantee no payload can exceed).
+
+An MIT joint costs one 8-byte command and one reply (8 bytes, 6 for Katz) per tick; an ODrive
+axis in torque control one 8-byte Set_Input_Torque plus its cyclic 8-byte Encoder_Estimates (and
+an RTR request per tick when polled). Heartbeats and other rare frames are left out.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Iterable, Sequence
+
+from common.errors import ConfigError
+
+FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
+STUFFING = ("none", "worst")
+DEFAULT_LIMIT = 0.8
+# Vendors whose drives speak CAN FD (Damiao: "supports CAN FD, up to 5 Mbit/s" in its motor
+# manuals; OpenArm runs its Damiao arms at 1 Mbit/s nominal, 5 Mbit/s data).
+FD_VENDORS = frozenset({"damiao"})
+SUGGESTED_FD = (1_000_000, 5_000_000)
+
+
+@dataclass(frozen=True)
+class FrameSpec:
+    """One frame a joint puts on the bus every tick."""
+    data_bytes: int
+    extended_id: bool = False
+    remote: bool = False          # an RTR request: no data field whatever its DLC
+
+
+@dataclass(frozen=True)
+class BusTiming:
+    """How a bus runs: nominal rate, and the FD data rate when `fd`."""
+    bitrate: int = 1_000_000
+    fd: bool = False
+    data_bitrate: int = 5_000_000
+    brs: bool = True              # FD: the data phase at data_bitrate
+
+    def describe(self) -> str:
+        if self.fd:
+            return f"CAN FD {_mbit(self.bitrate)}/{_mbit(self.data_bitrate)} Mbit/s"
+        return f"{_mbit(self.bitrate)} Mbit/s classic CAN"
+
+
+def _mbit(bps: int) -> str:
+    return f"{bps / 1e6:g}"
+
+
+def fd_length(n: int) -> int:
+    """The FD payload a frame of `n` bytes is padded to."""
+    for length in FD_LENGTHS:
+        if length >= n:
+            return length
+    raise ValueError(f"{n} bytes do not fit one CAN FD frame (64 at most)")
+
+
+def frame_bits(f: FrameSpec, fd: bool, stuffing: str = "none") -> tuple[int, int]:
+    """(bits at the nominal rate, bits at the data rate) of one frame and its intermission."""
+    if stuffing not in STUFFING:
+        raise ValueError(f"stuffing {stuffing!r} is not one of {', '.join(STUFFING)}")
+    n = 0 if f.remote else f.data_bytes
+    if not fd:
+        if n > 8:
+            raise ValueError(f"{n} data bytes do not fit a classic CAN frame")
+        head = 54 if f.extended_id else 34            # SOF .. end of DLC, plus CRC 15
+        stuffed = head + 8 * n
+        bits = stuffed + 13                           # CRC delim, ACK 2, EOF 7, IFS 3
+        if stuffing == "worst":
+            bits += (stuffed - 1) // 4
+        return bits, 0
+    n = fd_length(n)
+    arb = 37 if f.extended_id else 17                 # SOF .. BRS
+    crc = 17 if n <= 16 else 21
+    data = 1 + 4 + 8 * n + 4 + crc + math.ceil((4 + crc) / 4)   # ESI .. CRC, fixed stuff bits
+    nominal = arb + 13                                # + CRC delim, ACK 2, EOF 7, IFS 3
+    if stuffing == "worst":
+        arb_stuff = (arb - 1) // 4                    # the bound over SOF .. end of data,
+        data_stuff = (arb + 5 + 8 * n - 1) // 4 - arb_stuff   # split where the rate switches
+        nominal += arb_stuff
+        data += data_stuff
+    return nominal, data
+
+
+def frame_time_s(f: FrameSpec, timing: BusTiming, stuffing: str = "none") -> float:
+    """Seconds one frame holds the bus."""
+    nominal, data = frame_bits(f, timing.fd, stuffing)
+    if not timing.fd:
+        return nominal / timing.bitrate
+    fast = timing.data_bitrate if timing.brs else timing.bitrate
+    return nominal / timing.bitrate + data / fast
+
+
+MIT_FRAMES = (FrameSpec(8), FrameSpec(8))                         # command, reply
+MIT_KATZ_FRAMES = (FrameSpec(8), FrameSpec(6))
+ODRIVE_FRAMES = (FrameSpec(8), FrameSpec(8))                      # torque, encoder estimates
+ODRIVE_POLLED_FRAMES = (FrameSpec(8), FrameSpec(8, remote=True), FrameSpec(8))
+
+
+def joint_frames(protocol: str, reply_dlc: int = 8, poll_encoder: bool = False
+                 ) -> tuple[FrameSpec, ...]:
+    """The frames one joint of `protocol` ("mit", "odrive") puts on its bus per tick."""
+    if protocol == "mit":
+        return (FrameSpec(8), FrameSpec(reply_dlc))
+    if protocol == "odrive":
+        return ODRIVE_POLLED_FRAMES if poll_encoder else ODRIVE_FRAMES
+    raise ValueError(f"protocol {protocol!r} is not one of mit, odrive")
+
+
+def load(per_joint: Sequence[Sequence[FrameSpec]], timing: BusTiming, rate_hz: float,
+         stuffing: str = "none") -> float:
+    """The bus's load as a fraction (1.0 = 100 %): every joint's frames, `rate_hz` times a second."""
+    busy = sum(frame_time_s(f, timing, stuffing) for frames in per_joint for f in frames)
+    return busy * rate_hz
+
+
+@dataclass(frozen=True)
+class BusPlan:
+    """What one bus must carry: its name, timing, the joints' frames, and whether FD is possible."""
+    name: str
+    timing: BusTiming
+    per_joint: tuple[tuple[FrameSpec, ...], ...]
+    fd_capable: bool = False      # every drive on it speaks CAN FD
+    protocol: str = "MIT"         # for the message
+
+
+def how_many_fit(frames: Sequence[FrameSpec], timing: BusTiming, rate_hz: float,
+                 limit: float, stuffing: str = "none") -> int:
+    """The most joints of one kind a bus carries within `limit`."""
+    one = load([frames], timing, rate_hz, stuffing)
+    return int(limit / one + 1e-9) if one > 0 else 0
+
+
+def check(plan: BusPlan, rate_hz: float, limit: float = DEFAULT_LIMIT,
+          stuffing: str = "none") -> float:
+    """The bus's load; above `limit` a ConfigError of one line naming the bus, the load and what
+    would fit (fewer joints, a lower rate, or CAN FD where the drives speak it)."""
+    got = load(plan.per_joint, plan.timing, rate_hz, stuffing)
+    if got <= limit:
+        return got
+    n = len(plan.per_joint)
+    worst = max(plan.per_joint, key=lambda fr: load([fr], plan.timing, rate_hz, stuffing))
+    fit = how_many_fit(worst, plan.timing, rate_hz, limit, stuffing)
+    hz = math.floor(limit / got * rate_hz)
+    where = f"{fit} fit" if fit < n else "they fit"
+    alt = [f"{where} at {rate_hz:g} Hz, all {n} at {hz} Hz or less"]
+    if plan.fd_capable and not plan.timing.fd:
+        fd = BusTiming(SUGGESTED_FD[0], True, SUGGESTED_FD[1])
+        fd_load = load(plan.per_joint, fd, rate_hz, stuffing)
+        if fd_load <= limit:
+            alt.append(f"or use {fd.describe()} ({fd_load:.0%})")
+    alt.append("or split them over more buses")
+    raise ConfigError(f"can bus {plan.name}: {n} {plan.protocol} joints at {rate_hz:g} Hz need "
+                      f"{got:.0%} of {plan.timing.describe()} (limit {limit:.0%}); "
+                      + ", ".join(alt))
+
+
+def check_all(plans: Iterable[BusPlan], rate_hz: float, limit: float = DEFAULT_LIMIT,
+              stuffing: str = "none") -> dict[str, float]:
+    """`check` every bus; {bus name: load}."""
+    return {p.name: check(p, rate_hz, limit, stuffing) for p in plans}
