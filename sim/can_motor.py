@@ -29,6 +29,7 @@ It prints one line ``ready`` when it listens, and ends by itself after --duratio
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 import threading
@@ -725,6 +726,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the operator model pushes the plant (clock from the first enable)")
     p.add_argument("--trace", metavar="FILE.mcap",
                    help="record the true state and force on /drive/truth")
+    p.add_argument("--motors", type=int, default=1,
+                   help="MIT: serve this many drives on the bus, ids --motor-id, +1, … "
+                        "(one thread for all)")
+    p.add_argument("--fd", action="store_true", help="CAN FD frames (can.fd)")
     p.add_argument("--duration-s", type=float, default=30.0, help="end by itself after this")
     return p
 
@@ -744,6 +749,8 @@ def config_from_args(args: argparse.Namespace) -> Config:
         sets.append("can.sim_wall=true")
     if args.operator:
         sets.append("can.sim_operator=true")
+    if args.fd:
+        sets.append("can.fd=true")
     return load_config(args.config, [s.replace("'", '"') for s in sets])
 
 
@@ -771,6 +778,8 @@ def main(argv: list[str] | None = None) -> int:
     stopping = stop_on_signals()
     try:
         cfg = config_from_args(args)
+        if args.motors > 1:
+            return serve_bus(args, cfg, stopping)
         motor = make_sim_can_motor(args.protocol, cfg)
         if args.trace:
             motor.trace(args.trace)
@@ -780,6 +789,26 @@ def main(argv: list[str] | None = None) -> int:
     with motor:
         serve(stopping, args.duration_s)
     print(f"done received={motor.received} replies={motor.replies}", flush=True)
+    return 0
+
+
+def serve_bus(args: argparse.Namespace, cfg: Config, stopping: StopFlag) -> int:
+    """--motors N: N MIT drives with consecutive ids on one bus, one `SimMitBus`."""
+    if args.protocol != "mit" or args.trace:
+        print("sim.can_motor: error: --motors > 1 serves MIT drives, without --trace",
+              file=sys.stderr)
+        return 2
+    cfgs = [dataclasses.replace(cfg, can=dataclasses.replace(cfg.can,
+                                                             motor_id=cfg.can.motor_id + i))
+            for i in range(args.motors)]
+    try:
+        host = SimMitBus(cfgs)
+    except TeleopError as err:
+        print(f"sim.can_motor: error: {err}", file=sys.stderr)
+        return 2
+    with host.start():
+        serve(stopping, args.duration_s)
+    print(f"done received={host.received} replies={host.replies}", flush=True)
     return 0
 
 

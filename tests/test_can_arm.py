@@ -5,8 +5,13 @@ and classic). A spy bus on each channel records what went out."""
 from __future__ import annotations
 
 import dataclasses
+import os
+import random
 import re
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import can
 import numpy as np
@@ -21,6 +26,7 @@ from sim.can_motor import SimMitBus
 from conftest_can import can_cfg, drain, run_for
 
 pytestmark = pytest.mark.timeout(60)
+ROOT = Path(__file__).resolve().parents[1]
 MBIT = 1_000_000
 
 
@@ -269,3 +275,38 @@ def test_one_motor_path_is_unchanged_beside_a_bus_of_drives():
             run_for(motor, -2.0, 0.1)            # joint 1 has direction -1: sign flips twice
             fb = motor.read()
             assert not fb.fault and fb.position < x0
+
+
+def test_eight_joint_arm_across_processes_over_udp_multicast_fd():
+    """The drives in another process (`python -m sim.can_motor --motors 8 --fd`), CAN FD frames
+    over udp_multicast; udp_multicast echoes one's own frames, which the arm counts as foreign."""
+    grp, port = f"239.74.{random.randint(100, 250)}.{random.randint(1, 250)}", \
+        random.randint(40000, 59999)
+    keys = dict(ARM_KEYS, interface="udp_multicast", channel=grp, fd=True,
+                bus_options=[f"port={port}"], collect_timeout_s=0.5)
+    p = subprocess.Popen(
+        ["timeout", "-s", "KILL", "40", sys.executable, "-m", "sim.can_motor",
+         "--interface", "udp_multicast", "--channel", grp, "--bus-option", f"port={port}",
+         "--motors", "8", "--fd", "--timeout-s", "0.5", "--duration-s", "20"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    try:
+        assert p.stdout.readline().strip() == "ready", p.stderr.read()
+        base = can_cfg(**keys)
+        cans = [dataclasses.replace(base.can, motor_id=i + 1) for i in range(8)]
+        with CanArm(cans, "master", 0.001) as arm:
+            arm.enable()
+            x0 = arm.read().position.copy()
+            u = np.linspace(2.0, -2.0, 8)
+            assert exchange(arm, u, 100) == 99
+            arm._collect(0.5)
+            fb = arm.read()
+            assert not fb.fault
+            assert np.all(np.sign(fb.position - x0) == np.sign(u))
+            assert [j["replies"] for j in arm.status()["joints"]] == [103] * 8
+    finally:
+        p.terminate()
+        out, err = p.communicate(timeout=10)
+    m = re.search(r"done received=(\d+) replies=(\d+)", out)
+    assert m, (out, err)
+    assert int(m.group(1)) >= 8 * 103          # + the disable frames of the close
