@@ -310,3 +310,14 @@ def test_eight_joint_arm_across_processes_over_udp_multicast_fd():
     m = re.search(r"done received=(\d+) replies=(\d+)", out)
     assert m, (out, err)
     assert int(m.group(1)) >= 8 * 103          # + the disable frames of the close
+
+
+def test_busload_command_line(capsys):
+    assert bl.main(["--joints", "8"]) == 2
+    assert capsys.readouterr().out.startswith("can bus can0: 8 MIT joints at 1000 Hz need 178%")
+    assert bl.main(["--joints", "8", "--fd"]) == 0
+    assert "79% of CAN FD 1/5 Mbit/s" in capsys.readouterr().out
+    assert bl.main(["--joints", "3", "--protocol", "odrive", "--rate-hz", "1000"]) == 0
+    assert bl.main(["--table"]) == 0
+    out = capsys.readouterr().out
+    assert "| MIT (Damiao, CubeMars) | CAN FD 1/5 Mbit/s | 9.8% | 8 |" in out

@@ -178,3 +178,66 @@ def check_all(plans: Iterable[BusPlan], rate_hz: float, limit: float = DEFAULT_L
               stuffing: str = "none") -> dict[str, float]:
     """`check` every bus; {bus name: load}."""
     return {p.name: check(p, rate_hz, limit, stuffing) for p in plans}
+
+
+# -- the table of docs/can-arms.md -----------------------------------------------------------
+
+TABLE_TIMINGS = (BusTiming(500_000), BusTiming(1_000_000), BusTiming(1_000_000, True, 2_000_000),
+                 BusTiming(1_000_000, True, 5_000_000), BusTiming(1_000_000, True, 8_000_000))
+TABLE_JOINTS = (("MIT (Damiao, CubeMars)", MIT_FRAMES),
+                ("MIT, 6-byte reply (Katz)", MIT_KATZ_FRAMES),
+                ("ODrive torque + encoder", ODRIVE_FRAMES))
+
+
+def table(rates_hz: Sequence[float] = (1000.0, 500.0), limit: float = DEFAULT_LIMIT,
+          stuffing: str = "none") -> str:
+    """A markdown table: per bus timing, one joint's load and how many joints fit."""
+    head = "| joint | bus | " + " | ".join(f"load/joint @ {r:g} Hz | fit @ {r:g} Hz"
+                                           for r in rates_hz) + " |"
+    rows = [head, "|" + "---|" * (2 + 2 * len(rates_hz))]
+    for name, frames in TABLE_JOINTS:
+        for t in TABLE_TIMINGS:
+            if t.fd and frames is ODRIVE_FRAMES:
+                continue                              # CANSimple is classic CAN
+            cells = []
+            for r in rates_hz:
+                cells += [f"{load([frames], t, r, stuffing):.1%}",
+                          str(how_many_fit(frames, t, r, limit, stuffing))]
+            rows.append(f"| {name} | {t.describe()} | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    import argparse
+    p = argparse.ArgumentParser(prog="python -m common.motors.busload",
+                                description="CAN bus load of N joints (docs/can-arms.md)")
+    p.add_argument("--table", action="store_true", help="print the table of what fits")
+    p.add_argument("--joints", type=int, default=8)
+    p.add_argument("--protocol", choices=("mit", "odrive"), default="mit",
+                   help="mit: Damiao-like drives (they also speak CAN FD); odrive: CANSimple")
+    p.add_argument("--rate-hz", type=float, default=1000.0)
+    p.add_argument("--bitrate", type=int, default=1_000_000)
+    p.add_argument("--fd", action="store_true")
+    p.add_argument("--data-bitrate", type=int, default=5_000_000)
+    p.add_argument("--limit", type=float, default=DEFAULT_LIMIT)
+    p.add_argument("--stuffing", choices=STUFFING, default="none")
+    a = p.parse_args(argv)
+    if a.table:
+        print(table(limit=a.limit, stuffing=a.stuffing))
+        return 0
+    frames = joint_frames(a.protocol)
+    plan = BusPlan("can0", BusTiming(a.bitrate, a.fd, a.data_bitrate), (frames,) * a.joints,
+                   fd_capable=a.protocol == "mit",
+                   protocol={"mit": "MIT", "odrive": "ODrive"}[a.protocol])
+    try:
+        got = check(plan, a.rate_hz, a.limit, a.stuffing)
+    except ConfigError as err:
+        print(err)
+        return 2
+    print(f"can bus can0: {a.joints} {plan.protocol} joints at {a.rate_hz:g} Hz need {got:.0%} "
+          f"of {plan.timing.describe()} (limit {a.limit:.0%})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
