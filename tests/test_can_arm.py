@@ -321,3 +321,19 @@ def test_busload_command_line(capsys):
     assert bl.main(["--table"]) == 0
     out = capsys.readouterr().out
     assert "| MIT (Damiao, CubeMars) | CAN FD 1/5 Mbit/s | 9.8% | 8 |" in out
+
+
+def test_joint_configs_inherit_the_shared_can_section():
+    from common.motors.arm import joint_cans
+    base = can_cfg(fd=True, max_torque_nm=1.5).can
+    cans = joint_cans(base, [{"motor_id": 1}, {"motor_id": 2, "direction": -1,
+                                                "profile": "dm-j4340", "max_torque_nm": 5.0}])
+    assert [c.motor_id for c in cans] == [1, 2] and cans[1].direction == -1
+    assert cans[0].fd and cans[1].fd and cans[0].max_torque_nm == 1.5
+    assert cans[0].channel == cans[1].channel == base.channel
+    with pytest.raises(ConfigError, match=r"unknown config key 'motorid' in \[joint\[1\]\.can\]"):
+        joint_cans(base, [{}, {"motorid": 3}])
+    with pytest.raises(ConfigError, match=r"joint\[0\]\.can\.motor_id"):
+        joint_cans(base, [{"motor_id": 0x800}])
+    with pytest.raises(ConfigError, match=r"^joint\[0\]: config key 'can.max_torque_nm'"):
+        joint_cans(base, [{"max_torque_nm": 50.0}])

@@ -612,6 +612,23 @@ class CanArm(ActuatorBase):
                 log.exception("%s: watchdog thread", self.label)
 
 
+def joint_cans(base: CanConfig, overrides: Sequence[Mapping[str, Any]],
+               prefix: str = "joint") -> list[CanConfig]:
+    """One `CanConfig` per joint: `base` (the shared `[can]`) with each joint's own keys on top,
+    typed and range-checked like the `[can]` section; an error names `joint[i].can.KEY`."""
+    from common.config import _build, _check_can, to_dict
+    shared = to_dict(base)
+    out = []
+    for i, own in enumerate(overrides):
+        c = _build(CanConfig, {**shared, **dict(own)}, f"{prefix}[{i}].can")
+        try:
+            _check_can(c)
+        except ConfigError as err:
+            raise ConfigError(f"{prefix}[{i}]: {err}") from None
+        out.append(c)
+    return out
+
+
 def open_can_arm(cfg: Config, role: str, joints: Sequence[CanConfig] | None = None,
                  names: Sequence[str] | None = None) -> CanArm:
     """The arm of `joints` (default: the single `cfg.can`) at the loop rate of `cfg.runtime`."""
