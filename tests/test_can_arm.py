@@ -337,3 +337,33 @@ def test_joint_configs_inherit_the_shared_can_section():
         joint_cans(base, [{"motor_id": 0x800}])
     with pytest.raises(ConfigError, match=r"^joint\[0\]: config key 'can.max_torque_nm'"):
         joint_cans(base, [{"max_torque_nm": 50.0}])
+
+
+def test_watchdog_and_drive_timeout_act_on_every_joint(rig):
+    cfgs = joint_cfgs(4, fd=True, **dict(ARM_KEYS, watchdog_timeout_s=0.05, drive_timeout_ms=40))
+    arm, (sim,), (spy,) = rig(cfgs)
+    arm.enable()
+    # the drive's own TIMEOUT register was written on every joint (50 µs ticks)
+    assert [m.registers[mit.DM_RID_TIMEOUT] for m in sim.motors] == [800] * 4
+    exchange(arm, np.zeros(4), 10)
+    drain(spy, 0.0)
+    end = time.perf_counter() + 3.0
+    while not arm.read().fault and time.perf_counter() < end:
+        time.sleep(0.01)                     # no command(): the host watchdog fires
+    assert re.fullmatch(r"arm 'slave' \(4 joints on 1 bus\(es\)\): no command for 0\.\d+ s "
+                        r"\(watchdog_timeout_s 0\.05\)", arm.read().fault)
+    msgs = drain(spy)
+    for i in range(1, 5):
+        assert any(m.arbitration_id == i and bytes(m.data) == mit.DISABLE for m in msgs), i
+    with pytest.raises(ActuatorError, match="no command for"):
+        arm.command(np.zeros(4))
+
+
+def test_a_silent_joint_fails_enable_naming_it(rig):
+    cfgs = joint_cfgs(3, **dict(ARM_KEYS, enable_timeout_s=0.2))
+    arm, (sim,), (spy,) = rig(cfgs)
+    sim.motors[2].inject("no_reply")
+    with pytest.raises(ActuatorError, match=r"no answer to disable \(FD\) within 0\.2 s from "
+                                            r"joint 2 'slave2' \(dm-j4310 id 0x03"):
+        arm.enable()
+    assert not any(m.is_enabled() for m in sim.motors)
