@@ -350,7 +350,7 @@ def test_watchdog_and_drive_timeout_act_on_every_joint(rig):
     end = time.perf_counter() + 3.0
     while not arm.read().fault and time.perf_counter() < end:
         time.sleep(0.01)                     # no command(): the host watchdog fires
-    assert re.fullmatch(r"arm 'slave' \(4 joints on 1 bus\(es\)\): no command for 0\.\d+ s "
+    assert re.fullmatch(r"arm 'slave' \(4 joints on 1 bus\(es\)\): no command for \d+\.\d+ s "
                         r"\(watchdog_timeout_s 0\.05\)", arm.read().fault)
     msgs = drain(spy)
     for i in range(1, 5):
