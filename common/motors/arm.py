@@ -306,6 +306,8 @@ class CanArm(ActuatorBase):
         groups = group_joints(joints)
         self.bus_load = check_bus_load(joints, self.rate_hz)   # before any bus opens
         names = list(names) if names is not None else [f"{role}{i}" for i in range(self.n)]
+        if len(names) != self.n:
+            raise ConfigError(f"an arm of {self.n} joints got {len(names)} names")
         self.joints = [_Joint(i, names[i], c) for i, c in enumerate(joints)]
         self.label = f"arm {role!r} ({self.n} joints on {len(groups)} bus(es))"
         self._cond = threading.Condition()
