@@ -29,6 +29,7 @@ It prints one line ``ready`` when it listens, and ends by itself after --duratio
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 import threading
@@ -173,6 +174,14 @@ class SimCanMotor(_Served):
     def step(self, msg: can.Message | None, now: float) -> None:
         """One received frame (or None: only the timers) at `now` (perf_counter s): integrate
         the plant up to now, answer, run the timers, record the truth."""
+        replies, cyclic = self.exchange(msg, now)
+        if replies:
+            self._send(replies, delay=True)
+        if cyclic:
+            self._send(cyclic, delay=False)
+
+    def exchange(self, msg: can.Message | None, now: float) -> tuple[list[Frame], list[Frame]]:
+        """`step` without the sending: (replies, cyclic frames) for a host that sends them."""
         with self._lock:
             self._advance(now)
             seen = self.received
@@ -181,10 +190,7 @@ class SimCanMotor(_Served):
             cyclic = self._timers(now)
             if self._sink is not None and self.received != seen:
                 self._sink.put(self._truth_ch, time.monotonic_ns(), self.truth(now))
-        if replies:
-            self._send(replies, delay=True)
-        if cyclic:
-            self._send(cyclic, delay=False)
+        return replies, cyclic
 
     # -- shared parts ------------------------------------------------------------------------
 
@@ -631,6 +637,91 @@ class DriveHost(_Served):
                     last[id(m)] = now
 
 
+class SimMitBus(_Served):
+    """Any number of simulated MIT drives on one bus, served by one thread: what an arm's bus
+    looks like to its host. Frames are routed by command id (Damiao service frames on 0x7FF to
+    every drive, each takes its own); the replies of all frames drained in one wake-up go out
+    together after one `can.sim_reply_latency_s`, as CAN FD frames when the bus is FD
+    (`can.fd` of the first drive: a Damiao drive set to CAN FD answers in FD)."""
+
+    _thread_name = "sim-can-bus"
+
+    def __init__(self, cfgs: list[Config], bus: can.BusABC | None = None) -> None:
+        if not cfgs:
+            raise TeleopError("a simulated bus needs at least one drive")
+        self.c = cfgs[0].can
+        self._own_bus = bus is None
+        self.bus = open_bus(self.c) if bus is None else bus
+        self.fd = self.c.fd
+        self.motors = [SimMitMotor(cfg, self.bus) for cfg in cfgs]
+        self.by_cmd: dict[int, SimMitMotor] = {}
+        for m in self.motors:
+            if m.cmd_id in self.by_cmd:
+                raise TeleopError(f"two simulated drives answer command id 0x{m.cmd_id:03X}")
+            self.by_cmd[m.cmd_id] = m
+        self.received = 0
+        self.replies = 0
+        self._stop = threading.Event()
+
+    def __enter__(self) -> "SimMitBus":
+        return self.start()
+
+    def __exit__(self, *exc: Any) -> None:
+        self.stop()
+
+    def stop(self) -> None:
+        self._join()
+        for m in self.motors:
+            m.stop()                    # their traces; the bus is not theirs
+        if self._own_bus:
+            self.bus.shutdown()
+
+    def _route(self, msg: can.Message) -> list[SimMitMotor]:
+        if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
+            return []
+        if msg.arbitration_id == mit.DM_SERVICE_ID:
+            return self.motors
+        m = self.by_cmd.get(msg.arbitration_id)
+        return [m] if m is not None else []
+
+    def run(self, duration_s: float | None = None) -> None:
+        bus_thread_priority(self.c.sim_rt_priority, "simulated bus")
+        deadline = None if duration_s is None else time.perf_counter() + duration_s
+        poll = self.c.io_poll_s
+        last_timers = time.perf_counter()
+        while not self._stop.is_set() and (deadline is None or time.perf_counter() < deadline):
+            out: list[Frame] = []
+            timeout = poll
+            for _ in range(HOST_MAX_FRAMES):
+                try:
+                    msg = self.bus.recv(timeout=timeout)
+                except (can.CanError, OSError, ValueError):
+                    break
+                if msg is None:
+                    break
+                timeout = 0.0
+                now = time.perf_counter()
+                for m in self._route(msg):
+                    replies, cyclic = m.exchange(msg, now)
+                    out += replies + cyclic
+                    self.received += 1
+            now = time.perf_counter()
+            if now - last_timers >= poll:         # every drive's watchdog and fault timers
+                last_timers = now
+                for m in self.motors:
+                    out += m.exchange(None, now)[1]
+            if out:
+                lat = self.c.sim_reply_latency_s
+                if lat > 0:
+                    time.sleep(lat)
+                for f in out:
+                    try:
+                        self.bus.send(to_message(f, self.fd), timeout=self.c.send_timeout_s)
+                        self.replies += 1
+                    except (can.CanError, OSError, ValueError):
+                        pass
+
+
 def make_sim_can_motor(protocol: str, cfg: Config, bus: can.BusABC | None = None) -> SimCanMotor:
     try:
         cls = SIM_MOTORS[protocol]
@@ -666,6 +757,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the operator model pushes the plant (clock from the first enable)")
     p.add_argument("--trace", metavar="FILE.mcap",
                    help="record the true state and force on /drive/truth")
+    p.add_argument("--motors", type=int, default=1,
+                   help="MIT: serve this many drives on the bus, ids --motor-id, +1, … "
+                        "(one thread for all)")
+    p.add_argument("--fd", action="store_true", help="CAN FD frames (can.fd)")
     p.add_argument("--duration-s", type=float, default=30.0, help="end by itself after this")
     return p
 
@@ -685,6 +780,8 @@ def config_from_args(args: argparse.Namespace) -> Config:
         sets.append("can.sim_wall=true")
     if args.operator:
         sets.append("can.sim_operator=true")
+    if args.fd:
+        sets.append("can.fd=true")
     return load_config(args.config, [s.replace("'", '"') for s in sets])
 
 
@@ -712,6 +809,8 @@ def main(argv: list[str] | None = None) -> int:
     stopping = stop_on_signals()
     try:
         cfg = config_from_args(args)
+        if args.motors > 1:
+            return serve_bus(args, cfg, stopping)
         motor = make_sim_can_motor(args.protocol, cfg)
         if args.trace:
             motor.trace(args.trace)
@@ -721,6 +820,26 @@ def main(argv: list[str] | None = None) -> int:
     with motor:
         serve(stopping, args.duration_s)
     print(f"done received={motor.received} replies={motor.replies}", flush=True)
+    return 0
+
+
+def serve_bus(args: argparse.Namespace, cfg: Config, stopping: StopFlag) -> int:
+    """--motors N: N MIT drives with consecutive ids on one bus, one `SimMitBus`."""
+    if args.protocol != "mit" or args.trace:
+        print("sim.can_motor: error: --motors > 1 serves MIT drives, without --trace",
+              file=sys.stderr)
+        return 2
+    cfgs = [dataclasses.replace(cfg, can=dataclasses.replace(cfg.can,
+                                                             motor_id=cfg.can.motor_id + i))
+            for i in range(args.motors)]
+    try:
+        host = SimMitBus(cfgs)
+    except TeleopError as err:
+        print(f"sim.can_motor: error: {err}", file=sys.stderr)
+        return 2
+    with host.start():
+        serve(stopping, args.duration_s)
+    print(f"done received={host.received} replies={host.replies}", flush=True)
     return 0
 
 
