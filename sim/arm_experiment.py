@@ -1,0 +1,240 @@
+"""A two-sided run of N joints per side, on the coupled URDF arm or on independent joints.
+
+A minimal loop of its own, until the N-joint side step lands: per control sample both sides
+call the project's pure estimator functions over arrays of joints (master and slave stacked,
+one call), the master's and the slave's half of the law (`master_side.law`, `slave_side.law`),
+and, on the arm, the modelled load (`common.control.load`) that is added to each side's force
+estimate (the force channel) and fed forward into its command (gravity compensation). The
+exchange is the batch simulator's at zero delay: each side uses the other's packet of the same
+sample.
+
+The reference experiment generalised: the operator model (43) drives every master joint along
+Table I, scaled and phase-shifted per joint so the joints differ, and each slave joint meets its
+own Kelvin-Voigt wall. The same run on independent joints (each the paper's plant) is the
+baseline the arm is measured against (docs/arm.md).
+
+    python -m sim.arm_experiment --json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import asdict, dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from common.arm_model import inertia_matched_units, load_arm
+from common.control.estimators import EstimatorParams, make_estimator
+from common.control.law import LawParams, saturate
+from common.control.load import LoadParams, modelled_load
+from master_side.law import master_command
+from slave_side.law import slave_command
+
+from sim.arm import ARM7_URDF, ArmState, CoupledArmPlant, arm_step
+from sim.metrics import DEG_BOUND, OnlineMetrics
+from sim.models import PlantParams, WallParams, integrate, table1_target, wall_force
+
+# A working pose of the 7-DOF arm (deg): shoulder forward and out, elbow bent, wrist pitched,
+# so that gravity loads every joint that carries weight.
+ARM7_HOME_DEG = (20.0, 20.0, 0.0, 60.0, 0.0, 20.0, 0.0)
+
+
+@dataclass(frozen=True)
+class ArmRun:
+    """One run. ``plant``: "arm" (the URDF arm) or "independent" (the paper's joint, N times)."""
+    plant: str = "arm"
+    gravity: bool = True
+    # where the modelled load leaves the force estimate: "input" (the estimators are driven by
+    # the command minus the load, so their estimate never holds it), "output" (added to the
+    # estimate after it), or "none"
+    subtract: str = "input"
+    feedforward: bool = True     # the modelled load fed forward into the command
+    urdf: str = ARM7_URDF
+    home_deg: tuple = ARM7_HOME_DEG
+    estimator: str = "asmado"
+    duration_s: float = 20.0
+    table_start_s: float = 0.0   # Table I time at the run's start
+    settle_s: float = 0.5        # metrics from this time on: the estimators start at zero while
+                                 # the arm already weighs on them, as a side does before coupling
+    dt_s: float = 0.001
+    substeps: int = 2
+    integrator: str = "rk4"
+    scale_min: float = 0.7       # operator amplitude: joint 0 at 1, the last at this
+    phase_max_s: float = 0.5     # operator lag: joint 0 at 0, the last at this
+    wall_deg: float = 3.0
+    wall_stiffness: float = 200.0
+    wall_damping: float = 0.05
+    op_stiffness: float = 1.0
+    op_damping: float = 0.5
+    mass_n: float = 0.0025       # the estimators' and the independent joints' M_n (and B_n)
+    damping_n: float = 0.04
+
+
+SUBTRACT = ("input", "output", "none")
+
+
+def _operator(r: ArmRun, n: int) -> tuple[np.ndarray, np.ndarray]:
+    f = np.linspace(0.0, 1.0, n) if n > 1 else np.zeros(1)
+    return 1.0 - (1.0 - r.scale_min) * f, r.phase_max_s * f
+
+
+def run_arm(r: ArmRun) -> dict[str, Any]:
+    """Simulate one run; per-joint and pooled metrics (`sim.metrics` names)."""
+    est = make_estimator(r.estimator)
+    ep = EstimatorParams(mass=r.mass_n, damping=r.damping_n)
+    law = LawParams()
+    arm_m = load_arm(r.urdf, gravity=r.gravity)          # the two true arms
+    arm_s = load_arm(r.urdf, gravity=r.gravity)
+    n = arm_m.n
+    units = inertia_matched_units(arm_m, r.home_deg, r.mass_n)
+    if r.plant == "arm":
+        pm = CoupledArmPlant(arm_m, units, r.damping_n, 1.0, r.substeps, r.integrator)
+        ps = replace(pm, arm=arm_s)
+        u_max = np.tile(units.to_units(arm_m.effort_nm), 2)   # each motor's torque limit
+    elif r.plant == "independent":
+        pj = PlantParams(mass=r.mass_n, damping=r.damping_n, force_coeff=1.0, coulomb=0.0)
+        u_max = law.u_max
+    else:
+        raise ValueError(f"plant {r.plant!r} is not one of arm, independent")
+    if r.subtract not in SUBTRACT:
+        raise ValueError(f"subtract {r.subtract!r} is not one of {', '.join(SUBTRACT)}")
+    use_load = r.plant == "arm" and r.gravity and (r.subtract != "none" or r.feedforward)
+    lp = LoadParams(load_arm(r.urdf, gravity=True), units) if use_load else None
+
+    scale, phase = _operator(r, n)
+    wp = WallParams(r.wall_deg, r.wall_stiffness, r.wall_damping)
+
+    def op_target(t: float) -> tuple[np.ndarray, np.ndarray]:
+        tt = r.table_start_s + t - phase
+        active = (tt > 4.0) & (tt <= 14.0)
+        xh = np.array([table1_target(float(a)) for a in tt]) * scale
+        return active * 1.0, np.where(active, xh, 0.0)
+
+    def f_op(x: np.ndarray, v: np.ndarray, t: float) -> np.ndarray:
+        active, xh = op_target(t)
+        return active * (r.op_stiffness * (xh - x) - r.op_damping * v)
+
+    def f_wall(x: np.ndarray, v: np.ndarray, t: float) -> np.ndarray:
+        return wall_force(wp, x, v)
+
+    def f_both(x: np.ndarray, v: np.ndarray, t: float) -> np.ndarray:
+        return np.concatenate([f_op(x[:n], v[:n], t), f_wall(x[n:], v[n:], t)])
+
+    z = np.zeros(n)
+    sm, ss = ArmState(z.copy(), z.copy()), ArmState(z.copy(), z.copy())
+    es = est.init(ep, np.zeros(2 * n), np.zeros(2 * n))
+    metrics = OnlineMetrics(n, r.dt_s)
+    steps = int(round(r.duration_s / r.dt_s))
+    load = np.zeros(2 * n)
+    unstable: float | None = None     # when a joint left ±1 rad
+    with np.errstate(all="ignore"):
+        for k in range(steps):
+            t = k * r.dt_s
+            x1 = np.concatenate([sm.x_deg, ss.x_deg])    # exact measurement
+            x2 = np.concatenate([sm.v_dps, ss.v_dps])
+            o = est.output(ep, es, x1, x2)
+            if lp is not None:
+                load = np.concatenate([modelled_load(lp, sm.x_deg, sm.v_dps),
+                                       modelled_load(lp, ss.x_deg, ss.v_dps)])
+            uf = o.u_f + load if r.subtract == "output" else o.u_f
+            um = master_command(law, sm.x_deg, sm.v_dps, ss.x_deg, ss.v_dps, uf[n:])
+            us = slave_command(law, ss.x_deg, ss.v_dps, sm.x_deg, sm.v_dps, uf[:n])
+            u_raw = np.concatenate([um, us])
+            if r.feedforward:
+                u_raw = u_raw + load / law.force_coeff
+            u = saturate(u_raw, u_max)
+            u_est = u - load / law.force_coeff if r.subtract == "input" else u
+            es = est.update(ep, es, o, x1, x2, u_est, r.dt_s)
+            fm, fs = f_op(sm.x_deg, sm.v_dps, t), f_wall(ss.x_deg, ss.v_dps, t)
+            if t >= r.settle_s:
+                metrics.add(sm.x_deg, ss.x_deg, sm.x_deg, fm, fs, uf[:n], uf[n:])
+            if not np.all(np.abs(x1) <= DEG_BOUND) or not np.all(np.isfinite(uf)):
+                unstable = t
+                break
+            if r.plant == "arm":
+                sm = arm_step(pm, sm, u[:n], f_op, t, r.dt_s)
+                ss = arm_step(ps, ss, u[n:], f_wall, t, r.dt_s)
+            else:
+                x, v = integrate(pj, x1, x2, u, f_both, t, r.dt_s, r.substeps, r.integrator)
+                sm, ss = ArmState(x[:n], v[:n]), ArmState(x[n:], v[n:])
+    per_joint = metrics.result()
+    pooled = {key: _pool([m[key] for m in per_joint])
+              for key in ("force_estimation_error_rms", "force_estimation_error_rms_master",
+                          "force_estimation_error_rms_slave", "rms_sync_error_deg",
+                          "rms_resultant_force")}
+    pooled["max_sync_error_deg"] = max(m["max_sync_error_deg"] for m in per_joint)
+    pooled["stable"] = unstable is None and bool(all(m["stable"] for m in per_joint))
+    pooled["left_1rad_at_s"] = unstable
+    return {"run": asdict(r), "joints": n, "pooled": pooled, "per_joint": per_joint,
+            "nm_per_unit": units.nm_per_unit.tolist(),
+            "gravity_at_home": (units.to_units(_gravity_home(r, units))).tolist()}
+
+
+def _pool(rms: list[float]) -> float:
+    """The RMS over all joints from per-joint RMS values of equal length."""
+    return math.sqrt(sum(v * v for v in rms) / len(rms))
+
+
+def _gravity_home(r: ArmRun, units: Any) -> np.ndarray:
+    from common.arm_model import gravity_nm
+    return gravity_nm(load_arm(r.urdf, gravity=True), units.home_rad)
+
+
+CASES = {
+    "independent": dict(plant="independent"),
+    "arm_no_gravity": dict(plant="arm", gravity=False),
+    "arm_gravity_subtracted": dict(plant="arm", gravity=True, subtract="input"),
+    "arm_gravity_subtracted_after": dict(plant="arm", gravity=True, subtract="output"),
+    "arm_gravity_not_subtracted": dict(plant="arm", gravity=True, subtract="none"),
+}
+
+
+def compare(**common: Any) -> dict[str, Any]:
+    """Every case of `CASES` with the same settings, and the ratios to the independent joints."""
+    out = {name: run_arm(ArmRun(**{**common, **kw})) for name, kw in CASES.items()}
+    base = out["independent"]["pooled"]["force_estimation_error_rms"]
+    ratios = {name: res["pooled"]["force_estimation_error_rms"] / base for name, res in out.items()}
+    return {"cases": out, "force_estimation_rms_ratio": ratios}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m sim.arm_experiment", description=__doc__.split("\n")[0])
+    ap.add_argument("--duration", type=float, default=20.0, help="simulated seconds")
+    ap.add_argument("--table-start", type=float, default=0.0, help="Table I time at the start (s)")
+    ap.add_argument("--home", type=str, default=",".join(f"{a:g}" for a in ARM7_HOME_DEG),
+                    help="home pose, deg per joint, comma-separated")
+    ap.add_argument("--settle", type=float, default=0.5, help="metrics from this time on (s)")
+    ap.add_argument("--estimator", default="asmado")
+    ap.add_argument("--json", action="store_true", help="everything as JSON")
+    a = ap.parse_args(argv)
+    try:
+        home = tuple(float(v) for v in a.home.split(","))
+    except ValueError:
+        print(f"teleop: --home {a.home!r} is not a comma-separated list of numbers", file=sys.stderr)
+        return 2
+    from common.errors import ConfigError
+    try:
+        res = compare(duration_s=a.duration, table_start_s=a.table_start, home_deg=home,
+                      estimator=a.estimator, settle_s=a.settle)
+    except ConfigError as err:
+        print(f"teleop: {err}", file=sys.stderr)
+        return 2
+    if a.json:
+        print(json.dumps(res, indent=1))
+        return 0
+    print(f"{'case':30s} {'force est. RMS':>14s} {'× indep.':>9s} {'sync RMS deg':>12s} stable")
+    for name, c in res["cases"].items():
+        p = c["pooled"]
+        left = p["left_1rad_at_s"]
+        print(f"{name:30s} {p['force_estimation_error_rms']:14.4f} "
+              f"{res['force_estimation_rms_ratio'][name]:9.2f} {p['rms_sync_error_deg']:12.4f} "
+              f"{p['stable']}" + ("" if left is None else f" (a joint left ±1 rad at {left:.3f} s)"))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,104 @@
+"""The coupled URDF arm: model, units, modelled load, plant, and a short two-sided run."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from common.arm_model import DEG_PER_RAD, gravity_nm, inertia_matched_units, load_arm, mass_matrix
+from common.control.load import LoadParams, modelled_load
+from common.errors import ConfigError
+from sim.arm import ARM7_URDF, ArmState, CoupledArmPlant, arm_accel, arm_step
+from sim.arm_experiment import ARM7_HOME_DEG, ArmRun, run_arm
+
+M_N = 0.0025
+
+
+@pytest.fixture(scope="module")
+def arm():
+    return load_arm(ARM7_URDF)
+
+
+@pytest.fixture(scope="module")
+def units(arm):
+    return inertia_matched_units(arm, ARM7_HOME_DEG, M_N)
+
+
+def test_arm7_is_openarm_like(arm):
+    m = arm.model
+    assert arm.n == 7
+    moving = sum(m.inertias[i].mass for i in range(1, 8))
+    assert 4.0 < moving < 5.0                  # OpenArm v10's links 1-7 (no gripper)
+    # hanging at q = 0: gravity holds the arm there, so small torques; at home the shoulder and
+    # elbow carry the arm
+    g0 = gravity_nm(arm, np.zeros(7))
+    gh = gravity_nm(arm, np.radians(ARM7_HOME_DEG))
+    assert np.max(np.abs(g0)) < 0.2
+    assert abs(gh[0]) > 2.0 and abs(gh[3]) > 2.0
+    assert np.all(np.abs(gh) < arm.effort_nm)
+
+
+def test_gravity_off_is_off():
+    assert np.allclose(gravity_nm(load_arm(ARM7_URDF, gravity=False), np.radians(ARM7_HOME_DEG)), 0)
+
+
+def test_inertia_matched_units(arm, units):
+    """A unit command on one joint, every other joint free and gravity off, accelerates it at
+    1 / M_n deg/s² at home: each joint reads as the nominal joint."""
+    p = CoupledArmPlant(load_arm(ARM7_URDF, gravity=False), units, damping=0.0)
+    z = np.zeros(7)
+    for j in range(7):
+        ku = np.eye(7)[j]
+        a = arm_accel(p, z, z, ku, z)
+        assert a[j] == pytest.approx(1.0 / M_N, rel=1e-9)
+    # and N·m ↔ units, deg ↔ rad round-trip
+    assert np.allclose(units.to_units(units.to_nm([1.0] * 7)), 1.0)
+    assert np.allclose(units.x_deg(units.q_rad([3.0] * 7)), 3.0)
+    assert np.allclose(units.q_rad(0.0), np.radians(ARM7_HOME_DEG))
+    M = mass_matrix(arm, units.home_rad)
+    assert np.all(units.nm_per_unit * M_N * DEG_PER_RAD <= np.diag(M) + 1e-12)
+
+
+def test_home_outside_limits_names_joint(arm):
+    with pytest.raises(ConfigError, match=r"home_deg\[3\] = -10.*joint4"):
+        inertia_matched_units(arm, (0, 0, 0, -10, 0, 0, 0), M_N)
+
+
+def test_modelled_load_holds_the_arm(arm, units):
+    """Commanding the modelled load holds the arm at rest; commanding nothing lets it fall."""
+    p = CoupledArmPlant(arm, units, damping=0.04)
+    lp = LoadParams(load_arm(ARM7_URDF), units)
+    none = lambda x, v, t: np.zeros(7)  # noqa: E731
+    held = fell = ArmState(np.zeros(7), np.zeros(7))
+    for k in range(200):
+        held = arm_step(p, held, modelled_load(lp, held.x_deg, held.v_dps), none, k * 1e-3, 1e-3)
+        fell = arm_step(p, fell, np.zeros(7), none, k * 1e-3, 1e-3)
+    assert np.max(np.abs(held.x_deg)) < 1e-6
+    assert np.max(np.abs(fell.x_deg)) > 5.0
+
+
+def test_modelled_load_friction_terms(arm, units):
+    lp = LoadParams(arm, units)
+    lf = LoadParams(arm, units, coulomb=0.5, coulomb_band_dps=2.0, viscous=0.1)
+    q, qd = np.zeros(7), np.array([-10.0, -1.0, 0.0, 1.0, 10.0, 0.0, 0.0])
+    d = modelled_load(lf, q, qd) - modelled_load(lp, q, qd)
+    assert np.allclose(d, 0.5 * np.clip(qd / 2.0, -1, 1) + 0.1 * qd)
+
+
+def test_two_sided_arm_gravity_subtracted():
+    """Three simulated seconds (free motion, then the walls): with gravity on and the modelled
+    load subtracted at the estimators' input the force estimates are as good as on the same
+    arm without gravity; subtracted after the estimate it is worse (the estimator lags the
+    load); not subtracted, the force channel carries the weight and the arms fall."""
+    kw = dict(estimator="dob", duration_s=3.0, table_start_s=4.0)
+    indep = run_arm(ArmRun(plant="independent", **kw))["pooled"]
+    flat = run_arm(ArmRun(plant="arm", gravity=False, **kw))["pooled"]
+    sub = run_arm(ArmRun(plant="arm", gravity=True, subtract="input", **kw))["pooled"]
+    after = run_arm(ArmRun(plant="arm", gravity=True, subtract="output", **kw))["pooled"]
+    raw = run_arm(ArmRun(plant="arm", gravity=True, subtract="none", **kw))["pooled"]
+    assert indep["stable"] and flat["stable"] and sub["stable"] and after["stable"]
+    fe = "force_estimation_error_rms"
+    assert sub[fe] <= 1.05 * flat[fe]
+    assert after[fe] > sub[fe]
+    assert sub[fe] > indep[fe]                # what is left is the arm's inertial coupling
+    assert not raw["stable"]
