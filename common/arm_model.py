@@ -79,6 +79,13 @@ def gravity_nm(arm: ArmModel, q_rad: np.ndarray) -> np.ndarray:
     return np.array(pin.computeGeneralizedGravity(arm.model, arm.data, q_rad))
 
 
+def inverse_dynamics(arm: ArmModel, q_rad: np.ndarray, qd_rad_s: np.ndarray,
+                     qdd_rad_s2: np.ndarray) -> np.ndarray:
+    """τ (N·m) = M(q) q̈ + C(q, q̇) q̇ + g(q): Pinocchio's recursive Newton-Euler algorithm."""
+    import pinocchio as pin
+    return np.array(pin.rnea(arm.model, arm.data, q_rad, qd_rad_s, qdd_rad_s2))
+
+
 def mass_matrix(arm: ArmModel, q_rad: np.ndarray) -> np.ndarray:
     """M(q) (kg·m²), symmetric (Pinocchio's CRBA fills the upper triangle)."""
     import pinocchio as pin

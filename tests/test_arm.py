@@ -77,6 +77,20 @@ def test_modelled_load_holds_the_arm(arm, units):
     assert np.max(np.abs(fell.x_deg)) > 5.0
 
 
+def test_modelled_load_with_acceleration_closes_each_joint(units):
+    """Given the true acceleration, the modelled load is everything of the arm that a joint's
+    nominal model M_n ẍ + B ẋ = u + T_f leaves out: the identity holds joint by joint."""
+    arm = load_arm(ARM7_URDF)
+    p = CoupledArmPlant(arm, units, damping=0.04)
+    lp = LoadParams(load_arm(ARM7_URDF), units, mass_n=M_N)
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        x, v = rng.uniform(-10, 10, 7), rng.uniform(-50, 50, 7)
+        u, f = rng.uniform(-5, 5, 7), rng.uniform(-2, 2, 7)
+        a = arm_accel(p, x, v, u, f)
+        assert np.allclose(M_N * a + 0.04 * v, u + f - modelled_load(lp, x, v, a), atol=1e-9)
+
+
 def test_modelled_load_friction_terms(arm, units):
     lp = LoadParams(arm, units)
     lf = LoadParams(arm, units, coulomb=0.5, coulomb_band_dps=2.0, viscous=0.1)
@@ -100,5 +114,9 @@ def test_two_sided_arm_gravity_subtracted():
     fe = "force_estimation_error_rms"
     assert sub[fe] <= 1.05 * flat[fe]
     assert after[fe] > sub[fe]
-    assert sub[fe] > indep[fe]                # what is left is the arm's inertial coupling
+    assert sub[fe] > indep[fe]                # what is left is the arm's inertial coupling ...
     assert not raw["stable"]
+    full = run_arm(ArmRun(plant="arm", gravity=True, subtract="input", inertial=True, **kw))
+    assert full["pooled"]["stable"]
+    assert full["pooled"][fe] < sub[fe]       # ... which the full model takes out
+    assert full["pooled"][fe] <= 2.0 * indep[fe]

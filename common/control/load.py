@@ -3,17 +3,20 @@
 An estimator sees each joint as M_n ẍ + B_n ẋ = k u + T_f, so on an arm its lumped estimate
 T̂ holds the contact force *and* everything else that acts on the joint: gravity −g(q) first of
 all. A reaction-force observer removes the part it can model before the estimate becomes a
-force channel:
+force channel. `modelled_load` = g(q) + friction(q̇), in force units, is the torque the joints
+supply to hold the arm; there are two places to remove it:
 
-    u_f = T̂ + modelled_load(q, q̇)          modelled_load = g(q) + friction(q̇), force units
+- at the estimator's input (what a side should do): the estimator is updated with the applied
+  command minus the load, u − load / k, so the model it integrates already holds the weight and
+  its estimate u_f is the contact force alone, with no lag on the weight;
+- after the estimate: u_f = T̂ + load. The same at rest, but T̂ follows the load through the
+  estimator's bandwidth while the load itself is added at once, so the force channel carries
+  the load's high-pass part whenever the arm moves (docs/arm.md measures both).
 
-(the load is the torque the joint must supply to hold the arm, so T̂ ≈ T_f − load and the sum is
-the contact force alone). Without it the master's force channel carries the slave's weight.
+Without either, the master's force channel carries the slave's weight.
 
-The same load, divided by k, can be fed forward into the side's command (gravity compensation,
-as leader arms do), so that neither arm sags and the operator does not carry the master either.
-The estimator is updated with the applied command, feed-forward included, so its estimate stays
-T_f − load either way.
+The same load, divided by k, is fed forward into the side's command (gravity compensation, as
+leader arms do), so that neither arm sags and the operator does not carry the master either.
 
 `modelled_load` is pure in its arguments: Pinocchio's workspace inside `params.arm` is scratch.
 """
@@ -25,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from common.arm_model import ArmModel, ArmUnits, gravity_nm
+from common.arm_model import ArmModel, ArmUnits, gravity_nm, inverse_dynamics
 
 
 @dataclass(frozen=True, eq=False)
@@ -38,12 +41,23 @@ class LoadParams:
     coulomb: Any = 0.0           # F̂_c per joint (force units)
     coulomb_band_dps: Any = 1.0  # |q̇| over which F̂_c sign(q̇) ramps through zero
     viscous: Any = 0.0           # viscous friction beyond the estimator's B_n (force per deg/s)
+    mass_n: Any = 0.0025         # the estimators' nominal inertia (with an acceleration only)
 
 
-def modelled_load(p: LoadParams, q_deg: Any, qd_dps: Any) -> np.ndarray:
+def modelled_load(p: LoadParams, q_deg: Any, qd_dps: Any, qdd_dps2: Any = None) -> np.ndarray:
     """Per-joint torque (force units) the joints supply to hold the arm at q and overcome the
-    modelled friction at q̇; positions and velocities in the controller's units."""
-    load = p.units.to_units(gravity_nm(p.arm, p.units.q_rad(q_deg)))
+    modelled friction at q̇; positions and velocities in the controller's units.
+
+    Given an acceleration, also the rest of the arm's modelled dynamics that each joint's
+    estimator does not model itself: Coriolis and centrifugal torques, and M(q) q̈ less the
+    nominal M_n ẍ_j the estimator already holds (`mass_n`), the inertial coupling between
+    joints."""
+    u = p.units
+    if qdd_dps2 is None:
+        load = u.to_units(gravity_nm(p.arm, u.q_rad(q_deg)))
+    else:
+        tau = inverse_dynamics(p.arm, u.q_rad(q_deg), u.qd_rad_s(qd_dps), u.qd_rad_s(qdd_dps2))
+        load = u.to_units(tau) - p.mass_n * np.asarray(qdd_dps2)
     if np.any(p.coulomb):
         load = load + p.coulomb * np.clip(np.asarray(qd_dps) / p.coulomb_band_dps, -1.0, 1.0)
     if np.any(p.viscous):
