@@ -53,9 +53,11 @@ class ArmRun:
     # estimate after it), or "none"
     subtract: str = "input"
     feedforward: bool = True     # the modelled load fed forward into the command
-    # the modelled load also holds the arm's inertial coupling and Coriolis torques, from the
-    # acceleration of the side's measured velocity over the last sample (input subtraction only)
-    inertial: bool = False
+    # the modelled load also holds the arm's inertial coupling and Coriolis torques (input
+    # subtraction only), from the measured velocity's difference over the last sample: "last"
+    # uses it for the coming step; "interval" also re-runs the estimator's last step with it,
+    # the interval that difference belongs to; "none" leaves the dynamics out
+    inertial: str = "none"
     urdf: str = ARM7_URDF
     home_deg: tuple = ARM7_HOME_DEG
     estimator: str = "asmado"
@@ -78,6 +80,7 @@ class ArmRun:
 
 
 SUBTRACT = ("input", "output", "none")
+INERTIAL = ("none", "last", "interval")
 
 
 def _operator(r: ArmRun, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -103,11 +106,13 @@ def run_arm(r: ArmRun) -> dict[str, Any]:
         u_max = law.u_max
     else:
         raise ValueError(f"plant {r.plant!r} is not one of arm, independent")
-    if r.inertial and r.subtract != "input":
+    if r.inertial not in INERTIAL:
+        raise ValueError(f"inertial {r.inertial!r} is not one of {', '.join(INERTIAL)}")
+    if r.inertial != "none" and r.subtract != "input":
         raise ValueError("inertial needs subtract = 'input'")
     if r.subtract not in SUBTRACT:
         raise ValueError(f"subtract {r.subtract!r} is not one of {', '.join(SUBTRACT)}")
-    use_load = r.plant == "arm" and (r.gravity or r.inertial) and (
+    use_load = r.plant == "arm" and (r.gravity or r.inertial != "none") and (
         r.subtract != "none" or r.feedforward)
     lp = LoadParams(load_arm(r.urdf, gravity=r.gravity), units, mass_n=r.mass_n) if use_load else None
 
@@ -137,15 +142,22 @@ def run_arm(r: ArmRun) -> dict[str, Any]:
     steps = int(round(r.duration_s / r.dt_s))
     load = load_est = np.zeros(2 * n)
     x2_prev = np.zeros(2 * n)
+    es_prev = o_prev = x1_prev = u_prev = None
     unstable: float | None = None     # when a joint left ±1 rad
     with np.errstate(all="ignore"):
         for k in range(steps):
             t = k * r.dt_s
             x1 = np.concatenate([sm.x_deg, ss.x_deg])    # exact measurement
             x2 = np.concatenate([sm.v_dps, ss.v_dps])
-            o = est.output(ep, es, x1, x2)
-            if lp is not None and r.inertial:
+            if lp is not None and r.inertial != "none":
                 acc = (x2 - x2_prev) / r.dt_s
+            if lp is not None and r.inertial == "interval" and k > 0:
+                redo = np.concatenate([modelled_load(lp, x1_prev[:n], x2_prev[:n], acc[:n]),
+                                       modelled_load(lp, x1_prev[n:], x2_prev[n:], acc[n:])])
+                es = est.update(ep, es_prev, o_prev, x1_prev, x2_prev,
+                                u_prev - redo / law.force_coeff, r.dt_s)
+            o = est.output(ep, es, x1, x2)
+            if lp is not None and r.inertial != "none":
                 # only gravity feeds forward; the dynamics part only drives the estimators
                 # (fed forward, M(q) q̈ of a measured q̈ is positive acceleration feedback)
                 load_est = np.concatenate([modelled_load(lp, sm.x_deg, sm.v_dps, acc[:n]),
@@ -155,7 +167,6 @@ def run_arm(r: ArmRun) -> dict[str, Any]:
             elif lp is not None:
                 load = load_est = np.concatenate([modelled_load(lp, sm.x_deg, sm.v_dps),
                                                   modelled_load(lp, ss.x_deg, ss.v_dps)])
-            x2_prev = x2
             uf = o.u_f + load if r.subtract == "output" else o.u_f
             um = master_command(law, sm.x_deg, sm.v_dps, ss.x_deg, ss.v_dps, uf[n:])
             us = slave_command(law, ss.x_deg, ss.v_dps, sm.x_deg, sm.v_dps, uf[:n])
@@ -164,6 +175,7 @@ def run_arm(r: ArmRun) -> dict[str, Any]:
                 u_raw = u_raw + load / law.force_coeff
             u = saturate(u_raw, u_max)
             u_est = u - load_est / law.force_coeff if r.subtract == "input" else u
+            es_prev, o_prev, x1_prev, x2_prev, u_prev = es, o, x1, x2, u
             es = est.update(ep, es, o, x1, x2, u_est, r.dt_s)
             fm, fs = f_op(sm.x_deg, sm.v_dps, t), f_wall(ss.x_deg, ss.v_dps, t)
             if t >= r.settle_s:
@@ -204,7 +216,10 @@ CASES = {
     "independent": dict(plant="independent"),
     "arm_no_gravity": dict(plant="arm", gravity=False),
     "arm_gravity_subtracted": dict(plant="arm", gravity=True, subtract="input"),
-    "arm_full_model_subtracted": dict(plant="arm", gravity=True, subtract="input", inertial=True),
+    "arm_full_model_subtracted": dict(plant="arm", gravity=True, subtract="input",
+                                      inertial="last"),
+    "arm_full_model_interval": dict(plant="arm", gravity=True, subtract="input",
+                                    inertial="interval"),
     "arm_gravity_subtracted_after": dict(plant="arm", gravity=True, subtract="output"),
     "arm_gravity_not_subtracted": dict(plant="arm", gravity=True, subtract="none"),
 }

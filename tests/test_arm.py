@@ -116,7 +116,19 @@ def test_two_sided_arm_gravity_subtracted():
     assert after[fe] > sub[fe]
     assert sub[fe] > indep[fe]                # what is left is the arm's inertial coupling ...
     assert not raw["stable"]
-    full = run_arm(ArmRun(plant="arm", gravity=True, subtract="input", inertial=True, **kw))
+    full = run_arm(ArmRun(plant="arm", gravity=True, subtract="input", inertial="last", **kw))
     assert full["pooled"]["stable"]
     assert full["pooled"][fe] < sub[fe]       # ... which the full model takes out
+    assert full["pooled"][fe] <= 2.0 * indep[fe]
+
+
+def test_asmado_on_the_arm_with_its_dynamics():
+    """ASMADO's fast assist on the coupled arm: with the arm's dynamics taken out at its input
+    over the interval the acceleration belongs to, it is stable and within 2× of independent
+    joints (docs/arm.md)."""
+    kw = dict(estimator="asmado", duration_s=3.0, table_start_s=4.0)
+    indep = run_arm(ArmRun(plant="independent", **kw))["pooled"]
+    full = run_arm(ArmRun(plant="arm", gravity=True, subtract="input", inertial="interval", **kw))
+    assert full["pooled"]["stable"]
+    fe = "force_estimation_error_rms"
     assert full["pooled"][fe] <= 2.0 * indep[fe]
