@@ -114,7 +114,8 @@ def run_arm(r: ArmRun) -> dict[str, Any]:
         raise ValueError(f"subtract {r.subtract!r} is not one of {', '.join(SUBTRACT)}")
     use_load = r.plant == "arm" and (r.gravity or r.inertial != "none") and (
         r.subtract != "none" or r.feedforward)
-    lp = LoadParams(load_arm(r.urdf, gravity=r.gravity), units, mass_n=r.mass_n) if use_load else None
+    lp = (LoadParams(load_arm(r.urdf, gravity=r.gravity), units, mass_n=r.mass_n)
+          if use_load else None)
 
     scale, phase = _operator(r, n)
     wp = WallParams(r.wall_deg, r.wall_stiffness, r.wall_damping)
@@ -234,7 +235,8 @@ def compare(**common: Any) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m sim.arm_experiment", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m sim.arm_experiment",
+                                 description=(__doc__ or "").split("\n")[0])
     ap.add_argument("--duration", type=float, default=20.0, help="simulated seconds")
     ap.add_argument("--table-start", type=float, default=0.0, help="Table I time at the start (s)")
     ap.add_argument("--home", type=str, default=",".join(f"{a:g}" for a in ARM7_HOME_DEG),
@@ -246,7 +248,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         home = tuple(float(v) for v in a.home.split(","))
     except ValueError:
-        print(f"teleop: --home {a.home!r} is not a comma-separated list of numbers", file=sys.stderr)
+        print(f"teleop: --home {a.home!r} is not a comma-separated list of numbers",
+              file=sys.stderr)
         return 2
     from common.errors import ConfigError
     try:
@@ -264,7 +267,8 @@ def main(argv: list[str] | None = None) -> int:
         left = p["left_1rad_at_s"]
         print(f"{name:30s} {p['force_estimation_error_rms']:14.4f} "
               f"{res['force_estimation_rms_ratio'][name]:9.2f} {p['rms_sync_error_deg']:12.4f} "
-              f"{p['stable']}" + ("" if left is None else f" (a joint left ±1 rad at {left:.3f} s)"))
+              f"{p['stable']}"
+              + ("" if left is None else f" (a joint left ±1 rad at {left:.3f} s)"))
     return 0
 
 
