@@ -37,10 +37,12 @@ def test_zenoh_threads_started_on_connect_are_raised_too():
         first = prio.apply()                     # before the peer: the session's own threads
         with open_link("zenoh", s_cfg, "slave") as s:
             end = time.monotonic() + 10
-            while time.monotonic() < end and (m.newest() is None or s.newest() is None):
+            heard = (None, None)
+            while time.monotonic() < end and None in heard:
                 m.publish(Packet(1, 0, 0, 0, 0, 0))
                 s.publish(Packet(2, 0, 0, 0, 0, 0))
                 time.sleep(0.005)
+                heard = (m.newest(), s.newest())    # both every round: a polled link pulls here
             assert m.newest() is not None and s.newest() is not None
             later = prio.apply()                 # rx/tx threads exist only now
             assert prio.apply() == 0             # each thread once
