@@ -73,22 +73,22 @@ def _dead_zone(x: Any, d: Any) -> Any:
     return x - d * _clip_a(x / np.maximum(d, 1e-300), -1.0, 1.0)
 
 
+def _sign_or_sat(x: Any, d: Any) -> Any:
+    """sign(x), or sat(x/d) with a boundary layer d > 0 (a run with d = 0 keeps the sign)."""
+    sign, clip, select = _ops(x)
+    if type(d) is float:
+        return sign(x) if d == 0.0 else clip(x / d, -1.0, 1.0)
+    return select(d > 0.0, clip(x / np.maximum(d, 1e-300), -1.0, 1.0), sign(x))
+
+
 def _chi_switch(p: "EstimatorParams", chi: Any) -> Any:
     """sign(χ) of (6)–(8), or sat(χ/δ_χ) with a boundary layer δ_χ > 0."""
-    sign, clip, select = _ops(chi)
-    d = p.chi_boundary_layer
-    if type(d) is float:
-        return sign(chi) if d == 0.0 else clip(chi / d, -1.0, 1.0)
-    return select(d > 0.0, clip(chi / np.maximum(d, 1e-300), -1.0, 1.0), sign(chi))
+    return _sign_or_sat(chi, p.chi_boundary_layer)
 
 
 def _switch(p: "EstimatorParams", sigma: Any) -> Any:
-    """sign(σ), or sat(σ/δ) with a boundary layer δ > 0 (a run with δ = 0 keeps the sign)."""
-    sign, clip, select = _ops(sigma)
-    d = p.boundary_layer
-    if type(d) is float:
-        return sign(sigma) if d == 0.0 else clip(sigma / d, -1.0, 1.0)
-    return select(d > 0.0, clip(sigma / np.maximum(d, 1e-300), -1.0, 1.0), sign(sigma))
+    """sign(σ) of (13)–(14), or sat(σ/δ) with a boundary layer δ > 0."""
+    return _sign_or_sat(sigma, p.boundary_layer)
 
 
 # -- parameters ---------------------------------------------------------------------------------
