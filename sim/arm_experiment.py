@@ -11,7 +11,7 @@ sample.
 The reference experiment generalised: the operator model (43) drives every master joint along
 Table I, scaled and phase-shifted per joint so the joints differ, and each slave joint meets its
 own Kelvin-Voigt wall. The same run on independent joints (each the paper's plant) is the
-baseline the arm is measured against (docs/arm.md).
+baseline the arm is measured against (docs/coupled-arm.md).
 
     python -m sim.arm_experiment --json
 """
@@ -34,7 +34,7 @@ from common.control.load import LoadParams, modelled_load
 from master_side.law import master_command
 from slave_side.law import slave_command
 
-from sim.arm import ARM7_URDF, ArmState, CoupledArmPlant, arm_step
+from sim.coupled_arm import ARM7_URDF, ArmState, CoupledArmPlant, arm_step
 from sim.metrics import DEG_BOUND, OnlineMetrics
 from sim.models import PlantParams, WallParams, integrate, table1_target, wall_force
 

@@ -11,7 +11,7 @@ supply to hold the arm; there are two places to remove it:
   its estimate u_f is the contact force alone, with no lag on the weight;
 - after the estimate: u_f = T̂ + load. The same at rest, but T̂ follows the load through the
   estimator's bandwidth while the load itself is added at once, so the force channel carries
-  the load's high-pass part whenever the arm moves (docs/arm.md measures both).
+  the load's high-pass part whenever the arm moves (docs/coupled-arm.md measures both).
 
 Without either, the master's force channel carries the slave's weight.
 

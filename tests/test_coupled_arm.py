@@ -8,7 +8,7 @@ import pytest
 from common.arm_model import DEG_PER_RAD, gravity_nm, inertia_matched_units, load_arm, mass_matrix
 from common.control.load import LoadParams, modelled_load
 from common.errors import ConfigError
-from sim.arm import ARM7_URDF, ArmState, CoupledArmPlant, arm_accel, arm_step
+from sim.coupled_arm import ARM7_URDF, ArmState, CoupledArmPlant, arm_accel, arm_step
 from sim.arm_experiment import ARM7_HOME_DEG, ArmRun, run_arm
 
 M_N = 0.0025
@@ -125,7 +125,7 @@ def test_two_sided_arm_gravity_subtracted():
 def test_asmado_on_the_arm_with_its_dynamics():
     """ASMADO's fast assist on the coupled arm: with the arm's dynamics taken out at its input
     over the interval the acceleration belongs to, it is stable and within 2× of independent
-    joints (docs/arm.md)."""
+    joints (docs/coupled-arm.md)."""
     kw = dict(estimator="asmado", duration_s=3.0, table_start_s=4.0)
     indep = run_arm(ArmRun(plant="independent", **kw))["pooled"]
     full = run_arm(ArmRun(plant="arm", gravity=True, subtract="input", inertial="interval", **kw))

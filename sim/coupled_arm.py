@@ -10,7 +10,7 @@ and q̈ = ABA(q, q̇, τ) from Pinocchio, so gravity, the pose-dependent inertia
 between joints come from the URDF, not from hand-written equations. ``external`` is the
 operator model (master) or the per-joint walls (slave), as a function of the joint states.
 
-The arm ships as `ARM7_URDF` (sim/data/arm7.urdf, docs/arm.md).
+The arm ships as `ARM7_URDF` (sim/data/arm7.urdf, docs/coupled-arm.md).
 """
 
 from __future__ import annotations
