@@ -31,6 +31,7 @@ def fld(default: Any, doc: str = "", lo: float | None = None, hi: float | None =
     return field(default=default, metadata=meta)
 
 
+MAX_JOINTS = 256                 # the wire's joint count is one byte (docs/wire.md)
 ESTIMATOR_KINDS = ("dob", "asmo", "smado", "asmado")
 DELAY_MODES = ("plain", "tdpa", "wave", "predict", "filtered_tdpa", "matched")
 ROBUST_MODES = tuple(m for m in DELAY_MODES if m != "plain")
@@ -154,6 +155,9 @@ class OperatorConfig:
     script: list = fld([[4.0, 0.0], [6.0, 5.0], [12.0, 5.0], [14.0, 0.0]],
                        "script: [[t_s, x_h_deg], ...] interpolated linearly, operator on between the "
                        "first and last time")
+    scale: float = fld(1.0, "the desired position x_h is the profile's times this (per joint of "
+                       "an arm, so its joints differ)")
+    phase_s: float = fld(0.0, "the profile runs this much later (s; per joint of an arm)")
 
 
 @dataclass(frozen=True)
@@ -489,7 +493,13 @@ class RuntimeConfig:
 
 @dataclass(frozen=True)
 class Config:
-    """The whole resolved configuration."""
+    """The whole resolved configuration. `joints` > 1: a side drives an arm, joint i with the
+    shared settings plus the dotted overrides of `joint[i]` (`joint_configs` resolves them)."""
+    joints: int = fld(1, "joints per side (an arm); every joint inherits the shared settings",
+                      lo=1, hi=MAX_JOINTS)
+    joint: list[dict] = fld([], "per-joint overrides, one table per joint (a TOML [[joint]] array of "
+                      "tables of dotted keys such as plant.mass or can.motor_id); fewer tables "
+                      "than joints: the rest inherit everything")
     nominal: NominalConfig = field(default_factory=NominalConfig)
     plant: PlantConfig = field(default_factory=PlantConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
@@ -704,6 +714,7 @@ def _cross_check(cfg: Config) -> None:
     if ts != sorted(ts):
         raise ConfigError(f"config key 'operator.script': times {ts} must be increasing")
     _check_can(cfg.can)
+    joint_configs(cfg)
     if cfg.operator.stop_s < cfg.operator.start_s:
         raise ConfigError(f"config key 'operator.stop_s': {cfg.operator.stop_s} is before "
                           f"operator.start_s = {cfg.operator.start_s}")
@@ -788,9 +799,20 @@ def to_toml(cfg: Config) -> str:
         for f, v in tables:
             emit(v, f"{prefix}.{f.name}")
 
+    lines.append(f"joints = {cfg.joints}  # {_doc(cfg, 'joints')}")
     for f in dataclasses.fields(cfg):
-        emit(getattr(cfg, f.name), f.name)
+        if dataclasses.is_dataclass(getattr(cfg, f.name)):
+            emit(getattr(cfg, f.name), f.name)
+    for i, entry in enumerate(cfg.joint):
+        lines.append("")
+        lines.append(f"[[joint]]  # joint {i}")
+        for k, v in flatten_keys(entry).items():
+            lines.append(f"{k} = {_toml_value(v)}")
     return "\n".join(lines) + "\n"
+
+
+def _doc(obj: Any, name: str) -> str:
+    return next(f.metadata.get("doc", "") for f in dataclasses.fields(obj) if f.name == name)
 
 
 def _toml_value(v: Any) -> str:
@@ -812,3 +834,77 @@ def all_keys(cfg: Config | None = None) -> list[str]:
                 out.append(key)
     walk(d, "")
     return out
+
+
+# -- joints of an arm ---------------------------------------------------------------------------
+
+# What a joint may set for itself: its actuator, plant, model, gains, wall and operator. The rest
+# (timing, link, estimator kind, delay mode, measurement) is one setting of the side, because the
+# step runs over all joints at once and one message carries them.
+JOINT_SECTIONS = ("nominal", "plant", "estimator", "bilateral", "operator", "env", "can")
+JOINT_SHARED_KEYS = ("estimator.kind", "bilateral.delay_mode", "bilateral.robust_mode",
+                     "bilateral.assumed_delay_ms", "operator.kind", "operator.script",
+                     "operator.start_s", "operator.stop_s")
+
+
+def flatten_keys(d: dict, prefix: str = "") -> dict[str, Any]:
+    """A nested dict as dotted keys (``{"plant": {"mass": 1}}`` → ``{"plant.mass": 1}``)."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(flatten_keys(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def joint_configs(cfg: Config) -> list[Config]:
+    """Each joint's whole configuration (`joints` = 1, no entries): the shared settings with
+    `joint[i]`'s overrides on top. A bad entry raises ConfigError naming ``joint[i].key``."""
+    if len(cfg.joint) > cfg.joints:
+        raise ConfigError(f"config key 'joint': {len(cfg.joint)} entries for joints = "
+                          f"{cfg.joints} (one [[joint]] table per joint at most)")
+    if cfg.joints == 1 and not cfg.joint:
+        return [cfg]
+    base = to_dict(cfg)
+    base["joints"], base["joint"] = 1, []
+    out: list[Config] = []
+    for i in range(cfg.joints):
+        entry = cfg.joint[i] if i < len(cfg.joint) else {}
+        where = f"joint[{i}]"
+        if not isinstance(entry, dict):
+            raise ConfigError(f"config key {where!r}: expected a table of dotted keys, got {entry!r}")
+        flat = flatten_keys(entry)
+        for key in flat:
+            section = key.split(".", 1)[0]
+            if section not in JOINT_SECTIONS or "." not in key:
+                raise ConfigError(f"config key '{where}.{key}': not a per-joint key (a joint "
+                                  f"sets keys of {', '.join(JOINT_SECTIONS)})")
+            if key in JOINT_SHARED_KEYS:
+                raise ConfigError(f"config key '{where}.{key}': shared by all joints; set it "
+                                  f"once, outside [[joint]]")
+        # the entry's own keys checked with their joint's name in every message
+        _build(Config, {k: v for k, v in entry.items()}, where)
+        data = _deep_copy(base)
+        for key, v in flat.items():
+            _set_nested(data, key, v)
+        try:
+            jc = _build(Config, data, "")
+            _cross_check_joint(jc)
+        except ConfigError as err:
+            raise ConfigError(f"{where}: {err}") from None
+        out.append(jc)
+    return out
+
+
+def _deep_copy(d: dict) -> dict:
+    return {k: (_deep_copy(v) if isinstance(v, dict) else (list(v) if isinstance(v, list) else v))
+            for k, v in d.items()}
+
+
+def _cross_check_joint(cfg: Config) -> None:
+    """The checks of one joint's own values (the shared ones were checked on the side)."""
+    if cfg.estimator.phi_max < cfg.estimator.adapt_floor:
+        raise ConfigError(f"config key 'estimator.phi_max': {cfg.estimator.phi_max} is below "
+                          f"estimator.adapt_floor = {cfg.estimator.adapt_floor}")
+    _check_can(cfg.can)

@@ -31,9 +31,10 @@ from typing import Any, Callable
 
 import numpy as np
 
-from common.config import Config
+from common.config import Config, joint_configs
 from common.control.coupling import DIAG_NAMES, coupling_params, make_mode, resolve_mode, stack_coupling_params
 from common.control.estimators import EstimatorOutput, EstimatorSpec, estimator_params, make_estimator
+from common.control.stack import stack
 from common.control.side import COUPLED, SideParams, side_command, side_init, side_output
 from common.control.state_estimate import make_state_estimate, state_estimate_params
 from common.packet import Packet
@@ -63,6 +64,12 @@ class RunResult:
     metrics: dict[str, Any]
     traces: dict[str, np.ndarray] | None = None
     link: dict[str, Any] = field(default_factory=dict)
+    joints: list[dict[str, Any]] = field(default_factory=list)   # an arm's, per joint
+
+    @property
+    def joint_metrics(self) -> list[dict[str, Any]]:
+        """The metrics of each joint (one joint: `metrics`)."""
+        return self.joints or [self.metrics]
 
 
 def _group_key(cfg: Config) -> tuple:
@@ -75,15 +82,7 @@ def _group_key(cfg: Config) -> tuple:
 
 def _stack(objs: list[Any], double: bool) -> Any:
     """A dataclass of per-run parameters: equal fields stay scalars, others become arrays."""
-    kw = {}
-    for f in fields(objs[0]):
-        vals = [getattr(o, f.name) for o in objs]
-        if all(v == vals[0] for v in vals) or isinstance(vals[0], (str, bool)):
-            kw[f.name] = vals[0]
-        else:
-            a = np.asarray(vals, dtype=float)
-            kw[f.name] = np.concatenate([a, a]) if double else a
-    return type(objs[0])(**kw)
+    return stack(objs, double)
 
 
 def _channel_tables(cfgs: list[Config], direction: str, n_steps: int, dt: float
@@ -115,11 +114,40 @@ def run_batch(cfgs: list[Config], record: bool = False,
               oracle_force: bool = False) -> list[RunResult]:
     """Simulate every configuration; results in the same order.
 
+    An arm (`joints` > 1) runs as its joints, each a run of its own parameters in the same
+    batch (the joint axis beside the run axis: the joints of a side are independent, and one
+    message carries them all, so each sees the link's draws of its arm); its result holds one
+    metrics dict per joint (`RunResult.joints`).
+
     ``oracle_force`` is for studies only (the delay bound of `docs/delay-modes.md`): each side
     gets the other side's force value ``u_f`` of the *same* sample whatever the link, while the
     positions, velocities and mode values still go through the delayed link. No real system can
     do this; it shows what a perfect force channel would buy.
     """
+    flat: list[Config] = []
+    owner: list[tuple[int, int]] = []             # (config, joint) of each flat run
+    for i, c in enumerate(cfgs):
+        jcs = joint_configs(c)
+        flat.extend(jcs)
+        owner.extend((i, k) for k in range(len(jcs)))
+    runs = _run_flat(flat, record, progress, oracle_force)
+    results: list[RunResult] = []
+    for i, c in enumerate(cfgs):
+        mine = [r for r, (j, _) in zip(runs, owner) if j == i]
+        if c.joints == 1 and not c.joint:
+            results.append(mine[0])
+            continue
+        traces = None
+        if record:
+            traces = {k: np.stack([r.traces[k] for r in mine], axis=1)  # type: ignore[index]
+                      for k in mine[0].traces}                            # type: ignore[union-attr]
+        results.append(RunResult(c, {"joints": [r.metrics for r in mine]}, traces, mine[0].link,
+                                 joints=[r.metrics for r in mine]))
+    return results
+
+
+def _run_flat(cfgs: list[Config], record: bool, progress: Callable[[int, int], None] | None,
+              oracle_force: bool) -> list[RunResult]:
     groups: dict[tuple, list[int]] = {}
     for i, c in enumerate(cfgs):
         groups.setdefault(_group_key(c), []).append(i)

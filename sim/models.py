@@ -36,16 +36,49 @@ class OperatorParams:
     stop_s: Any
     script_t: tuple = ()
     script_x: tuple = ()
+    scale: Any = 1.0          # x_h is the profile's times this
+    phase_s: Any = 0.0        # the profile runs this much later
 
 
 def operator_params(cfg: Config) -> OperatorParams:
     o = cfg.operator
     return OperatorParams(o.kind, o.stiffness, o.damping, o.target_deg, o.start_s, o.stop_s,
-                          tuple(float(q[0]) for q in o.script), tuple(float(q[1]) for q in o.script))
+                          tuple(float(q[0]) for q in o.script), tuple(float(q[1]) for q in o.script),
+                          o.scale, o.phase_s)
 
 
 def operator_target(p: OperatorParams, t: float) -> tuple[Any, Any]:
-    """(active, x_h) at time t: whether the operator acts and where it wants to be."""
+    """(active, x_h) at time t: whether the operator acts and where it wants to be; each
+    joint's profile scaled by `scale` and delayed by `phase_s` (arrays over the joints of an
+    arm, or over runs)."""
+    if isinstance(p.phase_s, np.ndarray) or isinstance(p.scale, np.ndarray):
+        return _operator_target_joints(p, t)
+    if p.phase_s != 0.0:
+        t = t - p.phase_s
+    active, x_h = _operator_profile(p, t)
+    return active, (x_h * p.scale if p.scale != 1.0 else x_h)
+
+
+def _operator_target_joints(p: OperatorParams, t: float) -> tuple[Any, Any]:
+    """`operator_target` where the joints differ in phase or scale: (active, x_h) arrays."""
+    tt = t - np.asarray(p.phase_s, dtype=float) + np.zeros(np.shape(p.scale))
+    if p.kind == "table1":
+        active = (tt > 4.0) & (tt <= 14.0)
+        bump = (tt > 8.0) & (tt <= 10.0)
+        x = np.where(bump, np.sin(np.pi * (tt - 8.0)) + 5.76, -0.24 * (tt - 9.0) ** 2 + 6.0)
+    elif p.kind == "constant":
+        active = (tt > p.start_s) & (tt <= p.stop_s)
+        x = np.broadcast_to(np.asarray(p.target_deg, dtype=float), tt.shape)
+    elif p.kind == "script":
+        active = (tt > p.script_t[0]) & (tt <= p.script_t[-1])
+        x = np.interp(tt, p.script_t, p.script_x)
+    else:
+        active = np.zeros(tt.shape, dtype=bool)
+        x = np.zeros(tt.shape)
+    return active * 1.0, np.where(active, x * p.scale, 0.0) if p.kind != "constant" else x * p.scale
+
+
+def _operator_profile(p: OperatorParams, t: float) -> tuple[Any, Any]:
     if p.kind == "table1":
         active = 4.0 < t <= 14.0
         return (1.0 if active else 0.0), (table1_target(t) if active else 0.0)

@@ -34,8 +34,11 @@ from dataclasses import dataclass
 from enum import IntEnum
 from typing import Any, NamedTuple
 
-from common.config import Config
-from common.control.coupling import CouplingParams, ModeSpec, coupling_params, make_mode, resolve_mode
+from common.config import Config, joint_configs
+from common.control.coupling import (CouplingParams, ModeSpec, coupling_params, make_mode, resolve_mode,
+                                     stack_coupling_params)
+from common.control.gravity import LoadModel, modelled_load
+from common.control.stack import stack
 from common.control.estimators import (EstimatorOutput, EstimatorParams, EstimatorSpec, estimator_params,
                                        make_estimator)
 from common.control.law import saturate
@@ -84,17 +87,33 @@ class SideParams:
     hold_stiffness: Any          # slave: force per deg toward the held position
     se: StateEstimateSpec | None = None      # the (x1, x2) the step lives on (state_estimate.py)
     sp: StateEstimateParams | None = None
+    load: LoadModel | None = None            # modelled gravity/friction (gravity.py); None: none
+    joints: int = 1
 
 
 def side_params(cfg: Config, role: Role, dt: float | None = None) -> SideParams:
+    """A side's parameters. An arm's (`joints` > 1) are its joints' (`joint_configs`) stacked:
+    where the joints agree a field stays one scalar, where they differ it is an array over the
+    joints, so the one step runs over all of them at once."""
     r = cfg.runtime
     dt = cfg.runtime.period_s if dt is None else dt
+    jcs = joint_configs(cfg)
+    if len(jcs) == 1 and cfg.joints == 1:
+        ep, cp, sp = estimator_params(cfg), coupling_params(cfg, dt), state_estimate_params(cfg, dt)
+        u_max = cfg.bilateral.u_max
+    else:
+        ep = stack([estimator_params(j) for j in jcs])
+        cps = [coupling_params(j, dt) for j in jcs]
+        law = stack([c.law for c in cps])
+        cp = stack_coupling_params(cps, law, dt)
+        sp = stack([state_estimate_params(j, dt) for j in jcs])
+        u_max = law.u_max
     return SideParams(
-        role=role, est=make_estimator(cfg.estimator.kind), ep=estimator_params(cfg),
-        mode=make_mode(resolve_mode(cfg, networked=True)), cp=coupling_params(cfg, dt),
-        u_max=cfg.bilateral.u_max, dt=dt, timeout_s=link_timeout_s(cfg, role),
+        role=role, est=make_estimator(cfg.estimator.kind), ep=ep,
+        mode=make_mode(resolve_mode(cfg, networked=True)), cp=cp,
+        u_max=u_max, dt=dt, timeout_s=link_timeout_s(cfg, role),
         ramp_s=r.ramp_s, safe_damping=r.safe_damping, hold_stiffness=r.hold_stiffness,
-        se=make_state_estimate(cfg.measurement.state_estimate), sp=state_estimate_params(cfg, dt))
+        se=make_state_estimate(cfg.measurement.state_estimate), sp=sp, joints=cfg.joints)
 
 
 def link_timeout_s(cfg: Config, role: Role) -> float:
@@ -192,8 +211,11 @@ def side_output(p: SideParams, s: SideState, x1: Any, x2: Any, missed: int = 0) 
         obs, x1, x2 = p.se.step(p.sp, s.obs, x1, x2, s.last[2] if s.last else 0.0, p.dt)
     est0 = catch_up(p, s.est, s.last, x1, x2, missed) if missed > 0 and s.last else s.est
     o = p.est.output(p.ep, est0, x1, x2)
+    # the force channel carries the contact, not the load the model accounts for (the
+    # estimator itself runs on its own output)
+    uf = o.u_f if p.load is None else o.u_f - modelled_load(p.load, x1, x2)
     a0, a1, a2 = p.mode.aux(p.cp, p.role, s.coupling)
-    return Outgoing(est0, o, Packet(x1, x2, o.u_f, a0, a1, a2), obs)
+    return Outgoing(est0, o, Packet(x1, x2, uf, a0, a1, a2), obs)
 
 
 def side_command(p: SideParams, s: SideState, sent: Outgoing, remote: Packet | None,
