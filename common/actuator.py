@@ -84,6 +84,13 @@ ACTUATORS: dict[str, str] = {
 }
 
 
+# kinds whose factory drives all the joints of an arm itself; any other kind is opened once per
+# joint (each with that joint's configuration: its own plant, wall or operator, its own can.*
+# entries) behind `JointsActuator`. The simulated plant is one of the others: N single-joint
+# plants on floats cost less per tick than one over arrays of N (docs/arm.md).
+ARM_ACTUATORS: tuple[str, ...] = ()
+
+
 def open_actuator(kind: str, cfg: Any, role: str) -> Actuator:
     """The actuator called `kind` for this side; an unknown name lists the valid ones."""
     try:
@@ -91,4 +98,85 @@ def open_actuator(kind: str, cfg: Any, role: str) -> Actuator:
     except KeyError:
         raise ConfigError(f"actuator kind {kind!r} is not one of {', '.join(ACTUATORS)}") from None
     mod, fn = target.split(":")
-    return getattr(importlib.import_module(mod), fn)(cfg, role)
+    factory = getattr(importlib.import_module(mod), fn)
+    if getattr(cfg, "joints", 1) == 1 or kind in ARM_ACTUATORS:
+        return factory(cfg, role)
+    from common.config import joint_configs
+    opened: list[Any] = []
+    try:
+        for jc in joint_configs(cfg):
+            opened.append(factory(jc, role))
+    except BaseException:
+        for a in opened:
+            a.close()
+        raise
+    return JointsActuator(opened)
+
+
+class JointsActuator(ActuatorBase):
+    """The joints of an arm, one actuator each, as one actuator over arrays; the arm is one
+    unit: a fault of any joint stops every joint (all disabled at once, then the fault raised)."""
+
+    def __init__(self, joints: list[Any]):
+        self.joints = joints
+        self.name = "+".join(a.name for a in joints)
+
+    def enable(self) -> None:
+        try:
+            for a in self.joints:
+                a.enable()
+        except BaseException:
+            self.disable()
+            raise
+
+    def read(self) -> Feedback:
+        import numpy as np
+        fbs = [a.read() for a in self.joints]
+        fault = "; ".join(f"joint {i}: {fb.fault}" for i, fb in enumerate(fbs) if fb.fault)
+        if fault:
+            self.disable()
+        return Feedback(np.array([fb.position for fb in fbs]), np.array([fb.velocity for fb in fbs]),
+                        np.array([fb.torque for fb in fbs]), max(fb.t_ns for fb in fbs),
+                        all(fb.fresh for fb in fbs), fault)
+
+    def command(self, u: Any) -> None:
+        try:
+            for a, ui in zip(self.joints, u):
+                a.command(float(ui))
+        except BaseException:
+            self.disable()              # one joint's fault stops the whole arm
+            raise
+
+    def skipped(self, periods: int) -> None:
+        for a in self.joints:
+            a.skipped(periods)
+
+    def start_experiment(self) -> None:
+        for a in self.joints:
+            start = getattr(a, "start_experiment", None)
+            if start is not None:
+                start()
+
+    def truth(self) -> dict[str, Any] | None:
+        import numpy as np
+        ts = [a.truth() for a in self.joints]
+        if any(t is None for t in ts):
+            return None
+        return {k: np.array([t.get(k, np.nan) for t in ts]) for k in ("x", "v", "f_ext", "x_h")}
+
+    def disable(self) -> None:
+        err: BaseException | None = None
+        for a in self.joints:           # every joint, whatever one of them raises
+            try:
+                a.disable()
+            except Exception as e:  # noqa: BLE001 - the others must still be disabled
+                err = err or e
+        if err is not None:
+            raise err
+
+    def _release(self) -> None:
+        for a in self.joints:
+            a.close()
+
+    def status(self) -> dict[str, Any]:
+        return {f"joint{i}": a.status() for i, a in enumerate(self.joints) if hasattr(a, "status")}

@@ -20,7 +20,7 @@ from pathlib import Path
 from common.cli.helpers import Progress, add_config_arguments, print_json, resolve_config, table
 from common.control.coupling import resolve_mode
 from common.config import Config, with_overrides
-from common.errors import TeleopError
+from common.errors import ConfigError, TeleopError
 from transport.ports import free_port
 
 
@@ -29,6 +29,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "runtime.duration_s, 20 s: the paper's experiment)")
     add_config_arguments(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--joints", type=int, metavar="N", help="each side an arm of N independent "
+                   "joints, the reference arm (sim/arm.py: Table I scaled and delayed per "
+                   "joint, a wall per joint); metrics per joint (default: the config's joints)")
     p.add_argument("--out", metavar="DIR", default="out/demo", help="logs and plots (default out/demo)")
     p.add_argument("--can", choices=("odrive", "mit"), help="each side drives a simulated CAN motor "
                    "of this protocol in its own process, over udp_multicast (configs "
@@ -240,6 +243,70 @@ def summarize(cfg: Config, pair: dict, out: Path, can: str | None = None) -> dic
     return result
 
 
+ARM_METRICS = ("max_sync_error_deg", "rms_sync_error_deg", "rms_resultant_force",
+               "force_estimation_error_rms", "chattering_hf_rms")
+
+
+def _ratio(a: float, b: float) -> float | None:
+    return a / b if isinstance(a, (int, float)) and isinstance(b, (int, float)) and b else None
+
+
+def summarize_arm(cfg: Config, pair: dict, out: Path) -> dict:
+    """An arm's pair: each joint's metrics from the two logs beside the in-process simulator's
+    (the same arm, at the measured delay in whole samples), their ratios, and the loops."""
+    from sim.experiment import run as run_sim
+    from sim.logmetrics import load_pair, logs_metrics
+    from sim.plots import plot_joints
+
+    dt = cfg.runtime.period_s
+    logs = load_pair([str(p) for p in pair["logs"].values()])
+    per = [logs_metrics(logs, dt, cfg.runtime.duration_s, joint=k) for k in range(cfg.joints)]
+    delays = per[0]["metrics"]["one_way_delay_ms"]
+    samples = {d: max(1, int(round(delays[d]["p50_ms"] * 1e-3 / dt))) for d in ("m2s", "s2m")}
+    sim_cfg = with_overrides(cfg, [f"sim.duration_s={cfg.runtime.duration_s}", f"sim.dt_s={dt}",
+                                   f"bilateral.delay_mode={resolve_mode(cfg, networked=True)}",
+                                   f"link.m2s.delay_ms={samples['m2s'] * dt * 1e3}",
+                                   f"link.s2m.delay_ms={samples['s2m'] * dt * 1e3}"])
+    inproc = run_sim(sim_cfg).joint_metrics
+    joints = []
+    for k, (pm, sm) in enumerate(zip(per, inproc)):
+        two = {m: v for m, v in pm["metrics"].items() if m != "one_way_delay_ms"}
+        joints.append({"joint": k, "two_process": two, "in_process": sm,
+                       "ratio": {m: _ratio(two.get(m), sm.get(m)) for m in ARM_METRICS},
+                       "stable": bool(two.get("stable")) and bool(sm.get("stable"))})
+    plot = plot_joints([pm["traces"] for pm in per], out / "demo-joints.png",
+                       f"two processes over Zenoh: an arm of {cfg.joints} joints, "
+                       f"{cfg.estimator.kind.upper()}, delay mode {resolve_mode(cfg, networked=True)}")
+    loops = {}
+    for role, s in pair["summaries"].items():
+        lp = s["loop"]
+        loops[role] = {"period_jitter_us": lp["period_jitter_us"], "lateness_us": lp["lateness_us"],
+                       "compute_us": lp["compute_us"], "overruns": lp["overruns"],
+                       "ticks": lp["ticks"],
+                       "overrun_fraction": lp["overruns"] / lp["ticks"] if lp["ticks"] else None}
+    return {"joints": cfg.joints, "per_joint": joints, "loop": loops,
+            "link": {"one_way_delay_ms": delays, "delay_samples_used_in_process": samples,
+                     "loss": {r: s.get("link", {}).get("loss") for r, s in pair["summaries"].items()}},
+            "files": {"master_log": str(pair["logs"]["master"]),
+                      "slave_log": str(pair["logs"]["slave"]), "plot": str(plot)}}
+
+
+def print_arm(cfg: Config, result: dict) -> None:
+    rows = []
+    for j in result["per_joint"]:
+        for m in ARM_METRICS:
+            rows.append([f"{j['joint']}", m, j["two_process"].get(m), j["in_process"].get(m),
+                         j["ratio"][m]])
+    print(f"An arm of {cfg.joints} joints per side, {cfg.estimator.kind.upper()}, "
+          f"{cfg.runtime.duration_s:g} s in real time")
+    print(table(rows, ["joint", "metric", "two processes (Zenoh)", "in-process sim", "ratio"]))
+    for role, lp in result["loop"].items():
+        print(f"{role} loop: {lp['overruns']} overruns in {lp['ticks']} ticks, compute p50/p99 "
+              f"{lp['compute_us']['p50']:.0f}/{lp['compute_us']['p99']:.0f} µs")
+    print(f"logs: {result['files']['master_log']} {result['files']['slave_log']}\n"
+          f"plot: {result['files']['plot']}")
+
+
 def _replay(pair: dict) -> dict:
     """The pair re-run in one process on its logged timing (`sim.replay.check`): whether that
     gives the logged run again, and the sync error with an ideal one-sample link instead of the
@@ -262,6 +329,12 @@ def run(args: argparse.Namespace) -> int:
     from sim.metrics import METRIC_NAMES
 
     overrides = list(args.overrides)
+    joints = getattr(args, "joints", None)
+    if joints is not None:
+        from sim.arm import arm_overrides
+        if not 1 <= joints <= 256:
+            raise ConfigError(f"--joints {joints}: must be 1-256")
+        overrides += arm_overrides(joints)
     if args.duration is not None:
         overrides.append(f"runtime.duration_s={args.duration}")
     out = Path(args.out)
@@ -275,6 +348,13 @@ def run(args: argparse.Namespace) -> int:
         cfg = resolve_config(argparse.Namespace(config=args.config, overrides=overrides))
         pair = run_pair(cfg, overrides, args.config, out, prog)
     prog.done()
+    if cfg.joints > 1:
+        result = summarize_arm(cfg, pair, out)
+        if args.json:
+            print_json(result)
+        else:
+            print_arm(cfg, result)
+        return 0
     result = summarize(cfg, pair, out, can)
     dt = cfg.runtime.period_s
     two, inproc, delays = result["two_process"], result["in_process"], result["link"]["one_way_delay_ms"]

@@ -20,6 +20,7 @@ log times (CLOCK_MONOTONIC on one host), stand in for the tick log's.
 
 from __future__ import annotations
 
+import json
 import math
 from typing import Any
 
@@ -119,11 +120,13 @@ def clock_offset(master: LogData, slave: LogData) -> dict[str, float]:
 
 
 def pair_traces(master: LogData, slave: LogData, duration_s: float | None = None,
-                align: str = "auto", truth: dict[str, LogData] | None = None) -> dict[str, np.ndarray]:
+                align: str = "auto", truth: dict[str, LogData] | None = None,
+                joint: int | None = None) -> dict[str, np.ndarray]:
+    """The pair's signals on the master's ticks; an arm's `joint` alone."""
     if align not in ALIGNMENTS:
         raise LogError(f"alignment {align!r} is not one of {', '.join(ALIGNMENTS)}")
-    m = master.arrays("/master/tick")
-    s = slave.arrays("/slave/tick")
+    m = master.arrays("/master/tick", joint)
+    s = slave.arrays("/slave/tick", joint)
     if not m or not s:
         raise LogError("need the master's and the slave's ticks (/master/tick, /slave/tick)")
     truth = truth or {}
@@ -167,18 +170,35 @@ def measured_delays(master: LogData, slave: LogData, duration_s: float | None = 
     return out
 
 
+def log_joints(d: LogData) -> int:
+    """How many joints the side of a log drives (its config's `joints`; 1 for older logs)."""
+    try:
+        return int(json.loads(d.metadata.get("config", {}).get("joints", "1")))
+    except (TypeError, ValueError):
+        return 1
+
+
 def pair_metrics(paths: list[str], dt: float, duration_s: float | None = None,
-                 align: str = "auto", truth: dict[str, str] | None = None) -> dict[str, Any]:
+                 align: str = "auto", truth: dict[str, str] | None = None,
+                 joint: int | None = None) -> dict[str, Any]:
     """The spec's metrics of a two-process run; `align` is one of `ALIGNMENTS`; `truth`: role → a
-    simulated drive's trace."""
+    simulated drive's trace; `joint`: of an arm, that joint's."""
     logs = load_pair(paths)
+    return logs_metrics(logs, dt, duration_s, align, truth, joint)
+
+
+def logs_metrics(logs: dict[str, LogData], dt: float, duration_s: float | None = None,
+                 align: str = "auto", truth: dict[str, str] | None = None,
+                 joint: int | None = None) -> dict[str, Any]:
+    """`pair_metrics` of logs already read (`load_pair`)."""
+    paths = [d.path for d in logs.values()]
     if set(logs) != {"master", "slave"}:
         raise LogError(f"need both a master and a slave log; got {sorted(logs) or 'neither'} "
                        f"in {paths}")
     if align == "auto":
         align = "clock" if same_boot(logs["master"], logs["slave"]) else "seq"
     truths = {role: read_log(p) for role, p in (truth or {}).items()}
-    tr = pair_traces(logs["master"], logs["slave"], duration_s, align, truths)
+    tr = pair_traces(logs["master"], logs["slave"], duration_s, align, truths, joint)
     delays = measured_delays(logs["master"], logs["slave"], duration_s)
     d_fwd = int(round(delays["m2s"]["p50_ms"] * 1e-3 / dt)) if math.isfinite(delays["m2s"]["p50_ms"]) else 0
     xmd = np.concatenate([np.full(d_fwd, tr["x_m"][0]), tr["x_m"][:len(tr["x_m"]) - d_fwd]]) if d_fwd else None
@@ -190,7 +210,7 @@ def pair_metrics(paths: list[str], dt: float, duration_s: float | None = None,
     # estimator's one-sample lag by that fraction
     own = {}
     for role in ("master", "slave"):
-        a = logs[role].arrays(f"/{role}/tick")
+        a = logs[role].arrays(f"/{role}/tick", joint)
         if role in truths:
             a = with_truth(a, truths[role])
         w = _window(a, duration_s)

@@ -52,6 +52,47 @@ def plot_run(tr: dict[str, np.ndarray], path: str | Path, title: str = "") -> Pa
     return path
 
 
+PLOT_JOINTS = 4               # panel rows of an arm's plot: its first joints
+
+
+def plot_joints(traces: list[dict[str, np.ndarray]], path: str | Path, title: str = "",
+                most: int = PLOT_JOINTS) -> Path:
+    """An arm's run, a panel row per joint (the first `most`): positions and operator target,
+    true and estimated forces, and the sync error."""
+    plt = _plt()
+    rows = traces[:most]
+    fig, ax = plt.subplots(len(rows), 3, figsize=(14, 2.6 * len(rows) + 0.6), sharex=True,
+                           squeeze=False)
+    for k, tr in enumerate(rows):
+        t = tr["t"]
+        a0, a1, a2 = ax[k]
+        a0.plot(t, tr["x_m"], label="x1(m)")
+        a0.plot(t, tr["x_s"], "--", label="x1(s)")
+        if "x_h" in tr:
+            a0.plot(t, tr["x_h"], ":", color="grey", label="x_h")
+        a0.set_ylabel(f"joint {k}\nposition (deg)")
+        a1.plot(t, tr["f_m"], label="T_f(m)")
+        a1.plot(t, tr["uf_m"], "--", label="u_f(m)")
+        a1.plot(t, tr["f_s"], label="T_f(s)")
+        a1.plot(t, tr["uf_s"], "--", label="u_f(s)")
+        a1.set_ylabel("force")
+        a2.plot(t, tr["x_m"] - tr["x_s"], color="C3")
+        a2.set_ylabel("x1(m) − x1(s) (deg)")
+        for a in ax[k]:
+            a.grid(alpha=0.3)
+            if k == 0 and a.get_legend_handles_labels()[0]:
+                a.legend(loc="upper right", fontsize=7)
+    for a in ax[-1]:
+        a.set_xlabel("time (s)")
+    shown = f" (joints 0-{len(rows) - 1} of {len(traces)})" if len(traces) > len(rows) else ""
+    fig.suptitle((title or "an arm's run") + shown)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
 def plot_compare(traces: dict[str, dict[str, np.ndarray]], path: str | Path) -> Path:
     """Fig. 9: synchronisation error and resultant force of each estimator."""
     plt = _plt()

@@ -84,7 +84,8 @@ class Link:
         self._key, self.warnings = link_security(cfg, self.exposure(cfg))
         self.authenticated = self._key is not None
         self.epoch = new_epoch()
-        self._decoder = Decoder(self.session, self.peer, self._key, remote_limits(cfg))
+        self.joints = cfg.joints
+        self._decoder = Decoder(self.session, self.peer, self._key, remote_limits(cfg), cfg.joints)
         self._peer_epoch = 0
         self.restarts = 0           # peer restarts seen (a newer epoch of the peer)
         self.unpaired = 0           # authenticated messages not (yet) echoing this epoch
@@ -263,6 +264,11 @@ class Link:
             if r["version"]:
                 return (f"{r['version']} messages from the {self.peer} are of another wire "
                         f"version (an older teleop): run the same version on both sides")
+            if r["joints"]:
+                theirs = self._decoder.peer_joints or "another number of"
+                return (f"config key 'joints': the {self.peer} sends {theirs} joints, this side "
+                        f"has {self.joints} ({r['joints']} messages rejected): set the same "
+                        f"joints on both sides")
         return ""
 
     def loss_cause(self) -> str:

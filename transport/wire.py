@@ -46,6 +46,8 @@ import time
 import zlib
 from typing import NamedTuple
 
+import numpy as np
+
 from common.packet import Packet
 
 MAGIC = 0x504F4C54              # b"TLOP" read as a little-endian u32
@@ -54,9 +56,30 @@ ROLE_CODES = {"master": 1, "slave": 2}
 _ROLE_NAMES = {v: k for k, v in ROLE_CODES.items()}
 U64_MAX = (1 << 64) - 1
 
-_BODY = struct.Struct("<IHHII7Q6d")
 MAC_SIZE = 16                   # 128-bit tag
-SIZE = _BODY.size + MAC_SIZE    # 136
+MAX_JOINTS = 256                # the joint count is one byte (joints − 1)
+
+
+def _body(joints: int) -> struct.Struct:
+    """The layout before the MAC for `joints` joints: six float64 per joint, field by field."""
+    b = _BODIES.get(joints)
+    if b is None:
+        if not 1 <= joints <= MAX_JOINTS:
+            raise ValueError(f"a message carries 1-{MAX_JOINTS} joints, got {joints}")
+        b = _BODIES[joints] = struct.Struct(f"<IHBBII7Q{6 * joints}d")
+    return b
+
+
+_BODIES: dict[int, struct.Struct] = {}
+_BODY = _body(1)
+
+
+def size(joints: int = 1) -> int:
+    """Bytes of a message of `joints` joints: 88 + 48 per joint."""
+    return _body(joints).size + MAC_SIZE
+
+
+SIZE = size(1)                  # 136: one joint
 _PERSON = b"teleop.state.v2"    # BLAKE2b personalisation: a tag for this message and no other
 KEY_MIN_BYTES = 16
 KEY_MAX_BYTES = 64              # BLAKE2b's longest key
@@ -67,7 +90,7 @@ _MAGIC_BYTES = struct.pack("<I", MAGIC)
 EPOCH_RANDOM_BITS = 22          # low bits of an epoch: random; high bits: wall-clock ms
 
 REJECTION_KINDS = ("size", "mac", "magic", "version", "session", "role", "nonfinite", "epoch",
-                   "stale", "speed", "force")
+                   "stale", "speed", "force", "joints")
 
 
 class Message(NamedTuple):
@@ -131,9 +154,19 @@ def check_key(key: bytes) -> bytes:
 
 
 def encode(msg: Message, key: bytes | None = None) -> bytes:
-    """The wire bytes of `msg` under `key` (raises ValueError/struct.error on out-of-range fields)."""
+    """The wire bytes of `msg` under `key` (raises ValueError/struct.error on out-of-range fields).
+    A packet of arrays over N joints makes a message of N joints (`size(N)`)."""
     p = msg.packet
-    body = _BODY.pack(MAGIC, VERSION, ROLE_CODES[msg.role], msg.session_id, msg.flags,
+    if isinstance(p.x1, np.ndarray):
+        n = p.x1.size
+        values = np.empty((6, n))
+        for i, v in enumerate(p):       # a field one value for all joints is broadcast
+            values[i] = v
+        body = _body(n).pack(MAGIC, VERSION, ROLE_CODES[msg.role], n - 1, msg.session_id,
+                             msg.flags, msg.epoch, msg.seq, msg.send_ns, msg.echo_epoch,
+                             msg.echo_seq, msg.echo_send_ns, msg.hold_ns, *values.ravel().tolist())
+        return body + mac(key, body)
+    body = _BODY.pack(MAGIC, VERSION, ROLE_CODES[msg.role], 0, msg.session_id, msg.flags,
                       msg.epoch, msg.seq, msg.send_ns, msg.echo_epoch, msg.echo_seq,
                       msg.echo_send_ns, msg.hold_ns,
                       float(p.x1), float(p.x2), float(p.u_f),
@@ -146,6 +179,16 @@ def plausible(limits: Limits, packet: Packet, prev: tuple[float, int] | None,
     """"" if `packet` is physically possible after the previous accepted sample `prev`
     = (x1, send_ns) of the same epoch, else the rejection kind ("speed" or "force")."""
     vmax = limits.max_speed
+    if isinstance(packet.x1, np.ndarray):       # an arm: every joint's
+        if np.abs(packet.x2).max() > vmax:
+            return "speed"
+        if prev is not None and vmax < math.inf:
+            dt = max(send_ns - prev[1], 0) * 1e-9
+            if np.abs(packet.x1 - prev[0]).max() > vmax * (dt + limits.slack_s):
+                return "speed"
+        if np.abs(packet.u_f).max() > limits.max_force:
+            return "force"
+        return ""
     if abs(packet.x2) > vmax:
         return "speed"
     if prev is not None and vmax < math.inf:
@@ -165,7 +208,7 @@ class Decoder:
     """
 
     def __init__(self, session_name: str, expect_role: str, key: bytes | None = None,
-                 limits: Limits = NO_LIMITS):
+                 limits: Limits = NO_LIMITS, joints: int = 1):
         if expect_role not in ROLE_CODES:
             raise ValueError(f"expect_role {expect_role!r} is not one of {', '.join(ROLE_CODES)}")
         self.session_id = session_id(session_name)
@@ -173,6 +216,10 @@ class Decoder:
         self._role_code = ROLE_CODES[expect_role]
         self._key = None if key is None else check_key(bytes(key))
         self.limits = limits
+        self.joints = joints
+        self._body = _body(joints)
+        self._size = self._body.size + MAC_SIZE
+        self.peer_joints = 0          # the joint count of a peer's rejected messages (diagnosis)
         self.peer_epoch = 0           # the peer's epoch followed (0: none yet)
         self.newest_seq = 0
         self.restarts = 0             # newer epochs after the first
@@ -190,32 +237,43 @@ class Decoder:
         except (TypeError, ValueError):
             self._reject("size")
             return None
-        if len(raw) != SIZE:
-            # a version-1 peer is named as such (a diagnosis only: nothing of it is used)
-            self._reject("version" if len(raw) == V1_SIZE and raw[:4] == _MAGIC_BYTES else "size")
+        if len(raw) != self._size:
+            # a version-1 peer, or one with another number of joints, is named as such (a
+            # diagnosis only: nothing of it is used)
+            if len(raw) == V1_SIZE and raw[:4] == _MAGIC_BYTES:
+                self._reject("version")
+            elif len(raw) >= 8 and raw[:4] == _MAGIC_BYTES and len(raw) == size(raw[7] + 1):
+                self.peer_joints = raw[7] + 1
+                self._reject("joints")
+            else:
+                self._reject("size")
             return None
-        body = memoryview(raw)[:_BODY.size]
-        if not hmac.compare_digest(mac(self._key, body), raw[_BODY.size:]):
+        nb = self._body.size
+        body = memoryview(raw)[:nb]
+        if not hmac.compare_digest(mac(self._key, body), raw[nb:]):
             self._reject("mac")
             return None
-        f = _BODY.unpack_from(raw)
+        f = self._body.unpack_from(raw)
         if f[0] != MAGIC:
             self._reject("magic")
             return None
         if f[1] != VERSION:
             self._reject("version")
             return None
-        if f[3] != self.session_id:
+        if f[4] != self.session_id:
             self._reject("session")
             return None
         if f[2] != self._role_code:
             self._reject("role")
             return None
-        values = f[12:18]
+        if f[3] != self.joints - 1:       # the same size with other fields: not a real peer
+            self._reject("joints")
+            return None
+        values = f[13:]
         if not all(math.isfinite(v) for v in values):
             self._reject("nonfinite")
             return None
-        epoch, seq, send_ns = f[5], f[6], f[7]
+        epoch, seq, send_ns = f[6], f[7], f[8]
         if epoch == 0 or epoch < self.peer_epoch:
             self._reject("epoch")
             return None
@@ -223,7 +281,9 @@ class Decoder:
         if same and seq <= self.newest_seq:
             self._reject("stale")
             return None
-        packet = Packet(*values)
+        n = self.joints
+        packet = Packet(*values) if n == 1 else Packet(
+            *np.array(values).reshape(6, n))
         kind = plausible(self.limits, packet, self._prev if same else None, send_ns)
         if kind:
             self._reject(kind)
@@ -235,5 +295,5 @@ class Decoder:
         self.newest_seq = seq
         self._prev = (packet.x1, send_ns)
         self.accepted += 1
-        return Message(_ROLE_NAMES[f[2]], f[3], seq, send_ns, f[9], f[10], f[11], packet, f[4],
-                       epoch, f[8])
+        return Message(_ROLE_NAMES[f[2]], f[4], seq, send_ns, f[10], f[11], f[12], packet, f[5],
+                       epoch, f[9])

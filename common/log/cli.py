@@ -39,6 +39,8 @@ def info(path: str) -> dict:
                 "ticks_per_phase": {PHASE_NAMES[i]: int(np.sum(phase == i)) for i in range(4)},
                 "max_abs_u": float(np.nanmax(np.abs(a["u"]))),
             }
+            if a["u"].ndim == 2:            # an arm: each joint's own summary
+                out["ticks"]["joints"] = [_joint_summary(a, k) for k in range(a["u"].shape[1])]
     if "summary" in d.metadata:
         s = json.loads(d.metadata["summary"]["json"])
         out["loop"] = s.get("loop")
@@ -46,6 +48,21 @@ def info(path: str) -> dict:
         lk = s.get("link") or {}
         out["link"] = {k: lk.get(k) for k in ("rx", "tx", "loss", "gaps", "rejections", "one_way_ms", "rtt_ms")}
     return out
+
+
+def _finite_stats(v: np.ndarray) -> dict[str, float]:
+    v = v[np.isfinite(v)]
+    return {"min": float(v.min()), "max": float(v.max())} if len(v) else {}
+
+
+def _joint_summary(a: dict[str, np.ndarray], k: int) -> dict:
+    """One joint of an arm's tick log: the range of its position, its largest command and
+    force value, and the ticks its command was saturated."""
+    u, ur = a["u"][:, k], a["u_raw"][:, k]
+    return {"joint": k, "x1_deg": _finite_stats(a["x1"][:, k]),
+            "max_abs_u": float(np.nanmax(np.abs(u))) if len(u) else math.nan,
+            "max_abs_u_f": float(np.nanmax(np.abs(a["u_f"][:, k]))) if len(u) else math.nan,
+            "saturated_ticks": int(np.sum(np.abs(ur) > np.abs(u) + 1e-12))}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -68,6 +85,12 @@ def run(args: argparse.Namespace) -> int:
             print(f"  experiment {tk['experiment_s']:.2f} s; remote age p50/p99/max "
                   + (f"{age['p50']:.2f}/{age['p99']:.2f}/{age['max']:.2f} ms" if age else "n/a")
                   + "; ticks per phase " + ", ".join(f"{k} {v}" for k, v in tk["ticks_per_phase"].items()))
+            for jt in tk.get("joints", []):
+                xr = jt["x1_deg"]
+                print(f"    joint {jt['joint']}: x1 " + (f"{xr['min']:.3f}..{xr['max']:.3f} deg"
+                                                       if xr else "n/a")
+                      + f", max |u| {fmt(jt['max_abs_u'])}, max |u_f| {fmt(jt['max_abs_u_f'])}, "
+                        f"{jt['saturated_ticks']} saturated ticks")
         if i.get("loop"):
             lp = i["loop"]
             j = lp["period_jitter_us"]

@@ -35,10 +35,11 @@ EVENT_FIELDS = {"t_s": "number", "kind": "string", "detail": "string"}
 STATS_FIELDS_NOTE = "free-form numeric statistics"
 
 
-def json_schema(name: str, props: dict[str, str]) -> dict[str, Any]:
-    """A flat record's JSON Schema: one JSON type per field, none required (see the module)."""
+def json_schema(name: str, props: dict[str, Any]) -> dict[str, Any]:
+    """A flat record's JSON Schema: one JSON type per field (or a field's own schema, such as an
+    array of an arm's joints), none required (see the module)."""
     return {"title": name, "type": "object",
-            "properties": {k: {"type": v} for k, v in props.items()}}
+            "properties": {k: (v if isinstance(v, dict) else {"type": v}) for k, v in props.items()}}
 
 
 def _default(o: Any) -> Any:
@@ -61,7 +62,8 @@ def _encode(record: Any) -> bytes:
         return out
     isfinite = math.isfinite
     return orjson.dumps({k: v for k, v in record.items()
-                         if v is not None and not (isinstance(v, _FLOATS) and not isfinite(v))},
+                         if v is not None and not (isinstance(v, _FLOATS) and not isfinite(v))
+                         and not (isinstance(v, np.ndarray) and not np.isfinite(v).all())},
                         option=orjson.OPT_SERIALIZE_NUMPY, default=_default)
 
 
@@ -216,8 +218,9 @@ class LogData:
     attachments: dict[str, bytes] = field(default_factory=dict)
     complete: bool = True           # False if the file ended early (writer killed)
 
-    def arrays(self, topic: str) -> dict[str, np.ndarray]:
-        """One topic as a dict of numpy arrays, one per field (null → nan)."""
+    def arrays(self, topic: str, joint: int | None = None) -> dict[str, np.ndarray]:
+        """One topic as a dict of numpy arrays, one per field (null → nan). An arm's per-joint
+        fields are (messages × joints) arrays, or with `joint` that joint's column."""
         msgs = self.messages.get(topic, [])
         if not msgs:
             return {}
@@ -227,6 +230,12 @@ class LogData:
             vals = [m.get(k) for _, m in msgs]
             if all(isinstance(v, str) for v in vals):
                 out[k] = np.array(vals)
+                continue
+            width = next((len(v) for v in vals if isinstance(v, list)), 0)
+            if width:
+                gap = [np.nan] * width
+                a = np.array([gap if not isinstance(v, list) else v for v in vals], dtype=float)
+                out[k] = a if joint is None else a[:, joint]
             else:
                 out[k] = np.array([np.nan if v is None else v for v in vals], dtype=float)
         if "safe" in out and "phase" not in out:      # tick logs before the field's rename

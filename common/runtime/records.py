@@ -57,6 +57,23 @@ class TickRecord(NamedTuple):
 _JSON_TYPES = {float: "number", int: "integer", str: "string"}
 TICK_FIELDS: dict[str, str] = {k: _JSON_TYPES[t] for k, t in get_type_hints(TickRecord).items()}
 
+# What an arm's record holds one value of per joint (an array, joint i at index i); the rest
+# (timing, link, supervisor) is one value for the whole side.
+JOINT_FIELDS: tuple[str, ...] = (
+    "x1", "x2", "x_true", "v_true", "f_ext_true", "x_h", "u", "u_raw", "u_f", "t_hat", "u_c",
+    "sigma", "phi_hat", "psi_hat", "chi", "remote_x1", "remote_x2", "remote_uf", "remote_a0",
+    "remote_a1", "remote_a2", "energy_in", "energy_out", "dissipated")
+JOINT_INDEX: tuple[int, ...] = tuple(TickRecord._fields.index(k) for k in JOINT_FIELDS)
+
+
+def tick_fields(joints: int = 1) -> dict[str, object]:
+    """The tick channel's field types: `TICK_FIELDS`, an arm's per-joint fields as arrays of
+    numbers (a JSON Schema Foxglove plots element by element, e.g. ``.x1[2]``)."""
+    if joints == 1:
+        return dict(TICK_FIELDS)
+    arr = {"type": "array", "items": {"type": "number"}, "minItems": joints, "maxItems": joints}
+    return {k: (arr if k in JOINT_FIELDS else t) for k, t in TICK_FIELDS.items()}
+
 
 class EventKind(str, Enum):
     """What an event record says happened; `.value` is what the log holds."""

@@ -25,6 +25,8 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
+import numpy as np
+
 from common.actuator import open_actuator
 from common.cli.helpers import jsonable
 from common.config import Config, to_dict, to_toml
@@ -36,7 +38,7 @@ from common.log.events import EventLog
 from common.log.mcaplog import McapSink
 from common.packet import FLAG_REMOTE_TIMEOUT, FLAG_SAFE, FLAG_STOPPING, tick_flags
 from common.runtime.pacer import Pacer, ThreadPriority, apply_gc_policy, configure_process, restore_gc
-from common.runtime.records import TICK_FIELDS, EventKind, TickRecord
+from common.runtime.records import JOINT_INDEX, EventKind, TickRecord, tick_fields
 from common.runtime.signals import StopFlag, exit_path
 
 NAN = math.nan
@@ -125,7 +127,9 @@ class SideLog:
                              queue_size=rt.log_queue)
         self.sink.attachment("config.toml", "application/toml", to_toml(cfg).encode())
         self.sink.attachment("config.json", "application/json", json.dumps(to_dict(cfg)).encode())
-        self.tick = self.sink.channel(f"/{role}/tick", "teleop.Tick", TICK_FIELDS)
+        # an arm's tick schema has its own name: its per-joint fields are arrays
+        self.tick = self.sink.channel(f"/{role}/tick", "teleop.Tick" if cfg.joints == 1 else
+                                      f"teleop.Tick{cfg.joints}", tick_fields(cfg.joints))
         self._events = EventLog(self.sink, role)
         self.link = StatsChannel(self.sink, f"/{role}/link", "teleop.LinkStats")
         self.loop = StatsChannel(self.sink, f"/{role}/loop", "teleop.LoopStats")
@@ -241,6 +245,7 @@ class SideLoop:
         self.finished = False
         self.reason = ""
         self.warned_io = bool(io_prio.warning)    # said at start already
+        self.joints = cfg.joints
 
     def exp_time(self) -> float:
         return self.exp_tick * self.dt if self.exp_tick is not None else NAN
@@ -332,7 +337,7 @@ class SideLoop:
         o = out.est
         r = rx.packet if rx is not None else None
         pl = self.link.playout
-        return TickRecord(
+        rec = TickRecord(
             self.exp_time() if self.exp_tick is not None else -1.0, self.n, missed, tx_seq,
             fb.position, fb.velocity,
             truth["x"] if truth else NAN, truth["v"] if truth else NAN,
@@ -344,6 +349,19 @@ class SideLoop:
             self.link.newest_seq, pl.late, pl.behind, state.gain, int(state.phase),
             out.diag[0], out.diag[1], out.diag[2],
             (time.perf_counter_ns() - t_start) / 1e3, (t_start - deadline_ns) / 1e3)
+        return rec if self.joints == 1 else self.arm_record(rec)
+
+    def arm_record(self, rec: TickRecord) -> TickRecord:
+        """An arm's record: every per-joint field an array of its joints (a value the step
+        keeps one of for all joints, such as an estimator's unused zero, repeated), as the
+        tick schema says."""
+        vals = list(rec)
+        n = self.joints
+        for i in JOINT_INDEX:
+            v = vals[i]
+            if not (isinstance(v, np.ndarray) and v.shape == (n,)):
+                vals[i] = np.full(n, v, dtype=float)
+        return TickRecord._make(vals)
 
     def periodic(self) -> None:
         """Once a second: counters only (the delay percentiles cost milliseconds here; each
