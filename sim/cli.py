@@ -22,6 +22,8 @@ def run(args: argparse.Namespace) -> int:
     cfg = resolve_config(args, extra)
     out = out_dir(args.out)
     res = run_sim(cfg, record=out is not None)
+    if res.joints:
+        return _print_arm(cfg, res, out, args.json)
     files = []
     if out is not None:
         from sim.plots import plot_run
@@ -39,4 +41,26 @@ def run(args: argparse.Namespace) -> int:
             print(f"  {k:36s} {fmt(res.metrics[k])}")
         for f in files:
             print(f"wrote {f}")
+    return 0
+
+
+def _print_arm(cfg, res, out, as_json: bool) -> int:
+    """An arm's run: the metrics of each joint, and with `out` a plot with a row per joint."""
+    files = []
+    if out is not None:
+        from sim.plots import plot_joints
+        per = [{k: v[:, j] for k, v in res.traces.items()} for j in range(cfg.joints)]
+        files.append(plot_joints(per, out / f"sim-{cfg.estimator.kind}-joints.png",
+                                 f"{cfg.estimator.kind.upper()}, in-process simulator, "
+                                 f"{cfg.joints} joints"))
+    if as_json:
+        print_json({"joints": res.joints, "files": [str(f) for f in files]})
+        return 0
+    print(f"estimator {cfg.estimator.kind}, an arm of {cfg.joints} joints, one-way delay "
+          f"{cfg.link.m2s.delay_ms}/{cfg.link.s2m.delay_ms} ms (m→s/s→m)")
+    print(f"  {'metric':36s} " + " ".join(f"{'joint ' + str(j):>10s}" for j in range(cfg.joints)))
+    for k in METRIC_NAMES:
+        print(f"  {k:36s} " + " ".join(f"{fmt(m[k]):>10s}" for m in res.joints))
+    for f in files:
+        print(f"wrote {f} (the first joints; MCAP logs of simulated arms are not written)")
     return 0

@@ -277,15 +277,21 @@ def summarize_arm(cfg: Config, pair: dict, out: Path) -> dict:
     plot = plot_joints([pm["traces"] for pm in per], out / "demo-joints.png",
                        f"two processes over Zenoh: an arm of {cfg.joints} joints, "
                        f"{cfg.estimator.kind.upper()}, delay mode {resolve_mode(cfg, networked=True)}")
-    loops = {}
+    loops, lost = {}, {}
     for role, s in pair["summaries"].items():
         lp = s["loop"]
+        deadlines = lp["ticks"] + lp["overruns"]
         loops[role] = {"period_jitter_us": lp["period_jitter_us"], "lateness_us": lp["lateness_us"],
                        "compute_us": lp["compute_us"], "overruns": lp["overruns"],
                        "ticks": lp["ticks"],
-                       "overrun_fraction": lp["overruns"] / lp["ticks"] if lp["ticks"] else None}
+                       "overrun_fraction": lp["overruns"] / deadlines if deadlines else None}
+        # safe-mode spells inside the experiment (the whole arm's: one supervisor per side)
+        lost[role] = sum(1 for e in s.get("events", []) if e.get("kind") == "safe"
+                         and isinstance(e.get("t_s"), (int, float))
+                         and 0 <= e["t_s"] < cfg.runtime.duration_s)
     return {"joints": cfg.joints, "per_joint": joints, "loop": loops,
             "link": {"one_way_delay_ms": delays, "delay_samples_used_in_process": samples,
+                     "link_lost_events": lost,
                      "loss": {r: s.get("link", {}).get("loss") for r, s in pair["summaries"].items()}},
             "files": {"master_log": str(pair["logs"]["master"]),
                       "slave_log": str(pair["logs"]["slave"]), "plot": str(plot)}}
