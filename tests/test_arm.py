@@ -198,3 +198,32 @@ def test_two_processes_drive_an_arm_and_log_every_joint(tmp_path):
     info = json.loads(r.stdout)
     assert [j["joint"] for j in info["ticks"]["joints"]] == [0, 1]
     assert all(j["x1_deg"]["max"] > 1.0 for j in info["ticks"]["joints"])
+
+
+def test_a_peer_with_another_joint_count_stops_both_sides_with_one_line(tmp_path):
+    import os
+    from transport.auth import KEY_ENV, new_key_text
+    from transport.ports import free_port
+    port = free_port()
+    env = dict(os.environ, **{KEY_ENV: new_key_text().strip()})
+    sets = ["link.session=arm-mismatch", "runtime.wait_for_peer_s=30", "runtime.rt_priority=0"]
+    procs = {}
+    for role, where, n in (("master", "listen", 2), ("slave", "connect", 1)):
+        procs[role] = subprocess.Popen(
+            [*teleop_cmd(), role, *sum((["--set", s] for s in
+                                        [*sets, f"joints={n}", f'zenoh.{where}=["tcp/127.0.0.1:{port}"]']), []),
+             "--log", str(tmp_path / f"{role}.mcap")], env=env, stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE, text=True)
+    try:
+        for role, p in procs.items():
+            _, err = p.communicate(timeout=25)      # well before runtime.wait_for_peer_s
+            assert p.returncode == 2, err[-1000:]
+            lines = [ln for ln in err.strip().splitlines() if "joints" in ln]
+            assert len(lines) == 1 and "Traceback" not in err, err[-1000:]
+            theirs, mine = (1, 2) if role == "master" else (2, 1)
+            assert f"sends {theirs} joints, this side has {mine}" in lines[0], lines[0]
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+                p.communicate()
