@@ -23,6 +23,16 @@ def run(args: argparse.Namespace) -> int:
     if not logs:
         raise LogError(f"no /master/tick or /slave/tick in {', '.join(args.files)}")
     out = Path(args.out) if args.out else Path(args.files[0]).with_suffix(".png")
+    from sim.logmetrics import log_joints
+    n = max(log_joints(d) for d in logs.values())
+    if n > 1 and set(logs) == {"master", "slave"}:      # an arm: a panel row per joint
+        from sim.plots import plot_joints
+        per = [pair_traces(logs["master"], logs["slave"], args.duration, joint=k) for k in range(n)]
+        print(f"wrote {plot_joints(per, out, f'master and slave, an arm of {n} joints')}")
+        return 0
+    if n > 1:
+        raise LogError(f"an arm's log ({n} joints): plot it with both the master's and the "
+                       f"slave's log")
     if set(logs) == {"master", "slave"}:
         tr = pair_traces(logs["master"], logs["slave"], args.duration)
         title = "master and slave"

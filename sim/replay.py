@@ -132,7 +132,11 @@ def replay(logs: dict[str, LogData], link: str = "logged", overrides: list[str] 
     from common.control import side as sd
 
     from sim.actuator import SimActuator
+    from sim.logmetrics import log_joints
     from sim.pair import ROLES as ROLE_OF
+    n = max(log_joints(d) for d in logs.values())
+    if n > 1:
+        raise LogError(f"the logs are of an arm of {n} joints: replay runs single-joint pairs only")
 
     if link not in ("logged", "ideal"):
         raise ValueError(f"link must be 'logged' or 'ideal', not {link!r}")

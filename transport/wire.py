@@ -72,6 +72,7 @@ def _body(joints: int) -> struct.Struct:
 
 _BODIES: dict[int, struct.Struct] = {}
 _BODY = _body(1)
+_HEAD = struct.Struct("<IHBBII7Q")       # the 72 bytes before the values
 
 
 def size(joints: int = 1) -> int:
@@ -159,12 +160,13 @@ def encode(msg: Message, key: bytes | None = None) -> bytes:
     p = msg.packet
     if isinstance(p.x1, np.ndarray):
         n = p.x1.size
-        values = np.empty((6, n))
+        _body(n)                        # checks the count
+        values = np.empty((6, n), dtype="<f8")
         for i, v in enumerate(p):       # a field one value for all joints is broadcast
             values[i] = v
-        body = _body(n).pack(MAGIC, VERSION, ROLE_CODES[msg.role], n - 1, msg.session_id,
-                             msg.flags, msg.epoch, msg.seq, msg.send_ns, msg.echo_epoch,
-                             msg.echo_seq, msg.echo_send_ns, msg.hold_ns, *values.ravel().tolist())
+        body = _HEAD.pack(MAGIC, VERSION, ROLE_CODES[msg.role], n - 1, msg.session_id,
+                          msg.flags, msg.epoch, msg.seq, msg.send_ns, msg.echo_epoch,
+                          msg.echo_seq, msg.echo_send_ns, msg.hold_ns) + values.tobytes()
         return body + mac(key, body)
     body = _BODY.pack(MAGIC, VERSION, ROLE_CODES[msg.role], 0, msg.session_id, msg.flags,
                       msg.epoch, msg.seq, msg.send_ns, msg.echo_epoch, msg.echo_seq,
@@ -283,7 +285,7 @@ class Decoder:
             return None
         n = self.joints
         packet = Packet(*values) if n == 1 else Packet(
-            *np.array(values).reshape(6, n))
+            *np.frombuffer(raw, "<f8", 6 * n, 72).reshape(6, n).copy())
         kind = plausible(self.limits, packet, self._prev if same else None, send_ns)
         if kind:
             self._reject(kind)
