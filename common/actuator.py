@@ -14,7 +14,7 @@ from __future__ import annotations
 import importlib
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
-from common.errors import ConfigError
+from common.errors import ActuatorError, ConfigError
 from common.runtime.signals import exit_path
 
 
@@ -120,8 +120,16 @@ class JointsActuator(ActuatorBase):
     def __init__(self, joints: list[Any]):
         self.joints = joints
         self.name = "+".join(a.name for a in joints)
+        self.fault = ""               # the first joint fault seen: the arm's
+
+    def _stop(self, fault: str) -> None:
+        if not self.fault:
+            self.fault = fault
+        self.disable()
 
     def enable(self) -> None:
+        if self.fault:
+            raise ActuatorError(self.fault)
         try:
             for a in self.joints:
                 a.enable()
@@ -133,19 +141,23 @@ class JointsActuator(ActuatorBase):
         import numpy as np
         fbs = [a.read() for a in self.joints]
         fault = "; ".join(f"joint {i}: {fb.fault}" for i, fb in enumerate(fbs) if fb.fault)
-        if fault:
-            self.disable()
+        if fault and not self.fault:
+            self._stop(fault)
         return Feedback(np.array([fb.position for fb in fbs]), np.array([fb.velocity for fb in fbs]),
                         np.array([fb.torque for fb in fbs]), max(fb.t_ns for fb in fbs),
-                        all(fb.fresh for fb in fbs), fault)
+                        all(fb.fresh for fb in fbs), self.fault)
 
     def command(self, u: Any) -> None:
-        try:
-            for a, ui in zip(self.joints, u):
+        if self.fault:
+            raise ActuatorError(self.fault)
+        for i, (a, ui) in enumerate(zip(self.joints, u)):
+            try:
                 a.command(float(ui))
-        except BaseException:
-            self.disable()              # one joint's fault stops the whole arm
-            raise
+            except BaseException as err:
+                self._stop(f"joint {i}: {err}")   # one joint's fault stops the whole arm
+                if isinstance(err, ActuatorError):
+                    raise ActuatorError(self.fault) from err
+                raise
 
     def skipped(self, periods: int) -> None:
         for a in self.joints:

@@ -4,6 +4,7 @@ single-joint runs, the wire's N-joint message, and a two-process arm read back f
 import json
 import math
 import subprocess
+import time
 
 import numpy as np
 import pytest
@@ -227,3 +228,50 @@ def test_a_peer_with_another_joint_count_stops_both_sides_with_one_line(tmp_path
             if p.poll() is None:
                 p.kill()
                 p.communicate()
+
+
+def test_one_joints_fault_stops_every_joint_of_the_arm():
+    """Two MIT joints, each on its own (virtual) bus with its own simulated drive; a fault of
+    joint 1's drive is a safe stop of the whole arm: both drives disabled."""
+    import uuid
+
+    import can
+
+    from common.actuator import JointsActuator, open_actuator
+    from common.errors import ActuatorError
+    from sim.can_motor import SimMitMotor
+
+    chans = [f"arm-{uuid.uuid4().hex[:8]}" for _ in range(2)]
+    cfg = load_config(None, ["actuator.kind=\"mit\"", "joints=2", "can.max_missed_replies=5",
+                             f'joint=[{{can.channel="{chans[0]}", can.motor_id=1}}, '
+                             f'{{can.channel="{chans[1]}", can.motor_id=2}}]'])
+    sims = [SimMitMotor(j).start() for j in joint_configs(cfg)]
+    arm = open_actuator("mit", cfg, "slave")
+    try:
+        assert isinstance(arm, JointsActuator) and len(arm.joints) == 2
+        arm.enable()
+        assert all(s.enabled for s in sims)
+        for _ in range(20):
+            fb = arm.read()
+            arm.command(np.array([0.3, 0.3]))
+            time.sleep(0.001)
+        assert fb.position.shape == (2,) and not fb.fault
+        sims[1].inject("no_reply")
+        err = None
+        for _ in range(3000):
+            try:
+                arm.read()
+                arm.command(np.array([0.3, 0.3]))
+            except ActuatorError as e:
+                err = str(e)
+                break
+            time.sleep(0.001)
+        assert err is not None and err.startswith("joint 1: ") and "missed" in err, err
+        deadline = time.monotonic() + 2.0
+        while any(s.enabled for s in sims) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert not any(s.enabled for s in sims)       # joint 0 stopped with joint 1
+    finally:
+        arm.close()
+        for s in sims:
+            s.stop()
