@@ -140,12 +140,11 @@ class JointsActuator(ActuatorBase):
     def read(self) -> Feedback:
         import numpy as np
         fbs = [a.read() for a in self.joints]
-        fault = "; ".join(f"joint {i}: {fb.fault}" for i, fb in enumerate(fbs) if fb.fault)
-        if fault and not self.fault:
-            self._stop(fault)
-        return Feedback(np.array([fb.position for fb in fbs]), np.array([fb.velocity for fb in fbs]),
-                        np.array([fb.torque for fb in fbs]), max(fb.t_ns for fb in fbs),
-                        all(fb.fresh for fb in fbs), self.fault)
+        if any(fb.fault for fb in fbs) and not self.fault:
+            self._stop("; ".join(f"joint {i}: {fb.fault}" for i, fb in enumerate(fbs) if fb.fault))
+        x, v, tq = np.array([fb[:3] for fb in fbs]).T      # one array call: this runs every tick
+        return Feedback(x, v, tq, max(fb.t_ns for fb in fbs), all(fb.fresh for fb in fbs),
+                        self.fault)
 
     def command(self, u: Any) -> None:
         if self.fault:
@@ -174,7 +173,10 @@ class JointsActuator(ActuatorBase):
         ts = [a.truth() for a in self.joints]
         if any(t is None for t in ts):
             return None
-        return {k: np.array([t.get(k, np.nan) for t in ts]) for k in ("x", "v", "f_ext", "x_h")}
+        nan = float("nan")
+        x, v, f, xh = np.array([(t["x"], t["v"], t["f_ext"], t.get("x_h", nan)) for t in ts]).T
+        # a slave has no operator target: one NaN, which the log leaves out
+        return {"x": x, "v": v, "f_ext": f, "x_h": xh if xh[0] == xh[0] else nan}
 
     def disable(self) -> None:
         err: BaseException | None = None
