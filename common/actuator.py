@@ -142,7 +142,9 @@ class JointsActuator(ActuatorBase):
         fbs = [a.read() for a in self.joints]
         if any(fb.fault for fb in fbs) and not self.fault:
             self._stop("; ".join(f"joint {i}: {fb.fault}" for i, fb in enumerate(fbs) if fb.fault))
-        x, v, tq = np.array([fb[:3] for fb in fbs]).T      # one array call: this runs every tick
+        # one array call (this runs every tick); rows of the transposed copy are contiguous, as
+        # the log's encoder needs
+        x, v, tq = np.array([fb[:3] for fb in fbs]).T.copy()
         return Feedback(x, v, tq, max(fb.t_ns for fb in fbs), all(fb.fresh for fb in fbs),
                         self.fault)
 
@@ -174,7 +176,7 @@ class JointsActuator(ActuatorBase):
         if any(t is None for t in ts):
             return None
         nan = float("nan")
-        x, v, f, xh = np.array([(t["x"], t["v"], t["f_ext"], t.get("x_h", nan)) for t in ts]).T
+        x, v, f, xh = np.array([(t["x"], t["v"], t["f_ext"], t.get("x_h", nan)) for t in ts]).T.copy()
         # a slave has no operator target: one NaN, which the log leaves out
         return {"x": x, "v": v, "f_ext": f, "x_h": xh if xh[0] == xh[0] else nan}
 

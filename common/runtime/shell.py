@@ -361,6 +361,8 @@ class SideLoop:
             v = vals[i]
             if not (isinstance(v, np.ndarray) and v.shape == (n,)):
                 vals[i] = np.full(n, v, dtype=float)
+            elif not v.flags.c_contiguous:      # orjson serialises contiguous arrays only
+                vals[i] = np.ascontiguousarray(v)
         return TickRecord._make(vals)
 
     def periodic(self) -> None:
