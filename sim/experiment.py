@@ -26,7 +26,7 @@ received, so at zero delay it uses the other side's values of the same sample (w
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import numpy as np
