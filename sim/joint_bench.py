@@ -16,6 +16,7 @@ import numpy as np
 
 from common.config import joint_configs, load_config
 from common.control import side as sd
+from common.control.arm import arm_init, arm_params, arm_step
 from common.packet import Packet
 from master_side.role import MASTER
 from sim.arm import arm_overrides
@@ -29,8 +30,17 @@ def _steps(p: sd.SideParams, x: Any, rp: Packet, k: int) -> float:
     return (time.thread_time_ns() - t0) / k / 1e3
 
 
+def _arm_steps(ps: tuple, x: Any, rp: Packet, k: int) -> float:
+    s = arm_init(ps, x, x)
+    t0 = time.thread_time_ns()
+    for i in range(k):
+        s, _ = arm_step(ps, s, x + 1e-3 * i, x, rp, 1e-3)
+    return (time.thread_time_ns() - t0) / k / 1e3
+
+
 def bench(n: int, steps: int = 500, batches: int = 5) -> dict[str, float]:
-    """µs per tick of an arm of `n` joints: numpy over the joints, and per-joint floats."""
+    """µs per tick of an arm of `n` joints: numpy over the joints, per-joint floats alone, and
+    per-joint floats gathered into the arm's arrays (`common.control.arm.arm_step`)."""
     cfg = load_config(None, arm_overrides(n))
     arm = sd.side_params(cfg, MASTER)
     xa = np.zeros(n)
@@ -39,7 +49,9 @@ def bench(n: int, steps: int = 500, batches: int = 5) -> dict[str, float]:
     rpf = Packet(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     numpy_us = min(_steps(arm, xa, rpa, steps) for _ in range(batches))
     float_us = min(sum(_steps(p, 0.0, rpf, steps) for p in singles) for _ in range(batches))
-    return {"joints": n, "numpy_us": numpy_us, "floats_us": float_us}
+    ps = arm_params(cfg, MASTER)
+    arm_us = min(_arm_steps(ps, xa, rpa, steps) for _ in range(batches))
+    return {"joints": n, "numpy_us": numpy_us, "floats_us": float_us, "arm_floats_us": arm_us}
 
 
 def main() -> None:

@@ -275,3 +275,39 @@ def test_one_joints_fault_stops_every_joint_of_the_arm():
         arm.close()
         for s in sims:
             s.stop()
+
+
+@pytest.mark.parametrize("role_name", ["master", "slave"])
+def test_the_step_joint_by_joint_on_floats_is_the_step_over_arrays(role_name):
+    """The processes' two paths for an arm (`common.control.arm`): a float step per joint
+    gathered into arrays, and the step over numpy arrays, through ramp-in, link losses and the
+    delay mode's state, give the same numbers."""
+    from common.control.arm import arm_init, arm_params, arm_step, stepper
+    from slave_side.role import SLAVE
+    role = MASTER if role_name == "master" else SLAVE
+    n = 4
+    cfg = load_config(None, arm_overrides(n) + ["joint=[{bilateral.kp=3.0}, {nominal.mass=0.003}]"])
+    assert stepper(cfg, role).kind == "joint floats"
+    assert stepper(load_config(None, arm_overrides(8)), role).kind == "numpy"
+    assert stepper(load_config(), role).kind == "floats"
+    pa, pf = sd.side_params(cfg, role), arm_params(cfg, role)
+    x = np.zeros(n)
+    sa, sf = sd.side_init(pa, x, x), arm_init(pf, x, x)
+    rng = np.random.default_rng(1)
+    w = np.arange(1, n + 1) * 1e-3
+    phases = set()
+    for i in range(1500):
+        x1, x2 = np.sin(i * w), np.cos(i * w)
+        rp = None
+        if i > 5 and i % 300 > 80:                       # silent spells: safe mode, ramp back
+            rp = Packet(*(rng.normal(size=n) * 0.1 for _ in range(3)), np.full(n, float(i)),
+                        np.full(n, float(i - 3)), np.zeros(n))
+        age = 0.001 if rp is not None else None
+        sa, oa = sd.side_step(pa, sa, x1, x2, rp, age, i % 7 == 0 and 2 or 0)
+        sf, of = arm_step(pf, sf, x1, x2, rp, age, i % 7 == 0 and 2 or 0)
+        assert oa.event == of.event and sa.phase == sf.phase and sa.gain == sf.gain
+        for a, b in ((oa.u, of.u), (oa.u_raw, of.u_raw), (oa.est.u_f, of.est.u_f),
+                     *zip(oa.packet, of.packet)):
+            np.testing.assert_allclose(np.broadcast_to(a, (n,)), b, rtol=1e-12, atol=1e-12)
+        phases.add(int(sa.phase))
+    assert phases == {sd.WAITING, sd.RAMP, sd.COUPLED, sd.SAFE}

@@ -31,6 +31,7 @@ from common.actuator import open_actuator
 from common.cli.helpers import jsonable
 from common.config import Config, to_dict, to_toml
 from common.control import side as sd
+from common.control.arm import Stepper, stepper
 from common.control.coupling import make_mode, resolve_mode
 from common.control.role import Role
 from common.errors import ConfigError, LinkTimeout, TeleopError
@@ -155,11 +156,12 @@ def run_side(role: Role, cfg: Config, open_link: OpenLink, log_file: str | None 
     `open_link(cfg, role_name)` opens this side's end of the link."""
     stop = stop if stop is not None else StopFlag()
     rt = cfg.runtime
-    p = sd.side_params(cfg, role)
+    st = stepper(cfg, role)
     log = SideLog(cfg, role.name, log_path(cfg, role.name, log_file))
     say = (lambda msg: None) if quiet else (
         lambda msg: print(f"{role.name}: {msg}", file=sys.stderr, flush=True))
-    summary: dict[str, Any] = {"role": role.name, "log": str(log.path)}
+    summary: dict[str, Any] = {"role": role.name, "log": str(log.path), "joints": cfg.joints,
+                               "step": st.kind}
     pacer = Pacer(rt.period_s, rt.spin_us, rt.align_ticks)
     act = link = None
     try:
@@ -168,9 +170,9 @@ def run_side(role: Role, cfg: Config, open_link: OpenLink, log_file: str | None 
         io_prio = _configure(cfg, link, log, say)
         act.enable()
         fb = act.read()
-        state = sd.side_init(p, fb.position, fb.velocity)
+        state = st.init(st.params, fb.position, fb.velocity)
         apply_gc_policy(rt.gc)
-        loop = SideLoop(role.name, cfg, p, act, link, log, pacer, io_prio, stop)
+        loop = SideLoop(role.name, cfg, st, act, link, log, pacer, io_prio, stop)
         summary.update(loop.run(state))
     except TeleopError as err:
         log.event(EventKind.ERROR.value, str(err))
@@ -228,9 +230,10 @@ class SideLoop:
     first ramp-in, and on a stop request publishes the stop flag for `runtime.linger_s` before
     it ends (at once when the other side stops too)."""
 
-    def __init__(self, role: str, cfg: Config, p: sd.SideParams, act: Any, link: Any,
+    def __init__(self, role: str, cfg: Config, st: Stepper, act: Any, link: Any,
                  log: SideLog, pacer: Pacer, io_prio: ThreadPriority, stop: StopFlag):
-        self.role, self.cfg, self.p, self.act, self.link, self.log = role, cfg, p, act, link, log
+        self.role, self.cfg, self.act, self.link, self.log = role, cfg, act, link, log
+        self.p, self.step, self.restarted = st.params, st.step, st.restarted
         self.pacer, self.io_prio, self.stop = pacer, io_prio, stop
         rt = cfg.runtime
         self.dt = rt.period_s
@@ -286,11 +289,11 @@ class SideLoop:
         truth = self.act.truth()          # the true state the reading belongs to
         rx = self.link.receive(tick)
         if self.link.peer_restart:     # the other side is a new process: ramp in again
-            state = sd.peer_restarted(self.p, state, fb.position)
+            state = self.restarted(self.p, state, fb.position)
             self.log.event("peer restarted", f"epoch {self.link.peer_restart:#018x}", self.exp_time())
         if rx is not None and rx.flags & FLAG_STOPPING:
             self.peer_stopping()
-        state, out = sd.side_step(self.p, state, fb.position, fb.velocity,
+        state, out = self.step(self.p, state, fb.position, fb.velocity,
                                   rx.packet if rx else None, rx.age_s if rx else None, missed)
         self.act.command(out.u)
         tx_seq = self.link.publish(out.packet, self.flags(state.phase) | tick_flags(tick))
