@@ -25,10 +25,13 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
+import numpy as np
+
 from common.actuator import open_actuator
 from common.cli.helpers import jsonable
 from common.config import Config, to_dict, to_toml
 from common.control import side as sd
+from common.control.arm import Stepper, stepper
 from common.control.coupling import make_mode, resolve_mode
 from common.control.role import Role
 from common.errors import ConfigError, LinkTimeout, TeleopError
@@ -36,7 +39,7 @@ from common.log.events import EventLog
 from common.log.mcaplog import McapSink
 from common.packet import FLAG_REMOTE_TIMEOUT, FLAG_SAFE, FLAG_STOPPING, tick_flags
 from common.runtime.pacer import Pacer, ThreadPriority, apply_gc_policy, configure_process, restore_gc
-from common.runtime.records import TICK_FIELDS, EventKind, TickRecord
+from common.runtime.records import JOINT_INDEX, EventKind, TickRecord, tick_fields
 from common.runtime.signals import StopFlag, exit_path
 
 NAN = math.nan
@@ -125,7 +128,9 @@ class SideLog:
                              queue_size=rt.log_queue)
         self.sink.attachment("config.toml", "application/toml", to_toml(cfg).encode())
         self.sink.attachment("config.json", "application/json", json.dumps(to_dict(cfg)).encode())
-        self.tick = self.sink.channel(f"/{role}/tick", "teleop.Tick", TICK_FIELDS)
+        # an arm's tick schema has its own name: its per-joint fields are arrays
+        self.tick = self.sink.channel(f"/{role}/tick", "teleop.Tick" if cfg.joints == 1 else
+                                      f"teleop.Tick{cfg.joints}", tick_fields(cfg.joints))
         self._events = EventLog(self.sink, role)
         self.link = StatsChannel(self.sink, f"/{role}/link", "teleop.LinkStats")
         self.loop = StatsChannel(self.sink, f"/{role}/loop", "teleop.LoopStats")
@@ -151,11 +156,12 @@ def run_side(role: Role, cfg: Config, open_link: OpenLink, log_file: str | None 
     `open_link(cfg, role_name)` opens this side's end of the link."""
     stop = stop if stop is not None else StopFlag()
     rt = cfg.runtime
-    p = sd.side_params(cfg, role)
+    st = stepper(cfg, role)
     log = SideLog(cfg, role.name, log_path(cfg, role.name, log_file))
     say = (lambda msg: None) if quiet else (
         lambda msg: print(f"{role.name}: {msg}", file=sys.stderr, flush=True))
-    summary: dict[str, Any] = {"role": role.name, "log": str(log.path)}
+    summary: dict[str, Any] = {"role": role.name, "log": str(log.path), "joints": cfg.joints,
+                               "step": st.kind}
     pacer = Pacer(rt.period_s, rt.spin_us, rt.align_ticks, rt.spin_adaptive)
     act = link = None
     try:
@@ -164,10 +170,10 @@ def run_side(role: Role, cfg: Config, open_link: OpenLink, log_file: str | None 
         io_prio = _configure(cfg, link, log, say)
         act.enable()
         fb = act.read()
-        state = sd.side_init(p, fb.position, fb.velocity)
+        state = st.init(st.params, fb.position, fb.velocity)
         apply_gc_policy(rt.gc)
         log.sink.gate(pacer)             # the writer works between ticks, not at a deadline
-        loop = SideLoop(role.name, cfg, p, act, link, log, pacer, io_prio, stop)
+        loop = SideLoop(role.name, cfg, st, act, link, log, pacer, io_prio, stop)
         summary.update(loop.run(state))
     except TeleopError as err:
         log.event(EventKind.ERROR.value, str(err))
@@ -225,9 +231,10 @@ class SideLoop:
     first ramp-in, and on a stop request publishes the stop flag for `runtime.linger_s` before
     it ends (at once when the other side stops too)."""
 
-    def __init__(self, role: str, cfg: Config, p: sd.SideParams, act: Any, link: Any,
+    def __init__(self, role: str, cfg: Config, st: Stepper, act: Any, link: Any,
                  log: SideLog, pacer: Pacer, io_prio: ThreadPriority, stop: StopFlag):
-        self.role, self.cfg, self.p, self.act, self.link, self.log = role, cfg, p, act, link, log
+        self.role, self.cfg, self.act, self.link, self.log = role, cfg, act, link, log
+        self.p, self.step, self.restarted = st.params, st.step, st.restarted
         self.pacer, self.io_prio, self.stop = pacer, io_prio, stop
         rt = cfg.runtime
         self.dt = rt.period_s
@@ -242,6 +249,7 @@ class SideLoop:
         self.finished = False
         self.reason = ""
         self.warned_io = bool(io_prio.warning)    # said at start already
+        self.joints = cfg.joints
 
     def exp_time(self) -> float:
         return self.exp_tick * self.dt if self.exp_tick is not None else NAN
@@ -282,11 +290,11 @@ class SideLoop:
         truth = self.act.truth()          # the true state the reading belongs to
         rx = self.link.receive(tick)
         if self.link.peer_restart:     # the other side is a new process: ramp in again
-            state = sd.peer_restarted(self.p, state, fb.position)
+            state = self.restarted(self.p, state, fb.position)
             self.log.event("peer restarted", f"epoch {self.link.peer_restart:#018x}", self.exp_time())
         if rx is not None and rx.flags & FLAG_STOPPING:
             self.peer_stopping()
-        state, out = sd.side_step(self.p, state, fb.position, fb.velocity,
+        state, out = self.step(self.p, state, fb.position, fb.velocity,
                                   rx.packet if rx else None, rx.age_s if rx else None, missed)
         self.act.command(out.u)
         tx_seq = self.link.publish(out.packet, self.flags(state.phase) | tick_flags(tick))
@@ -333,7 +341,7 @@ class SideLoop:
         o = out.est
         r = rx.packet if rx is not None else None
         pl = self.link.playout
-        return TickRecord(
+        rec = TickRecord(
             self.exp_time() if self.exp_tick is not None else -1.0, self.n, missed, tx_seq,
             fb.position, fb.velocity,
             truth["x"] if truth else NAN, truth["v"] if truth else NAN,
@@ -345,6 +353,21 @@ class SideLoop:
             self.link.newest_seq, pl.late, pl.behind, state.gain, int(state.phase),
             out.diag[0], out.diag[1], out.diag[2],
             (time.perf_counter_ns() - t_start) / 1e3, (t_start - deadline_ns) / 1e3)
+        return rec if self.joints == 1 else self.arm_record(rec)
+
+    def arm_record(self, rec: TickRecord) -> TickRecord:
+        """An arm's record: every per-joint field an array of its joints (a value the step
+        keeps one of for all joints, such as an estimator's unused zero, repeated), as the
+        tick schema says."""
+        vals = list(rec)
+        n = self.joints
+        for i in JOINT_INDEX:
+            v = vals[i]
+            if not (isinstance(v, np.ndarray) and v.shape == (n,)):
+                vals[i] = np.full(n, v, dtype=float)
+            elif not v.flags.c_contiguous:      # orjson serialises contiguous arrays only
+                vals[i] = np.ascontiguousarray(v)
+        return TickRecord._make(vals)
 
     def periodic(self) -> None:
         """Once a second: counters only (the delay percentiles cost milliseconds here; each
