@@ -14,7 +14,7 @@ from __future__ import annotations
 import importlib
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
-from common.errors import ConfigError
+from common.errors import ActuatorError, ConfigError
 from common.runtime.signals import exit_path
 
 
@@ -84,6 +84,13 @@ ACTUATORS: dict[str, str] = {
 }
 
 
+# kinds whose factory drives all the joints of an arm itself; any other kind is opened once per
+# joint (each with that joint's configuration: its own plant, wall or operator, its own can.*
+# entries) behind `JointsActuator`. The simulated plant is one of the others: N single-joint
+# plants on floats cost less per tick than one over arrays of N (docs/arm.md).
+ARM_ACTUATORS: tuple[str, ...] = ()
+
+
 def open_actuator(kind: str, cfg: Any, role: str) -> Actuator:
     """The actuator called `kind` for this side; an unknown name lists the valid ones."""
     try:
@@ -91,4 +98,101 @@ def open_actuator(kind: str, cfg: Any, role: str) -> Actuator:
     except KeyError:
         raise ConfigError(f"actuator kind {kind!r} is not one of {', '.join(ACTUATORS)}") from None
     mod, fn = target.split(":")
-    return getattr(importlib.import_module(mod), fn)(cfg, role)
+    factory = getattr(importlib.import_module(mod), fn)
+    if getattr(cfg, "joints", 1) == 1 or kind in ARM_ACTUATORS:
+        return factory(cfg, role)
+    from common.config import joint_configs
+    opened: list[Any] = []
+    try:
+        for jc in joint_configs(cfg):
+            opened.append(factory(jc, role))
+    except BaseException:
+        for a in opened:
+            a.close()
+        raise
+    return JointsActuator(opened)
+
+
+class JointsActuator(ActuatorBase):
+    """The joints of an arm, one actuator each, as one actuator over arrays; the arm is one
+    unit: a fault of any joint stops every joint (all disabled at once, then the fault raised)."""
+
+    def __init__(self, joints: list[Any]):
+        self.joints = joints
+        self.name = "+".join(a.name for a in joints)
+        self.fault = ""               # the first joint fault seen: the arm's
+
+    def _stop(self, fault: str) -> None:
+        if not self.fault:
+            self.fault = fault
+        self.disable()
+
+    def enable(self) -> None:
+        if self.fault:
+            raise ActuatorError(self.fault)
+        try:
+            for a in self.joints:
+                a.enable()
+        except BaseException:
+            self.disable()
+            raise
+
+    def read(self) -> Feedback:
+        import numpy as np
+        fbs = [a.read() for a in self.joints]
+        if any(fb.fault for fb in fbs) and not self.fault:
+            self._stop("; ".join(f"joint {i}: {fb.fault}" for i, fb in enumerate(fbs) if fb.fault))
+        # one array call (this runs every tick); rows of the transposed copy are contiguous, as
+        # the log's encoder needs
+        x, v, tq = np.array([fb[:3] for fb in fbs]).T.copy()
+        return Feedback(x, v, tq, max(fb.t_ns for fb in fbs), all(fb.fresh for fb in fbs),
+                        self.fault)
+
+    def command(self, u: Any) -> None:
+        if self.fault:
+            raise ActuatorError(self.fault)
+        for i, (a, ui) in enumerate(zip(self.joints, u)):
+            try:
+                a.command(float(ui))
+            except BaseException as err:
+                self._stop(f"joint {i}: {err}")   # one joint's fault stops the whole arm
+                if isinstance(err, ActuatorError):
+                    raise ActuatorError(self.fault) from err
+                raise
+
+    def skipped(self, periods: int) -> None:
+        for a in self.joints:
+            a.skipped(periods)
+
+    def start_experiment(self) -> None:
+        for a in self.joints:
+            start = getattr(a, "start_experiment", None)
+            if start is not None:
+                start()
+
+    def truth(self) -> dict[str, Any] | None:
+        import numpy as np
+        ts = [a.truth() for a in self.joints]
+        if any(t is None for t in ts):
+            return None
+        nan = float("nan")
+        x, v, f, xh = np.array([(t["x"], t["v"], t["f_ext"], t.get("x_h", nan)) for t in ts]).T.copy()
+        # a slave has no operator target: one NaN, which the log leaves out
+        return {"x": x, "v": v, "f_ext": f, "x_h": xh if xh[0] == xh[0] else nan}
+
+    def disable(self) -> None:
+        err: BaseException | None = None
+        for a in self.joints:           # every joint, whatever one of them raises
+            try:
+                a.disable()
+            except Exception as e:  # noqa: BLE001 - the others must still be disabled
+                err = err or e
+        if err is not None:
+            raise err
+
+    def _release(self) -> None:
+        for a in self.joints:
+            a.close()
+
+    def status(self) -> dict[str, Any]:
+        return {f"joint{i}": a.status() for i, a in enumerate(self.joints) if hasattr(a, "status")}

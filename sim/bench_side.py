@@ -109,6 +109,7 @@ def step_alone_us(p: sd.SideParams, inputs: list[tuple], repeats: int = 3) -> np
 
 def bench(cfg: Config, ticks: int, link_kind: str, log_dir: Path) -> dict[str, Any]:
     """Both sides' tick figures, the step alone, and the process's threads' CPU."""
+    from common.control.arm import stepper
     from master_side.role import MASTER
     from sim.actuator import SimActuator
     from slave_side.role import SLAVE
@@ -121,15 +122,15 @@ def bench(cfg: Config, ticks: int, link_kind: str, log_dir: Path) -> dict[str, A
     states: dict[str, sd.SideState] = {}
     try:
         for (name, role), link in zip(roles.items(), links):
-            p = sd.side_params(cfg, role)
+            st = stepper(cfg, role)
             act = SimActuator(cfg, name)
             act.enable()
             logs[name] = SideLog(cfg, name, log_dir / f"{name}.mcap")
             logs[name].sink.gate(pacer)
-            loops[name] = SideLoop(name, cfg, p, act, link, logs[name], FollowerPacer(pacer),
+            loops[name] = SideLoop(name, cfg, st, act, link, logs[name], FollowerPacer(pacer),
                                    ThreadPriority(0, ()), StopFlag())
             fb = act.read()
-            states[name] = sd.side_init(p, fb.position, fb.velocity)
+            states[name] = st.init(st.params, fb.position, fb.velocity)
         wall = {r: np.empty(ticks) for r in roles}
         cpu = {r: np.empty(ticks) for r in roles}
         inputs: dict[str, list] = {r: [] for r in roles}

@@ -114,3 +114,24 @@ def test_two_processes_on_a_light_joint_are_stopped_by_the_guard_with_its_reason
     # inside any soft limit (the shipped CAN files use ±90°)
     assert sat.size and t[-1] - t[sat[0]] <= 0.5, (t[sat[0]], t[-1])
     assert np.nanmax(np.abs(tick["x1"])) < 90.0
+
+
+def test_on_an_arm_the_worst_joint_trips_it():
+    cfg = load_config(None, [])
+    p = guard_params(cfg)
+    u_max, win = cfg.bilateral.u_max, p.arm_ticks
+    t = np.arange(3 * win) * cfg.runtime.period_s
+    cmds = np.stack([0.2 * u_max * np.sin(2 * math.pi * 0.5 * t),
+                     0.9 * u_max * np.sign(np.sin(2 * math.pi * 30 * t))], axis=1)
+    why, n = feed_arrays(p, cmds)
+    assert "oscillates" in why and n is not None
+    assert feed_arrays(p, cmds[:, :1].repeat(2, axis=1)) == ("", None)
+
+
+def feed_arrays(p, rows):
+    s, why, n = guard_init(), "", None
+    for i, u in enumerate(rows):
+        s, w = guard_step(p, s, np.asarray(u))
+        if w and not why:
+            why, n = w, i
+    return why, n

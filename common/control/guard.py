@@ -25,6 +25,8 @@ from __future__ import annotations
 import math
 from typing import Any, NamedTuple
 
+import numpy as np
+
 from common.config import Config
 
 
@@ -64,7 +66,6 @@ def guard_init(u0: Any = 0.0) -> GuardState:
 def _sign(x: Any) -> Any:
     if isinstance(x, float):
         return math.copysign(1.0, x) if x != 0.0 else 0.0
-    import numpy as np
     return np.sign(x)
 
 
@@ -96,20 +97,27 @@ def guard_trips(p: GuardParams, s: GuardState) -> Any:
     return armed & ((s.sat > p.saturation_fraction) | (oscillation(p, s) > p.oscillation_fraction))
 
 
-def guard_step(p: GuardParams, s: GuardState, u: float) -> tuple[GuardState, str]:
-    """One tick of the guard on the applied command `u`: (state, "" or why it trips)."""
+def guard_step(p: GuardParams, s: GuardState, u: Any) -> tuple[GuardState, str]:
+    """One tick of the guard on the applied command `u` (a float, or an arm's array over its
+    joints: the worst joint speaks): (state, "" or why it trips)."""
     if not p.enabled:
         return s, ""
+    if not isinstance(u, float):
+        u = np.asarray(u, dtype=float)
     s = guard_update(p, s, u)
     if s.n < p.arm_ticks:
         return s, ""
-    if s.sat > p.saturation_fraction:
+    sat = float(np.max(s.sat))
+    if sat > p.saturation_fraction:
         return s, (f"instability guard: the command was saturated (|u| >= {p.u_max:g}) "
-                   f"{s.sat:.0%} of the last {p.window_s:g} s (runtime.guard_saturation_fraction "
+                   f"{sat:.0%} of the last {p.window_s:g} s (runtime.guard_saturation_fraction "
                    f"{p.saturation_fraction:g})")
-    osc = oscillation(p, s)
+    osc_all = np.asarray(oscillation(p, s))
+    j = int(np.argmax(osc_all))
+    osc = float(osc_all.flat[j])
     if osc > p.oscillation_fraction:
-        return s, (f"instability guard: the command oscillates (rms {s.hp2 ** 0.5:.3g} = "
-                   f"{osc:.2f} u_max, {s.zc / p.a:.0f} sign changes in the last {p.window_s:g} s; "
+        rms, zc = (float(np.asarray(v).flat[j if np.ndim(v) else 0]) for v in (s.hp2 ** 0.5, s.zc))
+        return s, (f"instability guard: the command oscillates (rms {rms:.3g} = "
+                   f"{osc:.2f} u_max, {zc / p.a:.0f} sign changes in the last {p.window_s:g} s; "
                    f"runtime.guard_oscillation_fraction {p.oscillation_fraction:g})")
     return s, ""

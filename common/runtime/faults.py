@@ -9,6 +9,8 @@ Pure functions of strings and flags; the loop calls them.
 
 from __future__ import annotations
 
+from typing import Any
+
 from common.errors import ActuatorError
 from common.packet import (FAULT_BAD_COMMAND, FAULT_BUS_ERROR, FAULT_DRIVE_ERROR,
                            FAULT_HOST_WATCHDOG, FAULT_INSTABILITY, FAULT_KINDS, FAULT_NO_REPLY,
@@ -64,6 +66,12 @@ def own_reason(role: str, reason: str) -> str:
         return reason if reason.startswith(f"{role}: ") else f"{role}: {reason}"
     detail = reason[len(role) + 2:] if reason.startswith(f"{role}: ") else reason
     return f"{role}: motor fault: {FAULT_KINDS[kind]} ({detail})"
+
+
+def peer_name(params: Any) -> str:
+    """The other side's name from a side's parameters (an arm's: a tuple over its joints)."""
+    p = params[0] if isinstance(params, tuple) else params
+    return p.role.peer
 
 
 def peer_reason(peer: str, kind: int) -> str:

@@ -13,6 +13,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
+
 from common.config import Config
 from common.control import stop_hold as sh
 from common.errors import ActuatorError
@@ -29,7 +31,8 @@ class FaultStop:
         # the position as sent, no velocity and no force: the receiver's plausibility bounds
         # (link.max_remote_*) must not drop the announcement of a fault whose last state, an
         # oscillation's or a diverged estimator's, is beyond them
-        self.packet = Packet(packet.x1, 0.0, 0.0)
+        zero = packet.x1 * 0.0                  # a float, or an arm's array over its joints
+        self.packet = Packet(packet.x1, zero, zero)
         self.motor_ok = isinstance(err, ft.SafetyStop)
         self.hp = sh.hold_params(cfg, x1)
         self.left = max(1, int(round(cfg.runtime.fault_linger_s / cfg.runtime.period_s)))
@@ -60,7 +63,7 @@ def hold_before_disable(cfg: Config, act: Any, pacer: Any) -> dict[str, Any]:
         for _ in range(hp.ticks):
             pacer.wait()
             fb = act.read()
-            drop = max(drop, sh.hold_drop(hp, fb.position))
+            drop = max(drop, float(np.max(sh.hold_drop(hp, fb.position))))
             act.command(sh.hold_command(hp, fb.position, fb.velocity))
             done += 1
     except ActuatorError as err:
