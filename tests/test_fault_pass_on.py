@@ -97,13 +97,13 @@ def test_a_slave_motor_fault_stops_the_master_with_its_reason_and_both_exit_3(tm
         assert summ[r]["actuator"]["enabled"] is False
         assert last_enabled(traces[r]) == 0            # both drives got their disable frame
     ev = {r: events(tmp_path / f"{r}.mcap", r) for r in rcs}
-    # the master stopped on the flag, not on the slave's silence: no "link lost" before its end
-    kinds = [str(k) for k in ev["master"]["kind"]]
-    assert "coupled" in kinds and "safe" not in kinds[kinds.index("coupled"):], kinds
-    # how long after the slave's fault the master ended (docs/safety.md quotes it)
-    t_fault = min(t for k, d, t in zip(ev["slave"]["kind"], ev["slave"]["detail"],
-                                       ev["slave"]["log_time_ns"]) if k == "error")
+    # the master stopped on the flag, not on the slave's silence: no "link lost" between the
+    # slave's fault and the master's stop (a safe spell earlier, from a stalled VM, is no matter)
+    t_fault = min(t for k, t in zip(ev["slave"]["kind"], ev["slave"]["log_time_ns"]) if k == "error")
     t_stop = max(t for k, t in zip(ev["master"]["kind"], ev["master"]["log_time_ns"]) if k == "stop")
+    after = [str(k) for k, t in zip(ev["master"]["kind"], ev["master"]["log_time_ns"]) if t >= t_fault]
+    assert "coupled" in [str(k) for k in ev["master"]["kind"]] and "safe" not in after, after
+    # how long after the slave's fault the master ended (docs/safety.md quotes it)
     print(json.dumps({"master_stop_after_slave_fault_ms": (t_stop - t_fault) / 1e6}))
 
 
