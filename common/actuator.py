@@ -84,11 +84,20 @@ ACTUATORS: dict[str, str] = {
 }
 
 
-# kinds whose factory drives all the joints of an arm itself; any other kind is opened once per
-# joint (each with that joint's configuration: its own plant, wall or operator, its own can.*
-# entries) behind `JointsActuator`. The simulated plant is one of the others: N single-joint
-# plants on floats cost less per tick than one over arrays of N (docs/arm.md).
-ARM_ACTUATORS: tuple[str, ...] = ()
+# kind -> "module:factory" for an arm (joints > 1) whose joints one object drives together: MIT
+# motors over CAN go to `common.motors.arm.CanArm` (send all, then collect; the bus-load check
+# before any bus opens). Any other kind is opened once per joint (each with that joint's
+# configuration: its own plant, wall or operator, its own can.* entries) behind
+# `JointsActuator`. The simulated plant is one of the others: N single-joint plants on floats
+# cost less per tick than one over arrays of N (docs/arm.md). One joint is always `ACTUATORS`'.
+ARM_ACTUATORS: dict[str, str] = {
+    "mit": "common.motors.arm:make_mit_arm",
+}
+
+
+def _factory(target: str) -> Any:
+    mod, fn = target.split(":")
+    return getattr(importlib.import_module(mod), fn)
 
 
 def open_actuator(kind: str, cfg: Any, role: str) -> Actuator:
@@ -97,10 +106,11 @@ def open_actuator(kind: str, cfg: Any, role: str) -> Actuator:
         target = ACTUATORS[kind]
     except KeyError:
         raise ConfigError(f"actuator kind {kind!r} is not one of {', '.join(ACTUATORS)}") from None
-    mod, fn = target.split(":")
-    factory = getattr(importlib.import_module(mod), fn)
-    if getattr(cfg, "joints", 1) == 1 or kind in ARM_ACTUATORS:
-        return factory(cfg, role)
+    if getattr(cfg, "joints", 1) == 1:
+        return _factory(target)(cfg, role)
+    if kind in ARM_ACTUATORS:
+        return _factory(ARM_ACTUATORS[kind])(cfg, role)
+    factory = _factory(target)
     from common.config import joint_configs
     opened: list[Any] = []
     try:

@@ -231,13 +231,15 @@ def test_a_peer_with_another_joint_count_stops_both_sides_with_one_line(tmp_path
 
 
 def test_one_joints_fault_stops_every_joint_of_the_arm():
-    """Two MIT joints, each on its own (virtual) bus with its own simulated drive; a fault of
-    joint 1's drive is a safe stop of the whole arm: both drives disabled."""
+    """Two MIT joints, each on its own (virtual) bus with its own simulated drive, opened by
+    name as one `CanArm`; a fault of joint 1's drive is a safe stop of the whole arm: both
+    drives disabled."""
     import uuid
 
 
-    from common.actuator import JointsActuator, open_actuator
+    from common.actuator import open_actuator
     from common.errors import ActuatorError
+    from common.motors.arm import CanArm
     from sim.can_motor import SimMitMotor
 
     chans = [f"arm-{uuid.uuid4().hex[:8]}" for _ in range(2)]
@@ -247,7 +249,7 @@ def test_one_joints_fault_stops_every_joint_of_the_arm():
     sims = [SimMitMotor(j).start() for j in joint_configs(cfg)]
     arm = open_actuator("mit", cfg, "slave")
     try:
-        assert isinstance(arm, JointsActuator) and len(arm.joints) == 2
+        assert isinstance(arm, CanArm) and arm.n == 2 and len(arm.buses) == 2
         arm.enable()
         assert all(s.enabled for s in sims)
         for _ in range(20):
@@ -265,7 +267,7 @@ def test_one_joints_fault_stops_every_joint_of_the_arm():
                 err = str(e)
                 break
             time.sleep(0.001)
-        assert err is not None and err.startswith("joint 1: ") and "missed" in err, err
+        assert err is not None and err.startswith("joint 1 ") and "missed in a row" in err, err
         deadline = time.monotonic() + 2.0
         while any(s.enabled for s in sims) and time.monotonic() < deadline:
             time.sleep(0.01)

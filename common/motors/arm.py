@@ -636,3 +636,11 @@ def open_can_arm(cfg: Config, role: str, joints: Sequence[CanConfig] | None = No
     """The arm of `joints` (default: the single `cfg.can`) at the loop rate of `cfg.runtime`."""
     return CanArm(list(joints) if joints is not None else [cfg.can], role,
                   cfg.runtime.period_s, names=names)
+
+
+def make_mit_arm(cfg: Config, role: str) -> CanArm:
+    """`actuator.kind = "mit"` with `joints` > 1 (`common.actuator.ARM_ACTUATORS`): every joint's
+    `can` section (the shared `[can]` with its `[[joint]]` keys on top) as one `CanArm` at the
+    loop rate; a bus above its load limit is refused here, before any bus opens."""
+    from common.config import joint_configs
+    return CanArm([jc.can for jc in joint_configs(cfg)], role, cfg.runtime.period_s)

@@ -1,0 +1,131 @@
+"""An 8-joint arm per side over CAN: `teleop master` and `teleop slave`, each an arm of eight
+MIT joints (`actuator.kind = "mit"`, `joints = 8`, one `CanArm`) on one CAN FD bus of its own (a
+python-can virtual bus) served by eight simulated Damiao drives in the side's process
+(`python -m sim.can_arm_side`), coupled over Zenoh on loopback. And the same arm on one classic
+1 Mbit/s bus is refused before any bus opens, with the one line of the bus-load check."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import uuid
+
+import numpy as np
+import pytest
+
+from common.config import load_config
+from common.control import side as sd
+from common.log.mcaplog import read_log
+from sim.can_pair import ROLE_CONFIGS, kill_group, spawn
+from sim.demo import teleop_argv
+from transport.ports import free_port
+
+pytestmark = pytest.mark.timeout(150)
+
+JOINTS = 8
+DURATION_S = 5.0
+PERIOD_S = 0.001
+
+
+@pytest.fixture
+def procs():
+    """Every process a test starts; whatever is still alive at the end is killed (its group)."""
+    started: list = []
+    yield started
+    for p in started:
+        if p.poll() is None:
+            kill_group(p)
+
+
+def arm_sets(role: str, channel: str, fd: bool) -> list[str]:
+    """`role`'s arm of JOINTS MIT joints on its one bus: consecutive ids from the role's own."""
+    first = load_config(ROLE_CONFIGS[role], []).can.motor_id
+    joints = ", ".join(f"{{can.motor_id={first + i}}}" for i in range(JOINTS))
+    return ['actuator.kind="mit"', 'can.interface="virtual"', f'can.channel="{channel}"',
+            "can.bus_options=[]", f"can.fd={'true' if fd else 'false'}", f"joints={JOINTS}",
+            f"joint=[{joints}]", f"runtime.period_s={PERIOD_S:g}"]
+
+
+def side_argv(role: str, sets: list[str], tmp_path) -> list[str]:
+    return [role, "--config", str(ROLE_CONFIGS[role]), *sum((["--set", s] for s in sets), []),
+            "--log", str(tmp_path / f"{role}.mcap"), "--summary", str(tmp_path / f"{role}.json")]
+
+
+ATTEMPTS = 2      # this shared 2-core VM stalls a process now and then: a run whose sides never
+                 # stay coupled long enough is printed and run once more, never hidden
+
+
+def run_pair(tmp_path, procs) -> dict:
+    """Slave and master, each `sim.can_arm_side` (its 8 drives on its own virtual CAN FD bus),
+    for DURATION_S; their exit codes, summaries and tick logs."""
+    ep = f'"tcp/127.0.0.1:{free_port()}"'
+    zen = {"master": f"zenoh.listen=[{ep}]", "slave": f"zenoh.connect=[{ep}]"}
+    bound = DURATION_S + 60.0
+    sides = {}
+    for role in ("slave", "master"):        # the slave first: the master's operator starts at
+        sets = [*arm_sets(role, f"arm-{role}-{uuid.uuid4().hex[:8]}", fd=True), zen[role],
+                f"runtime.duration_s={DURATION_S:g}"]      # its drives' enable
+        out = open(tmp_path / f"{role}.txt", "w")
+        sides[role] = spawn([sys.executable, "-m", "sim.can_arm_side",
+                             *side_argv(role, sets, tmp_path)], bound, procs, stdout=out,
+                            stderr=subprocess.STDOUT)
+        out.close()
+    rcs = {r: p.wait(timeout=bound + 20) for r, p in sides.items()}
+    text = {r: (tmp_path / f"{r}.txt").read_text() for r in rcs}
+    assert rcs == {"master": 0, "slave": 0}, text
+    return {r: (json.loads((tmp_path / f"{r}.json").read_text()),
+                read_log(tmp_path / f"{r}.mcap").arrays(f"/{r}/tick")) for r in rcs}
+
+
+def test_an_8_joint_arm_on_can_fd_runs_coupled(tmp_path, procs):
+    for attempt in range(ATTEMPTS):
+        (tmp_path / f"run{attempt}").mkdir()
+        run = run_pair(tmp_path / f"run{attempt}", procs)
+        coupled = {r: int(np.sum(t["phase"] == sd.COUPLED)) for r, (_, t) in run.items()}
+        print(json.dumps({"attempt": attempt + 1, "coupled_ticks": coupled,
+                          "overruns": {r: s["loop"]["overruns"] for r, (s, _) in run.items()}}))
+        if min(coupled.values()) >= 0.1 / PERIOD_S:
+            break
+    for role, (summ, _) in run.items():
+        assert summ["joints"] == JOINTS
+        act = summ["actuator"]
+        assert act["fault"] == "" and act["enabled"] is False, act
+        assert len(act["joints"]) == JOINTS and len(act["buses"]) == 1
+        (load,) = act["bus_load"].values()         # one CAN FD bus carries the arm at 1 kHz
+        assert load <= 0.8
+        # send all, then collect: every joint answered (nearly) every command of the run
+        sent = next(iter(act["buses"].values()))["sent"]
+        replies = [j["replies"] for j in act["joints"]]
+        assert min(replies) > 0.95 * sent / JOINTS, (replies, sent)
+    # coupled, every joint: both sides were coupled for 0.1 s at least; the slave's drives have
+    # no operator, so each slave joint moved only by the coupling, and it followed its master
+    # joint within a fraction of that joint's motion
+    assert min(coupled.values()) >= 0.1 / PERIOD_S, coupled
+    m, s = run["master"][1], run["slave"][1]
+    on = s["phase"] == sd.COUPLED
+    reach = np.ptp(m["x1"], axis=0)
+    assert np.all(reach > 0.5), reach                       # the operator moved every joint
+    assert np.all(np.ptp(s["x1"], axis=0) > 0.5 * reach), (np.ptp(s["x1"], axis=0), reach)
+    err = np.nanmax(np.abs(s["x1"][on] - s["remote_x1"][on]), axis=0)
+    assert np.all(err < 0.3 * reach), (err, reach)
+
+
+def test_the_same_arm_on_one_classic_bus_is_refused_with_one_line(tmp_path):
+    """No drive runs: the load check refuses the arm before its bus opens."""
+    from common.errors import ConfigError
+    from common.motors.arm import check_bus_load
+
+    sets = [*arm_sets("master", f"arm-{uuid.uuid4().hex[:8]}", fd=False),
+            f'zenoh.listen=["tcp/127.0.0.1:{free_port()}"]', "runtime.wait_for_peer_s=2"]
+    p = subprocess.run([*teleop_argv(), *side_argv("master", sets, tmp_path)],
+                       capture_output=True, text=True, timeout=60)
+    lines = p.stderr.strip().splitlines()
+    assert p.returncode == 2 and len(lines) == 1, p.stderr
+    cfg = load_config(ROLE_CONFIGS["master"], sets)
+    from common.config import joint_configs
+    with pytest.raises(ConfigError) as want:
+        check_bus_load([jc.can for jc in joint_configs(cfg)], 1.0 / PERIOD_S)
+    assert lines[0] == f"teleop: error: {want.value}"
+    assert f"{JOINTS} MIT joints at 1000 Hz" in lines[0] and "1 Mbit/s classic CAN" in lines[0]
+    assert "CAN FD" in lines[0]                       # what would fit
