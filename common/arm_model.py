@@ -34,6 +34,10 @@ from common.errors import ConfigError
 DEG_PER_RAD = 180.0 / math.pi
 RAD_PER_DEG = math.pi / 180.0
 
+# A working pose of the 7-DOF arm (deg): shoulder forward and out, elbow bent, wrist pitched,
+# so that gravity loads every joint that carries weight (the default of `arm.home_deg`).
+ARM7_HOME_DEG = (20.0, 20.0, 0.0, 60.0, 0.0, 20.0, 0.0)
+
 
 @dataclass(frozen=True, eq=False)
 class ArmModel:

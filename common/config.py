@@ -168,6 +168,25 @@ class EnvConfig:
     damping: float = fld(0.05, "wall damping D_e (per deg/s)", lo=0.0)
 
 
+ARM_LOAD_MODELS = ("none", "gravity", "dynamics")     # common.control.load
+
+
+@dataclass(frozen=True)
+class ArmConfig:
+    """The coupled rigid-body arm (docs/coupled-arm.md): with a URDF, a side of `joints` joints
+    is that arm rather than independent joints, in simulation its plant and on every side the
+    model its modelled load comes from."""
+    urdf: str = fld("", "URDF of the arm, one revolute joint per side joint (\"\" = independent "
+                        "joints; sim/data/arm7.urdf is the 7-DOF one shipped)")
+    gravity: bool = fld(True, "gravity acts on the arm (the simulated plant and the model)")
+    load_model: str = fld("dynamics", "what each side subtracts at its estimators' input and "
+                          "(gravity only) feeds forward into its command: none, gravity (with "
+                          "friction), or dynamics (also the arm's inertial coupling and Coriolis "
+                          "torques over each step's own interval)", choices=ARM_LOAD_MODELS)
+    home_deg: list = fld([], "the pose (deg per joint) the controller's zero is, and the one "
+                              "the units are matched at ([] = the arm's default working pose)")
+
+
 STATE_ESTIMATES = ("measured", "luenberger", "levant")   # common.control.state_estimate
 FIELD_PROFILES = ("none", *MIT_PROFILES)
 
@@ -552,6 +571,7 @@ class Config:
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
     actuator: ActuatorConfig = field(default_factory=ActuatorConfig)
     can: CanConfig = field(default_factory=CanConfig)
+    arm: ArmConfig = field(default_factory=ArmConfig)
 
 
 def _is_section(tp: Any) -> bool:

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from common.arm_model import inertia_matched_units, load_arm
+from common.arm_model import ARM7_HOME_DEG, inertia_matched_units, load_arm
 from common.control.estimators import EstimatorParams, make_estimator
 from common.control.law import LawParams, saturate
 from common.control.load import LoadParams, modelled_load
@@ -38,9 +38,6 @@ from sim.coupled_arm import ARM7_URDF, ArmState, CoupledArmPlant, arm_step
 from sim.metrics import DEG_BOUND, OnlineMetrics
 from sim.models import PlantParams, WallParams, integrate, table1_target, wall_force
 
-# A working pose of the 7-DOF arm (deg): shoulder forward and out, elbow bent, wrist pitched,
-# so that gravity loads every joint that carries weight.
-ARM7_HOME_DEG = (20.0, 20.0, 0.0, 60.0, 0.0, 20.0, 0.0)
 
 
 @dataclass(frozen=True)

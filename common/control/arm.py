@@ -83,8 +83,9 @@ class Stepper(NamedTuple):
 
 def stepper(cfg: Config, role: Role, dt: float | None = None) -> Stepper:
     """One joint: `side_step` on floats. An arm of up to `FLOAT_JOINTS_MAX` joints: `arm_step`
-    (a float step per joint); a larger arm: `side_step` over numpy arrays of its joints."""
-    if cfg.joints == 1 or cfg.joints > FLOAT_JOINTS_MAX:
+    (a float step per joint); a larger arm, or a coupled one (`arm.urdf`: its modelled load is
+    one model of all its joints): `side_step` over numpy arrays of its joints."""
+    if cfg.joints == 1 or cfg.joints > FLOAT_JOINTS_MAX or cfg.arm.urdf:
         return Stepper(sd.side_params(cfg, role, dt), sd.side_init, sd.side_step,
                        sd.peer_restarted, "floats" if cfg.joints == 1 else "numpy")
     return Stepper(arm_params(cfg, role, dt), arm_init, arm_step, arm_restarted, "joint floats")

@@ -19,6 +19,8 @@ The same load, divided by k, is fed forward into the side's command (gravity com
 leader arms do), so that neither arm sags and the operator does not carry the master either.
 
 `modelled_load` is pure in its arguments: Pinocchio's workspace inside `params.arm` is scratch.
+`arm_units(cfg)` and `load_params(cfg)` build the arm, its units and this model from the
+config's `arm` keys, for a side and for the simulated plant alike.
 """
 
 from __future__ import annotations
@@ -28,7 +30,10 @@ from typing import Any
 
 import numpy as np
 
-from common.arm_model import ArmModel, ArmUnits, gravity_nm, inverse_dynamics
+from common.arm_model import (ARM7_HOME_DEG, ArmModel, ArmUnits, gravity_nm, inertia_matched_units,
+                              inverse_dynamics, load_arm)
+from common.config import Config
+from common.errors import ConfigError
 
 
 @dataclass(frozen=True, eq=False)
@@ -63,3 +68,24 @@ def modelled_load(p: LoadParams, q_deg: Any, qd_dps: Any, qdd_dps2: Any = None) 
     if np.any(p.viscous):
         load = load + p.viscous * np.asarray(qd_dps)
     return load
+
+
+def arm_units(cfg: Config) -> tuple[ArmModel, ArmUnits]:
+    """The arm of `arm.urdf` (gravity per `arm.gravity`; its own Pinocchio workspace) and the
+    units matched to the nominal inertia at `arm.home_deg`. ConfigError when the arm's joints
+    are not the side's."""
+    a = cfg.arm
+    arm = load_arm(a.urdf, gravity=a.gravity)
+    if arm.n != cfg.joints:
+        raise ConfigError(f"config key 'arm.urdf': {a.urdf!r} has {arm.n} joints, the side "
+                          f"joints = {cfg.joints}")
+    home = a.home_deg or (ARM7_HOME_DEG if arm.n == len(ARM7_HOME_DEG) else [0.0] * arm.n)
+    return arm, inertia_matched_units(arm, home, cfg.nominal.mass)
+
+
+def load_params(cfg: Config) -> LoadParams | None:
+    """The side's modelled load per `arm.load_model`, or None (no arm, or "none")."""
+    if not cfg.arm.urdf or cfg.arm.load_model == "none":
+        return None
+    arm, units = arm_units(cfg)
+    return LoadParams(arm, units, mass_n=cfg.nominal.mass)

@@ -37,7 +37,7 @@ from typing import Any, NamedTuple
 from common.config import Config, joint_configs
 from common.control.coupling import (CouplingParams, ModeSpec, coupling_params, make_mode, resolve_mode,
                                      stack_coupling_params)
-from common.control.gravity import LoadModel, modelled_load
+from common.control.load import LoadParams, load_params, modelled_load
 from common.control.stack import stack
 from common.control.estimators import (EstimatorOutput, EstimatorParams, EstimatorSpec, estimator_params,
                                        make_estimator)
@@ -89,7 +89,8 @@ class SideParams:
     sp: StateEstimateParams | None = None
     se_to_law: bool = True       # False: the estimate feeds the estimator only; law and packet
                                  # keep the measurement (`measurement.estimate_feeds`)
-    load: LoadModel | None = None            # modelled gravity/friction (gravity.py); None: none
+    load: LoadParams | None = None           # the arm's modelled load (load.py); None: none
+    load_inertial: str = "none"              # "interval": the load holds the arm's dynamics too
     joints: int = 1
 
 
@@ -110,13 +111,25 @@ def side_params(cfg: Config, role: Role, dt: float | None = None) -> SideParams:
         cp = stack_coupling_params(cps, law, dt)
         sp = stack([state_estimate_params(j, dt) for j in jcs])
         u_max = law.u_max
+    arm = _arm_load(cfg)
     return SideParams(
         role=role, est=make_estimator(cfg.estimator.kind), ep=ep,
         mode=make_mode(resolve_mode(cfg, networked=True)), cp=cp,
-        u_max=u_max, dt=dt, timeout_s=link_timeout_s(cfg, role),
+        u_max=arm.pop("u_max", u_max), dt=dt, timeout_s=link_timeout_s(cfg, role),
         ramp_s=r.ramp_s, safe_damping=r.safe_damping, hold_stiffness=r.hold_stiffness,
         se=make_state_estimate(cfg.measurement.state_estimate), sp=sp, joints=cfg.joints,
-        se_to_law=cfg.measurement.estimate_feeds == "all")
+        se_to_law=cfg.measurement.estimate_feeds == "all", **arm)
+
+
+def _arm_load(cfg: Config) -> dict:
+    """The coupled arm's fields of a side's parameters: its modelled load, and as command
+    saturation each joint's motor effort limit in force units (the arm's weight alone exceeds
+    the single joint's `bilateral.u_max`). None for independent joints."""
+    lp = load_params(cfg)
+    if lp is None:
+        return {}
+    return {"load": lp, "u_max": lp.units.to_units(lp.arm.effort_nm),
+            "load_inertial": "interval" if cfg.arm.load_model == "dynamics" else "none"}
 
 
 def link_timeout_s(cfg: Config, role: Role) -> float:
@@ -134,6 +147,8 @@ class SideState(NamedTuple):
     hold_x: float
     last: tuple = ()          # (x1, x2, u) of the previous step, for `catch_up`
     obs: Any = ()             # the state estimate's own state
+    prev: tuple = ()          # (estimator state, output) the last step started from, for the
+                              # re-run over its interval (`SideParams.load_inertial`)
 
 
 MAX_CATCH_UP = 100            # most missed samples the estimator is run over (100 ms at 1 kHz)
@@ -151,7 +166,8 @@ def catch_up(p: SideParams, est: Any, last: tuple, x1: float, x2: float, missed:
         f = j / (m + 1)
         xi1, xi2 = x1p + f * (x1 - x1p), x2p + f * (x2 - x2p)
         o = p.est.output(p.ep, est, xi1, xi2)
-        est = p.est.update(p.ep, est, o, xi1, xi2, u, p.dt)
+        ui = u if p.load is None else u - modelled_load(p.load, xi1, xi2) / p.ep.force_coeff
+        est = p.est.update(p.ep, est, o, xi1, xi2, ui, p.dt)
     return est
 
 
@@ -197,6 +213,7 @@ class Outgoing(NamedTuple):
     packet: Packet            # what to send for this sample (x1, x2: the state estimate's)
     obs: Any = ()             # the state estimate's state after this sample
     xe: tuple = ()            # the (x1, x2) the estimator used, when they differ from the packet's
+    load: Any = 0.0           # the modelled load at this sample (force units), with `p.load`
 
 
 def peer_restarted(p: SideParams, s: SideState, x1: Any) -> SideState:
@@ -216,15 +233,26 @@ def side_output(p: SideParams, s: SideState, x1: Any, x2: Any, missed: int = 0) 
     y1, y2 = x1, x2
     if p.se is not None:
         obs, x1, x2 = p.se.step(p.sp, s.obs, x1, x2, s.last[2] if s.last else 0.0, p.dt)
-    est0 = catch_up(p, s.est, s.last, x1, x2, missed) if missed > 0 and s.last else s.est
+    est = s.est
+    load: Any = 0.0
+    if p.load is not None:
+        # the modelled load leaves at the estimator's input, so its estimate (the force
+        # channel) is the contact alone: an estimate with the load added after it follows the
+        # load through its bandwidth, and its lag reaches the other side (docs/coupled-arm.md)
+        if p.load_inertial == "interval" and s.prev:
+            # the arm's dynamics belong to the interval the acceleration was measured over:
+            # the last step is re-run, from where it started, with that interval's load
+            x1p, x2p, up = s.last
+            redo = modelled_load(p.load, x1p, x2p, (x2 - x2p) / p.dt)
+            est = p.est.update(p.ep, s.prev[0], s.prev[1], x1p, x2p,
+                               up - redo / p.ep.force_coeff, p.dt)
+        load = modelled_load(p.load, x1, x2)
+    est0 = catch_up(p, est, s.last, x1, x2, missed) if missed > 0 and s.last else est
     o = p.est.output(p.ep, est0, x1, x2)
-    # the force channel carries the contact, not the load the model accounts for (the
-    # estimator itself runs on its own output)
-    uf = o.u_f if p.load is None else o.u_f - modelled_load(p.load, x1, x2)
     a0, a1, a2 = p.mode.aux(p.cp, p.role, s.coupling)
     if p.se_to_law:
-        return Outgoing(est0, o, Packet(x1, x2, uf, a0, a1, a2), obs)
-    return Outgoing(est0, o, Packet(y1, y2, uf, a0, a1, a2), obs, (x1, x2))
+        return Outgoing(est0, o, Packet(x1, x2, o.u_f, a0, a1, a2), obs, (), load)
+    return Outgoing(est0, o, Packet(y1, y2, o.u_f, a0, a1, a2), obs, (x1, x2), load)
 
 
 def side_command(p: SideParams, s: SideState, sent: Outgoing, remote: Packet | None,
@@ -248,10 +276,21 @@ def side_command(p: SideParams, s: SideState, sent: Outgoing, remote: Packet | N
         u_raw = gain * u_c + (1.0 - gain) * p.role.safe(p, x1, x2, hold_x)
     else:
         u_raw = p.role.safe(p, x1, x2, hold_x)
-    u = saturate(u_raw, p.u_max)
     xe1, xe2 = sent.xe if sent.xe else (x1, x2)
-    est = p.est.update(p.ep, sent.est, sent.out, xe1, xe2, u, p.dt)
-    return (SideState(est, coupling, phase, gain, hold_x, (xe1, xe2, u), sent.obs),
+    if p.load is None:
+        u = saturate(u_raw, p.u_max)
+        est = p.est.update(p.ep, sent.est, sent.out, xe1, xe2, u, p.dt)
+        prev: tuple = ()
+    else:
+        # gravity compensation: the modelled load fed forward, so that neither arm sags (only
+        # the static part: the dynamics of a measured acceleration fed forward is positive
+        # acceleration feedback); the estimator is driven by what is left for the contact
+        u_raw = u_raw + sent.load / p.ep.force_coeff
+        u = saturate(u_raw, p.u_max)
+        est = p.est.update(p.ep, sent.est, sent.out, xe1, xe2, u - sent.load / p.ep.force_coeff,
+                           p.dt)
+        prev = (sent.est, sent.out)
+    return (SideState(est, coupling, phase, gain, hold_x, (xe1, xe2, u), sent.obs, prev),
             SideOutput(u, u_raw, packet, sent.out, diag, event))
 
 
