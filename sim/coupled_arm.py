@@ -77,3 +77,87 @@ def arm_step(p: CoupledArmPlant, s: ArmState, u: np.ndarray, external: External,
             x = x + h * v
         t += h
     return ArmState(x, v)
+
+
+# -- a two-sided run of the coupled arm from a config ----------------------------------------------
+
+def plant_of(cfg: Any) -> CoupledArmPlant:
+    """One side's true arm from the config's `arm` keys (its own Pinocchio workspace), with each
+    joint's `plant.damping` and `plant.force_coeff`."""
+    from common.config import joint_configs
+    from common.control.load import arm_units
+
+    arm, units = arm_units(cfg)
+    jcs = joint_configs(cfg)
+    return CoupledArmPlant(arm, units, np.array([j.plant.damping for j in jcs]),
+                           np.array([j.plant.force_coeff for j in jcs]), cfg.sim.substeps,
+                           cfg.sim.integrator)
+
+
+def check_supported(cfg: Any) -> None:
+    """The coupled arm runs at zero delay with exact measurements (the batch simulator's link
+    and sensor models are over independent joints): anything else is refused, naming the key."""
+    from common.errors import ConfigError
+
+    for d in ("m2s", "s2m"):
+        ch = getattr(cfg.link, d)
+        for key in ("delay_ms", "jitter_ms", "loss"):
+            if getattr(ch, key):
+                raise ConfigError(f"config key 'link.{d}.{key}' = {getattr(ch, key)!r}: the "
+                                  f"coupled arm (arm.urdf) is simulated at zero delay, no loss")
+    if cfg.measurement.mode != "exact" or cfg.measurement.fields != "none":
+        raise ConfigError(f"config key 'measurement.mode' = {cfg.measurement.mode!r}: the "
+                          f"coupled arm (arm.urdf) is simulated with exact measurements")
+
+
+def run_coupled(cfg: Any) -> Any:
+    """Both sides of an arm of `cfg.joints` joints on the coupled arm of `arm.urdf`, each side
+    the project's side step over its joints (`side_params`, the processes' own), exchanging
+    packets of the same sample; the operator model on every master joint, each slave joint's own
+    wall. A `sim.experiment.RunResult` with one metrics dict per joint."""
+    from common.config import joint_configs
+    from common.control.side import COUPLED, side_command, side_init, side_output, side_params
+    from common.control.stack import stack
+    from master_side.role import MASTER
+    from slave_side.role import SLAVE
+
+    from sim.experiment import RunResult
+    from sim.metrics import OnlineMetrics
+    from sim.models import operator_force, operator_params, wall_force, wall_params
+
+    check_supported(cfg)
+    dt = cfg.sim.dt_s
+    n = cfg.joints
+    jcs = joint_configs(cfg)
+    op = stack([operator_params(j) for j in jcs])
+    wp = stack([wall_params(j) for j in jcs])
+    pm, ps = plant_of(cfg), plant_of(cfg)
+    spm, sps = side_params(cfg, MASTER, dt), side_params(cfg, SLAVE, dt)
+    z = np.zeros(n)
+    sm, ss = ArmState(z.copy(), z.copy()), ArmState(z.copy(), z.copy())
+    stm = side_init(spm, z.copy(), z.copy(), phase=COUPLED)
+    sts = side_init(sps, z.copy(), z.copy(), phase=COUPLED)
+    metrics = OnlineMetrics(n, dt)
+
+    def f_op(x: np.ndarray, v: np.ndarray, t: float) -> np.ndarray:
+        return np.broadcast_to(operator_force(op, x, v, t), x.shape)
+
+    def f_wall(x: np.ndarray, v: np.ndarray, t: float) -> np.ndarray:
+        return np.broadcast_to(wall_force(wp, x, v), x.shape)
+
+    with np.errstate(all="ignore"):
+        for k in range(int(round(cfg.sim.duration_s / dt))):
+            t = k * dt
+            om = side_output(spm, stm, sm.x_deg, sm.v_dps)
+            os_ = side_output(sps, sts, ss.x_deg, ss.v_dps)
+            stm, outm = side_command(spm, stm, om, os_.packet, 0.0)
+            sts, outs = side_command(sps, sts, os_, om.packet, 0.0)
+            metrics.add(sm.x_deg, ss.x_deg, sm.x_deg, f_op(sm.x_deg, sm.v_dps, t),
+                        f_wall(ss.x_deg, ss.v_dps, t), om.out.u_f, os_.out.u_f)
+            if not (np.all(np.isfinite(sm.x_deg)) and np.all(np.isfinite(ss.x_deg))
+                    and np.all(np.abs(sm.x_deg) <= 90.0) and np.all(np.abs(ss.x_deg) <= 90.0)):
+                break                    # gone (metrics hold it): the arm is left where it fell
+            sm = arm_step(pm, sm, outm.u, f_op, t, dt)
+            ss = arm_step(ps, ss, outs.u, f_wall, t, dt)
+    per = metrics.result()
+    return RunResult(cfg, {"joints": per}, None, {"m2s_loss": 0.0, "s2m_loss": 0.0}, joints=per)

@@ -124,6 +124,12 @@ def run_batch(cfgs: list[Config], record: bool = False,
     positions, velocities and mode values still go through the delayed link. No real system can
     do this; it shows what a perfect force channel would buy.
     """
+    if any(c.arm.urdf for c in cfgs):
+        # a coupled arm's joints are one plant, not runs of their own (sim.coupled_arm)
+        from sim.coupled_arm import run_coupled
+        rest = [c for c in cfgs if not c.arm.urdf]
+        done = iter(run_batch(rest, record, progress, oracle_force) if rest else [])
+        return [run_coupled(c) if c.arm.urdf else next(done) for c in cfgs]
     flat: list[Config] = []
     owner: list[tuple[int, int]] = []             # (config, joint) of each flat run
     for i, c in enumerate(cfgs):

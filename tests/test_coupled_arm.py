@@ -132,3 +132,64 @@ def test_asmado_on_the_arm_with_its_dynamics():
     assert full["pooled"]["stable"]
     fe = "force_estimation_error_rms"
     assert full["pooled"][fe] <= 2.0 * indep[fe]
+
+
+def _arm_configs(models, **over):
+    """The reference arm of seven joints, Table I from its 4 s (the approach to the walls), as
+    independent joints and, per `arm.load_model` in `models`, on the coupled URDF arm."""
+    from common.config import load_config
+    from sim.arm import _toml_inline, reference_joints
+    from sim.coupled_arm import ARM7_URDF
+
+    js = reference_joints(7)
+    for j in js:
+        j["operator"]["phase_s"] -= 4.0
+    ov = ["joints=7", f"joint={_toml_inline(js)}", "sim.duration_s=3",
+          *(f"{k}={v}" for k, v in over.items())]
+    return [load_config(None, ov)] + [
+        load_config(None, ov + [f"arm.urdf={ARM7_URDF}", f"arm.load_model={m}"]) for m in models]
+
+
+def _pooled(res, key="force_estimation_error_rms"):
+    return float(np.sqrt(np.mean([m[key] ** 2 for m in res.joints])))
+
+
+def test_batch_simulator_runs_the_coupled_arm_with_gravity():
+    """Issue 15: with the coupled URDF arm and gravity on, the config's sides (the project's
+    side step, subtracting the modelled load at the estimators' input) keep the master's force
+    channel on the slave's contact: force-estimation RMS (both sides pooled, and the slave's
+    estimate the master receives) within 2× the independent joints. With no model the force
+    channel carries the weight and the arms fall."""
+    from sim.experiment import run_batch
+
+    indep, dyn, none = run_batch(_arm_configs(["dynamics", "none"], **{"estimator.kind": "asmado"}))
+    assert len(dyn.joints) == 7
+    assert all(m["stable"] for m in indep.joints) and all(m["stable"] for m in dyn.joints)
+    assert _pooled(dyn) <= 2.0 * _pooled(indep)
+    # the master's force channel is the slave's estimate of its contact
+    assert _pooled(dyn, "force_estimation_error_rms_slave") <= 2.0 * _pooled(
+        indep, "force_estimation_error_rms_slave")
+    assert not all(m["stable"] for m in none.joints)
+
+
+def test_coupled_arm_side_params_and_refusals():
+    """The arm's keys reach the side step: the modelled load, the motors' effort limits as
+    saturation, the interval form for `dynamics`; a URDF whose joints are not the side's, or a
+    link the coupled simulation does not model, is refused naming the key."""
+    from common.config import load_config
+    from common.control.arm import stepper
+    from common.control.side import side_params
+    from common.errors import ConfigError
+    from master_side.role import MASTER
+    from sim.coupled_arm import ARM7_URDF, run_coupled
+
+    _, dyn, grav = _arm_configs(["dynamics", "gravity"])
+    p = side_params(dyn, MASTER)
+    assert p.load is not None and p.load_inertial == "interval"
+    assert np.allclose(p.u_max, p.load.units.to_units(p.load.arm.effort_nm))
+    assert side_params(grav, MASTER).load_inertial == "none"
+    assert stepper(dyn, MASTER).kind == "numpy"
+    with pytest.raises(ConfigError, match="arm.urdf"):
+        side_params(load_config(None, ["joints=3", f"arm.urdf={ARM7_URDF}"]), MASTER)
+    with pytest.raises(ConfigError, match="link.m2s.delay_ms"):
+        run_coupled(load_config(None, ["joints=7", f"arm.urdf={ARM7_URDF}", "link.m2s.delay_ms=5"]))
