@@ -15,7 +15,7 @@ from common.log.mcaplog import read_log
 from common.packet import (FAULT_DRIVE_ERROR, FAULT_INSTABILITY, FAULT_KINDS, FAULT_NO_REPLY,
                            FAULT_POSITION_LIMIT, FAULT_TEMPERATURE, FAULT_VELOCITY_LIMIT,
                            FLAG_FAULT, FLAG_STOPPING, fault_flags, fault_kind, tick_flags)
-from common.runtime.faults import classify, own_reason, peer_reason
+from common.runtime.faults import classify, own_reason
 from sim.can_pair import DRIVE_DRAIN_S, ROLE_CONFIGS, bus_sets, kill_group, spawn, start_drive, \
     stop_process, unique_bus
 from sim.demo import teleop_argv

@@ -29,7 +29,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench sim": ("sim.bench", "cost of an estimator step and simulator throughput"),
     "bench side": ("sim.bench_side", "cost of a whole side tick (link, log, plant) beside the "
                    "side step alone"),
-    "bench link": ("transport.bench", "round-trip time over Zenoh against a UDP baseline"),
+    "bench link": ("sim.bench_link", "round-trip time over Zenoh against a UDP baseline"),
     "keygen": ("transport.auth", "a fresh link key for a master/slave pair (a file, mode 0600)"),
     "master": ("master_side.main", "run the master process"),
     "slave": ("slave_side.main", "run the slave process"),
