@@ -24,3 +24,14 @@ def compare_results():
 def teleop_cmd():
     exe = Path(sys.executable).with_name("teleop")
     return [str(exe)] if exe.exists() else [sys.executable, "-m", "common.cli.main"]
+
+
+@pytest.fixture
+def procs():
+    """Every process a test starts; whatever is still alive at the end is killed (its group)."""
+    from sim.can_pair import kill_group
+    started: list = []
+    yield started
+    for p in started:
+        if p.poll() is None:
+            kill_group(p)

@@ -17,7 +17,7 @@ import pytest
 from common.config import load_config
 from common.control import side as sd
 from common.log.mcaplog import read_log
-from sim.can_pair import ROLE_CONFIGS, kill_group, spawn
+from sim.can_pair import ROLE_CONFIGS, spawn
 from sim.demo import teleop_argv
 from transport.ports import free_port
 
@@ -28,14 +28,6 @@ DURATION_S = 5.0
 PERIOD_S = 0.001
 
 
-@pytest.fixture
-def procs():
-    """Every process a test starts; whatever is still alive at the end is killed (its group)."""
-    started: list = []
-    yield started
-    for p in started:
-        if p.poll() is None:
-            kill_group(p)
 
 
 def arm_sets(role: str, channel: str, fd: bool) -> list[str]:

@@ -25,14 +25,6 @@ from sim.can_pair import DRIVE_DRAIN_S, ROLE_CONFIGS, bus_sets, kill_group, spaw
 pytestmark = pytest.mark.timeout(120)
 
 
-@pytest.fixture
-def procs():
-    """Every process a test starts; whatever is still alive at the end is killed (its group)."""
-    started: list = []
-    yield started
-    for p in started:
-        if p.poll() is None:
-            kill_group(p)
 
 
 def last_enabled(trace_path) -> list[int]:

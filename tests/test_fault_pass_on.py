@@ -16,7 +16,7 @@ from common.packet import (FAULT_DRIVE_ERROR, FAULT_INSTABILITY, FAULT_KINDS, FA
                            FAULT_POSITION_LIMIT, FAULT_TEMPERATURE, FAULT_VELOCITY_LIMIT,
                            FLAG_FAULT, FLAG_STOPPING, fault_flags, fault_kind, tick_flags)
 from common.runtime.faults import classify, own_reason
-from sim.can_pair import DRIVE_DRAIN_S, ROLE_CONFIGS, bus_sets, kill_group, spawn, start_drive, \
+from sim.can_pair import DRIVE_DRAIN_S, ROLE_CONFIGS, bus_sets, spawn, start_drive, \
     stop_process, unique_bus
 from sim.demo import teleop_argv
 from transport.ports import free_port
@@ -55,13 +55,6 @@ def events(path, role):
     return read_log(path).arrays(f"/{role}/events")
 
 
-@pytest.fixture
-def procs():
-    started: list = []
-    yield started
-    for p in started:
-        if p.poll() is None:
-            kill_group(p)
 
 
 def test_a_slave_motor_fault_stops_the_master_with_its_reason_and_both_exit_3(tmp_path, procs):

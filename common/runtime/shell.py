@@ -29,7 +29,7 @@ import numpy as np
 
 from common.actuator import open_actuator
 from common.cli.helpers import jsonable
-from common.config import Config, to_dict, to_toml
+from common.config import Config, flatten_keys, to_dict, to_toml
 from common.control import guard as gd
 from common.control import side as sd
 from common.control.arm import Stepper, stepper
@@ -48,22 +48,11 @@ from common.runtime.signals import StopFlag, exit_path
 NAN = math.nan
 
 
-def flatten(d: dict, prefix: str = "") -> dict[str, Any]:
-    """A nested dict as one level of dotted keys, e.g. ``{"a": {"b": 1}}`` → ``{"a.b": 1}``."""
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(flatten(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
-
-
 def numeric_stats(d: dict) -> dict[str, Any]:
     """Nested statistics as flat numeric fields (what Foxglove's plot panel reads): booleans as
     0/1, non-finite numbers as null, strings and other values left out."""
     out: dict[str, Any] = {}
-    for k, v in flatten(d).items():
+    for k, v in flatten_keys(d).items():
         if isinstance(v, bool):
             out[k] = int(v)
         elif isinstance(v, (int, float)):
@@ -124,7 +113,7 @@ class SideLog:
                     # what the tick records' remote_a0..a2 hold in this delay mode
                     "aux_names": ",".join(make_mode(resolve_mode(cfg, networked=True)).aux_names)},
             "versions": versions(),
-            "config": {k: json.dumps(v) for k, v in flatten(to_dict(cfg)).items()},
+            "config": {k: json.dumps(v) for k, v in flatten_keys(to_dict(cfg)).items()},
         }
         self.path = path
         self.sink = McapSink(path, metadata=meta, flush_interval_s=rt.log_flush_interval_s,
