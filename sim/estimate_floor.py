@@ -98,10 +98,12 @@ def kalman_observer(q_d: float) -> Iterator[None]:
         ex.state_estimate_params = base
 
 
-def study_rows(study: str, overrides: list[str]) -> list[dict]:
-    """One row per grid value: its DOB and ASMADO metrics."""
+def study_rows(study: str, overrides: list[str], values: tuple | None = None) -> list[dict]:
+    """One row per grid value (the study's own grid unless `values`): its DOB and ASMADO
+    metrics."""
     from sim.experiment import run_batch
-    key, values, base = STUDIES[study]
+    key, grid, base = STUDIES[study]
+    values = grid if values is None else values
     rows = []
     if study == "kalman":
         for q_d in values:

@@ -9,7 +9,8 @@ import pytest
 import sim.experiment as ex
 from common.config import load_config
 from common.control.state_estimate import state_estimate_params
-from sim.estimate_floor import kalman_gains, kalman_observer, main, position_resolution_deg
+from sim.estimate_floor import (kalman_gains, kalman_observer, main, position_resolution_deg,
+                                study_rows)
 
 DT = 0.001
 A22, A23 = 1.0 - DT * 0.04 / 0.0025, DT / 0.0025
@@ -68,3 +69,18 @@ def test_bad_override_is_one_line_and_exit_2(capsys):
     assert main(["delay", "--set", "env.stiffness=-5"]) == 2
     err = capsys.readouterr().err
     assert "env.stiffness" in err and "Traceback" not in err
+
+
+def _sync_ratio(row):
+    return row["asmado"]["max_sync_error_deg"] / row["dob"]["max_sync_error_deg"]
+
+
+@pytest.mark.slow
+def test_the_observers_lag_not_the_sensors_noise_takes_asmados_sync_lead():
+    # behind the presets' 10 Hz observer the lead is gone on a position with no quantisation to
+    # speak of, and it is there on a 2^17 encoder read through its own filtered difference
+    (lagged,) = study_rows("lag", [], values=(10,))
+    (raw,) = study_rows("resolution", [], values=(131072,))
+    assert all(r[k]["stable"] for r in (lagged, raw) for k in ("dob", "asmado"))
+    assert _sync_ratio(lagged) > 0.7
+    assert _sync_ratio(raw) < 0.5
