@@ -10,6 +10,10 @@ quotes the output of each.
 - ``delay``: exact states, `measurement.delay_samples` old: the estimators told the truth late.
 - ``resolution``: the `encoder17` preset's sensor over `counts_per_rev`, with the sensor's own
   filtered difference (`measured`) and the paper's sign terms.
+- ``fed``: the luenberger observer of the `encoder17` preset given the estimator's own force
+  (its output at the previous measurement, from its state after the last update) as a known
+  input beside the command, so that its disturbance state carries only the residual, over its
+  bandwidth.
 - ``kalman``: the luenberger slot with the steady-state Kalman gains of the same (x, v, d) model,
   R = q²/12 for the position resolution q the side sees and a random walk of d of variance Q per
   sample, over Q: the best linear estimate for that noise model, however fast the force moves.
@@ -42,6 +46,8 @@ STUDIES = {
                    (131072, 1048576, 2097152, 4194304, 8388608, 16777216),
                    ["measurement.preset=encoder17", "measurement.state_estimate=measured",
                     "measurement.sigma_dead_zone_dps=0", "measurement.chi_boundary_layer_dps=0"]),
+    "fed": ("measurement.observer_bandwidth_hz", (5, 10, 20, 40, 80),
+            ["measurement.preset=encoder17"]),
     "kalman": ("Q", (1e-6, 1e-5, 1e-4, 1e-3, 1e-2, 1.0, 100.0),
                ["measurement.preset=encoder14", "measurement.state_estimate=luenberger"]),
 }
@@ -98,6 +104,36 @@ def kalman_observer(q_d: float) -> Iterator[None]:
         ex.state_estimate_params = base
 
 
+@contextlib.contextmanager
+def force_fed_observer() -> Iterator[None]:
+    """For the runs inside it, the state estimate is driven by u + F/k instead of u, F the
+    estimator's force value after its last update at the last measurement (the lumped force,
+    in the observer's convention M v̇ = k u − B v + d)."""
+    import dataclasses
+    import sim.experiment as ex
+    base = ex.side_output
+    plain: dict = {}
+
+    def side_output(p, s, x1, x2, missed=0):
+        q = plain.get(id(p))
+        if q is None:
+            q = plain[id(p)] = dataclasses.replace(p, se=None)
+        if s.last:
+            x1p, x2p, u = s.last
+            force = p.est.output(p.ep, s.est, x1p, x2p).u_f
+            known = u + force * (p.sp.a23 / p.sp.b2)        # a23/b2 = 1/k
+        else:
+            known = 0.0 * x1
+        obs, xe1, xe2 = p.se.step(p.sp, s.obs, x1, x2, known, p.dt)
+        return base(q, s, xe1, xe2, missed)._replace(obs=obs)
+
+    ex.side_output = side_output
+    try:
+        yield
+    finally:
+        ex.side_output = base
+
+
 def study_rows(study: str, overrides: list[str], values: tuple | None = None) -> list[dict]:
     """One row per grid value (the study's own grid unless `values`): its DOB and ASMADO
     metrics."""
@@ -114,7 +150,8 @@ def study_rows(study: str, overrides: list[str], values: tuple | None = None) ->
         return rows
     cfgs = [load_config(None, [*base, *overrides, f"{key}={v}", f"estimator.kind={k}"])
             for v in values for k in KINDS]
-    res = run_batch(cfgs)
+    with force_fed_observer() if study == "fed" else contextlib.nullcontext():
+        res = run_batch(cfgs)
     for i, v in enumerate(values):
         rows.append({"value": v, **{k: res[2 * i + j].metrics for j, k in enumerate(KINDS)}})
     return rows

@@ -9,8 +9,8 @@ import pytest
 import sim.experiment as ex
 from common.config import load_config
 from common.control.state_estimate import state_estimate_params
-from sim.estimate_floor import (kalman_gains, kalman_observer, main, position_resolution_deg,
-                                study_rows)
+from sim.estimate_floor import (force_fed_observer, kalman_gains, kalman_observer, main,
+                                position_resolution_deg, study_rows)
 
 DT = 0.001
 A22, A23 = 1.0 - DT * 0.04 / 0.0025, DT / 0.0025
@@ -63,6 +63,24 @@ def test_kalman_observer_swaps_the_gains_for_its_runs_only():
     assert ex.state_estimate_params is state_estimate_params
     assert (inside.a22, inside.b2) == (before.a22, before.b2)
     assert inside.l1 != before.l1
+
+
+def test_force_fed_observer_drives_the_estimate_with_the_estimators_force():
+    from common.control.side import side_init, side_output, side_params
+    from slave_side.role import SLAVE
+    cfg = load_config(overrides=["measurement.preset=encoder17", "estimator.kind=dob"])
+    p = side_params(cfg, SLAVE, DT)
+    for force in (0.5, -0.5):
+        s = side_init(p, 0.0, 0.0)
+        # a last step that left the DOB estimating a force, with no command: the plain observer
+        # predicts no motion, the fed one dt·F/M in the force's direction
+        s = s._replace(est=s.est._replace(zeta=force), last=(0.0, 0.0, 0.0))
+        plain = side_output(p, s, 0.0, 0.0)
+        with force_fed_observer():
+            fed = ex.side_output(p, s, 0.0, 0.0)
+        assert ex.side_output is side_output
+        assert plain.obs.v == 0.0
+        assert math.copysign(1.0, fed.obs.v) == math.copysign(1.0, force) and fed.obs.v != 0.0
 
 
 def test_bad_override_is_one_line_and_exit_2(capsys):
