@@ -102,11 +102,17 @@ def guard_step(p: GuardParams, s: GuardState, u: Any) -> tuple[GuardState, str]:
     joints: the worst joint speaks): (state, "" or why it trips)."""
     if not p.enabled:
         return s, ""
-    if not isinstance(u, float):
+    scalar = isinstance(u, float)
+    if not scalar:
         u = np.asarray(u, dtype=float)
     s = guard_update(p, s, u)
     if s.n < p.arm_ticks:
         return s, ""
+    if scalar:
+        # one joint, every tick: the same arithmetic on floats, without numpy's per-call cost
+        # (np.max and np.argmax on a 0-d array cost most of this step)
+        if s.sat <= p.saturation_fraction and oscillation(p, s) <= p.oscillation_fraction:
+            return s, ""
     sat = float(np.max(s.sat))
     if sat > p.saturation_fraction:
         return s, (f"instability guard: the command was saturated (|u| >= {p.u_max:g}) "
