@@ -148,3 +148,65 @@ def test_bench_side_runs_both_real_loops_and_logs_every_tick(tmp_path):
         ticks = read_log(tmp_path / f"{role}.mcap").arrays(f"/{role}/tick")
         assert len(ticks["seq"]) == WARMUP_TICKS + 300
         assert ticks["phase"][-1] == 2          # coupled: each side heard the other
+
+
+def test_the_guard_on_a_float_says_what_it_says_on_a_one_joint_array():
+    # the float path skips numpy; it must trip at the same tick with the same reason
+    import math
+
+    import numpy as np
+
+    from common.control.guard import guard_init, guard_params, guard_step
+    cfg = load_config(None, [])
+    p = guard_params(cfg)
+    u_max, win = cfg.bilateral.u_max, p.arm_ticks
+    t = np.arange(3 * win) * cfg.runtime.period_s
+    for cmds in ([u_max] * 3 * win, 0.9 * u_max * np.sign(np.sin(2 * math.pi * 30 * t)),
+                 0.3 * u_max * np.sin(2 * math.pi * 0.5 * t), [math.nan] * 3 * win):
+        got = []
+        for wrap in (float, lambda u: np.array([u])):
+            s, trips = guard_init(), []
+            for i, u in enumerate(cmds):
+                s, why = guard_step(p, s, wrap(float(u)))
+                if why:
+                    trips.append((i, why))
+            got.append(trips[:3])
+        assert got[0] == got[1]
+
+
+def test_the_links_encoder_writes_the_bytes_encode_writes():
+    import numpy as np
+
+    from common.packet import Packet
+    from transport import wire
+    key = bytes(range(32))
+    for k in (key, None):
+        enc = wire.Encoder("slave", 77, k)
+        for pk in (Packet(1.0, -2.5, 3.0, 0.1, 0.2, 0.3), Packet(np.float64(1.5), 2, 3.0),
+                   Packet(np.arange(3.0), np.ones(3), 2.0)):
+            for seq in (1, 2):          # the reused buffer holds nothing of the last message
+                fields = (seq, 10**12 + seq, 4, 10**11, 1000, pk, 7, 10**15, 10**14)
+                want = wire.encode(wire.Message("slave", 77, seq, 10**12 + seq, 4, 10**11, 1000,
+                                                pk, 7, 10**15, 10**14), k)
+                assert enc.encode(*fields) == want
+        assert wire.Tagger(k).tag(b"abc") == wire.mac(k, b"abc")
+    with pytest.raises((TypeError, ValueError)):
+        wire.Encoder("master", 1, key).encode(1, 1, 0, 0, 0, Packet("x", 0.0, 0.0), 0, 1, 0)
+
+
+def test_the_decoders_finite_check_rejects_what_the_per_value_check_does():
+    import math
+
+    from common.packet import Packet
+    from transport import wire
+    key = bytes(range(32))
+    big = 1e308       # finite values whose sum overflows: accepted, not taken for non-finite
+    cases = [((big, 0.0, 0.0, big, big, 0.0), True), ((math.nan, 0.0, 0.0), False),
+             ((0.0, 0.0, 0.0, math.inf, -math.inf, 0.0), False), ((0.0, 0.0, 0.0, -math.inf), False)]
+    for seq, (vals, ok) in enumerate(cases, 1):
+        dec = wire.Decoder("s", "master", key)
+        data = wire.encode(wire.Message("master", dec.session_id, seq, 10, 0, 0, 0, Packet(*vals),
+                                        0, 5, 0), key)
+        got = dec.decode(data)
+        assert (got is not None) == ok, vals
+        assert dec.rejections["nonfinite"] == (0 if ok else 1)

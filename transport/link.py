@@ -43,7 +43,7 @@ from transport.emulation import ChannelEmulator, percentiles
 from transport.auth import link_security
 from transport.keys import RECEIVES, check_role, peer_role
 from transport.playout import Playout, playout_params
-from transport.wire import Decoder, Limits, Message, encode, new_epoch, session_id
+from transport.wire import Decoder, Limits, Message, new_epoch, session_id
 
 REFUSAL_AFTER_S = 2.0       # unauthenticated traffic alone this long: say why, do not wait on
 FORCE_LIMIT_PER_U_MAX = 2.0  # default link.max_remote_force: this many times bilateral.u_max
@@ -90,6 +90,8 @@ class Link:
         self.restarts = 0           # peer restarts seen (a newer epoch of the peer)
         self.unpaired = 0           # authenticated messages not (yet) echoing this epoch
         self._rejected_at_accept = dict(self._decoder.rejections)
+        self._rejected_seen = self._decoder.rejected
+        self._encoder = wire.Encoder(self.role, self._sid, self._key)
         incoming = RECEIVES[self.role]
         window = cfg.link.stats_window
         self._emu_args = (getattr(cfg.link, incoming), cfg.link.seed, incoming, window)
@@ -159,8 +161,8 @@ class Link:
             echo = (m.seq, m.send_ns, max(0, now - self._newest_delivered_ns)) if m else (0, 0, 0)
             peer_epoch = self._peer_epoch
         try:
-            data = encode(Message(self.role, self._sid, seq, now, echo[0], echo[1], echo[2],
-                                  packet, flags, self.epoch, peer_epoch), self._key)
+            data = self._encoder.encode(seq, now, echo[0], echo[1], echo[2], packet, flags,
+                                        self.epoch, peer_epoch)
         except (TypeError, ValueError, OverflowError, struct.error) as err:
             raise LinkError(f"cannot encode state {tuple(packet)!r} flags {flags!r}: {err}") from err
         self._tx += 1
@@ -305,10 +307,13 @@ class Link:
 
     def _take(self, data: Any, arrival_ns: int) -> None:
         """Check one payload and hand it to the emulator (under the lock)."""
-        m = self._decoder.decode(data)
+        dec = self._decoder
+        m = dec.decode(data)
         if m is None:
             return
-        self._rejected_at_accept = dict(self._decoder.rejections)
+        if dec.rejected != self._rejected_seen:     # the snapshot changes only with a rejection
+            self._rejected_seen = dec.rejected
+            self._rejected_at_accept = dict(dec.rejections)
         if m.epoch != self._peer_epoch:
             if self._peer_epoch:
                 self._peer_restarted()

@@ -148,6 +148,22 @@ def mac(key: bytes | None, body: bytes | memoryview) -> bytes:
     return hashlib.blake2b(body, key=key or b"", digest_size=MAC_SIZE, person=_PERSON).digest()
 
 
+class Tagger:
+    """`mac` under one key, for every message of a link: the keyed hasher is set up once and
+    copied per message (a copy skips the key block's compression that a new keyed BLAKE2b
+    does, about half the cost of `mac`). Same tags as `mac`."""
+
+    __slots__ = ("_h",)
+
+    def __init__(self, key: bytes | None):
+        self._h = hashlib.blake2b(key=key or b"", digest_size=MAC_SIZE, person=_PERSON)
+
+    def tag(self, body: bytes | memoryview) -> bytes:
+        h = self._h.copy()
+        h.update(body)
+        return h.digest()
+
+
 def check_key(key: bytes) -> bytes:
     if not KEY_MIN_BYTES <= len(key) <= KEY_MAX_BYTES:
         raise ValueError(f"a link key has {KEY_MIN_BYTES}-{KEY_MAX_BYTES} bytes, got {len(key)}")
@@ -174,6 +190,38 @@ def encode(msg: Message, key: bytes | None = None) -> bytes:
                       float(p.x1), float(p.x2), float(p.u_f),
                       float(p.a0), float(p.a1), float(p.a2))
     return body + mac(key, body)
+
+
+class Encoder:
+    """`encode` for one sender (role, session, key), the hot path of a link's `publish`: the
+    fields go straight into one reused buffer (`struct.Struct.pack_into`), tagged by a
+    `Tagger`, with no `Message` built. Same bytes as `encode`."""
+
+    def __init__(self, role: str, session: int, key: bytes | None = None):
+        self._role = ROLE_CODES[role]
+        self._session = session
+        self._key = key
+        self._tagger = Tagger(key)
+        self._buf = bytearray(SIZE)
+        self._body = memoryview(self._buf)[:_BODY.size]
+
+    def encode(self, seq: int, send_ns: int, echo_seq: int, echo_send_ns: int, hold_ns: int,
+               packet: Packet, flags: int, epoch: int, echo_epoch: int) -> bytes:
+        """The wire bytes of one message (raises as `encode` does)."""
+        x1 = packet[0]
+        if not isinstance(x1, float):
+            if isinstance(x1, np.ndarray):      # an arm's message: the general path
+                return encode(Message(_ROLE_NAMES[self._role], self._session, seq, send_ns,
+                                      echo_seq, echo_send_ns, hold_ns, packet, flags, epoch,
+                                      echo_epoch), self._key)
+            x1 = float(x1)
+        x2, u_f, a0, a1, a2 = packet[1:]
+        buf = self._buf
+        _BODY.pack_into(buf, 0, MAGIC, VERSION, self._role, 0, self._session, flags, epoch, seq,
+                        send_ns, echo_epoch, echo_seq, echo_send_ns, hold_ns, x1, float(x2),
+                        float(u_f), float(a0), float(a1), float(a2))
+        buf[_BODY.size:] = self._tagger.tag(self._body)
+        return bytes(buf)
 
 
 def plausible(limits: Limits, packet: Packet, prev: tuple[float, int] | None,
@@ -217,6 +265,7 @@ class Decoder:
         self.expect_role = expect_role
         self._role_code = ROLE_CODES[expect_role]
         self._key = None if key is None else check_key(bytes(key))
+        self._tagger = Tagger(self._key)
         self.limits = limits
         self.joints = joints
         self._body = _body(joints)
@@ -228,17 +277,22 @@ class Decoder:
         self._prev: tuple[float, int] | None = None   # (x1, send_ns) of the newest accepted
         self.accepted = 0
         self.rejections: dict[str, int] = dict.fromkeys(REJECTION_KINDS, 0)
+        self.rejected = 0             # every rejection so far, of any kind (never reset)
 
     def _reject(self, kind: str) -> None:
         self.rejections[kind] += 1
+        self.rejected += 1
 
     def decode(self, data: bytes) -> Message | None:
         """The message in `data`, or None (counted in `rejections`) if it is not acceptable."""
-        try:
-            raw = bytes(data)
-        except (TypeError, ValueError):
-            self._reject("size")
-            return None
+        if type(data) is bytes:
+            raw = data
+        else:
+            try:
+                raw = bytes(data)
+            except (TypeError, ValueError):
+                self._reject("size")
+                return None
         if len(raw) != self._size:
             # a version-1 peer, or one with another number of joints, is named as such (a
             # diagnosis only: nothing of it is used)
@@ -252,7 +306,7 @@ class Decoder:
             return None
         nb = self._body.size
         body = memoryview(raw)[:nb]
-        if not hmac.compare_digest(mac(self._key, body), raw[nb:]):
+        if not hmac.compare_digest(self._tagger.tag(body), raw[nb:]):
             self._reject("mac")
             return None
         f = self._body.unpack_from(raw)
@@ -272,7 +326,8 @@ class Decoder:
             self._reject("joints")
             return None
         values = f[13:]
-        if not all(math.isfinite(v) for v in values):
+        # a sum of finite values is finite unless it overflows; only then is each one looked at
+        if not math.isfinite(sum(values)) and not all(math.isfinite(v) for v in values):
             self._reject("nonfinite")
             return None
         epoch, seq, send_ns = f[6], f[7], f[8]
