@@ -17,7 +17,7 @@ from __future__ import annotations
 import heapq
 import itertools
 from collections import deque
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -92,10 +92,12 @@ class ChannelEmulator:
         heapq.heappush(self._heap, (due, next(self._tie), arrival_ns, item))
         return True
 
-    def due(self, now_ns: int) -> list[tuple[int, int, Any]]:
+    def due(self, now_ns: int) -> Sequence[tuple[int, int, Any]]:
         """(due_ns, arrival_ns, item) of every held message due by `now_ns`, in due order."""
-        out = []
         h = self._heap
+        if not h or h[0][0] > now_ns:       # most calls (twice a tick): nothing due
+            return ()
+        out = []
         while h and h[0][0] <= now_ns:
             due, _, arrival, item = heapq.heappop(h)
             out.append((due, arrival, item))

@@ -160,6 +160,8 @@ class Playout:
 
 def _aged(rx: Any, at_ns: int, now_ns: int) -> Any:
     """`rx` with its age (true at `at_ns`) brought to `now_ns`."""
+    if at_ns == now_ns:     # taken this tick: its age is already at now (no copy a tick)
+        return rx
     return rx._replace(age_s=rx.age_s + (now_ns - at_ns) * 1e-9)
 
 

@@ -229,11 +229,12 @@ class ZenohLink(Link):
     def _pull(self, now_ns: int) -> None:
         if not self._poll or self._sub is None:
             return
+        try_recv, take = self._sub.try_recv, self._take
         for _ in range(self._ring):          # bounded: at most what the ring can hold
-            sample = self._sub.try_recv()
+            sample = try_recv()
             if sample is None:
                 return
-            self._take(sample.payload.to_bytes(), now_ns)
+            take(sample.payload.to_bytes(), now_ns)
 
     def _send(self, data: bytes, now_ns: int) -> None:
         try:
