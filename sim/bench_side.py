@@ -31,6 +31,7 @@ from common.runtime.pacer import Pacer, ThreadPriority, apply_gc_policy, restore
 from common.runtime.shell import SideLog, SideLoop
 from common.runtime.signals import StopFlag
 
+MAX_JOINTS = 8          # the reference arm's joints the bench offers
 WARMUP_TICKS = 200      # ticks before the timing starts (the peer heard, the ramp begun)
 
 
@@ -39,7 +40,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     p.add_argument("--ticks", type=int, default=5000, help="ticks timed per side (default 5000)")
     p.add_argument("--joints", type=int, default=1,
-                   help="joints per side (1 until the arms land)")
+                   help="joints per side: the reference arm of N joints (sim/arm.py; default 1)")
     p.add_argument("--link", choices=("inproc", "zenoh"), default="inproc",
                    help="in-process pair (default) or two Zenoh sessions over loopback")
 
@@ -93,9 +94,11 @@ def _pct(a: np.ndarray) -> dict[str, float]:
             "max": round(float(a.max()), 1)}
 
 
-def step_alone_us(p: sd.SideParams, inputs: list[tuple], repeats: int = 3) -> np.ndarray:
-    """µs of each `side_step` call over the recorded (state, x1, x2, remote, age, missed)."""
-    step, clock = sd.side_step, time.perf_counter_ns
+def step_alone_us(p: sd.SideParams, inputs: list[tuple], repeats: int = 3,
+                  step: Any = sd.side_step) -> np.ndarray:
+    """µs of each `step` call (the loop's: `side_step` at one joint, an arm's stepper beyond)
+    over the recorded (state, x1, x2, remote, age, missed)."""
+    clock = time.perf_counter_ns
     out = np.empty(len(inputs) * repeats)
     i = 0
     for _ in range(repeats):
@@ -110,8 +113,8 @@ def step_alone_us(p: sd.SideParams, inputs: list[tuple], repeats: int = 3) -> np
 def bench(cfg: Config, ticks: int, link_kind: str, log_dir: Path) -> dict[str, Any]:
     """Both sides' tick figures, the step alone, and the process's threads' CPU."""
     from common.control.arm import stepper
+    from common.actuator import open_actuator
     from master_side.role import MASTER
-    from sim.actuator import SimActuator
     from slave_side.role import SLAVE
     roles = {"master": MASTER, "slave": SLAVE}
     pacer = Pacer(cfg.runtime.period_s, cfg.runtime.spin_us, cfg.runtime.align_ticks,
@@ -123,7 +126,7 @@ def bench(cfg: Config, ticks: int, link_kind: str, log_dir: Path) -> dict[str, A
     try:
         for (name, role), link in zip(roles.items(), links):
             st = stepper(cfg, role)
-            act = SimActuator(cfg, name)
+            act = open_actuator("sim", cfg, name)
             act.enable()
             logs[name] = SideLog(cfg, name, log_dir / f"{name}.mcap")
             logs[name].sink.gate(pacer)
@@ -161,7 +164,8 @@ def bench(cfg: Config, ticks: int, link_kind: str, log_dir: Path) -> dict[str, A
         for ln in links:
             ln.close()
     threads = by_name(cpu0, cpu1, elapsed_s)
-    result: dict[str, Any] = {"link": link_kind, "joints": 1, "period_us": cfg.runtime.period_s * 1e6,
+    result: dict[str, Any] = {"link": link_kind, "joints": cfg.joints,
+                              "period_us": cfg.runtime.period_s * 1e6,
                               "ticks": ticks, "sides": {}}
     for r, loop in loops.items():
         # the step alone, on the states the loop had (remote sample: the link's newest)
@@ -169,7 +173,8 @@ def bench(cfg: Config, ticks: int, link_kind: str, log_dir: Path) -> dict[str, A
         step_inputs = [(s, x1, x2, rx.packet if rx else None, rx.age_s if rx else None, 0)
                        for s, x1, x2 in inputs[r]]
         result["sides"][r] = {"tick_us": _pct(wall[r]), "tick_cpu_us": _pct(cpu[r]),
-                              "side_step_us": _pct(step_alone_us(loop.p, step_inputs))}
+                              "side_step_us": _pct(step_alone_us(loop.p, step_inputs,
+                                                                 step=loop.step))}
     result["threads_cpu"] = {k: round(v, 4) for k, v in threads.items()}
     result["process_cpu"] = round(sum(threads.values()), 4)
     result["loop"] = pacer.summary()
@@ -177,18 +182,21 @@ def bench(cfg: Config, ticks: int, link_kind: str, log_dir: Path) -> dict[str, A
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.joints != 1:
-        raise ConfigError(f"bench side --joints: {args.joints!r}: only 1 joint until the arms land")
+    if not 1 <= args.joints <= MAX_JOINTS:
+        raise ConfigError(f"bench side --joints: {args.joints!r} is not in 1-{MAX_JOINTS}")
     if args.ticks < 1:
         raise ConfigError(f"bench side --ticks: {args.ticks!r} must be ≥ 1")
     cfg = resolve_config(args)
+    if args.joints != 1:
+        from sim.arm import arm_overrides
+        cfg = with_overrides(cfg, arm_overrides(args.joints))
     with tempfile.TemporaryDirectory(prefix="bench-side-") as d:
         res = bench(cfg, args.ticks, args.link, Path(d))
     if args.json:
         print_json(res)
         return 0
     print(f"side tick at {1e6 / res['period_us']:.0f} Hz, {res['ticks']} ticks per side, "
-          f"link {res['link']}, {res['joints']} joint, pid {os.getpid()}")
+          f"link {res['link']}, {res['joints']} joint(s), pid {os.getpid()}")
     rows = []
     for r, s in res["sides"].items():
         rows.append([r, *(f"{s[k]['p50']:.1f} / {s[k]['p99']:.1f}"

@@ -150,6 +150,18 @@ def test_bench_side_runs_both_real_loops_and_logs_every_tick(tmp_path):
         assert ticks["phase"][-1] == 2          # coupled: each side heard the other
 
 
+def test_bench_side_runs_an_arm_and_logs_every_joint(tmp_path):
+    from sim.arm import arm_overrides
+    from sim.bench_side import WARMUP_TICKS, bench
+    cfg = load_config(None, ["runtime.ramp_s=0.05", *arm_overrides(3)])
+    res = bench(cfg, 100, "inproc", tmp_path)
+    assert res["joints"] == 3
+    for role in ("master", "slave"):
+        ticks = read_log(tmp_path / f"{role}.mcap").arrays(f"/{role}/tick")
+        assert ticks["x1"].shape == (WARMUP_TICKS + 100, 3)
+        assert ticks["phase"][-1] == 2
+
+
 def test_the_guard_on_a_float_says_what_it_says_on_a_one_joint_array():
     # the float path skips numpy; it must trip at the same tick with the same reason
     import math
