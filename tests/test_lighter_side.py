@@ -184,6 +184,20 @@ def test_the_guard_on_a_float_says_what_it_says_on_a_one_joint_array():
                     trips.append((i, why))
             got.append(trips[:3])
         assert got[0] == got[1]
+    # an arm: the early return for joints all under their thresholds changes no trip either
+    arm = np.stack([0.2 * u_max * np.sin(2 * math.pi * 0.5 * t),
+                    0.9 * u_max * np.sign(np.sin(2 * math.pi * 30 * t)),
+                    np.full(t.size, math.nan)], axis=1)
+    for cols in ([0], [0, 1], [0, 2], [0, 1, 2]):
+        s, trips = guard_init(), []
+        for i, u in enumerate(arm[:, cols]):
+            s, why = guard_step(p, s, u)
+            if why:
+                trips.append(i)
+        # joint 1 oscillates: a trip once a window has passed; with a NaN joint beside it the
+        # array path's np.max/np.argmax pick the NaN and say nothing, with or without the
+        # early return (a non-finite command is the actuator's fault, FAULT_BAD_COMMAND)
+        assert bool(trips) == (cols == [0, 1]), cols
 
 
 def test_the_links_encoder_writes_the_bytes_encode_writes():

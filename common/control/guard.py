@@ -108,11 +108,15 @@ def guard_step(p: GuardParams, s: GuardState, u: Any) -> tuple[GuardState, str]:
     s = guard_update(p, s, u)
     if s.n < p.arm_ticks:
         return s, ""
+    # every tick: all joints clearly under both thresholds, said in as few numpy calls as can
+    # say it (on one joint's floats, none: np.max and np.argmax on a 0-d array cost most of
+    # this step); anything else, a NaN included, takes the path below that names the joint
     if scalar:
-        # one joint, every tick: the same arithmetic on floats, without numpy's per-call cost
-        # (np.max and np.argmax on a 0-d array cost most of this step)
         if s.sat <= p.saturation_fraction and oscillation(p, s) <= p.oscillation_fraction:
             return s, ""
+    elif s.sat.max() <= p.saturation_fraction and \
+            oscillation(p, s).max() <= p.oscillation_fraction:
+        return s, ""
     sat = float(np.max(s.sat))
     if sat > p.saturation_fraction:
         return s, (f"instability guard: the command was saturated (|u| >= {p.u_max:g}) "
