@@ -37,6 +37,7 @@ class Received(NamedTuple):
 # status bits of a message's `flags` word (docs/wire.md)
 FLAG_SAFE = 1 << 0              # the sender is in safe mode (its command is not the law's)
 FLAG_REMOTE_TIMEOUT = 1 << 1    # the sender has not heard from its remote within link.timeout_ms
+FLAG_HELLO = 1 << 2             # no state: the sender's actuator is not on yet (the start handshake)
 FLAG_STOPPING = 1 << 16         # the sender ends its run; the receiver ends too, without alarm
 FLAG_FAULT = 1 << 17            # the sender stopped on a fault of its own; the receiver stops at once
 

@@ -353,3 +353,77 @@ def test_a_refused_tls_handshake_is_named_within_seconds(tmp_path, mtls):
         except subprocess.TimeoutExpired:
             master.kill()
             master.wait(5)
+
+
+def stop_drives(p: subprocess.Popen) -> dict[str, int]:
+    """SIGTERM the simulated drives; how many frames each drive received, from its last line."""
+    os.killpg(p.pid, signal.SIGTERM)
+    out, _ = p.communicate(timeout=20)
+    got = {}
+    for line in out.splitlines():
+        words = line.split()
+        if len(words) >= 3 and words[1] == "done" and words[2].startswith("received="):
+            got[words[0]] = int(words[2].split("=", 1)[1])
+    return got
+
+
+@pytest.mark.parametrize("case", ["other-key", "wrong-ca"])
+def test_a_side_that_cannot_authenticate_its_peer_sends_nothing_to_its_motor(sides, tmp_path,
+                                                                            case):
+    """Both sides drive simulated CAN drives (sim.can_pair, udp_multicast). With another key on
+    each side both exit 2 naming the key; with a slave that trusts another CA it exits 2 naming
+    the refused TLS handshake and the master waits until it is stopped. Neither drive receives
+    a single frame: no enable, no command, not even a disable."""
+    from sim.can_pair import ROLE_CONFIGS, bus_sets, start_drives, stop_process, unique_bus
+    protocol = "mit" if case == "other-key" else "odrive"
+    group, port = unique_bus()
+    procs: list[subprocess.Popen] = []
+    drives = start_drives(protocol, group, port, [], {}, 60.0, procs, tmp_path / "drives.txt")
+    try:
+        zport = free_port()
+        base = [f"link.session=refused-{case}", "runtime.wait_for_peer_s=60",
+                "runtime.rt_priority=0", "zenoh.rt_priority=0", "zenoh.connect_retry_ms=20"]
+        if case == "other-key":
+            keys = {"master": new_key_text().strip(), "slave": new_key_text().strip()}
+            where = {"master": [f"zenoh.listen=[{ep(zport)}]", "zenoh.connect=[]"],
+                     "slave": ["zenoh.listen=[]", f"zenoh.connect=[{ep(zport)}]"]}
+        else:
+            from test_link_zenoh import make_certs, tls_sets
+            good, other = make_certs(tmp_path / "good", "good"), make_certs(tmp_path / "other", "other")
+            keys = dict.fromkeys(("master", "slave"), new_key_text().strip())
+            where = {"master": [f'zenoh.listen=["tls/127.0.0.1:{zport}"]', "zenoh.connect=[]",
+                                *tls_sets(good, listen=True, mtls=True)],
+                     "slave": ["zenoh.listen=[]", f'zenoh.connect=["tls/localhost:{zport}"]',
+                               *tls_sets(other)]}
+        for role in ("master", "slave"):
+            os.environ[KEY_ENV], old = keys[role], os.environ.get(KEY_ENV)
+            try:
+                sides.start(role, *base, *bus_sets(role, group, port, protocol), *where[role],
+                            config=ROLE_CONFIGS[role])
+            finally:
+                if old is None:
+                    os.environ.pop(KEY_ENV)
+                else:
+                    os.environ[KEY_ENV] = old
+        refused = ("master", "slave") if case == "other-key" else ("slave",)
+        for role in refused:
+            sides.wait(role, 40)                # well before runtime.wait_for_peer_s
+            line = one_line_error(subprocess.CompletedProcess([], sides.procs[role].returncode,
+                                                              "", sides.stderr(role)))
+            if case == "other-key":
+                assert "failed authentication" in line and "link.key_file" in line, line
+                assert KEY_ENV in line, line
+            else:
+                assert "TLS" in line and "refused" in line and "zenoh.tls_root_ca" in line, line
+        if case == "wrong-ca":
+            os.killpg(sides.procs["master"].pid, signal.SIGTERM)
+            assert sides.wait("master", 20) == 0, sides.stderr("master")
+            stop = [e for e in events(read_log(sides.log("master")), "master")
+                    if e["kind"] == "stop"]
+            assert stop and "actuator was not opened" in stop[0]["detail"], stop
+        for role in ("master", "slave"):
+            assert never_enabled(events(read_log(sides.log(role)), role))
+        assert stop_drives(drives) == {"master": 0, "slave": 0}
+    finally:
+        for p in procs:
+            stop_process(p)

@@ -17,6 +17,12 @@ the other has heard this very process (replays from an earlier run echo an earli
 newer authenticated peer epoch is a peer restart: the newest state, the delay and sequence
 statistics start again, and `restarts` counts it for the runtime, which ramps in again.
 
+The start handshake: before a side turns its actuator on it only announces itself
+(`handshake`: a hello, ``FLAG_HELLO``, zero values that are never taken as a state) until
+`peer_authenticated`: a message of the peer's role under the pair's key that echoes this
+process's epoch. The epoch is drawn at this start, so no recording can echo it: the peer holds
+the key and runs now.
+
 Delivery time is arrival time plus the injected delay. The measured one-way delay is delivery
 minus send time when both sides share one clock (``link.shared_clock``), else half of each round
 trip (symmetric-path assumption), and an age is then the time since delivery plus half the
@@ -34,7 +40,9 @@ import weakref
 from collections import deque
 from typing import Any, NamedTuple
 
-from common.packet import Packet, Received
+import numpy as np
+
+from common.packet import FLAG_HELLO, FLAG_SAFE, Packet, Received
 from common.config import Config
 from common.errors import ConfigError, LinkError
 
@@ -89,6 +97,10 @@ class Link:
         self._peer_epoch = 0
         self.restarts = 0           # peer restarts seen (a newer epoch of the peer)
         self.unpaired = 0           # authenticated messages not (yet) echoing this epoch
+        self.hellos = 0             # the peer's start-handshake messages (no state in them)
+        self.peer_authenticated = False   # a message under the key echoing this epoch came
+        self._hello = Packet(0.0, 0.0, 0.0, 0.0, 0.0, 0.0) if cfg.joints == 1 else Packet(
+            *(np.zeros(cfg.joints) for _ in range(6)))
         self._rejected_at_accept = dict(self._decoder.rejections)
         incoming = RECEIVES[self.role]
         window = cfg.link.stats_window
@@ -167,6 +179,17 @@ class Link:
         self._send(data, now)
         return seq
 
+    def handshake(self, now_ns: int | None = None) -> bool:
+        """One step of the start handshake: take what arrived, announce this process with a
+        hello (no state; it echoes the peer's epoch once heard), and say whether the peer is
+        authenticated. Never waits."""
+        now = time.monotonic_ns() if now_ns is None else now_ns
+        with self._lock:
+            self._pull(now)
+            self._advance(now)
+        self.publish(self._hello, FLAG_SAFE | FLAG_HELLO, now)
+        return self.peer_authenticated
+
     def newest(self, now_ns: int | None = None) -> Received | None:
         """The newest remote state delivered by now, or None before the first. Never waits."""
         now = time.monotonic_ns() if now_ns is None else now_ns
@@ -227,7 +250,8 @@ class Link:
                 "rejections": dict(self._decoder.rejections),
                 "authenticated": self.authenticated, "epoch": self.epoch,
                 "peer_epoch": self._peer_epoch, "peer_restarts": self.restarts,
-                "unpaired": self.unpaired,
+                "unpaired": self.unpaired, "hellos": self.hellos,
+                "peer_authenticated": self.peer_authenticated,
                 "newest_seq": self._newest.seq if self._newest else 0,
                 "loss": max(0.0, 1.0 - self._delivered / span) if span > 0 else 0.0,
                 "gaps": self._gaps, "gap_missing": self._missing,
@@ -245,7 +269,7 @@ class Link:
                 self._decoder.rejections = dict.fromkeys(wire.REJECTION_KINDS, 0)
                 self._emu.reset_stats()
                 self._rejected_at_accept = dict(self._decoder.rejections)
-                self.unpaired = 0
+                self.unpaired = self.hellos = 0
                 self._reset_counters()
         return out
 
@@ -313,6 +337,11 @@ class Link:
             if self._peer_epoch:
                 self._peer_restarted()
             self._peer_epoch = m.epoch
+        if m.echo_epoch == self.epoch:
+            self.peer_authenticated = True
+        if m.flags & FLAG_HELLO:
+            self.hellos += 1        # the peer's actuator is not on yet: nothing to deliver
+            return
         self._emu.offer(m.seq, arrival_ns, m)
 
     def _pull(self, now_ns: int) -> None:

@@ -48,7 +48,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from common.packet import Packet
+from common.packet import FLAG_HELLO, Packet
 
 MAGIC = 0x504F4C54              # b"TLOP" read as a little-endian u32
 VERSION = 2
@@ -295,7 +295,9 @@ class Decoder:
                 self.restarts += 1
             self.peer_epoch = epoch
         self.newest_seq = seq
-        self._prev = (packet.x1, send_ns)
+        # a hello's zero values are no position: the first state after it has nothing to be
+        # checked against
+        self._prev = None if f[5] & FLAG_HELLO else (packet.x1, send_ns)
         self.accepted += 1
         return Message(_ROLE_NAMES[f[2]], f[4], seq, send_ns, f[10], f[11], f[12], packet, f[5],
                        epoch, f[9])

@@ -7,7 +7,9 @@ Nothing in the loop prints, formats text, waits on the network or touches the di
 The shell is handed its role, and how to open its link: it knows the link and the actuator by
 their interfaces only (`publish`/`receive`/`stats`/`close`, `common.actuator.Actuator`).
 
-Start: the side ticks in WAITING (safe behaviour) until it hears the other side, then the
+Start: the side opens its link and, with its actuator still untouched, waits until the other
+side has authenticated itself (`common.runtime.handshake`); only then does it open and enable
+the actuator and tick in WAITING (safe behaviour) until it hears the other side's state, then the
 coupling ramps in and the experiment clock starts. Stop: at the end of `runtime.duration_s` of
 experiment time, on SIGINT/SIGTERM, or when the other side announces that it stops; the actuator
 is disabled and the log closed on every path, including an exception.
@@ -35,11 +37,12 @@ from common.control import side as sd
 from common.control.arm import Stepper, stepper
 from common.control.coupling import make_mode, resolve_mode
 from common.control.role import Role
-from common.errors import ActuatorError, ConfigError, LinkTimeout, TeleopError
+from common.errors import ActuatorError, ConfigError, TeleopError
 from common.log.events import EventLog
 from common.log.mcaplog import McapSink
 from common.packet import FLAG_REMOTE_TIMEOUT, FLAG_SAFE, FLAG_STOPPING, fault_kind, tick_flags
 from common.runtime import faults as ft
+from common.runtime.handshake import await_peer, peer_not_heard
 from common.runtime.safe_stop import FaultStop, hold_before_disable
 from common.runtime.pacer import Pacer, ThreadPriority, apply_gc_policy, configure_process, restore_gc
 from common.runtime.records import JOINT_INDEX, EventKind, TickRecord, tick_fields
@@ -158,6 +161,18 @@ def run_side(role: Role, cfg: Config, open_link: OpenLink, log_file: str | None 
     act = link = None
     try:
         link = open_link(cfg, role.name)      # first: a key error opens no motor
+        for w in getattr(link, "warnings", []):
+            say(f"warning: {w}")
+            log.event(EventKind.WARNING.value, w)
+        # no frame reaches the motor, not even a disable, before the peer proved itself
+        waited = await_peer(role.name, cfg, link, stop)
+        if waited is None:
+            summary.update(stop_reason=f"signal {stop.reason}", ticks=0, experiment_s=0.0)
+            log.event(EventKind.STOP.value, f"{summary['stop_reason']} before the other side "
+                                            f"was authenticated; the actuator was not opened")
+            return summary
+        log.event("peer authenticated", f"epoch {link.stats(delays=False)['peer_epoch']:#018x} "
+                                        f"after {waited:.3f} s")
         act = open_actuator(cfg.actuator.kind, cfg, role.name)
         io_prio = _configure(cfg, link, log, say)
         act.enable()
@@ -179,10 +194,10 @@ def run_side(role: Role, cfg: Config, open_link: OpenLink, log_file: str | None 
 
 
 def _configure(cfg: Config, link: Any, log: SideLog, say: Callable[[str], None]) -> ThreadPriority:
-    """The process's real-time settings and the link's I/O threads' priority, each logged."""
+    """The process's real-time settings and the link's I/O threads' priority, each logged
+    (the link's own warnings are said at its open)."""
     rt = cfg.runtime
     setup = configure_process(rt.rt_priority, rt.cpu, rt.lock_memory, rt.switch_interval_s)
-    setup.warnings[:0] = getattr(link, "warnings", [])
     prefixes = getattr(link, "io_thread_prefixes", ())
     io_prio = ThreadPriority(cfg.zenoh.rt_priority if prefixes else 0, prefixes)
     if io_prio.apply():
@@ -412,11 +427,7 @@ class SideLoop:
               and (why := self.link.refusal(self.n * self.dt))):
             raise ConfigError(f"{self.role}: {why}")
         elif self.n >= self.wait_ticks and self.stopping_left is None:
-            c, rt = self.cfg, self.cfg.runtime
-            raise LinkTimeout(
-                f"{self.role}: the other side (session {c.link.session!r}) was not heard within "
-                f"runtime.wait_for_peer_s = {rt.wait_for_peer_s} s; check that it runs and the "
-                f"zenoh endpoints (listen {list(c.zenoh.listen)}, connect {list(c.zenoh.connect)})")
+            raise peer_not_heard(self.role, self.cfg)
         if self.stopping_left == 0:
             self.finished = True
         elif self.stopping_left is not None:
