@@ -104,9 +104,9 @@ def test_peer_that_never_comes_is_one_line_exit_2(sides):
     assert "runtime.wait_for_peer_s = 2" in lines[0]
     log = read_log(sides.log("master"))
     assert log.complete and p.returncode == 2
-    kinds = [e["kind"] for e in events(log, "master")]
-    assert "error" in kinds and kinds[-1] == "disabled"
-    assert not (log.arrays("/master/tick")["phase"] != 0).any()   # never left WAITING
+    # nobody authenticated: the actuator was never opened, no tick ran (docs/safety.md, Start)
+    assert [e["kind"] for e in events(log, "master")] == ["error"]
+    assert not log.messages.get("/master/tick")
 
 
 @pytest.mark.parametrize("sig_master,sig_slave", [(signal.SIGINT, signal.SIGTERM)])
