@@ -171,10 +171,10 @@ def run_side(role: Role, cfg: Config, open_link: OpenLink, log_file: str | None 
             log.event(EventKind.STOP.value, f"{summary['stop_reason']} before the other side "
                                             f"was authenticated; the actuator was not opened")
             return summary
-        log.event("peer authenticated", f"epoch {link.stats(delays=False)['peer_epoch']:#018x} "
-                                        f"after {waited:.3f} s")
         act = open_actuator(cfg.actuator.kind, cfg, role.name)
         io_prio = _configure(cfg, link, log, say)
+        log.event("peer authenticated", f"epoch {link.stats(delays=False)['peer_epoch']:#018x} "
+                                        f"after {waited:.3f} s of hellos")
         act.enable()
         fb = act.read()
         state = st.init(st.params, fb.position, fb.velocity)
