@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# A small CA and one certificate per side for the mutual-TLS configs (deploy/*-tls.toml).
+# A small CA and one certificate per side for the mutual-TLS configs (deploy/master.toml, slave.toml).
 #
 #   deploy/make-certs.sh OUT_DIR MASTER_ADDRESS SLAVE_ADDRESS [DAYS]
 #

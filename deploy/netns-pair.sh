@@ -1,13 +1,14 @@
 #!/usr/bin/env bash
 # Run teleop master and slave as if on two hosts: two network namespaces joined by a veth pair
 # (10.77.0.1/30 master, 10.77.0.2/30 slave), each with its own host name, the deploy configs
-# (link.shared_clock = false, scouting off, master listening on its address, slave connecting).
+# (link.shared_clock = false, scouting off, master listening on its address, slave connecting)
+# over mutual TLS with their access control, on a CA and certificates made for this run by
+# deploy/make-certs.sh.
 # Both share this kernel, so CLOCK_MONOTONIC and the boot id are the same on both "hosts".
 #
-#   sudo deploy/netns-pair.sh [-d DURATION_S] [-o OUT_DIR] [-p PORT] [--tls] [--set KEY=VALUE ...]
+#   sudo deploy/netns-pair.sh [-d DURATION_S] [-o OUT_DIR] [-p PORT] [--plain] [--set KEY=VALUE ...]
 #
-# --tls runs the mutual-TLS configs (deploy/*-tls.toml, with their access control) on a CA and
-# certificates made for this run by deploy/make-certs.sh.
+# --plain runs the plain-TCP variant instead (deploy/*-plain-tcp.toml, a lab without strangers).
 #
 # The namespaces and the veth pair are removed on every exit path (trap EXIT); each process runs
 # under `timeout`. TELEOP may name the teleop command (default: the repository's .venv, else PATH).
@@ -15,14 +16,15 @@ set -euo pipefail
 
 usage() {
     cat <<EOF
-usage: $0 [-d DURATION_S] [-o OUT_DIR] [-p PORT] [--tls] [-m MASTER.toml] [-s SLAVE.toml] [--set KEY=VALUE ...]
+usage: $0 [-d DURATION_S] [-o OUT_DIR] [-p PORT] [--plain] [-m MASTER.toml] [-s SLAVE.toml] [--set KEY=VALUE ...]
   -d, --duration S   experiment time of the run (default 6)
   -o, --out DIR      logs, summaries and stderr of both processes (default out/netns)
   -p, --port N       TCP port the master listens on (default 7447)
-  -t, --tls          mutual TLS: deploy/master-tls.toml and slave-tls.toml (unless -m/-s), with
-                     a CA and certificates made for this run (deploy/make-certs.sh)
-  -m, --master FILE  master config (default deploy/master.toml, with --tls master-tls.toml)
-  -s, --slave FILE   slave config (default deploy/slave.toml, with --tls slave-tls.toml)
+  -t, --tls          mutual TLS with a CA and certificates made for this run (deploy/make-certs.sh):
+                     the default
+      --plain        plain TCP: deploy/master-plain-tcp.toml and slave-plain-tcp.toml (unless -m/-s)
+  -m, --master FILE  master config (default deploy/master.toml, with --plain master-plain-tcp.toml)
+  -s, --slave FILE   slave config (default deploy/slave.toml, with --plain slave-plain-tcp.toml)
       --set K=V      passed to both processes, after this script's own settings (repeatable)
 EOF
 }
@@ -34,7 +36,7 @@ out=out/netns
 port=7447
 master_conf=
 slave_conf=
-tls=0
+tls=1
 sets=()
 while (($#)); do
     case $1 in
@@ -42,6 +44,7 @@ while (($#)); do
         -o|--out) out=${2:?}; shift 2 ;;
         -p|--port) port=${2:?}; shift 2 ;;
         -t|--tls) tls=1; shift ;;
+        --plain) tls=0; shift ;;
         -m|--master) master_conf=${2:?}; shift 2 ;;
         -s|--slave) slave_conf=${2:?}; shift 2 ;;
         --set) sets+=(--set "${2:?}"); shift 2 ;;
@@ -52,7 +55,7 @@ while (($#)); do
 done
 
 variant=
-((tls)) && variant=-tls
+((tls)) || variant=-plain-tcp
 master_conf=${master_conf:-$here/master$variant.toml}
 slave_conf=${slave_conf:-$here/slave$variant.toml}
 

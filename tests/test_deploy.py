@@ -26,6 +26,7 @@ ALL_TOMLS = sorted(DEPLOY.glob("*.toml"))
 TOMLS = [p for p in ALL_TOMLS if "-can-" not in p.name]
 MASTER_ADDR, ROUTER_ADDR = "192.0.2.10", "192.0.2.30"
 PORT = 7447
+DEFAULTS = ("master.toml", "slave.toml")
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -41,9 +42,10 @@ def substituted(src: Path, dst_dir: Path, addr: str, port: int) -> Path:
 
 def test_the_expected_files_are_there():
     names = {p.name for p in DEPLOY.iterdir()}
-    assert {"master.toml", "slave.toml", "master-tls.toml", "slave-tls.toml", "master-client.toml",
-            "slave-client.toml", "zenoh-router.json5", "teleop@.service", "netns-pair.sh",
-            "README.md"} <= names
+    assert {"master.toml", "slave.toml", "master-plain-tcp.toml", "slave-plain-tcp.toml",
+            "master-client.toml", "slave-client.toml", "zenoh-router.json5", "teleop@.service",
+            "netns-pair.sh", "make-certs.sh", "README.md"} <= names
+    assert not {"master-tls.toml", "slave-tls.toml"} & names      # TLS is the default's now
 
 
 @pytest.mark.parametrize("path", ALL_TOMLS, ids=lambda p: p.name)
@@ -66,15 +68,18 @@ def test_every_config_loads_for_two_hosts(path, tmp_path):
     else:
         assert cfg.zenoh.connect and not cfg.zenoh.listen
     assert cfg.link.key_file and not cfg.link.allow_unauthenticated    # two hosts: a key
-    if "tls" in path.name:
+    if path.name in DEFAULTS:       # two hosts by default: mutual TLS with access control
         assert eps[0].startswith("tls/") and cfg.zenoh.tls_mtls and cfg.zenoh.tls_root_ca
+        assert cfg.zenoh.tls_cert and cfg.zenoh.tls_key and cfg.zenoh.tls_peer_common_name
+    if "plain-tcp" in path.name:
+        assert eps[0].startswith("tcp/") and not cfg.zenoh.tls_root_ca
     sub = load_config(substituted(path, tmp_path, "10.77.0.1", 7500))
     assert [e.split("/", 1)[1] for e in list(sub.zenoh.listen) + list(sub.zenoh.connect)] == \
         ["10.77.0.1:7500"]
 
 
 def test_master_and_slave_configs_agree():
-    for a, b in (("master", "slave"), ("master-tls", "slave-tls")):
+    for a, b in (("master", "slave"), ("master-plain-tcp", "slave-plain-tcp")):
         m, s = load_config(DEPLOY / f"{a}.toml"), load_config(DEPLOY / f"{b}.toml")
         assert m.link == s.link and m.zenoh.lowlatency == s.zenoh.lowlatency
         assert m.zenoh.listen == s.zenoh.connect
@@ -177,7 +182,7 @@ def test_make_certs_makes_a_ca_and_a_certificate_per_side(tmp_path):
 
 
 def test_the_tls_configs_name_each_other_for_access_control():
-    m, s = load_config(DEPLOY / "master-tls.toml"), load_config(DEPLOY / "slave-tls.toml")
+    m, s = load_config(DEPLOY / "master.toml"), load_config(DEPLOY / "slave.toml")
     assert (m.zenoh.tls_peer_common_name, s.zenoh.tls_peer_common_name) == \
         ("teleop-slave", "teleop-master")
     assert m.zenoh.tls_mtls and s.zenoh.tls_mtls
@@ -234,3 +239,26 @@ def test_each_motor_file_passes_can_check_on_a_simulated_drive(capsys, role, fam
     assert rc == 0, rep
     if family == "dm4310":
         assert rep["registers"]["VMAX"] == 10.0 and rep["registers"]["TMAX"] == 4.0
+
+
+def test_a_default_file_without_its_certificates_or_key_is_one_line(tmp_path):
+    """deploy/master.toml and slave.toml as shipped name /etc/teleop files: each missing one is
+    a one-line error naming it and what makes it, before any motor or network is touched."""
+    from conftest import teleop_cmd
+    key = tmp_path / "link.key"
+    write_key(str(key))
+    for role in ("master", "slave"):
+        cfg = load_config(DEPLOY / f"{role}.toml")
+        if Path(cfg.link.key_file).exists() or Path(cfg.zenoh.tls_root_ca).exists():
+            pytest.skip("this machine has the deploy files installed")
+        for sets, names in (([], (cfg.link.key_file, "link.key_file", "teleop keygen")),
+                            ([f'link.key_file="{key}"'],
+                             (cfg.zenoh.tls_root_ca, "zenoh.tls_root_ca", "deploy/make-certs.sh"))):
+            r = subprocess.run([*teleop_cmd(), role, "--config", str(DEPLOY / f"{role}.toml"),
+                                *sum((["--set", x] for x in sets), []),
+                                "--set", "runtime.rt_priority=0", "--set", "runtime.lock_memory=false",
+                                "--set", f'runtime.log_dir="{tmp_path}"'],
+                               capture_output=True, text=True, timeout=60)
+            lines = [ln for ln in r.stderr.splitlines() if ln.startswith("teleop: error:")]
+            assert r.returncode == 2 and len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+            assert all(n in lines[0] for n in names), lines[0]

@@ -50,7 +50,8 @@ def read_key_file(path: str) -> bytes:
     try:
         st = p.stat()
     except OSError:
-        raise ConfigError(f"config key 'link.key_file': file {path!r} not found") from None
+        raise ConfigError(f"config key 'link.key_file': file {path!r} not found; make one with "
+                          f"`teleop keygen --out {path}` and copy it to the other side") from None
     if not stat.S_ISREG(st.st_mode):
         raise ConfigError(f"config key 'link.key_file': {path!r} is not a file")
     if st.st_mode & 0o077:

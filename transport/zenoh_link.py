@@ -58,7 +58,11 @@ def _one_line(err: BaseException) -> str:
 
 def _check_file(key: str, path: str) -> str:
     if path and not Path(path).is_file():
-        raise ConfigError(f"config key 'zenoh.{key}': file {path!r} not found")
+        # the deploy configs name certificates no one has made yet: say how to make them
+        how = ("; make the CA and the certificates with deploy/make-certs.sh OUT_DIR "
+               "MASTER_ADDRESS SLAVE_ADDRESS and copy them there (deploy/README.md)"
+               if key.startswith("tls_") else "")
+        raise ConfigError(f"config key 'zenoh.{key}': file {path!r} not found{how}")
     return path
 
 
