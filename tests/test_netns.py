@@ -121,7 +121,8 @@ def test_remote_values_arrive_and_ages_are_small_and_right(run):
         # nearly one new remote value per tick over the window
         assert rseq[-1] - rseq[0] >= 0.9 * w.sum()
         # the values used are the ones the other side sent with that sequence number
-        by_seq = {int(q) + 1: i for i, q in enumerate(sent["seq"])}
+        # (by the sequence number each tick published: the start handshake's hellos came first)
+        by_seq = {int(q): i for i, q in enumerate(sent["tx_seq"])}
         idx = [by_seq[int(q)] for q in rseq]
         np.testing.assert_array_equal(a["remote_x1"][w], sent["x1"][idx])
         age_ms = a["remote_age_s"][w] * 1e3

@@ -87,7 +87,7 @@ def test_slave_killed_master_goes_safe_then_stops_cleanly(sides):
     lost_s = (kill_ns - st["log_time_ns"][-1]) * 1e-9
     assert 0.0 <= lost_s <= FLUSH_LOSS_S, lost_s
     # what the slave logged is what the master received, up to its last flush
-    assert st["seq"][-1] + 1 <= last
+    assert st["tx_seq"][-1] <= last
     assert st["t_s"][-1] >= KILL_AT_S - FLUSH_LOSS_S
 
 
