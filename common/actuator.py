@@ -95,6 +95,30 @@ ARM_ACTUATORS: dict[str, str] = {
 }
 
 
+def _mit_arm_bus_load(cfg: Any, role: str) -> None:
+    from common.config import joint_configs
+    from common.motors.arm import check_bus_load
+    check_bus_load([jc.can for jc in joint_configs(cfg)], 1.0 / cfg.runtime.period_s)
+
+
+# kind -> what an arm of that kind checks of its configuration before anything opens (the
+# factory checks it again): a side runs it at start, before it waits for its peer with its
+# actuator not yet opened (common.runtime.handshake), so such an error is not found only once
+# the peer is there
+ARM_CHECKS: dict[str, Any] = {
+    "mit": _mit_arm_bus_load,
+}
+
+
+def check_actuator(kind: str, cfg: Any, role: str) -> None:
+    """The configuration checks of actuator `kind` that need nothing opened (ConfigError, one
+    line); an unknown name lists the valid ones."""
+    if kind not in ACTUATORS:
+        raise ConfigError(f"actuator kind {kind!r} is not one of {', '.join(ACTUATORS)}")
+    if getattr(cfg, "joints", 1) > 1 and kind in ARM_CHECKS:
+        ARM_CHECKS[kind](cfg, role)
+
+
 def _factory(target: str) -> Any:
     mod, fn = target.split(":")
     return getattr(importlib.import_module(mod), fn)

@@ -29,7 +29,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from common.actuator import open_actuator
+from common.actuator import check_actuator, open_actuator
 from common.cli.helpers import jsonable
 from common.config import Config, flatten_keys, to_dict, to_toml
 from common.control import guard as gd
@@ -160,6 +160,7 @@ def run_side(role: Role, cfg: Config, open_link: OpenLink, log_file: str | None 
     pacer = Pacer(rt.period_s, rt.spin_us, rt.align_ticks, rt.spin_adaptive)
     act = link = None
     try:
+        check_actuator(cfg.actuator.kind, cfg, role.name)   # its config errors before the wait
         link = open_link(cfg, role.name)      # first: a key error opens no motor
         for w in getattr(link, "warnings", []):
             say(f"warning: {w}")
