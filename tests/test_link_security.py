@@ -186,6 +186,11 @@ def test_kill_9_and_restart_couples_again_within_timeout_plus_ramp(sides, victim
     coupled_new = event_times(new, victim, "coupled")
     coupled_old = [t for t in event_times(old, survivor, "coupled") if t > restarted[0]]
     assert coupled_new and coupled_old, (events(new, victim), events(old, survivor))
+    # the figures of docs/wire.md (pytest -s prints them)
+    print(json.dumps({"victim": victim, "ms_after_first_tick": {
+        "restarted_coupled": (coupled_new[0] - t0) / 1e6,
+        "survivor_coupled": (coupled_old[0] - t0) / 1e6,
+        "survivor_peer_restarted": (restarted[0] - t0) / 1e6}}))
     assert coupled_new[0] - t0 <= bound_ns, (coupled_new[0] - t0) * 1e-9
     assert coupled_old[0] - t0 <= bound_ns, (coupled_old[0] - t0) * 1e-9
     # neither side counts as coupled alone for longer than one ramp

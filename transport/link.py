@@ -187,6 +187,9 @@ class Link:
         with self._lock:
             self._pull(now)
             self._advance(now)
+            # no loop takes them yet: left for its first `receive`, a burst of old arrivals would
+            # set the playout buffer's lag to their age
+            self._arrivals.clear()
         self.publish(self._hello, FLAG_SAFE | FLAG_HELLO, now)
         return self.peer_authenticated
 
