@@ -1,5 +1,6 @@
 """deploy/netns-pair.sh: master and slave in two network namespaces ("two hosts") over a veth pair,
-over mutual TLS with Zenoh access control (deploy/*-tls.toml, certificates from deploy/make-certs.sh).
+over mutual TLS with Zenoh access control: the default deploy/master.toml and slave.toml, as the
+script runs them, with certificates from deploy/make-certs.sh.
 
 Runs only as root (it creates namespaces). Both namespaces share one kernel, so the logs' log
 times are one CLOCK_MONOTONIC: that is used here as the truth against which the two-host
@@ -44,9 +45,10 @@ def run(tmp_path_factory):
     if os.geteuid() != 0:
         pytest.skip("creates network namespaces: needs root (CI runs as root)")
     out = tmp_path_factory.mktemp("netns")
-    # the mutual-TLS variant, with its access control: what two real hosts run by default
+    # the script's default: the mutual-TLS configs with their access control, what two real
+    # hosts run by default
     p = subprocess.Popen(["bash", str(SCRIPT), "-d", str(DURATION_S), "-o", str(out), "-p", "7447",
-                          "--tls", "--set", "runtime.rt_priority=10"],
+                          "--set", "runtime.rt_priority=10"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          start_new_session=True)
     try:
@@ -119,7 +121,8 @@ def test_remote_values_arrive_and_ages_are_small_and_right(run):
         # nearly one new remote value per tick over the window
         assert rseq[-1] - rseq[0] >= 0.9 * w.sum()
         # the values used are the ones the other side sent with that sequence number
-        by_seq = {int(q) + 1: i for i, q in enumerate(sent["seq"])}
+        # (by the sequence number each tick published: the start handshake's hellos came first)
+        by_seq = {int(q): i for i, q in enumerate(sent["tx_seq"])}
         idx = [by_seq[int(q)] for q in rseq]
         np.testing.assert_array_equal(a["remote_x1"][w], sent["x1"][idx])
         age_ms = a["remote_age_s"][w] * 1e3

@@ -87,7 +87,7 @@ def test_slave_killed_master_goes_safe_then_stops_cleanly(sides):
     lost_s = (kill_ns - st["log_time_ns"][-1]) * 1e-9
     assert 0.0 <= lost_s <= FLUSH_LOSS_S, lost_s
     # what the slave logged is what the master received, up to its last flush
-    assert st["seq"][-1] + 1 <= last
+    assert st["tx_seq"][-1] <= last
     assert st["t_s"][-1] >= KILL_AT_S - FLUSH_LOSS_S
 
 
@@ -104,9 +104,9 @@ def test_peer_that_never_comes_is_one_line_exit_2(sides):
     assert "runtime.wait_for_peer_s = 2" in lines[0]
     log = read_log(sides.log("master"))
     assert log.complete and p.returncode == 2
-    kinds = [e["kind"] for e in events(log, "master")]
-    assert "error" in kinds and kinds[-1] == "disabled"
-    assert not (log.arrays("/master/tick")["phase"] != 0).any()   # never left WAITING
+    # nobody authenticated: the actuator was never opened, no tick ran (docs/safety.md, Start)
+    assert [e["kind"] for e in events(log, "master")] == ["error"]
+    assert not log.messages.get("/master/tick")
 
 
 @pytest.mark.parametrize("sig_master,sig_slave", [(signal.SIGINT, signal.SIGTERM)])
