@@ -236,7 +236,7 @@ def test_each_motor_file_passes_can_check_on_a_simulated_drive(capsys, role, fam
         rc = main(["can", "check", "--json", *sum((["--config", str(f)] for f in files), []),
                    *sum((["--set", s] for s in [*bus, *lenient]), [])])
     rep = json.loads(capsys.readouterr().out)
-    assert rc == 0, rep
+    assert rc == 0, json.dumps(rep)
     if family == "dm4310":
         assert rep["registers"]["VMAX"] == 10.0 and rep["registers"]["TMAX"] == 4.0
 
