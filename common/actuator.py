@@ -110,13 +110,36 @@ ARM_CHECKS: dict[str, Any] = {
 }
 
 
+def _can_buses_open(cfg: Any, role: str) -> None:
+    """Each CAN bus the joints name opens and is closed again: a missing interface or channel is
+    its one line now, not once the peer is there. Opening a bus sends no frame."""
+    from common.config import joint_configs
+    from common.motors.driver import open_bus
+    seen: set[tuple[str, str]] = set()
+    for jc in joint_configs(cfg):
+        key = (jc.can.interface, str(jc.can.channel))
+        if key not in seen:
+            seen.add(key)
+            open_bus(jc.can).shutdown()
+
+
+# kind -> what it checks before the side waits for its peer, at any number of joints
+START_CHECKS: dict[str, Any] = {
+    "mit": _can_buses_open,
+    "odrive": _can_buses_open,
+}
+
+
 def check_actuator(kind: str, cfg: Any, role: str) -> None:
-    """The configuration checks of actuator `kind` that need nothing opened (ConfigError, one
-    line); an unknown name lists the valid ones."""
+    """The checks of actuator `kind` that enable nothing and send nothing (ConfigError or
+    ActuatorError, one line): its configuration, and that its buses open. An unknown name lists
+    the valid ones."""
     if kind not in ACTUATORS:
         raise ConfigError(f"actuator kind {kind!r} is not one of {', '.join(ACTUATORS)}")
     if getattr(cfg, "joints", 1) > 1 and kind in ARM_CHECKS:
         ARM_CHECKS[kind](cfg, role)
+    if kind in START_CHECKS:
+        START_CHECKS[kind](cfg, role)
 
 
 def _factory(target: str) -> Any:

@@ -109,6 +109,22 @@ def test_peer_that_never_comes_is_one_line_exit_2(sides):
     assert not log.messages.get("/master/tick")
 
 
+def test_a_can_bus_that_does_not_open_is_named_before_the_wait_for_the_peer(sides):
+    """The motor is opened only once the peer is authenticated, but a missing CAN channel is
+    found at start: one line naming the bus, exit 3 (motor fault), long before
+    runtime.wait_for_peer_s, with no peer at all."""
+    port = free_port()
+    sides.start("slave", "link.session=no-bus", "runtime.wait_for_peer_s=60",
+                f'zenoh.listen=["tcp/127.0.0.1:{port}"]', 'actuator.kind="mit"',
+                'can.interface="socketcan"', 'can.channel="teleopnosuch0"')
+    assert sides.wait("slave", 30) == 3
+    err = sides.stderr("slave")
+    assert "Traceback" not in err
+    lines = [ln for ln in err.splitlines() if ln.startswith("teleop:")]
+    assert len(lines) == 1 and "socketcan:teleopnosuch0" in lines[0], err
+    assert "cannot be opened" in lines[0]
+
+
 @pytest.mark.parametrize("sig_master,sig_slave", [(signal.SIGINT, signal.SIGTERM)])
 def test_signals_mid_run_stop_both_cleanly(sides, sig_master, sig_slave):
     m_sets, s_sets = pair_sets(free_port(), "signal-test", 10.0)
