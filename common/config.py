@@ -379,6 +379,28 @@ class SimConfig:
     seed: int = fld(0, "seed of the simulator's own randomness", lo=0)
 
 
+@dataclass(frozen=True)
+class IdentifiedConfig:
+    """A motor's identified model (`teleop can identify`), SI at the joint as the controller sees
+    it (rad = deg / can.position_deg_per_rad). With gains.derive = "identified" the nominal
+    model and the gains come from it (common.control.derive, docs/real-motors.md)."""
+    inertia_kg_m2: float = fld(0.0, "identified inertia J (kg·m²; 0: none identified)", lo=0.0)
+    damping_nm_s_rad: float = fld(0.0, "identified viscous friction b (N·m·s/rad)", lo=0.0)
+    coulomb_nm: float = fld(0.0, "identified Coulomb friction F_c (N·m)", lo=0.0)
+
+
+GAIN_SOURCES = ("table2", "identified")
+
+
+@dataclass(frozen=True)
+class GainsConfig:
+    """Where the nominal model and the gains come from."""
+    derive: str = fld("table2", "table2: the keys as set (the paper's Table II by default); "
+                      "identified: nominal.* from [identified] and every gain scaled from Table II "
+                      "so the paper's closed-loop bandwidths are kept (keys set in a file or by "
+                      "--set still win)", choices=GAIN_SOURCES)
+
+
 ACTUATOR_KINDS = ("sim", "mit", "odrive")
 SIM_CAN_FAULTS = ("none", "no_reply", "error", "over_temperature", "bus_error")
 TORQUE_ROUNDING = ("truncate", "nearest", "dither")      # common.motors.mit.torque_to_send
@@ -590,6 +612,8 @@ class Config:
     actuator: ActuatorConfig = field(default_factory=ActuatorConfig)
     can: CanConfig = field(default_factory=CanConfig)
     arm: ArmConfig = field(default_factory=ArmConfig)
+    identified: IdentifiedConfig = field(default_factory=IdentifiedConfig)
+    gains: GainsConfig = field(default_factory=GainsConfig)
 
 
 def _is_section(tp: Any) -> bool:
@@ -778,6 +802,15 @@ def load_layers(paths: Any = None, overrides: list[str] | tuple[str, ...] = ()
     apply_overrides(over, overrides)
     _merge(data, over, "--set", sources)
     cfg = from_dict(data)
+    if cfg.gains.derive == "identified":
+        # derived here, where it is known which keys a file or --set chose (those win); a
+        # config read back from a log (from_flat) holds the derived values and is not re-derived
+        from common.control.derive import derived_keys
+        got = {k: v for k, v in derived_keys(cfg).items() if k not in sources}
+        for key, (value, how) in got.items():
+            _set_nested(data, key, value)
+            sources[key] = how
+        cfg = from_dict(data)
     return cfg, {k: sources.get(k, "default") for k in all_keys(cfg)}
 
 

@@ -80,12 +80,17 @@ def start_drive(role: str, protocol: str, sets: list[str], trace: Path, duration
 
 
 def start_drives(protocol: str, group: str, port: int, overrides: list[str], traces: dict[str, Path],
-                 duration_s: float, procs: list[subprocess.Popen], log: Path) -> subprocess.Popen:
+                 duration_s: float, procs: list[subprocess.Popen], log: Path,
+                 configs: dict[str, Any] | None = None,
+                 role_sets: dict[str, list[str]] | None = None) -> subprocess.Popen:
     """Both simulated drives of a pair in one process (`python -m sim.can_pair`, a `DriveHost`),
-    listening when this returns."""
+    listening when this returns. `configs`: a role's drive file in place of ROLE_CONFIGS';
+    `role_sets`: overrides of one drive only."""
     argv = [sys.executable, "-m", "sim.can_pair", "--protocol", protocol, "--group", group,
             "--port", str(port), "--duration-s", f"{duration_s:g}",
             *sum((["--trace", f"{r}={t}"] for r, t in traces.items()), []),
+            *sum((["--config", f"{r}={f}"] for r, f in (configs or {}).items()), []),
+            *sum((["--role-set", f"{r}={x}"] for r, xs in (role_sets or {}).items() for x in xs), []),
             *sum((["--set", s] for s in overrides), [])]
     return _wait_ready(argv, duration_s, procs, log, "drives")
 
@@ -167,15 +172,26 @@ def main(argv: list[str] | None = None) -> int:
                    help="record that drive's true state (repeatable)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="config override for both drives, repeatable")
+    p.add_argument("--config", action="append", default=[], metavar="ROLE=FILE.toml",
+                   help="that drive's config file in place of deploy/ROLE-can-sim.toml")
+    p.add_argument("--role-set", action="append", default=[], metavar="ROLE=KEY=VALUE",
+                   help="config override for that drive only, after --set")
     p.add_argument("--duration-s", type=float, default=30.0, help="end by itself after this")
     args = p.parse_args(argv)
     stopping = stop_on_signals()
     try:
         traces = dict(t.split("=", 1) for t in args.trace)
+        files = {**ROLE_CONFIGS, **dict(c.split("=", 1) for c in args.config)}
+        own: dict[str, list[str]] = {"master": [], "slave": []}
+        for item in args.role_set:
+            role, _, kv = item.partition("=")
+            if role not in own:
+                raise TeleopError(f"--role-set {item!r}: not master=KEY=VALUE or slave=KEY=VALUE")
+            own[role].append(kv)
         motors = []
         for role in ("master", "slave"):
-            cfg = load_config(ROLE_CONFIGS[role], bus_sets(role, args.group, args.port,
-                                                           args.protocol) + args.set)
+            cfg = load_config(files[role], bus_sets(role, args.group, args.port,
+                                                    args.protocol) + args.set + own[role])
             m = make_sim_can_motor(args.protocol, cfg)
             if traces.get(role):
                 m.trace(traces[role])

@@ -16,6 +16,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from common.cli.helpers import Progress, add_config_arguments, print_json, resolve_config, table
 from common.control.coupling import resolve_mode
@@ -154,8 +155,15 @@ class CpuWindow:
 
 
 def run_can_pair(protocol: str, overrides: list[str], out: Path, progress: Progress | None,
-                 procs: list | None = None, drives: str = "shared") -> tuple[Config, dict]:
+                 procs: list | None = None, drives: str = "shared",
+                 role_files: dict[str, list[str]] | None = None,
+                 role_configs: dict[str, Any] | None = None,
+                 drive_sets: dict[str, list[str]] | None = None) -> tuple[Config, dict]:
     """Both simulated drives, then slave and master driving them; the pair plus the drives' traces.
+    `role_files`: more --config files of one side, after its simulated-drive file (e.g. the
+    [identified] fragment of its own motor); `role_configs`: a side's file in place of
+    deploy/ROLE-can-sim.toml, for its side and its drive; `drive_sets`: overrides of one drive
+    only (shared drives).
 
     The slave starts first, so the master (whose drive's enable starts the operator's clock)
     hears it soon after it enables."""
@@ -164,9 +172,10 @@ def run_can_pair(protocol: str, overrides: list[str], out: Path, progress: Progr
         stop_process, unique_bus
 
     procs = procs if procs is not None else []
+    files = {**ROLE_CONFIGS, **(role_configs or {})}
     group, port = unique_bus()
     sets = {r: bus_sets(r, group, port, protocol) + list(overrides) for r in ("master", "slave")}
-    cfg = load_config(ROLE_CONFIGS["master"], sets["master"])
+    cfg = load_config(files["master"], sets["master"])
     bound = cfg.runtime.duration_s + cfg.runtime.wait_for_peer_s + 30.0
     traces = {r: out / f"{r}-drive.mcap" for r in ("master", "slave")}
     if drives not in ("shared", "separate"):
@@ -175,13 +184,15 @@ def run_can_pair(protocol: str, overrides: list[str], out: Path, progress: Progr
     try:
         if drives == "shared":
             started.append(start_drives(protocol, group, port, list(overrides), traces, bound,
-                                        procs, out / "drives.stderr.txt"))
+                                        procs, out / "drives.stderr.txt", role_configs, drive_sets))
         else:
             for role in ("slave", "master"):
                 started.append(start_drive(role, protocol, sets[role], traces[role], bound, procs,
                                            out / f"{role}-drive.stderr.txt"))
-        role_args = {r: ["--config", str(ROLE_CONFIGS[r]), *sum((["--set", x] for x in
-                                                                   bus_sets(r, group, port, protocol)), [])]
+        more = role_files or {}
+        role_args = {r: ["--config", str(files[r]),
+                         *sum((["--config", str(f)] for f in more.get(r, [])), []),
+                         *sum((["--set", x] for x in bus_sets(r, group, port, protocol)), [])]
                      for r in ("master", "slave")}
         pair = run_pair(cfg, list(overrides), None, out, progress, role_args=role_args,
                         order=("slave", "master"), procs_out=procs)

@@ -129,9 +129,11 @@ def test_identify_prints_a_fragment_that_loads(capsys, tmp_path):
     path = tmp_path / "motor.toml"
     path.write_text(frag)
     cfg = load_config(path)
-    # J = M · k_t · k_θ at the shipped scale
+    # [identified] in SI, and the nominal model derived from it: J = M · k_t · k_θ at the
+    # shipped scale
+    assert cfg.identified.inertia_kg_m2 == pytest.approx(PLANTS[2][0], rel=0.05)
+    assert cfg.gains.derive == "identified"
     assert cfg.nominal.mass * 0.1 * 180 / np.pi == pytest.approx(PLANTS[2][0], rel=0.05)
-    assert cfg.can.sim_inertia_kg_m2 == pytest.approx(PLANTS[2][0], rel=0.05)
 
 
 @pytest.mark.timeout(60)

@@ -14,7 +14,9 @@ braked and disabled (the actuator's close() disables in any case).
 The figures are at the joint in SI as the controller sees it (rad = deg / can.position_deg_per_rad,
 so any gearing folded into that factor is included). The fragment gives them also in the
 paper's units of `nominal.*` (M = J / (k_t · k_θ), B = b / (k_t · k_θ), with k_t =
-can.torque_nm_per_unit, k_θ = can.position_deg_per_rad).
+can.torque_nm_per_unit, k_θ = can.position_deg_per_rad). The fragment is an [identified] section
+and gains.derive = "identified", which derive the nominal model and the gains from it
+(common.control.derive); --write FILE also writes it to a file to compose with --config.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import json
 import math
 import os
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -58,6 +61,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--skip-registers", action="store_true",
                    help="Damiao: do not read and compare the drive's registers first")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--write", metavar="FILE.toml",
+                   help="also write the fragment ([identified], gains.derive) to this file, to "
+                        "add with --config after the motor file")
 
 
 class Limits:
@@ -242,23 +248,23 @@ def _cycle_s(m) -> float:
 
 
 def fragment(rep: dict, c, label: str) -> str:
+    """The identified model as a config fragment: [identified] in SI and the switch that derives
+    the nominal model and the gains from it (common.control.derive)."""
     kt, kp = c.torque_nm_per_unit, c.position_deg_per_rad
-    j, b, f = rep["inertia_kg_m2"], rep["damping_nm_s_rad"], rep["coulomb_nm"]
+    j, b, f = rep["inertia_kg_m2"], max(rep["damping_nm_s_rad"], 0.0), max(rep["coulomb_nm"], 0.0)
     return "\n".join([
         f"# teleop can identify, {label}: fit RMS {rep['fit_rms']:.3g} N·m over "
-        f"{rep['windows']} windows",
-        f"# J = {j:.5g} kg·m², b = {b:.5g} N·m·s/rad, Fc = {f:.5g} N·m at the joint "
-        f"(reply delay {rep['reply_delay_ms']:.2f} ms)",
-        f"# in the paper's units with torque_nm_per_unit = {kt:g}, position_deg_per_rad = {kp:.6g}:",
-        "[nominal]",
-        f"mass = {j / (kt * kp):.6g}",
-        f"damping = {max(b, 0.0) / (kt * kp):.6g}",
+        f"{rep['windows']} windows (reply delay {rep['reply_delay_ms']:.2f} ms)",
+        f"# in the paper's units with torque_nm_per_unit = {kt:g}, position_deg_per_rad = {kp:.6g}: "
+        f"M = {j / (kt * kp):.6g}, B = {b / (kt * kp):.6g}, F_c = {f / kt:.6g}",
+        "[identified]",
+        f"inertia_kg_m2 = {j:.6g}",
+        f"damping_nm_s_rad = {b:.6g}",
+        f"coulomb_nm = {f:.6g}",
         "",
-        "# a simulated drive like this motor:",
-        "[can]",
-        f"sim_inertia_kg_m2 = {j:.6g}",
-        f"sim_damping_nm_s_rad = {max(b, 0.0):.6g}",
-        f"sim_coulomb_nm = {max(f, 0.0):.6g}",
+        "# the nominal model and the gains from the identified model (docs/real-motors.md)",
+        "[gains]",
+        'derive = "identified"',
     ]) + "\n"
 
 
@@ -293,8 +299,17 @@ def run(args: argparse.Namespace) -> int:
             return 1
         label = m.label
     rep["ok"] = True
+    frag = fragment(rep, c, label)
+    if args.write:
+        try:
+            Path(args.write).write_text(frag)
+        except OSError as err:
+            raise ConfigError(f"--write {args.write!r}: cannot write it: {err.strerror}") from err
+        rep["written"] = str(args.write)
     if args.json:
         print(json.dumps(rep))
     else:
-        print(fragment(rep, c, label), end="")
+        print(frag, end="")
+        if args.write:
+            print(f"# written to {args.write}")
     return 0
