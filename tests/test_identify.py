@@ -185,3 +185,12 @@ def test_ctrl_c_stops_it_and_the_motor_is_off(capsys):
             th.join(timeout=15)
         assert seen == [True]                          # it was running when interrupted
         assert ends_disabled(d)
+
+
+def test_a_fit_far_from_the_probe_is_no_fit():
+    from common.motors.cli_identify import _check_against_probe
+    probe = ident.Probe(0.02, 0.1)
+    _check_against_probe(ident.Fit(0.07, 1.1, 0.02, 0.001, 50), probe)
+    for j in (4e-10, 0.5):
+        with pytest.raises(ValueError, match="not within 4× of the probe"):
+            _check_against_probe(ident.Fit(j, 1.1, 0.02, 0.001, 50), probe)

@@ -222,6 +222,7 @@ def identify(m, c, lim: Limits, args) -> dict:
         first = run.relay(main, args.duration_s)
         run.brake(main.torque_nm)
         res = ident.fit(*run.arrays(first), window_s=args.window_s)
+        _check_against_probe(res, probe)
         delay = _cycle_s(m)
     finally:
         try:
@@ -237,6 +238,19 @@ def identify(m, c, lim: Limits, args) -> dict:
             "peak_speed_rad_s": run.peak_speed, "peak_torque_nm": run.peak_torque,
             "bounds": {"max_angle_deg": lim.angle_rad * c.position_deg_per_rad,
                        "max_speed_rad_s": lim.speed_rad_s, "torque_nm": lim.torque_nm}}
+
+
+PROBE_AGREEMENT = 4.0       # the fit's inertia within this factor of the probe's rough one
+
+
+def _check_against_probe(res, probe) -> None:
+    """A fit whose inertia is far from the probe's rough one fitted a stalled run's windows,
+    not the joint (gains derived from it would be wrong by that factor): no fit."""
+    jp = probe.inertia_kg_m2
+    if jp > 0 and not jp / PROBE_AGREEMENT <= res.inertia_kg_m2 <= jp * PROBE_AGREEMENT:
+        raise ValueError(f"the fitted inertia {res.inertia_kg_m2:.3g} kg·m² is not within "
+                         f"{PROBE_AGREEMENT:g}× of the probe's {jp:.3g}; run it again, on a "
+                         f"quieter host")
 
 
 def _cycle_s(m) -> float:
