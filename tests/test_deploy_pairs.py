@@ -1,0 +1,88 @@
+"""Every shipped real-motor pair in deploy/ runs coupled against simulated drives: `teleop master`
+and `teleop slave` with the shipped motor file of their side, real Zenoh on loopback, both
+simulated drives (built from the same files) in one process on python-can's udp_multicast bus.
+
+Substituted: the bus (interface, channel, port), the Zenoh endpoints and the one-host network
+settings of the simulated runs, and the host-stall timeouts (watchdog, reply, missed replies)
+that a loaded 2-core CI host needs; the rest (ranges, profile, ids, scale, limits, protocol,
+io mode) is the file's. The run is short: a 6 s run, a push into the
+wall and back (a short form of Table I) on the paper's simulated plant."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from common.config import load_config
+from common.errors import TeleopError
+from sim.can_pair import kill_group
+
+from test_deploy import FAMILIES, motor_file
+
+pytestmark = pytest.mark.timeout(200)
+
+SHORT = ['operator.kind="script"', "operator.script=[[2.0, 0.0], [3.5, 5.0], [5.0, 5.0], [5.5, 0.0]]",
+         "runtime.duration_s=6"]
+# A loaded 2-core host stalls a process for tens of ms now and then; the shipped 20 ms host
+# watchdog and 3 ms reply timeout are for a real-time host
+STALLS = ["can.watchdog_timeout_s=0.5", "can.reply_timeout_s=0.05", "can.max_missed_replies=200",
+          "can.sim_timeout_s=0.6", "can.drive_timeout_ms=0"]
+# the one-host network settings of the simulated runs (deploy/*-can-sim.toml): Zenoh's threads
+# below the loops, the loop emptying the receive ring itself
+NETWORK = ['zenoh.receive="poll"', "zenoh.rt_priority=9"]
+ATTEMPTS = 3
+# The simulated drives stand for hardware (these keys are theirs, not the motor's): their bus
+# thread at SCHED_FIFO above the sides' loops (10), no added reply latency (udp_multicast adds
+# its own) and, for ODrive, estimates only when polled (the files poll each tick): else two
+# drives in one Python process over udp_multicast fall 10-45 ms behind on a loaded 2-core host
+# and the sides' estimators run on stale states
+SIM_DRIVE = ["can.sim_rt_priority=11", "can.sim_reply_latency_s=0", "can.sim_encoder_period_s=0"]
+DRIVES = {"master": ["can.sim_operator=true", *SIM_DRIVE], "slave": ["can.sim_wall=true", *SIM_DRIVE]}
+
+
+def run_family(family: str, tmp_path_factory) -> tuple[dict, dict, list]:
+    from sim.demo import run_can_pair
+    from sim.logmetrics import pair_metrics
+    files = {r: motor_file(r, family) for r in ("master", "slave")}
+    protocol = load_config(files["master"]).actuator.kind
+    attempts = []
+    for attempt in range(ATTEMPTS):
+        out = tmp_path_factory.mktemp(f"pair-{family}")
+        started: list = []
+        try:
+            cfg, pair = run_can_pair(protocol, ['can.interface="udp_multicast"', *STALLS, *NETWORK,
+                                                *SHORT],
+                                     out, None, started, role_configs=files,
+                                     drive_sets=DRIVES)
+        except TeleopError as err:
+            # a stall of the loaded VM (tens of ms) at the wall's contact breaks a run: the
+            # guard then stops it, rightly; every attempt is printed
+            attempts.append({"attempt": attempt + 1, "error": str(err)})
+            print(json.dumps(attempts[-1]))
+            continue
+        finally:
+            for p in started:
+                if p.poll() is None:
+                    kill_group(p)
+        pm = pair_metrics([str(p) for p in pair["logs"].values()], cfg.runtime.period_s,
+                          cfg.runtime.duration_s, truth=pair["truth"])
+        attempts.append({"attempt": attempt + 1, "max_sync_error_deg":
+                         pm["metrics"]["max_sync_error_deg"], "stable": pm["metrics"]["stable"]})
+        print(json.dumps(attempts[-1]))
+        return pm["metrics"], pair, attempts
+    raise AssertionError(f"no run of the {family} pair completed: {attempts}")
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_each_shipped_motor_pair_runs_coupled_on_simulated_drives(family, tmp_path_factory):
+    m, pair, _ = run_family(family, tmp_path_factory)
+    for role, s in pair["summaries"].items():
+        kinds = [e.get("kind") for e in s.get("events", [])]
+        assert "ramp" in kinds, (role, kinds)                       # it coupled
+        assert not any(k in ("fault", "guard") for k in kinds), (role, kinds)
+    assert m["stable"]
+    # the operator moves the master 5° and holds it against the wall at 3°: the slave follows
+    # within a fraction of that (the paper-plant simulator run: about 0.02°; MIT's 12-bit
+    # velocity field at the AK80-6's ±76 rad/s range is coarser)
+    assert m["max_sync_error_deg"] < 0.5
