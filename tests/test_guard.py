@@ -135,3 +135,18 @@ def feed_arrays(p, rows):
         if w and not why:
             why, n = w, i
     return why, n
+
+
+def test_the_wave_modes_trips_are_true_ones_and_no_impedance_removes_them():
+    """The guard's trips on the `wave` mode are not false: at zero delay the same runs with the
+    saturation lifted diverge, for an impedance ten times below and above the default too (so no
+    default impedance from the plant cures it); at 10 ms the default impedance is stable only
+    without the saturation, which turns it into the saturated limit cycle the guard stops."""
+    wave = ["bilateral.delay_mode=wave", "sim.duration_s=6"]
+    runs = [[f"bilateral.wave_impedance={b}", "link.delay_ms=0"] for b in (0.05, 0.5, 5.0)]
+    runs.append(["link.delay_ms=10"])
+    trips = first_trips([load_config(None, [*wave, *r]) for r in runs], "m")
+    free = run_batch([load_config(None, [*wave, *r, "bilateral.u_max=1e6"]) for r in runs])
+    for r, (trip, _), f in zip(runs, trips, free):
+        assert not math.isnan(trip), r                              # saturated: the guard trips
+        assert f.metrics["stable"] == (r == ["link.delay_ms=10"]), r  # unsaturated: diverges at 0
