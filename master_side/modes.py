@@ -22,11 +22,16 @@ def wave_end(p: Any, s: WaveState, local: Any, remote: Any, gain: Any, dt: float
              ) -> tuple[WaveState, Any, tuple]:
     b = p.wave_impedance
     r = (2.0 * b) ** 0.5
-    tau, w = wave_master_port(b, local.x2, remote.a0)
+    # the incoming wave is the received integral's increment, not the wave sent beside it: the
+    # force then returns exactly what the integral U = √(2b) x − V the slave gets has taken in
+    # (a wave and an integral computed a sample apart let the channel make energy, a limit
+    # cycle at zero delay); after lost packets the increment carries the whole gap's wave
+    v_in = (remote.a1 - s.v_int) / dt
+    tau, w = wave_master_port(b, local.x2, v_in)
     w_int = r * local.x1 - remote.a1              # U = √(2b) x − V, drift-free
     u = -gain * tau / p.law.force_coeff
     e = (local.x2 * tau) * dt                     # energy into the channel this sample
-    return WaveState(w, w_int, s.xsd, s.mom), u, (e, 0.0 * e, 0.0 * e)
+    return WaveState(w, w_int, s.xsd, s.mom, remote.a1 + 0.0), u, (e, 0.0 * e, 0.0 * e)
 
 
 def matched_reference(p: Any, hist: History, n: Any, local: Any, remote: Any) -> tuple:

@@ -23,14 +23,19 @@ def wave_end(p: Any, s: WaveState, local: Any, remote: Any, gain: Any, dt: float
     b = p.wave_impedance
     r = (2.0 * b) ** 0.5
     law = p.law
-    xsd = (r * remote.a1 - s.mom) / b
+    # x_sd = (√(2b) U − P)/b with P = ∫τ including this sample's τ, which depends on x_sd through
+    # the PD: solved together (implicit), so the port's integrals are exactly the port equations'
+    # and the slave end of the channel is passive in discrete time too
+    a = (r * remote.a1 - s.mom) / b
+    tau = ((law.kp * (a - local.x1) + law.kd * ((a - s.xsd) / dt - local.x2))
+           / (1.0 + (law.kp * dt + law.kd) / b))
+    xsd = a - tau * dt / b
     xsd_dot = (xsd - s.xsd) / dt
-    tau = law.kp * (xsd - local.x1) + law.kd * (xsd_dot - local.x2)
     _, w = wave_slave_port(b, remote.a0, tau)
     w_int = r * xsd - remote.a1
     u = gain * tau / law.force_coeff
     e = (xsd_dot * tau) * dt                          # energy out of the channel this sample
-    return WaveState(w, w_int, xsd, s.mom + tau * dt), u, (0.0 * e, e, 0.0 * e)
+    return WaveState(w, w_int, xsd, s.mom + tau * dt, s.v_int), u, (0.0 * e, e, 0.0 * e)
 
 
 def matched_reference(p: Any, hist: History, n: Any, local: Any, remote: Any) -> tuple:

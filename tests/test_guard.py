@@ -70,7 +70,8 @@ def first_trips(cfgs, side):
 CALM = [[f"estimator.kind={e}"] for e in ("dob", "asmo", "smado", "asmado")] + [
     ["link.delay_ms=10"], ["link.delay_ms=100"]] + [
     [f"bilateral.delay_mode={m}", "link.delay_ms=50"]
-    for m in ("tdpa", "predict", "filtered_tdpa", "matched")]
+    for m in ("tdpa", "predict", "filtered_tdpa", "matched")] + [
+    ["bilateral.delay_mode=wave", f"link.delay_ms={d}"] for d in (0, 10, 50)]
 
 
 def test_the_papers_experiment_and_the_delay_modes_never_trip_it_and_a_light_joint_does():
@@ -136,17 +137,3 @@ def feed_arrays(p, rows):
             why, n = w, i
     return why, n
 
-
-def test_the_wave_modes_trips_are_true_ones_and_no_impedance_removes_them():
-    """The guard's trips on the `wave` mode are not false: at zero delay the same runs with the
-    saturation lifted diverge, for an impedance ten times below and above the default too (so no
-    default impedance from the plant cures it); at 10 ms the default impedance is stable only
-    without the saturation, which turns it into the saturated limit cycle the guard stops."""
-    wave = ["bilateral.delay_mode=wave", "sim.duration_s=6"]
-    runs = [[f"bilateral.wave_impedance={b}", "link.delay_ms=0"] for b in (0.05, 0.5, 5.0)]
-    runs.append(["link.delay_ms=10"])
-    trips = first_trips([load_config(None, [*wave, *r]) for r in runs], "m")
-    free = run_batch([load_config(None, [*wave, *r, "bilateral.u_max=1e6"]) for r in runs])
-    for r, (trip, _), f in zip(runs, trips, free):
-        assert not math.isnan(trip), r                              # saturated: the guard trips
-        assert f.metrics["stable"] == (r == ["link.delay_ms=10"]), r  # unsaturated: diverges at 0

@@ -91,11 +91,12 @@ class WaveState(NamedTuple):
     w_int: Any   # its integral
     xsd: Any     # slave: desired position from the wave integral
     mom: Any     # slave: ∫τ_s dt
+    v_int: Any   # master: the wave integral received in the previous sample
 
 
 def wave_init(p: Any, like: Any) -> WaveState:
     z = _like(like)
-    return WaveState(z + 0.0, z + 0.0, z + 0.0, z + 0.0)
+    return WaveState(z + 0.0, z + 0.0, z + 0.0, z + 0.0, z + 0.0)
 
 
 def wave_aux(p: Any, role: Any, s: WaveState) -> tuple[Any, Any, Any]:
