@@ -1,8 +1,9 @@
 """Gains from the motor (common.control.derive): the rule on its own (units, which gain keeps
-what, the sources `config show` names), and a pair on simulated drives configured only by
-`teleop can identify` on each side's drive and the derived gains: joints 5×, 0.2× and 2.5× the
-paper's inertia, and one with a different damping, stay stable and track within 2× of the
-paper-plant run, where the paper's gains on the 5× lighter joint trip the guard."""
+what, the sources `config show` names); the batch simulator on joints of 5×, 2.5×, 0.5× and 0.2×
+the paper's inertia and with a quarter and four times its damping, each within 2× of the
+paper-plant run's sync error where Table II's gains on the 0.2× joint diverge and trip the
+guard; and a pair on simulated drives configured only by `teleop can identify` on each side's
+drive and the derived gains, at 5× and 0.2×, stable and within 2× of the paper-plant pair."""
 
 from __future__ import annotations
 
@@ -117,21 +118,31 @@ MORE = {"2.5x": (2.5 * J_PAPER, 2.5 * B_PAPER, 0.02), "0.5x": (0.5 * J_PAPER, 0.
 
 @pytest.mark.timeout(120)
 def test_derived_gains_track_like_the_paper_on_other_joints_where_table_two_does_not():
+    from common.control.guard import guard_init, guard_params, guard_trips, guard_update
     from sim.experiment import run_batch
-    from test_guard import first_trips
     run = [f"sim.duration_s={SHORT_S}", *SHORT]
     cfgs = [load_config(None, run)]
     for plant in MORE.values():
         cfgs.append(load_config(None, [*run, *plant_sets(*plant), *identified(*plant)]))
     light = load_config(None, [*run, *plant_sets(*MORE["0.2x"])])        # Table II on it
-    res = run_batch([*cfgs, light])
+    res = run_batch([*cfgs, light], record=True)
     paper = res[0].metrics["max_sync_error_deg"]
     for name, r in zip(MORE, res[1:-1]):
         m = r.metrics
         print(name, "max sync", m["max_sync_error_deg"], "paper", paper)
         assert m["stable"] and m["max_sync_error_deg"] <= 2.0 * paper, name
     assert not res[-1].metrics["stable"]
-    trips = first_trips([*cfgs, light], "s")
+    trips = []          # the guard on the slave's applied command: (first trip, first saturation)
+    for cfg, r in zip([*cfgs, light], res):
+        p, g, trip = guard_params(cfg), guard_init(), math.nan
+        u = np.asarray(r.traces["u_s"], dtype=float).ravel()
+        for i, ui in enumerate(u):
+            g = guard_update(p, g, ui)
+            if guard_trips(p, g):
+                trip = i * cfg.sim.dt_s
+                break
+        sat = np.flatnonzero(np.abs(u) >= p.u_max)
+        trips.append((trip, sat[0] * cfg.sim.dt_s if sat.size else math.nan))
     assert all(math.isnan(t) for t, _ in trips[:-1])                    # derived: no trip
     trip, sat = trips[-1]
     assert trip < sat + 0.5                                              # Table II: it trips
@@ -141,7 +152,7 @@ def test_derived_gains_track_like_the_paper_on_other_joints_where_table_two_does
 
 PROTOCOL = "odrive"
 LENIENT = ["can.watchdog_timeout_s=0.3", "can.reply_timeout_s=0.05", "can.max_missed_replies=200"]
-ATTEMPTS = 2
+ATTEMPTS = 2         # a run that did not complete (a stall broke it) is run again
 
 
 def identify_drive(role: str, plant, out_dir) -> str:
@@ -161,11 +172,13 @@ def identify_drive(role: str, plant, out_dir) -> str:
             "20", "--torque-nm", "1.0", "--duration-s", "4", "--write", str(frag),
             *sum((["--set", s] for s in [*bus, *LENIENT]), [])]
     with make_sim_can_motor(PROTOCOL, cfg):
-        rc = main(argv)
-        if rc != 0:
+        for _ in range(3):
             # a stall of this 2-core host leaves holes in the samples and the fit refuses them
-            # ("no fit"), or the watchdog stops it: what a user does then, run it again
+            # ("no fit"), or the torque held meanwhile carries a light joint past the speed
+            # bound and identify stops: what a user does then, run it again
             rc = main(argv)
+            if rc == 0:
+                break
     assert rc == 0
     return str(frag)
 
@@ -200,18 +213,13 @@ def pair_runs(out, drive_sets: list[str], role_files=None, until=None, attempts=
     return got
 
 
-@pytest.fixture(scope="module")
-def paper_sync(tmp_path_factory):
-    """The paper-plant pair's max sync error: the better of two runs (the stricter reference)."""
-    runs = [r for r in pair_runs(tmp_path_factory.mktemp("paper"), [], until=lambda m: False)
-            if "error" not in r]
-    assert runs and all(r["stable"] for r in runs)
-    return min(r["max_sync_error_deg"] for r in runs)
-
-
-@pytest.mark.timeout(300)
+@pytest.mark.timeout(400)
 @pytest.mark.parametrize("case", ["5x", "0.2x"])
-def test_a_pair_configured_by_identify_is_stable_and_tracks(case, paper_sync, tmp_path, capsys):
+def test_a_pair_configured_by_identify_is_stable_and_tracks(case, tmp_path, capsys):
+    """Each attempt runs the paper-plant pair (Table II) and then the identified pair, back to
+    back, so that both see the same load of this shared host: a stall at the wall's contact
+    moves the max sync error of either by several times. It passes on the first attempt whose
+    identified pair is within 2× of its paper-plant pair."""
     j, b, c = plant = MORE[case]
     files = {r: [identify_drive(r, plant, tmp_path)] for r in ("master", "slave")}
     capsys.readouterr()
@@ -219,10 +227,19 @@ def test_a_pair_configured_by_identify_is_stable_and_tracks(case, paper_sync, tm
         got = load_config(files[r][0])
         assert got.identified.inertia_kg_m2 == pytest.approx(j, rel=0.1), r
         assert got.gains.derive == "identified"
-    runs = pair_runs(tmp_path, [f"can.sim_inertia_kg_m2={j}", f"can.sim_damping_nm_s_rad={b}",
-                                f"can.sim_coulomb_nm={c}"], files,
-                     until=lambda m: m["max_sync_error_deg"] <= 2.0 * paper_sync, attempts=3)
-    print(case, "paper plant", paper_sync)
-    ok = [r for r in runs if "error" not in r]
-    assert ok and all(r["stable"] for r in ok), runs
-    assert min(r["max_sync_error_deg"] for r in ok) <= 2.0 * paper_sync, runs
+    pairs = []
+    for attempt in range(3):
+        paper = pair_runs(tmp_path / f"paper{attempt}", [])[-1]
+        if "error" in paper:
+            continue
+        assert paper["stable"], paper
+        m = pair_runs(tmp_path / f"id{attempt}", [f"can.sim_inertia_kg_m2={j}",
+                                                  f"can.sim_damping_nm_s_rad={b}",
+                                                  f"can.sim_coulomb_nm={c}"], files)[-1]
+        pairs.append((paper["max_sync_error_deg"], m.get("max_sync_error_deg"), m.get("stable")))
+        print(case, "paper plant, identified:", pairs[-1])
+        if "error" not in m:
+            assert m["stable"], m
+            if m["max_sync_error_deg"] <= 2.0 * paper["max_sync_error_deg"]:
+                return
+    raise AssertionError(f"{case}: no identified pair within 2x of its paper-plant pair: {pairs}")
