@@ -70,7 +70,8 @@ def first_trips(cfgs, side):
 CALM = [[f"estimator.kind={e}"] for e in ("dob", "asmo", "smado", "asmado")] + [
     ["link.delay_ms=10"], ["link.delay_ms=100"]] + [
     [f"bilateral.delay_mode={m}", "link.delay_ms=50"]
-    for m in ("tdpa", "predict", "filtered_tdpa", "matched")]
+    for m in ("tdpa", "predict", "filtered_tdpa", "matched")] + [
+    ["bilateral.delay_mode=wave", f"link.delay_ms={d}"] for d in (0, 10, 50)]
 
 
 def test_the_papers_experiment_and_the_delay_modes_never_trip_it_and_a_light_joint_does():
@@ -135,3 +136,4 @@ def feed_arrays(p, rows):
         if w and not why:
             why, n = w, i
     return why, n
+

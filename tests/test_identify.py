@@ -129,9 +129,11 @@ def test_identify_prints_a_fragment_that_loads(capsys, tmp_path):
     path = tmp_path / "motor.toml"
     path.write_text(frag)
     cfg = load_config(path)
-    # J = M · k_t · k_θ at the shipped scale
+    # [identified] in SI, and the nominal model derived from it: J = M · k_t · k_θ at the
+    # shipped scale
+    assert cfg.identified.inertia_kg_m2 == pytest.approx(PLANTS[2][0], rel=0.05)
+    assert cfg.gains.derive == "identified"
     assert cfg.nominal.mass * 0.1 * 180 / np.pi == pytest.approx(PLANTS[2][0], rel=0.05)
-    assert cfg.can.sim_inertia_kg_m2 == pytest.approx(PLANTS[2][0], rel=0.05)
 
 
 @pytest.mark.timeout(60)
@@ -183,3 +185,12 @@ def test_ctrl_c_stops_it_and_the_motor_is_off(capsys):
             th.join(timeout=15)
         assert seen == [True]                          # it was running when interrupted
         assert ends_disabled(d)
+
+
+def test_a_fit_far_from_the_probe_is_no_fit():
+    from common.motors.cli_identify import _check_against_probe
+    probe = ident.Probe(0.02, 0.1)
+    _check_against_probe(ident.Fit(0.07, 1.1, 0.02, 0.001, 50), probe)
+    for j in (4e-10, 0.5):
+        with pytest.raises(ValueError, match="not within 4× of the probe"):
+            _check_against_probe(ident.Fit(j, 1.1, 0.02, 0.001, 50), probe)
