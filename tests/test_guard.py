@@ -48,22 +48,21 @@ def test_the_guard_trips_on_saturation_and_on_a_limit_cycle_only_after_a_window(
     assert feed(off, [u_max] * 3 * win) == ("", None)
 
 
-def first_trips(cfgs, side):
+def first_trips(cfgs, res, side):
     """Per run: the time of the guard's first trip on `side`'s applied command, and of the
-    command's first saturation (nan where none)."""
-    res = run_batch(cfgs, record=True)
+    command's first saturation (nan where none). The guard steps over all runs at once (its
+    update takes arrays); the runs share their guard settings and period."""
+    p, dt = guard_params(cfgs[0]), cfgs[0].sim.dt_s
+    assert all(guard_params(c) == p and c.sim.dt_s == dt for c in cfgs)
+    u = np.stack([np.asarray(r.traces[f"u_{side}"], dtype=float).ravel() for r in res])
+    s, trip = guard_init(np.zeros(len(cfgs))), np.full(len(cfgs), math.nan)
+    for i in range(u.shape[1]):
+        s = guard_update(p, s, u[:, i])
+        trip[np.asarray(guard_trips(p, s)) & np.isnan(trip)] = i * dt
     out = []
-    for cfg, r in zip(cfgs, res):
-        p = guard_params(cfg)
-        u = np.asarray(r.traces[f"u_{side}"], dtype=float).ravel()
-        s, trip = guard_init(), math.nan
-        for i, ui in enumerate(u):
-            s = guard_update(p, s, ui)
-            if guard_trips(p, s):
-                trip = i * cfg.sim.dt_s
-                break
-        sat = np.flatnonzero(np.abs(u) >= p.u_max)
-        out.append((trip, sat[0] * cfg.sim.dt_s if sat.size else math.nan))
+    for k in range(len(cfgs)):
+        sat = np.flatnonzero(np.abs(u[k]) >= p.u_max)
+        out.append((trip[k], sat[0] * dt if sat.size else math.nan))
     return out
 
 
@@ -77,8 +76,9 @@ CALM = [[f"estimator.kind={e}"] for e in ("dob", "asmo", "smado", "asmado")] + [
 def test_the_papers_experiment_and_the_delay_modes_never_trip_it_and_a_light_joint_does():
     # 9 s: the operator's push from 4 s, the contact and the hold against the wall
     cfgs = [load_config(None, [*s, "sim.duration_s=9"]) for s in CALM + [LIGHT]]
+    res = run_batch(cfgs, record=True)
     for side in ("m", "s"):
-        got = first_trips(cfgs, side)
+        got = first_trips(cfgs, res, side)
         for sets, (trip, _) in zip(CALM, got[:-1]):
             assert math.isnan(trip), (sets, side, trip)
         trip, onset = got[-1]
