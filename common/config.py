@@ -477,6 +477,9 @@ class CanConfig:
                        "the caller's thread drains the bus in read() (no GIL hand-off per frame; "
                        "the background thread only runs the host watchdog)",
                        choices=("thread", "poll"))
+    udp_drop_own_frames: bool = fld(True, "udp_multicast: the kernel drops this bus's own "
+                                    "frames (python-can hands each back to its sender; "
+                                    "common/motors/udp_bus.py)")
     io_poll_max_frames: int = fld(64, "poll mode: at most this many frames are drained per read()",
                                   lo=1)
     io_watchdog_period_s: float = fld(0.005, "poll mode: the background thread checks the host "

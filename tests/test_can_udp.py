@@ -193,3 +193,47 @@ def test_one_drive_host_thread_answers_two_buses_like_two_drives(group):
         assert all(d.received > 500 for d in host.motors)
     finally:
         host.stop()
+
+
+def test_the_echo_free_bus_never_hears_itself_and_interoperates_with_python_can(group):
+    """Its own frames are dropped by the kernel; a plain python-can udp_multicast bus on the
+    group still sees them, and its frames reach the echo-free bus."""
+    from common.motors.driver import open_bus
+    from common.motors.udp_bus import EchoFreeUdpMulticastBus
+    grp, port = group
+    quiet = open_bus(udp_cfg(grp, port).can)
+    plain = can.Bus(interface="udp_multicast", channel=grp, port=port)
+    try:
+        assert isinstance(quiet, EchoFreeUdpMulticastBus)
+        for i in range(5):
+            quiet.send(can.Message(arbitration_id=0x100 + i, data=bytes([i] * 8),
+                                   is_extended_id=False), timeout=0.1)
+        plain.send(can.Message(arbitration_id=0x7, data=b"\x01\x02", is_extended_id=False))
+        heard = drain(plain, 0.3)
+        assert [(m.arbitration_id, bytes(m.data)) for m in heard] == \
+            [(0x100 + i, bytes([i] * 8)) for i in range(5)] + [(0x7, b"\x01\x02")]
+        got = drain(quiet, 0.3)
+        assert [(m.arbitration_id, bytes(m.data)) for m in got] == [(0x7, b"\x01\x02")]
+        classic = EchoFreeUdpMulticastBus(grp, port=port, fd=False)
+        try:
+            with pytest.raises(can.CanOperationError):
+                classic.send(can.Message(arbitration_id=1, data=bytes(12), is_fd=True))
+        finally:
+            classic.shutdown()
+    finally:
+        quiet.shutdown()
+        quiet.shutdown()                 # idempotent
+        plain.shutdown()
+
+
+def test_udp_drop_own_frames_off_gives_python_cans_bus_and_its_echo(group):
+    from common.motors.driver import open_bus
+    from common.motors.udp_bus import EchoFreeUdpMulticastBus
+    grp, port = group
+    bus = open_bus(udp_cfg(grp, port, udp_drop_own_frames=False).can)
+    try:
+        assert not isinstance(bus, EchoFreeUdpMulticastBus)
+        bus.send(can.Message(arbitration_id=0x55, data=bytes(8), is_extended_id=False))
+        assert [m.arbitration_id for m in drain(bus, 0.3)] == [0x55]
+    finally:
+        bus.shutdown()

@@ -96,6 +96,9 @@ def open_bus(c: CanConfig) -> can.BusABC:
         raise ConfigError(f"config key 'can.interface': {c.interface!r} is not a python-can "
                           f"interface; valid: {', '.join(valid)}")
     try:
+        if c.interface == "udp_multicast" and c.udp_drop_own_frames:
+            from common.motors.udp_bus import EchoFreeUdpMulticastBus
+            return EchoFreeUdpMulticastBus(c.channel, **bus_kwargs(c))
         return can.Bus(interface=c.interface, channel=c.channel, **bus_kwargs(c))
     except (can.CanError, OSError, ValueError, TypeError, ImportError, NotImplementedError) as err:
         raise ActuatorError(f"CAN bus {c.interface}:{c.channel} cannot be opened: "
