@@ -327,3 +327,20 @@ def test_poll_mode_receives_only_in_read_and_stops_safely_without_replies(kind):
 def test_io_mode_is_checked():
     with pytest.raises(ConfigError, match="io_mode"):
         can_cfg(io_mode="interrupt")
+
+
+def test_the_shared_clamp_and_send_checks():
+    """One helper for the single driver and the arm: direction and scale, clamp at ±max."""
+    from common.motors.driver import check_commandable, clamp_torque_nm
+    c = can_cfg(direction=-1, torque_nm_per_unit=0.5, max_torque_nm=2.0).can
+    assert clamp_torque_nm(c, 3.0) == (-1.5, False)
+    assert clamp_torque_nm(c, -4.0) == (2.0, False)          # exactly at the limit: not clamped
+    assert clamp_torque_nm(c, 5.0) == (-2.0, True)
+    assert clamp_torque_nm(c, -1e9) == (2.0, True)
+    check_commandable("m", "", True, "command(1.0)")
+    with pytest.raises(ActuatorError, match="^m: command\\(1.0\\) while disabled; call enable"):
+        check_commandable("m", "", False, "command(1.0)")
+    with pytest.raises(ActuatorError, match="^over-temperature$"):
+        check_commandable("m", "over-temperature", True, "command(1.0)")   # the fault wins
+    with pytest.raises(ActuatorError, match="^over-temperature$"):
+        check_commandable("m", "over-temperature", False, "command(1.0)")

@@ -33,8 +33,9 @@ from common.actuator import ActuatorBase
 from common.config import CanConfig, Config
 from common.errors import ActuatorError, ConfigError
 from common.motors import busload, mit
-from common.motors.driver import (NS, Unwrapper, _arrival_ns, bus_thread_priority, mit_profile,
-                                  mit_reply_id, open_bus, to_controller, to_message)
+from common.motors.driver import (NS, Unwrapper, _arrival_ns, bus_thread_priority,
+                                  check_commandable, clamp_torque_nm, mit_profile, mit_reply_id,
+                                  open_bus, to_controller, to_message)
 from common.motors.frame import Frame
 from common.runtime.histogram import CycleHistogram
 
@@ -394,17 +395,11 @@ class CanArm(ActuatorBase):
             raise ActuatorError(self._fault)
         frames = []
         for j in self.joints:
-            t_nm = j.c.direction * float(u[j.i]) * j.c.torque_nm_per_unit
-            if abs(t_nm) > j.c.max_torque_nm:
-                t_nm = math.copysign(j.c.max_torque_nm, t_nm)
-                self.clamped += 1
+            t_nm, clamped = clamp_torque_nm(j.c, float(u[j.i]))
+            self.clamped += clamped
             frames.append(j.torque_frame(t_nm))
         with self._send_lock:
-            if self._fault:
-                raise ActuatorError(self._fault)
-            if not self._enabled:
-                raise ActuatorError(f"{self.label}: command() while disabled; call enable() "
-                                    f"first")
+            check_commandable(self.label, self._fault, self._enabled, "command()")
             now = time.perf_counter_ns()
             with self._cond:
                 self._last_cmd_ns = now

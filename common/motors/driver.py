@@ -145,6 +145,24 @@ def to_drive(c: CanConfig, x_deg: float, v_deg_s: float, u: float) -> tuple[floa
             d * v_deg_s / c.position_deg_per_rad, d * u * c.torque_nm_per_unit)
 
 
+def clamp_torque_nm(c: CanConfig, u: float) -> tuple[float, bool]:
+    """The drive torque (N·m) for `u` force units, clamped to ±`can.max_torque_nm`, and whether
+    it was clamped (the single driver's and the arm's command path)."""
+    t_nm = c.direction * u * c.torque_nm_per_unit
+    if abs(t_nm) > c.max_torque_nm:
+        return math.copysign(c.max_torque_nm, t_nm), True
+    return t_nm, False
+
+
+def check_commandable(label: str, fault: str, enabled: bool, what: str) -> None:
+    """ActuatorError unless a command may go out: no safe stop, and enabled. The caller holds
+    its send lock, so a safe stop's disable frames are never overtaken by a command."""
+    if fault:
+        raise ActuatorError(fault)
+    if not enabled:
+        raise ActuatorError(f"{label}: {what} while disabled; call enable() first")
+
+
 class Unwrapper:
     """Counts wraps of a position confined to ±half_span (MIT: ±P_MAX)."""
 
@@ -254,18 +272,12 @@ class CanMotor(ActuatorBase):
         if not math.isfinite(u):
             self._trip(f"{self.label}: non-finite command {u!r}")
             raise ActuatorError(self._fault)
-        t_nm = self.c.direction * u * self.c.torque_nm_per_unit
-        lim = self.c.max_torque_nm
-        if abs(t_nm) > lim:
-            t_nm = math.copysign(lim, t_nm)
+        t_nm, clamped = clamp_torque_nm(self.c, u)
+        if clamped:
             self.counters["clamped"] += 1
         frames = self._torque_frames(t_nm)
         with self._send_lock:
-            if self._fault:
-                raise ActuatorError(self._fault)
-            if not self._enabled:
-                raise ActuatorError(f"{self.label}: command({u!r}) while disabled; call "
-                                    f"enable() first")
+            check_commandable(self.label, self._fault, self._enabled, f"command({u!r})")
             now = time.perf_counter_ns()
             with self._cond:
                 self._last_cmd_ns = now
