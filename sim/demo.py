@@ -205,7 +205,8 @@ def _can_info(cfg: Config, pair: dict) -> dict:
     lead = operator_clock_lead_s(read_log(pair["logs"]["master"]), read_log(pair["truth"]["master"]))
     return {"protocol": cfg.actuator.kind, "bus": pair["bus"], "cycle_us": cyc,
             "counters": {r: {k: a.get(k) for k in ("sent", "replies", "missed", "bus_errors",
-                                                   "clamped", "fault")} for r, a in act.items()},
+                                                   "clamped", "foreign", "fault")}
+                         for r, a in act.items()},
             "measurement_age_ms": {r: a * 1e3 for r, a in ages.items()},
             "measurement_age_samples": {r: max(0, int(round(a / dt))) for r, a in ages.items()},
             "operator_clock_lead_s": lead, "truth": pair["truth"]}

@@ -32,7 +32,11 @@ def last_enabled(trace_path) -> list[int]:
     return [int(v) for v in tr["enabled"][-3:]]
 
 
-ATTEMPTS = 3      # 9-s runs per protocol at most: this 2-CPU VM stalls a process now and then
+# 9-s runs per protocol at most. The pair is three busy processes (two sides, the drives) on a
+# 2-CPU machine that other jobs share; when they oversubscribe it the loops overrun and a run can
+# leave the 25 % band. This test is a smoke test of the whole chain, not the issue's figure
+# ("within 25 % in 9 of 10 runs"): that is measured by repeated runs, see docs/results.md.
+ATTEMPTS = 3
 
 
 def within_25(r: dict) -> bool:
@@ -44,8 +48,8 @@ def within_25(r: dict) -> bool:
 @pytest.fixture(scope="module", params=["odrive", "mit"])
 def can_run(request, tmp_path_factory):
     """9-s runs over CAN per protocol (shared by the tests below), until one comes within 25 %
-    of the simulated-plant run or ATTEMPTS are used; every attempt is printed, none hidden (a
-    long VM stall breaks a run: a side's link seconds late, or a safe stop at the contact)."""
+    of the simulated-plant run or ATTEMPTS are used; every attempt is printed and is in the
+    failure message, none hidden. The tests below check the last run."""
     protocol = request.param
     attempts = []
     r = None
@@ -95,6 +99,8 @@ def test_can_pair_runs_the_experiment_and_measures_every_cycle(can_run):
         assert can["cycle_us"][role]["n"] >= 0.95 * lp["ticks"] - 400   # ticks before enable
         assert can["cycle_us"][role]["p50_us"] <= can["cycle_us"][role]["max_us"]
         assert can["counters"][role]["fault"] == ""
+        # udp_multicast's echo of the side's own frames is dropped in the kernel, not received
+        assert can["counters"][role]["foreign"] == 0
         assert last_enabled(pair["truth"][role])[-1] == 0  # the drive saw the disable frame
     # the reference runs at the Zenoh age; the bound beside it adds the CAN measurement age
     for d in ("m2s", "s2m"):
@@ -102,9 +108,11 @@ def test_can_pair_runs_the_experiment_and_measures_every_cycle(can_run):
         assert r["link"]["delay_samples_with_can_age"][d] == r["link"]["zenoh_delay_samples"][d] + 1
 
 
-def test_can_pair_matches_the_simulated_plant_run(can_run):
-    """Within 25 % of the simulated-plant run (the in-process simulator at the measured Zenoh
-    delay) in at least one of ATTEMPTS runs; on this VM 5 of 6 single DOB runs were."""
+def test_can_pair_comes_within_25_percent_of_the_simulated_plant_run_in_one_of_three(can_run):
+    """At least one of ATTEMPTS runs within 25 % of the simulated-plant run (the in-process
+    simulator at the measured Zenoh delay). What fails it: a pair that does not reproduce the
+    simulator (wrong scaling, measurement age or truth), or one that cannot keep its 1 kHz cycle
+    on this machine three times in a row."""
     cfg, pair, r, attempts = can_run
     assert within_25(r), attempts
 
