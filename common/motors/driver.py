@@ -277,7 +277,8 @@ class CanMotor(ActuatorBase):
             self.counters["clamped"] += 1
         frames = self._torque_frames(t_nm)
         with self._send_lock:
-            check_commandable(self.label, self._fault, self._enabled, f"command({u!r})")
+            if self._fault or not self._enabled:    # the message is built only when it raises
+                check_commandable(self.label, self._fault, self._enabled, f"command({u!r})")
             now = time.perf_counter_ns()
             with self._cond:
                 self._last_cmd_ns = now

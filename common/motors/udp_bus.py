@@ -66,8 +66,10 @@ class EchoFreeUdpMulticastBus(UdpMulticastBus):
         except OSError as err:
             self._tx.close()
             super().shutdown()
-            raise can.CanInitializationError(f"udp_multicast {channel}: cannot set up the "
-                                             f"sending socket or its echo filter: {err}") from err
+            raise can.CanInitializationError(
+                f"udp_multicast {channel}: cannot set up the sending socket or its echo filter "
+                f"({err}); set can.udp_drop_own_frames = false for python-can's bus as is"
+            ) from err
         self._dest = (mc.group, mc.port)
         self._tx_timeout: float | None = None
 
