@@ -136,11 +136,11 @@ def test_stats_reset_and_received_fields():
     with inproc_pair(cfg_of("link.session=\"r\"")) as (m, s):
         assert s.newest(now_ns=0) is None
         s.publish(Packet(0.0, 0.0, 0.0), now_ns=0)   # pairs: the master then echoes its epoch
-        m.publish(Packet(1.0, 2.0, 3.0, 4.0, 5.0, 6.0), flags=5, now_ns=1 * MS)
+        m.publish(Packet(1.0, 2.0, 3.0, 4.0, 5.0, 6.0), flags=3, now_ns=1 * MS)  # safe, timeout
         r = s.newest(now_ns=3 * MS)
         assert isinstance(r, Received)
         assert (r.packet, r.seq, r.send_ns, r.flags) == (Packet(1.0, 2.0, 3.0, 4.0, 5.0, 6.0), 1,
-                                                         1 * MS, 5)
+                                                         1 * MS, 3)
         assert r.age_s == pytest.approx(0.002)
         assert s.stats(reset=True)["rx"] == 1
         assert s.stats()["rx"] == 0
