@@ -152,6 +152,8 @@ def test_derived_gains_track_like_the_paper_on_other_joints_where_table_two_does
 
 PROTOCOL = "odrive"
 LENIENT = ["can.watchdog_timeout_s=0.3", "can.reply_timeout_s=0.05", "can.max_missed_replies=200"]
+# a pair is compared only on runs whose loops each missed at most 2.5 % of their deadlines
+MAX_MISSED = int(0.025 * SHORT_S / Config().runtime.period_s)
 ATTEMPTS = 2         # a run that did not complete (a stall broke it) is run again
 
 
@@ -227,7 +229,7 @@ def test_a_pair_configured_by_identify_is_stable_and_tracks(case, tmp_path, caps
         got = load_config(files[r][0])
         assert got.identified.inertia_kg_m2 == pytest.approx(j, rel=0.1), r
         assert got.gains.derive == "identified"
-    pairs = []
+    pairs, unjudged = [], []
     for attempt in range(3):
         paper = pair_runs(tmp_path / f"paper{attempt}", [])[-1]
         if "error" in paper:
@@ -236,10 +238,23 @@ def test_a_pair_configured_by_identify_is_stable_and_tracks(case, tmp_path, caps
         m = pair_runs(tmp_path / f"id{attempt}", [f"can.sim_inertia_kg_m2={j}",
                                                   f"can.sim_damping_nm_s_rad={b}",
                                                   f"can.sim_coulomb_nm={c}"], files)[-1]
-        pairs.append((paper["max_sync_error_deg"], m.get("max_sync_error_deg"), m.get("stable")))
-        print(case, "paper plant, identified:", pairs[-1])
-        if "error" not in m:
-            assert m["stable"], m
-            if m["max_sync_error_deg"] <= 2.0 * paper["max_sync_error_deg"]:
-                return
-    raise AssertionError(f"{case}: no identified pair within 2x of its paper-plant pair: {pairs}")
+        print(case, "paper plant, identified:", paper["max_sync_error_deg"],
+              m.get("max_sync_error_deg"), m.get("stable"), m.get("overruns"))
+        if "error" in m:
+            continue
+        assert m["stable"], m
+        missed = max(*paper["overruns"].values(), *m["overruns"].values())
+        if missed > MAX_MISSED:
+            # the drive holds its last torque over a missed deadline: on the 0.2x joint that
+            # moves it 5x as far as on the paper's, so a loaded host's stalls, not the gains,
+            # would be compared
+            unjudged.append((paper["max_sync_error_deg"], m["max_sync_error_deg"], missed))
+            continue
+        pairs.append((paper["max_sync_error_deg"], m["max_sync_error_deg"]))
+        if m["max_sync_error_deg"] <= 2.0 * paper["max_sync_error_deg"]:
+            return
+    if not pairs:
+        pytest.skip(f"{case}: every attempt missed more than {MAX_MISSED} deadlines of a loop "
+                    f"(paper, identified max sync, missed): {unjudged}")
+    raise AssertionError(f"{case}: no identified pair within 2x of its paper-plant pair: {pairs}; "
+                         f"not judged (too many missed deadlines): {unjudged}")
