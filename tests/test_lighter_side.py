@@ -168,7 +168,7 @@ def test_the_guard_on_a_float_says_what_it_says_on_a_one_joint_array():
 
     import numpy as np
 
-    from common.control.guard import guard_init, guard_params, guard_step
+    from common.control.guard import guard_init, guard_params, guard_step, guard_trips
     cfg = load_config(None, [])
     p = guard_params(cfg)
     u_max, win = cfg.bilateral.u_max, p.arm_ticks
@@ -184,20 +184,35 @@ def test_the_guard_on_a_float_says_what_it_says_on_a_one_joint_array():
                     trips.append((i, why))
             got.append(trips[:3])
         assert got[0] == got[1]
-    # an arm: the early return for joints all under their thresholds changes no trip either
+    # an arm: the early return for joints all under their thresholds changes no trip, and a
+    # NaN joint is a trip of its own, at once, that never hides another joint's
     arm = np.stack([0.2 * u_max * np.sin(2 * math.pi * 0.5 * t),
                     0.9 * u_max * np.sign(np.sin(2 * math.pi * 30 * t)),
-                    np.full(t.size, math.nan)], axis=1)
-    for cols in ([0], [0, 1], [0, 2], [0, 1, 2]):
+                    np.where(t >= t[win // 2], math.nan, 0.0)], axis=1)
+    for cols in ([0], [0, 1], [0, 2], [0, 1, 2], [2, 1]):
         s, trips = guard_init(), []
         for i, u in enumerate(arm[:, cols]):
             s, why = guard_step(p, s, u)
             if why:
-                trips.append(i)
-        # joint 1 oscillates: a trip once a window has passed; with a NaN joint beside it the
-        # array path's np.max/np.argmax pick the NaN and say nothing, with or without the
-        # early return (a non-finite command is the actuator's fault, FAULT_BAD_COMMAND)
-        assert bool(trips) == (cols == [0, 1]), cols
+                trips.append((i, why))
+            assert bool(why) == bool(guard_trips(p, s).any()), (cols, i)
+        nan_at = cols.index(2) if 2 in cols else None
+        osc_at = cols.index(1) if 1 in cols else None
+        if nan_at is None and osc_at is None:
+            assert trips == []
+            continue
+        first = win // 2 if nan_at is not None else win - 1
+        assert trips[0][0] == first, cols
+        for i, why in trips[:3]:
+            assert (f"joint {nan_at}'s measures are not a number" in why) == (nan_at is not None)
+            # the oscillating joint is named once the guard is armed, beside the NaN one
+            assert (f"guard (joint {osc_at}): the command oscillates" in why) == \
+                (osc_at is not None and i >= win - 1), (cols, i, why)
+        if osc_at is not None:
+            assert any(i >= win - 1 and f"(joint {osc_at})" in why for i, why in trips), cols
+    # one joint: NaN is a trip too, worded without a joint
+    s, why = guard_step(p, guard_init(), math.nan)
+    assert why == "instability guard: the measures are not a number (a non-finite command)"
 
 
 def test_the_links_encoder_writes_the_bytes_encode_writes():

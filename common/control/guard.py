@@ -92,14 +92,18 @@ def oscillation(p: GuardParams, s: GuardState) -> Any:
 
 
 def guard_trips(p: GuardParams, s: GuardState) -> Any:
-    """Whether the measures are past their thresholds (a bool, or a mask on arrays)."""
+    """Whether the measures are past their thresholds, or not a number (armed or not, as in
+    `guard_step`): a bool, or a mask on arrays."""
     armed = s.n >= p.arm_ticks
-    return armed & ((s.sat > p.saturation_fraction) | (oscillation(p, s) > p.oscillation_fraction))
+    osc = oscillation(p, s)
+    return (armed & ((s.sat > p.saturation_fraction) | (osc > p.oscillation_fraction))) | (osc != osc)
 
 
 def guard_step(p: GuardParams, s: GuardState, u: Any) -> tuple[GuardState, str]:
     """One tick of the guard on the applied command `u` (a float, or an arm's array over its
-    joints: the worst joint speaks): (state, "" or why it trips)."""
+    joints): (state, "" or why it trips). A measure that is not a number (a NaN command got
+    into the running averages, where it stays) is a trip of its own, armed or not: it says
+    nothing about the window, and compared with a threshold it would pass as under it."""
     if not p.enabled:
         return s, ""
     scalar = isinstance(u, float)
@@ -107,27 +111,57 @@ def guard_step(p: GuardParams, s: GuardState, u: Any) -> tuple[GuardState, str]:
         u = np.asarray(u, dtype=float)
     s = guard_update(p, s, u)
     if s.n < p.arm_ticks:
-        return s, ""
+        # hp2 is NaN whenever sat is (both average every command); on one joint's floats a
+        # NaN is the only value unequal to itself
+        if scalar:
+            if s.hp2 == s.hp2:
+                return s, ""
+        elif not np.isnan(s.hp2.sum()):
+            return s, ""
+        return s, _reasons(p, s, armed=False)
     # every tick: all joints clearly under both thresholds, said in as few numpy calls as can
     # say it (on one joint's floats, none: np.max and np.argmax on a 0-d array cost most of
-    # this step); anything else, a NaN included, takes the path below that names the joint
+    # this step); anything else, a NaN included (max and comparisons pass it on as NaN, and
+    # NaN <= x is false), takes the path below that names the joint
     if scalar:
         if s.sat <= p.saturation_fraction and oscillation(p, s) <= p.oscillation_fraction:
             return s, ""
     elif s.sat.max() <= p.saturation_fraction and \
             oscillation(p, s).max() <= p.oscillation_fraction:
         return s, ""
-    sat = float(np.max(s.sat))
-    if sat > p.saturation_fraction:
-        return s, (f"instability guard: the command was saturated (|u| >= {p.u_max:g}) "
-                   f"{sat:.0%} of the last {p.window_s:g} s (runtime.guard_saturation_fraction "
-                   f"{p.saturation_fraction:g})")
-    osc_all = np.asarray(oscillation(p, s))
-    j = int(np.argmax(osc_all))
-    osc = float(osc_all.flat[j])
-    if osc > p.oscillation_fraction:
-        rms, zc = (float(np.asarray(v).flat[j if np.ndim(v) else 0]) for v in (s.hp2 ** 0.5, s.zc))
-        return s, (f"instability guard: the command oscillates (rms {rms:.3g} = "
-                   f"{osc:.2f} u_max, {zc / p.a:.0f} sign changes in the last {p.window_s:g} s; "
-                   f"runtime.guard_oscillation_fraction {p.oscillation_fraction:g})")
-    return s, ""
+    return s, _reasons(p, s, armed=True)
+
+
+def _reasons(p: GuardParams, s: GuardState, armed: bool) -> str:
+    """Every trip of this tick, joined: the joints whose measures are not a number first, then
+    the worst finite joint's saturation or oscillation (so a NaN joint never hides another
+    joint's trip). On an arm each names its joint; a one-joint side says what it always did."""
+    sat_all = np.atleast_1d(np.asarray(s.sat, dtype=float))
+    osc_all = np.atleast_1d(np.asarray(oscillation(p, s), dtype=float))
+    sat_all, osc_all = np.broadcast_arrays(sat_all, osc_all)
+    arm = sat_all.size > 1
+    at = (lambda j: f" (joint {j})") if arm else (lambda j: "")
+    nan = np.isnan(sat_all) | np.isnan(osc_all)
+    why = [f"instability guard: joint {j}'s measures are not a number (a non-finite command)"
+           if arm else "instability guard: the measures are not a number (a non-finite command)"
+           for j in np.flatnonzero(nan).tolist()]
+    if armed:
+        sat_f = np.where(nan, -np.inf, sat_all)
+        j = int(np.argmax(sat_f))
+        sat = float(sat_f[j])
+        if sat > p.saturation_fraction:
+            why.append(f"instability guard{at(j)}: the command was saturated (|u| >= {p.u_max:g}) "
+                       f"{sat:.0%} of the last {p.window_s:g} s (runtime.guard_saturation_fraction "
+                       f"{p.saturation_fraction:g})")
+        else:
+            osc_f = np.where(nan, -np.inf, osc_all)
+            j = int(np.argmax(osc_f))
+            osc = float(osc_f[j])
+            if osc > p.oscillation_fraction:
+                rms, zc = (float(np.broadcast_to(np.asarray(v, dtype=float), sat_all.shape)[j])
+                           for v in (s.hp2 ** 0.5, s.zc))
+                why.append(f"instability guard{at(j)}: the command oscillates (rms {rms:.3g} = "
+                           f"{osc:.2f} u_max, {zc / p.a:.0f} sign changes in the last "
+                           f"{p.window_s:g} s; runtime.guard_oscillation_fraction "
+                           f"{p.oscillation_fraction:g})")
+    return "; ".join(why)
