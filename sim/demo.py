@@ -328,6 +328,7 @@ def summarize_arm(cfg: Config, pair: dict, out: Path) -> dict:
             "link": {"one_way_delay_ms": delays, "delay_samples_used_in_process": samples,
                      "link_lost_events": lost,
                      "loss": {r: s.get("link", {}).get("loss") for r, s in pair["summaries"].items()}},
+            "cpu": pair.get("cpu", {}),
             "files": {"master_log": str(pair["logs"]["master"]),
                       "slave_log": str(pair["logs"]["slave"]), "plot": str(plot)}}
 
@@ -344,6 +345,10 @@ def print_arm(cfg: Config, result: dict) -> None:
     for role, lp in result["loop"].items():
         print(f"{role} loop: {lp['overruns']} overruns in {lp['ticks']} ticks, compute p50/p99 "
               f"{lp['compute_us']['p50']:.0f}/{lp['compute_us']['p99']:.0f} µs")
+    cpu = result.get("cpu", {})
+    if "master" in cpu and "slave" in cpu:
+        print(f"CPU in steady state (fractions of one core): master {cpu['master']:.2f}, "
+              f"slave {cpu['slave']:.2f}")
     print(f"logs: {result['files']['master_log']} {result['files']['slave_log']}\n"
           f"plot: {result['files']['plot']}")
 

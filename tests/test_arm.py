@@ -174,6 +174,8 @@ def test_two_processes_drive_an_arm_and_log_every_joint(tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
     d = json.loads(r.stdout)
     assert d["joints"] == 2 and len(d["per_joint"]) == 2
+    # each side's CPU in steady state, as the one-joint demo gives it
+    assert all(0.0 < d["cpu"][r] < 2.0 for r in ("master", "slave")), d.get("cpu")
     for j in d["per_joint"]:
         two, inp = j["two_process"], j["in_process"]
         assert two["stable"] and inp["stable"]
