@@ -43,10 +43,25 @@ class SimActuator(ActuatorBase):
         self.u = 0.0
         self.ms = measure_init(self.mp, self.x, self.v)
         self.ms, self.x1, self.x2 = measure(self.mp, self.ms, self.x, self.v, self.dt)
+        # the operator's target by time: RK4 asks for each sub-step's midpoint twice and for
+        # the end of one sub-step as the start of the next, and `truth` for the period's end
+        # (at eight joints the profile's evaluations were a third of the plant's cost)
+        self._targets: dict[float, tuple] = {}
+        self._force = self._operator_force if role == "master" else self._wall_force
+        self._force_held = lambda x, v, t: self._force(x, v, 0.0)
 
-    def _force(self, x: float, v: float, t: float) -> float:
-        if self.role == "master":
-            return operator_force(self.op, x, v, t)
+    def _target(self, t: float) -> tuple:
+        hit = self._targets.get(t)
+        if hit is None:
+            if len(self._targets) >= 8:       # one period's times, and the last one's end
+                self._targets.clear()
+            hit = self._targets[t] = operator_target(self.op, t)
+        return hit
+
+    def _operator_force(self, x: float, v: float, t: float) -> float:
+        return operator_force(self.op, x, v, t, self._target(t))
+
+    def _wall_force(self, x: float, v: float, t: float) -> float:
         return wall_force(self.wp, x, v)
 
     def start_experiment(self) -> None:
@@ -75,7 +90,7 @@ class SimActuator(ActuatorBase):
             t0 = self.t
             dt = self.dt if self.clock_running else 0.0
             # before the experiment starts the profile time stays at 0 but the plant still moves
-            force = self._force if self.clock_running else (lambda x, v, t: self._force(x, v, 0.0))
+            force = self._force if self.clock_running else self._force_held
             self.x, self.v = integrate(self.pp, self.x, self.v, float(self.u), force, t0, self.dt,
                                        self.substeps, self.method)
             self.t = t0 + dt
@@ -83,7 +98,7 @@ class SimActuator(ActuatorBase):
 
     def truth(self) -> dict[str, float]:
         t = self.t
-        xh = operator_target(self.op, t)[1] if self.role == "master" else math.nan
+        xh = self._target(t)[1] if self.role == "master" else math.nan
         return {"x": self.x, "v": self.v, "f_ext": float(self._force(self.x, self.v, t)),
                 "x_h": float(xh), "t": t}
 

@@ -92,9 +92,11 @@ def _operator_profile(p: OperatorParams, t: float) -> tuple[Any, Any]:
     return 0.0, 0.0
 
 
-def operator_force(p: OperatorParams, x: Any, v: Any, t: float) -> Any:
-    """T_f(m) of (43): K_h (x_h − x) − D_h v while the operator acts, else 0."""
-    active, x_h = operator_target(p, t)
+def operator_force(p: OperatorParams, x: Any, v: Any, t: float,
+                   target: tuple[Any, Any] | None = None) -> Any:
+    """T_f(m) of (43): K_h (x_h − x) − D_h v while the operator acts, else 0; `target`: the
+    `operator_target(p, t)` a caller already has (an integrator asks for one t several times)."""
+    active, x_h = operator_target(p, t) if target is None else target
     return active * (p.stiffness * (x_h - x) - p.damping * v)
 
 
