@@ -10,7 +10,7 @@ import threading
 import pytest
 
 from common.config import load_config
-from common.control.delay_modes import CHUNK, Chunks, _ring_get, _ring_put, history_init
+from common.control.delay_modes import CHUNK, Chunks, RowChunks, _ring_get, _ring_put, history_init
 from common.log.mcaplog import McapSink, read_log
 from common.runtime.cpu import by_name, name_this_thread, process_cpu_s, thread_cpu_s
 from common.runtime.pacer import WAKE_MIN_NS, Pacer
@@ -30,6 +30,35 @@ def test_chunked_ring_reads_back_what_a_flat_ring_holds(size):
         k = float(rng.randrange(0, 5000))
         assert _ring_get(chunked, k) == _ring_get(flat, k)
     assert [_ring_get(chunked, float(i)) for i in range(size)] == list(flat)
+
+
+@pytest.mark.parametrize("size", [1, CHUNK, CHUNK + 1, 501])
+def test_an_arms_ring_of_row_chunks_reads_back_what_one_array_holds(size):
+    import numpy as np
+    rng = np.random.default_rng(size)
+    cols = 8
+    rows = history_init(size, np.zeros(cols)).x1
+    assert type(rows) is RowChunks
+    flat = np.zeros((size, cols))
+    idx = np.arange(cols)
+    for t in range(300):
+        # the joints' counters together (the arm's case), or apart (any other use)
+        n = np.full(cols, float(t)) if t % 3 else rng.integers(0, 5000, cols).astype(float)
+        x = rng.uniform(-1e3, 1e3, cols) if t % 5 else float(t)
+        before = rows
+        kept = [_ring_get(before, np.full(cols, float(i))).copy() for i in range(size)]
+        rows = _ring_put(rows, n, x)
+        flat = flat.copy()
+        flat[(n.astype(np.int64) % size) + 0 * idx, idx] = x
+        # the old ring is as it was
+        assert all(np.array_equal(_ring_get(before, np.full(cols, float(i))), kept[i])
+                   for i in range(size))
+        for k in (np.full(cols, float(rng.integers(0, 5000))), rng.integers(0, 5000, cols) * 1.0,
+                  float(rng.integers(0, 5000))):
+            want = flat[(np.asarray(k, dtype=np.int64) % size) + 0 * idx, idx]
+            np.testing.assert_array_equal(_ring_get(rows, k), want)
+    np.testing.assert_array_equal(
+        np.array([_ring_get(rows, np.full(cols, float(i))) for i in range(size)]), flat)
 
 
 def test_a_ring_write_leaves_the_old_ring_as_it_was():

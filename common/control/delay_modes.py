@@ -223,8 +223,9 @@ def filtered_tdpa_command(p: Any, role: Any, s: FilteredTdpaState, local: Any, r
 # -- matched: delay-matched position error on the master, filtered_tdpa's force channel ----------
 
 class History(NamedTuple):
-    """A ring of a side's own recent (x1, x2), indexed by sample counter; a tuple of floats on the
-    real-time path, an (R, batch) array in the simulator (copied on write: the state stays pure)."""
+    """A ring of a side's own recent (x1, x2), indexed by sample counter: `Chunks` of floats on
+    the real-time path, `RowChunks` for an arm, an (R, batch) array in the simulator (copied on
+    write: the state stays pure)."""
     x1: Any
     x2: Any
 
@@ -239,11 +240,27 @@ class Chunks(NamedTuple):
 CHUNK = 32
 
 
+class RowChunks(NamedTuple):
+    """A ring of `size` rows (an arm's joints) as a tuple of (CHUNK, columns) arrays: a write
+    copies one chunk and the outer tuple instead of the whole ring, which at 500 samples of 8
+    joints was the costliest line of an arm's step; the ring stays immutable. Wider rings (a
+    batch of runs) stay one array, whose per-column reads a tuple of chunks would slow."""
+    size: int
+    chunks: tuple
+
+
+ROW_CHUNKS_MAX_COLUMNS = 64
+
+
 def history_init(size: int, like: Any) -> History:
     if type(like) is float:
         z = Chunks(size, ((0.0,) * CHUNK,) * -(-size // CHUNK))
         return History(z, z)
     import numpy as np
+    if np.ndim(like) == 1 and np.size(like) <= ROW_CHUNKS_MAX_COLUMNS:
+        zc = np.zeros((CHUNK, np.size(like)))
+        r = RowChunks(size, (zc,) * -(-size // CHUNK))     # shared: a write copies its chunk
+        return History(r, r)
     z = np.zeros((size,) + np.shape(like))
     return History(z, z.copy())
 
@@ -258,10 +275,40 @@ def _ring_put(ring: Any, n: Any, x: Any) -> Any:
         i = int(n) % len(ring)
         return ring[:i] + (x,) + ring[i + 1:]
     import numpy as np
+    if type(ring) is RowChunks:
+        chunks = ring.chunks
+        i = _one_index(n, ring.size)
+        if i is not None:
+            c, o = divmod(i, CHUNK)
+            new = chunks[c].copy()
+            new[o] = x
+            return RowChunks(ring.size, chunks[:c] + (new,) + chunks[c + 1:])
+        out = list(chunks)
+        copied: set = set()
+        xs = np.broadcast_to(x, chunks[0].shape[1:])
+        for j, i in enumerate((np.asarray(n, dtype=np.int64) % ring.size).tolist()):
+            c, o = divmod(i, CHUNK)
+            if c not in copied:
+                copied.add(c)
+                out[c] = out[c].copy()
+            out[c][o, j] = xs[j]
+        return RowChunks(ring.size, tuple(out))
     out = ring.copy()
     cols = np.arange(ring.shape[1])
     out[(np.asarray(n, dtype=np.int64) % ring.shape[0]) + 0 * cols, cols] = x
     return out
+
+
+def _one_index(n: Any, size: int) -> int | None:
+    """The ring index of a sample counter that is one finite number for every column (an arm's
+    joints count together), else None."""
+    if getattr(n, "ndim", 0) == 0:
+        v = float(n)
+    elif n.ndim == 1 and (n == n.flat[0]).all():
+        v = float(n.flat[0])
+    else:
+        return None
+    return int(v) % size if math.isfinite(v) else None
 
 
 def _ring_get(ring: Any, k: Any) -> Any:
@@ -271,6 +318,12 @@ def _ring_get(ring: Any, k: Any) -> Any:
     if type(ring) is tuple:
         return ring[int(k) % len(ring)]
     import numpy as np
+    if type(ring) is RowChunks:
+        i = _one_index(k, ring.size)
+        if i is not None:
+            return ring.chunks[i // CHUNK][i % CHUNK]      # a view: chunks are never written
+        idx = (np.asarray(k, dtype=np.int64) % ring.size).tolist()
+        return np.array([ring.chunks[i // CHUNK][i % CHUNK, j] for j, i in enumerate(idx)])
     cols = np.arange(ring.shape[1])
     return ring[(np.asarray(k, dtype=np.int64) % ring.shape[0]) + 0 * cols, cols]
 
@@ -279,7 +332,7 @@ def history_lookup(h: History, n: Any, k: Any, x1_now: Any, x2_now: Any) -> tupl
     """Own (x1, x2) of sample k, with the ring already holding sample n: the current values for
     k ≥ n (or no echo yet), the oldest kept sample for k older than the ring."""
     _, clip, select = _ops(x1_now)
-    size = h.x1.size if type(h.x1) is Chunks else (
+    size = h.x1.size if type(h.x1) in (Chunks, RowChunks) else (
         len(h.x1) if type(h.x1) is tuple else h.x1.shape[0])
     kk = clip(k, n - (size - 1), n)
     x1 = _ring_get(h.x1, kk)
