@@ -253,7 +253,8 @@ def test_the_links_encoder_writes_the_bytes_encode_writes():
     for k in (key, None):
         enc = wire.Encoder("slave", 77, k)
         for pk in (Packet(1.0, -2.5, 3.0, 0.1, 0.2, 0.3), Packet(np.float64(1.5), 2, 3.0),
-                   Packet(np.arange(3.0), np.ones(3), 2.0)):
+                   Packet(np.arange(3.0), np.ones(3), 2.0),
+                   Packet(*np.linspace(-4.0, 4.0, 48).reshape(6, 8)), Packet(np.zeros(3), 1.0, 2.0)):
             for seq in (1, 2):          # the reused buffer holds nothing of the last message
                 fields = (seq, 10**12 + seq, 4, 10**11, 1000, pk, 7, 10**15, 10**14)
                 want = wire.encode(wire.Message("slave", 77, seq, 10**12 + seq, 4, 10**11, 1000,

@@ -204,16 +204,37 @@ class Encoder:
         self._tagger = Tagger(key)
         self._buf = bytearray(SIZE)
         self._body = memoryview(self._buf)[:_BODY.size]
+        self._arm: tuple | None = None      # (joints, buffer, body view, values view) of an arm
+
+    def _arm_buffer(self, n: int) -> tuple:
+        """An arm's reused buffer, its body and its (6, n) values in place (a session's joint
+        count is fixed, so it is made once)."""
+        if self._arm is None or self._arm[0] != n:
+            nb = _body(n).size                  # checks the count
+            buf = bytearray(nb + MAC_SIZE)
+            vals = np.ndarray((6, n), dtype="<f8", buffer=buf, offset=_HEAD.size)
+            self._arm = (n, buf, memoryview(buf)[:nb], vals)
+        return self._arm
+
+    def _encode_arm(self, seq: int, send_ns: int, echo_seq: int, echo_send_ns: int,
+                    hold_ns: int, packet: Packet, flags: int, epoch: int, echo_epoch: int
+                    ) -> bytes:
+        _, buf, body, vals = self._arm_buffer(packet[0].size)
+        for i, v in enumerate(packet):      # a field one value for all joints is broadcast
+            vals[i] = v
+        _HEAD.pack_into(buf, 0, MAGIC, VERSION, self._role, vals.shape[1] - 1, self._session,
+                        flags, epoch, seq, send_ns, echo_epoch, echo_seq, echo_send_ns, hold_ns)
+        buf[body.nbytes:] = self._tagger.tag(body)
+        return bytes(buf)
 
     def encode(self, seq: int, send_ns: int, echo_seq: int, echo_send_ns: int, hold_ns: int,
                packet: Packet, flags: int, epoch: int, echo_epoch: int) -> bytes:
         """The wire bytes of one message (raises as `encode` does)."""
         x1 = packet[0]
         if not isinstance(x1, float):
-            if isinstance(x1, np.ndarray):      # an arm's message: the general path
-                return encode(Message(_ROLE_NAMES[self._role], self._session, seq, send_ns,
-                                      echo_seq, echo_send_ns, hold_ns, packet, flags, epoch,
-                                      echo_epoch), self._key)
+            if isinstance(x1, np.ndarray):      # an arm's message
+                return self._encode_arm(seq, send_ns, echo_seq, echo_send_ns, hold_ns, packet,
+                                        flags, epoch, echo_epoch)
             x1 = float(x1)
         x2, u_f, a0, a1, a2 = packet[1:]
         buf = self._buf
