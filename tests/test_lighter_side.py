@@ -10,7 +10,7 @@ import threading
 import pytest
 
 from common.config import load_config
-from common.control.delay_modes import CHUNK, Chunks, _ring_get, _ring_put, history_init
+from common.control.delay_modes import CHUNK, Chunks, RowChunks, _ring_get, _ring_put, history_init
 from common.log.mcaplog import McapSink, read_log
 from common.runtime.cpu import by_name, name_this_thread, process_cpu_s, thread_cpu_s
 from common.runtime.pacer import WAKE_MIN_NS, Pacer
@@ -30,6 +30,35 @@ def test_chunked_ring_reads_back_what_a_flat_ring_holds(size):
         k = float(rng.randrange(0, 5000))
         assert _ring_get(chunked, k) == _ring_get(flat, k)
     assert [_ring_get(chunked, float(i)) for i in range(size)] == list(flat)
+
+
+@pytest.mark.parametrize("size", [1, CHUNK, CHUNK + 1, 501])
+def test_an_arms_ring_of_row_chunks_reads_back_what_one_array_holds(size):
+    import numpy as np
+    rng = np.random.default_rng(size)
+    cols = 8
+    rows = history_init(size, np.zeros(cols)).x1
+    assert type(rows) is RowChunks
+    flat = np.zeros((size, cols))
+    idx = np.arange(cols)
+    for t in range(300):
+        # the joints' counters together (the arm's case), or apart (any other use)
+        n = np.full(cols, float(t)) if t % 3 else rng.integers(0, 5000, cols).astype(float)
+        x = rng.uniform(-1e3, 1e3, cols) if t % 5 else float(t)
+        before = rows
+        kept = [_ring_get(before, np.full(cols, float(i))).copy() for i in range(size)]
+        rows = _ring_put(rows, n, x)
+        flat = flat.copy()
+        flat[(n.astype(np.int64) % size) + 0 * idx, idx] = x
+        # the old ring is as it was
+        assert all(np.array_equal(_ring_get(before, np.full(cols, float(i))), kept[i])
+                   for i in range(size))
+        for k in (np.full(cols, float(rng.integers(0, 5000))), rng.integers(0, 5000, cols) * 1.0,
+                  float(rng.integers(0, 5000))):
+            want = flat[(np.asarray(k, dtype=np.int64) % size) + 0 * idx, idx]
+            np.testing.assert_array_equal(_ring_get(rows, k), want)
+    np.testing.assert_array_equal(
+        np.array([_ring_get(rows, np.full(cols, float(i))) for i in range(size)]), flat)
 
 
 def test_a_ring_write_leaves_the_old_ring_as_it_was():
@@ -168,7 +197,7 @@ def test_the_guard_on_a_float_says_what_it_says_on_a_one_joint_array():
 
     import numpy as np
 
-    from common.control.guard import guard_init, guard_params, guard_step
+    from common.control.guard import guard_init, guard_params, guard_step, guard_trips
     cfg = load_config(None, [])
     p = guard_params(cfg)
     u_max, win = cfg.bilateral.u_max, p.arm_ticks
@@ -184,20 +213,35 @@ def test_the_guard_on_a_float_says_what_it_says_on_a_one_joint_array():
                     trips.append((i, why))
             got.append(trips[:3])
         assert got[0] == got[1]
-    # an arm: the early return for joints all under their thresholds changes no trip either
+    # an arm: the early return for joints all under their thresholds changes no trip, and a
+    # NaN joint is a trip of its own, at once, that never hides another joint's
     arm = np.stack([0.2 * u_max * np.sin(2 * math.pi * 0.5 * t),
                     0.9 * u_max * np.sign(np.sin(2 * math.pi * 30 * t)),
-                    np.full(t.size, math.nan)], axis=1)
-    for cols in ([0], [0, 1], [0, 2], [0, 1, 2]):
+                    np.where(t >= t[win // 2], math.nan, 0.0)], axis=1)
+    for cols in ([0], [0, 1], [0, 2], [0, 1, 2], [2, 1]):
         s, trips = guard_init(), []
         for i, u in enumerate(arm[:, cols]):
             s, why = guard_step(p, s, u)
             if why:
-                trips.append(i)
-        # joint 1 oscillates: a trip once a window has passed; with a NaN joint beside it the
-        # array path's np.max/np.argmax pick the NaN and say nothing, with or without the
-        # early return (a non-finite command is the actuator's fault, FAULT_BAD_COMMAND)
-        assert bool(trips) == (cols == [0, 1]), cols
+                trips.append((i, why))
+            assert bool(why) == bool(guard_trips(p, s).any()), (cols, i)
+        nan_at = cols.index(2) if 2 in cols else None
+        osc_at = cols.index(1) if 1 in cols else None
+        if nan_at is None and osc_at is None:
+            assert trips == []
+            continue
+        first = win // 2 if nan_at is not None else win - 1
+        assert trips[0][0] == first, cols
+        for i, why in trips[:3]:
+            assert (f"joint {nan_at}'s measures are not a number" in why) == (nan_at is not None)
+            # the oscillating joint is named once the guard is armed, beside the NaN one
+            assert (f"guard (joint {osc_at}): the command oscillates" in why) == \
+                (osc_at is not None and i >= win - 1), (cols, i, why)
+        if osc_at is not None:
+            assert any(i >= win - 1 and f"(joint {osc_at})" in why for i, why in trips), cols
+    # one joint: NaN is a trip too, worded without a joint
+    s, why = guard_step(p, guard_init(), math.nan)
+    assert why == "instability guard: the measures are not a number (a non-finite command)"
 
 
 def test_the_links_encoder_writes_the_bytes_encode_writes():
@@ -209,7 +253,8 @@ def test_the_links_encoder_writes_the_bytes_encode_writes():
     for k in (key, None):
         enc = wire.Encoder("slave", 77, k)
         for pk in (Packet(1.0, -2.5, 3.0, 0.1, 0.2, 0.3), Packet(np.float64(1.5), 2, 3.0),
-                   Packet(np.arange(3.0), np.ones(3), 2.0)):
+                   Packet(np.arange(3.0), np.ones(3), 2.0),
+                   Packet(*np.linspace(-4.0, 4.0, 48).reshape(6, 8)), Packet(np.zeros(3), 1.0, 2.0)):
             for seq in (1, 2):          # the reused buffer holds nothing of the last message
                 fields = (seq, 10**12 + seq, 4, 10**11, 1000, pk, 7, 10**15, 10**14)
                 want = wire.encode(wire.Message("slave", 77, seq, 10**12 + seq, 4, 10**11, 1000,
