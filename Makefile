@@ -14,8 +14,11 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/teleop demo
 
+# the pure tests two at a time (a file per worker), then the ones that run processes, buses and
+# clocks one at a time, alone on the machine's cores
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -p no:cacheprovider
+	$(BIN)/python -m pytest -q -p no:cacheprovider -m pure -n 2 --dist loadfile
+	$(BIN)/python -m pytest -q -p no:cacheprovider -m "not pure"
 
 bench: $(STAMP)
 	$(BIN)/teleop bench sim

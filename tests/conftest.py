@@ -12,6 +12,20 @@ sys.path.insert(0, str(ROOT))
 # (transport.auth: a side reachable beyond loopback does not start without one)
 os.environ.setdefault("TELEOP_LINK_KEY", secrets.token_hex(32))
 
+# Modules with no process, socket, bus, thread or clock in them: numbers in, numbers out. `make
+# test` runs them two at a time (pytest-xdist, a file per worker), then everything else one test
+# at a time, so nothing that measures real time shares the two cores with a second test.
+PURE_MODULES = frozenset({
+    "test_coupled_arm", "test_delay_modes", "test_docs", "test_estimate_floor", "test_estimators",
+    "test_mit_codec", "test_odrive_codec", "test_playout", "test_plot_motor_log", "test_side",
+    "test_sim", "test_wire"})
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.path.stem in PURE_MODULES:
+            item.add_marker(pytest.mark.pure)
+
 
 @pytest.fixture(scope="session")
 def compare_results():
