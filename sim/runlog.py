@@ -10,7 +10,7 @@ import numpy as np
 
 from common.config import to_dict, to_toml
 from common.log.mcaplog import McapSink
-from common.runtime.records import TICK_FIELDS
+from common.runtime.records import TICK_FIELDS, tick_fields
 
 from sim.experiment import RunResult
 
@@ -36,7 +36,7 @@ def write_run_mcap(res: RunResult, path: str | Path, source: str = "sim") -> Pat
         sink.attachment("config.toml", "application/toml", to_toml(res.config).encode())
         sink.attachment("config.json", "application/json", json.dumps(to_dict(res.config)).encode())
         for role, s in (("master", "m"), ("slave", "s")):
-            cid = sink.channel(f"/{role}/tick", "teleop.Tick", TICK_FIELDS)
+            cid = sink.channel(f"/{role}/tick", "teleop.Tick", tick_fields())
             cols = {k: tr[v.format(s=s)] for k, v in _MAP.items() if v.format(s=s) in tr}
             t = tr["t"]
             xh = tr["x_h"] if role == "master" else np.full(len(t), math.nan)

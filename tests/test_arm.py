@@ -194,7 +194,7 @@ def test_two_processes_drive_an_arm_and_log_every_joint(tmp_path):
         schemas = {s.name: json.loads(s.data) for s in make_reader(f).get_summary().schemas.values()}
     props = schemas["teleop.Tick2"]["properties"]
     assert props["x1"]["type"] == "array" and props["x1"]["items"] == {"type": "number"}
-    assert props["phase"] == {"type": "integer"}
+    assert props["phase"]["type"] == "integer" and "items" not in props["phase"]
     r = subprocess.run([*teleop_cmd(), "log", "info", "--json", d["files"]["slave_log"]],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr

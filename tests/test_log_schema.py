@@ -82,6 +82,11 @@ def test_every_message_of_every_channel_matches_its_stored_schema(pair, role):
             validators[topic] = cls(schema)
         errors = [f"{list(e.path)}: {e.message}" for e in validators[topic].iter_errors(msg)]
         assert not errors, (topic, name, errors, msg)
+    # every tick field says its unit (issue 12: units at the boundary)
+    tick_schema = next(sc for t, _, sc, _ in msgs if t == f"/{role}/tick")
+    bare = [k for k, v in tick_schema["properties"].items() if not v.get("description")]
+    assert not bare and len(tick_schema["properties"]) > 30, bare
+    assert tick_schema["properties"]["x1"]["description"] == "deg"
     # the values that have none are left out, and read back as None: the events before the
     # coupling have no experiment time, the slave has no operator target
     events = [m for t, _, _, m in msgs if t == f"/{role}/events"]

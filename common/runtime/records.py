@@ -66,13 +66,37 @@ JOINT_FIELDS: tuple[str, ...] = (
 JOINT_INDEX: tuple[int, ...] = tuple(TickRecord._fields.index(k) for k in JOINT_FIELDS)
 
 
+F = "force units (the paper's; times can.torque_nm_per_unit on a motor: N·m)"
+# Each tick field's unit, as its schema's description says it (tests check every field has one).
+TICK_UNITS: dict[str, str] = {
+    "t_s": "s", "seq": "tick", "missed": "deadlines", "tx_seq": "message sequence number",
+    "x1": "deg", "x2": "deg/s", "x_true": "deg", "v_true": "deg/s", "f_ext_true": F, "x_h": "deg",
+    "u": F, "u_raw": F, "u_f": F, "t_hat": F, "u_c": F,
+    "sigma": "deg/s (σ = λe + ė of (11))", "phi_hat": F + " (φ̂ of (14); ASMO: its gain L̂)",
+    "psi_hat": "force units/s (ψ̂ as it enters (8))",
+    "chi": "deg/s (χ = x2 − ϕ of (6); ASMO: x2 − v̂)",
+    "remote_x1": "deg", "remote_x2": "deg/s", "remote_uf": F,
+    "remote_a0": "the delay mode's own (run metadata: aux_names)", "remote_a1": "as remote_a0",
+    "remote_a2": "as remote_a0", "remote_seq": "message sequence number (−1: none)",
+    "remote_age_s": "s", "newest_seq": "message sequence number", "playout_late": "ticks",
+    "playout_behind": "ticks", "gain": "1 (0 uncoupled, 1 coupled)",
+    "phase": "common.control.side.Phase", "energy_in": "force units · deg",
+    "energy_out": "force units · deg", "dissipated": "force units · deg", "compute_us": "µs",
+    "lateness_us": "µs"}
+
+
 def tick_fields(joints: int = 1) -> dict[str, object]:
-    """The tick channel's field types: `TICK_FIELDS`, an arm's per-joint fields as arrays of
-    numbers (a JSON Schema Foxglove plots element by element, e.g. ``.x1[2]``)."""
-    if joints == 1:
-        return dict(TICK_FIELDS)
-    arr = {"type": "array", "items": {"type": "number"}, "minItems": joints, "maxItems": joints}
-    return {k: (arr if k in JOINT_FIELDS else t) for k, t in TICK_FIELDS.items()}
+    """The tick channel's field schemas: `TICK_FIELDS`' types with each field's unit
+    (`TICK_UNITS`) as its description; an arm's per-joint fields are arrays of numbers (a JSON
+    Schema Foxglove plots element by element, e.g. ``.x1[2]``)."""
+    out: dict[str, object] = {}
+    for k, t in TICK_FIELDS.items():
+        if joints > 1 and k in JOINT_FIELDS:
+            out[k] = {"type": "array", "items": {"type": "number"}, "minItems": joints,
+                      "maxItems": joints, "description": f"per joint, {TICK_UNITS[k]}"}
+        else:
+            out[k] = {"type": t, "description": TICK_UNITS[k]}
+    return out
 
 
 class EventKind(str, Enum):
