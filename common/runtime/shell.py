@@ -230,6 +230,8 @@ def _release(act: Any, link: Any, log: SideLog, pacer: Pacer, summary: dict[str,
         log.link.put(time.monotonic_ns(), summary["link"])
         link.close()
     summary["loop"] = pacer.summary()
+    if summary.get("ticks", 0):
+        log.loop.put(time.monotonic_ns(), summary["loop"])   # a run shorter than a second has one
     log.close(summary)
 
 
