@@ -123,6 +123,7 @@ class SimCanMotor(_Served):
         self._thread: threading.Thread | None = None
         self._sink: Any = None
         self._truth_ch = 0
+        self._held: list | None = None      # trace(buffered=True): records until stop()
 
     # -- life cycle --------------------------------------------------------------------------
 
@@ -131,10 +132,14 @@ class SimCanMotor(_Served):
         if self._own_bus:
             self.bus.shutdown()
         if self._sink is not None:
+            for t_ns, rec in self._held or ():
+                self._sink.put(self._truth_ch, t_ns, rec)
             self._sink.close()
 
-    def trace(self, path: str) -> None:
-        """Record the true state to an MCAP file at `path` (before start())."""
+    def trace(self, path: str, buffered: bool = False) -> None:
+        """Record the true state to an MCAP file at `path` (before start()). `buffered`: keep
+        the records in memory and write the file at stop() (a drive in a side's process: a
+        chunk written meanwhile would hold the side's interpreter for milliseconds)."""
         from common.log.mcaplog import McapSink
         # written from the bus thread itself (no writer thread: a normal-priority thread holding
         # the GIL would delay a SCHED_FIFO bus thread); ~10 µs a record, a chunk every ~2 s
@@ -142,6 +147,7 @@ class SimCanMotor(_Served):
             "kind": type(self).__name__, "wall": str(self.wall is not None),
             "operator": str(self.op is not None)}})
         self._truth_ch = self._sink.channel(TRUTH_TOPIC, "teleop.DriveTruth", TRUTH_FIELDS)
+        self._held = [] if buffered else None
 
     def __enter__(self) -> "SimCanMotor":
         return self.start()
@@ -189,7 +195,10 @@ class SimCanMotor(_Served):
                 not msg.is_error_frame else []
             cyclic = self._timers(now)
             if self._sink is not None and self.received != seen:
-                self._sink.put(self._truth_ch, time.monotonic_ns(), self.truth(now))
+                if self._held is not None:
+                    self._held.append((time.monotonic_ns(), self.truth(now)))
+                else:
+                    self._sink.put(self._truth_ch, time.monotonic_ns(), self.truth(now))
         return replies, cyclic
 
     # -- shared parts ------------------------------------------------------------------------

@@ -60,6 +60,14 @@ def bus_sets(role: str, group: str, port: int, protocol: str) -> list[str]:
             f'actuator.kind="{protocol}"']
 
 
+def virtual_bus_sets(role: str, tag: str, protocol: str) -> list[str]:
+    """Overrides putting `role` on a python-can virtual bus of its own (its drive in its
+    process, `sim.can_side`); `tag` keeps one run's channels apart from another's."""
+    if protocol not in PROTOCOLS:
+        raise TeleopError(f"CAN protocol {protocol!r} is not one of {', '.join(PROTOCOLS)}")
+    return [f'can.channel="{role}-{tag}"', 'can.interface="virtual"', f'actuator.kind="{protocol}"']
+
+
 def spawn(argv: list[str], bound_s: float, procs: list[subprocess.Popen], **kw: Any
           ) -> subprocess.Popen:
     """Start `argv` under `timeout -s KILL` in its own process group; registered in `procs`."""

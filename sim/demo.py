@@ -37,10 +37,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--can", choices=("odrive", "mit"), help="each side drives a simulated CAN motor "
                    "of this protocol in its own process, over udp_multicast (configs "
                    "deploy/master-can-sim.toml, deploy/slave-can-sim.toml; --config is ignored)")
-    p.add_argument("--can-drives", choices=("shared", "separate"), default="shared",
+    p.add_argument("--can-drives", choices=CAN_DRIVES, default="shared",
                    help="with --can: both simulated drives in one process, one thread serving "
-                   "both buses (default: fewer wake-ups on a small machine), or one process "
-                   "each")
+                   "both buses over udp_multicast (default), one process each, or each in its "
+                   "side's process on a python-can virtual bus (in-side: two processes in all, "
+                   "what a 2-core machine keeps at 1 kHz)")
 
 
 def teleop_argv() -> list[str]:
@@ -70,11 +71,12 @@ def pair_env(cfg: Config) -> dict[str, str]:
 
 def run_pair(cfg, overrides: list[str], config_file: str | list[str] | None, out: Path, progress: Progress | None,
              role_args: dict[str, list[str]] | None = None, order: tuple[str, ...] = ("master", "slave"),
-             procs_out: list | None = None) -> dict:
+             procs_out: list | None = None, launcher: list[str] | None = None) -> dict:
     """Start slave and master, wait for both, return their summaries and log paths.
 
     `role_args`: extra arguments per role (e.g. its own --config); `order`: which starts first;
-    `procs_out`: every process started is also appended there (for a caller's clean-up)."""
+    `procs_out`: every process started is also appended there (for a caller's clean-up);
+    `launcher`: the command a side runs as in place of `teleop` (it takes teleop's arguments)."""
     port = free_port()
     files = [config_file] if isinstance(config_file, str) else list(config_file or [])
     common = [*sum((["--config", f] for f in files), []), *sum((["--set", o] for o in overrides), [])]
@@ -95,7 +97,7 @@ def run_pair(cfg, overrides: list[str], config_file: str | list[str] | None, out
         for role in order:
             files[role] = open(errs[role], "w")
             procs[role] = subprocess.Popen(
-                [*teleop_argv(), role, *role_args.get(role, []), *common, *role_sets[role],
+                [*(launcher or teleop_argv()), role, *role_args.get(role, []), *common, *role_sets[role],
                  "--log", str(logs[role]), "--summary", str(sums[role])],
                 stdout=files[role], stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)
             if procs_out is not None:
@@ -160,26 +162,46 @@ def run_can_pair(protocol: str, overrides: list[str], out: Path, progress: Progr
                  role_configs: dict[str, Any] | None = None,
                  drive_sets: dict[str, list[str]] | None = None) -> tuple[Config, dict]:
     """Both simulated drives, then slave and master driving them; the pair plus the drives' traces.
+    `drives`: "shared" (both in one process, over udp_multicast), "separate" (a process each) or
+    "in-side" (each in its side's process, on a python-can virtual bus: `sim.can_side`);
     `role_files`: more --config files of one side, after its simulated-drive file (e.g. the
     [identified] fragment of its own motor); `role_configs`: a side's file in place of
     deploy/ROLE-can-sim.toml, for its side and its drive; `drive_sets`: overrides of one drive
-    only (shared drives).
+    only (shared and in-side drives). `overrides` must leave the bus (interface, channel) alone.
 
     The slave starts first, so the master (whose drive's enable starts the operator's clock)
     hears it soon after it enables."""
     from common.config import load_config
     from sim.can_pair import DRIVE_DRAIN_S, ROLE_CONFIGS, bus_sets, start_drive, start_drives, \
-        stop_process, unique_bus
+        stop_process, unique_bus, virtual_bus_sets
 
     procs = procs if procs is not None else []
     files = {**ROLE_CONFIGS, **(role_configs or {})}
+    if drives not in CAN_DRIVES:
+        raise TeleopError(f"simulated drives {drives!r}: not one of {', '.join(CAN_DRIVES)}")
     group, port = unique_bus()
-    sets = {r: bus_sets(r, group, port, protocol) + list(overrides) for r in ("master", "slave")}
+    if drives == "in-side":
+        role_bus = {r: virtual_bus_sets(r, group, protocol) for r in ("master", "slave")}
+    else:
+        role_bus = {r: bus_sets(r, group, port, protocol) for r in ("master", "slave")}
+    sets = {r: role_bus[r] + list(overrides) for r in ("master", "slave")}
     cfg = load_config(files["master"], sets["master"])
     bound = cfg.runtime.duration_s + cfg.runtime.wait_for_peer_s + 30.0
     traces = {r: out / f"{r}-drive.mcap" for r in ("master", "slave")}
-    if drives not in ("shared", "separate"):
-        raise TeleopError(f"simulated drives {drives!r}: not one of shared, separate")
+    more = role_files or {}
+    role_args = {r: ["--config", str(files[r]),
+                     *sum((["--config", str(f)] for f in more.get(r, [])), []),
+                     *sum((["--set", x] for x in role_bus[r]), [])]
+                 for r in ("master", "slave")}
+    if drives == "in-side":
+        for r in role_args:
+            role_args[r] += ["--drive-trace", str(traces[r]),
+                             *sum((["--drive-set", x] for x in (drive_sets or {}).get(r, [])), [])]
+        pair = run_pair(cfg, list(overrides), None, out, progress, role_args=role_args,
+                        order=("slave", "master"), procs_out=procs,
+                        launcher=[sys.executable, "-m", "sim.can_side"])
+        return cfg, _with_bus(pair, cfg, traces, {r: s[0].split("=", 1)[1].strip('"')
+                                                  for r, s in role_bus.items()}, None)
     started = []
     try:
         if drives == "shared":
@@ -189,11 +211,6 @@ def run_can_pair(protocol: str, overrides: list[str], out: Path, progress: Progr
             for role in ("slave", "master"):
                 started.append(start_drive(role, protocol, sets[role], traces[role], bound, procs,
                                            out / f"{role}-drive.stderr.txt"))
-        more = role_files or {}
-        role_args = {r: ["--config", str(files[r]),
-                         *sum((["--config", str(f)] for f in more.get(r, [])), []),
-                         *sum((["--set", x] for x in bus_sets(r, group, port, protocol)), [])]
-                     for r in ("master", "slave")}
         pair = run_pair(cfg, list(overrides), None, out, progress, role_args=role_args,
                         order=("slave", "master"), procs_out=procs)
     finally:
@@ -201,9 +218,17 @@ def run_can_pair(protocol: str, overrides: list[str], out: Path, progress: Progr
             time.sleep(DRIVE_DRAIN_S)       # the disable frames are in flight: let them land
         for d in started:
             stop_process(d)
+    return cfg, _with_bus(pair, cfg, traces, group, port)
+
+
+CAN_DRIVES = ("shared", "separate", "in-side")
+
+
+def _with_bus(pair: dict, cfg: Config, traces: dict[str, Path], channel: Any, port: int | None
+              ) -> dict:
     pair["truth"] = {r: str(p) for r, p in traces.items()}
-    pair["bus"] = {"interface": cfg.can.interface, "channel": group, "port": port}
-    return cfg, pair
+    pair["bus"] = {"interface": cfg.can.interface, "channel": channel, "port": port}
+    return pair
 
 
 def _can_info(cfg: Config, pair: dict) -> dict:
@@ -398,7 +423,8 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     can = getattr(args, "can", None)
-    how = f"over CAN ({can}, udp_multicast) and Zenoh" if can else "over Zenoh"
+    bus = "virtual bus, drives in the sides" if args.can_drives == "in-side" else "udp_multicast"
+    how = f"over CAN ({can}, {bus}) and Zenoh" if can else "over Zenoh"
     prog = Progress(f"demo: master and slave {how}, real time", enabled=not args.json)
     if can:
         cfg, pair = run_can_pair(can, overrides, out, prog, drives=args.can_drives)

@@ -1,7 +1,7 @@
 """An 8-joint arm per side over CAN: `teleop master` and `teleop slave`, each an arm of eight
 MIT joints (`actuator.kind = "mit"`, `joints = 8`, one `CanArm`) on one CAN FD bus of its own (a
 python-can virtual bus) served by eight simulated Damiao drives in the side's process
-(`python -m sim.can_arm_side`), coupled over Zenoh on loopback. And the same arm on one classic
+(`python -m sim.can_side`), coupled over Zenoh on loopback. And the same arm on one classic
 1 Mbit/s bus is refused before any bus opens, with the one line of the bus-load check."""
 
 from __future__ import annotations
@@ -44,12 +44,12 @@ def side_argv(role: str, sets: list[str], tmp_path) -> list[str]:
             "--log", str(tmp_path / f"{role}.mcap"), "--summary", str(tmp_path / f"{role}.json")]
 
 
-ATTEMPTS = 2      # this shared 2-core VM stalls a process now and then: a run whose sides never
+ATTEMPTS = 3      # this shared 2-core VM stalls a process now and then: a run whose sides never
                  # stay coupled long enough is printed and run once more, never hidden
 
 
 def run_pair(tmp_path, procs) -> dict:
-    """Slave and master, each `sim.can_arm_side` (its 8 drives on its own virtual CAN FD bus),
+    """Slave and master, each `sim.can_side` (its 8 drives on its own virtual CAN FD bus),
     for DURATION_S; their exit codes, summaries and tick logs."""
     ep = f'"tcp/127.0.0.1:{free_port()}"'
     zen = {"master": f"zenoh.listen=[{ep}]", "slave": f"zenoh.connect=[{ep}]"}
@@ -59,7 +59,7 @@ def run_pair(tmp_path, procs) -> dict:
         sets = [*arm_sets(role, f"arm-{role}-{uuid.uuid4().hex[:8]}", fd=True), zen[role],
                 f"runtime.duration_s={DURATION_S:g}"]      # its drives' enable
         out = open(tmp_path / f"{role}.txt", "w")
-        sides[role] = spawn([sys.executable, "-m", "sim.can_arm_side",
+        sides[role] = spawn([sys.executable, "-m", "sim.can_side",
                              *side_argv(role, sets, tmp_path)], bound, procs, stdout=out,
                             stderr=subprocess.STDOUT)
         out.close()

@@ -1,9 +1,11 @@
-"""A full teleoperation run over CAN: two simulated drives (python -m sim.can_motor) on
-udp_multicast buses of their own per test, `teleop slave` and `teleop master` driving them with
-actuator.kind = odrive / mit and talking over Zenoh on loopback; the synchronisation error from
-the logs (true state from the drives' traces) against the simulated-plant run: the in-process
-simulator at the Zenoh delay the logs show. The two drives share one process (`sim.can_pair`). And SIGTERM to the master ends
-both sides and both drives see their disable frame."""
+"""A full teleoperation run over CAN: `teleop slave` and `teleop master` driving simulated
+drives with actuator.kind = odrive / mit and talking over Zenoh on loopback; the synchronisation
+error from the logs (true state from the drives' traces) against the simulated-plant run: the
+in-process simulator at the Zenoh delay the logs show. Each drive serves a python-can virtual
+bus in its side's process (`sim.can_side`): two processes in all, which this 2-core host keeps at
+1 kHz (with the drives in a third process over udp_multicast the three overrun hundreds of
+deadlines a run). And SIGTERM to the master ends both sides and both drives, each in a process
+of its own on a udp_multicast bus (python -m sim.can_motor), see their disable frame."""
 
 from __future__ import annotations
 
@@ -32,9 +34,8 @@ def last_enabled(trace_path) -> list[int]:
     return [int(v) for v in tr["enabled"][-3:]]
 
 
-# 9-s runs per protocol at most. The pair is three busy processes (two sides, the drives) on a
-# 2-CPU machine that other jobs share; when they oversubscribe it the loops overrun and a run can
-# leave the 25 % band. This test is a smoke test of the whole chain, not the issue's figure
+# 9-s runs per protocol at most. The pair is two busy processes on a 2-CPU machine that other
+# jobs share; when they oversubscribe it the loops overrun and a run can leave the 25 % band. This test is a smoke test of the whole chain, not the issue's figure
 # ("within 25 % in 9 of 10 runs"): that is measured by repeated runs, see docs/results.md.
 ATTEMPTS = 3
 
@@ -58,7 +59,7 @@ def can_run(request, tmp_path_factory):
         started: list = []
         try:
             cfg, pair = run_can_pair(protocol, ["runtime.duration_s=9", "estimator.kind=dob"],
-                                     out, None, started)
+                                     out, None, started, drives="in-side")
             got = summarize(cfg, pair, out, protocol)
         except TeleopError as err:
             attempts.append({"attempt": attempt + 1, "error": str(err)})
@@ -99,7 +100,7 @@ def test_can_pair_runs_the_experiment_and_measures_every_cycle(can_run):
         assert can["cycle_us"][role]["n"] >= 0.95 * lp["ticks"] - 400   # ticks before enable
         assert can["cycle_us"][role]["p50_us"] <= can["cycle_us"][role]["max_us"]
         assert can["counters"][role]["fault"] == ""
-        # udp_multicast's echo of the side's own frames is dropped in the kernel, not received
+        # nothing but its own drive's replies on the side's bus
         assert can["counters"][role]["foreign"] == 0
         assert last_enabled(pair["truth"][role])[-1] == 0  # the drive saw the disable frame
     # the reference runs at the Zenoh age; the bound beside it adds the CAN measurement age

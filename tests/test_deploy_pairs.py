@@ -1,8 +1,9 @@
 """Every shipped real-motor pair in deploy/ runs coupled against simulated drives: `teleop master`
-and `teleop slave` with the shipped motor file of their side, real Zenoh on loopback, both
-simulated drives (built from the same files) in one process on python-can's udp_multicast bus.
+and `teleop slave` with the shipped motor file of their side, real Zenoh on loopback, each side's
+simulated drive (built from the same file) in the side's process on a python-can virtual bus
+(`sim.can_side`: a third process for the drives overruns this 2-core host at 1 kHz).
 
-Substituted: the bus (interface, channel, port), the Zenoh endpoints and the one-host network
+Substituted: the bus (interface, channel), the Zenoh endpoints and the one-host network
 settings of the simulated runs, and the host-stall timeouts (watchdog, reply, missed replies)
 that a loaded 2-core CI host needs; the rest (ranges, profile, ids, scale, limits, protocol,
 io mode) is the file's. The run is short: a 6 s run, a push into the
@@ -39,10 +40,9 @@ MAX_MISSED = 150          # 2.5 % of a loop's deadlines in a run of about 6 s
 # AK80-6's ±76 rad/s range, 2.1 deg/s a step, is the coarsest)
 MAX_SYNC_DEG = 0.5
 # The simulated drives stand for hardware (these keys are theirs, not the motor's): their bus
-# thread at SCHED_FIFO above the sides' loops (10), no added reply latency (udp_multicast adds
-# its own) and, for ODrive, estimates only when polled (the files poll each tick): else two
-# drives in one Python process over udp_multicast fall 10-45 ms behind on a loaded 2-core host
-# and the sides' estimators run on stale states
+# thread at SCHED_FIFO above the sides' loops (10), no added reply latency and, for ODrive,
+# estimates only when polled (the files poll each tick): else the drive's thread wakes for its
+# own timers beside the side's loop
 SIM_DRIVE = ["can.sim_rt_priority=11", "can.sim_reply_latency_s=0", "can.sim_encoder_period_s=0"]
 DRIVES = {"master": ["can.sim_operator=true", *SIM_DRIVE], "slave": ["can.sim_wall=true", *SIM_DRIVE]}
 
@@ -58,10 +58,8 @@ def run_family(family: str, tmp_path_factory) -> tuple[dict, dict, list]:
         out = tmp_path_factory.mktemp(f"pair-{family}")
         started: list = []
         try:
-            cfg, pair = run_can_pair(protocol, ['can.interface="udp_multicast"', *STALLS, *NETWORK,
-                                                *SHORT],
-                                     out, None, started, role_configs=files,
-                                     drive_sets=DRIVES)
+            cfg, pair = run_can_pair(protocol, [*STALLS, *NETWORK, *SHORT], out, None, started,
+                                     drives="in-side", role_configs=files, drive_sets=DRIVES)
         except TeleopError as err:
             # a stall of the loaded VM (tens of ms) at the wall's contact breaks a run: the
             # guard then stops it, rightly; every attempt is printed

@@ -200,7 +200,8 @@ def pair_runs(out, drive_sets: list[str], role_files=None, until=None, attempts=
         o.mkdir(parents=True)
         try:
             cfg, pair = run_can_pair(PROTOCOL, [*SHORT, f"runtime.duration_s={SHORT_S}",
-                                                *drive_sets], o, None, role_files=role_files)
+                                                *drive_sets], o, None, drives="in-side",
+                                     role_files=role_files)
         except TeleopError as err:
             got.append({"error": str(err)})
         else:
@@ -215,6 +216,7 @@ def pair_runs(out, drive_sets: list[str], role_files=None, until=None, attempts=
     return got
 
 
+@pytest.mark.realtime
 @pytest.mark.timeout(400)
 @pytest.mark.parametrize("case", ["5x", "0.2x"])
 def test_a_pair_configured_by_identify_is_stable_and_tracks(case, tmp_path, capsys):

@@ -1,0 +1,81 @@
+"""One side of a teleoperation pair whose simulated drives share its process, on a python-can
+`virtual` bus: `python -m sim.can_side ROLE --config F [--set K=V ...] [--drive-set K=V ...]
+[--drive-trace FILE.mcap] [teleop ROLE options]`.
+
+The side's configuration (with `can.interface = "virtual"`) names its drives. One joint: one
+simulated drive of `actuator.kind` (MIT or ODrive), built from the same configuration plus the
+`--drive-set` overrides (the drive's own keys: `can.sim_wall`, `can.sim_operator`, …), whose
+true state `--drive-trace` records (kept in memory, written when the drive stops: a chunk written
+from the drive's thread would hold the side's interpreter for milliseconds). An arm
+(`actuator.kind = "mit"`, `joints = N`): one `SimMitBus` per bus serves the joints on it, each
+drive built from its joint's configuration (id, profile, plant, wall or operator). Then `teleop
+ROLE` runs with the remaining arguments in this process.
+
+A virtual bus hands frames between threads without a socket, so a drive's frames cost what their
+decoding costs, where udp_multicast adds a send and receive system call and a msgpack round per
+frame, and a process of its own for the drives: on a 2-core host the two sides and a drives'
+process at 1 kHz need more than the two cores (docs/benchmarks.md), two sides with their drives
+inside do not. With udp_multicast the drives are another process (`python -m sim.can_motor`,
+`python -m sim.can_pair`)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+from common.config import joint_configs, load_config
+from common.errors import TeleopError
+
+
+def start_drives(cfg: Any, drive_sets: list[str], config: list[str], sets: list[str],
+                 trace: str | None) -> list[Any]:
+    """The side's simulated drives, serving (started) when this returns."""
+    from common.motors.arm import group_joints
+    from sim.can_motor import SimMitBus, make_sim_can_motor
+    if cfg.can.interface != "virtual":
+        raise TeleopError(f"can.interface = {cfg.can.interface!r}: sim.can_side serves its drives "
+                          f"on a 'virtual' bus only")
+    if cfg.joints == 1:
+        motor = make_sim_can_motor(cfg.actuator.kind, load_config(config, [*sets, *drive_sets]))
+        if trace:
+            motor.trace(trace, buffered=True)
+        return [motor.start()]
+    if trace or drive_sets:
+        raise TeleopError("sim.can_side: --drive-trace and --drive-set are for one joint; an "
+                          "arm's drives take their keys from its joints' configuration")
+    jcs = joint_configs(cfg)
+    return [SimMitBus([jcs[i] for i in idx]).start()
+            for idx in group_joints([jc.can for jc in jcs]).values()]
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    p = argparse.ArgumentParser(prog="python -m sim.can_side", add_help=False)
+    p.add_argument("role", choices=("master", "slave"))
+    p.add_argument("--config", action="append", default=[])
+    p.add_argument("--set", action="append", default=[])
+    args, _ = p.parse_known_args(argv)
+    own = argparse.ArgumentParser(add_help=False)
+    own.add_argument("--drive-set", action="append", default=[])
+    own.add_argument("--drive-trace")
+    mine, teleop_args = own.parse_known_args(argv)
+    from common.cli.main import main as teleop_main
+    drives: list[Any] = []
+    try:
+        cfg = load_config(args.config, args.set)
+        drives = start_drives(cfg, mine.drive_set, args.config, args.set, mine.drive_trace)
+    except TeleopError as err:
+        for d in drives:
+            d.stop()
+        print(f"sim.can_side: error: {err}", file=sys.stderr)
+        return 2
+    try:
+        return teleop_main(teleop_args)
+    finally:
+        for d in drives:
+            d.stop()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
