@@ -14,11 +14,12 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/teleop demo
 
-# the pure tests two at a time (a file per worker), then the ones that run processes, buses and
-# clocks one at a time, alone on the machine's cores
+# two at a time (a file per worker) the tests a loaded host cannot change, then the real-time
+# ones (loops, buses and links against the clock) one at a time, alone on the machine's cores
+# (tests/conftest.py says which are which)
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -p no:cacheprovider -m pure -n 2 --dist loadfile
-	$(BIN)/python -m pytest -q -p no:cacheprovider -m "not pure"
+	$(BIN)/python -m pytest -q -p no:cacheprovider -m "not realtime" -n 2 --dist loadfile
+	$(BIN)/python -m pytest -q -p no:cacheprovider -m realtime
 
 bench: $(STAMP)
 	$(BIN)/teleop bench sim

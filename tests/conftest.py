@@ -12,19 +12,33 @@ sys.path.insert(0, str(ROOT))
 # (transport.auth: a side reachable beyond loopback does not start without one)
 os.environ.setdefault("TELEOP_LINK_KEY", secrets.token_hex(32))
 
-# Modules with no process, socket, bus, thread or clock in them: numbers in, numbers out. `make
-# test` runs them two at a time (pytest-xdist, a file per worker), then everything else one test
-# at a time, so nothing that measures real time shares the two cores with a second test.
+# What `make test` may run two at a time (pytest-xdist, a file per worker) and what it runs one
+# test at a time afterwards, alone on the machine's two cores.
+# Pure modules: no process, socket, bus, thread or clock in them: numbers in, numbers out.
 PURE_MODULES = frozenset({
     "test_coupled_arm", "test_delay_modes", "test_docs", "test_estimate_floor", "test_estimators",
     "test_mit_codec", "test_odrive_codec", "test_playout", "test_plot_motor_log", "test_side",
     "test_sim", "test_wire"})
+# Real-time modules: a loop, a bus, a link or a drive against the clock, judged on what a stall of
+# the host can change (a deadline, a reply timeout, a sync error, a safe-mode time). A test of
+# another module that is one carries @pytest.mark.realtime itself; every other test (the pure
+# ones, and the commands, files and processes that are judged on their output alone) runs in
+# the parallel phase.
+REALTIME_MODULES = frozenset({
+    "test_can_arm", "test_can_arm_teleop", "test_can_check_bounds", "test_can_cli",
+    "test_can_driver", "test_can_teleop", "test_can_udp", "test_deploy", "test_deploy_pairs",
+    "test_emulation", "test_fault_pass_on", "test_handshake", "test_identify",
+    "test_link_security", "test_link_zenoh", "test_log_schema", "test_mcaplog", "test_netns",
+    "test_replay", "test_runtime_failures", "test_runtime_pair", "test_signals", "test_stop_hold",
+    "test_thread_priority"})
 
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.path.stem in PURE_MODULES:
             item.add_marker(pytest.mark.pure)
+        elif item.path.stem in REALTIME_MODULES:
+            item.add_marker(pytest.mark.realtime)
 
 
 @pytest.fixture(scope="session")

@@ -167,6 +167,7 @@ def test_plausibility_checks_every_joint():
 
 # -- two processes ----------------------------------------------------------------------------------
 
+@pytest.mark.realtime
 def test_two_processes_drive_an_arm_and_log_every_joint(tmp_path):
     duration = 7
     r = subprocess.run([*teleop_cmd(), "demo", "--json", "--joints", "2", "--duration", str(duration),
@@ -203,6 +204,7 @@ def test_two_processes_drive_an_arm_and_log_every_joint(tmp_path):
     assert all(j["x1_deg"]["max"] > 1.0 for j in info["ticks"]["joints"])
 
 
+@pytest.mark.realtime
 def test_a_peer_with_another_joint_count_stops_both_sides_with_one_line(tmp_path):
     import os
     from transport.auth import KEY_ENV, new_key_text
@@ -232,6 +234,7 @@ def test_a_peer_with_another_joint_count_stops_both_sides_with_one_line(tmp_path
                 p.communicate()
 
 
+@pytest.mark.realtime
 def test_one_joints_fault_stops_every_joint_of_the_arm():
     """Two MIT joints, each on its own (virtual) bus with its own simulated drive, opened by
     name as one `CanArm`; a fault of joint 1's drive is a safe stop of the whole arm: both

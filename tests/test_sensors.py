@@ -255,6 +255,7 @@ def test_modelled_friction_is_added_back_to_the_force_value(kind):
     assert o.u_f == pytest.approx(0.0, abs=0.02)
 
 
+@pytest.mark.realtime
 def test_simulated_mit_drive_reads_its_rotor_encoder():
     import can
     from sim.can_motor import SimMitMotor
