@@ -9,12 +9,16 @@ actually measured, rounded to whole samples.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import multiprocessing as mp
 import os
 import signal
 import subprocess
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Any
 
@@ -250,11 +254,10 @@ def _can_info(cfg: Config, pair: dict) -> dict:
 
 def summarize(cfg: Config, pair: dict, out: Path, can: str | None = None) -> dict:
     """The pair's metrics beside the in-process simulator's at the measured delay (JSON-able)."""
-    from sim.experiment import run as run_sim
     from sim.logmetrics import pair_metrics
     from sim.plots import plot_run
 
-    how = f"over CAN ({can}, udp_multicast) and Zenoh" if can else "over Zenoh"
+    how = f"over CAN ({can}, {pair['bus']['interface']}) and Zenoh" if can else "over Zenoh"
     dt = cfg.runtime.period_s
     pm = pair_metrics([str(p) for p in pair["logs"].values()], dt, cfg.runtime.duration_s,
                       truth=pair.get("truth"))
@@ -264,15 +267,8 @@ def summarize(cfg: Config, pair: dict, out: Path, can: str | None = None) -> dic
     # whatever the loops' phase, the newest remote value is at least one tick old
     samples = {d: max(1, int(round(delays[d]["p50_ms"] * 1e-3 / dt))) for d in ("m2s", "s2m")}
     can_info = _can_info(cfg, pair) if can else None
-
-    def in_process(smp: dict[str, int]) -> dict:
-        sim_cfg = with_overrides(cfg, [f"sim.duration_s={cfg.runtime.duration_s}", f"sim.dt_s={dt}",
-                                       f"bilateral.delay_mode={resolve_mode(cfg, networked=True)}",
-                                       f"link.m2s.delay_ms={smp['m2s'] * dt * 1e3}",
-                                       f"link.s2m.delay_ms={smp['s2m'] * dt * 1e3}"])
-        return run_sim(sim_cfg).metrics
-
-    can_age_samples = inproc_can_age = None
+    jobs: dict[str, tuple] = {"in_process": (_in_process_metrics, cfg, samples)}
+    can_age_samples = None
     if can_info:
         # The reference is the simulated-plant run: the in-process simulator at the Zenoh delay,
         # which the two-process simulated-plant pair matches (teleop demo). Beside it, the same
@@ -282,11 +278,14 @@ def summarize(cfg: Config, pair: dict, out: Path, can: str | None = None) -> dic
         extra = can_info["measurement_age_samples"]
         can_age_samples = {"m2s": samples["m2s"] + extra["master"],
                            "s2m": samples["s2m"] + extra["slave"]}
-        inproc_can_age = in_process(can_age_samples)
-    inproc = in_process(samples)
-    plot = plot_run(pm["traces"], out / "demo.png",
-                    f"two processes {how}: {cfg.estimator.kind.upper()}, "
-                    f"delay mode {resolve_mode(cfg, networked=True)}")
+        jobs["with_can_age"] = (_in_process_metrics, cfg, can_age_samples)
+    else:
+        jobs["replay"] = (_replay, {"logs": pair["logs"]})
+    with side_by_side(jobs) as done:        # the plot meanwhile, here
+        plot = plot_run(pm["traces"], out / "demo.png",
+                        f"two processes {how}: {cfg.estimator.kind.upper()}, "
+                        f"delay mode {resolve_mode(cfg, networked=True)}")
+    inproc, inproc_can_age = done["in_process"], done.get("with_can_age")
     loops = {}
     link_lost = {}
     for role, s in pair["summaries"].items():
@@ -311,8 +310,43 @@ def summarize(cfg: Config, pair: dict, out: Path, can: str | None = None) -> dic
         result["in_process_with_can_age"] = inproc_can_age
         result["link"]["delay_samples_with_can_age"] = can_age_samples
     else:
-        result["replay"] = _replay(pair)
+        result["replay"] = done["replay"]
     return result
+
+
+def _in_process_metrics(cfg: Config, samples: dict[str, int]) -> dict:
+    """The in-process simulator's metrics for the pair's run, its link delayed by `samples`."""
+    from sim.experiment import run as run_sim
+    dt = cfg.runtime.period_s
+    sim_cfg = with_overrides(cfg, [f"sim.duration_s={cfg.runtime.duration_s}", f"sim.dt_s={dt}",
+                                   f"bilateral.delay_mode={resolve_mode(cfg, networked=True)}",
+                                   f"link.m2s.delay_ms={samples['m2s'] * dt * 1e3}",
+                                   f"link.s2m.delay_ms={samples['s2m'] * dt * 1e3}"])
+    return run_sim(sim_cfg).metrics
+
+
+@contextlib.contextmanager
+def side_by_side(jobs: dict[str, tuple]):
+    """Run each job `(function, *args)` in a worker process of its own (the summary's
+    simulations and replay are single-threaded; this puts them on the machine's other cores)
+    while the caller's block runs; yields the dict their results fill when the block ends.
+    Where no worker can start, they run here, one after the other."""
+    done: dict[str, Any] = {}
+    try:
+        pool = ProcessPoolExecutor(max_workers=len(jobs), mp_context=mp.get_context("fork"))
+    except (OSError, ValueError):
+        pool = None
+    if pool is None:
+        yield done
+        done.update({k: f(*a) for k, (f, *a) in jobs.items()})
+        return
+    with pool:
+        futures = {k: pool.submit(f, *a) for k, (f, *a) in jobs.items()}
+        yield done
+        try:
+            done.update({k: fut.result() for k, fut in futures.items()})
+        except BrokenProcessPool:        # a worker died (out of memory, a signal): run them here
+            done.update({k: f(*a) for k, (f, *a) in jobs.items()})
 
 
 ARM_METRICS = ("max_sync_error_deg", "rms_sync_error_deg", "rms_resultant_force",
