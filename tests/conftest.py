@@ -42,6 +42,15 @@ def pytest_collection_modifyitems(config, items):
 
 
 @pytest.fixture(scope="session")
+def default_demo(tmp_path_factory):
+    """`teleop demo --json` as shipped (ASMADO, the paper's experiment, 9 s), the first of up to
+    three runs within 25 % of the simulator: (its summary, every attempt's figures, its output
+    directory). Shared by test_runtime_pair and test_replay."""
+    from demo_support import demo_matching
+    return demo_matching(tmp_path_factory.mktemp("default-demo"))
+
+
+@pytest.fixture(scope="session")
 def compare_results():
     """The four estimators on the reference experiment, recorded (shared by several tests)."""
     from common.config import load_config

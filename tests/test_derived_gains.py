@@ -216,14 +216,32 @@ def pair_runs(out, drive_sets: list[str], role_files=None, until=None, attempts=
     return got
 
 
+def judged(run: dict) -> bool:
+    """A completed run whose loops each missed at most MAX_MISSED deadlines: the drive holds its
+    last torque over a missed deadline, and on the 0.2x joint that moves it 5x as far as on the
+    paper's, so a loaded host's stalls, not the gains, would be compared."""
+    return "error" not in run and max(run["overruns"].values()) <= MAX_MISSED
+
+
+@pytest.fixture(scope="module")
+def paper_pair(tmp_path_factory) -> dict:
+    """The paper-plant pair (Table II on the paper's joint, same drives, same short run): the
+    first judged one of up to three, shared by both cases; skips if none was."""
+    runs = pair_runs(tmp_path_factory.mktemp("paper"), [], until=judged, attempts=3)
+    if not judged(runs[-1]):
+        pytest.skip(f"no paper-plant pair was judged (completed, at most {MAX_MISSED} missed "
+                    f"deadlines a loop): {runs}")
+    assert runs[-1]["stable"], runs[-1]
+    return runs[-1]
+
+
 @pytest.mark.realtime
 @pytest.mark.timeout(400)
 @pytest.mark.parametrize("case", ["5x", "0.2x"])
-def test_a_pair_configured_by_identify_is_stable_and_tracks(case, tmp_path, capsys):
-    """Each attempt runs the paper-plant pair (Table II) and then the identified pair, back to
-    back, so that both see the same load of this shared host: a stall at the wall's contact
-    moves the max sync error of either by several times. It passes on the first attempt whose
-    identified pair is within 2× of its paper-plant pair."""
+def test_a_pair_configured_by_identify_is_stable_and_tracks(case, paper_pair, tmp_path, capsys):
+    """Each side's drive identified by `teleop can identify`, the pair run on the derived gains
+    against drives of that joint: stable, and within 2x of the paper-plant pair's max sync
+    error on the first judged run of up to three (every run is printed)."""
     j, b, c = plant = MORE[case]
     files = {r: [identify_drive(r, plant, tmp_path)] for r in ("master", "slave")}
     capsys.readouterr()
@@ -231,32 +249,20 @@ def test_a_pair_configured_by_identify_is_stable_and_tracks(case, tmp_path, caps
         got = load_config(files[r][0])
         assert got.identified.inertia_kg_m2 == pytest.approx(j, rel=0.1), r
         assert got.gains.derive == "identified"
-    pairs, unjudged = [], []
-    for attempt in range(3):
-        paper = pair_runs(tmp_path / f"paper{attempt}", [])[-1]
-        if "error" in paper:
-            continue
-        assert paper["stable"], paper
-        m = pair_runs(tmp_path / f"id{attempt}", [f"can.sim_inertia_kg_m2={j}",
-                                                  f"can.sim_damping_nm_s_rad={b}",
-                                                  f"can.sim_coulomb_nm={c}"], files)[-1]
-        print(case, "paper plant, identified:", paper["max_sync_error_deg"],
-              m.get("max_sync_error_deg"), m.get("stable"), m.get("overruns"))
-        if "error" in m:
-            continue
-        assert m["stable"], m
-        missed = max(*paper["overruns"].values(), *m["overruns"].values())
-        if missed > MAX_MISSED:
-            # the drive holds its last torque over a missed deadline: on the 0.2x joint that
-            # moves it 5x as far as on the paper's, so a loaded host's stalls, not the gains,
-            # would be compared
-            unjudged.append((paper["max_sync_error_deg"], m["max_sync_error_deg"], missed))
-            continue
-        pairs.append((paper["max_sync_error_deg"], m["max_sync_error_deg"]))
-        if m["max_sync_error_deg"] <= 2.0 * paper["max_sync_error_deg"]:
-            return
-    if not pairs:
-        pytest.skip(f"{case}: every attempt missed more than {MAX_MISSED} deadlines of a loop "
-                    f"(paper, identified max sync, missed): {unjudged}")
-    raise AssertionError(f"{case}: no identified pair within 2x of its paper-plant pair: {pairs}; "
-                         f"not judged (too many missed deadlines): {unjudged}")
+    paper = paper_pair["max_sync_error_deg"]
+    runs = pair_runs(tmp_path / "identified", [f"can.sim_inertia_kg_m2={j}",
+                                               f"can.sim_damping_nm_s_rad={b}",
+                                               f"can.sim_coulomb_nm={c}"], files,
+                     until=lambda m: judged(m) and m["max_sync_error_deg"] <= 2.0 * paper,
+                     attempts=3)
+    print(case, "paper plant:", paper, "identified:", [(m.get("max_sync_error_deg"),
+                                                         m.get("overruns")) for m in runs])
+    for m in runs:
+        if "error" not in m:
+            assert m["stable"], m
+    if not any(judged(m) for m in runs):
+        pytest.skip(f"{case}: every run missed more than {MAX_MISSED} deadlines of a loop or "
+                    f"broke: {runs}")
+    best = min(m["max_sync_error_deg"] for m in runs if judged(m))
+    assert best <= 2.0 * paper, (f"{case}: no identified pair within 2x of the paper-plant "
+                                 f"pair's {paper}: {runs}")

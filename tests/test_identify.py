@@ -97,9 +97,14 @@ def ends_disabled(d, within_s: float = 1.0) -> bool:
 # on a loaded 2-core host, the drive's replies then fall behind the commands.
 
 
+# every joint on MIT (its 16-bit position and 12-bit velocity fields are the coarse ones), and
+# ODrive's float32 feedback on the heaviest (8 s of the suite's time a case)
+CASES = [("mit", PLANTS[1]), ("mit", PLANTS[2]), ("mit", PLANTS[3]), ("odrive", PLANTS[3])]
+
+
 @pytest.mark.timeout(120)
-@pytest.mark.parametrize("proto", ["mit", "odrive"])
-@pytest.mark.parametrize("plant", PLANTS[1:], ids=["dm4310", "paper", "5x"])
+@pytest.mark.parametrize("proto, plant", CASES, ids=["mit-dm4310", "mit-paper", "mit-5x",
+                                                     "odrive-5x"])
 def test_identify_recovers_the_drive_within_5_percent(capsys, proto, plant):
     ch = chan()
     with drive(proto, ch, plant) as d:

@@ -11,12 +11,9 @@ from sim.logmetrics import load_pair
 from sim.replay import replay, timing
 
 
-def test_a_two_process_run_replays_bit_for_bit_and_another_estimator_does_not(tmp_path):
-    # 7 s: the operator starts at 4 s, so the run moves and reaches the wall
-    r = subprocess.run([*teleop_cmd(), "demo", "--json", "--duration", "7", "--out", str(tmp_path)],
-                       capture_output=True, text=True, timeout=150)
-    assert r.returncode == 0, r.stderr[-2000:]
-    demo = json.loads(r.stdout)
+def test_a_two_process_run_replays_bit_for_bit_and_another_estimator_does_not(default_demo):
+    # the shipped demo's run (9 s: the operator starts at 4 s, the run moves and reaches the wall)
+    demo, _, tmp_path = default_demo
     logs = load_pair([str(tmp_path / "master.mcap"), str(tmp_path / "slave.mcap")])
     for role in ("master", "slave"):
         a = logs[role].arrays(f"/{role}/tick")

@@ -1,49 +1,18 @@
 """Master and slave as two real processes over Zenoh on loopback, against the simulator."""
 
-import json
 import re
 import subprocess
 
 import pytest
 
 from conftest import teleop_cmd
-
-
-def demo(tmp_path, *sets, duration=9):
-    """One `teleop demo --json` run."""
-    r = subprocess.run([*teleop_cmd(), "demo", "--json", "--duration", str(duration), "--out", str(tmp_path),
-                        *sum((["--set", s] for s in sets), [])],
-                       capture_output=True, text=True, timeout=duration + 120)
-    assert r.returncode == 0, r.stderr[-2000:]
-    return json.loads(r.stdout)
-
-
-def within(d, margin=0.25):
-    two, inp = d["two_process"]["max_sync_error_deg"], d["in_process"]["max_sync_error_deg"]
-    return abs(two - inp) <= margin * inp
-
-
-def demo_matching(tmp_path, *sets, attempts=3):
-    """A real-time run on this shared 2-CPU VM can be hit by a multi-millisecond stall right at
-    the contact, which sets the maximum error; such a run is repeated, up to three attempts.
-    Measured once the loop's own once-a-second stall was gone: 10 of 10 ASMADO runs (0.91-1.01x)
-    and 4 of 4 DOB runs (0.97-1.15x) within the margin; before it 7 of 15 ASMADO runs. The
-    comparison itself is never loosened, and every attempt's figures are kept for the failure
-    message."""
-    tried = []
-    for i in range(attempts):
-        d = demo(tmp_path / f"try{i}", *sets)
-        tried.append((d["two_process"]["max_sync_error_deg"], d["in_process"]["max_sync_error_deg"],
-                      d["loop"]["master"]["overruns"], d["loop"]["slave"]["overruns"],
-                      d["link"]["link_lost_events"]))
-        if within(d):
-            return d, tried
-    return d, tried
+from demo_support import demo_matching, within
 
 
 @pytest.mark.parametrize("kind", ["dob", "asmado"])
-def test_two_processes_match_the_simulator_at_the_measured_delay(tmp_path, kind):
-    d, tried = demo_matching(tmp_path, f"estimator.kind={kind}")
+def test_two_processes_match_the_simulator_at_the_measured_delay(tmp_path, kind, default_demo):
+    # ASMADO is the default: the run test_replay.py replays too
+    d, tried, _ = default_demo if kind == "asmado" else demo_matching(tmp_path, f"estimator.kind={kind}")
     two, inp = d["two_process"], d["in_process"]
     assert two["stable"] and inp["stable"]
     # the contact at t ≈ 6 s is inside the 9 s window: the error is the contact transient's
@@ -58,10 +27,10 @@ def test_two_processes_match_the_simulator_at_the_measured_delay(tmp_path, kind)
     assert d["replay"]["identical"], d["replay"]
 
 
-@pytest.mark.parametrize("kind", ["dob", "asmado"])
-def test_injected_10ms_delay_is_measured_and_matches_the_delayed_simulation(tmp_path, kind):
-    # at 10 ms the delay, not the tick-to-tick jitter of ±1 sample, sets ASMADO's error
-    d, tried = demo_matching(tmp_path, f"estimator.kind={kind}", "link.delay_ms=10")
+def test_injected_10ms_delay_is_measured_and_matches_the_delayed_simulation(tmp_path):
+    # at 10 ms the delay, not the tick-to-tick jitter of ±1 sample, sets ASMADO's error (the
+    # delay is the link's: DOB's pair at 0 ms above covers the other estimator)
+    d, tried, _ = demo_matching(tmp_path, "estimator.kind=asmado", "link.delay_ms=10")
     ow = d["link"]["one_way_delay_ms"]
     for direction in ("m2s", "s2m"):
         assert 10.0 <= ow[direction]["p50_ms"] <= 12.5, ow
