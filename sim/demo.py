@@ -314,15 +314,23 @@ def summarize(cfg: Config, pair: dict, out: Path, can: str | None = None) -> dic
     return result
 
 
-def _in_process_metrics(cfg: Config, samples: dict[str, int]) -> dict:
-    """The in-process simulator's metrics for the pair's run, its link delayed by `samples`."""
+def _in_process_run(cfg: Config, samples: dict[str, int]) -> Any:
+    """The in-process simulator on the pair's run, its link delayed by `samples`."""
     from sim.experiment import run as run_sim
     dt = cfg.runtime.period_s
     sim_cfg = with_overrides(cfg, [f"sim.duration_s={cfg.runtime.duration_s}", f"sim.dt_s={dt}",
                                    f"bilateral.delay_mode={resolve_mode(cfg, networked=True)}",
                                    f"link.m2s.delay_ms={samples['m2s'] * dt * 1e3}",
                                    f"link.s2m.delay_ms={samples['s2m'] * dt * 1e3}"])
-    return run_sim(sim_cfg).metrics
+    return run_sim(sim_cfg)
+
+
+def _in_process_metrics(cfg: Config, samples: dict[str, int]) -> dict:
+    return _in_process_run(cfg, samples).metrics
+
+
+def _in_process_joint_metrics(cfg: Config, samples: dict[str, int]) -> list:
+    return _in_process_run(cfg, samples).joint_metrics
 
 
 @contextlib.contextmanager
@@ -360,20 +368,18 @@ def _ratio(a: float, b: float) -> float | None:
 def summarize_arm(cfg: Config, pair: dict, out: Path) -> dict:
     """An arm's pair: each joint's metrics from the two logs beside the in-process simulator's
     (the same arm, at the measured delay in whole samples), their ratios, and the loops."""
-    from sim.experiment import run as run_sim
     from sim.logmetrics import load_pair, logs_metrics
     from sim.plots import plot_joints
 
     dt = cfg.runtime.period_s
     logs = load_pair([str(p) for p in pair["logs"].values()])
-    per = [logs_metrics(logs, dt, cfg.runtime.duration_s, joint=k) for k in range(cfg.joints)]
+    per = [logs_metrics(logs, dt, cfg.runtime.duration_s, joint=0)]
     delays = per[0]["metrics"]["one_way_delay_ms"]
     samples = {d: max(1, int(round(delays[d]["p50_ms"] * 1e-3 / dt))) for d in ("m2s", "s2m")}
-    sim_cfg = with_overrides(cfg, [f"sim.duration_s={cfg.runtime.duration_s}", f"sim.dt_s={dt}",
-                                   f"bilateral.delay_mode={resolve_mode(cfg, networked=True)}",
-                                   f"link.m2s.delay_ms={samples['m2s'] * dt * 1e3}",
-                                   f"link.s2m.delay_ms={samples['s2m'] * dt * 1e3}"])
-    inproc = run_sim(sim_cfg).joint_metrics
+    with side_by_side({"in_process": (_in_process_joint_metrics, cfg, samples)}) as done:
+        per += [logs_metrics(logs, dt, cfg.runtime.duration_s, joint=k)
+                for k in range(1, cfg.joints)]
+    inproc = done["in_process"]
     joints = []
     for k, (pm, sm) in enumerate(zip(per, inproc)):
         two = {m: v for m, v in pm["metrics"].items() if m != "one_way_delay_ms"}
