@@ -33,7 +33,7 @@ from common.actuator import ActuatorBase
 from common.config import CanConfig, Config
 from common.errors import ActuatorError, ConfigError
 from common.motors import busload, mit
-from common.motors.driver import (NS, Unwrapper, _arrival_ns, bus_thread_priority,
+from common.motors.driver import (NS, TripsOnce, Unwrapper, _arrival_ns, bus_thread_priority,
                                   check_commandable, clamp_torque_nm, mit_profile, mit_reply_id,
                                   open_bus, to_controller, to_message)
 from common.motors.frame import Frame
@@ -292,9 +292,11 @@ class ArmBus:
             self._rx_lock.release()
 
 
-class CanArm(ActuatorBase):
+class CanArm(TripsOnce, ActuatorBase):
     """N MIT joints on their buses as one actuator with array read/command (see module doc)."""
     kind = "can_arm"
+    _trip_log = log
+    _trip_what = "safe stop (all joints)"
 
     def __init__(self, joints: Sequence[CanConfig], role: str, period_s: float, *,
                  names: Sequence[str] | None = None,
@@ -584,16 +586,6 @@ class CanArm(ActuatorBase):
         def done() -> bool:
             return not any(b.outstanding for b in self.buses)
         self._wait(done, wait_s)
-
-    def _trip(self, reason: str) -> None:
-        """The safe stop of the whole arm: record the first reason, disable every joint."""
-        with self._cond:
-            if self._fault:
-                return
-            self._fault = reason
-            self._cond.notify_all()
-        log.error("safe stop (all joints): %s", reason)
-        self.disable()
 
     def _watchdog_loop(self) -> None:
         period = min(j.c.io_watchdog_period_s for j in self.joints)

@@ -184,7 +184,26 @@ class Unwrapper:
 
 # -- the shared driver -----------------------------------------------------------------------
 
-class CanMotor(ActuatorBase):
+class TripsOnce:
+    """The safe stop a CAN actuator (a single drive, an arm) shares: the first reason is kept
+    and wakes every waiter, then the disable frames go out at once; a later trip adds nothing.
+    Needs `_cond`, `_fault`, `disable()`; `_trip_log` / `_trip_what` name it in the log."""
+    _cond: threading.Condition
+    _fault: str
+    _trip_log = log
+    _trip_what = "safe stop"
+
+    def _trip(self, reason: str) -> None:
+        with self._cond:
+            if self._fault:
+                return
+            self._fault = reason
+            self._cond.notify_all()
+        self._trip_log.error("%s: %s", self._trip_what, reason)
+        self.disable()        # type: ignore[attr-defined]
+
+
+class CanMotor(TripsOnce, ActuatorBase):
     """What MIT and ODrive drivers share: bus thread, limits, watchdog, safe stop."""
     kind = "can"
 
@@ -345,16 +364,6 @@ class CanMotor(ActuatorBase):
         if n > self.c.max_bus_errors:
             self._trip(f"{self.label}: {n} bus errors (max_bus_errors {self.c.max_bus_errors}); "
                        f"last: {what}")
-
-    def _trip(self, reason: str) -> None:
-        """The safe stop: record the reason once, send the disable frames at once."""
-        with self._cond:
-            if self._fault:
-                return
-            self._fault = reason
-            self._cond.notify_all()
-        log.error("safe stop: %s", reason)
-        self.disable()
 
     def _wait(self, pred: Callable[[], bool], what: str, timeout_s: float | None = None) -> None:
         t = self.c.enable_timeout_s if timeout_s is None else timeout_s
