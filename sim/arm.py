@@ -35,3 +35,11 @@ def arm_overrides(n: int) -> list[str]:
     if n == 1:
         return []
     return [f"joints={n}", f"joint={_toml_inline(reference_joints(n))}"]
+
+
+def can_arm_overrides(n: int, first_motor_id: int) -> list[str]:
+    """The reference arm of `n` joints as MIT drives on one CAN FD bus (what carries eight
+    joints at 1 kHz: `common.motors.arm.check_bus_load`), ids `first_motor_id`, +1, …"""
+    joints = [dict(j, can={"motor_id": first_motor_id + k})
+              for k, j in enumerate(reference_joints(n))]
+    return ['actuator.kind="mit"', "can.fd=true", f"joints={n}", f"joint={_toml_inline(joints)}"]

@@ -36,16 +36,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--joints", type=int, metavar="N", help="each side an arm of N independent "
                    "joints, the reference arm (sim/arm.py: Table I scaled and delayed per "
-                   "joint, a wall per joint); metrics per joint (default: the config's joints)")
+                   "joint, a wall per joint); metrics per joint (default: the config's joints); "
+                   "with --can: MIT drives on one CAN FD bus a side, --can-drives in-side")
     p.add_argument("--out", metavar="DIR", default="out/demo", help="logs and plots (default out/demo)")
     p.add_argument("--can", choices=("odrive", "mit"), help="each side drives a simulated CAN motor "
                    "of this protocol in its own process, over udp_multicast (configs "
                    "deploy/master-can-sim.toml, deploy/slave-can-sim.toml; --config is ignored)")
-    p.add_argument("--can-drives", choices=CAN_DRIVES, default="shared",
+    p.add_argument("--can-drives", choices=CAN_DRIVES,
                    help="with --can: both simulated drives in one process, one thread serving "
-                   "both buses over udp_multicast (default), one process each, or each in its "
-                   "side's process on a python-can virtual bus (in-side: two processes in all, "
-                   "what a 2-core machine keeps at 1 kHz)")
+                   "both buses over udp_multicast (shared, the default for one joint), one "
+                   "process each, or each in its side's process on a python-can virtual bus "
+                   "(in-side: two processes in all, what a 2-core machine keeps at 1 kHz; the "
+                   "default and the only one for an arm)")
 
 
 def teleop_argv() -> list[str]:
@@ -164,7 +166,8 @@ def run_can_pair(protocol: str, overrides: list[str], out: Path, progress: Progr
                  procs: list | None = None, drives: str = "shared",
                  role_files: dict[str, list[str]] | None = None,
                  role_configs: dict[str, Any] | None = None,
-                 drive_sets: dict[str, list[str]] | None = None) -> tuple[Config, dict]:
+                 drive_sets: dict[str, list[str]] | None = None, arm: int = 1
+                 ) -> tuple[Config, dict]:
     """Both simulated drives, then slave and master driving them; the pair plus the drives' traces.
     `drives`: "shared" (both in one process, over udp_multicast), "separate" (a process each) or
     "in-side" (each in its side's process, on a python-can virtual bus: `sim.can_side`);
@@ -172,6 +175,8 @@ def run_can_pair(protocol: str, overrides: list[str], out: Path, progress: Progr
     [identified] fragment of its own motor); `role_configs`: a side's file in place of
     deploy/ROLE-can-sim.toml, for its side and its drive; `drive_sets`: overrides of one drive
     only (shared and in-side drives). `overrides` must leave the bus (interface, channel) alone.
+    `arm`: each side the reference arm of this many MIT joints on one CAN FD bus, its drives in
+    its process (in-side; the drives keep no truth trace: the metrics use the measured states).
 
     The slave starts first, so the master (whose drive's enable starts the operator's clock)
     hears it soon after it enables."""
@@ -184,8 +189,17 @@ def run_can_pair(protocol: str, overrides: list[str], out: Path, progress: Progr
     if drives not in CAN_DRIVES:
         raise TeleopError(f"simulated drives {drives!r}: not one of {', '.join(CAN_DRIVES)}")
     group, port = unique_bus()
+    if arm > 1 and (protocol != "mit" or drives != "in-side"):
+        raise ConfigError(f"an arm of {arm} joints over CAN: MIT drives (--can mit), each side's "
+                          f"in its process (--can-drives in-side); got --can {protocol}, "
+                          f"--can-drives {drives}")
     if drives == "in-side":
         role_bus = {r: virtual_bus_sets(r, group, protocol) for r in ("master", "slave")}
+        if arm > 1:
+            from sim.arm import can_arm_overrides
+            for r in role_bus:
+                first = load_config(files[r], role_bus[r]).can.motor_id
+                role_bus[r] += can_arm_overrides(arm, first)
     else:
         role_bus = {r: bus_sets(r, group, port, protocol) for r in ("master", "slave")}
     sets = {r: role_bus[r] + list(overrides) for r in ("master", "slave")}
@@ -199,13 +213,17 @@ def run_can_pair(protocol: str, overrides: list[str], out: Path, progress: Progr
                  for r in ("master", "slave")}
     if drives == "in-side":
         for r in role_args:
-            role_args[r] += ["--drive-trace", str(traces[r]),
-                             *sum((["--drive-set", x] for x in (drive_sets or {}).get(r, [])), [])]
+            if arm == 1:
+                role_args[r] += ["--drive-trace", str(traces[r])]
+            role_args[r] += sum((["--drive-set", x] for x in (drive_sets or {}).get(r, [])), [])
         pair = run_pair(cfg, list(overrides), None, out, progress, role_args=role_args,
                         order=("slave", "master"), procs_out=procs,
                         launcher=[sys.executable, "-m", "sim.can_side"])
-        return cfg, _with_bus(pair, cfg, traces, {r: s[0].split("=", 1)[1].strip('"')
-                                                  for r, s in role_bus.items()}, None)
+        pair = _with_bus(pair, cfg, traces, {r: s[0].split("=", 1)[1].strip('"')
+                                             for r, s in role_bus.items()}, None)
+        if arm > 1:
+            pair.pop("truth")
+        return cfg, pair
     started = []
     try:
         if drives == "shared":
@@ -365,7 +383,7 @@ def _ratio(a: float, b: float) -> float | None:
     return a / b if isinstance(a, (int, float)) and isinstance(b, (int, float)) and b else None
 
 
-def summarize_arm(cfg: Config, pair: dict, out: Path) -> dict:
+def summarize_arm(cfg: Config, pair: dict, out: Path, how: str = "over Zenoh") -> dict:
     """An arm's pair: each joint's metrics from the two logs beside the in-process simulator's
     (the same arm, at the measured delay in whole samples), their ratios, and the loops."""
     from sim.logmetrics import load_pair, logs_metrics
@@ -387,7 +405,7 @@ def summarize_arm(cfg: Config, pair: dict, out: Path) -> dict:
                        "ratio": {m: _ratio(two.get(m), sm.get(m)) for m in ARM_METRICS},
                        "stable": bool(two.get("stable")) and bool(sm.get("stable"))})
     plot = plot_joints([pm["traces"] for pm in per], out / "demo-joints.png",
-                       f"two processes over Zenoh: an arm of {cfg.joints} joints, "
+                       f"two processes {how}: an arm of {cfg.joints} joints, "
                        f"{cfg.estimator.kind.upper()}, delay mode {resolve_mode(cfg, networked=True)}")
     loops, lost = {}, {}
     for role, s in pair["summaries"].items():
@@ -453,27 +471,29 @@ def run(args: argparse.Namespace) -> int:
 
     overrides = list(args.overrides)
     joints = getattr(args, "joints", None)
+    can = getattr(args, "can", None)
     if joints is not None:
         from sim.arm import arm_overrides
         if not 1 <= joints <= 256:
             raise ConfigError(f"--joints {joints}: must be 1-256")
-        overrides += arm_overrides(joints)
+        if not can:                 # over CAN, run_can_pair gives each side's joints their ids
+            overrides += arm_overrides(joints)
     if args.duration is not None:
         overrides.append(f"runtime.duration_s={args.duration}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    can = getattr(args, "can", None)
-    bus = "virtual bus, drives in the sides" if args.can_drives == "in-side" else "udp_multicast"
+    drives = args.can_drives or ("in-side" if (joints or 1) > 1 else "shared")
+    bus = "virtual bus, drives in the sides" if drives == "in-side" else "udp_multicast"
     how = f"over CAN ({can}, {bus}) and Zenoh" if can else "over Zenoh"
     prog = Progress(f"demo: master and slave {how}, real time", enabled=not args.json)
     if can:
-        cfg, pair = run_can_pair(can, overrides, out, prog, drives=args.can_drives)
+        cfg, pair = run_can_pair(can, overrides, out, prog, drives=drives, arm=joints or 1)
     else:
         cfg = resolve_config(argparse.Namespace(config=args.config, overrides=overrides))
         pair = run_pair(cfg, overrides, args.config, out, prog)
     prog.done()
     if cfg.joints > 1:
-        result = summarize_arm(cfg, pair, out)
+        result = summarize_arm(cfg, pair, out, how)
         if args.json:
             print_json(result)
         else:

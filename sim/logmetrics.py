@@ -214,7 +214,9 @@ def logs_metrics(logs: dict[str, LogData], dt: float, duration_s: float | None =
     if align == "auto":
         align = "clock" if same_boot(logs["master"], logs["slave"]) else "seq"
     truths = {role: read_log(p) for role, p in (truth or {}).items()}
-    tr = pair_traces(logs["master"], logs["slave"], duration_s, align, truths, joint=joint)
+    # a side on a real (or truth-less simulated) motor logs no true state: its measured one
+    measured: list[str] = []
+    tr = pair_traces(logs["master"], logs["slave"], duration_s, align, truths, measured, joint)
     delays = measured_delays(logs["master"], logs["slave"], duration_s)
     d_fwd = int(round(delays["m2s"]["p50_ms"] * 1e-3 / dt)) if math.isfinite(delays["m2s"]["p50_ms"]) else 0
     xmd = np.concatenate([np.full(d_fwd, tr["x_m"][0]), tr["x_m"][:len(tr["x_m"]) - d_fwd]]) if d_fwd else None
@@ -240,4 +242,4 @@ def logs_metrics(logs: dict[str, LogData], dt: float, duration_s: float | None =
     m["force_estimation_error_rms_master"], m["force_estimation_error_rms_slave"] = rm, rs
     m["force_estimation_error_rms"] = math.sqrt((rm * rm + rs * rs) / 2)
     m["one_way_delay_ms"] = delays
-    return {"metrics": m, "traces": tr, "align": align}
+    return {"metrics": m, "traces": tr, "align": align, "measured_states": measured}

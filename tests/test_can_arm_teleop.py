@@ -121,3 +121,32 @@ def test_the_same_arm_on_one_classic_bus_is_refused_with_one_line(tmp_path):
     assert lines[0] == f"teleop: error: {want.value}"
     assert f"{JOINTS} MIT joints at 1000 Hz" in lines[0] and "1 Mbit/s classic CAN" in lines[0]
     assert "CAN FD" in lines[0]                       # what would fit
+
+
+def test_demo_runs_an_arm_over_can_and_compares_each_joint_with_the_simulator(tmp_path):
+    """`teleop demo --joints 2 --can mit`: the reference arm on MIT drives, one CAN FD bus and
+    its drives in each side's process; each joint's metrics (from the measured states: the
+    drives keep no truth trace) beside the in-process simulator's."""
+    r = subprocess.run([*teleop_argv(), "demo", "--joints", "2", "--can", "mit", "--json",
+                        "--duration", "7", "--out", str(tmp_path)], capture_output=True,
+                       text=True, timeout=200)
+    assert r.returncode == 0, r.stderr[-2000:]
+    d = json.loads(r.stdout)
+    assert d["joints"] == 2 and [j["joint"] for j in d["per_joint"]] == [0, 1]
+    for j in d["per_joint"]:
+        assert j["two_process"]["stable"] and j["in_process"]["stable"], j
+        assert j["two_process"]["max_sync_error_deg"] > 0
+    for role in ("master", "slave"):
+        cfg = read_log(d["files"][f"{role}_log"]).metadata
+        assert "virtual" in json.dumps(cfg)          # the side's bus: its drives in its process
+        ticks = read_log(d["files"][f"{role}_log"]).arrays(f"/{role}/tick")
+        assert ticks["x1"].shape[1] == 2 and np.any(ticks["phase"] == sd.COUPLED)
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--can", "odrive"], "--can mit"), (["--can", "mit", "--can-drives", "shared"], "in-side")])
+def test_an_arm_over_can_needs_mit_drives_in_the_sides(args, words, tmp_path):
+    r = subprocess.run([*teleop_argv(), "demo", "--joints", "2", *args, "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=60)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and words in lines[0], r.stderr
