@@ -40,14 +40,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "with --can: MIT drives on one CAN FD bus a side, --can-drives in-side")
     p.add_argument("--out", metavar="DIR", default="out/demo", help="logs and plots (default out/demo)")
     p.add_argument("--can", choices=("odrive", "mit"), help="each side drives a simulated CAN motor "
-                   "of this protocol in its own process, over udp_multicast (configs "
-                   "deploy/master-can-sim.toml, deploy/slave-can-sim.toml; --config is ignored)")
+                   "of this protocol (configs deploy/master-can-sim.toml, "
+                   "deploy/slave-can-sim.toml; --config is ignored)")
     p.add_argument("--can-drives", choices=CAN_DRIVES,
-                   help="with --can: both simulated drives in one process, one thread serving "
-                   "both buses over udp_multicast (shared, the default for one joint), one "
-                   "process each, or each in its side's process on a python-can virtual bus "
-                   "(in-side: two processes in all, what a 2-core machine keeps at 1 kHz; the "
-                   "default and the only one for an arm)")
+                   help="with --can: each drive in its side's process on a python-can virtual "
+                   "bus (in-side, the default: two busy processes in all; the only one for an "
+                   "arm), both drives in one process serving both buses over udp_multicast "
+                   "(shared), or one process each (separate)")
 
 
 def teleop_argv() -> list[str]:
@@ -163,7 +162,7 @@ class CpuWindow:
 
 
 def run_can_pair(protocol: str, overrides: list[str], out: Path, progress: Progress | None,
-                 procs: list | None = None, drives: str = "shared",
+                 procs: list | None = None, drives: str = "in-side",
                  role_files: dict[str, list[str]] | None = None,
                  role_configs: dict[str, Any] | None = None,
                  drive_sets: dict[str, list[str]] | None = None, arm: int = 1
@@ -419,7 +418,8 @@ def summarize_arm(cfg: Config, pair: dict, out: Path, how: str = "over Zenoh") -
         lost[role] = sum(1 for e in s.get("events", []) if e.get("kind") == "safe"
                          and isinstance(e.get("t_s"), (int, float))
                          and 0 <= e["t_s"] < cfg.runtime.duration_s)
-    return {"joints": cfg.joints, "per_joint": joints, "loop": loops,
+    return {"joints": cfg.joints, "per_joint": joints,
+            "measured_states": per[0].get("measured_states", []), "loop": loops,
             "link": {"one_way_delay_ms": delays, "delay_samples_used_in_process": samples,
                      "link_lost_events": lost,
                      "loss": {r: s.get("link", {}).get("loss") for r, s in pair["summaries"].items()}},
@@ -436,7 +436,8 @@ def print_arm(cfg: Config, result: dict) -> None:
                          j["ratio"][m]])
     print(f"An arm of {cfg.joints} joints per side, {cfg.estimator.kind.upper()}, "
           f"{cfg.runtime.duration_s:g} s in real time")
-    print(table(rows, ["joint", "metric", "two processes (Zenoh)", "in-process sim", "ratio"]))
+    link = "CAN + Zenoh" if cfg.actuator.kind in ("mit", "odrive") else "Zenoh"
+    print(table(rows, ["joint", "metric", f"two processes ({link})", "in-process sim", "ratio"]))
     for role, lp in result["loop"].items():
         print(f"{role} loop: {lp['overruns']} overruns in {lp['ticks']} ticks, compute p50/p99 "
               f"{lp['compute_us']['p50']:.0f}/{lp['compute_us']['p99']:.0f} µs")
@@ -482,7 +483,7 @@ def run(args: argparse.Namespace) -> int:
         overrides.append(f"runtime.duration_s={args.duration}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    drives = args.can_drives or ("in-side" if (joints or 1) > 1 else "shared")
+    drives = args.can_drives or "in-side"
     bus = "virtual bus, drives in the sides" if drives == "in-side" else "udp_multicast"
     how = f"over CAN ({can}, {bus}) and Zenoh" if can else "over Zenoh"
     prog = Progress(f"demo: master and slave {how}, real time", enabled=not args.json)
