@@ -201,6 +201,18 @@ class SimCanMotor(_Served):
                     self._sink.put(self._truth_ch, time.monotonic_ns(), self.truth(now))
         return replies, cyclic
 
+    def answer(self, msg: can.Message | None, now: float) -> list[can.Message]:
+        """`exchange` as the messages a bus hands back at once (the drive in its host's thread,
+        `sim.sim_bus`): the replies, the cyclic frames, and an error frame while a bus_error
+        fault is on."""
+        replies, cyclic = self.exchange(msg, now)
+        out = [to_message(f) for f in (*replies, *cyclic)]
+        self.replies += len(out)
+        if self.fault_active(now) == "bus_error":
+            out.append(can.Message(arbitration_id=ERROR_FRAME_ID, is_error_frame=True,
+                                   is_extended_id=True, data=bytes(8)))
+        return out
+
     # -- shared parts ------------------------------------------------------------------------
 
     def _next_event_s(self) -> float:
@@ -692,6 +704,21 @@ class SimMitBus(_Served):
             return self.motors
         m = self.by_cmd.get(msg.arbitration_id)
         return [m] if m is not None else []
+
+    def answer(self, msg: can.Message | None, now: float) -> list[can.Message]:
+        """What the bus hands back at once for `msg` (None: every drive's timers), as `run`
+        sends it (`sim.sim_bus`)."""
+        out: list[Frame] = []
+        if msg is None:
+            for m in self.motors:
+                out += m.exchange(None, now)[1]
+        else:
+            for m in self._route(msg):
+                replies, cyclic = m.exchange(msg, now)
+                out += replies + cyclic
+                self.received += 1
+        self.replies += len(out)
+        return [to_message(f, self.fd) for f in out]
 
     def run(self, duration_s: float | None = None) -> None:
         bus_thread_priority(self.c.sim_rt_priority, "simulated bus")

@@ -60,12 +60,15 @@ def bus_sets(role: str, group: str, port: int, protocol: str) -> list[str]:
             f'actuator.kind="{protocol}"']
 
 
-def virtual_bus_sets(role: str, tag: str, protocol: str) -> list[str]:
-    """Overrides putting `role` on a python-can virtual bus of its own (its drive in its
-    process, `sim.can_side`); `tag` keeps one run's channels apart from another's."""
+def in_side_bus_sets(role: str, tag: str, protocol: str) -> list[str]:
+    """Overrides putting `role` on a python-can virtual bus of its own, its drive served by a
+    thread of the side's process (`sim.can_side`); `tag` keeps one run's channels apart from
+    another's. (`--set can.interface="teleop_sim"` answers in the side's own thread instead:
+    `sim.sim_bus`.)"""
     if protocol not in PROTOCOLS:
         raise TeleopError(f"CAN protocol {protocol!r} is not one of {', '.join(PROTOCOLS)}")
-    return [f'can.channel="{role}-{tag}"', 'can.interface="virtual"', f'actuator.kind="{protocol}"']
+    return [f'can.channel="{role}-{tag}"', 'can.interface="virtual"',
+            f'actuator.kind="{protocol}"']
 
 
 def spawn(argv: list[str], bound_s: float, procs: list[subprocess.Popen], **kw: Any

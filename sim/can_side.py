@@ -1,8 +1,10 @@
-"""One side of a teleoperation pair whose simulated drives share its process, on a python-can
-`virtual` bus: `python -m sim.can_side ROLE --config F [--set K=V ...] [--drive-set K=V ...]
-[--drive-trace FILE.mcap] [teleop ROLE options]`.
+"""One side of a teleoperation pair whose simulated drives share its process: `python -m
+sim.can_side ROLE --config F [--set K=V ...] [--drive-set K=V ...] [--drive-trace FILE.mcap]
+[teleop ROLE options]`.
 
-The side's configuration (with `can.interface = "virtual"`) names its drives. One joint: one
+The side's configuration names its drives and their bus: `can.interface = "teleop_sim"`
+(`sim.sim_bus`: each frame answered in the side's own thread as it is sent) or `"virtual"`
+(python-can's, the drives served by a thread of their own). One joint: one
 simulated drive of `actuator.kind` (MIT or ODrive), built from the same configuration plus the
 `--drive-set` overrides (the drive's own keys: `can.sim_wall`, `can.sim_operator`, …), whose
 true state `--drive-trace` records (kept in memory, written when the drive stops: a chunk written
@@ -11,11 +13,11 @@ from the drive's thread would hold the side's interpreter for milliseconds). An 
 drive built from its joint's configuration (id, profile, plant, wall or operator). Then `teleop
 ROLE` runs with the remaining arguments in this process.
 
-A virtual bus hands frames between threads without a socket, so a drive's frames cost what their
-decoding costs, where udp_multicast adds a send and receive system call and a msgpack round per
-frame, and a process of its own for the drives: on a 2-core host the two sides and a drives'
-process at 1 kHz need more than the two cores (docs/benchmarks.md), two sides with their drives
-inside do not. With udp_multicast the drives are another process (`python -m sim.can_motor`,
+A virtual bus hands frames between threads without a socket (a teleop_sim bus does not even
+hand them over), so a drive's frames cost what their decoding costs, where udp_multicast adds a
+send and receive system call and a msgpack round per frame, and a process of its own for the
+drives: on a 2-core host the two sides and a drives' process at 1 kHz need more than the two
+cores (docs/results.md). With udp_multicast the drives are another process (`python -m sim.can_motor`,
 `python -m sim.can_pair`)."""
 
 from __future__ import annotations
@@ -30,23 +32,36 @@ from common.errors import TeleopError
 
 def start_drives(cfg: Any, drive_sets: list[str], config: list[str], sets: list[str],
                  trace: str | None) -> list[Any]:
-    """The side's simulated drives, serving (started) when this returns."""
+    """The side's simulated drives, serving when this returns: on a `teleop_sim` bus
+    (`sim.sim_bus`, answered in the side's own thread) or on a `virtual` bus (a thread of
+    their own)."""
     from common.motors.arm import group_joints
+    from sim import sim_bus
     from sim.can_motor import SimMitBus, make_sim_can_motor
-    if cfg.can.interface != "virtual":
-        raise TeleopError(f"can.interface = {cfg.can.interface!r}: sim.can_side serves its drives "
-                          f"on a 'virtual' bus only")
+    kind = cfg.can.interface
+    if kind not in ("virtual", sim_bus.INTERFACE):
+        raise TeleopError(f"can.interface = {kind!r}: sim.can_side serves its drives on a "
+                          f"'{sim_bus.INTERFACE}' or a 'virtual' bus only")
+    sync = kind == sim_bus.INTERFACE
+    wire = (lambda: sim_bus.Unwired()) if sync else (lambda: None)   # noqa: E731
     if cfg.joints == 1:
-        motor = make_sim_can_motor(cfg.actuator.kind, load_config(config, [*sets, *drive_sets]))
+        drives = [(cfg.can.channel, make_sim_can_motor(
+            cfg.actuator.kind, load_config(config, [*sets, *drive_sets]), wire()))]
         if trace:
-            motor.trace(trace, buffered=True)
-        return [motor.start()]
-    if trace or drive_sets:
-        raise TeleopError("sim.can_side: --drive-trace and --drive-set are for one joint; an "
-                          "arm's drives take their keys from its joints' configuration")
-    jcs = joint_configs(cfg)
-    return [SimMitBus([jcs[i] for i in idx]).start()
-            for idx in group_joints([jc.can for jc in jcs]).values()]
+            drives[0][1].trace(trace, buffered=True)
+    else:
+        if trace or drive_sets:
+            raise TeleopError("sim.can_side: --drive-trace and --drive-set are for one joint; "
+                              "an arm's drives take their keys from its joints' configuration")
+        jcs = joint_configs(cfg)
+        drives = [(ch, SimMitBus([jcs[i] for i in idx], wire()))
+                  for (_, ch), idx in group_joints([jc.can for jc in jcs]).items()]
+    for channel, d in drives:
+        if sync:
+            sim_bus.register(channel, d)
+        else:
+            d.start()
+    return [d for _, d in drives]
 
 
 def main(argv: list[str] | None = None) -> int:

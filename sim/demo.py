@@ -181,7 +181,7 @@ def run_can_pair(protocol: str, overrides: list[str], out: Path, progress: Progr
     hears it soon after it enables."""
     from common.config import load_config
     from sim.can_pair import DRIVE_DRAIN_S, ROLE_CONFIGS, bus_sets, start_drive, start_drives, \
-        stop_process, unique_bus, virtual_bus_sets
+        stop_process, unique_bus, in_side_bus_sets
 
     procs = procs if procs is not None else []
     files = {**ROLE_CONFIGS, **(role_configs or {})}
@@ -193,7 +193,7 @@ def run_can_pair(protocol: str, overrides: list[str], out: Path, progress: Progr
                           f"in its process (--can-drives in-side); got --can {protocol}, "
                           f"--can-drives {drives}")
     if drives == "in-side":
-        role_bus = {r: virtual_bus_sets(r, group, protocol) for r in ("master", "slave")}
+        role_bus = {r: in_side_bus_sets(r, group, protocol) for r in ("master", "slave")}
         if arm > 1:
             from sim.arm import can_arm_overrides
             for r in role_bus:
@@ -484,7 +484,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     drives = args.can_drives or "in-side"
-    bus = "virtual bus, drives in the sides" if drives == "in-side" else "udp_multicast"
+    bus = "drives in the sides" if drives == "in-side" else "udp_multicast"
     how = f"over CAN ({can}, {bus}) and Zenoh" if can else "over Zenoh"
     prog = Progress(f"demo: master and slave {how}, real time", enabled=not args.json)
     if can:

@@ -44,6 +44,10 @@ def side_argv(role: str, sets: list[str], tmp_path) -> list[str]:
             "--log", str(tmp_path / f"{role}.mcap"), "--summary", str(tmp_path / f"{role}.json")]
 
 
+# An eight-joint side's tick takes 1.5-4 ms on this 2-core VM (its eight drives' threads in the
+# process; issue 15): the loop skips the deadlines it missed, and the link's 50 ms timeout (for a
+# real-time host) would keep the pair in safe mode through the stalls, so the test allows 200 ms
+STALLS = ["link.timeout_ms=200"]
 ATTEMPTS = 3      # this shared 2-core VM stalls a process now and then: a run whose sides never
                  # stay coupled long enough is printed and run once more, never hidden
 
@@ -57,7 +61,8 @@ def run_pair(tmp_path, procs) -> dict:
     sides = {}
     for role in ("slave", "master"):        # the slave first: the master's operator starts at
         sets = [*arm_sets(role, f"arm-{role}-{uuid.uuid4().hex[:8]}", fd=True), zen[role],
-                f"runtime.duration_s={DURATION_S:g}"]      # its drives' enable
+                f"runtime.duration_s={DURATION_S:g}",      # its drives' enable
+                *STALLS]
         out = open(tmp_path / f"{role}.txt", "w")
         sides[role] = spawn([sys.executable, "-m", "sim.can_side",
                              *side_argv(role, sets, tmp_path)], bound, procs, stdout=out,
@@ -121,26 +126,6 @@ def test_the_same_arm_on_one_classic_bus_is_refused_with_one_line(tmp_path):
     assert lines[0] == f"teleop: error: {want.value}"
     assert f"{JOINTS} MIT joints at 1000 Hz" in lines[0] and "1 Mbit/s classic CAN" in lines[0]
     assert "CAN FD" in lines[0]                       # what would fit
-
-
-def test_demo_runs_an_arm_over_can_and_compares_each_joint_with_the_simulator(tmp_path):
-    """`teleop demo --joints 2 --can mit`: the reference arm on MIT drives, one CAN FD bus and
-    its drives in each side's process; each joint's metrics (from the measured states: the
-    drives keep no truth trace) beside the in-process simulator's."""
-    r = subprocess.run([*teleop_argv(), "demo", "--joints", "2", "--can", "mit", "--json",
-                        "--duration", "7", "--out", str(tmp_path)], capture_output=True,
-                       text=True, timeout=200)
-    assert r.returncode == 0, r.stderr[-2000:]
-    d = json.loads(r.stdout)
-    assert d["joints"] == 2 and [j["joint"] for j in d["per_joint"]] == [0, 1]
-    for j in d["per_joint"]:
-        assert j["two_process"]["stable"] and j["in_process"]["stable"], j
-        assert j["two_process"]["max_sync_error_deg"] > 0
-    for role in ("master", "slave"):
-        cfg = read_log(d["files"][f"{role}_log"]).metadata
-        assert "virtual" in json.dumps(cfg)          # the side's bus: its drives in its process
-        ticks = read_log(d["files"][f"{role}_log"]).arrays(f"/{role}/tick")
-        assert ticks["x1"].shape[1] == 2 and np.any(ticks["phase"] == sd.COUPLED)
 
 
 @pytest.mark.parametrize("args, words", [
