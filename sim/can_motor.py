@@ -208,9 +208,8 @@ class SimCanMotor(_Served):
         replies, cyclic = self.exchange(msg, now)
         out = [to_message(f) for f in (*replies, *cyclic)]
         self.replies += len(out)
-        if self.fault_active(now) == "bus_error":
-            out.append(can.Message(arbitration_id=ERROR_FRAME_ID, is_error_frame=True,
-                                   is_extended_id=True, data=bytes(8)))
+        if (err := self.error_frame(now)) is not None:
+            out.append(err)
         return out
 
     # -- shared parts ------------------------------------------------------------------------
@@ -236,12 +235,18 @@ class SimCanMotor(_Served):
                 self.replies += 1
             except (can.CanError, OSError, ValueError):
                 pass
-        if self.fault_active(time.perf_counter()) == "bus_error":
+        if (err := self.error_frame(time.perf_counter())) is not None:
             try:
-                self.bus.send(can.Message(arbitration_id=ERROR_FRAME_ID, is_error_frame=True,
-                                          is_extended_id=True, data=bytes(8)))
+                self.bus.send(err)
             except (can.CanError, OSError, ValueError):
                 pass
+
+    def error_frame(self, now: float) -> can.Message | None:
+        """The error frame the bus carries while a bus_error fault is on, else None."""
+        if self.fault_active(now) != "bus_error":
+            return None
+        return can.Message(arbitration_id=ERROR_FRAME_ID, is_error_frame=True,
+                           is_extended_id=True, data=bytes(8))
 
     def torque_units(self, now: float) -> float:
         """Force units the drive applies now (subclasses)."""
@@ -708,17 +713,21 @@ class SimMitBus(_Served):
     def answer(self, msg: can.Message | None, now: float) -> list[can.Message]:
         """What the bus hands back at once for `msg` (None: every drive's timers), as `run`
         sends it (`sim.sim_bus`)."""
-        out: list[Frame] = []
-        if msg is None:
-            for m in self.motors:
-                out += m.exchange(None, now)[1]
-        else:
-            for m in self._route(msg):
-                replies, cyclic = m.exchange(msg, now)
-                out += replies + cyclic
-                self.received += 1
+        out = self._frames(msg, now)
         self.replies += len(out)
         return [to_message(f, self.fd) for f in out]
+
+    def _frames(self, msg: can.Message | None, now: float) -> list[Frame]:
+        """The frames the drives answer `msg` with: its drives' replies and cyclic frames, or
+        for None every drive's timers' frames."""
+        if msg is None:
+            return [f for m in self.motors for f in m.exchange(None, now)[1]]
+        out: list[Frame] = []
+        for m in self._route(msg):
+            replies, cyclic = m.exchange(msg, now)
+            out += replies + cyclic
+            self.received += 1
+        return out
 
     def run(self, duration_s: float | None = None) -> None:
         bus_thread_priority(self.c.sim_rt_priority, "simulated bus")
@@ -736,16 +745,11 @@ class SimMitBus(_Served):
                 if msg is None:
                     break
                 timeout = 0.0
-                now = time.perf_counter()
-                for m in self._route(msg):
-                    replies, cyclic = m.exchange(msg, now)
-                    out += replies + cyclic
-                    self.received += 1
+                out += self._frames(msg, time.perf_counter())
             now = time.perf_counter()
             if now - last_timers >= poll:         # every drive's watchdog and fault timers
                 last_timers = now
-                for m in self.motors:
-                    out += m.exchange(None, now)[1]
+                out += self._frames(None, now)
             if out:
                 lat = self.c.sim_reply_latency_s
                 if lat > 0:

@@ -43,7 +43,10 @@ def start_drives(cfg: Any, drive_sets: list[str], config: list[str], sets: list[
         raise TeleopError(f"can.interface = {kind!r}: sim.can_side serves its drives on a "
                           f"'{sim_bus.INTERFACE}' or a 'virtual' bus only")
     sync = kind == sim_bus.INTERFACE
-    wire = (lambda: sim_bus.Unwired()) if sync else (lambda: None)   # noqa: E731
+
+    def wire() -> Any:          # a drive's own bus: none on teleop_sim, its own virtual one else
+        return sim_bus.Unwired() if sync else None
+
     if cfg.joints == 1:
         drives = [(cfg.can.channel, make_sim_can_motor(
             cfg.actuator.kind, load_config(config, [*sets, *drive_sets]), wire()))]

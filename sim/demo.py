@@ -210,46 +210,39 @@ def run_can_pair(protocol: str, overrides: list[str], out: Path, progress: Progr
                      *sum((["--config", str(f)] for f in more.get(r, [])), []),
                      *sum((["--set", x] for x in role_bus[r]), [])]
                  for r in ("master", "slave")}
+    launcher = None
     if drives == "in-side":
+        launcher = [sys.executable, "-m", "sim.can_side"]
         for r in role_args:
             if arm == 1:
                 role_args[r] += ["--drive-trace", str(traces[r])]
             role_args[r] += sum((["--drive-set", x] for x in (drive_sets or {}).get(r, [])), [])
-        pair = run_pair(cfg, list(overrides), None, out, progress, role_args=role_args,
-                        order=("slave", "master"), procs_out=procs,
-                        launcher=[sys.executable, "-m", "sim.can_side"])
-        pair = _with_bus(pair, cfg, traces, {r: s[0].split("=", 1)[1].strip('"')
-                                             for r, s in role_bus.items()}, None)
-        if arm > 1:
-            pair.pop("truth")
-        return cfg, pair
     started = []
     try:
         if drives == "shared":
             started.append(start_drives(protocol, group, port, list(overrides), traces, bound,
                                         procs, out / "drives.stderr.txt", role_configs, drive_sets))
-        else:
+        elif drives == "separate":
             for role in ("slave", "master"):
                 started.append(start_drive(role, protocol, sets[role], traces[role], bound, procs,
                                            out / f"{role}-drive.stderr.txt"))
         pair = run_pair(cfg, list(overrides), None, out, progress, role_args=role_args,
-                        order=("slave", "master"), procs_out=procs)
+                        order=("slave", "master"), procs_out=procs, launcher=launcher)
     finally:
         if started:
             time.sleep(DRIVE_DRAIN_S)       # the disable frames are in flight: let them land
         for d in started:
             stop_process(d)
-    return cfg, _with_bus(pair, cfg, traces, group, port)
+    if arm == 1:            # an arm's drives keep no truth trace: its metrics use measured states
+        pair["truth"] = {r: str(p) for r, p in traces.items()}
+    channel = ({r: load_config(files[r], sets[r]).can.channel for r in sets}
+               if drives == "in-side" else group)
+    pair["bus"] = {"interface": cfg.can.interface, "channel": channel,
+                   "port": None if drives == "in-side" else port}
+    return cfg, pair
 
 
 CAN_DRIVES = ("shared", "separate", "in-side")
-
-
-def _with_bus(pair: dict, cfg: Config, traces: dict[str, Path], channel: Any, port: int | None
-              ) -> dict:
-    pair["truth"] = {r: str(p) for r, p in traces.items()}
-    pair["bus"] = {"interface": cfg.can.interface, "channel": channel, "port": port}
-    return pair
 
 
 def _can_info(cfg: Config, pair: dict) -> dict:
@@ -357,13 +350,15 @@ def side_by_side(jobs: dict[str, tuple]):
     while the caller's block runs; yields the dict their results fill when the block ends.
     Where no worker can start, they run here, one after the other."""
     done: dict[str, Any] = {}
+
+    def here() -> None:
+        done.update({k: f(*a) for k, (f, *a) in jobs.items()})
+
     try:
         pool = ProcessPoolExecutor(max_workers=len(jobs), mp_context=mp.get_context("fork"))
     except (OSError, ValueError):
-        pool = None
-    if pool is None:
         yield done
-        done.update({k: f(*a) for k, (f, *a) in jobs.items()})
+        here()
         return
     with pool:
         futures = {k: pool.submit(f, *a) for k, (f, *a) in jobs.items()}
@@ -371,7 +366,7 @@ def side_by_side(jobs: dict[str, tuple]):
         try:
             done.update({k: fut.result() for k, fut in futures.items()})
         except BrokenProcessPool:        # a worker died (out of memory, a signal): run them here
-            done.update({k: f(*a) for k, (f, *a) in jobs.items()})
+            here()
 
 
 ARM_METRICS = ("max_sync_error_deg", "rms_sync_error_deg", "rms_resultant_force",
