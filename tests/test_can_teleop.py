@@ -35,8 +35,9 @@ def last_enabled(trace_path) -> list[int]:
 
 
 # 9-s runs per protocol at most. The pair is two busy processes on a 2-CPU machine that other
-# jobs share; when they oversubscribe it the loops overrun and a run can leave the 25 % band. This test is a smoke test of the whole chain, not the issue's figure
-# ("within 25 % in 9 of 10 runs"): that is measured by repeated runs, see docs/results.md.
+# jobs share; when they oversubscribe it the loops overrun and a run can leave the 25 % band.
+# This test is a smoke test of the whole chain, not the issue's figure ("within 25 % in 9 of
+# 10 runs"): that is measured by repeated runs, see docs/results.md.
 ATTEMPTS = 3
 
 

@@ -11,7 +11,6 @@ import json
 import math
 import uuid
 
-import numpy as np
 import pytest
 
 from common.cli.main import main
@@ -118,8 +117,8 @@ MORE = {"2.5x": (2.5 * J_PAPER, 2.5 * B_PAPER, 0.02), "0.5x": (0.5 * J_PAPER, 0.
 
 @pytest.mark.timeout(120)
 def test_derived_gains_track_like_the_paper_on_other_joints_where_table_two_does_not():
-    from common.control.guard import guard_init, guard_params, guard_trips, guard_update
     from sim.experiment import run_batch
+    from test_guard import first_trips
     run = [f"sim.duration_s={SHORT_S}", *SHORT]
     cfgs = [load_config(None, run)]
     for plant in MORE.values():
@@ -132,17 +131,7 @@ def test_derived_gains_track_like_the_paper_on_other_joints_where_table_two_does
         print(name, "max sync", m["max_sync_error_deg"], "paper", paper)
         assert m["stable"] and m["max_sync_error_deg"] <= 2.0 * paper, name
     assert not res[-1].metrics["stable"]
-    trips = []          # the guard on the slave's applied command: (first trip, first saturation)
-    for cfg, r in zip([*cfgs, light], res):
-        p, g, trip = guard_params(cfg), guard_init(), math.nan
-        u = np.asarray(r.traces["u_s"], dtype=float).ravel()
-        for i, ui in enumerate(u):
-            g = guard_update(p, g, ui)
-            if guard_trips(p, g):
-                trip = i * cfg.sim.dt_s
-                break
-        sat = np.flatnonzero(np.abs(u) >= p.u_max)
-        trips.append((trip, sat[0] * cfg.sim.dt_s if sat.size else math.nan))
+    trips = first_trips([*cfgs, light], res, "s")     # the guard on the slave's command
     assert all(math.isnan(t) for t, _ in trips[:-1])                    # derived: no trip
     trip, sat = trips[-1]
     assert trip < sat + 0.5                                              # Table II: it trips
