@@ -3,6 +3,7 @@
 import json
 import subprocess
 
+import realtime_runs as rr
 from conftest import teleop_cmd
 
 
@@ -20,20 +21,28 @@ def within(d, margin=0.25):
     return abs(two - inp) <= margin * inp
 
 
-def demo_matching(tmp_path, *sets, attempts=3):
+def figures(d: dict) -> dict:
+    return {"max_sync_two": d["two_process"]["max_sync_error_deg"],
+            "max_sync_inproc": d["in_process"]["max_sync_error_deg"],
+            "overruns": {r: lp["overruns"] for r, lp in d["loop"].items()},
+            "link_lost": d["link"]["link_lost_events"]}
+
+
+def demo_matching(tmp_path, *sets, attempts=3, duration=9):
     """A real-time run on this shared 2-CPU VM can be hit by a multi-millisecond stall right at
-    the contact, which sets the maximum error; such a run is repeated, up to three attempts.
-    Measured once the loop's own once-a-second stall was gone: 10 of 10 ASMADO runs (0.91-1.01x)
-    and 4 of 4 DOB runs (0.97-1.15x) within the margin; before it 7 of 15 ASMADO runs. The
-    comparison itself is never loosened, and every attempt's figures are kept for the failure
-    message. Returns (the last run, the attempts' figures, its output directory)."""
-    tried = []
-    for i in range(attempts):
-        out = tmp_path / f"try{i}"
-        d = demo(out, *sets)
-        tried.append((d["two_process"]["max_sync_error_deg"], d["in_process"]["max_sync_error_deg"],
-                      d["loop"]["master"]["overruns"], d["loop"]["slave"]["overruns"],
-                      d["link"]["link_lost_events"]))
-        if within(d):
-            break
-    return d, tried, out
+    the contact, which sets the maximum error; such a run is repeated, up to three attempts
+    (`realtime_runs`: until one the host kept up with is within the margin). Measured once the
+    loop's own once-a-second stall was gone: 10 of 10 ASMADO runs (0.91-1.01x) and 4 of 4 DOB
+    runs (0.97-1.15x) within the margin; before it 7 of 15 ASMADO runs. The comparison itself is
+    never loosened, and every attempt's figures are kept for the failure message. Returns (the
+    last completed run, a judged one first; every attempt; its output directory)."""
+    outs = []
+
+    def run(i):
+        outs.append(tmp_path / f"try{i}")
+        return demo(outs[-1], *sets, duration=duration)
+
+    tried = rr.attempts(run, within, rr.summary_kept_up, figures,
+                        deadlines=int(duration * 1000), n=attempts)
+    last = rr.completed(tried, "demo")
+    return last.result, tried, outs[tried.index(last)]

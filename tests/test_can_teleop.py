@@ -17,9 +17,10 @@ import time
 
 import pytest
 
+import realtime_runs as rr
+
 from transport.ports import free_port
 from sim.demo import run_can_pair, summarize, teleop_argv
-from common.errors import TeleopError
 from common.log.mcaplog import read_log
 from sim.can_pair import DRIVE_DRAIN_S, ROLE_CONFIGS, bus_sets, kill_group, spawn, start_drive, stop_process, \
     unique_bus
@@ -47,45 +48,41 @@ def within_25(r: dict) -> bool:
         "max_sync_error_deg"]) <= 0.25 * inp["max_sync_error_deg"])
 
 
+def can_figures(r: dict) -> dict:
+    return {"max_sync_two": r["two_process"]["max_sync_error_deg"],
+            "max_sync_inproc": r["in_process"]["max_sync_error_deg"],
+            "max_sync_inproc_can_age": r["in_process_with_can_age"]["max_sync_error_deg"],
+            "samples": r["link"]["delay_samples_used_in_process"], "loss": r["link"]["loss"],
+            "overruns": {k: v["overruns"] for k, v in r["loop"].items()},
+            "link_lost": r["link"]["link_lost_events"],
+            "cycle_p50_us": {k: v.get("p50_us") for k, v in r["can"]["cycle_us"].items()},
+            "lead_s": r["can"]["operator_clock_lead_s"]}
+
+
 @pytest.fixture(scope="module", params=["odrive", "mit"])
 def can_run(request, tmp_path_factory):
-    """9-s runs over CAN per protocol (shared by the tests below), until one comes within 25 %
-    of the simulated-plant run or ATTEMPTS are used; every attempt is printed and is in the
-    failure message, none hidden. The tests below check the last run."""
+    """9-s runs over CAN per protocol (shared by the tests below), until one the host kept up
+    with comes within 25 % of the simulated-plant run, or ATTEMPTS are used
+    (`realtime_runs`); every attempt is printed and is in the failure message, none hidden. The
+    tests below check the last completed run (a judged one first)."""
     protocol = request.param
-    attempts = []
-    r = None
-    for attempt in range(ATTEMPTS):
+
+    def run(i):
         out = tmp_path_factory.mktemp(f"can-{protocol}")
         started: list = []
         try:
             cfg, pair = run_can_pair(protocol, ["runtime.duration_s=9", "estimator.kind=dob"],
                                      out, None, started, drives="in-side")
-            got = summarize(cfg, pair, out, protocol)
-        except TeleopError as err:
-            attempts.append({"attempt": attempt + 1, "error": str(err)})
-            print(json.dumps(attempts[-1]))
-            continue
+            return cfg, pair, summarize(cfg, pair, out, protocol)
         finally:
             for p in started:
                 if p.poll() is None:
                     kill_group(p)
-        r, kept = got, (cfg, pair)
-        attempts.append({"attempt": attempt + 1, "protocol": protocol,
-                         "max_sync_two": r["two_process"]["max_sync_error_deg"],
-                         "max_sync_inproc": r["in_process"]["max_sync_error_deg"],
-                         "max_sync_inproc_can_age": r["in_process_with_can_age"]["max_sync_error_deg"],
-                         "samples": r["link"]["delay_samples_used_in_process"],
-                         "loss": r["link"]["loss"], "overruns": {k: v["overruns"] for k, v in
-                                                                 r["loop"].items()},
-                         "cycle_p50_us": {k: v.get("p50_us") for k, v in r["can"]["cycle_us"].items()},
-                         "lead_s": r["can"]["operator_clock_lead_s"]})
-        print(json.dumps(attempts[-1]))
-        if within_25(r):
-            break
-    if r is None:
-        raise AssertionError(f"no CAN run of {protocol} completed: {attempts}")
-    return kept[0], kept[1], r, attempts
+
+    tried = rr.attempts(run, lambda got: within_25(got[2]), lambda got: rr.summary_kept_up(got[2]),
+                        lambda got: {"protocol": protocol, **can_figures(got[2])}, 9000, ATTEMPTS)
+    cfg, pair, r = rr.completed(tried, f"CAN {protocol}").result
+    return cfg, pair, r, tried
 
 
 def test_can_pair_runs_the_experiment_and_measures_every_cycle(can_run):
@@ -115,8 +112,7 @@ def test_can_pair_comes_within_25_percent_of_the_simulated_plant_run_in_one_of_t
     simulator at the measured Zenoh delay). What fails it: a pair that does not reproduce the
     simulator (wrong scaling, measurement age or truth), or one that cannot keep its 1 kHz cycle
     on this machine three times in a row."""
-    cfg, pair, r, attempts = can_run
-    assert within_25(r), attempts
+    rr.judge(can_run[3], f"CAN {can_run[0].actuator.kind}")
 
 
 def test_sigterm_to_the_master_stops_both_sides_and_disables_both_drives(tmp_path, procs):

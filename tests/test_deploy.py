@@ -228,8 +228,9 @@ def test_each_motor_file_passes_can_check_on_a_simulated_drive(capsys, role, fam
     files = [DEPLOY / f"{role}.toml", motor_file(role, family)]
     bus = ['can.interface="virtual"', f'can.channel="deploy-{uuid.uuid4().hex[:8]}"']
     # a loaded test host stalls threads for tens of ms: not what this test is about
+    # (the drive's own timeout too: 50 ms in the DM files, which one such stall trips)
     lenient = ["can.watchdog_timeout_s=0.3", "can.reply_timeout_s=0.05",
-               "can.max_missed_replies=200"]
+               "can.max_missed_replies=200", "can.drive_timeout_ms=500"]
     cfg = load_config(files, [*bus, "can.sim_inertia_kg_m2=0.0018", "can.sim_coulomb_nm=0.01",
                               "can.sim_timeout_s=0.5"])
     with make_sim_can_motor(cfg.actuator.kind, cfg):

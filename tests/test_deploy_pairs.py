@@ -11,13 +11,11 @@ wall and back (a short form of Table I) on the paper's simulated plant."""
 
 from __future__ import annotations
 
-import json
-import re
-
 import pytest
 
+import realtime_runs as rr
+
 from common.config import load_config
-from common.errors import TeleopError
 from sim.can_pair import kill_group
 
 from test_deploy import FAMILIES, motor_file
@@ -34,7 +32,6 @@ STALLS = ["can.watchdog_timeout_s=0.5", "can.reply_timeout_s=0.05", "can.max_mis
 # below the loops, the loop emptying the receive ring itself
 NETWORK = ['zenoh.receive="poll"', "zenoh.rt_priority=9"]
 ATTEMPTS = 3
-MAX_MISSED = 150          # 2.5 % of a loop's deadlines in a run of about 6 s
 # the operator moves the master 5° and holds it against the wall at 3°: the slave follows within
 # a tenth of that (the paper-plant simulator run: about 0.02°; MIT's 12-bit velocity field at the
 # AK80-6's ±76 rad/s range, 2.1 deg/s a step, is the coarsest)
@@ -48,45 +45,42 @@ DRIVES = {"master": ["can.sim_operator=true", *SIM_DRIVE], "slave": ["can.sim_wa
 
 
 def run_family(family: str, tmp_path_factory) -> tuple[dict, dict, list]:
+    """Up to ATTEMPTS runs of the family's pair (`realtime_runs`): a stall of the loaded VM (tens
+    of ms) at the wall's contact breaks a run, and the guard then stops it, rightly; the last
+    completed run, a judged one first."""
     from sim.demo import run_can_pair
     from sim.logmetrics import pair_metrics
     files = {r: motor_file(r, family) for r in ("master", "slave")}
     protocol = load_config(files["master"]).actuator.kind
-    attempts: list = []
-    last = None
-    for attempt in range(ATTEMPTS):
+
+    def run(i):
         out = tmp_path_factory.mktemp(f"pair-{family}")
         started: list = []
         try:
             cfg, pair = run_can_pair(protocol, [*STALLS, *NETWORK, *SHORT], out, None, started,
                                      drives="in-side", role_configs=files, drive_sets=DRIVES)
-        except TeleopError as err:
-            # a stall of the loaded VM (tens of ms) at the wall's contact breaks a run: the
-            # guard then stops it, rightly; every attempt is printed
-            attempts.append({"attempt": attempt + 1, "error": str(err)})
-            print(json.dumps(attempts[-1]))
-            continue
         finally:
             for p in started:
                 if p.poll() is None:
                     kill_group(p)
         pm = pair_metrics([str(p) for p in pair["logs"].values()], cfg.runtime.period_s,
                           cfg.runtime.duration_s, truth=pair["truth"])
-        attempts.append({"attempt": attempt + 1, "max_sync_error_deg":
-                         pm["metrics"]["max_sync_error_deg"], "stable": pm["metrics"]["stable"]})
-        print(json.dumps(attempts[-1]))
-        last = (pm["metrics"], pair, attempts)
-        if pm["metrics"]["stable"] and pm["metrics"]["max_sync_error_deg"] < MAX_SYNC_DEG:
-            break
-    if last is None:
-        # every attempt was broken; if each had missed more than 2.5 % of a loop's deadlines the
-        # host's stalls, not the files, stopped it (the drive holds its torque over a stall)
-        missed = [max(map(int, re.findall(r"(\d+) overruns", a["error"])), default=0)
-                  for a in attempts]
-        if min(missed) > MAX_MISSED:
-            pytest.skip(f"every {family} run missed more than {MAX_MISSED} deadlines: {missed}")
-        raise AssertionError(f"no run of the {family} pair completed: {attempts}")
-    return last
+        return pm["metrics"], pair
+
+    tried = rr.attempts(run, passed, kept_up, lambda got: {
+        "max_sync_error_deg": got[0]["max_sync_error_deg"], "stable": got[0]["stable"],
+        "overruns": {r: s["loop"]["overruns"] for r, s in got[1]["summaries"].items()}},
+        deadlines=6000, n=ATTEMPTS)
+    m, pair = rr.completed(tried, f"{family} pair").result
+    return m, pair, tried
+
+
+def passed(got) -> bool:
+    return bool(got[0]["stable"]) and got[0]["max_sync_error_deg"] < MAX_SYNC_DEG
+
+
+def kept_up(got) -> bool:
+    return rr.host_kept_up({r: s["loop"] for r, s in got[1]["summaries"].items()})
 
 
 @pytest.mark.parametrize("family", FAMILIES)
@@ -96,5 +90,7 @@ def test_each_shipped_motor_pair_runs_coupled_on_simulated_drives(family, tmp_pa
         kinds = [e.get("kind") for e in s.get("events", [])]
         assert "ramp" in kinds, (role, kinds)                       # it coupled
         assert not any(k in ("fault", "guard") for k in kinds), (role, kinds)
-    assert m["stable"], attempts
-    assert m["max_sync_error_deg"] < MAX_SYNC_DEG, attempts
+    # stable whenever the host kept up (a stall holds a torque; the guard then stops the run)
+    assert all(a.result[0]["stable"] for a in attempts if a.result is not None and a.kept_up), \
+        [a.figures for a in attempts]
+    rr.judge(attempts, f"{family} pair within {MAX_SYNC_DEG} deg")

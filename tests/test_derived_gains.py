@@ -13,6 +13,8 @@ import uuid
 
 import pytest
 
+import realtime_runs as rr
+
 from common.cli.main import main
 from common.config import Config, load_config, load_layers
 from common.control.derive import FORCE_KEYS, derived_keys, inertia_ratio
@@ -142,7 +144,7 @@ def test_derived_gains_track_like_the_paper_on_other_joints_where_table_two_does
 PROTOCOL = "odrive"
 LENIENT = ["can.watchdog_timeout_s=0.3", "can.reply_timeout_s=0.05", "can.max_missed_replies=200"]
 # a pair is compared only on runs whose loops each missed at most 2.5 % of their deadlines
-MAX_MISSED = int(0.025 * SHORT_S / Config().runtime.period_s)
+MAX_MISSED = int(rr.MAX_MISSED_FRACTION * SHORT_S / Config().runtime.period_s)   # realtime_runs' rule
 ATTEMPTS = 2         # a run that did not complete (a stall broke it) is run again
 
 

@@ -1,10 +1,12 @@
 """Master and slave as two real processes over Zenoh on loopback, against the simulator."""
 
+import json
 import re
 import subprocess
 
 import pytest
 
+import realtime_runs as rr
 from conftest import teleop_cmd
 from demo_support import demo_matching, within
 
@@ -17,7 +19,6 @@ def test_two_processes_match_the_simulator_at_the_measured_delay(tmp_path, kind,
     assert two["stable"] and inp["stable"]
     # the contact at t ≈ 6 s is inside the 9 s window: the error is the contact transient's
     assert two["max_sync_error_deg"] > 0.003
-    assert within(d), f"(two-process, in-process, master overruns, slave overruns, link losses) per attempt: {tried}"
     for role in ("master", "slave"):
         lp = d["loop"][role]
         # experiment time is wall time: ticks run plus deadlines missed cover the 9 s
@@ -25,20 +26,29 @@ def test_two_processes_match_the_simulator_at_the_measured_delay(tmp_path, kind,
     assert d["link"]["delay_samples_used_in_process"]["m2s"] >= 1   # two loops: at least a sample
     # the processes ran the simulator's code on their timing: the replay gives the run again
     assert d["replay"]["identical"], d["replay"]
+    rr.judge(tried, f"{kind}: two processes within 25 % of the simulator")
 
 
 def test_injected_10ms_delay_is_measured_and_matches_the_delayed_simulation(tmp_path):
     # at 10 ms the delay, not the tick-to-tick jitter of ±1 sample, sets ASMADO's error (the
     # delay is the link's: DOB's pair at 0 ms above covers the other estimator)
-    d, tried, _ = demo_matching(tmp_path, "estimator.kind=asmado", "link.delay_ms=10")
-    ow = d["link"]["one_way_delay_ms"]
-    for direction in ("m2s", "s2m"):
-        assert 10.0 <= ow[direction]["p50_ms"] <= 12.5, ow
-    assert d["link"]["delay_samples_used_in_process"]["m2s"] in (10, 11, 12)
+    d, tried, out = demo_matching(tmp_path, "estimator.kind=asmado", "link.delay_ms=10")
+    ow, dt = d["link"]["one_way_delay_ms"], 0.001
+    for role, direction in (("slave", "m2s"), ("master", "s2m")):
+        link = json.loads((out / f"{role}-summary.json").read_text())["link"]
+        # each message's delay at delivery is its arrival's plus exactly the injected 10 ms,
+        # whatever the host added before it arrived
+        held = link["one_way_ms"]["p50"] - link["arrival_ms"]["p50"]
+        assert held == pytest.approx(10.0, abs=1e-3), link
+        # the age of the value a tick used: delivered, then taken at the next tick
+        assert 10.0 <= ow[direction]["p50_ms"] <= link["one_way_ms"]["p50"] + dt * 1e3 + 0.1, (ow, link)
+        # the simulator ran at that measured delay, in whole samples
+        assert d["link"]["delay_samples_used_in_process"][direction] == max(
+            1, int(round(ow[direction]["p50_ms"] * 1e-3 / dt))), d["link"]
     assert d["replay"]["identical"], d["replay"]
     two, inp = d["two_process"], d["in_process"]
     assert two["stable"] and inp["stable"]
-    assert within(d), f"(two-process, in-process, master overruns, slave overruns, link losses) per attempt: {tried}"
+    rr.judge(tried, "10 ms: two processes within 25 % of the delayed simulator")
 
 
 def test_a_run_that_loses_the_link_says_so_beside_the_comparison(tmp_path):

@@ -137,6 +137,7 @@ class Link:
         self._missing = 0
         self._gap_max = 0
         self._owd_ns: deque[float] = deque(maxlen=self._window)
+        self._arrival_ns: deque[int] = deque(maxlen=self._window)   # arrival − send (shared clock)
         self._rtt_ns: deque[int] = deque(maxlen=self._window)
 
     def exposure(self, cfg: Config) -> str:
@@ -267,6 +268,9 @@ class Link:
             }
             if delays:
                 out["one_way_ms"] = percentiles(self._owd_ns, 1e-6)
+                # the same messages' delay before the emulated one was added (shared clock
+                # only): what the network and the host took, one_way_ms minus the injection
+                out["arrival_ms"] = percentiles(self._arrival_ns, 1e-6)
                 out["rtt_ms"] = percentiles(self._rtt_ns, 1e-6)
                 out["injected"] = self._emu.injected()
             if reset:
@@ -366,6 +370,7 @@ class Link:
             self._delivered += 1
             if self._shared_clock:
                 self._owd_ns.append(due - m.send_ns)
+                self._arrival_ns.append(arrival - m.send_ns)
             if m.echo_seq > self._last_echo:
                 self._last_echo = m.echo_seq
                 rtt = due - m.echo_send_ns - m.hold_ns
