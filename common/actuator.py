@@ -114,13 +114,13 @@ def _can_buses_open(cfg: Any, role: str) -> None:
     """Each CAN bus the joints name opens and is closed again: a missing interface or channel is
     its one line now, not once the peer is there. Opening a bus sends no frame."""
     from common.config import joint_configs
+    from common.motors.arm import bus_key
     from common.motors.driver import open_bus
-    seen: set[tuple[str, str]] = set()
+    first = {}                      # a bus's first joint, in joint order
     for jc in joint_configs(cfg):
-        key = (jc.can.interface, str(jc.can.channel))
-        if key not in seen:
-            seen.add(key)
-            open_bus(jc.can).shutdown()
+        first.setdefault(bus_key(jc.can), jc.can)
+    for can in first.values():
+        open_bus(can).shutdown()
 
 
 # kind -> what it checks before the side waits for its peer, at any number of joints

@@ -24,6 +24,7 @@ import pytest
 from common.errors import TeleopError
 
 MAX_MISSED_FRACTION = 0.025      # 2.5 % of a loop's deadlines: 150 in a 6-s run at 1 kHz
+UNJUDGED_TRIES = 2               # failed runs on a host that did not keep up, before giving up
 
 
 def missed_fraction(loops: dict[str, dict]) -> float:
@@ -63,7 +64,9 @@ class Attempt:
 def attempts(run: Callable[[int], Any], passed: Callable[[Any], bool],
              kept_up: Callable[[Any], bool], figures: Callable[[Any], dict],
              deadlines: int, n: int = 3) -> list[Attempt]:
-    """Up to `n` runs (`run(i)`; a `TeleopError` is a broken run), until one `passed`. Every
+    """Up to `n` runs (`run(i)`; a `TeleopError` is a broken run), until one `passed`, or until
+    `UNJUDGED_TRIES` failed on a host that did not keep up (a slow spell of this VM lasts
+    minutes: a third run in it would fail too, and one skip costs less than three runs). Every
     attempt is printed."""
     tried: list[Attempt] = []
     for i in range(n):
@@ -79,7 +82,7 @@ def attempts(run: Callable[[int], Any], passed: Callable[[Any], bool],
         tried.append(a)
         a.passed = a.result is not None and bool(passed(a.result))
         a.figures["passed"] = a.passed
-        if a.passed:
+        if a.passed or sum(not t.kept_up for t in tried) >= UNJUDGED_TRIES:
             break
     return tried
 

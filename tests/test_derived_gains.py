@@ -217,8 +217,9 @@ def judged(run: dict) -> bool:
 @pytest.fixture(scope="module")
 def paper_pair(tmp_path_factory) -> dict:
     """The paper-plant pair (Table II on the paper's joint, same drives, same short run): the
-    first judged one of up to three, shared by both cases; skips if none was."""
-    runs = pair_runs(tmp_path_factory.mktemp("paper"), [], until=judged, attempts=3)
+    first judged one of up to two (`realtime_runs.UNJUDGED_TRIES`), shared by both cases; skips
+    if none was."""
+    runs = pair_runs(tmp_path_factory.mktemp("paper"), [], until=judged, attempts=2)
     if not judged(runs[-1]):
         pytest.skip(f"no paper-plant pair was judged (completed, at most {MAX_MISSED} missed "
                     f"deadlines a loop): {runs}")

@@ -8,13 +8,13 @@ import pytest
 
 import realtime_runs as rr
 from conftest import teleop_cmd
-from demo_support import demo_matching, within
+from demo_support import demo_matching
 
 
-@pytest.mark.parametrize("kind", ["dob", "asmado"])
-def test_two_processes_match_the_simulator_at_the_measured_delay(tmp_path, kind, default_demo):
-    # ASMADO is the default: the run test_replay.py replays too
-    d, tried, _ = default_demo if kind == "asmado" else demo_matching(tmp_path, f"estimator.kind={kind}")
+def test_two_processes_match_the_simulator_at_the_measured_delay(default_demo):
+    # ASMADO, the default: the run test_replay.py replays too (DOB's two processes against the
+    # simulator: the CAN pairs of test_can_teleop.py)
+    d, tried, _ = default_demo
     two, inp = d["two_process"], d["in_process"]
     assert two["stable"] and inp["stable"]
     # the contact at t ≈ 6 s is inside the 9 s window: the error is the contact transient's
@@ -26,12 +26,11 @@ def test_two_processes_match_the_simulator_at_the_measured_delay(tmp_path, kind,
     assert d["link"]["delay_samples_used_in_process"]["m2s"] >= 1   # two loops: at least a sample
     # the processes ran the simulator's code on their timing: the replay gives the run again
     assert d["replay"]["identical"], d["replay"]
-    rr.judge(tried, f"{kind}: two processes within 25 % of the simulator")
+    rr.judge(tried, "ASMADO: two processes within 25 % of the simulator")
 
 
 def test_injected_10ms_delay_is_measured_and_matches_the_delayed_simulation(tmp_path):
-    # at 10 ms the delay, not the tick-to-tick jitter of ±1 sample, sets ASMADO's error (the
-    # delay is the link's: DOB's pair at 0 ms above covers the other estimator)
+    # at 10 ms the delay, not the tick-to-tick jitter of ±1 sample, sets ASMADO's error
     d, tried, out = demo_matching(tmp_path, "estimator.kind=asmado", "link.delay_ms=10")
     ow, dt = d["link"]["one_way_delay_ms"], 0.001
     for role, direction in (("slave", "m2s"), ("master", "s2m")):

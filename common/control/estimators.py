@@ -199,7 +199,6 @@ def smado_init(p: EstimatorParams, x1: Any, x2: Any) -> SmadoState:
 
 
 def smado_output(p: EstimatorParams, s: SmadoState, x1: Any, x2: Any) -> EstimatorOutput:
-    sign = _ops(x1)[0]
     t_hat = s.zeta + p.dob_gain * p.mass * x2
     ed = x2 - s.x2n
     sigma = _dead_zone(p.slope * (x1 - s.x1n) + ed, p.sigma_dead_zone)
@@ -237,7 +236,6 @@ def asmado_init(p: EstimatorParams, x1: Any, x2: Any) -> AsmadoState:
 
 
 def asmado_output(p: EstimatorParams, s: AsmadoState, x1: Any, x2: Any) -> EstimatorOutput:
-    sign = _ops(x1)[0]
     chi = x2 - s.phi
     t_hat = s.zeta + p.dob_gain * p.mass * x2
     r2 = abs(t_hat) + p.gamma
