@@ -43,6 +43,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="joints per side: the reference arm of N joints (sim/arm.py; default 1)")
     p.add_argument("--link", choices=("inproc", "zenoh"), default="inproc",
                    help="in-process pair (default) or two Zenoh sessions over loopback")
+    p.add_argument("--parts", action="store_true",
+                   help="also time each part of a tick (actuator, link receive and publish and "
+                        "the transport calls inside them, side step, record, log put); the "
+                        "timers add about 1 µs a part to the tick")
 
 
 class FollowerPacer:
@@ -110,7 +114,49 @@ def step_alone_us(p: sd.SideParams, inputs: list[tuple], repeats: int = 3,
     return out
 
 
-def bench(cfg: Config, ticks: int, link_kind: str, log_dir: Path) -> dict[str, Any]:
+# part of a tick -> (object attribute of the loop, method name); the transport's own calls are
+# inside the link's receive and publish (reported beside them, not added to the sum)
+PARTS = {"actuator_read": ("act", "read"), "actuator_truth": ("act", "truth"),
+         "actuator_command": ("act", "command"), "link_receive": ("link", "receive"),
+         "link_publish": ("link", "publish"), "side_step": (None, "step"),
+         "record": (None, "record"), "log_put": ("log.sink", "put")}
+INNER = {"transport_pull": ("link", "_pull"), "transport_send": ("link", "_send")}
+
+
+class PartTimer:
+    """Wraps named methods of a `SideLoop` (on the instances, for this bench only) and adds each
+    call's time to its part's total for the tick."""
+
+    def __init__(self, loop: SideLoop):
+        self.us: dict[str, float] = {}
+        for name, (owner, meth) in {**PARTS, **INNER}.items():
+            obj = loop
+            for a in (owner.split(".") if owner else []):
+                obj = getattr(obj, a)
+            if hasattr(obj, meth):
+                self.us[name] = 0.0
+                setattr(obj, meth, self._timed(name, getattr(obj, meth)))
+
+    def _timed(self, name: str, fn: Any) -> Any:
+        clock, us = time.perf_counter_ns, self.us
+
+        def timed(*a: Any, **k: Any) -> Any:
+            t0 = clock()
+            try:
+                return fn(*a, **k)
+            finally:
+                us[name] += (clock() - t0) / 1e3
+        return timed
+
+    def take(self) -> dict[str, float]:
+        got = dict(self.us)
+        for k in self.us:
+            self.us[k] = 0.0
+        return got
+
+
+def bench(cfg: Config, ticks: int, link_kind: str, log_dir: Path, parts: bool = False
+          ) -> dict[str, Any]:
     """Both sides' tick figures, the step alone, and the process's threads' CPU."""
     from common.control.arm import stepper
     from common.actuator import open_actuator
@@ -134,6 +180,8 @@ def bench(cfg: Config, ticks: int, link_kind: str, log_dir: Path) -> dict[str, A
                                    ThreadPriority(0, ()), StopFlag())
             fb = act.read()
             states[name] = st.init(st.params, fb.position, fb.velocity)
+        timers = {r: PartTimer(loop) for r, loop in loops.items()} if parts else {}
+        part_us: dict[str, list] = {r: [] for r in timers}
         wall = {r: np.empty(ticks) for r in roles}
         cpu = {r: np.empty(ticks) for r in roles}
         inputs: dict[str, list] = {r: [] for r in roles}
@@ -150,11 +198,15 @@ def bench(cfg: Config, ticks: int, link_kind: str, log_dir: Path) -> dict[str, A
                 if k >= WARMUP_TICKS and len(inputs[r]) < 2000:
                     fb = loop.act.read()
                     inputs[r].append((states[r], fb.position, fb.velocity))
+                if r in timers:
+                    timers[r].take()
                 t0, c0 = clock(), tclock()
                 states[r] = loop.tick(states[r])
                 if k >= WARMUP_TICKS:
                     wall[r][k - WARMUP_TICKS] = (clock() - t0) / 1e3
                     cpu[r][k - WARMUP_TICKS] = (tclock() - c0) / 1e3
+                    if r in timers:
+                        part_us[r].append(timers[r].take())
         elapsed_s = (clock() - t_run) * 1e-9
         cpu1 = thread_cpu_s()
     finally:
@@ -175,10 +227,23 @@ def bench(cfg: Config, ticks: int, link_kind: str, log_dir: Path) -> dict[str, A
         result["sides"][r] = {"tick_us": _pct(wall[r]), "tick_cpu_us": _pct(cpu[r]),
                               "side_step_us": _pct(step_alone_us(loop.p, step_inputs,
                                                                  step=loop.step))}
+        if r in part_us:
+            result["sides"][r]["parts_us"] = part_figures(part_us[r], wall[r])
     result["threads_cpu"] = {k: round(v, 4) for k, v in threads.items()}
     result["process_cpu"] = round(sum(threads.values()), 4)
     result["loop"] = pacer.summary()
     return result
+
+
+def part_figures(per_tick: list[dict[str, float]], tick_us: np.ndarray) -> dict[str, dict]:
+    """Each part's µs a tick (mean, p50, p99), and "other": the tick less its parts."""
+    names = list(per_tick[0]) if per_tick else []
+    a = {n: np.array([t[n] for t in per_tick]) for n in names}
+    other = tick_us - sum(a[n] for n in names if n not in INNER)
+    out = {n: {"mean": round(float(v.mean()), 1), **_pct(v)} for n, v in {**a, "other": other}.items()}
+    for d in out.values():
+        d.pop("max")
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -191,7 +256,7 @@ def run(args: argparse.Namespace) -> int:
         from sim.arm import arm_overrides
         cfg = with_overrides(cfg, arm_overrides(args.joints))
     with tempfile.TemporaryDirectory(prefix="bench-side-") as d:
-        res = bench(cfg, args.ticks, args.link, Path(d))
+        res = bench(cfg, args.ticks, args.link, Path(d), args.parts)
     if args.json:
         print_json(res)
         return 0
@@ -202,6 +267,10 @@ def run(args: argparse.Namespace) -> int:
         rows.append([r, *(f"{s[k]['p50']:.1f} / {s[k]['p99']:.1f}"
                           for k in ("tick_us", "tick_cpu_us", "side_step_us"))])
     print(table(rows, ["side", "tick p50/p99 (µs)", "tick CPU p50/p99 (µs)", "side step p50/p99 (µs)"]))
+    for r, s in res["sides"].items():
+        if "parts_us" in s:
+            print(f"{r}, a tick's parts, mean / p50 / p99 µs (transport_*: inside link_*): " + "; ".join(
+                f"{k} {v['mean']:.1f}/{v['p50']:.1f}/{v['p99']:.1f}" for k, v in s["parts_us"].items()))
     print("threads' CPU (fraction of a core): " + ", ".join(
         f"{k} {v:.3f}" for k, v in res["threads_cpu"].items() if v >= 0.001))
     return 0

@@ -179,6 +179,27 @@ def test_bench_side_runs_both_real_loops_and_logs_every_tick(tmp_path):
         assert ticks["phase"][-1] == 2          # coupled: each side heard the other
 
 
+@pytest.mark.timeout(120)
+def test_bench_side_parts_time_each_call_of_the_tick_and_leave_the_run_as_it_was(tmp_path):
+    from sim.bench_side import INNER, PARTS, WARMUP_TICKS, bench
+    cfg = load_config(None, ["runtime.ramp_s=0.05"])
+    res = bench(cfg, 300, "inproc", tmp_path, parts=True)
+    for s in res["sides"].values():
+        parts = s["parts_us"]
+        # every part of PARTS was called (the in-process link has the transport calls too)
+        assert set(parts) == {*PARTS, *INNER, "other"}
+        for name in PARTS:
+            assert parts[name]["mean"] > 0.0, name
+        # the parts are inside the tick: what is left is never negative, and the transport's
+        # calls are inside the link's
+        assert parts["other"]["p50"] >= 0.0
+        assert parts["transport_send"]["mean"] <= parts["link_publish"]["mean"]
+        assert parts["transport_pull"]["mean"] <= parts["link_receive"]["mean"]
+    for role in ("master", "slave"):        # the timed loop ran as the loop runs
+        ticks = read_log(tmp_path / f"{role}.mcap").arrays(f"/{role}/tick")
+        assert len(ticks["seq"]) == WARMUP_TICKS + 300 and ticks["phase"][-1] == 2
+
+
 def test_bench_side_runs_an_arm_and_logs_every_joint(tmp_path):
     from sim.arm import arm_overrides
     from sim.bench_side import WARMUP_TICKS, bench
