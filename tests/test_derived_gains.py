@@ -144,7 +144,6 @@ def test_derived_gains_track_like_the_paper_on_other_joints_where_table_two_does
 PROTOCOL = "odrive"
 LENIENT = ["can.watchdog_timeout_s=0.3", "can.reply_timeout_s=0.05", "can.max_missed_replies=200"]
 # a pair is compared only on runs whose loops each missed at most 2.5 % of their deadlines
-MAX_MISSED = int(rr.MAX_MISSED_FRACTION * SHORT_S / Config().runtime.period_s)   # realtime_runs' rule
 ATTEMPTS = 2         # a run that did not complete (a stall broke it) is run again
 
 
@@ -176,55 +175,47 @@ def identify_drive(role: str, plant, out_dir) -> str:
     return str(frag)
 
 
-def pair_runs(out, drive_sets: list[str], role_files=None, until=None, attempts=ATTEMPTS
-              ) -> list[dict]:
-    """Up to `attempts` runs of the pair, until `until(metrics)`; each run's metrics, or its
-    error. A stall of the loaded VM breaks a run: the drive holds the last torque meanwhile, and
-    on the 0.2× joint a few force units held 20 ms are 1.4 rad/s, past the velocity limit.
-    Every attempt is printed."""
-    from common.errors import TeleopError
+def pair_runs(out, drive_sets: list[str], role_files=None, passed=None, attempts=ATTEMPTS
+              ) -> list[rr.Attempt]:
+    """Up to `attempts` runs of the pair, until one `passed` (`realtime_runs.attempts`; judged:
+    each loop missed at most 2.5 % of its deadlines); each run's metrics and loop figures. A
+    stall of the loaded VM breaks a run: the drive holds the last torque meanwhile, and on the
+    0.2x joint a few force units held 20 ms are 1.4 rad/s, past the velocity limit; over a missed
+    deadline that held torque moves the 0.2x joint 5x as far as the paper's, so on a host that
+    did not keep up its stalls, not the gains, would be compared. Every attempt is printed."""
     from sim.demo import run_can_pair
     from sim.logmetrics import pair_metrics
-    got = []
-    for attempt in range(attempts):
-        o = out / f"attempt{attempt}"
+
+    def run(i):
+        o = out / f"attempt{i}"
         o.mkdir(parents=True)
-        try:
-            cfg, pair = run_can_pair(PROTOCOL, [*SHORT, f"runtime.duration_s={SHORT_S}",
-                                                *drive_sets], o, None, drives="in-side",
-                                     role_files=role_files)
-        except TeleopError as err:
-            got.append({"error": str(err)})
-        else:
-            m = pair_metrics([str(p) for p in pair["logs"].values()], cfg.runtime.period_s,
-                             cfg.runtime.duration_s, truth=pair["truth"])["metrics"]
-            got.append({**m, "overruns": {r: s["loop"]["overruns"]
-                                          for r, s in pair["summaries"].items()}})
-        print(json.dumps({k: got[-1].get(k) for k in ("max_sync_error_deg", "stable", "overruns",
-                                                        "error")}))
-        if "error" not in got[-1] and (until is None or until(got[-1])):
-            break
-    return got
+        cfg, pair = run_can_pair(PROTOCOL, [*SHORT, f"runtime.duration_s={SHORT_S}", *drive_sets],
+                                 o, None, drives="in-side", role_files=role_files)
+        m = pair_metrics([str(p) for p in pair["logs"].values()], cfg.runtime.period_s,
+                         cfg.runtime.duration_s, truth=pair["truth"])["metrics"]
+        return {**m, "loops": {r: s["loop"] for r, s in pair["summaries"].items()}}
 
-
-def judged(run: dict) -> bool:
-    """A completed run whose loops each missed at most MAX_MISSED deadlines: the drive holds its
-    last torque over a missed deadline, and on the 0.2x joint that moves it 5x as far as on the
-    paper's, so a loaded host's stalls, not the gains, would be compared."""
-    return "error" not in run and max(run["overruns"].values()) <= MAX_MISSED
+    return rr.attempts(run, passed or (lambda m: True),
+                       lambda m: rr.host_kept_up(m["loops"]),
+                       lambda m: {"max_sync_error_deg": m["max_sync_error_deg"], "stable": m["stable"],
+                                  "overruns": {r: lp["overruns"] for r, lp in m["loops"].items()}},
+                       deadlines=int(SHORT_S / Config().runtime.period_s), n=attempts)
 
 
 @pytest.fixture(scope="module")
 def paper_pair(tmp_path_factory) -> dict:
     """The paper-plant pair (Table II on the paper's joint, same drives, same short run): the
-    first judged one of up to two (`realtime_runs.UNJUDGED_TRIES`), shared by both cases; skips
-    if none was."""
-    runs = pair_runs(tmp_path_factory.mktemp("paper"), [], until=judged, attempts=2)
-    if not judged(runs[-1]):
-        pytest.skip(f"no paper-plant pair was judged (completed, at most {MAX_MISSED} missed "
-                    f"deadlines a loop): {runs}")
-    assert runs[-1]["stable"], runs[-1]
-    return runs[-1]
+    first judged one of up to two, shared by both cases (a reference from a run the host did not
+    keep up with would flatter the comparison); skips if none was."""
+    tried = pair_runs(tmp_path_factory.mktemp("paper"), [], attempts=2,
+                      passed=lambda m: rr.host_kept_up(m["loops"]))
+    judged = [a for a in tried if a.passed]
+    if not judged:
+        pytest.skip(f"no paper-plant pair was judged (completed, at most "
+                    f"{rr.MAX_MISSED_FRACTION:.1%} missed deadlines a loop): "
+                    f"{[a.figures for a in tried]}")
+    assert judged[-1].result["stable"], judged[-1].figures
+    return judged[-1].result
 
 
 @pytest.mark.realtime
@@ -233,7 +224,8 @@ def paper_pair(tmp_path_factory) -> dict:
 def test_a_pair_configured_by_identify_is_stable_and_tracks(case, paper_pair, tmp_path, capsys):
     """Each side's drive identified by `teleop can identify`, the pair run on the derived gains
     against drives of that joint: stable, and within 2x of the paper-plant pair's max sync
-    error on the first judged run of up to three (every run is printed)."""
+    error on one of up to three runs (`realtime_runs`: every run printed; skipped if every
+    run that missed it was on a host that did not keep up)."""
     j, b, c = plant = MORE[case]
     files = {r: [identify_drive(r, plant, tmp_path)] for r in ("master", "slave")}
     capsys.readouterr()
@@ -242,19 +234,13 @@ def test_a_pair_configured_by_identify_is_stable_and_tracks(case, paper_pair, tm
         assert got.identified.inertia_kg_m2 == pytest.approx(j, rel=0.1), r
         assert got.gains.derive == "identified"
     paper = paper_pair["max_sync_error_deg"]
-    runs = pair_runs(tmp_path / "identified", [f"can.sim_inertia_kg_m2={j}",
-                                               f"can.sim_damping_nm_s_rad={b}",
-                                               f"can.sim_coulomb_nm={c}"], files,
-                     until=lambda m: judged(m) and m["max_sync_error_deg"] <= 2.0 * paper,
-                     attempts=3)
-    print(case, "paper plant:", paper, "identified:", [(m.get("max_sync_error_deg"),
-                                                         m.get("overruns")) for m in runs])
-    for m in runs:
-        if "error" not in m:
-            assert m["stable"], m
-    if not any(judged(m) for m in runs):
-        pytest.skip(f"{case}: every run missed more than {MAX_MISSED} deadlines of a loop or "
-                    f"broke: {runs}")
-    best = min(m["max_sync_error_deg"] for m in runs if judged(m))
-    assert best <= 2.0 * paper, (f"{case}: no identified pair within 2x of the paper-plant "
-                                 f"pair's {paper}: {runs}")
+    tried = pair_runs(tmp_path / "identified", [f"can.sim_inertia_kg_m2={j}",
+                                                f"can.sim_damping_nm_s_rad={b}",
+                                                f"can.sim_coulomb_nm={c}"], files,
+                      passed=lambda m: m["stable"] and m["max_sync_error_deg"] <= 2.0 * paper,
+                      attempts=3)
+    print(case, "paper plant:", paper, "identified:", [a.figures for a in tried])
+    for a in tried:
+        if a.result is not None and a.kept_up:
+            assert a.result["stable"], a.figures
+    rr.judge(tried, f"{case}: an identified pair within 2x of the paper-plant pair's {paper}")
