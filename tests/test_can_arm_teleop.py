@@ -14,8 +14,11 @@ import uuid
 import numpy as np
 import pytest
 
+import realtime_runs as rr
+
 from common.config import load_config
 from common.control import side as sd
+from common.errors import TeleopError
 from common.log.mcaplog import read_log
 from sim.can_pair import ROLE_CONFIGS, kill_group, spawn
 from sim.demo import teleop_argv
@@ -70,38 +73,44 @@ def run_pair(tmp_path, procs: list) -> dict:
         out.close()
     rcs = {r: p.wait(timeout=bound + 20) for r, p in sides.items()}
     text = {r: (tmp_path / f"{r}.txt").read_text() for r in rcs}
+    if set(rcs.values()) == {3}:
+        # a safety stop (the guard, at this host's stalls: a run that did not keep its deadlines
+        # holds each torque for several periods): a broken run, its overruns said
+        summ = {r: json.loads((tmp_path / f"{r}.json").read_text()) for r in rcs}
+        raise TeleopError("; ".join(f"{r}: {s['fault']}, {s['loop']['overruns']} overruns"
+                                    for r, s in summ.items()))
     assert rcs == {"master": 0, "slave": 0}, text
     return {r: (json.loads((tmp_path / f"{r}.json").read_text()),
                 read_log(tmp_path / f"{r}.mcap").arrays(f"/{r}/tick")) for r in rcs}
 
 
 @pytest.fixture(scope="module")
-def arm_run(tmp_path_factory) -> tuple[dict, dict]:
-    """The first of ATTEMPTS runs whose sides stayed coupled 0.1 s (each attempt printed), and
-    its figures."""
-    import realtime_runs as rr
+def arm_run(tmp_path_factory) -> tuple[dict, rr.Attempt, list[rr.Attempt]]:
+    """Up to ATTEMPTS runs (`realtime_runs`), until the sides stayed coupled 0.1 s; the last
+    completed run (one that passed first), its attempt and every attempt."""
     started: list = []
+
+    def run(i):
+        got = run_pair(tmp_path_factory.mktemp(f"arm-run{i}"), started)
+        return {"run": got, "loops": {r: s["loop"] for r, (s, _) in got.items()},
+                "coupled": {r: int(np.sum(t["phase"] == sd.COUPLED)) for r, (_, t) in got.items()}}
+
     try:
-        for attempt in range(ATTEMPTS):
-            run = run_pair(tmp_path_factory.mktemp(f"arm-run{attempt}"), started)
-            coupled = {r: int(np.sum(t["phase"] == sd.COUPLED)) for r, (_, t) in run.items()}
-            loops = {r: s["loop"] for r, (s, _) in run.items()}
-            figures = {"attempt": attempt + 1, "coupled_ticks": coupled,
-                       "overruns": {r: lp["overruns"] for r, lp in loops.items()},
-                       "host_kept_up": rr.host_kept_up(loops)}
-            print(json.dumps(figures))
-            if min(coupled.values()) >= 0.1 / PERIOD_S:
-                break
+        tried = rr.attempts(run, lambda g: min(g["coupled"].values()) >= 0.1 / PERIOD_S,
+                            lambda g: rr.host_kept_up(g["loops"]),
+                            lambda g: {"coupled_ticks": g["coupled"], "overruns": {
+                                r: lp["overruns"] for r, lp in g["loops"].items()}},
+                            deadlines=int(DURATION_S / PERIOD_S), n=ATTEMPTS)
     finally:
         for p in started:
             if p.poll() is None:
                 kill_group(p)
-    return run, figures
+    chosen = rr.completed(tried, "8-joint CAN arm")
+    return chosen.result["run"], chosen, tried
 
 
 def test_an_8_joint_arm_on_can_fd_runs_coupled(arm_run):
-    run, figures = arm_run
-    coupled = figures["coupled_ticks"]
+    run, chosen, tried = arm_run
     for role, (summ, _) in run.items():
         assert summ["joints"] == JOINTS
         act = summ["actuator"]
@@ -113,10 +122,9 @@ def test_an_8_joint_arm_on_can_fd_runs_coupled(arm_run):
         sent = next(iter(act["buses"].values()))["sent"]
         replies = [j["replies"] for j in act["joints"]]
         assert min(replies) > 0.95 * sent / JOINTS, (replies, sent)
-    # coupled, every joint: both sides were coupled for 0.1 s at least, and the operator moved
-    # every master joint
-    assert min(coupled.values()) >= 0.1 / PERIOD_S, coupled
-    assert np.all(np.ptp(run["master"][1]["x1"], axis=0) > 0.5)
+    assert np.all(np.ptp(run["master"][1]["x1"], axis=0) > 0.5)   # the operator moved every joint
+    # coupled, every joint: both sides were coupled for 0.1 s at least
+    rr.judge(tried, "8-joint CAN arm coupled 0.1 s")
 
 
 def test_each_slave_joint_of_the_arm_follows_its_master_joint(arm_run):
@@ -125,14 +133,14 @@ def test_each_slave_joint_of_the_arm_follows_its_master_joint(arm_run):
     the host kept up with (`realtime_runs`): an eight-joint tick here is 1.5-4 ms, and a loop
     that skipped a third of its deadlines (a slow spell of this VM) holds each torque 2-3
     periods."""
-    import realtime_runs as rr
-    run, figures = arm_run
+    run, chosen, _ = arm_run
+    figures = chosen.figures
     m, s = run["master"][1], run["slave"][1]
     on = s["phase"] == sd.COUPLED
     reach, moved = np.ptp(m["x1"], axis=0), np.ptp(s["x1"], axis=0)
     err = np.nanmax(np.abs(s["x1"][on] - s["remote_x1"][on]), axis=0)
     followed = bool(np.all(moved > 0.5 * reach) and np.all(err < 0.3 * reach))
-    if not followed and not figures["host_kept_up"]:
+    if not followed and not chosen.kept_up:
         pytest.skip(f"the arm's run was not judged: a loop missed more than "
                     f"{rr.MAX_MISSED_FRACTION:.1%} of its deadlines: {figures}; moved {moved}, "
                     f"error {err}, master reach {reach}")
