@@ -17,8 +17,8 @@ os.environ.setdefault("TELEOP_LINK_KEY", secrets.token_hex(32))
 # Pure modules: no process, socket, bus, thread or clock in them: numbers in, numbers out.
 PURE_MODULES = frozenset({
     "test_coupled_arm", "test_delay_modes", "test_docs", "test_estimate_floor", "test_estimators",
-    "test_mit_codec", "test_odrive_codec", "test_playout", "test_plot_motor_log", "test_side",
-    "test_sim", "test_wire"})
+    "test_mit_codec", "test_odrive_codec", "test_playout", "test_plot_motor_log",
+    "test_realtime_runs", "test_side", "test_sim", "test_wire"})
 # Real-time modules: a loop, a bus, a link or a drive against the clock, judged on what a stall of
 # the host can change (a deadline, a reply timeout, a sync error, a safe-mode time). A test of
 # another module that is one carries @pytest.mark.realtime itself; every other test (the pure

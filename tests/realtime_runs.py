@@ -101,11 +101,11 @@ def completed(tried: list[Attempt], what: str) -> Attempt:
 
 
 def judge(tried: list[Attempt], what: str) -> None:
-    """Passes if an attempt passed; skips if none was judged; else fails with every attempt's
-    figures."""
+    """Passes if an attempt passed; skips if none was judged (a run that broke on a host that
+    kept up is judged: it failed); else fails with every attempt's figures."""
     if any(a.passed for a in tried):
         return
-    if not any(a.kept_up and a.result is not None for a in tried):
+    if not any(a.kept_up for a in tried):
         pytest.skip(f"{what}: no run was judged (each loop at most {MAX_MISSED_FRACTION:.1%} of "
                     f"its deadlines missed, the link never lost): {[a.figures for a in tried]}")
     raise AssertionError(f"{what}: no judged run passed: {[a.figures for a in tried]}")
