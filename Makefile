@@ -16,10 +16,11 @@ demo: $(STAMP)
 
 # two at a time (a file per worker) the tests a loaded host cannot change, then the real-time
 # ones (loops, buses and links against the clock) one at a time, alone on the machine's cores
-# (tests/conftest.py says which are which)
+# (tests/conftest.py says which are which); -rs: a real-time comparison skipped on a host that
+# did not keep up says so, with its runs' figures (tests/realtime_runs.py)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -p no:cacheprovider -m "not realtime" -n 2 --dist loadfile
-	$(BIN)/python -m pytest -q -p no:cacheprovider -m realtime
+	$(BIN)/python -m pytest -q -rs -p no:cacheprovider -m realtime
 
 bench: $(STAMP)
 	$(BIN)/teleop bench sim
