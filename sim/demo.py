@@ -42,7 +42,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--can", choices=("odrive", "mit"), help="each side drives a simulated CAN motor "
                    "of this protocol (configs deploy/master-can-sim.toml, "
                    "deploy/slave-can-sim.toml; --config is ignored)")
-    p.add_argument("--can-drives", choices=CAN_DRIVES,
+    p.add_argument("--can-drives", choices=CAN_DRIVES, default="in-side",
                    help="with --can: each drive in its side's process on a python-can virtual "
                    "bus (in-side, the default: two busy processes in all; the only one for an "
                    "arm), both drives in one process serving both buses over udp_multicast "
@@ -478,7 +478,7 @@ def run(args: argparse.Namespace) -> int:
         overrides.append(f"runtime.duration_s={args.duration}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    drives = args.can_drives or "in-side"
+    drives = args.can_drives
     bus = "drives in the sides" if drives == "in-side" else "udp_multicast"
     how = f"over CAN ({can}, {bus}) and Zenoh" if can else "over Zenoh"
     prog = Progress(f"demo: master and slave {how}, real time", enabled=not args.json)

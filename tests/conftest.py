@@ -43,9 +43,9 @@ def pytest_collection_modifyitems(config, items):
 
 @pytest.fixture(scope="session")
 def default_demo(tmp_path_factory):
-    """`teleop demo --json` as shipped (ASMADO, the paper's experiment, 9 s), the first of up to
-    three runs within 25 % of the simulator: (its summary, every attempt's figures, its output
-    directory). Shared by test_runtime_pair and test_replay."""
+    """`teleop demo --json` as shipped (ASMADO, the paper's experiment, 9 s), run until one is
+    within 25 % of the simulator (`demo_support.demo_matching`): (its summary, every attempt,
+    its output directory). Shared by test_runtime_pair and test_replay."""
     from demo_support import demo_matching
     return demo_matching(tmp_path_factory.mktemp("default-demo"))
 

@@ -31,11 +31,11 @@ def figures(d: dict) -> dict:
 def demo_matching(tmp_path, *sets, attempts=3, duration=9):
     """A real-time run on this shared 2-CPU VM can be hit by a multi-millisecond stall right at
     the contact, which sets the maximum error; such a run is repeated, up to three attempts
-    (`realtime_runs`: until one the host kept up with is within the margin). Measured once the
+    (`realtime_runs`: until one is within the margin). Measured once the
     loop's own once-a-second stall was gone: 10 of 10 ASMADO runs (0.91-1.01x) and 4 of 4 DOB
     runs (0.97-1.15x) within the margin; before it 7 of 15 ASMADO runs. The comparison itself is
     never loosened, and every attempt's figures are kept for the failure message. Returns (the
-    last completed run, a judged one first; every attempt; its output directory)."""
+    run that passed, else the last completed one, a judged one first; every attempt; its output directory)."""
     outs = []
 
     def run(i):

@@ -54,8 +54,7 @@ def error_kept_up(err: str, deadlines: int) -> bool:
 
 @dataclass
 class Attempt:
-    result: Any = None          # the run's result, None if it broke
-    error: str = ""
+    result: Any = None          # the run's result, None if it broke (its error: figures)
     kept_up: bool = False
     passed: bool = False
     figures: dict = field(default_factory=dict)
@@ -73,7 +72,7 @@ def attempts(run: Callable[[int], Any], passed: Callable[[Any], bool],
         try:
             r = run(i)
         except TeleopError as err:
-            a = Attempt(error=str(err), kept_up=error_kept_up(str(err), deadlines),
+            a = Attempt(kept_up=error_kept_up(str(err), deadlines),
                         figures={"attempt": i + 1, "error": str(err)})
         else:
             a = Attempt(r, kept_up=kept_up(r), figures={"attempt": i + 1, **figures(r)})

@@ -129,10 +129,10 @@ def test_an_8_joint_arm_on_can_fd_runs_coupled(arm_run):
 
 def test_each_slave_joint_of_the_arm_follows_its_master_joint(arm_run):
     """The slave's drives have no operator, so each slave joint moved only by the coupling, and
-    it followed its master joint within a fraction of that joint's motion. Judged only on a run
-    the host kept up with (`realtime_runs`): an eight-joint tick here is 1.5-4 ms, and a loop
-    that skipped a third of its deadlines (a slow spell of this VM) holds each torque 2-3
-    periods."""
+    it followed its master joint within a fraction of that joint's motion. A run that did not
+    is skipped if the host did not keep up with it (`realtime_runs`): an eight-joint tick here is
+    1.5-4 ms, and a loop that skipped a third of its deadlines (a slow spell of this VM) holds
+    each torque 2-3 periods."""
     run, chosen, _ = arm_run
     figures = chosen.figures
     m, s = run["master"][1], run["slave"][1]

@@ -61,10 +61,10 @@ def can_figures(r: dict) -> dict:
 
 @pytest.fixture(scope="module", params=["odrive", "mit"])
 def can_run(request, tmp_path_factory):
-    """9-s runs over CAN per protocol (shared by the tests below), until one the host kept up
-    with comes within 25 % of the simulated-plant run, or ATTEMPTS are used
-    (`realtime_runs`); every attempt is printed and is in the failure message, none hidden. The
-    tests below check the last completed run (a judged one first)."""
+    """9-s runs over CAN per protocol (shared by the tests below), until one comes within 25 %
+    of the simulated-plant run, or ATTEMPTS are used (`realtime_runs`); every attempt is printed
+    and is in the failure message, none hidden. The tests below check the run that passed, else
+    the last completed one (a judged one first)."""
     protocol = request.param
 
     def run(i):

@@ -47,7 +47,7 @@ DRIVES = {"master": ["can.sim_operator=true", *SIM_DRIVE], "slave": ["can.sim_wa
 def run_family(family: str, tmp_path_factory) -> tuple[dict, dict, list]:
     """Up to ATTEMPTS runs of the family's pair (`realtime_runs`): a stall of the loaded VM (tens
     of ms) at the wall's contact breaks a run, and the guard then stops it, rightly; the last
-    completed run, a judged one first."""
+    run that passed, else the last completed one (a judged one first)."""
     from sim.demo import run_can_pair
     from sim.logmetrics import pair_metrics
     files = {r: motor_file(r, family) for r in ("master", "slave")}
