@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from common.control.delay_modes import History, WaveState, _ops, _ring_put, history_lookup
+from common.control.delay_modes import History, WaveState, _one_value, _ops, _ring_put, history_lookup
 
 
 def wave_master_port(b: Any, x2: Any, v_in: Any) -> tuple[Any, Any]:
@@ -48,6 +48,14 @@ def matched_force(p: Any, f: Any, rtt: Any, local: Any) -> Any:
     prediction, −K̂ · RTT · v_m, is a local damper (no delay in its loop), capped for the
     discrete-time loop. Zero at zero delay (the measured round trip is then not used)."""
     _, clip, select = _ops(local.x2)
+    if type(rtt) is not float and type(p.matched_env_stiffness) is float \
+            and type(p.matched_damping_max) is float:
+        r = _one_value(rtt)          # an arm's joints share their round trip
+        if r is not None:
+            if not r > 1.5:
+                return 1.0 * f       # a copy, as select gives
+            damp = clip(p.matched_env_stiffness * (r * p.dt), 0.0, p.matched_damping_max)
+            return f - clip(-f / p.matched_contact_force, 0.0, 1.0) * damp * local.x2
     contact = clip(-f / p.matched_contact_force, 0.0, 1.0)
     damp = clip(p.matched_env_stiffness * (rtt * p.dt), 0.0, p.matched_damping_max)
     return select(rtt > 1.5, f - contact * damp * local.x2, f)

@@ -19,7 +19,8 @@ from common.actuator import ActuatorBase, Feedback
 from common.config import Config
 
 from sim.models import (integrate, measure, measure_init, measure_params, operator_force,
-                     operator_params, operator_target, plant_params, wall_force, wall_params)
+                     operator_params, operator_target, plant_params, table1_target, wall_force,
+                     wall_params)
 
 
 class SimActuator(ActuatorBase):
@@ -49,14 +50,28 @@ class SimActuator(ActuatorBase):
         self._targets: dict[float, tuple] = {}
         self._force = self._operator_force if role == "master" else self._wall_force
         self._force_held = lambda x, v, t: self._force(x, v, 0.0)
+        self._fast = _fast_rk4_applies(self.pp, self.method, self.x)
 
     def _target(self, t: float) -> tuple:
         hit = self._targets.get(t)
         if hit is None:
             if len(self._targets) >= 8:       # one period's times, and the last one's end
                 self._targets.clear()
-            hit = self._targets[t] = operator_target(self.op, t)
+            hit = self._targets[t] = self._profile(t)
         return hit
+
+    def _profile(self, t: float) -> tuple:
+        """`operator_target(self.op, t)`; Table I on one joint's floats written out (the same
+        operations: the plant asks for it four times a period)."""
+        op = self.op
+        if op.kind != "table1" or type(op.phase_s) is not float or type(op.scale) is not float:
+            return operator_target(op, t)
+        if op.phase_s != 0.0:
+            t = t - op.phase_s
+        if not 4.0 < t <= 14.0:
+            return 0.0, (0.0 * op.scale if op.scale != 1.0 else 0.0)
+        x_h = table1_target(t)
+        return 1.0, (x_h * op.scale if op.scale != 1.0 else x_h)
 
     def _operator_force(self, x: float, v: float, t: float) -> float:
         return operator_force(self.op, x, v, t, self._target(t))
@@ -91,16 +106,88 @@ class SimActuator(ActuatorBase):
             dt = self.dt if self.clock_running else 0.0
             # before the experiment starts the profile time stays at 0 but the plant still moves
             force = self._force if self.clock_running else self._force_held
-            self.x, self.v = integrate(self.pp, self.x, self.v, float(self.u), force, t0, self.dt,
-                                       self.substeps, self.method)
+            if self._fast:
+                self.x, self.v = self._rk4(float(self.u), t0 if self.clock_running else None)
+            else:
+                self.x, self.v = integrate(self.pp, self.x, self.v, float(self.u), force, t0,
+                                           self.dt, self.substeps, self.method)
             self.t = t0 + dt
             self.ms, self.x1, self.x2 = measure(self.mp, self.ms, self.x, self.v, self.dt)
+
+    def _rk4(self, u: float, t0: float | None) -> tuple[float, float]:
+        """`integrate`'s RK4 over one period on this joint's floats, with the plant's
+        acceleration and the operator's or wall's force written inline: the same operations in
+        the same order, so the same bits (tests/test_lighter_side.py), for a third of the
+        calls (at eight joints the plants' calls were a quarter of a tick). `t0` None: before
+        the experiment, the profile held at t = 0. Only where `_fast_rk4_applies`."""
+        pp = self.pp
+        k, b, load, m = pp.force_coeff, pp.damping, pp.load, pp.mass
+        h = self.dt / self.substeps
+        x, v = self.x, self.v
+        master = self.role == "master"
+        if master:
+            ks, ds = self.op.stiffness, self.op.damping
+        else:
+            xe, ke, de = self.wp.position, self.wp.stiffness, self.wp.damping
+        t = t0
+        for _ in range(self.substeps):
+            if master:
+                if t is None:
+                    a0, xh0 = a5, xh5 = a1_, xh1 = self._target(0.0)
+                else:
+                    # the period's start is the last one's truth (cached); the rest once each
+                    a0, xh0 = self._target(t) if t == t0 else (a1_, xh1)
+                    a5, xh5 = self._profile(t + 0.5 * h)
+                    a1_, xh1 = self._profile(t + h)
+                f = a0 * (ks * (xh0 - x) - ds * v)
+            else:
+                pen = x - xe
+                f = -(ke * pen + de * v)
+                f = f if (pen > 0.0 and f <= 0.0) else 0.0
+            q1 = (k * u + f - b * v + load) / m
+            xb, vb = x + 0.5 * h * v, v + 0.5 * h * q1
+            if master:
+                f = a5 * (ks * (xh5 - xb) - ds * vb)
+            else:
+                pen = xb - xe
+                f = -(ke * pen + de * vb)
+                f = f if (pen > 0.0 and f <= 0.0) else 0.0
+            q2 = (k * u + f - b * vb + load) / m
+            xc, vc = x + 0.5 * h * vb, v + 0.5 * h * q2
+            if master:
+                f = a5 * (ks * (xh5 - xc) - ds * vc)
+            else:
+                pen = xc - xe
+                f = -(ke * pen + de * vc)
+                f = f if (pen > 0.0 and f <= 0.0) else 0.0
+            q3 = (k * u + f - b * vc + load) / m
+            xd, vd = x + h * vc, v + h * q3
+            if master:
+                f = a1_ * (ks * (xh1 - xd) - ds * vd)
+            else:
+                pen = xd - xe
+                f = -(ke * pen + de * vd)
+                f = f if (pen > 0.0 and f <= 0.0) else 0.0
+            q4 = (k * u + f - b * vd + load) / m
+            x = x + (h / 6.0) * (v + 2.0 * vb + 2.0 * vc + vd)
+            v = v + (h / 6.0) * (q1 + 2.0 * q2 + 2.0 * q3 + q4)
+            if t is not None:
+                t += h
+        return x, v
 
     def truth(self) -> dict[str, float]:
         t = self.t
         xh = self._target(t)[1] if self.role == "master" else math.nan
         return {"x": self.x, "v": self.v, "f_ext": float(self._force(self.x, self.v, t)),
                 "x_h": float(xh), "t": t}
+
+
+def _fast_rk4_applies(pp, method: str, x: float) -> bool:
+    """Whether `SimActuator._rk4` is `integrate` for this plant: RK4 on floats, with neither
+    Coulomb friction nor cogging (the two terms it does not write out)."""
+    return (method == "rk4" and type(x) is float
+            and all(type(getattr(pp, f)) is float for f in ("mass", "damping", "force_coeff", "load"))
+            and not pp.coulomb and not pp.cogging)
 
 
 def make_sim_actuator(cfg: Config, role: str) -> SimActuator:

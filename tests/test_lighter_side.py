@@ -302,3 +302,119 @@ def test_the_decoders_finite_check_rejects_what_the_per_value_check_does():
         got = dec.decode(data)
         assert (got is not None) == ok, vals
         assert dec.rejections["nonfinite"] == (0 if ok else 1)
+
+
+@pytest.mark.parametrize("role", ["master", "slave"])
+@pytest.mark.parametrize("running", [True, False])
+@pytest.mark.parametrize("substeps", [1, 2, 3])
+@pytest.mark.parametrize("operator", [[], ["operator.scale=0.85", "operator.phase_s=0.5"],
+                                      ["operator.kind=constant", "operator.target_deg=2.5"]])
+def test_the_plants_inline_rk4_gives_integrates_bits(role, running, substeps, operator):
+    """SimActuator's written-out RK4 and Table I (the real-time path) against
+    sim.models.integrate and operator_target on the same states, commands and times, for the
+    operator's and the wall's side, before and after the experiment's clock starts; the paper's
+    operator, one scaled and delayed as an arm's joint is, and a constant push."""
+    from sim.actuator import SimActuator
+    from sim.models import integrate, operator_target
+    cfg = load_config(None, [f"sim.substeps={substeps}", "env.wall_position=2.0", *operator])
+    act = SimActuator(cfg, role)
+    assert act._fast
+    rng = random.Random(substeps)
+    for i in range(1500):
+        t = rng.uniform(0.0, 16.0)
+        assert act._profile(t) == operator_target(act.op, t)
+    for i in range(3000):
+        t0 = rng.uniform(0.0, 16.0) if i % 7 else 4.5 + 0.001 * i
+        act.x, act.v = rng.uniform(-1.0, 6.5), rng.uniform(-80.0, 80.0)
+        u = rng.uniform(-2.0, 2.0)
+        act.t, act.u = t0, u
+        force = act._force if running else act._force_held
+        want = integrate(act.pp, act.x, act.v, u, force, t0, act.dt, act.substeps, act.method)
+        assert act._rk4(u, t0 if running else None) == want
+
+
+def test_the_plant_keeps_the_general_integrator_where_its_inline_rk4_does_not_apply():
+    from sim.actuator import SimActuator
+    for extra in (["plant.coulomb=0.01"], ["plant.cogging=0.02"], ["sim.integrator=euler"]):
+        assert not SimActuator(load_config(None, extra), "slave")._fast, extra
+
+
+def test_an_arms_history_lookup_gives_what_the_per_joint_path_gives():
+    """history_lookup's one-row answer for an arm (its joints' counters together) against the
+    per-joint clip and selects it replaces, over echoes inside, before and beyond the ring."""
+    import numpy as np
+    from common.control import delay_modes as dm
+    cols, size = 8, 40
+    h = dm.history_init(size, np.zeros(cols))
+    rng = np.random.default_rng(3)
+    for n in range(120):
+        h = dm.History(_ring_put(h.x1, np.full(cols, float(n)), rng.normal(size=cols)),
+                       _ring_put(h.x2, np.full(cols, float(n)), rng.normal(size=cols)))
+        now1, now2 = rng.normal(size=cols), rng.normal(size=cols)
+        for k in (n - 3, n, n + 2, -1.0, n - size - 5, n - size + 1, 0.0):
+            kk, nn = np.full(cols, float(k)), np.full(cols, float(n))
+            fast = dm.history_lookup(h, nn, kk, now1, now2)
+            slow = _general_lookup(h, nn, kk, now1, now2)
+            np.testing.assert_array_equal(fast[0], slow[0])
+            np.testing.assert_array_equal(fast[1], slow[1])
+
+
+def _general_lookup(h, n, k, x1_now, x2_now):
+    """history_lookup without its arm shortcut (its code before the shortcut, per joint)."""
+    from common.control import delay_modes as dm
+    from common.control.estimators import _ARRAY_OPS
+    _, clip, select = _ARRAY_OPS
+    kk = clip(k, n - (h.x1.size - 1), n)
+    x1 = dm._ring_get(h.x1, kk)
+    x2 = dm._ring_get(h.x2, kk)
+    now = (k >= n) | (k < 0.0)
+    return select(now, x1_now, x1), select(now, x2_now, x2)
+
+
+@pytest.mark.parametrize("mode", ["predict", "filtered_tdpa", "matched"])
+def test_an_arms_delay_bookkeeping_once_gives_what_each_joint_gives(mode):
+    """predict_command's and the master's matched_force's arm path (the delay counted once for
+    joints that count together) against their per-joint path, over a run of echoes that start
+    late, jump and stall, through every mode built on them, both roles."""
+    import numpy as np
+    import master_side.modes as mm
+    from common.config import Config, with_overrides
+    from common.control import delay_modes as dm
+    from common.control.coupling import coupling_params, make_mode
+    from common.packet import Packet
+    from master_side.role import MASTER
+    from slave_side.role import SLAVE
+    from sim.arm import arm_overrides
+    cols = 8
+    cfg = with_overrides(Config(), arm_overrides(cols))
+    cp = coupling_params(cfg, 0.001)
+    spec = make_mode(mode)
+    rng = np.random.default_rng(7)
+    real = dm._arm_delay
+    for role in (MASTER, SLAVE):
+        fast = slow = spec.init(cp, np.zeros(cols))
+        echo = -1.0
+        for n in range(400):
+            if n > 20:
+                echo = max(echo, n - rng.choice([1, 2, 5, 40]))
+            row = lambda: rng.normal(size=cols)
+            local = Packet(row(), row(), row(), *spec.aux(cp, role, fast))
+            remote = Packet(row(), row(), row(), np.full(cols, float(n - 3)),
+                            np.full(cols, echo), row())
+            fast, uf, _ = spec.command(cp, role, fast, local, remote, 1.0, 0.001)
+            try:
+                dm._arm_delay = mm._one_value = lambda *a: None
+                slow, us, _ = spec.command(cp, role, slow, local, remote, 1.0, 0.001)
+            finally:
+                dm._arm_delay, mm._one_value = real, dm._one_value
+            np.testing.assert_array_equal(uf, us)
+            for a, b in zip(_leaves(fast), _leaves(slow)):
+                np.testing.assert_array_equal(a, b)
+
+
+def _leaves(state):
+    for v in state:
+        if isinstance(v, tuple) and not hasattr(v, "chunks"):
+            yield from _leaves(v)
+        elif not hasattr(v, "chunks"):
+            yield v
