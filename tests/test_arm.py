@@ -291,9 +291,10 @@ def test_the_step_joint_by_joint_on_floats_is_the_step_over_arrays(role_name):
     from common.control.arm import arm_init, arm_params, arm_step, stepper
     from slave_side.role import SLAVE
     role = MASTER if role_name == "master" else SLAVE
-    n = 4
+    n = 3
     cfg = load_config(None, arm_overrides(n) + ["joint=[{bilateral.kp=3.0}, {nominal.mass=0.003}]"])
     assert stepper(cfg, role).kind == "joint floats"
+    assert stepper(load_config(None, arm_overrides(4)), role).kind == "numpy"
     assert stepper(load_config(None, arm_overrides(8)), role).kind == "numpy"
     assert stepper(load_config(), role).kind == "floats"
     pa, pf = sd.side_params(cfg, role), arm_params(cfg, role)

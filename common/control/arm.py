@@ -20,7 +20,7 @@ from common.control.estimators import EstimatorOutput
 from common.control.role import Role
 from common.packet import Packet
 
-FLOAT_JOINTS_MAX = 4      # beyond this the step over numpy arrays is the cheaper (docs/arm.md)
+FLOAT_JOINTS_MAX = 3      # beyond this the step over numpy arrays is the cheaper (docs/arm.md)
 
 _NE = len(EstimatorOutput._fields)
 
