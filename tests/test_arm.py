@@ -19,6 +19,7 @@ from sim.experiment import run, run_batch
 from transport import wire
 from transport.wire import Decoder, Message, encode, session_id
 
+import realtime_runs as rr
 from conftest import teleop_cmd
 
 KEY = bytes(range(32))
@@ -202,6 +203,39 @@ def test_two_processes_drive_an_arm_and_log_every_joint(tmp_path):
     info = json.loads(r.stdout)
     assert [j["joint"] for j in info["ticks"]["joints"]] == [0, 1]
     assert all(j["x1_deg"]["max"] > 1.0 for j in info["ticks"]["joints"])
+
+
+@pytest.mark.realtime
+def test_two_processes_drive_eight_joints_as_the_simulator_does(tmp_path):
+    """The arm of the issue's demo: eight joints a side (the step over numpy arrays), every joint
+    stable in both runs and, judged by `realtime_runs` (a host that missed more than its share
+    of deadlines is not judged), each joint's max sync error within 25 % of the in-process
+    simulator's. 9 s: the last joint's operator starts at 5.75 s."""
+    duration = 9
+
+    def run(i):
+        r = subprocess.run([*teleop_cmd(), "demo", "--json", "--joints", "8", "--duration",
+                            str(duration), "--out", str(tmp_path / f"try{i}")],
+                           capture_output=True, text=True, timeout=duration + 240)
+        assert r.returncode == 0, r.stderr[-2000:]
+        return json.loads(r.stdout)
+
+    def within(d):
+        return all(abs(j["ratio"]["max_sync_error_deg"] - 1.0) <= 0.25 for j in d["per_joint"])
+
+    def figures(d):
+        return {"max_sync_ratio": [round(j["ratio"]["max_sync_error_deg"], 3) for j in d["per_joint"]],
+                "overruns": {r: lp["overruns"] for r, lp in d["loop"].items()},
+                "link_lost": d["link"]["link_lost_events"]}
+
+    tried = rr.attempts(run, within, rr.summary_kept_up, figures, deadlines=duration * 1000, n=2)
+    d = rr.completed(tried, "eight-joint demo").result
+    assert d["joints"] == 8 and len(d["per_joint"]) == 8
+    for j in d["per_joint"]:
+        assert j["two_process"]["stable"] and j["in_process"]["stable"], j
+        assert j["in_process"]["max_sync_error_deg"] > 0.0
+    assert all(lp["ticks"] >= duration * 900 for lp in d["loop"].values()), d["loop"]
+    rr.judge(tried, "eight-joint demo within 25 % of the simulator, per joint")
 
 
 @pytest.mark.realtime
