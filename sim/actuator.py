@@ -116,10 +116,11 @@ class SimActuator(ActuatorBase):
 
     def _rk4(self, u: float, t0: float | None) -> tuple[float, float]:
         """`integrate`'s RK4 over one period on this joint's floats, with the plant's
-        acceleration and the operator's or wall's force written inline: the same operations in
-        the same order, so the same bits (tests/test_lighter_side.py), for a third of the
-        calls (at eight joints the plants' calls were a quarter of a tick). `t0` None: before
-        the experiment, the profile held at t = 0. Only where `_fast_rk4_applies`."""
+        acceleration written inline and the operator's target asked once per time: the same
+        operations in the same order, so the same bits (tests/test_lighter_side.py), for about
+        a third of the calls (at eight joints the plants' calls were a quarter of a tick).
+        `t0` None: before the experiment, the profile held at t = 0. Only where
+        `_fast_rk4_applies`."""
         pp = self.pp
         k, b, load, m = pp.force_coeff, pp.damping, pp.load, pp.mass
         h = self.dt / self.substeps
@@ -127,48 +128,34 @@ class SimActuator(ActuatorBase):
         master = self.role == "master"
         if master:
             ks, ds = self.op.stiffness, self.op.damping
+
+            def force(xx: float, vv: float, target: tuple) -> float:   # operator_force
+                return target[0] * (ks * (target[1] - xx) - ds * vv)
         else:
             xe, ke, de = self.wp.position, self.wp.stiffness, self.wp.damping
+
+            def force(xx: float, vv: float, target: tuple) -> float:   # wall_force
+                pen = xx - xe
+                f = -(ke * pen + de * vv)
+                return f if (pen > 0.0 and f <= 0.0) else 0.0
         t = t0
+        start = mid = end = None
         for _ in range(self.substeps):
             if master:
                 if t is None:
-                    a0, xh0 = a5, xh5 = a1_, xh1 = self._target(0.0)
+                    start = mid = end = self._target(0.0)
                 else:
                     # the period's start is the last one's truth (cached); the rest once each
-                    a0, xh0 = self._target(t) if t == t0 else (a1_, xh1)
-                    a5, xh5 = self._profile(t + 0.5 * h)
-                    a1_, xh1 = self._profile(t + h)
-                f = a0 * (ks * (xh0 - x) - ds * v)
-            else:
-                pen = x - xe
-                f = -(ke * pen + de * v)
-                f = f if (pen > 0.0 and f <= 0.0) else 0.0
-            q1 = (k * u + f - b * v + load) / m
+                    start = self._target(t) if t == t0 else end
+                    mid = self._profile(t + 0.5 * h)
+                    end = self._profile(t + h)
+            q1 = (k * u + force(x, v, start) - b * v + load) / m
             xb, vb = x + 0.5 * h * v, v + 0.5 * h * q1
-            if master:
-                f = a5 * (ks * (xh5 - xb) - ds * vb)
-            else:
-                pen = xb - xe
-                f = -(ke * pen + de * vb)
-                f = f if (pen > 0.0 and f <= 0.0) else 0.0
-            q2 = (k * u + f - b * vb + load) / m
+            q2 = (k * u + force(xb, vb, mid) - b * vb + load) / m
             xc, vc = x + 0.5 * h * vb, v + 0.5 * h * q2
-            if master:
-                f = a5 * (ks * (xh5 - xc) - ds * vc)
-            else:
-                pen = xc - xe
-                f = -(ke * pen + de * vc)
-                f = f if (pen > 0.0 and f <= 0.0) else 0.0
-            q3 = (k * u + f - b * vc + load) / m
+            q3 = (k * u + force(xc, vc, mid) - b * vc + load) / m
             xd, vd = x + h * vc, v + h * q3
-            if master:
-                f = a1_ * (ks * (xh1 - xd) - ds * vd)
-            else:
-                pen = xd - xe
-                f = -(ke * pen + de * vd)
-                f = f if (pen > 0.0 and f <= 0.0) else 0.0
-            q4 = (k * u + f - b * vd + load) / m
+            q4 = (k * u + force(xd, vd, end) - b * vd + load) / m
             x = x + (h / 6.0) * (v + 2.0 * vb + 2.0 * vc + vd)
             v = v + (h / 6.0) * (q1 + 2.0 * q2 + 2.0 * q3 + q4)
             if t is not None:
