@@ -174,6 +174,7 @@ def test_ctrl_c_stops_it_and_the_motor_is_off(capsys):
     main_thread = threading.main_thread().ident
     with drive("mit", ch, PLANTS[2]) as d:
         seen = []
+        t0 = time.monotonic()
 
         def interrupt():
             end = time.monotonic() + 10
@@ -181,14 +182,20 @@ def test_ctrl_c_stops_it_and_the_motor_is_off(capsys):
                 time.sleep(0.005)
             seen.append(energised(d))
             time.sleep(0.5)
+            seen.append(round(time.monotonic() - t0, 3))
             signal.pthread_kill(main_thread, signal.SIGINT)
         th = threading.Thread(target=interrupt)
         th.start()
         try:
-            assert identify(ch, "mit") == 130
+            # a main pass far longer than the half second before the interrupt: the signal
+            # lands while it runs on a fast host too (at the default 4 s a quick host once had
+            # the run finished first)
+            rc = identify(ch, "mit", "--duration-s", "20")
+            ended = round(time.monotonic() - t0, 3)
         finally:
             th.join(timeout=15)
-        assert seen == [True]                          # it was running when interrupted
+        # energised when interrupted, and the interrupt (sent at seen[1] s) ended it
+        assert rc == 130 and seen[:1] == [True], (rc, seen, ended)
         assert ends_disabled(d)
 
 
