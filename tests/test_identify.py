@@ -184,16 +184,19 @@ def test_ctrl_c_stops_it_and_the_motor_is_off(capsys):
             time.sleep(0.5)
             seen.append(round(time.monotonic() - t0, 3))
             signal.pthread_kill(main_thread, signal.SIGINT)
+        # Ctrl-C as a terminal delivers it: a test run started in the background (`cmd &` in a
+        # script) inherits SIGINT ignored, and Python then keeps it ignored
+        before = signal.signal(signal.SIGINT, signal.default_int_handler)
         th = threading.Thread(target=interrupt)
         th.start()
         try:
-            # a main pass far longer than the half second before the interrupt: the signal
-            # lands while it runs on a fast host too (at the default 4 s a quick host once had
-            # the run finished first)
+            # a main pass far longer than the half second before the interrupt: an interrupt
+            # that does not stop it shows as a 20-s run
             rc = identify(ch, "mit", "--duration-s", "20")
             ended = round(time.monotonic() - t0, 3)
         finally:
             th.join(timeout=15)
+            signal.signal(signal.SIGINT, before)
         # energised when interrupted, and the interrupt (sent at seen[1] s) ended it
         assert rc == 130 and seen[:1] == [True], (rc, seen, ended)
         assert ends_disabled(d)
