@@ -234,7 +234,11 @@ class McapSink:
 DRAIN_PERIOD_S = 0.02     # the writer thread empties the queue this often
 GATE_GUARD = 0.2          # gated: no writing in this part of the period before a deadline ...
 GATE_GUARD_NS = 50_000    # ... plus this (about one message's encoding and a GIL hand-off)
-GATE_RETRY_S = 0.0003     # gated: how soon the writer looks again
+# gated: how soon the writer looks again. Each look takes the GIL from a loop that is inside
+# its tick (the gate is shut for the whole tick); every 0.3 ms that was two hand-offs in an
+# eight-joint tick, and the 20-s eight-joint demo missed 3-44 deadlines a side (mean 19 on the
+# master over ten runs); every 0.8 ms, 0-11 (mean 4 over five; docs/arm.md)
+GATE_RETRY_S = 0.0008
 
 
 @dataclass
