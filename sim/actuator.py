@@ -19,8 +19,7 @@ from common.actuator import ActuatorBase, Feedback
 from common.config import Config
 
 from sim.models import (integrate, measure, measure_init, measure_params, operator_force,
-                     operator_params, operator_target, plant_params, table1_target, wall_force,
-                     wall_params)
+                     operator_params, operator_target, plant_params, wall_force, wall_params)
 
 
 class SimActuator(ActuatorBase):
@@ -50,28 +49,15 @@ class SimActuator(ActuatorBase):
         self._targets: dict[float, tuple] = {}
         self._force = self._operator_force if role == "master" else self._wall_force
         self._force_held = lambda x, v, t: self._force(x, v, 0.0)
-        self._fast = _fast_rk4_applies(self.pp, self.method, self.x)
+        self._fast = _fast_rk4_applies(self.pp, self.method)
 
     def _target(self, t: float) -> tuple:
         hit = self._targets.get(t)
         if hit is None:
             if len(self._targets) >= 8:       # one period's times, and the last one's end
                 self._targets.clear()
-            hit = self._targets[t] = self._profile(t)
+            hit = self._targets[t] = operator_target(self.op, t)
         return hit
-
-    def _profile(self, t: float) -> tuple:
-        """`operator_target(self.op, t)`; Table I on one joint's floats written out (the same
-        operations: the plant asks for it four times a period)."""
-        op = self.op
-        if op.kind != "table1" or type(op.phase_s) is not float or type(op.scale) is not float:
-            return operator_target(op, t)
-        if op.phase_s != 0.0:
-            t = t - op.phase_s
-        if not 4.0 < t <= 14.0:
-            return 0.0, (0.0 * op.scale if op.scale != 1.0 else 0.0)
-        x_h = table1_target(t)
-        return 1.0, (x_h * op.scale if op.scale != 1.0 else x_h)
 
     def _operator_force(self, x: float, v: float, t: float) -> float:
         return operator_force(self.op, x, v, t, self._target(t))
@@ -147,8 +133,8 @@ class SimActuator(ActuatorBase):
                 else:
                     # the period's start is the last one's truth (cached); the rest once each
                     start = self._target(t) if t == t0 else end
-                    mid = self._profile(t + 0.5 * h)
-                    end = self._profile(t + h)
+                    mid = operator_target(self.op, t + 0.5 * h)
+                    end = operator_target(self.op, t + h)
             q1 = (k * u + force(x, v, start) - b * v + load) / m
             xb, vb = x + 0.5 * h * v, v + 0.5 * h * q1
             q2 = (k * u + force(xb, vb, mid) - b * vb + load) / m
@@ -169,10 +155,10 @@ class SimActuator(ActuatorBase):
                 "x_h": float(xh), "t": t}
 
 
-def _fast_rk4_applies(pp, method: str, x: float) -> bool:
+def _fast_rk4_applies(pp, method: str) -> bool:
     """Whether `SimActuator._rk4` is `integrate` for this plant: RK4 on floats, with neither
     Coulomb friction nor cogging (the two terms it does not write out)."""
-    return (method == "rk4" and type(x) is float
+    return (method == "rk4"
             and all(type(getattr(pp, f)) is float for f in ("mass", "damping", "force_coeff", "load"))
             and not pp.coulomb and not pp.cogging)
 

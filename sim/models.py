@@ -51,7 +51,10 @@ def operator_target(p: OperatorParams, t: float) -> tuple[Any, Any]:
     """(active, x_h) at time t: whether the operator acts and where it wants to be; each
     joint's profile scaled by `scale` and delayed by `phase_s` (arrays over the joints of an
     arm, or over runs)."""
-    if isinstance(p.phase_s, np.ndarray) or isinstance(p.scale, np.ndarray):
+    # one joint's floats first: the real-time plant asks four times a period (two isinstance
+    # checks were a third of this call)
+    if not (type(p.phase_s) is float and type(p.scale) is float) and (
+            isinstance(p.phase_s, np.ndarray) or isinstance(p.scale, np.ndarray)):
         return _operator_target_joints(p, t)
     if p.phase_s != 0.0:
         t = t - p.phase_s

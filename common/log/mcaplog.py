@@ -237,7 +237,7 @@ GATE_GUARD_NS = 50_000    # ... plus this (about one message's encoding and a GI
 # gated: how soon the writer looks again. Each look takes the GIL from a loop that is inside
 # its tick (the gate is shut for the whole tick); every 0.3 ms that was two hand-offs in an
 # eight-joint tick, and the 20-s eight-joint demo missed 3-44 deadlines a side (mean 19 on the
-# master over ten runs); every 0.8 ms, 0-11 (mean 4 over five; docs/arm.md)
+# master over ten runs); every 0.8 ms, 0-19 (mean 7.6 over eight; docs/arm.md)
 GATE_RETRY_S = 0.0008
 
 
