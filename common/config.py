@@ -330,6 +330,7 @@ class LinkConfig:
 
 ZENOH_MODES = ("peer", "client")
 SCOUTING = ("auto", "on", "off")
+ZENOH_RUNTIMES = ("single", "zenoh")
 
 
 @dataclass(frozen=True)
@@ -355,6 +356,11 @@ class ZenohConfig:
     rt_priority: int = fld(0, "SCHED_FIFO priority of Zenoh's own threads (receive, send, "
                            "network), e.g. 9, just below the loop's; 0 = normal scheduling",
                            lo=0, hi=99)
+    runtime: str = fld("single", "Zenoh's own threads: 'single' = one worker thread runs all of "
+                       "Zenoh's runtimes (receive, send, network, accept, app), 'zenoh' = Zenoh's "
+                       "defaults (a pool each); the first session in a process fixes it, and a "
+                       "ZENOH_RUNTIME set in the environment wins over both",
+                       choices=ZENOH_RUNTIMES)
     receive: str = fld("poll", "how remote state reaches the loop: 'callback' = zenoh-python's "
                        "callback thread decodes each sample as it arrives (takes the GIL once a "
                        "sample); 'direct' = the same callback run on Zenoh's own network thread "

@@ -203,3 +203,53 @@ def test_access_control_admits_only_the_peer_named_by_its_certificate(children, 
     check_pair(rm, rs)
     assert rm["mismatches"] == 0 and rm["stats"]["peer_restarts"] == 0
     assert rb["stats"]["rx"] == 0 and rb["first_seq"] is None
+
+
+THREADS_OF_A_SESSION = r"""
+import json, os, sys, time
+from common.config import load_config
+from transport.link import open_link
+from transport.ports import free_port
+from transport.zenoh_link import ZENOH_THREAD_PREFIXES
+port = free_port()
+ep = f'["tcp/127.0.0.1:{port}"]'
+sets = ['zenoh.scouting="off"', 'link.session="rt"', f'zenoh.runtime="{sys.argv[1]}"']
+with open_link("zenoh", load_config(None, [*sets, f"zenoh.listen={ep}"]), "master") as m, \
+        open_link("zenoh", load_config(None, [*sets, f"zenoh.connect={ep}"]), "slave") as s:
+    time.sleep(1.0)
+    names = [open(f"/proc/self/task/{t}/comm").read().strip() for t in os.listdir("/proc/self/task")]
+print(json.dumps({"env": os.environ.get("ZENOH_RUNTIME"),
+                  "zenoh": sorted(n for n in names if n.startswith(ZENOH_THREAD_PREFIXES))}))
+"""
+
+
+def session_threads(runtime, env_runtime=None):
+    import json
+    import os
+    import sys
+    env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
+    if env_runtime is not None:
+        env["ZENOH_RUNTIME"] = env_runtime
+    out = subprocess.run([sys.executable, "-c", THREADS_OF_A_SESSION, runtime], cwd=ROOT, env=env,
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr[-2000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.timeout(120)
+def test_the_single_runtime_runs_zenoh_on_one_worker_and_the_users_choice_wins():
+    from transport.zenoh_link import SINGLE_RUNTIME
+    single = session_threads("single")
+    assert single["env"] == SINGLE_RUNTIME
+    busy = [n for n in single["zenoh"] if not n.startswith("rx-")]
+    assert single["zenoh"] and not busy, single          # no tx-, net-, acc-, app- pools
+    pools = session_threads("zenoh")
+    assert pools["env"] is None
+    assert any(n.startswith("tx-") for n in pools["zenoh"]), pools
+    # inherited from a parent that chose 'single': a child asking for 'zenoh' gets Zenoh's pools
+    inherited = session_threads("zenoh", env_runtime=SINGLE_RUNTIME)
+    assert inherited["env"] is None and any(n.startswith("tx-") for n in inherited["zenoh"])
+    # the user's own ZENOH_RUNTIME is left alone
+    own = "(tx: (worker_threads: 2))"
+    users = session_threads("single", env_runtime=own)
+    assert users["env"] == own and sum(n.startswith("tx-") for n in users["zenoh"]) == 2, users

@@ -26,6 +26,7 @@ CPU-bound thread otherwise adds up to the default 5 ms).
 from __future__ import annotations
 
 import json
+import os
 import re
 import sys
 import threading
@@ -114,6 +115,23 @@ def zenoh_config(z: ZenohConfig) -> zenoh.Config:
     return conf
 
 
+# Zenoh's runtime pools, as ZENOH_RUNTIME spells them (commons/zenoh-runtime): one worker thread
+# that every other pool hands its work over to
+SINGLE_RUNTIME = ("(rx: (worker_threads: 1), tx: (handover: rx), net: (handover: rx), "
+                  "acc: (handover: rx), app: (handover: rx))")
+
+
+def use_runtime(runtime: str) -> None:
+    """Choose Zenoh's thread pools (`zenoh.runtime`) before this process's first session: Zenoh
+    reads ZENOH_RUNTIME once, when a session first needs its runtime, so a later session shares
+    the first one's. A ZENOH_RUNTIME already in the environment (the user's) is left alone."""
+    ours = os.environ.get("ZENOH_RUNTIME") == SINGLE_RUNTIME    # e.g. inherited from a parent
+    if runtime == "single" and "ZENOH_RUNTIME" not in os.environ:
+        os.environ["ZENOH_RUNTIME"] = SINGLE_RUNTIME
+    elif runtime == "zenoh" and ours:
+        del os.environ["ZENOH_RUNTIME"]
+
+
 def access_control(session: str, role: str, peer_cn: str) -> dict[str, Any]:
     """Zenoh access control of one side: only the peer whose certificate CN is `peer_cn` may
     publish the peer role's state key and subscribe to this side's; this side publishes and
@@ -191,6 +209,7 @@ class ZenohLink(Link):
         except BaseException:
             self.closed = True
             raise
+        use_runtime(z.runtime)
         try:
             self._session = zenoh.open(conf)
         except zenoh.ZError as err:
