@@ -54,3 +54,51 @@ def test_a_field_without_a_value_is_left_out_and_read_back_as_none(tmp_path):
     got = read_log(path)
     assert [m["y"] for _, m in got.messages["/t"]] == [1.5] + [None] * 6
     assert np.isnan(got.arrays("/t")["y"][1:]).all()
+
+
+def test_a_typed_records_null_fields_are_cut_as_the_dict_filter_leaves_them_out():
+    """A typed record's null fields are cut from orjson's bytes (the fast path); the result must
+    be byte for byte what the filter of a plain record (the reference) writes, for nulls first,
+    last, in a row, all of them, and inside an arm's arrays."""
+    import random
+
+    import orjson
+
+    from common.log.mcaplog import _cut_nulls, _encode
+    from common.runtime.records import TickRecord
+
+    rng = random.Random(7)
+    fields = TickRecord._fields
+    specials = [math.nan, math.inf, -math.inf, None]
+
+    def value(kind):
+        if kind == "null":
+            return rng.choice(specials)
+        if kind == "int":
+            return rng.randrange(-5, 10**6)
+        if kind == "array":
+            a = np.array([rng.uniform(-1e3, 1e3) for _ in range(rng.randrange(1, 9))])
+            if rng.random() < 0.3:
+                a[rng.randrange(a.size)] = math.nan
+            return a
+        return rng.uniform(-1e6, 1e6) * 10.0 ** rng.randrange(-12, 3)
+
+    patterns = [["null"] + ["float"] * (len(fields) - 1),
+                ["float"] * (len(fields) - 1) + ["null"],
+                ["null"] * len(fields),
+                ["null", "null"] + ["float"] * (len(fields) - 2)]
+    for _ in range(400):
+        patterns.append([rng.choice(("null", "float", "float", "int", "array")) for _ in fields])
+    cut = exact = 0
+    for kinds in patterns:
+        rec = TickRecord(*(value(k) for k in kinds))
+        fast, reference = _encode(rec), _encode(rec._asdict())
+        assert fast == reference, (kinds, fast, reference)
+        assert json.loads(fast) == json.loads(reference)
+        if "null" in kinds and all(np.isfinite(v).all() for v in rec if isinstance(v, np.ndarray)):
+            # no null inside an array: the cut alone, without the filter behind it, is exact
+            raw = orjson.dumps(rec._asdict(), option=orjson.OPT_SERIALIZE_NUMPY)
+            assert _cut_nulls(raw) == reference
+            exact += 1
+        cut += "null" in kinds
+    assert cut > 300 and exact > 30

@@ -52,15 +52,47 @@ def _default(o: Any) -> Any:
 _FLOATS = (float, np.floating)
 
 
+def _cut_nulls(out: bytes) -> bytes:
+    """orjson's compact bytes of a typed record without its null fields. In such a record `:`
+    comes only after a key (no free text), so each `:null` is a key's null value: cut
+    `,"key":null`, or a leading `"key":null` with the comma after it."""
+    pieces = []
+    pos = 0
+    i = out.find(b":null")
+    while i >= 0:
+        q = out.rfind(b'"', 0, i - 1)          # the key's opening quote
+        end = i + 5
+        if q - 1 >= pos and out[q - 1] == 0x2C:     # `,"key":null`
+            pieces.append(out[pos:q - 1])
+            pos = end
+        else:                                  # the first field left: `{"key":null,`
+            pieces.append(out[pos:q])
+            pos = end + 1 if out[end] == 0x2C else end
+        i = out.find(b":null", end)
+    pieces.append(out[pos:])
+    return b"".join(pieces)
+
+
 def _encode(record: Any) -> bytes:
     # orjson: ~1 µs a tick record against 15-25 µs for json.dumps. A field without a value
     # (None, NaN, inf: orjson writes each as null) is left out (see the module docstring); the
     # filter costs more than the encoding, so it runs only on a record that needs it
     if isinstance(record, tuple):        # a typed record (`common.runtime.records`): its fields
         record = record._asdict()        # type: ignore[attr-defined]
-    out = orjson.dumps(record, option=orjson.OPT_SERIALIZE_NUMPY, default=_default)
-    if b"null" not in out:
-        return out
+        out = orjson.dumps(record, option=orjson.OPT_SERIALIZE_NUMPY, default=_default)
+        if b"null" not in out:
+            return out
+        # a typed record holds numbers (arrays of them for an arm), never free text, so a null
+        # field can be cut from the bytes: a slave's record always lacks the operator's x_h, and
+        # this takes 1-2 µs where the filter below took ~10. A null left (inside an array) takes
+        # the filter
+        lean = _cut_nulls(out)
+        if b"null" not in lean:
+            return lean
+    else:
+        out = orjson.dumps(record, option=orjson.OPT_SERIALIZE_NUMPY, default=_default)
+        if b"null" not in out:
+            return out
     isfinite = math.isfinite
     return orjson.dumps({k: v for k, v in record.items()
                          if v is not None and not (isinstance(v, _FLOATS) and not isfinite(v))
