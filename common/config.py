@@ -350,7 +350,11 @@ class ZenohConfig:
     tls_peer_common_name: str = fld("", "mutual TLS: the other side's certificate CN; set, Zenoh "
                                     "access control lets only that peer publish the peer's "
                                     "state key and subscribe to this side's, and denies the rest")
-    lowlatency: bool = fld(False, "Zenoh lowlatency transport (qos off; both sides must agree)")
+    lowlatency: bool = fld(False, "Zenoh lowlatency transport (qos off; both sides must agree). "
+                           "It writes the socket from the loop's thread: once a frozen peer's "
+                           "socket buffers are full, a publish blocks until the lease ends the "
+                           "session (8 joints at 2 kHz, 10-s lease: > 13 s; `teleop bench "
+                           "frozen-peer`), where the default transport drops within ~1 ms")
     connect_retry_ms: int = fld(200, "retry period while a connect endpoint is not up", lo=1)
     lease_ms: int = fld(2000, "a silent link is declared dead after this", lo=100)
     rt_priority: int = fld(0, "SCHED_FIFO priority of Zenoh's own threads (receive, send, "

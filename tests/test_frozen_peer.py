@@ -1,0 +1,40 @@
+"""`teleop bench frozen-peer` between two real processes: a peer stopped with SIGSTOP."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def frozen(*args):
+    out = subprocess.run([sys.executable, "-m", "common.cli.main", "bench", "frozen-peer",
+                          "--json", *args], cwd=ROOT, capture_output=True, text=True, timeout=90)
+    assert out.returncode == 0, out.stderr[-2000:]
+    return json.loads(out.stdout)
+
+
+@pytest.mark.timeout(120)
+def test_the_queued_transport_keeps_publishing_and_the_lease_drops_the_frozen_peer():
+    r = frozen("--seconds", "2", "--lease-ms", "500")
+    assert r["blocked"] is False and r["peer_dropped"] is True
+    assert r["published"] > 100 and r["options"]["lease_ms"] == 500
+
+
+@pytest.mark.timeout(120)
+def test_the_lowlatency_transport_blocks_a_publish_once_a_frozen_peers_buffers_are_full():
+    # 8 joints at 4 kHz (~1.9 MB/s) fill loopback's socket buffers in a few seconds, long before
+    # a 30-s lease ends the session: the publish does not return, the watchdog reports it
+    r = frozen("--seconds", "8", "--joints", "8", "--rate", "4000", "--lowlatency",
+               "--lease-ms", "30000", "--watchdog-s", "2")
+    assert r["blocked"] is True and r["published"] > 100
+
+
+def test_bad_options_are_one_line_errors():
+    out = subprocess.run([sys.executable, "-m", "common.cli.main", "bench", "frozen-peer",
+                          "--rate", "0"], cwd=ROOT, capture_output=True, text=True, timeout=30)
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert out.stderr.strip() == "teleop: error: bench frozen-peer --rate: 0.0 must be in 1-5000 Hz"
