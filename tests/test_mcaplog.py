@@ -57,9 +57,9 @@ def test_a_field_without_a_value_is_left_out_and_read_back_as_none(tmp_path):
 
 
 def test_a_typed_records_null_fields_are_cut_as_the_dict_filter_leaves_them_out():
-    """A typed record's null fields are cut from orjson's bytes (the fast path); the result must
-    be byte for byte what the filter of a plain record (the reference) writes, for nulls first,
-    last, in a row, all of them, and inside an arm's arrays."""
+    """A typed record's null fields (and an arm's arrays holding a NaN) are cut from orjson's
+    bytes (the fast path); the result must be byte for byte what the filter of a plain record
+    (the reference) writes, for nulls first, last, in a row, all of them, and inside arrays."""
     import random
 
     import orjson
@@ -95,10 +95,10 @@ def test_a_typed_records_null_fields_are_cut_as_the_dict_filter_leaves_them_out(
         fast, reference = _encode(rec), _encode(rec._asdict())
         assert fast == reference, (kinds, fast, reference)
         assert json.loads(fast) == json.loads(reference)
-        if "null" in kinds and all(np.isfinite(v).all() for v in rec if isinstance(v, np.ndarray)):
-            # no null inside an array: the cut alone, without the filter behind it, is exact
+        if "null" in kinds or any(not np.isfinite(v).all() for v in rec if isinstance(v, np.ndarray)):
+            # the cut alone, without the filter behind it, is exact (arrays with a NaN too)
             raw = orjson.dumps(rec._asdict(), option=orjson.OPT_SERIALIZE_NUMPY)
             assert _cut_nulls(raw) == reference
             exact += 1
         cut += "null" in kinds
-    assert cut > 300 and exact > 30
+    assert cut > 300 and exact > 300

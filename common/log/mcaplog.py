@@ -53,22 +53,24 @@ _FLOATS = (float, np.floating)
 
 
 def _cut_nulls(out: bytes) -> bytes:
-    """orjson's compact bytes of a typed record without its null fields. In such a record `:`
-    comes only after a key (no free text), so each `:null` is a key's null value: cut
-    `,"key":null`, or a leading `"key":null` with the comma after it."""
+    """orjson's compact bytes of a typed record without the fields the filter of `_encode` leaves
+    out: a null value, or an array of an arm's joints holding one. A typed record has no free
+    text and no nested arrays, so `":` only ends a key and a null belongs to the field whose
+    key precedes it; cut `,"key":value`, or a leading `"key":value` with the comma after it."""
     pieces = []
     pos = 0
-    i = out.find(b":null")
+    i = out.find(b"null")
     while i >= 0:
-        q = out.rfind(b'"', 0, i - 1)          # the key's opening quote
-        end = i + 5
-        if q - 1 >= pos and out[q - 1] == 0x2C:     # `,"key":null`
+        colon = out.rfind(b'":', 0, i)
+        q = out.rfind(b'"', 0, colon)          # the key's opening quote
+        end = out.find(b"]", i) + 1 if out[colon + 2] == 0x5B else i + 4    # `[`: an array
+        if q - 1 >= pos and out[q - 1] == 0x2C:     # `,"key":value`
             pieces.append(out[pos:q - 1])
             pos = end
-        else:                                  # the first field left: `{"key":null,`
+        else:                                  # the first field left: `{"key":value,`
             pieces.append(out[pos:q])
             pos = end + 1 if out[end] == 0x2C else end
-        i = out.find(b":null", end)
+        i = out.find(b"null", end)
     pieces.append(out[pos:])
     return b"".join(pieces)
 
@@ -84,8 +86,8 @@ def _encode(record: Any) -> bytes:
             return out
         # a typed record holds numbers (arrays of them for an arm), never free text, so a null
         # field can be cut from the bytes: a slave's record always lacks the operator's x_h, and
-        # this takes 1-2 µs where the filter below took ~10. A null left (inside an array) takes
-        # the filter
+        # this takes 1-2 µs where the filter below took ~10 (at eight joints ~100). Anything the
+        # cut leaves a null in takes the filter
         lean = _cut_nulls(out)
         if b"null" not in lean:
             return lean
