@@ -102,3 +102,23 @@ def test_a_typed_records_null_fields_are_cut_as_the_dict_filter_leaves_them_out(
             exact += 1
         cut += "null" in kinds
     assert cut > 300 and exact > 300
+
+
+def test_a_typed_record_of_another_shape_takes_the_filter():
+    """A key or a string holding "null", a nested array, a list with a NaN: not the shape the
+    cut reads, so the result is the filter's (and nothing hangs)."""
+    from typing import NamedTuple
+
+    from common.log.mcaplog import _encode
+
+    class Odd(NamedTuple):
+        a: float
+        annulled: object
+        c: object
+
+    cases = [Odd(1.0, 2, 3.0), Odd(math.nan, 2, "nullable"), Odd(1.0, 'x":[null', math.nan),
+             Odd(1.0, np.array([[2.0, math.nan], [3.0, 4.0]]), None), Odd(1.0, [2.0, math.nan], 3),
+             Odd(None, math.inf, '{"k":null}')]
+    for rec in cases:
+        assert _encode(rec) == _encode(rec._asdict()), rec
+        json.loads(_encode(rec))

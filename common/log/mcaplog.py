@@ -52,18 +52,36 @@ def _default(o: Any) -> Any:
 _FLOATS = (float, np.floating)
 
 
-def _cut_nulls(out: bytes) -> bytes:
+_VALUE_BEFORE = frozenset(b":[,")       # what may precede a null that is a value ...
+_VALUE_AFTER = frozenset(b",]}")        # ... and follow it
+
+
+def _cut_nulls(out: bytes) -> bytes | None:
     """orjson's compact bytes of a typed record without the fields the filter of `_encode` leaves
-    out: a null value, or an array of an arm's joints holding one. A typed record has no free
-    text and no nested arrays, so `":` only ends a key and a null belongs to the field whose
-    key precedes it; cut `,"key":value`, or a leading `"key":value` with the comma after it."""
+    out: a null value, or a flat array of an arm's joints holding one. A typed record holds
+    numbers and 1-D arrays of numbers, so a null belongs to the field whose key precedes it; cut
+    `,"key":value`, or a leading `"key":value` with the comma after it. None where the bytes are
+    not that shape (a "null" inside a key or a string, a nested array): the filter decides."""
     pieces = []
     pos = 0
+    n = len(out)
     i = out.find(b"null")
     while i >= 0:
+        if out[i - 1] not in _VALUE_BEFORE or i + 4 >= n or out[i + 4] not in _VALUE_AFTER:
+            return None
         colon = out.rfind(b'":', 0, i)
-        q = out.rfind(b'"', 0, colon)          # the key's opening quote
-        end = out.find(b"]", i) + 1 if out[colon + 2] == 0x5B else i + 4    # `[`: an array
+        q = out.rfind(b'"', 0, colon) if colon > 0 else -1     # the key's opening quote
+        if q < 1:
+            return None
+        if out[colon + 2] == 0x5B:                  # `[`: an array, flat
+            close = out.find(b"]", i)
+            if close < 0 or out.find(b"[", colon + 3, close) >= 0:
+                return None
+            end = close + 1
+        elif colon + 2 == i:
+            end = i + 4
+        else:
+            return None
         if q - 1 >= pos and out[q - 1] == 0x2C:     # `,"key":value`
             pieces.append(out[pos:q - 1])
             pos = end
@@ -89,7 +107,7 @@ def _encode(record: Any) -> bytes:
         # this takes 1-2 µs where the filter below took ~10 (at eight joints ~100). Anything the
         # cut leaves a null in takes the filter
         lean = _cut_nulls(out)
-        if b"null" not in lean:
+        if lean is not None and b"null" not in lean:
             return lean
     else:
         out = orjson.dumps(record, option=orjson.OPT_SERIALIZE_NUMPY, default=_default)
