@@ -223,13 +223,16 @@ print(json.dumps({"env": os.environ.get("ZENOH_RUNTIME"),
 """
 
 
-def session_threads(runtime, env_runtime=None):
+def session_threads(runtime, env_runtime=None, marked=False):
     import json
     import os
     import sys
-    env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
+    from transport.zenoh_link import RUNTIME_MARK
+    env = {k: v for k, v in os.environ.items() if k not in ("ZENOH_RUNTIME", RUNTIME_MARK)}
     if env_runtime is not None:
         env["ZENOH_RUNTIME"] = env_runtime
+    if marked:
+        env[RUNTIME_MARK] = "single"
     out = subprocess.run([sys.executable, "-c", THREADS_OF_A_SESSION, runtime], cwd=ROOT, env=env,
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr[-2000:]
@@ -247,9 +250,12 @@ def test_the_single_runtime_runs_zenoh_on_one_worker_and_the_users_choice_wins()
     assert pools["env"] is None
     assert any(n.startswith("tx-") for n in pools["zenoh"]), pools
     # inherited from a parent that chose 'single': a child asking for 'zenoh' gets Zenoh's pools
-    inherited = session_threads("zenoh", env_runtime=SINGLE_RUNTIME)
+    inherited = session_threads("zenoh", env_runtime=SINGLE_RUNTIME, marked=True)
     assert inherited["env"] is None and any(n.startswith("tx-") for n in inherited["zenoh"])
-    # the user's own ZENOH_RUNTIME is left alone
+    # the user's own ZENOH_RUNTIME is left alone, even when it is the single one
     own = "(tx: (worker_threads: 2))"
     users = session_threads("single", env_runtime=own)
     assert users["env"] == own and sum(n.startswith("tx-") for n in users["zenoh"]) == 2, users
+    users_single = session_threads("zenoh", env_runtime=SINGLE_RUNTIME)
+    assert users_single["env"] == SINGLE_RUNTIME
+    assert not [n for n in users_single["zenoh"] if not n.startswith("rx-")], users_single

@@ -121,15 +121,27 @@ SINGLE_RUNTIME = ("(rx: (worker_threads: 1), tx: (handover: rx), net: (handover:
                   "acc: (handover: rx), app: (handover: rx))")
 
 
+RUNTIME_MARK = "TELEOP_ZENOH_RUNTIME"     # set beside ZENOH_RUNTIME when teleop chose it
+_RUNTIME_FIXED: list[bool] = []            # a session has been opened in this process
+
+
 def use_runtime(runtime: str) -> None:
     """Choose Zenoh's thread pools (`zenoh.runtime`) before this process's first session: Zenoh
     reads ZENOH_RUNTIME once, when a session first needs its runtime, so a later session shares
-    the first one's. A ZENOH_RUNTIME already in the environment (the user's) is left alone."""
-    ours = os.environ.get("ZENOH_RUNTIME") == SINGLE_RUNTIME    # e.g. inherited from a parent
-    if runtime == "single" and "ZENOH_RUNTIME" not in os.environ:
+    the first one's, and the environment is not touched again. A ZENOH_RUNTIME the user set is
+    left alone; one a teleop parent set (marked by RUNTIME_MARK) follows this process's choice."""
+    if _RUNTIME_FIXED:
+        return
+    _RUNTIME_FIXED.append(True)
+    ours = os.environ.get(RUNTIME_MARK) == "single"
+    if "ZENOH_RUNTIME" in os.environ and not ours:
+        return
+    if runtime == "single":
         os.environ["ZENOH_RUNTIME"] = SINGLE_RUNTIME
-    elif runtime == "zenoh" and ours:
-        del os.environ["ZENOH_RUNTIME"]
+        os.environ[RUNTIME_MARK] = "single"
+    elif ours:
+        os.environ.pop("ZENOH_RUNTIME", None)
+        os.environ.pop(RUNTIME_MARK, None)
 
 
 def access_control(session: str, role: str, peer_cn: str) -> dict[str, Any]:
