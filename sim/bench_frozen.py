@@ -23,6 +23,7 @@ import secrets
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from typing import Any
@@ -74,7 +75,18 @@ def _packet(joints: int, k: int) -> Packet:
     return Packet(z + k * 1e-3, z, z, z, z, z)
 
 
+def _die_with_parent() -> None:
+    """Linux: SIGKILL this process when its parent ends, so a child left stopped by SIGSTOP does
+    not outlive a master that was killed (a stopped process still takes SIGKILL)."""
+    try:
+        import ctypes
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))    # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 def _child(args: argparse.Namespace) -> int:
+    _die_with_parent()
     with open_link("zenoh", _config(args, "slave", args.child), "slave") as link:
         end = time.monotonic() + CHILD_LIFE_S
         k = 0
@@ -102,14 +114,17 @@ def _report(out: dict[str, Any], as_json: bool) -> None:
     print(f"  Zenoh dropped the frozen peer: {out['peer_dropped']}", flush=True)
 
 
-def _measure(args: argparse.Namespace, link: Link, child: subprocess.Popen) -> dict[str, Any]:
+def _measure(args: argparse.Namespace, link: Link, child: subprocess.Popen, err: Any
+             ) -> dict[str, Any]:
     period = 1.0 / args.rate
     end = time.monotonic() + HEAR_WAIT_S
     k = 0
     while link.newest() is None:
         if time.monotonic() > end or child.poll() is not None:
             child.kill()
-            tail = (child.communicate()[1] or b"").decode(errors="replace").strip().splitlines()
+            child.wait()
+            err.seek(0)
+            tail = err.read().decode(errors="replace").strip().splitlines()
             raise LinkError(f"bench frozen-peer: the slave was not heard within {HEAR_WAIT_S:g} s"
                             + (f" ({tail[-1]})" if tail else ""))
         link.publish(_packet(args.joints, k))
@@ -120,6 +135,7 @@ def _measure(args: argparse.Namespace, link: Link, child: subprocess.Popen) -> d
     times: list[int] = []
     worst, worst_at = 0, 0.0
     state = {"started": 0.0, "done": False}
+    lock = threading.Lock()
     out: dict[str, Any] = {"options": {"joints": args.joints, "rate_hz": args.rate,
                                        "seconds": args.seconds, "lowlatency": args.lowlatency,
                                        "lease_ms": _config(args, "master", 0).zenoh.lease_ms}}
@@ -127,8 +143,10 @@ def _measure(args: argparse.Namespace, link: Link, child: subprocess.Popen) -> d
     def watchdog() -> None:
         # a publish that never returns: say so, end the child, and leave without closing the
         # session (closing would wait on the same blocked socket)
-        if state["done"]:
-            return
+        with lock:
+            if state["done"]:
+                return
+            state["done"] = True
         out.update(blocked=True, blocked_s=time.monotonic() - state["started"],
                    published=len(times), peer_dropped=None)
         _report(out, args.json)
@@ -151,9 +169,12 @@ def _measure(args: argparse.Namespace, link: Link, child: subprocess.Popen) -> d
         link.newest()
         nxt += period
         time.sleep(max(0.0, nxt - time.monotonic()))
-    state["done"] = True
+    with lock:
+        if state["done"]:               # the watchdog is reporting and ending the run
+            threading.Event().wait(60.0)
+        state["done"] = True
     dog.cancel()
-    ms = np.array(times) / 1e6
+    ms = np.array(times or [0]) / 1e6
     out.update(blocked=False, worst_ms=round(worst / 1e6, 3), worst_at_s=round(worst_at, 2),
                p99_ms=round(float(np.percentile(ms, 99)), 3), over_1ms=int((ms > 1.0).sum()),
                published=len(times), peer_dropped=link.peers() == 0)
@@ -167,8 +188,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"bench frozen-peer --joints: {args.joints!r} must be in 1-64")
     if not 1.0 <= args.rate <= 5000.0:
         raise ConfigError(f"bench frozen-peer --rate: {args.rate!r} must be in 1-5000 Hz")
-    if not 0.0 < args.seconds <= 60.0:
-        raise ConfigError(f"bench frozen-peer --seconds: {args.seconds!r} must be in (0, 60]")
+    if not 0.5 <= args.seconds <= 60.0:
+        raise ConfigError(f"bench frozen-peer --seconds: {args.seconds!r} must be in 0.5-60")
     if not 0.1 <= args.watchdog_s <= 60.0:
         raise ConfigError(f"bench frozen-peer --watchdog-s: {args.watchdog_s!r} must be in 0.1-60")
     os.environ.setdefault(KEY_ENV, secrets.token_hex(32))     # the child inherits it
@@ -180,12 +201,15 @@ def run(args: argparse.Namespace) -> int:
     if args.lease_ms is not None:
         cmd += ["--lease-ms", str(args.lease_ms)]
     with open_link("zenoh", _config(args, "master", port), "master") as link:
-        child = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        # the child's errors to a file, not a pipe nobody reads while it runs
+        err = tempfile.TemporaryFile()
+        child = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err)
         try:
-            out = _measure(args, link, child)
+            out = _measure(args, link, child, err)
         finally:
             child.kill()
             child.wait()
+            err.close()
     _report(out, args.json)
     return 0
 

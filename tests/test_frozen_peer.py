@@ -38,3 +38,44 @@ def test_bad_options_are_one_line_errors():
                           "--rate", "0"], cwd=ROOT, capture_output=True, text=True, timeout=30)
     assert out.returncode == 2 and "Traceback" not in out.stderr
     assert out.stderr.strip() == "teleop: error: bench frozen-peer --rate: 0.0 must be in 1-5000 Hz"
+
+
+def _children_of(pid):
+    import os
+    out = []
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            stat = open(f"/proc/{d}/stat").read()
+        except OSError:
+            continue
+        fields = stat.rsplit(")", 1)[1].split()
+        if int(fields[1]) == pid:
+            out.append((int(d), fields[0]))
+    return out
+
+
+@pytest.mark.timeout(120)
+def test_a_stopped_child_does_not_outlive_a_killed_master():
+    import signal
+    import time
+    p = subprocess.Popen([sys.executable, "-m", "common.cli.main", "bench", "frozen-peer",
+                          "--seconds", "30"], cwd=ROOT, stdout=subprocess.DEVNULL,
+                         stderr=subprocess.DEVNULL)
+    try:
+        end = time.monotonic() + 60
+        stopped = []
+        while time.monotonic() < end and not stopped:
+            stopped = [c for c, state in _children_of(p.pid) if state == "T"]
+            time.sleep(0.1)
+        assert stopped, "the child was never stopped"
+        p.send_signal(signal.SIGKILL)
+        p.wait()
+        end = time.monotonic() + 20
+        while time.monotonic() < end and Path(f"/proc/{stopped[0]}").exists():
+            time.sleep(0.1)
+        assert not Path(f"/proc/{stopped[0]}").exists(), "the stopped child outlived its master"
+    finally:
+        p.kill()
+        p.wait()

@@ -48,7 +48,7 @@ def set_timer_slack(ns: int) -> bool:
 class Pacer:
     """Paces a loop at a fixed period on absolute deadlines."""
 
-    def __init__(self, period_s: float, spin_us: float = 100.0, align: bool = False,
+    def __init__(self, period_s: float, spin_us: float = 0.0, align: bool = False,
                  adaptive: bool = True):
         self.period_ns = int(round(period_s * 1e9))
         self.align = align
