@@ -112,18 +112,13 @@ class SimActuator(ActuatorBase):
         h = self.dt / self.substeps
         x, v = self.x, self.v
         master = self.role == "master"
+        op, wp = self.op, self.wp
         if master:
-            ks, ds = self.op.stiffness, self.op.damping
-
-            def force(xx: float, vv: float, target: tuple) -> float:   # operator_force
-                return target[0] * (ks * (target[1] - xx) - ds * vv)
+            def force(xx: float, vv: float, target: tuple) -> float:
+                return operator_force(op, xx, vv, 0.0, target)
         else:
-            xe, ke, de = self.wp.position, self.wp.stiffness, self.wp.damping
-
-            def force(xx: float, vv: float, target: tuple) -> float:   # wall_force
-                pen = xx - xe
-                f = -(ke * pen + de * vv)
-                return f if (pen > 0.0 and f <= 0.0) else 0.0
+            def force(xx: float, vv: float, target: tuple) -> float:
+                return wall_force(wp, xx, vv)
         t = t0
         start = mid = end = None
         for _ in range(self.substeps):
