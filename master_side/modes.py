@@ -48,14 +48,12 @@ def matched_force(p: Any, f: Any, rtt: Any, local: Any) -> Any:
     prediction, −K̂ · RTT · v_m, is a local damper (no delay in its loop), capped for the
     discrete-time loop. Zero at zero delay (the measured round trip is then not used)."""
     _, clip, select = _ops(local.x2)
-    if type(rtt) is not float and type(p.matched_env_stiffness) is float \
-            and type(p.matched_damping_max) is float:
-        r = _one_value(rtt)          # an arm's joints share their round trip
+    if type(rtt) is not float:
+        r = _one_value(rtt)          # an arm's joints share their round trip: one number
         if r is not None:
             if not r > 1.5:
                 return 1.0 * f       # a copy, as select gives
-            damp = clip(p.matched_env_stiffness * (r * p.dt), 0.0, p.matched_damping_max)
-            return f - clip(-f / p.matched_contact_force, 0.0, 1.0) * damp * local.x2
+            rtt = r
     contact = clip(-f / p.matched_contact_force, 0.0, 1.0)
     damp = clip(p.matched_env_stiffness * (rtt * p.dt), 0.0, p.matched_damping_max)
     return select(rtt > 1.5, f - contact * damp * local.x2, f)
