@@ -97,11 +97,13 @@ def _encode(record: Any) -> bytes:
     # orjson: ~1 µs a tick record against 15-25 µs for json.dumps. A field without a value
     # (None, NaN, inf: orjson writes each as null) is left out (see the module docstring); the
     # filter costs more than the encoding, so it runs only on a record that needs it
-    if isinstance(record, tuple):        # a typed record (`common.runtime.records`): its fields
+    typed = isinstance(record, tuple)    # a typed record (`common.runtime.records`): its fields
+    if typed:
         record = record._asdict()        # type: ignore[attr-defined]
-        out = orjson.dumps(record, option=orjson.OPT_SERIALIZE_NUMPY, default=_default)
-        if b"null" not in out:
-            return out
+    out = orjson.dumps(record, option=orjson.OPT_SERIALIZE_NUMPY, default=_default)
+    if b"null" not in out:
+        return out
+    if typed:
         # a typed record holds numbers (arrays of them for an arm), never free text, so a null
         # field can be cut from the bytes: a slave's record always lacks the operator's x_h, and
         # this takes 1-2 µs where the filter below took ~10 (at eight joints ~100). Anything the
@@ -109,10 +111,6 @@ def _encode(record: Any) -> bytes:
         lean = _cut_nulls(out)
         if lean is not None and b"null" not in lean:
             return lean
-    else:
-        out = orjson.dumps(record, option=orjson.OPT_SERIALIZE_NUMPY, default=_default)
-        if b"null" not in out:
-            return out
     isfinite = math.isfinite
     return orjson.dumps({k: v for k, v in record.items()
                          if v is not None and not (isinstance(v, _FLOATS) and not isfinite(v))
