@@ -17,7 +17,6 @@ are full a publish blocks until the lease closes the session. A watchdog ends th
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import secrets
 import signal
@@ -30,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from common.cli.helpers import print_json
 from common.config import load_config
 from common.errors import ConfigError, LinkError
 from common.packet import Packet
@@ -100,7 +100,8 @@ def _child(args: argparse.Namespace) -> int:
 
 def _report(out: dict[str, Any], as_json: bool) -> None:
     if as_json:
-        print(json.dumps(out, indent=2), flush=True)
+        print_json(out)
+        sys.stdout.flush()          # the watchdog leaves with os._exit
         return
     o = out["options"]
     print(f"frozen peer: {o['joints']} joint(s), {o['rate_hz']:g} Hz, lowlatency "
@@ -114,8 +115,8 @@ def _report(out: dict[str, Any], as_json: bool) -> None:
     print(f"  Zenoh dropped the frozen peer: {out['peer_dropped']}", flush=True)
 
 
-def _measure(args: argparse.Namespace, link: Link, child: subprocess.Popen, err: Any
-             ) -> dict[str, Any]:
+def _measure(args: argparse.Namespace, link: Link, child: subprocess.Popen, err: Any,
+             lease_ms: int) -> dict[str, Any]:
     period = 1.0 / args.rate
     end = time.monotonic() + HEAR_WAIT_S
     k = 0
@@ -138,7 +139,7 @@ def _measure(args: argparse.Namespace, link: Link, child: subprocess.Popen, err:
     lock = threading.Lock()
     out: dict[str, Any] = {"options": {"joints": args.joints, "rate_hz": args.rate,
                                        "seconds": args.seconds, "lowlatency": args.lowlatency,
-                                       "lease_ms": _config(args, "master", 0).zenoh.lease_ms}}
+                                       "lease_ms": lease_ms}}
 
     def watchdog() -> None:
         # a publish that never returns: say so, end the child, and leave without closing the
@@ -200,12 +201,13 @@ def run(args: argparse.Namespace) -> int:
         cmd.append("--lowlatency")
     if args.lease_ms is not None:
         cmd += ["--lease-ms", str(args.lease_ms)]
-    with open_link("zenoh", _config(args, "master", port), "master") as link:
+    cfg = _config(args, "master", port)
+    with open_link("zenoh", cfg, "master") as link:
         # the child's errors to a file, not a pipe nobody reads while it runs
         err = tempfile.TemporaryFile()
         child = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err)
         try:
-            out = _measure(args, link, child, err)
+            out = _measure(args, link, child, err, cfg.zenoh.lease_ms)
         finally:
             child.kill()
             child.wait()
