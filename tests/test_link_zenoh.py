@@ -211,13 +211,14 @@ from common.config import load_config
 from transport.link import open_link
 from transport.ports import free_port
 from transport.zenoh_link import ZENOH_THREAD_PREFIXES
+from common.runtime.cpu import thread_cpu_s
 port = free_port()
 ep = f'["tcp/127.0.0.1:{port}"]'
 sets = ['zenoh.scouting="off"', 'link.session="rt"', f'zenoh.runtime="{sys.argv[1]}"']
 with open_link("zenoh", load_config(None, [*sets, f"zenoh.listen={ep}"]), "master") as m, \
         open_link("zenoh", load_config(None, [*sets, f"zenoh.connect={ep}"]), "slave") as s:
     time.sleep(1.0)
-    names = [open(f"/proc/self/task/{t}/comm").read().strip() for t in os.listdir("/proc/self/task")]
+    names = [name for name, _ in thread_cpu_s().values()]
 print(json.dumps({"env": os.environ.get("ZENOH_RUNTIME"),
                   "zenoh": sorted(n for n in names if n.startswith(ZENOH_THREAD_PREFIXES))}))
 """
