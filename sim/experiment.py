@@ -85,13 +85,21 @@ def _stack(objs: list[Any], double: bool) -> Any:
     return stack(objs, double)
 
 
-def _channel_tables(cfgs: list[Config], direction: str, n_steps: int, dt: float
+def _channel_tables(cfgs: list[Config], direction: str, n_steps: int, dt: float,
+                    links: list[Link | None] | None = None
                     ) -> tuple[np.ndarray, int, dict[str, np.ndarray]]:
-    """Newest-received table (N × B), the ring size needed, and what the draws injected."""
+    """Newest-received table (N × B), the ring size needed, and what the draws injected. A run
+    with a `Link` of its own takes that direction's table instead of drawing one."""
     newest = np.empty((n_steps, len(cfgs)), dtype=np.int64)   # row n: what each run has at n
     lag = 0
     lost_frac = np.zeros(len(cfgs))
     for i, c in enumerate(cfgs):
+        given = links[i] if links else None
+        if given is not None:
+            newest[:, i] = given.table(direction, n_steps)
+            has = newest[:, i] >= 0                 # before a first packet, nothing is read
+            lag = max(lag, int((np.arange(n_steps)[has] - newest[has, i]).max(initial=0)))
+            continue
         ch = getattr(c.link, direction)
         rng = np.random.default_rng([c.link.seed, 0 if direction == "m2s" else 1])
         d = delay_samples(sample_delays_s(rng, n_steps, ch), dt)
@@ -109,9 +117,26 @@ def _channel_tables(cfgs: list[Config], direction: str, n_steps: int, dt: float
     return newest, lag + 1, {"loss": lost_frac}
 
 
+@dataclass(frozen=True)
+class Link:
+    """A link given instead of drawn: for each direction, the sample of the packet the receiver
+    holds at each of its samples (−1: none yet). `sim.logmetrics.measured_link` reads it from a
+    pair's logs, so the simulator runs at the delays and losses the processes had."""
+    m2s: np.ndarray
+    s2m: np.ndarray
+
+    def table(self, direction: str, n_steps: int) -> np.ndarray:
+        """`direction`'s table over `n_steps` samples: cut, or held at its last entry past its end
+        (and never a packet newer than its sample)."""
+        held = np.asarray(getattr(self, direction), dtype=np.int64)[:n_steps]
+        if len(held) < n_steps:
+            held = np.concatenate([held, np.full(n_steps - len(held), held[-1] if len(held) else -1)])
+        return np.minimum(held, np.arange(n_steps))
+
+
 def run_batch(cfgs: list[Config], record: bool = False,
               progress: Callable[[int, int], None] | None = None,
-              oracle_force: bool = False) -> list[RunResult]:
+              oracle_force: bool = False, links: list[Link | None] | None = None) -> list[RunResult]:
     """Simulate every configuration; results in the same order.
 
     An arm (`joints` > 1) runs as its joints, each a run of its own parameters in the same
@@ -123,11 +148,16 @@ def run_batch(cfgs: list[Config], record: bool = False,
     gets the other side's force value ``u_f`` of the *same* sample whatever the link, while the
     positions, velocities and mode values still go through the delayed link. No real system can
     do this; it shows what a perfect force channel would buy.
+
+    ``links``, one per configuration (None: drawn from its `link` settings), gives runs a link
+    of their own (`Link`); an arm's joints share their configuration's.
     """
     if any(c.arm.urdf for c in cfgs):
         # a coupled arm's joints are one plant, not runs of their own (sim.coupled_arm)
         from sim.coupled_arm import run_coupled
         rest = [c for c in cfgs if not c.arm.urdf]
+        if links and any(lk is not None for lk in links):
+            raise ValueError("a coupled arm's simulator draws its link; it takes no given one")
         done = iter(run_batch(rest, record, progress, oracle_force) if rest else [])
         return [run_coupled(c) if c.arm.urdf else next(done) for c in cfgs]
     flat: list[Config] = []
@@ -136,7 +166,8 @@ def run_batch(cfgs: list[Config], record: bool = False,
         jcs = joint_configs(c)
         flat.extend(jcs)
         owner.extend((i, k) for k in range(len(jcs)))
-    runs = _run_flat(flat, record, progress, oracle_force)
+    flat_links = [links[i] for i, _ in owner] if links else None
+    runs = _run_flat(flat, record, progress, oracle_force, flat_links)
     results: list[RunResult] = []
     for i, c in enumerate(cfgs):
         mine = [r for r, (j, _) in zip(runs, owner) if j == i]
@@ -153,7 +184,7 @@ def run_batch(cfgs: list[Config], record: bool = False,
 
 
 def _run_flat(cfgs: list[Config], record: bool, progress: Callable[[int, int], None] | None,
-              oracle_force: bool) -> list[RunResult]:
+              oracle_force: bool, links: list[Link | None] | None = None) -> list[RunResult]:
     groups: dict[tuple, list[int]] = {}
     for i, c in enumerate(cfgs):
         groups.setdefault(_group_key(c), []).append(i)
@@ -168,7 +199,9 @@ def _run_flat(cfgs: list[Config], record: bool, progress: Callable[[int, int], N
             progress(done[0], total_steps)
 
     for idx in groups.values():
-        for i, r in zip(idx, _run_group([cfgs[i] for i in idx], record, tick, oracle_force)):
+        group_links = [links[i] for i in idx] if links else None
+        for i, r in zip(idx, _run_group([cfgs[i] for i in idx], record, tick, oracle_force,
+                                        group_links)):
             results[i] = r
     return results  # type: ignore[return-value]
 
@@ -182,10 +215,11 @@ class PacketExchange:
     """The simulated link of a batch: every packet sent, and what each side holds of the
     other's at each sample (the newest received, per the drawn delays and losses)."""
 
-    def __init__(self, cfgs: list[Config], n_steps: int, dt: float, aux: bool):
+    def __init__(self, cfgs: list[Config], n_steps: int, dt: float, aux: bool,
+                 links: list[Link | None] | None = None):
         B = self.B = len(cfgs)
-        self.new_m2s, ring_m2s, self.inj_m2s = _channel_tables(cfgs, "m2s", n_steps, dt)
-        self.new_s2m, ring_s2m, self.inj_s2m = _channel_tables(cfgs, "s2m", n_steps, dt)
+        self.new_m2s, ring_m2s, self.inj_m2s = _channel_tables(cfgs, "m2s", n_steps, dt, links)
+        self.new_s2m, ring_s2m, self.inj_s2m = _channel_tables(cfgs, "s2m", n_steps, dt, links)
         self.R = max(ring_m2s, ring_s2m)
         # zero delay, no loss on a direction: every run uses the packet of the same sample
         self.same_m2s = bool((self.new_m2s == np.arange(n_steps)[:, None]).all())
@@ -231,7 +265,8 @@ class PacketExchange:
 
 
 def _run_group(cfgs: list[Config], record: bool, tick: Callable[[int, int], None],
-               oracle_force: bool = False) -> list[RunResult]:
+               oracle_force: bool = False, links: list[Link | None] | None = None
+               ) -> list[RunResult]:
     c0 = cfgs[0]
     B = len(cfgs)
     dt = c0.sim.dt_s
@@ -241,7 +276,7 @@ def _run_group(cfgs: list[Config], record: bool, tick: Callable[[int, int], None
     op: OperatorParams = _stack([operator_params(c) for c in cfgs], double=False)
     wp: WallParams = _stack([wall_params(c) for c in cfgs], double=False)
     mp: MeasureParams = _stack([measure_params(c) for c in cfgs], double=True)
-    link = PacketExchange(cfgs, n_steps, dt, aux=sp.mode.name != "plain")
+    link = PacketExchange(cfgs, n_steps, dt, aux=sp.mode.name != "plain", links=links)
     fwd_delay = np.array([int(round(c.link.m2s.delay_ms * 1e-3 / dt)) for c in cfgs])
     Rm = int(fwd_delay.max()) + 1
     xm_hist = np.zeros((Rm, B))               # the master's true positions, for the comp. error

@@ -102,6 +102,61 @@ def _first_use(rx: dict[str, np.ndarray], tx: dict[str, np.ndarray]) -> np.ndarr
     return (rx["log_time_ns"][new][ok] - t_sent).astype(float)
 
 
+MAX_START_SHIFT = 1000          # samples: more between the sides' experiment clocks is not a link
+
+
+def _held_samples(rx: dict[str, np.ndarray], tx: dict[str, np.ndarray], dt: float,
+                  n_steps: int) -> np.ndarray:
+    """For each of the receiver's experiment samples 0…n_steps−1, the sender's sample of the
+    packet the receiver's tick used (−1: none, or one sent before the sender's experiment
+    began). A sample the receiver's loop missed holds what it held before; one past its last
+    tick, its last."""
+    n_rx = np.round(rx["t_s"] / dt).astype(np.int64)
+    sent_seq = sent_seqs(tx)
+    order = np.argsort(sent_seq)
+    sorted_seq = sent_seq[order]
+    sample_tx = np.where(tx["t_s"] >= 0, np.round(tx["t_s"] / dt), -1).astype(np.int64)[order]
+    used = np.nan_to_num(rx["remote_seq"], nan=0.0).astype(np.int64)
+    idx = np.minimum(np.searchsorted(sorted_seq, used), len(sorted_seq) - 1)
+    k = np.where(sorted_seq[idx] == used, sample_tx[idx], -1)
+    table = np.full(n_steps, -1, dtype=np.int64)
+    ok = (n_rx >= 0) & (n_rx < n_steps)
+    np.maximum.at(table, n_rx[ok], k[ok])
+    return np.maximum.accumulate(table)
+
+
+def measured_link(master: LogData, slave: LogData, dt: float, n_steps: int):
+    """The link a pair's processes had, as the simulator takes one (`sim.experiment.Link`): at
+    each sample, the other side's sample each side used.
+
+    Each side counts samples on its own experiment clock, and the slave's starts when the
+    master's start reaches it, some samples later. The slave's samples are put on the master's
+    by the whole number of samples θ that shares the median age of what each side used
+    equally between the two directions (the NTP-like reading of `clock_offset`); a packet
+    that then reads as used before it was sent (the offset is not a whole number of samples,
+    and a tick wakes up late) is used at its own sample. The slave's dynamics do not depend on
+    its clock (its wall stands still), so the shift changes nothing but what it holds when."""
+    from sim.experiment import Link
+    m, s = master.arrays("/master/tick"), slave.arrays("/slave/tick")
+    if not m or not s:
+        raise LogError("need the master's and the slave's ticks (/master/tick, /slave/tick)")
+    span = n_steps + 2 * MAX_START_SHIFT
+    raw_m2s, raw_s2m = _held_samples(s, m, dt, span), _held_samples(m, s, dt, span)
+    n, held = np.arange(n_steps), slice(0, n_steps)
+    age_m2s = (n - raw_m2s[held])[raw_m2s[held] >= 0]
+    age_s2m = (n - raw_s2m[held])[raw_s2m[held] >= 0]
+    if not len(age_m2s) or not len(age_s2m):
+        raise LogError("no packet of one side was used by the other: no link to measure")
+    theta = int(round((np.median(age_s2m) - np.median(age_m2s)) / 2))
+    theta = max(-MAX_START_SHIFT, min(MAX_START_SHIFT, theta))
+    # slave sample k is the simulator's sample k + θ
+    m2s = np.full(n_steps, -1, dtype=np.int64)
+    lo = max(0, theta)
+    m2s[lo:] = raw_m2s[lo - theta:n_steps - theta]
+    s2m = np.where(raw_s2m[:n_steps] >= 0, raw_s2m[:n_steps] + theta, -1)
+    return Link(m2s=m2s, s2m=np.where(s2m >= 0, s2m, -1))
+
+
 def clock_offset(master: LogData, slave: LogData) -> dict[str, float]:
     """The master's log clock minus the slave's, estimated from the logs alone.
 

@@ -1,0 +1,114 @@
+"""The simulator on a given link (`sim.experiment.Link`), and the link a pair's logs measured
+(`sim.logmetrics.measured_link`): what the eight-joint demo compares its processes with."""
+
+import numpy as np
+import pytest
+
+from common.config import load_config
+from common.errors import LogError
+from sim.experiment import Link, _channel_tables, run, run_batch
+from sim.logmetrics import measured_link
+
+DT = 1e-3
+
+
+def test_a_given_link_that_is_the_drawn_one_gives_the_drawn_run():
+    cfg = load_config(overrides=["sim.duration_s=7", "link.m2s.delay_ms=2", "link.s2m.delay_ms=1",
+                                 "link.m2s.jitter_ms=3", "link.loss=0.1"])
+    n = 7000
+    m2s = _channel_tables([cfg], "m2s", n, DT)[0][:, 0]
+    s2m = _channel_tables([cfg], "s2m", n, DT)[0][:, 0]
+    drawn = run(cfg, record=True)
+    given = run_batch([cfg], record=True, links=[Link(m2s=m2s, s2m=s2m)])[0]
+    assert given.metrics == drawn.metrics
+    assert np.array_equal(given.traces["x_s"], drawn.traces["x_s"])
+
+
+def test_a_link_five_samples_late_is_a_five_ms_delay_and_changes_the_run():
+    n = 7000
+    late = Link(m2s=np.arange(n) - 5, s2m=np.arange(n) - 5)
+    # the same configuration (its delay mode and metrics read the configured delay), given an
+    # ideal link: the run at a given link is the one at the configured delay
+    cfg = load_config(overrides=["sim.duration_s=7", "link.delay_ms=5"])
+    given = run_batch([cfg], links=[late])[0].metrics
+    assert given == run(cfg).metrics
+    ideal = run_batch([cfg], links=[Link(m2s=np.arange(n) - 1, s2m=np.arange(n) - 1)])[0].metrics
+    assert given["max_sync_error_deg"] > 1.1 * ideal["max_sync_error_deg"]
+
+
+def test_a_table_is_cut_held_past_its_end_and_never_ahead_of_its_sample():
+    lk = Link(m2s=np.array([-1, 0, 5, 2]), s2m=np.array([], dtype=np.int64))
+    assert lk.table("m2s", 6).tolist() == [-1, 0, 2, 2, 2, 2]
+    assert lk.table("m2s", 2).tolist() == [-1, 0]
+    assert lk.table("s2m", 3).tolist() == [-1, -1, -1]
+
+
+def test_an_arm_runs_every_joint_on_its_link():
+    cfg = load_config(overrides=["joints=2", "sim.duration_s=7"])
+    n = 7000
+    ideal = run_batch([cfg], links=[Link(m2s=np.arange(n) - 1, s2m=np.arange(n) - 1)])[0]
+    late = run_batch([cfg], links=[Link(m2s=np.arange(n) - 8, s2m=np.arange(n) - 8)])[0]
+    for a, b in zip(ideal.joint_metrics, late.joint_metrics):
+        assert b["max_sync_error_deg"] > a["max_sync_error_deg"]
+
+
+class _Log:
+    def __init__(self, topic, ticks):
+        self.topic, self.ticks = topic, ticks
+
+    def arrays(self, topic, joint=None):
+        return self.ticks if topic == self.topic else {}
+
+
+def _pair(n_steps, missed_master=(), pre_start=5, start_lag=2):
+    """A pair on one physical clock in periods: master sample n at time n, the slave's sample k
+    at k + `start_lag`, each packet usable half a period after it is sent; the slave ticks
+    `pre_start` times before its clock starts (t_s = −1)."""
+    mt = [n for n in range(n_steps) if n not in missed_master]
+    # master tick n uses the newest slave packet sent by n − 0.5: slave sample n − start_lag − 1
+    def slave_seq(k):                   # the slave's tx_seq of its sample k (pre-start: k < 0)
+        return k + pre_start + 1 if k + pre_start >= 0 else 0
+    master = {"t_s": np.array(mt, float) * DT, "tx_seq": np.array(mt, float) + 1,
+              "remote_seq": np.array([slave_seq(n - start_lag - 1) for n in mt], float)}
+    ks = list(range(-pre_start, n_steps))
+    sent = set(mt)
+
+    def used(k):                        # newest master packet sent by k + start_lag − 0.5
+        n = k + start_lag - 1
+        while n >= 0 and n not in sent:
+            n -= 1
+        return n + 1 if n >= 0 else 0
+    slave = {"t_s": np.array([k * DT if k >= 0 else -1.0 for k in ks]),
+             "tx_seq": np.array([slave_seq(k) for k in ks], float),
+             "remote_seq": np.array([used(k) for k in ks], float)}
+    return _Log("/master/tick", master), _Log("/slave/tick", slave)
+
+
+def test_the_measured_link_puts_the_slave_on_the_masters_clock():
+    n = 300
+    lk = measured_link(*_pair(n, missed_master={100}), DT, n)
+    m2s, s2m = lk.table("m2s", n), lk.table("s2m", n)
+    # one sample each way: the slave's two samples of lateness moved onto its clock
+    expect_m2s = np.arange(n) - 1
+    expect_m2s[101] = 99                # master sample 100 was never sent
+    expect_s2m = np.arange(n) - 1
+    expect_s2m[100] = 98                # the master's loop missed sample 100: it held its packet
+    assert m2s[3:].tolist() == expect_m2s[3:].tolist()
+    assert s2m[4:].tolist() == expect_s2m[4:].tolist()
+    assert (m2s[:3] < np.arange(3)).all() and (s2m[:4] <= 2).all()
+
+
+@pytest.mark.parametrize("lag", [0, 1, 4])
+def test_the_measured_link_reads_any_start_lag_as_one_sample_each_way(lag):
+    n = 200
+    lk = measured_link(*_pair(n, start_lag=lag), DT, n)
+    for d in ("m2s", "s2m"):
+        t = lk.table(d, n)
+        assert (np.arange(n) - t)[10:].tolist() == [1] * (n - 10), (d, lag)
+
+
+def test_logs_with_no_packet_used_have_no_link_to_measure():
+    m, s = _pair(50)
+    s.ticks["remote_seq"][:] = 0
+    with pytest.raises(LogError, match="no packet"):
+        measured_link(m, s, DT, 50)
