@@ -291,6 +291,7 @@ def summarize(cfg: Config, pair: dict, out: Path, can: str | None = None) -> dic
         jobs["with_can_age"] = (_in_process_metrics, cfg, can_age_samples)
     else:
         jobs["replay"] = (_replay, {"logs": pair["logs"]})
+        jobs["at_link"] = (_at_measured_link, cfg, samples, pair["logs"])
     with side_by_side(jobs) as done:        # the plot meanwhile, here
         plot = plot_run(pm["traces"], out / "demo.png",
                         f"two processes {how}: {cfg.estimator.kind.upper()}, "
@@ -321,18 +322,61 @@ def summarize(cfg: Config, pair: dict, out: Path, can: str | None = None) -> dic
         result["link"]["delay_samples_with_can_age"] = can_age_samples
     else:
         result["replay"] = done["replay"]
+        result["in_process_measured_link"] = done["at_link"]
+        result["ratio_measured_link"] = {m: _ratio(two.get(m), done["at_link"].get(m))
+                                         for m in ARM_METRICS}
     return result
+
+
+def _at_measured_link(cfg: Config, samples: dict[str, int], logs: dict) -> dict:
+    """The one joint's metrics of the in-process simulator at the link its logs measured."""
+    from sim.logmetrics import load_pair, measured_link
+    d = load_pair([str(p) for p in logs.values()])
+    link = measured_link(d["master"], d["slave"], cfg.runtime.period_s,
+                         int(round(cfg.runtime.duration_s / cfg.runtime.period_s)))
+    return _in_process_joint_metrics_at(cfg, samples, link)[0]
 
 
 def _in_process_run(cfg: Config, samples: dict[str, int]) -> Any:
     """The in-process simulator on the pair's run, its link delayed by `samples`."""
     from sim.experiment import run as run_sim
+    return run_sim(_in_process_sim_config(cfg, samples))
+
+
+def _in_process_sim_config(cfg: Config, samples: dict[str, int]) -> Config:
+    """The pair's configuration for the in-process simulator, its link delayed by `samples`."""
     dt = cfg.runtime.period_s
-    sim_cfg = with_overrides(cfg, [f"sim.duration_s={cfg.runtime.duration_s}", f"sim.dt_s={dt}",
-                                   f"bilateral.delay_mode={resolve_mode(cfg, networked=True)}",
-                                   f"link.m2s.delay_ms={samples['m2s'] * dt * 1e3}",
-                                   f"link.s2m.delay_ms={samples['s2m'] * dt * 1e3}"])
-    return run_sim(sim_cfg)
+    return with_overrides(cfg, [f"sim.duration_s={cfg.runtime.duration_s}", f"sim.dt_s={dt}",
+                                f"bilateral.delay_mode={resolve_mode(cfg, networked=True)}",
+                                f"link.m2s.delay_ms={samples['m2s'] * dt * 1e3}",
+                                f"link.s2m.delay_ms={samples['s2m'] * dt * 1e3}"])
+
+
+def _in_process_joint_metrics_at(cfg: Config, samples: dict[str, int], link: Any) -> list:
+    """Each joint's metrics of the in-process simulator at the link the pair measured
+    (`sim.logmetrics.measured_link`) instead of a constant delay of `samples` (which still sets
+    what the metrics take as the delay)."""
+    from sim.experiment import run_batch
+    return run_batch([_in_process_sim_config(cfg, samples)], links=[link])[0].joint_metrics
+
+
+PEAK_WINDOW_S = (0.1, 0.005)     # a stall this long before (after) a max sync error is its cause
+
+
+def _stalls_at_peak(logs: dict, trace: dict) -> dict:
+    """When a joint's max sync error fell, and the deadlines each loop missed around it
+    (`PEAK_WINDOW_S`): a loop's stall there sets the max, and no simulator replays it."""
+    import numpy as np
+    e = np.abs(np.asarray(trace["x_m"]) - np.asarray(trace["x_s"]))
+    if not len(e):
+        return {"t_s": None, "missed_deadlines": {}}
+    t_peak = float(trace["t"][int(np.argmax(e))])
+    missed = {}
+    for role, d in logs.items():
+        a = d.arrays(f"/{role}/tick")
+        near = (a["t_s"] >= t_peak - PEAK_WINDOW_S[0]) & (a["t_s"] <= t_peak + PEAK_WINDOW_S[1])
+        missed[role] = int(np.nansum(a["missed"][near]))
+    return {"t_s": t_peak, "missed_deadlines": missed}
 
 
 def _in_process_metrics(cfg: Config, samples: dict[str, int]) -> dict:
@@ -380,7 +424,7 @@ def _ratio(a: float, b: float) -> float | None:
 def summarize_arm(cfg: Config, pair: dict, out: Path, how: str = "over Zenoh") -> dict:
     """An arm's pair: each joint's metrics from the two logs beside the in-process simulator's
     (the same arm, at the measured delay in whole samples), their ratios, and the loops."""
-    from sim.logmetrics import load_pair, logs_metrics
+    from sim.logmetrics import load_pair, logs_metrics, measured_link
     from sim.plots import plot_joints
 
     dt = cfg.runtime.period_s
@@ -388,15 +432,19 @@ def summarize_arm(cfg: Config, pair: dict, out: Path, how: str = "over Zenoh") -
     per = [logs_metrics(logs, dt, cfg.runtime.duration_s, joint=0)]
     delays = per[0]["metrics"]["one_way_delay_ms"]
     samples = {d: max(1, int(round(delays[d]["p50_ms"] * 1e-3 / dt))) for d in ("m2s", "s2m")}
-    with side_by_side({"in_process": (_in_process_joint_metrics, cfg, samples)}) as done:
+    link = measured_link(logs["master"], logs["slave"], dt, int(round(cfg.runtime.duration_s / dt)))
+    with side_by_side({"in_process": (_in_process_joint_metrics, cfg, samples),
+                       "at_link": (_in_process_joint_metrics_at, cfg, samples, link)}) as done:
         per += [logs_metrics(logs, dt, cfg.runtime.duration_s, joint=k)
                 for k in range(1, cfg.joints)]
-    inproc = done["in_process"]
     joints = []
-    for k, (pm, sm) in enumerate(zip(per, inproc)):
+    for k, (pm, sm, lm) in enumerate(zip(per, done["in_process"], done["at_link"])):
         two = {m: v for m, v in pm["metrics"].items() if m != "one_way_delay_ms"}
         joints.append({"joint": k, "two_process": two, "in_process": sm,
                        "ratio": {m: _ratio(two.get(m), sm.get(m)) for m in ARM_METRICS},
+                       "in_process_measured_link": lm,
+                       "ratio_measured_link": {m: _ratio(two.get(m), lm.get(m)) for m in ARM_METRICS},
+                       "max_sync_error_at": _stalls_at_peak(logs, pm["traces"]),
                        "stable": bool(two.get("stable")) and bool(sm.get("stable"))})
     plot = plot_joints([pm["traces"] for pm in per], out / "demo-joints.png",
                        f"two processes {how}: an arm of {cfg.joints} joints, "
@@ -428,11 +476,12 @@ def print_arm(cfg: Config, result: dict) -> None:
     for j in result["per_joint"]:
         for m in ARM_METRICS:
             rows.append([f"{j['joint']}", m, j["two_process"].get(m), j["in_process"].get(m),
-                         j["ratio"][m]])
+                         j["ratio"][m], j["ratio_measured_link"][m]])
     print(f"An arm of {cfg.joints} joints per side, {cfg.estimator.kind.upper()}, "
           f"{cfg.runtime.duration_s:g} s in real time")
     link = "CAN + Zenoh" if cfg.actuator.kind in ("mit", "odrive") else "Zenoh"
-    print(table(rows, ["joint", "metric", f"two processes ({link})", "in-process sim", "ratio"]))
+    print(table(rows, ["joint", "metric", f"two processes ({link})", "in-process sim", "ratio",
+                       "ratio, sim at the measured link"]))
     for role, lp in result["loop"].items():
         print(f"{role} loop: {lp['overruns']} overruns in {lp['ticks']} ticks, compute p50/p99 "
               f"{lp['compute_us']['p50']:.0f}/{lp['compute_us']['p99']:.0f} µs")
@@ -526,6 +575,11 @@ def run(args: argparse.Namespace) -> int:
         for r, k in zip(rows, METRIC_NAMES):
             r.append(inproc_can_age[k])
         head.append("in-process, + CAN age")
+    at_link = result.get("in_process_measured_link")
+    if at_link is not None:
+        for r, k in zip(rows, METRIC_NAMES):
+            r.append(at_link.get(k))
+        head.append("in-process, at the measured link")
     print(table(rows, head))
     lost = result["link"]["link_lost_events"]
     if any(lost.values()):

@@ -208,9 +208,12 @@ def test_two_processes_drive_an_arm_and_log_every_joint(tmp_path):
 @pytest.mark.realtime
 def test_two_processes_drive_eight_joints_as_the_simulator_does(tmp_path):
     """The arm of the issue's demo: eight joints a side (the step over numpy arrays), every joint
-    stable in both runs and, judged by `realtime_runs` (a host that missed more than its share
-    of deadlines is not judged), each joint's max sync error within 25 % of the in-process
-    simulator's. 9 s: the last joint's operator starts at 5.75 s."""
+    stable in both runs and, judged by `realtime_runs`, each joint's max sync error within 25 %
+    of the in-process simulator's at the link the pair measured (`sim.logmetrics.measured_link`:
+    one packet two samples late at a contact moves a max by 20 % here). A run is judged if its
+    host kept up with it, and unless every joint out of the band had a loop miss a deadline
+    just before its max (a stall the simulator does not replay). 9 s: the last joint's
+    operator starts at 5.75 s."""
     duration = 9
 
     def run(i):
@@ -220,15 +223,30 @@ def test_two_processes_drive_eight_joints_as_the_simulator_does(tmp_path):
         assert r.returncode == 0, r.stderr[-2000:]
         return json.loads(r.stdout)
 
+    def out_of_band(d):
+        return [j["joint"] for j in d["per_joint"]
+                if abs(j["ratio_measured_link"]["max_sync_error_deg"] - 1.0) > 0.25]
+
     def within(d):
-        return all(abs(j["ratio"]["max_sync_error_deg"] - 1.0) <= 0.25 for j in d["per_joint"])
+        return not out_of_band(d)
+
+    def stalled_at(d):
+        return [j["joint"] for j in d["per_joint"]
+                if sum(j["max_sync_error_at"]["missed_deadlines"].values())]
+
+    def kept_up(d):
+        bad = out_of_band(d)
+        return rr.summary_kept_up(d) and not (bad and set(bad) <= set(stalled_at(d)))
 
     def figures(d):
-        return {"max_sync_ratio": [round(j["ratio"]["max_sync_error_deg"], 3) for j in d["per_joint"]],
+        return {"max_sync_ratio": [round(j["ratio_measured_link"]["max_sync_error_deg"], 3)
+                                   for j in d["per_joint"]],
+                "at_constant_delay": [round(j["ratio"]["max_sync_error_deg"], 3) for j in d["per_joint"]],
+                "stall_at_max_of_joints": stalled_at(d),
                 "overruns": {r: lp["overruns"] for r, lp in d["loop"].items()},
                 "link_lost": d["link"]["link_lost_events"]}
 
-    tried = rr.attempts(run, within, rr.summary_kept_up, figures, deadlines=duration * 1000, n=2)
+    tried = rr.attempts(run, within, kept_up, figures, deadlines=duration * 1000, n=3)
     d = rr.completed(tried, "eight-joint demo").result
     assert d["joints"] == 8 and len(d["per_joint"]) == 8
     for j in d["per_joint"]:
