@@ -118,7 +118,7 @@ def _held_samples(rx: dict[str, np.ndarray], tx: dict[str, np.ndarray], dt: floa
     sample_tx = np.where(tx["t_s"] >= 0, np.round(tx["t_s"] / dt), -1).astype(np.int64)[order]
     used = np.nan_to_num(rx["remote_seq"], nan=0.0).astype(np.int64)
     idx = np.minimum(np.searchsorted(sorted_seq, used), len(sorted_seq) - 1)
-    k = np.where(sorted_seq[idx] == used, sample_tx[idx], -1)
+    k = np.where((sorted_seq[idx] == used) & (used > 0), sample_tx[idx], -1)   # 0: none held
     table = np.full(n_steps, -1, dtype=np.int64)
     ok = (n_rx >= 0) & (n_rx < n_steps)
     np.maximum.at(table, n_rx[ok], k[ok])

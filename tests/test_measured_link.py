@@ -107,6 +107,15 @@ def test_the_measured_link_reads_any_start_lag_as_one_sample_each_way(lag):
         assert (np.arange(n) - t)[10:].tolist() == [1] * (n - 10), (d, lag)
 
 
+def test_a_tick_that_held_nothing_is_not_matched_to_a_tick_that_sent_nothing():
+    n = 50
+    m, s = _pair(n)
+    m.ticks["remote_seq"][:20] = np.nan          # the master held nothing yet ...
+    s.ticks["tx_seq"][5:10] = np.nan             # ... and the slave's first samples sent nothing
+    t = measured_link(m, s, DT, n).table("s2m", n)
+    assert (t[:20] == -1).all() and (t[20:] >= 0).all()
+
+
 def test_logs_with_no_packet_used_have_no_link_to_measure():
     m, s = _pair(50)
     s.ticks["remote_seq"][:] = 0
