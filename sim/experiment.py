@@ -131,7 +131,7 @@ class Link:
         held = np.asarray(getattr(self, direction), dtype=np.int64)[:n_steps]
         if len(held) < n_steps:
             held = np.concatenate([held, np.full(n_steps - len(held), held[-1] if len(held) else -1)])
-        return np.minimum(held, np.arange(n_steps))
+        return np.clip(held, -1, np.arange(n_steps))
 
 
 def run_batch(cfgs: list[Config], record: bool = False,

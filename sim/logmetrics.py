@@ -131,30 +131,58 @@ def measured_link(master: LogData, slave: LogData, dt: float, n_steps: int):
 
     Each side counts samples on its own experiment clock, and the slave's starts when the
     master's start reaches it, some samples later. The slave's samples are put on the master's
-    by the whole number of samples θ that shares the median age of what each side used
-    equally between the two directions (the NTP-like reading of `clock_offset`); a packet
-    that then reads as used before it was sent (the offset is not a whole number of samples,
-    and a tick wakes up late) is used at its own sample. The slave's dynamics do not depend on
-    its clock (its wall stands still), so the shift changes nothing but what it holds when."""
+    by `start_shift`; a packet that then reads as used before it was sent (a tick that woke up
+    late, a start shift that is not a whole number of samples) is used at its own sample. The
+    slave's dynamics do not depend on its clock (its wall stands still), so the shift changes
+    nothing but what it holds when."""
     from sim.experiment import Link
     m, s = master.arrays("/master/tick"), slave.arrays("/slave/tick")
     if not m or not s:
         raise LogError("need the master's and the slave's ticks (/master/tick, /slave/tick)")
     span = n_steps + 2 * MAX_START_SHIFT
     raw_m2s, raw_s2m = _held_samples(s, m, dt, span), _held_samples(m, s, dt, span)
-    n, held = np.arange(n_steps), slice(0, n_steps)
-    age_m2s = (n - raw_m2s[held])[raw_m2s[held] >= 0]
-    age_s2m = (n - raw_s2m[held])[raw_s2m[held] >= 0]
+    theta = start_shift(master, slave, dt, raw_m2s[:n_steps], raw_s2m[:n_steps])
+    # slave sample k is the simulator's sample k + θ
+    k = np.arange(n_steps) - theta
+    m2s = np.where((k >= 0) & (k < span), raw_m2s[np.clip(k, 0, span - 1)], -1)
+    s2m = np.where(raw_s2m[:n_steps] >= 0, raw_s2m[:n_steps] + theta, -1)
+    return Link(m2s=m2s, s2m=np.maximum(s2m, -1))
+
+
+def _clock_origin_ns(ticks: dict[str, np.ndarray], dt: float) -> float | None:
+    """When a side's experiment clock read 0, on its log clock: a tick's log time is its
+    deadline, its t_s that deadline's count of periods since the start."""
+    on = ticks["t_s"] >= 0
+    if not on.any():
+        return None
+    return float(np.median(ticks["log_time_ns"][on] - np.round(ticks["t_s"][on] / dt) * dt * 1e9))
+
+
+def start_shift(master: LogData, slave: LogData, dt: float, raw_m2s: np.ndarray,
+                raw_s2m: np.ndarray) -> int:
+    """The whole number of samples θ by which the slave's experiment clock started after the
+    master's: the nearest to the measured start, on one log clock (one boot; across hosts the
+    clocks put together by `clock_offset`), so each slave sample goes to the master sample
+    nearest it in time. Where that cannot be measured, the θ that shares the median age of what
+    each side used (`raw_m2s`, `raw_s2m`: held sample per sample, on each side's own clock)
+    equally between the two directions."""
+    n = np.arange(len(raw_m2s))
+    age_m2s, age_s2m = (n - raw_m2s)[raw_m2s >= 0], (n - raw_s2m)[raw_s2m >= 0]
     if not len(age_m2s) or not len(age_s2m):
         raise LogError("no packet of one side was used by the other: no link to measure")
-    theta = int(round((np.median(age_s2m) - np.median(age_m2s)) / 2))
-    theta = max(-MAX_START_SHIFT, min(MAX_START_SHIFT, theta))
-    # slave sample k is the simulator's sample k + θ
-    m2s = np.full(n_steps, -1, dtype=np.int64)
-    lo = max(0, theta)
-    m2s[lo:] = raw_m2s[lo - theta:n_steps - theta]
-    s2m = np.where(raw_s2m[:n_steps] >= 0, raw_s2m[:n_steps] + theta, -1)
-    return Link(m2s=m2s, s2m=np.where(s2m >= 0, s2m, -1))
+    om = _clock_origin_ns(master.arrays("/master/tick"), dt)
+    os_ = _clock_origin_ns(slave.arrays("/slave/tick"), dt)
+    theta = None
+    if om is not None and os_ is not None:
+        try:
+            offset_ns = 0.0 if same_boot(master, slave) else clock_offset(master, slave)["offset_ms"] * 1e6
+        except LogError:
+            offset_ns = None
+        if offset_ns is not None:
+            theta = int(np.round((os_ + offset_ns - om) / (dt * 1e9)))
+    if theta is None:
+        theta = int(round((np.median(age_s2m) - np.median(age_m2s)) / 2))
+    return max(-MAX_START_SHIFT, min(MAX_START_SHIFT, theta))
 
 
 def clock_offset(master: LogData, slave: LogData) -> dict[str, float]:

@@ -53,35 +53,44 @@ def test_an_arm_runs_every_joint_on_its_link():
 
 
 class _Log:
-    def __init__(self, topic, ticks):
+    def __init__(self, topic, ticks, boot="boot-1"):
         self.topic, self.ticks = topic, ticks
+        self.metadata = {"run": {"boot_id": boot}}
 
     def arrays(self, topic, joint=None):
         return self.ticks if topic == self.topic else {}
 
 
-def _pair(n_steps, missed_master=(), pre_start=5, start_lag=2):
+def _pair(n_steps, missed_master=(), pre_start=5, start_lag=2.0, delivery=0.5, slave_clock_ns=0.0,
+          boots=("boot-1", "boot-1")):
     """A pair on one physical clock in periods: master sample n at time n, the slave's sample k
-    at k + `start_lag`, each packet usable half a period after it is sent; the slave ticks
-    `pre_start` times before its clock starts (t_s = −1)."""
+    at k + `start_lag`, each packet usable `delivery` of a period after it is sent; the slave
+    ticks `pre_start` times before its clock starts (t_s = −1). Log times in ns, the slave's
+    on a clock `slave_clock_ns` ahead."""
     mt = [n for n in range(n_steps) if n not in missed_master]
-    # master tick n uses the newest slave packet sent by n − 0.5: slave sample n − start_lag − 1
-    def slave_seq(k):                   # the slave's tx_seq of its sample k (pre-start: k < 0)
-        return k + pre_start + 1 if k + pre_start >= 0 else 0
-    master = {"t_s": np.array(mt, float) * DT, "tx_seq": np.array(mt, float) + 1,
-              "remote_seq": np.array([slave_seq(n - start_lag - 1) for n in mt], float)}
-    ks = list(range(-pre_start, n_steps))
     sent = set(mt)
 
-    def used(k):                        # newest master packet sent by k + start_lag − 0.5
-        n = k + start_lag - 1
+    def slave_seq(k):                   # the slave's tx_seq of its sample k (pre-start: k < 0)
+        return k + pre_start + 1 if k + pre_start >= 0 else 0
+
+    def master_used(n):                 # the newest slave packet usable by time n
+        return slave_seq(int(np.floor(n - start_lag - delivery + 1e-9)))
+
+    def slave_used(k):                  # the newest master packet sent and usable by k + lag
+        n = int(np.floor(k + start_lag - delivery + 1e-9))
         while n >= 0 and n not in sent:
             n -= 1
         return n + 1 if n >= 0 else 0
+    ns = DT * 1e9
+    master = {"t_s": np.array(mt, float) * DT, "tx_seq": np.array(mt, float) + 1,
+              "log_time_ns": np.array(mt, float) * ns,
+              "remote_seq": np.array([master_used(n) for n in mt], float)}
+    ks = list(range(-pre_start, n_steps))
     slave = {"t_s": np.array([k * DT if k >= 0 else -1.0 for k in ks]),
              "tx_seq": np.array([slave_seq(k) for k in ks], float),
-             "remote_seq": np.array([used(k) for k in ks], float)}
-    return _Log("/master/tick", master), _Log("/slave/tick", slave)
+             "log_time_ns": np.array([(k + start_lag) * ns + slave_clock_ns for k in ks]),
+             "remote_seq": np.array([slave_used(k) for k in ks], float)}
+    return _Log("/master/tick", master, boots[0]), _Log("/slave/tick", slave, boots[1])
 
 
 def test_the_measured_link_puts_the_slave_on_the_masters_clock():
@@ -98,13 +107,31 @@ def test_the_measured_link_puts_the_slave_on_the_masters_clock():
     assert (m2s[:3] < np.arange(3)).all() and (s2m[:4] <= 2).all()
 
 
-@pytest.mark.parametrize("lag", [0, 1, 4])
-def test_the_measured_link_reads_any_start_lag_as_one_sample_each_way(lag):
+@pytest.mark.parametrize("lag", [0.0, 1.0, 2.3, 2.7, -1.4, 4.0])
+def test_each_slave_sample_goes_to_the_master_sample_nearest_it(lag):
+    """Quick delivery (0.2 of a period), the slave's clock a fraction of a sample off: the slave's
+    sample k is the master's round(k + lag), and each side holds what had reached it by then."""
+    n, d = 200, 0.2
+    lk = measured_link(*_pair(n, start_lag=lag, delivery=d), DT, n)
+    theta = int(np.round(lag))
+    t = np.arange(n)
+    # the slave at the simulator's sample t (its own t − θ, time t − θ + lag) holds the newest
+    # master sample sent by then; the master at t the newest slave sample, on the slave's t + θ
+    want_m2s = np.floor(t - theta + lag - d + 1e-9).astype(int)
+    want_s2m = np.floor(t - lag - d + 1e-9).astype(int) + theta
+    ok = slice(12, n - 12)
+    assert lk.table("m2s", n)[ok].tolist() == want_m2s[ok].tolist(), lag
+    assert lk.table("s2m", n)[ok].tolist() == want_s2m[ok].tolist(), lag
+    assert ((t - lk.table("m2s", n))[ok] >= 0).all() and ((t - lk.table("s2m", n))[ok] >= 0).all()
+
+
+def test_on_two_hosts_the_clocks_are_put_together_from_the_packets():
+    # another boot: log times do not compare; the slave's clock 3.6 s ahead of the master's
     n = 200
-    lk = measured_link(*_pair(n, start_lag=lag), DT, n)
-    for d in ("m2s", "s2m"):
-        t = lk.table(d, n)
-        assert (np.arange(n) - t)[10:].tolist() == [1] * (n - 10), (d, lag)
+    m, s = _pair(n, start_lag=2.0, delivery=0.5, slave_clock_ns=3.6e9, boots=("a", "b"))
+    lk = measured_link(m, s, DT, n)
+    for direction in ("m2s", "s2m"):
+        assert (np.arange(n) - lk.table(direction, n))[12:].tolist() == [1] * (n - 12), direction
 
 
 def test_a_tick_that_held_nothing_is_not_matched_to_a_tick_that_sent_nothing():
