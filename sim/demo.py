@@ -81,8 +81,31 @@ def run_pair(cfg, overrides: list[str], config_file: str | list[str] | None, out
 
     `role_args`: extra arguments per role (e.g. its own --config); `order`: which starts first;
     `procs_out`: every process started is also appended there (for a caller's clean-up);
-    `launcher`: the command a side runs as in place of `teleop` (it takes teleop's arguments)."""
-    port = free_port()
+    `launcher`: the command a side runs as in place of `teleop` (it takes teleop's arguments).
+
+    The master listens on a port that was free when chosen; another process can take it before
+    the master binds it. Then the pair is started again on a new port, up to `PORT_TRIES` times."""
+    for attempt in range(PORT_TRIES):
+        try:
+            return _run_pair_once(cfg, overrides, config_file, out, progress, role_args, order,
+                                  procs_out, launcher, free_port())
+        except PortTaken as err:
+            if attempt + 1 == PORT_TRIES:
+                raise TeleopError(str(err)) from None
+    raise AssertionError("unreachable")
+
+
+PORT_TRIES = 3
+
+
+class PortTaken(TeleopError):
+    """The master's listening port was taken between choosing it and binding it."""
+
+
+def _run_pair_once(cfg, overrides: list[str], config_file: str | list[str] | None, out: Path,
+                   progress: Progress | None, role_args: dict[str, list[str]] | None,
+                   order: tuple[str, ...], procs_out: list | None, launcher: list[str] | None,
+                   port: int) -> dict:
     files = [config_file] if isinstance(config_file, str) else list(config_file or [])
     common = [*sum((["--config", f] for f in files), []), *sum((["--set", o] for o in overrides), [])]
     role_args = role_args or {}
@@ -98,6 +121,7 @@ def run_pair(cfg, overrides: list[str], config_file: str | list[str] | None, out
     cpu = CpuWindow(cfg.runtime.duration_s)
     budget = cfg.runtime.duration_s + cfg.runtime.linger_s + 15.0
     t0 = time.monotonic()
+    failed = None
     try:
         for role in order:
             files[role] = open(errs[role], "w")
@@ -108,6 +132,10 @@ def run_pair(cfg, overrides: list[str], config_file: str | list[str] | None, out
             if procs_out is not None:
                 procs_out.append(procs[role])
         while any(p.poll() is None for p in procs.values()):
+            # a side that failed ends the pair now: the other would wait for it until the budget
+            failed = next((r for r, p in procs.items() if p.returncode not in (None, 0)), None)
+            if failed:
+                break
             el = time.monotonic() - t0
             if progress:
                 progress(min(el, cfg.runtime.duration_s), cfg.runtime.duration_s)
@@ -121,11 +149,14 @@ def run_pair(cfg, overrides: list[str], config_file: str | list[str] | None, out
             _stop(p)
         for f in files.values():
             f.close()
-    for role, p in procs.items():
+    for role in ([failed] if failed else []) + list(procs):
+        p = procs[role]
         if p.returncode != 0:
             tail = errs[role].read_text().strip().splitlines()[-3:]
-            raise TeleopError(f"demo: the {role} process failed (exit {p.returncode}): "
-                              + " | ".join(tail))
+            msg = f"demo: the {role} process failed (exit {p.returncode}): " + " | ".join(tail)
+            if role == "master" and "Address already in use" in msg:
+                raise PortTaken(msg)
+            raise TeleopError(msg)
     return {"logs": logs, "summaries": {r: json.loads(sums[r].read_text()) for r in sums},
             "stderr": errs, "cpu": cpu.result()}
 
@@ -291,7 +322,7 @@ def summarize(cfg: Config, pair: dict, out: Path, can: str | None = None) -> dic
         jobs["with_can_age"] = (_in_process_metrics, cfg, can_age_samples)
     else:
         jobs["replay"] = (_replay, {"logs": pair["logs"]})
-        jobs["at_link"] = (_at_measured_link, cfg, samples, pair["logs"])
+    jobs["at_link"] = (_at_measured_link, cfg, samples, [str(p) for p in pair["logs"].values()])
     with side_by_side(jobs) as done:        # the plot meanwhile, here
         plot = plot_run(pm["traces"], out / "demo.png",
                         f"two processes {how}: {cfg.estimator.kind.upper()}, "
@@ -322,19 +353,30 @@ def summarize(cfg: Config, pair: dict, out: Path, can: str | None = None) -> dic
         result["link"]["delay_samples_with_can_age"] = can_age_samples
     else:
         result["replay"] = done["replay"]
-        result["in_process_measured_link"] = done["at_link"]
-        result["ratio_measured_link"] = {m: _ratio(two.get(m), done["at_link"].get(m))
-                                         for m in ARM_METRICS}
+    at_link = done["at_link"]
+    lm = at_link["joints"][0] if "joints" in at_link else None
+    result["in_process_measured_link"] = lm
+    result["ratio_measured_link"] = {m: _ratio(two.get(m), (lm or {}).get(m)) for m in ARM_METRICS}
+    if "error" in at_link:
+        result["measured_link_error"] = at_link["error"]
     return result
 
 
-def _at_measured_link(cfg: Config, samples: dict[str, int], logs: dict) -> dict:
-    """The one joint's metrics of the in-process simulator at the link its logs measured."""
+def _at_measured_link(cfg: Config, samples: dict[str, int], link: Any) -> dict:
+    """The in-process simulator at the link the pair's logs measured (`link`: a
+    `sim.experiment.Link`, or the two logs' paths): ``{"joints": [metrics of each joint]}``, or
+    ``{"error": why}`` where there is none (the summary's other figures stand without it)."""
     from sim.logmetrics import load_pair, measured_link
-    d = load_pair([str(p) for p in logs.values()])
-    link = measured_link(d["master"], d["slave"], cfg.runtime.period_s,
-                         int(round(cfg.runtime.duration_s / cfg.runtime.period_s)))
-    return _in_process_joint_metrics_at(cfg, samples, link)[0]
+    if cfg.arm.urdf:
+        return {"error": "a coupled arm's simulator draws its own link; no measured one"}
+    try:
+        if isinstance(link, list):
+            d = load_pair(link)
+            link = measured_link(d["master"], d["slave"], cfg.runtime.period_s,
+                                 int(round(cfg.runtime.duration_s / cfg.runtime.period_s)))
+        return {"joints": _in_process_joint_metrics_at(cfg, samples, link)}
+    except (TeleopError, ValueError) as err:
+        return {"error": f"no simulator at the measured link: {err}"}
 
 
 def _in_process_run(cfg: Config, samples: dict[str, int]) -> Any:
@@ -363,19 +405,19 @@ def _in_process_joint_metrics_at(cfg: Config, samples: dict[str, int], link: Any
 PEAK_WINDOW_S = (0.1, 0.005)     # a stall this long before (after) a max sync error is its cause
 
 
-def _stalls_at_peak(logs: dict, trace: dict) -> dict:
+def _stalls_at_peak(missed_at: dict, trace: dict) -> dict:
     """When a joint's max sync error fell, and the deadlines each loop missed around it
-    (`PEAK_WINDOW_S`): a loop's stall there sets the max, and no simulator replays it."""
+    (`PEAK_WINDOW_S`; `missed_at`: role → its ticks' (t_s, missed)): a loop's stall there sets
+    the max, and no simulator replays it."""
     import numpy as np
     e = np.abs(np.asarray(trace["x_m"]) - np.asarray(trace["x_s"]))
     if not len(e):
         return {"t_s": None, "missed_deadlines": {}}
     t_peak = float(trace["t"][int(np.argmax(e))])
     missed = {}
-    for role, d in logs.items():
-        a = d.arrays(f"/{role}/tick")
-        near = (a["t_s"] >= t_peak - PEAK_WINDOW_S[0]) & (a["t_s"] <= t_peak + PEAK_WINDOW_S[1])
-        missed[role] = int(np.nansum(a["missed"][near]))
+    for role, (t, n) in missed_at.items():
+        near = (t >= t_peak - PEAK_WINDOW_S[0]) & (t <= t_peak + PEAK_WINDOW_S[1])
+        missed[role] = int(np.nansum(n[near]))
     return {"t_s": t_peak, "missed_deadlines": missed}
 
 
@@ -432,19 +474,33 @@ def summarize_arm(cfg: Config, pair: dict, out: Path, how: str = "over Zenoh") -
     per = [logs_metrics(logs, dt, cfg.runtime.duration_s, joint=0)]
     delays = per[0]["metrics"]["one_way_delay_ms"]
     samples = {d: max(1, int(round(delays[d]["p50_ms"] * 1e-3 / dt))) for d in ("m2s", "s2m")}
-    link = measured_link(logs["master"], logs["slave"], dt, int(round(cfg.runtime.duration_s / dt)))
+    try:
+        link: Any = measured_link(logs["master"], logs["slave"], dt,
+                                  int(round(cfg.runtime.duration_s / dt)))
+    except TeleopError as err:
+        link = None
+        at_link_job: tuple = (dict, {"error": f"no simulator at the measured link: {err}"})
+    else:
+        at_link_job = (_at_measured_link, cfg, samples, link)
     with side_by_side({"in_process": (_in_process_joint_metrics, cfg, samples),
-                       "at_link": (_in_process_joint_metrics_at, cfg, samples, link)}) as done:
+                       "at_link": at_link_job}) as done:
         per += [logs_metrics(logs, dt, cfg.runtime.duration_s, joint=k)
                 for k in range(1, cfg.joints)]
+    at_link = done["at_link"]
+    lms = at_link.get("joints") or [None] * cfg.joints
+    missed_at = {}
+    for role, d in logs.items():
+        a = d.arrays(f"/{role}/tick")
+        missed_at[role] = (a["t_s"], a["missed"])
     joints = []
-    for k, (pm, sm, lm) in enumerate(zip(per, done["in_process"], done["at_link"])):
+    for k, (pm, sm, lm) in enumerate(zip(per, done["in_process"], lms)):
         two = {m: v for m, v in pm["metrics"].items() if m != "one_way_delay_ms"}
         joints.append({"joint": k, "two_process": two, "in_process": sm,
                        "ratio": {m: _ratio(two.get(m), sm.get(m)) for m in ARM_METRICS},
                        "in_process_measured_link": lm,
-                       "ratio_measured_link": {m: _ratio(two.get(m), lm.get(m)) for m in ARM_METRICS},
-                       "max_sync_error_at": _stalls_at_peak(logs, pm["traces"]),
+                       "ratio_measured_link": {m: _ratio(two.get(m), (lm or {}).get(m))
+                                               for m in ARM_METRICS},
+                       "max_sync_error_at": _stalls_at_peak(missed_at, pm["traces"]),
                        "stable": bool(two.get("stable")) and bool(sm.get("stable"))})
     plot = plot_joints([pm["traces"] for pm in per], out / "demo-joints.png",
                        f"two processes {how}: an arm of {cfg.joints} joints, "
@@ -461,7 +517,8 @@ def summarize_arm(cfg: Config, pair: dict, out: Path, how: str = "over Zenoh") -
         lost[role] = sum(1 for e in s.get("events", []) if e.get("kind") == "safe"
                          and isinstance(e.get("t_s"), (int, float))
                          and 0 <= e["t_s"] < cfg.runtime.duration_s)
-    return {"joints": cfg.joints, "per_joint": joints,
+    extra = {"measured_link_error": at_link["error"]} if "error" in at_link else {}
+    return {"joints": cfg.joints, "per_joint": joints, **extra,
             "measured_states": per[0].get("measured_states", []), "loop": loops,
             "link": {"one_way_delay_ms": delays, "delay_samples_used_in_process": samples,
                      "link_lost_events": lost,
@@ -482,6 +539,8 @@ def print_arm(cfg: Config, result: dict) -> None:
     link = "CAN + Zenoh" if cfg.actuator.kind in ("mit", "odrive") else "Zenoh"
     print(table(rows, ["joint", "metric", f"two processes ({link})", "in-process sim", "ratio",
                        "ratio, sim at the measured link"]))
+    if "measured_link_error" in result:
+        print(result["measured_link_error"])
     for role, lp in result["loop"].items():
         print(f"{role} loop: {lp['overruns']} overruns in {lp['ticks']} ticks, compute p50/p99 "
               f"{lp['compute_us']['p50']:.0f}/{lp['compute_us']['p99']:.0f} µs")
@@ -580,6 +639,8 @@ def run(args: argparse.Namespace) -> int:
         for r, k in zip(rows, METRIC_NAMES):
             r.append(at_link.get(k))
         head.append("in-process, at the measured link")
+    elif "measured_link_error" in result:
+        print(result["measured_link_error"])
     print(table(rows, head))
     lost = result["link"]["link_lost_events"]
     if any(lost.values()):

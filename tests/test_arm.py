@@ -211,8 +211,9 @@ def test_two_processes_drive_eight_joints_as_the_simulator_does(tmp_path):
     stable in both runs and, judged by `realtime_runs`, each joint's max sync error within 25 %
     of the in-process simulator's at the link the pair measured (`sim.logmetrics.measured_link`:
     one packet two samples late at a contact moves a max by 20 % here). A run is judged if its
-    host kept up with it, and unless every joint out of the band had a loop miss a deadline
-    just before its max (a stall the simulator does not replay). 9 s: the last joint's
+    host kept up with it, and unless every joint out of the band was above it and had a loop
+    miss a deadline just before its max (a stall the simulator does not replay; it only makes a
+    max larger). 9 s: the last joint's
     operator starts at 5.75 s."""
     duration = 9
 
@@ -223,9 +224,11 @@ def test_two_processes_drive_eight_joints_as_the_simulator_does(tmp_path):
         assert r.returncode == 0, r.stderr[-2000:]
         return json.loads(r.stdout)
 
+    def ratio(j):
+        return j["ratio_measured_link"]["max_sync_error_deg"]
+
     def out_of_band(d):
-        return [j["joint"] for j in d["per_joint"]
-                if abs(j["ratio_measured_link"]["max_sync_error_deg"] - 1.0) > 0.25]
+        return [j["joint"] for j in d["per_joint"] if ratio(j) is None or abs(ratio(j) - 1.0) > 0.25]
 
     def within(d):
         return not out_of_band(d)
@@ -235,13 +238,15 @@ def test_two_processes_drive_eight_joints_as_the_simulator_does(tmp_path):
                 if sum(j["max_sync_error_at"]["missed_deadlines"].values())]
 
     def kept_up(d):
+        # a stall only makes a max larger: it excuses a joint above the band, none below it
         bad = out_of_band(d)
-        return rr.summary_kept_up(d) and not (bad and set(bad) <= set(stalled_at(d)))
+        above = [j["joint"] for j in d["per_joint"] if j["joint"] in bad and (ratio(j) or 0) > 1.25]
+        return rr.summary_kept_up(d) and not (bad and bad == above and set(bad) <= set(stalled_at(d)))
 
     def figures(d):
-        return {"max_sync_ratio": [round(j["ratio_measured_link"]["max_sync_error_deg"], 3)
-                                   for j in d["per_joint"]],
+        return {"max_sync_ratio": [ratio(j) and round(ratio(j), 3) for j in d["per_joint"]],
                 "at_constant_delay": [round(j["ratio"]["max_sync_error_deg"], 3) for j in d["per_joint"]],
+                "measured_link_error": d.get("measured_link_error"),
                 "stall_at_max_of_joints": stalled_at(d),
                 "overruns": {r: lp["overruns"] for r, lp in d["loop"].items()},
                 "link_lost": d["link"]["link_lost_events"]}
@@ -251,6 +256,7 @@ def test_two_processes_drive_eight_joints_as_the_simulator_does(tmp_path):
     assert d["joints"] == 8 and len(d["per_joint"]) == 8
     for j in d["per_joint"]:
         assert j["two_process"]["stable"] and j["in_process"]["stable"], j
+        assert j["in_process_measured_link"]["stable"], j
         assert j["in_process"]["max_sync_error_deg"] > 0.0
     assert all(lp["ticks"] >= duration * 900 for lp in d["loop"].values()), d["loop"]
     rr.judge(tried, "eight-joint demo within 25 % of the simulator, per joint")

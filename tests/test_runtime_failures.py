@@ -4,7 +4,9 @@
     tolerance below) of the slave's last message, logs the loss, and still stops cleanly on
     SIGTERM; the slave's partial log reads back and lost at most its last second;
 (b) a peer that never comes: exit 2 and one line naming the session and the endpoints;
-(c) SIGINT / SIGTERM mid-run: both exit 0 with complete logs and the actuator disabled.
+(c) SIGINT / SIGTERM mid-run: both exit 0 with complete logs and the actuator disabled;
+(d) the demo's pair: a master whose port was taken before it bound it starts again on another,
+    and a side that fails ends the pair with its own line.
 """
 
 from __future__ import annotations
@@ -155,3 +157,40 @@ def test_signals_mid_run_stop_both_cleanly(sides, sig_master, sig_slave):
         assert summary["actuator_disabled"] is True
         assert json.loads(log.metadata["summary"]["json"])["actuator_disabled"] is True
     assert os.path.getsize(sides.log("master")) > 0
+
+
+def _held_port():
+    import socket
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    s.bind(("127.0.0.1", 0))
+    s.listen()
+    return s
+
+
+def test_a_demo_pair_whose_port_was_taken_starts_again_on_another(tmp_path, monkeypatch):
+    # the port the master is to listen on is taken between choosing it and binding it
+    import sim.demo as demo
+    from common.config import load_config
+    with _held_port() as held:
+        ports = iter([held.getsockname()[1], free_port()])
+        monkeypatch.setattr(demo, "free_port", lambda: next(ports))
+        cfg = load_config(overrides=["runtime.duration_s=2"])
+        pair = demo.run_pair(cfg, ["runtime.duration_s=2"], None, tmp_path, None)
+    for role in ("master", "slave"):
+        assert pair["summaries"][role]["loop"]["ticks"] > 1500, pair["summaries"][role]
+        assert read_log(pair["logs"][role]).arrays(f"/{role}/tick")["t_s"].max() > 1.9
+
+
+def test_a_side_that_fails_ends_the_demo_pair_with_its_own_error(tmp_path, monkeypatch):
+    # every try's port taken: the master fails at once, and the pair ends with the master's own
+    # line (not after the run's whole time budget with the slave still waiting for it)
+    import sim.demo as demo
+    from common.config import load_config
+    from common.errors import TeleopError
+    with _held_port() as held:
+        monkeypatch.setattr(demo, "free_port", lambda: held.getsockname()[1])
+        cfg = load_config(overrides=["runtime.duration_s=30"])
+        with pytest.raises(TeleopError) as err:
+            demo.run_pair(cfg, ["runtime.duration_s=30"], None, tmp_path, None)
+    msg = str(err.value)
+    assert "the master process failed" in msg and "Address already in use" in msg, msg

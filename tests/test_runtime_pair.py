@@ -29,7 +29,7 @@ def test_two_processes_match_the_simulator_at_the_measured_delay(default_demo):
     # beside it the simulator at the link the pair measured (sim.logmetrics.measured_link)
     assert d["in_process_measured_link"]["stable"]
     assert d["in_process_measured_link"]["max_sync_error_deg"] > 0.003
-    assert d["ratio_measured_link"]["max_sync_error_deg"] > 0
+    assert "measured_link_error" not in d, d["measured_link_error"]
     rr.judge(tried, "ASMADO: two processes within 25 % of the simulator")
 
 
