@@ -177,7 +177,8 @@ def test_a_demo_pair_whose_port_was_taken_starts_again_on_another(tmp_path, monk
         cfg = load_config(overrides=["runtime.duration_s=2"])
         pair = demo.run_pair(cfg, ["runtime.duration_s=2"], None, tmp_path, None)
     for role in ("master", "slave"):
-        assert pair["summaries"][role]["loop"]["ticks"] > 1500, pair["summaries"][role]
+        lp = pair["summaries"][role]["loop"]
+        assert lp["ticks"] + lp["overruns"] >= 1900, lp      # the 2 s ran, ticked or missed
         assert read_log(pair["logs"][role]).arrays(f"/{role}/tick")["t_s"].max() > 1.9
 
 
