@@ -84,6 +84,16 @@ def sent_seqs(ticks: dict[str, np.ndarray]) -> np.ndarray:
     return ticks["seq"].astype(np.int64) + 1
 
 
+def _sender_ticks(seqs: np.ndarray, tx: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """For each sequence number in `seqs`, the index of the sender's tick that published it
+    (`sent_seqs`), and whether one did (0, none held, never matches)."""
+    sent_seq = sent_seqs(tx)
+    order = np.argsort(sent_seq)
+    sorted_seq = sent_seq[order]
+    idx = np.minimum(np.searchsorted(sorted_seq, seqs), len(sorted_seq) - 1)
+    return order[idx], (sorted_seq[idx] == seqs) & (seqs > 0)
+
+
 def _first_use(rx: dict[str, np.ndarray], tx: dict[str, np.ndarray]) -> np.ndarray:
     """For each remote packet `rx` first used: (its log time) − (the sender's log time of it), ns.
 
@@ -92,14 +102,8 @@ def _first_use(rx: dict[str, np.ndarray], tx: dict[str, np.ndarray]) -> np.ndarr
     may be held back a tick by the buffer."""
     rseq = rx.get("newest_seq", rx["remote_seq"])
     new = np.flatnonzero((rseq > 0) & np.concatenate([[True], np.diff(rseq) > 0]))
-    sent_seq = sent_seqs(tx)
-    order = np.argsort(sent_seq)
-    sorted_seq = sent_seq[order]
-    idx = np.searchsorted(sorted_seq, rseq[new])
-    ok = idx < len(sorted_seq)
-    ok[ok] &= sorted_seq[idx[ok]] == rseq[new][ok]
-    t_sent = tx["log_time_ns"][order][idx[ok]]
-    return (rx["log_time_ns"][new][ok] - t_sent).astype(float)
+    tick, ok = _sender_ticks(rseq[new].astype(np.int64), tx)
+    return (rx["log_time_ns"][new][ok] - tx["log_time_ns"][tick[ok]]).astype(float)
 
 
 MAX_START_SHIFT = 1000          # samples: more between the sides' experiment clocks is not a link
@@ -112,13 +116,9 @@ def _held_samples(rx: dict[str, np.ndarray], tx: dict[str, np.ndarray], dt: floa
     began). A sample the receiver's loop missed holds what it held before; one past its last
     tick, its last."""
     n_rx = np.round(rx["t_s"] / dt).astype(np.int64)
-    sent_seq = sent_seqs(tx)
-    order = np.argsort(sent_seq)
-    sorted_seq = sent_seq[order]
-    sample_tx = np.where(tx["t_s"] >= 0, np.round(tx["t_s"] / dt), -1).astype(np.int64)[order]
-    used = np.nan_to_num(rx["remote_seq"], nan=0.0).astype(np.int64)
-    idx = np.minimum(np.searchsorted(sorted_seq, used), len(sorted_seq) - 1)
-    k = np.where((sorted_seq[idx] == used) & (used > 0), sample_tx[idx], -1)   # 0: none held
+    sample_tx = np.where(tx["t_s"] >= 0, np.round(tx["t_s"] / dt), -1).astype(np.int64)
+    tick, ok = _sender_ticks(np.nan_to_num(rx["remote_seq"], nan=0.0).astype(np.int64), tx)
+    k = np.where(ok, sample_tx[tick], -1)
     table = np.full(n_steps, -1, dtype=np.int64)
     ok = (n_rx >= 0) & (n_rx < n_steps)
     np.maximum.at(table, n_rx[ok], k[ok])
@@ -141,12 +141,17 @@ def measured_link(master: LogData, slave: LogData, dt: float, n_steps: int):
         raise LogError("need the master's and the slave's ticks (/master/tick, /slave/tick)")
     span = n_steps + 2 * MAX_START_SHIFT
     raw_m2s, raw_s2m = _held_samples(s, m, dt, span), _held_samples(m, s, dt, span)
-    theta = start_shift(master, slave, dt, raw_m2s[:n_steps], raw_s2m[:n_steps])
-    # slave sample k is the simulator's sample k + θ
+    try:
+        offset_ns: float | None = 0.0 if same_boot(master, slave) else \
+            _clock_offset(m, s)["offset_ms"] * 1e6
+    except LogError:
+        offset_ns = None
+    theta = start_shift(m, s, offset_ns, dt, raw_m2s[:n_steps], raw_s2m[:n_steps])
+    # slave sample k is the simulator's sample k + θ (`Link.table` clips what is below −1)
     k = np.arange(n_steps) - theta
-    m2s = np.where((k >= 0) & (k < span), raw_m2s[np.clip(k, 0, span - 1)], -1)
+    m2s = np.where(k >= 0, raw_m2s[np.maximum(k, 0)], -1)
     s2m = np.where(raw_s2m[:n_steps] >= 0, raw_s2m[:n_steps] + theta, -1)
-    return Link(m2s=m2s, s2m=np.maximum(s2m, -1))
+    return Link(m2s=m2s, s2m=s2m)
 
 
 def _clock_origin_ns(ticks: dict[str, np.ndarray], dt: float) -> float | None:
@@ -158,29 +163,22 @@ def _clock_origin_ns(ticks: dict[str, np.ndarray], dt: float) -> float | None:
     return float(np.median(ticks["log_time_ns"][on] - np.round(ticks["t_s"][on] / dt) * dt * 1e9))
 
 
-def start_shift(master: LogData, slave: LogData, dt: float, raw_m2s: np.ndarray,
-                raw_s2m: np.ndarray) -> int:
-    """The whole number of samples θ by which the slave's experiment clock started after the
-    master's: the nearest to the measured start, on one log clock (one boot; across hosts the
-    clocks put together by `clock_offset`), so each slave sample goes to the master sample
-    nearest it in time. Where that cannot be measured, the θ that shares the median age of what
-    each side used (`raw_m2s`, `raw_s2m`: held sample per sample, on each side's own clock)
-    equally between the two directions."""
+def start_shift(m: dict[str, np.ndarray], s: dict[str, np.ndarray], offset_ns: float | None,
+                dt: float, raw_m2s: np.ndarray, raw_s2m: np.ndarray) -> int:
+    """The whole number of samples θ by which the slave's experiment clock (ticks `s`) started
+    after the master's (`m`): the nearest to the measured start on one log clock (`offset_ns`,
+    the master's log clock minus the slave's: 0 on one boot, across hosts `clock_offset`'s), so
+    each slave sample goes to the master sample nearest it in time. Without an offset, the θ
+    that shares the median age of what each side used (`raw_m2s`, `raw_s2m`: held sample per
+    sample, on each side's own clock) equally between the two directions."""
     n = np.arange(len(raw_m2s))
     age_m2s, age_s2m = (n - raw_m2s)[raw_m2s >= 0], (n - raw_s2m)[raw_s2m >= 0]
     if not len(age_m2s) or not len(age_s2m):
         raise LogError("no packet of one side was used by the other: no link to measure")
-    om = _clock_origin_ns(master.arrays("/master/tick"), dt)
-    os_ = _clock_origin_ns(slave.arrays("/slave/tick"), dt)
-    theta = None
-    if om is not None and os_ is not None:
-        try:
-            offset_ns = 0.0 if same_boot(master, slave) else clock_offset(master, slave)["offset_ms"] * 1e6
-        except LogError:
-            offset_ns = None
-        if offset_ns is not None:
-            theta = int(np.round((os_ + offset_ns - om) / (dt * 1e9)))
-    if theta is None:
+    om, os_ = _clock_origin_ns(m, dt), _clock_origin_ns(s, dt)
+    if offset_ns is not None and om is not None and os_ is not None:
+        theta = int(np.round((os_ + offset_ns - om) / (dt * 1e9)))
+    else:
         theta = int(round((np.median(age_s2m) - np.median(age_m2s)) / 2))
     return max(-MAX_START_SHIFT, min(MAX_START_SHIFT, theta))
 
@@ -191,7 +189,11 @@ def clock_offset(master: LogData, slave: LogData) -> dict[str, float]:
     Master-side first use of a slave packet minus its send time is d_s2m + θ; slave-side, d_m2s
     − θ (each plus up to one period of waiting for the next tick). With equal delays both ways
     θ is half the difference of their medians, and the one-way delay half their sum."""
-    m, s = master.arrays("/master/tick"), slave.arrays("/slave/tick")
+    return _clock_offset(master.arrays("/master/tick"), slave.arrays("/slave/tick"))
+
+
+def _clock_offset(m: dict[str, np.ndarray], s: dict[str, np.ndarray]) -> dict[str, float]:
+    """`clock_offset` of tick arrays already read."""
     a, b = _first_use(m, s), _first_use(s, m)
     if len(a) < MIN_OFFSET_SAMPLES or len(b) < MIN_OFFSET_SAMPLES:
         raise LogError(f"too few packets matched between the logs to estimate their clock offset "
