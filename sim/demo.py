@@ -85,14 +85,13 @@ def run_pair(cfg, overrides: list[str], config_file: str | list[str] | None, out
 
     The master listens on a port that was free when chosen; another process can take it before
     the master binds it. Then the pair is started again on a new port, up to `PORT_TRIES` times."""
-    for attempt in range(PORT_TRIES):
+    args = (cfg, overrides, config_file, out, progress, role_args, order, procs_out, launcher)
+    for _ in range(PORT_TRIES - 1):
         try:
-            return _run_pair_once(cfg, overrides, config_file, out, progress, role_args, order,
-                                  procs_out, launcher, free_port())
-        except PortTaken as err:
-            if attempt + 1 == PORT_TRIES:
-                raise TeleopError(str(err)) from None
-    raise AssertionError("unreachable")
+            return _run_pair_once(*args, free_port())
+        except PortTaken:
+            pass
+    return _run_pair_once(*args, free_port())
 
 
 PORT_TRIES = 3
@@ -295,13 +294,13 @@ def _can_info(cfg: Config, pair: dict) -> dict:
 
 def summarize(cfg: Config, pair: dict, out: Path, can: str | None = None) -> dict:
     """The pair's metrics beside the in-process simulator's at the measured delay (JSON-able)."""
-    from sim.logmetrics import pair_metrics
+    from sim.logmetrics import load_pair, logs_metrics
     from sim.plots import plot_run
 
     how = f"over CAN ({can}, {pair['bus']['interface']}) and Zenoh" if can else "over Zenoh"
     dt = cfg.runtime.period_s
-    pm = pair_metrics([str(p) for p in pair["logs"].values()], dt, cfg.runtime.duration_s,
-                      truth=pair.get("truth"))
+    logs = load_pair([str(p) for p in pair["logs"].values()])
+    pm = logs_metrics(logs, dt, cfg.runtime.duration_s, truth=pair.get("truth"))
     two = pm["metrics"]
     delays = two.pop("one_way_delay_ms")
     # two processes cannot use each other's values of the same sample (the simulator's delay 0):
@@ -322,7 +321,7 @@ def summarize(cfg: Config, pair: dict, out: Path, can: str | None = None) -> dic
         jobs["with_can_age"] = (_in_process_metrics, cfg, can_age_samples)
     else:
         jobs["replay"] = (_replay, {"logs": pair["logs"]})
-    jobs["at_link"] = (_at_measured_link, cfg, samples, [str(p) for p in pair["logs"].values()])
+    jobs["at_link"] = _measured_link_job(cfg, samples, logs)
     with side_by_side(jobs) as done:        # the plot meanwhile, here
         plot = plot_run(pm["traces"], out / "demo.png",
                         f"two processes {how}: {cfg.estimator.kind.upper()}, "
@@ -362,21 +361,30 @@ def summarize(cfg: Config, pair: dict, out: Path, can: str | None = None) -> dic
     return result
 
 
-def _at_measured_link(cfg: Config, samples: dict[str, int], link: Any) -> dict:
-    """The in-process simulator at the link the pair's logs measured (`link`: a
-    `sim.experiment.Link`, or the two logs' paths): ``{"joints": [metrics of each joint]}``, or
-    ``{"error": why}`` where there is none (the summary's other figures stand without it)."""
-    from sim.logmetrics import load_pair, measured_link
-    if cfg.arm.urdf:
-        return {"error": "a coupled arm's simulator draws its own link; no measured one"}
+def _measured_link_job(cfg: Config, samples: dict[str, int], logs: dict) -> tuple:
+    """The `side_by_side` job of the simulator at the link the pair's `logs` measured
+    (`sim.logmetrics.measured_link`, read here: the worker gets the table, not the logs)."""
+    from sim.logmetrics import measured_link
+    dt = cfg.runtime.period_s
     try:
-        if isinstance(link, list):
-            d = load_pair(link)
-            link = measured_link(d["master"], d["slave"], cfg.runtime.period_s,
-                                 int(round(cfg.runtime.duration_s / cfg.runtime.period_s)))
-        return {"joints": _in_process_joint_metrics_at(cfg, samples, link)}
+        return (_at_measured_link, cfg, samples,
+                measured_link(logs["master"], logs["slave"], dt, int(round(cfg.runtime.duration_s / dt))))
+    except TeleopError as err:
+        return (_at_measured_link, cfg, samples, None, str(err))
+
+
+def _at_measured_link(cfg: Config, samples: dict[str, int], link: Any, why: str = "") -> dict:
+    """The in-process simulator at `link` (a `sim.experiment.Link`; None: there is none, for
+    `why`): ``{"joints": [metrics of each joint]}``, or ``{"error": why}`` (the summary's other
+    figures stand without it)."""
+    if cfg.arm.urdf:
+        why = "a coupled arm's simulator draws its own link"
+    try:
+        if link is not None and not why:
+            return {"joints": _in_process_joint_metrics_at(cfg, samples, link)}
     except (TeleopError, ValueError) as err:
-        return {"error": f"no simulator at the measured link: {err}"}
+        why = str(err)
+    return {"error": f"no simulator at the measured link: {why}"}
 
 
 def _in_process_run(cfg: Config, samples: dict[str, int]) -> Any:
@@ -466,7 +474,7 @@ def _ratio(a: float, b: float) -> float | None:
 def summarize_arm(cfg: Config, pair: dict, out: Path, how: str = "over Zenoh") -> dict:
     """An arm's pair: each joint's metrics from the two logs beside the in-process simulator's
     (the same arm, at the measured delay in whole samples), their ratios, and the loops."""
-    from sim.logmetrics import load_pair, logs_metrics, measured_link
+    from sim.logmetrics import load_pair, logs_metrics
     from sim.plots import plot_joints
 
     dt = cfg.runtime.period_s
@@ -474,16 +482,8 @@ def summarize_arm(cfg: Config, pair: dict, out: Path, how: str = "over Zenoh") -
     per = [logs_metrics(logs, dt, cfg.runtime.duration_s, joint=0)]
     delays = per[0]["metrics"]["one_way_delay_ms"]
     samples = {d: max(1, int(round(delays[d]["p50_ms"] * 1e-3 / dt))) for d in ("m2s", "s2m")}
-    try:
-        link: Any = measured_link(logs["master"], logs["slave"], dt,
-                                  int(round(cfg.runtime.duration_s / dt)))
-    except TeleopError as err:
-        link = None
-        at_link_job: tuple = (dict, {"error": f"no simulator at the measured link: {err}"})
-    else:
-        at_link_job = (_at_measured_link, cfg, samples, link)
     with side_by_side({"in_process": (_in_process_joint_metrics, cfg, samples),
-                       "at_link": at_link_job}) as done:
+                       "at_link": _measured_link_job(cfg, samples, logs)}) as done:
         per += [logs_metrics(logs, dt, cfg.runtime.duration_s, joint=k)
                 for k in range(1, cfg.joints)]
     at_link = done["at_link"]
