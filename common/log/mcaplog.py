@@ -157,6 +157,7 @@ class McapSink:
         self.flush_interval_s = flush_interval_s
         self._closed = False
         self._clock: Any = None
+        self.ungated = 0                    # messages written past a shut gate (backlog)
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
         if threaded:
@@ -193,6 +194,11 @@ class McapSink:
         self._q.append((channel_id, log_time_ns, record))
         return True
 
+    @property
+    def pending(self) -> int:
+        """Messages queued and not yet written."""
+        return len(self._q)
+
     def metadata(self, name: str, md: dict[str, Any]) -> None:
         md = {str(k): str(v) for k, v in md.items()}
         if self._thread is not None:
@@ -217,7 +223,12 @@ class McapSink:
         and `period_ns` (a `Pacer`). The writer holds the GIL while it encodes; a loop that
         wakes then waits for it (up to the switch interval) at its deadline. Gated, the writer
         stops `GATE_GUARD` of a period (plus GATE_GUARD_NS) before each deadline and resumes once
-        the loop has asked for the next; a loop that stopped ticking no longer gates it."""
+        the loop has asked for the next; a loop that stopped ticking no longer gates it.
+        A loop whose ticks leave too short a gap for a message (an arm's long ticks on a slow
+        host) would hold the writer back for good and the queue would fill and drop: once
+        GATE_BACKLOG messages (or half the queue) wait, the writer writes through a shut gate
+        (counted in `ungated`) until fewer do. The loop may then wait for the GIL at a deadline; the log
+        is kept."""
         self._clock = clock
 
     def _may_write(self) -> bool:
@@ -232,7 +243,9 @@ class McapSink:
         q = self._q
         while q:
             if gated and not self._may_write():
-                return
+                if len(q) < min(GATE_BACKLOG, self._max // 2):
+                    return
+                self.ungated += 1
             item = q.popleft()
             if item[0] == "meta":
                 with self._lock:
@@ -289,6 +302,9 @@ GATE_GUARD_NS = 50_000    # ... plus this (about one message's encoding and a GI
 # eight-joint tick, and the 20-s eight-joint demo missed 3-44 deadlines a side (mean 19 on the
 # master over ten runs); every 0.8 ms, 0-19 (mean 7.6 over eight; docs/arm.md)
 GATE_RETRY_S = 0.0008
+# gated: this many messages waiting and the writer writes through a shut gate (about a second of
+# tick records at 1 kHz; the queue holds `queue_size`, 20 000 by default)
+GATE_BACKLOG = 1000
 
 
 @dataclass

@@ -138,6 +138,8 @@ class SideLog:
     def close(self, summary: dict[str, Any]) -> None:
         summary["events"] = [{"t_s": t, "kind": k, "detail": d} for t, k, d in self.events]
         summary["log_dropped"] = self.sink.dropped
+        # written through the writer's shut gate because too many waited (`McapSink.gate`)
+        summary["log_ungated"] = self.sink.ungated
         self.sink.metadata("summary", {"json": json.dumps(jsonable(summary))})
         self.sink.close()
 
