@@ -30,6 +30,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench side": ("sim.bench_side", "cost of a whole side tick (link, log, plant) beside the "
                    "side step alone"),
     "bench link": ("sim.bench_link", "round-trip time over Zenoh against a UDP baseline"),
+    "bench log": ("sim.bench_log", "what a tick record costs the log: encoding, each chunk "
+                  "compression, and the writer thread at the loop's pace"),
     "bench frozen-peer": ("sim.bench_frozen", "how long a publish blocks once the other side "
                           "freezes (SIGSTOP), per Zenoh transport"),
     "keygen": ("transport.auth", "a fresh link key for a master/slave pair (a file, mode 0600)"),
