@@ -1,8 +1,8 @@
 """`teleop bench log`: what one tick record costs the log, hot and at the loop's pace.
 
-The tick records of a side's MCAP log (``/<role>/tick``) are turned back into the typed records
-the loop hands the log (`common.runtime.records.TickRecord`: a missing value NaN, an arm's
-per-joint fields numpy arrays) and timed through the writer's own path:
+The tick records of a side's MCAP log (``/master/tick`` or ``/slave/tick``) are turned back
+into the typed records the loop hands the log (`common.runtime.records.TickRecord`: a missing
+value NaN, an arm's per-joint fields numpy arrays) and timed through the writer's own path:
 
 - **hot**: each part over all records in a tight loop, best of three: the encoding
   (`common.log.mcaplog._encode`: the typed record to its JSON bytes) and `mcap`'s
@@ -10,12 +10,13 @@ per-joint fields numpy arrays) and timed through the writer's own path:
   log's bytes per record for each;
 - **paced**: a real `McapSink` (its writer thread, as a side runs it) fed one record every
   `--period-s` from this thread, which sleeps between them as a loop does, for `--seconds`; the
-  writer thread's CPU (from /proc) over the records it wrote. Twice: alone, and beside a loop
-  that spends `--tick-us` of Python work each period before its put (holding the GIL, walking
-  its own objects through the caches, as a side's tick does), the sink gated on its deadlines
-  (`McapSink.gate`) as a side's is. With each, the most records that waited in the queue and
-  how many the writer wrote past its shut gate (a tick too long for the gap the gate leaves:
-  `mcaplog.GATE_BACKLOG`).
+  writer thread's CPU over that time (/proc's schedstat, in ns) per record it wrote in it
+  (what is still queued when the loop ends is written at once, unpaced, and counted apart).
+  Twice: alone, and beside a loop that spends `--tick-us` of Python work each period before
+  its put (holding the GIL, walking its own objects through the caches, as a side's tick
+  does), the sink gated on its deadlines (`McapSink.gate`) as a side's is. With each, the most
+  records that waited in the queue and how many the writer wrote past its shut gate (a tick
+  too long for the gap the gate leaves: `mcaplog.GATE_BACKLOG`).
 
 The figures differ by what the writer's thread pays for working in short bursts between sleeps
 (a cold cache) and, beside the loop, for sharing the GIL and the caches with it: the hot figure
@@ -38,11 +39,12 @@ import numpy as np
 from common.cli.helpers import print_json, table
 from common.errors import ConfigError, LogError
 from common.log import mcaplog
-from common.runtime.cpu import by_name, thread_cpu_s
+from common.runtime.cpu import thread_cpu_ns, thread_cpu_s
 from common.runtime.records import JOINT_FIELDS, TickRecord, tick_fields
 
 COMPRESSIONS = ("zstd", "lz4", "none")
 HOT_REPEATS = 3
+TICK_TOPICS = ("/master/tick", "/slave/tick")
 DRAIN_WAIT_S = 10.0       # paced part: the most it waits for the writer to empty its queue
 
 
@@ -64,29 +66,51 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def tick_records(path: str, limit: int) -> tuple[list[TickRecord], str, int]:
     """Up to `limit` typed tick records of the log at `path`, its tick topic and joints."""
     data = mcaplog.read_log(path)
-    topics = [t for t in data.topics() if t.endswith("/tick")]
+    topics = [t for t in TICK_TOPICS if t in data.messages]
     if not topics:
-        raise LogError(f"{path!r} has no tick records (no /master/tick or /slave/tick topic)")
+        raise LogError(f"{path!r} has no tick records (no {' or '.join(TICK_TOPICS)} topic)")
     topic = topics[0]
-    joint_fields = frozenset(JOINT_FIELDS)
     out: list[TickRecord] = []
-    joints = 1
-    for _, msg in data.messages[topic][:limit]:
-        vals = []
-        for k in TickRecord._fields:
-            v = msg.get(k)
-            if isinstance(v, list):
-                joints = len(v)
-                v = np.array([math.nan if x is None else x for x in v], dtype=float)
-            elif v is None:
-                v = math.nan
-            vals.append(v)
-        out.append(TickRecord(*vals))
+    joints = None
+    for k_msg, (_, msg) in enumerate(data.messages[topic][:limit]):
+        try:
+            rec, width = _typed(msg)
+        except (AttributeError, TypeError, ValueError) as err:
+            raise LogError(f"{path!r}: {topic} message {k_msg} is not a tick record: "
+                           f"{err}") from err
+        if joints is None:
+            joints = width
+        elif width not in (joints, 0):
+            raise LogError(f"{path!r}: {topic} message {k_msg} has {width} joints, the first "
+                           f"had {joints}")
+        out.append(rec)
+    joints = joints or 1
     if joints > 1:      # a joint field the log left out (no value in any joint) is an array too
         nan = np.full(joints, math.nan)
-        out = [r._replace(**{k: nan for k in joint_fields
+        out = [r._replace(**{k: nan for k in JOINT_FIELDS
                              if not isinstance(getattr(r, k), np.ndarray)}) for r in out]
     return out, topic, joints
+
+
+def _typed(msg: dict) -> tuple[TickRecord, int]:
+    """One decoded tick message as the loop's typed record, and its joints (0: none said)."""
+    vals: list[Any] = []
+    width = 0
+    for k in TickRecord._fields:
+        v = msg.get(k)
+        if isinstance(v, list):
+            if width and len(v) != width:
+                raise ValueError(f"field {k!r} has {len(v)} joints, another {width}")
+            width = len(v)
+            v = np.array([math.nan if x is None else x for x in v], dtype=float)
+            if v.ndim != 1:
+                raise ValueError(f"field {k!r} is not a flat array")
+        elif v is None:
+            v = math.nan
+        elif not isinstance(v, (int, float)) or isinstance(v, bool):
+            raise ValueError(f"field {k!r} is {type(v).__name__}, not a number")
+        vals.append(v)
+    return TickRecord(*vals), width
 
 
 def _compression(name: str) -> Any:
@@ -149,10 +173,17 @@ def _work(until_ns: int, objs: list[dict[str, float]]) -> None:
             o["x"] = o["x"] * 0.5 + o["v"]
 
 
+def _writer_tid() -> int | None:
+    """The thread id of this process's (newest) log writer thread."""
+    tids = [t for t, (name, _) in thread_cpu_s().items() if name == "mcap-writer"]
+    return max(tids) if tids else None
+
+
 def paced(records: list[TickRecord], joints: int, seconds: float, period_s: float,
           tick_us: float = 0.0) -> dict[str, Any]:
     """A real McapSink fed one record each `period_s` for `seconds`, after `tick_us` of Python
-    work each period: its writer thread's CPU."""
+    work each period: its writer thread's CPU over that time (schedstat, ns) per record it
+    wrote in it. The loop stops at `seconds` even if its ticks overran."""
     objs = [{"x": float(i), "v": 1.0} for i in range(64)]
     with tempfile.TemporaryDirectory(prefix="teleop-bench-log-") as d:
         sink = mcaplog.McapSink(Path(d) / "bench.mcap")
@@ -160,50 +191,59 @@ def paced(records: list[TickRecord], joints: int, seconds: float, period_s: floa
             cid = sink.channel("/bench/tick", "teleop.Tick" if joints == 1 else
                                f"teleop.Tick{joints}", tick_fields(joints))
             time.sleep(0.05)                    # the writer thread named and waiting
-            before, t_before = thread_cpu_s(), time.perf_counter()
+            tid = _writer_tid()
+            cpu0 = thread_cpu_ns(tid) if tid is not None else None
+            t0 = time.perf_counter_ns()
             written0 = sink.written
-            n = max(1, int(seconds / period_s))
-            deadline = time.perf_counter_ns()
+            n = max(1, round(seconds / period_s))
             step = int(period_s * 1e9)
+            end = t0 + n * step
+            deadline = t0
             work_ns = int(tick_us * 1e3)
-            backlog = 0
+            backlog = put = 0
             clock = _Clock(deadline, step)
             if work_ns:
                 sink.gate(clock)                # stops at the deadlines, as a side's does
-            for i in range(n):
+            while put < n and time.perf_counter_ns() < end:
                 if work_ns:
                     _work(time.perf_counter_ns() + work_ns, objs)
-                sink.put(cid, i, records[i % len(records)])
+                sink.put(cid, put, records[put % len(records)])
+                put += 1
                 deadline += step
                 clock.next_ns = deadline
                 backlog = max(backlog, sink.pending)
                 left = deadline - time.perf_counter_ns()
                 if left > 0:
                     time.sleep(left * 1e-9)
-            drained = time.perf_counter() + DRAIN_WAIT_S      # what is queued, written
-            while sink.pending and time.perf_counter() < drained:
-                time.sleep(mcaplog.DRAIN_PERIOD_S)
-            time.sleep(mcaplog.DRAIN_PERIOD_S)                # its last write ended
-            after, t_after = thread_cpu_s(), time.perf_counter()
+            # the figures of the paced time only: what is written after the loop, at once,
+            # is not paced
+            t1 = time.perf_counter_ns()
+            cpu1 = thread_cpu_ns(tid) if tid is not None else None
             written = sink.written - written0
+            drained = time.perf_counter() + DRAIN_WAIT_S      # everything put, written
+            while sink.written - written0 + sink.dropped < put and time.perf_counter() < drained:
+                time.sleep(mcaplog.DRAIN_PERIOD_S)
+            total = sink.written - written0
         finally:
             sink.close()
-    wall = t_after - t_before
-    writer = by_name(before, after, wall).get("mcap-writer", math.nan)
-    return {"seconds": wall, "records": written, "dropped": sink.dropped, "tick_us": tick_us,
-            "max_pending": backlog, "ungated": sink.ungated,
-            "writer_cpu": writer,
-            "writer_us_per_record": writer * wall / written * 1e6 if written else math.nan}
+    wall = (t1 - t0) * 1e-9
+    cpu = (cpu1 - cpu0) * 1e-9 if cpu0 is not None and cpu1 is not None else math.nan
+    return {"seconds": wall, "put": put, "written_while_paced": written, "written": total,
+            "dropped": sink.dropped, "tick_us": tick_us, "max_pending": backlog,
+            "ungated": sink.ungated, "writer_cpu": cpu / wall,
+            "writer_us_per_record": cpu / written * 1e6 if written else math.nan}
 
 
 def run(args: argparse.Namespace) -> int:
+    period_us = args.period_s * 1e6
     for name, v, ok in (("--records", args.records, args.records >= 1),
                         ("--seconds", args.seconds, 0 < args.seconds <= 600),
                         ("--period-s", args.period_s, 1e-5 <= args.period_s <= 1.0),
-                        ("--tick-us", args.tick_us, 0 <= args.tick_us < args.period_s * 1e6)):
+                        ("--tick-us", args.tick_us, 0 <= args.tick_us < period_us)):
         if not ok:
-            raise ConfigError(f"{name} {v!r}: out of range (--records ≥ 1, 0 < --seconds ≤ 600, "
-                              f"1e-5 ≤ --period-s ≤ 1, 0 ≤ --tick-us < the period)")
+            raise ConfigError(f"{name} {v!r}: out of range (--records ≥ 1, "
+                              f"0 < --seconds ≤ 600, 1e-5 ≤ --period-s ≤ 1, "
+                              f"0 ≤ --tick-us < the period)")
     records, topic, joints = tick_records(args.log, args.records)
     if not records:
         raise LogError(f"{args.log!r}: {topic} holds no records")
@@ -227,8 +267,9 @@ def run(args: argparse.Namespace) -> int:
                  f"{beside['writer_us_per_record']:.1f}", ""])
     print(table(rows, ["part (hot: best of 3; paced: zstd)", "µs / record", "log B / record"]))
     for label, p in (("paced", alone), ("beside the loop", beside)):
-        print(f"{label}: {p['records']} records in {p['seconds']:.1f} s, writer thread "
-              f"{p['writer_cpu']:.3f} of a core, at most {p['max_pending']} waiting, "
+        print(f"{label}: {p['put']} records put in {p['seconds']:.1f} s, "
+              f"{p['written_while_paced']} written meanwhile, writer thread "
+              f"{p['writer_cpu']:.3f} of a core; at most {p['max_pending']} waiting, "
               f"{p['ungated']} written past the shut gate, {p['dropped']} dropped")
     return 0
 

@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 
+from common.errors import LogError
 from common.log import mcaplog
 from common.log.mcaplog import McapSink
 from common.runtime.records import JOINT_FIELDS, TickRecord, tick_fields
@@ -63,7 +64,9 @@ def test_bench_log_reports_each_compression_and_the_writer_it_fed(tmp_path):
     assert hot["file_bytes_zstd"] < hot["file_bytes_lz4"] < hot["file_bytes_none"]
     assert hot["file_bytes_none"] > hot["json_bytes"]        # the records plus MCAP's framing
     for part in ("paced", "beside_loop"):
-        assert d[part]["records"] == 200 and d[part]["dropped"] == 0   # every one written
+        p = d[part]
+        assert p["put"] == p["written"] and p["dropped"] == 0   # every record put, written
+        assert 0 < p["written_while_paced"] <= p["put"] <= 200
     assert d["beside_loop"]["tick_us"] == 100.0
 
 
@@ -72,10 +75,15 @@ def test_bench_log_refuses_a_missing_log_a_log_without_ticks_and_bad_options(tmp
     with McapSink(other, threaded=False) as sink:
         sink.put(sink.channel("/x", "X", {"a": "number"}), 1, {"a": 1.0})
     tick = _log(tmp_path / "t.mcap", 10)
+    foreign = tmp_path / "f.mcap"                       # a /slave/tick of strings
+    with McapSink(foreign, threaded=False) as sink:
+        sink.put(sink.channel("/slave/tick", "X", {"x1": "string"}), 1, {"x1": "left"})
     for args, says in (([str(tmp_path / "none.mcap")], "cannot open MCAP log"),
                        ([str(other)], "has no tick records"),
                        ([str(tick), "--seconds", "0"], "--seconds 0.0"),
-                       ([str(tick), "--tick-us", "2000"], "--tick-us 2000.0")):
+                       ([str(tick), "--tick-us", "2000"], "--tick-us 2000.0"),
+                       ([str(foreign)], "is not a tick record"),
+                       ([str(tmp_path)], "cannot open MCAP log")):
         out = subprocess.run([sys.executable, "-m", "common.cli.main", "bench", "log", *args],
                              capture_output=True, text=True, timeout=60)
         assert out.returncode == 2, (args, out.stderr)
@@ -84,12 +92,13 @@ def test_bench_log_refuses_a_missing_log_a_log_without_ticks_and_bad_options(tmp
 
 
 class _Shut:
-    """A loop always inside its tick (its deadline just past), as the gate sees it."""
-    period_ns = 1_000_000
+    """A loop always inside its tick, as the gate sees it: its deadline just past, and a
+    period so long that no delay of the writer's thread makes it look stopped."""
+    period_ns = 10**15
 
     @property
     def next_ns(self):
-        return time.perf_counter_ns() - 100_000
+        return time.perf_counter_ns() - 1
 
 
 def test_a_writer_held_back_by_ticks_that_leave_no_gap_writes_past_the_gate_and_drops_nothing(
@@ -105,11 +114,20 @@ def test_a_writer_held_back_by_ticks_that_leave_no_gap_writes_past_the_gate_and_
     for i in range(60, 400):
         sink.put(cid, i + 1, {"i": i})
     deadline = time.monotonic() + 10.0
-    while sink.pending >= 100 and time.monotonic() < deadline:
+    while sink.written < 301 and time.monotonic() < deadline:
         time.sleep(0.01)
     time.sleep(0.05)
     # written down to just below the backlog, past a gate that never opened
     assert sink.pending == 99 and sink.written == 301 == sink.ungated
+    # and flushed on time meanwhile: on disk, readable, before the sink is closed
+    on_disk = 0
+    while on_disk < 301 and time.monotonic() < deadline:
+        time.sleep(0.02)
+        try:
+            on_disk = len(mcaplog.read_log(tmp_path / "b.mcap").messages.get("/t", []))
+        except LogError:                # nothing flushed yet: not a readable log so far
+            pass
+    assert on_disk == 301
     sink.close()                                        # the rest at close
     assert [m["i"] for _, m in mcaplog.read_log(tmp_path / "b.mcap").messages["/t"]] == \
         list(range(400))
@@ -118,6 +136,7 @@ def test_a_writer_held_back_by_ticks_that_leave_no_gap_writes_past_the_gate_and_
 
 def test_a_small_queue_is_written_past_the_gate_before_it_fills(tmp_path):
     sink = McapSink(tmp_path / "s.mcap", queue_size=200)       # half of it: 100 < GATE_BACKLOG
+    assert sink._backlog() == 100
     cid = sink.channel("/t", "T", {"i": "integer"})
     sink.gate(_Shut())
     for i in range(150):

@@ -95,7 +95,7 @@ def test_a_gated_writer_loses_nothing_and_writes_once_the_loop_stops(tmp_path):
     held = _Clock(0)                    # a loop whose last deadline is long past
 
     class Near:                         # a loop always just before its deadline
-        period_ns = 1_000_000
+        period_ns = 10**15              # so long that no delay of the writer's makes it stopped
 
         @property
         def next_ns(self):          # always inside the guard before the deadline
@@ -119,7 +119,7 @@ def test_a_gated_writer_drains_everything_at_close(tmp_path):
     import time
 
     class Near:
-        period_ns = 1_000_000
+        period_ns = 10**15
 
         @property
         def next_ns(self):

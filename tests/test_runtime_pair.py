@@ -38,7 +38,10 @@ def test_injected_10ms_delay_is_measured_and_matches_the_delayed_simulation(tmp_
     d, tried, out = demo_matching(tmp_path, "estimator.kind=asmado", "link.delay_ms=10")
     ow, dt = d["link"]["one_way_delay_ms"], 0.001
     for role, direction in (("slave", "m2s"), ("master", "s2m")):
-        link = json.loads((out / f"{role}-summary.json").read_text())["link"]
+        summary = json.loads((out / f"{role}-summary.json").read_text())
+        link = summary["link"]
+        # the whole log kept; how much of it the writer wrote past its gate, said
+        assert summary["log_dropped"] == 0 and summary["log_ungated"] >= 0, summary
         # each message's delay at delivery is its arrival's plus exactly the injected 10 ms,
         # whatever the host added before it arrived
         held = link["one_way_ms"]["p50"] - link["arrival_ms"]["p50"]

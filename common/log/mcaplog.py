@@ -3,7 +3,8 @@
 `McapSink` owns an `mcap.writer.Writer` on its own thread, fed by a bounded queue: the control
 loop only does a non-blocking `put`, never waits on disk; when the queue is full a message is
 dropped and counted. Chunks are closed (``Writer.flush``) every `flush_interval_s`, so a SIGKILL
-loses at most that much, and what is on disk stays readable by a streaming reader
+loses at most that much and what is still queued (a few tens of messages; up to GATE_BACKLOG from
+a gated writer that fell behind), and what is on disk stays readable by a streaming reader
 (`read_log`). Messages are JSON with a JSON Schema per channel, which Foxglove can plot.
 
 A field with no value (a NaN: no remote sample yet, no simulated truth on real motors) is left
@@ -226,9 +227,9 @@ class McapSink:
         the loop has asked for the next; a loop that stopped ticking no longer gates it.
         A loop whose ticks leave too short a gap for a message (an arm's long ticks on a slow
         host) would hold the writer back for good and the queue would fill and drop: once
-        GATE_BACKLOG messages (or half the queue) wait, the writer writes through a shut gate
-        (counted in `ungated`) until fewer do. The loop may then wait for the GIL at a deadline; the log
-        is kept."""
+        `_backlog()` messages wait, the writer writes through a shut gate (counted in
+        `ungated`), and flushes on time, until fewer do. The loop may then wait for the GIL at
+        a deadline; the log is kept."""
         self._clock = clock
 
     def _may_write(self) -> bool:
@@ -239,11 +240,21 @@ class McapSink:
         left = c.next_ns - time.perf_counter_ns()
         return left > GATE_GUARD * period + GATE_GUARD_NS or left < -period
 
+    def _backlog(self) -> int:
+        """Messages waiting from which a gated writer writes through a shut gate: GATE_BACKLOG,
+        or half the queue if that is less."""
+        return max(1, min(GATE_BACKLOG, self._max // 2))
+
+    def _flush(self) -> None:
+        with self._lock:
+            self._w.flush()
+            self._f.flush()
+
     def _drain_once(self, gated: bool = False) -> None:
         q = self._q
         while q:
             if gated and not self._may_write():
-                if len(q) < min(GATE_BACKLOG, self._max // 2):
+                if len(q) < self._backlog():
                     return
                 self.ungated += 1
             item = q.popleft()
@@ -261,15 +272,19 @@ class McapSink:
             self._drain_once(gated=not stopping)
             if stopping:
                 break
+            now = time.monotonic()
             if self._q:
-                # stopped by the gate: resume just after the loop's next deadline
+                # stopped by the gate: resume just after the loop's next deadline. Behind by a
+                # backlog the writer writes through the gate anyway, and keeps the flushes on
+                # time (what a crash can lose: the queue, and what came since the last flush)
+                behind = len(self._q) >= self._backlog() - 1
+                if behind and now - last_flush >= self.flush_interval_s:
+                    self._flush()
+                    last_flush = now
                 time.sleep(GATE_RETRY_S)
                 continue
-            now = time.monotonic()
             if now - last_flush >= self.flush_interval_s:
-                with self._lock:
-                    self._w.flush()
-                    self._f.flush()
+                self._flush()
                 last_flush = now
             time.sleep(DRAIN_PERIOD_S)
 
@@ -302,9 +317,9 @@ GATE_GUARD_NS = 50_000    # ... plus this (about one message's encoding and a GI
 # eight-joint tick, and the 20-s eight-joint demo missed 3-44 deadlines a side (mean 19 on the
 # master over ten runs); every 0.8 ms, 0-19 (mean 7.6 over eight; docs/arm.md)
 GATE_RETRY_S = 0.0008
-# gated: this many messages waiting and the writer writes through a shut gate (about a second of
-# tick records at 1 kHz; the queue holds `queue_size`, 20 000 by default)
-GATE_BACKLOG = 1000
+# gated: this many messages waiting (or half the queue) and the writer writes through a shut gate:
+# a quarter of a second of tick records at 1 kHz, where a writer that keeps up holds 20-30
+GATE_BACKLOG = 250
 
 
 @dataclass

@@ -45,6 +45,17 @@ def thread_cpu_s(pid: int | str = "self") -> dict[int, tuple[str, float]]:
     return out
 
 
+def thread_cpu_ns(tid: int, pid: int | str = "self") -> int | None:
+    """One thread's CPU time in ns from /proc/<pid>/task/<tid>/schedstat (its first field), to
+    the nanosecond where /proc/.../stat counts clock ticks (10 ms); None where the kernel has no
+    schedstat or the thread is gone."""
+    try:
+        with open(f"/proc/{pid}/task/{tid}/schedstat", "rb") as f:
+            return int(f.read().split()[0])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
 def by_name(before: dict[int, tuple[str, float]], after: dict[int, tuple[str, float]],
             seconds: float) -> dict[str, float]:
     """Fractions of a core per thread name between two `thread_cpu_s` readings `seconds` apart
