@@ -159,10 +159,12 @@ def hot(records: list[TickRecord]) -> dict[str, Any]:
 
 
 class _Clock:
-    """What `McapSink.gate` reads of a loop's pacer: its coming deadline and its period."""
+    """What `McapSink.gate` reads of a loop's pacer: its coming deadline, its period and how
+    long its last tick took."""
 
-    def __init__(self, next_ns: int, period_ns: int):
+    def __init__(self, next_ns: int, period_ns: int, last_compute_ns: int):
         self.next_ns, self.period_ns = next_ns, period_ns
+        self.last_compute_ns = last_compute_ns
 
 
 def _work(until_ns: int, objs: list[dict[str, float]]) -> None:
@@ -201,7 +203,7 @@ def paced(records: list[TickRecord], joints: int, seconds: float, period_s: floa
             deadline = t0
             work_ns = int(tick_us * 1e3)
             backlog = put = 0
-            clock = _Clock(deadline, step)
+            clock = _Clock(deadline, step, work_ns)
             if work_ns:
                 sink.gate(clock)                # stops at the deadlines, as a side's does
             while put < n and time.perf_counter_ns() < end:

@@ -101,48 +101,88 @@ class _Shut:
         return time.perf_counter_ns() - 1
 
 
-def test_a_writer_held_back_by_ticks_that_leave_no_gap_writes_past_the_gate_and_drops_nothing(
-        tmp_path, monkeypatch):
+class _ShortGap:
+    """A loop always 1 ms before its deadline, with a 10-ms period: inside the gate's usual
+    guard (0.2 period + 50 µs), outside the GATE_GUARD_NS a writer that is behind keeps."""
+    period_ns = 10_000_000
+
+    @property
+    def next_ns(self):
+        return time.perf_counter_ns() + 1_000_000
+
+
+def _wait_written(sink, n: int) -> None:
+    deadline = time.monotonic() + 10.0
+    while sink.written < n and time.monotonic() < deadline:
+        time.sleep(0.01)
+    time.sleep(0.05)
+
+
+def test_a_writer_behind_uses_the_gap_up_to_the_deadline_and_never_the_tick(tmp_path,
+                                                                              monkeypatch):
     monkeypatch.setattr(mcaplog, "GATE_BACKLOG", 100)
-    sink = McapSink(tmp_path / "b.mcap", flush_interval_s=0.05, queue_size=20000)
+    sink = McapSink(tmp_path / "g.mcap", queue_size=20000)
+    assert (sink._backlog(), sink._through()) == (100, 10000)
     cid = sink.channel("/t", "T", {"i": "integer"})
-    sink.gate(_Shut())
+    sink.gate(_ShortGap())
     for i in range(60):
         sink.put(cid, i + 1, {"i": i})
     time.sleep(0.1)
-    assert sink.written == 0 and sink.ungated == 0      # below the backlog: held back
+    assert sink.written == 0                            # not behind: the usual guard holds
     for i in range(60, 400):
         sink.put(cid, i + 1, {"i": i})
-    deadline = time.monotonic() + 10.0
-    while sink.written < 301 and time.monotonic() < deadline:
-        time.sleep(0.01)
-    time.sleep(0.05)
-    # written down to just below the backlog, past a gate that never opened
-    assert sink.pending == 99 and sink.written == 301 == sink.ungated
+    _wait_written(sink, 301)
+    # behind, it wrote in the gap down to just below the backlog, none through a shut gate
+    assert sink.pending == 99 and sink.written == 301 and sink.ungated == 0
+    sink.close()
+    assert len(mcaplog.read_log(tmp_path / "g.mcap").messages["/t"]) == 400
+
+
+def test_a_writer_held_back_by_ticks_that_leave_no_gap_writes_past_the_gate_and_drops_nothing(
+        tmp_path, monkeypatch):
+    monkeypatch.setattr(mcaplog, "GATE_BACKLOG", 100)
+    sink = McapSink(tmp_path / "b.mcap", flush_interval_s=0.05, queue_size=400)
+    assert (sink._backlog(), sink._through()) == (100, 200)
+    cid = sink.channel("/t", "T", {"i": "integer"})
+    sink.gate(_Shut())
+    for i in range(150):
+        sink.put(cid, i + 1, {"i": i})
+    time.sleep(0.1)
+    assert sink.written == 0 and sink.ungated == 0      # behind, but no gap: held back
+    for i in range(150, 399):
+        sink.put(cid, i + 1, {"i": i})
+    _wait_written(sink, 200)
+    # written down to just below half the queue, through a gate that never opened
+    assert sink.pending == 199 and sink.written == 200 == sink.ungated
     # and flushed on time meanwhile: on disk, readable, before the sink is closed
+    deadline = time.monotonic() + 10.0
     on_disk = 0
-    while on_disk < 301 and time.monotonic() < deadline:
+    while on_disk < 200 and time.monotonic() < deadline:
         time.sleep(0.02)
         try:
             on_disk = len(mcaplog.read_log(tmp_path / "b.mcap").messages.get("/t", []))
         except LogError:                # nothing flushed yet: not a readable log so far
             pass
-    assert on_disk == 301
+    assert on_disk == 200
     sink.close()                                        # the rest at close
     assert [m["i"] for _, m in mcaplog.read_log(tmp_path / "b.mcap").messages["/t"]] == \
-        list(range(400))
+        list(range(399))
     assert sink.dropped == 0
 
 
-def test_a_small_queue_is_written_past_the_gate_before_it_fills(tmp_path):
-    sink = McapSink(tmp_path / "s.mcap", queue_size=200)       # half of it: 100 < GATE_BACKLOG
-    assert sink._backlog() == 100
-    cid = sink.channel("/t", "T", {"i": "integer"})
-    sink.gate(_Shut())
-    for i in range(150):
-        sink.put(cid, i + 1, {"i": i})
-    deadline = time.monotonic() + 10.0
-    while sink.pending >= 100 and time.monotonic() < deadline:
-        time.sleep(0.01)
-    assert sink.pending < 100 and sink.ungated > 0 and sink.dropped == 0
+def test_behind_the_writer_looks_again_when_the_tick_is_expected_to_end(tmp_path):
+    class Loop:
+        period_ns = 100_000_000                         # 100 ms, its ticks 30 ms
+
+        def __init__(self, next_ns):
+            self.next_ns, self.last_compute_ns = next_ns, 30_000_000
+
+    sink = McapSink(tmp_path / "r.mcap", threaded=False)
+    loop = Loop(time.perf_counter_ns() + 10_000_000)    # 10 ms before its deadline
+    sink.gate(loop)
+    assert sink._retry_s(False) == mcaplog.GATE_RETRY_S
+    wait = sink._retry_s(True)                          # the deadline, then the tick
+    assert 0.040 - 0.005 <= wait <= 0.040 + mcaplog.GATE_MARGIN_NS * 1e-9
+    loop.next_ns = time.perf_counter_ns() - 50_000_000  # a tick longer than the last
+    assert sink._retry_s(True) == mcaplog.GATE_LATE_S
     sink.close()

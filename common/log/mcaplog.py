@@ -3,8 +3,8 @@
 `McapSink` owns an `mcap.writer.Writer` on its own thread, fed by a bounded queue: the control
 loop only does a non-blocking `put`, never waits on disk; when the queue is full a message is
 dropped and counted. Chunks are closed (``Writer.flush``) every `flush_interval_s`, so a SIGKILL
-loses at most that much and what is still queued (a few tens of messages; up to GATE_BACKLOG from
-a gated writer that fell behind), and what is on disk stays readable by a streaming reader
+loses at most that much and what is still queued (a few tens of messages; GATE_BACKLOG or more
+from a gated writer that fell behind), and what is on disk stays readable by a streaming reader
 (`read_log`). Messages are JSON with a JSON Schema per channel, which Foxglove can plot.
 
 A field with no value (a NaN: no remote sample yet, no simulated truth on real motors) is left
@@ -159,6 +159,7 @@ class McapSink:
         self._closed = False
         self._clock: Any = None
         self.ungated = 0                    # messages written past a shut gate (backlog)
+        self._write_ns = 0.0                # a message's write time, smoothed
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
         if threaded:
@@ -215,9 +216,18 @@ class McapSink:
                                    media_type=media_type, data=data)
 
     def _write(self, cid: int, t: int, record: dict) -> None:
+        t0 = time.perf_counter_ns()
         with self._lock:
             self._w.add_message(channel_id=cid, log_time=t, publish_time=t, data=_encode(record))
         self.written += 1
+        # what a message takes to write, smoothed: the gap a writer that is behind needs. A
+        # chunk's close (milliseconds, now and then) counts as at most 4 messages, so that it
+        # does not shut every gap for a while
+        took, est = float(time.perf_counter_ns() - t0), self._write_ns
+        if est:
+            self._write_ns = est + (min(took, 4.0 * est) - est) * WRITE_SMOOTHING
+        else:
+            self._write_ns = took
 
     def gate(self, clock: Any) -> None:
         """Write only between a loop's ticks: `clock` has the loop's coming deadline `next_ns`
@@ -226,24 +236,44 @@ class McapSink:
         stops `GATE_GUARD` of a period (plus GATE_GUARD_NS) before each deadline and resumes once
         the loop has asked for the next; a loop that stopped ticking no longer gates it.
         A loop whose ticks leave too short a gap for a message (an arm's long ticks on a slow
-        host) would hold the writer back for good and the queue would fill and drop: once
-        `_backlog()` messages wait, the writer writes through a shut gate (counted in
-        `ungated`), and flushes on time, until fewer do. The loop may then wait for the GIL at
+        host) would hold the writer back for good and the queue would fill and drop. So, once
+        `_backlog()` messages wait, the writer may write in any gap a message fits in, up to
+        GATE_GUARD_NS before a deadline (never in a tick), looks again just after the tick is expected to end
+        (`last_compute_ns` of a `Pacer`) and flushes on time; once `_through()` wait, it writes
+        through the shut gate too (counted in `ungated`). The loop may then wait for the GIL at
         a deadline; the log is kept."""
         self._clock = clock
 
-    def _may_write(self) -> bool:
+    def _may_write(self, behind: bool = False) -> bool:
         c = self._clock
         if c is None:
             return True
         period = c.period_ns
         left = c.next_ns - time.perf_counter_ns()
-        return left > GATE_GUARD * period + GATE_GUARD_NS or left < -period
+        # behind: any gap that a message fits in, with GATE_GUARD_NS to spare
+        guard = (GATE_GUARD_NS + self._write_ns if behind
+                 else GATE_GUARD * period + GATE_GUARD_NS)
+        return left > guard or left < -period
 
     def _backlog(self) -> int:
-        """Messages waiting from which a gated writer writes through a shut gate: GATE_BACKLOG,
-        or half the queue if that is less."""
-        return max(1, min(GATE_BACKLOG, self._max // 2))
+        """Messages waiting from which a gated writer is behind: it writes in any gap a message
+        fits in (its smoothed write time), up to GATE_GUARD_NS before a deadline. GATE_BACKLOG, or a quarter of the queue if that is less."""
+        return max(1, min(GATE_BACKLOG, self._max // 4))
+
+    def _through(self) -> int:
+        """Messages waiting from which it writes through a shut gate: half the queue."""
+        return max(self._backlog() + 1, self._max // 2)
+
+    def _retry_s(self, behind: bool) -> float:
+        """How long a writer stopped by the gate sleeps: GATE_RETRY_S; behind, until the tick
+        at the coming (or running) deadline is expected to end, if the clock says how long its
+        last tick took, else GATE_LATE_S."""
+        c = self._clock
+        last = getattr(c, "last_compute_ns", None) if behind else None
+        if last is None:
+            return GATE_RETRY_S
+        wait = c.next_ns + last + GATE_MARGIN_NS - time.perf_counter_ns()
+        return wait * 1e-9 if wait > GATE_LATE_S * 1e9 else GATE_LATE_S
 
     def _flush(self) -> None:
         with self._lock:
@@ -253,10 +283,12 @@ class McapSink:
     def _drain_once(self, gated: bool = False) -> None:
         q = self._q
         while q:
-            if gated and not self._may_write():
-                if len(q) < self._backlog():
-                    return
-                self.ungated += 1
+            if gated:
+                n = len(q)
+                if not self._may_write(n >= self._backlog()):
+                    if n < self._through():
+                        return
+                    self.ungated += 1
             item = q.popleft()
             if item[0] == "meta":
                 with self._lock:
@@ -275,13 +307,15 @@ class McapSink:
             now = time.monotonic()
             if self._q:
                 # stopped by the gate: resume just after the loop's next deadline. Behind by a
-                # backlog the writer writes through the gate anyway, and keeps the flushes on
-                # time (what a crash can lose: the queue, and what came since the last flush)
-                behind = len(self._q) >= self._backlog() - 1
-                if behind and now - last_flush >= self.flush_interval_s:
+                # backlog it keeps the flushes on time too (what a crash can lose: the queue,
+                # and what came since the last flush), in a gap or past half the queue
+                n = len(self._q)
+                behind = n >= self._backlog() - 1
+                if (behind and now - last_flush >= self.flush_interval_s
+                        and (self._may_write(True) or n >= self._through() - 1)):
                     self._flush()
                     last_flush = now
-                time.sleep(GATE_RETRY_S)
+                time.sleep(self._retry_s(behind))
                 continue
             if now - last_flush >= self.flush_interval_s:
                 self._flush()
@@ -317,9 +351,12 @@ GATE_GUARD_NS = 50_000    # ... plus this (about one message's encoding and a GI
 # eight-joint tick, and the 20-s eight-joint demo missed 3-44 deadlines a side (mean 19 on the
 # master over ten runs); every 0.8 ms, 0-19 (mean 7.6 over eight; docs/arm.md)
 GATE_RETRY_S = 0.0008
-# gated: this many messages waiting (or half the queue) and the writer writes through a shut gate:
-# a quarter of a second of tick records at 1 kHz, where a writer that keeps up holds 20-30
+# gated: this many messages waiting (or a quarter of the queue) and the writer is behind: a
+# quarter of a second of tick records at 1 kHz, where a writer that keeps up holds 20-30
 GATE_BACKLOG = 250
+WRITE_SMOOTHING = 1 / 16  # a message's write time, smoothed over about this many's inverse
+GATE_MARGIN_NS = 30_000   # behind: look this long after the tick is expected to have ended ...
+GATE_LATE_S = 0.0001      # ... or, in a tick longer than the last, this soon again
 
 
 @dataclass

@@ -65,6 +65,7 @@ class Pacer:
         self.period_jitter = Histogram()     # |actual period − nominal|, µs
         self.lateness = Histogram()          # tick start − deadline, µs
         self.compute = Histogram()           # tick start → end of work, µs
+        self.last_compute_ns = 0             # the last tick's (the log writer's gate reads it)
         self._work_start = 0
 
     def start(self) -> int:
@@ -89,7 +90,9 @@ class Pacer:
         start time (ns)."""
         now = time.perf_counter_ns()
         if self._work_start:
-            self.compute.add((now - self._work_start) // 1000)
+            work = now - self._work_start
+            self.last_compute_ns = work
+            self.compute.add(work // 1000)
         self.next_ns += self.period_ns
         if now > self.next_ns + self.period_ns:
             # a whole period late: count it and re-anchor instead of bursting to catch up
