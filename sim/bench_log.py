@@ -9,7 +9,7 @@ value NaN, an arm's per-joint fields numpy arrays) and timed through the writer'
   `Writer.add_message` with each chunk compression (zstd, what a side writes; lz4; none), with the
   log's bytes per record for each;
 - **paced**: a real `McapSink` (its writer thread, as a side runs it) fed one record every
-  `--period-s` from this thread, which sleeps between them as a loop does, for `--seconds`; the
+  `--period-s` from this thread, paced by a loop's own `Pacer`, for `--seconds`; the
   writer thread's CPU over that time (/proc's schedstat, in ns) per record it wrote in it
   (what is still queued when the loop ends is written at once, unpaced, and counted apart).
   Twice: alone, and beside a loop that spends `--tick-us` of Python work each period before
@@ -40,6 +40,7 @@ from common.cli.helpers import print_json, table
 from common.errors import ConfigError, LogError
 from common.log import mcaplog
 from common.runtime.cpu import thread_cpu_ns, thread_cpu_s
+from common.runtime.pacer import Pacer
 from common.runtime.records import JOINT_FIELDS, TickRecord, tick_fields
 
 COMPRESSIONS = ("zstd", "lz4", "none")
@@ -158,15 +159,6 @@ def hot(records: list[TickRecord]) -> dict[str, Any]:
     return out
 
 
-class _Clock:
-    """What `McapSink.gate` reads of a loop's pacer: its coming deadline, its period and how
-    long its last tick took."""
-
-    def __init__(self, next_ns: int, period_ns: int, last_compute_ns: int):
-        self.next_ns, self.period_ns = next_ns, period_ns
-        self.last_compute_ns = last_compute_ns
-
-
 def _work(until_ns: int, objs: list[dict[str, float]]) -> None:
     """Python work until `until_ns`: a walk over `objs` (a loop's state, through the caches)."""
     pc = time.perf_counter_ns
@@ -195,28 +187,23 @@ def paced(records: list[TickRecord], joints: int, seconds: float, period_s: floa
             time.sleep(0.05)                    # the writer thread named and waiting
             tid = _writer_tid()
             cpu0 = thread_cpu_ns(tid) if tid is not None else None
-            t0 = time.perf_counter_ns()
             written0 = sink.written
             n = max(1, round(seconds / period_s))
-            step = int(period_s * 1e9)
-            end = t0 + n * step
-            deadline = t0
             work_ns = int(tick_us * 1e3)
             backlog = put = 0
-            clock = _Clock(deadline, step, work_ns)
+            pacer = Pacer(period_s)             # the loop's own: deadlines, its ticks' length
             if work_ns:
-                sink.gate(clock)                # stops at the deadlines, as a side's does
-            while put < n and time.perf_counter_ns() < end:
+                sink.gate(pacer)                # stops at the deadlines, as a side's does
+            t0 = pacer.start()
+            end = t0 + n * pacer.period_ns
+            while put < n:
+                if pacer.wait() >= end:
+                    break
                 if work_ns:
                     _work(time.perf_counter_ns() + work_ns, objs)
                 sink.put(cid, put, records[put % len(records)])
                 put += 1
-                deadline += step
-                clock.next_ns = deadline
                 backlog = max(backlog, sink.pending)
-                left = deadline - time.perf_counter_ns()
-                if left > 0:
-                    time.sleep(left * 1e-9)
             # the figures of the paced time only: what is written after the loop, at once,
             # is not paced
             t1 = time.perf_counter_ns()

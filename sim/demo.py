@@ -355,7 +355,7 @@ def summarize(cfg: Config, pair: dict, out: Path, can: str | None = None) -> dic
     at_link = done["at_link"]
     lm = at_link["joints"][0] if "joints" in at_link else None
     result["in_process_measured_link"] = lm
-    result["ratio_measured_link"] = {m: _ratio(two.get(m), (lm or {}).get(m)) for m in ARM_METRICS}
+    result["ratio_measured_link"] = _ratios(two, lm)
     if "error" in at_link:
         result["measured_link_error"] = at_link["error"]
     return result
@@ -467,6 +467,12 @@ ARM_METRICS = ("max_sync_error_deg", "rms_sync_error_deg", "rms_resultant_force"
                "force_estimation_error_rms", "chattering_hf_rms")
 
 
+def _ratios(two: dict, sim: dict | None) -> dict:
+    """Each of `ARM_METRICS` of the two processes over the simulator's (None where either has
+    none, or there is no simulator run)."""
+    return {m: _ratio(two.get(m), (sim or {}).get(m)) for m in ARM_METRICS}
+
+
 def _ratio(a: float, b: float) -> float | None:
     return a / b if isinstance(a, (int, float)) and isinstance(b, (int, float)) and b else None
 
@@ -496,10 +502,9 @@ def summarize_arm(cfg: Config, pair: dict, out: Path, how: str = "over Zenoh") -
     for k, (pm, sm, lm) in enumerate(zip(per, done["in_process"], lms)):
         two = {m: v for m, v in pm["metrics"].items() if m != "one_way_delay_ms"}
         joints.append({"joint": k, "two_process": two, "in_process": sm,
-                       "ratio": {m: _ratio(two.get(m), sm.get(m)) for m in ARM_METRICS},
+                       "ratio": _ratios(two, sm),
                        "in_process_measured_link": lm,
-                       "ratio_measured_link": {m: _ratio(two.get(m), (lm or {}).get(m))
-                                               for m in ARM_METRICS},
+                       "ratio_measured_link": _ratios(two, lm),
                        "max_sync_error_at": _stalls_at_peak(missed_at, pm["traces"]),
                        "stable": bool(two.get("stable")) and bool(sm.get("stable"))})
     plot = plot_joints([pm["traces"] for pm in per], out / "demo-joints.png",

@@ -111,6 +111,11 @@ class _ShortGap:
         return time.perf_counter_ns() + 1_000_000
 
 
+def _put(sink, cid: int, ids) -> None:
+    for i in ids:
+        sink.put(cid, i + 1, {"i": i})
+
+
 def _wait_written(sink, n: int) -> None:
     deadline = time.monotonic() + 10.0
     while sink.written < n and time.monotonic() < deadline:
@@ -125,12 +130,10 @@ def test_a_writer_behind_uses_the_gap_up_to_the_deadline_and_never_the_tick(tmp_
     assert (sink._backlog(), sink._through()) == (100, 10000)
     cid = sink.channel("/t", "T", {"i": "integer"})
     sink.gate(_ShortGap())
-    for i in range(60):
-        sink.put(cid, i + 1, {"i": i})
+    _put(sink, cid, range(60))
     time.sleep(0.1)
     assert sink.written == 0                            # not behind: the usual guard holds
-    for i in range(60, 400):
-        sink.put(cid, i + 1, {"i": i})
+    _put(sink, cid, range(60, 400))
     _wait_written(sink, 301)
     # behind, it wrote in the gap down to just below the backlog, none through a shut gate
     assert sink.pending == 99 and sink.written == 301 and sink.ungated == 0
@@ -145,12 +148,10 @@ def test_a_writer_held_back_by_ticks_that_leave_no_gap_writes_past_the_gate_and_
     assert (sink._backlog(), sink._through()) == (100, 200)
     cid = sink.channel("/t", "T", {"i": "integer"})
     sink.gate(_Shut())
-    for i in range(150):
-        sink.put(cid, i + 1, {"i": i})
+    _put(sink, cid, range(150))
     time.sleep(0.1)
     assert sink.written == 0 and sink.ungated == 0      # behind, but no gap: held back
-    for i in range(150, 399):
-        sink.put(cid, i + 1, {"i": i})
+    _put(sink, cid, range(150, 399))
     _wait_written(sink, 200)
     # written down to just below half the queue, through a gate that never opened
     assert sink.pending == 199 and sink.written == 200 == sink.ungated

@@ -238,10 +238,10 @@ class McapSink:
         A loop whose ticks leave too short a gap for a message (an arm's long ticks on a slow
         host) would hold the writer back for good and the queue would fill and drop. So, once
         `_backlog()` messages wait, the writer may write in any gap a message fits in, up to
-        GATE_GUARD_NS before a deadline (never in a tick), looks again just after the tick is expected to end
-        (`last_compute_ns` of a `Pacer`) and flushes on time; once `_through()` wait, it writes
-        through the shut gate too (counted in `ungated`). The loop may then wait for the GIL at
-        a deadline; the log is kept."""
+        GATE_GUARD_NS before a deadline (never in a tick), looks again just after the tick is
+        expected to end (`last_compute_ns` of a `Pacer`) and flushes on time; once `_through()`
+        wait, it writes through the shut gate too (counted in `ungated`). The loop may then
+        wait for the GIL at a deadline; the log is kept."""
         self._clock = clock
 
     def _may_write(self, behind: bool = False) -> bool:
@@ -257,7 +257,8 @@ class McapSink:
 
     def _backlog(self) -> int:
         """Messages waiting from which a gated writer is behind: it writes in any gap a message
-        fits in (its smoothed write time), up to GATE_GUARD_NS before a deadline. GATE_BACKLOG, or a quarter of the queue if that is less."""
+        fits in (its smoothed write time), up to GATE_GUARD_NS before a deadline. GATE_BACKLOG,
+        or a quarter of the queue if that is less."""
         return max(1, min(GATE_BACKLOG, self._max // 4))
 
     def _through(self) -> int:
