@@ -12,33 +12,31 @@ sys.path.insert(0, str(ROOT))
 # (transport.auth: a side reachable beyond loopback does not start without one)
 os.environ.setdefault("TELEOP_LINK_KEY", secrets.token_hex(32))
 
-# What `make test` may run two at a time (pytest-xdist, a file per worker) and what it runs one
-# test at a time afterwards, alone on the machine's two cores.
-# Pure modules: no process, socket, bus, thread or clock in them: numbers in, numbers out.
-PURE_MODULES = frozenset({
-    "test_coupled_arm", "test_delay_modes", "test_docs", "test_estimate_floor", "test_estimators",
-    "test_mit_codec", "test_odrive_codec", "test_playout", "test_plot_motor_log",
-    "test_realtime_runs", "test_side", "test_sim", "test_wire"})
-# Real-time modules: a loop, a bus, a link or a drive against the clock, judged on what a stall of
-# the host can change (a deadline, a reply timeout, a sync error, a safe-mode time). A test of
-# another module that is one carries @pytest.mark.realtime itself; every other test (the pure
-# ones, and the commands, files and processes that are judged on their output alone) runs in
-# the parallel phase.
-REALTIME_MODULES = frozenset({
-    "test_can_arm", "test_can_arm_teleop", "test_can_check_bounds", "test_can_cli",
-    "test_can_driver", "test_can_teleop", "test_can_udp", "test_deploy", "test_deploy_pairs",
-    "test_emulation", "test_fault_pass_on", "test_handshake", "test_identify",
-    "test_link_security", "test_link_zenoh", "test_log_schema", "test_mcaplog", "test_netns",
-    "test_replay", "test_runtime_failures", "test_runtime_pair", "test_signals", "test_stop_hold",
-    "test_thread_priority"})
+# Each test module says what it is with a module-level `pytestmark` holding one of these phases:
+# - pure: no process, socket, bus, thread or clock in it: numbers in, numbers out;
+# - system: real processes, buses, links and files, judged on what a stall of the host cannot
+#   change (coupled, logged, replayed, refused, disabled, stopped, exit codes);
+# - realtime: a figure against a clock bound (a two-process run within 25 % of the simulator,
+#   deadlines, reply times); run by `make realtime` only.
+# A test of a pure or system module that compares against the clock carries
+# @pytest.mark.realtime itself. A module without a phase is refused at collection, so that a new
+# one cannot land in a phase by default.
+PHASES = ("pure", "system", "realtime")
+
+
+def _module_phases(module) -> set[str]:
+    marks = getattr(module, "pytestmark", [])
+    marks = marks if isinstance(marks, list) else [marks]
+    return {m.name for m in marks if getattr(m, "name", None) in PHASES}
 
 
 def pytest_collection_modifyitems(config, items):
-    for item in items:
-        if item.path.stem in PURE_MODULES:
-            item.add_marker(pytest.mark.pure)
-        elif item.path.stem in REALTIME_MODULES:
-            item.add_marker(pytest.mark.realtime)
+    refused = sorted({item.path.name for item in items
+                      if item.module is not None and len(_module_phases(item.module)) != 1})
+    if refused:
+        raise pytest.UsageError(
+            f"{', '.join(refused)}: a test module declares exactly one phase, "
+            f"`pytestmark = pytest.mark.<{'|'.join(PHASES)}>` (tests/conftest.py)")
 
 
 @pytest.fixture(scope="session")

@@ -22,6 +22,8 @@ from transport.wire import Decoder, Message, encode, session_id
 import realtime_runs as rr
 from conftest import teleop_cmd
 
+pytestmark = pytest.mark.system
+
 KEY = bytes(range(32))
 
 

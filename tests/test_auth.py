@@ -10,6 +10,8 @@ from common.packet import Packet
 from transport.auth import KEY_ENV, exposure, link_key, link_security, parse_key, write_key
 from transport.link import inproc_pair
 
+pytestmark = pytest.mark.system
+
 
 def z(*sets):
     return load_config(None, list(sets)).zenoh

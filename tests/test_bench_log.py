@@ -17,6 +17,9 @@ from common.log import mcaplog
 from common.log.mcaplog import McapSink
 from common.runtime.records import JOINT_FIELDS, TickRecord, tick_fields
 from sim import bench_log
+import pytest
+
+pytestmark = pytest.mark.system
 
 
 def _record(i: int, joints: int = 1) -> TickRecord:

@@ -25,7 +25,7 @@ from sim.can_motor import SimMitBus
 
 from conftest_can import can_cfg, drain, run_for
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = [pytest.mark.system, pytest.mark.timeout(60)]
 ROOT = Path(__file__).resolve().parents[1]
 MBIT = 1_000_000
 

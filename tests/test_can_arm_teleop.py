@@ -24,7 +24,7 @@ from sim.can_pair import ROLE_CONFIGS, kill_group, spawn
 from sim.demo import teleop_argv
 from transport.ports import free_port
 
-pytestmark = pytest.mark.timeout(150)
+pytestmark = [pytest.mark.system, pytest.mark.timeout(150)]
 
 JOINTS = 8
 DURATION_S = 5.0

@@ -17,7 +17,7 @@ from common.motors.driver import MitMotor, to_message
 from common.motors.frame import Frame
 from sim.can_motor import SimMitMotor, SimOdrive
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = [pytest.mark.system, pytest.mark.timeout(60)]
 
 LIGHT = ("can.sim_inertia_kg_m2=2e-4",)                 # an unloaded rotor, no friction
 HEAVY = ("can.sim_inertia_kg_m2=0.07", "can.sim_damping_nm_s_rad=0.05",

@@ -13,7 +13,7 @@ from common.cli.main import main
 from common.config import load_config
 from sim.can_motor import SimMitMotor, SimOdrive
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = [pytest.mark.system, pytest.mark.timeout(60)]
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
 
 

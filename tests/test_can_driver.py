@@ -21,7 +21,7 @@ from sim.can_motor import SimMitMotor, SimOdrive
 
 from conftest_can import can_cfg, drain, drive_until_fault, run_for
 
-pytestmark = pytest.mark.timeout(30)
+pytestmark = [pytest.mark.system, pytest.mark.timeout(30)]
 
 KINDS = [("mit", "dm-j4310", "0.6"), ("mit", "ak80-6", "0.6"), ("mit", "ak10-9", "0.6"),
          ("odrive", "dm-j4310", "0.6"), ("odrive", "dm-j4310", "0.5")]

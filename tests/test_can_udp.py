@@ -23,7 +23,7 @@ from common.motors.driver import MitMotor, OdriveMotor
 
 from conftest_can import can_cfg, drain, run_for
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = [pytest.mark.system, pytest.mark.timeout(60)]
 ROOT = Path(__file__).resolve().parents[1]
 
 

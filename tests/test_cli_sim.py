@@ -10,6 +10,8 @@ from conftest import teleop_cmd
 
 from sim.metrics import METRIC_NAMES
 
+pytestmark = pytest.mark.system
+
 
 def teleop(*args, timeout=300):
     r = subprocess.run([*teleop_cmd(), *args], capture_output=True, text=True, timeout=timeout)

@@ -8,6 +8,8 @@ from common.errors import ConfigError
 
 from conftest import teleop_cmd
 
+pytestmark = pytest.mark.system
+
 
 def test_defaults_are_table_ii():
     c = Config()

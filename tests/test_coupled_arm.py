@@ -11,6 +11,8 @@ from common.errors import ConfigError
 from sim.coupled_arm import ARM7_URDF, ArmState, CoupledArmPlant, arm_accel, arm_step
 from sim.arm_experiment import ARM7_HOME_DEG, ArmRun, run_arm
 
+pytestmark = pytest.mark.pure
+
 M_N = 0.0025
 
 

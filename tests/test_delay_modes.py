@@ -22,6 +22,8 @@ from common.errors import ConfigError
 from slave_side.role import SLAVE
 from sim.experiment import run, run_batch
 
+pytestmark = pytest.mark.pure
+
 SHORT = ["sim.duration_s=12"]
 METRICS = ("max_sync_error_deg", "rms_sync_error_deg", "chattering", "force_estimation_error_rms",
            "max_resultant_force")

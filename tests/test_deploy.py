@@ -28,7 +28,7 @@ MASTER_ADDR, ROUTER_ADDR = "192.0.2.10", "192.0.2.30"
 PORT = 7447
 DEFAULTS = ("master.toml", "slave.toml")
 
-pytestmark = pytest.mark.timeout(120)
+pytestmark = [pytest.mark.system, pytest.mark.timeout(120)]
 
 
 def substituted(src: Path, dst_dir: Path, addr: str, port: int) -> Path:

@@ -20,7 +20,7 @@ from sim.can_pair import kill_group
 
 from test_deploy import FAMILIES, motor_file
 
-pytestmark = pytest.mark.timeout(200)
+pytestmark = [pytest.mark.system, pytest.mark.timeout(200)]
 
 SHORT = ['operator.kind="script"', "operator.script=[[2.0, 0.0], [3.5, 5.0], [5.0, 5.0], [5.5, 0.0]]",
          "runtime.duration_s=6"]

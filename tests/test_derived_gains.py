@@ -19,6 +19,8 @@ from common.cli.main import main
 from common.config import Config, load_config, load_layers
 from common.control.derive import FORCE_KEYS, derived_keys, inertia_ratio
 
+pytestmark = pytest.mark.system
+
 DERIVE = ['gains.derive="identified"']
 KT, KP = 0.1, 180.0 / math.pi                       # the shipped scale: N·m per unit, deg per rad
 J_PAPER = 0.0025 * KT * KP                          # Table II's M_n = 0.0025 at the joint (kg·m²)

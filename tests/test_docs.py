@@ -16,6 +16,8 @@ import pytest
 
 from common.cli.main import COMMANDS
 
+pytestmark = pytest.mark.pure
+
 ROOT = Path(__file__).resolve().parents[1]
 README_MAX_LINES = 200
 

@@ -12,6 +12,8 @@ from link_support import no_leaks  # noqa: F401  (fixture)
 from transport.link import Received, inproc_pair, open_link, open_links
 from transport.wire import Message, encode, session_id
 
+pytestmark = pytest.mark.system
+
 MS = 1_000_000
 N = 10_000
 

@@ -10,6 +10,8 @@ import sim.experiment as ex
 from common.config import load_config
 from common.control.state_estimate import state_estimate_params
 from sim.estimate_floor import (force_fed_observer, kalman_gains, kalman_observer, main,
+
+pytestmark = pytest.mark.pure
                                 position_resolution_deg, study_rows)
 
 DT = 0.001

@@ -13,6 +13,8 @@ from master_side.law import master_command
 from slave_side.law import slave_command
 from sim.models import PlantParams, integrate
 
+pytestmark = pytest.mark.pure
+
 DT = 0.001
 P = estimator_params(load_config())
 PLANT = PlantParams(P.mass, P.damping, P.force_coeff, 0.0)

@@ -21,7 +21,7 @@ from sim.can_pair import DRIVE_DRAIN_S, ROLE_CONFIGS, bus_sets, spawn, start_dri
 from sim.demo import teleop_argv
 from transport.ports import free_port
 
-pytestmark = pytest.mark.timeout(120)
+pytestmark = [pytest.mark.system, pytest.mark.timeout(120)]
 
 
 def test_fault_bits_round_trip_and_leave_the_other_bits_alone():

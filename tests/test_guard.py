@@ -18,7 +18,7 @@ from sim.experiment import run_batch
 
 from runtime_support import Sides, free_port
 
-pytestmark = pytest.mark.timeout(240)
+pytestmark = [pytest.mark.system, pytest.mark.timeout(240)]
 LIGHT = ["plant.mass=0.0005", "nominal.mass=0.0005"]      # the paper's gains, a 5× lighter joint
 
 

@@ -20,7 +20,7 @@ from transport import wire
 from transport.auth import write_key
 from transport.link import InProcessLink, REFUSAL_AFTER_S
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = [pytest.mark.system, pytest.mark.timeout(60)]
 
 
 def cfg_with_key(tmp_path, name: str, session: str, *sets: str):

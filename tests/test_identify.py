@@ -17,6 +17,8 @@ from common.config import load_config
 from common.motors import identify as ident
 from sim.can_motor import SimMitMotor, SimOdrive
 
+pytestmark = pytest.mark.system
+
 # (J kg·m², b N·m·s/rad, Fc N·m): a bare light rotor, a DM-J4310's own rotor through its gear,
 # the paper's joint at the shipped scale, 5× it
 PLANTS = [(2e-4, 0.002, 0.005), (1.8e-3, 0.01, 0.02), (0.0143, 0.03, 0.05), (0.07, 0.05, 0.1)]

@@ -15,6 +15,8 @@ from common.log.mcaplog import McapSink, read_log
 from common.runtime.cpu import by_name, name_this_thread, process_cpu_s, thread_cpu_s
 from common.runtime.pacer import WAKE_MIN_NS, Pacer
 
+pytestmark = pytest.mark.system
+
 
 @pytest.mark.parametrize("size", [1, 8, CHUNK, CHUNK + 1, 501])
 def test_chunked_ring_reads_back_what_a_flat_ring_holds(size):

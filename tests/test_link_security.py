@@ -29,7 +29,7 @@ from common.log.mcaplog import read_log
 from runtime_support import Sides, events, free_port, wait_for_event
 from transport.auth import KEY_ENV, new_key_text, parse_key, write_key
 
-pytestmark = pytest.mark.timeout(150)
+pytestmark = [pytest.mark.system, pytest.mark.timeout(150)]
 
 HERE = Path(__file__).parent
 TIMEOUT_MS = 50.0

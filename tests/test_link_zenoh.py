@@ -14,6 +14,8 @@ from transport.ports import free_port
 from transport.link import open_link
 from transport.zenoh_link import zenoh_config
 
+pytestmark = pytest.mark.system
+
 ROOT = Path(__file__).resolve().parents[1]
 TICKS = "1500"
 WAIT_S = "15"

@@ -17,7 +17,7 @@ from mcap.reader import make_reader
 from common.log.mcaplog import read_log
 from runtime_support import Sides, free_port
 
-pytestmark = pytest.mark.timeout(120)
+pytestmark = [pytest.mark.system, pytest.mark.timeout(120)]
 
 ROOT = Path(__file__).resolve().parents[1]
 LAYOUT = ROOT / "docs" / "foxglove-layout.json"

@@ -3,6 +3,9 @@
 import time
 
 from common.runtime.pacer import Pacer
+import pytest
+
+pytestmark = pytest.mark.system
 
 
 def test_aligned_deadlines_sit_on_multiples_of_the_period_and_count_missed_ones():

@@ -11,6 +11,9 @@ import numpy as np
 from mcap.reader import make_reader
 
 from common.log.mcaplog import McapSink, read_log
+import pytest
+
+pytestmark = pytest.mark.system
 
 
 def test_every_record_put_before_close_is_in_the_file_in_order(tmp_path):

@@ -9,6 +9,8 @@ from common.errors import LogError
 from sim.experiment import Link, _channel_tables, run, run_batch
 from sim.logmetrics import measured_link
 
+pytestmark = pytest.mark.system
+
 DT = 1e-3
 
 

@@ -6,6 +6,8 @@ from hypothesis import given, settings, strategies as st
 from common.motors import mit
 from common.motors.mit import MitCommand, PROFILES
 
+pytestmark = pytest.mark.pure
+
 AK80 = PROFILES["ak80-6"]
 DM = PROFILES["dm-j4310"]
 REQUIRED = ("dm-j4310", "ak80-6", "ak60-6", "ak10-9")

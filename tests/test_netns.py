@@ -35,7 +35,7 @@ MAX_AGE_ERROR_MS = 0.5             # RTT/2 age estimate against the shared clock
 MAX_OFFSET_MS = 1.0                # estimated log clock offset; the truth is 0
 MAX_SAFE_FRACTION = 0.05           # of the experiment's ticks
 
-pytestmark = [pytest.mark.root, pytest.mark.timeout(150)]
+pytestmark = [pytest.mark.system, pytest.mark.root, pytest.mark.timeout(150)]
 needs_root = pytest.mark.skipif(os.geteuid() != 0,
                                 reason="creates network namespaces: needs root (CI runs as root)")
 

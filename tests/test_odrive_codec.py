@@ -8,6 +8,8 @@ from hypothesis import given, settings, strategies as st
 from common.motors import odrive as od
 from common.motors.odrive import AxisState, Cmd, Heartbeat
 
+pytestmark = pytest.mark.pure
+
 
 def h(s: str) -> bytes:
     return bytes.fromhex(s.replace(" ", ""))

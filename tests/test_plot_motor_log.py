@@ -11,6 +11,9 @@ from common.cli.main import main
 from common.log.mcaplog import McapSink, read_log
 from common.runtime.records import TICK_FIELDS
 from sim.logmetrics import measured_if_no_truth, pair_traces
+import pytest
+
+pytestmark = pytest.mark.pure
 
 
 def write_ticks(path, role: str, n: int = 200, truth: bool = False, phase: float = 0.0) -> None:

@@ -6,6 +6,8 @@ import pytest
 import realtime_runs as rr
 from common.errors import TeleopError
 
+pytestmark = pytest.mark.pure
+
 DEADLINES = 1000
 SLOW = int(0.5 * DEADLINES)                      # far past the bound
 FINE = int(0.5 * rr.MAX_MISSED_FRACTION * DEADLINES)

@@ -9,6 +9,9 @@ import numpy as np
 from conftest import teleop_cmd
 from sim.logmetrics import load_pair
 from sim.replay import replay, timing
+import pytest
+
+pytestmark = pytest.mark.system
 
 
 def test_a_two_process_run_replays_bit_for_bit_and_another_estimator_does_not(default_demo):

@@ -22,7 +22,7 @@ import pytest
 from common.log.mcaplog import read_log
 from runtime_support import Sides, events, free_port, wait_for_event
 
-pytestmark = pytest.mark.timeout(120)
+pytestmark = [pytest.mark.system, pytest.mark.timeout(120)]
 
 TIMEOUT_MS = 50.0            # link.timeout_ms (the default, set explicitly)
 SAFE_TOLERANCE_MS = 20.0     # the brief's allowance over timeout_ms

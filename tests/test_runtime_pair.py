@@ -10,6 +10,8 @@ import realtime_runs as rr
 from conftest import teleop_cmd
 from demo_support import demo_matching
 
+pytestmark = pytest.mark.system
+
 
 def test_two_processes_match_the_simulator_at_the_measured_delay(default_demo):
     # ASMADO, the default: the run test_replay.py replays too (DOB's two processes against the

@@ -9,6 +9,8 @@ from master_side.role import MASTER
 from slave_side.role import SLAVE
 from common.control.side import COUPLED, RAMP, SAFE, WAITING, link_timeout_s, side_init, side_params, side_step
 
+pytestmark = pytest.mark.pure
+
 
 def steps(p, s, n, remote, age, x1=0.0, x2=0.0):
     outs = []

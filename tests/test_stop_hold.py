@@ -17,7 +17,7 @@ from sim.actuator import SimActuator
 
 from runtime_support import Sides, free_port
 
-pytestmark = pytest.mark.timeout(120)
+pytestmark = [pytest.mark.system, pytest.mark.timeout(120)]
 LOADED = ["plant.load=-0.5", "runtime.stop_hold_s=0.3", "runtime.stop_max_drop_deg=2"]
 
 

@@ -12,6 +12,8 @@ from transport.ports import free_port
 from transport.link import open_link
 from transport.zenoh_link import ZENOH_THREAD_PREFIXES
 
+pytestmark = pytest.mark.system
+
 
 def zenoh_threads():
     out = {}

@@ -14,6 +14,8 @@ from common.packet import Packet
 from transport import wire
 from transport.wire import Decoder, Limits, Message, encode, new_epoch, session_id
 
+pytestmark = pytest.mark.pure
+
 SID = session_id("pair-1")
 KEY = bytes(range(32))
 EPOCH = new_epoch(now_ns=1_700_000_000_000_000_000, rand=b"\x01\x02\x03\x04")
