@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: demo test bench clean
+.PHONY: demo test realtime bench clean
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -14,12 +14,15 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/teleop demo
 
-# two at a time (a file per worker) the tests a loaded host cannot change, then the real-time
-# ones (loops, buses and links against the clock) one at a time, alone on the machine's cores
-# (tests/conftest.py says which are which); -rs: a real-time comparison skipped on a host that
-# did not keep up says so, with its runs' figures (tests/realtime_runs.py)
+# the suite, two test files at a time: the pure modules and the system ones (real processes,
+# buses, links and files, judged on what a loaded host cannot change; tests/conftest.py)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -p no:cacheprovider -m "not realtime" -n 2 --dist loadfile
+
+# the comparisons judged against the clock, one at a time, alone on the machine's cores: each
+# figure beside its bound, and whether the host kept up enough for the run to be judged
+# (tests/realtime_runs.py); non-zero when a judged comparison fails
+realtime: $(STAMP)
 	$(BIN)/python -m pytest -q -rs -p no:cacheprovider -m realtime
 
 bench: $(STAMP)
