@@ -47,6 +47,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "bus (in-side, the default: two busy processes in all; the only one for an "
                    "arm), both drives in one process serving both buses over udp_multicast "
                    "(shared), or one process each (separate)")
+    p.add_argument("--live", metavar="[HOST:]PORT", help="serve both sides' channels live to "
+                   "Foxglove on one WebSocket (loopback unless HOST is given; the sides forward "
+                   "to this process: docs/foxglove.md)")
 
 
 def teleop_argv() -> list[str]:
@@ -195,8 +198,8 @@ def run_can_pair(protocol: str, overrides: list[str], out: Path, progress: Progr
                  procs: list | None = None, drives: str = "in-side",
                  role_files: dict[str, list[str]] | None = None,
                  role_configs: dict[str, Any] | None = None,
-                 drive_sets: dict[str, list[str]] | None = None, arm: int = 1
-                 ) -> tuple[Config, dict]:
+                 drive_sets: dict[str, list[str]] | None = None, arm: int = 1,
+                 side_args: list[str] | None = None) -> tuple[Config, dict]:
     """Both simulated drives, then slave and master driving them; the pair plus the drives' traces.
     `drives`: "shared" (both in one process, over udp_multicast), "separate" (a process each) or
     "in-side" (each in its side's process, on a python-can virtual bus: `sim.can_side`);
@@ -206,6 +209,7 @@ def run_can_pair(protocol: str, overrides: list[str], out: Path, progress: Progr
     only (shared and in-side drives). `overrides` must leave the bus (interface, channel) alone.
     `arm`: each side the reference arm of this many MIT joints on one CAN FD bus, its drives in
     its process (in-side; the drives keep no truth trace: the metrics use the measured states).
+    `side_args`: more arguments of both sides (e.g. `--live-forward`).
 
     The slave starts first, so the master (whose drive's enable starts the operator's clock)
     hears it soon after it enables."""
@@ -238,7 +242,7 @@ def run_can_pair(protocol: str, overrides: list[str], out: Path, progress: Progr
     more = role_files or {}
     role_args = {r: ["--config", str(files[r]),
                      *sum((["--config", str(f)] for f in more.get(r, [])), []),
-                     *sum((["--set", x] for x in role_bus[r]), [])]
+                     *sum((["--set", x] for x in role_bus[r]), []), *(side_args or [])]
                  for r in ("master", "slave")}
     launcher = None
     if drives == "in-side":
@@ -575,6 +579,18 @@ def _replay(pair: dict) -> dict:
             "missed_deadlines": {r: t["missed_deadlines"] for r, t in c["timing"].items()}}
 
 
+def _serve_live(endpoint: str, quiet: bool) -> Any:
+    """`--live`: one Foxglove server in this process, which both sides forward their channels
+    to (`transport.live.serve_pair`); the sides stream off their loops' threads."""
+    from common.runtime.cli import live_endpoint
+    from transport.live import serve_pair
+    live = serve_pair(*live_endpoint(endpoint))
+    if not quiet:
+        print(f"demo: live view of both sides at ws://{live.server.host}:{live.server.port} "
+              f"(Foxglove: open a connection, Foxglove WebSocket)", file=sys.stderr)
+    return live
+
+
 def run(args: argparse.Namespace) -> int:
     from sim.metrics import METRIC_NAMES
 
@@ -594,21 +610,33 @@ def run(args: argparse.Namespace) -> int:
     drives = args.can_drives
     bus = "drives in the sides" if drives == "in-side" else "udp_multicast"
     how = f"over CAN ({can}, {bus}) and Zenoh" if can else "over Zenoh"
+    live = _serve_live(args.live, args.json) if getattr(args, "live", None) else None
+    side_args = ["--live-forward", f"127.0.0.1:{live.port}"] if live else []
     prog = Progress(f"demo: master and slave {how}, real time", enabled=not args.json)
-    if can:
-        cfg, pair = run_can_pair(can, overrides, out, prog, drives=drives, arm=joints or 1)
-    else:
-        cfg = resolve_config(argparse.Namespace(config=args.config, overrides=overrides))
-        pair = run_pair(cfg, overrides, args.config, out, prog)
+    try:
+        if can:
+            cfg, pair = run_can_pair(can, overrides, out, prog, drives=drives, arm=joints or 1,
+                                     side_args=side_args)
+        else:
+            cfg = resolve_config(argparse.Namespace(config=args.config, overrides=overrides))
+            pair = run_pair(cfg, overrides, args.config, out, prog,
+                            role_args={r: side_args for r in ("master", "slave")})
+    finally:
+        if live:
+            live.close()
     prog.done()
     if cfg.joints > 1:
         result = summarize_arm(cfg, pair, out, how)
+        if live:
+            result["live"] = live.summary()
         if args.json:
             print_json(result)
         else:
             print_arm(cfg, result)
         return 0
     result = summarize(cfg, pair, out, can)
+    if live:
+        result["live"] = live.summary()
     dt = cfg.runtime.period_s
     two, inproc, delays = result["two_process"], result["in_process"], result["link"]["one_way_delay_ms"]
     samples, can_info = result["link"]["delay_samples_used_in_process"], result.get("can")

@@ -7,6 +7,7 @@ import argparse
 from common.runtime.cli import add_side_arguments, run_side_cli
 from slave_side.role import SLAVE
 from transport.link import open_link
+from transport.streams import stream_opener
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -14,4 +15,5 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    return run_side_cli(SLAVE, args, lambda cfg, role: open_link("zenoh", cfg, role))
+    return run_side_cli(SLAVE, args, lambda cfg, role: open_link("zenoh", cfg, role),
+                        stream_opener(args))

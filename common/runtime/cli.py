@@ -11,6 +11,7 @@ from typing import Any, Callable
 from common.cli.helpers import add_config_arguments, jsonable, resolve_config
 from common.config import Config
 from common.control.role import Role
+from common.errors import ConfigError
 from common.runtime.faults import SideFault
 
 
@@ -20,6 +21,19 @@ def add_side_arguments(p: argparse.ArgumentParser, role: str) -> None:
                                                       f"{role}-SESSION-TIME.mcap)")
     p.add_argument("--summary", metavar="FILE.json", help="also write the run summary as JSON here")
     p.add_argument("--quiet", action="store_true", help="no status lines on stderr")
+    p.add_argument("--live", metavar="[HOST:]PORT", help="serve a live Foxglove view of this "
+                   "side on a WebSocket (loopback unless HOST is given; docs/foxglove.md)")
+    p.add_argument("--live-forward", metavar="HOST:PORT", help=argparse.SUPPRESS)  # teleop demo --live
+
+
+def live_endpoint(text: str, flag: str = "--live") -> tuple[str, int]:
+    """(host, port) of `[HOST:]PORT`: loopback unless a host is given; port 0 = any free one."""
+    host, _, port = text.rpartition(":")
+    host = host.strip("[]") or "127.0.0.1"
+    if not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise ConfigError(f"{flag} {text!r}: expected [HOST:]PORT with a port 0-65535, "
+                          f"e.g. {flag} 8765 or {flag} 0.0.0.0:8765")
+    return host, int(port)
 
 
 SPELL_STARTS = ("safe", "peer restarted")     # event kinds that put a side in safe behaviour
@@ -66,15 +80,17 @@ def link_line(summary: dict[str, Any]) -> str:
     return text
 
 
-def run_side_cli(role: Role, args: argparse.Namespace, open_link: Callable[[Config, str], Any]
-                 ) -> int:
-    """Run `role`'s side from its command line; `open_link(cfg, role_name)` opens its link."""
+def run_side_cli(role: Role, args: argparse.Namespace, open_link: Callable[[Config, str], Any],
+                 open_streams: Callable[[Config, str], list] | None = None) -> int:
+    """Run `role`'s side from its command line; `open_link(cfg, role_name)` opens its link,
+    `open_streams(cfg, role_name)` its live streams (`common.runtime.stream`)."""
     from common.runtime.shell import run_side
     from common.runtime.signals import StopFlag, install_signal_handlers
     cfg = resolve_config(args)
     stop = StopFlag()
     install_signal_handlers(stop)
-    summary = run_side(role, cfg, open_link, log_file=args.log, stop=stop, quiet=args.quiet)
+    summary = run_side(role, cfg, open_link, log_file=args.log, stop=stop, quiet=args.quiet,
+                       open_streams=open_streams)
     if args.summary:
         with open(args.summary, "w") as f:
             json.dump(jsonable(summary), f, indent=2)

@@ -47,6 +47,7 @@ from common.runtime.safe_stop import FaultStop, hold_before_disable
 from common.runtime.pacer import Pacer, ThreadPriority, apply_gc_policy, configure_process, restore_gc
 from common.runtime.records import JOINT_INDEX, EventKind, TickRecord, tick_fields
 from common.runtime.signals import StopFlag, exit_path
+from common.runtime.stream import StreamTap
 
 NAN = math.nan
 
@@ -68,6 +69,7 @@ class StatsChannel:
 
     def __init__(self, sink: McapSink, topic: str, schema: str):
         self.sink, self.topic, self.schema, self.cid = sink, topic, schema, None
+        self.tap: StreamTap | None = None
 
     def put(self, t_ns: int, stats: dict) -> None:
         rec = numeric_stats(stats)
@@ -75,6 +77,8 @@ class StatsChannel:
             self.cid = self.sink.channel(self.topic, self.schema,
                                          {k: "number" for k in rec})
         self.sink.put(self.cid, t_ns, rec)
+        if self.tap is not None:
+            self.tap.stats(self.topic, self.schema, t_ns, rec)
 
 
 def _boot_id() -> str:
@@ -130,10 +134,18 @@ class SideLog:
         self.link = StatsChannel(self.sink, f"/{role}/link", "teleop.LinkStats")
         self.loop = StatsChannel(self.sink, f"/{role}/loop", "teleop.LoopStats")
         self.events: list[tuple[float, str, str]] = []
+        self.tap: StreamTap | None = None
+
+    def attach(self, tap: StreamTap | None) -> None:
+        """Hand what is logged to the live streams too (`common.runtime.stream`)."""
+        self.tap = self.link.tap = self.loop.tap = tap
 
     def event(self, kind: str, detail: str = "", t_s: float = NAN) -> None:
         self.events.append((t_s, kind, detail))
-        self._events.put(time.monotonic_ns(), kind, detail, t_s)
+        t_ns = time.monotonic_ns()
+        self._events.put(t_ns, kind, detail, t_s)
+        if self.tap is not None:
+            self.tap.event(t_ns, kind, detail, t_s)
 
     def close(self, summary: dict[str, Any]) -> None:
         summary["events"] = [{"t_s": t, "kind": k, "detail": d} for t, k, d in self.events]
@@ -145,12 +157,15 @@ class SideLog:
 
 
 OpenLink = Callable[[Config, str], Any]
+OpenStreams = Callable[[Config, str], list]
 
 
 def run_side(role: Role, cfg: Config, open_link: OpenLink, log_file: str | None = None,
-             stop: StopFlag | None = None, quiet: bool = False) -> dict[str, Any]:
+             stop: StopFlag | None = None, quiet: bool = False,
+             open_streams: OpenStreams | None = None) -> dict[str, Any]:
     """Run one side until its experiment ends or it is stopped; returns the summary.
-    `open_link(cfg, role_name)` opens this side's end of the link."""
+    `open_link(cfg, role_name)` opens this side's end of the link; `open_streams(cfg,
+    role_name)` its live streams (`common.runtime.stream`), before the motor is opened."""
     stop = stop if stop is not None else StopFlag()
     rt = cfg.runtime
     st = stepper(cfg, role)
@@ -164,6 +179,9 @@ def run_side(role: Role, cfg: Config, open_link: OpenLink, log_file: str | None 
     try:
         check_actuator(cfg.actuator.kind, cfg, role.name)   # its config errors before the wait
         link = open_link(cfg, role.name)      # first: a key error opens no motor
+        streams = open_streams(cfg, role.name) if open_streams else []
+        if streams:
+            log.attach(StreamTap(streams, cfg.live.queue, rt.period_s))
         for w in getattr(link, "warnings", []):
             say(f"warning: {w}")
             log.event(EventKind.WARNING.value, w)
@@ -183,6 +201,8 @@ def run_side(role: Role, cfg: Config, open_link: OpenLink, log_file: str | None 
         state = st.init(st.params, fb.position, fb.velocity)
         apply_gc_policy(rt.gc)
         log.sink.gate(pacer)             # the writer works between ticks, not at a deadline
+        if log.tap is not None:
+            log.tap.gate(pacer)
         loop = SideLoop(role.name, cfg, st, act, link, log, pacer, io_prio, stop)
         summary.update(loop.run(state))
     except TeleopError as err:
@@ -234,6 +254,8 @@ def _release(act: Any, link: Any, log: SideLog, pacer: Pacer, summary: dict[str,
     summary["loop"] = pacer.summary()
     if summary.get("ticks", 0):
         log.loop.put(time.monotonic_ns(), summary["loop"])   # a run shorter than a second has one
+    if log.tap is not None:
+        summary["stream"] = log.tap.close()
     log.close(summary)
 
 
@@ -341,6 +363,8 @@ class SideLoop:
             self.on_event(state.phase, out.event)
         rec = self.record(fb, truth, rx, state, out, missed, tx_seq, t_start, deadline_ns)
         self.log.sink.put(self.log.tick, deadline_ns, rec)
+        if self.log.tap is not None:
+            self.log.tap.tick(deadline_ns, rec)
         if self.n % self.stats_every == self.stats_every - 1:
             self.periodic()
         self.n += 1
