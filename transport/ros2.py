@@ -24,8 +24,7 @@ external force `u_f` in N·m through `can.torque_nm_per_unit` of each joint (the
 drive per controller force unit).
 """
 
-from __future__ import annotations
-
+# no `from __future__ import annotations`: pycdr2 reads the message fields' annotations as types
 import dataclasses
 import math
 import time
