@@ -45,10 +45,19 @@ def test_zero_delay_tdpa_and_filtered_tdpa_equal_plain_and_never_dissipate():
     res = run_batch([cfg(f'bilateral.delay_mode="{m}"', "env.stiffness=2000") for m in modes],
                     record=True)
     ref = res[0]
+    # at zero delay each mode reduces to (16), through its own expressions: a whole run agrees
+    # to rounding (1e-9 of each metric, 1e-9 of the command's scale), not bit for bit, since the
+    # expressions reach numpy's CPU-chosen kernels differently; a mode that did not reduce to
+    # (16) would differ at the contact by percent
     for r in res[1:]:
         for k in METRICS:
-            assert r.metrics[k] == ref.metrics[k], (r.config.bilateral.delay_mode, k)
-        np.testing.assert_array_equal(r.traces["u_s"], ref.traces["u_s"])
+            a, b = r.metrics[k], ref.metrics[k]
+            if isinstance(b, float):
+                assert a == pytest.approx(b, rel=1e-9, abs=1e-12), (r.config.bilateral.delay_mode, k)
+            else:
+                assert a == b, (r.config.bilateral.delay_mode, k)
+        scale = float(np.max(np.abs(ref.traces["u_s"])))
+        np.testing.assert_allclose(r.traces["u_s"], ref.traces["u_s"], rtol=1e-9, atol=1e-9 * scale)
     for r in res[1:4]:
         assert np.all(r.traces["dissipated_m"] == 0.0) and np.all(r.traces["dissipated_s"] == 0.0)
         assert r.traces["energy_out_s"][-1] > 0.0      # the observer did run

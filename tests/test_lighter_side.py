@@ -311,13 +311,14 @@ def test_the_decoders_finite_check_rejects_what_the_per_value_check_does():
 @pytest.mark.parametrize("substeps", [1, 2, 3])
 @pytest.mark.parametrize("operator", [[], ["operator.scale=0.85", "operator.phase_s=0.5"],
                                       ["operator.kind=constant", "operator.target_deg=2.5"]])
-def test_the_plants_inline_rk4_gives_integrates_bits(role, running, substeps, operator):
+def test_the_plants_inline_rk4_gives_what_integrate_gives(role, running, substeps, operator):
     """SimActuator's written-out RK4 (the real-time path) against sim.models.integrate on the
     same states, commands and times, for the operator's and the wall's side, before and after
     the experiment's clock starts; the paper's operator, one scaled and delayed as an arm's
     joint is, and a constant push."""
     from sim.actuator import SimActuator
     from sim.models import integrate
+    from tolerance import assert_ulps_close
     cfg = load_config(None, [f"sim.substeps={substeps}", "env.wall_position=2.0", *operator])
     act = SimActuator(cfg, role)
     assert act._fast
@@ -329,7 +330,8 @@ def test_the_plants_inline_rk4_gives_integrates_bits(role, running, substeps, op
         act.t, act.u = t0, u
         force = act._force if running else act._force_held
         want = integrate(act.pp, act.x, act.v, u, force, t0, act.dt, act.substeps, act.method)
-        assert act._rk4(u, t0 if running else None) == want
+        # two writings of one RK4 step: within a few ulps, not bit for bit (tests/tolerance.py)
+        assert_ulps_close(act._rk4(u, t0 if running else None), want, what=f"step {i}")
 
 
 def test_the_plant_keeps_the_general_integrator_where_its_inline_rk4_does_not_apply():
@@ -341,7 +343,8 @@ def test_the_plant_keeps_the_general_integrator_where_its_inline_rk4_does_not_ap
 def test_an_arms_history_lookup_gives_what_the_per_joint_path_gives(monkeypatch):
     """history_lookup's one-row answer for an arm (its joints' counters together) against its
     own per-joint path (the clip and selects, taken when no counter is one value), over echoes
-    inside, before and beyond the ring."""
+    inside, before and beyond the ring. Both only select stored values, with no arithmetic on
+    them, so they agree bit for bit on any CPU."""
     import numpy as np
     from common.control import delay_modes as dm
     cols, size = 8, 40
@@ -366,7 +369,10 @@ def test_an_arms_history_lookup_gives_what_the_per_joint_path_gives(monkeypatch)
 def test_an_arms_delay_bookkeeping_once_gives_what_each_joint_gives(mode):
     """predict_command's and the master's matched_force's arm path (the delay counted once for
     joints that count together) against their per-joint path, over a run of echoes that start
-    late, jump and stall, through every mode built on them, both roles."""
+    late, jump and stall, through every mode built on them, both roles. Each step starts both
+    paths from the same state and compares them within a few ulps (tests/tolerance.py): the two
+    paths reach numpy's kernels through different expressions, which round differently on some
+    CPUs, and a difference carried over 400 steps would grow with the run, not with the code."""
     import numpy as np
     import master_side.modes as mm
     from common.config import Config, with_overrides
@@ -376,6 +382,7 @@ def test_an_arms_delay_bookkeeping_once_gives_what_each_joint_gives(mode):
     from master_side.role import MASTER
     from slave_side.role import SLAVE
     from sim.arm import arm_overrides
+    from tolerance import assert_ulps_close
     cols = 8
     cfg = with_overrides(Config(), arm_overrides(cols))
     cp = coupling_params(cfg, 0.001)
@@ -383,24 +390,25 @@ def test_an_arms_delay_bookkeeping_once_gives_what_each_joint_gives(mode):
     rng = np.random.default_rng(7)
     real = dm._arm_delay
     for role in (MASTER, SLAVE):
-        fast = slow = spec.init(cp, np.zeros(cols))
+        state = spec.init(cp, np.zeros(cols))
         echo = -1.0
         for n in range(400):
             if n > 20:
                 echo = max(echo, n - rng.choice([1, 2, 5, 40]))
             row = lambda: rng.normal(size=cols)
-            local = Packet(row(), row(), row(), *spec.aux(cp, role, fast))
+            local = Packet(row(), row(), row(), *spec.aux(cp, role, state))
             remote = Packet(row(), row(), row(), np.full(cols, float(n - 3)),
                             np.full(cols, echo), row())
-            fast, uf, _ = spec.command(cp, role, fast, local, remote, 1.0, 0.001)
+            fast, uf, _ = spec.command(cp, role, state, local, remote, 1.0, 0.001)
             try:
                 dm._arm_delay = mm._one_value = lambda *a: None
-                slow, us, _ = spec.command(cp, role, slow, local, remote, 1.0, 0.001)
+                slow, us, _ = spec.command(cp, role, state, local, remote, 1.0, 0.001)
             finally:
                 dm._arm_delay, mm._one_value = real, dm._one_value
-            np.testing.assert_array_equal(uf, us)
-            for a, b in zip(_leaves(fast), _leaves(slow)):
-                np.testing.assert_array_equal(a, b)
+            assert_ulps_close(uf, us, what=f"{role.name} command at {n}")
+            for i, (a, b) in enumerate(zip(_leaves(fast), _leaves(slow))):
+                assert_ulps_close(a, b, what=f"{role.name} state leaf {i} at {n}")
+            state = fast
 
 
 def _leaves(state):
