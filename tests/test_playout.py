@@ -10,10 +10,10 @@ from common.packet import Packet
 from common.config import load_config
 from transport.link import Received
 from transport.playout import (TICK_MASK, LagWindow, Playout, PlayoutParams, playout_params,
+                               tick_flags, unwrap_tick)
 import pytest
 
 pytestmark = pytest.mark.pure
-                               tick_flags, unwrap_tick)
 
 P_NS = 1_000_000
 

@@ -17,10 +17,10 @@ from common.motors.mit import PROFILES, f2u, u2f
 from common.packet import Packet
 from sim.experiment import StackedPlant, run_batch
 from sim.models import (DEG_PER_RAD, integrate, measure, measure_init, measure_params,
-
-pytestmark = pytest.mark.system
                         mit_field, operator_force, operator_params, plant_params, wall_force,
                         wall_params)
+
+pytestmark = pytest.mark.system
 
 
 # -- presets ------------------------------------------------------------------------------------
@@ -257,7 +257,6 @@ def test_modelled_friction_is_added_back_to_the_force_value(kind):
     assert o.u_f == pytest.approx(0.0, abs=0.02)
 
 
-@pytest.mark.realtime
 def test_simulated_mit_drive_reads_its_rotor_encoder():
     import can
     from sim.can_motor import SimMitMotor
