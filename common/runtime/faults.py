@@ -23,10 +23,6 @@ class SafetyStop(ActuatorError):
     motion was not."""
 
 
-class PeerFault(ActuatorError):
-    """The other side stopped on a fault of its own and said so."""
-
-
 # (words in the driver's reason, kind), first match wins: the temperature before the drive's
 # own codes, since a drive reports over-temperature as one of its fault codes
 _KIND_WORDS: tuple[tuple[tuple[str, ...], int], ...] = (
