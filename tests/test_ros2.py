@@ -30,6 +30,7 @@ from rosbags.typesys import Stores, get_typestore
 from common.log.mcaplog import read_log
 from conftest import teleop_cmd
 from runtime_support import Sides, free_port
+from tolerance import assert_ulps_close
 
 pytestmark = [pytest.mark.system, pytest.mark.timeout(150)]
 
@@ -157,7 +158,7 @@ def test_the_payload_is_the_logs_joint_state_in_si(published, role):
     ticks = [r for _, r in published["logs"][role].messages[f"/{role}/tick"]]
     times = [t for t, _ in published["logs"][role].messages[f"/{role}/tick"]]
     assert published["summaries"][role]["stream"]["dropped"] == 0
-    stamps = []
+    stamps, got, want = [], [], []
     for payload, a in messages(published, role):
         k = int.from_bytes(a[:8], "little") - 1          # the k-th tick streamed
         i = k * EVERY                                    # the tick's index in the log
@@ -165,12 +166,12 @@ def test_the_payload_is_the_logs_joint_state_in_si(published, role):
         assert rec["seq"] == i
         m = TYPESTORE.deserialize_cdr(payload, "sensor_msgs/msg/JointState")
         assert list(m.name) == ["joint0"]
-        # two conversions of the same number (rosbags/numpy here, the publisher's there) agree
-        # to a few ulps
-        assert m.position[0] == pytest.approx(math.radians(rec["x1"]), rel=1e-12, abs=1e-300)
-        assert m.velocity[0] == pytest.approx(math.radians(rec["x2"]), rel=1e-12, abs=1e-300)
-        assert m.effort[0] == pytest.approx(rec["u_f"] * NM_PER_UNIT, rel=1e-12, abs=1e-300)
+        got.append((m.position[0], m.velocity[0], m.effort[0]))
+        want.append((math.radians(rec["x1"]), math.radians(rec["x2"]), rec["u_f"] * NM_PER_UNIT))
         stamps.append((m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, times[i]))
+    # the same conversion written twice (math here, numpy in the publisher): a few ulps
+    for k, field in enumerate(("position", "velocity", "effort")):
+        assert_ulps_close([g[k] for g in got], [w[k] for w in want], what=f"{role} {field}")
     # the header stamps are the ticks' own times on the wall clock: the same intervals
     (s0, t0) = stamps[0]
     assert all(s - s0 == t - t0 for s, t in stamps)
