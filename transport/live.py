@@ -34,6 +34,7 @@ from common.runtime.stream import decimation
 HEADER = struct.Struct("<QHI")     # log time (ns), topic length, schema length
 SCHEMA_EVERY_NS = 1_000_000_000    # a forwarded topic's schema goes along again after this
 MAX_DATAGRAM = 65507               # UDP over IPv4: a bigger message is dropped and counted
+CLOSE_GRACE_S = 0.3                # a server's last messages (the run's stop, disable) go out
 
 
 def tick_schema(joints: int) -> dict[str, Any]:
@@ -76,6 +77,8 @@ class FoxgloveServer:
         return {"url": f"ws://{self.host}:{self.port}", "sent": self.sent}
 
     def close(self) -> None:
+        if self.sent:
+            time.sleep(CLOSE_GRACE_S)    # the exit path, the actuator long disabled
         self.server.stop()
 
 
