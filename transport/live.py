@@ -74,7 +74,7 @@ class FoxgloveServer:
         return True
 
     def summary(self) -> dict[str, Any]:
-        return {"url": f"ws://{self.host}:{self.port}", "sent": self.sent}
+        return {"url": f"ws://{self.host}:{self.port}", "messages": self.sent}
 
     def close(self) -> None:
         if self.sent:
