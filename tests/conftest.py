@@ -30,6 +30,21 @@ def _module_phases(module) -> set[str]:
     return {m.name for m in marks if getattr(m, "name", None) in PHASES}
 
 
+def pytest_configure(config):
+    import realtime_runs
+    # `make realtime` selects the realtime tests: its runs are repeated and judged
+    expr = config.getoption("markexpr", "") or ""
+    realtime_runs.JUDGING = "realtime" in expr and "not realtime" not in expr
+
+
+def pytest_terminal_summary(terminalreporter):
+    import realtime_runs
+    if realtime_runs.TABLE:
+        terminalreporter.section("real-time comparisons: each figure beside its bound")
+        for line in realtime_runs.table_lines():
+            terminalreporter.write_line(line)
+
+
 def pytest_collection_modifyitems(config, items):
     refused = sorted({item.path.name for item in items
                       if item.module is not None and len(_module_phases(item.module)) != 1})

@@ -25,6 +25,8 @@ from common.errors import TeleopError
 
 MAX_MISSED_FRACTION = 0.025      # 2.5 % of a loop's deadlines: 150 in a 6-s run at 1 kHz
 UNJUDGED_TRIES = 2               # failed runs on a host that did not keep up, before giving up
+JUDGING = False                  # set by tests/conftest.py when the realtime tests are selected
+TABLE: list[dict] = []           # one row per judgement, printed at the end of `make realtime`
 
 
 def missed_fraction(loops: dict[str, dict]) -> float:
@@ -66,9 +68,10 @@ def attempts(run: Callable[[int], Any], passed: Callable[[Any], bool],
     """Up to `n` runs (`run(i)`; a `TeleopError` is a broken run), until one `passed`, or until
     `UNJUDGED_TRIES` failed on a host that did not keep up (a slow spell of this VM lasts
     minutes: a third run in it would fail too, and one skip costs less than three runs). Every
-    attempt is printed."""
+    attempt is printed. Outside `make realtime` one run is made: its tests assert only what a
+    stall cannot change."""
     tried: list[Attempt] = []
-    for i in range(n):
+    for i in range(n if JUDGING else 1):
         try:
             r = run(i)
         except TeleopError as err:
@@ -101,10 +104,29 @@ def completed(tried: list[Attempt], what: str) -> Attempt:
 
 def judge(tried: list[Attempt], what: str) -> None:
     """Passes if an attempt passed; skips if none was judged (a run that broke on a host that
-    kept up is judged: it failed); else fails with every attempt's figures."""
-    if any(a.passed for a in tried):
+    kept up is judged: it failed); else fails with every attempt's figures. `what` names the
+    comparison and its bound; the judgement goes to `TABLE`."""
+    verdict = ("passed" if any(a.passed for a in tried) else
+               "failed" if any(a.kept_up for a in tried) else "not judged")
+    TABLE.append({"comparison": what, "verdict": verdict,
+                  "attempts": [dict(a.figures) for a in tried]})
+    if verdict == "passed":
         return
     if not any(a.kept_up for a in tried):
         pytest.skip(f"{what}: no run was judged (each loop at most {MAX_MISSED_FRACTION:.1%} of "
                     f"its deadlines missed, the link never lost): {[a.figures for a in tried]}")
     raise AssertionError(f"{what}: no judged run passed: {[a.figures for a in tried]}")
+
+
+def table_lines() -> list[str]:
+    """`TABLE` as text: a line per judgement, then a line per attempt with its figures."""
+    lines = []
+    for row in TABLE:
+        lines.append(f"{row['verdict'].upper():10s} {row['comparison']}")
+        for a in row["attempts"]:
+            a = dict(a)
+            head = (f"attempt {a.pop('attempt', '?')}: "
+                    f"{'judged' if a.pop('host_kept_up', False) else 'not judged (host did not keep up)'}, "
+                    f"{'passed' if a.pop('passed', False) else 'failed'}")
+            lines.append(f"           {head}; " + json.dumps(a, default=str))
+    return lines

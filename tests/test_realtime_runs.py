@@ -13,6 +13,13 @@ SLOW = int(0.5 * DEADLINES)                      # far past the bound
 FINE = int(0.5 * rr.MAX_MISSED_FRACTION * DEADLINES)
 
 
+@pytest.fixture(autouse=True)
+def judging(monkeypatch):
+    """As under `make realtime`, with a table of its own."""
+    monkeypatch.setattr(rr, "JUDGING", True)
+    monkeypatch.setattr(rr, "TABLE", [])
+
+
 def runs(*outcomes):
     """run(i) giving each outcome in turn: a dict is a completed run, a str the error of a
     broken one."""
@@ -71,3 +78,21 @@ def test_a_lost_link_means_the_host_did_not_keep_up():
     assert rr.host_kept_up(loops) and rr.host_kept_up(loops, {"m": 0})
     assert not rr.host_kept_up(loops, {"m": 1})
     assert rr.missed_fraction({"m": {"ticks": 975, "overruns": 25}}) == 0.025
+
+
+def test_outside_make_realtime_a_run_is_made_once(monkeypatch):
+    monkeypatch.setattr(rr, "JUDGING", False)
+    t = tried(*[{"over": FINE, "ok": False}] * 3)
+    assert len(t) == 1 and not t[0].passed
+
+
+def test_each_judgement_is_a_row_of_the_table_with_its_attempts():
+    t = tried({"over": SLOW, "ok": False}, {"over": FINE, "ok": True})
+    rr.judge(t, "made-up within its bound")
+    with pytest.raises(pytest.skip.Exception):
+        rr.judge(tried(*[{"over": SLOW, "ok": False}] * 2), "made-up on a slow host")
+    assert [r["verdict"] for r in rr.TABLE] == ["passed", "not judged"]
+    lines = rr.table_lines()
+    assert lines[0].startswith("PASSED") and lines[0].endswith("made-up within its bound")
+    assert "attempt 1: not judged (host did not keep up), failed" in lines[1]
+    assert "attempt 2: judged, passed" in lines[2] and '"over": ' in lines[2]
