@@ -170,7 +170,6 @@ def test_plausibility_checks_every_joint():
 
 # -- two processes ----------------------------------------------------------------------------------
 
-@pytest.mark.realtime
 def test_two_processes_drive_an_arm_and_log_every_joint(tmp_path):
     duration = 7
     r = subprocess.run([*teleop_cmd(), "demo", "--json", "--joints", "2", "--duration", str(duration),
@@ -207,54 +206,60 @@ def test_two_processes_drive_an_arm_and_log_every_joint(tmp_path):
     assert all(j["x1_deg"]["max"] > 1.0 for j in info["ticks"]["joints"])
 
 
-@pytest.mark.realtime
-def test_two_processes_drive_eight_joints_as_the_simulator_does(tmp_path):
-    """The arm of the issue's demo: eight joints a side (the step over numpy arrays), every joint
-    stable in both runs and, judged by `realtime_runs`, each joint's max sync error within 25 %
+EIGHT_S = 9          # the last joint's operator starts at 5.75 s
+
+
+def _ratio(j):
+    return j["ratio_measured_link"]["max_sync_error_deg"]
+
+
+def _out_of_band(d):
+    return [j["joint"] for j in d["per_joint"] if _ratio(j) is None or abs(_ratio(j) - 1.0) > 0.25]
+
+
+def _stalled_at(d):
+    return [j["joint"] for j in d["per_joint"] if sum(j["max_sync_error_at"]["missed_deadlines"].values())]
+
+
+@pytest.fixture(scope="module")
+def eight_joints(tmp_path_factory):
+    """The arm of the issue's demo: eight joints a side (the step over numpy arrays), run once
+    under `make test`, and under `make realtime` until each joint's max sync error is within 25 %
     of the in-process simulator's at the link the pair measured (`sim.logmetrics.measured_link`:
     one packet two samples late at a contact moves a max by 20 % here). A run is judged if its
     host kept up with it, and unless every joint out of the band was above it and had a loop
     miss a deadline just before its max (a stall the simulator does not replay; it only makes a
-    max larger). 9 s: the last joint's
-    operator starts at 5.75 s."""
-    duration = 9
+    max larger). The chosen run and every attempt."""
+    tmp_path = tmp_path_factory.mktemp("eight-joints")
 
     def run(i):
         r = subprocess.run([*teleop_cmd(), "demo", "--json", "--joints", "8", "--duration",
-                            str(duration), "--out", str(tmp_path / f"try{i}")],
-                           capture_output=True, text=True, timeout=duration + 240)
+                            str(EIGHT_S), "--out", str(tmp_path / f"try{i}")],
+                           capture_output=True, text=True, timeout=EIGHT_S + 240)
         assert r.returncode == 0, r.stderr[-2000:]
         return json.loads(r.stdout)
 
-    def ratio(j):
-        return j["ratio_measured_link"]["max_sync_error_deg"]
-
-    def out_of_band(d):
-        return [j["joint"] for j in d["per_joint"] if ratio(j) is None or abs(ratio(j) - 1.0) > 0.25]
-
-    def within(d):
-        return not out_of_band(d)
-
-    def stalled_at(d):
-        return [j["joint"] for j in d["per_joint"]
-                if sum(j["max_sync_error_at"]["missed_deadlines"].values())]
-
     def kept_up(d):
         # a stall only makes a max larger: it excuses a joint above the band, none below it
-        bad = out_of_band(d)
-        above = [j["joint"] for j in d["per_joint"] if j["joint"] in bad and (ratio(j) or 0) > 1.25]
-        return rr.summary_kept_up(d) and not (bad and bad == above and set(bad) <= set(stalled_at(d)))
+        bad = _out_of_band(d)
+        above = [j["joint"] for j in d["per_joint"] if j["joint"] in bad and (_ratio(j) or 0) > 1.25]
+        return rr.summary_kept_up(d) and not (bad and bad == above and set(bad) <= set(_stalled_at(d)))
 
     def figures(d):
-        return {"max_sync_ratio": [ratio(j) and round(ratio(j), 3) for j in d["per_joint"]],
+        return {"max_sync_ratio": [_ratio(j) and round(_ratio(j), 3) for j in d["per_joint"]],
                 "at_constant_delay": [round(j["ratio"]["max_sync_error_deg"], 3) for j in d["per_joint"]],
                 "measured_link_error": d.get("measured_link_error"),
-                "stall_at_max_of_joints": stalled_at(d),
+                "stall_at_max_of_joints": _stalled_at(d),
                 "overruns": {r: lp["overruns"] for r, lp in d["loop"].items()},
                 "link_lost": d["link"]["link_lost_events"]}
 
-    tried = rr.attempts(run, within, kept_up, figures, deadlines=duration * 1000, n=3)
-    d = rr.completed(tried, "eight-joint demo").result
+    tried = rr.attempts(run, lambda d: not _out_of_band(d), kept_up, figures,
+                        deadlines=EIGHT_S * 1000, n=3)
+    return rr.completed(tried, "eight-joint demo").result, tried
+
+
+def test_two_processes_drive_eight_joints_stable_over_the_whole_run(eight_joints):
+    d, _ = eight_joints
     assert d["joints"] == 8 and len(d["per_joint"]) == 8
     for j in d["per_joint"]:
         assert j["two_process"]["stable"] and j["in_process"]["stable"], j
@@ -263,11 +268,14 @@ def test_two_processes_drive_eight_joints_as_the_simulator_does(tmp_path):
         assert j["in_process"]["max_sync_error_deg"] > 0.0
     # experiment time is wall time: the ticks run plus the deadlines missed cover the run (a
     # stalled host ticks fewer, judged or not)
-    assert all(lp["ticks"] + lp["overruns"] >= duration * 900 for lp in d["loop"].values()), d["loop"]
-    rr.judge(tried, "eight-joint demo within 25 % of the simulator, per joint")
+    assert all(lp["ticks"] + lp["overruns"] >= EIGHT_S * 900 for lp in d["loop"].values()), d["loop"]
 
 
 @pytest.mark.realtime
+def test_two_processes_drive_eight_joints_as_the_simulator_does(eight_joints):
+    rr.judge(eight_joints[1], "eight-joint demo within 25 % of the simulator, per joint")
+
+
 def test_a_peer_with_another_joint_count_stops_both_sides_with_one_line(tmp_path):
     import os
     from transport.auth import KEY_ENV, new_key_text
@@ -297,7 +305,6 @@ def test_a_peer_with_another_joint_count_stops_both_sides_with_one_line(tmp_path
                 p.communicate()
 
 
-@pytest.mark.realtime
 def test_one_joints_fault_stops_every_joint_of_the_arm():
     """Two MIT joints, each on its own (virtual) bus with its own simulated drive, opened by
     name as one `CanArm`; a fault of joint 1's drive is a safe stop of the whole arm: both

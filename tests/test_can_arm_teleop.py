@@ -109,8 +109,8 @@ def arm_run(tmp_path_factory) -> tuple[dict, rr.Attempt, list[rr.Attempt]]:
     return chosen.result["run"], chosen, tried
 
 
-def test_an_8_joint_arm_on_can_fd_runs_coupled(arm_run):
-    run, chosen, tried = arm_run
+def test_an_8_joint_arm_on_can_fd_runs_and_answers_every_joint(arm_run):
+    run, _, _ = arm_run
     for role, (summ, _) in run.items():
         assert summ["joints"] == JOINTS
         act = summ["actuator"]
@@ -123,10 +123,15 @@ def test_an_8_joint_arm_on_can_fd_runs_coupled(arm_run):
         replies = [j["replies"] for j in act["joints"]]
         assert min(replies) > 0.95 * sent / JOINTS, (replies, sent)
     assert np.all(np.ptp(run["master"][1]["x1"], axis=0) > 0.5)   # the operator moved every joint
+
+
+@pytest.mark.realtime
+def test_an_8_joint_arm_on_can_fd_stays_coupled(arm_run):
     # coupled, every joint: both sides were coupled for 0.1 s at least
-    rr.judge(tried, "8-joint CAN arm coupled 0.1 s")
+    rr.judge(arm_run[2], "8-joint CAN arm coupled 0.1 s")
 
 
+@pytest.mark.realtime
 def test_each_slave_joint_of_the_arm_follows_its_master_joint(arm_run):
     """The slave's drives have no operator, so each slave joint moved only by the coupling, and
     it followed its master joint within a fraction of that joint's motion. A run that did not

@@ -107,6 +107,7 @@ def test_can_pair_runs_the_experiment_and_measures_every_cycle(can_run):
         assert r["link"]["delay_samples_with_can_age"][d] == r["link"]["zenoh_delay_samples"][d] + 1
 
 
+@pytest.mark.realtime
 def test_can_pair_comes_within_25_percent_of_the_simulated_plant_run_in_one_of_three(can_run):
     """At least one of ATTEMPTS runs within 25 % of the simulated-plant run (the in-process
     simulator at the measured Zenoh delay). What fails it: a pair that does not reproduce the

@@ -83,14 +83,27 @@ def kept_up(got) -> bool:
     return rr.host_kept_up({r: s["loop"] for r, s in got[1]["summaries"].items()})
 
 
-@pytest.mark.parametrize("family", FAMILIES)
-def test_each_shipped_motor_pair_runs_coupled_on_simulated_drives(family, tmp_path_factory):
-    m, pair, attempts = run_family(family, tmp_path_factory)
+@pytest.fixture(scope="module", params=FAMILIES)
+def family_run(request, tmp_path_factory):
+    return request.param, *run_family(request.param, tmp_path_factory)
+
+
+def test_each_shipped_motor_pair_runs_coupled_on_simulated_drives(family_run):
+    family, m, pair, attempts = family_run
     for role, s in pair["summaries"].items():
         kinds = [e.get("kind") for e in s.get("events", [])]
         assert "ramp" in kinds, (role, kinds)                       # it coupled
-        assert not any(k in ("fault", "guard") for k in kinds), (role, kinds)
-    # stable whenever the host kept up (a stall holds a torque; the guard then stops the run)
-    assert all(a.result[0]["stable"] for a in attempts if a.result is not None and a.kept_up), \
-        [a.figures for a in attempts]
+    # stable, and neither fault nor guard, whenever the host kept up (a stall holds a torque;
+    # the guard then stops the run)
+    for a in attempts:
+        if a.result is not None and a.kept_up:
+            assert a.result[0]["stable"], a.figures
+            for role, s in a.result[1]["summaries"].items():
+                kinds = [e.get("kind") for e in s.get("events", [])]
+                assert not any(k in ("fault", "guard") for k in kinds), (role, kinds)
+
+
+@pytest.mark.realtime
+def test_each_shipped_motor_pair_tracks_within_its_bound(family_run):
+    family, _, _, attempts = family_run
     rr.judge(attempts, f"{family} pair within {MAX_SYNC_DEG} deg")

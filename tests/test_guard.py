@@ -85,7 +85,6 @@ def test_the_papers_experiment_and_the_delay_modes_never_trip_it_and_a_light_joi
         assert onset <= trip <= onset + 0.5, (side, onset, trip)
 
 
-@pytest.mark.realtime
 def test_two_processes_on_a_light_joint_are_stopped_by_the_guard_with_its_reason(tmp_path):
     sides = Sides(tmp_path)
     try:

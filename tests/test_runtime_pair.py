@@ -13,10 +13,10 @@ from demo_support import demo_matching
 pytestmark = pytest.mark.system
 
 
-def test_two_processes_match_the_simulator_at_the_measured_delay(default_demo):
+def test_two_processes_run_the_experiment_coupled_and_replayable(default_demo):
     # ASMADO, the default: the run test_replay.py replays too (DOB's two processes against the
     # simulator: the CAN pairs of test_can_teleop.py)
-    d, tried, _ = default_demo
+    d, _, _ = default_demo
     two, inp = d["two_process"], d["in_process"]
     assert two["stable"] and inp["stable"]
     # the contact at t ≈ 6 s is inside the 9 s window: the error is the contact transient's
@@ -32,12 +32,22 @@ def test_two_processes_match_the_simulator_at_the_measured_delay(default_demo):
     assert d["in_process_measured_link"]["stable"]
     assert d["in_process_measured_link"]["max_sync_error_deg"] > 0.003
     assert "measured_link_error" not in d, d["measured_link_error"]
-    rr.judge(tried, "ASMADO: two processes within 25 % of the simulator")
 
 
-def test_injected_10ms_delay_is_measured_and_matches_the_delayed_simulation(tmp_path):
+@pytest.mark.realtime
+def test_two_processes_match_the_simulator_at_the_measured_delay(default_demo):
+    rr.judge(default_demo[1], "ASMADO: two processes within 25 % of the simulator")
+
+
+@pytest.fixture(scope="module")
+def delayed_demo(tmp_path_factory):
     # at 10 ms the delay, not the tick-to-tick jitter of ±1 sample, sets ASMADO's error
-    d, tried, out = demo_matching(tmp_path, "estimator.kind=asmado", "link.delay_ms=10")
+    return demo_matching(tmp_path_factory.mktemp("delayed"), "estimator.kind=asmado",
+                         "link.delay_ms=10")
+
+
+def test_injected_10ms_delay_is_measured_and_simulated(delayed_demo):
+    d, _, out = delayed_demo
     ow, dt = d["link"]["one_way_delay_ms"], 0.001
     for role, direction in (("slave", "m2s"), ("master", "s2m")):
         summary = json.loads((out / f"{role}-summary.json").read_text())
@@ -56,7 +66,11 @@ def test_injected_10ms_delay_is_measured_and_matches_the_delayed_simulation(tmp_
     assert d["replay"]["identical"], d["replay"]
     two, inp = d["two_process"], d["in_process"]
     assert two["stable"] and inp["stable"]
-    rr.judge(tried, "10 ms: two processes within 25 % of the delayed simulator")
+
+
+@pytest.mark.realtime
+def test_injected_10ms_delay_matches_the_delayed_simulation(delayed_demo):
+    rr.judge(delayed_demo[1], "10 ms: two processes within 25 % of the delayed simulator")
 
 
 def test_a_run_that_loses_the_link_says_so_beside_the_comparison(tmp_path):

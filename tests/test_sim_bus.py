@@ -17,7 +17,7 @@ from sim import sim_bus
 from sim.can_motor import make_sim_can_motor
 from sim.can_pair import ROLE_CONFIGS
 
-pytestmark = [pytest.mark.system, pytest.mark.realtime]
+pytestmark = pytest.mark.system
 
 
 def served(protocol: str, *sets: str):
