@@ -60,7 +60,7 @@ class ActuatorBase:
 
     def skipped(self, periods: int) -> None:
         """The loop missed `periods` deadlines since the last command. A real motor kept that
-        command on meanwhile by itself; a simulated plant must be told (`sim.actuator`)."""
+        command on meanwhile by itself; a simulated plant must be told (`sim.batch.actuator`)."""
 
     def close(self) -> None:
         if self._closed:
@@ -78,7 +78,7 @@ class ActuatorBase:
 
 # name -> "module:factory"; each factory takes (cfg, role) and returns an Actuator
 ACTUATORS: dict[str, str] = {
-    "sim": "sim.actuator:make_sim_actuator",
+    "sim": "sim.batch.actuator:make_sim_actuator",
     "mit": "common.motors.driver:make_mit_actuator",
     "odrive": "common.motors.driver:make_odrive_actuator",
 }

@@ -1,7 +1,7 @@
 """Simulated CAN motors that answer exactly like the real drives (same frames, ids and replies).
 
 `SimMitMotor` (CAN.md §1.11) and `SimOdrive` (§2.8) listen on a python-can bus in a thread, decode
-what they receive with the same pure codecs the drivers use, drive the plant of `sim/models.py`
+what they receive with the same pure codecs the drivers use, drive the plant of `sim/batch/models.py`
 and answer after `can.sim_reply_latency_s`. They keep their own watchdog (`can.sim_timeout_s`),
 and faults can be injected (`can.sim_fault`, or `inject()` at run time): no reply, drive error
 flags, over-temperature, bus error frames.
@@ -18,7 +18,7 @@ Table I is at rest until 4 s, so this only shifts the run, it does not change it
 `trace()` (the process's --trace FILE.mcap) records the drive's true state and external force on
 channel ``/drive/truth`` (`TRUTH_FIELDS`) at every frame addressed to it, stamped with
 CLOCK_MONOTONIC: the ground truth for the metrics of a CAN-driven run, whose own tick log has
-x_true = nan (`sim.logmetrics.pair_metrics(..., truth=...)`).
+x_true = nan (`sim.logs.metrics.pair_metrics(..., truth=...)`).
 
 As a process (for a pair of teleoperation processes over udp_multicast):
     python -m sim.can_motor --interface udp_multicast --channel 239.74.163.2 \
@@ -46,7 +46,7 @@ from common.motors.driver import bus_thread_priority, mit_profile, mit_reply_id,
     to_message
 from common.motors.frame import Frame
 
-from sim.models import (PlantParams, integrate, measure_params, operator_force, operator_params,
+from sim.batch.models import (PlantParams, integrate, measure_params, operator_force, operator_params,
                         operator_target, plant_params, quantize, wall_force, wall_params)
 
 def sim_plant(cfg: Config) -> PlantParams:

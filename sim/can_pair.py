@@ -7,14 +7,14 @@ against the wall (`deploy/master-can-sim.toml`, `deploy/slave-can-sim.toml`); `t
 
 Ground truth: each drive records its true state and external force (``--trace``, channel
 /drive/truth); the metrics use it in place of the sides' x_true/f_ext_true (nan for a CAN
-actuator), interpolated at the sides' tick times (`sim.logmetrics.with_truth`).
+actuator), interpolated at the sides' tick times (`sim.logs.metrics.with_truth`).
 
 Timing the comparison with the in-process simulator must account for: the Zenoh age of the
 remote values (as in `teleop demo`), and the CAN measurement age: the position a side uses at
 tick n is the drive's reply to the command of tick n−1, sampled when that command arrived, so it
 is about one period minus half a CAN cycle old (`can_measurement_age_s`). The in-process run adds
 that age, rounded to samples, to the link delay of both directions (the remote values are that
-much older); `sim.experiment` has no own-measurement delay, so a side's own position being that
+much older); `sim.batch.experiment` has no own-measurement delay, so a side's own position being that
 old is not modelled.
 
 The operator's clock starts at the master drive's enable, just before the master starts to wait

@@ -52,7 +52,7 @@ def default_demo(tmp_path_factory):
 def compare_results():
     """The four estimators on the reference experiment, recorded (shared by several tests)."""
     from common.config import load_config
-    from sim.cli_compare import compare
+    from sim.commands.compare import compare
     return compare(load_config(), record=True)
 
 

@@ -41,7 +41,7 @@ def host_kept_up(loops: dict[str, dict], link_lost: dict[str, int] | None = None
 
 
 def summary_kept_up(r: dict) -> bool:
-    """For a `teleop demo --json` summary (or `sim.demo.summarize`'s)."""
+    """For a `teleop demo --json` summary (or `sim.commands.demo.summarize`'s)."""
     return host_kept_up(r["loop"], r["link"].get("link_lost_events"))
 
 

@@ -14,8 +14,8 @@ from common.control import side as sd
 from common.log.mcaplog import read_log
 from common.packet import Packet
 from master_side.role import MASTER
-from sim.arm import arm_overrides, reference_joints
-from sim.experiment import run, run_batch
+from sim.batch.arm import arm_overrides, reference_joints
+from sim.batch.experiment import run, run_batch
 from transport import wire
 from transport.wire import Decoder, Message, encode, session_id
 
@@ -211,7 +211,7 @@ def test_two_processes_drive_an_arm_and_log_every_joint(tmp_path):
 def test_two_processes_drive_eight_joints_as_the_simulator_does(tmp_path):
     """The arm of the issue's demo: eight joints a side (the step over numpy arrays), every joint
     stable in both runs and, judged by `realtime_runs`, each joint's max sync error within 25 %
-    of the in-process simulator's at the link the pair measured (`sim.logmetrics.measured_link`:
+    of the in-process simulator's at the link the pair measured (`sim.logs.metrics.measured_link`:
     one packet two samples late at a contact moves a max by 20 % here). A run is judged if its
     host kept up with it, and unless every joint out of the band was above it and had a loop
     miss a deadline just before its max (a stall the simulator does not replay; it only makes a

@@ -16,7 +16,7 @@ from common.errors import LogError
 from common.log import mcaplog
 from common.log.mcaplog import McapSink
 from common.runtime.records import JOINT_FIELDS, TickRecord, tick_fields
-from sim import bench_log
+from sim.bench import log as bench_log
 import pytest
 
 pytestmark = pytest.mark.system

@@ -21,7 +21,7 @@ from common.control import side as sd
 from common.errors import TeleopError
 from common.log.mcaplog import read_log
 from sim.can_pair import ROLE_CONFIGS, kill_group, spawn
-from sim.demo import teleop_argv
+from sim.commands.demo import teleop_argv
 from transport.ports import free_port
 
 pytestmark = [pytest.mark.system, pytest.mark.timeout(150)]

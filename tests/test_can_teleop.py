@@ -20,7 +20,7 @@ import pytest
 import realtime_runs as rr
 
 from transport.ports import free_port
-from sim.demo import run_can_pair, summarize, teleop_argv
+from sim.commands.demo import run_can_pair, summarize, teleop_argv
 from common.log.mcaplog import read_log
 from sim.can_pair import DRIVE_DRAIN_S, ROLE_CONFIGS, bus_sets, kill_group, spawn, start_drive, stop_process, \
     unique_bus

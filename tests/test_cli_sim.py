@@ -8,7 +8,7 @@ import pytest
 
 from conftest import teleop_cmd
 
-from sim.metrics import METRIC_NAMES
+from sim.batch.metrics import METRIC_NAMES
 
 pytestmark = pytest.mark.system
 

@@ -8,8 +8,8 @@ import pytest
 from common.arm_model import DEG_PER_RAD, gravity_nm, inertia_matched_units, load_arm, mass_matrix
 from common.control.load import LoadParams, modelled_load
 from common.errors import ConfigError
-from sim.coupled_arm import ARM7_URDF, ArmState, CoupledArmPlant, arm_accel, arm_step
-from sim.arm_experiment import ARM7_HOME_DEG, ArmRun, run_arm
+from sim.batch.coupled_arm import ARM7_URDF, ArmState, CoupledArmPlant, arm_accel, arm_step
+from sim.batch.arm_experiment import ARM7_HOME_DEG, ArmRun, run_arm
 
 pytestmark = pytest.mark.pure
 
@@ -140,8 +140,8 @@ def _arm_configs(models, **over):
     """The reference arm of seven joints, Table I from its 4 s (the approach to the walls), as
     independent joints and, per `arm.load_model` in `models`, on the coupled URDF arm."""
     from common.config import load_config
-    from sim.arm import _toml_inline, reference_joints
-    from sim.coupled_arm import ARM7_URDF
+    from sim.batch.arm import _toml_inline, reference_joints
+    from sim.batch.coupled_arm import ARM7_URDF
 
     js = reference_joints(7)
     for j in js:
@@ -162,7 +162,7 @@ def test_batch_simulator_runs_the_coupled_arm_with_gravity():
     channel on the slave's contact: force-estimation RMS (both sides pooled, and the slave's
     estimate the master receives) within 2× the independent joints. With no model the force
     channel carries the weight and the arms fall."""
-    from sim.experiment import run_batch
+    from sim.batch.experiment import run_batch
 
     indep, dyn, none = run_batch(_arm_configs(["dynamics", "none"], **{"estimator.kind": "asmado"}))
     assert len(dyn.joints) == 7
@@ -183,7 +183,7 @@ def test_coupled_arm_side_params_and_refusals():
     from common.control.side import side_params
     from common.errors import ConfigError
     from master_side.role import MASTER
-    from sim.coupled_arm import ARM7_URDF, run_coupled
+    from sim.batch.coupled_arm import ARM7_URDF, run_coupled
 
     _, dyn, grav = _arm_configs(["dynamics", "gravity"])
     p = side_params(dyn, MASTER)

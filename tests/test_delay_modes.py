@@ -20,7 +20,7 @@ from master_side.modes import wave_master_port
 from slave_side.modes import wave_slave_port
 from common.errors import ConfigError
 from slave_side.role import SLAVE
-from sim.experiment import run, run_batch
+from sim.batch.experiment import run, run_batch
 
 pytestmark = pytest.mark.pure
 

@@ -48,8 +48,8 @@ def run_family(family: str, tmp_path_factory) -> tuple[dict, dict, list]:
     """Up to ATTEMPTS runs of the family's pair (`realtime_runs`): a stall of the loaded VM (tens
     of ms) at the wall's contact breaks a run, and the guard then stops it, rightly; the last
     run that passed, else the last completed one (a judged one first)."""
-    from sim.demo import run_can_pair
-    from sim.logmetrics import pair_metrics
+    from sim.commands.demo import run_can_pair
+    from sim.logs.metrics import pair_metrics
     files = {r: motor_file(r, family) for r in ("master", "slave")}
     protocol = load_config(files["master"]).actuator.kind
 

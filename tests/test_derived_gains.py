@@ -121,7 +121,7 @@ MORE = {"2.5x": (2.5 * J_PAPER, 2.5 * B_PAPER, 0.02), "0.5x": (0.5 * J_PAPER, 0.
 
 @pytest.mark.timeout(120)
 def test_derived_gains_track_like_the_paper_on_other_joints_where_table_two_does_not():
-    from sim.experiment import run_batch
+    from sim.batch.experiment import run_batch
     from test_guard import first_trips
     run = [f"sim.duration_s={SHORT_S}", *SHORT]
     cfgs = [load_config(None, run)]
@@ -185,8 +185,8 @@ def pair_runs(out, drive_sets: list[str], role_files=None, passed=None, attempts
     0.2x joint a few force units held 20 ms are 1.4 rad/s, past the velocity limit; over a missed
     deadline that held torque moves the 0.2x joint 5x as far as the paper's, so on a host that
     did not keep up its stalls, not the gains, would be compared. Every attempt is printed."""
-    from sim.demo import run_can_pair
-    from sim.logmetrics import pair_metrics
+    from sim.commands.demo import run_can_pair
+    from sim.logs.metrics import pair_metrics
 
     def run(i):
         o = out / f"attempt{i}"

@@ -6,13 +6,13 @@ import math
 import numpy as np
 import pytest
 
-import sim.experiment as ex
+import sim.batch.experiment as ex
 from common.config import load_config
 from common.control.state_estimate import state_estimate_params
-from sim.estimate_floor import (force_fed_observer, kalman_gains, kalman_observer, main,
+from sim.studies.estimate_floor import (force_fed_observer, kalman_gains, kalman_observer, main,
+                                position_resolution_deg, study_rows)
 
 pytestmark = pytest.mark.pure
-                                position_resolution_deg, study_rows)
 
 DT = 0.001
 A22, A23 = 1.0 - DT * 0.04 / 0.0025, DT / 0.0025

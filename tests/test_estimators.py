@@ -11,7 +11,7 @@ from common.control.estimators import estimator_params, make_estimator
 from common.control.law import law_params, saturate
 from master_side.law import master_command
 from slave_side.law import slave_command
-from sim.models import PlantParams, integrate
+from sim.batch.models import PlantParams, integrate
 
 pytestmark = pytest.mark.pure
 

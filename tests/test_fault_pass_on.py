@@ -18,7 +18,7 @@ from common.packet import (FAULT_DRIVE_ERROR, FAULT_INSTABILITY, FAULT_KINDS, FA
 from common.runtime.faults import classify, own_reason
 from sim.can_pair import DRIVE_DRAIN_S, ROLE_CONFIGS, bus_sets, spawn, start_drive, \
     stop_process, unique_bus
-from sim.demo import teleop_argv
+from sim.commands.demo import teleop_argv
 from transport.ports import free_port
 
 pytestmark = [pytest.mark.system, pytest.mark.timeout(120)]

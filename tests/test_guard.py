@@ -14,7 +14,7 @@ import pytest
 from common.config import load_config
 from common.control.guard import guard_init, guard_params, guard_step, guard_trips, guard_update
 from common.log.mcaplog import read_log
-from sim.experiment import run_batch
+from sim.batch.experiment import run_batch
 
 from runtime_support import Sides, free_port
 

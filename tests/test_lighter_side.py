@@ -168,7 +168,7 @@ def test_thread_cpu_names_threads_and_sums_by_name():
 
 @pytest.mark.timeout(120)
 def test_bench_side_runs_both_real_loops_and_logs_every_tick(tmp_path):
-    from sim.bench_side import WARMUP_TICKS, bench
+    from sim.bench.side import WARMUP_TICKS, bench
     cfg = load_config(None, ["runtime.ramp_s=0.05"])
     res = bench(cfg, 300, "inproc", tmp_path)
     assert set(res["sides"]) == {"master", "slave"}
@@ -183,7 +183,7 @@ def test_bench_side_runs_both_real_loops_and_logs_every_tick(tmp_path):
 
 @pytest.mark.timeout(120)
 def test_bench_side_parts_time_each_call_of_the_tick_and_leave_the_run_as_it_was(tmp_path):
-    from sim.bench_side import INNER, PARTS, WARMUP_TICKS, bench
+    from sim.bench.side import INNER, PARTS, WARMUP_TICKS, bench
     cfg = load_config(None, ["runtime.ramp_s=0.05"])
     res = bench(cfg, 300, "inproc", tmp_path, parts=True)
     for s in res["sides"].values():
@@ -203,8 +203,8 @@ def test_bench_side_parts_time_each_call_of_the_tick_and_leave_the_run_as_it_was
 
 
 def test_bench_side_runs_an_arm_and_logs_every_joint(tmp_path):
-    from sim.arm import arm_overrides
-    from sim.bench_side import WARMUP_TICKS, bench
+    from sim.batch.arm import arm_overrides
+    from sim.bench.side import WARMUP_TICKS, bench
     cfg = load_config(None, ["runtime.ramp_s=0.05", *arm_overrides(3)])
     res = bench(cfg, 100, "inproc", tmp_path)
     assert res["joints"] == 3
@@ -312,12 +312,12 @@ def test_the_decoders_finite_check_rejects_what_the_per_value_check_does():
 @pytest.mark.parametrize("operator", [[], ["operator.scale=0.85", "operator.phase_s=0.5"],
                                       ["operator.kind=constant", "operator.target_deg=2.5"]])
 def test_the_plants_inline_rk4_gives_integrates_bits(role, running, substeps, operator):
-    """SimActuator's written-out RK4 (the real-time path) against sim.models.integrate on the
+    """SimActuator's written-out RK4 (the real-time path) against sim.batch.models.integrate on the
     same states, commands and times, for the operator's and the wall's side, before and after
     the experiment's clock starts; the paper's operator, one scaled and delayed as an arm's
     joint is, and a constant push."""
-    from sim.actuator import SimActuator
-    from sim.models import integrate
+    from sim.batch.actuator import SimActuator
+    from sim.batch.models import integrate
     cfg = load_config(None, [f"sim.substeps={substeps}", "env.wall_position=2.0", *operator])
     act = SimActuator(cfg, role)
     assert act._fast
@@ -333,7 +333,7 @@ def test_the_plants_inline_rk4_gives_integrates_bits(role, running, substeps, op
 
 
 def test_the_plant_keeps_the_general_integrator_where_its_inline_rk4_does_not_apply():
-    from sim.actuator import SimActuator
+    from sim.batch.actuator import SimActuator
     for extra in (["plant.coulomb=0.01"], ["plant.cogging=0.02"], ["sim.integrator=euler"]):
         assert not SimActuator(load_config(None, extra), "slave")._fast, extra
 
@@ -375,7 +375,7 @@ def test_an_arms_delay_bookkeeping_once_gives_what_each_joint_gives(mode):
     from common.packet import Packet
     from master_side.role import MASTER
     from slave_side.role import SLAVE
-    from sim.arm import arm_overrides
+    from sim.batch.arm import arm_overrides
     cols = 8
     cfg = with_overrides(Config(), arm_overrides(cols))
     cp = coupling_params(cfg, 0.001)

@@ -1,13 +1,13 @@
-"""The simulator on a given link (`sim.experiment.Link`), and the link a pair's logs measured
-(`sim.logmetrics.measured_link`): what the eight-joint demo compares its processes with."""
+"""The simulator on a given link (`sim.batch.experiment.Link`), and the link a pair's logs measured
+(`sim.logs.metrics.measured_link`): what the eight-joint demo compares its processes with."""
 
 import numpy as np
 import pytest
 
 from common.config import load_config
 from common.errors import LogError
-from sim.experiment import Link, _channel_tables, run, run_batch
-from sim.logmetrics import measured_link
+from sim.batch.experiment import Link, _channel_tables, run, run_batch
+from sim.logs.metrics import measured_link
 
 pytestmark = pytest.mark.system
 

@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 from common.log.mcaplog import read_log
-from sim.logmetrics import clock_offset, pair_metrics
+from sim.logs.metrics import clock_offset, pair_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "deploy" / "netns-pair.sh"

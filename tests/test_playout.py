@@ -3,6 +3,7 @@
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -10,10 +11,9 @@ from common.packet import Packet
 from common.config import load_config
 from transport.link import Received
 from transport.playout import (TICK_MASK, LagWindow, Playout, PlayoutParams, playout_params,
-import pytest
+                               tick_flags, unwrap_tick)
 
 pytestmark = pytest.mark.pure
-                               tick_flags, unwrap_tick)
 
 P_NS = 1_000_000
 

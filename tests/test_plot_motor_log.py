@@ -10,7 +10,7 @@ import numpy as np
 from common.cli.main import main
 from common.log.mcaplog import McapSink, read_log
 from common.runtime.records import TICK_FIELDS
-from sim.logmetrics import measured_if_no_truth, pair_traces
+from sim.logs.metrics import measured_if_no_truth, pair_traces
 import pytest
 
 pytestmark = pytest.mark.pure

@@ -7,8 +7,8 @@ from dataclasses import replace
 import numpy as np
 
 from conftest import teleop_cmd
-from sim.logmetrics import load_pair
-from sim.replay import replay, timing
+from sim.logs.metrics import load_pair
+from sim.logs.replay import replay, timing
 import pytest
 
 pytestmark = pytest.mark.system

@@ -169,7 +169,7 @@ def _held_port():
 
 def test_a_demo_pair_whose_port_was_taken_starts_again_on_another(tmp_path, monkeypatch):
     # the port the master is to listen on is taken between choosing it and binding it
-    import sim.demo as demo
+    import sim.commands.demo as demo
     from common.config import load_config
     with _held_port() as held:
         ports = iter([held.getsockname()[1], free_port()])
@@ -185,7 +185,7 @@ def test_a_demo_pair_whose_port_was_taken_starts_again_on_another(tmp_path, monk
 def test_a_side_that_fails_ends_the_demo_pair_with_its_own_error(tmp_path, monkeypatch):
     # every try's port taken: the master fails at once, and the pair ends with the master's own
     # line (not after the run's whole time budget with the slave still waiting for it)
-    import sim.demo as demo
+    import sim.commands.demo as demo
     from common.config import load_config
     from common.errors import TeleopError
     with _held_port() as held:

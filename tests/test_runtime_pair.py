@@ -28,7 +28,7 @@ def test_two_processes_match_the_simulator_at_the_measured_delay(default_demo):
     assert d["link"]["delay_samples_used_in_process"]["m2s"] >= 1   # two loops: at least a sample
     # the processes ran the simulator's code on their timing: the replay gives the run again
     assert d["replay"]["identical"], d["replay"]
-    # beside it the simulator at the link the pair measured (sim.logmetrics.measured_link)
+    # beside it the simulator at the link the pair measured (sim.logs.metrics.measured_link)
     assert d["in_process_measured_link"]["stable"]
     assert d["in_process_measured_link"]["max_sync_error_deg"] > 0.003
     assert "measured_link_error" not in d, d["measured_link_error"]

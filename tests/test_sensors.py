@@ -15,12 +15,12 @@ from common.control.state_estimate import (luenberger_init, luenberger_step, lev
 from common.errors import ConfigError
 from common.motors.mit import PROFILES, f2u, u2f
 from common.packet import Packet
-from sim.experiment import StackedPlant, run_batch
-from sim.models import (DEG_PER_RAD, integrate, measure, measure_init, measure_params,
-
-pytestmark = pytest.mark.system
+from sim.batch.experiment import StackedPlant, run_batch
+from sim.batch.models import (DEG_PER_RAD, integrate, measure, measure_init, measure_params,
                         mit_field, operator_force, operator_params, plant_params, wall_force,
                         wall_params)
+
+pytestmark = pytest.mark.system
 
 
 # -- presets ------------------------------------------------------------------------------------

@@ -89,7 +89,7 @@ def _skipping_run(kind, skips, catch):
     """A master on the simulated plant, the operator pushing, whose loop misses `skips[n]`
     deadlines before tick n (the plant goes on under the last command meanwhile)."""
     from common.control import side as sd
-    from sim.actuator import SimActuator
+    from sim.batch.actuator import SimActuator
     cfg = load_config(None, [f"estimator.kind={kind}"])
     p = sd.side_params(cfg, MASTER)
     act = SimActuator(cfg, "master")

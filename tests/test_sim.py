@@ -5,12 +5,12 @@ import numpy as np
 import pytest
 
 from common.config import load_config
-from sim.experiment import StackedPlant, run, run_batch
-from sim.metrics import metrics_from_traces
-from sim.models import (integrate, measure, measure_init, measure_params, operator_force,
+from sim.batch.experiment import StackedPlant, run, run_batch
+from sim.batch.metrics import metrics_from_traces
+from sim.batch.models import (integrate, measure, measure_init, measure_params, operator_force,
+                        operator_params, plant_params, table1_target, wall_force, wall_params)
 
 pytestmark = pytest.mark.pure
-                        operator_params, plant_params, table1_target, wall_force, wall_params)
 
 
 def test_paper_comparison_properties(compare_results):

@@ -13,7 +13,7 @@ from common.config import load_config
 from common.control.stop_hold import hold_drop, hold_params
 from common.runtime.pacer import Pacer
 from common.runtime.safe_stop import hold_before_disable
-from sim.actuator import SimActuator
+from sim.batch.actuator import SimActuator
 
 from runtime_support import Sides, free_port
 

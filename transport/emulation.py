@@ -4,7 +4,7 @@ One `ChannelEmulator` per receiving side, for the direction it receives (the mas
 ``link.s2m``, the slave ``link.m2s``). The per-packet draws come from `transport.channel` with
 the simulator's seeding (``default_rng([link.seed, 0 for m2s | 1 for s2m])``) and are indexed by
 the sender's sequence number, drawn block by block, so with blocks as long as a simulated run a
-live link and `sim.experiment` inject the same delays and losses. A message of sequence ``k``
+live link and `sim.batch.experiment` inject the same delays and losses. A message of sequence ``k``
 (the k-th packet, index ``k − 1``) that arrives at ``t`` is dropped if ``lost[k−1]``, else it is
 delivered at ``t + delay[k−1]``; the reader then takes the newest delivered (highest seq), and
 one older than what it already holds is ignored, exactly as ``channel.newest_received`` does.

@@ -22,26 +22,26 @@ EXIT_INTERRUPTED = 130
 
 # "name" or "group name" -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "sim": ("sim.cli", "one run of the reference experiment in the in-process simulator"),
-    "compare": ("sim.cli_compare", "the four estimators side by side on the paper's experiment"),
-    "sweep": ("sim.cli_sweep", "a grid over config keys, run as one vectorised batch"),
+    "sim": ("sim.commands.run", "one run of the reference experiment in the in-process simulator"),
+    "compare": ("sim.commands.compare", "the four estimators side by side on the paper's experiment"),
+    "sweep": ("sim.commands.sweep", "a grid over config keys, run as one vectorised batch"),
     "config show": ("common.cli.config_cmd", "the whole resolved configuration as TOML"),
-    "bench sim": ("sim.bench", "cost of an estimator step and simulator throughput"),
-    "bench side": ("sim.bench_side", "cost of a whole side tick (link, log, plant) beside the "
+    "bench sim": ("sim.bench.sim", "cost of an estimator step and simulator throughput"),
+    "bench side": ("sim.bench.side", "cost of a whole side tick (link, log, plant) beside the "
                    "side step alone"),
-    "bench link": ("sim.bench_link", "round-trip time over Zenoh against a UDP baseline"),
-    "bench log": ("sim.bench_log", "what a tick record costs the log: encoding, each chunk "
+    "bench link": ("sim.bench.link", "round-trip time over Zenoh against a UDP baseline"),
+    "bench log": ("sim.bench.log", "what a tick record costs the log: encoding, each chunk "
                   "compression, and the writer thread at the loop's pace"),
-    "bench frozen-peer": ("sim.bench_frozen", "how long a publish blocks once the other side "
+    "bench frozen-peer": ("sim.bench.frozen", "how long a publish blocks once the other side "
                           "freezes (SIGSTOP), per Zenoh transport"),
     "keygen": ("transport.auth", "a fresh link key for a master/slave pair (a file, mode 0600)"),
     "master": ("master_side.main", "run the master process"),
     "slave": ("slave_side.main", "run the slave process"),
-    "demo": ("sim.demo", "master and slave as two processes over Zenoh, then a summary"),
+    "demo": ("sim.commands.demo", "master and slave as two processes over Zenoh, then a summary"),
     "log info": ("common.log.cli", "summarise an MCAP log"),
-    "log replay": ("sim.replay", "re-run a two-process run from its logs in one process, on its "
+    "log replay": ("sim.logs.replay", "re-run a two-process run from its logs in one process, on its "
                    "own timing"),
-    "plot": ("sim.cli_plot", "draw the paper's panels from one or both MCAP logs"),
+    "plot": ("sim.commands.plot", "draw the paper's panels from one or both MCAP logs"),
     "can scan": ("common.motors.cli_scan", "which motors answer on a CAN bus"),
     "can check": ("common.motors.cli_check", "registers, direction (--expect), a bounded torque "
                   "ramp, brake, disable, report"),
@@ -50,7 +50,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "can zero": ("common.motors.cli_zero", "make the joint's present position its zero"),
     "can regs": ("common.motors.cli_regs", "a Damiao drive's registers beside teleop's config "
                  "(--write to write them)"),
-    "bench can": ("sim.can_bench", "CAN cycle time command → reply with a simulated drive"),
+    "bench can": ("sim.bench.can_cycle", "CAN cycle time command → reply with a simulated drive"),
 }
 
 def _spec(module: str) -> bool:

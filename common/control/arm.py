@@ -5,7 +5,7 @@ then gathered into arrays over the joints (one array call) for the message and t
 joint's supervisor sees the same remote message and age, so all of them are in one phase with
 one gain: the arm's. It is the processes' path for arms of up to `FLOAT_JOINTS_MAX` joints,
 where it costs less per tick than the step over numpy arrays (docs/arm.md, `python -m
-sim.joint_bench`); the two give the same numbers to rounding (tests/test_arm.py).
+sim.bench.joint`); the two give the same numbers to rounding (tests/test_arm.py).
 """
 
 from __future__ import annotations

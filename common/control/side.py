@@ -156,7 +156,7 @@ MAX_CATCH_UP = 100            # most missed samples the estimator is run over (1
 
 def catch_up(p: SideParams, est: Any, last: tuple, x1: float, x2: float, missed: int) -> Any:
     """The estimator over `missed` samples the loop skipped since `last`: the plant kept the
-    last command on meanwhile (a motor does; `sim.actuator` does), so the estimator is run
+    last command on meanwhile (a motor does; `sim.batch.actuator` does), so the estimator is run
     over those samples with that command and measurements interpolated between the previous
     one and this one. Without it the estimator integrates one period while the plant moved
     for several, and the sliding variable jumps, which excites the contact (docs/design.md)."""

@@ -1,7 +1,7 @@
 """The simulated plant behind the actuator interface, for the master and slave processes.
 
 Each tick the process reads the measured state and commands a force; the command is held over one
-period and the true plant (sim/models.py) is integrated over it, so a real-time run advances the
+period and the true plant (sim/batch/models.py) is integrated over it, so a real-time run advances the
 plant exactly like the in-process simulator. When the loop misses deadlines (`skipped`) the
 plant goes on over them under the last command, as a real motor would: the two processes'
 plants stay on one wall-clock time axis whatever each loop misses. The master's plant is pushed
@@ -18,7 +18,7 @@ import time
 from common.actuator import ActuatorBase, Feedback
 from common.config import Config
 
-from sim.models import (integrate, measure, measure_init, measure_params, operator_force,
+from sim.batch.models import (integrate, measure, measure_init, measure_params, operator_force,
                      operator_params, operator_target, plant_params, wall_force, wall_params)
 
 

@@ -13,7 +13,7 @@ Table I, scaled and phase-shifted per joint so the joints differ, and each slave
 own Kelvin-Voigt wall. The same run on independent joints (each the paper's plant) is the
 baseline the arm is measured against (docs/coupled-arm.md).
 
-    python -m sim.arm_experiment --json
+    python -m sim.batch.arm_experiment --json
 """
 
 from __future__ import annotations
@@ -34,9 +34,9 @@ from common.control.load import LoadParams, modelled_load
 from master_side.law import master_command
 from slave_side.law import slave_command
 
-from sim.coupled_arm import ARM7_URDF, ArmState, CoupledArmPlant, arm_step
-from sim.metrics import DEG_BOUND, OnlineMetrics
-from sim.models import PlantParams, WallParams, integrate, table1_target, wall_force
+from sim.batch.coupled_arm import ARM7_URDF, ArmState, CoupledArmPlant, arm_step
+from sim.batch.metrics import DEG_BOUND, OnlineMetrics
+from sim.batch.models import PlantParams, WallParams, integrate, table1_target, wall_force
 
 
 
@@ -86,7 +86,7 @@ def _operator(r: ArmRun, n: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def run_arm(r: ArmRun) -> dict[str, Any]:
-    """Simulate one run; per-joint and pooled metrics (`sim.metrics` names)."""
+    """Simulate one run; per-joint and pooled metrics (`sim.batch.metrics` names)."""
     est = make_estimator(r.estimator)
     ep = EstimatorParams(mass=r.mass_n, damping=r.damping_n)
     law = LawParams()
@@ -232,7 +232,7 @@ def compare(**common: Any) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m sim.arm_experiment",
+    ap = argparse.ArgumentParser(prog="python -m sim.batch.arm_experiment",
                                  description=(__doc__ or "").split("\n")[0])
     ap.add_argument("--duration", type=float, default=20.0, help="simulated seconds")
     ap.add_argument("--table-start", type=float, default=0.0, help="Table I time at the start (s)")

@@ -1,7 +1,7 @@
 """The coupled rigid-body arm as a simulated plant, in the controller's units.
 
 `arm_step(p, state, u, external, t0, dt) -> state` advances one arm over a control period with
-the command held (ZOH), by RK4 or semi-implicit Euler over sub-steps, as `sim.models.integrate`
+the command held (ZOH), by RK4 or semi-implicit Euler over sub-steps, as `sim.batch.models.integrate`
 does for one joint. Per joint, in force units,
 
     τ = k u + T_ext(x, ẋ, t) − B ẋ        (then N·m through `ArmUnits`)
@@ -23,7 +23,7 @@ import numpy as np
 
 from common.arm_model import ArmModel, ArmUnits, forward_dynamics
 
-ARM7_URDF = str(Path(__file__).with_name("data") / "arm7.urdf")
+ARM7_URDF = str(Path(__file__).resolve().parents[1] / "data" / "arm7.urdf")
 
 
 class ArmState(NamedTuple):
@@ -114,16 +114,16 @@ def run_coupled(cfg: Any) -> Any:
     """Both sides of an arm of `cfg.joints` joints on the coupled arm of `arm.urdf`, each side
     the project's side step over its joints (`side_params`, the processes' own), exchanging
     packets of the same sample; the operator model on every master joint, each slave joint's own
-    wall. A `sim.experiment.RunResult` with one metrics dict per joint."""
+    wall. A `sim.batch.experiment.RunResult` with one metrics dict per joint."""
     from common.config import joint_configs
     from common.control.side import COUPLED, side_command, side_init, side_output, side_params
     from common.control.stack import stack
     from master_side.role import MASTER
     from slave_side.role import SLAVE
 
-    from sim.experiment import RunResult
-    from sim.metrics import OnlineMetrics
-    from sim.models import operator_force, operator_params, wall_force, wall_params
+    from sim.batch.experiment import RunResult
+    from sim.batch.metrics import OnlineMetrics
+    from sim.batch.models import operator_force, operator_params, wall_force, wall_params
 
     check_supported(cfg)
     dt = cfg.sim.dt_s

@@ -15,7 +15,7 @@ its two stages, so every equation has one implementation:
    period, and the estimator update with the applied command;
 
 then the true plant is integrated over [t_n, t_{n+1}) with the command held. Master and slave are
-stacked in one array of 2B (`sim.pair.stacked_role`) so each call serves both sides.
+stacked in one array of 2B (`sim.batch.pair.stacked_role`) so each call serves both sides.
 
 The exchange follows the link: a packet sent at sample k is usable from sample k + ceil(d_k/dt),
 d_k its drawn one-way delay; a lost packet never arrives; a side uses the newest packet it has
@@ -42,9 +42,9 @@ from transport.playout import playout_newest, playout_params
 from transport.channel import (delay_samples, max_lag_samples, newest_received, sample_delays_s,
                                sample_losses)
 
-from sim.metrics import OnlineMetrics
-from sim.pair import stacked_role
-from sim.models import (MeasureParams, OperatorParams, PlantParams, WallParams, cogging_force,
+from sim.batch.metrics import OnlineMetrics
+from sim.batch.pair import stacked_role
+from sim.batch.models import (MeasureParams, OperatorParams, PlantParams, WallParams, cogging_force,
                      measure, measure_init, measure_params, operator_force, operator_params,
                      operator_target, plant_params, wall_force, wall_params)
 
@@ -120,7 +120,7 @@ def _channel_tables(cfgs: list[Config], direction: str, n_steps: int, dt: float,
 @dataclass(frozen=True)
 class Link:
     """A link given instead of drawn: for each direction, the sample of the packet the receiver
-    holds at each of its samples (−1: none yet). `sim.logmetrics.measured_link` reads it from a
+    holds at each of its samples (−1: none yet). `sim.logs.metrics.measured_link` reads it from a
     pair's logs, so the simulator runs at the delays and losses the processes had."""
     m2s: np.ndarray
     s2m: np.ndarray
@@ -153,8 +153,8 @@ def run_batch(cfgs: list[Config], record: bool = False,
     of their own (`Link`); an arm's joints share their configuration's.
     """
     if any(c.arm.urdf for c in cfgs):
-        # a coupled arm's joints are one plant, not runs of their own (sim.coupled_arm)
-        from sim.coupled_arm import run_coupled
+        # a coupled arm's joints are one plant, not runs of their own (sim.batch.coupled_arm)
+        from sim.batch.coupled_arm import run_coupled
         rest = [c for c in cfgs if not c.arm.urdf]
         if links and any(lk is not None for lk in links):
             raise ValueError("a coupled arm's simulator draws its link; it takes no given one")

@@ -4,7 +4,7 @@ this process, python-can `virtual`), paced at --period-s on absolute deadlines. 
 Reports the batch cycle (all commands sent → last reply in), the share of ticks whose read saw
 every joint's reply to the previous batch, and the ticks whose deadline had passed already.
 
-    python -m sim.can_arm_bench --joints 8 --fd --ticks 3000 --json
+    python -m sim.bench.can_arm --joints 8 --fd --ticks 3000 --json
 """
 
 from __future__ import annotations
@@ -60,7 +60,7 @@ def run(joints: int, fd: bool, ticks: int, period_s: float, collect_s: float,
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m sim.can_arm_bench", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="python -m sim.bench.can_arm", description=__doc__.split("\n")[0])
     p.add_argument("--joints", type=int, default=8)
     p.add_argument("--fd", action="store_true")
     p.add_argument("--ticks", type=int, default=3000)

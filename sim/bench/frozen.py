@@ -195,7 +195,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"bench frozen-peer --watchdog-s: {args.watchdog_s!r} must be in 0.1-60")
     os.environ.setdefault(KEY_ENV, secrets.token_hex(32))     # the child inherits it
     port = free_port()
-    cmd = [sys.executable, "-m", "sim.bench_frozen", "--child", str(port), "--joints",
+    cmd = [sys.executable, "-m", "sim.bench.frozen", "--child", str(port), "--joints",
            str(args.joints), "--rate", str(args.rate)]
     if args.lowlatency:
         cmd.append("--lowlatency")
@@ -217,7 +217,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m sim.bench_frozen")
+    p = argparse.ArgumentParser(prog="python -m sim.bench.frozen")
     add_arguments(p)
     return run(p.parse_args(argv))
 

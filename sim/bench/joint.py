@@ -1,5 +1,5 @@
 """What one side step costs for an arm of N joints: the step over numpy arrays of the N joints,
-beside N single-joint steps on floats (`python -m sim.joint_bench`; docs/arm.md has figures).
+beside N single-joint steps on floats (`python -m sim.bench.joint`; docs/arm.md has figures).
 
 CPU time of the calling thread (`time.thread_time_ns`), the best of several batches, so other
 load on a shared machine inflates the figures little.
@@ -19,7 +19,7 @@ from common.control import side as sd
 from common.control.arm import arm_init, arm_params, arm_step
 from common.packet import Packet
 from master_side.role import MASTER
-from sim.arm import arm_overrides
+from sim.batch.arm import arm_overrides
 
 
 def _steps(p: sd.SideParams, x: Any, rp: Packet, k: int) -> float:

@@ -1,6 +1,6 @@
 """`teleop bench link`: round-trip time over Zenoh against a plain UDP socket pair.
 
-Two processes (this one as master, a child started with ``python -m sim.bench_link --echo``
+Two processes (this one as master, a child started with ``python -m sim.bench.link --echo``
 as slave) exchange state at 1 kHz each way, exactly as the control loops do: every tick each
 side publishes its state and reads the newest remote one. The round trip is measured by the
 link itself from the echo fields (``now − echo_send − hold``), so it is the network plus the
@@ -264,7 +264,7 @@ def _child(args: argparse.Namespace) -> int:
 def _run_pair(kind: str, args: argparse.Namespace) -> tuple[dict, dict]:
     """(master's stats, slave's stats) of one exchange between this process and a child."""
     port, peer_port = free_port(), free_port()
-    cmd = [sys.executable, "-m", "sim.bench_link", "--echo", kind, "--seconds",
+    cmd = [sys.executable, "-m", "sim.bench.link", "--echo", kind, "--seconds",
            str(args.seconds), "--spin-us", str(args.spin_us)]
     if kind == "udp":
         cmd += ["--port", str(peer_port), "--peer-port", str(port)]
@@ -355,7 +355,7 @@ def _fmt(v: float | None) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m sim.bench_link")
+    p = argparse.ArgumentParser(prog="python -m sim.bench.link")
     add_arguments(p)
     return run(p.parse_args(argv))
 

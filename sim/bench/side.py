@@ -40,7 +40,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     p.add_argument("--ticks", type=int, default=5000, help="ticks timed per side (default 5000)")
     p.add_argument("--joints", type=int, default=1,
-                   help="joints per side: the reference arm of N joints (sim/arm.py; default 1)")
+                   help="joints per side: the reference arm of N joints (sim/batch/arm.py; default 1)")
     p.add_argument("--link", choices=("inproc", "zenoh"), default="inproc",
                    help="in-process pair (default) or two Zenoh sessions over loopback")
     p.add_argument("--parts", action="store_true",
@@ -253,7 +253,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"bench side --ticks: {args.ticks!r} must be ≥ 1")
     cfg = resolve_config(args)
     if args.joints != 1:
-        from sim.arm import arm_overrides
+        from sim.batch.arm import arm_overrides
         cfg = with_overrides(cfg, arm_overrides(args.joints))
     with tempfile.TemporaryDirectory(prefix="bench-side-") as d:
         res = bench(cfg, args.ticks, args.link, Path(d), args.parts)

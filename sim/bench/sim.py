@@ -65,7 +65,7 @@ def side_step_us(cfg, mode: str, steps: int) -> float:
 
 
 def throughput(cfg, batch: int) -> float:
-    from sim.experiment import run_batch
+    from sim.batch.experiment import run_batch
     t0 = time.perf_counter()
     run_batch([cfg] * batch)
     return batch * cfg.sim.duration_s / (time.perf_counter() - t0)

@@ -19,7 +19,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def compare(cfg, record: bool, progress=None) -> dict:
-    from sim.experiment import run_batch
+    from sim.batch.experiment import run_batch
     cfgs = [with_overrides(cfg, [f"estimator.kind={k}"]) for k in ESTIMATOR_KINDS]
     return dict(zip(ESTIMATOR_KINDS, run_batch(cfgs, record=record, progress=progress)))
 
@@ -32,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
     prog.done()
     files = []
     if out is not None:
-        from sim.plots import plot_compare, plot_run
+        from sim.logs.plots import plot_compare, plot_run
         files.append(plot_compare({k: r.traces for k, r in results.items()}, out / "fig9-compare.png"))
         files.append(plot_run(results["asmado"].traces, out / "fig8-asmado.png",
                               "ASMADO: positions, forces, σ, φ̂ (in-process simulator)"))

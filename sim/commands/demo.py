@@ -35,7 +35,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_config_arguments(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--joints", type=int, metavar="N", help="each side an arm of N independent "
-                   "joints, the reference arm (sim/arm.py: Table I scaled and delayed per "
+                   "joints, the reference arm (sim/batch/arm.py: Table I scaled and delayed per "
                    "joint, a wall per joint); metrics per joint (default: the config's joints); "
                    "with --can: MIT drives on one CAN FD bus a side, --can-drives in-side")
     p.add_argument("--out", metavar="DIR", default="out/demo", help="logs and plots (default out/demo)")
@@ -225,7 +225,7 @@ def run_can_pair(protocol: str, overrides: list[str], out: Path, progress: Progr
     if drives == "in-side":
         role_bus = {r: in_side_bus_sets(r, group, protocol) for r in ("master", "slave")}
         if arm > 1:
-            from sim.arm import can_arm_overrides
+            from sim.batch.arm import can_arm_overrides
             for r in role_bus:
                 first = load_config(files[r], role_bus[r]).can.motor_id
                 role_bus[r] += can_arm_overrides(arm, first)
@@ -294,8 +294,8 @@ def _can_info(cfg: Config, pair: dict) -> dict:
 
 def summarize(cfg: Config, pair: dict, out: Path, can: str | None = None) -> dict:
     """The pair's metrics beside the in-process simulator's at the measured delay (JSON-able)."""
-    from sim.logmetrics import load_pair, logs_metrics
-    from sim.plots import plot_run
+    from sim.logs.metrics import load_pair, logs_metrics
+    from sim.logs.plots import plot_run
 
     how = f"over CAN ({can}, {pair['bus']['interface']}) and Zenoh" if can else "over Zenoh"
     dt = cfg.runtime.period_s
@@ -363,8 +363,8 @@ def summarize(cfg: Config, pair: dict, out: Path, can: str | None = None) -> dic
 
 def _measured_link_job(cfg: Config, samples: dict[str, int], logs: dict) -> tuple:
     """The `side_by_side` job of the simulator at the link the pair's `logs` measured
-    (`sim.logmetrics.measured_link`, read here: the worker gets the table, not the logs)."""
-    from sim.logmetrics import measured_link
+    (`sim.logs.metrics.measured_link`, read here: the worker gets the table, not the logs)."""
+    from sim.logs.metrics import measured_link
     dt = cfg.runtime.period_s
     try:
         return (_at_measured_link, cfg, samples,
@@ -374,7 +374,7 @@ def _measured_link_job(cfg: Config, samples: dict[str, int], logs: dict) -> tupl
 
 
 def _at_measured_link(cfg: Config, samples: dict[str, int], link: Any, why: str = "") -> dict:
-    """The in-process simulator at `link` (a `sim.experiment.Link`; None: there is none, for
+    """The in-process simulator at `link` (a `sim.batch.experiment.Link`; None: there is none, for
     `why`): ``{"joints": [metrics of each joint]}``, or ``{"error": why}`` (the summary's other
     figures stand without it)."""
     if cfg.arm.urdf:
@@ -389,7 +389,7 @@ def _at_measured_link(cfg: Config, samples: dict[str, int], link: Any, why: str 
 
 def _in_process_run(cfg: Config, samples: dict[str, int]) -> Any:
     """The in-process simulator on the pair's run, its link delayed by `samples`."""
-    from sim.experiment import run as run_sim
+    from sim.batch.experiment import run as run_sim
     return run_sim(_in_process_sim_config(cfg, samples))
 
 
@@ -404,9 +404,9 @@ def _in_process_sim_config(cfg: Config, samples: dict[str, int]) -> Config:
 
 def _in_process_joint_metrics_at(cfg: Config, samples: dict[str, int], link: Any) -> list:
     """Each joint's metrics of the in-process simulator at the link the pair measured
-    (`sim.logmetrics.measured_link`) instead of a constant delay of `samples` (which still sets
+    (`sim.logs.metrics.measured_link`) instead of a constant delay of `samples` (which still sets
     what the metrics take as the delay)."""
-    from sim.experiment import run_batch
+    from sim.batch.experiment import run_batch
     return run_batch([_in_process_sim_config(cfg, samples)], links=[link])[0].joint_metrics
 
 
@@ -480,8 +480,8 @@ def _ratio(a: float, b: float) -> float | None:
 def summarize_arm(cfg: Config, pair: dict, out: Path, how: str = "over Zenoh") -> dict:
     """An arm's pair: each joint's metrics from the two logs beside the in-process simulator's
     (the same arm, at the measured delay in whole samples), their ratios, and the loops."""
-    from sim.logmetrics import load_pair, logs_metrics
-    from sim.plots import plot_joints
+    from sim.logs.metrics import load_pair, logs_metrics
+    from sim.logs.plots import plot_joints
 
     dt = cfg.runtime.period_s
     logs = load_pair([str(p) for p in pair["logs"].values()])
@@ -558,11 +558,11 @@ def print_arm(cfg: Config, result: dict) -> None:
 
 
 def _replay(pair: dict) -> dict:
-    """The pair re-run in one process on its logged timing (`sim.replay.check`): whether that
+    """The pair re-run in one process on its logged timing (`sim.logs.replay.check`): whether that
     gives the logged run again, and the sync error with an ideal one-sample link instead of the
     measured one, the part of a difference from the simulator that the loops' own stalls make."""
-    from sim.logmetrics import load_pair
-    from sim.replay import check
+    from sim.logs.metrics import load_pair
+    from sim.logs.replay import check
 
     try:
         c = check(load_pair([str(p) for p in pair["logs"].values()]))
@@ -576,13 +576,13 @@ def _replay(pair: dict) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sim.metrics import METRIC_NAMES
+    from sim.batch.metrics import METRIC_NAMES
 
     overrides = list(args.overrides)
     joints = getattr(args, "joints", None)
     can = getattr(args, "can", None)
     if joints is not None:
-        from sim.arm import arm_overrides
+        from sim.batch.arm import arm_overrides
         if not 1 <= joints <= 256:
             raise ConfigError(f"--joints {joints}: must be 1-256")
         if not can:                 # over CAN, run_can_pair gives each side's joints their ids

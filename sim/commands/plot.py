@@ -17,16 +17,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sim.logmetrics import load_pair, measured_if_no_truth, pair_traces
-    from sim.plots import plot_run
+    from sim.logs.metrics import load_pair, measured_if_no_truth, pair_traces
+    from sim.logs.plots import plot_run
     logs = load_pair(args.files)
     if not logs:
         raise LogError(f"no /master/tick or /slave/tick in {', '.join(args.files)}")
     out = Path(args.out) if args.out else Path(args.files[0]).with_suffix(".png")
-    from sim.logmetrics import log_joints
+    from sim.logs.metrics import log_joints
     n = max(log_joints(d) for d in logs.values())
     if n > 1 and set(logs) == {"master", "slave"}:      # an arm: a panel row per joint
-        from sim.plots import plot_joints
+        from sim.logs.plots import plot_joints
         per = [pair_traces(logs["master"], logs["slave"], args.duration, joint=k) for k in range(n)]
         print(f"wrote {plot_joints(per, out, f'master and slave, an arm of {n} joints')}")
         return 0

@@ -6,7 +6,7 @@ import argparse
 
 from common.cli.helpers import add_config_arguments, fmt, out_dir, print_json, resolve_config
 from common.config import ESTIMATOR_KINDS
-from sim.metrics import METRIC_NAMES
+from sim.batch.metrics import METRIC_NAMES
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -17,7 +17,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sim.experiment import run as run_sim
+    from sim.batch.experiment import run as run_sim
     extra = [f"estimator.kind={args.estimator}"] if args.estimator else []
     cfg = resolve_config(args, extra)
     out = out_dir(args.out)
@@ -26,8 +26,8 @@ def run(args: argparse.Namespace) -> int:
         return _print_arm(cfg, res, out, args.json)
     files = []
     if out is not None:
-        from sim.plots import plot_run
-        from sim.runlog import write_run_mcap
+        from sim.logs.plots import plot_run
+        from sim.logs.runlog import write_run_mcap
         name = f"sim-{cfg.estimator.kind}"
         files.append(write_run_mcap(res, out / f"{name}.mcap"))
         files.append(plot_run(res.traces, out / f"{name}.png",
@@ -48,7 +48,7 @@ def _print_arm(cfg, res, out, as_json: bool) -> int:
     """An arm's run: the metrics of each joint, and with `out` a plot with a row per joint."""
     files = []
     if out is not None:
-        from sim.plots import plot_joints
+        from sim.logs.plots import plot_joints
         per = [{k: v[:, j] for k, v in res.traces.items()} for j in range(cfg.joints)]
         files.append(plot_joints(per, out / f"sim-{cfg.estimator.kind}-joints.png",
                                  f"{cfg.estimator.kind.upper()}, in-process simulator, "

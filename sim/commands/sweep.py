@@ -15,7 +15,7 @@ from common.cli.helpers import (Progress, add_config_arguments, out_dir, print_j
                                resolve_config, table)
 from common.config import all_keys, parse_value, with_overrides
 from common.errors import ConfigError
-from sim.metrics import METRIC_NAMES
+from sim.batch.metrics import METRIC_NAMES
 
 DEFAULT_HEATMAPS = ("stable", "max_sync_error_deg")
 TABLE_METRICS = ("stable", "max_sync_error_deg", "max_sync_error_comp_deg", "chattering",
@@ -56,7 +56,7 @@ def parse_grid(items: list[str]) -> list[tuple[str, list]]:
 
 
 def sweep(base, grid: list[tuple[str, list]], progress=None) -> list[dict]:
-    from sim.experiment import run_batch
+    from sim.batch.experiment import run_batch
     keys = [k for k, _ in grid]
     combos = list(itertools.product(*(v for _, v in grid)))
     cfgs = [with_overrides(base, [f"{k}={_lit(v)}" for k, v in zip(keys, combo)]) for combo in combos]
@@ -88,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
         w = csv.DictWriter(f, fieldnames=[*keys, *METRIC_NAMES])
         w.writeheader()
         w.writerows(rows)
-    from sim.plots import plot_heatmaps
+    from sim.logs.plots import plot_heatmaps
     png = plot_heatmaps(rows, keys, metrics, out / "sweep.png",
                         log_metrics=("max_sync_error_deg", "max_sync_error_comp_deg", "chattering",
                                      "force_estimation_error_rms", "chattering_hf_rms"))

@@ -1,7 +1,7 @@
 <?xml version="1.0"?>
 <!--
   arm7: a 7-DOF arm with an OpenArm-like mass distribution, for the coupled-arm simulation
-  (sim/coupled_arm.py, docs/coupled-arm.md). Written for this project; not an OpenArm file.
+  (sim/batch/coupled_arm.py, docs/coupled-arm.md). Written for this project; not an OpenArm file.
 
   Figures (joint origins, axes, link masses, centres of mass, inertia tensors, joint limits) are
   those of OpenArm v10, taken as facts from enactic/openarm_description at commit af6f035
@@ -12,7 +12,7 @@
   Mounting: as OpenArm's right arm on its body (base rolled +90 deg about world x), so that with
   joint2's own +90 deg offset the arm hangs down at q = 0. Gravity is -z of `world`.
   Joint viscous friction is not in this file: the simulator sets it per joint in the project's
-  units (sim/coupled_arm.py).
+  units (sim/batch/coupled_arm.py).
 -->
 <robot name="arm7">
   <link name="world"/>

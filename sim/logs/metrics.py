@@ -29,7 +29,7 @@ import numpy as np
 from common.errors import LogError
 from common.log.mcaplog import LogData, read_log
 
-from sim.metrics import metrics_from_traces
+from sim.batch.metrics import metrics_from_traces
 
 
 def load_pair(paths: list[str]) -> dict[str, LogData]:
@@ -126,7 +126,7 @@ def _held_samples(rx: dict[str, np.ndarray], tx: dict[str, np.ndarray], dt: floa
 
 
 def measured_link(master: LogData, slave: LogData, dt: float, n_steps: int):
-    """The link a pair's processes had, as the simulator takes one (`sim.experiment.Link`): at
+    """The link a pair's processes had, as the simulator takes one (`sim.batch.experiment.Link`): at
     each sample, the other side's sample each side used.
 
     Each side counts samples on its own experiment clock, and the slave's starts when the
@@ -135,7 +135,7 @@ def measured_link(master: LogData, slave: LogData, dt: float, n_steps: int):
     late, a start shift that is not a whole number of samples) is used at its own sample. The
     slave's dynamics do not depend on its clock (its wall stands still), so the shift changes
     nothing but what it holds when."""
-    from sim.experiment import Link
+    from sim.batch.experiment import Link
     m, s = master.arrays("/master/tick"), slave.arrays("/slave/tick")
     if not m or not s:
         raise LogError("need the master's and the slave's ticks (/master/tick, /slave/tick)")

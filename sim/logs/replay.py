@@ -2,7 +2,7 @@
 
 `replay(logs)` takes the master's and the slave's tick logs of a run over simulated plants
 (``actuator.kind = "sim"``) and runs both sides again with the same code the processes ran
-(`common.control.side.side_step`, `sim.actuator.SimActuator`, each side's configuration from its log's
+(`common.control.side.side_step`, `sim.batch.actuator.SimActuator`, each side's configuration from its log's
 metadata), in the order they ran: each tick after the deadlines its loop missed before it
 (``missed``), with the remote packet it used (by the sender's sequence number, ``remote_seq``)
 at the age it had. A side's steps depend only on its own earlier steps and the packets it used,
@@ -34,7 +34,7 @@ from common.config import Config, from_flat, with_overrides
 from common.errors import LogError
 from common.log.mcaplog import LogData
 
-from sim.logmetrics import clock_offset, load_pair, same_boot, sent_seqs
+from sim.logs.metrics import clock_offset, load_pair, same_boot, sent_seqs
 
 ROLES = ("master", "slave")
 NO_TICK = -(10 ** 9)
@@ -73,7 +73,7 @@ def _missed(a: dict[str, np.ndarray], dt: float) -> np.ndarray:
 
 def _slave_shift_ns(logs: dict[str, LogData]) -> float:
     """What to add to the slave's log times to put them on the master's clock: 0 on one host,
-    else the offset `sim.logmetrics.clock_offset` estimates from the packets."""
+    else the offset `sim.logs.metrics.clock_offset` estimates from the packets."""
     if same_boot(logs["master"], logs["slave"]):
         return 0.0
     return -clock_offset(logs["master"], logs["slave"])["offset_ms"] * 1e6
@@ -131,9 +131,9 @@ def replay(logs: dict[str, LogData], link: str = "logged", overrides: list[str] 
     estimator."""
     from common.control import side as sd
 
-    from sim.actuator import SimActuator
-    from sim.logmetrics import log_joints
-    from sim.pair import ROLES as ROLE_OF
+    from sim.batch.actuator import SimActuator
+    from sim.logs.metrics import log_joints
+    from sim.batch.pair import ROLES as ROLE_OF
     n = max(log_joints(d) for d in logs.values())
     if n > 1:
         raise LogError(f"the logs are of an arm of {n} joints: replay runs single-joint pairs only")

@@ -12,7 +12,7 @@ from common.config import to_dict, to_toml
 from common.log.mcaplog import McapSink
 from common.runtime.records import TICK_FIELDS, tick_fields
 
-from sim.experiment import RunResult
+from sim.batch.experiment import RunResult
 
 # tick field -> trace name, per side ("{s}" is m or s)
 _MAP = {

@@ -2,7 +2,7 @@
 gravity, through the batch simulator: force-estimation RMS per side and its ratio
 (docs/coupled-arm.md, "From the config").
 
-    python -m sim.arm_gravity_check --duration 20 --estimator asmado
+    python -m sim.studies.arm_gravity --duration 20 --estimator asmado
 """
 
 from __future__ import annotations
@@ -19,9 +19,9 @@ SIDES = ("", "_master", "_slave")
 def check(duration_s: float, estimator: str, load_models: tuple[str, ...] = LOAD_MODELS,
           overrides: tuple[str, ...] = ()) -> dict:
     from common.config import load_config
-    from sim.arm import arm_overrides
-    from sim.coupled_arm import ARM7_URDF
-    from sim.experiment import run_batch
+    from sim.batch.arm import arm_overrides
+    from sim.batch.coupled_arm import ARM7_URDF
+    from sim.batch.experiment import run_batch
 
     ov = [*arm_overrides(7), f"sim.duration_s={duration_s}", f"estimator.kind={estimator}",
           *overrides]
@@ -45,7 +45,7 @@ def check(duration_s: float, estimator: str, load_models: tuple[str, ...] = LOAD
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m sim.arm_gravity_check",
+    ap = argparse.ArgumentParser(prog="python -m sim.studies.arm_gravity",
                                  description=(__doc__ or "").split("\n")[0])
     ap.add_argument("--duration", type=float, default=20.0, help="simulated seconds")
     ap.add_argument("--estimator", default="asmado")

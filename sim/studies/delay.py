@@ -1,6 +1,6 @@
 """The delay-robustness study: every delay mode over a delay × wall-stiffness grid.
 
-    python -m sim.delay_study [--modes plain,tdpa,wave,predict] [--estimators asmado,dob]
+    python -m sim.studies.delay [--modes plain,tdpa,wave,predict] [--estimators asmado,dob]
                               [--delays-ms 0,1,2,5,10,20,50,100] [--stiffness 20,200,2000]
                               [--set KEY=VALUE ...]
 
@@ -15,7 +15,7 @@ import sys
 import time
 
 from common.config import load_config
-from sim.experiment import run_batch
+from sim.batch.experiment import run_batch
 
 COLUMNS = ("stable", "max_sync_error_deg", "max_sync_error_comp_deg", "chattering",
            "force_estimation_error_rms", "max_resultant_force")
@@ -76,7 +76,7 @@ def two_process(a: argparse.Namespace) -> int:
     import json
     import subprocess
     from pathlib import Path
-    from sim.demo import teleop_argv
+    from sim.commands.demo import teleop_argv
     print("| mode | estimator | delay ms | stiffness | " + " | ".join(COLUMNS)
           + " | in-process max_sync_error_comp_deg | in-process chattering |")
     print("|" + "---|" * (6 + len(COLUMNS)))

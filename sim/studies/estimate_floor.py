@@ -1,6 +1,6 @@
 """Where ASMADO's lead over DOB goes on a quantised sensor: oracle runs that bound it.
 
-``python -m sim.estimate_floor STUDY [--set KEY=VALUE ...]`` runs DOB and ASMADO in the
+``python -m sim.studies.estimate_floor STUDY [--set KEY=VALUE ...]`` runs DOB and ASMADO in the
 in-process simulator over one study's grid and prints a markdown table (DOB and ASMADO max sync
 error / force-estimation RMS / chattering, and the issue's three ratios). docs/real-sensors.md
 quotes the output of each.
@@ -56,7 +56,7 @@ STUDIES = {
 def position_resolution_deg(cfg: Config) -> float:
     """One step of the position the side receives: the joint's count, or the MIT reply's
     16-bit position field if that is coarser."""
-    from sim.models import P_FIELD_BITS, measure_params
+    from sim.batch.models import P_FIELD_BITS, measure_params
     mp = measure_params(cfg)
     q = mp.resolution_deg if mp.quantized else 0.0
     if mp.fields:
@@ -87,7 +87,7 @@ def kalman_gains(a22: float, a23: float, dt: float, r: float, q_d: float
 @contextlib.contextmanager
 def kalman_observer(q_d: float) -> Iterator[None]:
     """For the runs inside it, the luenberger observer's gains are the Kalman ones."""
-    import sim.experiment as ex
+    import sim.batch.experiment as ex
     from common.control import state_estimate as se
     base = ex.state_estimate_params
 
@@ -110,7 +110,7 @@ def force_fed_observer() -> Iterator[None]:
     estimator's force value after its last update at the last measurement (the lumped force,
     in the observer's convention M v̇ = k u − B v + d)."""
     import dataclasses
-    import sim.experiment as ex
+    import sim.batch.experiment as ex
     base = ex.side_output
     plain: dict = {}
 
@@ -137,7 +137,7 @@ def force_fed_observer() -> Iterator[None]:
 def study_rows(study: str, overrides: list[str], values: tuple | None = None) -> list[dict]:
     """One row per grid value (the study's own grid unless `values`): its DOB and ASMADO
     metrics."""
-    from sim.experiment import run_batch
+    from sim.batch.experiment import run_batch
     key, grid, base = STUDIES[study]
     values = grid if values is None else values
     rows = []
@@ -179,7 +179,7 @@ def table(study: str, rows: list[dict]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m sim.estimate_floor", description=__doc__,
+    ap = argparse.ArgumentParser(prog="python -m sim.studies.estimate_floor", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("study", choices=tuple(STUDIES))
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")

@@ -1,6 +1,6 @@
 """Where a sliding-mode estimator's force value gets its noise: one run, term by term.
 
-``python -m sim.noise_budget --set measurement.preset=encoder14`` runs the in-process simulator
+``python -m sim.studies.noise_budget --set measurement.preset=encoder14`` runs the in-process simulator
 once (SMADO or ASMADO: ``--set estimator.kind=...``) and prints, per side, the RMS and the total
 variation per second (the chattering metric's formula) of each term of the force value
 u_f = T̂ + φ̂ sign(σ) + κ σ + (M_n λ − B_n) ė, and the RMS error of the velocity the estimator
@@ -20,7 +20,7 @@ from common.control.estimators import estimator_params
 
 
 def budget(cfg) -> dict:
-    from sim.experiment import run
+    from sim.batch.experiment import run
     r = run(cfg, record=True)
     t, dt = r.traces, cfg.sim.dt_s
     ep = estimator_params(cfg)
@@ -45,7 +45,7 @@ def budget(cfg) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m sim.noise_budget", description=__doc__)
+    ap = argparse.ArgumentParser(prog="python -m sim.studies.noise_budget", description=__doc__)
     ap.add_argument("--config", help="TOML file")
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     args = ap.parse_args(argv)
