@@ -3,7 +3,6 @@
 import math
 
 import numpy as np
-import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -12,6 +11,7 @@ from common.config import load_config
 from transport.link import Received
 from transport.playout import (TICK_MASK, LagWindow, Playout, PlayoutParams, playout_params,
                                tick_flags, unwrap_tick)
+import pytest
 
 pytestmark = pytest.mark.pure
 
