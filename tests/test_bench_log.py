@@ -48,7 +48,7 @@ def test_a_logs_tick_records_come_back_as_the_typed_records_the_loop_wrote(tmp_p
         for i, r in enumerate(records):
             want = _record(i, joints)
             # the encoding of each record is the one the loop's own record has
-            assert mcaplog._encode(r) == mcaplog._encode(want)
+            assert mcaplog.encode(r) == mcaplog.encode(want)
             assert math.isnan(r.x_h if joints == 1 else r.x_h[0])
 
 

@@ -67,7 +67,7 @@ def test_a_typed_records_null_fields_are_cut_as_the_dict_filter_leaves_them_out(
 
     import orjson
 
-    from common.log.mcaplog import _cut_nulls, _encode
+    from common.log.mcaplog import _cut_nulls, encode
     from common.runtime.records import TickRecord
 
     rng = random.Random(7)
@@ -95,7 +95,7 @@ def test_a_typed_records_null_fields_are_cut_as_the_dict_filter_leaves_them_out(
     cut = exact = 0
     for kinds in patterns:
         rec = TickRecord(*(value(k) for k in kinds))
-        fast, reference = _encode(rec), _encode(rec._asdict())
+        fast, reference = encode(rec), encode(rec._asdict())
         assert fast == reference, (kinds, fast, reference)
         assert json.loads(fast) == json.loads(reference)
         if "null" in kinds or any(not np.isfinite(v).all() for v in rec if isinstance(v, np.ndarray)):
@@ -112,7 +112,7 @@ def test_a_typed_record_of_another_shape_takes_the_filter():
     cut reads, so the result is the filter's (and nothing hangs)."""
     from typing import NamedTuple
 
-    from common.log.mcaplog import _encode
+    from common.log.mcaplog import encode
 
     class Odd(NamedTuple):
         a: float
@@ -123,5 +123,5 @@ def test_a_typed_record_of_another_shape_takes_the_filter():
              Odd(1.0, np.array([[2.0, math.nan], [3.0, 4.0]]), None), Odd(1.0, [2.0, math.nan], 3),
              Odd(None, math.inf, '{"k":null}')]
     for rec in cases:
-        assert _encode(rec) == _encode(rec._asdict()), rec
-        json.loads(_encode(rec))
+        assert encode(rec) == encode(rec._asdict()), rec
+        json.loads(encode(rec))

@@ -58,7 +58,7 @@ _VALUE_AFTER = frozenset(b",]}")        # ... and follow it
 
 
 def _cut_nulls(out: bytes) -> bytes | None:
-    """orjson's compact bytes of a typed record without the fields the filter of `_encode` leaves
+    """orjson's compact bytes of a typed record without the fields the filter of `encode` leaves
     out: a null value, or a flat array of an arm's joints holding one. A typed record holds
     numbers and 1-D arrays of numbers, so a null belongs to the field whose key precedes it; cut
     `,"key":value`, or a leading `"key":value` with the comma after it. None where the bytes are
@@ -94,7 +94,7 @@ def _cut_nulls(out: bytes) -> bytes | None:
     return b"".join(pieces)
 
 
-def _encode(record: Any) -> bytes:
+def encode(record: Any) -> bytes:
     # orjson: ~1 µs a tick record against 15-25 µs for json.dumps. A field without a value
     # (None, NaN, inf: orjson writes each as null) is left out (see the module docstring); the
     # filter costs more than the encoding, so it runs only on a record that needs it
@@ -218,7 +218,7 @@ class McapSink:
     def _write(self, cid: int, t: int, record: dict) -> None:
         t0 = time.perf_counter_ns()
         with self._lock:
-            self._w.add_message(channel_id=cid, log_time=t, publish_time=t, data=_encode(record))
+            self._w.add_message(channel_id=cid, log_time=t, publish_time=t, data=encode(record))
         self.written += 1
         # what a message takes to write, smoothed: the gap a writer that is behind needs. A
         # chunk's close (milliseconds, now and then) counts as at most 4 messages, so that it

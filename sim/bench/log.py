@@ -5,7 +5,7 @@ into the typed records the loop hands the log (`common.runtime.records.TickRecor
 value NaN, an arm's per-joint fields numpy arrays) and timed through the writer's own path:
 
 - **hot**: each part over all records in a tight loop, best of three: the encoding
-  (`common.log.mcaplog._encode`: the typed record to its JSON bytes) and `mcap`'s
+  (`common.log.mcaplog.encode`: the typed record to its JSON bytes) and `mcap`'s
   `Writer.add_message` with each chunk compression (zstd, what a side writes; lz4; none), with the
   log's bytes per record for each;
 - **paced**: a real `McapSink` (its writer thread, as a side runs it) fed one record every
@@ -134,7 +134,7 @@ def hot(records: list[TickRecord]) -> dict[str, Any]:
     """The encoding and each compression's add_message, µs a record, and bytes a record."""
     from mcap.writer import Writer
     n = len(records)
-    encode = mcaplog._encode
+    encode = mcaplog.encode
     out: dict[str, Any] = {"encode_us": _best_us(lambda: [encode(r) for r in records], n)}
     blobs = [encode(r) for r in records]
     out["json_bytes"] = sum(map(len, blobs)) / n
