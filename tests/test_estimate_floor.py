@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 
 import sim.batch.experiment as ex
+from common.cli.main import main
 from common.config import load_config
 from common.control.state_estimate import state_estimate_params
-from sim.studies.estimate_floor import (force_fed_observer, kalman_gains, kalman_observer, main,
+from sim.studies.estimate_floor import (force_fed_observer, kalman_gains, kalman_observer,
                                 position_resolution_deg, study_rows)
 
 pytestmark = pytest.mark.pure
@@ -86,7 +87,7 @@ def test_force_fed_observer_drives_the_estimate_with_the_estimators_force():
 
 
 def test_bad_override_is_one_line_and_exit_2(capsys):
-    assert main(["delay", "--set", "env.stiffness=-5"]) == 2
+    assert main(["study", "floor", "delay", "--set", "env.stiffness=-5"]) == 2
     err = capsys.readouterr().err
     assert "env.stiffness" in err and "Traceback" not in err
 

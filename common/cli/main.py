@@ -51,6 +51,20 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "can regs": ("common.motors.cli_regs", "a Damiao drive's registers beside teleop's config "
                  "(--write to write them)"),
     "bench can": ("sim.bench.can_cycle", "CAN cycle time command → reply with a simulated drive"),
+    "bench can-arm": ("sim.bench.can_arm", "an arm's CAN cycle: N simulated drives on one bus, "
+                      "paced, the share of ticks with every reply in"),
+    "bench joint": ("sim.bench.joint", "one side step of an N-joint arm over numpy beside N "
+                    "single-joint steps on floats"),
+    "study delay": ("sim.studies.delay", "every delay mode over a delay × wall-stiffness grid, "
+                    "one markdown row per run"),
+    "study floor": ("sim.studies.estimate_floor", "oracle runs bounding ASMADO's lead over DOB "
+                    "on a quantised sensor"),
+    "study noise": ("sim.studies.noise_budget", "one run's sliding-mode force value, term by "
+                    "term: RMS and total variation"),
+    "study arm": ("sim.studies.arm", "the 7-DOF arm's load-handling cases beside independent "
+                  "joints"),
+    "study arm-gravity": ("sim.studies.arm_gravity", "the config's reference arm on independent "
+                          "joints and on the URDF arm with gravity"),
 }
 
 def _spec(module: str) -> bool:

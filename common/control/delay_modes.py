@@ -2,7 +2,7 @@
 
 Each mode is the ``init/aux/command`` triple of `common.control.coupling` (see there), pure and written
 for Python floats (one joint, the real-time path) and numpy arrays (a simulated batch) alike.
-The study that chose between them is `docs/delay-modes.md` (`python -m sim.studies.delay`).
+The study that chose between them is `docs/delay-modes.md` (`teleop study delay`).
 
 All three modes keep the paper's four-channel structure in common: each side adds the other
 side's force value ``u_f`` and a PD on the position error. They differ in how the force channel

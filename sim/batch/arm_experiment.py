@@ -13,15 +13,12 @@ Table I, scaled and phase-shifted per joint so the joints differ, and each slave
 own Kelvin-Voigt wall. The same run on independent joints (each the paper's plant) is the
 baseline the arm is measured against (docs/coupled-arm.md).
 
-    python -m sim.batch.arm_experiment --json
+`teleop study arm` (sim/studies/arm.py) runs every case of `CASES` and prints the comparison.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
-import sys
 from dataclasses import asdict, dataclass, replace
 from typing import Any
 
@@ -227,47 +224,7 @@ def compare(**common: Any) -> dict[str, Any]:
     """Every case of `CASES` with the same settings, and the ratios to the independent joints."""
     out = {name: run_arm(ArmRun(**{**common, **kw})) for name, kw in CASES.items()}
     base = out["independent"]["pooled"]["force_estimation_error_rms"]
-    ratios = {name: res["pooled"]["force_estimation_error_rms"] / base for name, res in out.items()}
+    # a run short enough to end before any force acts leaves the independent joints exact
+    ratios = {name: res["pooled"]["force_estimation_error_rms"] / base if base > 0 else math.nan
+              for name, res in out.items()}
     return {"cases": out, "force_estimation_rms_ratio": ratios}
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m sim.batch.arm_experiment",
-                                 description=(__doc__ or "").split("\n")[0])
-    ap.add_argument("--duration", type=float, default=20.0, help="simulated seconds")
-    ap.add_argument("--table-start", type=float, default=0.0, help="Table I time at the start (s)")
-    ap.add_argument("--home", type=str, default=",".join(f"{a:g}" for a in ARM7_HOME_DEG),
-                    help="home pose, deg per joint, comma-separated")
-    ap.add_argument("--settle", type=float, default=0.5, help="metrics from this time on (s)")
-    ap.add_argument("--estimator", default="asmado")
-    ap.add_argument("--json", action="store_true", help="everything as JSON")
-    a = ap.parse_args(argv)
-    try:
-        home = tuple(float(v) for v in a.home.split(","))
-    except ValueError:
-        print(f"teleop: --home {a.home!r} is not a comma-separated list of numbers",
-              file=sys.stderr)
-        return 2
-    from common.errors import ConfigError
-    try:
-        res = compare(duration_s=a.duration, table_start_s=a.table_start, home_deg=home,
-                      estimator=a.estimator, settle_s=a.settle)
-    except ConfigError as err:
-        print(f"teleop: {err}", file=sys.stderr)
-        return 2
-    if a.json:
-        print(json.dumps(res, indent=1))
-        return 0
-    print(f"{'case':30s} {'force est. RMS':>14s} {'× indep.':>9s} {'sync RMS deg':>12s} stable")
-    for name, c in res["cases"].items():
-        p = c["pooled"]
-        left = p["left_1rad_at_s"]
-        print(f"{name:30s} {p['force_estimation_error_rms']:14.4f} "
-              f"{res['force_estimation_rms_ratio'][name]:9.2f} {p['rms_sync_error_deg']:12.4f} "
-              f"{p['stable']}"
-              + ("" if left is None else f" (a joint left ±1 rad at {left:.3f} s)"))
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -4,7 +4,7 @@ this process, python-can `virtual`), paced at --period-s on absolute deadlines. 
 Reports the batch cycle (all commands sent → last reply in), the share of ticks whose read saw
 every joint's reply to the previous batch, and the ticks whose deadline had passed already.
 
-    python -m sim.bench.can_arm --joints 8 --fd --ticks 3000 --json
+    teleop bench can-arm --joints 8 --fd --ticks 3000 --json
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from common.motors.arm import CanArm
 from sim.can_motor import SimMitBus
 
 
-def run(joints: int, fd: bool, ticks: int, period_s: float, collect_s: float,
+def bench(joints: int, fd: bool, ticks: int, period_s: float, collect_s: float,
         sim_latency_s: float, io_mode: str) -> dict:
     ch = "arm-bench-" + uuid.uuid4().hex[:8]
     base = load_config(None, [f'can.channel="{ch}"', f"can.fd={str(fd).lower()}",
@@ -59,8 +59,7 @@ def run(joints: int, fd: bool, ticks: int, period_s: float, collect_s: float,
                 missed=sum(j["missed"] for j in st["joints"]), fault=st["fault"])
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m sim.bench.can_arm", description=__doc__.split("\n")[0])
+def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--joints", type=int, default=8)
     p.add_argument("--fd", action="store_true")
     p.add_argument("--ticks", type=int, default=3000)
@@ -70,8 +69,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--sim-latency-s", type=float, default=0.0002)
     p.add_argument("--io-mode", choices=("thread", "poll"), default="poll")
     p.add_argument("--json", action="store_true")
-    a = p.parse_args(argv)
-    r = run(a.joints, a.fd, a.ticks, a.period_s, a.collect_s, a.sim_latency_s, a.io_mode)
+
+
+def run(a: argparse.Namespace) -> int:
+    r = bench(a.joints, a.fd, a.ticks, a.period_s, a.collect_s, a.sim_latency_s, a.io_mode)
     if a.json:
         print(json.dumps(r))
     else:
@@ -81,7 +82,3 @@ def main(argv: list[str] | None = None) -> int:
               f" us; all replies in {r['complete_share']:.1%} of ticks; late ticks "
               f"{r['late_ticks']}; missed {r['missed']}; fault {r['fault'] or 'none'}")
     return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -222,5 +222,8 @@ def main(argv: list[str] | None = None) -> int:
     return run(p.parse_args(argv))
 
 
+# The peer (`--child`) this bench starts and then freezes,
+# `python -m sim.bench.frozen`: the module alone starts in a third of the time `teleop`
+# takes (it imports every command). Users run `teleop bench frozen-peer`.
 if __name__ == "__main__":
     sys.exit(main())

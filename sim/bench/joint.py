@@ -1,5 +1,5 @@
 """What one side step costs for an arm of N joints: the step over numpy arrays of the N joints,
-beside N single-joint steps on floats (`python -m sim.bench.joint`; docs/arm.md has figures).
+beside N single-joint steps on floats (`teleop bench joint`; docs/arm.md has figures).
 
 CPU time of the calling thread (`time.thread_time_ns`), the best of several batches, so other
 load on a shared machine inflates the figures little.
@@ -54,13 +54,11 @@ def bench(n: int, steps: int = 500, batches: int = 5) -> dict[str, float]:
     return {"joints": n, "numpy_us": numpy_us, "floats_us": float_us, "arm_floats_us": arm_us}
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--joints", type=int, nargs="+", default=[1, 2, 4, 8])
     ap.add_argument("--steps", type=int, default=500)
-    a = ap.parse_args()
+
+
+def run(a: argparse.Namespace) -> int:
     print(json.dumps([bench(n, a.steps) for n in a.joints], indent=1))
-
-
-if __name__ == "__main__":
-    main()
+    return 0

@@ -360,5 +360,8 @@ def main(argv: list[str] | None = None) -> int:
     return run(p.parse_args(argv))
 
 
+# The echo peer (`--echo`) this bench starts as its second process,
+# `python -m sim.bench.link`: the module alone starts in a third of the time `teleop`
+# takes (it imports every command). Users run `teleop bench link`.
 if __name__ == "__main__":
     sys.exit(main())

@@ -2,7 +2,7 @@
 gravity, through the batch simulator: force-estimation RMS per side and its ratio
 (docs/coupled-arm.md, "From the config").
 
-    python -m sim.studies.arm_gravity --duration 20 --estimator asmado
+    teleop study arm-gravity --duration 20 --estimator asmado
 """
 
 from __future__ import annotations
@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 
 LOAD_MODELS = ("dynamics",)
 SIDES = ("", "_master", "_slave")
@@ -44,21 +43,16 @@ def check(duration_s: float, estimator: str, load_models: tuple[str, ...] = LOAD
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m sim.studies.arm_gravity",
-                                 description=(__doc__ or "").split("\n")[0])
+def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--duration", type=float, default=20.0, help="simulated seconds")
     ap.add_argument("--estimator", default="asmado")
     ap.add_argument("--load-model", action="append", choices=("none", "gravity", "dynamics"),
                     help="arm.load_model to run (repeat; default dynamics)")
     ap.add_argument("--json", action="store_true")
-    a = ap.parse_args(argv)
-    from common.errors import ConfigError
-    try:
-        res = check(a.duration, a.estimator, tuple(a.load_model or LOAD_MODELS))
-    except ConfigError as err:
-        print(f"teleop: {err}", file=sys.stderr)
-        return 2
+
+
+def run(a: argparse.Namespace) -> int:
+    res = check(a.duration, a.estimator, tuple(a.load_model or LOAD_MODELS))
     if a.json:
         print(json.dumps(res, indent=1))
         return 0
@@ -69,7 +63,3 @@ def main(argv: list[str] | None = None) -> int:
               f"{r['force_estimation_error_rms_master']:.4f}  slave "
               f"{r['force_estimation_error_rms_slave']:.4f}  stable {r['stable']}{ratios}")
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

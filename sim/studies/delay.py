@@ -1,8 +1,8 @@
 """The delay-robustness study: every delay mode over a delay × wall-stiffness grid.
 
-    python -m sim.studies.delay [--modes plain,tdpa,wave,predict] [--estimators asmado,dob]
-                              [--delays-ms 0,1,2,5,10,20,50,100] [--stiffness 20,200,2000]
-                              [--set KEY=VALUE ...]
+    teleop study delay [--modes plain,tdpa,wave,predict] [--estimators asmado,dob]
+                       [--delays-ms 0,1,2,5,10,20,50,100] [--stiffness 20,200,2000]
+                       [--set KEY=VALUE ...]
 
 prints one markdown row per run (the tables of `docs/delay-modes.md`). All runs go through one
 `run_batch` call, so runs that share a mode and an estimator advance together.
@@ -42,8 +42,7 @@ def _fmt(v) -> str:
     return "" if v is None else str(v)
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--modes", default="plain,tdpa,wave,predict,filtered_tdpa,matched")
     ap.add_argument("--estimators", default="asmado,dob")
     ap.add_argument("--delays-ms", default="0,1,2,5,10,20,50,100")
@@ -54,7 +53,9 @@ def main(argv: list[str] | None = None) -> int:
                          "time, injected delay) instead of the in-process simulator")
     ap.add_argument("--duration", type=float, default=20.0, help="--two-process: seconds per run")
     ap.add_argument("--out", default="out/delay-study", help="--two-process: where the logs go")
-    a = ap.parse_args(argv)
+
+
+def run(a: argparse.Namespace) -> int:
     if a.two_process:
         return two_process(a)
     cells = grid(a.modes.split(","), a.estimators.split(","),
@@ -100,7 +101,3 @@ def two_process(a: argparse.Namespace) -> int:
                           + f"{_fmt(inp['max_sync_error_comp_deg'])} | {_fmt(inp['chattering'])} |",
                           flush=True)
     return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

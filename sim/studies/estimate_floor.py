@@ -1,6 +1,6 @@
 """Where ASMADO's lead over DOB goes on a quantised sensor: oracle runs that bound it.
 
-``python -m sim.studies.estimate_floor STUDY [--set KEY=VALUE ...]`` runs DOB and ASMADO in the
+``teleop study floor STUDY [--set KEY=VALUE ...]`` runs DOB and ASMADO in the
 in-process simulator over one study's grid and prints a markdown table (DOB and ASMADO max sync
 error / force-estimation RMS / chattering, and the issue's three ratios). docs/real-sensors.md
 quotes the output of each.
@@ -27,13 +27,11 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import sys
 from typing import Iterator
 
 import numpy as np
 
 from common.config import Config, load_config
-from common.errors import ConfigError
 
 KINDS = ("dob", "asmado")
 
@@ -178,20 +176,12 @@ def table(study: str, rows: list[dict]) -> str:
     return "\n".join(out)
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m sim.studies.estimate_floor", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+def add_arguments(ap: argparse.ArgumentParser) -> None:
+    ap.description, ap.formatter_class = __doc__, argparse.RawDescriptionHelpFormatter
     ap.add_argument("study", choices=tuple(STUDIES))
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
-    args = ap.parse_args(argv)
-    try:
-        rows = study_rows(args.study, args.overrides)
-    except ConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    print(table(args.study, rows))
+
+
+def run(args: argparse.Namespace) -> int:
+    print(table(args.study, study_rows(args.study, args.overrides)))
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,6 +1,6 @@
 """Where a sliding-mode estimator's force value gets its noise: one run, term by term.
 
-``python -m sim.studies.noise_budget --set measurement.preset=encoder14`` runs the in-process simulator
+``teleop study noise --set measurement.preset=encoder14`` runs the in-process simulator
 once (SMADO or ASMADO: ``--set estimator.kind=...``) and prints, per side, the RMS and the total
 variation per second (the chattering metric's formula) of each term of the force value
 u_f = T̂ + φ̂ sign(σ) + κ σ + (M_n λ − B_n) ė, and the RMS error of the velocity the estimator
@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 
 import numpy as np
 
@@ -44,15 +43,12 @@ def budget(cfg) -> dict:
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m sim.studies.noise_budget", description=__doc__)
+def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--config", help="TOML file")
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
-    args = ap.parse_args(argv)
+
+
+def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config, ["estimator.kind=asmado", *args.overrides])
     print(json.dumps(budget(cfg), indent=2))
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
