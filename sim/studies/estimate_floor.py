@@ -1,6 +1,6 @@
 """Where ASMADO's lead over DOB goes on a quantised sensor: oracle runs that bound it.
 
-``python -m sim.estimate_floor STUDY [--set KEY=VALUE ...]`` runs DOB and ASMADO in the
+``teleop study floor STUDY [--set KEY=VALUE ...]`` runs DOB and ASMADO in the
 in-process simulator over one study's grid and prints a markdown table (DOB and ASMADO max sync
 error / force-estimation RMS / chattering, and the issue's three ratios). docs/real-sensors.md
 quotes the output of each.
@@ -27,13 +27,11 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import sys
 from typing import Iterator
 
 import numpy as np
 
 from common.config import Config, load_config
-from common.errors import ConfigError
 
 KINDS = ("dob", "asmado")
 
@@ -56,7 +54,7 @@ STUDIES = {
 def position_resolution_deg(cfg: Config) -> float:
     """One step of the position the side receives: the joint's count, or the MIT reply's
     16-bit position field if that is coarser."""
-    from sim.models import P_FIELD_BITS, measure_params
+    from sim.batch.models import P_FIELD_BITS, measure_params
     mp = measure_params(cfg)
     q = mp.resolution_deg if mp.quantized else 0.0
     if mp.fields:
@@ -87,7 +85,7 @@ def kalman_gains(a22: float, a23: float, dt: float, r: float, q_d: float
 @contextlib.contextmanager
 def kalman_observer(q_d: float) -> Iterator[None]:
     """For the runs inside it, the luenberger observer's gains are the Kalman ones."""
-    import sim.experiment as ex
+    import sim.batch.experiment as ex
     from common.control import state_estimate as se
     base = ex.state_estimate_params
 
@@ -110,7 +108,7 @@ def force_fed_observer() -> Iterator[None]:
     estimator's force value after its last update at the last measurement (the lumped force,
     in the observer's convention M v̇ = k u − B v + d)."""
     import dataclasses
-    import sim.experiment as ex
+    import sim.batch.experiment as ex
     base = ex.side_output
     plain: dict = {}
 
@@ -137,7 +135,7 @@ def force_fed_observer() -> Iterator[None]:
 def study_rows(study: str, overrides: list[str], values: tuple | None = None) -> list[dict]:
     """One row per grid value (the study's own grid unless `values`): its DOB and ASMADO
     metrics."""
-    from sim.experiment import run_batch
+    from sim.batch.experiment import run_batch
     key, grid, base = STUDIES[study]
     values = grid if values is None else values
     rows = []
@@ -178,20 +176,12 @@ def table(study: str, rows: list[dict]) -> str:
     return "\n".join(out)
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m sim.estimate_floor", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+def add_arguments(ap: argparse.ArgumentParser) -> None:
+    ap.description, ap.formatter_class = __doc__, argparse.RawDescriptionHelpFormatter
     ap.add_argument("study", choices=tuple(STUDIES))
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
-    args = ap.parse_args(argv)
-    try:
-        rows = study_rows(args.study, args.overrides)
-    except ConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    print(table(args.study, rows))
+
+
+def run(args: argparse.Namespace) -> int:
+    print(table(args.study, study_rows(args.study, args.overrides)))
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
