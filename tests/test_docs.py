@@ -189,7 +189,7 @@ def test_readme_is_short():
 def test_readme_names_the_makefile_commands():
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
     makefile = (ROOT / "Makefile").read_text(encoding="utf-8")
-    for target in ("demo", "test"):
+    for target in ("demo", "test", "realtime", "bench"):
         assert f"make {target}" in readme
         assert re.search(rf"^{target}:", makefile, re.M), f"Makefile has no '{target}' target"
 
