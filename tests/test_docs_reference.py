@@ -70,8 +70,9 @@ def diary_lines(text: str) -> list[tuple[int, str, str]]:
 
 
 def doc_texts(root: Path):
-    """(path, text) of every text file under root/docs (images and other binaries skipped)."""
-    for p in sorted((root / "docs").rglob("*")):
+    """(path, text) of README.md and every text file under root/docs (images and other
+    binaries skipped)."""
+    for p in [root / "README.md", *sorted((root / "docs").rglob("*"))]:
         if p.is_file():
             try:
                 yield p, p.read_text(encoding="utf-8")
@@ -176,6 +177,7 @@ def test_benchmarks_page_has_a_table_for_each_bench_command():
 
 
 def test_no_doc_reads_as_a_diary():
+    assert len(list(doc_texts(ROOT))) > 10              # the pages are read, not skipped
     bad = [f"{p.relative_to(ROOT)}:{n}: {what}: {hit!r}"
            for p, text in doc_texts(ROOT) for n, what, hit in diary_lines(text)]
     assert not bad, "docs/ is reference (history is in git):\n" + "\n".join(bad)
