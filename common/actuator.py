@@ -12,7 +12,7 @@ plant of `sim/`), and the CAN drivers.
 from __future__ import annotations
 
 import importlib
-from typing import Any, NamedTuple, Protocol, runtime_checkable
+from typing import Any, Callable, NamedTuple, Protocol, runtime_checkable
 
 from common.errors import ActuatorError, ConfigError
 from common.runtime.signals import exit_path
@@ -110,7 +110,7 @@ ARM_CHECKS: dict[str, Any] = {
 }
 
 
-def _can_buses_open(cfg: Any, role: str) -> None:
+def _can_buses_open(cfg: Any, role: str, report: Callable[[str, str], None]) -> None:
     """Each CAN bus the joints name opens and is closed again: a missing interface or channel is
     its one line now, not once the peer is there. Opening a bus sends no frame."""
     from common.config import joint_configs
@@ -123,23 +123,26 @@ def _can_buses_open(cfg: Any, role: str) -> None:
         open_bus(can).shutdown()
 
 
-# kind -> what it checks before the side waits for its peer, at any number of joints
+# kind -> what it checks before the side waits for its peer, at any number of joints:
+# f(cfg, role, report), report(event kind, detail) as `check_actuator` says
 START_CHECKS: dict[str, Any] = {
     "mit": _can_buses_open,
     "odrive": _can_buses_open,
 }
 
 
-def check_actuator(kind: str, cfg: Any, role: str) -> None:
+def check_actuator(kind: str, cfg: Any, role: str,
+                   report: Callable[[str, str], None] | None = None) -> None:
     """The checks of actuator `kind` that enable nothing and send nothing (ConfigError or
     ActuatorError, one line): its configuration, and that its buses open. An unknown name lists
-    the valid ones."""
+    the valid ones. `report(kind, detail)` puts an event on the side's stream (its log and its
+    stderr): a check that passed says so there, e.g. ``report("registers checked", "...")``."""
     if kind not in ACTUATORS:
         raise ConfigError(f"actuator kind {kind!r} is not one of {', '.join(ACTUATORS)}")
     if getattr(cfg, "joints", 1) > 1 and kind in ARM_CHECKS:
         ARM_CHECKS[kind](cfg, role)
     if kind in START_CHECKS:
-        START_CHECKS[kind](cfg, role)
+        START_CHECKS[kind](cfg, role, report or (lambda kind, detail: None))
 
 
 def _factory(target: str) -> Any:

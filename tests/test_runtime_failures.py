@@ -107,7 +107,7 @@ def test_peer_that_never_comes_is_one_line_exit_2(sides):
     log = read_log(sides.log("master"))
     assert log.complete and p.returncode == 2
     # nobody authenticated: the actuator was never opened, no tick ran (docs/safety.md, Start)
-    assert [e["kind"] for e in events(log, "master")] == ["error"]
+    assert [e["kind"] for e in events(log, "master")] == ["waiting", "error"]
     assert not log.messages.get("/master/tick")
 
 

@@ -1,4 +1,5 @@
-"""A side's events, logged twice: as `teleop.Event` records and as `foxglove.Log` messages.
+"""A side's events, logged twice: as `teleop.Event` records and as `foxglove.Log` messages (and
+said on stderr as they happen: `common.runtime.console`).
 
 `/<role>/events` holds what the code reads back (kind, detail, experiment time); `/<role>/log`
 holds the same events in Foxglove's own Log schema, which its Log panel lists with their level.
@@ -44,11 +45,17 @@ FOXGLOVE_LOG_SCHEMA: dict[str, Any] = {
 }
 
 
-def log_message(t_ns: int, name: str, kind: str, detail: str, t_s: float) -> dict[str, Any]:
-    """One event as a `foxglove.Log` message stamped `t_ns` (the log time of its record)."""
+def event_text(kind: str, detail: str, t_s: float) -> str:
+    """An event in one line, as the Log panel and a side's stderr show it."""
     text = f"{kind}: {detail}" if detail and detail != kind else kind
     if math.isfinite(t_s):
         text += f" (experiment t = {t_s:.3f} s)"
+    return text
+
+
+def log_message(t_ns: int, name: str, kind: str, detail: str, t_s: float) -> dict[str, Any]:
+    """One event as a `foxglove.Log` message stamped `t_ns` (the log time of its record)."""
+    text = event_text(kind, detail, t_s)
     return {"timestamp": {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000},
             "level": EVENT_LEVELS.get(kind, INFO), "message": text, "name": name,
             "file": "", "line": 0}

@@ -11,6 +11,7 @@ from typing import Any, Callable
 from common.cli.helpers import add_config_arguments, jsonable, resolve_config
 from common.config import Config
 from common.control.role import Role
+from common.runtime.console import STATUS_MODES
 from common.runtime.faults import SideFault
 
 
@@ -19,7 +20,14 @@ def add_side_arguments(p: argparse.ArgumentParser, role: str) -> None:
     p.add_argument("--log", metavar="FILE.mcap", help="MCAP log path (default: runtime.log_dir/"
                                                       f"{role}-SESSION-TIME.mcap)")
     p.add_argument("--summary", metavar="FILE.json", help="also write the run summary as JSON here")
-    p.add_argument("--quiet", action="store_true", help="no status lines on stderr")
+    p.add_argument("--status", choices=STATUS_MODES, default="auto",
+                   help="one status line a second on stderr (phase, gain, remote sample age, "
+                        "link loss, overruns, torque share of its limit, drive temperature): "
+                        "auto on a terminal only (default; not under journald or a pipe), "
+                        "always, never")
+    p.add_argument("--quiet", action="store_true",
+                   help="on stderr only warnings, safe-mode entries and the exit line: no other "
+                        "events, no status line, no summary")
 
 
 SPELL_STARTS = ("safe", "peer restarted")     # event kinds that put a side in safe behaviour
@@ -74,7 +82,8 @@ def run_side_cli(role: Role, args: argparse.Namespace, open_link: Callable[[Conf
     cfg = resolve_config(args)
     stop = StopFlag()
     install_signal_handlers(stop)
-    summary = run_side(role, cfg, open_link, log_file=args.log, stop=stop, quiet=args.quiet)
+    summary = run_side(role, cfg, open_link, log_file=args.log, stop=stop, quiet=args.quiet,
+                       status=args.status)
     if args.summary:
         with open(args.summary, "w") as f:
             json.dump(jsonable(summary), f, indent=2)

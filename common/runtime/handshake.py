@@ -28,13 +28,27 @@ from common.errors import ConfigError, LinkTimeout
 HELLO_PERIOD_S = 0.01      # a peer waiting in its loop answers at once; two hellos pair two waiters
 
 
+def endpoints(cfg: Config) -> str:
+    z = cfg.zenoh
+    return f"listen {list(z.listen)}, connect {list(z.connect)}"
+
+
+def waiting_detail(cfg: Config) -> str:
+    """What the "waiting" event says: whom the side waits for, where, and how long at most."""
+    z = cfg.zenoh
+    where = "; ".join([*(f"listening on {ep}" for ep in z.listen),
+                       *(f"connecting to {ep}" for ep in z.connect)]) or f"scouting {z.scouting}"
+    return (f"for the other side (session {cfg.link.session!r}), {where}; at most "
+            f"runtime.wait_for_peer_s = {cfg.runtime.wait_for_peer_s:g} s")
+
+
 def peer_not_heard(role: str, cfg: Config) -> LinkTimeout:
     """The error of a side that heard nobody within runtime.wait_for_peer_s."""
     c, rt = cfg, cfg.runtime
     return LinkTimeout(
         f"{role}: the other side (session {c.link.session!r}) was not heard within "
         f"runtime.wait_for_peer_s = {rt.wait_for_peer_s} s; check that it runs and the "
-        f"zenoh endpoints (listen {list(c.zenoh.listen)}, connect {list(c.zenoh.connect)})")
+        f"zenoh endpoints ({endpoints(c)})")
 
 
 def await_peer(role: str, cfg: Config, link: Any, stop: Any,

@@ -101,6 +101,8 @@ def tick_fields(joints: int = 1) -> dict[str, object]:
 
 class EventKind(str, Enum):
     """What an event record says happened; `.value` is what the log holds."""
+    WAITING = "waiting"     # for the peer, before its authentication (the endpoints)
+    REGISTERS = "registers checked"   # the motor side's check before the wait (`report`)
     START = "start"
     WARNING = "warning"
     ERROR = "error"

@@ -42,7 +42,8 @@ from common.log.events import EventLog
 from common.log.mcaplog import McapSink
 from common.packet import FLAG_REMOTE_TIMEOUT, FLAG_SAFE, FLAG_STOPPING, fault_kind, tick_flags
 from common.runtime import faults as ft
-from common.runtime.handshake import await_peer, peer_not_heard
+from common.runtime.console import Console, Status
+from common.runtime.handshake import await_peer, peer_not_heard, waiting_detail
 from common.runtime.safe_stop import FaultStop, hold_before_disable
 from common.runtime.pacer import Pacer, ThreadPriority, apply_gc_policy, configure_process, restore_gc
 from common.runtime.records import JOINT_INDEX, EventKind, TickRecord, tick_fields
@@ -106,7 +107,7 @@ class SideLog:
     """A side's MCAP log: metadata and config at open, the tick, event and statistics channels,
     and the events kept for the summary."""
 
-    def __init__(self, cfg: Config, role: str, path: Path):
+    def __init__(self, cfg: Config, role: str, path: Path, console: Console | None = None):
         rt = cfg.runtime
         meta = {
             "run": {"role": role, "session": cfg.link.session, "host": socket.gethostname(),
@@ -130,10 +131,13 @@ class SideLog:
         self.link = StatsChannel(self.sink, f"/{role}/link", "teleop.LinkStats")
         self.loop = StatsChannel(self.sink, f"/{role}/loop", "teleop.LoopStats")
         self.events: list[tuple[float, str, str]] = []
+        self.console = console
 
     def event(self, kind: str, detail: str = "", t_s: float = NAN) -> None:
         self.events.append((t_s, kind, detail))
         self._events.put(time.monotonic_ns(), kind, detail, t_s)
+        if self.console is not None:
+            self.console.event(kind, detail, t_s)
 
     def close(self, summary: dict[str, Any]) -> None:
         summary["events"] = [{"t_s": t, "kind": k, "detail": d} for t, k, d in self.events]
@@ -147,26 +151,43 @@ class SideLog:
 OpenLink = Callable[[Config, str], Any]
 
 
+def torque_limit(cfg: Config) -> float:
+    """The command's limit in force units: the law's saturation, and a motor's own clamp."""
+    u = cfg.bilateral.u_max
+    if cfg.actuator.kind != "sim":
+        u = min(u, cfg.can.max_torque_nm / cfg.can.torque_nm_per_unit)
+    return u
+
+
+def drive_temperature(act: Any) -> float:
+    """The hottest drive's last reported temperature (°C; NaN where none reports one)."""
+    temps = [getattr(a, "temperature_c", NAN) for a in [act, *getattr(act, "joints", ())]]
+    temps = [t for t in temps if isinstance(t, float) and math.isfinite(t)]
+    return max(temps) if temps else NAN
+
+
 def run_side(role: Role, cfg: Config, open_link: OpenLink, log_file: str | None = None,
-             stop: StopFlag | None = None, quiet: bool = False) -> dict[str, Any]:
+             stop: StopFlag | None = None, quiet: bool = False, status: str = "auto"
+             ) -> dict[str, Any]:
     """Run one side until its experiment ends or it is stopped; returns the summary.
-    `open_link(cfg, role_name)` opens this side's end of the link."""
+    `open_link(cfg, role_name)` opens this side's end of the link. Its events go to stderr as
+    they happen, and a status line a second (`common.runtime.console`: `status`, `quiet`)."""
     stop = stop if stop is not None else StopFlag()
     rt = cfg.runtime
     st = stepper(cfg, role)
-    log = SideLog(cfg, role.name, log_path(cfg, role.name, log_file))
-    say = (lambda msg: None) if quiet else (
-        lambda msg: print(f"{role.name}: {msg}", file=sys.stderr, flush=True))
+    console = Console(role.name, sys.stderr, status, quiet)
+    log = SideLog(cfg, role.name, log_path(cfg, role.name, log_file), console)
     summary: dict[str, Any] = {"role": role.name, "log": str(log.path), "joints": cfg.joints,
                                "step": st.kind}
     pacer = Pacer(rt.period_s, rt.spin_us, rt.align_ticks, rt.spin_adaptive)
     act = link = None
     try:
-        check_actuator(cfg.actuator.kind, cfg, role.name)   # its config errors before the wait
+        # its config errors before the wait; the motor side reports its register check
+        check_actuator(cfg.actuator.kind, cfg, role.name, report=log.event)
         link = open_link(cfg, role.name)      # first: a key error opens no motor
         for w in getattr(link, "warnings", []):
-            say(f"warning: {w}")
             log.event(EventKind.WARNING.value, w)
+        log.event(EventKind.WAITING.value, waiting_detail(cfg))
         # no frame reaches the motor, not even a disable, before the peer proved itself
         waited = await_peer(role.name, cfg, link, stop)
         if waited is None:
@@ -175,7 +196,7 @@ def run_side(role: Role, cfg: Config, open_link: OpenLink, log_file: str | None 
                                             f"was authenticated; the actuator was not opened")
             return summary
         act = open_actuator(cfg.actuator.kind, cfg, role.name)
-        io_prio = _configure(cfg, link, log, say)
+        io_prio = _configure(cfg, link, log)
         log.event("peer authenticated", f"epoch {link.stats(delays=False)['peer_epoch']:#018x} "
                                         f"after {waited:.3f} s of hellos")
         act.enable()
@@ -193,10 +214,12 @@ def run_side(role: Role, cfg: Config, open_link: OpenLink, log_file: str | None 
         with exit_path():
             restore_gc()
             _release(act, link, log, pacer, summary)
+            console.close()
+            summary["console_dropped"] = console.dropped
     return summary
 
 
-def _configure(cfg: Config, link: Any, log: SideLog, say: Callable[[str], None]) -> ThreadPriority:
+def _configure(cfg: Config, link: Any, log: SideLog) -> ThreadPriority:
     """The process's real-time settings and the link's I/O threads' priority, each logged
     (the link's own warnings are said at its open)."""
     rt = cfg.runtime
@@ -208,7 +231,6 @@ def _configure(cfg: Config, link: Any, log: SideLog, say: Callable[[str], None])
     if io_prio.warning:
         setup.warnings.append(io_prio.warning)
     for w in setup.warnings:
-        say(f"warning: {w}")
         log.event(EventKind.WARNING.value, w)
     log.event(EventKind.START.value, "; ".join(setup.applied) or "no real-time settings applied")
     return io_prio
@@ -265,6 +287,8 @@ class SideLoop:
         self.gp, self.guard = gd.guard_params(cfg), gd.guard_init()
         self.fault = ""                           # this side's or its peer's fault, once known
         self.fault_stop: FaultStop | None = None  # announcing our own fault
+        self.status_on = log.console is not None and log.console.status_on
+        self.u_limit, self.u_peak = torque_limit(cfg), 0.0   # the status line's torque share
 
     def exp_time(self) -> float:
         return self.exp_tick * self.dt if self.exp_tick is not None else NAN
@@ -331,6 +355,8 @@ class SideLoop:
             if why:
                 raise ft.SafetyStop(f"{self.role}: {why}")
             self.act.command(out.u)
+            if self.status_on:
+                self.u_peak = max(self.u_peak, float(np.max(np.abs(out.u))))
         except ActuatorError as err:
             self.fault_stop = FaultStop(self.cfg, self.role, err, out.packet, fb.position)
             self.fault = self.reason = self.fault_stop.reason
@@ -342,7 +368,7 @@ class SideLoop:
         rec = self.record(fb, truth, rx, state, out, missed, tx_seq, t_start, deadline_ns)
         self.log.sink.put(self.log.tick, deadline_ns, rec)
         if self.n % self.stats_every == self.stats_every - 1:
-            self.periodic()
+            self.periodic(state, rx)
         self.n += 1
         self.advance()
         return state
@@ -408,12 +434,20 @@ class SideLoop:
                 vals[i] = np.ascontiguousarray(v)
         return TickRecord._make(vals)
 
-    def periodic(self) -> None:
+    def periodic(self, state: sd.SideState, rx: Any) -> None:
         """Once a second: counters only (the delay percentiles cost milliseconds here; each
-        tick's record has its remote age, the end of the run the rest)."""
+        tick's record has its remote age, the end of the run the rest), and the status line's
+        numbers, which the console's thread formats."""
         now = time.monotonic_ns()
-        self.log.loop.put(now, self.pacer.summary())
-        self.log.link.put(now, self.link.stats(delays=False))
+        loop, link = self.pacer.summary(), self.link.stats(delays=False)
+        self.log.loop.put(now, loop)
+        self.log.link.put(now, link)
+        if self.status_on:
+            self.log.console.status(Status(
+                sd.PHASES[state.phase], float(np.min(state.gain)), rx.age_s if rx else NAN,
+                link["loss"], loop["overruns"], self.u_peak / self.u_limit,
+                drive_temperature(self.act)))
+            self.u_peak = 0.0
         # zenoh starts its receive and send threads once the peer connects
         if self.io_prio.apply():
             self.log.event(EventKind.REALTIME.value, f"{len(self.io_prio.done)} zenoh threads at "
