@@ -145,7 +145,9 @@ def test_unit_has_restart_policy_rt_limits_and_paths():
                  "RestartPreventExitStatus=2"):
         assert line in text, line
     exec_start = next(ln for ln in text.splitlines() if ln.startswith("ExecStart="))
-    assert " %i " in exec_start and "--config /etc/teleop/%i.toml" in exec_start
+    # the drop-in directory: network, motor and identified files (tests/test_deploy_unit.py)
+    assert " %i " in exec_start and "--config /etc/teleop/%i.d " in exec_start
+    assert "RestartPreventExitStatus=2 3" in text        # a motor fault waits for a person
 
 
 @pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze not installed")

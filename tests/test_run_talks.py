@@ -31,7 +31,7 @@ STATUS = re.compile(r"master: (waiting|ramp|coupled|safe) \| gain \d\.\d\d \| re
 
 
 class PtyReader:
-    """Everything a child writes to the terminal `fd`, read by a thread until the child closes it."""
+    """What a child writes to the terminal `fd`, read by a thread until the child closes it."""
 
     def __init__(self, fd: int):
         self.fd, self.chunks = fd, []

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from common.config import Config, load_layers
+from common.errors import ConfigError
 
 
 def add_config_arguments(p: argparse.ArgumentParser) -> None:
@@ -18,18 +19,31 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
     (repeatable, applied after every file). The one config parser of every subcommand."""
     p.add_argument("--config", metavar="FILE.toml", action="append", default=[],
                    help="configuration file (TOML); repeatable, a later file wins key by key, "
-                        "e.g. --config deploy/master.toml --config deploy/master-can-dm4310.toml")
+                        "e.g. --config deploy/master.toml --config deploy/master-can-dm4310.toml; "
+                        "a directory: its *.toml files in name order")
     p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="overrides",
                    help="override one config key after all files, e.g. env.stiffness=2000 "
                         "(repeatable)")
 
 
 def config_files(args: argparse.Namespace) -> list[str]:
-    """The --config files in order (a Namespace built by hand may hold one path or None)."""
+    """The --config files in order (a Namespace built by hand may hold one path or None); a
+    directory stands for its *.toml files in name order (a drop-in directory such as
+    /etc/teleop/master.d: 10-network.toml, 20-motor.toml, 30-identified.toml)."""
     files = getattr(args, "config", None)
     if files is None:
         return []
-    return [files] if isinstance(files, (str, Path)) else [str(f) for f in files]
+    out: list[str] = []
+    for f in [files] if isinstance(files, (str, Path)) else files:
+        if Path(f).is_dir():
+            found = sorted(Path(f).glob("*.toml"))
+            if not found:
+                raise ConfigError(f"--config {f}: a directory without *.toml files; put the "
+                                  f"network, motor and identified files there (deploy/README.md)")
+            out += [str(x) for x in found]
+        else:
+            out.append(str(f))
+    return out
 
 
 def resolve_layers(args: argparse.Namespace, extra: Iterable[str] = (),

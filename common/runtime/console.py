@@ -113,7 +113,8 @@ class Console:
                 self._emit(line + "\n")
             return
         kind, detail, t_s = item
-        self._emit((CLEAR if self._shown else "") + f"{self.role}: {event_text(kind, detail, t_s)}\n")
+        line = f"{self.role}: {event_text(kind, detail, t_s)}\n"
+        self._emit((CLEAR if self._shown else "") + line)
         self._shown = False
 
     def _emit(self, text: str) -> None:
