@@ -75,6 +75,7 @@ def test_slave_killed_master_goes_safe_then_stops_cleanly(sides):
     assert len(safe_idx), "no safe tick after the last slave message"
     first_safe = safe_idx[0]
     to_safe_ms = (t[first_safe] - t[arrived]) * 1e-6
+    print(json.dumps({"master_safe_after_last_slave_message_ms": to_safe_ms}))  # docs/safety.md
     assert to_safe_ms <= TIMEOUT_MS + SAFE_TOLERANCE_MS, to_safe_ms
     # on the first tick whose data is older than the timeout, not later, and not before
     assert age[first_safe] * 1e3 > TIMEOUT_MS >= age[first_safe - 1] * 1e3

@@ -51,6 +51,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "can regs": ("common.motors.cli_regs", "a Damiao drive's registers beside teleop's config "
                  "(--write to write them)"),
     "bench can": ("sim.can_bench", "CAN cycle time command → reply with a simulated drive"),
+    "bench faults": ("sim.bench_faults", "how long each CAN fault (replies stop, bus errors, a "
+                     "disable from elsewhere, the host stopping) takes to stop the motor"),
 }
 
 def _spec(module: str) -> bool:
