@@ -55,7 +55,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _config(protocol: str, period_s: float, fault: str = "") -> Any:
     sets = ['can.interface="virtual"', f'can.channel="faults-{uuid.uuid4().hex[:10]}"',
-            f"runtime.period_s={period_s}", "can.sim_heartbeat_period_s=0.01"]
+            f"runtime.period_s={period_s}"]
     if protocol == "odrive":          # the simulated ODrive's own watchdog, as odrivetool sets it
         sets.append("can.sim_timeout_s=0.05")
     if fault == "host killed":        # nothing of the host acts: only the drive's watchdog
@@ -116,8 +116,10 @@ def one_run(protocol: str, fault: str, period_s: float) -> dict[str, Any]:
             while not stopped() and time.perf_counter() - t0 < LIMIT_S:
                 time.sleep(0.0002)
             s = time.perf_counter() - t0
-            return {key: s if s < LIMIT_S else float("nan"),
-                    "reason": motor.read().fault or "the drive disabled itself"}
+            seen = motor.read().fault
+            reason = seen if key == "host_s" else "the drive disabled itself" + (
+                f"; the host read then: {seen}" if seen else "")
+            return {key: s if s < LIMIT_S else float("nan"), "reason": reason}
         if fault == "replies stop":
             sim.inject("no_reply")
         elif fault == "bus errors":
