@@ -6,8 +6,10 @@ simulated drive (built from the same file) in the side's process on a python-can
 Substituted: the bus (interface, channel), the Zenoh endpoints and the one-host network
 settings of the simulated runs, and the host-stall timeouts (watchdog, reply, missed replies)
 that a loaded 2-core CI host needs; the rest (ranges, profile, ids, scale, limits, protocol,
-io mode) is the file's. The run is short: a 6 s run, a push into the
-wall and back (a short form of Table I) on the paper's simulated plant."""
+io mode, the motor's [identified] model and the gains derived from it) is the file's. The run is
+short: a 6 s run, a push into the wall and back (a short form of Table I), each simulated drive
+running the joint its file's [identified] block describes (DM-J4310: its datasheet inertia, 8×
+lighter than the paper's joint)."""
 
 from __future__ import annotations
 
@@ -44,6 +46,17 @@ SIM_DRIVE = ["can.sim_rt_priority=11", "can.sim_reply_latency_s=0", "can.sim_enc
 DRIVES = {"master": ["can.sim_operator=true", *SIM_DRIVE], "slave": ["can.sim_wall=true", *SIM_DRIVE]}
 
 
+def drive_sets(family: str) -> dict[str, list[str]]:
+    """DRIVES, each drive's plant the joint of its side's file (SI at the shaft)."""
+    out = {}
+    for role, sets in DRIVES.items():
+        i = load_config(motor_file(role, family)).identified
+        out[role] = [*sets, f"can.sim_inertia_kg_m2={i.inertia_kg_m2}",
+                     f"can.sim_damping_nm_s_rad={i.damping_nm_s_rad}",
+                     f"can.sim_coulomb_nm={i.coulomb_nm}"]
+    return out
+
+
 def run_family(family: str, tmp_path_factory) -> tuple[dict, dict, list]:
     """Up to ATTEMPTS runs of the family's pair (`realtime_runs`): a stall of the loaded VM (tens
     of ms) at the wall's contact breaks a run, and the guard then stops it, rightly; the last
@@ -58,7 +71,8 @@ def run_family(family: str, tmp_path_factory) -> tuple[dict, dict, list]:
         started: list = []
         try:
             cfg, pair = run_can_pair(protocol, [*STALLS, *NETWORK, *SHORT], out, None, started,
-                                     drives="in-side", role_configs=files, drive_sets=DRIVES)
+                                     drives="in-side", role_configs=files,
+                                     drive_sets=drive_sets(family))
         finally:
             for p in started:
                 if p.poll() is None:

@@ -17,6 +17,7 @@ import signal
 import subprocess
 import threading
 import time
+from pathlib import Path
 
 import pytest
 
@@ -195,3 +196,24 @@ def test_which_lines_each_flag_gives(mode, quiet, tty, status_shown):
     assert "°C" not in text
     # redrawn in place on a terminal only; a pipe's status lines end with a newline
     assert (CLEAR in text) is (status_shown and tty)
+
+
+def test_a_motor_on_table_ii_gains_far_from_its_inertia_is_warned_at_start(tmp_path):
+    """deploy/master-can-dm4310.toml with its derived gains switched off: the warning comes
+    before the wait for the peer, in the log and on stderr (a virtual bus: the motor is never
+    opened, since no peer comes)."""
+    from common.log.mcaplog import read_log
+    dm = Path(__file__).resolve().parents[1] / "deploy" / "master-can-dm4310.toml"
+    sets = ['gains.derive="table2"', 'can.interface="virtual"', 'can.channel="gains-warn"',
+            "runtime.wait_for_peer_s=1", "link.session=gains-warn",
+            f'zenoh.listen=["tcp/127.0.0.1:{free_port()}"]']
+    r = subprocess.run([*teleop_cmd(), "master", "--config", str(dm),
+                        *sum((["--set", s] for s in sets), []), "--log", str(tmp_path / "m.mcap")],
+                       capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    lines = r.stderr.splitlines()
+    got = in_order(lines, ["master: warning: gains: Table II's gains", "master: waiting:",
+                           "teleop: error:"])
+    assert '--set gains.derive="identified"' in got[0] and "0.0018 kg·m²" in got[0]
+    kinds = [e["kind"] for _, e in read_log(tmp_path / "m.mcap").messages["/master/events"]]
+    assert kinds == ["warning", "waiting", "error"], kinds

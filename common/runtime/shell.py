@@ -43,6 +43,7 @@ from common.log.mcaplog import McapSink
 from common.packet import FLAG_REMOTE_TIMEOUT, FLAG_SAFE, FLAG_STOPPING, fault_kind, tick_flags
 from common.runtime import faults as ft
 from common.runtime.console import Console, Status
+from common.runtime.gains_fit import gains_warning
 from common.runtime.handshake import await_peer, peer_not_heard, waiting_detail
 from common.runtime.safe_stop import FaultStop, hold_before_disable
 from common.runtime.pacer import Pacer, ThreadPriority, apply_gc_policy, configure_process, restore_gc
@@ -184,6 +185,8 @@ def run_side(role: Role, cfg: Config, open_link: OpenLink, log_file: str | None 
     try:
         # its config errors before the wait; the motor side reports its register check
         check_actuator(cfg.actuator.kind, cfg, role.name, report=log.event)
+        if warning := gains_warning(cfg):
+            log.event(EventKind.WARNING.value, warning)
         link = open_link(cfg, role.name)      # first: a key error opens no motor
         for w in getattr(link, "warnings", []):
             log.event(EventKind.WARNING.value, w)
