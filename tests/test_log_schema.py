@@ -90,7 +90,7 @@ def test_every_message_of_every_channel_matches_its_stored_schema(pair, role):
     # the values that have none are left out, and read back as None: the events before the
     # coupling have no experiment time, the slave has no operator target
     events = [m for t, _, _, m in msgs if t == f"/{role}/events"]
-    assert events[0]["kind"] == "start" and "t_s" not in events[0]
+    assert events[0]["kind"] == "waiting" and "t_s" not in events[0]   # for the peer
     assert read_log(pair[role]).messages[f"/{role}/events"][0][1]["t_s"] is None
     if role == "slave":
         ticks = read_log(pair[role]).arrays("/slave/tick")
