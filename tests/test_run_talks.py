@@ -217,3 +217,22 @@ def test_a_motor_on_table_ii_gains_far_from_its_inertia_is_warned_at_start(tmp_p
     assert '--set gains.derive="identified"' in got[0] and "0.0018 kg·m²" in got[0]
     kinds = [e["kind"] for _, e in read_log(tmp_path / "m.mcap").messages["/master/events"]]
     assert kinds == ["warning", "waiting", "error"], kinds
+
+
+def test_the_motor_sides_register_check_reports_through_the_hook(monkeypatch):
+    """`check_actuator(..., report=)` is how a motor's start check (the drive's registers) puts
+    its event on the side's stream; the console says it as any other."""
+    from common import actuator
+    from common.config import load_config
+    said = []
+    monkeypatch.setitem(actuator.START_CHECKS, "sim", lambda cfg, role, report: report(
+        "registers checked", f"{role}: PMAX 12.5 rad, VMAX 10 rad/s, TMAX 4 N·m as configured"))
+    actuator.check_actuator("sim", load_config(), "slave", report=lambda *e: said.append(e))
+    assert said == [("registers checked", "slave: PMAX 12.5 rad, VMAX 10 rad/s, TMAX 4 N·m as "
+                                          "configured")]
+    stream = Blocked()
+    stream.go.set()
+    con = Console("slave", stream, status="never")
+    con.event(*said[0])
+    con.close(5)
+    assert stream.getvalue() == f"slave: registers checked: {said[0][1]}\n"

@@ -2,7 +2,8 @@
 
 Every tick: read the actuator, take the remote sample for this tick from the link, run the pure
 `side_step`, command the actuator, publish own state, hand a `TickRecord` to the MCAP sink.
-Nothing in the loop prints, formats text, waits on the network or touches the disk.
+Nothing in the loop prints, formats text, waits on the network or touches the disk: its events
+and a status line a second reach stderr through the console's thread (`common.runtime.console`).
 
 The shell is handed its role, and how to open its link: it knows the link and the actuator by
 their interfaces only (`publish`/`receive`/`stats`/`close`, `common.actuator.Actuator`).
