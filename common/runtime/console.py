@@ -49,6 +49,22 @@ def status_text(role: str, s: Status) -> str:
     return " | ".join(parts)
 
 
+def torque_limit(cfg: Any) -> float:
+    """The command's limit in force units: the law's saturation, and a motor's own clamp."""
+    u = cfg.bilateral.u_max
+    if cfg.actuator.kind != "sim":
+        u = min(u, cfg.can.max_torque_nm / cfg.can.torque_nm_per_unit)
+    return u
+
+
+def drive_temperature(act: Any) -> float:
+    """The hottest drive's last reported temperature (°C; NaN where none reports one): a CAN
+    driver's `temperature_c`, an arm's joints' (read from the loop once a second)."""
+    temps = [getattr(a, "temperature_c", math.nan) for a in [act, *getattr(act, "joints", ())]]
+    temps = [t for t in temps if isinstance(t, float) and math.isfinite(t)]
+    return max(temps) if temps else math.nan
+
+
 def status_on(mode: str, stream: Any, quiet: bool) -> bool:
     if mode not in STATUS_MODES:
         raise ValueError(f"status mode {mode!r} is not one of {', '.join(STATUS_MODES)}")

@@ -43,7 +43,7 @@ from common.log.events import EventLog
 from common.log.mcaplog import McapSink
 from common.packet import FLAG_REMOTE_TIMEOUT, FLAG_SAFE, FLAG_STOPPING, fault_kind, tick_flags
 from common.runtime import faults as ft
-from common.runtime.console import Console, Status
+from common.runtime.console import Console, Status, drive_temperature, torque_limit
 from common.runtime.gains_fit import gains_warning
 from common.runtime.handshake import await_peer, peer_not_heard, waiting_detail
 from common.runtime.safe_stop import FaultStop, hold_before_disable
@@ -151,21 +151,6 @@ class SideLog:
 
 
 OpenLink = Callable[[Config, str], Any]
-
-
-def torque_limit(cfg: Config) -> float:
-    """The command's limit in force units: the law's saturation, and a motor's own clamp."""
-    u = cfg.bilateral.u_max
-    if cfg.actuator.kind != "sim":
-        u = min(u, cfg.can.max_torque_nm / cfg.can.torque_nm_per_unit)
-    return u
-
-
-def drive_temperature(act: Any) -> float:
-    """The hottest drive's last reported temperature (°C; NaN where none reports one)."""
-    temps = [getattr(a, "temperature_c", NAN) for a in [act, *getattr(act, "joints", ())]]
-    temps = [t for t in temps if isinstance(t, float) and math.isfinite(t)]
-    return max(temps) if temps else NAN
 
 
 def run_side(role: Role, cfg: Config, open_link: OpenLink, log_file: str | None = None,
@@ -360,7 +345,8 @@ class SideLoop:
                 raise ft.SafetyStop(f"{self.role}: {why}")
             self.act.command(out.u)
             if self.status_on:
-                self.u_peak = max(self.u_peak, float(np.max(np.abs(out.u))))
+                self.u_peak = max(self.u_peak, abs(out.u) if self.joints == 1
+                                  else float(np.max(np.abs(out.u))))
         except ActuatorError as err:
             self.fault_stop = FaultStop(self.cfg, self.role, err, out.packet, fb.position)
             self.fault = self.reason = self.fault_stop.reason
