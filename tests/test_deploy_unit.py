@@ -31,9 +31,10 @@ pytestmark = [pytest.mark.system, pytest.mark.timeout(180)]
 ROOT = Path(__file__).resolve().parents[1]
 DEPLOY = ROOT / "deploy"
 UNIT = DEPLOY / "teleop@.service"
-# a DM-J4310-like joint as `teleop can identify` found it on the simulated drive
-# (docs/real-motors.md); the drives below run that plant
-J, B, FC = 0.0018, 0.01, 0.02
+# this joint as `teleop can identify` would find it (a DM-J4310 with a little load: other figures
+# than the motor file's own [identified], so that the run shows which file won); the drives
+# below run that plant
+J, B, FC = 0.0021, 0.012, 0.018
 
 
 def exec_start(role: str, etc: Path, var: Path) -> list[str]:
@@ -140,6 +141,7 @@ def test_the_units_exec_start_runs_each_side_on_its_three_files(tmp_path):
         assert cfg["link.session"] == "lab-pair-1" and cfg["link.key_file"] == str(key)
         assert f"127.0.0.1:{port}" in json.dumps(cfg["zenoh.listen"] + cfg["zenoh.connect"])
         assert cfg["actuator.kind"] == "mit" and cfg["can.profile"] == "dm-j4310"
+        assert load_config(d / "20-motor.toml").identified.inertia_kg_m2 != J
         assert cfg["identified.inertia_kg_m2"] == J and cfg["gains.derive"] == "identified"
         c = load_config(sorted(d.glob("*.toml")))
         assert cfg["nominal.mass"] == pytest.approx(J / (c.can.torque_nm_per_unit
