@@ -65,6 +65,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
                   "joints"),
     "study arm-gravity": ("sim.studies.arm_gravity", "the config's reference arm on independent "
                           "joints and on the URDF arm with gravity"),
+    "bench faults": ("sim.bench.faults", "how long each CAN fault (replies stop, bus errors, a "
+                     "disable from elsewhere, the host stopping) takes to stop the motor"),
 }
 
 def _spec(module: str) -> bool:
