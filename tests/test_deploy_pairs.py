@@ -6,8 +6,10 @@ simulated drive (built from the same file) in the side's process on a python-can
 Substituted: the bus (interface, channel), the Zenoh endpoints and the one-host network
 settings of the simulated runs, and the host-stall timeouts (watchdog, reply, missed replies)
 that a loaded 2-core CI host needs; the rest (ranges, profile, ids, scale, limits, protocol,
-io mode) is the file's. The run is short: a 6 s run, a push into the
-wall and back (a short form of Table I) on the paper's simulated plant."""
+io mode, the motor's [identified] model and the gains derived from it) is the file's. The run is
+short: a 6 s run, a push into the wall and back (a short form of Table I), each simulated drive
+running the joint its file's [identified] block describes (DM-J4310: its datasheet inertia, 8×
+lighter than the paper's joint)."""
 
 from __future__ import annotations
 
@@ -44,12 +46,23 @@ SIM_DRIVE = ["can.sim_rt_priority=11", "can.sim_reply_latency_s=0", "can.sim_enc
 DRIVES = {"master": ["can.sim_operator=true", *SIM_DRIVE], "slave": ["can.sim_wall=true", *SIM_DRIVE]}
 
 
+def drive_sets(family: str) -> dict[str, list[str]]:
+    """DRIVES, each drive's plant the joint of its side's file (SI at the shaft)."""
+    out = {}
+    for role, sets in DRIVES.items():
+        i = load_config(motor_file(role, family)).identified
+        out[role] = [*sets, f"can.sim_inertia_kg_m2={i.inertia_kg_m2}",
+                     f"can.sim_damping_nm_s_rad={i.damping_nm_s_rad}",
+                     f"can.sim_coulomb_nm={i.coulomb_nm}"]
+    return out
+
+
 def run_family(family: str, tmp_path_factory) -> tuple[dict, dict, list]:
     """Up to ATTEMPTS runs of the family's pair (`realtime_runs`): a stall of the loaded VM (tens
     of ms) at the wall's contact breaks a run, and the guard then stops it, rightly; the last
     run that passed, else the last completed one (a judged one first)."""
-    from sim.demo import run_can_pair
-    from sim.logmetrics import pair_metrics
+    from sim.commands.demo import run_can_pair
+    from sim.logs.metrics import pair_metrics
     files = {r: motor_file(r, family) for r in ("master", "slave")}
     protocol = load_config(files["master"]).actuator.kind
 
@@ -58,7 +71,8 @@ def run_family(family: str, tmp_path_factory) -> tuple[dict, dict, list]:
         started: list = []
         try:
             cfg, pair = run_can_pair(protocol, [*STALLS, *NETWORK, *SHORT], out, None, started,
-                                     drives="in-side", role_configs=files, drive_sets=DRIVES)
+                                     drives="in-side", role_configs=files,
+                                     drive_sets=drive_sets(family))
         finally:
             for p in started:
                 if p.poll() is None:
@@ -83,14 +97,27 @@ def kept_up(got) -> bool:
     return rr.host_kept_up({r: s["loop"] for r, s in got[1]["summaries"].items()})
 
 
-@pytest.mark.parametrize("family", FAMILIES)
-def test_each_shipped_motor_pair_runs_coupled_on_simulated_drives(family, tmp_path_factory):
-    m, pair, attempts = run_family(family, tmp_path_factory)
+@pytest.fixture(scope="module", params=FAMILIES)
+def family_run(request, tmp_path_factory):
+    return request.param, *run_family(request.param, tmp_path_factory)
+
+
+def test_each_shipped_motor_pair_runs_coupled_on_simulated_drives(family_run):
+    family, m, pair, attempts = family_run
     for role, s in pair["summaries"].items():
         kinds = [e.get("kind") for e in s.get("events", [])]
         assert "ramp" in kinds, (role, kinds)                       # it coupled
-        assert not any(k in ("fault", "guard") for k in kinds), (role, kinds)
-    # stable whenever the host kept up (a stall holds a torque; the guard then stops the run)
-    assert all(a.result[0]["stable"] for a in attempts if a.result is not None and a.kept_up), \
-        [a.figures for a in attempts]
+    # stable, and neither fault nor guard, whenever the host kept up (a stall holds a torque;
+    # the guard then stops the run)
+    for a in attempts:
+        if a.result is not None and a.kept_up:
+            assert a.result[0]["stable"], a.figures
+            for role, s in a.result[1]["summaries"].items():
+                kinds = [e.get("kind") for e in s.get("events", [])]
+                assert not any(k in ("fault", "guard") for k in kinds), (role, kinds)
+
+
+@pytest.mark.realtime
+def test_each_shipped_motor_pair_tracks_within_its_bound(family_run):
+    family, _, _, attempts = family_run
     rr.judge(attempts, f"{family} pair within {MAX_SYNC_DEG} deg")

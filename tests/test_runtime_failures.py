@@ -75,6 +75,7 @@ def test_slave_killed_master_goes_safe_then_stops_cleanly(sides):
     assert len(safe_idx), "no safe tick after the last slave message"
     first_safe = safe_idx[0]
     to_safe_ms = (t[first_safe] - t[arrived]) * 1e-6
+    print(json.dumps({"master_safe_after_last_slave_message_ms": to_safe_ms}))  # docs/safety.md
     assert to_safe_ms <= TIMEOUT_MS + SAFE_TOLERANCE_MS, to_safe_ms
     # on the first tick whose data is older than the timeout, not later, and not before
     assert age[first_safe] * 1e3 > TIMEOUT_MS >= age[first_safe - 1] * 1e3
@@ -107,7 +108,7 @@ def test_peer_that_never_comes_is_one_line_exit_2(sides):
     log = read_log(sides.log("master"))
     assert log.complete and p.returncode == 2
     # nobody authenticated: the actuator was never opened, no tick ran (docs/safety.md, Start)
-    assert [e["kind"] for e in events(log, "master")] == ["error"]
+    assert [e["kind"] for e in events(log, "master")] == ["waiting", "error"]
     assert not log.messages.get("/master/tick")
 
 
@@ -169,7 +170,7 @@ def _held_port():
 
 def test_a_demo_pair_whose_port_was_taken_starts_again_on_another(tmp_path, monkeypatch):
     # the port the master is to listen on is taken between choosing it and binding it
-    import sim.demo as demo
+    import sim.commands.demo as demo
     from common.config import load_config
     with _held_port() as held:
         ports = iter([held.getsockname()[1], free_port()])
@@ -185,7 +186,7 @@ def test_a_demo_pair_whose_port_was_taken_starts_again_on_another(tmp_path, monk
 def test_a_side_that_fails_ends_the_demo_pair_with_its_own_error(tmp_path, monkeypatch):
     # every try's port taken: the master fails at once, and the pair ends with the master's own
     # line (not after the run's whole time budget with the slave still waiting for it)
-    import sim.demo as demo
+    import sim.commands.demo as demo
     from common.config import load_config
     from common.errors import TeleopError
     with _held_port() as held:

@@ -22,26 +22,26 @@ EXIT_INTERRUPTED = 130
 
 # "name" or "group name" -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "sim": ("sim.cli", "one run of the reference experiment in the in-process simulator"),
-    "compare": ("sim.cli_compare", "the four estimators side by side on the paper's experiment"),
-    "sweep": ("sim.cli_sweep", "a grid over config keys, run as one vectorised batch"),
+    "sim": ("sim.commands.run", "one run of the reference experiment in the in-process simulator"),
+    "compare": ("sim.commands.compare", "the four estimators side by side on the paper's experiment"),
+    "sweep": ("sim.commands.sweep", "a grid over config keys, run as one vectorised batch"),
     "config show": ("common.cli.config_cmd", "the whole resolved configuration as TOML"),
-    "bench sim": ("sim.bench", "cost of an estimator step and simulator throughput"),
-    "bench side": ("sim.bench_side", "cost of a whole side tick (link, log, plant) beside the "
+    "bench sim": ("sim.bench.sim", "cost of an estimator step and simulator throughput"),
+    "bench side": ("sim.bench.side", "cost of a whole side tick (link, log, plant) beside the "
                    "side step alone"),
-    "bench link": ("sim.bench_link", "round-trip time over Zenoh against a UDP baseline"),
-    "bench log": ("sim.bench_log", "what a tick record costs the log: encoding, each chunk "
+    "bench link": ("sim.bench.link", "round-trip time over Zenoh against a UDP baseline"),
+    "bench log": ("sim.bench.log", "what a tick record costs the log: encoding, each chunk "
                   "compression, and the writer thread at the loop's pace"),
-    "bench frozen-peer": ("sim.bench_frozen", "how long a publish blocks once the other side "
+    "bench frozen-peer": ("sim.bench.frozen", "how long a publish blocks once the other side "
                           "freezes (SIGSTOP), per Zenoh transport"),
     "keygen": ("transport.auth", "a fresh link key for a master/slave pair (a file, mode 0600)"),
     "master": ("master_side.main", "run the master process"),
     "slave": ("slave_side.main", "run the slave process"),
-    "demo": ("sim.demo", "master and slave as two processes over Zenoh, then a summary"),
+    "demo": ("sim.commands.demo", "master and slave as two processes over Zenoh, then a summary"),
     "log info": ("common.log.cli", "summarise an MCAP log"),
-    "log replay": ("sim.replay", "re-run a two-process run from its logs in one process, on its "
+    "log replay": ("sim.logs.replay", "re-run a two-process run from its logs in one process, on its "
                    "own timing"),
-    "plot": ("sim.cli_plot", "draw the paper's panels from one or both MCAP logs"),
+    "plot": ("sim.commands.plot", "draw the paper's panels from one or both MCAP logs"),
     "can scan": ("common.motors.cli_scan", "which motors answer on a CAN bus"),
     "can check": ("common.motors.cli_check", "registers, direction (--expect), a bounded torque "
                   "ramp, brake, disable, report"),
@@ -50,7 +50,23 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "can zero": ("common.motors.cli_zero", "make the joint's present position its zero"),
     "can regs": ("common.motors.cli_regs", "a Damiao drive's registers beside teleop's config "
                  "(--write to write them)"),
-    "bench can": ("sim.can_bench", "CAN cycle time command → reply with a simulated drive"),
+    "bench can": ("sim.bench.can_cycle", "CAN cycle time command → reply with a simulated drive"),
+    "bench can-arm": ("sim.bench.can_arm", "an arm's CAN cycle: N simulated drives on one bus, "
+                      "paced, the share of ticks with every reply in"),
+    "bench joint": ("sim.bench.joint", "one side step of an N-joint arm over numpy beside N "
+                    "single-joint steps on floats"),
+    "study delay": ("sim.studies.delay", "every delay mode over a delay × wall-stiffness grid, "
+                    "one markdown row per run"),
+    "study floor": ("sim.studies.estimate_floor", "oracle runs bounding ASMADO's lead over DOB "
+                    "on a quantised sensor"),
+    "study noise": ("sim.studies.noise_budget", "one run's sliding-mode force value, term by "
+                    "term: RMS and total variation"),
+    "study arm": ("sim.studies.arm", "the 7-DOF arm's load-handling cases beside independent "
+                  "joints"),
+    "study arm-gravity": ("sim.studies.arm_gravity", "the config's reference arm on independent "
+                          "joints and on the URDF arm with gravity"),
+    "bench faults": ("sim.bench.faults", "how long each CAN fault (replies stop, bus errors, a "
+                     "disable from elsewhere, the host stopping) takes to stop the motor"),
 }
 
 def _spec(module: str) -> bool:
