@@ -109,7 +109,7 @@ def test_the_events_are_foxglove_logs(side):
     logs = [orjson.loads(d) for _, d in side["got"].messages.get("/master/log", [])]
     texts = [m["message"] for m in logs]
     # the run's last events (the first ones may come before the client's subscription does)
-    assert any(t.startswith("stop: experiment done") for t in texts), texts
+    assert any(t.startswith("stop: ") for t in texts), texts     # done, or the other side was
     assert any(t.startswith("disabled") for t in texts), texts
     assert all(m["name"] == "master" and set(m) >= {"timestamp", "level", "file", "line"}
                for m in logs)

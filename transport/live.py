@@ -26,7 +26,7 @@ import orjson
 from common.config import Config
 from common.errors import ConfigError
 from common.log.events import FOXGLOVE_LOG_SCHEMA, log_message
-from common.log.mcaplog import _encode as encode_record   # the log's bytes, so the fields match
+from common.log.mcaplog import encode as encode_record   # the log's bytes: the fields match
 from common.log.mcaplog import json_schema
 from common.runtime.records import tick_fields
 from common.runtime.stream import decimation
