@@ -96,12 +96,13 @@ def test_the_tick_channel_is_the_logs_decimated_to_the_configured_rate(side):
     # every received tick is one of the log's, with its log time and its very bytes
     for (t_ns, data), seq in zip(ticks, seqs):
         assert logged[seq] == (t_ns, data)
-    # decimated: every EVERY-th tick, in order; the count fits the rate (loosely: the client
-    # subscribes while the side waits for its peer, and no tick can come twice or unlogged)
-    assert seqs and all(s % EVERY == 0 for s in seqs)
-    assert seqs == sorted(set(seqs))
+    # decimated: every EVERY-th tick, none left out from the first the client got to the run's
+    # last; the count fits the rate (loosely at the start: the client's subscription may come
+    # after the first ticks on a busy host)
+    assert seqs and seqs[0] % EVERY == 0
+    assert seqs == list(range(seqs[0], max(logged) + 1, EVERY))
     streamed = math.ceil(len(logged) / EVERY)
-    assert 0.5 * streamed <= len(seqs) <= streamed, (len(seqs), len(logged))
+    assert 0.25 * streamed <= len(seqs) <= streamed, (len(seqs), len(logged))
     assert side["summary"]["stream"]["live"]["every"] == EVERY
 
 

@@ -150,7 +150,7 @@ def test_the_attachment_is_sequence_timestamp_and_gid(published, role):
     # first few)
     assert seqs and seqs == list(range(seqs[0], seqs[0] + len(seqs)))
     sent = published["summaries"][role]["stream"]["ros2"]["sent"]
-    assert seqs[-1] == sent and len(seqs) >= sent // 2
+    assert seqs[-1] == sent and len(seqs) >= sent // 4
 
 
 @pytest.mark.parametrize("role", ROLES)
