@@ -141,7 +141,7 @@ def test_a_bad_live_endpoint_is_one_line_and_exit_2(tmp_path):
 def test_the_demo_serves_both_sides_on_one_server(tmp_path):
     port = free_port()
     with ThreadPoolExecutor(1) as pool:
-        # bounds for a busy host: the demo reads its processes' CPU for the summary, long after
+        # bounds for a busy host: the demo's start-up and run (the reader ends when it does)
         reader = pool.submit(read_live, port, {"/master/tick", "/slave/tick"}, 150.0, 160.0)
         r = subprocess.run([*teleop_cmd(), "demo", "--duration", "1", "--json", "--out",
                             str(tmp_path), "--live", str(port)],
