@@ -29,6 +29,7 @@ from common.log.events import FOXGLOVE_LOG_SCHEMA, log_message
 from common.log.mcaplog import encode as encode_record   # the log's bytes: the fields match
 from common.log.mcaplog import json_schema
 from common.runtime.records import tick_fields
+from common.runtime.shell import tick_schema_name
 from common.runtime.stream import decimation
 
 HEADER = struct.Struct("<QHI")     # log time (ns), topic length, schema length
@@ -39,7 +40,7 @@ CLOSE_GRACE_S = 0.3                # a server's last messages (the run's stop, d
 
 def tick_schema(joints: int) -> dict[str, Any]:
     """The tick channel's JSON Schema as the side's log registers it (`SideLog`)."""
-    return json_schema("teleop.Tick" if joints == 1 else f"teleop.Tick{joints}", tick_fields(joints))
+    return json_schema(tick_schema_name(joints), tick_fields(joints))
 
 
 class FoxgloveServer:

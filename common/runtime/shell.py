@@ -109,6 +109,11 @@ def log_path(cfg: Config, role: str, path: str | None) -> Path:
     return Path(cfg.runtime.log_dir) / f"{role}-{cfg.link.session}-{stamp}.mcap"
 
 
+def tick_schema_name(joints: int) -> str:
+    """An arm's tick schema has its own name: its per-joint fields are arrays."""
+    return "teleop.Tick" if joints == 1 else f"teleop.Tick{joints}"
+
+
 class SideLog:
     """A side's MCAP log: metadata and config at open, the tick, event and statistics channels,
     and the events kept for the summary."""
@@ -130,9 +135,8 @@ class SideLog:
                              queue_size=rt.log_queue)
         self.sink.attachment("config.toml", "application/toml", to_toml(cfg).encode())
         self.sink.attachment("config.json", "application/json", json.dumps(to_dict(cfg)).encode())
-        # an arm's tick schema has its own name: its per-joint fields are arrays
-        self.tick = self.sink.channel(f"/{role}/tick", "teleop.Tick" if cfg.joints == 1 else
-                                      f"teleop.Tick{cfg.joints}", tick_fields(cfg.joints))
+        self.tick = self.sink.channel(f"/{role}/tick", tick_schema_name(cfg.joints),
+                                      tick_fields(cfg.joints))
         self._events = EventLog(self.sink, role)
         self.link = StatsChannel(self.sink, f"/{role}/link", "teleop.LinkStats")
         self.loop = StatsChannel(self.sink, f"/{role}/loop", "teleop.LoopStats")
