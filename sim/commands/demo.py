@@ -118,7 +118,10 @@ def _run_pair_once(cfg, overrides: list[str], config_file: str | list[str] | Non
     files = {}
     env = pair_env(cfg)
     cpu = CpuWindow(cfg.runtime.duration_s)
-    budget = cfg.runtime.duration_s + cfg.runtime.linger_s + 15.0
+    # a hang guard, not a deadline: each side gives up on its own after wait_for_peer_s, so the
+    # pair is given that on top of its run (a loaded host starts a process in seconds)
+    budget = (cfg.runtime.duration_s + cfg.runtime.linger_s + cfg.runtime.wait_for_peer_s
+              + 15.0)
     t0 = time.monotonic()
     failed = None
     try:
