@@ -164,8 +164,9 @@ def operator_clock_lead_s(master_log: Any, master_truth: Any) -> float:
     if not ramp or not len(on):
         return float("nan")
     i = on[0]
-    t_op0_ns = tr["log_time_ns"][i] - tr["t_op_s"][i] * 1e9
-    return float((ramp[0] - t_op0_ns) * 1e-9)
+    # both on CLOCK_MONOTONIC (one host), whichever clock each log's times are on
+    t_op0_ns = master_truth.monotonic_ns(int(tr["log_time_ns"][i])) - tr["t_op_s"][i] * 1e9
+    return float((master_log.monotonic_ns(ramp[0]) - t_op0_ns) * 1e-9)
 
 
 def main(argv: list[str] | None = None) -> int:

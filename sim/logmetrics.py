@@ -2,8 +2,9 @@
 
 The two logs are put on one time axis (`ALIGNMENTS`):
 
-- ``clock``: their log times (CLOCK_MONOTONIC), exact when both come from one kernel (the same
-  boot id: one host, or network namespaces of one host);
+- ``clock``: their log times, exact when both come from one kernel (the same boot id: one host,
+  or network namespaces of one host), where both go back to CLOCK_MONOTONIC
+  (`common.log.pair.log_offset_ns`); from two hosts, their wall clocks as they were set;
 - ``seq``: the slave's log times shifted by the clock offset `clock_offset` estimates from the
   packets each side used (NTP-like, assumes equal delays both ways); for two hosts;
 - ``experiment``: their experiment times. Each side counts its own ticks, so the two drift apart
@@ -15,7 +16,7 @@ coupling to `runtime.duration_s`). The slave's true state is interpolated at the
 A side that drives a CAN motor logs x_true = nan (its driver does not know the truth); pass the
 simulated drive's own trace (`sim.can_motor` --trace, channel /drive/truth) as `truth`, and its
 true position, velocity, external force and operator target, interpolated at the side's tick
-log times (CLOCK_MONOTONIC on one host), stand in for the tick log's.
+times (both logs' times on CLOCK_MONOTONIC: one host), stand in for the tick log's.
 """
 
 from __future__ import annotations
@@ -27,6 +28,9 @@ from typing import Any
 import numpy as np
 
 from common.errors import LogError
+from common.log.pair import (  # noqa: F401  (the pair's clocks, used here and by replay)
+    MIN_OFFSET_SAMPLES, clock_offset, log_offset_ns, same_boot, sender_ticks, sent_seqs,
+    ticks_clock_offset)
 from common.log.mcaplog import LogData, read_log
 
 from sim.metrics import metrics_from_traces
@@ -46,14 +50,18 @@ def load_pair(paths: list[str]) -> dict[str, LogData]:
 TRUTH_KEYS = (("x_true", "x"), ("v_true", "v"), ("f_ext_true", "f_ext"), ("x_h", "x_h"))
 
 
-def with_truth(ticks: dict[str, np.ndarray], truth: LogData) -> dict[str, np.ndarray]:
-    """The tick arrays with the true values of a simulated drive's trace at the tick times."""
+def with_truth(ticks: dict[str, np.ndarray], truth: LogData, wall_offset: int = 0
+               ) -> dict[str, np.ndarray]:
+    """The tick arrays with the true values of a simulated drive's trace at the tick times;
+    `wall_offset`: the tick log's (`LogData.wall_offset_ns`)."""
     tr = truth.arrays("/drive/truth")
     if not tr:
         raise LogError(f"{truth.path!r} holds no /drive/truth trace of a simulated drive")
     out = dict(ticks)
-    t = ticks["log_time_ns"].astype(float)
-    tt = tr["log_time_ns"].astype(float)
+    # the tick log's times on the trace's clock, in whole ns before the float
+    t0 = int(tr["log_time_ns"][0])
+    t = (ticks["log_time_ns"] + (truth.wall_offset_ns - wall_offset) - t0).astype(float)
+    tt = (tr["log_time_ns"] - t0).astype(float)
     for tick_key, key in TRUTH_KEYS:
         out[tick_key] = np.interp(t, tt, tr[key])
     return out
@@ -67,43 +75,6 @@ def _window(a: dict[str, np.ndarray], duration_s: float | None) -> np.ndarray:
 
 
 ALIGNMENTS = ("auto", "clock", "seq", "experiment")
-MIN_OFFSET_SAMPLES = 16
-
-
-def same_boot(master: LogData, slave: LogData) -> bool:
-    """Both logs were written under one kernel, so their CLOCK_MONOTONIC log times compare."""
-    bm = master.metadata.get("run", {}).get("boot_id")
-    return bool(bm) and bm == slave.metadata.get("run", {}).get("boot_id")
-
-
-def sent_seqs(ticks: dict[str, np.ndarray]) -> np.ndarray:
-    """The link sequence number each tick published: logged (``tx_seq``), or for logs from
-    before it the tick count + 1 (links count from 1, ticks from 0)."""
-    if "tx_seq" in ticks:
-        return np.nan_to_num(ticks["tx_seq"]).astype(np.int64)
-    return ticks["seq"].astype(np.int64) + 1
-
-
-def _sender_ticks(seqs: np.ndarray, tx: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """For each sequence number in `seqs`, the index of the sender's tick that published it
-    (`sent_seqs`), and whether one did (0, none held, never matches)."""
-    sent_seq = sent_seqs(tx)
-    order = np.argsort(sent_seq)
-    sorted_seq = sent_seq[order]
-    idx = np.minimum(np.searchsorted(sorted_seq, seqs), len(sorted_seq) - 1)
-    return order[idx], (sorted_seq[idx] == seqs) & (seqs > 0)
-
-
-def _first_use(rx: dict[str, np.ndarray], tx: dict[str, np.ndarray]) -> np.ndarray:
-    """For each remote packet `rx` first used: (its log time) − (the sender's log time of it), ns.
-
-    A tick's published sequence number is `sent_seqs`'. The newest delivered packet
-    (`newest_seq`, logs since the playout buffer) times the link; the one used (`remote_seq`)
-    may be held back a tick by the buffer."""
-    rseq = rx.get("newest_seq", rx["remote_seq"])
-    new = np.flatnonzero((rseq > 0) & np.concatenate([[True], np.diff(rseq) > 0]))
-    tick, ok = _sender_ticks(rseq[new].astype(np.int64), tx)
-    return (rx["log_time_ns"][new][ok] - tx["log_time_ns"][tick[ok]]).astype(float)
 
 
 MAX_START_SHIFT = 1000          # samples: more between the sides' experiment clocks is not a link
@@ -117,7 +88,7 @@ def _held_samples(rx: dict[str, np.ndarray], tx: dict[str, np.ndarray], dt: floa
     tick, its last."""
     n_rx = np.round(rx["t_s"] / dt).astype(np.int64)
     sample_tx = np.where(tx["t_s"] >= 0, np.round(tx["t_s"] / dt), -1).astype(np.int64)
-    tick, ok = _sender_ticks(np.nan_to_num(rx["remote_seq"], nan=0.0).astype(np.int64), tx)
+    tick, ok = sender_ticks(np.nan_to_num(rx["remote_seq"], nan=0.0).astype(np.int64), tx)
     k = np.where(ok, sample_tx[tick], -1)
     table = np.full(n_steps, -1, dtype=np.int64)
     ok = (n_rx >= 0) & (n_rx < n_steps)
@@ -142,8 +113,7 @@ def measured_link(master: LogData, slave: LogData, dt: float, n_steps: int):
     span = n_steps + 2 * MAX_START_SHIFT
     raw_m2s, raw_s2m = _held_samples(s, m, dt, span), _held_samples(m, s, dt, span)
     try:
-        offset_ns: float | None = 0.0 if same_boot(master, slave) else \
-            _clock_offset(m, s)["offset_ms"] * 1e6
+        offset_ns: float | None = log_offset_ns(master, slave)
     except LogError:
         offset_ns = None
     theta = start_shift(m, s, offset_ns, dt, raw_m2s[:n_steps], raw_s2m[:n_steps])
@@ -167,7 +137,7 @@ def start_shift(m: dict[str, np.ndarray], s: dict[str, np.ndarray], offset_ns: f
                 dt: float, raw_m2s: np.ndarray, raw_s2m: np.ndarray) -> int:
     """The whole number of samples θ by which the slave's experiment clock (ticks `s`) started
     after the master's (`m`): the nearest to the measured start on one log clock (`offset_ns`,
-    the master's log clock minus the slave's: 0 on one boot, across hosts `clock_offset`'s), so
+    the master's log clock minus the slave's: `log_offset_ns`), so
     each slave sample goes to the master sample nearest it in time. Without an offset, the θ
     that shares the median age of what each side used (`raw_m2s`, `raw_s2m`: held sample per
     sample, on each side's own clock) equally between the two directions."""
@@ -181,27 +151,6 @@ def start_shift(m: dict[str, np.ndarray], s: dict[str, np.ndarray], offset_ns: f
     else:
         theta = int(round((np.median(age_s2m) - np.median(age_m2s)) / 2))
     return max(-MAX_START_SHIFT, min(MAX_START_SHIFT, theta))
-
-
-def clock_offset(master: LogData, slave: LogData) -> dict[str, float]:
-    """The master's log clock minus the slave's, estimated from the logs alone.
-
-    Master-side first use of a slave packet minus its send time is d_s2m + θ; slave-side, d_m2s
-    − θ (each plus up to one period of waiting for the next tick). With equal delays both ways
-    θ is half the difference of their medians, and the one-way delay half their sum."""
-    return _clock_offset(master.arrays("/master/tick"), slave.arrays("/slave/tick"))
-
-
-def _clock_offset(m: dict[str, np.ndarray], s: dict[str, np.ndarray]) -> dict[str, float]:
-    """`clock_offset` of tick arrays already read."""
-    a, b = _first_use(m, s), _first_use(s, m)
-    if len(a) < MIN_OFFSET_SAMPLES or len(b) < MIN_OFFSET_SAMPLES:
-        raise LogError(f"too few packets matched between the logs to estimate their clock offset "
-                       f"({len(a)} slave→master, {len(b)} master→slave; need "
-                       f"{MIN_OFFSET_SAMPLES} each)")
-    am, bm = float(np.median(a)), float(np.median(b))
-    return {"offset_ms": (am - bm) / 2e6, "one_way_ms": (am + bm) / 2e6,
-            "n_s2m": float(len(a)), "n_m2s": float(len(b))}
 
 
 def measured_if_no_truth(ticks: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], bool]:
@@ -228,9 +177,9 @@ def pair_traces(master: LogData, slave: LogData, duration_s: float | None = None
         raise LogError("need the master's and the slave's ticks (/master/tick, /slave/tick)")
     truth = truth or {}
     if "master" in truth:
-        m = with_truth(m, truth["master"])
+        m = with_truth(m, truth["master"], master.wall_offset_ns)
     if "slave" in truth:
-        s = with_truth(s, truth["slave"])
+        s = with_truth(s, truth["slave"], slave.wall_offset_ns)
     if measured is not None:
         m, mm = measured_if_no_truth(m)
         s, sm = measured_if_no_truth(s)
@@ -239,9 +188,13 @@ def pair_traces(master: LogData, slave: LogData, duration_s: float | None = None
     if align == "auto":
         align = "clock" if same_boot(master, slave) else "seq"
     if align in ("clock", "seq"):
-        shift = clock_offset(master, slave)["offset_ms"] * 1e-3 if align == "seq" else 0.0
-        tm = m["log_time_ns"][mw] * 1e-9
-        ts = s["log_time_ns"][sw] * 1e-9 + shift
+        if align == "seq":
+            shift = int(round(clock_offset(master, slave)["offset_ms"] * 1e6))
+        else:
+            shift = int(log_offset_ns(master, slave)) if same_boot(master, slave) else 0
+        t0 = int(m["log_time_ns"][0])          # whole ns first: wall-clock ns exceed a float's
+        tm = (m["log_time_ns"][mw] - t0) * 1e-9
+        ts = (s["log_time_ns"][sw] + shift - t0) * 1e-9
     else:
         tm, ts = m["t_s"][mw], s["t_s"][sw]
     keep = (tm >= ts[0]) & (tm <= ts[-1])
@@ -315,7 +268,7 @@ def logs_metrics(logs: dict[str, LogData], dt: float, duration_s: float | None =
     for role in ("master", "slave"):
         a = logs[role].arrays(f"/{role}/tick", joint)
         if role in truths:
-            a = with_truth(a, truths[role])
+            a = with_truth(a, truths[role], logs[role].wall_offset_ns)
         w = _window(a, duration_s)
         uf, fe = a["u_f"][w], a["f_ext_true"][w]
         z = np.zeros(len(uf))

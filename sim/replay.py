@@ -34,7 +34,7 @@ from common.config import Config, from_flat, with_overrides
 from common.errors import LogError
 from common.log.mcaplog import LogData
 
-from sim.logmetrics import clock_offset, load_pair, same_boot, sent_seqs
+from sim.logmetrics import load_pair, log_offset_ns, sent_seqs
 
 ROLES = ("master", "slave")
 NO_TICK = -(10 ** 9)
@@ -71,15 +71,13 @@ def _missed(a: dict[str, np.ndarray], dt: float) -> np.ndarray:
     return m
 
 
-def _slave_shift_ns(logs: dict[str, LogData]) -> float:
-    """What to add to the slave's log times to put them on the master's clock: 0 on one host,
-    else the offset `sim.logmetrics.clock_offset` estimates from the packets."""
-    if same_boot(logs["master"], logs["slave"]):
-        return 0.0
-    return -clock_offset(logs["master"], logs["slave"])["offset_ms"] * 1e6
+def _slave_shift_ns(logs: dict[str, LogData]) -> int:
+    """What to add to the slave's log times to put them on the master's clock: exact on one
+    host (`common.log.pair.log_offset_ns`), else the offset the packets give."""
+    return int(round(log_offset_ns(logs["master"], logs["slave"])))
 
 
-def _deadlines(ticks: dict[str, dict[str, np.ndarray]], dt: float, shift_ns: float
+def _deadlines(ticks: dict[str, dict[str, np.ndarray]], dt: float, shift_ns: int
                ) -> dict[str, np.ndarray]:
     """Each experiment tick's deadline number on one axis (the master's experiment clock; the
     slave's shifted by the two sides' start times), NO_TICK before the experiment."""
@@ -87,12 +85,13 @@ def _deadlines(ticks: dict[str, dict[str, np.ndarray]], dt: float, shift_ns: flo
     im, is_ = m["t_s"] >= 0, s["t_s"] >= 0
     if not im.any() or not is_.any():
         raise LogError("the logs hold no coupled experiment (the sides never heard each other)")
-    off = int(round((s["log_time_ns"][is_][0] + shift_ns - m["log_time_ns"][im][0]) * 1e-9 / dt))
+    start_ns = int(s["log_time_ns"][is_][0]) + shift_ns - int(m["log_time_ns"][im][0])
+    off = int(round(start_ns * 1e-9 / dt))
     return {"master": np.where(im, np.round(m["t_s"] / dt), NO_TICK).astype(np.int64),
             "slave": np.where(is_, np.round(s["t_s"] / dt) + off, NO_TICK).astype(np.int64)}
 
 
-def _order(ticks: dict[str, dict[str, np.ndarray]], tx: dict[str, np.ndarray], shift_ns: float
+def _order(ticks: dict[str, dict[str, np.ndarray]], tx: dict[str, np.ndarray], shift_ns: int
            ) -> list[tuple[str, int]]:
     """The ticks of both sides in an order that respects causality: by time (the slave's log
     times moved onto the master's clock), except that a tick waits until the packet it used
@@ -100,11 +99,11 @@ def _order(ticks: dict[str, dict[str, np.ndarray]], tx: dict[str, np.ndarray], s
     log queue), the other side's ticks that used a packet not in it come last."""
     pos = {r: 0 for r in ROLES}
     n = {r: len(ticks[r]["seq"]) for r in ROLES}
-    shift = {"master": 0.0, "slave": shift_ns}
+    shift = {"master": 0, "slave": shift_ns}      # whole ns: wall-clock times exceed a float's 53 bits
     done = {r: 0 for r in ROLES}          # newest sequence number each side has produced
     order = []
     while pos["master"] < n["master"] or pos["slave"] < n["slave"]:
-        cands = sorted((float(ticks[r]["log_time_ns"][pos[r]]) + shift[r], r)
+        cands = sorted((int(ticks[r]["log_time_ns"][pos[r]]) + shift[r], r)
                        for r in ROLES if pos[r] < n[r])
         for _, r in cands:
             other = "slave" if r == "master" else "master"

@@ -10,7 +10,7 @@ import math
 import numpy as np
 from mcap.reader import make_reader
 
-from common.log.mcaplog import McapSink, read_log
+from common.log.mcaplog import CLOCK_NOTE, McapSink, read_log
 import pytest
 
 pytestmark = pytest.mark.system
@@ -27,8 +27,13 @@ def test_every_record_put_before_close_is_in_the_file_in_order(tmp_path):
     log = read_log(path)
     got = log.arrays("/t")
     assert list(got["i"]) == list(range(5000))
-    assert list(got["log_time_ns"][:2]) == [1_000_000, 1_000_001]
+    # put on CLOCK_MONOTONIC, logged on the wall clock the sink read at its open
+    assert list(got["log_time_ns"][:2]) == [sink.wall_offset_ns + 1_000_000,
+                                            sink.wall_offset_ns + 1_000_001]
+    assert log.wall_offset_ns == sink.wall_offset_ns
+    assert list(log.monotonic_ns(got["log_time_ns"][:2])) == [1_000_000, 1_000_001]
     assert log.metadata["run"] == {"role": "master"} and log.metadata["summary"] == {"n": "5000"}
+    assert log.metadata["clock"]["log_time"] == CLOCK_NOTE
     assert sink.dropped == 0 and sink.written == 5000
 
 

@@ -55,6 +55,8 @@ def test_an_arm_runs_every_joint_on_its_link():
 
 
 class _Log:
+    wall_offset_ns = 0          # log times on CLOCK_MONOTONIC, as logs before wall clocks
+
     def __init__(self, topic, ticks, boot="boot-1"):
         self.topic, self.ticks = topic, ticks
         self.metadata = {"run": {"boot_id": boot}}

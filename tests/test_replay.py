@@ -23,9 +23,11 @@ def test_a_two_process_run_replays_bit_for_bit_and_another_estimator_does_not(de
         # every deadline the pacer counted as missed is on the tick that followed it
         assert int(a["missed"].sum()) == demo["loop"][role]["overruns"]
         assert np.nanmax(np.abs(a["x_true"])) > 1.0          # the plants moved
-        # records are stamped with their deadline: on the 1 ms grid of CLOCK_MONOTONIC
-        # (runtime.align_ticks), one period apart plus the deadlines missed in between
-        t = a["log_time_ns"].astype(np.int64)
+        # records keep their deadline: on the 1 ms grid of CLOCK_MONOTONIC
+        # (runtime.align_ticks), one period apart plus the deadlines missed in between; their
+        # log time is that deadline on the wall clock
+        t = a["deadline_ns"]
+        assert np.array_equal(a["log_time_ns"] - t, np.full(len(t), logs[role].wall_offset_ns))
         assert np.all(t % 1_000_000 == 0)
         assert np.array_equal(np.diff(t), (a["missed"][1:].astype(np.int64) + 1) * 1_000_000)
     same = replay(logs)

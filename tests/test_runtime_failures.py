@@ -86,7 +86,7 @@ def test_slave_killed_master_goes_safe_then_stops_cleanly(sides):
     assert not s.complete
     st = s.arrays("/slave/tick")
     assert (st["phase"] == 2).any()
-    lost_s = (kill_ns - st["log_time_ns"][-1]) * 1e-9
+    lost_s = (kill_ns - s.monotonic_ns(st["log_time_ns"][-1])) * 1e-9
     assert 0.0 <= lost_s <= FLUSH_LOSS_S, lost_s
     # what the slave logged is what the master received, up to its last flush
     assert st["tx_seq"][-1] <= last

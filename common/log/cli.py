@@ -1,4 +1,5 @@
-"""`teleop log info FILE`: what an MCAP log holds, in a few lines."""
+"""`teleop log info FILE...`: what an MCAP log holds, in a few lines; of a master's and a
+slave's log of one session, the offset between their clocks (`common.log.pair`)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,9 @@ import math
 import numpy as np
 
 from common.cli.helpers import fmt, print_json
-from common.log.mcaplog import read_log
+from common.errors import LogError
+from common.log.mcaplog import LogData, read_log
+from common.log.pair import one_session, pair_offset, side_role
 
 from common.control.side import PHASES as PHASE_NAMES
 
@@ -19,9 +22,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
 
-def info(path: str) -> dict:
-    d = read_log(path)
+def info(path: str, d: LogData | None = None) -> dict:
+    d = d if d is not None else read_log(path)
     out: dict = {"file": path, "complete": d.complete, "metadata": d.metadata.get("run", {}),
+                 "log_time": "wall clock" if d.wall_clock else "CLOCK_MONOTONIC",
                  "versions": d.metadata.get("versions", {}), "topics": {}}
     for topic, msgs in sorted(d.messages.items()):
         t = [m[0] for m in msgs]
@@ -65,8 +69,44 @@ def _joint_summary(a: dict[str, np.ndarray], k: int) -> dict:
             "saturated_ticks": int(np.sum(np.abs(ur) > np.abs(u) + 1e-12))}
 
 
+def clock_pair(logs: list[LogData]) -> dict | None:
+    """Of one master's and one slave's log among `logs`: their clock offset (`pair_offset`), or
+    why it cannot be said; None where the files are not one master and one slave log."""
+    by_role: dict[str, list[LogData]] = {}
+    for d in logs:
+        role = side_role(d)
+        if role is not None:
+            by_role.setdefault(role, []).append(d)
+    if len(by_role.get("master", [])) != 1 or len(by_role.get("slave", [])) != 1:
+        return None
+    m, s = by_role["master"][0], by_role["slave"][0]
+    if not one_session(m, s):
+        return {"master": m.path, "slave": s.path,
+                "error": "not one session (neither log names the other's link epoch)"}
+    try:
+        return pair_offset(m, s)
+    except LogError as err:
+        return {"master": m.path, "slave": s.path, "error": str(err)}
+
+
+def _say_offset(p: dict) -> str:
+    if "error" in p:
+        return f"clock offset {p['master']} − {p['slave']}: cannot be said: {p['error']}"
+    exact = p["exact_offset_ms"]
+    return (f"clock offset {p['master']} − {p['slave']}: {p['offset_ms']:+.3f} ms, estimated from "
+            f"the link's stamps ({int(p['n_s2m'])} slave→master and {int(p['n_m2s'])} "
+            f"master→slave packets; one-way delay {p['one_way_ms']:.3f} ms)"
+            + (f"; one boot: {exact:+.3f} ms exactly" if exact is not None else ""))
+
+
 def run(args: argparse.Namespace) -> int:
-    infos = [info(f) for f in args.files]
+    logs = [read_log(f) for f in args.files]
+    infos = [info(f, d) for f, d in zip(args.files, logs)]
+    pair = clock_pair(logs) if len(logs) > 1 else None
+    if pair is not None:            # said in both logs' summaries
+        for i in infos:
+            if i["file"] in (pair["master"], pair["slave"]):
+                i["clock_offset"] = pair
     if args.json:
         print_json(infos if len(infos) > 1 else infos[0])
         return 0
@@ -106,4 +146,6 @@ def run(args: argparse.Namespace) -> int:
         for e in i.get("events", []):
             t = e.get("t_s")
             print(f"  event {'' if t is None else f't={t:.3f} s '}{e['kind']}: {e['detail']}")
+    if pair is not None:
+        print(_say_offset(pair))
     return 0

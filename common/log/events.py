@@ -45,7 +45,8 @@ FOXGLOVE_LOG_SCHEMA: dict[str, Any] = {
 
 
 def log_message(t_ns: int, name: str, kind: str, detail: str, t_s: float) -> dict[str, Any]:
-    """One event as a `foxglove.Log` message stamped `t_ns` (the log time of its record)."""
+    """One event as a `foxglove.Log` message stamped `t_ns` (the log time of its record: wall
+    clock)."""
     text = f"{kind}: {detail}" if detail and detail != kind else kind
     if math.isfinite(t_s):
         text += f" (experiment t = {t_s:.3f} s)"
@@ -63,6 +64,8 @@ class EventLog:
         self.log_ch = sink.schema_channel(f"/{role}/log", FOXGLOVE_LOG_SCHEMA)
 
     def put(self, t_ns: int, kind: str, detail: str = "", t_s: float = math.nan) -> None:
-        """`t_s` is experiment time, NaN before the coupling starts it."""
+        """`t_ns` on CLOCK_MONOTONIC (the sink dates it); `t_s` is experiment time, NaN before
+        the coupling starts it."""
         self.sink.put(self.event_ch, t_ns, {"t_s": t_s, "kind": kind, "detail": detail})
-        self.sink.put(self.log_ch, t_ns, log_message(t_ns, self.role, kind, detail, t_s))
+        self.sink.put(self.log_ch, t_ns, log_message(self.sink.wall_ns(t_ns), self.role, kind,
+                                                     detail, t_s))

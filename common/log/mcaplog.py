@@ -12,6 +12,14 @@ out of the message rather than written as null: Foxglove's JSON Schema reader ta
 field and rejects a channel whose schema says ``["number", "null"]``, while a schema that says
 ``"number"`` is broken by a null. No field is required, so the message matches its schema, and
 `read_log` gives every field the schema names back, a missing one as None.
+
+Log times are wall-clock nanoseconds, so that two machines' logs share Foxglove's time axis and
+read as dates: a sink reads CLOCK_REALTIME once, at its open, beside CLOCK_MONOTONIC, and dates
+each message put on CLOCK_MONOTONIC (what the loop's pacer and `time.monotonic_ns` read) by the
+monotonic time elapsed since, so a step of the wall clock mid-run (NTP) cannot send the log
+backwards. The pair it read is the log's ``clock`` metadata (`CLOCK_METADATA`): a reader turns a
+log time back into the writer's CLOCK_MONOTONIC with `LogData.monotonic_ns`. Logs written before
+have no such record; their log times are CLOCK_MONOTONIC already (offset 0).
 """
 
 from __future__ import annotations
@@ -34,6 +42,8 @@ from common.runtime.cpu import name_this_thread
 PROFILE = "teleop"
 
 EVENT_FIELDS = {"t_s": "number", "kind": "string", "detail": "string"}
+CLOCK_METADATA = "clock"      # the wall-clock anchor of a log's times (module docstring)
+CLOCK_NOTE = "log_time = realtime_ns + (CLOCK_MONOTONIC - monotonic_ns)"
 STATS_FIELDS_NOTE = "free-form numeric statistics"
 
 
@@ -42,6 +52,15 @@ def json_schema(name: str, props: dict[str, Any]) -> dict[str, Any]:
     array of an arm's joints), none required (see the module)."""
     return {"title": name, "type": "object",
             "properties": {k: (v if isinstance(v, dict) else {"type": v}) for k, v in props.items()}}
+
+
+def clock_anchor() -> tuple[int, int]:
+    """(CLOCK_MONOTONIC, CLOCK_REALTIME) read together, ns: the wall clock read between two
+    monotonic reads, against their midpoint (the pair then errs by at most half a read)."""
+    m0 = time.monotonic_ns()
+    real = time.clock_gettime_ns(time.CLOCK_REALTIME)
+    m1 = time.monotonic_ns()
+    return (m0 + m1) // 2, real
 
 
 def _default(o: Any) -> Any:
@@ -142,6 +161,11 @@ class McapSink:
             raise LogError(f"cannot write MCAP log {str(self.path)!r}: {err.strerror}") from err
         self._w = Writer(self._f, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._w.start(profile=PROFILE, library="teleop")
+        self.monotonic0_ns, self.realtime0_ns = clock_anchor()
+        self.wall_offset_ns = self.realtime0_ns - self.monotonic0_ns
+        self._w.add_metadata(CLOCK_METADATA, {"realtime_ns": str(self.realtime0_ns),
+                                              "monotonic_ns": str(self.monotonic0_ns),
+                                              "log_time": CLOCK_NOTE})
         for name, md in (metadata or {}).items():
             self._w.add_metadata(name, {str(k): str(v) for k, v in md.items()})
         self._f.flush()
@@ -185,16 +209,21 @@ class McapSink:
             self._channels[topic] = cid
             return cid
 
-    def put(self, channel_id: int, log_time_ns: int, record: dict) -> bool:
-        """Queue one message; never blocks. False (and counted) if the queue is full."""
+    def put(self, channel_id: int, monotonic_ns: int, record: dict) -> bool:
+        """Queue one message stamped `monotonic_ns` (CLOCK_MONOTONIC; logged as wall clock,
+        `wall_ns`); never blocks. False (and counted) if the queue is full."""
         if self._thread is None:
-            self._write(channel_id, log_time_ns, record)
+            self._write(channel_id, monotonic_ns, record)
             return True
         if len(self._q) >= self._max:
             self.dropped += 1
             return False
-        self._q.append((channel_id, log_time_ns, record))
+        self._q.append((channel_id, monotonic_ns, record))
         return True
+
+    def wall_ns(self, monotonic_ns: int) -> int:
+        """The log time of a message stamped `monotonic_ns`: wall-clock ns (the module's)."""
+        return monotonic_ns + self.wall_offset_ns
 
     @property
     def pending(self) -> int:
@@ -218,6 +247,7 @@ class McapSink:
     def _write(self, cid: int, t: int, record: dict) -> None:
         t0 = time.perf_counter_ns()
         with self._lock:
+            t += self.wall_offset_ns
             self._w.add_message(channel_id=cid, log_time=t, publish_time=t, data=_encode(record))
         self.written += 1
         # what a message takes to write, smoothed: the gap a writer that is behind needs. A
@@ -370,8 +400,9 @@ class LogData:
     complete: bool = True           # False if the file ended early (writer killed)
 
     def arrays(self, topic: str, joint: int | None = None) -> dict[str, np.ndarray]:
-        """One topic as a dict of numpy arrays, one per field (null → nan). An arm's per-joint
-        fields are (messages × joints) arrays, or with `joint` that joint's column."""
+        """One topic as a dict of numpy arrays, one per field (null → nan; a field in whole
+        nanoseconds, ``*_ns``, int64). An arm's per-joint fields are (messages × joints) arrays,
+        or with `joint` that joint's column."""
         msgs = self.messages.get(topic, [])
         if not msgs:
             return {}
@@ -383,7 +414,9 @@ class LogData:
                 out[k] = np.array(vals)
                 continue
             width = next((len(v) for v in vals if isinstance(v, list)), 0)
-            if width:
+            if k.endswith("_ns") and not width and all(type(v) is int for v in vals):
+                out[k] = np.array(vals, dtype=np.int64)  # nanoseconds need all 64 bits
+            elif width:
                 gap = [np.nan] * width
                 a = np.array([gap if not isinstance(v, list) else v for v in vals], dtype=float)
                 out[k] = a if joint is None else a[:, joint]
@@ -395,6 +428,28 @@ class LogData:
 
     def topics(self) -> list[str]:
         return sorted(self.messages)
+
+    @property
+    def wall_clock(self) -> bool:
+        """Whether the log times are wall clock (the ``clock`` record); else CLOCK_MONOTONIC."""
+        return CLOCK_METADATA in self.metadata
+
+    @property
+    def wall_offset_ns(self) -> int:
+        """Log time minus the writer's CLOCK_MONOTONIC: its wall clock at open minus its
+        monotonic clock then; 0 for a log from before (monotonic log times)."""
+        md = self.metadata.get(CLOCK_METADATA)
+        if not md:
+            return 0
+        try:
+            return int(md["realtime_ns"]) - int(md["monotonic_ns"])
+        except (KeyError, ValueError) as err:
+            raise LogError(f"{self.path!r}: its {CLOCK_METADATA!r} record is malformed: {err}") from err
+
+    def monotonic_ns(self, log_time_ns: Any) -> Any:
+        """Log times (an int or an array) as the writer's CLOCK_MONOTONIC: comparable between
+        the logs of one boot exactly, whichever clock they were written on."""
+        return log_time_ns - self.wall_offset_ns
 
 
 def read_log(path: str | Path, topics: Iterable[str] | None = None) -> LogData:

@@ -52,6 +52,8 @@ class TickRecord(NamedTuple):
     dissipated: float
     compute_us: float        # from the wake-up to the record
     lateness_us: float       # wake-up after the deadline
+    deadline_ns: int         # this tick's deadline on CLOCK_MONOTONIC (the pacer's); the
+                             # record's log time is the same instant in wall-clock ns
 
 
 _JSON_TYPES = {float: "number", int: "integer", str: "string"}
@@ -82,7 +84,7 @@ TICK_UNITS: dict[str, str] = {
     "playout_behind": "ticks", "gain": "1 (0 uncoupled, 1 coupled)",
     "phase": "common.control.side.Phase", "energy_in": "force units · deg",
     "energy_out": "force units · deg", "dissipated": "force units · deg", "compute_us": "µs",
-    "lateness_us": "µs"}
+    "lateness_us": "µs", "deadline_ns": "ns, CLOCK_MONOTONIC of the side's host"}
 
 
 def tick_fields(joints: int = 1) -> dict[str, object]:

@@ -391,7 +391,8 @@ class SideLoop:
             rx.seq if rx else -1, rx.age_s if rx else NAN,
             self.link.newest_seq, pl.late, pl.behind, state.gain, int(state.phase),
             out.diag[0], out.diag[1], out.diag[2],
-            (time.perf_counter_ns() - t_start) / 1e3, (t_start - deadline_ns) / 1e3)
+            (time.perf_counter_ns() - t_start) / 1e3, (t_start - deadline_ns) / 1e3,
+            deadline_ns)
         return rec if self.joints == 1 else self.arm_record(rec)
 
     def arm_record(self, rec: TickRecord) -> TickRecord:
