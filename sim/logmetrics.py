@@ -67,7 +67,9 @@ def with_truth(ticks: dict[str, np.ndarray], truth: LogData, wall_offset: int = 
     return out
 
 
-def _window(a: dict[str, np.ndarray], duration_s: float | None) -> np.ndarray:
+def experiment_window(a: dict[str, np.ndarray], duration_s: float | None) -> np.ndarray:
+    """The ticks of the experiment: from the coupling's first ramp-in (t_s ≥ 0) to
+    `duration_s` (None or 0: to the end)."""
     ok = a["t_s"] >= 0
     if duration_s:
         ok &= a["t_s"] < duration_s - 1e-9
@@ -184,7 +186,7 @@ def pair_traces(master: LogData, slave: LogData, duration_s: float | None = None
         m, mm = measured_if_no_truth(m)
         s, sm = measured_if_no_truth(s)
         measured += [r for r, used in (("master", mm), ("slave", sm)) if used]
-    mw, sw = _window(m, duration_s), _window(s, duration_s)
+    mw, sw = experiment_window(m, duration_s), experiment_window(s, duration_s)
     if align == "auto":
         align = "clock" if same_boot(master, slave) else "seq"
     if align in ("clock", "seq"):
@@ -215,7 +217,7 @@ def measured_delays(master: LogData, slave: LogData, duration_s: float | None = 
     out = {}
     for role, d, direction in (("slave", slave, "m2s"), ("master", master, "s2m")):
         a = d.arrays(f"/{role}/tick")
-        w = _window(a, duration_s)
+        w = experiment_window(a, duration_s)
         age = a["remote_age_s"][w]
         age = age[np.isfinite(age)] * 1e3
         out[direction] = {"p50_ms": float(np.percentile(age, 50)) if len(age) else math.nan,
@@ -269,7 +271,7 @@ def logs_metrics(logs: dict[str, LogData], dt: float, duration_s: float | None =
         a = logs[role].arrays(f"/{role}/tick", joint)
         if role in truths:
             a = with_truth(a, truths[role], logs[role].wall_offset_ns)
-        w = _window(a, duration_s)
+        w = experiment_window(a, duration_s)
         uf, fe = a["u_f"][w], a["f_ext_true"][w]
         z = np.zeros(len(uf))
         own[role] = metrics_from_traces(z, z, z, fe, z, uf, dt)

@@ -41,6 +41,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "log info": ("common.log.cli", "summarise an MCAP log"),
     "log replay": ("sim.replay", "re-run a two-process run from its logs in one process, on its "
                    "own timing"),
+    "export lerobot": ("sim.export_lerobot", "sessions' master and slave logs as a LeRobot "
+                       "dataset (v3.0 layout, SI units; docs/datasets.md)"),
     "plot": ("sim.cli_plot", "draw the paper's panels from one or both MCAP logs"),
     "can scan": ("common.motors.cli_scan", "which motors answer on a CAN bus"),
     "can check": ("common.motors.cli_check", "registers, direction (--expect), a bounded torque "
