@@ -458,6 +458,7 @@ def run(args: argparse.Namespace) -> int:
     for i, e in enumerate(eps):
         flag = f"; degraded: {'; '.join(e.session.degraded)}" if e.session.degraded else ""
         print(f"episode {i}: {e.session.name}, {e.length} frames{flag}")
-    print(f"wrote {args.out}: {info['total_episodes']} episodes, {info['total_frames']} frames at "
+    n = info["total_episodes"]
+    print(f"wrote {args.out}: {n} episode{'' if n == 1 else 's'}, {info['total_frames']} frames at "
           f"{args.fps} fps (LeRobot {CODEBASE_VERSION}; low-pass {CUTOFF_OF_FPS * args.fps:g} Hz)")
     return 0

@@ -216,6 +216,35 @@ def test_bad_inputs_are_refused_with_one_line(runs, tmp_path):
     refused(export(*runs["a"], "--allow-degraded", out=out), "not an empty directory")
 
 
+def test_an_arms_session_has_a_value_per_joint_in_each_feature(tmp_path):
+    r = subprocess.run([*teleop_cmd(), "demo", "--joints", "2", "--duration", str(DURATION_S),
+                        "--out", str(tmp_path / "arm"), *sum((["--set", x] for x in MOVING), [])],
+                       capture_output=True, text=True, timeout=180)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = tmp_path / "ds"
+    r = export(tmp_path / "arm/master.mcap", tmp_path / "arm/slave.mcap", "--allow-degraded",
+               out=out)
+    assert r.returncode == 0, r.stderr
+    info = json.loads((out / "meta/info.json").read_text())
+    feats = info["features"]
+    assert feats["observation.state"]["names"] == ["joint0.pos", "joint1.pos", "joint0.vel",
+                                                   "joint1.vel"]
+    assert [feats[k]["shape"] for k in ("observation.state", "observation.effort", "action")] \
+        == [[4], [2], [6]]
+    data = pq.read_table(out / "data/chunk-000/file-000.parquet")
+    for k, ft in feats.items():
+        assert data.schema.field(k).type == arrow_type(ft), k
+    # each joint's column is the slave's logged positions of that joint, in rad: their means
+    # within the filter's lag, as in the single joint's test
+    state = np.array(data.column("observation.state").to_pylist())
+    a = read_log(tmp_path / "arm/slave.mcap").arrays("/slave/tick")
+    x1 = np.radians(a["x1"][(a["t_s"] >= 0) & (a["t_s"] < DURATION_S - 1e-9)])
+    spans = np.abs(x1).max(axis=0)
+    assert (spans > np.radians(1.0)).all()
+    for j in range(2):
+        assert abs(state[:, j].mean() - x1[:, j].mean()) <= 0.1 * spans[j], j
+
+
 def test_lerobot_loads_the_dataset_where_it_is_installed(runs, tmp_path):
     lerobot = pytest.importorskip("lerobot.datasets.lerobot_dataset")
     out = tmp_path / "ds"

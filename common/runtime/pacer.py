@@ -5,7 +5,9 @@ to just before it, then a busy-wait of the sleep's measured wake-up latency, at 
 ``spin_us``), never a relative ``sleep(period)``.
 A tick that starts a whole period late is an overrun; the pacer then skips the missed deadlines
 instead of bursting to catch up. Statistics go into fixed histograms (1 µs bins), so memory stays
-bounded however long the loop runs and nothing is allocated per tick.
+bounded however long the loop runs and nothing is allocated per tick. Its deadlines (`next_ns`)
+are CLOCK_MONOTONIC nanoseconds (what perf_counter reads on Linux): a tick record keeps its
+deadline so (``deadline_ns``), and the log dates it on the wall clock (`common.log.mcaplog`).
 
 `configure_process()` asks for real-time scheduling, CPU affinity, locked memory and a
 garbage-collector policy, each only when configured and allowed, and returns one-line warnings
