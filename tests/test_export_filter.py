@@ -1,4 +1,4 @@
-"""The export's resampling: the causal low-pass (`sim.export_lerobot.causal_lowpass`) is a 2nd-
+"""The export's resampling: the causal low-pass (`sim.logs.lerobot.causal_lowpass`) is a 2nd-
 order Butterworth that uses no later sample, and a frame takes the newest sample at or before
 its time."""
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from sim.export_lerobot import at_frames, causal_lowpass
+from sim.logs.lerobot import at_frames, causal_lowpass
 
 pytestmark = pytest.mark.pure
 

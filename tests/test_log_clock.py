@@ -19,8 +19,8 @@ from mcap.writer import Writer
 from conftest import teleop_cmd
 from demo_support import demo
 from common.log.mcaplog import read_log
-from sim.logmetrics import load_pair, logs_metrics
-from sim.replay import replay
+from sim.logs.metrics import load_pair, logs_metrics
+from sim.logs.replay import replay
 
 pytestmark = pytest.mark.system
 

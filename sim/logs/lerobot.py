@@ -100,8 +100,8 @@ def side_of(d: LogData) -> Side:
     """A side's log read for export; refuses a log that is not one side's of a real run."""
     from common.config import joint_configs
 
-    from sim.logmetrics import experiment_window
-    from sim.replay import log_config
+    from sim.logs.metrics import experiment_window
+    from sim.logs.replay import log_config
     role = side_role(d)
     if role is None:
         what = ("both sides' ticks (a simulator's log, not a session's)"
