@@ -75,6 +75,7 @@ def test_slave_killed_master_goes_safe_then_stops_cleanly(sides):
     assert len(safe_idx), "no safe tick after the last slave message"
     first_safe = safe_idx[0]
     to_safe_ms = (t[first_safe] - t[arrived]) * 1e-6
+    print(json.dumps({"master_safe_after_last_slave_message_ms": to_safe_ms}))  # docs/safety.md
     assert to_safe_ms <= TIMEOUT_MS + SAFE_TOLERANCE_MS, to_safe_ms
     # on the first tick whose data is older than the timeout, not later, and not before
     assert age[first_safe] * 1e3 > TIMEOUT_MS >= age[first_safe - 1] * 1e3
@@ -107,7 +108,7 @@ def test_peer_that_never_comes_is_one_line_exit_2(sides):
     log = read_log(sides.log("master"))
     assert log.complete and p.returncode == 2
     # nobody authenticated: the actuator was never opened, no tick ran (docs/safety.md, Start)
-    assert [e["kind"] for e in events(log, "master")] == ["error"]
+    assert [e["kind"] for e in events(log, "master")] == ["waiting", "error"]
     assert not log.messages.get("/master/tick")
 
 
