@@ -130,3 +130,27 @@ def test_a_typed_record_of_another_shape_takes_the_filter():
     for rec in cases:
         assert encode(rec) == encode(rec._asdict()), rec
         json.loads(encode(rec))
+
+
+def test_log_times_are_the_wall_clock_read_once_so_a_step_of_it_cannot_send_them_back(
+        tmp_path, monkeypatch):
+    import time
+
+    path = tmp_path / "w.mcap"
+    before = time.time_ns()
+    sink = McapSink(path, threaded=False)
+    ch = sink.channel("/t", "teleop.T", {"i": "integer"})
+    t0 = time.monotonic_ns()
+    sink.put(ch, t0, {"i": 0})
+    # the wall clock stepped back an hour (NTP, an operator) after the log opened
+    real = time.clock_gettime_ns
+    monkeypatch.setattr(time, "clock_gettime_ns", lambda clk: real(clk) - 3600 * 10 ** 9)
+    monkeypatch.setattr(time, "time_ns", lambda: real(time.CLOCK_REALTIME) - 3600 * 10 ** 9)
+    sink.put(ch, t0 + 1000, {"i": 1})
+    sink.close()
+    monkeypatch.undo()
+    log = read_log(path)
+    t = log.arrays("/t")["log_time_ns"]
+    assert list(np.diff(t)) == [1000]                       # the monotonic time between them
+    assert before <= t[0] <= time.time_ns()                 # a date of this run, not of the boot
+    assert log.monotonic_ns(t[0]) == t0

@@ -69,24 +69,27 @@ def _joint_summary(a: dict[str, np.ndarray], k: int) -> dict:
             "saturated_ticks": int(np.sum(np.abs(ur) > np.abs(u) + 1e-12))}
 
 
-def clock_pair(logs: list[LogData]) -> dict | None:
-    """Of one master's and one slave's log among `logs`: their clock offset (`pair_offset`), or
-    why it cannot be said; None where the files are not one master and one slave log."""
-    by_role: dict[str, list[LogData]] = {}
+def clock_pairs(logs: list[LogData]) -> list[dict]:
+    """For each master's log among `logs`, the slave's log of its session (`one_session`) and
+    their clock offset (`pair_offset`), or why it cannot be said. With one master's and one
+    slave's log that are not one session, that is said too."""
+    by_role: dict[str, list[LogData]] = {"master": [], "slave": []}
     for d in logs:
         role = side_role(d)
         if role is not None:
-            by_role.setdefault(role, []).append(d)
-    if len(by_role.get("master", [])) != 1 or len(by_role.get("slave", [])) != 1:
-        return None
-    m, s = by_role["master"][0], by_role["slave"][0]
-    if not one_session(m, s):
-        return {"master": m.path, "slave": s.path,
-                "error": "not one session (neither log names the other's link epoch)"}
-    try:
-        return pair_offset(m, s)
-    except LogError as err:
-        return {"master": m.path, "slave": s.path, "error": str(err)}
+            by_role[role].append(d)
+    out = []
+    for m in by_role["master"]:
+        for s in by_role["slave"]:
+            if one_session(m, s):
+                try:
+                    out.append(pair_offset(m, s))
+                except LogError as err:
+                    out.append({"master": m.path, "slave": s.path, "error": str(err)})
+    if not out and len(by_role["master"]) == len(by_role["slave"]) == 1:
+        out.append({"master": by_role["master"][0].path, "slave": by_role["slave"][0].path,
+                    "error": "not one session (neither log names the other's link epoch)"})
+    return out
 
 
 def _say_offset(p: dict) -> str:
@@ -102,8 +105,8 @@ def _say_offset(p: dict) -> str:
 def run(args: argparse.Namespace) -> int:
     logs = [read_log(f) for f in args.files]
     infos = [info(f, d) for f, d in zip(args.files, logs)]
-    pair = clock_pair(logs) if len(logs) > 1 else None
-    if pair is not None:            # said in both logs' summaries
+    pairs = clock_pairs(logs) if len(logs) > 1 else []
+    for pair in pairs:            # said in both logs' summaries
         for i in infos:
             if i["file"] in (pair["master"], pair["slave"]):
                 i["clock_offset"] = pair
@@ -146,6 +149,6 @@ def run(args: argparse.Namespace) -> int:
         for e in i.get("events", []):
             t = e.get("t_s")
             print(f"  event {'' if t is None else f't={t:.3f} s '}{e['kind']}: {e['detail']}")
-    if pair is not None:
+    for pair in pairs:
         print(_say_offset(pair))
     return 0
