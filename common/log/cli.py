@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import time
 
 import numpy as np
 
@@ -27,6 +28,8 @@ def info(path: str, d: LogData | None = None) -> dict:
     out: dict = {"file": path, "complete": d.complete, "metadata": d.metadata.get("run", {}),
                  "log_time": "wall clock" if d.wall_clock else "CLOCK_MONOTONIC",
                  "versions": d.metadata.get("versions", {}), "topics": {}}
+    first = min((msgs[0][0] for msgs in d.messages.values() if msgs), default=None)
+    out["first_log_time_ns"] = first
     for topic, msgs in sorted(d.messages.items()):
         t = [m[0] for m in msgs]
         out["topics"][topic] = {"messages": len(msgs), "span_s": (t[-1] - t[0]) * 1e-9 if t else 0.0}
@@ -120,6 +123,12 @@ def run(args: argparse.Namespace) -> int:
             print(f"  {md.get('role', '?')} on {md.get('host', '?')}, session {md.get('session', '?')}, "
                   f"estimator {md.get('estimator', '?')}, delay mode {md.get('delay_mode', '?')}, "
                   f"actuator {md.get('actuator', '?')}")
+        if i["first_log_time_ns"] is not None:
+            print("  log times: " + (
+                "wall clock, from " + time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime(
+                    i["first_log_time_ns"] // 1_000_000_000))
+                if i["log_time"] == "wall clock" else
+                "CLOCK_MONOTONIC (a log from before wall-clock log times)"))
         for topic, t in i["topics"].items():
             print(f"  {topic:22s} {t['messages']:7d} messages over {t['span_s']:.2f} s")
         if "ticks" in i:

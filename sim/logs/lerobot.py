@@ -36,9 +36,13 @@ from typing import Any
 
 import numpy as np
 
+from common.config import joint_configs
 from common.errors import LogError, TeleopError
 from common.log.mcaplog import LogData, read_log
 from common.log.pair import epochs, log_offset_ns, one_session, side_role
+
+from sim.logs.metrics import experiment_window
+from sim.logs.replay import log_config
 
 CODEBASE_VERSION = "v3.0"
 # lerobot.datasets.utils: DEFAULT_CHUNK_SIZE, DEFAULT_DATA_FILE_SIZE_IN_MB,
@@ -98,10 +102,6 @@ class Session:
 
 def side_of(d: LogData) -> Side:
     """A side's log read for export; refuses a log that is not one side's of a real run."""
-    from common.config import joint_configs
-
-    from sim.logs.metrics import experiment_window
-    from sim.logs.replay import log_config
     role = side_role(d)
     if role is None:
         what = ("both sides' ticks (a simulator's log, not a session's)"
