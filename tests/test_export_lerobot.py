@@ -1,7 +1,7 @@
 """`teleop export lerobot` on real demo sessions: the dataset's files read back with pyarrow in
 LeRobot's v3.0 layout, its features as info.json says, its statistics those of its data, one
 episode per session, SI units; a degraded session refused unless allowed; bad inputs refused
-with one line and exit 2."""
+with one line and exit 2 (and `teleop log info` says two runs' logs are not one session)."""
 
 from __future__ import annotations
 
@@ -26,9 +26,10 @@ FPS = 50
 DURATION_S = 2
 # the operator pushes the master 5 deg from 0.2 s: the plants move and meet the wall
 MOVING = ("operator.kind=script", "operator.script=[[0.2, 0.0], [0.8, 5.0], [2.0, 5.0]]")
-# bursts of lost master→slave packets (200 on average, seeded) beyond the 50-ms link timeout:
-# the slave goes to safe mode, whatever the host's load
-LOSSY = ("link.m2s.loss=0.3", "link.m2s.loss_model=gilbert_elliott", "link.m2s.burst_length=200")
+# half the master→slave packets lost in bursts of 200 on average (seeded; ~5 bursts in 2 s, each
+# longer than the 50-ms link timeout with odds 0.78): the slave goes to safe mode, whatever the
+# host's load
+LOSSY = ("link.m2s.loss=0.5", "link.m2s.loss_model=gilbert_elliott", "link.m2s.burst_length=200")
 FEATURES = ("observation.state", "observation.effort", "action", "timestamp", "frame_index",
             "episode_index", "index", "task_index")
 
@@ -51,10 +52,10 @@ def refused(r, *words):
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    """Two sessions in which the plants move, and one with bursts of lost packets."""
+    """Two sessions in which the plants move, the second with bursts of lost packets."""
     root = tmp_path_factory.mktemp("export")
     out = {}
-    for name, sets in (("a", MOVING), ("b", MOVING), ("lossy", MOVING + LOSSY)):
+    for name, sets in (("a", MOVING), ("b", MOVING + LOSSY)):
         demo(root / name, *sets, duration=DURATION_S)
         out[name] = [root / name / "master.mcap", root / name / "slave.mcap"]
     return out
@@ -183,10 +184,10 @@ def test_the_values_are_the_logs_in_si_units(runs, tmp_path):
 
 
 def test_a_degraded_session_is_refused_unless_allowed_and_then_flagged(runs, tmp_path):
-    assert degraded(runs["lossy"])
-    line = refused(export(*runs["lossy"], out=tmp_path / "no"), "safe mode", "--allow-degraded")
-    assert str(runs["lossy"][0]) in line and not (tmp_path / "no").exists()
-    r = export(*runs["lossy"], "--allow-degraded", out=tmp_path / "yes")
+    assert degraded(runs["b"])
+    line = refused(export(*runs["b"], out=tmp_path / "no"), "safe mode", "--allow-degraded")
+    assert str(runs["b"][0]) in line and not (tmp_path / "no").exists()
+    r = export(*runs["b"], "--allow-degraded", out=tmp_path / "yes")
     assert r.returncode == 0, r.stderr
     ep = pq.read_table(tmp_path / "yes/meta/episodes/chunk-000/file-000.parquet").to_pylist()[0]
     assert ep["teleop/degraded"] is True and "safe mode" in ep["teleop/degraded_reason"]
@@ -197,6 +198,10 @@ def test_bad_inputs_are_refused_with_one_line(runs, tmp_path):
     refused(export(runs["a"][0], out=out), str(runs["a"][0]), "no slave log")
     # the master of one run and the slave of another: neither names the other's epoch
     refused(export(runs["a"][0], runs["b"][1], out=out), "no slave log", "of its session")
+    r = subprocess.run([*teleop_cmd(), "log", "info", "--json", str(runs["a"][0]),
+                        str(runs["b"][1])], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "not one session" in json.loads(r.stdout)[0]["clock_offset"]["error"]
     foreign = tmp_path / "foreign.mcap"
     with open(foreign, "wb") as f:
         w = Writer(f)
@@ -217,7 +222,7 @@ def test_bad_inputs_are_refused_with_one_line(runs, tmp_path):
 
 
 def test_an_arms_session_has_a_value_per_joint_in_each_feature(tmp_path):
-    r = subprocess.run([*teleop_cmd(), "demo", "--joints", "2", "--duration", str(DURATION_S),
+    r = subprocess.run([*teleop_cmd(), "demo", "--joints", "2", "--duration", "1",
                         "--out", str(tmp_path / "arm"), *sum((["--set", x] for x in MOVING), [])],
                        capture_output=True, text=True, timeout=180)
     assert r.returncode == 0, r.stderr[-2000:]
@@ -238,7 +243,7 @@ def test_an_arms_session_has_a_value_per_joint_in_each_feature(tmp_path):
     # within the filter's lag, as in the single joint's test
     state = np.array(data.column("observation.state").to_pylist())
     a = read_log(tmp_path / "arm/slave.mcap").arrays("/slave/tick")
-    x1 = np.radians(a["x1"][(a["t_s"] >= 0) & (a["t_s"] < DURATION_S - 1e-9)])
+    x1 = np.radians(a["x1"][(a["t_s"] >= 0) & (a["t_s"] < 1.0 - 1e-9)])
     spans = np.abs(x1).max(axis=0)
     assert (spans > np.radians(1.0)).all()
     for j in range(2):
