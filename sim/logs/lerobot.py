@@ -169,8 +169,8 @@ def sessions(paths: list[str]) -> list[Session]:
 def _unpaired(side: Side, mates: int) -> str:
     other = "slave" if side.role == "master" else "master"
     if mates:
-        return (f"{side.log.path}: {mates} {other} logs name its link epoch (one session "
-                f"each: give each log once)")
+        return (f"{side.log.path}: {mates} {other} logs are of its session (its peer restarted "
+                f"during its run); an episode is one process of each side")
     own, _ = epochs(side.log, side.role)
     epoch = f"epoch {min(own):#018x}" if own else "no link epoch"
     return (f"{side.log.path}: no {other} log among the files is of its session ({epoch}); "
