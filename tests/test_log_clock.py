@@ -7,7 +7,6 @@ from __future__ import annotations
 import json
 import subprocess
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +17,6 @@ from mcap.writer import Writer
 
 from conftest import teleop_cmd
 from demo_support import demo
-from common.log.mcaplog import read_log
 from sim.logs.metrics import clock_offset, load_pair, logs_metrics
 from sim.logs.replay import replay
 
