@@ -46,5 +46,6 @@ def write_run_mcap(res: RunResult, path: str | Path, source: str = "sim") -> Pat
                 rec.update(t_s=float(t[i]), seq=i, x_h=float(xh[i]), remote_seq=-1, gain=1.0,
                            phase=2, compute_us=0.0, lateness_us=0.0,
                            remote_a0=0.0, remote_a1=0.0, remote_a2=0.0)
-                sink.put(cid, int(round(t[i] * 1e9)), rec)
+                # dated from the log's open: the run's experiment time on the wall clock
+                sink.put(cid, sink.monotonic0_ns + int(round(t[i] * 1e9)), rec)
     return Path(path)
