@@ -149,11 +149,12 @@ def test_the_demo_serves_both_sides_on_one_server(tmp_path):
         got = reader.result()
     assert r.returncode == 0, r.stderr[-800:]
     # both sides' channels, as docs/foxglove-layout.json needs them, from one server
-    assert {f"/{s}/{c}" for s in ("master", "slave") for c in ("tick", "log")} <= got.topics()
+    assert {f"/{s}/{c}" for s in ("master", "slave") for c in ("tick", "log")} <= got.topics(), (
+        got.topics(), r.stderr[-400:])
     for role in ("master", "slave"):
         logged = log_messages(tmp_path / f"{role}.mcap", f"/{role}/tick")
         ticks = got.messages.get(f"/{role}/tick", [])
-        assert ticks, role
+        assert ticks, (role, {t: len(m) for t, m in got.messages.items()})
         for t_ns, data in ticks:
             assert logged[orjson.loads(data)["seq"]] == (t_ns, data)
     live = json.loads(r.stdout)["live"]

@@ -172,9 +172,9 @@ def test_the_payload_is_the_logs_joint_state_in_si(published, role):
     # the same conversion written twice (math here, numpy in the publisher): a few ulps
     for k, field in enumerate(("position", "velocity", "effort")):
         assert_ulps_close([g[k] for g in got], [w[k] for w in want], what=f"{role} {field}")
-    # the header stamps are the ticks' own times on the wall clock: the same intervals
-    (s0, t0) = stamps[0]
-    assert all(s - s0 == t - t0 for s, t in stamps)
+    # the header stamp is the tick's log time (wall clock, as the log dates it)
+    assert all(s == t for s, t in stamps)
+    assert published["logs"][role].wall_clock
     assert len({m for m in (r["x1"] for r in ticks)}) > 10         # the arm moved
 
 

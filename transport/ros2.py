@@ -155,8 +155,6 @@ class JointStatePublisher:
         self.nm_per_unit = np.array([j.can.torque_nm_per_unit for j in joint_configs(cfg)])
         self.domain = r.domain_id
         self.key = topic_keyexpr(self.domain, self.topic)
-        # the tick's stamp is CLOCK_MONOTONIC; a ROS header's is the wall clock
-        self._wall_minus_mono = time.time_ns() - time.monotonic_ns()
         self.seq = 0
         self.sent = self.errors = 0
         self._tokens: list[Any] = []
@@ -181,12 +179,12 @@ class JointStatePublisher:
                             f"{' '.join(str(err).split())}") from err
 
     def message(self, t_ns: int, rec: Any) -> bytes:
-        wall = t_ns + self._wall_minus_mono
+        """The tick `rec` of log time `t_ns` (wall clock, the header's stamp) as CDR bytes."""
         deg = math.pi / 180.0
         x = np.atleast_1d(np.asarray(rec.x1, dtype=float)) * deg
         v = np.atleast_1d(np.asarray(rec.x2, dtype=float)) * deg
         f = np.atleast_1d(np.asarray(rec.u_f, dtype=float)) * self.nm_per_unit
-        msg = JointState(Header(Time(wall // 1_000_000_000, wall % 1_000_000_000), ""),
+        msg = JointState(Header(Time(t_ns // 1_000_000_000, t_ns % 1_000_000_000), ""),
                          self.joint_names, x.tolist(), v.tolist(), f.tolist())
         return msg.serialize()
 

@@ -196,7 +196,7 @@ def run_side(role: Role, cfg: Config, open_link: OpenLink, log_file: str | None 
         link = open_link(cfg, role.name)      # first: a key error opens no motor
         streams = open_streams(cfg, role.name) if open_streams else []
         if streams:
-            log.attach(StreamTap(streams, cfg.live.queue, rt.period_s))
+            log.attach(StreamTap(streams, cfg.live.queue, rt.period_s, log.sink.wall_offset_ns))
         for w in getattr(link, "warnings", []):
             log.event(EventKind.WARNING.value, w)
         log.event(EventKind.WAITING.value, waiting_detail(cfg))

@@ -10,6 +10,8 @@ deadlines.
 A stream is any object with `every` (it takes the ticks whose index is a multiple of it) and
 `tick(t_ns, rec)`, `event(t_ns, kind, detail, t_s)`, `stats(topic, schema, t_ns, rec)`,
 `close()`; the streams themselves live above `common` (`transport.live`, `transport.ros2`).
+The loop stamps what it hands over on CLOCK_MONOTONIC, as it does for the log; the streams get
+each stamp as the log's time, wall clock, `wall_offset_ns` added (`common.log.mcaplog`).
 """
 
 from __future__ import annotations
@@ -32,8 +34,10 @@ TICK, EVENT, STATS = 0, 1, 2
 class StreamTap:
     """The loop's end of the streams: `tick`, `event` and `stats` only append to the queue."""
 
-    def __init__(self, streams: Sequence[Any], size: int, period_s: float):
+    def __init__(self, streams: Sequence[Any], size: int, period_s: float,
+                 wall_offset_ns: int = 0):
         self.streams = list(streams)
+        self.wall_offset_ns = wall_offset_ns
         self.every = math.gcd(*[max(1, int(s.every)) for s in self.streams]) or 1
         self.size = size
         self._q: deque = deque(maxlen=size)
@@ -102,16 +106,16 @@ class StreamTap:
             time.sleep((left + 50_000) * 1e-9)     # just past the deadline: the tick has the GIL
 
     def _dispatch(self, item: tuple) -> None:
-        kind = item[0]
+        kind, wall = item[0], self.wall_offset_ns
         for s in self.streams:
             try:
                 if kind == TICK:
                     if item[1] % s.every == 0:
-                        s.tick(item[2], item[3])
+                        s.tick(item[2] + wall, item[3])
                 elif kind == EVENT:
-                    s.event(*item[1:])
+                    s.event(item[1] + wall, *item[2:])
                 else:
-                    s.stats(*item[1:])
+                    s.stats(item[1], item[2], item[3] + wall, item[4])
             except Exception as err:  # noqa: BLE001 - a stream's failure must not end the others
                 name = type(s).__name__
                 self.errors[name] = self.errors.get(name, 0) + 1
