@@ -38,6 +38,7 @@ ROLES = ("master", "slave")
 EVERY = 10                        # ros2.rate_hz = 100 at the 1 kHz loop
 DDS_TYPE = "sensor_msgs::msg::dds_::JointState_"
 NM_PER_UNIT = 0.1                 # can.torque_nm_per_unit's default
+DEG_PER_RAD = 180.0 / math.pi     # can.position_deg_per_rad's
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
 
@@ -167,9 +168,9 @@ def test_the_payload_is_the_logs_joint_state_in_si(published, role):
         m = TYPESTORE.deserialize_cdr(payload, "sensor_msgs/msg/JointState")
         assert list(m.name) == ["joint0"]
         got.append((m.position[0], m.velocity[0], m.effort[0]))
-        want.append((math.radians(rec["x1"]), math.radians(rec["x2"]), rec["u_f"] * NM_PER_UNIT))
+        want.append((rec["x1"] / DEG_PER_RAD, rec["x2"] / DEG_PER_RAD, rec["u_f"] * NM_PER_UNIT))
         stamps.append((m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, times[i]))
-    # the same conversion written twice (math here, numpy in the publisher): a few ulps
+    # the same conversion written twice (Python floats here, numpy arrays in the publisher)
     for k, field in enumerate(("position", "velocity", "effort")):
         assert_ulps_close([g[k] for g in got], [w[k] for w in want], what=f"{role} {field}")
     # the header stamp is the tick's log time (wall clock, as the log dates it)

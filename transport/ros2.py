@@ -19,14 +19,13 @@ declares under rmw_zenoh_cpp for Jazzy (0.2.x, from 0.2.4 on, whose source files
   (`Entity::Entity`, `simplified_xxhash3.cpp`);
 - the payload: CDR, little endian with its encapsulation header (pycdr2).
 
-Units (SI): position rad and velocity rad/s from the controller's degrees, effort the estimated
-external force `u_f` in N·m through `can.torque_nm_per_unit` of each joint (the torque at the
-drive per controller force unit).
+Units (SI), through each joint's config as `teleop export lerobot` converts them: rad = deg /
+`can.position_deg_per_rad` (position `x1`, velocity `x2` per second), N·m = force unit ×
+`can.torque_nm_per_unit` (effort: the estimated external force `u_f`).
 """
 
 # no `from __future__ import annotations`: pycdr2 reads the message fields' annotations as types
 import dataclasses
-import math
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -152,7 +151,9 @@ class JointStatePublisher:
             raise ConfigError(f"config key 'ros2.joint_names': {len(jn)} names for joints = "
                               f"{cfg.joints}; give one per joint or none")
         self.joint_names = jn
-        self.nm_per_unit = np.array([j.can.torque_nm_per_unit for j in joint_configs(cfg)])
+        jc = joint_configs(cfg)
+        self.rad_per_deg = np.array([1.0 / j.can.position_deg_per_rad for j in jc])
+        self.nm_per_unit = np.array([j.can.torque_nm_per_unit for j in jc])
         self.domain = r.domain_id
         self.key = topic_keyexpr(self.domain, self.topic)
         self.seq = 0
@@ -180,9 +181,8 @@ class JointStatePublisher:
 
     def message(self, t_ns: int, rec: Any) -> bytes:
         """The tick `rec` of log time `t_ns` (wall clock, the header's stamp) as CDR bytes."""
-        deg = math.pi / 180.0
-        x = np.atleast_1d(np.asarray(rec.x1, dtype=float)) * deg
-        v = np.atleast_1d(np.asarray(rec.x2, dtype=float)) * deg
+        x = np.atleast_1d(np.asarray(rec.x1, dtype=float)) * self.rad_per_deg
+        v = np.atleast_1d(np.asarray(rec.x2, dtype=float)) * self.rad_per_deg
         f = np.atleast_1d(np.asarray(rec.u_f, dtype=float)) * self.nm_per_unit
         msg = JointState(Header(Time(t_ns // 1_000_000_000, t_ns % 1_000_000_000), ""),
                          self.joint_names, x.tolist(), v.tolist(), f.tolist())
