@@ -58,8 +58,9 @@ def test_injected_10ms_delay_is_measured_and_simulated(delayed_demo):
         # whatever the host added before it arrived
         held = link["one_way_ms"]["p50"] - link["arrival_ms"]["p50"]
         assert held == pytest.approx(10.0, abs=1e-3), link
-        # the age of the value a tick used: delivered, then taken at the next tick
-        assert 10.0 <= ow[direction]["p50_ms"] <= link["one_way_ms"]["p50"] + dt * 1e3 + 0.1, (ow, link)
+        # the age of the value a tick used is at least the injected delay (how much more, a
+        # late tick can change: judged in the realtime test below)
+        assert 10.0 <= ow[direction]["p50_ms"], (ow, link)
         # the simulator ran at that measured delay, in whole samples
         assert d["link"]["delay_samples_used_in_process"][direction] == max(
             1, int(round(ow[direction]["p50_ms"] * 1e-3 / dt))), d["link"]
@@ -70,6 +71,13 @@ def test_injected_10ms_delay_is_measured_and_simulated(delayed_demo):
 
 @pytest.mark.realtime
 def test_injected_10ms_delay_matches_the_delayed_simulation(delayed_demo):
+    d, _, out = delayed_demo
+    if rr.summary_kept_up(d):
+        ow, dt = d["link"]["one_way_delay_ms"], 0.001
+        for role, direction in (("slave", "m2s"), ("master", "s2m")):
+            link = json.loads((out / f"{role}-summary.json").read_text())["link"]
+            # the age of the value a tick used: delivered, then taken at the next tick
+            assert ow[direction]["p50_ms"] <= link["one_way_ms"]["p50"] + dt * 1e3 + 0.1, (ow, link)
     rr.judge(delayed_demo[1], "10 ms: two processes within 25 % of the delayed simulator")
 
 
