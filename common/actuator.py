@@ -6,15 +6,17 @@ next command). ``enable()`` before the first command, ``disable()`` on every exi
 ``close()`` is idempotent, disables first, and the object is a context manager.
 
 Implementations are chosen by name from `ACTUATORS` (lazy imports), e.g. ``sim`` (the simulated
-plant of `sim/`), and the CAN drivers.
+plant of `sim/`), and each motor protocol over CAN (`common.motors.protocols`).
 """
 
 from __future__ import annotations
 
+import functools
 import importlib
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 from common.errors import ActuatorError, ConfigError
+from common.motors.protocols import PROTOCOLS
 from common.runtime.signals import exit_path
 
 
@@ -76,75 +78,42 @@ class ActuatorBase:
         """Free resources (bus, threads) after the final disable."""
 
 
-# name -> "module:factory"; each factory takes (cfg, role) and returns an Actuator
+# name -> "module:factory"; each factory takes (cfg, role) and returns an Actuator. Every motor
+# protocol over CAN is one (`common.motors.protocols`, its description's `actuator`).
 ACTUATORS: dict[str, str] = {
     "sim": "sim.actuator:make_sim_actuator",
-    "mit": "common.motors.driver:make_mit_actuator",
-    "odrive": "common.motors.driver:make_odrive_actuator",
+    **{name: f"{module}:PROTOCOL.actuator" for name, module in PROTOCOLS.items()},
 }
 
 
-# kind -> "module:factory" for an arm (joints > 1) whose joints one object drives together: MIT
-# motors over CAN go to `common.motors.arm.CanArm` (send all, then collect; the bus-load check
-# before any bus opens). Any other kind is opened once per joint (each with that joint's
-# configuration: its own plant, wall or operator, its own can.* entries) behind
-# `JointsActuator`. The simulated plant is one of the others: N single-joint plants on floats
-# cost less per tick than one over arrays of N (docs/arm.md). One joint is always `ACTUATORS`'.
-ARM_ACTUATORS: dict[str, str] = {
-    "mit": "common.motors.arm:make_mit_arm",
-}
-
-
-def _mit_arm_bus_load(cfg: Any, role: str) -> None:
-    from common.config import joint_configs
-    from common.motors.arm import check_bus_load
-    check_bus_load([jc.can for jc in joint_configs(cfg)], 1.0 / cfg.runtime.period_s)
-
-
-# kind -> what an arm of that kind checks of its configuration before anything opens (the
-# factory checks it again): a side runs it at start, before it waits for its peer with its
-# actuator not yet opened (common.runtime.handshake), so such an error is not found only once
-# the peer is there
-ARM_CHECKS: dict[str, Any] = {
-    "mit": _mit_arm_bus_load,
-}
-
-
-def _can_buses_open(cfg: Any, role: str) -> None:
-    """Each CAN bus the joints name opens and is closed again: a missing interface or channel is
-    its one line now, not once the peer is there. Opening a bus sends no frame."""
-    from common.config import joint_configs
-    from common.motors.arm import bus_key
-    from common.motors.driver import open_bus
-    first = {}                      # a bus's first joint, in joint order
-    for jc in joint_configs(cfg):
-        first.setdefault(bus_key(jc.can), jc.can)
-    for can in first.values():
-        open_bus(can).shutdown()
-
-
-# kind -> what it checks before the side waits for its peer, at any number of joints
-START_CHECKS: dict[str, Any] = {
-    "mit": _can_buses_open,
-    "odrive": _can_buses_open,
-}
+def _protocol(kind: str) -> Any:
+    """The description of motor protocol `kind`, or None for another actuator."""
+    if kind not in PROTOCOLS:
+        return None
+    from common.motors import protocols
+    return protocols.get(kind)
 
 
 def check_actuator(kind: str, cfg: Any, role: str) -> None:
     """The checks of actuator `kind` that enable nothing and send nothing (ConfigError or
     ActuatorError, one line): its configuration, and that its buses open. An unknown name lists
-    the valid ones."""
+    the valid ones. A side runs it at start, before it waits for its peer with its actuator not
+    yet opened (common.runtime.handshake), so such an error is not found only once the peer is
+    there."""
     if kind not in ACTUATORS:
         raise ConfigError(f"actuator kind {kind!r} is not one of {', '.join(ACTUATORS)}")
-    if getattr(cfg, "joints", 1) > 1 and kind in ARM_CHECKS:
-        ARM_CHECKS[kind](cfg, role)
-    if kind in START_CHECKS:
-        START_CHECKS[kind](cfg, role)
+    spec = _protocol(kind)
+    if spec is None:
+        return
+    if getattr(cfg, "joints", 1) > 1 and spec.arm_check is not None:
+        spec.arm_check(cfg, role)
+    from common.motors.driver import check_buses_open
+    check_buses_open(cfg)
 
 
 def _factory(target: str) -> Any:
-    mod, fn = target.split(":")
-    return getattr(importlib.import_module(mod), fn)
+    mod, attr = target.split(":")
+    return functools.reduce(getattr, attr.split("."), importlib.import_module(mod))
 
 
 def open_actuator(kind: str, cfg: Any, role: str) -> Actuator:
@@ -155,8 +124,14 @@ def open_actuator(kind: str, cfg: Any, role: str) -> Actuator:
         raise ConfigError(f"actuator kind {kind!r} is not one of {', '.join(ACTUATORS)}") from None
     if getattr(cfg, "joints", 1) == 1:
         return _factory(target)(cfg, role)
-    if kind in ARM_ACTUATORS:
-        return _factory(ARM_ACTUATORS[kind])(cfg, role)
+    # an arm (joints > 1): a protocol whose joints one object drives together (MIT: send all,
+    # then collect; the bus-load check before any bus opens) opens them as one; any other kind
+    # once per joint (each with that joint's configuration: its own plant, wall or operator,
+    # its own can.* entries) behind `JointsActuator`. The simulated plant is one of the others:
+    # N single-joint plants on floats cost less per tick than one over arrays of N (docs/arm.md)
+    spec = _protocol(kind)
+    if spec is not None and spec.arm is not None:
+        return spec.arm(cfg, role)
     factory = _factory(target)
     from common.config import joint_configs
     opened: list[Any] = []

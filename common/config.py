@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any, get_type_hints
 
 from common.errors import ConfigError
+from common.motors.protocols.mit.codec import PROFILES
 
 
 def fld(default: Any, doc: str = "", lo: float | None = None, hi: float | None = None,
@@ -36,8 +37,7 @@ ESTIMATOR_KINDS = ("dob", "asmo", "smado", "asmado")
 DELAY_MODES = ("plain", "tdpa", "wave", "predict", "filtered_tdpa", "matched")
 ROBUST_MODES = tuple(m for m in DELAY_MODES if m != "plain")
 PLAYOUT_MODES = ("newest", "steady")
-MIT_PROFILES = ("dm-j4310", "dm-j4310-48v", "dm-j4340", "dm-j6006", "dm-j8006", "dm-j8009",
-                "ak10-9", "ak60-6", "ak70-10", "ak80-6", "ak80-9", "katz", "myactuator")
+MIT_PROFILES = tuple(PROFILES)         # the MIT codec's table (pure: no python-can)
 
 
 @dataclass(frozen=True)
@@ -411,16 +411,18 @@ class GainsConfig:
                       "--set still win)", choices=GAIN_SOURCES)
 
 
-ACTUATOR_KINDS = ("sim", "mit", "odrive")
+from common.motors.protocols import PROTOCOLS  # noqa: E402 - the table only, nothing imported
+
+ACTUATOR_KINDS = ("sim", *PROTOCOLS)
 SIM_CAN_FAULTS = ("none", "no_reply", "error", "over_temperature", "bus_error")
-TORQUE_ROUNDING = ("truncate", "nearest", "dither")      # common.motors.mit.torque_to_send
+TORQUE_ROUNDING = ("truncate", "nearest", "dither")      # mit codec's torque_to_send
 
 
 @dataclass(frozen=True)
 class ActuatorConfig:
     """Which actuator a side drives."""
-    kind: str = fld("sim", "sim (the simulated plant), mit or odrive (a motor over CAN)",
-                    choices=ACTUATOR_KINDS)
+    kind: str = fld("sim", "sim (the simulated plant), or the protocol of a motor over CAN "
+                    "(common.motors.protocols)", choices=ACTUATOR_KINDS)
 
 
 @dataclass(frozen=True)
@@ -928,17 +930,9 @@ def _check_can(c: CanConfig) -> None:
     for item in c.bus_options:
         if "=" not in item or not item.split("=", 1)[0].strip():
             raise ConfigError(f"config key 'can.bus_options': {item!r} is not KEY=VALUE")
-    from common.motors.mit import PROFILES       # pure module: no python-can import
-    prof = PROFILES[c.profile]
-    t_max = c.t_max_nm or prof.limits.t_max
-    if c.max_torque_nm > t_max:
-        raise ConfigError(f"config key 'can.max_torque_nm': {c.max_torque_nm} N·m exceeds the "
-                          f"{c.profile} torque range ±{t_max} N·m (raise can.t_max_nm only if "
-                          f"the firmware really has that range)")
-    reply = c.reply_id if c.reply_id >= 0 else prof.reply_id(c.motor_id)
-    if reply == prof.cmd_id(c.motor_id):
-        raise ConfigError(f"config key 'can.reply_id': 0x{reply:X} equals the command id of "
-                          f"motor {c.motor_id}; replies and commands need different ids")
+    from common.motors import protocols      # each protocol checks its own keys
+    for spec in protocols.every():
+        spec.check_keys(c)
 
 
 def to_toml(cfg: Config, sources: dict[str, str] | None = None) -> str:

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # A full teleoperation run over CAN without hardware, on this host: two simulated drives
-# (python -m sim.can_pair: one process, one thread serving both buses) on udp_multicast, `teleop slave` and `teleop master` driving them over
+# (python -m sim.drives.pair: one process, one thread serving both buses) on udp_multicast, `teleop slave` and `teleop master` driving them over
 # Zenoh on loopback (deploy/{master,slave}-can-sim.toml). Every process is bounded by `timeout`
 # and all are ended on exit. Logs go to OUT (default out/can-pair).
 #   deploy/can-pair.sh [odrive|mit] [DURATION_S] [OUT]
@@ -14,7 +14,7 @@ mkdir -p "$OUT"
 pids=()
 cleanup() { for p in "${pids[@]}"; do kill -TERM "$p" 2>/dev/null || true; done; wait 2>/dev/null || true; }
 trap cleanup EXIT INT TERM
-timeout -s KILL "$BOUND" "$PY" -m sim.can_pair --protocol "$PROTO" --group 239.74.163.2 \
+timeout -s KILL "$BOUND" "$PY" -m sim.drives.pair --protocol "$PROTO" --group 239.74.163.2 \
     --port 43113 --trace "master=$OUT/master-drive.mcap" --trace "slave=$OUT/slave-drive.mcap" \
     --duration-s "$BOUND" > "$OUT/drives.txt" 2>&1 &
 pids+=($!)

@@ -37,9 +37,9 @@ def arm_overrides(n: int) -> list[str]:
     return [f"joints={n}", f"joint={_toml_inline(reference_joints(n))}"]
 
 
-def can_arm_overrides(n: int, first_motor_id: int) -> list[str]:
-    """The reference arm of `n` joints as MIT drives on one CAN FD bus (what carries eight
-    joints at 1 kHz: `common.motors.arm.check_bus_load`), ids `first_motor_id`, +1, …"""
-    joints = [dict(j, can={"motor_id": first_motor_id + k})
-              for k, j in enumerate(reference_joints(n))]
-    return ['actuator.kind="mit"', "can.fd=true", f"joints={n}", f"joint={_toml_inline(joints)}"]
+def can_arm_overrides(n: int, id_key: str, first_id: int) -> list[str]:
+    """The reference arm of `n` joints as drives on one CAN FD bus (what carries eight MIT
+    joints at 1 kHz: `common.motors.protocols.mit.arm.check_bus_load`), their ids (`can.ID_KEY`,
+    the protocol's) `first_id`, +1, …"""
+    joints = [dict(j, can={id_key: first_id + k}) for k, j in enumerate(reference_joints(n))]
+    return ["can.fd=true", f"joints={n}", f"joint={_toml_inline(joints)}"]

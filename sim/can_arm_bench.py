@@ -1,4 +1,4 @@
-"""An arm's CAN cycle: `CanArm` against N simulated drives on one bus (`SimMitBus`, a thread of
+"""An arm's CAN cycle: `CanArm` against N simulated drives on one bus (`SimBus`, a thread of
 this process, python-can `virtual`), paced at --period-s on absolute deadlines. Per tick: read()
 (collect, waiting up to --collect-s for the previous batch), then command() of all joints.
 Reports the batch cycle (all commands sent → last reply in), the share of ticks whose read saw
@@ -17,23 +17,27 @@ import uuid
 
 import numpy as np
 
-from common.config import load_config
-from common.motors.arm import CanArm
-from sim.can_motor import SimMitBus
+from common.actuator import open_actuator
+from common.config import joint_configs, load_config
+from common.motors import protocols
+from sim.drives.host import SimBus
 
 
 def run(joints: int, fd: bool, ticks: int, period_s: float, collect_s: float,
-        sim_latency_s: float, io_mode: str) -> dict:
+        sim_latency_s: float, io_mode: str, protocol: str = protocols.DEFAULT) -> dict:
     ch = "arm-bench-" + uuid.uuid4().hex[:8]
-    base = load_config(None, [f'can.channel="{ch}"', f"can.fd={str(fd).lower()}",
-                              f'can.io_mode="{io_mode}"', f"can.collect_timeout_s={collect_s}",
-                              f"can.sim_reply_latency_s={sim_latency_s}",
-                              "can.watchdog_timeout_s=0.5", "can.sim_timeout_s=0.5",
-                              "can.reply_timeout_s=0.05", "can.max_bus_load=1.0"])
-    cfgs = [dataclasses.replace(base, can=dataclasses.replace(base.can, motor_id=i + 1))
-            for i in range(joints)]
-    with SimMitBus(cfgs).start():
-        with CanArm([c.can for c in cfgs], "bench", period_s) as arm:
+    spec = protocols.get(protocol)
+    cfg = load_config(None, [f'actuator.kind="{protocol}"', f"joints={joints}",
+                             f"runtime.period_s={period_s}",
+                             f'can.channel="{ch}"', f"can.fd={str(fd).lower()}",
+                             f'can.io_mode="{io_mode}"', f"can.collect_timeout_s={collect_s}",
+                             f"can.sim_reply_latency_s={sim_latency_s}",
+                             "can.watchdog_timeout_s=0.5", "can.sim_timeout_s=0.5",
+                             "can.reply_timeout_s=0.05", "can.max_bus_load=1.0"])
+    # joint i is drive id i + 1 (joint_configs checks each)
+    cfg = dataclasses.replace(cfg, joint=[{"can": {spec.id_key: i + 1}} for i in range(joints)])
+    with SimBus(protocol, joint_configs(cfg)).start():
+        with open_actuator(protocol, cfg, "bench") as arm:
             arm.enable()
             u = np.zeros(joints)
             complete = late = 0

@@ -17,9 +17,8 @@ import sys
 import time
 from pathlib import Path
 
+from common.actuator import open_actuator
 from common.config import load_config
-
-from common.motors.driver import MitMotor, OdriveMotor
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -69,10 +68,11 @@ def measure(motor, n: int, warmup: int, period_s: float) -> dict:
 
 
 def run_case(iface: str, proto: str, args: argparse.Namespace) -> dict:
+    # ODrive: the encoder estimate polled after each command, so every protocol answers each
+    # command with one reply (keys the others ignore)
     sets = [f"can.sim_reply_latency_s={args.sim_latency_s}", "can.watchdog_timeout_s=1.0",
-            "can.reply_timeout_s=0.05", "can.sim_timeout_s=1.0", "can.max_missed_replies=1000"]
-    if proto == "odrive":
-        sets += ["can.odrive_poll_encoder=true", "can.sim_encoder_period_s=0"]
+            "can.reply_timeout_s=0.05", "can.sim_timeout_s=1.0", "can.max_missed_replies=1000",
+            "can.odrive_poll_encoder=true", "can.sim_encoder_period_s=0"]
     sim_proc = None
     if iface == "virtual":
         sets.append(f'can.channel="bench-{os.getpid()}-{proto}"')
@@ -83,20 +83,19 @@ def run_case(iface: str, proto: str, args: argparse.Namespace) -> dict:
                  f'can.bus_options=["port={port}"]']
         dur = args.n * args.period_s * 3 + 30
         sim_proc = subprocess.Popen(
-            ["timeout", "-s", "KILL", str(dur + 10), sys.executable, "-m", "sim.can_motor",
-             "--protocol", proto, "--duration-s", str(dur)] + sum((["--set", s] for s in sets), []),
+            ["timeout", "-s", "KILL", str(dur + 10), sys.executable, "-m", "common.cli.main",
+             "can", "simulate", "--protocol", proto, "--duration-s", str(dur)] + sum((["--set", s] for s in sets), []),
             cwd=ROOT, stdout=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)))
         if "ready" not in sim_proc.stdout.readline():
             raise RuntimeError("simulated drive process did not start")
     cfg = load_config(None, sets)
     try:
         if sim_proc is None:
-            from sim.can_motor import make_sim_can_motor
-            with make_sim_can_motor(proto, cfg), \
-                    (MitMotor if proto == "mit" else OdriveMotor)(cfg, "bench") as m:
+            from sim.drives.host import make_sim_can_motor
+            with make_sim_can_motor(proto, cfg), open_actuator(proto, cfg, "bench") as m:
                 res = measure(m, args.n, args.warmup, args.period_s)
         else:
-            with (MitMotor if proto == "mit" else OdriveMotor)(cfg, "bench") as m:
+            with open_actuator(proto, cfg, "bench") as m:
                 res = measure(m, args.n, args.warmup, args.period_s)
     finally:
         if sim_proc is not None:

@@ -26,6 +26,7 @@ from common.cli.helpers import Progress, add_config_arguments, print_json, resol
 from common.control.coupling import resolve_mode
 from common.config import Config, with_overrides
 from common.errors import ConfigError, TeleopError
+from common.motors import protocols
 from transport.ports import free_port
 
 
@@ -39,7 +40,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "joint, a wall per joint); metrics per joint (default: the config's joints); "
                    "with --can: MIT drives on one CAN FD bus a side, --can-drives in-side")
     p.add_argument("--out", metavar="DIR", default="out/demo", help="logs and plots (default out/demo)")
-    p.add_argument("--can", choices=("odrive", "mit"), help="each side drives a simulated CAN motor "
+    p.add_argument("--can", choices=protocols.names(), help="each side drives a simulated CAN motor "
                    "of this protocol (configs deploy/master-can-sim.toml, "
                    "deploy/slave-can-sim.toml; --config is ignored)")
     p.add_argument("--can-drives", choices=CAN_DRIVES, default="in-side",
@@ -199,7 +200,7 @@ def run_can_pair(protocol: str, overrides: list[str], out: Path, progress: Progr
                  ) -> tuple[Config, dict]:
     """Both simulated drives, then slave and master driving them; the pair plus the drives' traces.
     `drives`: "shared" (both in one process, over udp_multicast), "separate" (a process each) or
-    "in-side" (each in its side's process, on a python-can virtual bus: `sim.can_side`);
+    "in-side" (each in its side's process, on a python-can virtual bus: `sim.drives.side`);
     `role_files`: more --config files of one side, after its simulated-drive file (e.g. the
     [identified] fragment of its own motor); `role_configs`: a side's file in place of
     deploy/ROLE-can-sim.toml, for its side and its drive; `drive_sets`: overrides of one drive
@@ -210,7 +211,7 @@ def run_can_pair(protocol: str, overrides: list[str], out: Path, progress: Progr
     The slave starts first, so the master (whose drive's enable starts the operator's clock)
     hears it soon after it enables."""
     from common.config import load_config
-    from sim.can_pair import DRIVE_DRAIN_S, ROLE_CONFIGS, bus_sets, start_drive, start_drives, \
+    from sim.drives.pair import DRIVE_DRAIN_S, ROLE_CONFIGS, bus_sets, start_drive, start_drives, \
         stop_process, unique_bus, in_side_bus_sets
 
     procs = procs if procs is not None else []
@@ -218,17 +219,19 @@ def run_can_pair(protocol: str, overrides: list[str], out: Path, progress: Progr
     if drives not in CAN_DRIVES:
         raise TeleopError(f"simulated drives {drives!r}: not one of {', '.join(CAN_DRIVES)}")
     group, port = unique_bus()
-    if arm > 1 and (protocol != "mit" or drives != "in-side"):
-        raise ConfigError(f"an arm of {arm} joints over CAN: MIT drives (--can mit), each side's "
-                          f"in its process (--can-drives in-side); got --can {protocol}, "
-                          f"--can-drives {drives}")
+    arms = [s.name for s in protocols.every() if s.arm is not None]
+    if arm > 1 and (protocol not in arms or drives != "in-side"):
+        raise ConfigError(f"an arm of {arm} joints over CAN: drives whose protocol runs an arm "
+                          f"(--can {'|'.join(arms)}), each side's in its process (--can-drives "
+                          f"in-side); got --can {protocol}, --can-drives {drives}")
     if drives == "in-side":
         role_bus = {r: in_side_bus_sets(r, group, protocol) for r in ("master", "slave")}
         if arm > 1:
             from sim.arm import can_arm_overrides
+            key = protocols.get(protocol).id_key
             for r in role_bus:
-                first = load_config(files[r], role_bus[r]).can.motor_id
-                role_bus[r] += can_arm_overrides(arm, first)
+                first = getattr(load_config(files[r], role_bus[r]).can, key)
+                role_bus[r] += can_arm_overrides(arm, key, first)
     else:
         role_bus = {r: bus_sets(r, group, port, protocol) for r in ("master", "slave")}
     sets = {r: role_bus[r] + list(overrides) for r in ("master", "slave")}
@@ -242,7 +245,7 @@ def run_can_pair(protocol: str, overrides: list[str], out: Path, progress: Progr
                  for r in ("master", "slave")}
     launcher = None
     if drives == "in-side":
-        launcher = [sys.executable, "-m", "sim.can_side"]
+        launcher = [sys.executable, "-m", "sim.drives.side"]
         for r in role_args:
             if arm == 1:
                 role_args[r] += ["--drive-trace", str(traces[r])]
@@ -277,7 +280,7 @@ CAN_DRIVES = ("shared", "separate", "in-side")
 
 def _can_info(cfg: Config, pair: dict) -> dict:
     from common.log.mcaplog import read_log
-    from sim.can_pair import can_measurement_age_s, operator_clock_lead_s
+    from sim.drives.pair import can_measurement_age_s, operator_clock_lead_s
     dt = cfg.runtime.period_s
     act = {r: s.get("actuator", {}) for r, s in pair["summaries"].items()}
     cyc = {r: a.get("cycle_us", {}) for r, a in act.items()}
@@ -541,7 +544,7 @@ def print_arm(cfg: Config, result: dict) -> None:
                          j["ratio"][m], j["ratio_measured_link"][m]])
     print(f"An arm of {cfg.joints} joints per side, {cfg.estimator.kind.upper()}, "
           f"{cfg.runtime.duration_s:g} s in real time")
-    link = "CAN + Zenoh" if cfg.actuator.kind in ("mit", "odrive") else "Zenoh"
+    link = "CAN + Zenoh" if cfg.actuator.kind in protocols.PROTOCOLS else "Zenoh"
     print(table(rows, ["joint", "metric", f"two processes ({link})", "in-process sim", "ratio",
                        "ratio, sim at the measured link"]))
     if "measured_link_error" in result:

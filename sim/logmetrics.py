@@ -13,7 +13,7 @@ The two logs are put on one time axis (`ALIGNMENTS`):
 coupling to `runtime.duration_s`). The slave's true state is interpolated at the master's ticks.
 
 A side that drives a CAN motor logs x_true = nan (its driver does not know the truth); pass the
-simulated drive's own trace (`sim.can_motor` --trace, channel /drive/truth) as `truth`, and its
+simulated drive's own trace (`teleop can simulate --trace`, channel /drive/truth) as `truth`, and its
 true position, velocity, external force and operator target, interpolated at the side's tick
 log times (CLOCK_MONOTONIC on one host), stand in for the tick log's.
 """

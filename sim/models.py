@@ -209,7 +209,7 @@ class MeasureParams:
     delay_samples: int = 0
 
 
-P_FIELD_BITS, V_FIELD_BITS = 16, 12     # the MIT reply (common.motors.mit)
+P_FIELD_BITS, V_FIELD_BITS = 16, 12     # the MIT reply (common.motors.protocols.mit.codec)
 
 
 def measure_params(cfg: Config) -> MeasureParams:
@@ -219,7 +219,7 @@ def measure_params(cfg: Config) -> MeasureParams:
     alpha = 1.0 - math.exp(-2.0 * math.pi * m.velocity_cutoff_hz * cfg.sim.dt_s)
     p_max = v_max = 0.0
     if m.fields != "none":
-        from common.motors.mit import PROFILES    # pure module
+        from common.motors.protocols.mit.codec import PROFILES    # pure module
         lim = PROFILES[m.fields].limits
         p_max, v_max = lim.p_max * DEG_PER_RAD, lim.v_max * DEG_PER_RAD
     return MeasureParams(quantized, res, alpha, m.fields != "none", p_max, v_max,

@@ -64,7 +64,7 @@ def teleop_cmd():
 @pytest.fixture
 def procs():
     """Every process a test starts; whatever is still alive at the end is killed (its group)."""
-    from sim.can_pair import kill_group
+    from sim.drives.pair import kill_group
     started: list = []
     yield started
     for p in started:

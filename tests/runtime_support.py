@@ -11,7 +11,7 @@ from common.errors import LogError
 from common.log.mcaplog import read_log
 
 from conftest import teleop_cmd
-from sim.can_pair import kill_group
+from sim.drives.pair import kill_group
 from transport.ports import free_port  # noqa: F401  (the tests take it from here)
 
 POLL_S = 0.1

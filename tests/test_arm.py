@@ -307,8 +307,9 @@ def test_one_joints_fault_stops_every_joint_of_the_arm():
 
     from common.actuator import open_actuator
     from common.errors import ActuatorError
-    from common.motors.arm import CanArm
-    from sim.can_motor import SimMitMotor
+    from common.motors.protocols.mit.arm import CanArm
+    from sim.drives.host import drive_class
+    SimMitMotor = drive_class("mit")
 
     chans = [f"arm-{uuid.uuid4().hex[:8]}" for _ in range(2)]
     cfg = load_config(None, ["actuator.kind=\"mit\"", "joints=2", "can.max_missed_replies=5",

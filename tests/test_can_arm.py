@@ -1,5 +1,5 @@
 """CAN for an arm: the bus-load model against hand-computed frames, and `CanArm` driving N
-simulated MIT drives served by one `SimMitBus` per bus, over python-can's virtual bus (CAN FD
+simulated MIT drives served by one `SimBus` per bus, over python-can's virtual bus (CAN FD
 and classic). A spy bus on each channel records what went out."""
 
 from __future__ import annotations
@@ -17,13 +17,19 @@ import can
 import numpy as np
 import pytest
 
+from common.config import CanConfig
 from common.errors import ActuatorError, ConfigError
-from common.motors import busload as bl, mit
-from common.motors.arm import CanArm, check_bus_load, group_joints
-from common.motors.driver import MitMotor
-from sim.can_motor import SimMitBus
+from common.motors import protocols
+from common.motors import busload as bl
+from common.motors.protocols.mit import codec as mit
+from common.motors.protocols.mit.arm import CanArm, check_bus_load, group_joints
+from common.motors.protocols.mit.driver import MitMotor
+from sim.drives.host import SimBus
 
 from conftest_can import can_cfg, drain, run_for
+
+# what the MIT protocol says one joint puts on its bus per tick: command and reply, 8 bytes each
+MIT_FRAMES = protocols.get("mit").joint_frames(CanConfig())
 
 pytestmark = [pytest.mark.system, pytest.mark.timeout(60)]
 ROOT = Path(__file__).resolve().parents[1]
@@ -58,21 +64,22 @@ def test_mit_joints_per_bus_at_1khz():
     classic = bl.BusTiming(MBIT)
     fd = bl.BusTiming(MBIT, fd=True, data_bitrate=5 * MBIT)
     # one MIT joint per tick: command + reply = 2 x 111 bits = 222 us at 1 Mbit/s
-    assert bl.load([bl.MIT_FRAMES], classic, 1000) == pytest.approx(0.222)
+    assert bl.load([MIT_FRAMES], classic, 1000) == pytest.approx(0.222)
     # FD 1/5: 2 x (30 us + 96 / 5 us) = 98.4 us
-    assert bl.load([bl.MIT_FRAMES], fd, 1000) == pytest.approx(0.0984)
-    assert bl.how_many_fit(bl.MIT_FRAMES, classic, 1000, 0.8) == 3
-    assert bl.how_many_fit(bl.MIT_FRAMES, fd, 1000, 0.8) == 8
+    assert bl.load([MIT_FRAMES], fd, 1000) == pytest.approx(0.0984)
+    assert bl.how_many_fit(MIT_FRAMES, classic, 1000, 0.8) == 3
+    assert bl.how_many_fit(MIT_FRAMES, fd, 1000, 0.8) == 8
     # the load is linear in the rate and in the joints
-    assert bl.load([bl.MIT_FRAMES] * 4, classic, 500) == pytest.approx(0.444)
-    assert bl.how_many_fit(bl.MIT_FRAMES, classic, 1000, 0.8, stuffing="worst") == 2
+    assert bl.load([MIT_FRAMES] * 4, classic, 500) == pytest.approx(0.444)
+    assert bl.how_many_fit(MIT_FRAMES, classic, 1000, 0.8, stuffing="worst") == 2
     # without bit-rate switch an FD frame is all nominal bits: worse than classic
     slow = bl.BusTiming(MBIT, fd=True, brs=False)
-    assert bl.load([bl.MIT_FRAMES], slow, 1000) == pytest.approx(0.252)
+    assert bl.load([MIT_FRAMES], slow, 1000) == pytest.approx(0.252)
 
 
 def test_check_refuses_with_one_line_saying_what_fits():
-    plan = bl.BusPlan("can0", bl.BusTiming(MBIT), (bl.MIT_FRAMES,) * 8, fd_capable=True)
+    plan = bl.BusPlan("can0", bl.BusTiming(MBIT), (MIT_FRAMES,) * 8, fd_capable=True,
+                      protocol="MIT")
     with pytest.raises(ConfigError) as e:
         bl.check(plan, 1000)
     msg = str(e.value)
@@ -86,7 +93,7 @@ def test_check_refuses_with_one_line_saying_what_fits():
     with pytest.raises(ConfigError) as e:
         bl.check(plan, 1000)
     assert "CAN FD" not in str(e.value)
-    assert bl.check(dataclasses.replace(plan, per_joint=(bl.MIT_FRAMES,) * 3), 1000) \
+    assert bl.check(dataclasses.replace(plan, per_joint=(MIT_FRAMES,) * 3), 1000) \
         == pytest.approx(0.666)
 
 
@@ -111,7 +118,7 @@ def rig():
     arms, sims, spies = [], [], []
 
     def _make(*per_bus):
-        s = [SimMitBus(cfgs).start() for cfgs in per_bus]
+        s = [SimBus("mit", cfgs).start() for cfgs in per_bus]
         sims.extend(s)
         b = [can.Bus(interface="virtual", channel=cfgs[0].can.channel) for cfgs in per_bus]
         spies.extend(b)
@@ -266,9 +273,9 @@ def test_bus_config_is_checked():
 
 
 def test_one_motor_path_is_unchanged_beside_a_bus_of_drives():
-    # the single-motor driver against one drive of a SimMitBus (classic, as before)
+    # the single-motor driver against one drive of a SimBus (classic, as before)
     cfgs = joint_cfgs(2, **dict(ARM_KEYS, collect_timeout_s=0.0))
-    with SimMitBus(cfgs).start():
+    with SimBus("mit", cfgs).start():
         with MitMotor(cfgs[1], "slave") as motor:
             motor.enable()
             x0 = motor.read().position
@@ -278,14 +285,14 @@ def test_one_motor_path_is_unchanged_beside_a_bus_of_drives():
 
 
 def test_eight_joint_arm_across_processes_over_udp_multicast_fd():
-    """The drives in another process (`python -m sim.can_motor --motors 8 --fd`), CAN FD frames
+    """The drives in another process (`teleop can simulate --motors 8 --fd`), CAN FD frames
     over udp_multicast; udp_multicast echoes one's own frames, which the arm counts as foreign."""
     grp, port = f"239.74.{random.randint(100, 250)}.{random.randint(1, 250)}", \
         random.randint(40000, 59999)
     keys = dict(ARM_KEYS, interface="udp_multicast", channel=grp, fd=True,
                 bus_options=[f"port={port}"], collect_timeout_s=0.5)
     p = subprocess.Popen(
-        ["timeout", "-s", "KILL", "40", sys.executable, "-m", "sim.can_motor",
+        ["timeout", "-s", "KILL", "40", sys.executable, "-m", "common.cli.main", "can", "simulate",
          "--interface", "udp_multicast", "--channel", grp, "--bus-option", f"port={port}",
          "--motors", "8", "--fd", "--timeout-s", "0.5", "--duration-s", "20"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -324,19 +331,23 @@ def test_busload_command_line(capsys):
 
 
 def test_joint_configs_inherit_the_shared_can_section():
-    from common.motors.arm import joint_cans
-    base = can_cfg(fd=True, max_torque_nm=1.5).can
-    cans = joint_cans(base, [{"motor_id": 1}, {"motor_id": 2, "direction": -1,
-                                                "profile": "dm-j4340", "max_torque_nm": 5.0}])
+    from common.config import joint_configs
+    base = can_cfg(fd=True, max_torque_nm=1.5)
+
+    def joints(*entries):
+        return [jc.can for jc in joint_configs(dataclasses.replace(
+            base, joints=len(entries), joint=[{"can": e} for e in entries]))]
+    cans = joints({"motor_id": 1}, {"motor_id": 2, "direction": -1, "profile": "dm-j4340",
+                                    "max_torque_nm": 5.0})
     assert [c.motor_id for c in cans] == [1, 2] and cans[1].direction == -1
     assert cans[0].fd and cans[1].fd and cans[0].max_torque_nm == 1.5
-    assert cans[0].channel == cans[1].channel == base.channel
+    assert cans[0].channel == cans[1].channel == base.can.channel
     with pytest.raises(ConfigError, match=r"unknown config key 'motorid' in \[joint\[1\]\.can\]"):
-        joint_cans(base, [{}, {"motorid": 3}])
+        joints({}, {"motorid": 3})
     with pytest.raises(ConfigError, match=r"joint\[0\]\.can\.motor_id"):
-        joint_cans(base, [{"motor_id": 0x800}])
+        joints({"motor_id": 0x800})
     with pytest.raises(ConfigError, match=r"^joint\[0\]: config key 'can.max_torque_nm'"):
-        joint_cans(base, [{"max_torque_nm": 50.0}])
+        joints({"max_torque_nm": 50.0})
 
 
 def test_watchdog_and_drive_timeout_act_on_every_joint(rig):

@@ -1,7 +1,7 @@
 """An 8-joint arm per side over CAN: `teleop master` and `teleop slave`, each an arm of eight
 MIT joints (`actuator.kind = "mit"`, `joints = 8`, one `CanArm`) on one CAN FD bus of its own (a
 python-can virtual bus) served by eight simulated Damiao drives in the side's process
-(`python -m sim.can_side`), coupled over Zenoh on loopback. And the same arm on one classic
+(`python -m sim.drives.side`), coupled over Zenoh on loopback. And the same arm on one classic
 1 Mbit/s bus is refused before any bus opens, with the one line of the bus-load check."""
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from common.config import load_config
 from common.control import side as sd
 from common.errors import TeleopError
 from common.log.mcaplog import read_log
-from sim.can_pair import ROLE_CONFIGS, kill_group, spawn
+from sim.drives.pair import ROLE_CONFIGS, kill_group, spawn
 from sim.demo import teleop_argv
 from transport.ports import free_port
 
@@ -56,7 +56,7 @@ ATTEMPTS = 3      # this shared 2-core VM stalls a process now and then: a run w
 
 
 def run_pair(tmp_path, procs: list) -> dict:
-    """Slave and master, each `sim.can_side` (its 8 drives on its own virtual CAN FD bus),
+    """Slave and master, each `sim.drives.side` (its 8 drives on its own virtual CAN FD bus),
     for DURATION_S; their exit codes, summaries and tick logs."""
     ep = f'"tcp/127.0.0.1:{free_port()}"'
     zen = {"master": f"zenoh.listen=[{ep}]", "slave": f"zenoh.connect=[{ep}]"}
@@ -67,7 +67,7 @@ def run_pair(tmp_path, procs: list) -> dict:
                 f"runtime.duration_s={DURATION_S:g}",      # its drives' enable
                 *STALLS]
         out = open(tmp_path / f"{role}.txt", "w")
-        sides[role] = spawn([sys.executable, "-m", "sim.can_side",
+        sides[role] = spawn([sys.executable, "-m", "sim.drives.side",
                              *side_argv(role, sets, tmp_path)], bound, procs, stdout=out,
                             stderr=subprocess.STDOUT)
         out.close()
@@ -150,7 +150,7 @@ def test_each_slave_joint_of_the_arm_follows_its_master_joint(arm_run):
 def test_the_same_arm_on_one_classic_bus_is_refused_with_one_line(tmp_path):
     """No drive runs: the load check refuses the arm before its bus opens."""
     from common.errors import ConfigError
-    from common.motors.arm import check_bus_load
+    from common.motors.protocols.mit.arm import check_bus_load
 
     sets = [*arm_sets("master", f"arm-{uuid.uuid4().hex[:8]}", fd=False),
             f'zenoh.listen=["tcp/127.0.0.1:{free_port()}"]', "runtime.wait_for_peer_s=2"]

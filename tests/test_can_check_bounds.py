@@ -12,10 +12,13 @@ import pytest
 
 from common.cli.main import main
 from common.config import load_config
-from common.motors import mit
-from common.motors.driver import MitMotor, to_message
+from common.motors.protocols.mit import codec as mit
+from common.motors.driver import to_message
+from common.motors.protocols.mit.driver import MitMotor
 from common.motors.frame import Frame
-from sim.can_motor import SimMitMotor, SimOdrive
+from sim.drives.host import drive_class
+
+SimMitMotor, SimOdrive = drive_class("mit"), drive_class("odrive")
 
 pytestmark = [pytest.mark.system, pytest.mark.timeout(60)]
 

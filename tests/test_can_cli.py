@@ -11,7 +11,9 @@ import pytest
 
 from common.cli.main import main
 from common.config import load_config
-from sim.can_motor import SimMitMotor, SimOdrive
+from sim.drives.host import drive_class
+
+SimMitMotor, SimOdrive = drive_class("mit"), drive_class("odrive")
 
 pytestmark = [pytest.mark.system, pytest.mark.timeout(60)]
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
@@ -108,7 +110,7 @@ def test_example_configs_load_and_drive_a_simulated_motor(name):
                              "can.watchdog_timeout_s=0.2"])
     assert cfg.actuator.kind in ("mit", "odrive")
     from common.actuator import open_actuator
-    from sim.can_motor import make_sim_can_motor
+    from sim.drives.host import make_sim_can_motor
     with make_sim_can_motor(cfg.actuator.kind, cfg), open_actuator(cfg.actuator.kind, cfg,
                                                                     "master") as m:
         m.enable()

@@ -15,9 +15,14 @@ import pytest
 
 from common.actuator import ACTUATORS, open_actuator
 from common.errors import ActuatorError, ConfigError
-from common.motors import mit, odrive as od
-from common.motors.driver import MitMotor, OdriveMotor, Unwrapper, to_controller, to_drive
-from sim.can_motor import SimMitMotor, SimOdrive
+from common.motors.protocols.mit import codec as mit
+from common.motors.protocols.odrive import codec as od
+from common.motors.driver import Unwrapper, to_controller, to_drive
+from common.motors.protocols.mit.driver import MitMotor
+from common.motors.protocols.odrive.driver import OdriveMotor
+from sim.drives.host import drive_class
+
+SimMitMotor, SimOdrive = drive_class("mit"), drive_class("odrive")
 
 from conftest_can import can_cfg, drain, drive_until_fault, run_for
 
@@ -143,7 +148,7 @@ def test_unwrapper_and_unit_round_trip():
 
 
 def test_open_actuator_by_name():
-    assert ACTUATORS["mit"].startswith("common.motors.driver:")
+    assert ACTUATORS["mit"].startswith("common.motors.protocols.mit:")
     cfg = can_cfg()
     with SimMitMotor(cfg), open_actuator("mit", cfg, "master") as m:
         m.enable()

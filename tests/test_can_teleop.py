@@ -2,10 +2,10 @@
 drives with actuator.kind = odrive / mit and talking over Zenoh on loopback; the synchronisation
 error from the logs (true state from the drives' traces) against the simulated-plant run: the
 in-process simulator at the Zenoh delay the logs show. Each drive serves a python-can virtual
-bus in its side's process (`sim.can_side`): two processes in all, which this 2-core host keeps at
+bus in its side's process (`sim.drives.side`): two processes in all, which this 2-core host keeps at
 1 kHz (with the drives in a third process over udp_multicast the three overrun hundreds of
 deadlines a run). And SIGTERM to the master ends both sides and both drives, each in a process
-of its own on a udp_multicast bus (python -m sim.can_motor), see their disable frame."""
+of its own on a udp_multicast bus (teleop can simulate), see their disable frame."""
 
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ import realtime_runs as rr
 from transport.ports import free_port
 from sim.demo import run_can_pair, summarize, teleop_argv
 from common.log.mcaplog import read_log
-from sim.can_pair import DRIVE_DRAIN_S, ROLE_CONFIGS, bus_sets, kill_group, spawn, start_drive, stop_process, \
+from sim.drives.pair import DRIVE_DRAIN_S, ROLE_CONFIGS, bus_sets, kill_group, spawn, start_drive, stop_process, \
     unique_bus
 
 pytestmark = [pytest.mark.system, pytest.mark.timeout(120)]

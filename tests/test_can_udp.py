@@ -18,8 +18,10 @@ from pathlib import Path
 import can
 import pytest
 
-from common.motors import mit, odrive as od
-from common.motors.driver import MitMotor, OdriveMotor
+from common.motors.protocols.mit import codec as mit
+from common.motors.protocols.odrive import codec as od
+from common.motors.protocols.mit.driver import MitMotor
+from common.motors.protocols.odrive.driver import OdriveMotor
 
 from conftest_can import can_cfg, drain, run_for
 
@@ -51,7 +53,7 @@ def wait_line(p: subprocess.Popen, want: str, timeout_s: float = 10.0) -> None:
 
 
 def sim_process(protocol, grp, port, *extra):
-    p = start(["-m", "sim.can_motor", "--interface", "udp_multicast", "--channel", grp,
+    p = start(["-m", "common.cli.main", "can", "simulate", "--interface", "udp_multicast", "--channel", grp,
                "--bus-option", f"port={port}", "--protocol", protocol, "--duration-s", "15", *extra])
     wait_line(p, "ready")
     return p
@@ -100,7 +102,7 @@ def test_driver_here_simulated_drive_in_another_process(group, protocol, profile
 DRIVER = textwrap.dedent("""
     import sys, time
     from common.config import load_config
-    from common.motors.driver import MitMotor
+    from common.motors.protocols.mit.driver import MitMotor
     from common.runtime.signals import raise_on_sigterm
     grp, port, how = sys.argv[1], sys.argv[2], sys.argv[3]
     cfg = load_config(None, ['can.interface="udp_multicast"', f'can.channel="{grp}"',
@@ -165,9 +167,10 @@ def test_exit_paths_of_a_driver_process_disable_the_motor(group, how):
 
 
 def test_one_drive_host_thread_answers_two_buses_like_two_drives(group):
-    """`sim.can_motor.DriveHost`: one thread, select() over both buses' sockets; each driver sees
+    """`sim.drives.host.DriveHost`: one thread, select() over both buses' sockets; each driver sees
     its own drive move, and each drive its driver's disable."""
-    from sim.can_motor import DriveHost, SimMitMotor, SimOdrive
+    from sim.drives.host import DriveHost, drive_class
+    SimMitMotor, SimOdrive = drive_class("mit"), drive_class("odrive")
 
     grp, port = group
     cfgs = {"mit": udp_cfg(grp, port, profile="dm-j4310", reply_timeout_s=0.02),

@@ -224,7 +224,7 @@ def test_each_motor_file_passes_can_check_on_a_simulated_drive(capsys, role, fam
     drive's registers (built from the same file), its bounds let a check pass."""
     import uuid
     from common.cli.main import main
-    from sim.can_motor import make_sim_can_motor
+    from sim.drives.host import make_sim_can_motor
     files = [DEPLOY / f"{role}.toml", motor_file(role, family)]
     bus = ['can.interface="virtual"', f'can.channel="deploy-{uuid.uuid4().hex[:8]}"']
     # a loaded test host stalls threads for tens of ms: not what this test is about

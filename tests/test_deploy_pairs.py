@@ -1,7 +1,7 @@
 """Every shipped real-motor pair in deploy/ runs coupled against simulated drives: `teleop master`
 and `teleop slave` with the shipped motor file of their side, real Zenoh on loopback, each side's
 simulated drive (built from the same file) in the side's process on a python-can virtual bus
-(`sim.can_side`: a third process for the drives overruns this 2-core host at 1 kHz).
+(`sim.drives.side`: a third process for the drives overruns this 2-core host at 1 kHz).
 
 Substituted: the bus (interface, channel), the Zenoh endpoints and the one-host network
 settings of the simulated runs, and the host-stall timeouts (watchdog, reply, missed replies)
@@ -16,7 +16,7 @@ import pytest
 import realtime_runs as rr
 
 from common.config import load_config
-from sim.can_pair import kill_group
+from sim.drives.pair import kill_group
 
 from test_deploy import FAMILIES, motor_file
 

@@ -152,8 +152,8 @@ ATTEMPTS = 2         # a run that did not complete (a stall broke it) is run aga
 def identify_drive(role: str, plant, out_dir) -> str:
     """`teleop can identify` on a simulated drive of `plant` built from the side's shipped file,
     unloaded (no operator, no wall), on a virtual bus: the fragment file it writes."""
-    from sim.can_motor import make_sim_can_motor
-    from sim.can_pair import ROLE_CONFIGS
+    from sim.drives.host import make_sim_can_motor
+    from sim.drives.pair import ROLE_CONFIGS
     j, b, c = plant
     ch = f"dg-{uuid.uuid4().hex[:8]}"
     bus = ['can.interface="virtual"', f'can.channel="{ch}"', f'actuator.kind="{PROTOCOL}"']

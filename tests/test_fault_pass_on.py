@@ -1,6 +1,6 @@
 """Faults passed on (issue 12): a side whose motor faults announces it in its packets' flags and
 exits 3; the other side stops at once on that flag, with the faulted side's reason, and exits 3
-too. Real processes: two simulated CAN drives (`python -m sim.can_motor`, the slave's with an
+too. Real processes: two simulated CAN drives (`teleop can simulate`, the slave's with an
 injected over-temperature), `teleop slave` and `teleop master` over Zenoh on loopback."""
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from common.packet import (FAULT_DRIVE_ERROR, FAULT_INSTABILITY, FAULT_KINDS, FA
                            FAULT_POSITION_LIMIT, FAULT_TEMPERATURE, FAULT_VELOCITY_LIMIT,
                            FLAG_FAULT, FLAG_STOPPING, fault_flags, fault_kind, tick_flags)
 from common.runtime.faults import classify, own_reason
-from sim.can_pair import DRIVE_DRAIN_S, ROLE_CONFIGS, bus_sets, spawn, start_drive, \
+from sim.drives.pair import DRIVE_DRAIN_S, ROLE_CONFIGS, bus_sets, spawn, start_drive, \
     stop_process, unique_bus
 from sim.demo import teleop_argv
 from transport.ports import free_port

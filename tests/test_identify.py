@@ -15,7 +15,9 @@ import pytest
 from common.cli.main import main
 from common.config import load_config
 from common.motors import identify as ident
-from sim.can_motor import SimMitMotor, SimOdrive
+from sim.drives.host import drive_class
+
+SimMitMotor, SimOdrive = drive_class("mit"), drive_class("odrive")
 
 pytestmark = pytest.mark.system
 

@@ -379,11 +379,11 @@ def stop_drives(p: subprocess.Popen) -> dict[str, int]:
 @pytest.mark.parametrize("case", ["other-key", "wrong-ca"])
 def test_a_side_that_cannot_authenticate_its_peer_sends_nothing_to_its_motor(sides, tmp_path,
                                                                             case):
-    """Both sides drive simulated CAN drives (sim.can_pair, udp_multicast). With another key on
+    """Both sides drive simulated CAN drives (sim.drives.pair, udp_multicast). With another key on
     each side both exit 2 naming the key; with a slave that trusts another CA it exits 2 naming
     the refused TLS handshake and the master waits until it is stopped. Neither drive receives
     a single frame: no enable, no command, not even a disable."""
-    from sim.can_pair import ROLE_CONFIGS, bus_sets, start_drives, stop_process, unique_bus
+    from sim.drives.pair import ROLE_CONFIGS, bus_sets, start_drives, stop_process, unique_bus
     protocol = "mit" if case == "other-key" else "odrive"
     group, port = unique_bus()
     procs: list[subprocess.Popen] = []

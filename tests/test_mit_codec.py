@@ -3,8 +3,8 @@
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from common.motors import mit
-from common.motors.mit import MitCommand, PROFILES
+from common.motors.protocols.mit import codec as mit
+from common.motors.protocols.mit.codec import MitCommand, PROFILES
 
 pytestmark = pytest.mark.pure
 

@@ -5,8 +5,8 @@ import math
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from common.motors import odrive as od
-from common.motors.odrive import AxisState, Cmd, Heartbeat
+from common.motors.protocols.odrive import codec as od
+from common.motors.protocols.odrive.codec import AxisState, Cmd, Heartbeat
 
 pytestmark = pytest.mark.pure
 

@@ -13,14 +13,14 @@ from common.control.state_estimate import (luenberger_init, luenberger_step, lev
                                            levant_step, make_state_estimate,
                                            state_estimate_params)
 from common.errors import ConfigError
-from common.motors.mit import PROFILES, f2u, u2f
+from common.motors.protocols.mit.codec import PROFILES, f2u, u2f
 from common.packet import Packet
 from sim.experiment import StackedPlant, run_batch
 from sim.models import (DEG_PER_RAD, integrate, measure, measure_init, measure_params,
-
-pytestmark = pytest.mark.system
                         mit_field, operator_force, operator_params, plant_params, wall_force,
                         wall_params)
+
+pytestmark = pytest.mark.system
 
 
 # -- presets ------------------------------------------------------------------------------------
@@ -260,7 +260,8 @@ def test_modelled_friction_is_added_back_to_the_force_value(kind):
 @pytest.mark.realtime
 def test_simulated_mit_drive_reads_its_rotor_encoder():
     import can
-    from sim.can_motor import SimMitMotor
+    from sim.drives.host import drive_class
+    SimMitMotor = drive_class("mit")
     cfg = load_config(overrides=["measurement.preset=mit-dm-j4310", "can.sim_timeout_s=0"])
     bus = can.Bus(interface="virtual", channel="test-sensors-sim-mit", receive_own_messages=False)
     try:

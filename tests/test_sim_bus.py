@@ -1,4 +1,4 @@
-"""`can.interface = "teleop_sim"` (sim/sim_bus.py): the side's own driver opens it through
+"""`can.interface = "teleop_sim"` (sim/drives/teleop_sim.py): the side's own driver opens it through
 python-can's entry point and its registered simulated drive answers each frame in the sending
 thread; the drive's timers run while the driver waits; an unserved channel is one line."""
 
@@ -12,12 +12,28 @@ import pytest
 
 from common.config import load_config
 from common.errors import ActuatorError
-from common.motors.driver import MitMotor, OdriveMotor
-from sim import sim_bus
-from sim.can_motor import make_sim_can_motor
-from sim.can_pair import ROLE_CONFIGS
+from common.motors.protocols.mit.driver import MitMotor
+from common.motors.protocols.odrive.driver import OdriveMotor
+from sim.drives import teleop_sim as sim_bus
+from sim.drives.host import make_sim_can_motor
+from sim.drives.pair import ROLE_CONFIGS
 
-pytestmark = [pytest.mark.system, pytest.mark.realtime]
+pytestmark = pytest.mark.system
+
+
+def test_python_can_finds_the_interface_by_its_entry_point():
+    """pyproject.toml's `can.interface` entry point: python-can itself opens the bus by name."""
+    import can
+    ch, cfg, drive = served("mit")
+    try:
+        with can.Bus(interface="teleop_sim", channel=ch) as bus:
+            assert isinstance(bus, sim_bus.SimDriveBus) and bus.drives is drive
+            bus.send(can.Message(arbitration_id=cfg.can.motor_id, data=bytes([0xFF] * 7 + [0xFD]),
+                                 is_extended_id=False))
+            reply = bus.recv(timeout=0.1)              # the drive answered the disable frame
+            assert reply is not None and reply.arbitration_id == cfg.can.motor_id + 0x10
+    finally:
+        sim_bus.unregister(ch)
 
 
 def served(protocol: str, *sets: str):
@@ -70,5 +86,5 @@ def test_a_channel_no_drive_serves_is_one_line():
                                                'can.channel="nobody-here"'])
     with pytest.raises(ActuatorError) as err:
         MitMotor(cfg, "master")
-    assert "nobody-here" in str(err.value) and "sim.can_side" in str(err.value)
+    assert "nobody-here" in str(err.value) and "sim.drives.side" in str(err.value)
     assert "\n" not in str(err.value)

@@ -50,6 +50,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "can zero": ("common.motors.cli_zero", "make the joint's present position its zero"),
     "can regs": ("common.motors.cli_regs", "a Damiao drive's registers beside teleop's config "
                  "(--write to write them)"),
+    "can simulate": ("sim.drives.cli", "simulated CAN drives on a bus, as a process of their own "
+                     "(for a pair over udp_multicast)"),
     "bench can": ("sim.can_bench", "CAN cycle time command → reply with a simulated drive"),
 }
 

@@ -18,25 +18,23 @@ Pure: frame sizes, bitrates and the loop rate in, bus time and load out. The bit
   usually quote, and what the 80 % limit leaves room for); `"worst"` adds the ISO 11898 bound
   for every frame (a guarantee no payload can exceed).
 
-An MIT joint costs one 8-byte command and one reply (8 bytes, 6 for Katz) per tick; an ODrive
-axis in torque control one 8-byte Set_Input_Torque plus its cyclic 8-byte Encoder_Estimates (and
-an RTR request per tick when polled). Heartbeats and other rare frames are left out.
+What one joint puts on its bus per tick is its protocol's (`Protocol.joint_frames`): an MIT
+joint one 8-byte command and one reply (8 bytes, 6 for Katz); an ODrive axis in torque control
+one 8-byte Set_Input_Torque plus its cyclic 8-byte Encoder_Estimates (and an RTR request per
+tick when polled). Heartbeats and other rare frames are left out.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Iterable, Sequence
+from typing import Sequence
 
 from common.errors import ConfigError
 
 FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
 STUFFING = ("none", "worst")
 DEFAULT_LIMIT = 0.8
-# Vendors whose drives speak CAN FD (Damiao: "supports CAN FD, up to 5 Mbit/s" in its motor
-# manuals; OpenArm runs its Damiao arms at 1 Mbit/s nominal, 5 Mbit/s data).
-FD_VENDORS = frozenset({"damiao"})
 SUGGESTED_FD = (1_000_000, 5_000_000)
 
 
@@ -110,22 +108,6 @@ def frame_time_s(f: FrameSpec, timing: BusTiming, stuffing: str = "none") -> flo
     return nominal / timing.bitrate + data / fast
 
 
-MIT_FRAMES = (FrameSpec(8), FrameSpec(8))                         # command, reply
-MIT_KATZ_FRAMES = (FrameSpec(8), FrameSpec(6))
-ODRIVE_FRAMES = (FrameSpec(8), FrameSpec(8))                      # torque, encoder estimates
-ODRIVE_POLLED_FRAMES = (FrameSpec(8), FrameSpec(8, remote=True), FrameSpec(8))
-
-
-def joint_frames(protocol: str, reply_dlc: int = 8, poll_encoder: bool = False
-                 ) -> tuple[FrameSpec, ...]:
-    """The frames one joint of `protocol` ("mit", "odrive") puts on its bus per tick."""
-    if protocol == "mit":
-        return (FrameSpec(8), FrameSpec(reply_dlc))
-    if protocol == "odrive":
-        return ODRIVE_POLLED_FRAMES if poll_encoder else ODRIVE_FRAMES
-    raise ValueError(f"protocol {protocol!r} is not one of mit, odrive")
-
-
 def load(per_joint: Sequence[Sequence[FrameSpec]], timing: BusTiming, rate_hz: float,
          stuffing: str = "none") -> float:
     """The bus's load as a fraction (1.0 = 100 %): every joint's frames, `rate_hz` times a second."""
@@ -140,7 +122,7 @@ class BusPlan:
     timing: BusTiming
     per_joint: tuple[tuple[FrameSpec, ...], ...]
     fd_capable: bool = False      # every drive on it speaks CAN FD
-    protocol: str = "MIT"         # for the message
+    protocol: str = "CAN"         # for the message: the protocol's title
 
 
 def how_many_fit(frames: Sequence[FrameSpec], timing: BusTiming, rate_hz: float,
@@ -174,19 +156,10 @@ def check(plan: BusPlan, rate_hz: float, limit: float = DEFAULT_LIMIT,
                       + ", ".join(alt))
 
 
-def check_all(plans: Iterable[BusPlan], rate_hz: float, limit: float = DEFAULT_LIMIT,
-              stuffing: str = "none") -> dict[str, float]:
-    """`check` every bus; {bus name: load}."""
-    return {p.name: check(p, rate_hz, limit, stuffing) for p in plans}
-
-
 # -- the table of docs/can-arms.md -----------------------------------------------------------
 
 TABLE_TIMINGS = (BusTiming(500_000), BusTiming(1_000_000), BusTiming(1_000_000, True, 2_000_000),
                  BusTiming(1_000_000, True, 5_000_000), BusTiming(1_000_000, True, 8_000_000))
-TABLE_JOINTS = (("MIT (Damiao, CubeMars)", MIT_FRAMES),
-                ("MIT, 6-byte reply (Katz)", MIT_KATZ_FRAMES),
-                ("ODrive torque + encoder", ODRIVE_FRAMES))
 
 
 def table(rates_hz: Sequence[float] = (1000.0, 500.0), limit: float = DEFAULT_LIMIT,
@@ -195,10 +168,11 @@ def table(rates_hz: Sequence[float] = (1000.0, 500.0), limit: float = DEFAULT_LI
     head = "| joint | bus | " + " | ".join(f"load/joint @ {r:g} Hz | fit @ {r:g} Hz"
                                            for r in rates_hz) + " |"
     rows = [head, "|" + "---|" * (2 + 2 * len(rates_hz))]
-    for name, frames in TABLE_JOINTS:
+    from common.motors import protocols
+    for name, frames, fd in (row for spec in protocols.every() for row in spec.load_table()):
         for t in TABLE_TIMINGS:
-            if t.fd and frames is ODRIVE_FRAMES:
-                continue                              # CANSimple is classic CAN
+            if t.fd and not fd:
+                continue                              # e.g. CANSimple is classic CAN
             cells = []
             for r in rates_hz:
                 cells += [f"{load([frames], t, r, stuffing):.1%}",
@@ -209,12 +183,15 @@ def table(rates_hz: Sequence[float] = (1000.0, 500.0), limit: float = DEFAULT_LI
 
 def main(argv: Sequence[str] | None = None) -> int:
     import argparse
+
+    from common.config import CanConfig
+    from common.motors import protocols
     p = argparse.ArgumentParser(prog="python -m common.motors.busload",
                                 description="CAN bus load of N joints (docs/can-arms.md)")
     p.add_argument("--table", action="store_true", help="print the table of what fits")
     p.add_argument("--joints", type=int, default=8)
-    p.add_argument("--protocol", choices=("mit", "odrive"), default="mit",
-                   help="mit: Damiao-like drives (they also speak CAN FD); odrive: CANSimple")
+    p.add_argument("--protocol", choices=protocols.names(), default=protocols.DEFAULT,
+                   help="; ".join(f"{s.name}: {s.summary}" for s in protocols.every()))
     p.add_argument("--rate-hz", type=float, default=1000.0)
     p.add_argument("--bitrate", type=int, default=1_000_000)
     p.add_argument("--fd", action="store_true")
@@ -225,10 +202,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if a.table:
         print(table(limit=a.limit, stuffing=a.stuffing))
         return 0
-    frames = joint_frames(a.protocol)
-    plan = BusPlan("can0", BusTiming(a.bitrate, a.fd, a.data_bitrate), (frames,) * a.joints,
-                   fd_capable=a.protocol == "mit",
-                   protocol={"mit": "MIT", "odrive": "ODrive"}[a.protocol])
+    spec, c = protocols.get(a.protocol), CanConfig()       # a joint at the default keys
+    plan = BusPlan("can0", BusTiming(a.bitrate, a.fd, a.data_bitrate),
+                   (spec.joint_frames(c),) * a.joints, fd_capable=spec.fd_capable(c),
+                   protocol=spec.title)
     try:
         got = check(plan, a.rate_hz, a.limit, a.stuffing)
     except ConfigError as err:

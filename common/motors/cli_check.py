@@ -1,7 +1,8 @@
 """`teleop can check`: one motor, step by step, within bounds it enforces.
 
-1. Damiao: read the drive's registers (PMAX/VMAX/TMAX, MST_ID, CTRL_MODE) and fail, before
-   anything is enabled, if they differ from teleop's config (`common.motors.registers`).
+1. Where the drive has registers to read (Damiao: PMAX/VMAX/TMAX, MST_ID, CTRL_MODE), read them
+   and fail, before anything is enabled, if they differ from teleop's config
+   (`Protocol.check_registers`).
 2. Enable, then (with `--expect +` or `-`) watch while you move the joint by hand in the
    direction you call + (or −) — the motor holds zero torque: a joint that reads the other way
    has the wrong `can.direction`, which no motion under its own torque can reveal (the sign
@@ -27,6 +28,7 @@ import time
 from common.actuator import open_actuator
 from common.errors import ActuatorError, ConfigError
 
+from common.motors import protocols
 from common.motors.cli_common import add_bus_arguments, config_from, protocol_of
 from common.runtime.signals import raise_on_sigterm
 
@@ -96,9 +98,12 @@ class Bounds:
         self.angle_deg = args.max_angle_deg
 
 
-def read_registers(cfg, report: dict, problems: list[str]) -> None:
-    from common.motors import registers as regs
-    have, found, warning = regs.check_config(cfg)
+def read_registers(cfg, proto: str, report: dict, problems: list[str]) -> None:
+    """The drive's registers against the config, where the drive has registers to read."""
+    got = protocols.get(proto).check_registers(cfg)
+    if got is None:
+        return
+    have, found, warning = got
     report["registers"] = have
     problems.extend(found)
     if warning:
@@ -211,9 +216,8 @@ def run(args: argparse.Namespace) -> int:
     report: dict = {"protocol": proto, "bus": f"{c.interface}:{c.channel}",
                     "torque_nm": args.torque_nm}
     problems: list[str] = []
-    from common.motors.driver import mit_profile
-    if proto == "mit" and mit_profile(c).vendor == "damiao" and not args.skip_registers:
-        read_registers(cfg, report, problems)
+    if not args.skip_registers:
+        read_registers(cfg, proto, report, problems)
     if not problems:
         with open_actuator(proto, cfg, "check") as m:
             report["motor"] = m.label

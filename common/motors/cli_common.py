@@ -7,6 +7,7 @@ import argparse
 
 from common.cli.helpers import add_config_arguments, resolve_config
 from common.config import Config
+from common.motors import protocols
 
 
 def add_bus_arguments(p: argparse.ArgumentParser) -> None:
@@ -15,8 +16,8 @@ def add_bus_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--channel", help="python-can channel (can.channel)")
     p.add_argument("--bus-option", action="append", default=[], metavar="KEY=VALUE",
                    help="extra python-can Bus argument, repeatable (can.bus_options)")
-    p.add_argument("--protocol", choices=("mit", "odrive"),
-                   help="protocol (default: actuator.kind, or mit)")
+    p.add_argument("--protocol", choices=protocols.names(),
+                   help=f"protocol (default: actuator.kind, or {protocols.DEFAULT})")
     p.add_argument("--profile", help="MIT model profile (can.profile)")
 
 
@@ -33,6 +34,7 @@ def config_from(args: argparse.Namespace, extra: list[str] = ()) -> Config:
 
 
 def protocol_of(args: argparse.Namespace, cfg: Config) -> str:
+    """--protocol, else actuator.kind when it is one, else the registry's default."""
     if args.protocol:
         return args.protocol
-    return cfg.actuator.kind if cfg.actuator.kind in ("mit", "odrive") else "mit"
+    return cfg.actuator.kind if cfg.actuator.kind in protocols.PROTOCOLS else protocols.DEFAULT

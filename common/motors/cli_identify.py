@@ -32,7 +32,7 @@ import numpy as np
 
 from common.actuator import open_actuator
 from common.errors import ActuatorError, ConfigError
-from common.motors import identify as ident
+from common.motors import identify as ident, protocols
 from common.motors.cli_common import add_bus_arguments, config_from, protocol_of
 from common.runtime.signals import raise_on_sigterm
 
@@ -187,7 +187,7 @@ class Run:
         end = len(self.t_cmd) if end_cmd is None else end_cmd
         t_all = np.asarray(self.t_cmd)
         t = np.asarray(self.t_fb)
-        if getattr(self.m, "kind", "") == "mit":
+        if getattr(self.m, "replies_answer_commands", False):
             cycle = _cycle_s(self.m)
             sent = t - (cycle if math.isfinite(cycle) else 0.0)
             k = np.searchsorted(t_all, sent, side="left")
@@ -255,7 +255,7 @@ def _check_against_probe(res, probe) -> None:
 
 def _cycle_s(m) -> float:
     """The median command → reply time (MIT; NaN for ODrive's cyclic estimates)."""
-    if getattr(m, "kind", "") != "mit":
+    if not getattr(m, "replies_answer_commands", False):
         return math.nan
     p50 = m.status().get("cycle_us", {}).get("p50_us", math.nan)
     return p50 * 1e-6
@@ -288,11 +288,10 @@ def run(args: argparse.Namespace) -> int:
     c = cfg.can
     lim = Limits(args, c)
     raise_on_sigterm()
-    from common.motors import registers
-    from common.motors.driver import mit_profile
-    if proto == "mit" and mit_profile(c).vendor == "damiao" and not args.skip_registers:
+    got = None if args.skip_registers else protocols.get(proto).check_registers(cfg)
+    if got is not None:
         # ranges that differ from the drive's scale every torque and position: nothing to fit
-        _, problems, _ = registers.check_config(cfg)
+        _, problems, _ = got
         if problems:
             msg = f"identify: not started: {problems[0]}"
             print(json.dumps({"ok": False, "error": msg, "problems": problems}) if args.json

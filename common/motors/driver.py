@@ -1,4 +1,5 @@
-"""Real motors over python-can: `MitMotor` and `OdriveMotor`, both `common.actuator.Actuator`s.
+"""What every motor driver over python-can shares: the bus, unit conversion, and `CanMotor`,
+the base of each protocol's driver (`common.motors.protocols`), a `common.actuator.Actuator`.
 
 With `can.io_mode = "thread"` (the default) one background thread per motor owns the bus's
 receive side: it decodes replies into the newest `Feedback`, runs the host watchdog and counts
@@ -31,7 +32,6 @@ import os
 import threading
 import time
 import weakref
-from collections import deque
 from typing import Any, Callable
 
 import can
@@ -42,7 +42,6 @@ from common.errors import ActuatorError, ConfigError
 from common.runtime.histogram import CycleHistogram
 from common.runtime.signals import exit_path
 
-from common.motors import mit, odrive as od
 from common.motors.frame import Frame
 
 log = logging.getLogger("teleop.can")
@@ -105,6 +104,22 @@ def open_bus(c: CanConfig) -> can.BusABC:
                             f"{type(err).__name__}: {err}") from err
 
 
+def bus_key(c: CanConfig) -> tuple[str, str]:
+    """Which bus a joint is on: joints that agree on it share one python-can bus."""
+    return c.interface, c.channel
+
+
+def check_buses_open(cfg: Config, role: str = "") -> None:
+    """Each CAN bus the joints name opens and is closed again: a missing interface or channel is
+    its one line now, not once the peer is there. Opening a bus sends no frame."""
+    from common.config import joint_configs
+    first = {}                      # a bus's first joint, in joint order
+    for jc in joint_configs(cfg):
+        first.setdefault(bus_key(jc.can), jc.can)
+    for c in first.values():
+        open_bus(c).shutdown()
+
+
 def to_message(f: Frame, fd: bool = False) -> can.Message:
     """The python-can message of a frame; `fd`: a CAN FD frame with bit-rate switch."""
     if f.is_remote_frame:
@@ -115,17 +130,6 @@ def to_message(f: Frame, fd: bool = False) -> can.Message:
                            is_extended_id=f.is_extended_id, is_fd=True, bitrate_switch=True)
     return can.Message(arbitration_id=f.arbitration_id, data=f.data,
                        is_extended_id=f.is_extended_id)
-
-
-def mit_profile(c: CanConfig) -> mit.MitProfile:
-    """The configured profile with the config's range overrides."""
-    return mit.PROFILES[c.profile].with_limits(p_max=c.p_max_rad, v_max=c.v_max_rad_s,
-                                               t_max=c.t_max_nm, kp_max=c.kp_max,
-                                               kd_max=c.kd_max)
-
-
-def mit_reply_id(c: CanConfig, prof: mit.MitProfile) -> int:
-    return c.reply_id if c.reply_id >= 0 else prof.reply_id(c.motor_id)
 
 
 # -- unit conversion (pure) ------------------------------------------------------------------
@@ -204,8 +208,11 @@ class TripsOnce:
 
 
 class CanMotor(TripsOnce, ActuatorBase):
-    """What MIT and ODrive drivers share: bus thread, limits, watchdog, safe stop."""
+    """What the protocols' drivers share: bus thread, limits, watchdog, safe stop."""
     kind = "can"
+    # a reply holds the drive's state when the command it answers arrived (request/response),
+    # not when the reply was received: `teleop can identify` stamps states accordingly
+    replies_answer_commands = False
 
     def __init__(self, cfg: Config, role: str, bus: can.BusABC | None = None) -> None:
         self.c = cfg.can
@@ -466,7 +473,7 @@ class CanMotor(TripsOnce, ActuatorBase):
                 n += 1
                 timeout = 0.0
                 now = time.perf_counter_ns()
-                self._handle(msg, _arrival_ns(msg, now, time.time_ns()))
+                self._handle(msg, arrival_ns(msg, now, time.time_ns()))
             if drained and self._enabled:
                 # only once the queue is empty: a reply still queued is late, not missed
                 self._check_replies(time.perf_counter_ns())
@@ -501,286 +508,13 @@ class CanMotor(TripsOnce, ActuatorBase):
                 log.exception("%s: watchdog thread", self.label)
 
 
-def _arrival_ns(msg: can.Message, now_ns: int, wall_ns: int) -> int:
+def arrival_ns(msg: can.Message, now_ns: int, wall_ns: int) -> int:
     """When a frame polled at `now_ns` (perf_counter) reached the bus: its receive timestamp
     (wall clock: the kernel's on socketcan and udp_multicast, the send's on virtual) moved to
     perf_counter. So the CAN cycle and the feedback time do not include the wait for read().
-    A timestamp in the future or more than `_MAX_QUEUED_NS` old is not trusted: `now_ns`."""
+    A timestamp in the future or more than `MAX_QUEUED_NS` old is not trusted: `now_ns`."""
     age = wall_ns - int(msg.timestamp * NS)
-    return now_ns - age if 0 <= age <= _MAX_QUEUED_NS else now_ns
+    return now_ns - age if 0 <= age <= MAX_QUEUED_NS else now_ns
 
 
-_MAX_QUEUED_NS = int(1 * NS)
-
-
-class MitMotor(CanMotor):
-    """A motor speaking the MIT mini-cheetah protocol (Damiao, CubeMars AK, Katz, MyActuator)."""
-    kind = "mit"
-
-    def __init__(self, cfg: Config, role: str, bus: can.BusABC | None = None) -> None:
-        self.prof = mit_profile(cfg.can)
-        self.reply_id = mit_reply_id(cfg.can, self.prof)
-        self.cmd_id = self.prof.cmd_id(cfg.can.motor_id)
-        self._pending: deque[int] = deque(maxlen=1024)
-        self._unwrap = Unwrapper(self.prof.limits.p_max) if cfg.can.unwrap_position else None
-        self.last_reply: mit.MitFeedback | None = None
-        self._reg_pending = False
-        self._t_residual = 0.0               # can.torque_rounding = dither: carried error (N·m)
-        mid = cfg.can.motor_id
-        self._f_disable = mit.special_frame(self.prof, mid, mit.DISABLE)
-        self._f_enable = mit.special_frame(self.prof, mid, mit.ENABLE)
-        self._f_clear = mit.special_frame(self.prof, mid, mit.CLEAR_ERROR)
-        self._f_limp = mit.torque_frame(self.prof, mid, 0.0)
-        super().__init__(cfg, role, bus)
-
-    def _label(self) -> str:
-        return (f"motor {self.role!r} ({self.c.profile} id 0x{self.c.motor_id:02X} on "
-                f"{self.c.interface}:{self.c.channel})")
-
-    def _torque_frames(self, t_nm: float) -> list[Frame]:
-        send, self._t_residual = mit.torque_to_send(self.prof.limits, t_nm, self.c.torque_rounding,
-                                                    self._t_residual)
-        return [mit.torque_frame(self.prof, self.c.motor_id, send)]
-
-    def _disable_frames(self) -> list[Frame]:
-        return [self._f_limp, self._f_disable]
-
-    def _note_request(self, now_ns: int) -> None:
-        self._pending.append(now_ns)
-
-    def _request(self, f: Frame, what: str) -> None:
-        """Send a frame that gets one reply, and wait for it."""
-        with self._cond:
-            n = self.counters["replies"]
-            self._note_request(time.perf_counter_ns())
-        with self._send_lock:
-            self._send(f)
-        self._wait(lambda: self.counters["replies"] > n, what)
-
-    def _enable_sequence(self) -> None:
-        c = self.c
-        self._request(self._f_disable, "disable (FD)")
-        st = self.last_reply.status if self.last_reply else None
-        if st == mit.DM_TIMEOUT:
-            # a previous host stopped commanding: that latch is expected, clear it
-            self._request(self._f_clear, "clear error (FB)")
-            st = self.last_reply.status
-        if st is not None and st not in (mit.DM_DISABLED, mit.DM_ENABLED):
-            raise ActuatorError(f"{self.label}: drive in fault before enable: status 0x{st:X} "
-                                f"({mit.DM_STATUS.get(st, 'unknown')}); clear it and retry")
-        if self.prof.vendor == "damiao" and c.drive_timeout_ms > 0:
-            ticks = round(c.drive_timeout_ms * 20)          # 50 µs ticks
-            # a write to the drive is said, every time (it outlives this process in RAM)
-            log.warning("%s: writing the drive's TIMEOUT register (RID 9) = %d × 50 µs "
-                        "(%g ms, can.drive_timeout_ms; RAM)", self.label, ticks,
-                        c.drive_timeout_ms)
-            self._reg_pending = True
-            self._request(mit.dm_write_register(c.motor_id, mit.DM_RID_TIMEOUT, ticks),
-                          "write of the TIMEOUT register")
-            self._reg_pending = False
-        self._request(self._f_limp, "the all-zero command")
-        with self._send_lock:
-            self._enabled = True            # replies to FC are judged as an enabled drive
-        try:
-            self._request(self._f_enable, "enable (FC)")
-        except ActuatorError:
-            self._enabled = False
-            raise
-        if self.prof.byte0 == "status_id" and self.last_reply.status != mit.DM_ENABLED:
-            self.disable()
-            raise ActuatorError(f"{self.label}: drive did not enable (status "
-                                f"0x{self.last_reply.status:X}); is CTRL_MODE MIT?")
-
-    def _on_frame(self, msg: can.Message, now_ns: int) -> None:
-        data = bytes(msg.data)
-        if msg.is_remote_frame or msg.is_extended_id:
-            self.counters["foreign"] += 1
-            return
-        if self._reg_pending and msg.arbitration_id == self.reply_id:
-            svc = mit.dm_parse_service(data)
-            if svc is not None and svc[0] == self.c.motor_id and \
-                    svc[1] in (mit.DM_OP_READ, mit.DM_OP_WRITE):
-                self._reg_pending = False
-                self._on_register_reply(now_ns)
-                return
-        if not mit.reply_matches(self.prof, self.c.motor_id, self.reply_id,
-                                 msg.arbitration_id, data):
-            self.counters["foreign"] += 1
-            return
-        if self.prof.vendor == "damiao":
-            svc = mit.dm_parse_service(data)
-            if svc is not None and svc[0] == self.c.motor_id:
-                # a register reply nobody waits for (a `teleop can regs` or `can check` read
-                # answered late): not a state, whose byte 0 would read as status 0 (disabled)
-                self.counters["foreign"] += 1
-                return
-        fb = mit.unpack_reply(self.prof, data)
-        with self._cond:
-            if self._pending:
-                self.cycle.add_ns(now_ns - self._pending.popleft())
-            self.last_reply = fb
-            enabled = self._enabled
-        p = self._unwrap(fb.p) if self._unwrap else fb.p
-        temps = [t for t in (fb.temperature_c, fb.temperature2_c) if t is not None]
-        self._update(p, fb.v, fb.t, now_ns, max(temps) if temps else None)
-        why = mit.describe_fault(self.prof, fb, enabled)
-        if why and enabled:
-            self._trip(f"{self.label}: {why}")
-
-    def _on_register_reply(self, now_ns: int) -> None:
-        with self._cond:
-            if self._pending:
-                self._pending.popleft()
-            self.counters["replies"] += 1
-            self._consec_missed = 0
-            self._cond.notify_all()
-
-    def _check_replies(self, now_ns: int) -> None:
-        limit = self.c.reply_timeout_s * NS
-        with self._cond:
-            while self._pending and now_ns - self._pending[0] > limit:
-                self._pending.popleft()
-                self.counters["missed"] += 1
-                self._consec_missed += 1
-            n = self._consec_missed
-        if n > self.c.max_missed_replies:
-            self._trip(f"{self.label}: {n} replies missed in a row (max_missed_replies "
-                       f"{self.c.max_missed_replies}, reply_timeout_s {self.c.reply_timeout_s:g})")
-
-
-class OdriveMotor(CanMotor):
-    """An ODrive axis over CANSimple in torque control."""
-    kind = "odrive"
-
-    def __init__(self, cfg: Config, role: str, bus: can.BusABC | None = None) -> None:
-        c = cfg.can
-        self.node = c.node_id
-        self.version = c.odrive_firmware
-        self.heartbeat: od.Heartbeat | None = None
-        self._hb_count = 0
-        self._last_enc_ns = 0
-        self._torque_est = math.nan
-        self._armed = False                 # closed loop seen since enable()
-        self._pending: deque[int] = deque(maxlen=1024)   # polled encoder requests (cycle time)
-        self._f_idle = od.set_axis_state(c.node_id, od.AxisState.IDLE)
-        self._f_zero = od.set_input_torque(c.node_id, 0.0)
-        self._f_poll = od.request(c.node_id, od.Cmd.GET_ENCODER_ESTIMATES)
-        super().__init__(cfg, role, bus)
-
-    def _label(self) -> str:
-        return (f"motor {self.role!r} (odrive node {self.c.node_id} on "
-                f"{self.c.interface}:{self.c.channel})")
-
-    def _torque_frames(self, t_nm: float) -> list[Frame]:
-        f = od.set_input_torque(self.node, t_nm)
-        return [f, self._f_poll] if self.c.odrive_poll_encoder else [f]
-
-    def _disable_frames(self) -> list[Frame]:
-        return [self._f_zero, self._f_idle]
-
-    def _note_request(self, now_ns: int) -> None:
-        if self.c.odrive_poll_encoder:
-            self._pending.append(now_ns)
-
-    def _enable_sequence(self) -> None:
-        n = self.node
-        with self._send_lock:
-            for f in (od.clear_errors(n, self.version),
-                      od.set_controller_mode(n, od.ControlMode.TORQUE_CONTROL,
-                                             od.InputMode.PASSTHROUGH),
-                      self._f_zero, od.request(n, od.Cmd.HEARTBEAT)):
-                self._send(f)
-        self._armed = False
-        hb0 = self._hb_count
-        self._wait(lambda: self._hb_count > hb0, "a heartbeat request")
-        with self._send_lock:
-            self._enabled = True
-            self._send(od.set_axis_state(n, od.AxisState.CLOSED_LOOP_CONTROL))
-            self._send(od.request(n, od.Cmd.HEARTBEAT))
-            self._send(self._f_poll)
-        try:
-            hb1 = self._hb_count
-            self._wait(lambda: self._hb_count > hb1 and self.heartbeat is not None
-                       and self.heartbeat.axis_state == od.AxisState.CLOSED_LOOP_CONTROL
-                       and self._last_enc_ns > 0, "closed-loop control (Set_Axis_State 8)")
-            self._armed = True
-        except ActuatorError:
-            self._enabled = False
-            raise
-
-    def _on_frame(self, msg: can.Message, now_ns: int) -> None:
-        node, cmd = od.split_id(msg.arbitration_id)
-        if node != self.node or msg.is_extended_id or msg.is_remote_frame or len(msg.data) < 8:
-            self.counters["foreign"] += 1    # includes our own echoed requests and commands
-            return
-        data = bytes(msg.data)
-        if cmd == od.Cmd.GET_ENCODER_ESTIMATES:
-            pos, vel = od.decode_encoder_estimates(data)
-            self._last_enc_ns = now_ns
-            with self._cond:
-                stale = now_ns - self.c.reply_timeout_s * NS      # requests that got no answer
-                while self._pending and self._pending[0] < stale:
-                    self._pending.popleft()
-                if self._pending:
-                    self.cycle.add_ns(now_ns - self._pending.popleft())
-            self._update(pos * TWO_PI, vel * TWO_PI, self._torque_est, now_ns, None)
-        elif cmd == od.Cmd.HEARTBEAT:
-            hb = od.decode_heartbeat(data, self.version)
-            with self._cond:
-                self.heartbeat = hb
-                self._hb_count += 1
-                enabled = self._enabled
-                self._cond.notify_all()
-            if enabled and hb.axis_error:
-                self._trip(f"{self.label}: axis error 0x{hb.axis_error:08X} "
-                           f"({od.error_names(hb.axis_error, self.version)}), state "
-                           f"{_state_name(hb.axis_state)}")
-            elif enabled and self._armed and hb.axis_state != od.AxisState.CLOSED_LOOP_CONTROL:
-                self._trip(f"{self.label}: axis left closed-loop control (state "
-                           f"{_state_name(hb.axis_state)})")
-        elif cmd == od.Cmd.GET_TEMPERATURE and self.version == "0.6":
-            fet, motor = od.decode_temperature(data)
-            t = max(fet, motor)
-            with self._cond:
-                self.temperature_c = t
-            if t > self.c.max_temperature_c:
-                self._trip(f"{self.label}: temperature {t:.0f} °C above max_temperature_c "
-                           f"{self.c.max_temperature_c:g} °C")
-        elif cmd == od.Cmd.GET_TORQUES and self.version == "0.6":
-            self._torque_est = od.decode_torques(data)[1]
-        elif cmd == od.Cmd.GET_ERROR and self.version == "0.6":
-            active, _ = od.decode_error(data)
-            if active and self._enabled:
-                self._trip(f"{self.label}: active errors 0x{active:08X} "
-                           f"({od.error_names(active)})")
-        else:
-            self.counters["foreign"] += 1
-
-    def _check_replies(self, now_ns: int) -> None:
-        last = self._last_enc_ns
-        if not last:
-            return
-        n = int((now_ns - last) / (self.c.reply_timeout_s * NS))
-        with self._cond:
-            if n > self._consec_missed:
-                self.counters["missed"] += n - self._consec_missed
-                self._consec_missed = n
-        if n > self.c.max_missed_replies:
-            self._trip(f"{self.label}: no encoder estimate for {(now_ns - last) / NS:.3f} s "
-                       f"({n} × reply_timeout_s {self.c.reply_timeout_s:g} > "
-                       f"max_missed_replies {self.c.max_missed_replies})")
-
-
-def _state_name(state: int) -> str:
-    try:
-        return f"{state} {od.AxisState(state).name}"
-    except ValueError:
-        return str(state)
-
-
-def make_mit_actuator(cfg: Config, role: str) -> MitMotor:
-    return MitMotor(cfg, role)
-
-
-def make_odrive_actuator(cfg: Config, role: str) -> OdriveMotor:
-    return OdriveMotor(cfg, role)
+MAX_QUEUED_NS = int(1 * NS)

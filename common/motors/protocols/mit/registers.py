@@ -15,7 +15,7 @@ import time
 from typing import NamedTuple
 
 from common.config import CanConfig
-from common.motors import mit
+from common.motors.protocols.mit import codec as mit
 
 # name -> (RID, unit, what it is)
 DM_REGISTERS: dict[str, tuple[int, str, str]] = {
@@ -40,7 +40,7 @@ class RegisterReply(NamedTuple):
 
 def wanted(c: CanConfig) -> dict[str, float | int | None]:
     """What teleop's config needs in each register (None: teleop does not care)."""
-    from common.motors.driver import mit_profile, mit_reply_id
+    from common.motors.protocols.mit.keys import mit_profile, mit_reply_id
     prof = mit_profile(c)
     lim = prof.limits
     return {"MST_ID": mit_reply_id(c, prof), "ESC_ID": c.motor_id,

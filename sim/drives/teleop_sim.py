@@ -7,7 +7,7 @@ the drives' timers (an ODrive's heartbeat, a drive's watchdog, an injected fault
 pass while it waits. The side's driver, its codecs and its bus calls are exactly those of a real
 bus; what is gone is the drive's own thread, and with it two thread hand-offs under the GIL a
 frame (about 170-310 µs a tick of a 1 kHz side, docs/results.md). A drive answers at once here,
-as `can.sim_reply_latency_s = 0` says. `python -m sim.can_side` registers a side's drives and
+as `can.sim_reply_latency_s = 0` says. `python -m sim.drives.side` registers a side's drives and
 then runs the side in the same process; python-can finds the interface through this package's
 `can.interface` entry point.
 """
@@ -35,7 +35,7 @@ _LOCK = threading.Lock()
 
 
 def register(channel: str, drives: Answers) -> None:
-    """`drives` (a `SimCanMotor` or a `SimMitBus`) answer on `channel` from now on."""
+    """`drives` (a `SimCanMotor` or a `SimBus`) answer on `channel` from now on."""
     with _LOCK:
         if channel in _DRIVES:
             raise ValueError(f"{INTERFACE} channel {channel!r} is served already")
@@ -66,7 +66,7 @@ class SimDriveBus(can.BusABC):
         if drives is None:
             raise can.CanInitializationError(
                 f"no simulated drive serves {INTERFACE} channel {channel!r}: "
-                f"`python -m sim.can_side` registers a side's drives before the side runs")
+                f"`python -m sim.drives.side` registers a side's drives before the side runs")
         self.drives = drives
         self._queue: deque[can.Message] = deque()
         self._timers_at = 0.0

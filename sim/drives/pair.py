@@ -1,9 +1,9 @@
 """A full teleoperation run over CAN: the pieces `teleop demo --can` and the tests share.
 
-Two simulated drives (``python -m sim.can_motor``, one process each) on python-can
+Two simulated drives (``teleop can simulate``, one process each) on python-can
 `udp_multicast` buses (one per side, distinct ids), the master's pushed by the operator model, the slave's
 against the wall (`deploy/master-can-sim.toml`, `deploy/slave-can-sim.toml`); `teleop slave` and
-`teleop master` drive them with ``actuator.kind`` = mit or odrive and talk over Zenoh on loopback.
+`teleop master` drive them with ``actuator.kind`` = the protocol and talk over Zenoh on loopback.
 
 Ground truth: each drive records its true state and external force (``--trace``, channel
 /drive/truth); the metrics use it in place of the sides' x_true/f_ext_true (nan for a CAN
@@ -34,11 +34,11 @@ from pathlib import Path
 from typing import Any
 
 from common.errors import TeleopError
+from common.motors import protocols
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 ROLE_CONFIGS = {"master": ROOT / "deploy" / "master-can-sim.toml",
                 "slave": ROOT / "deploy" / "slave-can-sim.toml"}
-PROTOCOLS = ("odrive", "mit")
 READY_TIMEOUT_S = 20.0          # a drive process prints "ready" when it listens
 KILL_GRACE_S = 10.0             # `timeout -s KILL` margin beyond a process's own bound
 DRIVE_DRAIN_S = 1.0             # after the sides end, let the drives work off frames in flight
@@ -53,8 +53,7 @@ def bus_sets(role: str, group: str, port: int, protocol: str) -> list[str]:
     """Overrides putting `role` on the pair's bus: the master on `port`, the slave on `port`+1
     (one bus each, as on two hosts; a shared bus works too but doubles every process's load:
     udp_multicast hands every frame to every socket in the group)."""
-    if protocol not in PROTOCOLS:
-        raise TeleopError(f"CAN protocol {protocol!r} is not one of {', '.join(PROTOCOLS)}")
+    protocols.get(protocol)                 # an unknown name lists the valid ones
     port = port + (1 if role == "slave" else 0)
     return [f'can.channel="{group}"', f'can.bus_options=["port={port}"]',
             f'actuator.kind="{protocol}"']
@@ -62,11 +61,10 @@ def bus_sets(role: str, group: str, port: int, protocol: str) -> list[str]:
 
 def in_side_bus_sets(role: str, tag: str, protocol: str) -> list[str]:
     """Overrides putting `role` on a python-can virtual bus of its own, its drive served by a
-    thread of the side's process (`sim.can_side`); `tag` keeps one run's channels apart from
+    thread of the side's process (`sim.drives.side`); `tag` keeps one run's channels apart from
     another's. (`--set can.interface="teleop_sim"` answers in the side's own thread instead:
-    `sim.sim_bus`.)"""
-    if protocol not in PROTOCOLS:
-        raise TeleopError(f"CAN protocol {protocol!r} is not one of {', '.join(PROTOCOLS)}")
+    `sim.drives.teleop_sim`.)"""
+    protocols.get(protocol)
     return [f'can.channel="{role}-{tag}"', 'can.interface="virtual"',
             f'actuator.kind="{protocol}"']
 
@@ -84,7 +82,8 @@ def spawn(argv: list[str], bound_s: float, procs: list[subprocess.Popen], **kw: 
 def start_drive(role: str, protocol: str, sets: list[str], trace: Path, duration_s: float,
                 procs: list[subprocess.Popen], log: Path) -> subprocess.Popen:
     """The simulated drive of `role`, listening when this returns."""
-    argv = [sys.executable, "-m", "sim.can_motor", "--config", str(ROLE_CONFIGS[role]),
+    argv = [sys.executable, "-m", "common.cli.main", "can", "simulate",
+            "--config", str(ROLE_CONFIGS[role]),
             "--protocol", protocol, "--trace", str(trace), "--duration-s", f"{duration_s:g}",
             *sum((["--set", s] for s in sets), [])]
     return _wait_ready(argv, duration_s, procs, log, f"{role} drive")
@@ -94,10 +93,10 @@ def start_drives(protocol: str, group: str, port: int, overrides: list[str], tra
                  duration_s: float, procs: list[subprocess.Popen], log: Path,
                  configs: dict[str, Any] | None = None,
                  role_sets: dict[str, list[str]] | None = None) -> subprocess.Popen:
-    """Both simulated drives of a pair in one process (`python -m sim.can_pair`, a `DriveHost`),
+    """Both simulated drives of a pair in one process (`python -m sim.drives.pair`, a `DriveHost`),
     listening when this returns. `configs`: a role's drive file in place of ROLE_CONFIGS';
     `role_sets`: overrides of one drive only."""
-    argv = [sys.executable, "-m", "sim.can_pair", "--protocol", protocol, "--group", group,
+    argv = [sys.executable, "-m", "sim.drives.pair", "--protocol", protocol, "--group", group,
             "--port", str(port), "--duration-s", f"{duration_s:g}",
             *sum((["--trace", f"{r}={t}"] for r, t in traces.items()), []),
             *sum((["--config", f"{r}={f}"] for r, f in (configs or {}).items()), []),
@@ -169,14 +168,15 @@ def operator_clock_lead_s(master_log: Any, master_truth: Any) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Both simulated drives of a pair, one process, one thread (`sim.can_motor.DriveHost`)."""
+    """Both simulated drives of a pair, one process, one thread (`sim.drives.host.DriveHost`)."""
     import argparse
 
     from common.config import load_config
-    from sim.can_motor import DriveHost, make_sim_can_motor, serve, stop_on_signals
+    from sim.drives.cli import serve, stop_on_signals
+    from sim.drives.host import DriveHost, make_sim_can_motor
 
-    p = argparse.ArgumentParser(prog="python -m sim.can_pair", description=main.__doc__)
-    p.add_argument("--protocol", choices=PROTOCOLS, default="mit")
+    p = argparse.ArgumentParser(prog="python -m sim.drives.pair", description=main.__doc__)
+    p.add_argument("--protocol", choices=protocols.names(), default=protocols.DEFAULT)
     p.add_argument("--group", required=True, help="multicast group of both buses")
     p.add_argument("--port", type=int, required=True, help="the master's bus; the slave's is +1")
     p.add_argument("--trace", action="append", default=[], metavar="ROLE=FILE.mcap",
@@ -209,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
             motors.append(m)
         host = DriveHost(motors).start()
     except (TeleopError, ValueError) as err:
-        print(f"sim.can_pair: error: {err}", file=sys.stderr)
+        print(f"sim.drives.pair: error: {err}", file=sys.stderr)
         return 2
     try:
         serve(stopping, args.duration_s)

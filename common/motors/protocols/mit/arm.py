@@ -32,11 +32,13 @@ import numpy as np
 from common.actuator import ActuatorBase
 from common.config import CanConfig, Config
 from common.errors import ActuatorError, ConfigError
-from common.motors import busload, mit
-from common.motors.driver import (NS, TripsOnce, Unwrapper, _arrival_ns, bus_thread_priority,
-                                  check_commandable, clamp_torque_nm, mit_profile, mit_reply_id,
+from common.motors import busload
+from common.motors.driver import (NS, TripsOnce, Unwrapper, arrival_ns, bus_key,
+                                  bus_thread_priority, check_commandable, clamp_torque_nm,
                                   open_bus, to_controller, to_message)
 from common.motors.frame import Frame
+from common.motors.protocols.mit import codec as mit
+from common.motors.protocols.mit.keys import mit_profile, mit_reply_id
 from common.runtime.histogram import CycleHistogram
 
 log = logging.getLogger("teleop.can.arm")
@@ -55,10 +57,6 @@ class ArmFeedback(NamedTuple):
     t_ns: np.ndarray         # int64, perf_counter_ns of each joint's newest reply
     fresh: np.ndarray        # bool: a new reply since the previous read
     fault: str = ""
-
-
-def bus_key(c: CanConfig) -> tuple[str, str]:
-    return c.interface, c.channel
 
 
 def group_joints(joints: Sequence[CanConfig]) -> dict[tuple[str, str], list[int]]:
@@ -91,11 +89,16 @@ def group_joints(joints: Sequence[CanConfig]) -> dict[tuple[str, str], list[int]
         if first.fd:
             for i in idx:
                 prof = mit_profile(joints[i])
-                if prof.vendor not in busload.FD_VENDORS:
+                if prof.vendor not in mit.FD_VENDORS:
                     raise ConfigError(f"joint {i}: can.fd = true on bus {key[1]}, but profile "
                                       f"{joints[i].profile!r} ({prof.vendor}) speaks classic CAN "
                                       f"only")
     return groups
+
+
+def joint_frames(c: CanConfig) -> tuple[busload.FrameSpec, ...]:
+    """What one MIT joint puts on its bus per tick: an 8-byte command and its reply."""
+    return (busload.FrameSpec(8), busload.FrameSpec(mit_profile(c).reply_dlc))
 
 
 def bus_plans(joints: Sequence[CanConfig]) -> list[busload.BusPlan]:
@@ -107,8 +110,8 @@ def bus_plans(joints: Sequence[CanConfig]) -> list[busload.BusPlan]:
         profs = [mit_profile(joints[i]) for i in idx]
         plans.append(busload.BusPlan(
             channel, timing,
-            tuple(busload.joint_frames("mit", p.reply_dlc) for p in profs),
-            fd_capable=all(p.vendor in busload.FD_VENDORS for p in profs)))
+            tuple(joint_frames(joints[i]) for i in idx),
+            fd_capable=all(p.vendor in mit.FD_VENDORS for p in profs), protocol="MIT"))
     return plans
 
 
@@ -248,7 +251,7 @@ class ArmBus:
                     break
                 n += 1
                 timeout = 0.0
-                self.handle(msg, _arrival_ns(msg, time.perf_counter_ns(), time.time_ns()))
+                self.handle(msg, arrival_ns(msg, time.perf_counter_ns(), time.time_ns()))
         except Exception as err:         # noqa: BLE001 - a decoding bug is a safe stop
             self.arm._trip(f"bus {self.name}: receive failed: {type(err).__name__}: {err}")
             log.exception("%s: receive", self.name)
@@ -271,7 +274,7 @@ class ArmBus:
                     continue
                 now = time.perf_counter_ns()
                 if msg is not None:
-                    self.handle(msg, _arrival_ns(msg, now, time.time_ns()))
+                    self.handle(msg, arrival_ns(msg, now, time.time_ns()))
                 if self.arm._enabled:
                     self.arm._check_replies(self.joints, now)
             except Exception as err:     # noqa: BLE001 - the monitor must not die silently
@@ -601,32 +604,8 @@ class CanArm(TripsOnce, ActuatorBase):
                 log.exception("%s: watchdog thread", self.label)
 
 
-def joint_cans(base: CanConfig, overrides: Sequence[Mapping[str, Any]],
-               prefix: str = "joint") -> list[CanConfig]:
-    """One `CanConfig` per joint: `base` (the shared `[can]`) with each joint's own keys on top,
-    typed and range-checked like the `[can]` section; an error names `joint[i].can.KEY`."""
-    from common.config import _build, _check_can, to_dict
-    shared = to_dict(base)
-    out = []
-    for i, own in enumerate(overrides):
-        c = _build(CanConfig, {**shared, **dict(own)}, f"{prefix}[{i}].can")
-        try:
-            _check_can(c)
-        except ConfigError as err:
-            raise ConfigError(f"{prefix}[{i}]: {err}") from None
-        out.append(c)
-    return out
-
-
-def open_can_arm(cfg: Config, role: str, joints: Sequence[CanConfig] | None = None,
-                 names: Sequence[str] | None = None) -> CanArm:
-    """The arm of `joints` (default: the single `cfg.can`) at the loop rate of `cfg.runtime`."""
-    return CanArm(list(joints) if joints is not None else [cfg.can], role,
-                  cfg.runtime.period_s, names=names)
-
-
-def make_mit_arm(cfg: Config, role: str) -> CanArm:
-    """`actuator.kind = "mit"` with `joints` > 1 (`common.actuator.ARM_ACTUATORS`): every joint's
+def make_arm(cfg: Config, role: str) -> CanArm:
+    """An MIT arm, `joints` > 1 (the protocol's `arm`): every joint's
     `can` section (the shared `[can]` with its `[[joint]]` keys on top) as one `CanArm` at the
     loop rate; a bus above its load limit is refused here, before any bus opens."""
     from common.config import joint_configs

@@ -51,6 +51,10 @@ CUBEMARS_ERRORS = {
 }
 CUBEMARS_OVER_TEMPERATURE = 1
 
+# Vendors whose drives speak CAN FD (Damiao: "supports CAN FD, up to 5 Mbit/s" in its motor
+# manuals; OpenArm runs its Damiao arms at 1 Mbit/s nominal, 5 Mbit/s data).
+FD_VENDORS = frozenset({"damiao"})
+
 
 @dataclass(frozen=True)
 class MitLimits:
@@ -286,10 +290,6 @@ def reply_matches(prof: MitProfile, motor_id: int, reply_id: int, arbitration_id
     if prof.match_arbitration:
         return True
     return data[0] == (motor_id & 0xFF)
-
-
-def reply_frame(prof: MitProfile, motor_id: int, reply_id: int, data: bytes) -> Frame:
-    return Frame(reply_id, data)
 
 
 # -- Damiao service frames (0x7FF) -----------------------------------------------------------

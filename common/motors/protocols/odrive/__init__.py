@@ -1,0 +1,62 @@
+"""ODrive CANSimple (firmware 0.6.x and 0.5.x; CAN.md §2) in torque control.
+
+`codec` (frames), `driver` (one axis), `tools` (scan, zero), `drive` (the simulated axis's
+frame handling). An arm of ODrives is one axis per joint. Imported on first use.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from common.motors.protocols import Protocol
+
+
+def _actuator(cfg: Any, role: str) -> Any:
+    from common.motors.protocols.odrive.driver import OdriveMotor
+    return OdriveMotor(cfg, role)
+
+
+def _frames(poll: bool) -> tuple:
+    from common.motors.busload import FrameSpec
+    torque, estimates = FrameSpec(8), FrameSpec(8)
+    return (torque, FrameSpec(8, remote=True), estimates) if poll else (torque, estimates)
+
+
+def _joint_frames(c: Any) -> tuple:
+    """Set_Input_Torque and the cyclic Encoder_Estimates (and the RTR request when polled)."""
+    return _frames(c.odrive_poll_encoder)
+
+
+def _load_table() -> tuple:
+    return (("ODrive torque + encoder", _frames(False), False),)     # CANSimple is classic CAN
+
+
+def _scan_arguments(p: Any) -> None:
+    from common.motors.protocols.odrive import tools
+    tools.scan_arguments(p)
+
+
+def _scan(bus: Any, cfg: Any, args: Any) -> tuple[str, list[dict]]:
+    from common.motors.protocols.odrive import tools
+    return tools.scan(bus, cfg, args)
+
+
+def _zero(bus: Any, cfg: Any, wait_s: float, write: bool) -> tuple[float, dict]:
+    from common.motors.protocols.odrive import tools
+    return tools.zero(bus, cfg, wait_s, write)
+
+
+def _check_keys(c: Any) -> None:
+    """Its keys are typed and ranged by the config's fields; nothing across them to check."""
+
+
+def _drive() -> type:
+    from common.motors.protocols.odrive.drive import OdriveDrive
+    return OdriveDrive
+
+
+PROTOCOL = Protocol(
+    name="odrive", title="ODrive", id_key="node_id", summary="ODrive CANSimple axes",
+    actuator=_actuator, joint_frames=_joint_frames, fd_capable=lambda c: False,
+    load_table=_load_table, scan_arguments=_scan_arguments, scan=_scan, zero=_zero,
+    check_registers=lambda cfg: None, check_keys=_check_keys, drive=_drive)
