@@ -31,8 +31,8 @@ def run(joints: int, fd: bool, ticks: int, period_s: float, collect_s: float,
                              f"runtime.period_s={period_s}",
                              f'can.channel="{ch}"', f"can.fd={str(fd).lower()}",
                              f'can.io_mode="{io_mode}"', f"can.collect_timeout_s={collect_s}",
-                             f"can.sim_reply_latency_s={sim_latency_s}",
-                             "can.watchdog_timeout_s=0.5", "can.sim_timeout_s=0.5",
+                             f"can.sim.reply_latency_s={sim_latency_s}",
+                             "can.watchdog_timeout_s=0.5", "can.sim.timeout_s=0.5",
                              "can.reply_timeout_s=0.05", "can.max_bus_load=1.0"])
     # joint i is drive id i + 1 (joint_configs checks each)
     cfg = dataclasses.replace(cfg, joint=[{"can": {spec.id_key: i + 1}} for i in range(joints)])

@@ -28,7 +28,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--warmup", type=int, default=200, help="cycles before measuring")
     p.add_argument("--period-s", type=float, default=0.001, help="command period (1 kHz)")
     p.add_argument("--sim-latency-s", type=float, default=0.0,
-                   help="simulated drive's reply latency (can.sim_reply_latency_s)")
+                   help="simulated drive's reply latency (can.sim.reply_latency_s)")
     p.add_argument("--interfaces", default="virtual,udp_multicast")
     p.add_argument("--protocols", default="mit,odrive",
                    help="mit (dm-j4310 request/response) and/or odrive (torque + RTR poll)")
@@ -70,9 +70,9 @@ def measure(motor, n: int, warmup: int, period_s: float) -> dict:
 def run_case(iface: str, proto: str, args: argparse.Namespace) -> dict:
     # ODrive: the encoder estimate polled after each command, so every protocol answers each
     # command with one reply (keys the others ignore)
-    sets = [f"can.sim_reply_latency_s={args.sim_latency_s}", "can.watchdog_timeout_s=1.0",
-            "can.reply_timeout_s=0.05", "can.sim_timeout_s=1.0", "can.max_missed_replies=1000",
-            "can.odrive_poll_encoder=true", "can.sim_encoder_period_s=0"]
+    sets = [f"can.sim.reply_latency_s={args.sim_latency_s}", "can.watchdog_timeout_s=1.0",
+            "can.reply_timeout_s=0.05", "can.sim.timeout_s=1.0", "can.max_missed_replies=1000",
+            "can.odrive_poll_encoder=true", "can.sim.encoder_period_s=0"]
     sim_proc = None
     if iface == "virtual":
         sets.append(f'can.channel="bench-{os.getpid()}-{proto}"')

@@ -12,8 +12,11 @@ from common.errors import ActuatorError
 
 
 def can_cfg(channel: str | None = None, **keys):
+    """A config with these `can.*` keys; a double underscore is a dot (``sim__timeout_s=0.5``
+    sets can.sim.timeout_s)."""
     sets = [f"can.channel={channel or 'test-' + uuid.uuid4().hex[:10]!r}".replace("'", '"')]
     for k, v in keys.items():
+        k = k.replace("__", ".")
         sets.append(f"can.{k}={v!r}".replace("'", '"') if isinstance(v, str)
                     else f"can.{k}={str(v).lower() if isinstance(v, bool) else v}")
     return load_config(None, sets)

@@ -108,7 +108,7 @@ def joint_cfgs(n: int, first_id: int = 1, **keys):
         for i in range(n)]
 
 
-ARM_KEYS = dict(profile="dm-j4310", watchdog_timeout_s=0.5, sim_timeout_s=0.5,
+ARM_KEYS = dict(profile="dm-j4310", watchdog_timeout_s=0.5, sim__timeout_s=0.5,
                 reply_timeout_s=0.05, collect_timeout_s=0.003)
 
 

@@ -22,9 +22,9 @@ SimMitMotor, SimOdrive = drive_class("mit"), drive_class("odrive")
 
 pytestmark = [pytest.mark.system, pytest.mark.timeout(60)]
 
-LIGHT = ("can.sim_inertia_kg_m2=2e-4",)                 # an unloaded rotor, no friction
-HEAVY = ("can.sim_inertia_kg_m2=0.07", "can.sim_damping_nm_s_rad=0.05",
-         "can.sim_coulomb_nm=0.02")                      # 5x the paper's joint, with friction
+LIGHT = ("can.sim.inertia_kg_m2=2e-4",)                 # an unloaded rotor, no friction
+HEAVY = ("can.sim.inertia_kg_m2=0.07", "can.sim.damping_nm_s_rad=0.05",
+         "can.sim.coulomb_nm=0.02")                      # 5x the paper's joint, with friction
 
 
 def chan() -> str:
@@ -72,7 +72,7 @@ def test_expect_catches_a_wrong_direction(capsys, proto):
     # the simulated operator stands for a hand moving the joint + from the enable on, then
     # letting go
     hand = ('operator.kind="script"', "operator.script=[[0.0, 0.0], [0.3, 8.0], [0.5, 8.0]]",
-            "operator.stiffness=2.0", "operator.damping=0.1", "can.sim_operator=true", *HEAVY)
+            "operator.stiffness=2.0", "operator.damping=0.1", "can.sim.operator=true", *HEAVY)
     ch = chan()
     with sim(proto, ch, *hand):
         rc, rep = check(capsys, ch, "--protocol", proto, "--expect", "+")
@@ -104,7 +104,7 @@ def test_check_fails_on_a_register_range_mismatch(capsys):
 
 def test_regs_reads_and_writes_only_with_write(capsys):
     ch = chan()
-    with sim("mit", ch, "can.p_max_rad=0.5", "can.sim_timeout_s=0") as drive:
+    with sim("mit", ch, "can.p_max_rad=0.5", "can.sim.timeout_s=0") as drive:
         assert main(["can", "regs", "--channel", ch, "--json"]) == 1
         rep = json.loads(capsys.readouterr().out)
         assert rep["registers"]["PMAX"]["drive"] == 0.5 and rep["wrote"] == []
@@ -144,7 +144,7 @@ def test_a_late_register_reply_is_not_taken_for_a_state():
     answered late) must not read as "drive reports disabled"."""
     ch = chan()
     cfg = load_config(None, [f'can.channel="{ch}"', "can.watchdog_timeout_s=0.3",
-                             "can.sim_inertia_kg_m2=0.0143", "can.reply_timeout_s=0.05",
+                             "can.sim.inertia_kg_m2=0.0143", "can.reply_timeout_s=0.05",
                              "can.max_missed_replies=200"])
     spy = pycan.Bus(interface="virtual", channel=ch)
     try:

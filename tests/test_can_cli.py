@@ -53,7 +53,7 @@ def test_scan_cubemars_and_odrive(capsys):
         assert main(["can", "scan", "--channel", ch, "--profile", "ak80-6", "--json"]) == 0
     assert [f["motor_id"] for f in json.loads(capsys.readouterr().out)["found"]] == [2]
     ch = chan()
-    with SimOdrive(sim_cfg(ch, "can.node_id=7", "can.sim_heartbeat_period_s=0.02")):
+    with SimOdrive(sim_cfg(ch, "can.node_id=7", "can.sim.heartbeat_period_s=0.02")):
         assert main(["can", "scan", "--channel", ch, "--protocol", "odrive", "--listen-s", "0.1",
                      "--json"]) == 0
     assert [f["node_id"] for f in json.loads(capsys.readouterr().out)["found"]] == [7]
@@ -80,7 +80,7 @@ def test_check_passes_on_a_healthy_motor(capsys, proto):
 
 def test_check_reports_a_faulty_motor(capsys):
     ch = chan()
-    with SimMitMotor(sim_cfg(ch, 'can.sim_fault="over_temperature"')):
+    with SimMitMotor(sim_cfg(ch, 'can.sim.fault="over_temperature"')):
         assert main(["can", "check", "--channel", ch, "--json"]) == 1
     rep = json.loads(capsys.readouterr().out)
     assert not rep["ok"] and "temperature 100 °C" in rep["error"]

@@ -71,7 +71,7 @@ def test_enable_torque_read_back_disable(rig, kind, profile, fw):
     # the watchdogs have their own tests; here a 50 ms VM stall between two commands must not
     # fire one (it did, once: "no command for 0.053 s")
     cfg, sim, motor, spy = rig(kind, profile=profile, odrive_firmware=fw,
-                               watchdog_timeout_s=0.5, sim_timeout_s=0.5)
+                               watchdog_timeout_s=0.5, sim__timeout_s=0.5)
     motor.enable()
     x0 = motor.read().position
     run_for(motor, 2.0, 0.15)
@@ -100,7 +100,7 @@ def test_enable_torque_read_back_disable(rig, kind, profile, fw):
 
 def test_direction_scale_and_offset_on_the_wire(rig):
     cfg, sim, motor, spy = rig("mit", direction=-1, torque_nm_per_unit=0.5, zero_offset_deg=10.0,
-                                 watchdog_timeout_s=1.0, sim_timeout_s=1.0)
+                                 watchdog_timeout_s=1.0, sim__timeout_s=1.0)
     motor.enable()
     # the drive reads −(0 + 10) deg in rad, the controller 0
     assert sim.drive_state()[0] == pytest.approx(-math.radians(10.0))
@@ -117,7 +117,7 @@ def test_direction_scale_and_offset_on_the_wire(rig):
 
 
 def test_torque_is_clamped(rig):
-    cfg, sim, motor, spy = rig("mit", max_torque_nm=0.5, watchdog_timeout_s=1.0, sim_timeout_s=1.0)
+    cfg, sim, motor, spy = rig("mit", max_torque_nm=0.5, watchdog_timeout_s=1.0, sim__timeout_s=1.0)
     motor.enable()
     drain(spy, 0.0)
     motor.command(1000.0)
@@ -190,7 +190,7 @@ FAULTS = [
 @pytest.mark.parametrize("kind,profile,fault,reason", FAULTS)
 def test_fault_is_a_safe_stop_with_the_disable_frame_on_the_bus(rig, kind, profile, fault, reason):
     cfg, sim, motor, spy = rig(kind, profile=profile, max_missed_replies=5, max_bus_errors=3,
-                               sim_heartbeat_period_s=0.01)
+                               sim__heartbeat_period_s=0.01)
     motor.enable()
     run_for(motor, 0.5, 0.02)
     drain(spy, 0.0)
@@ -253,7 +253,7 @@ def test_exception_inside_with_disables(rig):
 # -- the simulated drives' own behaviour -------------------------------------------------------
 
 def test_sim_damiao_disables_itself_when_commands_stop():
-    cfg = can_cfg(sim_timeout_s=0.02)
+    cfg = can_cfg(sim__timeout_s=0.02)
     prof = mit.PROFILES["dm-j4310"]
     with SimMitMotor(cfg) as sim, can.Bus(interface="virtual", channel=cfg.can.channel) as bus:
         bus.send(can.Message(arbitration_id=0x001, data=mit.ENABLE, is_extended_id=False))
@@ -276,8 +276,8 @@ def test_damiao_drive_timeout_register_written_at_enable(rig):
 
 
 def test_sim_odrive_watchdog_disarms_and_the_driver_says_so(rig):
-    cfg, sim, motor, spy = rig("odrive", sim_timeout_s=0.03, watchdog_timeout_s=5.0,
-                               sim_heartbeat_period_s=0.01)
+    cfg, sim, motor, spy = rig("odrive", sim__timeout_s=0.03, watchdog_timeout_s=5.0,
+                               sim__heartbeat_period_s=0.01)
     motor.enable()
     motor.command(0.2)
     end = time.perf_counter() + 2.0
@@ -288,7 +288,7 @@ def test_sim_odrive_watchdog_disarms_and_the_driver_says_so(rig):
 
 
 def test_six_byte_replies_are_accepted(rig):
-    cfg, sim, motor, spy = rig("mit", profile="ak80-6", sim_reply_dlc=6)
+    cfg, sim, motor, spy = rig("mit", profile="ak80-6", sim__reply_dlc=6)
     motor.enable()
     run_for(motor, 2.0, 0.1)
     assert motor.read().velocity > 0 and math.isnan(motor.status()["temperature_c"])
@@ -302,7 +302,7 @@ def test_poll_mode_receives_only_in_read_and_stops_safely_without_replies(kind):
     # host or drive watchdog of the same 50 ms would race it (the drive's did, once in CI: it
     # disabled itself, status 0xD); the watchdogs have their own tests
     cfg = can_cfg(io_mode="poll", max_missed_replies=5, odrive_poll_encoder=True,
-                  watchdog_timeout_s=0.5, sim_timeout_s=0.5)
+                  watchdog_timeout_s=0.5, sim__timeout_s=0.5)
     sim, motor, spy = make(kind, cfg)
     try:
         motor.enable()                         # pumps the bus itself while it waits

@@ -1,3 +1,4 @@
+import dataclasses
 import subprocess
 import tomllib
 
@@ -128,3 +129,48 @@ def test_config_show_says_where_each_value_came_from(tmp_path, capsys):
     assert f"[file {a}]" in line
     assert main(["config", "show", "--config", str(tmp_path / "nope.toml")]) == 2
     assert "nope.toml" in capsys.readouterr().err
+
+
+def test_the_simulated_drive_has_its_own_section_and_old_keys_name_the_new_one(tmp_path):
+    c = load_config(overrides=["can.sim.inertia_kg_m2=2e-4", "can.sim.fault=error"])
+    assert c.can.sim.inertia_kg_m2 == 2e-4 and c.can.sim.fault == "error"
+    assert not any(k.startswith("can.sim_") for k in all_keys(c))
+    old = tmp_path / "old.toml"
+    old.write_text("[can]\nsim_inertia_kg_m2 = 2e-4\n")
+    for where in ({"path": old}, {"overrides": ["can.sim_inertia_kg_m2=2e-4"]}):
+        with pytest.raises(ConfigError) as ei:
+            load_config(**where)
+        assert str(ei.value) == ("config key 'can.sim_inertia_kg_m2' moved to "
+                                 "'can.sim.inertia_kg_m2'")
+    with pytest.raises(ConfigError, match=r"^config key 'joint\[1\]\.can\.sim_wall' moved to "
+                                          r"'joint\[1\]\.can\.sim\.wall'$"):
+        load_config(overrides=["joints=2", "joint=[{}, {can = {sim_wall = true}}]"])
+    with pytest.raises(ConfigError, match=r"'can.sim.fault': 'melt' is not one of none, no_reply"):
+        load_config(overrides=["can.sim.fault=melt"])
+
+
+def test_protocol_keys_sit_in_can_and_their_choices_come_from_the_registries():
+    from common.config import ACTUATOR_KINDS, CanConfig
+    from common.motors import protocols
+    from common.motors.protocols.mit.codec import PROFILES
+    fields = {f.name for f in dataclasses.fields(CanConfig)}
+    for spec in protocols.every():                # each protocol's keys are [can] keys
+        assert {f.name for f in dataclasses.fields(spec.keys())} <= fields
+    assert ACTUATOR_KINDS == ("sim", *protocols.PROTOCOLS)
+    with pytest.raises(ConfigError) as ei:
+        load_config(overrides=['actuator.kind="canopen"'])
+    assert str(ei.value).endswith("is not one of " + ", ".join(ACTUATOR_KINDS))
+    with pytest.raises(ConfigError) as ei:
+        load_config(overrides=['can.profile="dm-x"'])
+    assert str(ei.value).endswith("is not one of " + ", ".join(PROFILES))
+
+
+def test_config_show_round_trips_the_can_sections(tmp_path):
+    r = subprocess.run([*teleop_cmd(), "config", "show", "--set", "can.sim.timeout_s=0.2",
+                        "--set", "can.node_id=3"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0
+    data = tomllib.loads(r.stdout)
+    assert data["can"]["sim"]["timeout_s"] == 0.2 and data["can"]["node_id"] == 3
+    p = tmp_path / "shown.toml"
+    p.write_text(r.stdout)
+    assert load_config(p) == load_config(overrides=["can.sim.timeout_s=0.2", "can.node_id=3"])

@@ -231,8 +231,8 @@ def test_each_motor_file_passes_can_check_on_a_simulated_drive(capsys, role, fam
     # (the drive's own timeout too: 50 ms in the DM files, which one such stall trips)
     lenient = ["can.watchdog_timeout_s=0.3", "can.reply_timeout_s=0.05",
                "can.max_missed_replies=200", "can.drive_timeout_ms=500"]
-    cfg = load_config(files, [*bus, "can.sim_inertia_kg_m2=0.0018", "can.sim_coulomb_nm=0.01",
-                              "can.sim_timeout_s=0.5"])
+    cfg = load_config(files, [*bus, "can.sim.inertia_kg_m2=0.0018", "can.sim.coulomb_nm=0.01",
+                              "can.sim.timeout_s=0.5"])
     with make_sim_can_motor(cfg.actuator.kind, cfg):
         rc = main(["can", "check", "--json", *sum((["--config", str(f)] for f in files), []),
                    *sum((["--set", s] for s in [*bus, *lenient]), [])])

@@ -27,7 +27,7 @@ SHORT = ['operator.kind="script"', "operator.script=[[2.0, 0.0], [3.5, 5.0], [5.
 # A loaded 2-core host stalls a process for tens of ms now and then; the shipped 20 ms host
 # watchdog and 3 ms reply timeout are for a real-time host
 STALLS = ["can.watchdog_timeout_s=0.5", "can.reply_timeout_s=0.05", "can.max_missed_replies=200",
-          "can.sim_timeout_s=0.6", "can.drive_timeout_ms=0"]
+          "can.sim.timeout_s=0.6", "can.drive_timeout_ms=0"]
 # the one-host network settings of the simulated runs (deploy/*-can-sim.toml): Zenoh's threads
 # below the loops, the loop emptying the receive ring itself
 NETWORK = ['zenoh.receive="poll"', "zenoh.rt_priority=9"]
@@ -40,8 +40,8 @@ MAX_SYNC_DEG = 0.5
 # thread at SCHED_FIFO above the sides' loops (10), no added reply latency and, for ODrive,
 # estimates only when polled (the files poll each tick): else the drive's thread wakes for its
 # own timers beside the side's loop
-SIM_DRIVE = ["can.sim_rt_priority=11", "can.sim_reply_latency_s=0", "can.sim_encoder_period_s=0"]
-DRIVES = {"master": ["can.sim_operator=true", *SIM_DRIVE], "slave": ["can.sim_wall=true", *SIM_DRIVE]}
+SIM_DRIVE = ["can.sim.rt_priority=11", "can.sim.reply_latency_s=0", "can.sim.encoder_period_s=0"]
+DRIVES = {"master": ["can.sim.operator=true", *SIM_DRIVE], "slave": ["can.sim.wall=true", *SIM_DRIVE]}
 
 
 def run_family(family: str, tmp_path_factory) -> tuple[dict, dict, list]:

@@ -157,10 +157,10 @@ def identify_drive(role: str, plant, out_dir) -> str:
     j, b, c = plant
     ch = f"dg-{uuid.uuid4().hex[:8]}"
     bus = ['can.interface="virtual"', f'can.channel="{ch}"', f'actuator.kind="{PROTOCOL}"']
-    cfg = load_config(ROLE_CONFIGS[role], [*bus, f"can.sim_inertia_kg_m2={j}",
-                                           f"can.sim_damping_nm_s_rad={b}", f"can.sim_coulomb_nm={c}",
-                                           "can.sim_wall=false", "can.sim_operator=false",
-                                           "can.sim_timeout_s=0.5"])
+    cfg = load_config(ROLE_CONFIGS[role], [*bus, f"can.sim.inertia_kg_m2={j}",
+                                           f"can.sim.damping_nm_s_rad={b}", f"can.sim.coulomb_nm={c}",
+                                           "can.sim.wall=false", "can.sim.operator=false",
+                                           "can.sim.timeout_s=0.5"])
     frag = out_dir / f"identified-{role}.toml"
     argv = ["can", "identify", "--config", str(ROLE_CONFIGS[role]), "--json", "--max-angle-deg",
             "20", "--torque-nm", "1.0", "--duration-s", "4", "--write", str(frag),
@@ -236,9 +236,9 @@ def test_a_pair_configured_by_identify_is_stable_and_tracks(case, paper_pair, tm
         assert got.identified.inertia_kg_m2 == pytest.approx(j, rel=0.1), r
         assert got.gains.derive == "identified"
     paper = paper_pair["max_sync_error_deg"]
-    tried = pair_runs(tmp_path / "identified", [f"can.sim_inertia_kg_m2={j}",
-                                                f"can.sim_damping_nm_s_rad={b}",
-                                                f"can.sim_coulomb_nm={c}"], files,
+    tried = pair_runs(tmp_path / "identified", [f"can.sim.inertia_kg_m2={j}",
+                                                f"can.sim.damping_nm_s_rad={b}",
+                                                f"can.sim.coulomb_nm={c}"], files,
                       passed=lambda m: m["stable"] and m["max_sync_error_deg"] <= 2.0 * paper,
                       attempts=3)
     print(case, "paper plant:", paper, "identified:", [a.figures for a in tried])

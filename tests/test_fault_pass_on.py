@@ -61,7 +61,7 @@ def test_a_slave_motor_fault_stops_the_master_with_its_reason_and_both_exit_3(tm
     protocol = "mit"
     group, port = unique_bus()
     sets = {r: bus_sets(r, group, port, protocol) for r in ("master", "slave")}
-    fault = ['can.sim_fault="over_temperature"', "can.sim_fault_after_s=6"]
+    fault = ['can.sim.fault="over_temperature"', "can.sim.fault_after_s=6"]
     traces = {r: tmp_path / f"{r}-drive.mcap" for r in sets}
     drives = [start_drive(r, protocol, sets[r] + (fault if r == "slave" else []), traces[r], 60,
                           procs, tmp_path / f"{r}-drive.txt") for r in ("slave", "master")]

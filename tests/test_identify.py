@@ -68,9 +68,9 @@ def drive(proto: str, ch: str, plant, *sets: str):
     j, b, c = plant
     # a loaded 2-core host stalls threads for tens of ms now and then: the drive's and the
     # host's watchdogs are not what these tests are about
-    cfg = load_config(None, [f'can.channel="{ch}"', f"can.sim_inertia_kg_m2={j}",
-                             f"can.sim_damping_nm_s_rad={b}", f"can.sim_coulomb_nm={c}",
-                             "can.sim_timeout_s=0.5", *sets])
+    cfg = load_config(None, [f'can.channel="{ch}"', f"can.sim.inertia_kg_m2={j}",
+                             f"can.sim.damping_nm_s_rad={b}", f"can.sim.coulomb_nm={c}",
+                             "can.sim.timeout_s=0.5", *sets])
     return (SimMitMotor if proto == "mit" else SimOdrive)(cfg)
 
 
@@ -165,7 +165,7 @@ def test_identify_refuses_torque_beyond_the_config(capsys):
 @pytest.mark.parametrize("proto", ["mit", "odrive"])
 def test_a_drive_fault_stops_it_and_the_motor_is_off(capsys, proto):
     ch = chan()
-    with drive(proto, ch, PLANTS[2], 'can.sim_fault="error"', "can.sim_fault_after_s=1.0") as d:
+    with drive(proto, ch, PLANTS[2], 'can.sim.fault="error"', "can.sim.fault_after_s=1.0") as d:
         assert identify(ch, proto) == 1
         out = capsys.readouterr().out
         assert out.startswith("identify stopped, motor disabled:") and len(out.splitlines()) == 1

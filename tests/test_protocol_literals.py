@@ -80,7 +80,7 @@ def f(kind, p):
 
 def test_the_walk_covers_the_shared_code_and_leaves_the_packages_out():
     mods = {p.relative_to(ROOT).as_posix() for p in shared_modules()}
-    assert {"common/actuator.py", "common/config.py", "common/motors/busload.py",
+    assert {"common/actuator.py", "common/config/can.py", "common/motors/busload.py",
             "sim/drives/host.py"} <= mods
     assert not any(m.startswith("common/motors/protocols/") for m in mods)
     assert len(mods) > 50

@@ -262,7 +262,7 @@ def test_simulated_mit_drive_reads_its_rotor_encoder():
     import can
     from sim.drives.host import drive_class
     SimMitMotor = drive_class("mit")
-    cfg = load_config(overrides=["measurement.preset=mit-dm-j4310", "can.sim_timeout_s=0"])
+    cfg = load_config(overrides=["measurement.preset=mit-dm-j4310", "can.sim.timeout_s=0"])
     bus = can.Bus(interface="virtual", channel="test-sensors-sim-mit", receive_own_messages=False)
     try:
         drive = SimMitMotor(cfg, bus=bus)

@@ -40,7 +40,7 @@ def served(protocol: str, *sets: str):
     ch = f"sb-{uuid.uuid4().hex[:8]}"
     cfg = load_config(ROLE_CONFIGS["master"], [f'can.interface="{sim_bus.INTERFACE}"',
                                                f'can.channel="{ch}"', f'actuator.kind="{protocol}"',
-                                               "can.sim_operator=false", *sets])
+                                               "can.sim.operator=false", *sets])
     drive = make_sim_can_motor(protocol, cfg, sim_bus.Unwired())
     sim_bus.register(ch, drive)
     return ch, cfg, drive
@@ -69,7 +69,7 @@ def test_the_driver_drives_a_registered_drive_in_its_own_thread(protocol, cls):
 
 
 def test_the_drives_watchdog_runs_while_the_driver_only_waits():
-    ch, cfg, drive = served("mit", "can.sim_timeout_s=0.05")
+    ch, cfg, drive = served("mit", "can.sim.timeout_s=0.05")
     try:
         with MitMotor(cfg, "master") as m:
             m.enable()

@@ -37,10 +37,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--motor-id", type=int, help="can.motor_id")
     p.add_argument("--reply-id", type=int, help="can.reply_id")
     p.add_argument("--node-id", type=int, help="can.node_id")
-    p.add_argument("--fault", choices=FAULTS, help="can.sim_fault")
-    p.add_argument("--fault-after-s", type=float, help="can.sim_fault_after_s")
-    p.add_argument("--latency-s", type=float, help="reply latency (can.sim_reply_latency_s)")
-    p.add_argument("--timeout-s", type=float, help="drive watchdog (can.sim_timeout_s)")
+    p.add_argument("--fault", choices=FAULTS, help="can.sim.fault")
+    p.add_argument("--fault-after-s", type=float, help="can.sim.fault_after_s")
+    p.add_argument("--latency-s", type=float, help="reply latency (can.sim.reply_latency_s)")
+    p.add_argument("--timeout-s", type=float, help="drive watchdog (can.sim.timeout_s)")
     p.add_argument("--wall", action="store_true", help="the env wall acts on the plant")
     p.add_argument("--operator", action="store_true",
                    help="the operator model pushes the plant (clock from the first enable)")
@@ -57,17 +57,17 @@ def config_from_args(args: argparse.Namespace) -> Config:
     sets = []
     pairs = [("interface", args.interface), ("channel", args.channel), ("profile", args.profile),
              ("motor_id", args.motor_id), ("reply_id", args.reply_id), ("node_id", args.node_id),
-             ("sim_fault", args.fault), ("sim_fault_after_s", args.fault_after_s),
-             ("sim_reply_latency_s", args.latency_s), ("sim_timeout_s", args.timeout_s)]
+             ("sim.fault", args.fault), ("sim.fault_after_s", args.fault_after_s),
+             ("sim.reply_latency_s", args.latency_s), ("sim.timeout_s", args.timeout_s)]
     for key, val in pairs:
         if val is not None:
             sets.append(f'can.{key}="{val}"' if isinstance(val, str) else f"can.{key}={val}")
     if args.bus_option:
         sets.append("can.bus_options=[" + ", ".join(f'"{o}"' for o in args.bus_option) + "]")
     if args.wall:
-        sets.append("can.sim_wall=true")
+        sets.append("can.sim.wall=true")
     if args.operator:
-        sets.append("can.sim_operator=true")
+        sets.append("can.sim.operator=true")
     if args.fd:
         sets.append("can.fd=true")
     return resolve_config(args, (), sets)

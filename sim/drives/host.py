@@ -1,16 +1,16 @@
 """Simulated CAN motors that answer exactly like the real drives (same frames, ids and replies).
 
 `SimCanMotor` is what every simulated drive shares: it listens on a python-can bus in a thread,
-drives the plant of `sim/models.py` and answers after `can.sim_reply_latency_s`; what it answers
+drives the plant of `sim/models.py` and answers after `can.sim.reply_latency_s`; what it answers
 is its protocol's (`Protocol.drive`, a mixin in the protocol's package decoding what it receives
-with the same pure codecs the drivers use; `drive_class(protocol)` puts the two together). They keep their own watchdog (`can.sim_timeout_s`),
-and faults can be injected (`can.sim_fault`, or `inject()` at run time): no reply, drive error
+with the same pure codecs the drivers use; `drive_class(protocol)` puts the two together). They keep their own watchdog (`can.sim.timeout_s`),
+and faults can be injected (`can.sim.fault`, or `inject()` at run time): no reply, drive error
 flags, over-temperature, bus error frames.
 
 The plant is the paper's (1), in controller units, seen through the same scale factors the
 driver uses (`common.motors.driver.to_drive`), so a CAN pair behaves like the in-process
-simulator. Optionally the env wall acts on it (`can.sim_wall`, a slave's drive), and/or the
-operator model of Table I (`can.sim_operator`, a master's drive). The operator's profile clock
+simulator. Optionally the env wall acts on it (`can.sim.wall`, a slave's drive), and/or the
+operator model of Table I (`can.sim.operator`, a master's drive). The operator's profile clock
 starts at the drive's first enable (MIT FC, ODrive closed loop): the drive cannot see the
 runtime's experiment clock, and the runtime enables its motor just before it starts waiting for
 the other side, so the profile runs ahead of the runtime's `t_s` by the (short) wait for the peer;
@@ -36,6 +36,7 @@ from typing import Any
 import can
 
 from common.config import Config
+from common.config.can import FAULTS
 from common.errors import TeleopError
 from common.motors import protocols
 from common.motors.driver import bus_thread_priority, open_bus, to_drive, to_message
@@ -46,18 +47,17 @@ from sim.models import (PlantParams, integrate, measure_params, operator_force, 
 
 def sim_plant(cfg: Config) -> PlantParams:
     """The drive's plant in controller units: plant.* (the paper's units), or, with
-    `can.sim_inertia_kg_m2` > 0, the SI inertia and friction at the shaft seen through the
+    `can.sim.inertia_kg_m2` > 0, the SI inertia and friction at the shaft seen through the
     driver's scale factors (torque_nm = u · torque_nm_per_unit, rad = deg / position_deg_per_rad):
     M = J / (k_t · k_p), B = b / (k_t · k_p), F_c = c / k_t."""
     c = cfg.can
-    if c.sim_inertia_kg_m2 <= 0:
+    if c.sim.inertia_kg_m2 <= 0:
         return plant_params(cfg)
     kt, kp = c.torque_nm_per_unit, c.position_deg_per_rad
-    return PlantParams(c.sim_inertia_kg_m2 / (kt * kp), c.sim_damping_nm_s_rad / (kt * kp), 1.0,
-                       c.sim_coulomb_nm / kt)
+    return PlantParams(c.sim.inertia_kg_m2 / (kt * kp), c.sim.damping_nm_s_rad / (kt * kp), 1.0,
+                       c.sim.coulomb_nm / kt)
 
 
-FAULTS = ("none", "no_reply", "error", "over_temperature", "bus_error")
 ERROR_FRAME_ID = 0x20000004     # linux can/error.h: CAN_ERR_CRTL (controller problems)
 TRUTH_TOPIC = "/drive/truth"
 TRUTH_FIELDS = {"x": "number", "v": "number", "f_ext": "number", "u": "number", "x_h": "number",
@@ -94,8 +94,8 @@ class SimCanMotor(_Served):
         self._own_bus = bus is None
         self.bus = open_bus(self.c) if bus is None else bus
         self.plant = sim_plant(cfg)
-        self.wall = wall_params(cfg) if self.c.sim_wall else None
-        self.op = operator_params(cfg) if self.c.sim_operator else None
+        self.wall = wall_params(cfg) if self.c.sim.wall else None
+        self.op = operator_params(cfg) if self.c.sim.operator else None
         self.op_t0: float | None = None      # sim_t of the first enable: the profile's t = 0
         self.x = 0.0          # controller units: deg, deg/s
         self.v = 0.0
@@ -108,8 +108,8 @@ class SimCanMotor(_Served):
         self.enc_v = 0.0
         self.t_last = time.perf_counter()
         self.sim_t = 0.0
-        self.fault = self.c.sim_fault
-        self.fault_after_s = self.c.sim_fault_after_s
+        self.fault = self.c.sim.fault
+        self.fault_after_s = self.c.sim.fault_after_s
         self.enabled_at: float | None = None
         self.received = 0
         self.replies = 0
@@ -159,7 +159,7 @@ class SimCanMotor(_Served):
             self.fault_after_s = after_s
 
     def run(self, duration_s: float | None = None) -> None:
-        bus_thread_priority(self.c.sim_rt_priority, "simulated drive")
+        bus_thread_priority(self.c.sim.rt_priority, "simulated drive")
         deadline = None if duration_s is None else time.perf_counter() + duration_s
         poll = self.c.io_poll_s
         while not self._stop.is_set() and (deadline is None or time.perf_counter() < deadline):
@@ -221,7 +221,7 @@ class SimCanMotor(_Served):
         return self.fault if now - self.enabled_at >= self.fault_after_s else "none"
 
     def _send(self, frames: list[Frame], delay: bool) -> None:
-        lat = self.c.sim_reply_latency_s
+        lat = self.c.sim.reply_latency_s
         if delay and lat > 0:
             time.sleep(lat)
         for f in frames:
@@ -345,7 +345,7 @@ class DriveHost(_Served):
     def run(self, duration_s: float | None = None) -> None:
         import select
         c = self.motors[0].c
-        bus_thread_priority(c.sim_rt_priority, "simulated drives")
+        bus_thread_priority(c.sim.rt_priority, "simulated drives")
         deadline = None if duration_s is None else time.perf_counter() + duration_s
         fds = list(self._fds)
         poll = min(m.c.io_poll_s for m in self.motors)
@@ -382,7 +382,7 @@ class SimBus(_Served):
     """Any number of simulated drives of one protocol on one bus, served by one thread: what an
     arm's bus looks like to its host. Frames are routed by the drives' `route` (an MIT command
     id; Damiao service frames on 0x7FF to every drive, each takes its own); the replies of all
-    frames drained in one wake-up go out together after one `can.sim_reply_latency_s`, as CAN
+    frames drained in one wake-up go out together after one `can.sim.reply_latency_s`, as CAN
     FD frames when the bus is FD (`can.fd` of the first drive: a Damiao drive set to CAN FD
     answers in FD)."""
 
@@ -449,7 +449,7 @@ class SimBus(_Served):
         return out
 
     def run(self, duration_s: float | None = None) -> None:
-        bus_thread_priority(self.c.sim_rt_priority, "simulated bus")
+        bus_thread_priority(self.c.sim.rt_priority, "simulated bus")
         deadline = None if duration_s is None else time.perf_counter() + duration_s
         poll = self.c.io_poll_s
         last_timers = time.perf_counter()
@@ -470,7 +470,7 @@ class SimBus(_Served):
                 last_timers = now
                 out += self._frames(None, now)
             if out:
-                lat = self.c.sim_reply_latency_s
+                lat = self.c.sim.reply_latency_s
                 if lat > 0:
                     time.sleep(lat)
                 for f in out:

@@ -6,7 +6,7 @@ The side's configuration names its drives and their bus: `can.interface = "teleo
 (`sim.drives.teleop_sim`: each frame answered in the side's own thread as it is sent) or `"virtual"`
 (python-can's, the drives served by a thread of their own). One joint: one
 simulated drive of `actuator.kind` (its protocol's), built from the same configuration plus the
-`--drive-set` overrides (the drive's own keys: `can.sim_wall`, `can.sim_operator`, …), whose
+`--drive-set` overrides (the drive's own keys: `can.sim.wall`, `can.sim.operator`, …), whose
 true state `--drive-trace` records (kept in memory, written when the drive stops: a chunk written
 from the drive's thread would hold the side's interpreter for milliseconds). An arm
 (`joints = N`): one `SimBus` per bus serves the joints on it, each drive built from its joint's configuration (id, profile, plant, wall or operator). Then `teleop

@@ -7,7 +7,7 @@ the drives' timers (an ODrive's heartbeat, a drive's watchdog, an injected fault
 pass while it waits. The side's driver, its codecs and its bus calls are exactly those of a real
 bus; what is gone is the drive's own thread, and with it two thread hand-offs under the GIL a
 frame (about 170-310 µs a tick of a 1 kHz side, docs/results.md). A drive answers at once here,
-as `can.sim_reply_latency_s = 0` says. `python -m sim.drives.side` registers a side's drives and
+as `can.sim.reply_latency_s = 0` says. `python -m sim.drives.side` registers a side's drives and
 then runs the side in the same process; python-can finds the interface through this package's
 `can.interface` entry point.
 """

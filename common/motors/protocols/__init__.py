@@ -45,6 +45,7 @@ class Protocol:
     # (cfg) -> (drive's values, one line per mismatch, a warning or "") before any enable;
     # None when this drive has no registers to read
     check_registers: Callable[[Any], tuple[dict, list[str], str] | None]
+    keys: Callable[[], type]                        # its [can] keys: a frozen dataclass
     check_keys: Callable[[Any], None]               # (c) -> ConfigError for its own keys
     drive: Callable[[], type]                       # the simulated drive's frame handling (a mixin)
     arm: Callable[[Any, str], Any] | None = None    # (cfg, role) -> all joints as one Actuator

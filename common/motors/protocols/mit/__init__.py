@@ -70,6 +70,11 @@ def _regs(args: Any, cfg: Any) -> int:
     return tools.regs_command(args, cfg)
 
 
+def _keys() -> type:
+    from common.motors.protocols.mit.keys import MitKeys
+    return MitKeys
+
+
 def _check_keys(c: Any) -> None:
     from common.motors.protocols.mit.keys import check
     check(c)
@@ -86,5 +91,5 @@ PROTOCOL = Protocol(
             "speak CAN FD",
     actuator=_actuator, arm=_arm, arm_check=_arm_check, joint_frames=_joint_frames,
     fd_capable=_fd_capable, load_table=_load_table, scan_arguments=_scan_arguments, scan=_scan,
-    zero=_zero, check_registers=_check_registers, regs=_regs, check_keys=_check_keys,
+    zero=_zero, check_registers=_check_registers, regs=_regs, keys=_keys, check_keys=_check_keys,
     drive=_drive)

@@ -201,7 +201,7 @@ def torque_frame(prof: MitProfile, motor_id: int, t_nm: float) -> Frame:
 
 def torque_to_send(lim: MitLimits, t_nm: float, rounding: str, residual: float = 0.0
                    ) -> tuple[float, float]:
-    """(torque to put in the frame, new residual) for `rounding` (`common.config.TORQUE_ROUNDING`),
+    """(torque to put in the frame, new residual) for `rounding` (`keys.TORQUE_ROUNDING`),
     so that the drive's decoded torque is the command as nearly as the 12-bit field allows
     (§1.2: `float_to_uint` truncates, so a plain command decodes up to 1 LSB low, 0.5 LSB on
     average, and 0 N·m as −0.5 LSB).

@@ -24,7 +24,7 @@ class MitDrive:
         self.id = self.c.motor_id
         self.cmd_id = self.prof.cmd_id(self.id)
         self.reply_id = mit_reply_id(self.c, self.prof)
-        self.dlc = self.c.sim_reply_dlc or self.prof.reply_dlc
+        self.dlc = self.c.sim.reply_dlc or self.prof.reply_dlc
         self.enabled = False
         self.cmd = mit.MitCommand()
         self.last_cmd = 0.0
@@ -33,7 +33,7 @@ class MitDrive:
         lim = self.prof.limits
         self.registers: dict[int, float | int] = {
             mit.DM_RID_MST_ID: self.reply_id, mit.DM_RID_ESC_ID: self.id,
-            mit.DM_RID_TIMEOUT: round(self.c.sim_timeout_s / 50e-6),
+            mit.DM_RID_TIMEOUT: round(self.c.sim.timeout_s / 50e-6),
             mit.DM_RID_CTRL_MODE: mit.DM_MODE_MIT,
             mit.DM_RID_PMAX: lim.p_max, mit.DM_RID_VMAX: lim.v_max, mit.DM_RID_TMAX: lim.t_max}
 
@@ -69,7 +69,7 @@ class MitDrive:
     def timeout_s(self) -> float:
         if self.prof.vendor == "damiao":
             return self.registers[mit.DM_RID_TIMEOUT] * 50e-6
-        return self.c.sim_timeout_s
+        return self.c.sim.timeout_s
 
     def tau_nm(self) -> float:
         if not self.enabled:
@@ -86,13 +86,13 @@ class MitDrive:
     def _fault_codes(self, now: float) -> tuple[int, float]:
         """(latched code or 0, temperature) after applying an active fault."""
         f = self.fault_active(now)
-        temp = self.c.sim_temperature_c
+        temp = self.c.sim.temperature_c
         dm = self.prof.vendor == "damiao"
         if f == "error" and not self.latched:
             self.latched = 0xA if dm else 2                   # over-current
             self.enabled = False
         elif f == "over_temperature":
-            temp = self.c.sim_fault_temperature_c
+            temp = self.c.sim.fault_temperature_c
             if not self.latched:
                 self.latched = mit.DM_OVER_TEMPERATURE[0] if dm else mit.CUBEMARS_OVER_TEMPERATURE
                 self.enabled = False

@@ -1,12 +1,40 @@
-"""The MIT protocol's config keys and their checks (pure: no python-can)."""
+"""The MIT protocol's config keys (in `[can]`, `common.config.can` composes them) and their
+checks (pure: no python-can)."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
+from common.config.fields import fld
 from common.errors import ConfigError
 from common.motors.protocols.mit import codec as mit
 from common.motors.protocols.mit.codec import PROFILES
+
+TORQUE_ROUNDING = ("truncate", "nearest", "dither")      # codec.torque_to_send
+
+
+@dataclass(frozen=True)
+class MitKeys:
+    """An MIT drive: its model profile and ranges, ids, and how torques are packed."""
+    profile: str = fld("dm-j4310", "MIT model profile (ranges and vendor framing)",
+                       choices=tuple(PROFILES))
+    p_max_rad: float = fld(0.0, "MIT position range ±P_MAX (0: the profile's)", lo=0.0)
+    v_max_rad_s: float = fld(0.0, "MIT velocity range ±V_MAX (0: the profile's)", lo=0.0)
+    t_max_nm: float = fld(0.0, "MIT torque range ±T_MAX (0: the profile's)", lo=0.0)
+    kp_max: float = fld(0.0, "MIT kp range (0: the profile's)", lo=0.0)
+    kd_max: float = fld(0.0, "MIT kd range (0: the profile's)", lo=0.0)
+    motor_id: int = fld(1, "MIT motor (ESC) id", lo=0, hi=0x7FF)
+    reply_id: int = fld(-1, "MIT reply arbitration id (-1: the profile's: Damiao id+0x10, "
+                        "CubeMars/Katz 0x000, MyActuator 0x500+id)", lo=-1, hi=0x7FF)
+    unwrap_position: bool = fld(True, "unwrap the MIT position that wraps at ±P_MAX")
+    drive_timeout_ms: float = fld(0.0, "Damiao: write the drive's own TIMEOUT register at "
+                                  "enable (ms; 0: leave it)", lo=0.0)
+    torque_rounding: str = fld("dither", "MIT torque field (12 bit, the drive truncates): "
+                               "'truncate' sends the command as is (decodes up to 1 LSB low, "
+                               "0 N·m as -0.5 LSB), 'nearest' rounds to the nearest level, "
+                               "'dither' carries each frame's quantisation error into the next "
+                               "(no mean bias)", choices=TORQUE_ROUNDING)
 
 
 def check(c: Any) -> None:

@@ -46,6 +46,11 @@ def _zero(bus: Any, cfg: Any, wait_s: float, write: bool) -> tuple[float, dict]:
     return tools.zero(bus, cfg, wait_s, write)
 
 
+def _keys() -> type:
+    from common.motors.protocols.odrive.keys import OdriveKeys
+    return OdriveKeys
+
+
 def _check_keys(c: Any) -> None:
     """Its keys are typed and ranged by the config's fields; nothing across them to check."""
 
@@ -59,4 +64,4 @@ PROTOCOL = Protocol(
     name="odrive", title="ODrive", id_key="node_id", summary="ODrive CANSimple axes",
     actuator=_actuator, joint_frames=_joint_frames, fd_capable=lambda c: False,
     load_table=_load_table, scan_arguments=_scan_arguments, scan=_scan, zero=_zero,
-    check_registers=lambda cfg: None, check_keys=_check_keys, drive=_drive)
+    check_registers=lambda cfg: None, keys=_keys, check_keys=_check_keys, drive=_drive)

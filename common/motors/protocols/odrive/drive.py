@@ -54,7 +54,7 @@ class OdriveDrive:
 
     def _next_event_s(self) -> float:
         now = time.perf_counter()
-        nxt = min(self.next_hb, self.next_enc if self.c.sim_encoder_period_s > 0 else math.inf)
+        nxt = min(self.next_hb, self.next_enc if self.c.sim.encoder_period_s > 0 else math.inf)
         return max(0.0, nxt - now)
 
     def tau_nm(self) -> float:
@@ -78,8 +78,8 @@ class OdriveDrive:
         if f == "over_temperature":
             if self.state == od.AxisState.CLOSED_LOOP_CONTROL:
                 self._disarm(self.bits["over_temperature"])
-            return self.c.sim_fault_temperature_c
-        return self.c.sim_temperature_c
+            return self.c.sim.fault_temperature_c
+        return self.c.sim.temperature_c
 
     def message(self, cmd: int, now: float) -> Frame | None:
         temp = self._apply_fault(now)
@@ -140,19 +140,19 @@ class OdriveDrive:
 
     def _timers(self, now: float) -> list[Frame]:
         out: list[Frame] = []
-        t = self.c.sim_timeout_s
+        t = self.c.sim.timeout_s
         if self.state == od.AxisState.CLOSED_LOOP_CONTROL and t > 0 and now - self.last_feed > t:
             self._disarm(self.bits["watchdog"])
         silent = self.fault_active(now) == "no_reply"
         if now >= self.next_hb:
-            self.next_hb = now + self.c.sim_heartbeat_period_s
+            self.next_hb = now + self.c.sim.heartbeat_period_s
             if not silent:
                 for cmd in (od.Cmd.HEARTBEAT, od.Cmd.GET_TEMPERATURE, od.Cmd.GET_TORQUES):
                     f = self.message(cmd, now)
                     if f is not None:
                         out.append(f)
-        if self.c.sim_encoder_period_s > 0 and now >= self.next_enc:
-            self.next_enc = max(self.next_enc + self.c.sim_encoder_period_s, now)
+        if self.c.sim.encoder_period_s > 0 and now >= self.next_enc:
+            self.next_enc = max(self.next_enc + self.c.sim.encoder_period_s, now)
             if not silent:
                 out.append(self.message(od.Cmd.GET_ENCODER_ESTIMATES, now))
         return out
