@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import functools
 import importlib
-from typing import Any, NamedTuple, Protocol, runtime_checkable
+from typing import Any, Callable, NamedTuple, Protocol, runtime_checkable
 
 from common.errors import ActuatorError, ConfigError
 from common.motors.protocols import PROTOCOLS
@@ -62,7 +62,7 @@ class ActuatorBase:
 
     def skipped(self, periods: int) -> None:
         """The loop missed `periods` deadlines since the last command. A real motor kept that
-        command on meanwhile by itself; a simulated plant must be told (`sim.actuator`)."""
+        command on meanwhile by itself; a simulated plant must be told (`sim.batch.actuator`)."""
 
     def close(self) -> None:
         if self._closed:
@@ -81,7 +81,7 @@ class ActuatorBase:
 # name -> "module:factory"; each factory takes (cfg, role) and returns an Actuator. Every motor
 # protocol over CAN is one (`common.motors.protocols`, its description's `actuator`).
 ACTUATORS: dict[str, str] = {
-    "sim": "sim.actuator:make_sim_actuator",
+    "sim": "sim.batch.actuator:make_sim_actuator",
     **{name: f"{module}:PROTOCOL.actuator" for name, module in PROTOCOLS.items()},
 }
 
@@ -94,12 +94,14 @@ def _protocol(kind: str) -> Any:
     return protocols.get(kind)
 
 
-def check_actuator(kind: str, cfg: Any, role: str) -> None:
+def check_actuator(kind: str, cfg: Any, role: str,
+                   report: Callable[[str, str], None] | None = None) -> None:
     """The checks of actuator `kind` that enable nothing and send nothing (ConfigError or
     ActuatorError, one line): its configuration, and that its buses open. An unknown name lists
     the valid ones. A side runs it at start, before it waits for its peer with its actuator not
     yet opened (common.runtime.handshake), so such an error is not found only once the peer is
-    there."""
+    there. `report(kind, detail)` puts an event on the side's stream (its log and its stderr): a
+    check that passed says so there, e.g. ``report("registers checked", "...")``."""
     if kind not in ACTUATORS:
         raise ConfigError(f"actuator kind {kind!r} is not one of {', '.join(ACTUATORS)}")
     spec = _protocol(kind)

@@ -14,7 +14,7 @@ import pytest
 from common.config import load_config
 from common.control.guard import guard_init, guard_params, guard_step, guard_trips, guard_update
 from common.log.mcaplog import read_log
-from sim.experiment import run_batch
+from sim.batch.experiment import run_batch
 
 from runtime_support import Sides, free_port
 
@@ -85,7 +85,6 @@ def test_the_papers_experiment_and_the_delay_modes_never_trip_it_and_a_light_joi
         assert onset <= trip <= onset + 0.5, (side, onset, trip)
 
 
-@pytest.mark.realtime
 def test_two_processes_on_a_light_joint_are_stopped_by_the_guard_with_its_reason(tmp_path):
     sides = Sides(tmp_path)
     try:

@@ -1,7 +1,7 @@
 """Simulated CAN motors that answer exactly like the real drives (same frames, ids and replies).
 
 `SimCanMotor` is what every simulated drive shares: it listens on a python-can bus in a thread,
-drives the plant of `sim/models.py` and answers after `can.sim.reply_latency_s`; what it answers
+drives the plant of `sim/batch/models.py` and answers after `can.sim.reply_latency_s`; what it answers
 is its protocol's (`Protocol.drive`, a mixin in the protocol's package decoding what it receives
 with the same pure codecs the drivers use; `drive_class(protocol)` puts the two together). They keep their own watchdog (`can.sim.timeout_s`),
 and faults can be injected (`can.sim.fault`, or `inject()` at run time): no reply, drive error
@@ -19,7 +19,7 @@ Table I is at rest until 4 s, so this only shifts the run, it does not change it
 `trace()` (the process's --trace FILE.mcap) records the drive's true state and external force on
 channel ``/drive/truth`` (`TRUTH_FIELDS`) at every frame addressed to it, stamped with
 CLOCK_MONOTONIC: the ground truth for the metrics of a CAN-driven run, whose own tick log has
-x_true = nan (`sim.logmetrics.pair_metrics(..., truth=...)`).
+x_true = nan (`sim.logs.metrics.pair_metrics(..., truth=...)`).
 
 `DriveHost` serves drives on several buses from one thread, `SimBus` several drives on one bus
 (an arm's). As a process: `teleop can simulate` (`sim.drives.cli`).
@@ -42,7 +42,7 @@ from common.motors import protocols
 from common.motors.driver import bus_thread_priority, open_bus, to_drive, to_message
 from common.motors.frame import Frame
 
-from sim.models import (PlantParams, integrate, measure_params, operator_force, operator_params,
+from sim.batch.models import (PlantParams, integrate, measure_params, operator_force, operator_params,
                         operator_target, plant_params, quantize, wall_force, wall_params)
 
 def sim_plant(cfg: Config) -> PlantParams:

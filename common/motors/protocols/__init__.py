@@ -48,6 +48,9 @@ class Protocol:
     keys: Callable[[], type]                        # its [can] keys: a frozen dataclass
     check_keys: Callable[[Any], None]               # (c) -> ConfigError for its own keys
     drive: Callable[[], type]                       # the simulated drive's frame handling (a mixin)
+    disable_frames: Callable[[Any], list]           # (c) -> the frames that disable the drive
+    drive_watchdog_s: Callable[[Any], float]        # (c) -> the drive's own watchdog (0: none)
+    motor_file: str                                 # deploy/'s shipped master file for it
     arm: Callable[[Any, str], Any] | None = None    # (cfg, role) -> all joints as one Actuator
     arm_check: Callable[[Any, str], None] | None = None   # (cfg, role) before anything opens
     regs: Callable[[Any, Any], int] | None = None   # (args, cfg) -> `teleop can regs` exit code

@@ -85,6 +85,17 @@ def _drive() -> type:
     return MitDrive
 
 
+def _disable_frames(c: Any) -> list:
+    from common.motors.protocols.mit import codec
+    from common.motors.protocols.mit.keys import mit_profile
+    return [codec.special_frame(mit_profile(c), c.motor_id, codec.DISABLE)]
+
+
+def _drive_watchdog_s(c: Any) -> float:
+    """Damiao's TIMEOUT register, written at enable from can.drive_timeout_ms."""
+    return c.drive_timeout_ms / 1e3
+
+
 PROTOCOL = Protocol(
     name="mit", title="MIT", id_key="motor_id",
     summary="MIT mini-cheetah drives (Damiao, CubeMars AK, Katz, MyActuator); Damiao's also "
@@ -92,4 +103,5 @@ PROTOCOL = Protocol(
     actuator=_actuator, arm=_arm, arm_check=_arm_check, joint_frames=_joint_frames,
     fd_capable=_fd_capable, load_table=_load_table, scan_arguments=_scan_arguments, scan=_scan,
     zero=_zero, check_registers=_check_registers, regs=_regs, keys=_keys, check_keys=_check_keys,
-    drive=_drive)
+    drive=_drive, disable_frames=_disable_frames, drive_watchdog_s=_drive_watchdog_s,
+    motor_file="deploy/master-can-dm4310.toml")

@@ -60,8 +60,20 @@ def _drive() -> type:
     return OdriveDrive
 
 
+def _disable_frames(c: Any) -> list:
+    from common.motors.protocols.odrive import codec
+    return [codec.set_axis_state(c.node_id, codec.AxisState.IDLE)]
+
+
+def _drive_watchdog_s(c: Any) -> float:
+    """Set on the drive itself (odrivetool); the simulated axis's is can.sim.timeout_s."""
+    return c.sim.timeout_s
+
+
 PROTOCOL = Protocol(
     name="odrive", title="ODrive", id_key="node_id", summary="ODrive CANSimple axes",
     actuator=_actuator, joint_frames=_joint_frames, fd_capable=lambda c: False,
     load_table=_load_table, scan_arguments=_scan_arguments, scan=_scan, zero=_zero,
-    check_registers=lambda cfg: None, keys=_keys, check_keys=_check_keys, drive=_drive)
+    check_registers=lambda cfg: None, keys=_keys, check_keys=_check_keys, drive=_drive,
+    disable_frames=_disable_frames, drive_watchdog_s=_drive_watchdog_s,
+    motor_file="deploy/master-can-odrive.toml")
