@@ -109,8 +109,9 @@ def check_actuator(kind: str, cfg: Any, role: str,
         return
     if getattr(cfg, "joints", 1) > 1 and spec.arm_check is not None:
         spec.arm_check(cfg, role)
-    from common.motors.driver import check_buses_open
+    from common.motors.driver import check_buses_open, check_registers
     check_buses_open(cfg)
+    check_registers(spec, cfg, role, report or (lambda kind, detail: None))
 
 
 def _factory(target: str) -> Any:

@@ -27,6 +27,9 @@ HEAVY = ("can.sim.inertia_kg_m2=0.07", "can.sim.damping_nm_s_rad=0.05",
          "can.sim.coulomb_nm=0.02")                      # 5x the paper's joint, with friction
 
 
+SET_UP = ('can.sim.registers="config"',)                 # the drive's registers: these keys'
+
+
 def chan() -> str:
     return "chk-" + uuid.uuid4().hex[:8]
 
@@ -90,21 +93,21 @@ def test_expect_catches_a_wrong_direction(capsys, proto):
 
 def test_check_fails_on_a_register_range_mismatch(capsys):
     ch = chan()
-    with sim("mit", ch, "can.p_max_rad=0.5", "can.t_max_nm=2.0"):   # the drive's registers
+    with sim("mit", ch, *SET_UP, "can.p_max_rad=0.5", "can.t_max_nm=2.0"):   # its registers
         rc, rep = check(capsys, ch)                                  # teleop: 12.5 rad, 10 N·m
     assert rc == 1 and "motor" not in rep                           # nothing was enabled
     assert [p.split(" is ")[0] for p in rep["problems"]] == \
         ["drive register PMAX (RID 21)", "drive register TMAX (RID 23)"]
     assert "needs 12.5" in rep["problems"][0] and "can.p_max_rad" in rep["problems"][0]
     ch = chan()
-    with sim("mit", ch, "can.reply_id=0x21"):
+    with sim("mit", ch, *SET_UP, "can.reply_id=0x21"):
         rc, rep = check(capsys, ch)
     assert rc == 1 and rep["problems"][0].startswith("drive register MST_ID (RID 7) is 0x21")
 
 
 def test_regs_reads_and_writes_only_with_write(capsys):
     ch = chan()
-    with sim("mit", ch, "can.p_max_rad=0.5", "can.sim.timeout_s=0") as drive:
+    with sim("mit", ch, *SET_UP, "can.p_max_rad=0.5", "can.sim.timeout_s=0") as drive:
         assert main(["can", "regs", "--channel", ch, "--json"]) == 1
         rep = json.loads(capsys.readouterr().out)
         assert rep["registers"]["PMAX"]["drive"] == 0.5 and rep["wrote"] == []

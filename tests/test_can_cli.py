@@ -38,7 +38,7 @@ def test_scan_finds_exactly_the_mit_motors_present(capsys):
 
 def test_scan_honours_the_configured_reply_id(capsys):
     ch = chan()
-    with SimMitMotor(sim_cfg(ch, "can.reply_id=0")):          # a Damiao with MST_ID 0
+    with SimMitMotor(sim_cfg(ch, "can.reply_id=0", 'can.sim.registers="config"')):  # MST_ID 0
         assert main(["can", "scan", "--channel", ch, "--last-id", "3", "--json"]) == 1
         capsys.readouterr()
         assert main(["can", "scan", "--channel", ch, "--last-id", "3", "--set", "can.reply_id=0",

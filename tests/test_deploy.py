@@ -223,7 +223,8 @@ def test_motor_files_compose_with_the_network_file(family):
 @pytest.mark.parametrize("role", ["master", "slave"])
 def test_each_motor_file_passes_can_check_on_a_simulated_drive(capsys, role, family):
     """The shipped file as it is, only the bus substituted: its ranges match the simulated
-    drive's registers (built from the same file), its bounds let a check pass."""
+    drive's registers (built from the same file, as after `teleop can regs --write`), its bounds
+    let a check pass."""
     import uuid
     from common.cli.main import main
     from sim.drives.host import make_sim_can_motor
@@ -234,7 +235,7 @@ def test_each_motor_file_passes_can_check_on_a_simulated_drive(capsys, role, fam
     lenient = ["can.watchdog_timeout_s=0.3", "can.reply_timeout_s=0.05",
                "can.max_missed_replies=200", "can.drive_timeout_ms=500"]
     cfg = load_config(files, [*bus, "can.sim.inertia_kg_m2=0.0018", "can.sim.coulomb_nm=0.01",
-                              "can.sim.timeout_s=0.5"])
+                              "can.sim.timeout_s=0.5", 'can.sim.registers="config"'])
     with make_sim_can_motor(cfg.actuator.kind, cfg):
         rc = main(["can", "check", "--json", *sum((["--config", str(f)] for f in files), []),
                    *sum((["--set", s] for s in [*bus, *lenient]), [])])

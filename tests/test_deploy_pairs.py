@@ -42,7 +42,9 @@ MAX_SYNC_DEG = 0.5
 # thread at SCHED_FIFO above the sides' loops (10), no added reply latency and, for ODrive,
 # estimates only when polled (the files poll each tick): else the drive's thread wakes for its
 # own timers beside the side's loop
-SIM_DRIVE = ["can.sim.rt_priority=11", "can.sim.reply_latency_s=0", "can.sim.encoder_period_s=0"]
+# drives set up as their files say (`teleop can regs --write`): a side checks them before it waits
+SIM_DRIVE = ["can.sim.rt_priority=11", "can.sim.reply_latency_s=0", "can.sim.encoder_period_s=0",
+             'can.sim.registers="config"']
 DRIVES = {"master": ["can.sim.operator=true", *SIM_DRIVE], "slave": ["can.sim.wall=true", *SIM_DRIVE]}
 
 

@@ -111,7 +111,8 @@ def test_the_units_exec_start_runs_each_side_on_its_three_files(tmp_path):
             "mit", group, bus_port,
             ['can.interface="udp_multicast"', f"can.sim.inertia_kg_m2={J}",
              f"can.sim.damping_nm_s_rad={B}", f"can.sim.coulomb_nm={FC}",
-             "can.sim.timeout_s=0.6", "can.sim.rt_priority=11", "can.sim.reply_latency_s=0"],
+             "can.sim.timeout_s=0.6", "can.sim.rt_priority=11", "can.sim.reply_latency_s=0",
+             'can.sim.registers="config"'],             # drives set up as the file says
             {}, 60, procs, tmp_path / "drives.txt",
             configs={r: str(dirs[r] / "20-motor.toml") for r in dirs})
         sides = {}

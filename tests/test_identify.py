@@ -148,7 +148,8 @@ def test_identify_prints_a_fragment_that_loads(capsys, tmp_path):
 @pytest.mark.timeout(60)
 def test_identify_does_not_start_on_a_range_mismatch(capsys):
     ch = chan()
-    with drive("mit", ch, PLANTS[2], "can.t_max_nm=1.0", "can.max_torque_nm=1.0") as d:
+    with drive("mit", ch, PLANTS[2], "can.t_max_nm=1.0", "can.max_torque_nm=1.0",
+               'can.sim.registers="config"') as d:
         assert identify(ch, "mit") == 1
         out = capsys.readouterr().out
         assert out.startswith("identify: not started: drive register TMAX (RID 23) is 1")

@@ -204,32 +204,36 @@ def test_a_motor_on_table_ii_gains_far_from_its_inertia_is_warned_at_start(tmp_p
     opened, since no peer comes)."""
     from common.log.mcaplog import read_log
     dm = Path(__file__).resolve().parents[1] / "deploy" / "master-can-dm4310.toml"
+    # no drive on the bus to read: its registers unread, said once (its own warning)
     sets = ['gains.derive="table2"', 'can.interface="virtual"', 'can.channel="gains-warn"',
-            "runtime.wait_for_peer_s=1", "link.session=gains-warn",
+            "can.registers_readable=false", "runtime.wait_for_peer_s=1", "link.session=gains-warn",
             f'zenoh.listen=["tcp/127.0.0.1:{free_port()}"]']
     r = subprocess.run([*teleop_cmd(), "master", "--config", str(dm),
                         *sum((["--set", s] for s in sets), []), "--log", str(tmp_path / "m.mcap")],
                        capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     lines = r.stderr.splitlines()
-    got = in_order(lines, ["master: warning: gains: Table II's gains", "master: waiting:",
+    got = in_order(lines, ["master: warning: motor 0x01 (dm-j4310): its registers are not read",
+                           "master: warning: gains: Table II's gains", "master: waiting:",
                            "teleop: error:"])
-    assert '--set gains.derive="identified"' in got[0] and "0.0018 kg·m²" in got[0]
+    assert '--set gains.derive="identified"' in got[1] and "0.0018 kg·m²" in got[1]
     kinds = [e["kind"] for _, e in read_log(tmp_path / "m.mcap").messages["/master/events"]]
-    assert kinds == ["warning", "waiting", "error"], kinds
+    assert kinds == ["warning", "warning", "waiting", "error"], kinds
 
 
-def test_the_motor_sides_register_check_reports_through_the_hook(monkeypatch):
+def test_the_motor_sides_register_check_reports_through_the_hook():
     """`check_actuator(..., report=)` is how a motor's start check (the drive's registers) puts
-    its event on the side's stream; the console says it as any other."""
+    its event on the side's stream; the console says it as any other. A simulated DM-J4310 set
+    up as the config says, on a virtual bus."""
     from common import actuator
     from common.config import load_config
+    from sim.drives.host import make_sim_can_motor
+    cfg = load_config(None, ['actuator.kind="mit"', 'can.channel="talks-regs"',
+                             'can.sim.registers="config"', "can.t_max_nm=4", "can.v_max_rad_s=10"])
     said = []
-    monkeypatch.setitem(actuator.START_CHECKS, "sim", lambda cfg, role, report: report(
-        "registers checked", f"{role}: PMAX 12.5 rad, VMAX 10 rad/s, TMAX 4 N·m as configured"))
-    actuator.check_actuator("sim", load_config(), "slave", report=lambda *e: said.append(e))
-    assert said == [("registers checked", "slave: PMAX 12.5 rad, VMAX 10 rad/s, TMAX 4 N·m as "
-                                          "configured")]
+    with make_sim_can_motor("mit", cfg):
+        actuator.check_actuator("mit", cfg, "slave", report=lambda *e: said.append(e))
+    assert said == [("registers checked", "slave (virtual:talks-regs, motor_id 1): as configured")]
     stream = Blocked()
     stream.go.set()
     con = Console("slave", stream, status="never")

@@ -53,6 +53,12 @@ class CanSimConfig:
                          "the plant; its profile clock starts at the drive's first enable")
     heartbeat_period_s: float = fld(0.1, "ODrive: heartbeat period",
                                     lo=0.0, lo_open=True)
+    registers: str = fld("factory", "MIT: what the drive's ranges (PMAX/VMAX/TMAX) and MST_ID are "
+                         "at start: factory (the profile's, as a new or power-cycled drive) or "
+                         "config (teleop's, as after `teleop can regs --write`)",
+                         choices=("factory", "config"))
+    torque_limit_nm: float = fld(0.0, "ODrive: the axis's own torque clamp (N·m; 0: none)",
+                                 lo=0.0)
     encoder_period_s: float = fld(0.001, "ODrive: Encoder_Estimates period "
                                   "(0: only on request)", lo=0.0)
 

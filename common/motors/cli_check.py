@@ -104,7 +104,8 @@ def read_registers(cfg, proto: str, report: dict, problems: list[str]) -> None:
     if got is None:
         return
     have, found, warning = got
-    report["registers"] = have
+    if have:
+        report["registers"] = have
     problems.extend(found)
     if warning:
         report["warning"] = warning

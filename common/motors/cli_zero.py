@@ -7,6 +7,9 @@ after one). A protocol that cannot (ODrive), or `--software`: nothing is written
 the command prints the `can.zero_offset_deg` that makes the present position read 0 in teleop's
 config, to paste into the motor's file.
 
+Before anything is sent, the drive's registers are read and compared with the config (where it
+can be read: `Protocol.check_registers`); a mismatch is one line, exit 2.
+
 Put the joint where its zero belongs first (the master: the operator's rest pose; the slave: the
 same pose, so a wall at env.wall_position is that far from it), and keep it still.
 """
@@ -15,11 +18,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 from common.errors import ConfigError
 from common.motors import protocols
 from common.motors.cli_common import add_bus_arguments, config_from, protocol_of
-from common.motors.driver import open_bus
+from common.motors.driver import check_registers, open_bus
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -30,6 +34,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true")
 
 
+def _warn(kind: str, detail: str) -> None:
+    if kind == "warning":
+        print(f"teleop can zero: warning: {detail}", file=sys.stderr, flush=True)
+
+
 def run(args: argparse.Namespace) -> int:
     cfg = config_from(args)
     proto = protocol_of(args, cfg)
@@ -38,6 +47,9 @@ def run(args: argparse.Namespace) -> int:
     if args.wait_s <= 0:
         raise ConfigError(f"--wait-s {args.wait_s}: must be > 0")
     report: dict = {"protocol": proto, "bus": f"{c.interface}:{c.channel}"}
+    # a drive whose ranges differ from the config's would read back a zero scaled wrong:
+    # ConfigError (exit 2) before any frame but the reads
+    check_registers(spec, cfg, "can zero", _warn)
     bus = open_bus(c)
     try:
         pos, got = spec.zero(bus, cfg, args.wait_s, not args.software)

@@ -120,6 +120,42 @@ def check_buses_open(cfg: Config, role: str = "") -> None:
         open_bus(c).shutdown()
 
 
+def check_registers(spec: Any, cfg: Config, role: str,
+                    report: Callable[[str, str], None]) -> None:
+    """Every joint's drive registers against its config, before anything is enabled (a side
+    before it waits for its peer, `teleop can zero`): a drive whose ranges or mode differ from
+    what the config packs with would take every command scaled wrong, so a mismatch is a
+    ConfigError of one line naming the joint, each register, the drive's and the config's
+    value and the command that fixes it. What passed is `report`ed ("registers checked"), and
+    once, a warning for the drives that cannot be read (their ranges unchecked)."""
+    from common.config import joint_configs
+    jcs = joint_configs(cfg)
+    checked, unchecked, warnings = [], [], []
+    for i, jc in enumerate(jcs):
+        got = spec.check_registers(jc)
+        if got is None:
+            continue                        # the protocol has no ranges to check
+        have, problems, warning = got
+        c = jc.can
+        who = (f"{role} joint {i}" if len(jcs) > 1 else role) + \
+            f" ({c.interface}:{c.channel}, {spec.id_key} {getattr(c, spec.id_key)})"
+        if problems:
+            raise ConfigError(f"{who}: " + "; ".join(problems) + "; not enabling")
+        if have:
+            checked.append(who)
+            if warning:
+                warnings.append(f"{who}: {warning}")
+        else:
+            unchecked.append(warning)
+    if checked:
+        report("registers checked", f"{', '.join(checked)}: as configured")
+    if unchecked:
+        report("warning", unchecked[0] + (f" (and {len(unchecked) - 1} more joints)"
+                                          if len(unchecked) > 1 else ""))
+    for w in warnings:
+        report("warning", w)
+
+
 def to_message(f: Frame, fd: bool = False) -> can.Message:
     """The python-can message of a frame; `fd`: a CAN FD frame with bit-rate switch."""
     if f.is_remote_frame:

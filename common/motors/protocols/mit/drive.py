@@ -20,10 +20,12 @@ class MitDrive:
 
     def __init__(self, cfg: Config, bus: can.BusABC | None = None) -> None:
         super().__init__(cfg, bus)  # type: ignore[call-arg]
-        self.prof = mit_profile(self.c)
+        # registers at start: the profile's (factory), or what the config needs (set up)
+        factory = self.c.sim.registers == "factory"
+        self.prof = mit.PROFILES[self.c.profile] if factory else mit_profile(self.c)
         self.id = self.c.motor_id
         self.cmd_id = self.prof.cmd_id(self.id)
-        self.reply_id = mit_reply_id(self.c, self.prof)
+        self.reply_id = self.prof.reply_id(self.id) if factory else mit_reply_id(self.c, self.prof)
         self.dlc = self.c.sim.reply_dlc or self.prof.reply_dlc
         self.enabled = False
         self.cmd = mit.MitCommand()

@@ -27,6 +27,10 @@ class MitKeys:
     motor_id: int = fld(1, "MIT motor (ESC) id", lo=0, hi=0x7FF)
     reply_id: int = fld(-1, "MIT reply arbitration id (-1: the profile's: Damiao id+0x10, "
                         "CubeMars/Katz 0x000, MyActuator 0x500+id)", lo=-1, hi=0x7FF)
+    registers_readable: bool = fld(True, "the drive answers register reads over 0x7FF (Damiao's "
+                                   "firmware); false for one that cannot (CubeMars MIT "
+                                   "firmware): its ranges are not checked before an enable, "
+                                   "and a run says so once")
     unwrap_position: bool = fld(True, "unwrap the MIT position that wraps at ±P_MAX")
     drive_timeout_ms: float = fld(0.0, "Damiao: write the drive's own TIMEOUT register at "
                                   "enable (ms; 0: leave it)", lo=0.0)

@@ -144,8 +144,8 @@ def check_config(cfg) -> tuple[dict[str, float | int | None], list[str], str]:
     have = {k: (r.value if r is not None else None) for k, r in got.items()}
     if all(v is None for v in have.values()):
         return have, [f"no answer to a register read on 0x7FF from motor 0x{c.motor_id:02X} "
-                      f"(check power, ids and bitrate; --skip-registers if the firmware has no "
-                      f"register service)"], ""
+                      f"(check power, ids and bitrate; a firmware without a register service: "
+                      f"can.registers_readable = false)"], ""
     warning = ""
     if have.get("TIMEOUT") == 0 and c.drive_timeout_ms <= 0:
         warning = ("the drive's own watchdog (TIMEOUT) is off and can.drive_timeout_ms is 0: a "

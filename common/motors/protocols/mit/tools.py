@@ -99,11 +99,21 @@ def zero(bus, cfg, wait_s: float, write: bool) -> tuple[float, dict]:
 
 
 def has_registers(c) -> bool:
-    return mit_profile(c).vendor == "damiao"
+    """Whether the drive can be read: Damiao's 0x7FF service, unless the config says it cannot."""
+    return mit_profile(c).vendor == "damiao" and c.registers_readable
 
 
-def check_registers(cfg) -> tuple[dict, list[str], str] | None:
-    return regs.check_config(cfg) if has_registers(cfg.can) else None
+def check_registers(cfg) -> tuple[dict, list[str], str]:
+    """The drive's registers against the config (`registers.check_config`); a drive that cannot
+    be read gives no values and a warning that its ranges are unchecked."""
+    c = cfg.can
+    if has_registers(c):
+        return regs.check_config(cfg)
+    why = ("can.registers_readable = false" if not c.registers_readable else
+           f"{mit_profile(c).vendor} firmware has no register service")
+    return {}, [], (f"motor 0x{c.motor_id:02X} ({c.profile}): its registers are not read ({why}): "
+                    f"its ranges are unchecked; they must be the drive's (can.p_max_rad, "
+                    f"can.v_max_rad_s, can.t_max_nm, or the profile's)")
 
 
 def _table(bus, c, wait_s: float) -> dict[str, dict]:
@@ -125,7 +135,8 @@ def regs_command(args: argparse.Namespace, cfg) -> int:
     c = cfg.can
     if not has_registers(c):
         raise ConfigError(f"teleop can regs: registers over 0x7FF are Damiao's; can.profile "
-                          f"{c.profile!r} has none")
+                          f"{c.profile!r} (can.registers_readable = "
+                          f"{str(c.registers_readable).lower()}) has none")
     wrote: list[dict] = []
     bus = open_bus(c)
     try:

@@ -32,7 +32,7 @@ class OdriveDrive:
         self.axis_error = 0
         self.disarm_reason = 0
         self.last_feed = time.perf_counter()
-        self.t_max = self.c.t_max_nm or math.inf     # the drive's own limit, if one is set
+        self.t_max = self.c.sim.torque_limit_nm or math.inf   # the axis's own clamp, if set
         now = time.perf_counter()
         self.next_hb = now
         self.next_enc = now
