@@ -25,5 +25,11 @@ class ActuatorError(TeleopError, RuntimeError):
     """A motor or simulated plant failed, stopped answering or reported a fault."""
 
 
+class BusError(ActuatorError):
+    """A CAN bus failed (it cannot be opened, it is down, its transmit queue is full, it went
+    bus-off): the bus, not the motor. Worded "bus fault"; the message says what to do."""
+    what = "bus fault"
+
+
 class LogError(TeleopError, OSError):
     """An MCAP log could not be written or read."""

@@ -116,7 +116,8 @@ def main(argv: list[str] | None = None) -> int:
         return int(args._run(args) or 0)
     except ActuatorError as err:
         worded = getattr(err, "worded", False)      # a side's fault says "motor fault" itself
-        print(f"teleop: {'' if worded else 'motor fault: '}{err}", file=sys.stderr)
+        what = getattr(err, "what", "motor fault")  # or "bus fault" (`BusError`)
+        print(f"teleop: {'' if worded else what + ': '}{err}", file=sys.stderr)
         return EXIT_MOTOR_FAULT
     except TeleopError as err:
         print(f"teleop: error: {err}", file=sys.stderr)

@@ -1,5 +1,6 @@
 """`teleop can scan`: which motors answer on a CAN bus, each protocol's way (`Protocol.scan`):
-MIT asks each id in a range with a harmless request, ODrive listens for heartbeats."""
+MIT asks each id in a range with a harmless request, ODrive listens for heartbeats. Exit 0 when
+one answered, 1 when none did, 2 for a bad option, 3 for a bus fault (one line, what to do)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import json
 
 from common.motors import protocols
 from common.motors.cli_common import add_bus_arguments, config_from, protocol_of
-from common.motors.driver import open_bus
+from common.motors.driver import bus_faults, open_bus
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -24,7 +25,8 @@ def run(args: argparse.Namespace) -> int:
     spec = protocols.get(proto)
     bus = open_bus(cfg.can)
     try:
-        what, found = spec.scan(bus, cfg, args)
+        with bus_faults(cfg.can, "the scan"):
+            what, found = spec.scan(bus, cfg, args)
     finally:
         bus.shutdown()
     where = f"{cfg.can.interface}:{cfg.can.channel}"
@@ -33,6 +35,9 @@ def run(args: argparse.Namespace) -> int:
                           "found": found}))
     else:
         print(f"scan of {where}, {what}: {len(found)} found")
+        if not found:
+            print("  none answered: check power, wiring, termination, the bitrate and the ids "
+                  "(`teleop can regs` shows a Damiao's)")
         for f in found:
             print("  " + "  ".join(f"{k}={v}" for k, v in f.items()))
     return 0 if found else 1

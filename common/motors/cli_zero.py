@@ -23,7 +23,7 @@ import sys
 from common.errors import ConfigError
 from common.motors import protocols
 from common.motors.cli_common import add_bus_arguments, config_from, protocol_of
-from common.motors.driver import check_registers, open_bus
+from common.motors.driver import bus_faults, check_registers, open_bus
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -52,7 +52,8 @@ def run(args: argparse.Namespace) -> int:
     check_registers(spec, cfg, "can zero", _warn)
     bus = open_bus(c)
     try:
-        pos, got = spec.zero(bus, cfg, args.wait_s, not args.software)
+        with bus_faults(c, "zeroing"):
+            pos, got = spec.zero(bus, cfg, args.wait_s, not args.software)
     finally:
         bus.shutdown()
     report.update(got)

@@ -26,6 +26,8 @@ watchdog helps: set `can.drive_timeout_ms` (Damiao) or the ODrive's watchdog.
 from __future__ import annotations
 
 import atexit
+import contextlib
+import errno
 import logging
 import math
 import os
@@ -38,7 +40,7 @@ import can
 
 from common.actuator import ActuatorBase, Feedback
 from common.config import CanConfig, Config, parse_value
-from common.errors import ActuatorError, ConfigError
+from common.errors import ActuatorError, BusError, ConfigError
 from common.runtime.histogram import CycleHistogram
 from common.runtime.signals import exit_path
 
@@ -88,6 +90,52 @@ def bus_kwargs(c: CanConfig) -> dict[str, Any]:
     return kw
 
 
+CAN_ERR_BUSOFF = 0x040          # linux/can/error.h: an error frame's class bit for bus-off
+
+
+class BusOff(can.CanOperationError):
+    """The controller reported bus-off (an error frame with CAN_ERR_BUSOFF)."""
+
+
+def raise_if_bus_off(msg: can.Message) -> None:
+    """A command's own receive loop: a bus-off error frame ends it (`bus_faults` says what to
+    do); other error frames are the driver's to count."""
+    if msg.is_error_frame and msg.arbitration_id & CAN_ERR_BUSOFF:
+        raise BusOff(f"the controller reported bus-off (error frame 0x{msg.arbitration_id:X})")
+
+
+def bus_fix(c: CanConfig, err: BaseException | None = None, bus_off: bool = False) -> str:
+    """What to do about a bus failure (`err`'s errno, or a bus-off), as "; " + a sentence with
+    the command that fixes it, or "" when nothing specific is known."""
+    code = getattr(err, "error_code", None) or getattr(err, "errno", None)
+    ch, rate = c.channel, c.bitrate or 1_000_000
+    up = f"`sudo ip link set {ch} up type can bitrate {rate} restart-ms 100`"
+    if bus_off or isinstance(err, BusOff):
+        return (f"; the controller went bus-off (wiring, termination, a bitrate that differs "
+                f"from the drives'): {up} brings it back by itself after 100 ms")
+    if code == errno.ENODEV:
+        return (f"; there is no interface {ch!r}: check the adapter and its name "
+                f"(`ip link show`), then {up}")
+    if code == errno.ENETDOWN:
+        return f"; {ch} is down (or bus-off): {up}"
+    if code == errno.ENOBUFS:
+        return (f"; {ch}'s transmit queue is full: nothing acknowledges the frames (check power, "
+                f"wiring and termination) or the queue is short "
+                f"(`sudo ip link set {ch} txqueuelen 1000`)")
+    return ""
+
+
+@contextlib.contextmanager
+def bus_faults(c: CanConfig, what: str):
+    """A python-can or OS error inside is a `BusError` of one line naming the bus, `what` was
+    being done and what to do."""
+    try:
+        yield
+    except (can.CanError, OSError) as err:
+        raise BusError(f"CAN bus {c.interface}:{c.channel}: {what} failed: "
+                       f"{type(err).__name__}: {err}{bus_fix(c, err)}") from err
+
+
 def open_bus(c: CanConfig) -> can.BusABC:
     """The python-can bus the config names; a bad name or a failure is one line."""
     valid = sorted(can.interfaces.VALID_INTERFACES)
@@ -100,8 +148,8 @@ def open_bus(c: CanConfig) -> can.BusABC:
             return EchoFreeUdpMulticastBus(c.channel, **bus_kwargs(c))
         return can.Bus(interface=c.interface, channel=c.channel, **bus_kwargs(c))
     except (can.CanError, OSError, ValueError, TypeError, ImportError, NotImplementedError) as err:
-        raise ActuatorError(f"CAN bus {c.interface}:{c.channel} cannot be opened: "
-                            f"{type(err).__name__}: {err}") from err
+        raise BusError(f"CAN bus {c.interface}:{c.channel} cannot be opened: "
+                       f"{type(err).__name__}: {err}{bus_fix(c, err)}") from err
 
 
 def bus_key(c: CanConfig) -> tuple[str, str]:
@@ -118,6 +166,12 @@ def check_buses_open(cfg: Config, role: str = "") -> None:
         first.setdefault(bus_key(jc.can), jc.can)
     for c in first.values():
         open_bus(c).shutdown()
+
+
+def error_frame_text(c: CanConfig, msg: can.Message) -> str:
+    """An error frame as a bus error's one line (a bus-off says what brings the bus back)."""
+    text = f"error frame 0x{msg.arbitration_id:X} {bytes(msg.data).hex(' ')}".rstrip()
+    return text + bus_fix(c, bus_off=bool(msg.arbitration_id & CAN_ERR_BUSOFF))
 
 
 def check_registers(spec: Any, cfg: Config, role: str,
@@ -266,6 +320,7 @@ class CanMotor(TripsOnce, ActuatorBase):
         self.counters = dict(sent=0, replies=0, missed=0, bus_errors=0, send_errors=0,
                              clamped=0, foreign=0)
         self._consec_missed = 0
+        self._last_send_error = ""
         self.cycle = CycleHistogram()          # command → reply, for status() (not the loop)
         self._last_cmd_ns = 0
         self._fb = (math.nan, math.nan, math.nan, 0)
@@ -395,8 +450,9 @@ class CanMotor(TripsOnce, ActuatorBase):
             return True
         except (can.CanError, OSError, ValueError) as err:
             self.counters["send_errors"] += 1
+            self._last_send_error = f"{err}{bus_fix(self.c, err)}"
             if count:
-                self._bus_error(f"send of {f.hex()} failed: {err}")
+                self._bus_error(f"send of {f.hex()} failed: {err}{bus_fix(self.c, err)}")
             else:
                 log.warning("%s: send of %s failed: %s", self.label, f.hex(), err)
             return False
@@ -410,6 +466,7 @@ class CanMotor(TripsOnce, ActuatorBase):
 
     def _wait(self, pred: Callable[[], bool], what: str, timeout_s: float | None = None) -> None:
         t = self.c.enable_timeout_s if timeout_s is None else timeout_s
+        failed = self.counters["send_errors"]
         if self._poll:
             ok = self._pump_until(pred, t)
         else:
@@ -419,8 +476,12 @@ class CanMotor(TripsOnce, ActuatorBase):
             raise ActuatorError(self._fault)
         if not ok:
             self.disable()
+            if self.counters["send_errors"] > failed:     # the bus, not the drive
+                raise BusError(f"{self.label}: {what} could not be sent: "
+                               f"{self._last_send_error}")
             raise ActuatorError(f"{self.label}: no answer to {what} within {t} s (check power, "
-                                f"wiring, bitrate, ids and can.profile)")
+                                f"wiring, termination, bitrate, ids and can.profile; `teleop "
+                                f"can scan` lists the ids that answer)")
 
     def _update(self, p_rad: float, v_rad_s: float, t_nm: float, now_ns: int,
                 temperature_c: float | None) -> None:
@@ -448,8 +509,7 @@ class CanMotor(TripsOnce, ActuatorBase):
     def _handle(self, msg: can.Message, now: int) -> None:
         """One received frame: an error frame counts as a bus error, the rest is the protocol's."""
         if msg.is_error_frame:
-            self._bus_error(f"error frame 0x{msg.arbitration_id:X} "
-                            f"{bytes(msg.data).hex(' ')}".rstrip())
+            self._bus_error(error_frame_text(self.c, msg))
         else:
             self._on_frame(msg, now)
 
@@ -469,7 +529,7 @@ class CanMotor(TripsOnce, ActuatorBase):
                 except (can.CanError, OSError, ValueError) as err:
                     if self._stop.is_set():
                         break
-                    self._bus_error(f"receive failed: {err}")
+                    self._bus_error(f"receive failed: {err}{bus_fix(self.c, err)}")
                     self._stop.wait(poll)
                     continue
                 now = time.perf_counter_ns()
@@ -501,7 +561,7 @@ class CanMotor(TripsOnce, ActuatorBase):
                     msg = self._bus.recv(timeout=timeout)
                 except (can.CanError, OSError, ValueError) as err:
                     if not self._stop.is_set():
-                        self._bus_error(f"receive failed: {err}")
+                        self._bus_error(f"receive failed: {err}{bus_fix(self.c, err)}")
                     break
                 if msg is None:
                     drained = True

@@ -56,12 +56,14 @@ class SideFault(ActuatorError):
 
 def own_reason(role: str, reason: str) -> str:
     """This side's fault as its summary and exit line give it: "<role>: motor fault: <kind>
-    (<the actuator's reason>)", or "<role>: instability guard: ..." as the guard words it."""
+    (<the actuator's reason>)" ("bus fault" for the bus's errors), or "<role>: instability
+    guard: ..." as the guard words it."""
     kind = classify(reason)
     if kind == FAULT_INSTABILITY:
         return reason if reason.startswith(f"{role}: ") else f"{role}: {reason}"
     detail = reason[len(role) + 2:] if reason.startswith(f"{role}: ") else reason
-    return f"{role}: motor fault: {FAULT_KINDS[kind]} ({detail})"
+    what = "bus fault" if kind == FAULT_BUS_ERROR else "motor fault"     # the bus, not the motor
+    return f"{role}: {what}: {FAULT_KINDS[kind]} ({detail})"
 
 
 def peer_name(params: Any) -> str:

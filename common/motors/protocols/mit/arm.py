@@ -33,9 +33,9 @@ from common.actuator import ActuatorBase
 from common.config import CanConfig, Config
 from common.errors import ActuatorError, ConfigError
 from common.motors import busload
-from common.motors.driver import (NS, TripsOnce, Unwrapper, arrival_ns, bus_key,
+from common.motors.driver import (NS, TripsOnce, Unwrapper, arrival_ns, bus_fix, bus_key,
                                   bus_thread_priority, check_commandable, clamp_torque_nm,
-                                  open_bus, to_controller, to_message)
+                                  error_frame_text, open_bus, to_controller, to_message)
 from common.motors.frame import Frame
 from common.motors.protocols.mit import codec as mit
 from common.motors.protocols.mit.keys import mit_profile, mit_reply_id
@@ -198,7 +198,7 @@ class ArmBus:
             except (can.CanError, OSError, ValueError) as err:
                 self.send_errors += 1
                 if count:
-                    self.bus_error(f"send of {f.hex()} failed: {err}")
+                    self.bus_error(f"send of {f.hex()} failed: {err}{bus_fix(self.c, err)}")
                 else:
                     log.warning("%s: send of %s failed: %s", self.name, f.hex(), err)
 
@@ -210,8 +210,7 @@ class ArmBus:
 
     def handle(self, msg: can.Message, now_ns: int) -> None:
         if msg.is_error_frame:
-            self.bus_error(f"error frame 0x{msg.arbitration_id:X} "
-                           f"{bytes(msg.data).hex(' ')}".rstrip())
+            self.bus_error(error_frame_text(self.c, msg))
             return
         if msg.is_remote_frame or msg.is_extended_id:
             self.foreign += 1
@@ -243,7 +242,7 @@ class ArmBus:
                 try:
                     msg = self.bus.recv(timeout=timeout)
                 except (can.CanError, OSError, ValueError) as err:
-                    self.bus_error(f"receive failed: {err}")
+                    self.bus_error(f"receive failed: {err}{bus_fix(self.c, err)}")
                     break
                 if msg is None:
                     if self.arm._enabled:
@@ -269,7 +268,7 @@ class ArmBus:
                 except (can.CanError, OSError, ValueError) as err:
                     if self.arm._stop.is_set():
                         break
-                    self.bus_error(f"receive failed: {err}")
+                    self.bus_error(f"receive failed: {err}{bus_fix(self.c, err)}")
                     self.arm._stop.wait(poll)
                     continue
                 now = time.perf_counter_ns()

@@ -94,7 +94,7 @@ def _exchange(bus, motor_id: int, frame, op: int, rid: int, timeout_s: float
               ) -> RegisterReply | None:
     """Send one 0x7FF frame and wait for the drive's register reply, on any arbitration id
     (a wrong MST_ID is what a read must be able to find), or None at timeout."""
-    from common.motors.driver import to_message
+    from common.motors.driver import raise_if_bus_off, to_message
     while bus.recv(timeout=0.0) is not None:
         pass
     bus.send(to_message(frame))
@@ -102,6 +102,8 @@ def _exchange(bus, motor_id: int, frame, op: int, rid: int, timeout_s: float
     while (left := end - time.perf_counter()) > 0:
         m = bus.recv(timeout=left)
         if m is None or m.is_error_frame or m.is_remote_frame or m.is_extended_id:
+            if m is not None:
+                raise_if_bus_off(m)
             continue
         if m.arbitration_id == mit.DM_SERVICE_ID:
             continue                              # our own request, echoed (udp_multicast)
@@ -134,11 +136,12 @@ def write(bus, motor_id: int, name: str, value: float | int, timeout_s: float
 def check_config(cfg) -> tuple[dict[str, float | int | None], list[str], str]:
     """Read the drive's registers on a bus of its own and compare them with `cfg`:
     (values, one line per problem, a warning or ''). Nothing is enabled or written."""
-    from common.motors.driver import open_bus
+    from common.motors.driver import bus_faults, open_bus
     c = cfg.can
     bus = open_bus(c)
     try:
-        got = read_all(bus, c.motor_id, c.enable_timeout_s / 5)
+        with bus_faults(c, "a register read over 0x7FF"):
+            got = read_all(bus, c.motor_id, c.enable_timeout_s / 5)
     finally:
         bus.shutdown()
     have = {k: (r.value if r is not None else None) for k, r in got.items()}

@@ -17,7 +17,7 @@ import json
 import time
 
 from common.errors import ActuatorError, ConfigError
-from common.motors.driver import open_bus, to_message
+from common.motors.driver import bus_faults, open_bus, raise_if_bus_off, to_message
 from common.motors.protocols.mit import codec as mit, registers as regs
 from common.motors.protocols.mit.keys import mit_profile, mit_reply_id
 
@@ -38,6 +38,8 @@ def mit_request(bus, prof: mit.MitProfile, mid: int, reply_id: int, req, wait_s:
     while (left := end - time.perf_counter()) > 0:
         m = bus.recv(timeout=left)
         if m is None or m.is_error_frame or m.is_remote_frame:
+            if m is not None:
+                raise_if_bus_off(m)
             continue
         data = bytes(m.data)
         if mit.reply_matches(prof, mid, reply_id, m.arbitration_id, data) and \
@@ -75,7 +77,8 @@ def _position(bus, prof, mid, reply_id, wait_s) -> float:
     got = mit_request(bus, prof, mid, reply_id, harmless_request(prof, mid), wait_s)
     if got is None:
         raise ActuatorError(f"motor id 0x{mid:02X}: no reply on 0x{reply_id:X} within {wait_s} s "
-                            f"(check power, ids, can.reply_id and can.profile)")
+                            f"(check power, wiring, termination, ids, can.reply_id and "
+                            f"can.profile; `teleop can scan` lists the ids that answer)")
     return got[1].p
 
 
@@ -137,39 +140,49 @@ def regs_command(args: argparse.Namespace, cfg) -> int:
         raise ConfigError(f"teleop can regs: registers over 0x7FF are Damiao's; can.profile "
                           f"{c.profile!r} (can.registers_readable = "
                           f"{str(c.registers_readable).lower()}) has none")
-    wrote: list[dict] = []
     bus = open_bus(c)
     try:
-        table = _table(bus, c, args.wait_s)
-        if all(r["drive"] is None for r in table.values()):
-            table = {}
-        elif args.write:
-            prof = mit_profile(c)
-            for _ in range(c.disable_repeats):
-                bus.send(to_message(mit.special_frame(prof, c.motor_id, mit.DISABLE)))
-            for name in regs.WRITABLE:
-                row = table[name]
-                if row["ok"] or row["teleop"] is None:
-                    continue
-                echo = regs.write(bus, c.motor_id, name, row["teleop"], args.wait_s)
-                line = (f"writing {name} (RID {row['rid']}): {_v(name, row['drive'])} -> "
-                        f"{_v(name, row['teleop'])} (RAM)"
-                        + ("" if echo is not None else ": no echo from the drive"))
-                wrote.append({"register": name, "from": row["drive"], "to": row["teleop"],
-                              "echoed": echo is not None})
-                if not args.json:
-                    print(line, flush=True)
-            if wrote:
-                table = _table(bus, c, args.wait_s)
+        with bus_faults(c, "the register exchange over 0x7FF"):
+            table, wrote = _exchange(bus, c, args)
     finally:
         bus.shutdown()
+    return _print(args, c, table, wrote)
+
+
+def _exchange(bus, c, args: argparse.Namespace) -> tuple[dict[str, dict], list[dict]]:
+    """The registers read (and with --write, written and read back): (table, writes)."""
+    wrote: list[dict] = []
+    table = _table(bus, c, args.wait_s)
+    if all(r["drive"] is None for r in table.values()):
+        return {}, wrote
+    if not args.write:
+        return table, wrote
+    prof = mit_profile(c)
+    for _ in range(c.disable_repeats):
+        bus.send(to_message(mit.special_frame(prof, c.motor_id, mit.DISABLE)))
+    for name in regs.WRITABLE:
+        row = table[name]
+        if row["ok"] or row["teleop"] is None:
+            continue
+        echo = regs.write(bus, c.motor_id, name, row["teleop"], args.wait_s)
+        line = (f"writing {name} (RID {row['rid']}): {_v(name, row['drive'])} -> "
+                f"{_v(name, row['teleop'])} (RAM)"
+                + ("" if echo is not None else ": no echo from the drive"))
+        wrote.append({"register": name, "from": row["drive"], "to": row["teleop"],
+                      "echoed": echo is not None})
+        if not args.json:
+            print(line, flush=True)
+    return (_table(bus, c, args.wait_s) if wrote else table), wrote
+
+
+def _print(args: argparse.Namespace, c, table: dict[str, dict], wrote: list[dict]) -> int:
     ok = bool(table) and all(r["ok"] for r in table.values())
     if args.json:
         print(json.dumps({"motor_id": c.motor_id, "bus": f"{c.interface}:{c.channel}",
                           "registers": table, "wrote": wrote, "ok": ok}))
     elif not table:
-        print(f"registers of motor 0x{c.motor_id:02X}: no answer on 0x7FF (check power, ids, "
-              f"bitrate)")
+        print(f"registers of motor 0x{c.motor_id:02X}: no answer on 0x7FF (check power, wiring, "
+              f"termination, the bitrate and the ids: `teleop can scan` lists those that answer)")
     else:
         print(f"registers of motor 0x{c.motor_id:02X} on {c.interface}:{c.channel}: "
               f"{'all as teleop needs' if ok else 'MISMATCH'}"

@@ -11,7 +11,7 @@ import math
 import time
 
 from common.errors import ActuatorError
-from common.motors.driver import to_message
+from common.motors.driver import raise_if_bus_off, to_message
 from common.motors.protocols.odrive import codec as od
 
 
@@ -26,6 +26,8 @@ def scan(bus, cfg, args: argparse.Namespace) -> tuple[str, list[dict]]:
     while (left := end - time.perf_counter()) > 0:
         m = bus.recv(timeout=left)
         if m is None or m.is_error_frame or m.is_remote_frame or len(m.data) < 8:
+            if m is not None:
+                raise_if_bus_off(m)
             continue
         node, cmd = od.split_id(m.arbitration_id)
         if cmd == od.Cmd.HEARTBEAT and not m.is_extended_id:
@@ -45,6 +47,8 @@ def zero(bus, cfg, wait_s: float, write: bool) -> tuple[float, dict]:
     while (left := end - time.perf_counter()) > 0:
         m = bus.recv(timeout=left)
         if m is None or m.is_error_frame or m.is_remote_frame or len(m.data) < 8:
+            if m is not None:
+                raise_if_bus_off(m)
             continue
         n, cmd = od.split_id(m.arbitration_id)
         if n == node and cmd == od.Cmd.GET_ENCODER_ESTIMATES:
