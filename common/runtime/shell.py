@@ -188,13 +188,15 @@ def run_side(role: Role, cfg: Config, open_link: OpenLink, log_file: str | None 
         io_prio = _configure(cfg, link, log)
         log.event("peer authenticated", f"epoch {link.stats(delays=False)['peer_epoch']:#018x} "
                                         f"after {waited:.3f} s of hellos")
-        act.enable()
-        fb = act.read()
-        state = st.init(st.params, fb.position, fb.velocity)
+        # everything slow before the enable (the collector's pass takes tens of ms in a side's
+        # process): from the enable on the host watchdog is armed, and the first command must
+        # come within a period or two, not after a start-up pause it would take for a fault
         apply_gc_policy(rt.gc)
         log.sink.gate(pacer)             # the writer works between ticks, not at a deadline
         loop = SideLoop(role.name, cfg, st, act, link, log, pacer, io_prio, stop)
-        summary.update(loop.run(state))
+        act.enable()
+        fb = act.read()
+        summary.update(loop.run(st.init(st.params, fb.position, fb.velocity)))
     except TeleopError as err:
         log.event(EventKind.ERROR.value, str(err))
         summary["error"] = str(err)
