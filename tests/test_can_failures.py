@@ -87,3 +87,51 @@ def test_a_running_sides_bus_errors_are_a_bus_fault_line():
     motor = own_reason("slave", "motor 'slave' (...): drive status 0xA (over-current)")
     assert bus.startswith("slave: bus fault: CAN bus errors (")
     assert motor.startswith("slave: motor fault: drive error (")
+
+
+@pytest.mark.parametrize("proto", ["mit", "odrive"])
+def test_can_disable_from_another_handle_stops_a_running_motor_with_one_line(capsys, proto):
+    """`teleop can disable` on its own bus handle while a driver holds the bus: the drive
+    disables, and the driver's next read says it was disabled from elsewhere."""
+    import time
+
+    from common.actuator import open_actuator
+    from common.config import load_config
+    from sim.drives.host import make_sim_can_motor
+    ch = f"dis-{uuid.uuid4().hex[:8]}"
+    # no command while `teleop can disable` runs in this thread: the watchdogs out of the way
+    cfg = load_config(None, [f'actuator.kind="{proto}"', f'can.channel="{ch}"',
+                             "can.watchdog_timeout_s=10", "can.reply_timeout_s=0.05",
+                             "can.max_missed_replies=1000", "can.sim.timeout_s=10"])
+    with make_sim_can_motor(proto, cfg) as drive, open_actuator(proto, cfg, "slave") as m:
+        m.enable()
+        assert drive.is_enabled()
+        assert main(["can", "disable", "--channel", ch, "--protocol", proto]) == 0
+        assert f"disabled {'MIT' if proto == 'mit' else 'ODrive'} drive" in capsys.readouterr().out
+        fault = ""
+        for _ in range(500):                            # ticks until the driver sees it
+            fb = m.read()
+            if fb.fault:
+                fault = fb.fault
+                break
+            m.command(0.0)
+            time.sleep(0.002)
+        assert not drive.is_enabled()
+    assert "disabled from elsewhere (`teleop can disable`" in fault, fault
+
+
+def test_can_disable_all_reaches_every_drive_a_scan_finds(capsys):
+    from common.config import load_config
+    from sim.drives.host import SimBus
+    ch = f"dis-{uuid.uuid4().hex[:8]}"
+    base = load_config(None, [f'can.channel="{ch}"'])
+    import dataclasses
+    cfgs = [dataclasses.replace(base, can=dataclasses.replace(base.can, motor_id=i))
+            for i in (2, 5, 7)]
+    with SimBus("mit", cfgs) as host:
+        assert main(["can", "disable", "--channel", ch, "--all", "--last-id", "8", "--json"]) == 0
+        import json
+        got = json.loads(capsys.readouterr().out)
+    ids = sorted(d["motor_id"] for d in got["disabled"])
+    assert ids == [1, 2, 5, 7]            # the configured id 1 (none there) and each one found
+    assert all(m.received >= 1 for m in host.motors)

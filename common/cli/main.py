@@ -50,6 +50,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "can zero": ("common.motors.cli_zero", "make the joint's present position its zero"),
     "can regs": ("common.motors.cli_regs", "a Damiao drive's registers beside teleop's config "
                  "(--write to write them)"),
+    "can disable": ("common.motors.cli_disable", "send every configured drive its disable frames "
+                    "(--all: every drive a scan finds), from any shell"),
     "can simulate": ("sim.drives.cli", "simulated CAN drives on a bus, as a process of their own "
                      "(for a pair over udp_multicast)"),
     "bench can": ("sim.bench.can_cycle", "CAN cycle time command → reply with a simulated drive"),

@@ -333,7 +333,8 @@ def describe_fault(prof: MitProfile, fb: MitFeedback, enabled: bool) -> str:
             name = DM_STATUS.get(fb.status, "unknown")
             return f"drive status 0x{fb.status:X} ({name})"
         if enabled and fb.status == DM_DISABLED:
-            return "drive reports disabled (status 0x0) while enabled"
+            return ("drive reports disabled (status 0x0) while enabled: disabled from elsewhere "
+                    "(`teleop can disable`, another host) or reset")
     if fb.error:
         name = CUBEMARS_ERRORS.get(fb.error, "unknown")
         return f"drive error code {fb.error} ({name})"

@@ -109,7 +109,8 @@ class OdriveMotor(CanMotor):
                            f"{_state_name(hb.axis_state)}")
             elif enabled and self._armed and hb.axis_state != od.AxisState.CLOSED_LOOP_CONTROL:
                 self._trip(f"{self.label}: axis left closed-loop control (state "
-                           f"{_state_name(hb.axis_state)})")
+                           f"{_state_name(hb.axis_state)}): disabled from elsewhere (`teleop can "
+                           f"disable`, another host) or reset")
         elif cmd == od.Cmd.GET_TEMPERATURE and self.version == "0.6":
             fet, motor = od.decode_temperature(data)
             t = max(fet, motor)
