@@ -11,7 +11,9 @@ import pytest
 
 from common.cli.main import main
 from common.config import load_config
-from sim.can_motor import SimMitMotor, SimOdrive
+from sim.drives.host import drive_class
+
+SimMitMotor, SimOdrive = drive_class("mit"), drive_class("odrive")
 
 pytestmark = [pytest.mark.system, pytest.mark.timeout(60)]
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
@@ -36,7 +38,7 @@ def test_scan_finds_exactly_the_mit_motors_present(capsys):
 
 def test_scan_honours_the_configured_reply_id(capsys):
     ch = chan()
-    with SimMitMotor(sim_cfg(ch, "can.reply_id=0")):          # a Damiao with MST_ID 0
+    with SimMitMotor(sim_cfg(ch, "can.reply_id=0", 'can.sim.registers="config"')):  # MST_ID 0
         assert main(["can", "scan", "--channel", ch, "--last-id", "3", "--json"]) == 1
         capsys.readouterr()
         assert main(["can", "scan", "--channel", ch, "--last-id", "3", "--set", "can.reply_id=0",
@@ -51,7 +53,7 @@ def test_scan_cubemars_and_odrive(capsys):
         assert main(["can", "scan", "--channel", ch, "--profile", "ak80-6", "--json"]) == 0
     assert [f["motor_id"] for f in json.loads(capsys.readouterr().out)["found"]] == [2]
     ch = chan()
-    with SimOdrive(sim_cfg(ch, "can.node_id=7", "can.sim_heartbeat_period_s=0.02")):
+    with SimOdrive(sim_cfg(ch, "can.node_id=7", "can.sim.heartbeat_period_s=0.02")):
         assert main(["can", "scan", "--channel", ch, "--protocol", "odrive", "--listen-s", "0.1",
                      "--json"]) == 0
     assert [f["node_id"] for f in json.loads(capsys.readouterr().out)["found"]] == [7]
@@ -78,7 +80,7 @@ def test_check_passes_on_a_healthy_motor(capsys, proto):
 
 def test_check_reports_a_faulty_motor(capsys):
     ch = chan()
-    with SimMitMotor(sim_cfg(ch, 'can.sim_fault="over_temperature"')):
+    with SimMitMotor(sim_cfg(ch, 'can.sim.fault="over_temperature"')):
         assert main(["can", "check", "--channel", ch, "--json"]) == 1
     rep = json.loads(capsys.readouterr().out)
     assert not rep["ok"] and "temperature 100 °C" in rep["error"]
@@ -108,7 +110,7 @@ def test_example_configs_load_and_drive_a_simulated_motor(name):
                              "can.watchdog_timeout_s=0.2"])
     assert cfg.actuator.kind in ("mit", "odrive")
     from common.actuator import open_actuator
-    from sim.can_motor import make_sim_can_motor
+    from sim.drives.host import make_sim_can_motor
     with make_sim_can_motor(cfg.actuator.kind, cfg), open_actuator(cfg.actuator.kind, cfg,
                                                                     "master") as m:
         m.enable()

@@ -15,7 +15,9 @@ import pytest
 from common.cli.main import main
 from common.config import load_config
 from common.motors import identify as ident
-from sim.can_motor import SimMitMotor, SimOdrive
+from sim.drives.host import drive_class
+
+SimMitMotor, SimOdrive = drive_class("mit"), drive_class("odrive")
 
 pytestmark = pytest.mark.system
 
@@ -66,9 +68,9 @@ def drive(proto: str, ch: str, plant, *sets: str):
     j, b, c = plant
     # a loaded 2-core host stalls threads for tens of ms now and then: the drive's and the
     # host's watchdogs are not what these tests are about
-    cfg = load_config(None, [f'can.channel="{ch}"', f"can.sim_inertia_kg_m2={j}",
-                             f"can.sim_damping_nm_s_rad={b}", f"can.sim_coulomb_nm={c}",
-                             "can.sim_timeout_s=0.5", *sets])
+    cfg = load_config(None, [f'can.channel="{ch}"', f"can.sim.inertia_kg_m2={j}",
+                             f"can.sim.damping_nm_s_rad={b}", f"can.sim.coulomb_nm={c}",
+                             "can.sim.timeout_s=0.5", *sets])
     return (SimMitMotor if proto == "mit" else SimOdrive)(cfg)
 
 
@@ -146,7 +148,8 @@ def test_identify_prints_a_fragment_that_loads(capsys, tmp_path):
 @pytest.mark.timeout(60)
 def test_identify_does_not_start_on_a_range_mismatch(capsys):
     ch = chan()
-    with drive("mit", ch, PLANTS[2], "can.t_max_nm=1.0", "can.max_torque_nm=1.0") as d:
+    with drive("mit", ch, PLANTS[2], "can.t_max_nm=1.0", "can.max_torque_nm=1.0",
+               'can.sim.registers="config"') as d:
         assert identify(ch, "mit") == 1
         out = capsys.readouterr().out
         assert out.startswith("identify: not started: drive register TMAX (RID 23) is 1")
@@ -163,7 +166,7 @@ def test_identify_refuses_torque_beyond_the_config(capsys):
 @pytest.mark.parametrize("proto", ["mit", "odrive"])
 def test_a_drive_fault_stops_it_and_the_motor_is_off(capsys, proto):
     ch = chan()
-    with drive(proto, ch, PLANTS[2], 'can.sim_fault="error"', "can.sim_fault_after_s=1.0") as d:
+    with drive(proto, ch, PLANTS[2], 'can.sim.fault="error"', "can.sim.fault_after_s=1.0") as d:
         assert identify(ch, proto) == 1
         out = capsys.readouterr().out
         assert out.startswith("identify stopped, motor disabled:") and len(out.splitlines()) == 1

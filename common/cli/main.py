@@ -52,6 +52,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "can zero": ("common.motors.cli_zero", "make the joint's present position its zero"),
     "can regs": ("common.motors.cli_regs", "a Damiao drive's registers beside teleop's config "
                  "(--write to write them)"),
+    "can disable": ("common.motors.cli_disable", "send every configured drive its disable frames "
+                    "(--all: every drive a scan finds), from any shell"),
+    "can simulate": ("sim.drives.cli", "simulated CAN drives on a bus, as a process of their own "
+                     "(for a pair over udp_multicast)"),
     "bench can": ("sim.bench.can_cycle", "CAN cycle time command → reply with a simulated drive"),
     "bench can-arm": ("sim.bench.can_arm", "an arm's CAN cycle: N simulated drives on one bus, "
                       "paced, the share of ticks with every reply in"),
@@ -116,7 +120,8 @@ def main(argv: list[str] | None = None) -> int:
         return int(args._run(args) or 0)
     except ActuatorError as err:
         worded = getattr(err, "worded", False)      # a side's fault says "motor fault" itself
-        print(f"teleop: {'' if worded else 'motor fault: '}{err}", file=sys.stderr)
+        what = getattr(err, "what", "motor fault")  # or "bus fault" (`BusError`)
+        print(f"teleop: {'' if worded else what + ': '}{err}", file=sys.stderr)
         return EXIT_MOTOR_FAULT
     except TeleopError as err:
         print(f"teleop: error: {err}", file=sys.stderr)

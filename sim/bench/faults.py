@@ -33,12 +33,13 @@ from typing import Any, Callable
 
 import can
 
+from common.actuator import open_actuator
 from common.config import load_config
 from common.errors import ActuatorError
+from common.motors import protocols
+from common.motors.driver import to_message
 
 ROOT = Path(__file__).resolve().parents[2]
-FILES = {"mit": ROOT / "deploy" / "master-can-dm4310.toml",
-         "odrive": ROOT / "deploy" / "master-can-odrive.toml"}
 FAULTS = ("replies stop", "bus errors", "disabled from elsewhere", "host loop stalls",
           "host killed")
 WARMUP_S = 0.2
@@ -47,7 +48,8 @@ U = 0.5                       # force units: a small torque, held
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--protocols", default="mit,odrive", help="mit (DM-J4310) and/or odrive")
+    p.add_argument("--protocols", default=",".join(protocols.names()),
+                   help="comma-separated, each with its shipped master motor file (deploy/)")
     p.add_argument("--runs", type=int, default=5, help="runs per fault")
     p.add_argument("--period-s", type=float, default=0.001, help="the loop's period (1 kHz)")
     p.add_argument("--json", action="store_true")
@@ -56,11 +58,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def _config(protocol: str, period_s: float, fault: str = "") -> Any:
     sets = ['can.interface="virtual"', f'can.channel="faults-{uuid.uuid4().hex[:10]}"',
             f"runtime.period_s={period_s}"]
-    if protocol == "odrive":          # the simulated ODrive's own watchdog, as odrivetool sets it
-        sets.append("can.sim_timeout_s=0.05")
+    # the simulated drive's own watchdog, as odrivetool sets an ODrive's (a Damiao's TIMEOUT is
+    # written at enable from can.drive_timeout_ms)
+    sets.append("can.sim.timeout_s=0.05")
     if fault == "host killed":        # nothing of the host acts: only the drive's watchdog
         sets.append("can.watchdog_timeout_s=10")
-    return load_config(FILES[protocol], sets)
+    return load_config(ROOT / protocols.get(protocol).motor_file, sets)
 
 
 def _tick_until(motor: Any, period_s: float, done: Callable[[], bool] | None = None
@@ -86,25 +89,17 @@ def _tick_until(motor: Any, period_s: float, done: Callable[[], bool] | None = N
 
 def _foreign_disable(protocol: str, cfg: Any) -> None:
     """What `teleop can scan` or another process's disable sends, from a bus handle of its own."""
-    from common.motors import mit, odrive as od
-    from common.motors.driver import mit_profile
     c = cfg.can
-    if protocol == "mit":
-        f = can.Message(arbitration_id=mit_profile(c).cmd_id(c.motor_id), data=mit.DISABLE,
-                        is_extended_id=False)
-    else:
-        idle = od.set_axis_state(c.node_id, od.AxisState.IDLE)
-        f = can.Message(arbitration_id=idle.arbitration_id, data=idle.data, is_extended_id=False)
     with can.Bus(interface="virtual", channel=c.channel) as other:
-        other.send(f)
+        for f in protocols.get(protocol).disable_frames(c):
+            other.send(to_message(f))
 
 
 def one_run(protocol: str, fault: str, period_s: float) -> dict[str, Any]:
-    from common.motors.driver import MitMotor, OdriveMotor
-    from sim.can_motor import make_sim_can_motor
+    from sim.drives.host import make_sim_can_motor
     cfg = _config(protocol, period_s, fault)
     sim = make_sim_can_motor(protocol, cfg).start()
-    motor = (MitMotor if protocol == "mit" else OdriveMotor)(cfg, "bench")
+    motor = open_actuator(protocol, cfg, "bench")
     try:
         motor.enable()
         _tick_until(motor, period_s, done=_after(WARMUP_S))
@@ -145,15 +140,16 @@ def summarise(runs: list[dict[str, Any]], key: str) -> dict[str, float]:
     return {"n": len(xs), "min_ms": xs[0], "median_ms": statistics.median(xs), "max_ms": xs[-1]}
 
 
-def bench(protocols: list[str], runs: int, period_s: float) -> dict[str, Any]:
+def bench(names: list[str], runs: int, period_s: float) -> dict[str, Any]:
     out: dict[str, Any] = {"period_s": period_s, "runs": runs, "protocols": {}}
-    for proto in protocols:
+    for proto in names:
         cfg = _config(proto, period_s)
         c = cfg.can
-        res: dict[str, Any] = {"file": str(FILES[proto].relative_to(ROOT)), "limits": {
+        spec = protocols.get(proto)
+        res: dict[str, Any] = {"file": spec.motor_file, "limits": {
             "max_missed_replies": c.max_missed_replies, "reply_timeout_s": c.reply_timeout_s,
             "max_bus_errors": c.max_bus_errors, "watchdog_timeout_s": c.watchdog_timeout_s,
-            "drive_timeout_ms": c.drive_timeout_ms if proto == "mit" else c.sim_timeout_s * 1e3}}
+            "drive_timeout_ms": spec.drive_watchdog_s(c) * 1e3}}
         for fault in FAULTS:
             got = [one_run(proto, fault, period_s) for _ in range(runs)]
             who = "drive" if fault == "host killed" else "host"
@@ -170,14 +166,14 @@ def _fmt(s: dict[str, float]) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from common.errors import ConfigError
-    protocols = [p.strip() for p in args.protocols.split(",") if p.strip()]
-    bad = [p for p in protocols if p not in FILES]
-    if bad or not protocols or args.runs < 1 or not args.period_s > 0:
-        raise ConfigError(f"--protocols {args.protocols!r}: each one of {', '.join(FILES)}; "
-                          f"--runs >= 1, --period-s > 0")
+    names = [p.strip() for p in args.protocols.split(",") if p.strip()]
+    bad = [p for p in names if p not in protocols.PROTOCOLS]
+    if bad or not names or args.runs < 1 or not args.period_s > 0:
+        raise ConfigError(f"--protocols {args.protocols!r}: each one of "
+                          f"{', '.join(protocols.names())}; --runs >= 1, --period-s > 0")
     import logging
     logging.getLogger("teleop.can").setLevel(logging.CRITICAL)    # each safe stop is a figure here
-    res = bench(protocols, args.runs, args.period_s)
+    res = bench(names, args.runs, args.period_s)
     if args.json:
         print(json.dumps(res, indent=2))
         return 0

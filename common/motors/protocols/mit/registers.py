@@ -15,7 +15,7 @@ import time
 from typing import NamedTuple
 
 from common.config import CanConfig
-from common.motors import mit
+from common.motors.protocols.mit import codec as mit
 
 # name -> (RID, unit, what it is)
 DM_REGISTERS: dict[str, tuple[int, str, str]] = {
@@ -40,7 +40,7 @@ class RegisterReply(NamedTuple):
 
 def wanted(c: CanConfig) -> dict[str, float | int | None]:
     """What teleop's config needs in each register (None: teleop does not care)."""
-    from common.motors.driver import mit_profile, mit_reply_id
+    from common.motors.protocols.mit.keys import mit_profile, mit_reply_id
     prof = mit_profile(c)
     lim = prof.limits
     return {"MST_ID": mit_reply_id(c, prof), "ESC_ID": c.motor_id,
@@ -94,7 +94,7 @@ def _exchange(bus, motor_id: int, frame, op: int, rid: int, timeout_s: float
               ) -> RegisterReply | None:
     """Send one 0x7FF frame and wait for the drive's register reply, on any arbitration id
     (a wrong MST_ID is what a read must be able to find), or None at timeout."""
-    from common.motors.driver import to_message
+    from common.motors.driver import raise_if_bus_off, to_message
     while bus.recv(timeout=0.0) is not None:
         pass
     bus.send(to_message(frame))
@@ -102,6 +102,8 @@ def _exchange(bus, motor_id: int, frame, op: int, rid: int, timeout_s: float
     while (left := end - time.perf_counter()) > 0:
         m = bus.recv(timeout=left)
         if m is None or m.is_error_frame or m.is_remote_frame or m.is_extended_id:
+            if m is not None:
+                raise_if_bus_off(m)
             continue
         if m.arbitration_id == mit.DM_SERVICE_ID:
             continue                              # our own request, echoed (udp_multicast)
@@ -134,18 +136,19 @@ def write(bus, motor_id: int, name: str, value: float | int, timeout_s: float
 def check_config(cfg) -> tuple[dict[str, float | int | None], list[str], str]:
     """Read the drive's registers on a bus of its own and compare them with `cfg`:
     (values, one line per problem, a warning or ''). Nothing is enabled or written."""
-    from common.motors.driver import open_bus
+    from common.motors.driver import bus_faults, open_bus
     c = cfg.can
     bus = open_bus(c)
     try:
-        got = read_all(bus, c.motor_id, c.enable_timeout_s / 5)
+        with bus_faults(c, "a register read over 0x7FF"):
+            got = read_all(bus, c.motor_id, c.enable_timeout_s / 5)
     finally:
         bus.shutdown()
     have = {k: (r.value if r is not None else None) for k, r in got.items()}
     if all(v is None for v in have.values()):
         return have, [f"no answer to a register read on 0x7FF from motor 0x{c.motor_id:02X} "
-                      f"(check power, ids and bitrate; --skip-registers if the firmware has no "
-                      f"register service)"], ""
+                      f"(check power, ids and bitrate; a firmware without a register service: "
+                      f"can.registers_readable = false)"], ""
     warning = ""
     if have.get("TIMEOUT") == 0 and c.drive_timeout_ms <= 0:
         warning = ("the drive's own watchdog (TIMEOUT) is off and can.drive_timeout_ms is 0: a "
