@@ -19,7 +19,7 @@ from mcap.reader import make_reader
 from conftest import teleop_cmd
 from foxglove_client import read_live
 from runtime_support import free_port
-from sim.can_pair import kill_group
+from sim.drives.pair import kill_group
 
 pytestmark = [pytest.mark.system, pytest.mark.timeout(180)]
 
