@@ -3,13 +3,20 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
+CORE := common/core
+CARGO ?= cargo
 
-.PHONY: demo test realtime bench clean
+.PHONY: demo test realtime bench clean cargo
 
-$(STAMP): pyproject.toml
+# the control core is a Rust crate built by the install (maturin, release profile); it is
+# rebuilt when its sources change
+$(STAMP): pyproject.toml $(CORE)/Cargo.toml $(wildcard $(CORE)/src/*.rs) | cargo
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	@$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[test]'
 	@touch $(STAMP)
+
+cargo:
+	@command -v $(CARGO) >/dev/null || { echo "cargo not found: the control core (common/core) is Rust; install it with rustup (https://rustup.rs), then make again" >&2; exit 2; }
 
 demo: $(STAMP)
 	$(BIN)/teleop demo
@@ -17,6 +24,7 @@ demo: $(STAMP)
 # the suite, two test files at a time: the pure modules and the system ones (real processes,
 # buses, links and files, judged on what a loaded host cannot change; tests/conftest.py)
 test: $(STAMP)
+	$(CARGO) test --quiet --manifest-path $(CORE)/Cargo.toml
 	$(BIN)/python -m pytest -q -p no:cacheprovider -m "not realtime" -n 2 --dist loadfile
 
 # the comparisons judged against the clock, one at a time, alone on the machine's cores: each
@@ -30,4 +38,4 @@ bench: $(STAMP)
 	$(BIN)/teleop bench link
 
 clean:
-	rm -rf $(VENV) out build *.egg-info
+	rm -rf $(VENV) out build *.egg-info $(CORE)/target common/_core.*.so

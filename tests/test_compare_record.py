@@ -27,7 +27,11 @@ def test_compare_json_is_its_recording():
     out = subprocess.run([*teleop_cmd(), "compare", "--json"], capture_output=True, text=True,
                          timeout=120)
     assert out.returncode == 0, out.stderr
-    got, want = json.loads(out.stdout), json.loads(RECORDED.read_text())
+    assert_is_recording(json.loads(out.stdout), json.loads(RECORDED.read_text()))
+
+
+def assert_is_recording(got: dict, want: dict) -> None:
+    """Every estimator's metrics within REL of the recording; the rest equal."""
     assert got.keys() == want.keys()
     for est, metrics in want.items():
         assert got[est].keys() == metrics.keys(), est

@@ -1,0 +1,7 @@
+//! teleop's control core: the equations, as plain Rust over N joints (structure of arrays),
+//! and one binding module that converts at the Python edge (`bindings`, feature `python`).
+
+pub mod estimators;
+
+#[cfg(feature = "python")]
+mod bindings;
