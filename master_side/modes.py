@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from common.control.delay_modes import History, WaveState, _one_value, _ops, _ring_put, history_lookup
+from common.control.delay_modes import History, WaveState, history_lookup, one_value, ring_put
+from common.control.ops import ops
 
 
 def wave_master_port(b: Any, x2: Any, v_in: Any) -> tuple[Any, Any]:
@@ -37,7 +38,7 @@ def wave_end(p: Any, s: WaveState, local: Any, remote: Any, gain: Any, dt: float
 def matched_reference(p: Any, hist: History, n: Any, local: Any, remote: Any) -> tuple:
     """The master's OWN state of the sample the slave was answering (its echo + 1), so the PD
     reacts to tracking error only, not to the transport lag 2·v·d."""
-    hist = History(_ring_put(hist.x1, n, local.x1), _ring_put(hist.x2, n, local.x2))
+    hist = History(ring_put(hist.x1, n, local.x1), ring_put(hist.x2, n, local.x2))
     x1_ref, x2_ref = history_lookup(hist, n, remote.a1 + 1.0, local.x1, local.x2)
     return hist, x1_ref, x2_ref, p.matched_master_cutoff_factor
 
@@ -47,9 +48,9 @@ def matched_force(p: Any, f: Any, rtt: Any, local: Any) -> Any:
     moves, and the master only hears of it one round trip later; the low-frequency part of that
     prediction, −K̂ · RTT · v_m, is a local damper (no delay in its loop), capped for the
     discrete-time loop. Zero at zero delay (the measured round trip is then not used)."""
-    _, clip, select = _ops(local.x2)
+    _, clip, select = ops(local.x2)
     if type(rtt) is not float:
-        r = _one_value(rtt)          # an arm's joints share their round trip: one number
+        r = one_value(rtt)          # an arm's joints share their round trip: one number
         if r is not None:
             if not r > 1.5:
                 return 1.0 * f       # a copy, as select gives

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from common.packet import Packet
 from common.control.coupling import MODES, coupling_params, make_mode
 from common.config import DELAY_MODES, load_config
-from common.control.delay_modes import (History, _ring_put, history_init, history_lookup,
+from common.control.delay_modes import (History, ring_put, history_init, history_lookup,
                                         measured_one_way_samples, smoothed_delay,
                                         tdpa_passivity_controller)
 from master_side.modes import wave_master_port
@@ -158,9 +158,9 @@ def test_history_gives_the_own_state_of_the_echoed_sample_on_floats_and_arrays()
     hf = history_init(size, 0.0)
     ha = history_init(size, np.zeros(2))
     for n in range(20):
-        hf = History(_ring_put(hf.x1, float(n), 10.0 * n), _ring_put(hf.x2, float(n), -1.0 * n))
-        ha = History(_ring_put(ha.x1, np.full(2, float(n)), np.full(2, 10.0 * n)),
-                     _ring_put(ha.x2, np.full(2, float(n)), np.full(2, -1.0 * n)))
+        hf = History(ring_put(hf.x1, float(n), 10.0 * n), ring_put(hf.x2, float(n), -1.0 * n))
+        ha = History(ring_put(ha.x1, np.full(2, float(n)), np.full(2, 10.0 * n)),
+                     ring_put(ha.x2, np.full(2, float(n)), np.full(2, -1.0 * n)))
     n = 19.0
     # sample 15 is kept; one older than the ring gives the oldest kept (12); the current sample,
     # no echo yet, or a future one give the current values (bit-identical to (16) at zero delay)

@@ -10,7 +10,7 @@ import threading
 import pytest
 
 from common.config import load_config
-from common.control.delay_modes import CHUNK, Chunks, RowChunks, _ring_get, _ring_put, history_init
+from common.control.delay_modes import CHUNK, Chunks, RowChunks, ring_get, ring_put, history_init
 from common.log.mcaplog import McapSink, read_log
 from common.runtime.cpu import by_name, name_this_thread, process_cpu_s, thread_cpu_s
 from common.runtime.pacer import WAKE_MIN_NS, Pacer
@@ -27,11 +27,11 @@ def test_chunked_ring_reads_back_what_a_flat_ring_holds(size):
     for _ in range(400):
         n = float(rng.randrange(0, 5000))
         x = rng.uniform(-1e3, 1e3)
-        chunked = _ring_put(chunked, n, x)
-        flat = _ring_put(flat, n, x)
+        chunked = ring_put(chunked, n, x)
+        flat = ring_put(flat, n, x)
         k = float(rng.randrange(0, 5000))
-        assert _ring_get(chunked, k) == _ring_get(flat, k)
-    assert [_ring_get(chunked, float(i)) for i in range(size)] == list(flat)
+        assert ring_get(chunked, k) == ring_get(flat, k)
+    assert [ring_get(chunked, float(i)) for i in range(size)] == list(flat)
 
 
 @pytest.mark.parametrize("size", [1, CHUNK, CHUNK + 1, 501])
@@ -48,25 +48,25 @@ def test_an_arms_ring_of_row_chunks_reads_back_what_one_array_holds(size):
         n = np.full(cols, float(t)) if t % 3 else rng.integers(0, 5000, cols).astype(float)
         x = rng.uniform(-1e3, 1e3, cols) if t % 5 else float(t)
         before = rows
-        kept = [_ring_get(before, np.full(cols, float(i))).copy() for i in range(size)]
-        rows = _ring_put(rows, n, x)
+        kept = [ring_get(before, np.full(cols, float(i))).copy() for i in range(size)]
+        rows = ring_put(rows, n, x)
         flat = flat.copy()
         flat[(n.astype(np.int64) % size) + 0 * idx, idx] = x
         # the old ring is as it was
-        assert all(np.array_equal(_ring_get(before, np.full(cols, float(i))), kept[i])
+        assert all(np.array_equal(ring_get(before, np.full(cols, float(i))), kept[i])
                    for i in range(size))
         for k in (np.full(cols, float(rng.integers(0, 5000))), rng.integers(0, 5000, cols) * 1.0,
                   float(rng.integers(0, 5000))):
             want = flat[(np.asarray(k, dtype=np.int64) % size) + 0 * idx, idx]
-            np.testing.assert_array_equal(_ring_get(rows, k), want)
+            np.testing.assert_array_equal(ring_get(rows, k), want)
     np.testing.assert_array_equal(
-        np.array([_ring_get(rows, np.full(cols, float(i))) for i in range(size)]), flat)
+        np.array([ring_get(rows, np.full(cols, float(i))) for i in range(size)]), flat)
 
 
 def test_a_ring_write_leaves_the_old_ring_as_it_was():
     r0 = history_init(100, 0.0).x1
-    r1 = _ring_put(r0, 37.0, 5.0)
-    assert _ring_get(r0, 37.0) == 0.0 and _ring_get(r1, 37.0) == 5.0
+    r1 = ring_put(r0, 37.0, 5.0)
+    assert ring_get(r0, 37.0) == 0.0 and ring_get(r1, 37.0) == 5.0
 
 
 def test_adaptive_spin_stays_between_its_floor_and_the_cap():
@@ -347,17 +347,17 @@ def test_an_arms_history_lookup_gives_what_the_per_joint_path_gives(monkeypatch)
     cols, size = 8, 40
     h = dm.history_init(size, np.zeros(cols))
     rng = np.random.default_rng(3)
-    one_value = dm._one_value
+    one_value = dm.one_value
     for n in range(120):
-        h = dm.History(_ring_put(h.x1, np.full(cols, float(n)), rng.normal(size=cols)),
-                       _ring_put(h.x2, np.full(cols, float(n)), rng.normal(size=cols)))
+        h = dm.History(ring_put(h.x1, np.full(cols, float(n)), rng.normal(size=cols)),
+                       ring_put(h.x2, np.full(cols, float(n)), rng.normal(size=cols)))
         now1, now2 = rng.normal(size=cols), rng.normal(size=cols)
         for k in (n - 3, n, n + 2, -1.0, n - size - 5, n - size + 1, 0.0):
             kk, nn = np.full(cols, float(k)), np.full(cols, float(n))
             fast = dm.history_lookup(h, nn, kk, now1, now2)
-            monkeypatch.setattr(dm, "_one_value", lambda v: None)
+            monkeypatch.setattr(dm, "one_value", lambda v: None)
             slow = dm.history_lookup(h, nn, kk, now1, now2)
-            monkeypatch.setattr(dm, "_one_value", one_value)
+            monkeypatch.setattr(dm, "one_value", one_value)
             np.testing.assert_array_equal(fast[0], slow[0])
             np.testing.assert_array_equal(fast[1], slow[1])
 
@@ -394,10 +394,10 @@ def test_an_arms_delay_bookkeeping_once_gives_what_each_joint_gives(mode):
                             np.full(cols, echo), row())
             fast, uf, _ = spec.command(cp, role, fast, local, remote, 1.0, 0.001)
             try:
-                dm._arm_delay = mm._one_value = lambda *a: None
+                dm._arm_delay = mm.one_value = lambda *a: None
                 slow, us, _ = spec.command(cp, role, slow, local, remote, 1.0, 0.001)
             finally:
-                dm._arm_delay, mm._one_value = real, dm._one_value
+                dm._arm_delay, mm.one_value = real, dm.one_value
             np.testing.assert_array_equal(uf, us)
             for a, b in zip(_leaves(fast), _leaves(slow)):
                 np.testing.assert_array_equal(a, b)

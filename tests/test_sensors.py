@@ -17,10 +17,10 @@ from common.motors.mit import PROFILES, f2u, u2f
 from common.packet import Packet
 from sim.experiment import StackedPlant, run_batch
 from sim.models import (DEG_PER_RAD, integrate, measure, measure_init, measure_params,
-
-pytestmark = pytest.mark.system
                         mit_field, operator_force, operator_params, plant_params, wall_force,
                         wall_params)
+
+pytestmark = pytest.mark.system
 
 
 # -- presets ------------------------------------------------------------------------------------

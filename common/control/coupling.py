@@ -125,10 +125,7 @@ def resolve_mode(cfg: Config, networked: bool) -> str:
 
 
 def make_mode(name: str) -> ModeSpec:
-    """The delay mode called `name`; an unknown or unbuilt one lists the valid ones."""
+    """The delay mode called `name`; an unknown one lists the valid ones."""
     if name not in MODES:
-        if name in DELAY_MODES:
-            raise ConfigError(f"bilateral.delay_mode {name!r} is not implemented yet; "
-                              f"available: {', '.join(MODES)}")
         raise ConfigError(f"bilateral.delay_mode {name!r} is not one of {', '.join(MODES)}")
     return MODES[name]

@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 from typing import Any, NamedTuple
 
-from common.control.estimators import _ops
+from common.control.ops import ops
 
 
 def _like(x: Any) -> Any:
@@ -63,7 +63,7 @@ def tdpa_passivity_controller(f_recv: Any, v: Any, e_in_recv: Any, e_out: Any, d
     before this sample's output (E_out and D up to n − 1 against the received E_in up to the
     remote's n − 1), and dissipated from this sample's output, never more than the output itself.
     """
-    _, clip, select = _ops(v)
+    _, clip, select = ops(v)
     p_out = f_recv * v                           # power the received force puts into this device
     out = select(p_out > 0.0, p_out * dt, 0.0)
     deficit = e_out - diss - e_in_recv
@@ -75,7 +75,7 @@ def tdpa_passivity_controller(f_recv: Any, v: Any, e_in_recv: Any, e_out: Any, d
 
 def tdpa_command(p: Any, role: Any, s: TdpaState, local: Any, remote: Any, gain: Any,
                  dt: float) -> tuple[TdpaState, Any, tuple]:
-    select = _ops(local.x2)[2]
+    select = ops(local.x2)[2]
     f, e_out, diss, _ = tdpa_passivity_controller(remote.u_f, local.x2, remote.a0, s.e_out,
                                                   s.diss, dt)
     p_in = local.u_f * remote.x2                 # power this side's force puts into its channel
@@ -131,7 +131,7 @@ def smoothed_delay(p: Any, dh: Any, d: Any, echoed: Any, dt: float) -> Any:
     after the other's tick) and by several in a stall; a schedule that followed each would switch
     the force filter and the contact damping every tick. A constant delay gives the same value
     as unsmoothed; co-located (d ≡ 0) it stays 0, so zero delay is still exactly (16)."""
-    select = _ops(d if type(d) is not float else dh)[2]
+    select = ops(d if type(d) is not float else dh)[2]
     k = 1.0 - _exp(-dt / _maxeps(p.delay_smoothing_s))     # 1 for a time constant of 0
     started = dh >= 0.0
     new = select(started, dh + k * (d - dh), d)
@@ -170,7 +170,7 @@ def predict_command(p: Any, role: Any, s: PredictState, local: Any, remote: Any,
         arm = _arm_delay(p, s, remote)
         if arm is not None:
             return _predict_arm(p, role, s, local, remote, gain, dt, arm)
-    _, clip, select = _ops(local.x2)
+    _, clip, select = ops(local.x2)
     echoed = remote.a1 >= 0.0
     dh = smoothed_delay(p, s.dh, measured_one_way_samples(s.n, remote.a1), echoed, dt)
     d = select(echoed, dh, p.assumed_delay_ms * 1e-3 / dt)   # nothing echoed yet: assumed
@@ -197,7 +197,7 @@ def _arm_delay(p: Any, s: PredictState, remote: Any) -> tuple[float, float, floa
     not a joint's); else None, and the per-joint path runs."""
     if s.n.ndim != 1 or not all(type(getattr(p, f)) is float for f in _PREDICT_SCALARS):
         return None
-    n, e, dh = _one_value(s.n), _one_value(remote.a1), _one_value(s.dh)
+    n, e, dh = one_value(s.n), one_value(remote.a1), one_value(s.dh)
     if n is None or e is None or dh is None:
         return None
     return n, e, dh
@@ -252,7 +252,7 @@ def filtered_tdpa_command(p: Any, role: Any, s: FilteredTdpaState, local: Any, r
                           gain: Any, dt: float) -> tuple[FilteredTdpaState, Any, tuple]:
     """The received force is filtered (predict), then passed through TDPA's controller; the
     filter is part of the channel, so the energy that enters it is the unfiltered one."""
-    select = _ops(local.x2)[2]
+    select = ops(local.x2)[2]
     pr, _, _ = predict_command(p, role, s.pr, local, remote, gain, dt)
     f, e_out, diss, _ = tdpa_passivity_controller(pr.f, local.x2, remote.a2, s.td.e_out,
                                                   s.td.diss, dt)
@@ -309,7 +309,7 @@ def history_init(size: int, like: Any) -> History:
     return History(z, z.copy())
 
 
-def _ring_put(ring: Any, n: Any, x: Any) -> Any:
+def ring_put(ring: Any, n: Any, x: Any) -> Any:
     if type(ring) is Chunks:
         c, o = divmod(int(n) % ring.size, CHUNK)
         chunks = ring.chunks
@@ -343,7 +343,7 @@ def _ring_put(ring: Any, n: Any, x: Any) -> Any:
     return out
 
 
-def _one_value(n: Any) -> float | None:
+def one_value(n: Any) -> float | None:
     """A sample counter that is one finite number for every column (an arm's joints count
     together) as that number, else None."""
     if getattr(n, "ndim", 0) == 0:
@@ -361,11 +361,11 @@ def _one_value(n: Any) -> float | None:
 def _one_index(n: Any, size: int) -> int | None:
     """The ring index of a sample counter that is one finite number for every column, else
     None."""
-    v = _one_value(n)
+    v = one_value(n)
     return None if v is None else int(v) % size
 
 
-def _ring_get(ring: Any, k: Any) -> Any:
+def ring_get(ring: Any, k: Any) -> Any:
     if type(ring) is Chunks:
         c, o = divmod(int(k) % ring.size, CHUNK)
         return ring.chunks[c][o]
@@ -388,19 +388,19 @@ def history_lookup(h: History, n: Any, k: Any, x1_now: Any, x2_now: Any) -> tupl
     if type(h.x1) is RowChunks:
         # an arm: its joints count together, so one row answers (the general path below gives
         # the same values through a clip and two selects per joint)
-        kv, nv = _one_value(k), _one_value(n)
+        kv, nv = one_value(k), one_value(n)
         if kv is not None and nv is not None:
             if kv >= nv or kv < 0.0:
                 return x1_now, x2_now
             size = h.x1.size
             i = int(min(max(kv, nv - (size - 1)), nv)) % size
             return h.x1.chunks[i // CHUNK][i % CHUNK], h.x2.chunks[i // CHUNK][i % CHUNK]
-    _, clip, select = _ops(x1_now)
+    _, clip, select = ops(x1_now)
     size = h.x1.size if type(h.x1) in (Chunks, RowChunks) else (
         len(h.x1) if type(h.x1) is tuple else h.x1.shape[0])
     kk = clip(k, n - (size - 1), n)
-    x1 = _ring_get(h.x1, kk)
-    x2 = _ring_get(h.x2, kk)
+    x1 = ring_get(h.x1, kk)
+    x2 = ring_get(h.x2, kk)
     now = (k >= n) | (k < 0.0) if type(k) is not float else (k >= n or k < 0.0)
     return select(now, x1_now, x1), select(now, x2_now, x2)
 
@@ -427,7 +427,7 @@ def matched_command(p: Any, role: Any, s: MatchedState, local: Any, remote: Any,
     the slave was answering, the slave's of now) and what it adds to the received force
     (`Role.matched_force`: the master's contact damping). Neither side fades the remote
     velocity. At zero delay the law is exactly (16)."""
-    select = _ops(local.x2)[2]
+    select = ops(local.x2)[2]
     ft = s.ft
     hist, x1_ref, x2_ref, factor = role.matched_reference(p, s.hist, ft.pr.n, local, remote)
     pr, _, _ = predict_command(_with_cutoff(p, factor), role, ft.pr, local, remote, gain, dt)

@@ -29,7 +29,7 @@ from typing import Any, Callable, NamedTuple
 import numpy as np
 
 from common.config import STATE_ESTIMATES, Config
-from common.control.estimators import _ops
+from common.control.ops import ops
 from common.errors import ConfigError
 
 
@@ -118,7 +118,7 @@ def levant_init(p: StateEstimateParams, y1: Any, y2: Any) -> LevantState:
 
 def levant_step(p: StateEstimateParams, s: LevantState, y1: Any, y2: Any, u_prev: Any, dt: float
                 ) -> tuple[LevantState, Any, Any]:
-    sign = _ops(y1)[0]
+    sign = ops(y1)[0]
     e = s.z0 - y1
     se = sign(e)
     z0 = s.z0 + dt * (s.z1 - LEVANT_L1 * (p.accel_bound * abs(e)) ** 0.5 * se)
