@@ -22,7 +22,7 @@ import estimator_oracle as oracle
 from common.config import ESTIMATOR_KINDS, load_config, with_overrides
 from common.control import estimators as est
 from common.control.estimators import EstimatorSpec, estimator_params, make_estimator
-from sim.models import PlantParams, integrate
+from sim.batch.models import PlantParams, integrate
 
 pytestmark = pytest.mark.pure
 
@@ -140,7 +140,7 @@ def test_a_whole_batch_run_is_the_python_one(monkeypatch):
     """The simulator's batch (numpy arrays over runs, both sides stacked) with the compiled
     estimators and with the oracle's: the four estimators in one batch (each on its runs'
     indices), on the realistic sensor preset (its dead zone and boundary layers switch)."""
-    from sim import experiment
+    from sim.batch import experiment
 
     cfgs = [with_overrides(load_config(), [f"estimator.kind={k}", "measurement.mode=realistic",
                                            "sim.duration_s=7"])

@@ -26,21 +26,28 @@ The supervisor, also pure, decides how much the side couples:
   local damping; slave, hold the position it had with damping. Fresh data leads back to RAMP.
 
 A transition is reported in ``SideOutput.event`` (an `Event`), for the shell to log.
+
+Where the compiled core covers a side's configuration (`compiled_side`: the plain law, the
+measured state, no modelled load; any estimator, any number of joints) `side_params` hands the
+step to it (`SideParams.core`), and `side_init`, `side_step` and `peer_restarted` run the
+crate's (`common/core/src/side.rs`), whose state is an immutable `common._core.SideState`.
+This is the one place that chooses; every other configuration runs the Python below.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import IntEnum
 from typing import Any, NamedTuple
 
-from common.config import Config, joint_configs
+from common import _core
+from common.config import ESTIMATOR_KINDS, Config, joint_configs
 from common.control.coupling import (CouplingParams, ModeSpec, coupling_params, make_mode, resolve_mode,
                                      stack_coupling_params)
 from common.control.load import LoadParams, load_params, modelled_load
 from common.control.stack import stack
-from common.control.estimators import (EstimatorOutput, EstimatorParams, EstimatorSpec, estimator_params,
-                                       make_estimator)
+from common.control.estimators import (ESTIMATORS, EstimatorOutput, EstimatorParams, EstimatorSpec,
+                                       compiled, estimator_params, make_estimator)
 from common.control.law import saturate
 from common.control.role import Role
 from common.control.state_estimate import (StateEstimateParams, StateEstimateSpec,
@@ -92,6 +99,7 @@ class SideParams:
     load: LoadParams | None = None           # the arm's modelled load (load.py); None: none
     load_inertial: str = "none"              # "interval": the load holds the arm's dynamics too
     joints: int = 1
+    core: Any = None                         # the crate's step for these parameters, or None
 
 
 def side_params(cfg: Config, role: Role, dt: float | None = None) -> SideParams:
@@ -112,13 +120,27 @@ def side_params(cfg: Config, role: Role, dt: float | None = None) -> SideParams:
         sp = stack([state_estimate_params(j, dt) for j in jcs])
         u_max = law.u_max
     arm = _arm_load(cfg)
-    return SideParams(
+    p = SideParams(
         role=role, est=make_estimator(cfg.estimator.kind), ep=ep,
         mode=make_mode(resolve_mode(cfg, networked=True)), cp=cp,
         u_max=arm.pop("u_max", u_max), dt=dt, timeout_s=link_timeout_s(cfg, role),
         ramp_s=r.ramp_s, safe_damping=r.safe_damping, hold_stiffness=r.hold_stiffness,
         se=make_state_estimate(cfg.measurement.state_estimate), sp=sp, joints=cfg.joints,
         se_to_law=cfg.measurement.estimate_feeds == "all", **arm)
+    return replace(p, core=compiled_side(p))
+
+
+def compiled_side(p: SideParams) -> Any:
+    """The crate's step for a side of these parameters, or None where the crate does not
+    cover them yet (another delay mode or state estimate, a modelled load)."""
+    if (p.mode.name != "plain" or (p.se is not None and p.se.name != "measured")
+            or p.load is not None or ESTIMATORS.get(p.est.name) is not p.est
+            or p.role.name not in ("master", "slave")):
+        return None
+    law = p.cp.law
+    return _core.Side(p.role.name, ESTIMATOR_KINDS.index(p.est.name), compiled(p.ep), law.kp,
+                      law.kd, law.force_coeff, p.u_max, p.safe_damping, p.hold_stiffness, p.dt,
+                      p.timeout_s, p.ramp_s, p.joints, p.joints == 1)
 
 
 def _arm_load(cfg: Config) -> dict:
@@ -183,6 +205,8 @@ class SideOutput(NamedTuple):
 def side_init(p: SideParams, x1: Any, x2: Any, phase: Phase = WAITING) -> SideState:
     """The state before the first tick; `phase` COUPLED (gain 1) for a run that starts coupled,
     as the simulator's does."""
+    if p.core is not None:
+        return p.core.init(x1, x2, int(phase))
     obs = p.se.init(p.sp, x1, x2) if p.se is not None else ()
     return SideState(est=p.est.init(p.ep, x1, x2), coupling=p.mode.init(p.cp, x1),
                      phase=phase, gain=1.0 if phase == COUPLED else 0.0, hold_x=x1, obs=obs)
@@ -220,6 +244,8 @@ def peer_restarted(p: SideParams, s: SideState, x1: Any) -> SideState:
     """The state once the other side is a new process: the coupling state built with the old
     one is void, so the side behaves safely (holding where it is) until fresh data from the new
     process ramps the coupling in again, as at start."""
+    if p.core is not None:
+        return p.core.restarted(s, x1)
     if s.phase in (WAITING, SAFE):
         return s._replace(coupling=p.mode.init(p.cp, x1), gain=0.0)
     return s._replace(coupling=p.mode.init(p.cp, x1), phase=SAFE, gain=0.0, hold_x=x1)
@@ -297,4 +323,21 @@ def side_command(p: SideParams, s: SideState, sent: Outgoing, remote: Packet | N
 def side_step(p: SideParams, s: SideState, x1: Any, x2: Any, remote: Packet | None,
               remote_age_s: float | None, missed: int = 0) -> tuple[SideState, SideOutput]:
     """One tick; `missed`: loop deadlines skipped since the previous step (see `catch_up`)."""
+    if p.core is not None:
+        return _compiled_step(p, s, x1, x2, remote, remote_age_s, missed)
     return side_command(p, s, side_output(p, s, x1, x2, missed), remote, remote_age_s)
+
+
+_new = tuple.__new__
+
+
+def _compiled_step(p: SideParams, s: Any, x1: Any, x2: Any, remote: Packet | None,
+                   remote_age_s: float | None, missed: int) -> tuple[Any, SideOutput]:
+    """`side_step` by the crate: its rows as the output's types (one joint: floats)."""
+    s, t = p.core.step(s, x1, x2, remote, remote_age_s, missed)
+    if p.joints == 1:
+        return s, _new(SideOutput, (t[0], t[1], _new(Packet, t[2:8]), _new(EstimatorOutput, t[8:17]),
+                                    t[17:20], t[20]))
+    rows, event = t
+    return s, _new(SideOutput, (rows[0], rows[1], _new(Packet, rows[2:8]),
+                                _new(EstimatorOutput, rows[8:17]), tuple(rows[17:20]), event))

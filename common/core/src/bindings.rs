@@ -12,6 +12,7 @@ use pyo3::sync::GILOnceCell;
 use pyo3::types::{PyFloat, PyTuple};
 
 use crate::estimators as est;
+use crate::side;
 
 static NUMPY: GILOnceCell<Py<PyModule>> = GILOnceCell::new();
 
@@ -171,10 +172,207 @@ impl PyEstimatorParams {
     }
 }
 
+/// A column of exactly `n` values (a float stands for all joints).
+fn column_n(py: Python<'_>, x: &Bound<'_, PyAny>, n: usize, what: &str) -> PyResult<Vec<f64>> {
+    let c = column(py, x)?;
+    if c.len() != 1 && c.len() != n {
+        return Err(PyValueError::new_err(format!("{what}: {} values for {n} joints", c.len())));
+    }
+    Ok(c)
+}
+
+/// A side's state, immutable: each step makes a new one (the step stays a pure function).
+#[pyclass(frozen, name = "SideState", module = "common._core")]
+struct PySideState {
+    s: side::State,
+    floats: bool,
+}
+
+impl PySideState {
+    fn values<'py>(&self, py: Python<'py>, v: &[f64]) -> PyResult<Bound<'py, PyAny>> {
+        if self.floats { Ok(v[0].into_pyobject(py)?.into_any()) } else { array(py, 1, v.len(), v)?.get_item(0) }
+    }
+}
+
+#[pymethods]
+impl PySideState {
+    #[getter]
+    fn phase(&self) -> u8 {
+        self.s.phase as u8
+    }
+
+    #[getter]
+    fn gain(&self) -> f64 {
+        self.s.gain
+    }
+
+    #[getter]
+    fn hold_x<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        self.values(py, &self.s.hold_x)
+    }
+
+    /// The estimator's state values (floats, or arrays over the joints), in field order.
+    #[getter]
+    fn est<'py>(&self, py: Python<'py>, ) -> PyResult<Bound<'py, PyTuple>> {
+        let m = self.s.est.first().map_or(0, |_| self.kind_len());
+        let rows: PyResult<Vec<Bound<'py, PyAny>>> = (0..m)
+            .map(|r| self.values(py, &self.s.est.iter().map(|e| e[r]).collect::<Vec<_>>()))
+            .collect();
+        PyTuple::new(py, rows?)
+    }
+
+    /// (x1, x2, u) of the previous step, or () before the first.
+    #[getter]
+    fn last<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyTuple>> {
+        match &self.s.last {
+            None => Ok(PyTuple::empty(py)),
+            Some(l) => PyTuple::new(py, [self.values(py, &l.x1)?, self.values(py, &l.x2)?,
+                                         self.values(py, &l.u)?]),
+        }
+    }
+
+    /// The plain law keeps no state of its own.
+    #[getter]
+    fn coupling<'py>(&self, py: Python<'py>) -> Bound<'py, PyTuple> {
+        PyTuple::empty(py)
+    }
+}
+
+impl PySideState {
+    fn kind_len(&self) -> usize {
+        // the state's length is the estimator's: the longest kind is padded with zeros, so the
+        // kind is kept beside it
+        self.s.est_len
+    }
+}
+
+/// A side's parameters for the crate's step (`side.rs`), compiled once from `SideParams`.
+#[pyclass(frozen, name = "Side", module = "common._core")]
+struct PySide {
+    p: side::Params,
+    floats: bool,
+}
+
+#[pymethods]
+impl PySide {
+    #[new]
+    #[allow(clippy::too_many_arguments)]
+    #[pyo3(signature = (role, kind, est, kp, kd, law_k, u_max, safe_damping, hold_stiffness, dt,
+                        timeout_s, ramp_s, joints, floats))]
+    fn new(py: Python<'_>, role: &str, kind: usize, est: &PyEstimatorParams, kp: &Bound<'_, PyAny>,
+           kd: &Bound<'_, PyAny>, law_k: &Bound<'_, PyAny>, u_max: &Bound<'_, PyAny>,
+           safe_damping: &Bound<'_, PyAny>, hold_stiffness: &Bound<'_, PyAny>, dt: f64,
+           timeout_s: f64, ramp_s: f64, joints: usize, floats: bool) -> PyResult<Self> {
+        let role = match role {
+            "master" => side::Role::Master,
+            "slave" => side::Role::Slave,
+            _ => return Err(PyValueError::new_err(format!("no role {role:?}"))),
+        };
+        let n = joints.max(1);
+        if est.p.joints() != 1 && est.p.joints() != n {
+            return Err(PyValueError::new_err(format!(
+                "estimator parameters of {} joints for a side of {n}", est.p.joints())));
+        }
+        if floats && n != 1 {
+            return Err(PyValueError::new_err("floats are one joint's"));
+        }
+        Ok(PySide {
+            p: side::Params {
+                role, kind: kind_of(kind)?, est: est.p.clone(),
+                kp: column_n(py, kp, n, "bilateral.kp")?, kd: column_n(py, kd, n, "bilateral.kd")?,
+                law_k: column_n(py, law_k, n, "nominal.force_coeff")?,
+                u_max: column_n(py, u_max, n, "bilateral.u_max")?,
+                safe_damping: column_n(py, safe_damping, n, "runtime.safe_damping")?,
+                hold_stiffness: column_n(py, hold_stiffness, n, "runtime.hold_stiffness")?,
+                dt, timeout_s, ramp_s, n,
+            },
+            floats,
+        })
+    }
+
+    fn init(&self, py: Python<'_>, x1: &Bound<'_, PyAny>, x2: &Bound<'_, PyAny>, phase: u8)
+            -> PyResult<PySideState> {
+        let ph = side::Phase::from_index(phase).ok_or_else(|| PyValueError::new_err("no such phase"))?;
+        let (x1, x2) = (self.joints_of(py, x1)?, self.joints_of(py, x2)?);
+        Ok(self.state(side::init(&self.p, &x1, &x2, ph)))
+    }
+
+    fn restarted(&self, py: Python<'_>, s: &PySideState, x1: &Bound<'_, PyAny>) -> PyResult<PySideState> {
+        let x1 = self.joints_of(py, x1)?;
+        Ok(self.state(side::peer_restarted(&s.s, &x1)))
+    }
+
+    /// One tick: (new state, output). On floats the output is one tuple of (u, u_raw, the
+    /// packet's 6, the estimator output's 9, the 3 diagnostics, event); over joints, a (20, n)
+    /// array of the same rows and the event.
+    #[allow(clippy::too_many_arguments)]
+    #[pyo3(signature = (s, x1, x2, remote, remote_age_s, missed))]
+    fn step<'py>(&self, py: Python<'py>, s: &PySideState, x1: &Bound<'py, PyAny>, x2: &Bound<'py, PyAny>,
+                 remote: Option<&Bound<'py, PyTuple>>, remote_age_s: Option<f64>, missed: i64)
+                 -> PyResult<(PySideState, Bound<'py, PyTuple>)> {
+        let n = self.p.n;
+        let r = match remote {
+            None => None,
+            Some(t) => {
+                let c = columns(py, t, side::PACKET_LEN, "remote packet")?;
+                joints(c.iter().map(|v| v.len()).chain([n]))?;
+                let mut a: [Vec<f64>; side::PACKET_LEN] = Default::default();
+                for (d, v) in a.iter_mut().zip(c) {
+                    *d = v;
+                }
+                Some(a)
+            }
+        };
+        let (x1, x2) = (self.joints_of(py, x1)?, self.joints_of(py, x2)?);
+        let (new, out) = side::step(&self.p, &s.s, &x1, &x2, r.as_ref(), remote_age_s,
+                                    missed.max(0) as u64);
+        let rows = 2 + side::PACKET_LEN + est::OUTPUT_LEN + 3;
+        let mut flat = Vec::with_capacity(rows * n);
+        flat.extend_from_slice(&out.u);
+        flat.extend_from_slice(&out.u_raw);
+        for c in &out.packet {
+            flat.extend_from_slice(c);
+        }
+        for r in 0..est::OUTPUT_LEN {
+            flat.extend(out.est.iter().map(|o| o.to_array()[r]));
+        }
+        flat.extend(std::iter::repeat(0.0).take(3 * n));
+        let ev = out.event as u8;
+        let t = if self.floats {
+            let mut items: Vec<Bound<'py, PyAny>> = Vec::with_capacity(rows + 1);
+            for v in &flat {
+                items.push(v.into_pyobject(py)?.into_any());
+            }
+            items.push(ev.into_pyobject(py)?.into_any());
+            PyTuple::new(py, items)?
+        } else {
+            PyTuple::new(py, [array(py, rows, n, &flat)?, ev.into_pyobject(py)?.into_any()])?
+        };
+        Ok((self.state(new), t))
+    }
+}
+
+impl PySide {
+    fn joints_of(&self, py: Python<'_>, x: &Bound<'_, PyAny>) -> PyResult<Vec<f64>> {
+        column_n(py, x, self.p.n, "measurement")
+    }
+
+    fn state(&self, mut s: side::State) -> PySideState {
+        s.est_len = self.p.kind.state_len();
+        PySideState { s, floats: self.floats }
+    }
+}
+
+fn kind_of(k: usize) -> PyResult<est::Kind> {
+    kind(k)
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("ESTIMATOR_PARAM_NAMES", est::GAIN_NAMES.to_vec())?;
     m.add("KINDS", est::Kind::ALL.iter().map(|k| k.name()).collect::<Vec<_>>())?;
     m.add_class::<PyEstimatorParams>()?;
+    m.add_class::<PySide>()?;
+    m.add_class::<PySideState>()?;
     Ok(())
 }

@@ -1,0 +1,334 @@
+//! One side's whole control step (`common/control/side.py`'s `side_step`), for the configs the
+//! crate covers: the plain law (16), the measured state, no modelled load. In the spec's step
+//! order: the estimator output from its state at n (first run over the deadlines the loop
+//! missed, `catch_up`), the role's half of (16) blended with its safe behaviour by the
+//! supervisor's coupling gain, saturation, and the estimator update with the *applied* command.
+//!
+//! N joints share one supervisor (one message carries them all); every other value is a
+//! column (one value for all joints, or one per joint).
+
+use crate::estimators::{self as est, at, Kind, Output, StateVec};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Role {
+    Master,
+    Slave,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Phase {
+    Waiting = 0, // the other side not heard yet: safe behaviour
+    Ramp = 1,    // fresh remote data: the coupling gain rises to 1 over ramp_s
+    Coupled = 2, // the law alone
+    Safe = 3,    // the remote state is older than timeout_s
+}
+
+impl Phase {
+    pub fn from_index(i: u8) -> Option<Phase> {
+        [Phase::Waiting, Phase::Ramp, Phase::Coupled, Phase::Safe].get(i as usize).copied()
+    }
+
+    fn safe(self) -> bool {
+        matches!(self, Phase::Waiting | Phase::Safe)
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Event {
+    None = 0,
+    PeerHeard = 1,
+    Coupled = 2,
+    LinkLost = 3,
+    LinkBack = 4,
+}
+
+/// Most missed samples the estimator is run over (100 ms at 1 kHz).
+pub const MAX_CATCH_UP: u64 = 100;
+
+#[derive(Clone, Debug)]
+pub struct Params {
+    pub role: Role,
+    pub kind: Kind,
+    pub est: est::Params,
+    pub kp: Vec<f64>,
+    pub kd: Vec<f64>,
+    pub law_k: Vec<f64>,          // k of (16), the nominal one
+    pub u_max: Vec<f64>,
+    pub safe_damping: Vec<f64>,   // force per deg/s
+    pub hold_stiffness: Vec<f64>, // slave: force per deg toward the held position
+    pub dt: f64,
+    pub timeout_s: f64,
+    pub ramp_s: f64,
+    pub n: usize,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct Last {
+    pub x1: Vec<f64>,
+    pub x2: Vec<f64>,
+    pub u: Vec<f64>,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct State {
+    pub est: Vec<StateVec>,
+    pub phase: Phase,
+    pub gain: f64,
+    pub hold_x: Vec<f64>,
+    pub last: Option<Last>, // (x1, x2, u) of the previous step, for `catch_up`
+    pub est_len: usize,     // values of the estimator's state in each `StateVec`
+}
+
+/// The packet a side sends for its sample: x1, x2, u_f and the delay mode's three values.
+pub const PACKET_LEN: usize = 6;
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct Out {
+    pub u: Vec<f64>,     // applied (saturated) command
+    pub u_raw: Vec<f64>, // before saturation
+    pub packet: [Vec<f64>; PACKET_LEN],
+    pub est: Vec<Output>,
+    pub event: Event,
+}
+
+/// (phase, gain, event) of this tick from the previous phase and whether data is fresh.
+pub fn supervise(p: &Params, was: Phase, gain: f64, fresh: bool) -> (Phase, f64, Event) {
+    let (phase, mut gain, event) = if was.safe() {
+        if !fresh {
+            return (was, 0.0, Event::None);
+        }
+        (Phase::Ramp, 0.0, if was == Phase::Waiting { Event::PeerHeard } else { Event::LinkBack })
+    } else if !fresh {
+        return (Phase::Safe, 0.0, Event::LinkLost);
+    } else {
+        (was, gain, Event::None)
+    };
+    if phase == Phase::Ramp {
+        let g = gain + if p.ramp_s > 0.0 { p.dt / p.ramp_s } else { 1.0 };
+        gain = if g < 1.0 { g } else { 1.0 };
+        if gain >= 1.0 {
+            return (Phase::Coupled, 1.0, if event == Event::None { Event::Coupled } else { event });
+        }
+    }
+    (phase, gain, event)
+}
+
+/// The role's half of (16), unsaturated: master u = (u_f(s) − k_p e_p − k_d ė_p) / k,
+/// slave u = (u_f(m) + k_p e_p + k_d ė_p) / k, e_p = x1(m) − x1(s).
+#[allow(clippy::too_many_arguments)]
+pub fn half(role: Role, kp: f64, kd: f64, k: f64, x1: f64, x2: f64, x1r: f64, x2r: f64, ufr: f64,
+            gain: f64) -> f64 {
+    match role {
+        Role::Master => {
+            let e = x1 - x1r;
+            let ed = x2 - x2r;
+            gain * (ufr - kp * e - kd * ed) / k
+        }
+        Role::Slave => {
+            let e = x1r - x1;
+            let ed = x2r - x2;
+            gain * (ufr + kp * e + kd * ed) / k
+        }
+    }
+}
+
+/// The role's safe behaviour: the master damps and leaves the operator's hand free, the slave
+/// holds the position it had with damping.
+pub fn safe(role: Role, damping: f64, stiffness: f64, x1: f64, x2: f64, hold_x: f64) -> f64 {
+    match role {
+        Role::Master => -damping * x2,
+        Role::Slave => stiffness * (hold_x - x1) - damping * x2,
+    }
+}
+
+/// The command clipped to ±u_max.
+pub fn saturate(u: f64, u_max: f64) -> f64 {
+    if u < -u_max { -u_max } else if u > u_max { u_max } else { u }
+}
+
+pub fn init(p: &Params, x1: &[f64], x2: &[f64], phase: Phase) -> State {
+    let est = (0..p.n).map(|i| est::init(p.kind, &p.est.at(i), at(x1, i), at(x2, i))).collect();
+    State {
+        est,
+        phase,
+        gain: if phase == Phase::Coupled { 1.0 } else { 0.0 },
+        hold_x: (0..p.n).map(|i| at(x1, i)).collect(),
+        last: None,
+        est_len: p.kind.state_len(),
+    }
+}
+
+/// The state once the other side is a new process: safe (holding where it is) until its
+/// fresh data ramps the coupling in again.
+pub fn peer_restarted(s: &State, x1: &[f64]) -> State {
+    let mut r = s.clone();
+    r.gain = 0.0;
+    if !s.phase.safe() {
+        r.phase = Phase::Safe;
+        r.hold_x = (0..s.hold_x.len()).map(|i| at(x1, i)).collect();
+    }
+    r
+}
+
+/// The estimator of joint `i` over `missed` samples the loop skipped since `last`: the plant
+/// kept the last command on meanwhile, so it is run with that command and measurements
+/// interpolated between the previous ones and these (docs/design.md).
+fn catch_up(p: &Params, g: &est::Gains, mut s: StateVec, last: &Last, i: usize, x1: f64, x2: f64,
+            missed: u64) -> StateVec {
+    let (x1p, x2p, u) = (last.x1[i], last.x2[i], last.u[i]);
+    let m = missed.min(MAX_CATCH_UP);
+    for j in 1..=m {
+        let f = j as f64 / (m + 1) as f64;
+        let (xi1, xi2) = (x1p + f * (x1 - x1p), x2p + f * (x2 - x2p));
+        let o = est::output(p.kind, g, &s, xi1, xi2);
+        s = est::update(p.kind, g, &s, &o, xi1, xi2, u, p.dt);
+    }
+    s
+}
+
+/// One tick: `remote` the newest received packet's columns (None: nothing yet), its age.
+pub fn step(p: &Params, s: &State, x1: &[f64], x2: &[f64], remote: Option<&[Vec<f64>; PACKET_LEN]>,
+            remote_age_s: Option<f64>, missed: u64) -> (State, Out) {
+    let n = p.n;
+    let fresh = remote.is_some() && remote_age_s.is_some_and(|a| a <= p.timeout_s);
+    let (phase, gain, event) = supervise(p, s.phase, s.gain, fresh);
+    let keep_hold = phase.safe() && s.phase.safe();
+    let mut new = State { est: Vec::with_capacity(n), phase, gain, hold_x: Vec::with_capacity(n),
+                          last: None, est_len: s.est_len };
+    let mut out = Out { u: Vec::with_capacity(n), u_raw: Vec::with_capacity(n),
+                        packet: Default::default(), est: Vec::with_capacity(n), event };
+    for i in 0..n {
+        let g = p.est.at(i);
+        let (x1i, x2i) = (at(x1, i), at(x2, i));
+        let es = match (&s.last, missed > 0) {
+            (Some(last), true) => catch_up(p, &g, s.est[i], last, i, x1i, x2i, missed),
+            _ => s.est[i],
+        };
+        let o = est::output(p.kind, &g, &es, x1i, x2i);
+        let hold_x = if keep_hold { s.hold_x[i] } else { x1i };
+        let u_c = match remote {
+            Some(r) => half(p.role, at(&p.kp, i), at(&p.kd, i), at(&p.law_k, i), x1i, x2i,
+                            at(&r[0], i), at(&r[1], i), at(&r[2], i), 1.0),
+            None => 0.0,
+        };
+        let u_raw = if gain >= 1.0 {
+            u_c
+        } else {
+            let sf = safe(p.role, at(&p.safe_damping, i), at(&p.hold_stiffness, i), x1i, x2i, hold_x);
+            if gain > 0.0 { gain * u_c + (1.0 - gain) * sf } else { sf }
+        };
+        let u = saturate(u_raw, at(&p.u_max, i));
+        new.est.push(est::update(p.kind, &g, &es, &o, x1i, x2i, u, p.dt));
+        new.hold_x.push(hold_x);
+        out.u.push(u);
+        out.u_raw.push(u_raw);
+        out.est.push(o);
+        let row = [x1i, x2i, o.u_f, 0.0, 0.0, 0.0];
+        for (c, v) in out.packet.iter_mut().zip(row) {
+            c.push(v);
+        }
+    }
+    new.last = Some(Last { x1: out.packet[0].clone(), x2: out.packet[1].clone(), u: out.u.clone() });
+    (new, out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn params(role: Role, n: usize) -> Params {
+        Params {
+            role, kind: Kind::Asmado, est: est::Params::uniform(&est::Gains::default(), n),
+            kp: vec![2.0], kd: vec![0.05], law_k: vec![1.0], u_max: vec![20.0],
+            safe_damping: vec![0.1], hold_stiffness: vec![1.0], dt: 0.001, timeout_s: 0.1,
+            ramp_s: 0.01, n,
+        }
+    }
+
+    fn remote(x1: f64, x2: f64, uf: f64) -> [Vec<f64>; PACKET_LEN] {
+        [vec![x1], vec![x2], vec![uf], vec![0.0], vec![0.0], vec![0.0]]
+    }
+
+    #[test]
+    fn the_supervisor_ramps_in_couples_and_falls_back_safe() {
+        let p = params(Role::Master, 1);
+        assert_eq!(supervise(&p, Phase::Waiting, 0.0, false), (Phase::Waiting, 0.0, Event::None));
+        let (ph, g, e) = supervise(&p, Phase::Waiting, 0.0, true);
+        assert_eq!((ph, e), (Phase::Ramp, Event::PeerHeard));
+        assert!((g - 0.1).abs() < 1e-15);                     // dt / ramp_s
+        let mut st = (ph, g);
+        let mut coupled_at = 0;
+        for k in 1..20 {
+            let (ph, g, e) = supervise(&p, st.0, st.1, true);
+            st = (ph, g);
+            if e == Event::Coupled {
+                coupled_at = k;
+                break;
+            }
+        }
+        assert!((8..=10).contains(&coupled_at), "{coupled_at}");
+        assert_eq!(st, (Phase::Coupled, 1.0));
+        assert_eq!(supervise(&p, Phase::Coupled, 1.0, false), (Phase::Safe, 0.0, Event::LinkLost));
+        assert_eq!(supervise(&p, Phase::Safe, 0.0, true).2, Event::LinkBack);
+    }
+
+    #[test]
+    fn the_halves_of_16_by_hand() {
+        // e_p = 1 − 0.5, ė_p = 0.2 − 0: master (0.3 − 2·0.5 − 0.05·0.2) / 1
+        assert!((half(Role::Master, 2.0, 0.05, 1.0, 1.0, 0.2, 0.5, 0.0, 0.3, 1.0) - (0.3 - 1.0 - 0.01)).abs() < 1e-15);
+        // the slave pulls toward the master: e = x1(m) − x1(s)
+        assert!((half(Role::Slave, 2.0, 0.05, 2.0, 0.5, 0.0, 1.0, 0.2, 0.3, 1.0) - (0.3 + 1.0 + 0.01) / 2.0).abs() < 1e-15);
+        assert_eq!(safe(Role::Master, 0.1, 1.0, 5.0, 2.0, 0.0), -0.2);
+        assert_eq!(safe(Role::Slave, 0.1, 1.0, 0.5, 0.0, 1.5), 1.0);
+        assert_eq!(saturate(30.0, 20.0), 20.0);
+        assert_eq!(saturate(-30.0, 20.0), -20.0);
+    }
+
+    #[test]
+    fn a_coupled_step_applies_the_saturated_law_and_feeds_it_to_the_estimator() {
+        let mut p = params(Role::Slave, 1);
+        p.u_max = vec![0.5];
+        let s = init(&p, &[0.0], &[0.0], Phase::Coupled);
+        let (s1, out) = step(&p, &s, &[0.0], &[0.0], Some(&remote(1.0, 0.0, 0.0)), Some(0.0), 0);
+        assert_eq!(out.u_raw, vec![2.0]);                     // k_p e_p = 2
+        assert_eq!(out.u, vec![0.5]);
+        assert_eq!(out.event, Event::None);
+        let g = p.est.at(0);
+        let o = est::output(Kind::Asmado, &g, &s.est[0], 0.0, 0.0);
+        assert_eq!(s1.est[0], est::update(Kind::Asmado, &g, &s.est[0], &o, 0.0, 0.0, 0.5, p.dt));
+        assert_eq!(out.packet[2], vec![o.u_f]);
+        assert_eq!(s1.last.unwrap().u, vec![0.5]);
+    }
+
+    #[test]
+    fn waiting_the_slave_holds_and_an_old_packet_is_not_fresh() {
+        let p = params(Role::Slave, 2);
+        let s = init(&p, &[1.0, -1.0], &[0.0], Phase::Waiting);
+        let (s1, out) = step(&p, &s, &[0.5, -1.0], &[0.0], Some(&remote(3.0, 0.0, 0.0)), Some(0.5), 0);
+        assert_eq!(s1.phase, Phase::Waiting);
+        assert_eq!(out.u, vec![0.5, 0.0]);                    // k_h (hold − x1)
+        assert_eq!(s1.hold_x, vec![1.0, -1.0]);
+        let r = peer_restarted(&init(&p, &[0.0], &[0.0], Phase::Coupled), &[0.2, 0.3]);
+        assert_eq!((r.phase, r.gain, r.hold_x.clone()), (Phase::Safe, 0.0, vec![0.2, 0.3]));
+    }
+
+    #[test]
+    fn catch_up_runs_the_estimator_over_the_missed_samples() {
+        let p = params(Role::Master, 1);
+        let s = init(&p, &[0.0], &[0.0], Phase::Coupled);
+        let r = remote(0.0, 0.0, 0.0);
+        let (s1, _) = step(&p, &s, &[0.0], &[1.0], Some(&r), Some(0.0), 0);
+        let (a, _) = step(&p, &s1, &[0.003], &[1.0], Some(&r), Some(0.0), 2);
+        // by hand: two interpolated samples with the last command, then this one
+        let g = p.est.at(0);
+        let last = s1.last.clone().unwrap();
+        let mut e = s1.est[0];
+        for f in [1.0 / 3.0, 2.0 / 3.0] {
+            let (y1, y2) = (f * 0.003, 1.0);
+            let o = est::output(Kind::Asmado, &g, &e, y1, y2);
+            e = est::update(Kind::Asmado, &g, &e, &o, y1, y2, last.u[0], p.dt);
+        }
+        let (b, _) = step(&p, &State { est: vec![e], ..s1.clone() }, &[0.003], &[1.0], Some(&r), Some(0.0), 0);
+        assert_eq!(a.est, b.est);
+    }
+}

@@ -1,0 +1,101 @@
+"""The crate's side step (common/core/src/side.rs) against the Python `side_step` it replaces
+where it covers the config (`compiled_side`: the plain law, the measured state, no load).
+
+Both are fed the same ticks: measurements, remote packets fresh, stale and absent, missed
+deadlines (the estimator's catch-up), a restart of the peer; every output field and the state
+agree within 4 ulps of the compared vector's largest magnitude (the arithmetic is the same IEEE
+operations in the same order; pow in ASMADO's (6) and (8) may differ by an ulp between libm
+and numpy, tests/test_core_estimators.py). A whole run of ticks stays within 1e-9.
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from common.config import ESTIMATOR_KINDS, load_config, with_overrides
+from common.control import side as sd
+from common.control.arm import stepper
+from common.packet import Packet
+from master_side.role import MASTER
+from slave_side.role import SLAVE
+from sim.batch.arm import arm_overrides
+
+pytestmark = pytest.mark.pure
+
+PLAIN = ["bilateral.delay_mode=plain", "runtime.ramp_s=0.02"]
+
+
+def ulps_apart(a, b) -> float:
+    a, b = np.asarray(a, dtype=float).ravel(), np.asarray(b, dtype=float).ravel()
+    assert a.shape == b.shape
+    scale = np.spacing(max(np.max(np.abs(a)), np.max(np.abs(b)), 1e-300))
+    return float(np.max(np.abs(a - b)) / scale)
+
+
+def ticks(rng, steps, joints):
+    """(x1, x2, remote, age, missed, restart) per tick: a link that comes, goes stale, drops
+    packets and a loop that misses deadlines."""
+    shape = (joints,) if joints > 1 else ()
+    val = (lambda s: rng.normal(0, s, shape)) if joints > 1 else (lambda s: float(rng.normal(0, s)))
+    out = []
+    for n in range(steps):
+        remote = None if n < 5 else Packet(val(1.0), val(5.0), val(0.5), 0.0, 0.0, 0.0)
+        age = None if remote is None else float(rng.choice([0.0, 0.001, 0.003, 0.5] if n % 97 > 60
+                                                             else [0.0, 0.001]))
+        missed = int(rng.choice([0, 0, 0, 0, 1, 3, 150]))
+        out.append((val(1.0), val(5.0), remote, age, missed, n == 250))
+    return out
+
+
+def compare(cfg, role, steps=400, seed=0):
+    p = sd.side_params(cfg, role)
+    assert p.core is not None
+    q = dataclasses.replace(p, core=None)
+    rng = np.random.default_rng(seed)
+    x0 = ticks(rng, 1, cfg.joints)[0]
+    s, r = sd.side_init(p, x0[0], x0[1]), sd.side_init(q, x0[0], x0[1])
+    worst = 0.0
+    phases = set()
+    for x1, x2, remote, age, missed, restart in ticks(rng, steps, cfg.joints):
+        if restart:
+            s, r = sd.peer_restarted(p, s, x1), sd.peer_restarted(q, r, x1)
+        s, o = sd.side_step(p, s, x1, x2, remote, age, missed)
+        r, w = sd.side_step(q, r, x1, x2, remote, age, missed)
+        assert (s.phase, s.gain, o.event) == (int(r.phase), r.gain, int(w.event))
+        phases.add(s.phase)
+        for a, b in ((o.u, w.u), (o.u_raw, w.u_raw), (o.packet, w.packet), (o.est, w.est),
+                     (o.diag, w.diag), (s.est, r.est), (s.hold_x, r.hold_x), (s.last, r.last)):
+            if cfg.joints == 1:
+                assert type(np.asarray(a).ravel()[0].item()) is float
+            if cfg.joints > 1:     # the Python keeps a value equal for all joints one scalar
+                a, b = ([np.broadcast_to(v, (cfg.joints,)) for v in x] if isinstance(x, tuple)
+                        else x for x in (a, b))
+            worst = max(worst, ulps_apart(a, b))
+    assert phases == {sd.WAITING, sd.RAMP, sd.COUPLED, sd.SAFE}
+    return worst
+
+
+@pytest.mark.parametrize("kind", ESTIMATOR_KINDS)
+@pytest.mark.parametrize("role", [MASTER, SLAVE], ids=["master", "slave"])
+def test_one_joint_is_the_python_step(kind, role):
+    cfg = with_overrides(load_config(), PLAIN + [f"estimator.kind={kind}"])
+    assert compare(cfg, role) <= 4.0
+
+
+@pytest.mark.parametrize("role", [MASTER, SLAVE], ids=["master", "slave"])
+def test_an_arm_over_arrays_is_the_python_step(role):
+    cfg = with_overrides(load_config(), PLAIN + arm_overrides(8) + ["measurement.mode=realistic"])
+    assert compare(cfg, role, steps=300, seed=3) <= 4.0
+
+
+def test_an_arm_of_joint_floats_steps_each_joint_in_the_crate():
+    cfg = with_overrides(load_config(), PLAIN + arm_overrides(3))
+    st = stepper(cfg, MASTER)
+    assert st.kind == "joint floats" and all(p.core is not None for p in st.params)
+
+
+def test_configs_the_crate_does_not_cover_stay_in_python():
+    base = load_config()
+    for extra in (["bilateral.delay_mode=matched"], PLAIN + ["measurement.state_estimate=luenberger"]):
+        assert sd.side_params(with_overrides(base, extra), MASTER).core is None
