@@ -1,5 +1,6 @@
-"""The crate's side step (common/core/src/side.rs) against the Python `side_step` it replaces
-where it covers the config (`compiled_side`: the plain law, the measured state, no load).
+"""The crate's side step (common/core/src/side.rs, coupling.rs) against the Python `side_step` it
+replaces where it covers the config (`compiled_side`: the measured state, no load; every
+estimator and delay mode).
 
 Both are fed the same ticks: measurements, remote packets fresh, stale and absent, missed
 deadlines (the estimator's catch-up), a restart of the peer; every output field and the state
@@ -24,6 +25,7 @@ from sim.batch.arm import arm_overrides
 pytestmark = pytest.mark.pure
 
 PLAIN = ["bilateral.delay_mode=plain", "runtime.ramp_s=0.02"]
+MODES = ("plain", "tdpa", "wave", "predict", "filtered_tdpa", "matched")
 
 
 def ulps_apart(a, b) -> float:
@@ -39,8 +41,14 @@ def ticks(rng, steps, joints):
     shape = (joints,) if joints > 1 else ()
     val = (lambda s: rng.normal(0, s, shape)) if joints > 1 else (lambda s: float(rng.normal(0, s)))
     out = []
+    echo, energy = -1.0, 0.0
     for n in range(steps):
-        remote = None if n < 5 else Packet(val(1.0), val(5.0), val(0.5), 0.0, 0.0, 0.0)
+        # the mode's values as a peer sends them: its counter, the echo of ours (a delay that
+        # changes), its cumulative energy
+        if n > 8:
+            echo = max(echo, float(n - rng.choice([1, 2, 5, 40])))
+        energy += float(rng.uniform(0.0, 2e-3))
+        remote = None if n < 5 else Packet(val(1.0), val(5.0), val(0.5), float(n - 3), echo, energy)
         age = None if remote is None else float(rng.choice([0.0, 0.001, 0.003, 0.5] if n % 97 > 60
                                                              else [0.0, 0.001]))
         missed = int(rng.choice([0, 0, 0, 0, 1, 3, 150]))
@@ -83,9 +91,19 @@ def test_one_joint_is_the_python_step(kind, role):
     assert compare(cfg, role) <= 4.0
 
 
+@pytest.mark.parametrize("mode", MODES)
 @pytest.mark.parametrize("role", [MASTER, SLAVE], ids=["master", "slave"])
-def test_an_arm_over_arrays_is_the_python_step(role):
-    cfg = with_overrides(load_config(), PLAIN + arm_overrides(8) + ["measurement.mode=realistic"])
+def test_every_delay_mode_is_the_python_step(mode, role):
+    cfg = with_overrides(load_config(), PLAIN + [f"bilateral.delay_mode={mode}",
+                                                 "bilateral.assumed_delay_ms=3"])
+    assert compare(cfg, role, seed=MODES.index(mode)) <= 4.0
+
+
+@pytest.mark.parametrize("mode", ["plain", "wave", "matched"])
+@pytest.mark.parametrize("role", [MASTER, SLAVE], ids=["master", "slave"])
+def test_an_arm_over_arrays_is_the_python_step(mode, role):
+    cfg = with_overrides(load_config(), PLAIN + arm_overrides(8) + ["measurement.mode=realistic",
+                                                                    f"bilateral.delay_mode={mode}"])
     assert compare(cfg, role, steps=300, seed=3) <= 4.0
 
 
@@ -97,5 +115,5 @@ def test_an_arm_of_joint_floats_steps_each_joint_in_the_crate():
 
 def test_configs_the_crate_does_not_cover_stay_in_python():
     base = load_config()
-    for extra in (["bilateral.delay_mode=matched"], PLAIN + ["measurement.state_estimate=luenberger"]):
+    for extra in (["measurement.state_estimate=luenberger"], ["measurement.state_estimate=levant"]):
         assert sd.side_params(with_overrides(base, extra), MASTER).core is None

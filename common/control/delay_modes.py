@@ -410,10 +410,14 @@ class MatchedState(NamedTuple):
     hist: History
 
 
-def matched_init(p: Any, like: Any) -> MatchedState:
+def history_size(p: Any) -> int:
+    """Samples of the master's own states the matched mode keeps (`matched_history_ms`)."""
     hist_ms = p.matched_history_ms if type(p.matched_history_ms) is float else max(p.matched_history_ms)
-    size = max(2, int(math.ceil(hist_ms * 1e-3 / p.dt)) + 1)
-    return MatchedState(filtered_tdpa_init(p, like), history_init(size, like))
+    return max(2, int(math.ceil(hist_ms * 1e-3 / p.dt)) + 1)
+
+
+def matched_init(p: Any, like: Any) -> MatchedState:
+    return MatchedState(filtered_tdpa_init(p, like), history_init(history_size(p), like))
 
 
 def matched_aux(p: Any, role: Any, s: MatchedState) -> tuple[Any, Any, Any]:

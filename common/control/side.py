@@ -27,8 +27,8 @@ The supervisor, also pure, decides how much the side couples:
 
 A transition is reported in ``SideOutput.event`` (an `Event`), for the shell to log.
 
-Where the compiled core covers a side's configuration (`compiled_side`: the plain law, the
-measured state, no modelled load; any estimator, any number of joints) `side_params` hands the
+Where the compiled core covers a side's configuration (`compiled_side`: the measured state, no
+modelled load; any estimator, any delay mode, any number of joints) `side_params` hands the
 step to it (`SideParams.core`), and `side_init`, `side_step` and `peer_restarted` run the
 crate's (`common/core/src/side.rs`), whose state is an immutable `common._core.SideState`.
 This is the one place that chooses; every other configuration runs the Python below.
@@ -42,8 +42,9 @@ from typing import Any, NamedTuple
 
 from common import _core
 from common.config import ESTIMATOR_KINDS, Config, joint_configs
-from common.control.coupling import (CouplingParams, ModeSpec, coupling_params, make_mode, resolve_mode,
-                                     stack_coupling_params)
+from common.control.coupling import (MODES, CouplingParams, ModeSpec, coupling_params, make_mode,
+                                     resolve_mode, stack_coupling_params)
+from common.control.delay_modes import history_size
 from common.control.load import LoadParams, load_params, modelled_load
 from common.control.stack import stack
 from common.control.estimators import (ESTIMATORS, EstimatorOutput, EstimatorParams, EstimatorSpec,
@@ -132,14 +133,19 @@ def side_params(cfg: Config, role: Role, dt: float | None = None) -> SideParams:
 
 def compiled_side(p: SideParams) -> Any:
     """The crate's step for a side of these parameters, or None where the crate does not
-    cover them yet (another delay mode or state estimate, a modelled load)."""
-    if (p.mode.name != "plain" or (p.se is not None and p.se.name != "measured")
-            or p.load is not None or ESTIMATORS.get(p.est.name) is not p.est
+    cover them yet (another state estimate than the measured one, a modelled load)."""
+    if ((p.se is not None and p.se.name != "measured") or p.load is not None
+            or ESTIMATORS.get(p.est.name) is not p.est or MODES.get(p.mode.name) is not p.mode
             or p.role.name not in ("master", "slave")):
         return None
-    law = p.cp.law
-    return _core.Side(p.role.name, ESTIMATOR_KINDS.index(p.est.name), compiled(p.ep), law.kp,
-                      law.kd, law.force_coeff, p.u_max, p.safe_damping, p.hold_stiffness, p.dt,
+    c = p.cp
+    law = c.law
+    gains = (law.kp, law.kd, law.force_coeff, c.assumed_delay_ms, c.wave_impedance,
+             c.predict_cutoff_factor, c.predict_velocity_delay_s, c.delay_smoothing_s,
+             c.matched_master_cutoff_factor, c.matched_slave_cutoff_factor, c.matched_env_stiffness,
+             c.matched_damping_max, c.matched_contact_force)
+    return _core.Side(p.role.name, ESTIMATOR_KINDS.index(p.est.name), compiled(p.ep), p.mode.name,
+                      gains, history_size(c), p.u_max, p.safe_damping, p.hold_stiffness, p.dt,
                       p.timeout_s, p.ramp_s, p.joints, p.joints == 1)
 
 

@@ -12,6 +12,7 @@ use pyo3::sync::GILOnceCell;
 use pyo3::types::{PyFloat, PyTuple};
 
 use crate::estimators as est;
+use crate::coupling;
 use crate::side;
 
 static NUMPY: GILOnceCell<Py<PyModule>> = GILOnceCell::new();
@@ -186,6 +187,7 @@ fn column_n(py: Python<'_>, x: &Bound<'_, PyAny>, n: usize, what: &str) -> PyRes
 struct PySideState {
     s: side::State,
     floats: bool,
+    mode: coupling::Mode,
 }
 
 impl PySideState {
@@ -231,10 +233,15 @@ impl PySideState {
         }
     }
 
-    /// The plain law keeps no state of its own.
+    /// The delay mode's state values (its Python state's fields in order, nested ones
+    /// flattened; floats, or arrays over the joints).
     #[getter]
-    fn coupling<'py>(&self, py: Python<'py>) -> Bound<'py, PyTuple> {
-        PyTuple::empty(py)
+    fn coupling<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyTuple>> {
+        let per: Vec<Vec<f64>> = self.s.coupling.iter().map(|c| c.values(self.mode)).collect();
+        let m = per.first().map_or(0, |v| v.len());
+        let rows: PyResult<Vec<Bound<'py, PyAny>>> =
+            (0..m).map(|r| self.values(py, &per.iter().map(|v| v[r]).collect::<Vec<_>>())).collect();
+        PyTuple::new(py, rows?)
     }
 }
 
@@ -257,10 +264,10 @@ struct PySide {
 impl PySide {
     #[new]
     #[allow(clippy::too_many_arguments)]
-    #[pyo3(signature = (role, kind, est, kp, kd, law_k, u_max, safe_damping, hold_stiffness, dt,
-                        timeout_s, ramp_s, joints, floats))]
-    fn new(py: Python<'_>, role: &str, kind: usize, est: &PyEstimatorParams, kp: &Bound<'_, PyAny>,
-           kd: &Bound<'_, PyAny>, law_k: &Bound<'_, PyAny>, u_max: &Bound<'_, PyAny>,
+    #[pyo3(signature = (role, kind, est, mode, coupling, history_size, u_max, safe_damping,
+                        hold_stiffness, dt, timeout_s, ramp_s, joints, floats))]
+    fn new(py: Python<'_>, role: &str, kind: usize, est: &PyEstimatorParams, mode: &str,
+           coupling: &Bound<'_, PyTuple>, history_size: usize, u_max: &Bound<'_, PyAny>,
            safe_damping: &Bound<'_, PyAny>, hold_stiffness: &Bound<'_, PyAny>, dt: f64,
            timeout_s: f64, ramp_s: f64, joints: usize, floats: bool) -> PyResult<Self> {
         let role = match role {
@@ -276,11 +283,25 @@ impl PySide {
         if floats && n != 1 {
             return Err(PyValueError::new_err("floats are one joint's"));
         }
+        let mode = coupling::Mode::from_name(mode)
+            .ok_or_else(|| PyValueError::new_err(format!("no delay mode {mode:?}")))?;
+        let cols = columns(py, coupling, coupling::GAIN_NAMES.len(), "coupling parameters")?;
+        for (c, name) in cols.iter().zip(coupling::GAIN_NAMES) {
+            if c.len() != 1 && c.len() != n {
+                return Err(PyValueError::new_err(format!("{name}: {} values for {n} joints", c.len())));
+            }
+        }
+        let gains = (0..n).map(|i| {
+            let mut v = [0.0; 13];
+            for (k, c) in cols.iter().enumerate() {
+                v[k] = est::at(c, i);
+            }
+            coupling::Gains::from_array(&v)
+        }).collect();
         Ok(PySide {
             p: side::Params {
-                role, kind: kind_of(kind)?, est: est.p.clone(),
-                kp: column_n(py, kp, n, "bilateral.kp")?, kd: column_n(py, kd, n, "bilateral.kd")?,
-                law_k: column_n(py, law_k, n, "nominal.force_coeff")?,
+                role, kind: kind_of(kind)?, est: est.p.clone(), mode, coupling: gains,
+                history_size: history_size.max(2),
                 u_max: column_n(py, u_max, n, "bilateral.u_max")?,
                 safe_damping: column_n(py, safe_damping, n, "runtime.safe_damping")?,
                 hold_stiffness: column_n(py, hold_stiffness, n, "runtime.hold_stiffness")?,
@@ -299,7 +320,7 @@ impl PySide {
 
     fn restarted(&self, py: Python<'_>, s: &PySideState, x1: &Bound<'_, PyAny>) -> PyResult<PySideState> {
         let x1 = self.joints_of(py, x1)?;
-        Ok(self.state(side::peer_restarted(&s.s, &x1)))
+        Ok(self.state(side::peer_restarted(&self.p, &s.s, &x1)))
     }
 
     /// One tick: (new state, output). On floats the output is one tuple of (u, u_raw, the
@@ -336,7 +357,9 @@ impl PySide {
         for r in 0..est::OUTPUT_LEN {
             flat.extend(out.est.iter().map(|o| o.to_array()[r]));
         }
-        flat.extend(std::iter::repeat(0.0).take(3 * n));
+        for c in &out.diag {
+            flat.extend_from_slice(c);
+        }
         let ev = out.event as u8;
         let t = if self.floats {
             let mut items: Vec<Bound<'py, PyAny>> = Vec::with_capacity(rows + 1);
@@ -359,7 +382,7 @@ impl PySide {
 
     fn state(&self, mut s: side::State) -> PySideState {
         s.est_len = self.p.kind.state_len();
-        PySideState { s, floats: self.floats }
+        PySideState { s, floats: self.floats, mode: self.p.mode }
     }
 }
 

@@ -2,6 +2,7 @@
 //! and one binding module that converts at the Python edge (`bindings`, feature `python`).
 
 pub mod estimators;
+pub mod coupling;
 pub mod side;
 
 #[cfg(feature = "python")]

@@ -1,5 +1,5 @@
 //! One side's whole control step (`common/control/side.py`'s `side_step`), for the configs the
-//! crate covers: the plain law (16), the measured state, no modelled load. In the spec's step
+//! crate covers: every delay mode (`coupling.rs`), the measured state, no modelled load. In the spec's step
 //! order: the estimator output from its state at n (first run over the deadlines the loop
 //! missed, `catch_up`), the role's half of (16) blended with its safe behaviour by the
 //! supervisor's coupling gain, saturation, and the estimator update with the *applied* command.
@@ -7,6 +7,7 @@
 //! N joints share one supervisor (one message carries them all); every other value is a
 //! column (one value for all joints, or one per joint).
 
+use crate::coupling::{self as cp, History, JointState, Mode, Pk};
 use crate::estimators::{self as est, at, Kind, Output, StateVec};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -50,9 +51,9 @@ pub struct Params {
     pub role: Role,
     pub kind: Kind,
     pub est: est::Params,
-    pub kp: Vec<f64>,
-    pub kd: Vec<f64>,
-    pub law_k: Vec<f64>,          // k of (16), the nominal one
+    pub mode: Mode,
+    pub coupling: Vec<cp::Gains>, // per joint
+    pub history_size: usize,      // matched: the master's own states kept
     pub u_max: Vec<f64>,
     pub safe_damping: Vec<f64>,   // force per deg/s
     pub hold_stiffness: Vec<f64>, // slave: force per deg toward the held position
@@ -77,6 +78,14 @@ pub struct State {
     pub hold_x: Vec<f64>,
     pub last: Option<Last>, // (x1, x2, u) of the previous step, for `catch_up`
     pub est_len: usize,     // values of the estimator's state in each `StateVec`
+    pub coupling: Vec<JointState>,
+    pub hist: Option<History>,
+}
+
+/// The delay mode's state at start, or once the other side is a new process.
+fn coupling_init(p: &Params) -> (Vec<JointState>, Option<History>) {
+    let hist = (p.mode == Mode::Matched).then(|| History::new(p.history_size, p.n));
+    (vec![JointState::new(); p.n], hist)
 }
 
 /// The packet a side sends for its sample: x1, x2, u_f and the delay mode's three values.
@@ -88,6 +97,7 @@ pub struct Out {
     pub u_raw: Vec<f64>, // before saturation
     pub packet: [Vec<f64>; PACKET_LEN],
     pub est: Vec<Output>,
+    pub diag: [Vec<f64>; 3], // the mode's (energy_in, energy_out, dissipated)
     pub event: Event,
 }
 
@@ -148,7 +158,10 @@ pub fn saturate(u: f64, u_max: f64) -> f64 {
 
 pub fn init(p: &Params, x1: &[f64], x2: &[f64], phase: Phase) -> State {
     let est = (0..p.n).map(|i| est::init(p.kind, &p.est.at(i), at(x1, i), at(x2, i))).collect();
+    let (coupling, hist) = coupling_init(p);
     State {
+        coupling,
+        hist,
         est,
         phase,
         gain: if phase == Phase::Coupled { 1.0 } else { 0.0 },
@@ -160,8 +173,9 @@ pub fn init(p: &Params, x1: &[f64], x2: &[f64], phase: Phase) -> State {
 
 /// The state once the other side is a new process: safe (holding where it is) until its
 /// fresh data ramps the coupling in again.
-pub fn peer_restarted(s: &State, x1: &[f64]) -> State {
+pub fn peer_restarted(p: &Params, s: &State, x1: &[f64]) -> State {
     let mut r = s.clone();
+    (r.coupling, r.hist) = coupling_init(p);
     r.gain = 0.0;
     if !s.phase.safe() {
         r.phase = Phase::Safe;
@@ -194,9 +208,11 @@ pub fn step(p: &Params, s: &State, x1: &[f64], x2: &[f64], remote: Option<&[Vec<
     let (phase, gain, event) = supervise(p, s.phase, s.gain, fresh);
     let keep_hold = phase.safe() && s.phase.safe();
     let mut new = State { est: Vec::with_capacity(n), phase, gain, hold_x: Vec::with_capacity(n),
-                          last: None, est_len: s.est_len };
+                          last: None, est_len: s.est_len, coupling: Vec::with_capacity(n),
+                          hist: s.hist.clone() };
     let mut out = Out { u: Vec::with_capacity(n), u_raw: Vec::with_capacity(n),
-                        packet: Default::default(), est: Vec::with_capacity(n), event };
+                        packet: Default::default(), est: Vec::with_capacity(n),
+                        diag: Default::default(), event };
     for i in 0..n {
         let g = p.est.at(i);
         let (x1i, x2i) = (at(x1, i), at(x2, i));
@@ -205,11 +221,19 @@ pub fn step(p: &Params, s: &State, x1: &[f64], x2: &[f64], remote: Option<&[Vec<
             _ => s.est[i],
         };
         let o = est::output(p.kind, &g, &es, x1i, x2i);
+        let [a0, a1, a2] = cp::aux(p.mode, &s.coupling[i]);
+        let local = Pk { x1: x1i, x2: x2i, u_f: o.u_f, a0, a1, a2 };
         let hold_x = if keep_hold { s.hold_x[i] } else { x1i };
-        let u_c = match remote {
-            Some(r) => half(p.role, at(&p.kp, i), at(&p.kd, i), at(&p.law_k, i), x1i, x2i,
-                            at(&r[0], i), at(&r[1], i), at(&r[2], i), 1.0),
-            None => 0.0,
+        // the mode runs on every tick with remote data, so its own state (sample counter and
+        // echo, energies, history) stays current in ramp and safe mode too
+        let (cs, u_c, diag) = match remote {
+            Some(r) => {
+                let rp = Pk { x1: at(&r[0], i), x2: at(&r[1], i), u_f: at(&r[2], i), a0: at(&r[3], i),
+                              a1: at(&r[4], i), a2: at(&r[5], i) };
+                cp::command(p.mode, p.role, &p.coupling[i], &s.coupling[i], &mut new.hist, i, &local,
+                            &rp, 1.0, p.dt)
+            }
+            None => (s.coupling[i], 0.0, [0.0; 3]),
         };
         let u_raw = if gain >= 1.0 {
             u_c
@@ -220,11 +244,14 @@ pub fn step(p: &Params, s: &State, x1: &[f64], x2: &[f64], remote: Option<&[Vec<
         let u = saturate(u_raw, at(&p.u_max, i));
         new.est.push(est::update(p.kind, &g, &es, &o, x1i, x2i, u, p.dt));
         new.hold_x.push(hold_x);
+        new.coupling.push(cs);
         out.u.push(u);
         out.u_raw.push(u_raw);
         out.est.push(o);
-        let row = [x1i, x2i, o.u_f, 0.0, 0.0, 0.0];
-        for (c, v) in out.packet.iter_mut().zip(row) {
+        for (c, v) in out.packet.iter_mut().zip([x1i, x2i, o.u_f, a0, a1, a2]) {
+            c.push(v);
+        }
+        for (c, v) in out.diag.iter_mut().zip(diag) {
             c.push(v);
         }
     }
@@ -237,9 +264,11 @@ mod tests {
     use super::*;
 
     fn params(role: Role, n: usize) -> Params {
+        let g = cp::Gains::from_array(&[2.0, 0.05, 1.0, 0.0, 0.5, 2.0, 0.004, 0.2, 2.0, 2.0, 200.0,
+                                        3.0, 0.5]);
         Params {
             role, kind: Kind::Asmado, est: est::Params::uniform(&est::Gains::default(), n),
-            kp: vec![2.0], kd: vec![0.05], law_k: vec![1.0], u_max: vec![20.0],
+            mode: Mode::Plain, coupling: vec![g; n], history_size: 2, u_max: vec![20.0],
             safe_damping: vec![0.1], hold_stiffness: vec![1.0], dt: 0.001, timeout_s: 0.1,
             ramp_s: 0.01, n,
         }
@@ -308,7 +337,7 @@ mod tests {
         assert_eq!(s1.phase, Phase::Waiting);
         assert_eq!(out.u, vec![0.5, 0.0]);                    // k_h (hold − x1)
         assert_eq!(s1.hold_x, vec![1.0, -1.0]);
-        let r = peer_restarted(&init(&p, &[0.0], &[0.0], Phase::Coupled), &[0.2, 0.3]);
+        let r = peer_restarted(&p, &init(&p, &[0.0], &[0.0], Phase::Coupled), &[0.2, 0.3]);
         assert_eq!((r.phase, r.gain, r.hold_x.clone()), (Phase::Safe, 0.0, vec![0.2, 0.3]));
     }
 
