@@ -31,6 +31,8 @@ MODES = ("plain", "tdpa", "wave", "predict", "filtered_tdpa", "matched")
 def ulps_apart(a, b) -> float:
     a, b = np.asarray(a, dtype=float).ravel(), np.asarray(b, dtype=float).ravel()
     assert a.shape == b.shape
+    if a.size == 0:
+        return 0.0
     scale = np.spacing(max(np.max(np.abs(a)), np.max(np.abs(b)), 1e-300))
     return float(np.max(np.abs(a - b)) / scale)
 
@@ -59,7 +61,7 @@ def ticks(rng, steps, joints):
 def compare(cfg, role, steps=400, seed=0):
     p = sd.side_params(cfg, role)
     assert p.core is not None
-    q = dataclasses.replace(p, core=None)
+    q = dataclasses.replace(p, compile=False)
     rng = np.random.default_rng(seed)
     x0 = ticks(rng, 1, cfg.joints)[0]
     s, r = sd.side_init(p, x0[0], x0[1]), sd.side_init(q, x0[0], x0[1])
@@ -73,9 +75,10 @@ def compare(cfg, role, steps=400, seed=0):
         assert (s.phase, s.gain, o.event) == (int(r.phase), r.gain, int(w.event))
         phases.add(s.phase)
         for a, b in ((o.u, w.u), (o.u_raw, w.u_raw), (o.packet, w.packet), (o.est, w.est),
-                     (o.diag, w.diag), (s.est, r.est), (s.hold_x, r.hold_x), (s.last, r.last)):
+                     (o.diag, w.diag), (s.est, r.est), (s.hold_x, r.hold_x), (s.last, r.last),
+                     (s.obs, r.obs)):
             if cfg.joints == 1:
-                assert type(np.asarray(a).ravel()[0].item()) is float
+                assert all(type(v) is float for v in np.ravel(a).tolist())
             if cfg.joints > 1:     # the Python keeps a value equal for all joints one scalar
                 a, b = ([np.broadcast_to(v, (cfg.joints,)) for v in x] if isinstance(x, tuple)
                         else x for x in (a, b))
@@ -113,7 +116,20 @@ def test_an_arm_of_joint_floats_steps_each_joint_in_the_crate():
     assert st.kind == "joint floats" and all(p.core is not None for p in st.params)
 
 
-def test_configs_the_crate_does_not_cover_stay_in_python():
-    base = load_config()
-    for extra in (["measurement.state_estimate=luenberger"], ["measurement.state_estimate=levant"]):
-        assert sd.side_params(with_overrides(base, extra), MASTER).core is None
+@pytest.mark.parametrize("estimate", ["luenberger", "levant"])
+@pytest.mark.parametrize("feeds", ["all", "estimators"])
+@pytest.mark.parametrize("joints", [1, 8])
+def test_every_state_estimate_is_the_python_step(estimate, feeds, joints):
+    cfg = with_overrides(load_config(), PLAIN + ["measurement.mode=realistic",
+                                                 f"measurement.state_estimate={estimate}",
+                                                 f"measurement.estimate_feeds={feeds}"]
+                         + (arm_overrides(joints) if joints > 1 else []))
+    for role in (MASTER, SLAVE):
+        assert compare(cfg, role, steps=300, seed=joints) <= 4.0
+
+
+def test_a_coupled_arms_load_stays_in_python():
+    from sim.batch.coupled_arm import ARM7_URDF
+    cfg = with_overrides(load_config(), arm_overrides(7) + [f"arm.urdf={ARM7_URDF}",
+                                                            "arm.load_model=gravity"])
+    assert sd.side_params(cfg, MASTER).core is None

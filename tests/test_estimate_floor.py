@@ -1,6 +1,7 @@
 """The floor study's pieces: the Kalman gains it puts in the observer's place, the resolution it
 reads off a sensor, and that it leaves the project's observer as it found it."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -72,7 +73,8 @@ def test_force_fed_observer_drives_the_estimate_with_the_estimators_force():
     from common.control.side import side_init, side_output, side_params
     from slave_side.role import SLAVE
     cfg = load_config(overrides=["measurement.preset=encoder17", "estimator.kind=dob"])
-    p = side_params(cfg, SLAVE, DT)
+    # the batch simulator's two-stage step is Python (its states are NamedTuples)
+    p = dataclasses.replace(side_params(cfg, SLAVE, DT), compile=False)
     for force in (0.5, -0.5):
         s = side_init(p, 0.0, 0.0)
         # a last step that left the DOB estimating a force, with no command: the plain observer

@@ -16,17 +16,18 @@ numbers and the step has no history buffer):
 The guard is fed the applied (saturated) command, so one wild sample cannot dominate the RMS.
 `why` is "" or the reason, naming the measure, its value and the key of its threshold. The guard
 arms only once a full window has passed since ``guard_init``, so start-up and the ramp-in are
-judged on a full window. Pure: no clock, no I/O; it runs elementwise on numpy arrays too (the
-batch simulator's sides), where `why` is not built and `guard_trips` gives the mask.
+judged on a full window. Pure: no clock, no I/O; the measures are the crate's
+(common/core/src/guard.rs), on floats or elementwise on numpy arrays (an arm's joints, a batch
+of runs), where `guard_trips` gives the mask; the reason, text, is built here on a trip only.
 """
 
 from __future__ import annotations
 
-import math
 from typing import Any, NamedTuple
 
 import numpy as np
 
+from common import _core
 from common.config import Config
 
 
@@ -63,22 +64,28 @@ def guard_init(u0: Any = 0.0) -> GuardState:
     return GuardState(mean=u0 * 1.0)
 
 
-def _sign(x: Any) -> Any:
-    if isinstance(x, float):
-        return math.copysign(1.0, x) if x != 0.0 else 0.0
-    return np.sign(x)
+def _measures(p: GuardParams, s: GuardState, u: Any) -> tuple[GuardState, bool]:
+    """The crate's tick (common/core/src/guard.rs): the measures after `u`, and whether they
+    trip. Arrays of any shape run elementwise (flattened across the call)."""
+    n = s.n + 1
+    shape = None
+    if not isinstance(u, float):
+        u = np.asarray(u, dtype=float)
+        shape = u.shape
+        if u.ndim != 1:
+            u = u.ravel()
+            s = s._replace(**{k: np.ravel(np.broadcast_to(getattr(s, k), shape))
+                              for k in GuardState._fields[1:]})
+    m, tripped = _core.guard_step((p.a, p.arm_ticks, p.u_max, p.saturation_fraction,
+                                   p.oscillation_fraction), n, s[1:], u)
+    if shape is not None and len(shape) != 1:
+        m = tuple(np.reshape(v, shape) for v in m)
+    return GuardState(n, *m), tripped
 
 
 def guard_update(p: GuardParams, s: GuardState, u: Any) -> GuardState:
     """The running measures after command `u`."""
-    a = p.a
-    mean = s.mean + a * (u - s.mean)
-    hp = u - mean
-    sg = _sign(hp)
-    crossed = (sg * s.sign < 0) * 1.0
-    sat = (abs(u) >= p.u_max) * 1.0
-    return GuardState(s.n + 1, mean, s.sat + a * (sat - s.sat), s.hp2 + a * (hp * hp - s.hp2),
-                      s.zc + a * (crossed - s.zc), sg)
+    return _measures(p, s, u)[0]
 
 
 # sign changes per window below which the high-passed command is not an oscillation: a
@@ -106,30 +113,10 @@ def guard_step(p: GuardParams, s: GuardState, u: Any) -> tuple[GuardState, str]:
     nothing about the window, and compared with a threshold it would pass as under it."""
     if not p.enabled:
         return s, ""
-    scalar = isinstance(u, float)
-    if not scalar:
-        u = np.asarray(u, dtype=float)
-    s = guard_update(p, s, u)
-    if s.n < p.arm_ticks:
-        # hp2 is NaN whenever sat is (both average every command); on one joint's floats a
-        # NaN is the only value unequal to itself
-        if scalar:
-            if s.hp2 == s.hp2:
-                return s, ""
-        elif not np.isnan(s.hp2.sum()):
-            return s, ""
-        return s, _reasons(p, s, armed=False)
-    # every tick: all joints clearly under both thresholds, said in as few numpy calls as can
-    # say it (on one joint's floats, none: np.max and np.argmax on a 0-d array cost most of
-    # this step); anything else, a NaN included (max and comparisons pass it on as NaN, and
-    # NaN <= x is false), takes the path below that names the joint
-    if scalar:
-        if s.sat <= p.saturation_fraction and oscillation(p, s) <= p.oscillation_fraction:
-            return s, ""
-    elif s.sat.max() <= p.saturation_fraction and \
-            oscillation(p, s).max() <= p.oscillation_fraction:
+    s, tripped = _measures(p, s, u)
+    if not tripped:
         return s, ""
-    return s, _reasons(p, s, armed=True)
+    return s, _reasons(p, s, armed=s.n >= p.arm_ticks)
 
 
 def _reasons(p: GuardParams, s: GuardState, armed: bool) -> str:

@@ -27,8 +27,8 @@ The supervisor, also pure, decides how much the side couples:
 
 A transition is reported in ``SideOutput.event`` (an `Event`), for the shell to log.
 
-Where the compiled core covers a side's configuration (`compiled_side`: the measured state, no
-modelled load; any estimator, any delay mode, any number of joints) `side_params` hands the
+Where the compiled core covers a side's configuration (`compiled_side`: any estimator, delay
+mode and state estimate, any number of joints; not yet a coupled arm's modelled load) `side_params` hands the
 step to it (`SideParams.core`), and `side_init`, `side_step` and `peer_restarted` run the
 crate's (`common/core/src/side.rs`), whose state is an immutable `common._core.SideState`.
 This is the one place that chooses; every other configuration runs the Python below.
@@ -36,7 +36,7 @@ This is the one place that chooses; every other configuration runs the Python be
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import Any, NamedTuple
 
@@ -51,7 +51,7 @@ from common.control.estimators import (ESTIMATORS, EstimatorOutput, EstimatorPar
                                        compiled, estimator_params, make_estimator)
 from common.control.law import saturate
 from common.control.role import Role
-from common.control.state_estimate import (StateEstimateParams, StateEstimateSpec,
+from common.control.state_estimate import (STATE_ESTIMATE_KINDS, StateEstimateParams, StateEstimateSpec,
                                            make_state_estimate, state_estimate_params)
 from common.packet import Packet
 
@@ -100,7 +100,13 @@ class SideParams:
     load: LoadParams | None = None           # the arm's modelled load (load.py); None: none
     load_inertial: str = "none"              # "interval": the load holds the arm's dynamics too
     joints: int = 1
-    core: Any = None                         # the crate's step for these parameters, or None
+    compile: bool = True                     # False: the Python step even where the crate covers it
+    # the crate's step for these parameters (`compiled_side`), or None; made with them, so a
+    # `dataclasses.replace` never keeps a stale one
+    core: Any = field(default=None, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "core", compiled_side(self) if self.compile else None)
 
 
 def side_params(cfg: Config, role: Role, dt: float | None = None) -> SideParams:
@@ -121,23 +127,24 @@ def side_params(cfg: Config, role: Role, dt: float | None = None) -> SideParams:
         sp = stack([state_estimate_params(j, dt) for j in jcs])
         u_max = law.u_max
     arm = _arm_load(cfg)
-    p = SideParams(
+    return SideParams(
         role=role, est=make_estimator(cfg.estimator.kind), ep=ep,
         mode=make_mode(resolve_mode(cfg, networked=True)), cp=cp,
         u_max=arm.pop("u_max", u_max), dt=dt, timeout_s=link_timeout_s(cfg, role),
         ramp_s=r.ramp_s, safe_damping=r.safe_damping, hold_stiffness=r.hold_stiffness,
         se=make_state_estimate(cfg.measurement.state_estimate), sp=sp, joints=cfg.joints,
         se_to_law=cfg.measurement.estimate_feeds == "all", **arm)
-    return replace(p, core=compiled_side(p))
 
 
 def compiled_side(p: SideParams) -> Any:
     """The crate's step for a side of these parameters, or None where the crate does not
-    cover them yet (another state estimate than the measured one, a modelled load)."""
-    if ((p.se is not None and p.se.name != "measured") or p.load is not None
-            or ESTIMATORS.get(p.est.name) is not p.est or MODES.get(p.mode.name) is not p.mode
+    cover them yet (a coupled arm's modelled load)."""
+    if (p.load is not None or ESTIMATORS.get(p.est.name) is not p.est
+            or MODES.get(p.mode.name) is not p.mode
+            or (p.se is not None and STATE_ESTIMATE_KINDS.get(p.se.name) is not p.se)
             or p.role.name not in ("master", "slave")):
         return None
+    sp = p.sp if p.sp is not None else StateEstimateParams()
     c = p.cp
     law = c.law
     gains = (law.kp, law.kd, law.force_coeff, c.assumed_delay_ms, c.wave_impedance,
@@ -145,7 +152,9 @@ def compiled_side(p: SideParams) -> Any:
              c.matched_master_cutoff_factor, c.matched_slave_cutoff_factor, c.matched_env_stiffness,
              c.matched_damping_max, c.matched_contact_force)
     return _core.Side(p.role.name, ESTIMATOR_KINDS.index(p.est.name), compiled(p.ep), p.mode.name,
-                      gains, history_size(c), p.u_max, p.safe_damping, p.hold_stiffness, p.dt,
+                      gains, history_size(c), p.se.name if p.se is not None else "measured",
+                      (sp.a22, sp.a23, sp.b2, sp.l1, sp.l2, sp.l3, sp.accel_bound), p.se_to_law,
+                      p.u_max, p.safe_damping, p.hold_stiffness, p.dt,
                       p.timeout_s, p.ramp_s, p.joints, p.joints == 1)
 
 

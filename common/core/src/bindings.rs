@@ -13,7 +13,9 @@ use pyo3::types::{PyFloat, PyTuple};
 
 use crate::estimators as est;
 use crate::coupling;
+use crate::guard;
 use crate::side;
+use crate::state_estimate;
 
 static NUMPY: GILOnceCell<Py<PyModule>> = GILOnceCell::new();
 
@@ -188,6 +190,7 @@ struct PySideState {
     s: side::State,
     floats: bool,
     mode: coupling::Mode,
+    obs_len: usize,
 }
 
 impl PySideState {
@@ -219,6 +222,15 @@ impl PySideState {
         let m = self.s.est.first().map_or(0, |_| self.kind_len());
         let rows: PyResult<Vec<Bound<'py, PyAny>>> = (0..m)
             .map(|r| self.values(py, &self.s.est.iter().map(|e| e[r]).collect::<Vec<_>>()))
+            .collect();
+        PyTuple::new(py, rows?)
+    }
+
+    /// The state estimate's own state values (floats, or arrays over the joints).
+    #[getter]
+    fn obs<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyTuple>> {
+        let rows: PyResult<Vec<Bound<'py, PyAny>>> = (0..self.obs_len)
+            .map(|r| self.values(py, &self.s.obs.iter().map(|o| o[r]).collect::<Vec<_>>()))
             .collect();
         PyTuple::new(py, rows?)
     }
@@ -264,10 +276,12 @@ struct PySide {
 impl PySide {
     #[new]
     #[allow(clippy::too_many_arguments)]
-    #[pyo3(signature = (role, kind, est, mode, coupling, history_size, u_max, safe_damping,
-                        hold_stiffness, dt, timeout_s, ramp_s, joints, floats))]
+    #[pyo3(signature = (role, kind, est, mode, coupling, history_size, state_estimate, se_gains,
+                        se_to_law, u_max, safe_damping, hold_stiffness, dt, timeout_s, ramp_s,
+                        joints, floats))]
     fn new(py: Python<'_>, role: &str, kind: usize, est: &PyEstimatorParams, mode: &str,
-           coupling: &Bound<'_, PyTuple>, history_size: usize, u_max: &Bound<'_, PyAny>,
+           coupling: &Bound<'_, PyTuple>, history_size: usize, state_estimate: &str,
+           se_gains: &Bound<'_, PyTuple>, se_to_law: bool, u_max: &Bound<'_, PyAny>,
            safe_damping: &Bound<'_, PyAny>, hold_stiffness: &Bound<'_, PyAny>, dt: f64,
            timeout_s: f64, ramp_s: f64, joints: usize, floats: bool) -> PyResult<Self> {
         let role = match role {
@@ -285,23 +299,18 @@ impl PySide {
         }
         let mode = coupling::Mode::from_name(mode)
             .ok_or_else(|| PyValueError::new_err(format!("no delay mode {mode:?}")))?;
-        let cols = columns(py, coupling, coupling::GAIN_NAMES.len(), "coupling parameters")?;
-        for (c, name) in cols.iter().zip(coupling::GAIN_NAMES) {
-            if c.len() != 1 && c.len() != n {
-                return Err(PyValueError::new_err(format!("{name}: {} values for {n} joints", c.len())));
-            }
-        }
-        let gains = (0..n).map(|i| {
-            let mut v = [0.0; 13];
-            for (k, c) in cols.iter().enumerate() {
-                v[k] = est::at(c, i);
-            }
-            coupling::Gains::from_array(&v)
-        }).collect();
+        let gains = per_joint::<13>(py, coupling, &coupling::GAIN_NAMES, n)?
+            .iter().map(coupling::Gains::from_array).collect();
+        let se_kind = state_estimate::Kind::from_name(state_estimate)
+            .ok_or_else(|| PyValueError::new_err(format!("no state estimate {state_estimate:?}")))?;
+        let se_gains = per_joint::<7>(py, se_gains, &state_estimate::GAIN_NAMES, n)?
+            .iter().map(|v| state_estimate::Gains { a22: v[0], a23: v[1], b2: v[2], l1: v[3],
+                                                    l2: v[4], l3: v[5], accel_bound: v[6] })
+            .collect();
         Ok(PySide {
             p: side::Params {
                 role, kind: kind_of(kind)?, est: est.p.clone(), mode, coupling: gains,
-                history_size: history_size.max(2),
+                history_size: history_size.max(2), se: se_kind, se_gains, se_to_law,
                 u_max: column_n(py, u_max, n, "bilateral.u_max")?,
                 safe_damping: column_n(py, safe_damping, n, "runtime.safe_damping")?,
                 hold_stiffness: column_n(py, hold_stiffness, n, "runtime.hold_stiffness")?,
@@ -382,8 +391,61 @@ impl PySide {
 
     fn state(&self, mut s: side::State) -> PySideState {
         s.est_len = self.p.kind.state_len();
-        PySideState { s, floats: self.floats, mode: self.p.mode }
+        PySideState { s, floats: self.floats, mode: self.p.mode, obs_len: self.p.se.state_len() }
     }
+}
+
+/// Each joint's values of parameter columns named `names`.
+fn per_joint<const N: usize>(py: Python<'_>, t: &Bound<'_, PyTuple>, names: &[&str; N], n: usize)
+                             -> PyResult<Vec<[f64; N]>> {
+    let cols = columns(py, t, N, "parameters")?;
+    for (c, name) in cols.iter().zip(names) {
+        if c.len() != 1 && c.len() != n {
+            return Err(PyValueError::new_err(format!("{name}: {} values for {n} joints", c.len())));
+        }
+    }
+    Ok((0..n).map(|i| {
+        let mut v = [0.0; N];
+        for (k, c) in cols.iter().enumerate() {
+            v[k] = est::at(c, i);
+        }
+        v
+    }).collect())
+}
+
+/// The instability guard's tick: (its measures after command `u`, whether they trip). `params`
+/// (a, arm_ticks, u_max, saturation_fraction, oscillation_fraction); `ticks` counted after this
+/// one; `measures` (mean, sat, hp2, zc, sign), floats or arrays over the joints like `u`.
+#[pyfunction]
+fn guard_step<'py>(py: Python<'py>, params: (f64, i64, f64, f64, f64), ticks: i64,
+                   measures: &Bound<'py, PyTuple>, u: &Bound<'py, PyAny>)
+                   -> PyResult<(Bound<'py, PyTuple>, bool)> {
+    let p = guard::Params { a: params.0, arm_ticks: params.1, u_max: params.2,
+                            saturation_fraction: params.3, oscillation_fraction: params.4 };
+    let cols = columns(py, measures, 5, "guard measures")?;
+    let uc = column(py, u)?;
+    let floats = u.downcast::<PyFloat>().is_ok()
+        && (0..5).all(|i| measures.get_item(i).is_ok_and(|v| v.downcast::<PyFloat>().is_ok()));
+    let n = joints(cols.iter().map(|c| c.len()).chain([uc.len()]))?;
+    let mut rows = vec![0.0; 5 * n];
+    let mut tripped = false;
+    for i in 0..n {
+        let s = guard::Measures { mean: est::at(&cols[0], i), sat: est::at(&cols[1], i),
+                                  hp2: est::at(&cols[2], i), zc: est::at(&cols[3], i),
+                                  sign: est::at(&cols[4], i) };
+        let m = guard::update(&p, &s, est::at(&uc, i));
+        tripped |= guard::trips(&p, &m, ticks);
+        for (r, v) in [m.mean, m.sat, m.hp2, m.zc, m.sign].into_iter().enumerate() {
+            rows[r * n + i] = v;
+        }
+    }
+    let t = if floats {
+        PyTuple::new(py, rows)?
+    } else {
+        let a = array(py, 5, n, &rows)?;
+        PyTuple::new(py, (0..5).map(|r| a.get_item(r)).collect::<PyResult<Vec<_>>>()?)?
+    };
+    Ok((t, tripped))
 }
 
 fn kind_of(k: usize) -> PyResult<est::Kind> {
@@ -396,6 +458,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("KINDS", est::Kind::ALL.iter().map(|k| k.name()).collect::<Vec<_>>())?;
     m.add_class::<PyEstimatorParams>()?;
     m.add_class::<PySide>()?;
+    m.add_function(wrap_pyfunction!(guard_step, m)?)?;
     m.add_class::<PySideState>()?;
     Ok(())
 }

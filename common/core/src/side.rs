@@ -1,5 +1,6 @@
 //! One side's whole control step (`common/control/side.py`'s `side_step`), for the configs the
-//! crate covers: every delay mode (`coupling.rs`), the measured state, no modelled load. In the spec's step
+//! crate covers: every delay mode (`coupling.rs`), every state estimate (`state_estimate.rs`),
+//! no modelled load. In the spec's step
 //! order: the estimator output from its state at n (first run over the deadlines the loop
 //! missed, `catch_up`), the role's half of (16) blended with its safe behaviour by the
 //! supervisor's coupling gain, saturation, and the estimator update with the *applied* command.
@@ -9,6 +10,7 @@
 
 use crate::coupling::{self as cp, History, JointState, Mode, Pk};
 use crate::estimators::{self as est, at, Kind, Output, StateVec};
+use crate::state_estimate as se;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Role {
@@ -54,6 +56,9 @@ pub struct Params {
     pub mode: Mode,
     pub coupling: Vec<cp::Gains>, // per joint
     pub history_size: usize,      // matched: the master's own states kept
+    pub se: se::Kind,
+    pub se_gains: Vec<se::Gains>, // per joint
+    pub se_to_law: bool,          // false: the estimate feeds the estimator only
     pub u_max: Vec<f64>,
     pub safe_damping: Vec<f64>,   // force per deg/s
     pub hold_stiffness: Vec<f64>, // slave: force per deg toward the held position
@@ -80,6 +85,7 @@ pub struct State {
     pub est_len: usize,     // values of the estimator's state in each `StateVec`
     pub coupling: Vec<JointState>,
     pub hist: Option<History>,
+    pub obs: Vec<se::State>,  // the state estimate's own state, per joint
 }
 
 /// The delay mode's state at start, or once the other side is a new process.
@@ -162,6 +168,7 @@ pub fn init(p: &Params, x1: &[f64], x2: &[f64], phase: Phase) -> State {
     State {
         coupling,
         hist,
+        obs: (0..p.n).map(|i| se::init(p.se, at(x1, i), at(x2, i))).collect(),
         est,
         phase,
         gain: if phase == Phase::Coupled { 1.0 } else { 0.0 },
@@ -209,18 +216,24 @@ pub fn step(p: &Params, s: &State, x1: &[f64], x2: &[f64], remote: Option<&[Vec<
     let keep_hold = phase.safe() && s.phase.safe();
     let mut new = State { est: Vec::with_capacity(n), phase, gain, hold_x: Vec::with_capacity(n),
                           last: None, est_len: s.est_len, coupling: Vec::with_capacity(n),
-                          hist: s.hist.clone() };
+                          hist: s.hist.clone(), obs: Vec::with_capacity(n) };
+    let mut last = Last { x1: Vec::with_capacity(n), x2: Vec::with_capacity(n), u: Vec::with_capacity(n) };
     let mut out = Out { u: Vec::with_capacity(n), u_raw: Vec::with_capacity(n),
                         packet: Default::default(), est: Vec::with_capacity(n),
                         diag: Default::default(), event };
     for i in 0..n {
         let g = p.est.at(i);
-        let (x1i, x2i) = (at(x1, i), at(x2, i));
+        let (y1, y2) = (at(x1, i), at(x2, i));
+        // the state the step lives on, driven by the command applied over the last period
+        let u_prev = s.last.as_ref().map_or(0.0, |l| l.u[i]);
+        let (obs, xe1, xe2) = se::step(p.se, &p.se_gains[i], &s.obs[i], y1, y2, u_prev, p.dt);
+        // the law and the packet: the estimate, or the measurement (`se_to_law`)
+        let (x1i, x2i) = if p.se_to_law { (xe1, xe2) } else { (y1, y2) };
         let es = match (&s.last, missed > 0) {
-            (Some(last), true) => catch_up(p, &g, s.est[i], last, i, x1i, x2i, missed),
+            (Some(l), true) => catch_up(p, &g, s.est[i], l, i, xe1, xe2, missed),
             _ => s.est[i],
         };
-        let o = est::output(p.kind, &g, &es, x1i, x2i);
+        let o = est::output(p.kind, &g, &es, xe1, xe2);
         let [a0, a1, a2] = cp::aux(p.mode, &s.coupling[i]);
         let local = Pk { x1: x1i, x2: x2i, u_f: o.u_f, a0, a1, a2 };
         let hold_x = if keep_hold { s.hold_x[i] } else { x1i };
@@ -242,7 +255,11 @@ pub fn step(p: &Params, s: &State, x1: &[f64], x2: &[f64], remote: Option<&[Vec<
             if gain > 0.0 { gain * u_c + (1.0 - gain) * sf } else { sf }
         };
         let u = saturate(u_raw, at(&p.u_max, i));
-        new.est.push(est::update(p.kind, &g, &es, &o, x1i, x2i, u, p.dt));
+        new.est.push(est::update(p.kind, &g, &es, &o, xe1, xe2, u, p.dt));
+        new.obs.push(obs);
+        last.x1.push(xe1);
+        last.x2.push(xe2);
+        last.u.push(u);
         new.hold_x.push(hold_x);
         new.coupling.push(cs);
         out.u.push(u);
@@ -255,7 +272,7 @@ pub fn step(p: &Params, s: &State, x1: &[f64], x2: &[f64], remote: Option<&[Vec<
             c.push(v);
         }
     }
-    new.last = Some(Last { x1: out.packet[0].clone(), x2: out.packet[1].clone(), u: out.u.clone() });
+    new.last = Some(last);
     (new, out)
 }
 
@@ -268,7 +285,10 @@ mod tests {
                                         3.0, 0.5]);
         Params {
             role, kind: Kind::Asmado, est: est::Params::uniform(&est::Gains::default(), n),
-            mode: Mode::Plain, coupling: vec![g; n], history_size: 2, u_max: vec![20.0],
+            mode: Mode::Plain, coupling: vec![g; n], history_size: 2, se: se::Kind::Measured,
+            se_gains: vec![se::Gains { a22: 1.0, a23: 0.0, b2: 0.0, l1: 0.0, l2: 0.0, l3: 0.0,
+                                       accel_bound: 2000.0 }; n],
+            se_to_law: true, u_max: vec![20.0],
             safe_damping: vec![0.1], hold_stiffness: vec![1.0], dt: 0.001, timeout_s: 0.1,
             ramp_s: 0.01, n,
         }
