@@ -1,16 +1,11 @@
-"""The compiled estimators (common/core) against the Python ones they replaced (tests/estimator_oracle.py).
+"""The compiled estimators (common/core/src/estimators.rs) against the spec's equations.
 
-One step: each estimator, on one joint's floats and on arrays of 1 and of 5 joints (parameters
-per joint), from the same state and measurements, gives outputs and next states within a few
-ulps. The crate evaluates every expression in the Python's order, so the arithmetic is the same
-IEEE operations; what may differ is pow (sig^α of (6) and (8)), from the platform's libm or
-numpy's SIMD kernels, by an ulp, and an ulp of a term in a sum is an ulp of the sum's largest
-term: the bound is 4 ulps of the largest magnitude in the compared vector.
-
-Whole runs: the same one-ulp seeds grow over thousands of steps through the sliding-mode
-switches, as they do between numpy's AVX2 and AVX-512 kernels (tests/test_compare_record.py:
-about 1e-12 of a metric over 20 000 steps); 1e-9 relative is far below what any change of an
-equation moves.
+The references below are transcriptions of docs/spec/ASMADO.md, one equation a line, on one
+joint's floats: independent of the crate's code, so they order some sums their own way. An
+operation order moves a result by an ulp of the largest term in it; the bound is 1e-12 of the
+largest magnitude among a step's inputs and outputs, far below what a wrong sign, gain or
+term moves (0.1 % at least). The arrays path (N joints, parameters per joint) must give what
+each joint gives alone on floats, within 4 ulps (the same per-joint code).
 """
 
 import math
@@ -18,141 +13,189 @@ import math
 import numpy as np
 import pytest
 
-import estimator_oracle as oracle
-from common.config import ESTIMATOR_KINDS, load_config, with_overrides
+from common.config import ESTIMATOR_KINDS, load_config
 from common.control import estimators as est
-from common.control.estimators import EstimatorSpec, estimator_params, make_estimator
-from sim.batch.models import PlantParams, integrate
+from common.control.estimators import estimator_params, make_estimator
 
 pytestmark = pytest.mark.pure
 
 DT = 0.001
 BASE = estimator_params(load_config())
+
+
+def variant(**kw):
+    return est.EstimatorParams(**{**{f: getattr(BASE, f) for f in est._FIELDS}, **kw})
+
+
 VARIANTS = {
     "paper": BASE,
-    "layers": est.EstimatorParams(**{**{f: getattr(BASE, f) for f in est._FIELDS},
-                                     "boundary_layer": 0.05, "sigma_dead_zone": 0.02,
-                                     "chi_boundary_layer": 2.0, "coulomb": 0.03,
-                                     "coulomb_band": 1.5}),
-    "alpha": est.EstimatorParams(**{**{f: getattr(BASE, f) for f in est._FIELDS},
-                                    "alpha1": 1.3, "alpha2": 0.3}),
+    "layers": variant(boundary_layer=0.05, sigma_dead_zone=0.02, chi_boundary_layer=2.0,
+                      coulomb=0.03, coulomb_band=1.5),
+    "alpha": variant(alpha1=1.3, alpha2=0.3),
 }
 
 
+# -- the spec's equations, one joint ------------------------------------------------------------
+
+def sgn(x):
+    return math.copysign(1.0, x) if x != 0.0 else 0.0
+
+
+def sat(x):
+    return max(-1.0, min(1.0, x))
+
+
+def sig(x, a):                                    # sig^a(x) = |x|^a sign(x)
+    return abs(x) ** a * sgn(x)
+
+
+def switch(x, layer):                             # sign, or sat(x/δ) in a boundary layer
+    return sat(x / layer) if layer > 0.0 else sgn(x)
+
+
+def dz(x, d):                                     # dz(σ, δ_σ) = σ − δ_σ sat(σ/δ_σ)
+    return x - d * sat(x / d) if d > 0.0 else x
+
+
+def external(p, lumped, x2):                      # the modelled friction added back
+    return lumped + p.coulomb * sat(x2 / p.coulomb_band) if p.coulomb else lumped
+
+
+def ref_dob(p, s, x1, x2, u):
+    t_hat = s[0] + p.dob_gain * p.mass * x2                                      # T̂
+    out = dict(u_f=external(p, t_hat, x2), t_hat=t_hat)
+    zeta = s[0] + DT * -p.dob_gain * (p.force_coeff * u - p.damping * x2 + t_hat)
+    return out, (zeta,)
+
+
+def assist(p, phi, x1, x2, x1n, x2n):
+    ed = x2 - x2n                                                                # (10)
+    sigma = dz(p.slope * (x1 - x1n) + ed, p.sigma_dead_zone)                     # (11)
+    u_c = phi * switch(sigma, p.boundary_layer) + p.reach_gain * sigma \
+        + (p.mass * p.slope - p.damping) * ed                                    # (13)
+    return sigma, u_c
+
+
+def nominal(p, x1n, x2n, ku, t_hat, u_c):                                        # (9)
+    return x1n + DT * x2n, x2n + DT * (ku + t_hat + u_c - p.damping * x2n) / p.mass
+
+
+def ref_smado(p, s, x1, x2, u):
+    zeta, x1n, x2n = s
+    t_hat = zeta + p.dob_gain * p.mass * x2
+    sigma, u_c = assist(p, p.smado_gain, x1, x2, x1n, x2n)
+    out = dict(u_f=external(p, u_c + t_hat, x2), t_hat=t_hat, u_c=u_c, sigma=sigma,
+               phi_hat=p.smado_gain)
+    ku = p.force_coeff * u
+    return out, (zeta - DT * p.dob_gain * (ku - p.damping * x2 + t_hat),
+                 *nominal(p, x1n, x2n, ku, t_hat, u_c))
+
+
+def ref_asmado(p, s, x1, x2, u):
+    phi, zeta, psi, x1n, x2n, phi_hat = s
+    chi = x2 - phi                                                               # χ
+    t_hat = zeta + p.dob_gain * p.mass * x2                                      # T̂
+    r2 = abs(t_hat) + p.gamma                                                    # (7)
+    s_chi = switch(chi, p.chi_boundary_layer)
+    tau = r2 * s_chi                                                             # τ
+    sigma, u_c = assist(p, phi_hat, x1, x2, x1n, x2n)
+    out = dict(u_f=external(p, u_c + t_hat, x2), t_hat=t_hat, u_c=u_c, sigma=sigma,   # (15)
+               phi_hat=phi_hat, psi_hat=psi, chi=chi, tau=tau, r2=r2)
+    ku = p.force_coeff * u
+    s_tau = s_chi if p.chi_boundary_layer > 0.0 else sgn(tau)    # sign(τ) = sign(χ) in the layer
+    d_phi = (ku + t_hat - p.damping * x2 + p.r1 * sig(chi, p.alpha1) + r2 * s_chi) / p.mass   # (6)
+    d_zeta = -p.dob_gain * (ku - p.damping * x2 + t_hat) + (psi + p.r3) * s_tau \
+        + p.r4 * abs(tau) ** p.alpha2 * s_tau                                    # (8)
+    d_psi = -p.psi_leak * psi + abs(tau)                                         # (8)
+    a = abs(sigma)
+    d_phi_hat = p.adapt_gain1 * a * sgn(a - p.adapt_threshold) if phi_hat > p.adapt_floor \
+        else p.adapt_gain2 * a                                                   # (14)
+    new_phi_hat = min(p.phi_max, max(p.adapt_floor, phi_hat + DT * d_phi_hat))   # the clamp
+    return out, (phi + DT * d_phi, zeta + DT * d_zeta, psi + DT * d_psi,
+                 *nominal(p, x1n, x2n, ku, t_hat, u_c), new_phi_hat)
+
+
+def ref_asmo(p, s, x1, x2, u):
+    v_hat, gain, force = s
+    err = x2 - v_hat
+    inj = gain * sgn(err) + p.asmo_c * err          # the equivalent output injection
+    out = dict(u_f=external(p, force, x2), t_hat=force, phi_hat=gain, chi=err, tau=inj)
+    return out, (v_hat + DT * (p.force_coeff * u - p.damping * v_hat + inj) / p.mass,
+                 gain + DT * (p.asmo_gamma * abs(err) - p.asmo_leak * gain),
+                 force + DT * p.dob_gain * (inj - force))   # low-pass of bandwidth ς
+
+
+REFERENCE = {"dob": ref_dob, "asmo": ref_asmo, "smado": ref_smado, "asmado": ref_asmado}
+STATE_LEN = {"dob": 1, "asmo": 3, "smado": 3, "asmado": 6}
+
+
+def random_state(kind, rng):
+    v = [float(rng.uniform(-2.0, 2.0)) for _ in range(STATE_LEN[kind])]
+    if kind == "asmado":
+        v[5] = float(rng.uniform(0.0005, 0.6))      # φ̂ both sides of its floor and its clamp
+        v[2] = float(rng.uniform(0.0, 1.0))         # ψ̂ ≥ 0
+    if kind == "asmo":
+        v[1] = float(rng.uniform(0.0, 1.0))         # L̂ ≥ 0
+    return tuple(v)
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+@pytest.mark.parametrize("kind", ESTIMATOR_KINDS)
+def test_one_step_is_the_spec_on_floats(kind, variant):
+    rng = np.random.default_rng([len(variant), ESTIMATOR_KINDS.index(kind)])
+    spec, p = make_estimator(kind), VARIANTS[variant]
+    for _ in range(300):
+        s = random_state(kind, rng)
+        x1, x2, u = (float(rng.uniform(-3.0, 3.0)) for _ in range(3))
+        want_out, want_state = REFERENCE[kind](p, s, x1, x2, u)
+        o = spec.output(p, s, x1, x2)
+        new = spec.update(p, s, o, x1, x2, u, DT)
+        got_out = {k: getattr(o, k) for k in want_out}
+        unused = [v for k, v in o._asdict().items() if k not in want_out]
+        scale = max(1.0, *map(abs, (*s, x1, x2, u, *want_out.values(), *want_state)))
+        for k, v in want_out.items():
+            assert abs(got_out[k] - v) <= 1e-12 * scale, (k, got_out[k], v)
+        assert all(v == 0.0 for v in unused)
+        assert len(new) == len(want_state)
+        for k, (a, b) in enumerate(zip(new, want_state)):
+            assert abs(a - b) <= 1e-12 * scale, (k, a, b)
+
+
+def test_the_estimators_start_with_no_force_and_the_spec_initial_state():
+    s = est.asmado_init(BASE, 0.3, -1.0)
+    assert s == (-1.0, BASE.dob_gain * BASE.mass, 0.0, 0.3, -1.0, 2.0 * BASE.adapt_floor)
+    for kind in ESTIMATOR_KINDS:
+        spec = make_estimator(kind)
+        assert spec.output(BASE, spec.init(BASE, 0.3, -1.0), 0.3, -1.0).u_f == 0.0
+
+
 def ulps_apart(a, b) -> float:
-    """Largest difference of two vectors in ulps of the largest magnitude among them."""
     a, b = np.asarray(a, dtype=float).ravel(), np.asarray(b, dtype=float).ravel()
     scale = np.spacing(max(np.max(np.abs(a)), np.max(np.abs(b)), 1e-300))
     return float(np.max(np.abs(a - b)) / scale)
 
 
-def random_state(kind, rng, shape):
-    """A state as the estimator can hold it, away from its start (every switch on either side)."""
-    draw = lambda lo, hi: rng.uniform(lo, hi, shape) if shape else float(rng.uniform(lo, hi))  # noqa: E731
-    init = oracle.ORACLE[kind][0]
-    n = len(init(BASE, 0.0, 0.0))
-    vals = [draw(-2.0, 2.0) for _ in range(n)]
-    if kind == "asmado":
-        vals[5] = draw(0.0005, 0.6)          # φ̂ both sides of its floor and its clamp
-        vals[2] = draw(0.0, 1.0)             # ψ̂ ≥ 0
-    if kind == "asmo":
-        vals[1] = draw(0.0, 1.0)             # L̂ ≥ 0
-    return type(init(BASE, 0.0, 0.0))(*vals)
-
-
-def params_of_joints(p, n, rng):
-    """`p` with mass, Γ and the sliding slope different on each of n joints."""
-    kw = {f: getattr(p, f) for f in est._FIELDS}
-    kw["mass"] = p.mass * rng.uniform(0.8, 1.2, n)
-    kw["gamma"] = p.gamma * rng.uniform(0.8, 1.2, n)
-    kw["slope"] = p.slope * rng.uniform(0.5, 2.0, n)
-    return est.EstimatorParams(**kw)
-
-
-@pytest.mark.parametrize("variant", VARIANTS)
 @pytest.mark.parametrize("kind", ESTIMATOR_KINDS)
-@pytest.mark.parametrize("joints", [0, 1, 5])           # 0: one joint's floats
-def test_one_step_is_the_python_one_within_a_few_ulps(kind, variant, joints):
-    rng = np.random.default_rng([joints, len(variant), ESTIMATOR_KINDS.index(kind)])
-    spec, (_, o_out, o_upd) = make_estimator(kind), oracle.ORACLE[kind]
-    p = VARIANTS[variant]
-    if joints > 1:
-        p = params_of_joints(p, joints, rng)
-    shape = (joints,) if joints else ()
-    worst = 0.0
-    for _ in range(200):
-        s = random_state(kind, rng, shape)
-        x1, x2, u = (rng.uniform(-3.0, 3.0, shape) if joints else float(rng.uniform(-3.0, 3.0))
-                     for _ in range(3))
-        o, o_ref = spec.output(p, type(s)(*s), x1, x2), o_out(p, s, x1, x2)
-        assert type(o) is est.EstimatorOutput
-        worst = max(worst, ulps_apart(o, o_ref))
-        new, new_ref = spec.update(p, s, o, x1, x2, u, DT), o_upd(p, s, o_ref, x1, x2, u, DT)
-        assert type(new).__name__ == type(new_ref).__name__ and new._fields == new_ref._fields
-        if not joints:
-            assert all(type(v) is float for v in (*o, *new))
-        else:
-            assert all(np.shape(v) == shape for v in (*o, *new))
-        worst = max(worst, ulps_apart(new, new_ref))
-    assert worst <= 4.0, worst
-
-
-@pytest.mark.parametrize("kind", ESTIMATOR_KINDS)
-def test_init_is_the_python_one(kind):
-    rng = np.random.default_rng(7)
-    x1, x2 = rng.uniform(-3, 3, 4), rng.uniform(-3, 3, 4)
-    p = params_of_joints(VARIANTS["layers"], 4, rng)
-    got, want = make_estimator(kind).init(p, x1, x2), oracle.ORACLE[kind][0](p, x1, x2)
-    assert ulps_apart(got, [np.broadcast_to(v, (4,)) for v in want]) <= 4.0
-    one = make_estimator(kind).init(BASE, 0.3, -1.0)
-    assert ulps_apart(one, oracle.ORACLE[kind][0](BASE, 0.3, -1.0)) <= 4.0
-
-
-def _open_loop(spec_fns, p, steps=3000):
-    """One joint's estimator on floats beside a plant that meets a stiff wall, driven by a
-    command that swings it into the wall and back: every switch of the estimator is hit."""
-    init, output, update = spec_fns
-    plant = PlantParams(p.mass * 1.1, p.damping * 0.9, 1.0, 0.01)
-    wall = lambda x, v, t: -(200.0 * (x - 0.5) + 0.05 * v) if x > 0.5 else 0.0  # noqa: E731
-    x = v = 0.0
-    s = init(p, x, v)
-    out = []
-    for n in range(steps):
-        o = output(p, s, x, v)
-        u = 0.3 * math.sin(2 * math.pi * 2.0 * n * DT) - 0.5 * o.u_f
-        out.append(o.u_f)
-        s = update(p, s, o, x, v, u, DT)
-        x, v = integrate(plant, x, v, u, wall, n * DT, DT, 4, "rk4")
-    return np.array(out)
-
-
-@pytest.mark.parametrize("kind", ESTIMATOR_KINDS)
-def test_a_whole_float_run_is_the_python_one(kind):
+def test_n_joints_over_arrays_are_each_joint_on_floats(kind):
+    rng = np.random.default_rng(ESTIMATOR_KINDS.index(kind))
+    n = 5
+    kw = {f: getattr(VARIANTS["layers"], f) for f in est._FIELDS}
+    kw.update(mass=BASE.mass * rng.uniform(0.8, 1.2, n), gamma=BASE.gamma * rng.uniform(0.8, 1.2, n))
+    pa = est.EstimatorParams(**kw)
+    joint = [est.EstimatorParams(**{k: (v[j] if isinstance(v, np.ndarray) else v)
+                                    for k, v in kw.items()}) for j in range(n)]
     spec = make_estimator(kind)
-    for p in (VARIANTS["paper"], VARIANTS["layers"]):
-        got = _open_loop((spec.init, spec.output, spec.update), p)
-        want = _open_loop(oracle.ORACLE[kind], p)
-        assert np.max(np.abs(want)) > 0.05                   # it pushed on the wall
-        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 * np.max(np.abs(want)))
-
-
-def test_a_whole_batch_run_is_the_python_one(monkeypatch):
-    """The simulator's batch (numpy arrays over runs, both sides stacked) with the compiled
-    estimators and with the oracle's: the four estimators in one batch (each on its runs'
-    indices), on the realistic sensor preset (its dead zone and boundary layers switch)."""
-    from sim.batch import experiment
-
-    cfgs = [with_overrides(load_config(), [f"estimator.kind={k}", "measurement.mode=realistic",
-                                           "sim.duration_s=7"])
-            for k in ESTIMATOR_KINDS]
-    got = experiment.run_batch(cfgs, record=True)
-    oracle_specs = {k: EstimatorSpec(k, *fns) for k, fns in oracle.ORACLE.items()}
-    monkeypatch.setattr(experiment, "make_estimator", lambda k: oracle_specs[k])
-    want = experiment.run_batch(cfgs, record=True)
-    for g, w in zip(got, want):
-        assert np.max(np.abs(w.traces["f_s"])) > 0.1         # the slave reached the wall
-        for name in ("max_sync_error_deg", "rms_sync_error_deg", "max_resultant_force"):
-            assert math.isclose(g.metrics[name], w.metrics[name], rel_tol=1e-9), name
-        for sig in ("uf_m", "uf_s", "x_m", "x_s"):
-            a, b = g.traces[sig], w.traces[sig]
-            assert np.max(np.abs(a - b)) <= 1e-9 * np.max(np.abs(b)), sig
+    x1, x2 = rng.uniform(-3, 3, n), rng.uniform(-3, 3, n)
+    s = spec.init(pa, x1, x2)
+    assert all(np.shape(v) == (n,) for v in s)
+    for _ in range(50):
+        x1, x2, u = (rng.uniform(-3, 3, n) for _ in range(3))
+        o = spec.output(pa, s, x1, x2)
+        new = spec.update(pa, s, o, x1, x2, u, DT)
+        for j in range(n):
+            sj = tuple(float(v[j]) for v in s)
+            oj = spec.output(joint[j], sj, float(x1[j]), float(x2[j]))
+            assert ulps_apart([v[j] for v in o], oj) <= 4.0
+            nj = spec.update(joint[j], sj, oj, float(x1[j]), float(x2[j]), float(u[j]), DT)
+            assert ulps_apart([v[j] for v in new], nj) <= 4.0
+        s = new
