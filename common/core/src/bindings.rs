@@ -354,8 +354,9 @@ impl PySide {
             }
         };
         let (x1, x2) = (self.joints_of(py, x1)?, self.joints_of(py, x2)?);
-        let (new, out) = side::step(&self.p, &s.s, &x1, &x2, r.as_ref(), remote_age_s,
-                                    missed.max(0) as u64);
+        // the step touches no Python object: the log writer's and the link's threads may run
+        let (p, st, missed) = (&self.p, &s.s, missed.max(0) as u64);
+        let (new, out) = py.allow_threads(|| side::step(p, st, &x1, &x2, r.as_ref(), remote_age_s, missed));
         let rows = 2 + side::PACKET_LEN + est::OUTPUT_LEN + 3;
         let mut flat = Vec::with_capacity(rows * n);
         flat.extend_from_slice(&out.u);

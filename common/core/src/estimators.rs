@@ -99,6 +99,7 @@ pub fn joints_of<I: IntoIterator<Item = usize>>(lens: I) -> Result<usize, String
 pub struct Params {
     cols: Vec<Vec<f64>>,
     n: usize,
+    gains: Vec<Gains>, // each joint's, built once (one for all when every field is one value)
 }
 
 impl Params {
@@ -110,7 +111,19 @@ impl Params {
             return Err(format!("estimator parameter {} has no value", GAIN_NAMES[k]));
         }
         let n = joints_of(cols.iter().map(|c| c.len()))?;
-        Ok(Params { cols, n })
+        Ok(Params::with_gains(cols, n))
+    }
+
+    fn with_gains(cols: Vec<Vec<f64>>, n: usize) -> Params {
+        let per = if cols.iter().all(|c| c.len() == 1) { 1 } else { n };
+        let gains = (0..per).map(|i| {
+            let mut v = [0.0; 27];
+            for (k, c) in cols.iter().enumerate() {
+                v[k] = at(c, i);
+            }
+            Gains::from_array(&v)
+        }).collect();
+        Params { cols, n, gains }
     }
 
     pub fn uniform(g: &Gains, n: usize) -> Params {
@@ -119,7 +132,7 @@ impl Params {
                  g.adapt_threshold, g.adapt_floor, g.phi_max, g.smado_gain, g.boundary_layer,
                  g.sigma_dead_zone, g.chi_boundary_layer, g.coulomb, g.coulomb_band, g.asmo_c,
                  g.asmo_gamma, g.asmo_leak];
-        Params { cols: v.iter().map(|&x| vec![x]).collect(), n: n.max(1) }
+        Params::with_gains(v.iter().map(|&x| vec![x]).collect(), n.max(1))
     }
 
     /// Joints the parameters describe (1 when every field is one value).
@@ -128,11 +141,7 @@ impl Params {
     }
 
     pub fn at(&self, i: usize) -> Gains {
-        let mut v = [0.0; 27];
-        for (k, c) in self.cols.iter().enumerate() {
-            v[k] = at(c, i);
-        }
-        Gains::from_array(&v)
+        self.gains[if self.gains.len() == 1 { 0 } else { i }]
     }
 }
 
@@ -650,6 +659,7 @@ mod tests {
         let base = Gains::default();
         let mut cols: Vec<Vec<f64>> = Params::uniform(&base, 1).cols;
         cols[0] = vec![0.002, 0.0025, 0.003];            // mass differs per joint
+        cols[6] = vec![3.8, 3.9, 4.0];
         let p = Params::from_columns(cols).unwrap();
         let x1 = [0.1, -0.2, 0.3];
         let x2 = [1.0, 0.0, -1.0];
