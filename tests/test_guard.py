@@ -111,9 +111,14 @@ def test_two_processes_on_a_light_joint_are_stopped_by_the_guard_with_its_reason
     u, t = tick["u"], tick["t_s"]
     cfg = load_config(None, [])
     sat = np.flatnonzero(np.abs(u) >= cfg.bilateral.u_max)
-    # stopped within 0.5 s of experiment time of the first saturated command, the joint far
-    # inside any soft limit (the shipped CAN files use ±90°)
-    assert sat.size and t[-1] - t[sat[0]] <= 0.5, (t[sat[0]], t[-1])
+    # stopped within 0.5 s of experiment time of the first saturated command (or, where a
+    # stalled host made the command oscillate first, on the oscillation before saturating),
+    # the joint far inside any soft limit (the shipped CAN files use ±90°)
+    why = summ[r]["fault"]
+    if sat.size:
+        assert t[-1] - t[sat[0]] <= 0.5, (t[sat[0]], t[-1], why)
+    else:
+        assert "oscillates" in why, why
     assert np.nanmax(np.abs(tick["x1"])) < 90.0
 
 

@@ -15,6 +15,8 @@ The arm ships as `ARM7_URDF` (sim/data/arm7.urdf, docs/coupled-arm.md).
 
 from __future__ import annotations
 
+import dataclasses
+
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, NamedTuple
@@ -132,7 +134,10 @@ def run_coupled(cfg: Any) -> Any:
     op = stack([operator_params(j) for j in jcs])
     wp = stack([wall_params(j) for j in jcs])
     pm, ps = plant_of(cfg), plant_of(cfg)
-    spm, sps = side_params(cfg, MASTER, dt), side_params(cfg, SLAVE, dt)
+    # the two stages of the Python step (side_output, then side_command with the other's
+    # packet of the same sample), as the batch simulator runs them: not the crate's step
+    spm, sps = (dataclasses.replace(side_params(cfg, role, dt), compile=False)
+                for role in (MASTER, SLAVE))
     z = np.zeros(n)
     sm, ss = ArmState(z.copy(), z.copy()), ArmState(z.copy(), z.copy())
     stm = side_init(spm, z.copy(), z.copy(), phase=COUPLED)
