@@ -67,8 +67,12 @@ def test_scan_of_an_empty_bus_finds_nothing(capsys):
 @pytest.mark.parametrize("proto", ["mit", "odrive"])
 def test_check_passes_on_a_healthy_motor(capsys, proto):
     ch = chan()
-    with (SimMitMotor if proto == "mit" else SimOdrive)(sim_cfg(ch)) as sim:
-        assert main(["can", "check", "--channel", ch, "--protocol", proto, "--json"]) == 0
+    # a loaded test host stalls a loop for tens of ms: the host watchdog, the reply timeout
+    # and the drive's own timeout are not what this test is about
+    lenient = ["can.watchdog_timeout_s=0.3", "can.reply_timeout_s=0.05", "can.max_missed_replies=200"]
+    with (SimMitMotor if proto == "mit" else SimOdrive)(sim_cfg(ch, "can.sim.timeout_s=0.5")) as sim:
+        assert main(["can", "check", "--channel", ch, "--protocol", proto, "--json",
+                     *sum((["--set", s] for s in lenient), [])]) == 0
         rep = json.loads(capsys.readouterr().out)
         assert rep["ok"] and rep["moved_deg"] > 0 and rep["fault"] == ""
         energised = lambda: getattr(sim, "enabled", False) or getattr(sim, "state", 1) != 1

@@ -106,10 +106,13 @@ def ends_disabled(d, within_s: float = 1.0) -> bool:
 CASES = [("mit", PLANTS[1]), ("mit", PLANTS[2]), ("mit", PLANTS[3]), ("odrive", PLANTS[3])]
 
 
+@pytest.mark.realtime
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize("proto, plant", CASES, ids=["mit-dm4310", "mit-paper", "mit-5x",
                                                      "odrive-5x"])
 def test_identify_recovers_the_drive_within_5_percent(capsys, proto, plant):
+    # judged against the clock: the drive is a thread that runs its plant in real time, and a
+    # stall of a loaded host leaves holes in the samples the fit reads (make realtime)
     ch = chan()
     with drive(proto, ch, plant) as d:
         # 8 s of excitation: the heavy joint's viscous term is small beside its Coulomb one at
@@ -139,10 +142,11 @@ def test_identify_prints_a_fragment_that_loads(capsys, tmp_path):
     path.write_text(frag)
     cfg = load_config(path)
     # [identified] in SI, and the nominal model derived from it: J = M · k_t · k_θ at the
-    # shipped scale
-    assert cfg.identified.inertia_kg_m2 == pytest.approx(PLANTS[2][0], rel=0.05)
-    assert cfg.gains.derive == "identified"
-    assert cfg.nominal.mass * 0.1 * 180 / np.pi == pytest.approx(PLANTS[2][0], rel=0.05)
+    # shipped scale (how close J is to the drive's, a stall can change: the test above, in
+    # make realtime)
+    j = cfg.identified.inertia_kg_m2
+    assert j > 0.0 and cfg.gains.derive == "identified"
+    assert cfg.nominal.mass * 0.1 * 180 / np.pi == pytest.approx(j, rel=1e-9)
 
 
 @pytest.mark.timeout(60)
