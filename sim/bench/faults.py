@@ -36,7 +36,7 @@ import can
 from common.config import load_config
 from common.errors import ActuatorError
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]          # sim/bench/faults.py -> the repository
 FILES = {"mit": ROOT / "deploy" / "master-can-dm4310.toml",
          "odrive": ROOT / "deploy" / "master-can-odrive.toml"}
 FAULTS = ("replies stop", "bus errors", "disabled from elsewhere", "host loop stalls",
