@@ -10,7 +10,7 @@ import math
 import numpy as np
 from mcap.reader import make_reader
 
-from common.log.mcaplog import McapSink, read_log
+from common.log.mcaplog import CLOCK_NOTE, McapSink, read_log
 import pytest
 
 pytestmark = pytest.mark.system
@@ -27,8 +27,13 @@ def test_every_record_put_before_close_is_in_the_file_in_order(tmp_path):
     log = read_log(path)
     got = log.arrays("/t")
     assert list(got["i"]) == list(range(5000))
-    assert list(got["log_time_ns"][:2]) == [1_000_000, 1_000_001]
+    # put on CLOCK_MONOTONIC, logged on the wall clock the sink read at its open
+    assert list(got["log_time_ns"][:2]) == [sink.wall_offset_ns + 1_000_000,
+                                            sink.wall_offset_ns + 1_000_001]
+    assert log.wall_offset_ns == sink.wall_offset_ns
+    assert list(log.monotonic_ns(got["log_time_ns"][:2])) == [1_000_000, 1_000_001]
     assert log.metadata["run"] == {"role": "master"} and log.metadata["summary"] == {"n": "5000"}
+    assert log.metadata["clock"]["log_time"] == CLOCK_NOTE
     assert sink.dropped == 0 and sink.written == 5000
 
 
@@ -125,3 +130,27 @@ def test_a_typed_record_of_another_shape_takes_the_filter():
     for rec in cases:
         assert encode(rec) == encode(rec._asdict()), rec
         json.loads(encode(rec))
+
+
+def test_log_times_are_the_wall_clock_read_once_so_a_step_of_it_cannot_send_them_back(
+        tmp_path, monkeypatch):
+    import time
+
+    path = tmp_path / "w.mcap"
+    before = time.time_ns()
+    sink = McapSink(path, threaded=False)
+    ch = sink.channel("/t", "teleop.T", {"i": "integer"})
+    t0 = time.monotonic_ns()
+    sink.put(ch, t0, {"i": 0})
+    # the wall clock stepped back an hour (NTP, an operator) after the log opened
+    real = time.clock_gettime_ns
+    monkeypatch.setattr(time, "clock_gettime_ns", lambda clk: real(clk) - 3600 * 10 ** 9)
+    monkeypatch.setattr(time, "time_ns", lambda: real(time.CLOCK_REALTIME) - 3600 * 10 ** 9)
+    sink.put(ch, t0 + 1000, {"i": 1})
+    sink.close()
+    monkeypatch.undo()
+    log = read_log(path)
+    t = log.arrays("/t")["log_time_ns"]
+    assert list(np.diff(t)) == [1000]                       # the monotonic time between them
+    assert before <= t[0] <= time.time_ns()                 # a date of this run, not of the boot
+    assert log.monotonic_ns(t[0]) == t0
