@@ -50,6 +50,7 @@ from common.runtime.safe_stop import FaultStop, hold_before_disable
 from common.runtime.pacer import Pacer, ThreadPriority, apply_gc_policy, configure_process, restore_gc
 from common.runtime.records import JOINT_INDEX, EventKind, TickRecord, tick_fields
 from common.runtime.signals import StopFlag, exit_path
+from common.runtime.stream import StreamTap
 
 NAN = math.nan
 
@@ -71,6 +72,7 @@ class StatsChannel:
 
     def __init__(self, sink: McapSink, topic: str, schema: str):
         self.sink, self.topic, self.schema, self.cid = sink, topic, schema, None
+        self.tap: StreamTap | None = None
 
     def put(self, t_ns: int, stats: dict) -> None:
         rec = numeric_stats(stats)
@@ -78,6 +80,8 @@ class StatsChannel:
             self.cid = self.sink.channel(self.topic, self.schema,
                                          {k: "number" for k in rec})
         self.sink.put(self.cid, t_ns, rec)
+        if self.tap is not None:
+            self.tap.stats(self.topic, self.schema, t_ns, rec)
 
 
 def _boot_id() -> str:
@@ -105,6 +109,11 @@ def log_path(cfg: Config, role: str, path: str | None) -> Path:
     return Path(cfg.runtime.log_dir) / f"{role}-{cfg.link.session}-{stamp}.mcap"
 
 
+def tick_schema_name(joints: int) -> str:
+    """An arm's tick schema has its own name: its per-joint fields are arrays."""
+    return "teleop.Tick" if joints == 1 else f"teleop.Tick{joints}"
+
+
 class SideLog:
     """A side's MCAP log: metadata and config at open, the tick, event and statistics channels,
     and the events kept for the summary."""
@@ -126,20 +135,28 @@ class SideLog:
                              queue_size=rt.log_queue)
         self.sink.attachment("config.toml", "application/toml", to_toml(cfg).encode())
         self.sink.attachment("config.json", "application/json", json.dumps(to_dict(cfg)).encode())
-        # an arm's tick schema has its own name: its per-joint fields are arrays
-        self.tick = self.sink.channel(f"/{role}/tick", "teleop.Tick" if cfg.joints == 1 else
-                                      f"teleop.Tick{cfg.joints}", tick_fields(cfg.joints))
+        self.tick = self.sink.channel(f"/{role}/tick", tick_schema_name(cfg.joints),
+                                      tick_fields(cfg.joints))
         self._events = EventLog(self.sink, role)
         self.link = StatsChannel(self.sink, f"/{role}/link", "teleop.LinkStats")
         self.loop = StatsChannel(self.sink, f"/{role}/loop", "teleop.LoopStats")
         self.events: list[tuple[float, str, str]] = []
         self.console = console
+        self.tap: StreamTap | None = None
+
+    def attach(self, tap: StreamTap | None) -> None:
+        """Hand what is logged to the live streams too (`common.runtime.stream`)."""
+        self.tap = self.link.tap = self.loop.tap = tap
 
     def event(self, kind: str, detail: str = "", t_s: float = NAN) -> None:
+        """One event: to the log, the console and the live streams (the same stream)."""
         self.events.append((t_s, kind, detail))
-        self._events.put(time.monotonic_ns(), kind, detail, t_s)
+        t_ns = time.monotonic_ns()
+        self._events.put(t_ns, kind, detail, t_s)
         if self.console is not None:
             self.console.event(kind, detail, t_s)
+        if self.tap is not None:
+            self.tap.event(t_ns, kind, detail, t_s)
 
     def close(self, summary: dict[str, Any]) -> None:
         summary["events"] = [{"t_s": t, "kind": k, "detail": d} for t, k, d in self.events]
@@ -151,14 +168,17 @@ class SideLog:
 
 
 OpenLink = Callable[[Config, str], Any]
+OpenStreams = Callable[[Config, str], list]
 
 
 def run_side(role: Role, cfg: Config, open_link: OpenLink, log_file: str | None = None,
-             stop: StopFlag | None = None, quiet: bool = False, status: str = "auto"
-             ) -> dict[str, Any]:
+             stop: StopFlag | None = None, quiet: bool = False, status: str = "auto",
+             open_streams: OpenStreams | None = None) -> dict[str, Any]:
     """Run one side until its experiment ends or it is stopped; returns the summary.
-    `open_link(cfg, role_name)` opens this side's end of the link. Its events go to stderr as
-    they happen, and a status line a second (`common.runtime.console`: `status`, `quiet`)."""
+    `open_link(cfg, role_name)` opens this side's end of the link; `open_streams(cfg,
+    role_name)` its live streams (`common.runtime.stream`), before the motor is opened. Its
+    events go to stderr as they happen, and a status line a second (`common.runtime.console`:
+    `status`, `quiet`)."""
     stop = stop if stop is not None else StopFlag()
     rt = cfg.runtime
     st = stepper(cfg, role)
@@ -174,6 +194,9 @@ def run_side(role: Role, cfg: Config, open_link: OpenLink, log_file: str | None 
         if warning := gains_warning(cfg):
             log.event(EventKind.WARNING.value, warning)
         link = open_link(cfg, role.name)      # first: a key error opens no motor
+        streams = open_streams(cfg, role.name) if open_streams else []
+        if streams:
+            log.attach(StreamTap(streams, cfg.live.queue, rt.period_s, log.sink.wall_offset_ns))
         for w in getattr(link, "warnings", []):
             log.event(EventKind.WARNING.value, w)
         log.event(EventKind.WAITING.value, waiting_detail(cfg))
@@ -193,6 +216,8 @@ def run_side(role: Role, cfg: Config, open_link: OpenLink, log_file: str | None 
         state = st.init(st.params, fb.position, fb.velocity)
         apply_gc_policy(rt.gc)
         log.sink.gate(pacer)             # the writer works between ticks, not at a deadline
+        if log.tap is not None:
+            log.tap.gate(pacer)
         loop = SideLoop(role.name, cfg, st, act, link, log, pacer, io_prio, stop)
         summary.update(loop.run(state))
     except TeleopError as err:
@@ -245,6 +270,8 @@ def _release(act: Any, link: Any, log: SideLog, pacer: Pacer, summary: dict[str,
     summary["loop"] = pacer.summary()
     if summary.get("ticks", 0):
         log.loop.put(time.monotonic_ns(), summary["loop"])   # a run shorter than a second has one
+    if log.tap is not None:
+        summary["stream"] = log.tap.close()
     log.close(summary)
 
 
@@ -357,6 +384,8 @@ class SideLoop:
             self.on_event(state.phase, out.event)
         rec = self.record(fb, truth, rx, state, out, missed, tx_seq, t_start, deadline_ns)
         self.log.sink.put(self.log.tick, deadline_ns, rec)
+        if self.log.tap is not None:
+            self.log.tap.tick(deadline_ns, rec)
         if self.n % self.stats_every == self.stats_every - 1:
             self.periodic(state, rx)
         self.n += 1
