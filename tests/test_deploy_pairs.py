@@ -1,7 +1,7 @@
 """Every shipped real-motor pair in deploy/ runs coupled against simulated drives: `teleop master`
 and `teleop slave` with the shipped motor file of their side, real Zenoh on loopback, each side's
 simulated drive (built from the same file) in the side's process on a python-can virtual bus
-(`sim.can_side`: a third process for the drives overruns this 2-core host at 1 kHz).
+(`sim.drives.side`: a third process for the drives overruns this 2-core host at 1 kHz).
 
 Substituted: the bus (interface, channel), the Zenoh endpoints and the one-host network
 settings of the simulated runs, and the host-stall timeouts (watchdog, reply, missed replies)
@@ -18,7 +18,7 @@ import pytest
 import realtime_runs as rr
 
 from common.config import load_config
-from sim.can_pair import kill_group
+from sim.drives.pair import kill_group
 
 from test_deploy import FAMILIES, motor_file
 
@@ -29,7 +29,7 @@ SHORT = ['operator.kind="script"', "operator.script=[[2.0, 0.0], [3.5, 5.0], [5.
 # A loaded 2-core host stalls a process for tens of ms now and then; the shipped 20 ms host
 # watchdog and 3 ms reply timeout are for a real-time host
 STALLS = ["can.watchdog_timeout_s=0.5", "can.reply_timeout_s=0.05", "can.max_missed_replies=200",
-          "can.sim_timeout_s=0.6", "can.drive_timeout_ms=0"]
+          "can.sim.timeout_s=0.6", "can.drive_timeout_ms=0"]
 # the one-host network settings of the simulated runs (deploy/*-can-sim.toml): Zenoh's threads
 # below the loops, the loop emptying the receive ring itself
 NETWORK = ['zenoh.receive="poll"', "zenoh.rt_priority=9"]
@@ -42,8 +42,10 @@ MAX_SYNC_DEG = 0.5
 # thread at SCHED_FIFO above the sides' loops (10), no added reply latency and, for ODrive,
 # estimates only when polled (the files poll each tick): else the drive's thread wakes for its
 # own timers beside the side's loop
-SIM_DRIVE = ["can.sim_rt_priority=11", "can.sim_reply_latency_s=0", "can.sim_encoder_period_s=0"]
-DRIVES = {"master": ["can.sim_operator=true", *SIM_DRIVE], "slave": ["can.sim_wall=true", *SIM_DRIVE]}
+# drives set up as their files say (`teleop can regs --write`): a side checks them before it waits
+SIM_DRIVE = ["can.sim.rt_priority=11", "can.sim.reply_latency_s=0", "can.sim.encoder_period_s=0",
+             'can.sim.registers="config"']
+DRIVES = {"master": ["can.sim.operator=true", *SIM_DRIVE], "slave": ["can.sim.wall=true", *SIM_DRIVE]}
 
 
 def drive_sets(family: str) -> dict[str, list[str]]:
@@ -51,9 +53,9 @@ def drive_sets(family: str) -> dict[str, list[str]]:
     out = {}
     for role, sets in DRIVES.items():
         i = load_config(motor_file(role, family)).identified
-        out[role] = [*sets, f"can.sim_inertia_kg_m2={i.inertia_kg_m2}",
-                     f"can.sim_damping_nm_s_rad={i.damping_nm_s_rad}",
-                     f"can.sim_coulomb_nm={i.coulomb_nm}"]
+        out[role] = [*sets, f"can.sim.inertia_kg_m2={i.inertia_kg_m2}",
+                     f"can.sim.damping_nm_s_rad={i.damping_nm_s_rad}",
+                     f"can.sim.coulomb_nm={i.coulomb_nm}"]
     return out
 
 

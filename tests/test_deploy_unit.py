@@ -1,7 +1,7 @@
 """deploy/teleop@.service as systemd would run it: its ExecStart line itself, for both roles, on
 a drop-in directory per instance holding the network file, the motor file and the identified
 file (deploy/README.md's layout), the link key installed as the README installs it, and
-simulated DM-J4310 drives (`python -m sim.can_pair`) on udp_multicast. (`systemd-analyze
+simulated DM-J4310 drives (`python -m sim.drives.pair`) on udp_multicast. (`systemd-analyze
 verify` of the unit: tests/test_deploy.py.)
 
 What a test host cannot be is one more drop-in file, as an operator would add one: the bus
@@ -23,7 +23,7 @@ from common.config import load_config
 from common.log.mcaplog import read_log
 from common.motors.cli_identify import fragment
 from runtime_support import free_port
-from sim.can_pair import kill_group, start_drives, stop_process, unique_bus
+from sim.drives.pair import kill_group, start_drives, stop_process, unique_bus
 from transport.auth import write_key
 
 pytestmark = [pytest.mark.system, pytest.mark.timeout(180)]
@@ -109,9 +109,10 @@ def test_the_units_exec_start_runs_each_side_on_its_three_files(tmp_path):
     try:
         drives = start_drives(
             "mit", group, bus_port,
-            ['can.interface="udp_multicast"', f"can.sim_inertia_kg_m2={J}",
-             f"can.sim_damping_nm_s_rad={B}", f"can.sim_coulomb_nm={FC}",
-             "can.sim_timeout_s=0.6", "can.sim_rt_priority=11", "can.sim_reply_latency_s=0"],
+            ['can.interface="udp_multicast"', f"can.sim.inertia_kg_m2={J}",
+             f"can.sim.damping_nm_s_rad={B}", f"can.sim.coulomb_nm={FC}",
+             "can.sim.timeout_s=0.6", "can.sim.rt_priority=11", "can.sim.reply_latency_s=0",
+             'can.sim.registers="config"'],             # drives set up as the file says
             {}, 60, procs, tmp_path / "drives.txt",
             configs={r: str(dirs[r] / "20-motor.toml") for r in dirs})
         sides = {}

@@ -1,4 +1,4 @@
-"""`can.interface = "teleop_sim"` (sim/sim_bus.py): the side's own driver opens it through
+"""`can.interface = "teleop_sim"` (sim/drives/teleop_sim.py): the side's own driver opens it through
 python-can's entry point and its registered simulated drive answers each frame in the sending
 thread; the drive's timers run while the driver waits; an unserved channel is one line."""
 
@@ -12,19 +12,35 @@ import pytest
 
 from common.config import load_config
 from common.errors import ActuatorError
-from common.motors.driver import MitMotor, OdriveMotor
-from sim import sim_bus
-from sim.can_motor import make_sim_can_motor
-from sim.can_pair import ROLE_CONFIGS
+from common.motors.protocols.mit.driver import MitMotor
+from common.motors.protocols.odrive.driver import OdriveMotor
+from sim.drives import teleop_sim as sim_bus
+from sim.drives.host import make_sim_can_motor
+from sim.drives.pair import ROLE_CONFIGS
 
 pytestmark = pytest.mark.system
+
+
+def test_python_can_finds_the_interface_by_its_entry_point():
+    """pyproject.toml's `can.interface` entry point: python-can itself opens the bus by name."""
+    import can
+    ch, cfg, drive = served("mit")
+    try:
+        with can.Bus(interface="teleop_sim", channel=ch) as bus:
+            assert isinstance(bus, sim_bus.SimDriveBus) and bus.drives is drive
+            bus.send(can.Message(arbitration_id=cfg.can.motor_id, data=bytes([0xFF] * 7 + [0xFD]),
+                                 is_extended_id=False))
+            reply = bus.recv(timeout=0.1)              # the drive answered the disable frame
+            assert reply is not None and reply.arbitration_id == cfg.can.motor_id + 0x10
+    finally:
+        sim_bus.unregister(ch)
 
 
 def served(protocol: str, *sets: str):
     ch = f"sb-{uuid.uuid4().hex[:8]}"
     cfg = load_config(ROLE_CONFIGS["master"], [f'can.interface="{sim_bus.INTERFACE}"',
                                                f'can.channel="{ch}"', f'actuator.kind="{protocol}"',
-                                               "can.sim_operator=false", *sets])
+                                               "can.sim.operator=false", *sets])
     drive = make_sim_can_motor(protocol, cfg, sim_bus.Unwired())
     sim_bus.register(ch, drive)
     return ch, cfg, drive
@@ -53,7 +69,7 @@ def test_the_driver_drives_a_registered_drive_in_its_own_thread(protocol, cls):
 
 
 def test_the_drives_watchdog_runs_while_the_driver_only_waits():
-    ch, cfg, drive = served("mit", "can.sim_timeout_s=0.05")
+    ch, cfg, drive = served("mit", "can.sim.timeout_s=0.05")
     try:
         with MitMotor(cfg, "master") as m:
             m.enable()
@@ -70,5 +86,5 @@ def test_a_channel_no_drive_serves_is_one_line():
                                                'can.channel="nobody-here"'])
     with pytest.raises(ActuatorError) as err:
         MitMotor(cfg, "master")
-    assert "nobody-here" in str(err.value) and "sim.can_side" in str(err.value)
+    assert "nobody-here" in str(err.value) and "sim.drives.side" in str(err.value)
     assert "\n" not in str(err.value)

@@ -51,6 +51,10 @@ CUBEMARS_ERRORS = {
 }
 CUBEMARS_OVER_TEMPERATURE = 1
 
+# Vendors whose drives speak CAN FD (Damiao: "supports CAN FD, up to 5 Mbit/s" in its motor
+# manuals; OpenArm runs its Damiao arms at 1 Mbit/s nominal, 5 Mbit/s data).
+FD_VENDORS = frozenset({"damiao"})
+
 
 @dataclass(frozen=True)
 class MitLimits:
@@ -197,7 +201,7 @@ def torque_frame(prof: MitProfile, motor_id: int, t_nm: float) -> Frame:
 
 def torque_to_send(lim: MitLimits, t_nm: float, rounding: str, residual: float = 0.0
                    ) -> tuple[float, float]:
-    """(torque to put in the frame, new residual) for `rounding` (`common.config.TORQUE_ROUNDING`),
+    """(torque to put in the frame, new residual) for `rounding` (`keys.TORQUE_ROUNDING`),
     so that the drive's decoded torque is the command as nearly as the 12-bit field allows
     (§1.2: `float_to_uint` truncates, so a plain command decodes up to 1 LSB low, 0.5 LSB on
     average, and 0 N·m as −0.5 LSB).
@@ -288,10 +292,6 @@ def reply_matches(prof: MitProfile, motor_id: int, reply_id: int, arbitration_id
     return data[0] == (motor_id & 0xFF)
 
 
-def reply_frame(prof: MitProfile, motor_id: int, reply_id: int, data: bytes) -> Frame:
-    return Frame(reply_id, data)
-
-
 # -- Damiao service frames (0x7FF) -----------------------------------------------------------
 
 def dm_service(motor_id: int, op: int, rid: int = 0, value: bytes = bytes(4)) -> Frame:
@@ -333,7 +333,8 @@ def describe_fault(prof: MitProfile, fb: MitFeedback, enabled: bool) -> str:
             name = DM_STATUS.get(fb.status, "unknown")
             return f"drive status 0x{fb.status:X} ({name})"
         if enabled and fb.status == DM_DISABLED:
-            return "drive reports disabled (status 0x0) while enabled"
+            return ("drive reports disabled (status 0x0) while enabled: disabled from elsewhere "
+                    "(`teleop can disable`, another host) or reset")
     if fb.error:
         name = CUBEMARS_ERRORS.get(fb.error, "unknown")
         return f"drive error code {fb.error} ({name})"
