@@ -58,7 +58,7 @@ class RuntimeConfig:
     spin_us: float = fld(0.0, "busy-wait at most this much (µs) before each deadline for a "
                          "sharp wake-up (0 = sleep to the deadline: on a quiet host the wake-up "
                          "is 20-40 µs late, steadily, and the spin costs ~0.04 of a core; "
-                         "docs/benchmarks.md)", lo=0.0)
+                         "docs/design.md, the loop)", lo=0.0)
     spin_adaptive: bool = fld(True, "busy-wait only the sleep's measured wake-up latency (a "
                               "running 98th percentile, at most spin_us) instead of all of it")
     align_ticks: bool = fld(True, "put the deadlines on multiples of the period of "
