@@ -55,12 +55,27 @@ def pytest_collection_modifyitems(config, items):
 
 
 @pytest.fixture(scope="session")
-def default_demo(tmp_path_factory):
+def default_demo(tmp_path_factory, worker_id):
     """`teleop demo --json` as shipped (ASMADO, the paper's experiment, 9 s), run until one is
     within 25 % of the simulator (`demo_support.demo_matching`): (its summary, every attempt,
-    its output directory). Shared by test_runtime_pair and test_replay."""
+    its output directory). Shared by test_runtime_pair and test_replay, and run once for the
+    whole session: the first worker to need it runs it under a lock, the others read its result
+    (pytest-xdist's way of sharing a session fixture between workers)."""
+    import fcntl
+    import pickle
     from demo_support import demo_matching
-    return demo_matching(tmp_path_factory.mktemp("default-demo"))
+    base = tmp_path_factory.getbasetemp()
+    root = base.parent if worker_id != "master" else base
+    with open(root / "default-demo.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        done = root / "default-demo.pickle"
+        if done.exists():
+            return pickle.loads(done.read_bytes())
+        out = root / "default-demo"
+        out.mkdir(exist_ok=True)
+        got = demo_matching(out)
+        done.write_bytes(pickle.dumps(got))
+        return got
 
 
 @pytest.fixture(scope="session")
