@@ -159,8 +159,10 @@ def event_times(log, role: str, kind: str) -> list[int]:
     return [t for t, e in log.messages.get(f"/{role}/events", []) if e["kind"] == kind]
 
 
-@pytest.mark.parametrize("victim", ["slave", "master"])
-def test_kill_9_and_restart_couples_again_within_timeout_plus_ramp(sides, victim):
+def restart(sides, victim):
+    """Both sides coupled, the victim killed with SIGKILL and started again: (the new process's
+    first tick, the survivor's 'peer restarted', both sides' 'coupled' after it, the bound,
+    the logs), each a log time in ns."""
     survivor = "master" if victim == "slave" else "slave"
     pm = free_port()
     # the survivor runs long enough for any start-up time of the new process (seconds on a
@@ -195,16 +197,29 @@ def test_kill_9_and_restart_couples_again_within_timeout_plus_ramp(sides, victim
         "restarted_coupled": (coupled_new[0] - t0) / 1e6,
         "survivor_coupled": (coupled_old[0] - t0) / 1e6,
         "survivor_peer_restarted": (restarted[0] - t0) / 1e6}}))
-    assert coupled_new[0] - t0 <= bound_ns, (coupled_new[0] - t0) * 1e-9
-    assert coupled_old[0] - t0 <= bound_ns, (coupled_old[0] - t0) * 1e-9
-    # neither side counts as coupled alone for longer than one ramp
-    assert abs(coupled_new[0] - coupled_old[0]) <= int(RAMP_S * 1e9)
+    return t0, restarted, coupled_new, coupled_old, bound_ns, new, old
+
+
+@pytest.mark.parametrize("victim", ["slave", "master"])
+def test_kill_9_and_restart_couples_again(sides, victim):
+    survivor = "master" if victim == "slave" else "slave"
+    t0, restarted, coupled_new, coupled_old, _, new, old = restart(sides, victim)
     s_old = summary(sides, survivor)
     assert s_old["link"]["peer_restarts"] == 1
     # the survivor went back through safe mode and a fresh ramp, as at start
     kinds = [e["kind"] for e in events(old, survivor)]
     i = kinds.index("peer restarted")
     assert "ramp" in kinds[i:] and "coupled" in kinds[i:]
+
+
+@pytest.mark.realtime
+@pytest.mark.parametrize("victim", ["slave", "master"])
+def test_kill_9_and_restart_couples_again_within_timeout_plus_ramp(sides, victim):
+    t0, _, coupled_new, coupled_old, bound_ns, _, _ = restart(sides, victim)
+    assert coupled_new[0] - t0 <= bound_ns, (coupled_new[0] - t0) * 1e-9
+    assert coupled_old[0] - t0 <= bound_ns, (coupled_old[0] - t0) * 1e-9
+    # neither side counts as coupled alone for longer than one ramp
+    assert abs(coupled_new[0] - coupled_old[0]) <= int(RAMP_S * 1e9)
 
 
 def run_side(tmp_path: Path, role: str, *sets: str, env: dict | None = None, timeout: float = 60
