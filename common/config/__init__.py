@@ -3,7 +3,7 @@
 The sections sit in one module each, beside what reads them: `control` (the method's gains:
 nominal, plant, estimator, bilateral, operator, env, arm, identified, gains), `measurement`,
 `link` (link, zenoh), `runtime` (sim, runtime, actuator), `can` (can, can.sim, and each motor
-protocol's keys from `common.motors.protocols`); `fields` is how a section is declared and read.
+protocol's keys from `common.motors.protocols`), `live` (live, ros2); `fields` is how a section is declared and read.
 This module is the root and the loader; every name the rest of teleop uses is here.
 
 Every gain of the method is a key with the default of the paper's Table II (see
@@ -35,6 +35,7 @@ from common.config.link import (ENDPOINT_RE, LINK_ALIASES, PLAYOUT_MODES, SCOUTI
                                 ZENOH_MODES, ZENOH_RUNTIMES, ChannelConfig, LinkConfig,
                                 ZenohConfig, check_link, expand_aliases)
 from common.config.runtime import ACTUATOR_KINDS, ActuatorConfig, RuntimeConfig, SimConfig
+from common.config.live import LiveConfig, Ros2Config
 from common.config.can import FAULTS as SIM_CAN_FAULTS, CanConfig, CanKeys, CanSimConfig, check_can
 from common.errors import ConfigError
 
@@ -45,8 +46,8 @@ __all__ = [
     "ZENOH_MODES", "ZENOH_RUNTIMES",
     "ActuatorConfig", "ArmConfig", "BilateralConfig", "CanConfig", "CanKeys", "CanSimConfig",
     "ChannelConfig", "Config", "ConfigError", "EnvConfig", "EstimatorConfig", "GainsConfig",
-    "IdentifiedConfig", "LinkConfig", "MeasurementConfig", "NominalConfig", "OperatorConfig",
-    "PlantConfig", "RuntimeConfig", "SimConfig", "ZenohConfig",
+    "IdentifiedConfig", "LinkConfig", "LiveConfig", "MeasurementConfig", "NominalConfig",
+    "OperatorConfig", "PlantConfig", "Ros2Config", "RuntimeConfig", "SimConfig", "ZenohConfig",
     "all_keys", "apply_overrides", "build", "check_can", "flatten_keys", "fld", "from_dict",
     "from_flat", "joint_configs", "load_config", "load_layers", "parse_value", "to_dict",
     "to_toml", "with_overrides",
@@ -80,6 +81,8 @@ class Config:
     arm: ArmConfig = field(default_factory=ArmConfig)
     identified: IdentifiedConfig = field(default_factory=IdentifiedConfig)
     gains: GainsConfig = field(default_factory=GainsConfig)
+    live: LiveConfig = field(default_factory=LiveConfig)
+    ros2: Ros2Config = field(default_factory=Ros2Config)
 
 
 def apply_overrides(data: dict, overrides: list[str] | tuple[str, ...]) -> dict:
