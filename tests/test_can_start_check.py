@@ -107,3 +107,27 @@ def test_can_zero_refuses_a_factory_drive_before_it_writes(capsys):
     err = capsys.readouterr().err.strip()
     assert rc == 2 and "\n" not in err
     assert err.startswith("teleop: error: can zero (virtual:") and "TMAX" in err
+
+
+def test_a_write_survives_a_power_cycle_only_when_saved(capsys, tmp_path):
+    """`teleop can regs --write` is RAM: a power cycle (the e-stop cuts the supply) brings the
+    factory values back and the master refuses again; with --save it stores them to flash (once
+    a value changed, the drive disabled), and after a power cycle the master passes the check."""
+    ch = "start-" + uuid.uuid4().hex[:8]
+    regs = ["can", "regs", "--config", str(DM), "--write", *sum((["--set", s] for s in bus(ch)),
+                                                                 [])]
+    with make_sim_can_motor("mit", load_config(DM, bus(ch))) as drive:
+        assert main(regs) == 0 and drive.saves == 0
+        drive.power_cycle()
+        assert drive.registers[mit.DM_RID_TMAX] == 10.0           # RAM lost: factory again
+        capsys.readouterr()
+        assert master(capsys, tmp_path, DM, ch)[0] == 2
+        assert main([*regs, "--save"]) == 0 and drive.saves == 1
+        assert "saved to flash (0xAA)" in capsys.readouterr().out
+        assert main([*regs, "--save"]) == 0 and drive.saves == 1   # nothing changed: no write
+        assert "nothing changed: flash not written" in capsys.readouterr().out
+        drive.power_cycle()
+        assert drive.registers[mit.DM_RID_TMAX] == 4.0
+        rc, err = master(capsys, tmp_path, DM, ch)
+    assert rc == 2 and "was not heard within" in err[-1]                # no peer, but checked
+    assert any("registers checked" in line for line in err), err

@@ -303,6 +303,11 @@ def dm_refresh(motor_id: int) -> Frame:
     return dm_service(motor_id, DM_OP_REFRESH)
 
 
+def dm_save(motor_id: int) -> Frame:
+    """Store every register to flash (Damiao does it only while disabled; no reply)."""
+    return dm_service(motor_id, DM_OP_SAVE, 0x01)
+
+
 def dm_read_register(motor_id: int, rid: int) -> Frame:
     return dm_service(motor_id, DM_OP_READ, rid)
 

@@ -33,11 +33,25 @@ class MitDrive:
         self.latched = 0                 # Damiao fault status / CubeMars error, until cleared
         self.p_zero = 0.0                # rad, set by FE while disabled
         lim = self.prof.limits
-        self.registers: dict[int, float | int] = {
+        # what the drive stores (survives a power cycle) and what it runs on (RAM: writes land
+        # here; the save operation 0xAA copies it to flash; a power cycle reloads it from flash)
+        self.flash: dict[int, float | int] = {
             mit.DM_RID_MST_ID: self.reply_id, mit.DM_RID_ESC_ID: self.id,
             mit.DM_RID_TIMEOUT: round(self.c.sim.timeout_s / 50e-6),
             mit.DM_RID_CTRL_MODE: mit.DM_MODE_MIT,
             mit.DM_RID_PMAX: lim.p_max, mit.DM_RID_VMAX: lim.v_max, mit.DM_RID_TMAX: lim.t_max}
+        self.registers: dict[int, float | int] = dict(self.flash)
+        self.saves = 0
+
+    def power_cycle(self) -> None:
+        """The supply cut and back (a hardware e-stop): disabled, faults cleared, RAM lost,
+        every register (ids, ranges, timeout) as last saved to flash."""
+        self.enabled, self.latched, self.cmd = False, 0, mit.MitCommand()
+        self.registers = dict(self.flash)
+        self.id = int(self.flash[mit.DM_RID_ESC_ID])
+        self.cmd_id = self.prof.cmd_id(self.id)
+        self.reply_id = int(self.flash[mit.DM_RID_MST_ID])
+        self._set_register(mit.DM_RID_PMAX, self.flash[mit.DM_RID_PMAX])
 
     def is_enabled(self) -> bool:
         return self.enabled
@@ -160,6 +174,11 @@ class MitDrive:
             return []
         if op == mit.DM_OP_REFRESH:
             return [self.reply(now)]
+        if op == mit.DM_OP_SAVE:
+            if not self.enabled:                        # Damiao saves only while disabled
+                self.flash = dict(self.registers)
+                self.saves += 1
+            return []
         if op == mit.DM_OP_WRITE and rid in self.registers and not self.enabled:
             self._set_register(rid, mit.dm_decode_register_value(rid, raw))
         if op in (mit.DM_OP_READ, mit.DM_OP_WRITE) and rid in self.registers:

@@ -172,14 +172,43 @@ def _exchange(bus, c, args: argparse.Namespace) -> tuple[dict[str, dict], list[d
                       "echoed": echo is not None})
         if not args.json:
             print(line, flush=True)
-    return (_table(bus, c, args.wait_s) if wrote else table), wrote
+    table = _table(bus, c, args.wait_s) if wrote else table
+    if args.save:
+        args.saved = _save(bus, c, args, bool(wrote))
+    return table, wrote
+
+
+def _save(bus, c, args: argparse.Namespace, changed: bool) -> bool:
+    """Store the registers to flash: only a change is worth a flash write, and only a drive
+    that reads disabled saves (Damiao's rule, said here rather than ignored)."""
+    if not changed:
+        _say(args, "nothing changed: flash not written (each write wears it)")
+        return False
+    prof = mit_profile(c)
+    got = mit_request(bus, prof, c.motor_id, mit_reply_id(c, prof), mit.dm_refresh(c.motor_id),
+                      args.wait_s)
+    if got is None or got[1].status != mit.DM_DISABLED:
+        raise ActuatorError(f"motor 0x{c.motor_id:02X}: not saved to flash: the drive does not "
+                            f"read disabled ({'no answer' if got is None else hex(got[1].status)})"
+                            f"; the values written stay in RAM until a power cycle")
+    bus.send(to_message(mit.dm_save(c.motor_id)))
+    time.sleep(args.wait_s)                             # the drive sends no reply to a save
+    _say(args, f"saved to flash (0xAA): motor 0x{c.motor_id:02X}'s registers survive a power "
+               f"cycle")
+    return True
+
+
+def _say(args: argparse.Namespace, line: str) -> None:
+    if not args.json:
+        print(line, flush=True)
 
 
 def _print(args: argparse.Namespace, c, table: dict[str, dict], wrote: list[dict]) -> int:
     ok = bool(table) and all(r["ok"] for r in table.values())
     if args.json:
         print(json.dumps({"motor_id": c.motor_id, "bus": f"{c.interface}:{c.channel}",
-                          "registers": table, "wrote": wrote, "ok": ok}))
+                          "registers": table, "wrote": wrote,
+                          "saved": getattr(args, "saved", False), "ok": ok}))
     elif not table:
         print(f"registers of motor 0x{c.motor_id:02X}: no answer on 0x7FF (check power, wiring, "
               f"termination, the bitrate and the ids: `teleop can scan` lists those that answer)")
