@@ -2,8 +2,9 @@
 
 The sections sit in one module each, beside what reads them: `control` (the method's gains:
 nominal, plant, estimator, bilateral, operator, env, arm, identified, gains), `measurement`,
-`link` (link, zenoh), `runtime` (sim, runtime, actuator), `can` (can, can.sim, and each motor
-protocol's keys from `common.motors.protocols`), `live` (live, ros2); `fields` is how a section is declared and read.
+`link` (link, zenoh), `runtime` (sim, runtime, actuator), `streams` (live, ros2), `can`
+(can, can.sim, and each motor protocol's keys from `common.motors.protocols`); `fields` is
+how a section is declared and read.
 This module is the root and the loader; every name the rest of teleop uses is here.
 
 Every gain of the method is a key with the default of the paper's Table II (see
@@ -35,7 +36,7 @@ from common.config.link import (ENDPOINT_RE, LINK_ALIASES, PLAYOUT_MODES, SCOUTI
                                 ZENOH_MODES, ZENOH_RUNTIMES, ChannelConfig, LinkConfig,
                                 ZenohConfig, check_link, expand_aliases)
 from common.config.runtime import ACTUATOR_KINDS, ActuatorConfig, RuntimeConfig, SimConfig
-from common.config.live import LiveConfig, Ros2Config
+from common.config.streams import LiveConfig, Ros2Config
 from common.config.can import FAULTS as SIM_CAN_FAULTS, CanConfig, CanKeys, CanSimConfig, check_can
 from common.errors import ConfigError
 

@@ -1,5 +1,6 @@
 """`[live]` and `[ros2]`: the live streams beside the loop, the Foxglove view (`--live`) and a
-ROS 2 topic over rmw_zenoh (docs/foxglove.md, docs/ros2.md)."""
+ROS 2 topic (docs/foxglove.md, docs/ros2.md); what `common/runtime/stream.py` and
+`transport/ros2.py` read."""
 
 from __future__ import annotations
 
