@@ -2,8 +2,9 @@
 
 The sections sit in one module each, beside what reads them: `control` (the method's gains:
 nominal, plant, estimator, bilateral, operator, env, arm, identified, gains), `measurement`,
-`link` (link, zenoh), `runtime` (sim, runtime, actuator), `streams` (live, ros2), `can` (can, can.sim, and each motor
-protocol's keys from `common.motors.protocols`); `fields` is how a section is declared and read.
+`link` (link, zenoh), `runtime` (sim, runtime, actuator), `streams` (live, ros2), `can`
+(can, can.sim, and each motor protocol's keys from `common.motors.protocols`); `fields` is
+how a section is declared and read.
 This module is the root and the loader; every name the rest of teleop uses is here.
 
 Every gain of the method is a key with the default of the paper's Table II (see
@@ -46,8 +47,8 @@ __all__ = [
     "ZENOH_MODES", "ZENOH_RUNTIMES",
     "ActuatorConfig", "ArmConfig", "BilateralConfig", "CanConfig", "CanKeys", "CanSimConfig",
     "ChannelConfig", "Config", "ConfigError", "EnvConfig", "EstimatorConfig", "GainsConfig",
-    "IdentifiedConfig", "LinkConfig", "LiveConfig", "MeasurementConfig", "NominalConfig", "OperatorConfig",
-    "PlantConfig", "Ros2Config", "RuntimeConfig", "SimConfig", "ZenohConfig",
+    "IdentifiedConfig", "LinkConfig", "LiveConfig", "MeasurementConfig", "NominalConfig",
+    "OperatorConfig", "PlantConfig", "Ros2Config", "RuntimeConfig", "SimConfig", "ZenohConfig",
     "all_keys", "apply_overrides", "build", "check_can", "flatten_keys", "fld", "from_dict",
     "from_flat", "joint_configs", "load_config", "load_layers", "parse_value", "to_dict",
     "to_toml", "with_overrides",
