@@ -234,7 +234,12 @@ def test_each_motor_file_passes_can_check_on_a_simulated_drive(capsys, role, fam
     # (the drive's own timeout too: 50 ms in the DM files, which one such stall trips)
     lenient = ["can.watchdog_timeout_s=0.3", "can.reply_timeout_s=0.05",
                "can.max_missed_replies=200", "can.drive_timeout_ms=500"]
-    cfg = load_config(files, [*bus, "can.sim.inertia_kg_m2=0.0018", "can.sim.coulomb_nm=0.01",
+    # the drive's joint is the one the file describes ([identified]: inertia and friction),
+    # whose damping bounds how far a torque held through a stall carries it
+    ident = load_config(files).identified
+    cfg = load_config(files, [*bus, f"can.sim.inertia_kg_m2={ident.inertia_kg_m2}",
+                              f"can.sim.damping_nm_s_rad={ident.damping_nm_s_rad}",
+                              f"can.sim.coulomb_nm={ident.coulomb_nm}",
                               "can.sim.timeout_s=0.5", 'can.sim.registers="config"'])
     with make_sim_can_motor(cfg.actuator.kind, cfg):
         rc = main(["can", "check", "--json", *sum((["--config", str(f)] for f in files), []),
