@@ -143,7 +143,9 @@ def test_the_demo_serves_both_sides_on_one_server(tmp_path):
     with ThreadPoolExecutor(1) as pool:
         # bounds for a busy host: the demo's start-up and run (the reader ends when it does)
         reader = pool.submit(read_live, port, {"/master/tick", "/slave/tick"}, 150.0, 160.0)
-        r = subprocess.run([*teleop_cmd(), "demo", "--duration", "1", "--json", "--out",
+        # 3 s: a side's channel is advertised at its first datagram, and on a loaded host a
+        # 1-s run can end before the client's subscription to the later side arrives
+        r = subprocess.run([*teleop_cmd(), "demo", "--duration", "3", "--json", "--out",
                             str(tmp_path), "--live", str(port)],
                            capture_output=True, text=True, timeout=170)
         got = reader.result()
