@@ -159,6 +159,13 @@ def test_a_late_register_reply_is_not_taken_for_a_state():
                 spy.send(to_message(Frame(0x11, bytes((1, 0, mit.DM_OP_READ, mit.DM_RID_PMAX))
                                           + bytes(4))))
                 time.sleep(0.002)
+            # the driver counts a frame when its bus thread has read it: a loaded host may
+            # still have the last few in flight
+            end = time.monotonic() + 2.0
+            while m.status()["foreign"] < 20 and time.monotonic() < end:
+                m.read()
+                m.command(0.1)
+                time.sleep(0.002)
             assert m.read().fault == ""
             assert m.status()["foreign"] >= 20
     finally:
