@@ -21,11 +21,11 @@ cargo:
 demo: $(STAMP)
 	$(BIN)/teleop demo
 
-# the suite, two test files at a time: the pure modules and the system ones (real processes,
+# the suite, three test files at a time (the pairs wait on the clock while a pure test computes): the pure modules and the system ones (real processes,
 # buses, links and files, judged on what a loaded host cannot change; tests/conftest.py)
 test: $(STAMP)
 	$(CARGO) test --quiet --manifest-path $(CORE)/Cargo.toml
-	$(BIN)/python -m pytest -q -p no:cacheprovider -m "not realtime" -n 2 --dist loadfile --durations=15
+	$(BIN)/python -m pytest -q -p no:cacheprovider -m "not realtime" -n 3 --dist loadfile --durations=15
 
 # the comparisons judged against the clock, one at a time, alone on the machine's cores: each
 # figure beside its bound, and whether the host kept up enough for the run to be judged
