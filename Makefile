@@ -21,8 +21,9 @@ cargo:
 demo: $(STAMP)
 	$(BIN)/teleop demo
 
-# the suite, three test files at a time (the pairs wait on the clock while a pure test computes): the pure modules and the system ones (real processes,
-# buses, links and files, judged on what a loaded host cannot change; tests/conftest.py)
+# the suite, three test files at a time (a pair test waits on the clock while a pure one
+# computes): the pure modules and the system ones (real processes, buses, links and files,
+# judged on what a loaded host cannot change; tests/conftest.py)
 test: $(STAMP)
 	$(CARGO) test --quiet --manifest-path $(CORE)/Cargo.toml
 	$(BIN)/python -m pytest -q -p no:cacheprovider -m "not realtime" -n 3 --dist loadfile --durations=15
