@@ -112,6 +112,8 @@ def test_metadata_names_two_hosts_on_one_kernel(run):
 
 
 @needs_root
+# judged against the clock: a sample's age and the clocks' offset in ms
+@pytest.mark.realtime
 def test_remote_values_arrive_and_ages_are_small_and_right(run):
     for role, peer in (("master", "slave"), ("slave", "master")):
         a, w = ticks(run[role], role)
@@ -135,6 +137,8 @@ def test_remote_values_arrive_and_ages_are_small_and_right(run):
 
 
 @needs_root
+# judged against the clock: a sample's age and the clocks' offset in ms
+@pytest.mark.realtime
 def test_pair_metrics_across_alignments(run):
     paths = [str(run["out"] / "master.mcap"), str(run["out"] / "slave.mcap")]
     off = clock_offset(run["master"], run["slave"])
