@@ -86,11 +86,9 @@ def test_both_coupled_and_stopped_cleanly(run):
         kinds = [e["kind"] for _, e in log.messages[f"/{role}/events"]]
         assert "coupled" in kinds and kinds[-1] == "disabled"
         a, w = ticks(log, role)
-        # coupled nearly all the time; a loaded 2-vCPU machine may stall a loop past the
-        # timeout now and then, which safe mode then catches (counted, not hidden)
+        # coupled in the experiment; how much of it is judged in realtime (a stalled host
+        # times the link out, and safe mode then catches it: counted, not hidden)
         assert (a["phase"][w] == 2).any()
-        assert np.isin(a["phase"][w], (1, 2)).mean() > 1 - MAX_SAFE_FRACTION
-        assert (a["phase"][w] == 3).mean() < MAX_SAFE_FRACTION
         cfg = json.loads(log.attachments["config.json"])
         assert cfg["link"]["shared_clock"] is False and cfg["zenoh"]["scouting"] == "off"
         summary = json.loads(log.metadata["summary"]["json"])
@@ -109,6 +107,16 @@ def test_metadata_names_two_hosts_on_one_kernel(run):
     assert cfg["zenoh"]["tls_mtls"] and cfg["zenoh"]["tls_peer_common_name"] == "teleop-slave"
     assert json.loads(run["slave"].attachments["config.json"])["zenoh"]["connect"] == \
         ["tls/10.77.0.1:7447"]
+
+
+@needs_root
+# judged against the clock: a stall longer than link.timeout_ms puts a side in safe mode
+@pytest.mark.realtime
+def test_coupled_nearly_all_the_time(run):
+    for role in ("master", "slave"):
+        a, w = ticks(run[role], role)
+        assert np.isin(a["phase"][w], (1, 2)).mean() > 1 - MAX_SAFE_FRACTION, role
+        assert (a["phase"][w] == 3).mean() < MAX_SAFE_FRACTION, role
 
 
 @needs_root
