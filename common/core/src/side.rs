@@ -207,24 +207,32 @@ fn catch_up(p: &Params, g: &est::Gains, mut s: StateVec, last: &Last, i: usize, 
     s
 }
 
-/// One tick: `remote` the newest received packet's columns (None: nothing yet), its age.
-pub fn step(p: &Params, s: &State, x1: &[f64], x2: &[f64], remote: Option<&[Vec<f64>; PACKET_LEN]>,
-            remote_age_s: Option<f64>, missed: u64) -> (State, Out) {
+/// What stage one (`output`) knows of sample n before the remote packet is read, per joint.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Outgoing {
+    pub obs: Vec<se::State>,  // the state estimate's state after this sample
+    pub est: Vec<StateVec>,   // the estimator state the output is taken from (after catch-up)
+    pub out: Vec<Output>,
+    pub xe1: Vec<f64>,        // the (x1, x2) the estimator lives on
+    pub xe2: Vec<f64>,
+    pub packet: [Vec<f64>; PACKET_LEN], // what to send for this sample
+}
+
+/// Stage one: the state the step lives on (the measurement through the state estimate, driven
+/// by the command applied over the last period), the estimator output of sample n and the
+/// packet to send. Every field of the packet is known before the remote packet is read, so the
+/// batch simulator exchanges the packets of one sample between the two stages.
+pub fn output(p: &Params, s: &State, x1: &[f64], x2: &[f64], missed: u64) -> Outgoing {
     let n = p.n;
-    let fresh = remote.is_some() && remote_age_s.is_some_and(|a| a <= p.timeout_s);
-    let (phase, gain, event) = supervise(p, s.phase, s.gain, fresh);
-    let keep_hold = phase.safe() && s.phase.safe();
-    let mut new = State { est: Vec::with_capacity(n), phase, gain, hold_x: Vec::with_capacity(n),
-                          last: None, est_len: s.est_len, coupling: Vec::with_capacity(n),
-                          hist: s.hist.clone(), obs: Vec::with_capacity(n) };
-    let mut last = Last { x1: Vec::with_capacity(n), x2: Vec::with_capacity(n), u: Vec::with_capacity(n) };
-    let mut out = Out { u: Vec::with_capacity(n), u_raw: Vec::with_capacity(n),
-                        packet: Default::default(), est: Vec::with_capacity(n),
-                        diag: Default::default(), event };
+    let mut o = Outgoing { obs: Vec::with_capacity(n), est: Vec::with_capacity(n),
+                           out: Vec::with_capacity(n), xe1: Vec::with_capacity(n),
+                           xe2: Vec::with_capacity(n), packet: Default::default() };
+    for c in o.packet.iter_mut() {
+        c.reserve(n);
+    }
     for i in 0..n {
         let g = p.est.at(i);
         let (y1, y2) = (at(x1, i), at(x2, i));
-        // the state the step lives on, driven by the command applied over the last period
         let u_prev = s.last.as_ref().map_or(0.0, |l| l.u[i]);
         let (obs, xe1, xe2) = se::step(p.se, &p.se_gains[i], &s.obs[i], y1, y2, u_prev, p.dt);
         // the law and the packet: the estimate, or the measurement (`se_to_law`)
@@ -233,9 +241,44 @@ pub fn step(p: &Params, s: &State, x1: &[f64], x2: &[f64], remote: Option<&[Vec<
             (Some(l), true) => catch_up(p, &g, s.est[i], l, i, xe1, xe2, missed),
             _ => s.est[i],
         };
-        let o = est::output(p.kind, &g, &es, xe1, xe2);
+        let eo = est::output(p.kind, &g, &es, xe1, xe2);
         let [a0, a1, a2] = cp::aux(p.mode, &s.coupling[i]);
-        let local = Pk { x1: x1i, x2: x2i, u_f: o.u_f, a0, a1, a2 };
+        for (c, v) in o.packet.iter_mut().zip([x1i, x2i, eo.u_f, a0, a1, a2]) {
+            c.push(v);
+        }
+        o.obs.push(obs);
+        o.est.push(es);
+        o.out.push(eo);
+        o.xe1.push(xe1);
+        o.xe2.push(xe2);
+    }
+    o
+}
+
+/// Stage two: the supervisor, the role's half through the delay mode blended with its safe
+/// behaviour, saturation, and the estimator update with the applied command. `remote` the
+/// newest received packet's columns (None: nothing yet), `remote_age_s` its age.
+pub fn command(p: &Params, s: &State, sent: &Outgoing, remote: Option<&[Vec<f64>; PACKET_LEN]>,
+               remote_age_s: Option<f64>) -> (State, Out) {
+    let n = p.n;
+    let fresh = remote.is_some() && remote_age_s.is_some_and(|a| a <= p.timeout_s);
+    let (phase, gain, event) = supervise(p, s.phase, s.gain, fresh);
+    let keep_hold = phase.safe() && s.phase.safe();
+    let mut new = State { est: Vec::with_capacity(n), phase, gain, hold_x: Vec::with_capacity(n),
+                          last: None, est_len: s.est_len, coupling: Vec::with_capacity(n),
+                          hist: s.hist.clone(), obs: sent.obs.clone() };
+    let mut out = Out { u: Vec::with_capacity(n), u_raw: Vec::with_capacity(n),
+                        packet: sent.packet.clone(), est: sent.out.clone(),
+                        diag: Default::default(), event };
+    for c in out.diag.iter_mut() {
+        c.reserve(n);
+    }
+    for i in 0..n {
+        let g = p.est.at(i);
+        let pk = &sent.packet;
+        let local = Pk { x1: pk[0][i], x2: pk[1][i], u_f: pk[2][i], a0: pk[3][i], a1: pk[4][i],
+                         a2: pk[5][i] };
+        let (x1i, x2i) = (local.x1, local.x2);
         let hold_x = if keep_hold { s.hold_x[i] } else { x1i };
         // the mode runs on every tick with remote data, so its own state (sample counter and
         // echo, energies, history) stays current in ramp and safe mode too
@@ -255,25 +298,25 @@ pub fn step(p: &Params, s: &State, x1: &[f64], x2: &[f64], remote: Option<&[Vec<
             if gain > 0.0 { gain * u_c + (1.0 - gain) * sf } else { sf }
         };
         let u = saturate(u_raw, at(&p.u_max, i));
-        new.est.push(est::update(p.kind, &g, &es, &o, xe1, xe2, u, p.dt));
-        new.obs.push(obs);
-        last.x1.push(xe1);
-        last.x2.push(xe2);
-        last.u.push(u);
+        new.est.push(est::update(p.kind, &g, &sent.est[i], &sent.out[i], sent.xe1[i], sent.xe2[i],
+                                 u, p.dt));
         new.hold_x.push(hold_x);
         new.coupling.push(cs);
         out.u.push(u);
         out.u_raw.push(u_raw);
-        out.est.push(o);
-        for (c, v) in out.packet.iter_mut().zip([x1i, x2i, o.u_f, a0, a1, a2]) {
-            c.push(v);
-        }
         for (c, v) in out.diag.iter_mut().zip(diag) {
             c.push(v);
         }
     }
-    new.last = Some(last);
+    new.last = Some(Last { x1: sent.xe1.clone(), x2: sent.xe2.clone(), u: out.u.clone() });
     (new, out)
+}
+
+/// One tick, the two stages in turn: `remote` the newest received packet's columns (None:
+/// nothing yet), its age; `missed` the deadlines the loop skipped since the last tick.
+pub fn step(p: &Params, s: &State, x1: &[f64], x2: &[f64], remote: Option<&[Vec<f64>; PACKET_LEN]>,
+            remote_age_s: Option<f64>, missed: u64) -> (State, Out) {
+    command(p, s, &output(p, s, x1, x2, missed), remote, remote_age_s)
 }
 
 #[cfg(test)]

@@ -1,0 +1,415 @@
+//! The batch simulator's loop: B runs of the paper's experiment, both sides of each, advanced
+//! together one control sample at a time (`sim/batch/experiment.py` builds it from configs).
+//!
+//! Per sample n, for every run:
+//! 1. the sensor reads the true plant (`plant::Sensor`);
+//! 2. each side's stage one (`side::output`): estimator output and the packet of sample n;
+//! 3. the link: each side takes the newest packet it has *received*, from the tables of the
+//!    drawn delays and losses (`new_m2s`, `new_s2m`: the sample of the newest packet held at
+//!    each sample, −1 none yet), so at zero delay the other side's packet of the same sample;
+//! 4. each side's stage two (`side::command`), with that packet;
+//! 5. the metrics on the true states and forces at n (`Metrics`), and the traces if kept;
+//! 6. the true plants over [t_n, t_n+1) with the commands held (`plant::Plant`).
+//!
+//! The runs of one estimator kind are one `Group`: a master and a slave `side::Params` whose
+//! joints are the group's runs (the simulated link never times out, so every run stays coupled
+//! and the one supervisor of a side is every run's). The plant's lanes are stacked
+//! [masters | slaves], lane r the master of run r and lane B + r its slave.
+
+use crate::plant::{Plant, Sensor, SensorState};
+use crate::side::{self, Phase, PACKET_LEN};
+
+/// 1 rad in degrees: a run whose state leaves it is unstable.
+pub const DEG_BOUND: f64 = 180.0 / std::f64::consts::PI;
+
+/// The metrics' running sums of B runs, one sample at a time (`sim/batch/metrics.py` turns
+/// them into the spec's metrics).
+#[derive(Clone, Debug)]
+pub struct Metrics {
+    pub n: u64,
+    pub alive: Vec<bool>,
+    pub max_sync: Vec<f64>,
+    pub ss_sync: Vec<f64>,
+    pub max_comp: Vec<f64>,
+    pub ss_comp: Vec<f64>,
+    pub max_res: Vec<f64>,
+    pub ss_res: Vec<f64>,
+    pub ss_fe_m: Vec<f64>,
+    pub ss_fe_s: Vec<f64>,
+    pub tv: Vec<f64>,
+    pub ss_hp: Vec<f64>,
+    prev_uf: Vec<f64>,
+    hp: [f64; 5], // the high-pass's (b0, b1, b2, a1, a2)
+    hx: Vec<[f64; 4]>, // its (x1, x2, y1, y2)
+}
+
+/// Names of `Metrics::totals`' rows, in order.
+pub const TOTAL_NAMES: [&str; 11] = ["max_sync", "ss_sync", "max_comp", "ss_comp", "max_res", "ss_res",
+                                     "ss_fe_m", "ss_fe_s", "tv", "ss_hp", "alive"];
+
+#[inline]
+fn maximum(a: f64, b: f64) -> f64 {
+    if a.is_nan() || b.is_nan() { f64::NAN } else if b > a { b } else { a }
+}
+
+impl Metrics {
+    pub fn new(b: usize, hp: [f64; 5]) -> Metrics {
+        let z = || vec![0.0; b];
+        Metrics { n: 0, alive: vec![true; b], max_sync: z(), ss_sync: z(), max_comp: z(), ss_comp: z(),
+                  max_res: z(), ss_res: z(), ss_fe_m: z(), ss_fe_s: z(), tv: z(), ss_hp: z(),
+                  prev_uf: z(), hp, hx: vec![[0.0; 4]; b] }
+    }
+
+    /// Run i's values at this sample: true positions, the master's of one nominal forward delay
+    /// ago, true forces and both force values; `next` ends the sample.
+    #[allow(clippy::too_many_arguments)]
+    pub fn add(&mut self, i: usize, xm: f64, xs: f64, xmd: f64, tm: f64, ts: f64, ufm: f64, ufs: f64) {
+        let ok = xm.abs() <= DEG_BOUND && xs.abs() <= DEG_BOUND && ufm.is_finite() && ufs.is_finite();
+        self.alive[i] &= ok;
+        // a run is cut where it first goes unstable: from there on it adds zeros
+        let (e, ec, r, fem, fes, u) = if self.alive[i] {
+            ((xm - xs).abs(), (xmd - xs).abs(), (tm + ts).abs(), ufm - tm, ufs - ts, ufs)
+        } else {
+            (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        };
+        self.max_sync[i] = maximum(self.max_sync[i], e);
+        self.ss_sync[i] += e * e;
+        self.max_comp[i] = maximum(self.max_comp[i], ec);
+        self.ss_comp[i] += ec * ec;
+        self.max_res[i] = maximum(self.max_res[i], r);
+        self.ss_res[i] += r * r;
+        self.ss_fe_m[i] += fem * fem;
+        self.ss_fe_s[i] += fes * fes;
+        if self.n > 0 {
+            self.tv[i] += (u - self.prev_uf[i]).abs();
+        }
+        self.prev_uf[i] = u;
+        let [b0, b1, b2, a1, a2] = self.hp;
+        let [x1, x2, y1, y2] = self.hx[i];
+        let y = b0 * u + b1 * x1 + b2 * x2 - a1 * y1 - a2 * y2;
+        self.hx[i] = [u, x1, y, y1];
+        self.ss_hp[i] += y * y;
+    }
+
+    pub fn next(&mut self) {
+        self.n += 1;
+    }
+
+    /// The sums as rows (`TOTAL_NAMES`), `alive` as 0/1.
+    pub fn totals(&self) -> Vec<Vec<f64>> {
+        let mut rows = vec![self.max_sync.clone(), self.ss_sync.clone(), self.max_comp.clone(),
+                            self.ss_comp.clone(), self.max_res.clone(), self.ss_res.clone(),
+                            self.ss_fe_m.clone(), self.ss_fe_s.clone(), self.tv.clone(), self.ss_hp.clone()];
+        rows.push(self.alive.iter().map(|&a| if a { 1.0 } else { 0.0 }).collect());
+        rows
+    }
+}
+
+/// The runs of one estimator kind: `runs` their indices in the batch, the sides' parameters
+/// over them as joints.
+#[derive(Clone, Debug)]
+pub struct Group {
+    pub runs: Vec<usize>,
+    pub master: side::Params,
+    pub slave: side::Params,
+}
+
+/// The trace signals (`record`), in the order of `Batch::traces`' rows.
+pub const TRACE_SIGNALS: [&str; 44] = [
+    "t", "x_m", "v_m", "x_s", "v_s", "x1_m", "x2_m", "x1_s", "x2_s", "x_h",
+    "u_m", "u_s", "uf_m", "uf_s", "f_m", "f_s", "that_m", "that_s",
+    "sigma_m", "sigma_s", "phihat_m", "phihat_s", "psihat_m", "psihat_s",
+    "age_m", "age_s", "uraw_m", "uraw_s",
+    "rx1_m", "rx2_m", "ruf_m", "rx1_s", "rx2_s", "ruf_s", "uc_m", "uc_s", "chi_m", "chi_s",
+    "energy_in_m", "energy_in_s", "energy_out_m", "energy_out_s", "dissipated_m", "dissipated_s",
+];
+
+/// The simulated link of a batch, from its tables.
+#[derive(Clone, Debug)]
+pub struct Link {
+    pub new_m2s: Vec<i64>, // n_steps × B: the newest master packet the slave holds at each sample
+    pub new_s2m: Vec<i64>,
+    pub ring: usize,       // packets kept: more than the longest lag
+    pub oracle_force: bool, // study only: each side gets the other's u_f of the same sample
+}
+
+pub struct Batch {
+    pub b: usize,
+    pub dt: f64,
+    pub n_steps: usize,
+    pub n: usize, // the next sample
+    groups: Vec<Group>,
+    states: Vec<(side::State, side::State)>,
+    plant: Plant,
+    sensor: Sensor,
+    sensed: Vec<SensorState>,
+    x: Vec<f64>,
+    v: Vec<f64>,
+    link: Link,
+    sent: Vec<[f64; PACKET_LEN]>, // ring × 2B
+    held_m: Vec<[f64; PACKET_LEN]>, // what each master holds of its slave's packets
+    held_s: Vec<[f64; PACKET_LEN]>,
+    last_m: Vec<i64>,
+    last_s: Vec<i64>,
+    fwd_delay: Vec<usize>, // nominal forward delay (samples), for the compensated error
+    xm_hist: Vec<f64>,     // the masters' true positions, (max delay + 1) × B
+    pub metrics: Metrics,
+    traces: Option<Vec<f64>>, // signals × n_steps × B
+}
+
+impl Batch {
+    /// `plant` and `sensor` of 2B lanes [masters | slaves].
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(groups: Vec<Group>, plant: Plant, sensor: Sensor, dt: f64, n_steps: usize, link: Link,
+               fwd_delay: Vec<usize>, hp: [f64; 5], record: bool) -> Result<Batch, String> {
+        let b = fwd_delay.len();
+        if plant.lanes() != 2 * b {
+            return Err(format!("{} plant lanes for {b} runs: one master and one slave each", plant.lanes()));
+        }
+        let mut seen = vec![false; b];
+        for g in &groups {
+            if g.master.n != g.runs.len() || g.slave.n != g.runs.len() {
+                return Err("a group's sides are over its runs".into());
+            }
+            for &r in &g.runs {
+                if r >= b || seen[r] {
+                    return Err(format!("run {r} is in no group or in two"));
+                }
+                seen[r] = true;
+            }
+        }
+        if seen.iter().any(|s| !s) {
+            return Err("every run belongs to a group".into());
+        }
+        if link.new_m2s.len() != n_steps * b || link.new_s2m.len() != n_steps * b || link.ring == 0 {
+            return Err(format!("the link's tables hold {} and {} entries, not {n_steps} × {b}",
+                               link.new_m2s.len(), link.new_s2m.len()));
+        }
+        // the true plants start at rest at 0, the sides coupled on that state
+        let (x, v) = (vec![0.0; 2 * b], vec![0.0; 2 * b]);
+        let states = groups.iter().map(|g| {
+            let z = vec![0.0; g.runs.len()];
+            (side::init(&g.master, &z, &z, Phase::Coupled), side::init(&g.slave, &z, &z, Phase::Coupled))
+        }).collect();
+        let sensed = (0..2 * b).map(|i| sensor.init(i, x[i], v[i])).collect();
+        let rm = fwd_delay.iter().copied().max().unwrap_or(0) + 1;
+        Ok(Batch {
+            b, dt, n_steps, n: 0, groups, states, plant, sensor, sensed, x, v,
+            sent: vec![[0.0; PACKET_LEN]; link.ring * 2 * b], link,
+            held_m: vec![[0.0; PACKET_LEN]; b], held_s: vec![[0.0; PACKET_LEN]; b],
+            last_m: vec![-1; b], last_s: vec![-1; b], fwd_delay, xm_hist: vec![0.0; rm * b],
+            metrics: Metrics::new(b, hp),
+            traces: record.then(|| vec![0.0; TRACE_SIGNALS.len() * n_steps * b]),
+        })
+    }
+
+    pub fn traces(&self) -> Option<&[f64]> {
+        self.traces.as_deref()
+    }
+
+    /// Up to `steps` more samples (never past the experiment's end); the samples run.
+    pub fn run(&mut self, steps: usize) -> usize {
+        let todo = steps.min(self.n_steps - self.n);
+        for _ in 0..todo {
+            self.sample();
+        }
+        todo
+    }
+
+    fn sample(&mut self) {
+        let (b, n, dt) = (self.b, self.n, self.dt);
+        let t = n as f64 * dt;
+        let mut y1 = vec![0.0; 2 * b];
+        let mut y2 = vec![0.0; 2 * b];
+        for i in 0..2 * b {
+            (y1[i], y2[i]) = self.sensor.measure(i, &mut self.sensed[i], self.x[i], self.v[i], dt);
+        }
+        // stage one of both sides, and the packets of sample n into the link
+        let slot = (n % self.link.ring) * 2 * b;
+        let mut sent = Vec::with_capacity(self.groups.len());
+        for (g, (sm, ss)) in self.groups.iter().zip(&self.states) {
+            let gather = |y: &[f64], off: usize| g.runs.iter().map(|&r| y[off + r]).collect::<Vec<f64>>();
+            let om = side::output(&g.master, sm, &gather(&y1, 0), &gather(&y2, 0), 0);
+            let os = side::output(&g.slave, ss, &gather(&y1, b), &gather(&y2, b), 0);
+            for (j, &r) in g.runs.iter().enumerate() {
+                for k in 0..PACKET_LEN {
+                    self.sent[slot + r][k] = om.packet[k][j];
+                    self.sent[slot + b + r][k] = os.packet[k][j];
+                }
+            }
+            sent.push((om, os));
+        }
+        self.receive(n, slot);
+        // stage two with what each side holds
+        let mut u = vec![0.0; 2 * b];
+        let mut uf = vec![0.0; 2 * b];
+        let tr_on = self.traces.is_some();
+        let mut rows: Vec<[f64; 24]> = if tr_on { vec![[0.0; 24]; b] } else { Vec::new() };
+        for (gi, g) in self.groups.iter().enumerate() {
+            let (om, os) = &sent[gi];
+            let remote = |held: &[[f64; PACKET_LEN]]| {
+                let mut c: [Vec<f64>; PACKET_LEN] = Default::default();
+                for (k, col) in c.iter_mut().enumerate() {
+                    *col = g.runs.iter().map(|&r| held[r][k]).collect();
+                }
+                c
+            };
+            let (sm, ss) = &self.states[gi];
+            let (nsm, outm) = side::command(&g.master, sm, om, Some(&remote(&self.held_m)), Some(0.0));
+            let (nss, outs) = side::command(&g.slave, ss, os, Some(&remote(&self.held_s)), Some(0.0));
+            for (j, &r) in g.runs.iter().enumerate() {
+                u[r] = outm.u[j];
+                u[b + r] = outs.u[j];
+                let (em, es) = (&om.out[j], &os.out[j]);
+                (uf[r], uf[b + r]) = (em.u_f, es.u_f);
+                if tr_on {
+                    rows[r] = [outm.u[j], outs.u[j], em.u_f, es.u_f, em.t_hat, es.t_hat, em.sigma, es.sigma,
+                               em.phi_hat, es.phi_hat, em.psi_hat, es.psi_hat, outm.u_raw[j], outs.u_raw[j],
+                               em.u_c, es.u_c, em.chi, es.chi, outm.diag[0][j], outs.diag[0][j],
+                               outm.diag[1][j], outs.diag[1][j], outm.diag[2][j], outs.diag[2][j]];
+                }
+            }
+            self.states[gi] = (nsm, nss);
+        }
+        for r in 0..b {
+            self.add_metrics(r, t, uf[r], uf[b + r]);
+        }
+        self.metrics.next();
+        if tr_on {
+            self.record(n, t, &y1, &y2, &rows);
+        }
+        self.plant.step(&mut self.x, &mut self.v, &u, t, dt);
+        self.n += 1;
+    }
+
+    /// What each side holds at sample n: the newest packet received, kept until a newer one.
+    fn receive(&mut self, n: usize, slot: usize) {
+        let (b, ring) = (self.b, self.link.ring);
+        for r in 0..b {
+            let k_s = self.link.new_s2m[n * b + r];
+            if k_s > self.last_m[r] {
+                self.held_m[r] = self.sent[(k_s as usize % ring) * 2 * b + b + r];
+            }
+            self.last_m[r] = k_s;
+            let k_m = self.link.new_m2s[n * b + r];
+            if k_m > self.last_s[r] {
+                self.held_s[r] = self.sent[(k_m as usize % ring) * 2 * b + r];
+            }
+            self.last_s[r] = k_m;
+            if self.link.oracle_force {
+                self.held_m[r][2] = self.sent[slot + b + r][2];
+                self.held_s[r][2] = self.sent[slot + r][2];
+            }
+        }
+    }
+
+    fn add_metrics(&mut self, r: usize, t: f64, ufm: f64, ufs: f64) {
+        let (b, n) = (self.b, self.n);
+        let (xm, vm, xs, vs) = (self.x[r], self.v[r], self.x[b + r], self.v[b + r]);
+        let fm = self.plant.force(r, xm, vm, t);
+        let fs = self.plant.force(b + r, xs, vs, t);
+        let rm = self.xm_hist.len() / b;
+        self.xm_hist[(n % rm) * b + r] = xm;
+        let xmd = if rm == 1 { xm } else { self.xm_hist[((n - self.fwd_delay[r].min(n)) % rm) * b + r] };
+        self.metrics.add(r, xm, xs, xmd, fm, fs, ufm, ufs);
+    }
+
+    fn record(&mut self, n: usize, t: f64, y1: &[f64], y2: &[f64], rows: &[[f64; 24]]) {
+        let (b, ns, dt) = (self.b, self.n_steps, self.dt);
+        for r in 0..b {
+            let (m, s) = (r, b + r);
+            let [u_m, u_s, uf_m, uf_s, th_m, th_s, sg_m, sg_s, ph_m, ph_s, ps_m, ps_s, ur_m, ur_s,
+                 uc_m, uc_s, chi_m, chi_s, ei_m, ei_s, eo_m, eo_s, d_m, d_s] = rows[r];
+            let (hm, hs) = (self.held_m[r], self.held_s[r]);
+            let vals: [f64; TRACE_SIGNALS.len()] = [t, self.x[m], self.v[m], self.x[s], self.v[s], y1[m], y2[m], y1[s], y2[s],
+                    self.plant.target(m, t).1, u_m, u_s, uf_m, uf_s,
+                    self.plant.force(m, self.x[m], self.v[m], t), self.plant.force(s, self.x[s], self.v[s], t),
+                    th_m, th_s, sg_m, sg_s, ph_m, ph_s, ps_m, ps_s,
+                    (n as i64 - self.last_m[r]) as f64 * dt, (n as i64 - self.last_s[r]) as f64 * dt,
+                    ur_m, ur_s, hm[0], hm[1], hm[2], hs[0], hs[1], hs[2], uc_m, uc_s, chi_m, chi_s,
+                    ei_m, ei_s, eo_m, eo_s, d_m, d_s];
+            let tr = self.traces.as_mut().expect("recording");
+            for (k, v) in vals.iter().enumerate() {
+                tr[(k * ns + n) * b + r] = *v;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::coupling::{self as cp, Mode};
+    use crate::estimators::{self as est, Kind};
+    use crate::plant::{Env, Joint, Method, Operator, Profile, Wall};
+    use crate::side::Role;
+    use crate::state_estimate as se;
+
+    fn side_params(role: Role, n: usize) -> side::Params {
+        let g = cp::Gains::from_array(&[2.0, 0.05, 1.0, 0.0, 0.5, 2.0, 0.004, 0.2, 2.0, 2.0, 200.0,
+                                        3.0, 0.5]);
+        side::Params {
+            role, kind: Kind::Asmado, est: est::Params::uniform(&est::Gains::default(), n),
+            mode: Mode::Plain, coupling: vec![g; n], history_size: 2, se: se::Kind::Measured,
+            se_gains: vec![se::Gains { a22: 1.0, a23: 0.0, b2: 0.0, l1: 0.0, l2: 0.0, l3: 0.0,
+                                       accel_bound: 2000.0 }; n],
+            se_to_law: true, u_max: vec![20.0], safe_damping: vec![0.1], hold_stiffness: vec![1.0],
+            dt: 0.001, timeout_s: f64::INFINITY, ramp_s: 0.01, n,
+        }
+    }
+
+    fn batch(b: usize, delay: i64, record: bool) -> Batch {
+        let joint = Joint { mass: 0.0025, damping: 0.04, force_coeff: 1.0, coulomb: 0.0, cogging: 0.0,
+                            cogging_period_deg: 4.0, load: 0.0 };
+        let op = Operator { stiffness: 0.1, damping: 0.001, target_deg: 0.0, start_s: 0.0, stop_s: 0.0,
+                            scale: 1.0, phase_s: 0.0 };
+        let wall = Wall { position: 5.0, stiffness: 0.5, damping: 0.001 };
+        let env = (0..2 * b).map(|i| if i < b { Env::Operator(op) } else { Env::Wall(wall) }).collect();
+        let plant = Plant::new(vec![joint; 2 * b], env, Profile::Table1, Method::Rk4, 2);
+        let sensor = Sensor { quantized: false, fields: false, delay_samples: 0, resolution_deg: vec![1.0],
+                              alpha: vec![1.0], p_max_deg: vec![0.0], v_max_dps: vec![0.0] };
+        let n_steps = 9000;
+        let table: Vec<i64> = (0..n_steps as i64).flat_map(|n| std::iter::repeat(n - delay).take(b)).collect();
+        let link = Link { new_m2s: table.clone(), new_s2m: table, ring: delay as usize + 1, oracle_force: false };
+        let g = Group { runs: (0..b).collect(), master: side_params(Role::Master, b),
+                        slave: side_params(Role::Slave, b) };
+        Batch::new(vec![g], plant, sensor, 0.001, n_steps, link, vec![delay as usize; b],
+                   [1.0, -2.0, 1.0, 0.0, 0.0], record).unwrap()
+    }
+
+    #[test]
+    fn the_runs_of_a_batch_follow_the_operator_into_the_wall_together() {
+        let mut bt = batch(2, 0, true);
+        assert_eq!(bt.run(100_000), 9000);
+        let tr = bt.traces().unwrap();
+        let at = |sig: &str, n: usize, r: usize| {
+            let k = TRACE_SIGNALS.iter().position(|s| *s == sig).unwrap();
+            tr[(k * 9000 + n) * 2 + r]
+        };
+        // at 8 s the operator has pushed the master beyond the wall at 5°: the slave is held
+        // there, the master follows the slave within a fraction of a degree
+        let (xm, xs) = (at("x_m", 8000, 0), at("x_s", 8000, 0));
+        assert!(xs > 5.0 && xs < 5.6 && (xm - xs).abs() < 0.5, "{xm} {xs}");
+        assert!(at("f_s", 8000, 0) < 0.0 && at("f_m", 8000, 0) > 0.0);
+        // identical runs stay identical; the metrics hold a stable run
+        assert_eq!(at("x_s", 8999, 0), at("x_s", 8999, 1));
+        assert!(bt.metrics.alive.iter().all(|&a| a) && bt.metrics.n == 9000);
+        assert!(bt.metrics.max_sync[0] > 0.0 && bt.metrics.max_sync[0] < 1.0);
+        // zero delay: each side used the other's packet of the same sample
+        assert_eq!(at("rx1_s", 5000, 0), at("x1_m", 5000, 0));
+        assert_eq!(at("age_m", 5000, 0), 0.0);
+    }
+
+    #[test]
+    fn a_delayed_link_hands_over_the_packet_of_d_samples_ago() {
+        let mut bt = batch(1, 20, true);
+        bt.run(9000);
+        let tr = bt.traces().unwrap();
+        let k = |sig: &str| TRACE_SIGNALS.iter().position(|s| *s == sig).unwrap();
+        let at = |sig: &str, n: usize| tr[k(sig) * 9000 + n];
+        assert_eq!(at("rx1_s", 6000), at("x1_m", 5980));
+        assert_eq!(at("ruf_m", 6000), at("uf_s", 5980));
+        assert!((at("age_s", 6000) - 0.02).abs() < 1e-12);
+        assert_eq!(at("rx1_s", 10), 0.0);              // nothing received yet
+    }
+}

@@ -1,0 +1,251 @@
+//! The Python edge of the batch simulator (`batch.rs`, `plant.rs`): parameters in as columns
+//! (a float for every lane, or one value per lane), running sums and traces out as arrays.
+//! Nothing here computes an equation.
+
+use pyo3::buffer::PyBuffer;
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::{PyList, PyTuple};
+
+use crate::batch::{self, Group};
+use crate::bindings::{array, column, columns, PySide};
+use crate::estimators::at;
+use crate::plant::{self, Env, Joint, Method, Operator, Profile, Wall};
+
+fn err(msg: String) -> PyErr {
+    PyValueError::new_err(msg)
+}
+
+/// Columns of `names`, each of 1 or `n` values.
+fn cols_n(py: Python<'_>, t: &Bound<'_, PyTuple>, names: &[&str], n: usize) -> PyResult<Vec<Vec<f64>>> {
+    let c = columns(py, t, names.len(), "parameters")?;
+    for (v, name) in c.iter().zip(names) {
+        if v.len() != 1 && v.len() != n {
+            return Err(err(format!("{name}: {} values for {n} lanes", v.len())));
+        }
+    }
+    Ok(c)
+}
+
+fn ints(py: Python<'_>, x: &Bound<'_, PyAny>) -> PyResult<Vec<i64>> {
+    PyBuffer::<i64>::get(x)?.to_vec(py)
+}
+
+/// True joints with their environments (`plant::Plant`): lanes [0, masters) pushed by the
+/// operator, the rest by a wall each.
+#[pyclass(frozen, name = "Plant", module = "common._core")]
+struct PyPlant {
+    p: plant::Plant,
+    masters: usize,
+}
+
+#[pymethods]
+impl PyPlant {
+    /// `joint` (mass, damping, force_coeff, coulomb, cogging, cogging_period_deg, load) over the
+    /// lanes; `operator` (stiffness, damping, target_deg, start_s, stop_s, scale, phase_s) over
+    /// the masters' lanes, `wall` (position, stiffness, damping) over the others; `profile` the
+    /// operator's kind, `script` its (t, x) points.
+    #[new]
+    #[allow(clippy::too_many_arguments)]
+    #[pyo3(signature = (lanes, masters, joint, profile, script, operator, wall, method, substeps))]
+    fn new(py: Python<'_>, lanes: usize, masters: usize, joint: &Bound<'_, PyTuple>, profile: &str,
+           script: (Vec<f64>, Vec<f64>), operator: &Bound<'_, PyTuple>, wall: &Bound<'_, PyTuple>,
+           method: &str, substeps: usize) -> PyResult<Self> {
+        if masters > lanes {
+            return Err(err(format!("{masters} operator lanes of {lanes}")));
+        }
+        let jc = cols_n(py, joint, &["mass", "damping", "force_coeff", "coulomb", "cogging",
+                                     "cogging_period_deg", "load"], lanes)?;
+        let oc = cols_n(py, operator, &["stiffness", "damping", "target_deg", "start_s", "stop_s",
+                                        "scale", "phase_s"], masters)?;
+        let wc = cols_n(py, wall, &["position", "stiffness", "damping"], lanes - masters)?;
+        let joints = (0..lanes).map(|i| Joint {
+            mass: at(&jc[0], i), damping: at(&jc[1], i), force_coeff: at(&jc[2], i), coulomb: at(&jc[3], i),
+            cogging: at(&jc[4], i), cogging_period_deg: at(&jc[5], i), load: at(&jc[6], i),
+        }).collect();
+        let env = (0..lanes).map(|i| if i < masters {
+            Env::Operator(Operator { stiffness: at(&oc[0], i), damping: at(&oc[1], i),
+                                     target_deg: at(&oc[2], i), start_s: at(&oc[3], i),
+                                     stop_s: at(&oc[4], i), scale: at(&oc[5], i), phase_s: at(&oc[6], i) })
+        } else {
+            let r = i - masters;
+            Env::Wall(Wall { position: at(&wc[0], r), stiffness: at(&wc[1], r), damping: at(&wc[2], r) })
+        }).collect();
+        let profile = match profile {
+            "table1" => Profile::Table1,
+            "constant" => Profile::Constant,
+            "script" => {
+                if script.0.len() < 2 || script.0.len() != script.1.len() {
+                    return Err(err("operator.script: at least two (t, x) points".into()));
+                }
+                Profile::Script { t: script.0, x: script.1 }
+            }
+            _ => Profile::None,
+        };
+        let method = match method {
+            "rk4" => Method::Rk4,
+            "euler" => Method::Euler,
+            _ => return Err(err(format!("sim.integrator {method:?} is not rk4 or euler"))),
+        };
+        Ok(PyPlant { p: plant::Plant::new(joints, env, profile, method, substeps), masters })
+    }
+
+    #[getter]
+    fn masters(&self) -> usize {
+        self.masters
+    }
+
+    /// Every lane over [t0, t0 + dt) with the commands `u` held: the new (x, v) arrays.
+    fn step<'py>(&self, py: Python<'py>, x: &Bound<'py, PyAny>, v: &Bound<'py, PyAny>, u: &Bound<'py, PyAny>,
+                 t0: f64, dt: f64) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
+        let (mut x, mut v, u) = (self.lanes(py, x)?, self.lanes(py, v)?, self.lanes(py, u)?);
+        self.p.step(&mut x, &mut v, &u, t0, dt);
+        let n = x.len();
+        Ok((array(py, 1, n, &x)?.get_item(0)?, array(py, 1, n, &v)?.get_item(0)?))
+    }
+
+    /// The true external force on every lane at (x, v, t), and the operator's x_h on each
+    /// (0 on a wall's lane).
+    fn force<'py>(&self, py: Python<'py>, x: &Bound<'py, PyAny>, v: &Bound<'py, PyAny>, t: f64)
+                  -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
+        let (x, v) = (self.lanes(py, x)?, self.lanes(py, v)?);
+        let n = x.len();
+        let f: Vec<f64> = (0..n).map(|i| self.p.force(i, x[i], v[i], t)).collect();
+        let xh: Vec<f64> = (0..n).map(|i| self.p.target(i, t).1).collect();
+        Ok((array(py, 1, n, &f)?.get_item(0)?, array(py, 1, n, &xh)?.get_item(0)?))
+    }
+}
+
+impl PyPlant {
+    fn lanes(&self, py: Python<'_>, x: &Bound<'_, PyAny>) -> PyResult<Vec<f64>> {
+        let n = self.p.lanes();
+        let c = column(py, x)?;
+        match c.len() {
+            1 => Ok(vec![c[0]; n]),
+            l if l == n => Ok(c),
+            l => Err(err(format!("{l} values for {n} lanes"))),
+        }
+    }
+}
+
+/// A batch of runs of the experiment, both sides of each (`batch::Batch`).
+#[pyclass(name = "Batch", module = "common._core")]
+struct PyBatch {
+    b: batch::Batch,
+}
+
+#[pymethods]
+impl PyBatch {
+    /// `groups`: (runs, master Side, slave Side) per estimator kind; `plant` of 2B lanes
+    /// [masters | slaves]; `sensor` (quantized, fields, delay_samples, (resolution_deg, alpha,
+    /// p_max_deg, v_max_dps) over the lanes); the link's tables as int64 (n_steps × B,
+    /// row-major); `hp` the metrics' high-pass (b0, b1, b2, a1, a2).
+    #[new]
+    #[allow(clippy::too_many_arguments)]
+    #[pyo3(signature = (groups, plant, sensor, dt, n_steps, new_m2s, new_s2m, ring, oracle_force,
+                        fwd_delay, hp, record))]
+    fn new(py: Python<'_>, groups: &Bound<'_, PyList>, plant: &PyPlant,
+           sensor: (bool, bool, usize, Bound<'_, PyTuple>), dt: f64,
+           n_steps: usize, new_m2s: &Bound<'_, PyAny>, new_s2m: &Bound<'_, PyAny>, ring: usize,
+           oracle_force: bool, fwd_delay: &Bound<'_, PyAny>, hp: [f64; 5], record: bool)
+           -> PyResult<Self> {
+        let mut gs = Vec::new();
+        for g in groups.iter() {
+            let (runs, m, s): (Vec<usize>, PyRef<'_, PySide>, PyRef<'_, PySide>) = g.extract()?;
+            gs.push(Group { runs, master: m.p.clone(), slave: s.p.clone() });
+        }
+        let fwd: Vec<usize> = ints(py, fwd_delay)?.into_iter().map(|d| d.max(0) as usize).collect();
+        let b = fwd.len();
+        if plant.masters != b || plant.p.lanes() != 2 * b {
+            return Err(err(format!("a plant of {} lanes, {} masters, for {b} runs", plant.p.lanes(), plant.masters)));
+        }
+        let sc = cols_n(py, &sensor.3, &["resolution_deg", "alpha", "p_max_deg", "v_max_dps"], 2 * b)?;
+        let mut sc = sc.into_iter();
+        let mut next = || sc.next().expect("four sensor columns");
+        let sensor = plant::Sensor { quantized: sensor.0, fields: sensor.1, delay_samples: sensor.2,
+                                     resolution_deg: next(), alpha: next(), p_max_deg: next(),
+                                     v_max_dps: next() };
+        let link = batch::Link { new_m2s: ints(py, new_m2s)?, new_s2m: ints(py, new_s2m)?, ring,
+                                 oracle_force };
+        Ok(PyBatch { b: batch::Batch::new(gs, plant.p.clone(), sensor, dt, n_steps, link, fwd, hp, record).map_err(err)? })
+    }
+
+    /// Up to `steps` more samples, without the GIL; the samples run.
+    fn run(&mut self, py: Python<'_>, steps: usize) -> usize {
+        let b = &mut self.b;
+        py.allow_threads(|| b.run(steps))
+    }
+
+    /// The next sample.
+    #[getter]
+    fn n(&self) -> usize {
+        self.b.n
+    }
+
+    /// The metrics' running sums: (samples, (11, B) array of `METRIC_TOTALS` rows).
+    fn totals<'py>(&self, py: Python<'py>) -> PyResult<(u64, Bound<'py, PyAny>)> {
+        totals(py, &self.b.metrics)
+    }
+
+    /// The traces as a (signals × n_steps, B) array (`TRACE_SIGNALS`), or None if not kept.
+    fn traces<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyAny>>> {
+        match self.b.traces() {
+            None => Ok(None),
+            Some(t) => Ok(Some(array(py, batch::TRACE_SIGNALS.len() * self.b.n_steps, self.b.b, t)?)),
+        }
+    }
+}
+
+fn totals<'py>(py: Python<'py>, m: &batch::Metrics) -> PyResult<(u64, Bound<'py, PyAny>)> {
+    let rows = m.totals();
+    let n = rows[0].len();
+    let flat: Vec<f64> = rows.concat();
+    Ok((m.n, array(py, rows.len(), n, &flat)?))
+}
+
+/// The metrics' running sums over B runs fed one sample at a time from Python (a simulator
+/// that is not a `Batch`, e.g. the coupled arm's).
+#[pyclass(name = "Metrics", module = "common._core")]
+struct PyMetrics {
+    m: batch::Metrics,
+}
+
+#[pymethods]
+impl PyMetrics {
+    #[new]
+    fn new(runs: usize, hp: [f64; 5]) -> Self {
+        PyMetrics { m: batch::Metrics::new(runs, hp) }
+    }
+
+    /// One sample of every run: (xm, xs, xm_delayed, tm, ts, ufm, ufs), each a float or B values.
+    #[allow(clippy::too_many_arguments)]
+    fn add(&mut self, py: Python<'_>, xm: &Bound<'_, PyAny>, xs: &Bound<'_, PyAny>, xmd: &Bound<'_, PyAny>,
+           tm: &Bound<'_, PyAny>, ts: &Bound<'_, PyAny>, ufm: &Bound<'_, PyAny>, ufs: &Bound<'_, PyAny>)
+           -> PyResult<()> {
+        let c: Vec<Vec<f64>> = [xm, xs, xmd, tm, ts, ufm, ufs].iter().map(|x| column(py, x))
+            .collect::<PyResult<_>>()?;
+        let b = self.m.alive.len();
+        if let Some(v) = c.iter().find(|v| v.len() != 1 && v.len() != b) {
+            return Err(err(format!("{} values for {b} runs", v.len())));
+        }
+        for i in 0..b {
+            self.m.add(i, at(&c[0], i), at(&c[1], i), at(&c[2], i), at(&c[3], i), at(&c[4], i),
+                       at(&c[5], i), at(&c[6], i));
+        }
+        self.m.next();
+        Ok(())
+    }
+
+    fn totals<'py>(&self, py: Python<'py>) -> PyResult<(u64, Bound<'py, PyAny>)> {
+        totals(py, &self.m)
+    }
+}
+
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("TRACE_SIGNALS", batch::TRACE_SIGNALS.to_vec())?;
+    m.add("METRIC_TOTALS", batch::TOTAL_NAMES.to_vec())?;
+    m.add_class::<PyBatch>()?;
+    m.add_class::<PyPlant>()?;
+    m.add_class::<PyMetrics>()?;
+    Ok(())
+}
