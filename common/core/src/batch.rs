@@ -3,11 +3,11 @@
 //!
 //! Per sample n, for every run:
 //! 1. the sensor reads the true plant (`plant::Sensor`);
-//! 2. each side's stage one (`side::output`): estimator output and the packet of sample n;
+//! 2. each side's stage one (`side::output_into`): estimator output and the packet of sample n;
 //! 3. the link: each side takes the newest packet it has *received*, from the tables of the
 //!    drawn delays and losses (`new_m2s`, `new_s2m`: the sample of the newest packet held at
 //!    each sample, −1 none yet), so at zero delay the other side's packet of the same sample;
-//! 4. each side's stage two (`side::command`), with that packet;
+//! 4. each side's stage two (`side::command_into`), with that packet;
 //! 5. the metrics on the true states and forces at n (`Metrics`), and the traces if kept;
 //! 6. the true plants over [t_n, t_n+1) with the commands held (`plant::Plant`).
 //!
@@ -16,7 +16,9 @@
 //! and the one supervisor of a side is every run's). The plant's lanes are stacked
 //! [masters | slaves], lane r the master of run r and lane B + r its slave.
 
-use crate::plant::{Plant, Sensor, SensorState};
+use std::borrow::Cow;
+
+use crate::plant::{self, Plant, Sensor, SensorState};
 use crate::side::{self, Phase, PACKET_LEN};
 
 /// 1 rad in degrees: a run whose state leaves it is unstable.
@@ -112,6 +114,36 @@ pub struct Group {
     pub runs: Vec<usize>,
     pub master: side::Params,
     pub slave: side::Params,
+    whole: bool, // the runs are 0..B: a group's columns need no gathering
+}
+
+impl Group {
+    pub fn new(runs: Vec<usize>, master: side::Params, slave: side::Params) -> Group {
+        Group { runs, master, slave, whole: false }
+    }
+
+    fn all_runs(&self, _b: usize) -> bool {
+        self.whole
+    }
+
+    /// The group's values of lanes `off + run`.
+    fn cols<'a>(&self, y: &'a [f64], off: usize) -> Cow<'a, [f64]> {
+        let b = y.len() / 2;
+        if self.all_runs(b) {
+            Cow::Borrowed(&y[off..off + b])
+        } else {
+            Cow::Owned(self.runs.iter().map(|&r| y[off + r]).collect())
+        }
+    }
+
+    /// The group's columns of the packets its sides hold.
+    fn packet<'a>(&self, held: &'a [Vec<f64>; PACKET_LEN]) -> Cow<'a, [Vec<f64>; PACKET_LEN]> {
+        if self.all_runs(held[0].len()) {
+            Cow::Borrowed(held)
+        } else {
+            Cow::Owned(std::array::from_fn(|k| self.runs.iter().map(|&r| held[k][r]).collect()))
+        }
+    }
 }
 
 /// The trace signals (`record`), in the order of `Batch::traces`' rows.
@@ -127,8 +159,14 @@ pub const TRACE_SIGNALS: [&str; 44] = [
 /// The simulated link of a batch, from its tables.
 #[derive(Clone, Debug)]
 pub struct Link {
-    pub new_m2s: Vec<i64>, // n_steps × B: the newest master packet the slave holds at each sample
+    // n_steps × columns: the newest master packet the slave holds at each sample, in the
+    // column `m2s_of[run]` (runs of one link draw share theirs)
+    pub new_m2s: Vec<i64>,
+    pub m2s_of: Vec<usize>,
     pub new_s2m: Vec<i64>,
+    pub s2m_of: Vec<usize>,
+    pub m2s_cols: usize, // columns of each table (set by `Batch::new`)
+    pub s2m_cols: usize,
     pub ring: usize,       // packets kept: more than the longest lag
     pub oracle_force: bool, // study only: each side gets the other's u_f of the same sample
 }
@@ -140,19 +178,28 @@ pub struct Batch {
     pub n: usize, // the next sample
     groups: Vec<Group>,
     states: Vec<(side::State, side::State)>,
+    sent_buf: Vec<(Vec<side::JointOut>, Vec<side::JointOut>)>, // each group's stage one, both sides
+    cmd_buf: Vec<(Vec<side::JointCmd>, Vec<side::JointCmd>)>,
     plant: Plant,
+    scratch: plant::Scratch,
     sensor: Sensor,
     sensed: Vec<SensorState>,
     x: Vec<f64>,
     v: Vec<f64>,
     link: Link,
     sent: Vec<[f64; PACKET_LEN]>, // ring × 2B
-    held_m: Vec<[f64; PACKET_LEN]>, // what each master holds of its slave's packets
-    held_s: Vec<[f64; PACKET_LEN]>,
+    held_m: [Vec<f64>; PACKET_LEN], // what each master holds of its slave's packets, per run
+    held_s: [Vec<f64>; PACKET_LEN],
+    // each sample's lanes: measured state, command, force value (kept to spare allocations)
+    y1: Vec<f64>,
+    y2: Vec<f64>,
+    u: Vec<f64>,
+    uf: Vec<f64>,
     last_m: Vec<i64>,
     last_s: Vec<i64>,
     fwd_delay: Vec<usize>, // nominal forward delay (samples), for the compensated error
-    xm_hist: Vec<f64>,     // the masters' true positions, (max delay + 1) × B
+    xm_hist: Vec<f64>,     // the masters' true positions, rm × B
+    rm: usize,             // the longest nominal forward delay + 1
     pub metrics: Metrics,
     traces: Option<Vec<f64>>, // signals × n_steps × B
 }
@@ -181,9 +228,18 @@ impl Batch {
         if seen.iter().any(|s| !s) {
             return Err("every run belongs to a group".into());
         }
-        if link.new_m2s.len() != n_steps * b || link.new_s2m.len() != n_steps * b || link.ring == 0 {
-            return Err(format!("the link's tables hold {} and {} entries, not {n_steps} × {b}",
-                               link.new_m2s.len(), link.new_s2m.len()));
+        let mut groups = groups;
+        for g in groups.iter_mut() {
+            g.whole = g.runs.len() == b && g.runs.iter().enumerate().all(|(j, &r)| j == r);
+        }
+        let mut link = link;
+        (link.m2s_cols, link.s2m_cols) = (link.new_m2s.len() / n_steps.max(1), link.new_s2m.len() / n_steps.max(1));
+        for (t, of) in [(&link.new_m2s, &link.m2s_of), (&link.new_s2m, &link.s2m_of)] {
+            let cols = t.len() / n_steps.max(1);
+            if of.len() != b || t.len() != n_steps * cols || of.iter().any(|&c| c >= cols) || link.ring == 0 {
+                return Err(format!("the link's tables hold {} entries and {} runs' columns, not \
+                                    {n_steps} samples of {b} runs", t.len(), of.len()));
+            }
         }
         // the true plants start at rest at 0, the sides coupled on that state
         let (x, v) = (vec![0.0; 2 * b], vec![0.0; 2 * b]);
@@ -194,10 +250,14 @@ impl Batch {
         let sensed = (0..2 * b).map(|i| sensor.init(i, x[i], v[i])).collect();
         let rm = fwd_delay.iter().copied().max().unwrap_or(0) + 1;
         Ok(Batch {
+            sent_buf: groups.iter().map(|g| (Vec::with_capacity(g.runs.len()), Vec::with_capacity(g.runs.len()))).collect(),
+            cmd_buf: groups.iter().map(|g| (Vec::with_capacity(g.runs.len()), Vec::with_capacity(g.runs.len()))).collect(),
+            scratch: plant.scratch(),
             b, dt, n_steps, n: 0, groups, states, plant, sensor, sensed, x, v,
             sent: vec![[0.0; PACKET_LEN]; link.ring * 2 * b], link,
-            held_m: vec![[0.0; PACKET_LEN]; b], held_s: vec![[0.0; PACKET_LEN]; b],
-            last_m: vec![-1; b], last_s: vec![-1; b], fwd_delay, xm_hist: vec![0.0; rm * b],
+            held_m: std::array::from_fn(|_| vec![0.0; b]), held_s: std::array::from_fn(|_| vec![0.0; b]),
+            y1: vec![0.0; 2 * b], y2: vec![0.0; 2 * b], u: vec![0.0; 2 * b], uf: vec![0.0; 2 * b],
+            last_m: vec![-1; b], last_s: vec![-1; b], fwd_delay, xm_hist: vec![0.0; rm * b], rm,
             metrics: Metrics::new(b, hp),
             traces: record.then(|| vec![0.0; TRACE_SIGNALS.len() * n_steps * b]),
         })
@@ -219,57 +279,43 @@ impl Batch {
     fn sample(&mut self) {
         let (b, n, dt) = (self.b, self.n, self.dt);
         let t = n as f64 * dt;
-        let mut y1 = vec![0.0; 2 * b];
-        let mut y2 = vec![0.0; 2 * b];
+        let (mut y1, mut y2) = (std::mem::take(&mut self.y1), std::mem::take(&mut self.y2));
         for i in 0..2 * b {
             (y1[i], y2[i]) = self.sensor.measure(i, &mut self.sensed[i], self.x[i], self.v[i], dt);
         }
         // stage one of both sides, and the packets of sample n into the link
         let slot = (n % self.link.ring) * 2 * b;
-        let mut sent = Vec::with_capacity(self.groups.len());
-        for (g, (sm, ss)) in self.groups.iter().zip(&self.states) {
-            let gather = |y: &[f64], off: usize| g.runs.iter().map(|&r| y[off + r]).collect::<Vec<f64>>();
-            let om = side::output(&g.master, sm, &gather(&y1, 0), &gather(&y2, 0), 0);
-            let os = side::output(&g.slave, ss, &gather(&y1, b), &gather(&y2, b), 0);
+        for ((g, (sm, ss)), (om, os)) in self.groups.iter().zip(&self.states).zip(self.sent_buf.iter_mut()) {
+            side::output_into(&g.master, sm, &g.cols(&y1, 0), &g.cols(&y2, 0), 0, om);
+            side::output_into(&g.slave, ss, &g.cols(&y1, b), &g.cols(&y2, b), 0, os);
             for (j, &r) in g.runs.iter().enumerate() {
-                for k in 0..PACKET_LEN {
-                    self.sent[slot + r][k] = om.packet[k][j];
-                    self.sent[slot + b + r][k] = os.packet[k][j];
-                }
+                self.sent[slot + r] = om[j].packet;
+                self.sent[slot + b + r] = os[j].packet;
             }
-            sent.push((om, os));
         }
         self.receive(n, slot);
         // stage two with what each side holds
-        let mut u = vec![0.0; 2 * b];
-        let mut uf = vec![0.0; 2 * b];
+        let mut u = std::mem::take(&mut self.u);
+        let mut uf = std::mem::take(&mut self.uf);
         let tr_on = self.traces.is_some();
         let mut rows: Vec<[f64; 24]> = if tr_on { vec![[0.0; 24]; b] } else { Vec::new() };
-        for (gi, g) in self.groups.iter().enumerate() {
-            let (om, os) = &sent[gi];
-            let remote = |held: &[[f64; PACKET_LEN]]| {
-                let mut c: [Vec<f64>; PACKET_LEN] = Default::default();
-                for (k, col) in c.iter_mut().enumerate() {
-                    *col = g.runs.iter().map(|&r| held[r][k]).collect();
-                }
-                c
-            };
-            let (sm, ss) = &self.states[gi];
-            let (nsm, outm) = side::command(&g.master, sm, om, Some(&remote(&self.held_m)), Some(0.0));
-            let (nss, outs) = side::command(&g.slave, ss, os, Some(&remote(&self.held_s)), Some(0.0));
+        let groups = self.groups.iter().zip(self.states.iter_mut()).zip(&self.sent_buf).zip(self.cmd_buf.iter_mut());
+        for (((g, (sm, ss)), (om, os)), (cm, cs)) in groups {
+            side::command_into(&g.master, sm, om, Some(&g.packet(&self.held_m)), Some(0.0), cm);
+            side::command_into(&g.slave, ss, os, Some(&g.packet(&self.held_s)), Some(0.0), cs);
             for (j, &r) in g.runs.iter().enumerate() {
-                u[r] = outm.u[j];
-                u[b + r] = outs.u[j];
-                let (em, es) = (&om.out[j], &os.out[j]);
+                let (mm, ms) = (&cm[j], &cs[j]);
+                u[r] = mm.u;
+                u[b + r] = ms.u;
+                let (em, es) = (&om[j].out, &os[j].out);
                 (uf[r], uf[b + r]) = (em.u_f, es.u_f);
                 if tr_on {
-                    rows[r] = [outm.u[j], outs.u[j], em.u_f, es.u_f, em.t_hat, es.t_hat, em.sigma, es.sigma,
-                               em.phi_hat, es.phi_hat, em.psi_hat, es.psi_hat, outm.u_raw[j], outs.u_raw[j],
-                               em.u_c, es.u_c, em.chi, es.chi, outm.diag[0][j], outs.diag[0][j],
-                               outm.diag[1][j], outs.diag[1][j], outm.diag[2][j], outs.diag[2][j]];
+                    rows[r] = [mm.u, ms.u, em.u_f, es.u_f, em.t_hat, es.t_hat, em.sigma, es.sigma,
+                               em.phi_hat, es.phi_hat, em.psi_hat, es.psi_hat, mm.u_raw, ms.u_raw,
+                               em.u_c, es.u_c, em.chi, es.chi, mm.diag[0], ms.diag[0],
+                               mm.diag[1], ms.diag[1], mm.diag[2], ms.diag[2]];
                 }
             }
-            self.states[gi] = (nsm, nss);
         }
         for r in 0..b {
             self.add_metrics(r, t, uf[r], uf[b + r]);
@@ -278,27 +324,42 @@ impl Batch {
         if tr_on {
             self.record(n, t, &y1, &y2, &rows);
         }
-        self.plant.step(&mut self.x, &mut self.v, &u, t, dt);
+        self.plant.step_with(&mut self.scratch, &mut self.x, &mut self.v, &u, t, dt);
+        (self.y1, self.y2, self.u, self.uf) = (y1, y2, u, uf);
         self.n += 1;
     }
 
     /// What each side holds at sample n: the newest packet received, kept until a newer one.
     fn receive(&mut self, n: usize, slot: usize) {
         let (b, ring) = (self.b, self.link.ring);
+        let lk = &self.link;
+        let (row_s2m, row_m2s) = (&lk.new_s2m[n * lk.s2m_cols..], &lk.new_m2s[n * lk.m2s_cols..]);
+        // the slot of a packet at most ring − 1 samples old, without a division per run
+        let cur = n % ring;
+        let slot_of = |k: i64| {
+            let back = n - k as usize;
+            if back <= cur { cur - back } else { cur + ring - back }
+        };
         for r in 0..b {
-            let k_s = self.link.new_s2m[n * b + r];
-            if k_s > self.last_m[r] {
-                self.held_m[r] = self.sent[(k_s as usize % ring) * 2 * b + b + r];
+            let k_s = row_s2m[lk.s2m_of[r]];
+            if k_s > self.last_m[r] && k_s >= 0 {
+                let pk = &self.sent[slot_of(k_s) * 2 * b + b + r];
+                for (c, v) in self.held_m.iter_mut().zip(pk) {
+                    c[r] = *v;
+                }
             }
             self.last_m[r] = k_s;
-            let k_m = self.link.new_m2s[n * b + r];
-            if k_m > self.last_s[r] {
-                self.held_s[r] = self.sent[(k_m as usize % ring) * 2 * b + r];
+            let k_m = row_m2s[lk.m2s_of[r]];
+            if k_m > self.last_s[r] && k_m >= 0 {
+                let pk = &self.sent[slot_of(k_m) * 2 * b + r];
+                for (c, v) in self.held_s.iter_mut().zip(pk) {
+                    c[r] = *v;
+                }
             }
             self.last_s[r] = k_m;
-            if self.link.oracle_force {
-                self.held_m[r][2] = self.sent[slot + b + r][2];
-                self.held_s[r][2] = self.sent[slot + r][2];
+            if lk.oracle_force {
+                self.held_m[2][r] = self.sent[slot + b + r][2];
+                self.held_s[2][r] = self.sent[slot + r][2];
             }
         }
     }
@@ -308,9 +369,15 @@ impl Batch {
         let (xm, vm, xs, vs) = (self.x[r], self.v[r], self.x[b + r], self.v[b + r]);
         let fm = self.plant.force(r, xm, vm, t);
         let fs = self.plant.force(b + r, xs, vs, t);
-        let rm = self.xm_hist.len() / b;
-        self.xm_hist[(n % rm) * b + r] = xm;
-        let xmd = if rm == 1 { xm } else { self.xm_hist[((n - self.fwd_delay[r].min(n)) % rm) * b + r] };
+        let rm = self.rm;
+        let xmd = if rm == 1 {
+            xm
+        } else {
+            let cur = n % rm;
+            self.xm_hist[cur * b + r] = xm;
+            let back = self.fwd_delay[r].min(n);  // < rm
+            self.xm_hist[(if back <= cur { cur - back } else { cur + rm - back }) * b + r]
+        };
         self.metrics.add(r, xm, xs, xmd, fm, fs, ufm, ufs);
     }
 
@@ -320,7 +387,8 @@ impl Batch {
             let (m, s) = (r, b + r);
             let [u_m, u_s, uf_m, uf_s, th_m, th_s, sg_m, sg_s, ph_m, ph_s, ps_m, ps_s, ur_m, ur_s,
                  uc_m, uc_s, chi_m, chi_s, ei_m, ei_s, eo_m, eo_s, d_m, d_s] = rows[r];
-            let (hm, hs) = (self.held_m[r], self.held_s[r]);
+            let hm: [f64; 3] = std::array::from_fn(|k| self.held_m[k][r]);
+            let hs: [f64; 3] = std::array::from_fn(|k| self.held_s[k][r]);
             let vals: [f64; TRACE_SIGNALS.len()] = [t, self.x[m], self.v[m], self.x[s], self.v[s], y1[m], y2[m], y1[s], y2[s],
                     self.plant.target(m, t).1, u_m, u_s, uf_m, uf_s,
                     self.plant.force(m, self.x[m], self.v[m], t), self.plant.force(s, self.x[s], self.v[s], t),
@@ -369,10 +437,11 @@ mod tests {
         let sensor = Sensor { quantized: false, fields: false, delay_samples: 0, resolution_deg: vec![1.0],
                               alpha: vec![1.0], p_max_deg: vec![0.0], v_max_dps: vec![0.0] };
         let n_steps = 9000;
-        let table: Vec<i64> = (0..n_steps as i64).flat_map(|n| std::iter::repeat(n - delay).take(b)).collect();
-        let link = Link { new_m2s: table.clone(), new_s2m: table, ring: delay as usize + 1, oracle_force: false };
-        let g = Group { runs: (0..b).collect(), master: side_params(Role::Master, b),
-                        slave: side_params(Role::Slave, b) };
+        let table: Vec<i64> = (0..n_steps as i64).flat_map(|n| std::iter::repeat((n - delay).max(-1)).take(b)).collect();
+        let table: Vec<i64> = table.into_iter().step_by(b).collect();
+        let link = Link { new_m2s: table.clone(), m2s_of: vec![0; b], new_s2m: table, s2m_of: vec![0; b],
+                          ring: delay as usize + 1, oracle_force: false, m2s_cols: 0, s2m_cols: 0 };
+        let g = Group::new((0..b).collect(), side_params(Role::Master, b), side_params(Role::Slave, b));
         Batch::new(vec![g], plant, sensor, 0.001, n_steps, link, vec![delay as usize; b],
                    [1.0, -2.0, 1.0, 0.0, 0.0], record).unwrap()
     }

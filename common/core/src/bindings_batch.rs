@@ -138,21 +138,23 @@ struct PyBatch {
 impl PyBatch {
     /// `groups`: (runs, master Side, slave Side) per estimator kind; `plant` of 2B lanes
     /// [masters | slaves]; `sensor` (quantized, fields, delay_samples, (resolution_deg, alpha,
-    /// p_max_deg, v_max_dps) over the lanes); the link's tables as int64 (n_steps × B,
-    /// row-major); `hp` the metrics' high-pass (b0, b1, b2, a1, a2).
+    /// p_max_deg, v_max_dps) over the lanes); each direction of the link as a table of int64
+    /// columns (n_steps × columns, row-major) and each run's column; `hp` the metrics'
+    /// high-pass (b0, b1, b2, a1, a2).
     #[new]
     #[allow(clippy::too_many_arguments)]
-    #[pyo3(signature = (groups, plant, sensor, dt, n_steps, new_m2s, new_s2m, ring, oracle_force,
-                        fwd_delay, hp, record))]
+    #[pyo3(signature = (groups, plant, sensor, dt, n_steps, new_m2s, m2s_of, new_s2m, s2m_of, ring,
+                        oracle_force, fwd_delay, hp, record))]
     fn new(py: Python<'_>, groups: &Bound<'_, PyList>, plant: &PyPlant,
            sensor: (bool, bool, usize, Bound<'_, PyTuple>), dt: f64,
-           n_steps: usize, new_m2s: &Bound<'_, PyAny>, new_s2m: &Bound<'_, PyAny>, ring: usize,
+           n_steps: usize, new_m2s: &Bound<'_, PyAny>, m2s_of: Vec<usize>, new_s2m: &Bound<'_, PyAny>,
+           s2m_of: Vec<usize>, ring: usize,
            oracle_force: bool, fwd_delay: &Bound<'_, PyAny>, hp: [f64; 5], record: bool)
            -> PyResult<Self> {
         let mut gs = Vec::new();
         for g in groups.iter() {
             let (runs, m, s): (Vec<usize>, PyRef<'_, PySide>, PyRef<'_, PySide>) = g.extract()?;
-            gs.push(Group { runs, master: m.p.clone(), slave: s.p.clone() });
+            gs.push(Group::new(runs, m.p.clone(), s.p.clone()));
         }
         let fwd: Vec<usize> = ints(py, fwd_delay)?.into_iter().map(|d| d.max(0) as usize).collect();
         let b = fwd.len();
@@ -165,8 +167,8 @@ impl PyBatch {
         let sensor = plant::Sensor { quantized: sensor.0, fields: sensor.1, delay_samples: sensor.2,
                                      resolution_deg: next(), alpha: next(), p_max_deg: next(),
                                      v_max_dps: next() };
-        let link = batch::Link { new_m2s: ints(py, new_m2s)?, new_s2m: ints(py, new_s2m)?, ring,
-                                 oracle_force };
+        let link = batch::Link { new_m2s: ints(py, new_m2s)?, m2s_of, new_s2m: ints(py, new_s2m)?,
+                                 s2m_of, ring, oracle_force, m2s_cols: 0, s2m_cols: 0 };
         Ok(PyBatch { b: batch::Batch::new(gs, plant.p.clone(), sensor, dt, n_steps, link, fwd, hp, record).map_err(err)? })
     }
 

@@ -143,6 +143,12 @@ impl Params {
     pub fn at(&self, i: usize) -> Gains {
         self.gains[if self.gains.len() == 1 { 0 } else { i }]
     }
+
+    /// Joint i's gains, not copied (a step's inner loop asks for them per joint).
+    #[inline]
+    pub fn get(&self, i: usize) -> &Gains {
+        &self.gains[if self.gains.len() == 1 { 0 } else { i }]
+    }
 }
 
 /// What every estimator gives at sample n; fields an estimator has no use for are zero.

@@ -142,6 +142,10 @@ pub fn accel(j: &Joint, inv_m: f64, x: f64, v: f64, ku: f64, f_ext: f64) -> f64 
 }
 
 /// Lanes of true joints with their environments.
+///
+/// `step` runs lane by lane inside each stage of the integrator (structure of arrays), so the
+/// compiler can vectorise it; the arithmetic of each lane is `accel`'s and `env_force`'s, in
+/// their order, so a lane gives the bits it gives alone.
 #[derive(Clone, Debug)]
 pub struct Plant {
     pub joints: Vec<Joint>,
@@ -150,13 +154,64 @@ pub struct Plant {
     pub method: Method,
     pub substeps: usize,
     inv_m: Vec<f64>,
+    // the lanes' columns for the stage loops
+    ke: Vec<f64>,     // the environment's spring: operator K_h or wall K_e
+    de: Vec<f64>,     // its damper
+    wall: Vec<f64>,   // 1 on a wall's lane (a mask the stage loop selects by)
+    b: Vec<f64>,
+    k: Vec<f64>,
+    load: Vec<f64>,
+    rough: bool,      // some lane has Coulomb friction or cogging
+    phase: Option<f64>, // the operators' common phase, if they share one
+    ops: Vec<usize>,    // the operators' lanes
 }
+
+/// `Plant::step_with`'s work space: 14 columns of the lanes.
+#[derive(Clone, Debug)]
+pub struct Scratch {
+    v: Vec<Vec<f64>>,
+}
+
+const X_START: usize = 9;
+const X_MID: usize = 10;
+const X_END: usize = 11;
+const ON_START: usize = 12;
+const ON_MID: usize = 13; // the end's flags share the middle's column (set after its last use)
 
 impl Plant {
     pub fn new(joints: Vec<Joint>, env: Vec<Env>, profile: Profile, method: Method, substeps: usize)
                -> Plant {
         let inv_m = joints.iter().map(|j| 1.0 / j.mass).collect();
-        Plant { joints, env, profile, method, substeps: substeps.max(1), inv_m }
+        let (mut ke, mut de, mut wall) = (vec![], vec![], vec![]);
+        let mut phases = vec![];
+        for e in &env {
+            match e {
+                Env::Operator(o) => {
+                    ke.push(o.stiffness);
+                    de.push(o.damping);
+                    wall.push(0.0);
+                    phases.push(o.phase_s);
+                }
+                Env::Wall(w) => {
+                    ke.push(w.stiffness);
+                    de.push(w.damping);
+                    wall.push(1.0);
+                }
+            }
+        }
+        let phase = match phases.first() {
+            Some(&p) if phases.iter().all(|&q| q == p) => Some(p),
+            None => Some(0.0),
+            _ => None,
+        };
+        Plant {
+            b: joints.iter().map(|j| j.damping).collect(),
+            k: joints.iter().map(|j| j.force_coeff).collect(),
+            load: joints.iter().map(|j| j.load).collect(),
+            rough: joints.iter().any(|j| j.coulomb != 0.0 || j.cogging != 0.0),
+            ops: (0..env.len()).filter(|&i| matches!(env[i], Env::Operator(_))).collect(),
+            joints, env, profile, method, substeps: substeps.max(1), inv_m, ke, de, wall, phase,
+        }
     }
 
     pub fn lanes(&self) -> usize {
@@ -178,52 +233,166 @@ impl Plant {
         env_force(&self.env[i], self.target(i, t), x, v)
     }
 
-    /// Lane `i` over [t0, t0 + dt) under the command u held: the new (x, v).
-    pub fn step_lane(&self, i: usize, x: f64, v: f64, u: f64, t0: f64, dt: f64) -> (f64, f64) {
-        let (j, inv_m, env) = (&self.joints[i], self.inv_m[i], &self.env[i]);
-        let ku = j.force_coeff * u;
-        let h = dt / self.substeps as f64;
-        let (mut x, mut v, mut t) = (x, v, t0);
-        let tg = |t: f64| match env {
-            Env::Operator(o) => operator_target(&self.profile, o, t),
-            Env::Wall(_) => (false, 0.0),
+    /// Each operator lane's spring anchor at time t (its x_h) and whether it acts, into
+    /// `x0`, `on`; a wall's lane keeps what `Scratch::new` put there (its position, acting).
+    fn anchors(&self, t: f64, x0: &mut [f64], on: &mut [f64]) {
+        // one profile value for all operators that share a phase (a scale is theirs alone; the
+        // constant profile's target and window are each operator's own)
+        let shared = match (self.phase, &self.profile) {
+            (Some(ph), Profile::Table1 | Profile::Script { .. } | Profile::None) => {
+                let o = Operator { stiffness: 0.0, damping: 0.0, target_deg: 0.0, start_s: 0.0,
+                                   stop_s: 0.0, scale: 1.0, phase_s: ph };
+                Some(operator_target(&self.profile, &o, t))
+            }
+            _ => None,
         };
-        let a = |x: f64, v: f64, target: (bool, f64)| accel(j, inv_m, x, v, ku, env_force(env, target, x, v));
-        // the end of one sub-step is the start of the next: its target is asked once
-        let mut start = tg(t);
-        for _ in 0..self.substeps {
-            match self.method {
-                Method::Rk4 => {
-                    let mid = tg(t + 0.5 * h);
-                    let end = tg(t + h);
-                    let a1 = a(x, v, start);
-                    let vb = v + (0.5 * h) * a1;
-                    let a2 = a(x + (0.5 * h) * v, vb, mid);
-                    let vc = v + (0.5 * h) * a2;
-                    let a3 = a(x + (0.5 * h) * vb, vc, mid);
-                    let vd = v + h * a3;
-                    let a4 = a(x + h * vc, vd, end);
-                    x += (h / 6.0) * (v + 2.0 * (vb + vc) + vd);
-                    v += (h / 6.0) * (a1 + 2.0 * (a2 + a3) + a4);
-                    t += h;
-                    start = end;                 // the same sum: the same time
+        for &i in &self.ops {
+            if let Env::Operator(o) = &self.env[i] {
+                let (a, x) = match shared {
+                    Some((a, x)) => (a, if o.scale != 1.0 { x * o.scale } else { x }),
+                    None => operator_target(&self.profile, o, t),
+                };
+                x0[i] = x;
+                on[i] = if a { 1.0 } else { 0.0 };
+            }
+        }
+    }
+
+    /// Work space for `step_with`, once per plant.
+    pub fn scratch(&self) -> Scratch {
+        let n = self.lanes();
+        let mut s = Scratch { v: vec![vec![0.0; n]; 14] };
+        for i in 0..n {
+            if let Env::Wall(w) = &self.env[i] {
+                for k in [X_START, X_MID, X_END] {
+                    s.v[k][i] = w.position;
                 }
-                Method::Euler => {
-                    v += h * a(x, v, start);
-                    x += h * v;
-                    t += h;
-                    start = tg(t);
+                for k in [ON_START, ON_MID] {
+                    s.v[k][i] = 1.0;
                 }
             }
         }
-        (x, v)
+        s
     }
 
-    /// Every lane over one period, in place.
-    pub fn step(&self, x: &mut [f64], v: &mut [f64], u: &[f64], t0: f64, dt: f64) {
-        for i in 0..self.lanes() {
-            (x[i], v[i]) = self.step_lane(i, x[i], v[i], u[i], t0, dt);
+    /// ẍ of every lane at (x, v) with its anchors: `env_force` and `accel` lane by lane.
+    #[inline(always)]
+    fn accel_all(&self, x: &[f64], v: &[f64], ku: &[f64], x0: &[f64], on: &[f64], out: &mut [f64]) {
+        let n = self.lanes();
+        let (x, v, ku, x0, on, out) = (&x[..n], &v[..n], &ku[..n], &x0[..n], &on[..n], &mut out[..n]);
+        let (ke, de, wall, b, load, inv_m) = (&self.ke[..n], &self.de[..n], &self.wall[..n], &self.b[..n],
+                                              &self.load[..n], &self.inv_m[..n]);
+        if self.rough {
+            for i in 0..n {
+                let f_ext = env_force(&self.env[i], (on[i] != 0.0, x0[i]), x[i], v[i]);
+                out[i] = accel(&self.joints[i], inv_m[i], x[i], v[i], ku[i], f_ext);
+            }
+            return;
         }
+        for i in 0..n {
+            // (x0 − x) K − D ẋ: the operator's spring toward x_h, or the wall's (x0 its position)
+            let f = (x0[i] - x[i]) * ke[i] - de[i] * v[i];
+            let pushes = x[i] - x0[i] > 0.0 && f < 0.0;
+            let acts = if wall[i] != 0.0 { pushes } else { on[i] != 0.0 };
+            let f_ext = if acts { f } else { 0.0 };
+            out[i] = (f_ext + ku[i] - b[i] * v[i] + load[i]) * inv_m[i];
+        }
+    }
+
+    #[inline(always)]
+    fn step_lanes(&self, sc: &mut Scratch, x: &mut [f64], v: &mut [f64], u: &[f64], t0: f64, dt: f64) {
+        let n = self.lanes();
+        let [ku, a1, a2, a3, a4, xs, vb, vc, vd, x_start, x_mid, x_end, on_start, on_mid] = &mut sc.v[..] else {
+            unreachable!("the scratch holds 14 columns")
+        };
+        // every column as a slice of n: the loops below then carry no bounds checks
+        let (x, v, u) = (&mut x[..n], &mut v[..n], &u[..n]);
+        let [ku, a1, a2, a3, a4, xs, vb, vc, vd] = [ku, a1, a2, a3, a4, xs, vb, vc, vd].map(|c| &mut c[..n]);
+        let [mut x_start, x_mid, mut x_end, mut on_start, mut on_mid] =
+            [x_start, x_mid, x_end, on_start, on_mid].map(|c| &mut c[..n]);
+        for i in 0..n {
+            ku[i] = self.k[i] * u[i];
+        }
+        let h = dt / self.substeps as f64;
+        let (hh, h6) = (0.5 * h, h / 6.0);
+        let mut t = t0;
+        self.anchors(t, x_start, on_start);
+        for _ in 0..self.substeps {
+            match self.method {
+                Method::Rk4 => {
+                    self.anchors(t + 0.5 * h, x_mid, on_mid);
+                    self.accel_all(x, v, ku, x_start, on_start, a1);
+                    for i in 0..n {
+                        vb[i] = v[i] + hh * a1[i];
+                        xs[i] = x[i] + hh * v[i];
+                    }
+                    self.accel_all(xs, vb, ku, x_mid, on_mid, a2);
+                    for i in 0..n {
+                        vc[i] = v[i] + hh * a2[i];
+                        xs[i] = x[i] + hh * vb[i];
+                    }
+                    self.accel_all(xs, vc, ku, x_mid, on_mid, a3);
+                    for i in 0..n {
+                        vd[i] = v[i] + h * a3[i];
+                        xs[i] = x[i] + h * vc[i];
+                    }
+                    // the end of one sub-step is the start of the next (the same sum, the same
+                    // time): its anchors go where the next sub-step's start is read
+                    self.anchors(t + h, x_end, on_mid);
+                    self.accel_all(xs, vd, ku, x_end, on_mid, a4);
+                    for i in 0..n {
+                        x[i] += h6 * (v[i] + 2.0 * (vb[i] + vc[i]) + vd[i]);
+                        v[i] += h6 * (a1[i] + 2.0 * (a2[i] + a3[i]) + a4[i]);
+                    }
+                    t += h;
+                    std::mem::swap(&mut x_start, &mut x_end);
+                    std::mem::swap(&mut on_start, &mut on_mid);
+                }
+                Method::Euler => {
+                    self.accel_all(x, v, ku, x_start, on_start, a1);
+                    for i in 0..n {
+                        v[i] += h * a1[i];
+                        x[i] += h * v[i];
+                    }
+                    t += h;
+                    self.anchors(t, x_start, on_start);
+                }
+            }
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn step_avx2(&self, sc: &mut Scratch, x: &mut [f64], v: &mut [f64], u: &[f64], t0: f64, dt: f64) {
+        self.step_lanes(sc, x, v, u, t0, dt)
+    }
+
+    /// Every lane over [t0, t0 + dt) under its command held, in place, in `sc` (from
+    /// `scratch`). AVX2 where the CPU has it: wider registers, the same IEEE operations (no
+    /// fused multiply-add), the same bits.
+    pub fn step_with(&self, sc: &mut Scratch, x: &mut [f64], v: &mut [f64], u: &[f64], t0: f64, dt: f64) {
+        let n = self.lanes();
+        assert!(x.len() == n && v.len() == n && u.len() == n && sc.v.iter().all(|c| c.len() == n));
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked just above)
+            return unsafe { self.step_avx2(sc, x, v, u, t0, dt) };
+        }
+        self.step_lanes(sc, x, v, u, t0, dt)
+    }
+
+    /// `step_with` in a work space of its own.
+    pub fn step(&self, x: &mut [f64], v: &mut [f64], u: &[f64], t0: f64, dt: f64) {
+        self.step_with(&mut self.scratch(), x, v, u, t0, dt)
+    }
+
+    /// Lane `i` alone over one period: the new (x, v).
+    pub fn step_lane(&self, i: usize, x: f64, v: f64, u: f64, t0: f64, dt: f64) -> (f64, f64) {
+        let one = Plant::new(vec![self.joints[i]], vec![self.env[i]], self.profile.clone(), self.method,
+                             self.substeps);
+        let (mut xx, mut vv) = ([x], [v]);
+        one.step(&mut xx, &mut vv, &[u], t0, dt);
+        (xx[0], vv[0])
     }
 }
 

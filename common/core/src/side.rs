@@ -207,86 +207,73 @@ fn catch_up(p: &Params, g: &est::Gains, mut s: StateVec, last: &Last, i: usize, 
     s
 }
 
-/// What stage one (`output`) knows of sample n before the remote packet is read, per joint.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Outgoing {
-    pub obs: Vec<se::State>,  // the state estimate's state after this sample
-    pub est: Vec<StateVec>,   // the estimator state the output is taken from (after catch-up)
-    pub out: Vec<Output>,
-    pub xe1: Vec<f64>,        // the (x1, x2) the estimator lives on
-    pub xe2: Vec<f64>,
-    pub packet: [Vec<f64>; PACKET_LEN], // what to send for this sample
+/// What stage one knows of one joint at sample n before the remote packet is read.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct JointOut {
+    pub obs: se::State,  // the state estimate's state after this sample
+    pub est: StateVec,   // the estimator state the output is taken from (after catch-up)
+    pub out: Output,
+    pub xe1: f64,        // the (x1, x2) the estimator lives on
+    pub xe2: f64,
+    pub packet: [f64; PACKET_LEN], // what to send for this sample
 }
 
-/// Stage one: the state the step lives on (the measurement through the state estimate, driven
-/// by the command applied over the last period), the estimator output of sample n and the
-/// packet to send. Every field of the packet is known before the remote packet is read, so the
-/// batch simulator exchanges the packets of one sample between the two stages.
-pub fn output(p: &Params, s: &State, x1: &[f64], x2: &[f64], missed: u64) -> Outgoing {
-    let n = p.n;
-    let mut o = Outgoing { obs: Vec::with_capacity(n), est: Vec::with_capacity(n),
-                           out: Vec::with_capacity(n), xe1: Vec::with_capacity(n),
-                           xe2: Vec::with_capacity(n), packet: Default::default() };
-    for c in o.packet.iter_mut() {
-        c.reserve(n);
-    }
-    for i in 0..n {
-        let g = p.est.at(i);
+/// What stage two gives of one joint.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct JointCmd {
+    pub u: f64,     // applied (saturated) command
+    pub u_raw: f64, // before saturation
+    pub diag: [f64; 3],
+}
+
+/// Stage one into `out` (one `JointOut` per joint): the state the step lives on (the
+/// measurement through the state estimate, driven by the command applied over the last
+/// period), the estimator output of sample n and the packet to send. Every field of the
+/// packet is known before the remote packet is read, so the batch simulator exchanges the
+/// packets of one sample between the two stages.
+pub fn output_into(p: &Params, s: &State, x1: &[f64], x2: &[f64], missed: u64, out: &mut Vec<JointOut>) {
+    out.clear();
+    for i in 0..p.n {
+        let g = p.est.get(i);
         let (y1, y2) = (at(x1, i), at(x2, i));
         let u_prev = s.last.as_ref().map_or(0.0, |l| l.u[i]);
         let (obs, xe1, xe2) = se::step(p.se, &p.se_gains[i], &s.obs[i], y1, y2, u_prev, p.dt);
         // the law and the packet: the estimate, or the measurement (`se_to_law`)
         let (x1i, x2i) = if p.se_to_law { (xe1, xe2) } else { (y1, y2) };
         let es = match (&s.last, missed > 0) {
-            (Some(l), true) => catch_up(p, &g, s.est[i], l, i, xe1, xe2, missed),
+            (Some(l), true) => catch_up(p, g, s.est[i], l, i, xe1, xe2, missed),
             _ => s.est[i],
         };
-        let eo = est::output(p.kind, &g, &es, xe1, xe2);
+        let eo = est::output(p.kind, g, &es, xe1, xe2);
         let [a0, a1, a2] = cp::aux(p.mode, &s.coupling[i]);
-        for (c, v) in o.packet.iter_mut().zip([x1i, x2i, eo.u_f, a0, a1, a2]) {
-            c.push(v);
-        }
-        o.obs.push(obs);
-        o.est.push(es);
-        o.out.push(eo);
-        o.xe1.push(xe1);
-        o.xe2.push(xe2);
+        out.push(JointOut { obs, est: es, out: eo, xe1, xe2, packet: [x1i, x2i, eo.u_f, a0, a1, a2] });
     }
-    o
 }
 
-/// Stage two: the supervisor, the role's half through the delay mode blended with its safe
-/// behaviour, saturation, and the estimator update with the applied command. `remote` the
-/// newest received packet's columns (None: nothing yet), `remote_age_s` its age.
-pub fn command(p: &Params, s: &State, sent: &Outgoing, remote: Option<&[Vec<f64>; PACKET_LEN]>,
-               remote_age_s: Option<f64>) -> (State, Out) {
+/// Stage two, the state advanced in place (`command` is the pure form): the supervisor, the
+/// role's half through the delay mode blended with its safe behaviour, saturation, and the
+/// estimator update with the applied command. `sent` stage one's joints, `remote` the newest
+/// received packet's columns (None: nothing yet), `remote_age_s` its age; one `JointCmd` per
+/// joint into `out`.
+pub fn command_into(p: &Params, s: &mut State, sent: &[JointOut], remote: Option<&[Vec<f64>; PACKET_LEN]>,
+                    remote_age_s: Option<f64>, out: &mut Vec<JointCmd>) -> Event {
     let n = p.n;
     let fresh = remote.is_some() && remote_age_s.is_some_and(|a| a <= p.timeout_s);
     let (phase, gain, event) = supervise(p, s.phase, s.gain, fresh);
     let keep_hold = phase.safe() && s.phase.safe();
-    let mut new = State { est: Vec::with_capacity(n), phase, gain, hold_x: Vec::with_capacity(n),
-                          last: None, est_len: s.est_len, coupling: Vec::with_capacity(n),
-                          hist: s.hist.clone(), obs: sent.obs.clone() };
-    let mut out = Out { u: Vec::with_capacity(n), u_raw: Vec::with_capacity(n),
-                        packet: sent.packet.clone(), est: sent.out.clone(),
-                        diag: Default::default(), event };
-    for c in out.diag.iter_mut() {
-        c.reserve(n);
-    }
-    for i in 0..n {
-        let g = p.est.at(i);
-        let pk = &sent.packet;
-        let local = Pk { x1: pk[0][i], x2: pk[1][i], u_f: pk[2][i], a0: pk[3][i], a1: pk[4][i],
-                         a2: pk[5][i] };
-        let (x1i, x2i) = (local.x1, local.x2);
-        let hold_x = if keep_hold { s.hold_x[i] } else { x1i };
+    out.clear();
+    let last = s.last.get_or_insert_with(|| Last { x1: vec![0.0; n], x2: vec![0.0; n], u: vec![0.0; n] });
+    for (i, j) in sent.iter().enumerate().take(n) {
+        let pk = &j.packet;
+        let local = Pk { x1: pk[0], x2: pk[1], u_f: pk[2], a0: pk[3], a1: pk[4], a2: pk[5] };
+        let hold_x = if keep_hold { s.hold_x[i] } else { local.x1 };
         // the mode runs on every tick with remote data, so its own state (sample counter and
         // echo, energies, history) stays current in ramp and safe mode too
         let (cs, u_c, diag) = match remote {
             Some(r) => {
                 let rp = Pk { x1: at(&r[0], i), x2: at(&r[1], i), u_f: at(&r[2], i), a0: at(&r[3], i),
                               a1: at(&r[4], i), a2: at(&r[5], i) };
-                cp::command(p.mode, p.role, &p.coupling[i], &s.coupling[i], &mut new.hist, i, &local,
+                cp::command(p.mode, p.role, &p.coupling[i], &s.coupling[i], &mut s.hist, i, &local,
                             &rp, 1.0, p.dt)
             }
             None => (s.coupling[i], 0.0, [0.0; 3]),
@@ -294,21 +281,44 @@ pub fn command(p: &Params, s: &State, sent: &Outgoing, remote: Option<&[Vec<f64>
         let u_raw = if gain >= 1.0 {
             u_c
         } else {
-            let sf = safe(p.role, at(&p.safe_damping, i), at(&p.hold_stiffness, i), x1i, x2i, hold_x);
+            let sf = safe(p.role, at(&p.safe_damping, i), at(&p.hold_stiffness, i), local.x1, local.x2,
+                          hold_x);
             if gain > 0.0 { gain * u_c + (1.0 - gain) * sf } else { sf }
         };
         let u = saturate(u_raw, at(&p.u_max, i));
-        new.est.push(est::update(p.kind, &g, &sent.est[i], &sent.out[i], sent.xe1[i], sent.xe2[i],
-                                 u, p.dt));
-        new.hold_x.push(hold_x);
-        new.coupling.push(cs);
-        out.u.push(u);
-        out.u_raw.push(u_raw);
-        for (c, v) in out.diag.iter_mut().zip(diag) {
-            c.push(v);
-        }
+        s.est[i] = est::update(p.kind, p.est.get(i), &j.est, &j.out, j.xe1, j.xe2, u, p.dt);
+        s.obs[i] = j.obs;
+        s.hold_x[i] = hold_x;
+        s.coupling[i] = cs;
+        (last.x1[i], last.x2[i], last.u[i]) = (j.xe1, j.xe2, u);
+        out.push(JointCmd { u, u_raw, diag });
     }
-    new.last = Some(Last { x1: sent.xe1.clone(), x2: sent.xe2.clone(), u: out.u.clone() });
+    (s.phase, s.gain) = (phase, gain);
+    event
+}
+
+/// What stage one (`output`) knows of sample n, per joint.
+pub type Outgoing = Vec<JointOut>;
+
+/// Stage one (`output_into`) as a pure function.
+pub fn output(p: &Params, s: &State, x1: &[f64], x2: &[f64], missed: u64) -> Outgoing {
+    let mut o = Vec::with_capacity(p.n);
+    output_into(p, s, x1, x2, missed, &mut o);
+    o
+}
+
+/// Stage two (`command_into`) as a pure function: (new state, output).
+pub fn command(p: &Params, s: &State, sent: Outgoing, remote: Option<&[Vec<f64>; PACKET_LEN]>,
+               remote_age_s: Option<f64>) -> (State, Out) {
+    let mut new = s.clone();
+    let mut cmd = Vec::with_capacity(p.n);
+    let event = command_into(p, &mut new, &sent, remote, remote_age_s, &mut cmd);
+    let mut out = Out { u: cmd.iter().map(|c| c.u).collect(), u_raw: cmd.iter().map(|c| c.u_raw).collect(),
+                        packet: std::array::from_fn(|k| sent.iter().map(|j| j.packet[k]).collect()),
+                        est: sent.iter().map(|j| j.out).collect(), diag: Default::default(), event };
+    for (k, c) in out.diag.iter_mut().enumerate() {
+        *c = cmd.iter().map(|m| m.diag[k]).collect();
+    }
     (new, out)
 }
 
@@ -316,7 +326,7 @@ pub fn command(p: &Params, s: &State, sent: &Outgoing, remote: Option<&[Vec<f64>
 /// nothing yet), its age; `missed` the deadlines the loop skipped since the last tick.
 pub fn step(p: &Params, s: &State, x1: &[f64], x2: &[f64], remote: Option<&[Vec<f64>; PACKET_LEN]>,
             remote_age_s: Option<f64>, missed: u64) -> (State, Out) {
-    command(p, s, &output(p, s, x1, x2, missed), remote, remote_age_s)
+    command(p, s, output(p, s, x1, x2, missed), remote, remote_age_s)
 }
 
 #[cfg(test)]
