@@ -70,22 +70,18 @@ def test_kalman_observer_swaps_the_gains_for_its_runs_only():
 
 
 def test_force_fed_observer_drives_the_estimate_with_the_estimators_force():
-    from common.control.side import side_init, side_output, side_params
-    from slave_side.role import SLAVE
-    cfg = load_config(overrides=["measurement.preset=encoder17", "estimator.kind=dob"])
-    # the batch simulator's two-stage step is Python (its states are NamedTuples)
-    p = dataclasses.replace(side_params(cfg, SLAVE, DT), compile=False)
-    for force in (0.5, -0.5):
-        s = side_init(p, 0.0, 0.0)
-        # a last step that left the DOB estimating a force, with no command: the plain observer
-        # predicts no motion, the fed one dt·F/M in the force's direction
-        s = s._replace(est=s.est._replace(zeta=force), last=(0.0, 0.0, 0.0))
-        plain = side_output(p, s, 0.0, 0.0)
-        with force_fed_observer():
-            fed = ex.side_output(p, s, 0.0, 0.0)
-        assert ex.side_output is side_output
-        assert plain.obs.v == 0.0
-        assert math.copysign(1.0, fed.obs.v) == math.copysign(1.0, force) and fed.obs.v != 0.0
+    # the crate's own test checks the fed observer's prediction by hand
+    # (side.rs: a_force_fed_observer_predicts_the_motion_the_estimated_force_drives); here,
+    # that the study's switch reaches its runs only, and changes them
+    cfg = load_config(overrides=["measurement.preset=encoder17", "estimator.kind=dob",
+                                 "sim.duration_s=6"])
+    plain = ex.run_batch([cfg])[0].metrics
+    with force_fed_observer():
+        assert ex.FORCE_FED_OBSERVER
+        fed = ex.run_batch([cfg])[0].metrics
+    assert not ex.FORCE_FED_OBSERVER
+    assert fed["force_estimation_error_rms"] != plain["force_estimation_error_rms"]
+    assert ex.run_batch([cfg])[0].metrics == plain
 
 
 def test_bad_override_is_one_line_and_exit_2(capsys):

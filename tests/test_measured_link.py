@@ -18,7 +18,7 @@ def test_a_given_link_that_is_the_drawn_one_gives_the_drawn_run():
     cfg = load_config(overrides=["sim.duration_s=7", "link.m2s.delay_ms=2", "link.s2m.delay_ms=1",
                                  "link.m2s.jitter_ms=3", "link.loss=0.1"])
     n = 7000
-    m2s = _channel_tables([cfg], "m2s", n, DT)[0][:, 0]
+    m2s = _channel_tables([cfg], "m2s", n, DT)[0][:, 0]      # one run: its column is 0
     s2m = _channel_tables([cfg], "s2m", n, DT)[0][:, 0]
     drawn = run(cfg, record=True)
     given = run_batch([cfg], record=True, links=[Link(m2s=m2s, s2m=s2m)])[0]

@@ -15,7 +15,7 @@ from common.control.state_estimate import (luenberger_init, luenberger_step, lev
 from common.errors import ConfigError
 from common.motors.protocols.mit.codec import PROFILES, f2u, u2f
 from common.packet import Packet
-from sim.batch.experiment import StackedPlant, run_batch
+from sim.batch.experiment import batch_plant, run_batch
 from sim.batch.models import (DEG_PER_RAD, integrate, measure, measure_init, measure_params,
                         mit_field, operator_force, operator_params, plant_params, wall_force,
                         wall_params)
@@ -93,11 +93,11 @@ def test_real_joint_terms_are_off_by_default_and_act_when_set():
     cfg = load_config(overrides=["plant.cogging=0.05", "plant.cogging_period_deg=0.43",
                                  "plant.coulomb=0.1"])
     pp, op, wp = plant_params(cfg), operator_params(cfg), wall_params(cfg)
-    sp = StackedPlant(pp, op, wp, 3, 0.001, 2, "rk4")
+    sp = batch_plant([cfg] * 3)        # the crate's: 3 masters, then their 3 slaves
     x = np.array([1.0, 2.5, 4.0, 2.99, 3.05, 3.2])
     v = np.array([0.5, -3.0, 10.0, 20.0, -1.0, 0.0])
     u = np.array([0.1, -0.2, 0.3, 1.0, -1.0, 0.0])
-    xn, vn = sp.step(x, v, u, 6.3)
+    xn, vn = sp.step(x, v, u, 6.3, 0.001)
     for i in range(6):
         f = (lambda a, b, t: operator_force(op, a, b, t)) if i < 3 else (lambda a, b, t: wall_force(wp, a, b))
         xr, vr = integrate(pp, float(x[i]), float(v[i]), float(u[i]), f, 6.3, 0.001, 2, "rk4")

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from common.config import load_config
-from sim.batch.experiment import StackedPlant, run, run_batch
+from sim.batch.experiment import batch_plant, run, run_batch
 from sim.batch.metrics import metrics_from_traces
 from sim.batch.models import (integrate, measure, measure_init, measure_params, operator_force,
                         operator_params, plant_params, table1_target, wall_force, wall_params)
@@ -52,15 +52,17 @@ def test_wall_only_pushes():
     np.testing.assert_allclose(wall_force(w, xs, vs), [0.0, -20.0, 0.0])
 
 
-def test_stacked_plant_equals_the_reference_models():
+def test_the_crates_plant_equals_the_reference_models():
+    # two implementations of (1) with RK4: the same operations in the same order but for
+    # k u + T_f summed the other way and 1/M as a factor, so within a few ulp (1e-12)
     cfg = load_config(overrides=["env.stiffness=2000"])
     pp, op, wp = plant_params(cfg), operator_params(cfg), wall_params(cfg)
-    sp = StackedPlant(pp, op, wp, 3, 0.001, 2, "rk4")
+    sp = batch_plant([cfg] * 3)        # the crate's: 3 masters, then their 3 slaves
     x = np.array([1.0, 2.5, 4.0, 2.99, 3.05, 3.2])
     v = np.array([0.5, -3.0, 10.0, 20.0, -1.0, 0.0])
     u = np.array([0.1, -0.2, 0.3, 1.0, -1.0, 0.0])
     for t in (1.0, 6.3):
-        xn, vn = sp.step(x, v, u, t)
+        xn, vn = sp.step(x, v, u, t, 0.001)
         for i in range(6):
             f = (lambda a, b, tt: operator_force(op, a, b, tt)) if i < 3 else (lambda a, b, tt: wall_force(wp, a, b))
             xr, vr = integrate(pp, float(x[i]), float(v[i]), float(u[i]), f, t, 0.001, 2, "rk4")

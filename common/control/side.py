@@ -100,6 +100,8 @@ class SideParams:
     load: LoadParams | None = None           # the arm's modelled load (load.py); None: none
     load_inertial: str = "none"              # "interval": the load holds the arm's dynamics too
     joints: int = 1
+    se_force_fed: bool = False               # study only: the estimate driven by u + u_f/k
+                                             # (`sim.studies.estimate_floor`; the crate's step)
     compile: bool = True                     # False: the Python step even where the crate covers it
     # the crate's step for these parameters (`compiled_side`), or None; made with them, so a
     # `dataclasses.replace` never keeps a stale one
@@ -155,7 +157,7 @@ def compiled_side(p: SideParams) -> Any:
                       gains, history_size(c), p.se.name if p.se is not None else "measured",
                       (sp.a22, sp.a23, sp.b2, sp.l1, sp.l2, sp.l3, sp.accel_bound), p.se_to_law,
                       p.u_max, p.safe_damping, p.hold_stiffness, p.dt,
-                      p.timeout_s, p.ramp_s, p.joints, p.joints == 1)
+                      p.timeout_s, p.ramp_s, p.joints, p.joints == 1, se_force_fed=p.se_force_fed)
 
 
 def _arm_load(cfg: Config) -> dict:

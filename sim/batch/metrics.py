@@ -1,6 +1,7 @@
 """The spec's metrics, accumulated online over a batch of runs, or computed from traces.
 
-Online accumulation keeps a 256-run batch in a few arrays instead of full traces. The same
+Online accumulation keeps a 256-run batch in a few arrays instead of full traces (in the
+control core, `common/core/src/batch.rs`). The same
 formulas are used on traces read back from MCAP logs (`metrics_from_traces`).
 
 - ``max_sync_error_deg``, ``rms_sync_error_deg``: of |x1(m) − x1(s)| (true positions).
@@ -19,6 +20,8 @@ import math
 from typing import Any
 
 import numpy as np
+
+from common.control import batch as core
 
 DEG_BOUND = 180.0 / math.pi   # 1 rad, in degrees
 HP_CUTOFF_HZ = 50.0
@@ -41,79 +44,44 @@ def highpass_coeffs(fc: float, dt: float) -> tuple[float, float, float, float, f
 
 
 class OnlineMetrics:
-    """Accumulates the metrics of B runs one sample at a time (simulator-internal)."""
+    """Accumulates the metrics of B runs one sample at a time, by the control core's running
+    sums (`common/core/src/batch.rs`'s `Metrics`, the batch simulator's own)."""
 
     def __init__(self, batch: int, dt: float):
-        z = lambda: np.zeros(batch)  # noqa: E731
         self.dt = dt
-        self.n = 0
-        self.alive = np.ones(batch, dtype=bool)
-        self.max_sync, self.ss_sync = z(), z()
-        self.max_comp, self.ss_comp = z(), z()
-        self.max_res, self.ss_res = z(), z()
-        self.ss_fe_m, self.ss_fe_s = z(), z()
-        self.tv = z()
-        self.prev_uf = z()
-        self.hp = highpass_coeffs(HP_CUTOFF_HZ, dt)
-        self.hx1, self.hx2, self.hy1, self.hy2 = z(), z(), z(), z()
-        self.ss_hp = z()
+        self._m = core.Metrics(batch, highpass_coeffs(HP_CUTOFF_HZ, dt))
 
     def add(self, xm, xs, xm_delayed, tm, ts, ufm, ufs) -> None:
-        with np.errstate(all="ignore"):
-            ok = (np.abs(xm) <= DEG_BOUND) & (np.abs(xs) <= DEG_BOUND)  # False for nan too
-            ok &= np.isfinite(ufm) & np.isfinite(ufs)
-        self.alive &= ok
-        a = self.alive
-        if a.all():
-            e, ec, r = np.abs(xm - xs), np.abs(xm_delayed - xs), np.abs(tm + ts)
-            fem, fes, ufs_a = ufm - tm, ufs - ts, ufs
-        else:
-            with np.errstate(all="ignore"):
-                e = np.where(a, np.abs(xm - xs), 0.0)
-                ec = np.where(a, np.abs(xm_delayed - xs), 0.0)
-                r = np.where(a, np.abs(tm + ts), 0.0)
-                fem = np.where(a, ufm - tm, 0.0)
-                fes = np.where(a, ufs - ts, 0.0)
-                ufs_a = np.where(a, ufs, 0.0)
-        np.maximum(self.max_sync, e, out=self.max_sync)
-        self.ss_sync += e * e
-        np.maximum(self.max_comp, ec, out=self.max_comp)
-        self.ss_comp += ec * ec
-        np.maximum(self.max_res, r, out=self.max_res)
-        self.ss_res += r * r
-        self.ss_fe_m += fem * fem
-        self.ss_fe_s += fes * fes
-        if self.n > 0:
-            self.tv += np.abs(ufs_a - self.prev_uf)
-        self.prev_uf = ufs_a
-        b0, b1, b2, a1, a2 = self.hp
-        y = b0 * ufs_a + b1 * self.hx1 + b2 * self.hx2 - a1 * self.hy1 - a2 * self.hy2
-        self.hx2, self.hx1 = self.hx1, ufs_a
-        self.hy2, self.hy1 = self.hy1, y
-        self.ss_hp += y * y
-        self.n += 1
+        self._m.add(xm, xs, xm_delayed, tm, ts, ufm, ufs)
 
     def result(self) -> list[dict[str, Any]]:
-        n = max(self.n, 1)
-        dur = n * self.dt
-        out = []
-        for i in range(len(self.alive)):
-            rm, rs = math.sqrt(self.ss_fe_m[i] / n), math.sqrt(self.ss_fe_s[i] / n)
-            out.append({
-                "max_sync_error_deg": float(self.max_sync[i]),
-                "rms_sync_error_deg": math.sqrt(self.ss_sync[i] / n),
-                "max_sync_error_comp_deg": float(self.max_comp[i]),
-                "rms_sync_error_comp_deg": math.sqrt(self.ss_comp[i] / n),
-                "max_resultant_force": float(self.max_res[i]),
-                "rms_resultant_force": math.sqrt(self.ss_res[i] / n),
-                "force_estimation_error_rms": math.sqrt((self.ss_fe_m[i] + self.ss_fe_s[i]) / (2 * n)),
-                "force_estimation_error_rms_master": rm,
-                "force_estimation_error_rms_slave": rs,
-                "chattering": float(self.tv[i] / dur),
-                "chattering_hf_rms": math.sqrt(self.ss_hp[i] / n),
-                "stable": bool(self.alive[i]),
-            })
-        return out
+        return metrics_of_totals(*self._m.totals(), self.dt)
+
+
+def metrics_of_totals(n: int, totals: np.ndarray, dt: float) -> list[dict[str, Any]]:
+    """Each run's metrics from the running sums over its `n` samples (rows
+    `common.core.METRIC_TOTALS`, one column per run)."""
+    t = dict(zip(core.METRIC_TOTALS, totals))
+    n = max(n, 1)
+    dur = n * dt
+    out = []
+    for i in range(totals.shape[1]):
+        rm, rs = math.sqrt(t["ss_fe_m"][i] / n), math.sqrt(t["ss_fe_s"][i] / n)
+        out.append({
+            "max_sync_error_deg": float(t["max_sync"][i]),
+            "rms_sync_error_deg": math.sqrt(t["ss_sync"][i] / n),
+            "max_sync_error_comp_deg": float(t["max_comp"][i]),
+            "rms_sync_error_comp_deg": math.sqrt(t["ss_comp"][i] / n),
+            "max_resultant_force": float(t["max_res"][i]),
+            "rms_resultant_force": math.sqrt(t["ss_res"][i] / n),
+            "force_estimation_error_rms": math.sqrt((t["ss_fe_m"][i] + t["ss_fe_s"][i]) / (2 * n)),
+            "force_estimation_error_rms_master": rm,
+            "force_estimation_error_rms_slave": rs,
+            "chattering": float(t["tv"][i] / dur),
+            "chattering_hf_rms": math.sqrt(t["ss_hp"][i] / n),
+            "stable": bool(t["alive"][i]),
+        })
+    return out
 
 
 def metrics_from_traces(xm, xs, tm, ts, ufm, ufs, dt: float, xm_delayed=None) -> dict[str, Any]:

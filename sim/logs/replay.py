@@ -132,7 +132,9 @@ def replay(logs: dict[str, LogData], link: str = "logged", overrides: list[str] 
 
     from sim.batch.actuator import SimActuator
     from sim.logs.metrics import log_joints
-    from sim.batch.pair import ROLES as ROLE_OF
+    from master_side.role import MASTER
+    from slave_side.role import SLAVE
+    ROLE_OF = {MASTER.name: MASTER, SLAVE.name: SLAVE}
     n = max(log_joints(d) for d in logs.values())
     if n > 1:
         raise LogError(f"the logs are of an arm of {n} joints: replay runs single-joint pairs only")

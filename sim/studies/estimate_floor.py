@@ -106,30 +106,14 @@ def kalman_observer(q_d: float) -> Iterator[None]:
 def force_fed_observer() -> Iterator[None]:
     """For the runs inside it, the state estimate is driven by u + F/k instead of u, F the
     estimator's force value after its last update at the last measurement (the lumped force,
-    in the observer's convention M v̇ = k u − B v + d)."""
-    import dataclasses
+    in the observer's convention M v̇ = k u − B v + d): the crate's side step with
+    `se_force_fed` (common/core/src/side.rs)."""
     import sim.batch.experiment as ex
-    base = ex.side_output
-    plain: dict = {}
-
-    def side_output(p, s, x1, x2, missed=0):
-        q = plain.get(id(p))
-        if q is None:
-            q = plain[id(p)] = dataclasses.replace(p, se=None)
-        if s.last:
-            x1p, x2p, u = s.last
-            force = p.est.output(p.ep, s.est, x1p, x2p).u_f
-            known = u + force * (p.sp.a23 / p.sp.b2)        # a23/b2 = 1/k
-        else:
-            known = 0.0 * x1
-        obs, xe1, xe2 = p.se.step(p.sp, s.obs, x1, x2, known, p.dt)
-        return base(q, s, xe1, xe2, missed)._replace(obs=obs)
-
-    ex.side_output = side_output
+    ex.FORCE_FED_OBSERVER = True
     try:
         yield
     finally:
-        ex.side_output = base
+        ex.FORCE_FED_OBSERVER = False
 
 
 def study_rows(study: str, overrides: list[str], values: tuple | None = None) -> list[dict]:

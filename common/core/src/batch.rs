@@ -421,7 +421,7 @@ mod tests {
             mode: Mode::Plain, coupling: vec![g; n], history_size: 2, se: se::Kind::Measured,
             se_gains: vec![se::Gains { a22: 1.0, a23: 0.0, b2: 0.0, l1: 0.0, l2: 0.0, l3: 0.0,
                                        accel_bound: 2000.0 }; n],
-            se_to_law: true, u_max: vec![20.0], safe_damping: vec![0.1], hold_stiffness: vec![1.0],
+            se_to_law: true, se_force_fed: false, u_max: vec![20.0], safe_damping: vec![0.1], hold_stiffness: vec![1.0],
             dt: 0.001, timeout_s: f64::INFINITY, ramp_s: 0.01, n,
         }
     }

@@ -278,12 +278,12 @@ impl PySide {
     #[allow(clippy::too_many_arguments)]
     #[pyo3(signature = (role, kind, est, mode, coupling, history_size, state_estimate, se_gains,
                         se_to_law, u_max, safe_damping, hold_stiffness, dt, timeout_s, ramp_s,
-                        joints, floats))]
+                        joints, floats, se_force_fed=false))]
     fn new(py: Python<'_>, role: &str, kind: usize, est: &PyEstimatorParams, mode: &str,
            coupling: &Bound<'_, PyTuple>, history_size: usize, state_estimate: &str,
            se_gains: &Bound<'_, PyTuple>, se_to_law: bool, u_max: &Bound<'_, PyAny>,
            safe_damping: &Bound<'_, PyAny>, hold_stiffness: &Bound<'_, PyAny>, dt: f64,
-           timeout_s: f64, ramp_s: f64, joints: usize, floats: bool) -> PyResult<Self> {
+           timeout_s: f64, ramp_s: f64, joints: usize, floats: bool, se_force_fed: bool) -> PyResult<Self> {
         let role = match role {
             "master" => side::Role::Master,
             "slave" => side::Role::Slave,
@@ -310,7 +310,7 @@ impl PySide {
         Ok(PySide {
             p: side::Params {
                 role, kind: kind_of(kind)?, est: est.p.clone(), mode, coupling: gains,
-                history_size: history_size.max(2), se: se_kind, se_gains, se_to_law,
+                history_size: history_size.max(2), se: se_kind, se_gains, se_to_law, se_force_fed,
                 u_max: column_n(py, u_max, n, "bilateral.u_max")?,
                 safe_damping: column_n(py, safe_damping, n, "runtime.safe_damping")?,
                 hold_stiffness: column_n(py, hold_stiffness, n, "runtime.hold_stiffness")?,

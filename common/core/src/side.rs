@@ -59,6 +59,9 @@ pub struct Params {
     pub se: se::Kind,
     pub se_gains: Vec<se::Gains>, // per joint
     pub se_to_law: bool,          // false: the estimate feeds the estimator only
+    // study only (`teleop study floor fed`): the state estimate driven by u + u_f/k, u_f the
+    // estimator's force value after its last update at the last state
+    pub se_force_fed: bool,
     pub u_max: Vec<f64>,
     pub safe_damping: Vec<f64>,   // force per deg/s
     pub hold_stiffness: Vec<f64>, // slave: force per deg toward the held position
@@ -236,8 +239,16 @@ pub fn output_into(p: &Params, s: &State, x1: &[f64], x2: &[f64], missed: u64, o
     for i in 0..p.n {
         let g = p.est.get(i);
         let (y1, y2) = (at(x1, i), at(x2, i));
-        let u_prev = s.last.as_ref().map_or(0.0, |l| l.u[i]);
-        let (obs, xe1, xe2) = se::step(p.se, &p.se_gains[i], &s.obs[i], y1, y2, u_prev, p.dt);
+        let sg = &p.se_gains[i];
+        let u_prev = match &s.last {
+            None => 0.0,
+            Some(l) if p.se_force_fed => {
+                let f = est::output(p.kind, g, &s.est[i], l.x1[i], l.x2[i]).u_f;
+                l.u[i] + f * (sg.a23 / sg.b2)             // a23 / b2 = 1 / k
+            }
+            Some(l) => l.u[i],
+        };
+        let (obs, xe1, xe2) = se::step(p.se, sg, &s.obs[i], y1, y2, u_prev, p.dt);
         // the law and the packet: the estimate, or the measurement (`se_to_law`)
         let (x1i, x2i) = if p.se_to_law { (xe1, xe2) } else { (y1, y2) };
         let es = match (&s.last, missed > 0) {
@@ -341,7 +352,7 @@ mod tests {
             mode: Mode::Plain, coupling: vec![g; n], history_size: 2, se: se::Kind::Measured,
             se_gains: vec![se::Gains { a22: 1.0, a23: 0.0, b2: 0.0, l1: 0.0, l2: 0.0, l3: 0.0,
                                        accel_bound: 2000.0 }; n],
-            se_to_law: true, u_max: vec![20.0],
+            se_to_law: true, se_force_fed: false, u_max: vec![20.0],
             safe_damping: vec![0.1], hold_stiffness: vec![1.0], dt: 0.001, timeout_s: 0.1,
             ramp_s: 0.01, n,
         }
@@ -432,5 +443,26 @@ mod tests {
         }
         let (b, _) = step(&p, &State { est: vec![e], ..s1.clone() }, &[0.003], &[1.0], Some(&r), Some(0.0), 0);
         assert_eq!(a.est, b.est);
+    }
+
+    #[test]
+    fn a_force_fed_observer_predicts_the_motion_the_estimated_force_drives() {
+        // a DOB left estimating a force, no command: the plain observer predicts no motion,
+        // the fed one dt·F/M in the force's direction
+        let mut p = params(Role::Slave, 1);
+        p.kind = Kind::Dob;
+        p.se = se::Kind::Luenberger;
+        p.se_gains = vec![se::Gains { a22: 1.0 - 0.001 * 0.04 / 0.0025, a23: 0.001 / 0.0025,
+                                      b2: 0.001 / 0.0025, l1: 0.5, l2: 10.0, l3: 2.0,
+                                      accel_bound: 2000.0 }];
+        for force in [0.5, -0.5] {
+            let mut s = init(&p, &[0.0], &[0.0], Phase::Coupled);
+            s.est[0][0] = force;                         // ζ
+            s.last = Some(Last { x1: vec![0.0], x2: vec![0.0], u: vec![0.0] });
+            let plain = output(&p, &s, &[0.0], &[0.0], 0);
+            let fed = output(&Params { se_force_fed: true, ..p.clone() }, &s, &[0.0], &[0.0], 0);
+            assert_eq!(plain[0].obs[1], 0.0);
+            assert!(fed[0].obs[1] != 0.0 && fed[0].obs[1].signum() == force.signum(), "{:?}", fed[0].obs);
+        }
     }
 }
