@@ -57,32 +57,25 @@ class MeasurementConfig:
 # Each preset sets every key of [measurement] but `preset` (docs/real-sensors.md gives the sources;
 # the dead zone on σ and the layer on χ are the values of its sweep that miss the ranking
 # by the least factor).
+# what the presets share: a sensor sampled every tick through the 200 Hz velocity filter
+_SAMPLED = {"velocity_cutoff_hz": 200.0, "delay_samples": 0, "observer_bandwidth_hz": 10.0,
+            "levant_accel_bound": 2000.0, "estimate_feeds": "all", "gear_ratio": 1.0,
+            "fields": "none", "chi_boundary_layer_dps": 2.0}
 MEASUREMENT_PRESETS: dict[str, dict[str, Any]] = {
     # the paper's plant read without error: today's default, to the bit
-    "exact": {"mode": "exact", "counts_per_rev": 16384, "gear_ratio": 1.0,
-              "velocity_cutoff_hz": 200.0, "fields": "none", "delay_samples": 0,
-              "state_estimate": "measured", "observer_bandwidth_hz": 10.0,
-              "levant_accel_bound": 2000.0, "estimate_feeds": "all",
+    "exact": {**_SAMPLED, "mode": "exact", "counts_per_rev": 16384, "state_estimate": "measured",
               "sigma_dead_zone_dps": 0.0, "chi_boundary_layer_dps": 0.0},
     # a 14-bit absolute magnetic encoder on the joint (AS5047P/MT6835 class), read every sample
-    "encoder14": {"mode": "quantized", "counts_per_rev": 16384, "gear_ratio": 1.0,
-                  "velocity_cutoff_hz": 200.0, "fields": "none", "delay_samples": 0,
-                  "state_estimate": "luenberger", "observer_bandwidth_hz": 10.0,
-                  "levant_accel_bound": 2000.0, "estimate_feeds": "all",
-                  "sigma_dead_zone_dps": 0.25, "chi_boundary_layer_dps": 2.0},
+    "encoder14": {**_SAMPLED, "mode": "quantized", "counts_per_rev": 16384,
+                  "state_estimate": "luenberger", "sigma_dead_zone_dps": 0.25},
     # a 17-bit absolute encoder on the joint (servo-drive class)
-    "encoder17": {"mode": "quantized", "counts_per_rev": 131072, "gear_ratio": 1.0,
-                  "velocity_cutoff_hz": 200.0, "fields": "none", "delay_samples": 0,
-                  "state_estimate": "luenberger", "observer_bandwidth_hz": 10.0,
-                  "levant_accel_bound": 2000.0, "estimate_feeds": "all",
-                  "sigma_dead_zone_dps": 0.1, "chi_boundary_layer_dps": 2.0},
+    "encoder17": {**_SAMPLED, "mode": "quantized", "counts_per_rev": 131072,
+                  "state_estimate": "luenberger", "sigma_dead_zone_dps": 0.1},
     # Damiao DM-J4310-2EC: 14-bit rotor encoder behind 10:1, the drive's filtered-difference
     # velocity, the MIT reply's 16/12-bit fields at the factory ranges, one sample old
-    "mit-dm-j4310": {"mode": "quantized", "counts_per_rev": 16384, "gear_ratio": 10.0,
-                     "velocity_cutoff_hz": 200.0, "fields": "dm-j4310", "delay_samples": 1,
-                     "state_estimate": "luenberger", "observer_bandwidth_hz": 10.0,
-                     "levant_accel_bound": 2000.0, "estimate_feeds": "all",
-                     "sigma_dead_zone_dps": 0.25, "chi_boundary_layer_dps": 2.0},
+    "mit-dm-j4310": {**_SAMPLED, "mode": "quantized", "counts_per_rev": 16384, "gear_ratio": 10.0,
+                     "fields": "dm-j4310", "delay_samples": 1, "state_estimate": "luenberger",
+                     "sigma_dead_zone_dps": 0.25},
 }
 
 

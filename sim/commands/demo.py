@@ -559,12 +559,16 @@ def print_arm(cfg: Config, result: dict) -> None:
     for role, lp in result["loop"].items():
         print(f"{role} loop: {lp['overruns']} overruns in {lp['ticks']} ticks, compute p50/p99 "
               f"{lp['compute_us']['p50']:.0f}/{lp['compute_us']['p99']:.0f} µs")
+    _print_cpu(result)
+    print(f"logs: {result['files']['master_log']} {result['files']['slave_log']}\n"
+          f"plot: {result['files']['plot']}")
+
+
+def _print_cpu(result: dict) -> None:
     cpu = result.get("cpu", {})
     if "master" in cpu and "slave" in cpu:
         print(f"CPU in steady state (fractions of one core): master {cpu['master']:.2f}, "
               f"slave {cpu['slave']:.2f}")
-    print(f"logs: {result['files']['master_log']} {result['files']['slave_log']}\n"
-          f"plot: {result['files']['plot']}")
 
 
 def _replay(pair: dict) -> dict:
@@ -699,9 +703,6 @@ def run(args: argparse.Namespace) -> int:
         j = lp["period_jitter_us"]
         print(f"{role} loop at {1 / dt:.0f} Hz: period jitter p50/p99/max {j['p50']:.0f}/"
               f"{j['p99']:.0f}/{j['max']:.0f} µs, {lp['overruns']} overruns in {lp['ticks']} ticks")
-    cpu = result.get("cpu", {})
-    if "master" in cpu and "slave" in cpu:
-        print(f"CPU in steady state (fractions of one core): master {cpu['master']:.2f}, "
-              f"slave {cpu['slave']:.2f}")
+    _print_cpu(result)
     print(f"logs: {pair['logs']['master']} {pair['logs']['slave']}\nplot: {plot}")
     return 0
