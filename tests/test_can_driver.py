@@ -313,8 +313,14 @@ def test_poll_mode_receives_only_in_read_and_stops_safely_without_replies(kind):
         assert motor.status()["replies"] == replies
         fb = motor.read()                      # this receives it
         assert fb.fresh and motor.status()["replies"] > replies
-        run_for(motor, 2.0, 0.15)
-        fb = motor.read()
+        # 50 measured cycles and some motion: 0.15 s on a quiet host, longer on a loaded one
+        # (fewer loop turns, and the simulated rotor drops time past a 50-ms stall)
+        end = time.perf_counter() + 10.0
+        while time.perf_counter() < end:
+            run_for(motor, 2.0, 0.05)
+            fb = motor.read()
+            if fb.fault or (fb.position > x0 + 0.5 and motor.status()["cycle_us"]["n"] > 50):
+                break
         assert fb.position > x0 + 0.5 and not fb.fault
         assert motor.status()["cycle_us"]["n"] > 50
         drain(spy, 0.0)

@@ -166,10 +166,15 @@ def test_thread_cpu_names_threads_and_sums_by_name():
             t.join(10)
 
 
+# the link's timeout beyond any stall of a loaded host: "coupled" then says each side heard
+# the other, which a stall cannot change (a 50-ms stall would otherwise end in safe mode)
+NO_STALL_TIMEOUT = ["link.timeout_ms=10000"]
+
+
 @pytest.mark.timeout(120)
 def test_bench_side_runs_both_real_loops_and_logs_every_tick(tmp_path):
     from sim.bench.side import WARMUP_TICKS, bench
-    cfg = load_config(None, ["runtime.ramp_s=0.05"])
+    cfg = load_config(None, [*NO_STALL_TIMEOUT, "runtime.ramp_s=0.05"])
     res = bench(cfg, 300, "inproc", tmp_path)
     assert set(res["sides"]) == {"master", "slave"}
     for s in res["sides"].values():
@@ -184,7 +189,7 @@ def test_bench_side_runs_both_real_loops_and_logs_every_tick(tmp_path):
 @pytest.mark.timeout(120)
 def test_bench_side_parts_time_each_call_of_the_tick_and_leave_the_run_as_it_was(tmp_path):
     from sim.bench.side import INNER, PARTS, WARMUP_TICKS, bench
-    cfg = load_config(None, ["runtime.ramp_s=0.05"])
+    cfg = load_config(None, [*NO_STALL_TIMEOUT, "runtime.ramp_s=0.05"])
     res = bench(cfg, 300, "inproc", tmp_path, parts=True)
     for s in res["sides"].values():
         parts = s["parts_us"]
@@ -205,7 +210,7 @@ def test_bench_side_parts_time_each_call_of_the_tick_and_leave_the_run_as_it_was
 def test_bench_side_runs_an_arm_and_logs_every_joint(tmp_path):
     from sim.batch.arm import arm_overrides
     from sim.bench.side import WARMUP_TICKS, bench
-    cfg = load_config(None, ["runtime.ramp_s=0.05", *arm_overrides(3)])
+    cfg = load_config(None, [*NO_STALL_TIMEOUT, "runtime.ramp_s=0.05", *arm_overrides(3)])
     res = bench(cfg, 100, "inproc", tmp_path)
     assert res["joints"] == 3
     for role in ("master", "slave"):

@@ -19,6 +19,10 @@ for the drive's own watchdog, to the simulated drive disabling itself. The fault
   arrives and nothing on the host can act: the drive's own watchdog (Damiao TIMEOUT =
   `can.drive_timeout_ms`, an ODrive's watchdog; here the simulated ODrive's, 50 ms), measured with
   the host watchdog out of the way (10 s).
+
+A run whose motor stops before the injection (a stall of the host past the file's limits during
+the enable or the warm-up) measures nothing: it is made again, up to `SPOILED_TRIES` times, and
+counted as spoiled in the output.
 """
 
 from __future__ import annotations
@@ -35,7 +39,7 @@ import can
 
 from common.actuator import open_actuator
 from common.config import load_config
-from common.errors import ActuatorError
+from common.errors import ActuatorError, TeleopError
 from common.motors import protocols
 from common.motors.driver import to_message
 
@@ -43,6 +47,7 @@ ROOT = Path(__file__).resolve().parents[2]
 FAULTS = ("replies stop", "bus errors", "disabled from elsewhere", "host loop stalls",
           "host killed")
 WARMUP_S = 0.2
+SPOILED_TRIES = 5             # runs a stall of the host stopped before the injection, at most
 LIMIT_S = 2.0                 # a fault not seen within this is reported as not stopped
 U = 0.5                       # force units: a small torque, held
 
@@ -95,14 +100,24 @@ def _foreign_disable(protocol: str, cfg: Any) -> None:
             other.send(to_message(f))
 
 
+class Spoiled(Exception):
+    """The motor stopped before the fault was injected: the host stalled past a limit."""
+
+
 def one_run(protocol: str, fault: str, period_s: float) -> dict[str, Any]:
+    """One injection; `Spoiled` when the warm-up did not run clean."""
     from sim.drives.host import make_sim_can_motor
     cfg = _config(protocol, period_s, fault)
     sim = make_sim_can_motor(protocol, cfg).start()
     motor = open_actuator(protocol, cfg, "bench")
     try:
-        motor.enable()
-        _tick_until(motor, period_s, done=_after(WARMUP_S))
+        try:
+            motor.enable()
+        except ActuatorError as err:
+            raise Spoiled(str(err)) from None
+        _, early = _tick_until(motor, period_s, done=_after(WARMUP_S))
+        if early:
+            raise Spoiled(early)
         if fault in ("host loop stalls", "host killed"):
             key = "drive_s" if fault == "host killed" else "host_s"
             stopped = (lambda: not sim.is_enabled()) if key == "drive_s" else \
@@ -111,7 +126,10 @@ def one_run(protocol: str, fault: str, period_s: float) -> dict[str, Any]:
             while not stopped() and time.perf_counter() - t0 < LIMIT_S:
                 time.sleep(0.0002)
             s = time.perf_counter() - t0
-            seen = motor.read().fault
+            try:
+                seen = motor.read().fault
+            except ActuatorError as err:
+                seen = str(err)
             reason = seen if key == "host_s" else "the drive disabled itself" + (
                 f"; the host read then: {seen}" if seen else "")
             return {key: s if s < LIMIT_S else float("nan"), "reason": reason}
@@ -151,9 +169,19 @@ def bench(names: list[str], runs: int, period_s: float) -> dict[str, Any]:
             "max_bus_errors": c.max_bus_errors, "watchdog_timeout_s": c.watchdog_timeout_s,
             "drive_timeout_ms": spec.drive_watchdog_s(c) * 1e3}}
         for fault in FAULTS:
-            got = [one_run(proto, fault, period_s) for _ in range(runs)]
+            got, spoiled = [], []
+            while len(got) < runs and len(spoiled) < SPOILED_TRIES:
+                try:
+                    got.append(one_run(proto, fault, period_s))
+                except Spoiled as err:
+                    spoiled.append(str(err))
+            if not got:
+                raise TeleopError(f"bench faults: {proto} {fault!r}: every run stopped before the "
+                                  f"fault was injected ({spoiled[-1]}); the host stalls past the "
+                                  f"file's limits: run it on a quieter machine")
             who = "drive" if fault == "host killed" else "host"
-            res[fault] = {who: summarise(got, f"{who}_s"), "reason": got[-1]["reason"]}
+            res[fault] = {who: summarise(got, f"{who}_s"), "reason": got[-1]["reason"],
+                          "spoiled": len(spoiled)}
         out["protocols"][proto] = res
     return out
 
@@ -183,5 +211,7 @@ def run(args: argparse.Namespace) -> int:
         for fault in FAULTS:
             e = r[fault]
             who = "drive" if "drive" in e else "host"
-            print(f"  {fault:24s} {who} {_fmt(e[who])}  [{e['reason']}]")
+            spoiled = f" ({e['spoiled']} runs spoiled by a stall before the fault)" \
+                if e["spoiled"] else ""
+            print(f"  {fault:24s} {who} {_fmt(e[who])}  [{e['reason']}]{spoiled}")
     return 0
