@@ -7,6 +7,7 @@ from __future__ import annotations
 import random
 import threading
 
+import numpy as np
 import pytest
 
 from common.config import load_config
@@ -315,34 +316,41 @@ def test_the_decoders_finite_check_rejects_what_the_per_value_check_does():
 @pytest.mark.parametrize("running", [True, False])
 @pytest.mark.parametrize("substeps", [1, 2, 3])
 @pytest.mark.parametrize("operator", [[], ["operator.scale=0.85", "operator.phase_s=0.5"],
-                                      ["operator.kind=constant", "operator.target_deg=2.5"]])
-def test_the_plants_inline_rk4_gives_what_integrate_gives(role, running, substeps, operator):
-    """SimActuator's written-out RK4 (the real-time path) against sim.batch.models.integrate on the
-    same states, commands and times, for the operator's and the wall's side, before and after
-    the experiment's clock starts; the paper's operator, one scaled and delayed as an arm's
-    joint is, and a constant push."""
+                                      ["operator.kind=constant", "operator.target_deg=2.5"],
+                                      ["plant.coulomb=0.01", "plant.cogging=0.02"],
+                                      ["sim.integrator=euler"]])
+def test_the_process_plant_gives_what_the_reference_integrator_gives(role, running, substeps,
+                                                                      operator):
+    """SimActuator's plant (the crate's, `common/core/src/plant.rs`) against the Python
+    integrator the simulated CAN drives still use (`sim.batch.models.integrate`) on the same states, commands and times, for the
+    operator's and the wall's side, before and after the experiment's clock starts; the
+    paper's operator, one scaled and delayed as an arm's joint is, a constant push, a rough
+    joint and the Euler integrator."""
     from sim.batch.actuator import SimActuator
-    from sim.batch.models import integrate
-    from tolerance import assert_ulps_close
+    from sim.batch.models import (integrate, operator_force, operator_params, plant_params,
+                                  wall_force, wall_params)
     cfg = load_config(None, [f"sim.substeps={substeps}", "env.wall_position=2.0", *operator])
     act = SimActuator(cfg, role)
-    assert act._fast
+    pp, op, wp = plant_params(cfg), operator_params(cfg), wall_params(cfg)
+    if role == "master":
+        def force(x, v, t):
+            return operator_force(op, x, v, t if running else 0.0)
+    else:
+        def force(x, v, t):
+            return wall_force(wp, x, v)
     rng = random.Random(substeps)
     for i in range(3000):
         t0 = rng.uniform(0.0, 16.0) if i % 7 else 4.5 + 0.001 * i
-        act.x, act.v = rng.uniform(-1.0, 6.5), rng.uniform(-80.0, 80.0)
+        x, v = rng.uniform(-1.0, 6.5), rng.uniform(-80.0, 80.0)
         u = rng.uniform(-2.0, 2.0)
-        act.t, act.u = t0, u
-        force = act._force if running else act._force_held
-        want = integrate(act.pp, act.x, act.v, u, force, t0, act.dt, act.substeps, act.method)
-        # two writings of one RK4 step: within a few ulps, not bit for bit (tests/tolerance.py)
-        assert_ulps_close(act._rk4(u, t0 if running else None), want, what=f"step {i}")
-
-
-def test_the_plant_keeps_the_general_integrator_where_its_inline_rk4_does_not_apply():
-    from sim.batch.actuator import SimActuator
-    for extra in (["plant.coulomb=0.01"], ["plant.cogging=0.02"], ["sim.integrator=euler"]):
-        assert not SimActuator(load_config(None, extra), "slave")._fast, extra
+        t0 = t0 if running else 0.0
+        want = integrate(pp, x, v, u, force, t0, act.dt, cfg.sim.substeps, cfg.sim.integrator)
+        # two writings of one step (1/M a factor in the crate, a divisor in the reference):
+        # the acceleration's terms (a stiff contact, 80 deg/s of damping) reach 1e3 times the
+        # result, so an ulp of theirs is ~1e-14 of the state: within 1e-12, a wrong equation is
+        # off by far more
+        got = act.plant.step1(x, v, u, t0, act.dt, 1, not running)
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12, err_msg=f"step {i}")
 
 
 def test_an_arms_history_lookup_gives_what_the_per_joint_path_gives(monkeypatch):

@@ -16,8 +16,10 @@ from common.errors import ConfigError
 from common.motors.protocols.mit.codec import PROFILES, f2u, u2f
 from common.packet import Packet
 from sim.batch.experiment import batch_plant, run_batch
-from sim.batch.models import (DEG_PER_RAD, integrate, measure, measure_init, measure_params,
-                        mit_field, operator_force, operator_params, plant_params, wall_force,
+from common.control import batch as core
+from sim.batch.actuator import joint_sensor
+from sim.batch.models import (DEG_PER_RAD, integrate, measure_params,
+                        operator_force, operator_params, plant_params, wall_force,
                         wall_params)
 
 pytestmark = pytest.mark.system
@@ -53,6 +55,15 @@ def test_unknown_preset_names_the_key():
 
 # -- sensor model -------------------------------------------------------------------------------
 
+def mit_field(x: float, span: float, bits: int) -> float:
+    """The crate's sensor with the MIT reply's fields alone (16 bits for a position, 12 for a
+    velocity): x through the field over ±span."""
+    p_span, v_span = (span, 1.0) if bits == 16 else (1.0, span)
+    y1, y2 = core.Sensor(False, True, 0, 1.0, 1.0, p_span, v_span, 0.0, 0.0).measure(
+        x if bits == 16 else 0.0, x if bits == 12 else 0.0, 0.001)
+    return y1 if bits == 16 else y2
+
+
 def test_mit_field_decodes_as_the_codec_does():
     rng = np.random.default_rng(3)
     lim = PROFILES["dm-j4310"].limits
@@ -69,11 +80,11 @@ def test_dm_j4310_preset_resolution_fields_and_age():
     mp = measure_params(cfg)
     assert mp.resolution_deg == pytest.approx(360.0 / (16384 * 10))
     p_lsb = 2 * 12.5 * DEG_PER_RAD / 65535
-    s = measure_init(mp, 0.0, 0.0)
+    sensor = joint_sensor(cfg)            # the crate's (common/core/src/plant.rs)
     outs = []
     for n in range(50):
         x = 1.0 + 0.5 * n          # deg
-        s, y1, y2 = measure(mp, s, x, 0.0, 0.001)
+        y1, y2 = sensor.measure(x, 0.0, 0.001)
         outs.append((x, y1, y2))
         assert type(y1) is float and type(y2) is float
     for n in range(1, 50):          # one sample old, then truncated to the 16-bit field

@@ -7,7 +7,8 @@ import pytest
 from common.config import load_config
 from sim.batch.experiment import batch_plant, run, run_batch
 from sim.batch.metrics import metrics_from_traces
-from sim.batch.models import (integrate, measure, measure_init, measure_params, operator_force,
+from sim.batch.actuator import joint_sensor
+from sim.batch.models import (integrate, measure_params, operator_force,
                         operator_params, plant_params, table1_target, wall_force, wall_params)
 
 pytestmark = pytest.mark.pure
@@ -105,13 +106,12 @@ def test_a_lost_packet_leaves_the_previous_one_in_force():
 
 def test_measurement_quantises_and_filters():
     cfg = load_config(overrides=["measurement.mode=realistic"])
-    mp = measure_params(cfg)
     res = 360.0 / 16384
-    s = measure_init(mp, 0.0, 0.0)
+    sensor = joint_sensor(cfg)            # the crate's (common/core/src/plant.rs)
     vs = []
     for n in range(400):
         x = 10.0 * n * 0.001          # 10 deg/s: a count every ~2 samples
-        s, q, v = measure(mp, s, x, 10.0, 0.001)
+        q, v = sensor.measure(x, 10.0, 0.001)
         vs.append(v)
         assert abs(q - x) <= res / 2 + 1e-12
         assert round(q / res) * res == pytest.approx(q)

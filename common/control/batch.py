@@ -4,12 +4,15 @@
 - `Plant(lanes, masters, joint, profile, script, operator, wall, method, substeps)`: true
   joints (1) with their environments, lanes [0, masters) pushed by the operator model (43), the
   others by a wall each; `.step(x, v, u, t0, dt)` integrates one period with the command held,
-  `.force(x, v, t)` gives the true external forces and the operator's x_h.
+  `.force(x, v, t)` gives the true external forces and the operator's x_h; `.step1` and
+  `.force1` the same for a one-lane plant on floats (a process's joint).
 - `Batch(groups, plant, sensor, dt, n_steps, new_m2s, m2s_of, new_s2m, s2m_of, ring,
   oracle_force, fwd_delay, hp, record)`: B runs of both sides through the side step
   (`side.rs`), the link from the given tables; `.run(steps)` without the GIL, `.totals()`,
   `.traces()`.
 - `Metrics(runs, hp)`: the metrics' running sums for a loop that is not a `Batch`.
+- `Sensor(quantized, fields, delay_samples, resolution_deg, alpha, p_max_deg, v_max_dps, x, v)`:
+  one joint's simulated sensor with its state; `.measure(x, v, dt)` its next reading.
 """
 
 from __future__ import annotations
@@ -19,5 +22,6 @@ from common import _core
 Batch = _core.Batch
 Plant = _core.Plant
 Metrics = _core.Metrics
+Sensor = _core.Sensor
 TRACE_SIGNALS: tuple[str, ...] = tuple(_core.TRACE_SIGNALS)
 METRIC_TOTALS: tuple[str, ...] = tuple(_core.METRIC_TOTALS)

@@ -48,7 +48,8 @@ from transport.channel import (delay_samples, max_lag_samples, newest_received, 
                                sample_losses)
 
 from sim.batch.metrics import HP_CUTOFF_HZ, highpass_coeffs, metrics_of_totals
-from sim.batch.models import measure_params, operator_params, plant_params, wall_params
+from sim.batch.models import (OPERATOR_FIELDS, PLANT_FIELDS, WALL_FIELDS, measure_params,
+                              operator_params, plant_params, wall_params)
 
 TRACE_SIGNALS = core.TRACE_SIGNALS
 
@@ -299,11 +300,6 @@ def _lanes(vals: list[Any]) -> Any:
     """`_column` over the lanes [masters | slaves], each run's value on both."""
     c = _column(vals)
     return c if type(c) is float else np.concatenate([c, c])
-
-
-PLANT_FIELDS = ("mass", "damping", "force_coeff", "coulomb", "cogging", "cogging_period_deg", "load")
-OPERATOR_FIELDS = ("stiffness", "damping", "target_deg", "start_s", "stop_s", "scale", "phase_s")
-WALL_FIELDS = ("position", "stiffness", "damping")
 
 
 def batch_plant(cfgs: list[Config]) -> Any:

@@ -1,14 +1,18 @@
-"""Plant, operator, environment and measurement models of the simulator (vectorised).
+"""The simulator's plant, operator, environment and measurement parameters from a config, and
+the plant's Python forms the simulated CAN drives (sim/drives/host.py) and the arm studies still
+integrate.
 
-All in the paper's units: degrees, deg/s, force units. Every function works on floats or on numpy
-arrays of a batch; parameters may be floats or arrays of the batch's shape.
+The batch simulator and the processes' simulated joint run the control core's plant and sensor
+(common/core/src/plant.rs, through `common.control.batch`), built from these parameters. All in
+the paper's units: degrees, deg/s, force units. Every function here works on floats or on numpy
+arrays; parameters may be floats or arrays.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Callable, NamedTuple
+from typing import Any, Callable
 
 import numpy as np
 
@@ -139,6 +143,12 @@ class PlantParams:
     load: Any = 0.0       # constant load (gravity-like)
 
 
+# the crate's columns of each parameter set, in its order (common/control/batch.py's `Plant`)
+PLANT_FIELDS = ("mass", "damping", "force_coeff", "coulomb", "cogging", "cogging_period_deg", "load")
+OPERATOR_FIELDS = ("stiffness", "damping", "target_deg", "start_s", "stop_s", "scale", "phase_s")
+WALL_FIELDS = ("position", "stiffness", "damping")
+
+
 def plant_params(cfg: Config) -> PlantParams:
     p = cfg.plant
     damping = p.damping + p.viscous_extra if p.viscous_extra else p.damping
@@ -192,12 +202,6 @@ def integrate(p: PlantParams, x: Any, v: Any, u: Any, force: Callable[[Any, Any,
 
 # -- measurement --------------------------------------------------------------------------------
 
-class MeasureState(NamedTuple):
-    q_prev: Any     # previous quantised position
-    v_filt: Any     # filtered velocity
-    queue: tuple = ()   # (position, velocity) of the last `delay_samples` samples, oldest first
-
-
 @dataclass(frozen=True)
 class MeasureParams:
     quantized: bool
@@ -207,9 +211,6 @@ class MeasureParams:
     p_max_deg: Any = 0.0
     v_max_dps: Any = 0.0
     delay_samples: int = 0
-
-
-P_FIELD_BITS, V_FIELD_BITS = 16, 12     # the MIT reply (common.motors.protocols.mit.codec)
 
 
 def measure_params(cfg: Config) -> MeasureParams:
@@ -228,41 +229,3 @@ def measure_params(cfg: Config) -> MeasureParams:
 
 def quantize(p: MeasureParams, x: Any) -> Any:
     return np.round(x / p.resolution_deg) * p.resolution_deg
-
-
-def mit_field(x: Any, span: Any, bits: int) -> Any:
-    """x through an MIT field over ±span: clamped, truncated to `bits` (`mit.f2u`), decoded."""
-    steps = (1 << bits) - 1
-    lsb = 2.0 * span / steps
-    return np.floor((np.minimum(np.maximum(x, -span), span) + span) / lsb) * lsb - span
-
-
-def measure_init(p: MeasureParams, x: Any, v: Any) -> MeasureState:
-    q = quantize(p, x) if p.quantized else x
-    z = v * 0.0
-    y = float(q) if type(x) is float else q
-    return MeasureState(q, z, ((y, z),) * p.delay_samples)
-
-
-def measure(p: MeasureParams, s: MeasureState, x: Any, v: Any, dt: float
-            ) -> tuple[MeasureState, Any, Any]:
-    """(new state, measured position, measured velocity) from the true state."""
-    if not p.quantized and not p.fields and not p.delay_samples:
-        return s, x, v
-    if p.quantized:
-        q = quantize(p, x)
-        v_raw = (q - s.q_prev) / dt
-        v_f = s.v_filt + p.alpha * (v_raw - s.v_filt)
-    else:
-        q, v_f = x, v
-    y1, y2 = q, v_f
-    if p.fields:
-        y1, y2 = mit_field(y1, p.p_max_deg, P_FIELD_BITS), mit_field(y2, p.v_max_dps, V_FIELD_BITS)
-    if type(x) is float:            # one joint: plain floats for the real-time path
-        y1, y2 = float(y1), float(y2)
-    if p.delay_samples:
-        queue = s.queue[1:] + ((y1, y2),)
-        y1, y2 = s.queue[0]
-    else:
-        queue = s.queue
-    return MeasureState(q, v_f, queue), y1, y2

@@ -324,7 +324,7 @@ impl Batch {
         if tr_on {
             self.record(n, t, &y1, &y2, &rows);
         }
-        self.plant.step_with(&mut self.scratch, &mut self.x, &mut self.v, &u, t, dt);
+        self.plant.step_with(&mut self.scratch, &mut self.x, &mut self.v, &u, t, dt, false);
         (self.y1, self.y2, self.u, self.uf) = (y1, y2, u, uf);
         self.n += 1;
     }

@@ -95,6 +95,31 @@ impl PyPlant {
         self.masters
     }
 
+    /// One lane's plant (a process's joint) over `periods` periods of dt from t0 under u held,
+    /// on floats: the new (x, v). `held`: the operator's profile stays at t0 (the experiment's
+    /// clock is not running).
+    #[allow(clippy::too_many_arguments)]
+    fn step1(&self, x: f64, v: f64, u: f64, t0: f64, dt: f64, periods: usize, held: bool) -> PyResult<(f64, f64)> {
+        if self.p.lanes() != 1 {
+            return Err(err(format!("step1 is one lane's, not {}", self.p.lanes())));
+        }
+        let mut sc = self.p.scratch();
+        let (mut xx, mut vv) = ([x], [v]);
+        let mut t = t0;
+        for _ in 0..periods {
+            self.p.step_with(&mut sc, &mut xx, &mut vv, &[u], t, dt, held);
+            if !held {
+                t += dt;                 // as the caller's clock sums its periods
+            }
+        }
+        Ok((xx[0], vv[0]))
+    }
+
+    /// One lane's true external force and operator target (x_h; 0 on a wall) at (x, v, t).
+    fn force1(&self, x: f64, v: f64, t: f64) -> (f64, f64) {
+        (self.p.force(0, x, v, t), self.p.target(0, t).1)
+    }
+
     /// Every lane over [t0, t0 + dt) with the commands `u` held: the new (x, v) arrays.
     fn step<'py>(&self, py: Python<'py>, x: &Bound<'py, PyAny>, v: &Bound<'py, PyAny>, u: &Bound<'py, PyAny>,
                  t0: f64, dt: f64) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
@@ -125,6 +150,33 @@ impl PyPlant {
             l if l == n => Ok(c),
             l => Err(err(format!("{l} values for {n} lanes"))),
         }
+    }
+}
+
+/// One lane's sensor with its state (`plant::Sensor`): a process's simulated encoder.
+#[pyclass(name = "Sensor", module = "common._core")]
+struct PySensor {
+    p: plant::Sensor,
+    s: plant::SensorState,
+}
+
+#[pymethods]
+impl PySensor {
+    /// (quantized, fields, delay_samples, resolution_deg, alpha, p_max_deg, v_max_dps), and the
+    /// true state it starts from.
+    #[new]
+    #[allow(clippy::too_many_arguments)]
+    fn new(quantized: bool, fields: bool, delay_samples: usize, resolution_deg: f64, alpha: f64,
+           p_max_deg: f64, v_max_dps: f64, x: f64, v: f64) -> Self {
+        let p = plant::Sensor { quantized, fields, delay_samples, resolution_deg: vec![resolution_deg],
+                                alpha: vec![alpha], p_max_deg: vec![p_max_deg], v_max_dps: vec![v_max_dps] };
+        let s = p.init(0, x, v);
+        PySensor { p, s }
+    }
+
+    /// The reading of the true state (x, v) one sample of dt after the last: (position, velocity).
+    fn measure(&mut self, x: f64, v: f64, dt: f64) -> (f64, f64) {
+        self.p.measure(0, &mut self.s, x, v, dt)
     }
 }
 
@@ -248,6 +300,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("METRIC_TOTALS", batch::TOTAL_NAMES.to_vec())?;
     m.add_class::<PyBatch>()?;
     m.add_class::<PyPlant>()?;
+    m.add_class::<PySensor>()?;
     m.add_class::<PyMetrics>()?;
     Ok(())
 }

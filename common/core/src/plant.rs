@@ -300,7 +300,8 @@ impl Plant {
     }
 
     #[inline(always)]
-    fn step_lanes(&self, sc: &mut Scratch, x: &mut [f64], v: &mut [f64], u: &[f64], t0: f64, dt: f64) {
+    fn step_lanes(&self, sc: &mut Scratch, x: &mut [f64], v: &mut [f64], u: &[f64], t0: f64, dt: f64,
+                  held: bool) {
         let n = self.lanes();
         let [ku, a1, a2, a3, a4, xs, vb, vc, vd, x_start, x_mid, x_end, on_start, on_mid] = &mut sc.v[..] else {
             unreachable!("the scratch holds 14 columns")
@@ -315,12 +316,14 @@ impl Plant {
         }
         let h = dt / self.substeps as f64;
         let (hh, h6) = (0.5 * h, h / 6.0);
+        // `held`: the operator's profile stays at t0 over the period (before the experiment)
+        let (ht, hth) = if held { (0.0, 0.0) } else { (h, 0.5 * h) };
         let mut t = t0;
         self.anchors(t, x_start, on_start);
         for _ in 0..self.substeps {
             match self.method {
                 Method::Rk4 => {
-                    self.anchors(t + 0.5 * h, x_mid, on_mid);
+                    self.anchors(t + hth, x_mid, on_mid);
                     self.accel_all(x, v, ku, x_start, on_start, a1);
                     for i in 0..n {
                         vb[i] = v[i] + hh * a1[i];
@@ -338,13 +341,13 @@ impl Plant {
                     }
                     // the end of one sub-step is the start of the next (the same sum, the same
                     // time): its anchors go where the next sub-step's start is read
-                    self.anchors(t + h, x_end, on_mid);
+                    self.anchors(t + ht, x_end, on_mid);
                     self.accel_all(xs, vd, ku, x_end, on_mid, a4);
                     for i in 0..n {
                         x[i] += h6 * (v[i] + 2.0 * (vb[i] + vc[i]) + vd[i]);
                         v[i] += h6 * (a1[i] + 2.0 * (a2[i] + a3[i]) + a4[i]);
                     }
-                    t += h;
+                    t += ht;
                     std::mem::swap(&mut x_start, &mut x_end);
                     std::mem::swap(&mut on_start, &mut on_mid);
                 }
@@ -354,7 +357,7 @@ impl Plant {
                         v[i] += h * a1[i];
                         x[i] += h * v[i];
                     }
-                    t += h;
+                    t += ht;
                     self.anchors(t, x_start, on_start);
                 }
             }
@@ -363,27 +366,31 @@ impl Plant {
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    unsafe fn step_avx2(&self, sc: &mut Scratch, x: &mut [f64], v: &mut [f64], u: &[f64], t0: f64, dt: f64) {
-        self.step_lanes(sc, x, v, u, t0, dt)
+    unsafe fn step_avx2(&self, sc: &mut Scratch, x: &mut [f64], v: &mut [f64], u: &[f64], t0: f64, dt: f64,
+                        held: bool) {
+        self.step_lanes(sc, x, v, u, t0, dt, held)
     }
 
     /// Every lane over [t0, t0 + dt) under its command held, in place, in `sc` (from
     /// `scratch`). AVX2 where the CPU has it: wider registers, the same IEEE operations (no
     /// fused multiply-add), the same bits.
-    pub fn step_with(&self, sc: &mut Scratch, x: &mut [f64], v: &mut [f64], u: &[f64], t0: f64, dt: f64) {
+    /// `held`: the operator's profile held at t0 over the period (a process's plant before its
+    /// experiment starts moves, its operator's profile does not).
+    pub fn step_with(&self, sc: &mut Scratch, x: &mut [f64], v: &mut [f64], u: &[f64], t0: f64, dt: f64,
+                     held: bool) {
         let n = self.lanes();
         assert!(x.len() == n && v.len() == n && u.len() == n && sc.v.iter().all(|c| c.len() == n));
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU has AVX2 (checked just above)
-            return unsafe { self.step_avx2(sc, x, v, u, t0, dt) };
+            return unsafe { self.step_avx2(sc, x, v, u, t0, dt, held) };
         }
-        self.step_lanes(sc, x, v, u, t0, dt)
+        self.step_lanes(sc, x, v, u, t0, dt, held)
     }
 
     /// `step_with` in a work space of its own.
     pub fn step(&self, x: &mut [f64], v: &mut [f64], u: &[f64], t0: f64, dt: f64) {
-        self.step_with(&mut self.scratch(), x, v, u, t0, dt)
+        self.step_with(&mut self.scratch(), x, v, u, t0, dt, false)
     }
 
     /// Lane `i` alone over one period: the new (x, v).
