@@ -229,115 +229,154 @@ pub struct JointCmd {
     pub diag: [f64; 3],
 }
 
-/// Stage one into `out` (one `JointOut` per joint): the state the step lives on (the
-/// measurement through the state estimate, driven by the command applied over the last
-/// period), the estimator output of sample n and the packet to send. Every field of the
-/// packet is known before the remote packet is read, so the batch simulator exchanges the
-/// packets of one sample between the two stages.
+/// Stage one of joint i: the state the step lives on (the measurement through the state
+/// estimate, driven by the command applied over the last period), the estimator output of
+/// sample n and the packet to send. Every field of the packet is known before the remote packet
+/// is read, so the batch simulator exchanges the packets of one sample between the two stages.
+#[inline(always)]
+fn output_joint(p: &Params, s: &State, i: usize, x1: &[f64], x2: &[f64], missed: u64) -> JointOut {
+    let g = p.est.get(i);
+    let (y1, y2) = (at(x1, i), at(x2, i));
+    let sg = &p.se_gains[i];
+    let u_prev = match &s.last {
+        None => 0.0,
+        Some(l) if p.se_force_fed => {
+            let f = est::output(p.kind, g, &s.est[i], l.x1[i], l.x2[i]).u_f;
+            l.u[i] + f * (sg.a23 / sg.b2)             // a23 / b2 = 1 / k
+        }
+        Some(l) => l.u[i],
+    };
+    let (obs, xe1, xe2) = se::step(p.se, sg, &s.obs[i], y1, y2, u_prev, p.dt);
+    // the law and the packet: the estimate, or the measurement (`se_to_law`)
+    let (x1i, x2i) = if p.se_to_law { (xe1, xe2) } else { (y1, y2) };
+    let es = match (&s.last, missed > 0) {
+        (Some(l), true) => catch_up(p, g, s.est[i], l, i, xe1, xe2, missed),
+        _ => s.est[i],
+    };
+    let eo = est::output(p.kind, g, &es, xe1, xe2);
+    let [a0, a1, a2] = cp::aux(p.mode, &s.coupling[i]);
+    JointOut { obs, est: es, out: eo, xe1, xe2, packet: [x1i, x2i, eo.u_f, a0, a1, a2] }
+}
+
+/// What the supervisor decided for this tick, for every joint's stage two.
+#[derive(Clone, Copy, Debug)]
+struct Decision {
+    gain: f64,
+    keep_hold: bool,
+}
+
+/// Stage two of joint i: the role's half through the delay mode blended with its safe
+/// behaviour, saturation, and the estimator update with the applied command: (the estimator's
+/// next state, the held position, the mode's next state, the command).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn command_joint(p: &Params, s: &State, hist: &mut Option<History>, d: Decision, i: usize, j: &JointOut,
+                 remote: Option<&[Vec<f64>; PACKET_LEN]>) -> (StateVec, f64, JointState, JointCmd) {
+    let pk = &j.packet;
+    let local = Pk { x1: pk[0], x2: pk[1], u_f: pk[2], a0: pk[3], a1: pk[4], a2: pk[5] };
+    let hold_x = if d.keep_hold { s.hold_x[i] } else { local.x1 };
+    // the mode runs on every tick with remote data, so its own state (sample counter and
+    // echo, energies, history) stays current in ramp and safe mode too
+    let (cs, u_c, diag) = match remote {
+        Some(r) => {
+            let rp = Pk { x1: at(&r[0], i), x2: at(&r[1], i), u_f: at(&r[2], i), a0: at(&r[3], i),
+                          a1: at(&r[4], i), a2: at(&r[5], i) };
+            cp::command(p.mode, p.role, &p.coupling[i], &s.coupling[i], hist, i, &local, &rp, 1.0, p.dt)
+        }
+        None => (s.coupling[i], 0.0, [0.0; 3]),
+    };
+    let gain = d.gain;
+    let u_raw = if gain >= 1.0 {
+        u_c
+    } else {
+        let sf = safe(p.role, at(&p.safe_damping, i), at(&p.hold_stiffness, i), local.x1, local.x2, hold_x);
+        if gain > 0.0 { gain * u_c + (1.0 - gain) * sf } else { sf }
+    };
+    let u = saturate(u_raw, at(&p.u_max, i));
+    let e = est::update(p.kind, p.est.get(i), &j.est, &j.out, j.xe1, j.xe2, u, p.dt);
+    (e, hold_x, cs, JointCmd { u, u_raw, diag })
+}
+
+/// The supervisor's (phase, event) and every joint's `Decision`.
+fn decide(p: &Params, s: &State, remote: bool, remote_age_s: Option<f64>) -> (Phase, Event, Decision) {
+    let fresh = remote && remote_age_s.is_some_and(|a| a <= p.timeout_s);
+    let (phase, gain, event) = supervise(p, s.phase, s.gain, fresh);
+    (phase, event, Decision { gain, keep_hold: phase.safe() && s.phase.safe() })
+}
+
+/// Stage one into `out` (one `JointOut` per joint, `output_joint`).
 pub fn output_into(p: &Params, s: &State, x1: &[f64], x2: &[f64], missed: u64, out: &mut Vec<JointOut>) {
     out.clear();
-    for i in 0..p.n {
-        let g = p.est.get(i);
-        let (y1, y2) = (at(x1, i), at(x2, i));
-        let sg = &p.se_gains[i];
-        let u_prev = match &s.last {
-            None => 0.0,
-            Some(l) if p.se_force_fed => {
-                let f = est::output(p.kind, g, &s.est[i], l.x1[i], l.x2[i]).u_f;
-                l.u[i] + f * (sg.a23 / sg.b2)             // a23 / b2 = 1 / k
-            }
-            Some(l) => l.u[i],
-        };
-        let (obs, xe1, xe2) = se::step(p.se, sg, &s.obs[i], y1, y2, u_prev, p.dt);
-        // the law and the packet: the estimate, or the measurement (`se_to_law`)
-        let (x1i, x2i) = if p.se_to_law { (xe1, xe2) } else { (y1, y2) };
-        let es = match (&s.last, missed > 0) {
-            (Some(l), true) => catch_up(p, g, s.est[i], l, i, xe1, xe2, missed),
-            _ => s.est[i],
-        };
-        let eo = est::output(p.kind, g, &es, xe1, xe2);
-        let [a0, a1, a2] = cp::aux(p.mode, &s.coupling[i]);
-        out.push(JointOut { obs, est: es, out: eo, xe1, xe2, packet: [x1i, x2i, eo.u_f, a0, a1, a2] });
-    }
+    out.extend((0..p.n).map(|i| output_joint(p, s, i, x1, x2, missed)));
 }
 
-/// Stage two, the state advanced in place (`command` is the pure form): the supervisor, the
-/// role's half through the delay mode blended with its safe behaviour, saturation, and the
-/// estimator update with the applied command. `sent` stage one's joints, `remote` the newest
-/// received packet's columns (None: nothing yet), `remote_age_s` its age; one `JointCmd` per
-/// joint into `out`.
-pub fn command_into(p: &Params, s: &mut State, sent: &[JointOut], remote: Option<&[Vec<f64>; PACKET_LEN]>,
-                    remote_age_s: Option<f64>, out: &mut Vec<JointCmd>) -> Event {
-    let n = p.n;
-    let fresh = remote.is_some() && remote_age_s.is_some_and(|a| a <= p.timeout_s);
-    let (phase, gain, event) = supervise(p, s.phase, s.gain, fresh);
-    let keep_hold = phase.safe() && s.phase.safe();
-    out.clear();
-    let last = s.last.get_or_insert_with(|| Last { x1: vec![0.0; n], x2: vec![0.0; n], u: vec![0.0; n] });
-    for (i, j) in sent.iter().enumerate().take(n) {
-        let pk = &j.packet;
-        let local = Pk { x1: pk[0], x2: pk[1], u_f: pk[2], a0: pk[3], a1: pk[4], a2: pk[5] };
-        let hold_x = if keep_hold { s.hold_x[i] } else { local.x1 };
-        // the mode runs on every tick with remote data, so its own state (sample counter and
-        // echo, energies, history) stays current in ramp and safe mode too
-        let (cs, u_c, diag) = match remote {
-            Some(r) => {
-                let rp = Pk { x1: at(&r[0], i), x2: at(&r[1], i), u_f: at(&r[2], i), a0: at(&r[3], i),
-                              a1: at(&r[4], i), a2: at(&r[5], i) };
-                cp::command(p.mode, p.role, &p.coupling[i], &s.coupling[i], &mut s.hist, i, &local,
-                            &rp, 1.0, p.dt)
-            }
-            None => (s.coupling[i], 0.0, [0.0; 3]),
-        };
-        let u_raw = if gain >= 1.0 {
-            u_c
-        } else {
-            let sf = safe(p.role, at(&p.safe_damping, i), at(&p.hold_stiffness, i), local.x1, local.x2,
-                          hold_x);
-            if gain > 0.0 { gain * u_c + (1.0 - gain) * sf } else { sf }
-        };
-        let u = saturate(u_raw, at(&p.u_max, i));
-        s.est[i] = est::update(p.kind, p.est.get(i), &j.est, &j.out, j.xe1, j.xe2, u, p.dt);
-        s.obs[i] = j.obs;
-        s.hold_x[i] = hold_x;
-        s.coupling[i] = cs;
-        (last.x1[i], last.x2[i], last.u[i]) = (j.xe1, j.xe2, u);
-        out.push(JointCmd { u, u_raw, diag });
-    }
-    (s.phase, s.gain) = (phase, gain);
-    event
-}
-
-/// What stage one (`output`) knows of sample n, per joint.
-pub type Outgoing = Vec<JointOut>;
-
-/// Stage one (`output_into`) as a pure function.
-pub fn output(p: &Params, s: &State, x1: &[f64], x2: &[f64], missed: u64) -> Outgoing {
+/// Stage one as a pure function.
+pub fn output(p: &Params, s: &State, x1: &[f64], x2: &[f64], missed: u64) -> Vec<JointOut> {
     let mut o = Vec::with_capacity(p.n);
     output_into(p, s, x1, x2, missed, &mut o);
     o
 }
 
-/// Stage two (`command_into`) as a pure function: (new state, output).
-pub fn command(p: &Params, s: &State, sent: Outgoing, remote: Option<&[Vec<f64>; PACKET_LEN]>,
-               remote_age_s: Option<f64>) -> (State, Out) {
-    let mut new = s.clone();
-    let mut cmd = Vec::with_capacity(p.n);
-    let event = command_into(p, &mut new, &sent, remote, remote_age_s, &mut cmd);
-    let mut out = Out { u: cmd.iter().map(|c| c.u).collect(), u_raw: cmd.iter().map(|c| c.u_raw).collect(),
-                        packet: std::array::from_fn(|k| sent.iter().map(|j| j.packet[k]).collect()),
-                        est: sent.iter().map(|j| j.out).collect(), diag: Default::default(), event };
-    for (k, c) in out.diag.iter_mut().enumerate() {
-        *c = cmd.iter().map(|m| m.diag[k]).collect();
+/// Stage two (`command_joint`) with the state advanced in place, as the batch simulator runs it:
+/// `sent` stage one's joints, `remote` the newest received packet's columns (None: nothing
+/// yet), `remote_age_s` its age; one `JointCmd` per joint into `out`.
+pub fn command_into(p: &Params, s: &mut State, sent: &[JointOut], remote: Option<&[Vec<f64>; PACKET_LEN]>,
+                    remote_age_s: Option<f64>, out: &mut Vec<JointCmd>) -> Event {
+    let n = p.n;
+    let (phase, event, d) = decide(p, s, remote.is_some(), remote_age_s);
+    out.clear();
+    let mut hist = s.hist.take();
+    let mut last = s.last.take().unwrap_or_else(|| Last { x1: vec![0.0; n], x2: vec![0.0; n], u: vec![0.0; n] });
+    for (i, j) in sent.iter().enumerate().take(n) {
+        let (e, hold_x, cs, cmd) = command_joint(p, s, &mut hist, d, i, j, remote);
+        s.est[i] = e;
+        s.obs[i] = j.obs;
+        s.hold_x[i] = hold_x;
+        s.coupling[i] = cs;
+        (last.x1[i], last.x2[i], last.u[i]) = (j.xe1, j.xe2, cmd.u);
+        out.push(cmd);
     }
-    (new, out)
+    (s.hist, s.last) = (hist, Some(last));
+    (s.phase, s.gain) = (phase, d.gain);
+    event
 }
 
-/// One tick, the two stages in turn: `remote` the newest received packet's columns (None:
-/// nothing yet), its age; `missed` the deadlines the loop skipped since the last tick.
+/// One tick, the two stages in turn (a process's): `remote` the newest received packet's
+/// columns (None: nothing yet), its age; `missed` the deadlines the loop skipped since the
+/// last tick.
 pub fn step(p: &Params, s: &State, x1: &[f64], x2: &[f64], remote: Option<&[Vec<f64>; PACKET_LEN]>,
             remote_age_s: Option<f64>, missed: u64) -> (State, Out) {
-    command(p, s, output(p, s, x1, x2, missed), remote, remote_age_s)
+    let n = p.n;
+    let (phase, event, d) = decide(p, s, remote.is_some(), remote_age_s);
+    let mut new = State { est: Vec::with_capacity(n), phase, gain: d.gain, hold_x: Vec::with_capacity(n),
+                          last: None, est_len: s.est_len, coupling: Vec::with_capacity(n),
+                          hist: s.hist.clone(), obs: Vec::with_capacity(n) };
+    let mut last = Last { x1: Vec::with_capacity(n), x2: Vec::with_capacity(n), u: Vec::with_capacity(n) };
+    let mut out = Out { u: Vec::with_capacity(n), u_raw: Vec::with_capacity(n),
+                        packet: std::array::from_fn(|_| Vec::with_capacity(n)), est: Vec::with_capacity(n),
+                        diag: std::array::from_fn(|_| Vec::with_capacity(n)), event };
+    for i in 0..n {
+        let j = output_joint(p, s, i, x1, x2, missed);
+        let (e, hold_x, cs, cmd) = command_joint(p, s, &mut new.hist, d, i, &j, remote);
+        new.est.push(e);
+        new.obs.push(j.obs);
+        new.hold_x.push(hold_x);
+        new.coupling.push(cs);
+        last.x1.push(j.xe1);
+        last.x2.push(j.xe2);
+        last.u.push(cmd.u);
+        out.u.push(cmd.u);
+        out.u_raw.push(cmd.u_raw);
+        out.est.push(j.out);
+        for (c, v) in out.packet.iter_mut().zip(j.packet) {
+            c.push(v);
+        }
+        for (c, v) in out.diag.iter_mut().zip(cmd.diag) {
+            c.push(v);
+        }
+    }
+    new.last = Some(last);
+    (new, out)
 }
 
 #[cfg(test)]
