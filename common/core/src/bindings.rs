@@ -19,12 +19,12 @@ use crate::state_estimate;
 
 static NUMPY: GILOnceCell<Py<PyModule>> = GILOnceCell::new();
 
-fn numpy(py: Python<'_>) -> PyResult<&Bound<'_, PyModule>> {
+pub(crate) fn numpy(py: Python<'_>) -> PyResult<&Bound<'_, PyModule>> {
     Ok(NUMPY.get_or_try_init(py, || py.import("numpy").map(|m| m.unbind()))?.bind(py))
 }
 
 /// A column from a float or a 1-D array (one value per joint).
-fn column(py: Python<'_>, x: &Bound<'_, PyAny>) -> PyResult<Vec<f64>> {
+pub(crate) fn column(py: Python<'_>, x: &Bound<'_, PyAny>) -> PyResult<Vec<f64>> {
     if let Ok(f) = x.downcast::<PyFloat>() {
         return Ok(vec![f.value()]);
     }
@@ -63,7 +63,7 @@ fn floats<const N: usize>(t: &Bound<'_, PyTuple>, len: usize, what: &str) -> PyR
 }
 
 /// A (rows, n) float64 array holding `data` (row-major).
-fn array<'py>(py: Python<'py>, rows: usize, n: usize, data: &[f64]) -> PyResult<Bound<'py, PyAny>> {
+pub(crate) fn array<'py>(py: Python<'py>, rows: usize, n: usize, data: &[f64]) -> PyResult<Bound<'py, PyAny>> {
     let a = numpy(py)?.call_method1("empty", ((rows, n),))?;
     PyBuffer::<f64>::get(&a)?.copy_from_slice(py, data)?;
     Ok(a)
@@ -176,7 +176,7 @@ impl PyEstimatorParams {
 }
 
 /// A column of exactly `n` values (a float stands for all joints).
-fn column_n(py: Python<'_>, x: &Bound<'_, PyAny>, n: usize, what: &str) -> PyResult<Vec<f64>> {
+pub(crate) fn column_n(py: Python<'_>, x: &Bound<'_, PyAny>, n: usize, what: &str) -> PyResult<Vec<f64>> {
     let c = column(py, x)?;
     if c.len() != 1 && c.len() != n {
         return Err(PyValueError::new_err(format!("{what}: {} values for {n} joints", c.len())));
@@ -461,5 +461,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PySide>()?;
     m.add_function(wrap_pyfunction!(guard_step, m)?)?;
     m.add_class::<PySideState>()?;
+    crate::bindings_codec::register(m)?;
     Ok(())
 }

@@ -1,11 +1,17 @@
 //! teleop's control core: the equations, as plain Rust over N joints (structure of arrays),
-//! and one binding module that converts at the Python edge (`bindings`, feature `python`).
+//! and the binding modules that convert at the Python edge (`bindings` for the control core,
+//! `bindings_codec` for the CAN and wire codecs; feature `python`).
 
+pub mod can_mit;
+pub mod can_odrive;
 pub mod estimators;
 pub mod guard;
 pub mod coupling;
 pub mod side;
 pub mod state_estimate;
+pub mod wire;
 
 #[cfg(feature = "python")]
 mod bindings;
+#[cfg(feature = "python")]
+mod bindings_codec;
