@@ -268,6 +268,8 @@ def test_the_guard_on_a_float_says_what_it_says_on_a_one_joint_array():
 
 
 def test_the_links_encoder_writes_the_bytes_encode_writes():
+    import hashlib
+
     import numpy as np
 
     from common.packet import Packet
@@ -283,7 +285,8 @@ def test_the_links_encoder_writes_the_bytes_encode_writes():
                 want = wire.encode(wire.Message("slave", 77, seq, 10**12 + seq, 4, 10**11, 1000,
                                                 pk, 7, 10**15, 10**14), k)
                 assert enc.encode(*fields) == want
-        assert wire.Tagger(k).tag(b"abc") == wire.mac(k, b"abc")
+        assert wire.mac(k, b"abc") == hashlib.blake2b(b"abc", key=k or b"", digest_size=16,
+                                                      person=b"teleop.state.v2").digest()
     with pytest.raises((TypeError, ValueError)):
         wire.Encoder("master", 1, key).encode(1, 1, 0, 0, 0, Packet("x", 0.0, 0.0), 0, 1, 0)
 

@@ -46,6 +46,23 @@ def test_layout_matches_docs():
     assert data[120:] == tag
 
 
+@settings(max_examples=300, deadline=None)
+@given(key=st.one_of(st.none(), st.binary(min_size=wire.KEY_MIN_BYTES, max_size=wire.KEY_MAX_BYTES)),
+       body=st.binary(max_size=400))
+def test_the_mac_is_hashlibs_personalised_blake2b(key, body):
+    """The crate's BLAKE2b against the standard library's: keyed, unkeyed, any body length."""
+    want = hashlib.blake2b(body, key=key or b"", digest_size=16, person=b"teleop.state.v2")
+    assert wire.mac(key, body) == want.digest()
+    assert wire.mac(key, bytearray(body)) == want.digest()
+
+
+def test_a_key_beyond_64_bytes_is_refused_not_a_crash():
+    with pytest.raises(ValueError, match="at most 64"):
+        wire.mac(bytes(65), b"abc")
+    with pytest.raises(ValueError, match="16-64 bytes"):
+        Decoder("pair-1", "master", bytes(65))
+
+
 def test_epochs_grow_with_start_time_and_differ_within_a_millisecond():
     t = 1_750_000_000_123_000_000
     a = new_epoch(now_ns=t, rand=b"\xff\xff\xff\xff")
