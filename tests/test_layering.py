@@ -5,8 +5,9 @@
 - a module uses only the public names of another: no `from x import _name` and no
   `module._name` of an imported module (a name another module needs is public). The one
   private module is the compiled core's binding, `common._core` (an extension module is named
-  so by convention, as pydantic's `_pydantic_core`): only the modules of `common/control/`
-  that wrap it import it.
+  so by convention, as pydantic's `_pydantic_core`): only the modules that wrap it import it,
+  those of `common/control/` and the codecs it holds (each motor protocol's `codec.py`, and
+  `transport/wire.py`).
 """
 
 from __future__ import annotations
@@ -22,6 +23,14 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("common", "transport", "sim", "master_side", "slave_side")
 ABOVE_COMMON = ("transport", "sim", "master_side", "slave_side")
 CONTROL = ROOT / "common" / "control"        # the modules that wrap the compiled core
+CODECS = ROOT / "common" / "motors" / "protocols"     # .../NAME/codec.py wrap its CAN codecs
+WIRE = ROOT / "transport" / "wire.py"
+
+
+def wraps_core(path: Path) -> bool:
+    """Whether a module is one of the compiled core's wrappers."""
+    return (path.parent == CONTROL or path == WIRE
+            or (path.name == "codec.py" and path.parent.parent == CODECS))
 
 
 def modules(root: Path = ROOT):
@@ -57,7 +66,7 @@ def private_uses(path: Path, tree: ast.AST) -> list[str]:
             if node.module.split(".")[0] not in PACKAGES:
                 continue
             for a in node.names:
-                if (node.module, a.name) == ("common", "_core") and path.parent == CONTROL:
+                if (node.module, a.name) == ("common", "_core") and wraps_core(path):
                     continue
                 if _private(a.name):
                     out.append(f"{path.relative_to(ROOT)}:{node.lineno}: "
@@ -92,6 +101,9 @@ def test_the_checkers_find_what_they_look_for(tmp_path):
     assert len(got) == 3 and "import _encode" in got[0] and "import _core" in got[1], got
     assert "mcaplog._gate" in got[2], got
     assert len(private_uses(CONTROL / "example.py", tree)) == 2
+    for wrapper in (CODECS / "mit" / "codec.py", WIRE):
+        assert len(private_uses(wrapper, tree)) == 2
+    assert len(private_uses(CODECS / "mit" / "driver.py", tree)) == 3
 
 
 def test_common_imports_nothing_above_it():

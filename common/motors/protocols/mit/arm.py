@@ -154,9 +154,9 @@ class _Joint:
         self.f_limp = mit.torque_frame(self.prof, mid, 0.0)
 
     def torque_frame(self, t_nm: float) -> Frame:
-        send, self.residual = mit.torque_to_send(self.prof.limits, t_nm, self.c.torque_rounding,
-                                                 self.residual)
-        return mit.torque_frame(self.prof, self.c.motor_id, send)
+        f, self.residual = mit.torque_command(self.prof, self.c.motor_id, t_nm,
+                                              self.c.torque_rounding, self.residual)
+        return f
 
 
 class ArmBus:

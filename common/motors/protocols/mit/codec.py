@@ -7,18 +7,20 @@ below the encoded one by less than one LSB, and 0 is not exactly representable.
 
 Vendor differences carried by `MitProfile`: default ranges, reply arbitration id, what byte 0 of
 the reply holds, what bytes 6 and 7 hold, and the reply length. Everything here is pure: a typed
-command becomes a `Frame`, a frame's bytes become a typed `MitFeedback`.
+command becomes a `Frame`, a frame's bytes become a typed `MitFeedback`. The packing of the fields
+is the control core's (`common/core/src/can_mit.rs`: each `MitLimits` holds its `codec`); this
+module says which profile frames which way and names the frames, registers and codes.
 """
 
 from __future__ import annotations
 
-import struct
 from dataclasses import dataclass, replace
 from typing import NamedTuple
 
+from common import _core
 from common.motors.frame import Frame
 
-P_BITS, V_BITS, K_BITS, T_BITS = 16, 12, 12, 12
+P_BITS, V_BITS, K_BITS, T_BITS = _core.MIT_BITS
 
 # Special frames (§1.5), built once.
 ENABLE = bytes([0xFF] * 7 + [0xFC])
@@ -29,7 +31,7 @@ SPECIAL = {ENABLE: "enable", DISABLE: "disable", ZERO_POSITION: "zero", CLEAR_ER
 
 # Damiao service frames on 0x7FF (§1.8.2)
 DM_SERVICE_ID = 0x7FF
-DM_OP_REFRESH, DM_OP_READ, DM_OP_WRITE, DM_OP_SAVE = 0xCC, 0x33, 0x55, 0xAA
+DM_OP_REFRESH, DM_OP_READ, DM_OP_WRITE, DM_OP_SAVE = _core.MIT_DM_OPS    # 0xCC, 0x33, 0x55, 0xAA
 DM_RID_MST_ID, DM_RID_ESC_ID, DM_RID_TIMEOUT, DM_RID_CTRL_MODE = 7, 8, 9, 10
 DM_RID_PMAX, DM_RID_VMAX, DM_RID_TMAX = 21, 22, 23
 DM_UINT_RIDS = frozenset(list(range(7, 11)) + list(range(13, 17)) + [35, 36])
@@ -56,14 +58,41 @@ CUBEMARS_OVER_TEMPERATURE = 1
 FD_VENDORS = frozenset({"damiao"})
 
 
+class MitCommand(NamedTuple):
+    """Setpoints of the drive's law τ = kp(p − p_des)… in rad, rad/s, N·m/rad, N·m·s/rad, N·m."""
+    p: float = 0.0
+    v: float = 0.0
+    kp: float = 0.0
+    kd: float = 0.0
+    t: float = 0.0
+
+
+class MitFeedback(NamedTuple):
+    """One decoded reply."""
+    motor_id: int            # byte 0 (Damiao: its low nibble)
+    status: int | None       # Damiao status nibble, else None
+    p: float                 # rad, within ±p_max (wraps)
+    v: float                 # rad/s
+    t: float                 # N·m (the drive's estimate from i_q)
+    temperature_c: float | None       # CubeMars motor temp, Damiao MOSFET temp
+    temperature2_c: float | None      # Damiao rotor temp
+    error: int | None        # CubeMars error code
+
+
 @dataclass(frozen=True)
 class MitLimits:
-    """Ranges the drive's firmware maps the integer fields onto (rad, rad/s, N·m)."""
+    """Ranges the drive's firmware maps the integer fields onto (rad, rad/s, N·m), and `codec`,
+    the crate's packing over them (`_core.MitCodec`)."""
     p_max: float
     v_max: float
     t_max: float
     kp_max: float = 500.0
     kd_max: float = 5.0
+
+    def __post_init__(self) -> None:
+        # built once per set of ranges; not a field, so equality and `replace` see the ranges
+        object.__setattr__(self, "codec", _core.MitCodec(
+            self.p_max, self.v_max, self.t_max, self.kp_max, self.kd_max, MitCommand, MitFeedback))
 
 
 @dataclass(frozen=True)
@@ -126,68 +155,20 @@ PROFILES: dict[str, MitProfile] = {p.name: p for p in (
 )}
 
 
-class MitCommand(NamedTuple):
-    """Setpoints of the drive's law τ = kp(p − p_des)… in rad, rad/s, N·m/rad, N·m·s/rad, N·m."""
-    p: float = 0.0
-    v: float = 0.0
-    kp: float = 0.0
-    kd: float = 0.0
-    t: float = 0.0
-
-
-class MitFeedback(NamedTuple):
-    """One decoded reply."""
-    motor_id: int            # byte 0 (Damiao: its low nibble)
-    status: int | None       # Damiao status nibble, else None
-    p: float                 # rad, within ±p_max (wraps)
-    v: float                 # rad/s
-    t: float                 # N·m (the drive's estimate from i_q)
-    temperature_c: float | None       # CubeMars motor temp, Damiao MOSFET temp
-    temperature2_c: float | None      # Damiao rotor temp
-    error: int | None        # CubeMars error code
-
-
-def f2u(x: float, lo: float, hi: float, bits: int) -> int:
-    """Clamp, then truncate (Katz `float_to_uint` with the clamp CubeMars' pack_cmd adds)."""
-    x = min(max(x, lo), hi)
-    return int((x - lo) * ((1 << bits) - 1) / (hi - lo))
-
-
-def u2f(u: int, lo: float, hi: float, bits: int) -> float:
-    return u * (hi - lo) / ((1 << bits) - 1) + lo
-
-
-def lsb(lo: float, hi: float, bits: int) -> float:
-    """The value of one step of a field."""
-    return (hi - lo) / ((1 << bits) - 1)
+f2u = _core.mit_f2u      # (x, lo, hi, bits): clamp, then truncate (Katz `float_to_uint`)
+u2f = _core.mit_u2f      # (u, lo, hi, bits): the field's value
+lsb = _core.mit_lsb      # (lo, hi, bits): the value of one step of a field
 
 
 def pack_command(lim: MitLimits, cmd: MitCommand) -> bytes:
-    """The 8 data bytes of a command (classic order P16 V12 KP12 KD12 T12)."""
-    pi = f2u(cmd.p, -lim.p_max, lim.p_max, P_BITS)
-    vi = f2u(cmd.v, -lim.v_max, lim.v_max, V_BITS)
-    kpi = f2u(cmd.kp, 0.0, lim.kp_max, K_BITS)
-    kdi = f2u(cmd.kd, 0.0, lim.kd_max, K_BITS)
-    ti = f2u(cmd.t, -lim.t_max, lim.t_max, T_BITS)
-    data = bytes((pi >> 8, pi & 0xFF, vi >> 4, ((vi & 0xF) << 4) | (kpi >> 8), kpi & 0xFF,
-                  kdi >> 4, ((kdi & 0xF) << 4) | (ti >> 8), ti & 0xFF))
-    if data[:7] == ENABLE[:7]:
-        # p, v, kp and kd all at their maxima would read as a special frame: one kd LSB less.
-        kdi -= 1
-        data = data[:5] + bytes((kdi >> 4, ((kdi & 0xF) << 4) | (ti >> 8), ti & 0xFF))
-    return data
+    """The 8 data bytes of a command (classic order P16 V12 KP12 KD12 T12); p, v, kp and kd all
+    at their maxima would read as a special frame, so kd is one LSB less there."""
+    return lim.codec.pack_command(*cmd)
 
 
 def unpack_command(lim: MitLimits, d: bytes) -> MitCommand:
     """A command's bytes back to values (what the simulated drive does)."""
-    pi = (d[0] << 8) | d[1]
-    vi = (d[2] << 4) | (d[3] >> 4)
-    kpi = ((d[3] & 0xF) << 8) | d[4]
-    kdi = (d[5] << 4) | (d[6] >> 4)
-    ti = ((d[6] & 0xF) << 8) | d[7]
-    return MitCommand(u2f(pi, -lim.p_max, lim.p_max, P_BITS), u2f(vi, -lim.v_max, lim.v_max, V_BITS),
-                      u2f(kpi, 0.0, lim.kp_max, K_BITS), u2f(kdi, 0.0, lim.kd_max, K_BITS),
-                      u2f(ti, -lim.t_max, lim.t_max, T_BITS))
+    return lim.codec.unpack_command(d)
 
 
 def command_frame(prof: MitProfile, motor_id: int, cmd: MitCommand) -> Frame:
@@ -197,6 +178,14 @@ def command_frame(prof: MitProfile, motor_id: int, cmd: MitCommand) -> Frame:
 def torque_frame(prof: MitProfile, motor_id: int, t_nm: float) -> Frame:
     """Pure torque mode: kp = kd = 0, p = v = 0."""
     return Frame(prof.cmd_id(motor_id), pack_command(prof.limits, MitCommand(t=t_nm)))
+
+
+def torque_command(prof: MitProfile, motor_id: int, t_nm: float, rounding: str,
+                   residual: float = 0.0) -> tuple[Frame, float]:
+    """(the pure torque frame for `t_nm`, the new residual) under `rounding`, as
+    `torque_to_send` then `torque_frame` give them: a torque joint's tick, one call."""
+    data, residual = prof.limits.codec.torque_command(t_nm, rounding, residual)
+    return Frame(prof.cmd_id(motor_id), data), residual
 
 
 def torque_to_send(lim: MitLimits, t_nm: float, rounding: str, residual: float = 0.0
@@ -212,16 +201,7 @@ def torque_to_send(lim: MitLimits, t_nm: float, rounding: str, residual: float =
       the next, so the decoded torque averages to the command over a few frames (no bias at
       any torque, 0 N·m included; the price is a ±1 LSB alternation at the frame rate).
     """
-    step = lsb(-lim.t_max, lim.t_max, T_BITS)
-    if rounding == "truncate":
-        return t_nm, 0.0
-    target = t_nm + (residual if rounding == "dither" else 0.0)
-    send = target + 0.5 * step
-    if rounding != "dither":
-        return send, 0.0
-    got = u2f(f2u(send, -lim.t_max, lim.t_max, T_BITS), -lim.t_max, lim.t_max, T_BITS)
-    # at a torque limit the error cannot be paid back: keep the residual within an LSB
-    return send, max(-step, min(step, target - got))
+    return lim.codec.torque_to_send(t_nm, rounding, residual)
 
 
 def special_frame(prof: MitProfile, motor_id: int, data: bytes) -> Frame:
@@ -237,47 +217,14 @@ def pack_reply(prof: MitProfile, motor_id: int, p: float, v: float, t: float, *,
                status: int = DM_ENABLED, temperature_c: float = 0.0,
                temperature2_c: float = 0.0, error: int = 0, dlc: int | None = None) -> bytes:
     """A reply's bytes (what the simulated drive sends)."""
-    lim = prof.limits
-    pi = f2u(p, -lim.p_max, lim.p_max, P_BITS)
-    vi = f2u(v, -lim.v_max, lim.v_max, V_BITS)
-    ti = f2u(t, -lim.t_max, lim.t_max, T_BITS)
-    b0 = ((status & 0xF) << 4) | (motor_id & 0xF) if prof.byte0 == "status_id" else motor_id & 0xFF
-    d = bytes((b0, pi >> 8, pi & 0xFF, vi >> 4, ((vi & 0xF) << 4) | (ti >> 8), ti & 0xFF))
-    if prof.tail == "temp_err":
-        d += bytes((_u8(temperature_c), error & 0xFF))
-    elif prof.tail == "temps":
-        d += bytes((_u8(temperature_c), _u8(temperature2_c)))
-    else:
-        d += bytes(2)
-    n = prof.reply_dlc if dlc is None else dlc
-    return d[:n]
-
-
-def _u8(x: float) -> int:
-    return int(min(max(round(x), 0), 255))
+    return prof.limits.codec.pack_reply(
+        prof.byte0, prof.tail, motor_id, p, v, t, status, temperature_c, temperature2_c, error,
+        prof.reply_dlc if dlc is None else dlc)
 
 
 def unpack_reply(prof: MitProfile, d: bytes) -> MitFeedback:
     """Decode a 6- or 8-byte reply; raises ValueError on any other length."""
-    if len(d) not in (6, 8):
-        raise ValueError(f"MIT reply must have 6 or 8 data bytes, got {len(d)}")
-    lim = prof.limits
-    pi = (d[1] << 8) | d[2]
-    vi = (d[3] << 4) | (d[4] >> 4)
-    ti = ((d[4] & 0xF) << 8) | d[5]
-    if prof.byte0 == "status_id":
-        mid, status = d[0] & 0xF, d[0] >> 4
-    else:
-        mid, status = d[0], None
-    temp = temp2 = err = None
-    if len(d) == 8:
-        if prof.tail == "temp_err":
-            temp, err = float(d[6]), d[7]
-        elif prof.tail == "temps":
-            temp, temp2 = float(d[6]), float(d[7])
-    return MitFeedback(mid, status, u2f(pi, -lim.p_max, lim.p_max, P_BITS),
-                       u2f(vi, -lim.v_max, lim.v_max, V_BITS), u2f(ti, -lim.t_max, lim.t_max, T_BITS),
-                       temp, temp2, err)
+    return prof.limits.codec.unpack_reply(d, prof.byte0, prof.tail)
 
 
 def reply_matches(prof: MitProfile, motor_id: int, reply_id: int, arbitration_id: int,
@@ -295,7 +242,7 @@ def reply_matches(prof: MitProfile, motor_id: int, reply_id: int, arbitration_id
 # -- Damiao service frames (0x7FF) -----------------------------------------------------------
 
 def dm_service(motor_id: int, op: int, rid: int = 0, value: bytes = bytes(4)) -> Frame:
-    return Frame(DM_SERVICE_ID, bytes((motor_id & 0xFF, (motor_id >> 8) & 0xFF, op, rid)) + value)
+    return Frame(DM_SERVICE_ID, _core.mit_service(motor_id, op, rid, value))
 
 
 def dm_refresh(motor_id: int) -> Frame:
@@ -313,11 +260,12 @@ def dm_read_register(motor_id: int, rid: int) -> Frame:
 
 
 def dm_register_value(rid: int, value: float | int) -> bytes:
-    return struct.pack("<I", int(value)) if rid in DM_UINT_RIDS else struct.pack("<f", float(value))
+    """A register's 4 value bytes: a little-endian u32 for the integer registers, else float32."""
+    return _core.mit_register_bytes(value, rid in DM_UINT_RIDS)
 
 
 def dm_decode_register_value(rid: int, raw: bytes) -> float | int:
-    return struct.unpack("<I", raw)[0] if rid in DM_UINT_RIDS else struct.unpack("<f", raw)[0]
+    return _core.mit_register_value(raw, rid in DM_UINT_RIDS)
 
 
 def dm_write_register(motor_id: int, rid: int, value: float | int) -> Frame:
@@ -326,9 +274,7 @@ def dm_write_register(motor_id: int, rid: int, value: float | int) -> Frame:
 
 def dm_parse_service(data: bytes) -> tuple[int, int, int, bytes] | None:
     """(motor_id, op, rid, value bytes) of a 0x7FF request or a register reply, else None."""
-    if len(data) != 8 or data[2] not in (DM_OP_REFRESH, DM_OP_READ, DM_OP_WRITE, DM_OP_SAVE):
-        return None
-    return data[0] | (data[1] << 8), data[2], data[3], bytes(data[4:8])
+    return _core.mit_parse_service(data)
 
 
 def describe_fault(prof: MitProfile, fb: MitFeedback, enabled: bool) -> str:

@@ -49,9 +49,9 @@ class MitMotor(CanMotor):
                 f"{self.c.interface}:{self.c.channel})")
 
     def _torque_frames(self, t_nm: float) -> list[Frame]:
-        send, self._t_residual = mit.torque_to_send(self.prof.limits, t_nm, self.c.torque_rounding,
-                                                    self._t_residual)
-        return [mit.torque_frame(self.prof, self.c.motor_id, send)]
+        f, self._t_residual = mit.torque_command(self.prof, self.c.motor_id, t_nm,
+                                                 self.c.torque_rounding, self._t_residual)
+        return [f]
 
     def _disable_frames(self) -> list[Frame]:
         return [self._f_limp, self._f_disable]

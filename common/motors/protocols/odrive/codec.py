@@ -4,19 +4,20 @@ Spec: `shared/spec/CAN.md` §2. Arbitration id ``node_id << 5 | cmd_id``; little
 float32 values; "Get_" messages are cyclic or answered to an RTR request. Only what torque
 control needs: bring-up (Clear_Errors, Set_Controller_Mode, Set_Axis_State), Set_Input_Torque,
 Encoder_Estimates, Heartbeat, Get_Error, Get_Temperature, Get_Torques, Get_Iq, Estop, and the
-watchdog error bits. Units are the drive's: turns, turns/s, N·m.
+watchdog error bits. Units are the drive's: turns, turns/s, N·m. The payloads' packing is the
+control core's (`common/core/src/can_odrive.rs`); this module says which command carries which.
 """
 
 from __future__ import annotations
 
-import struct
 from enum import IntEnum
 from typing import NamedTuple
 
+from common import _core
 from common.motors.frame import Frame
 
 VERSIONS = ("0.6", "0.5")
-DLC = 8
+DLC = _core.ODRIVE_DLC
 
 
 class Cmd(IntEnum):
@@ -96,13 +97,8 @@ def error_names(code: int, version: str = "0.6") -> str:
     return "|".join(names) or "none"
 
 
-def arb_id(node_id: int, cmd: int) -> int:
-    return ((node_id & 0x3F) << 5) | (cmd & 0x1F)
-
-
-def split_id(arbitration_id: int) -> tuple[int, int]:
-    """(node_id, cmd_id) of an arbitration id."""
-    return (arbitration_id >> 5) & 0x3F, arbitration_id & 0x1F
+arb_id = _core.odrive_arb_id        # (node_id, cmd): node_id << 5 | cmd
+split_id = _core.odrive_split_id    # arbitration id → (node_id, cmd_id)
 
 
 def _frame(node_id: int, cmd: int, data: bytes) -> Frame:
@@ -112,27 +108,28 @@ def _frame(node_id: int, cmd: int, data: bytes) -> Frame:
 # -- host → drive ----------------------------------------------------------------------------
 
 def set_axis_state(node_id: int, state: int) -> Frame:
-    return _frame(node_id, Cmd.SET_AXIS_STATE, struct.pack("<I4x", state))
+    return _frame(node_id, Cmd.SET_AXIS_STATE, _core.odrive_pack_u32(state))
 
 
 def set_controller_mode(node_id: int, control_mode: int = ControlMode.TORQUE_CONTROL,
                         input_mode: int = InputMode.PASSTHROUGH) -> Frame:
-    return _frame(node_id, Cmd.SET_CONTROLLER_MODE, struct.pack("<II", control_mode, input_mode))
+    return _frame(node_id, Cmd.SET_CONTROLLER_MODE, _core.odrive_pack_u32x2(control_mode, input_mode))
 
 
 def set_input_torque(node_id: int, torque_nm: float) -> Frame:
-    return _frame(node_id, Cmd.SET_INPUT_TORQUE, struct.pack("<f4x", torque_nm))
+    return _frame(node_id, Cmd.SET_INPUT_TORQUE, _core.odrive_pack_f32(torque_nm))
 
 
 def set_input_pos(node_id: int, pos_turns: float, vel_ff_turns_s: float = 0.0,
                   torque_ff_nm: float = 0.0) -> Frame:
-    vff = max(-32768, min(32767, round(vel_ff_turns_s * 1000.0)))
-    tff = max(-32768, min(32767, round(torque_ff_nm * 1000.0)))
-    return _frame(node_id, Cmd.SET_INPUT_POS, struct.pack("<fhh", pos_turns, vff, tff))
+    """Feed-forwards as i16 × 0.001, rounded half to even and clamped to the field."""
+    return _frame(node_id, Cmd.SET_INPUT_POS,
+                  _core.odrive_pack_input_pos(pos_turns, vel_ff_turns_s, torque_ff_nm))
 
 
 def set_limits(node_id: int, velocity_limit_turns_s: float, current_limit_a: float) -> Frame:
-    return _frame(node_id, Cmd.SET_LIMITS, struct.pack("<ff", velocity_limit_turns_s, current_limit_a))
+    return _frame(node_id, Cmd.SET_LIMITS,
+                  _core.odrive_pack_f32x2(velocity_limit_turns_s, current_limit_a))
 
 
 def estop(node_id: int) -> Frame:
@@ -161,34 +158,23 @@ class Heartbeat(NamedTuple):
 
 
 def encode_heartbeat(node_id: int, hb: Heartbeat, version: str = "0.6") -> Frame:
-    if version == "0.5":
-        b7 = (0x80 if hb.trajectory_done else 0) | int(hb.controller_error_flag)
-        data = struct.pack("<IBBBB", hb.axis_error, hb.axis_state, int(hb.motor_error_flag),
-                           int(hb.encoder_error_flag), b7)
-    else:
-        data = struct.pack("<IBBBx", hb.axis_error, hb.axis_state, hb.procedure_result,
-                           int(hb.trajectory_done))
-    return _frame(node_id, Cmd.HEARTBEAT, data)
+    fields = (hb.axis_error, hb.axis_state, hb.procedure_result, bool(hb.trajectory_done),
+              bool(hb.motor_error_flag), bool(hb.encoder_error_flag),
+              bool(hb.controller_error_flag))
+    return _frame(node_id, Cmd.HEARTBEAT, _core.odrive_pack_heartbeat(fields, version == "0.5"))
 
 
 def decode_heartbeat(data: bytes, version: str = "0.6") -> Heartbeat:
-    if len(data) < 8:
-        raise ValueError(f"ODrive heartbeat must have 8 data bytes, got {len(data)}")
-    err, state = struct.unpack_from("<IB", data)
-    if version == "0.5":
-        return Heartbeat(err, state, 0, bool(data[7] & 0x80), bool(data[5] & 1),
-                         bool(data[6] & 1), bool(data[7] & 1))
-    return Heartbeat(err, state, data[5], bool(data[6] & 1))
+    """The 0.6 or 0.5.6 layout (they differ after byte 4); ValueError under 8 bytes."""
+    return Heartbeat._make(_core.odrive_unpack_heartbeat(data, version == "0.5"))
 
 
 def _two_floats(cmd: int, name: str):
     def enc(node_id: int, a: float, b: float) -> Frame:
-        return _frame(node_id, cmd, struct.pack("<ff", a, b))
+        return _frame(node_id, cmd, _core.odrive_pack_f32x2(a, b))
 
     def dec(data: bytes) -> tuple[float, float]:
-        if len(data) < 8:
-            raise ValueError(f"ODrive {name} must have 8 data bytes, got {len(data)}")
-        return struct.unpack_from("<ff", data)
+        return _core.odrive_unpack_f32x2(data, name)
     return enc, dec
 
 
@@ -201,28 +187,20 @@ encode_iq, decode_iq = _two_floats(Cmd.GET_IQ, "Iq")          # setpoint A, meas
 
 
 def encode_error(node_id: int, active_errors: int, disarm_reason: int) -> Frame:
-    return _frame(node_id, Cmd.GET_ERROR, struct.pack("<II", active_errors, disarm_reason))
+    return _frame(node_id, Cmd.GET_ERROR, _core.odrive_pack_u32x2(active_errors, disarm_reason))
 
 
 def decode_error(data: bytes) -> tuple[int, int]:
     """(active_errors, disarm_reason) of a 0.6 Get_Error reply."""
-    if len(data) < 8:
-        raise ValueError(f"ODrive Get_Error must have 8 data bytes, got {len(data)}")
-    return struct.unpack_from("<II", data)
+    return _core.odrive_unpack_u32x2(data, "Get_Error")
 
 
 # -- what the simulated drive parses -----------------------------------------------------------
 
-def decode_u32(data: bytes) -> int:
-    return struct.unpack_from("<I", bytes(data[:4]).ljust(4, b"\0"))[0]
-
-
-def decode_set_controller_mode(data: bytes) -> tuple[int, int]:
-    return struct.unpack_from("<II", bytes(data).ljust(8, b"\0"))
-
-
-def decode_f32(data: bytes) -> float:
-    return struct.unpack_from("<f", bytes(data[:4]).ljust(4, b"\0"))[0]
+# what the simulated drive reads of a host frame: a short payload as padded with zeros
+decode_u32 = _core.odrive_padded_u32
+decode_set_controller_mode = _core.odrive_padded_u32x2
+decode_f32 = _core.odrive_padded_f32
 
 
 def feeds_watchdog(cmd: int, version: str) -> bool:
