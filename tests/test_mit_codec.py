@@ -176,3 +176,29 @@ def test_zero_torque_decodes_below_zero_unless_dithered():
         send, r = mit.torque_to_send(lim, 0.0, "dither", r)
         total += _decoded_torque(lim, send)
     assert abs(total / 100) < 0.02 * one
+
+
+@settings(max_examples=60, deadline=None)
+@given(name=st.sampled_from(sorted(PROFILES)), frac=st.floats(-1.2, 1.2),
+       rounding=st.sampled_from(["truncate", "nearest", "dither"]))
+def test_a_joints_one_call_gives_the_frame_and_residual_of_the_two_steps(name, frac, rounding):
+    """The same crate functions composed in the crate or here: equal bit for bit."""
+    prof = PROFILES[name]
+    lim = prof.limits
+    r1 = r2 = 0.0
+    for k in range(5):                      # the residual carried from frame to frame
+        t = frac * lim.t_max * (1 - 0.1 * k)
+        f, r1 = mit.torque_command(prof, 3, t, rounding, r1)
+        send, r2 = mit.torque_to_send(lim, t, rounding, r2)
+        assert f == mit.torque_frame(prof, 3, send) and r1 == r2
+
+
+def test_a_profile_survives_pickling_with_its_codec():
+    import pickle
+    for prof in (DM, AK80.with_limits(t_max=20.0)):
+        back = pickle.loads(pickle.dumps(prof))
+        assert back == prof
+        cmd = MitCommand(0.5, 1.0, 10.0, 0.3, -1.5)
+        assert mit.pack_command(back.limits, cmd) == mit.pack_command(prof.limits, cmd)
+    with pytest.raises(ValueError, match="rounding"):
+        mit.torque_command(DM, 1, 1.0, "round")
