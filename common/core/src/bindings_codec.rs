@@ -358,13 +358,12 @@ fn wire_plausible(py: Python<'_>, max_speed: f64, max_force: f64, slack_s: f64, 
 
 /// `encode` for one sender (role code, session id, key): the message's bytes from its fields
 /// and a `Packet` of floats, or of arrays over N joints (a float is every joint's value).
-#[pyclass(subclass, name = "WireEncoder", module = "common._core")]
+/// Immutable (each call builds its own buffer), so any thread may call it.
+#[pyclass(frozen, subclass, name = "WireEncoder", module = "common._core")]
 struct PyWireEncoder {
     role: u8,
     session: u32,
     tagger: wire::Tagger,
-    buf: Vec<u8>,
-    values: Vec<f64>,
 }
 
 #[pymethods]
@@ -372,18 +371,18 @@ impl PyWireEncoder {
     #[new]
     #[pyo3(signature = (role, session, key=None))]
     fn new(role: u8, session: u32, key: Option<&Bound<'_, PyAny>>) -> PyResult<Self> {
-        Ok(PyWireEncoder { role, session, tagger: tagger(key)?, buf: Vec::new(), values: Vec::new() })
+        Ok(PyWireEncoder { role, session, tagger: tagger(key)? })
     }
 
     #[allow(clippy::too_many_arguments)]
-    fn encode<'py>(&mut self, py: Python<'py>, seq: u64, send_ns: u64, echo_seq: u64,
+    fn encode<'py>(&self, py: Python<'py>, seq: u64, send_ns: u64, echo_seq: u64,
                    echo_send_ns: u64, hold_ns: u64, packet: &Bound<'py, PyAny>, flags: u32,
                    epoch: u64, echo_epoch: u64) -> PyResult<Bound<'py, PyBytes>> {
         let p = packet.downcast::<PyTuple>()?;
         if p.len() != 6 {
             return Err(PyValueError::new_err(format!("a packet has 6 fields, got {}", p.len())));
         }
-        self.values.clear();
+        let mut values = Vec::with_capacity(6);
         let x1 = p.get_item(0)?;
         let arm = x1.downcast::<PyFloat>().is_err()
             && x1.is_instance(&numpy(py)?.getattr("ndarray")?)?;
@@ -391,17 +390,17 @@ impl PyWireEncoder {
             let first = column(py, &x1)?;
             let n = first.len();
             wire::check_joints(n).map_err(PyValueError::new_err)?;
-            self.values.resize(6 * n, 0.0);
-            self.values[..n].copy_from_slice(&first);
+            values.resize(6 * n, 0.0);
+            values[..n].copy_from_slice(&first);
             for f in 1..6 {
                 let c = column_n(py, &p.get_item(f)?, n, "packet field")?;
-                let row = &mut self.values[f * n..(f + 1) * n];
+                let row = &mut values[f * n..(f + 1) * n];
                 if c.len() == n { row.copy_from_slice(&c) } else { row.fill(c[0]) }
             }
         } else {
             for f in 0..6 {
                 let v = p.get_item(f)?;
-                self.values.push(match v.downcast::<PyFloat>() {
+                values.push(match v.downcast::<PyFloat>() {
                     Ok(x) => x.value(),
                     Err(_) => v.extract::<f64>()?,
                 });
@@ -409,8 +408,9 @@ impl PyWireEncoder {
         }
         let h = wire::Header { role: self.role, session: self.session, flags, epoch, seq, send_ns,
                                echo_epoch, echo_seq, echo_send_ns, hold_ns };
-        wire::encode_into(&mut self.buf, &h, &self.values, &self.tagger).map_err(PyValueError::new_err)?;
-        Ok(PyBytes::new(py, &self.buf))
+        let mut buf = Vec::new();
+        wire::encode_into(&mut buf, &h, &values, &self.tagger).map_err(PyValueError::new_err)?;
+        Ok(PyBytes::new(py, &buf))
     }
 }
 
