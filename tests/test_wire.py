@@ -47,7 +47,8 @@ def test_layout_matches_docs():
 
 
 @settings(max_examples=300, deadline=None)
-@given(key=st.one_of(st.none(), st.binary(min_size=wire.KEY_MIN_BYTES, max_size=wire.KEY_MAX_BYTES)),
+@given(key=st.one_of(st.none(),
+                     st.binary(min_size=wire.KEY_MIN_BYTES, max_size=wire.KEY_MAX_BYTES)),
        body=st.binary(max_size=400))
 def test_the_mac_is_hashlibs_personalised_blake2b(key, body):
     """The crate's BLAKE2b against the standard library's: keyed, unkeyed, any body length."""

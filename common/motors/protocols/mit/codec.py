@@ -31,7 +31,7 @@ SPECIAL = {ENABLE: "enable", DISABLE: "disable", ZERO_POSITION: "zero", CLEAR_ER
 
 # Damiao service frames on 0x7FF (§1.8.2)
 DM_SERVICE_ID = 0x7FF
-DM_OP_REFRESH, DM_OP_READ, DM_OP_WRITE, DM_OP_SAVE = _core.MIT_DM_OPS    # 0xCC, 0x33, 0x55, 0xAA
+DM_OP_REFRESH, DM_OP_READ, DM_OP_WRITE, DM_OP_SAVE = _core.MIT_DM_OPS  # 0xCC 0x33 0x55 0xAA
 DM_RID_MST_ID, DM_RID_ESC_ID, DM_RID_TIMEOUT, DM_RID_CTRL_MODE = 7, 8, 9, 10
 DM_RID_PMAX, DM_RID_VMAX, DM_RID_TMAX = 21, 22, 23
 DM_UINT_RIDS = frozenset(list(range(7, 11)) + list(range(13, 17)) + [35, 36])

@@ -113,7 +113,8 @@ def set_axis_state(node_id: int, state: int) -> Frame:
 
 def set_controller_mode(node_id: int, control_mode: int = ControlMode.TORQUE_CONTROL,
                         input_mode: int = InputMode.PASSTHROUGH) -> Frame:
-    return _frame(node_id, Cmd.SET_CONTROLLER_MODE, _core.odrive_pack_u32x2(control_mode, input_mode))
+    return _frame(node_id, Cmd.SET_CONTROLLER_MODE,
+                  _core.odrive_pack_u32x2(control_mode, input_mode))
 
 
 def set_input_torque(node_id: int, torque_nm: float) -> Frame:
