@@ -52,6 +52,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "can zero": ("common.motors.cli_zero", "make the joint's present position its zero"),
     "can regs": ("common.motors.cli_regs", "a Damiao drive's registers beside teleop's config "
                  "(--write to write them)"),
+    "can set-id": ("common.motors.cli_set_id", "give one drive the config's ids (Damiao ESC_ID, "
+                   "MST_ID) and save them, one drive at a time, with a scan before and after"),
     "can disable": ("common.motors.cli_disable", "send every configured drive its disable frames "
                     "(--all: every drive a scan finds), from any shell"),
     "can simulate": ("sim.drives.cli", "simulated CAN drives on a bus, as a process of their own "

@@ -54,6 +54,11 @@ class Protocol:
     arm: Callable[[Any, str], Any] | None = None    # (cfg, role) -> all joints as one Actuator
     arm_check: Callable[[Any, str], None] | None = None   # (cfg, role) before anything opens
     regs: Callable[[Any, Any], int] | None = None   # (args, cfg) -> `teleop can regs` exit code
+    # `teleop can set-id`: (parser) -> its options; (args, one joint's cfg) -> exit code; None
+    # for a protocol whose drives take no id over CAN (`no_set_ids` says what sets it instead)
+    set_ids_arguments: Callable[[Any], None] | None = None
+    set_ids: Callable[[Any, Any], int] | None = None
+    no_set_ids: str = ""
 
 
 def names() -> tuple[str, ...]:

@@ -1,7 +1,7 @@
 """The MIT mini-cheetah protocol (Damiao, CubeMars AK, Katz, MyActuator; CAN.md §1).
 
 `codec` (frames, profiles), `driver` (one motor), `arm` (N joints on their buses at once, with
-the bus-load check), `registers` (Damiao's over 0x7FF), `tools` (scan, zero, regs), `drive` (the
+the bus-load check), `registers` (Damiao's over 0x7FF), `tools` (scan, zero, regs), `ids` (set-id), `drive` (the
 simulated drive's frame handling). Only the codec is imported here; the rest on first use.
 """
 
@@ -70,6 +70,16 @@ def _regs(args: Any, cfg: Any) -> int:
     return tools.regs_command(args, cfg)
 
 
+def _set_ids_arguments(p: Any) -> None:
+    from common.motors.protocols.mit import ids
+    ids.arguments(p)
+
+
+def _set_ids(args: Any, cfg: Any) -> int:
+    from common.motors.protocols.mit import ids
+    return ids.set_ids(args, cfg)
+
+
 def _keys() -> type:
     from common.motors.protocols.mit.keys import MitKeys
     return MitKeys
@@ -102,6 +112,7 @@ PROTOCOL = Protocol(
             "speak CAN FD",
     actuator=_actuator, arm=_arm, arm_check=_arm_check, joint_frames=_joint_frames,
     fd_capable=_fd_capable, load_table=_load_table, scan_arguments=_scan_arguments, scan=_scan,
-    zero=_zero, check_registers=_check_registers, regs=_regs, keys=_keys, check_keys=_check_keys,
+    zero=_zero, check_registers=_check_registers, regs=_regs, set_ids_arguments=_set_ids_arguments,
+    set_ids=_set_ids, keys=_keys, check_keys=_check_keys,
     drive=_drive, disable_frames=_disable_frames, drive_watchdog_s=_drive_watchdog_s,
     motor_file="deploy/master-can-dm4310.toml")

@@ -29,7 +29,8 @@ DM_REGISTERS: dict[str, tuple[int, str, str]] = {
     "VMAX": (mit.DM_RID_VMAX, "rad/s", "velocity range ±VMAX (can.v_max_rad_s or the profile's)"),
     "TMAX": (mit.DM_RID_TMAX, "N·m", "torque range ±TMAX (can.t_max_nm or the profile's)"),
 }
-WRITABLE = ("MST_ID", "TIMEOUT", "CTRL_MODE", "PMAX", "VMAX", "TMAX")
+WRITABLE = ("MST_ID", "TIMEOUT", "CTRL_MODE", "PMAX", "VMAX", "TMAX")   # by `can regs --write`
+ID_WRITABLE = ("MST_ID", "ESC_ID")                      # by `can set-id`, one drive at a time
 RANGE_REL_TOL = 1e-4
 
 
@@ -126,8 +127,9 @@ def read_all(bus, motor_id: int, timeout_s: float) -> dict[str, RegisterReply | 
 def write(bus, motor_id: int, name: str, value: float | int, timeout_s: float
           ) -> RegisterReply | None:
     """Write one register (RAM); the drive's echo, or None."""
-    if name not in WRITABLE:
-        raise ValueError(f"register {name} is not writable here (writable: {', '.join(WRITABLE)})")
+    if name not in WRITABLE + ID_WRITABLE:
+        raise ValueError(f"register {name} is not writable here (writable: "
+                         f"{', '.join(WRITABLE + ID_WRITABLE[1:])})")
     rid = DM_REGISTERS[name][0]
     return _exchange(bus, motor_id, mit.dm_write_register(motor_id, rid, value), mit.DM_OP_WRITE,
                      rid, timeout_s)

@@ -76,4 +76,6 @@ PROTOCOL = Protocol(
     load_table=_load_table, scan_arguments=_scan_arguments, scan=_scan, zero=_zero,
     check_registers=lambda cfg: None, keys=_keys, check_keys=_check_keys, drive=_drive,
     disable_frames=_disable_frames, drive_watchdog_s=_drive_watchdog_s,
+    no_set_ids="an ODrive's node id is not set over CAN here: set axis0.config.can.node_id "
+               "with odrivetool, then save_configuration()",
     motor_file="deploy/master-can-odrive.toml")
