@@ -9,8 +9,10 @@ The shell is handed its role, and how to open its link: it knows the link and th
 their interfaces only (`publish`/`receive`/`stats`/`close`, `common.actuator.Actuator`).
 
 Start: the side opens its link and, with its actuator still untouched, waits until the other
-side has authenticated itself (`common.runtime.handshake`); only then does it open and enable
-the actuator and tick in WAITING (safe behaviour) until it hears the other side's state, then the
+side has authenticated itself (`common.runtime.handshake`); only then does it open the actuator,
+run its loop at its rate for a moment with the actuator untouched (`SideLoop.warm_up`: a slow
+first tick is then no watchdog trip), enable the actuator (its watchdogs armed from here on) and
+tick in WAITING (safe behaviour) until it hears the other side's state, then the
 coupling ramps in and the experiment clock starts. Stop: at the end of `runtime.duration_s` of
 experiment time, on SIGINT/SIGTERM, or when the other side announces that it stops; the actuator
 is disabled and the log closed on every path, including an exception.
@@ -53,6 +55,7 @@ from common.runtime.signals import StopFlag, exit_path
 from common.runtime.stream import StreamTap
 
 NAN = math.nan
+WARMUP_S = 0.05      # the loop's ticks before the enable (`SideLoop.warm_up`)
 
 
 def numeric_stats(d: dict) -> dict[str, Any]:
@@ -212,13 +215,15 @@ def run_side(role: Role, cfg: Config, open_link: OpenLink, log_file: str | None 
         log.event("peer authenticated", f"epoch {link.stats(delays=False)['peer_epoch']:#018x} "
                                         f"after {waited:.3f} s of hellos")
         # everything slow before the enable (the collector's pass takes tens of ms in a side's
-        # process): from the enable on the host watchdog is armed, and the first command must
-        # come within a period or two, not after a start-up pause it would take for a fault
+        # process, a first tick's first calls as much): from the enable on the host and drive
+        # watchdogs are armed, and the first command must come within a period or two, not
+        # after a start-up pause they would take for a fault
         apply_gc_policy(rt.gc)
         log.sink.gate(pacer)             # the writer works between ticks, not at a deadline
         if log.tap is not None:
             log.tap.gate(pacer)
         loop = SideLoop(role.name, cfg, st, act, link, log, pacer, io_prio, stop)
+        loop.warm_up(st.init)
         act.enable()
         fb = act.read()
         summary.update(loop.run(st.init(st.params, fb.position, fb.velocity)))
@@ -310,6 +315,26 @@ class SideLoop:
 
     def exp_time(self) -> float:
         return self.exp_tick * self.dt if self.exp_tick is not None else NAN
+
+    def warm_up(self, init: Callable) -> None:
+        """`WARMUP_S` of ticks at the loop's rate before the enable, the actuator untouched but
+        read: the step, the guard and the record on a scratch state, so that the first calls'
+        costs (imports, caches, allocations: tens of ms on a loaded host) fall before the
+        watchdogs are armed. Nothing is commanded, published, received or logged; the ticks
+        have a pacer of their own, so the run's loop statistics start at the enable."""
+        pacer = Pacer(self.dt, self.cfg.runtime.spin_us, False, self.cfg.runtime.spin_adaptive)
+        x0: Any = 0.0 if self.joints == 1 else np.zeros(self.joints)
+        state, guard = init(self.p, x0, x0), gd.guard_init()
+        pacer.start()
+        for _ in range(max(2, round(WARMUP_S / self.dt))):
+            if self.stop:
+                return
+            t_start = pacer.wait()
+            fb = self.act.read()
+            truth = self.act.truth()
+            state, out = self.step(self.p, state, x0, x0 * 0.0, None, None, 0)
+            guard, _ = gd.guard_step(self.gp, guard, out.u)
+            self.record(fb, truth, None, state, out, 0, -1, t_start, pacer.next_ns)
 
     def run(self, state: sd.SideState) -> dict[str, Any]:
         self.pacer.start()
