@@ -42,7 +42,7 @@ def sim(proto: str, ch: str, *sets: str):
 def check(capsys, ch: str, *extra: str) -> tuple[int, dict]:
     # a loaded 2-core test host can stall a loop for tens of ms: the host watchdog is not
     # what these tests are about
-    rc = main(["can", "check", "--channel", ch, "--json", "--set", "can.watchdog_timeout_s=0.3",
+    rc = main(["can", "check", "--yes", "--channel", ch, "--json", "--set", "can.watchdog_timeout_s=0.3",
                "--set", "can.reply_timeout_s=0.05", "--set", "can.max_missed_replies=200",
                *extra])
     return rc, json.loads(capsys.readouterr().out)

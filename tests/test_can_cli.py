@@ -71,7 +71,7 @@ def test_check_passes_on_a_healthy_motor(capsys, proto):
     # and the drive's own timeout are not what this test is about
     lenient = ["can.watchdog_timeout_s=0.3", "can.reply_timeout_s=0.05", "can.max_missed_replies=200"]
     with (SimMitMotor if proto == "mit" else SimOdrive)(sim_cfg(ch, "can.sim.timeout_s=0.5")) as sim:
-        assert main(["can", "check", "--channel", ch, "--protocol", proto, "--json",
+        assert main(["can", "check", "--yes", "--channel", ch, "--protocol", proto, "--json",
                      *sum((["--set", s] for s in lenient), [])]) == 0
         rep = json.loads(capsys.readouterr().out)
         assert rep["ok"] and rep["moved_deg"] > 0 and rep["fault"] == ""
@@ -85,15 +85,15 @@ def test_check_passes_on_a_healthy_motor(capsys, proto):
 def test_check_reports_a_faulty_motor(capsys):
     ch = chan()
     with SimMitMotor(sim_cfg(ch, 'can.sim.fault="over_temperature"')):
-        assert main(["can", "check", "--channel", ch, "--json"]) == 1
+        assert main(["can", "check", "--yes", "--channel", ch, "--json"]) == 1
     rep = json.loads(capsys.readouterr().out)
     assert not rep["ok"] and "temperature 100 °C" in rep["error"]
 
 
 def test_check_with_no_motor_is_one_line(capsys):
-    assert main(["can", "check", "--channel", chan(), "--set", "can.enable_timeout_s=0.1"]) == 1
+    assert main(["can", "check", "--yes", "--channel", chan(), "--set", "can.enable_timeout_s=0.1"]) == 1
     assert "no answer to a register read on 0x7FF" in capsys.readouterr().out
-    assert main(["can", "check", "--channel", chan(), "--set", "can.enable_timeout_s=0.1",
+    assert main(["can", "check", "--yes", "--channel", chan(), "--set", "can.enable_timeout_s=0.1",
                  "--skip-registers"]) == 1
     assert "no answer to disable (FD) within 0.1 s" in capsys.readouterr().out
 

@@ -55,7 +55,7 @@ def test_each_bus_failure_of_each_command_is_one_line_saying_what_to_do(capsys, 
 
 
 def test_a_check_over_a_full_queue_says_the_bus_not_the_motor(capsys):
-    rc, out, _ = run(capsys, "enobufs", "can", "check", "--json", "--skip-registers")
+    rc, out, _ = run(capsys, "enobufs", "can", "check", "--yes", "--json", "--skip-registers")
     assert rc == 1
     assert "could not be sent" in out and "txqueuelen 1000" in out and "no answer" not in out
 

@@ -242,7 +242,7 @@ def test_each_motor_file_passes_can_check_on_a_simulated_drive(capsys, role, fam
                               f"can.sim.coulomb_nm={ident.coulomb_nm}",
                               "can.sim.timeout_s=0.5", 'can.sim.registers="config"'])
     with make_sim_can_motor(cfg.actuator.kind, cfg):
-        rc = main(["can", "check", "--json", *sum((["--config", str(f)] for f in files), []),
+        rc = main(["can", "check", "--yes", "--json", *sum((["--config", str(f)] for f in files), []),
                    *sum((["--set", s] for s in [*bus, *lenient]), [])])
     rep = json.loads(capsys.readouterr().out)
     assert rc == 0, json.dumps(rep)

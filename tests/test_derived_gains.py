@@ -162,7 +162,7 @@ def identify_drive(role: str, plant, out_dir) -> str:
                                            "can.sim.wall=false", "can.sim.operator=false",
                                            "can.sim.timeout_s=0.5"])
     frag = out_dir / f"identified-{role}.toml"
-    argv = ["can", "identify", "--config", str(ROLE_CONFIGS[role]), "--json", "--max-angle-deg",
+    argv = ["can", "identify", "--yes", "--config", str(ROLE_CONFIGS[role]), "--json", "--max-angle-deg",
             "20", "--torque-nm", "1.0", "--duration-s", "4", "--write", str(frag),
             *sum((["--set", s] for s in [*bus, *LENIENT]), [])]
     with make_sim_can_motor(PROTOCOL, cfg):

@@ -77,7 +77,7 @@ def drive(proto: str, ch: str, plant, *sets: str):
 def identify(ch: str, proto: str, *extra: str) -> int:
     # wide angle and modest speed bounds: a stall of the test process (the torque held
     # meanwhile) of up to ~0.4 s does not carry the joint past them
-    return main(["can", "identify", "--channel", ch, "--protocol", proto,
+    return main(["can", "identify", "--yes", "--channel", ch, "--protocol", proto,
                  "--max-angle-deg", "60", "--max-speed-rad-s", "2",
                  "--set", "can.watchdog_timeout_s=0.3", "--set", "can.reply_timeout_s=0.05",
                  "--set", "can.max_missed_replies=200",

@@ -15,7 +15,8 @@
    stops at the speed bound long before the drive's velocity limit, a heavy one at the end of
    the ramp.
 
-Passes (exit 0) if every step did; the report names what failed otherwise, one line each.
+It asks for Enter before it enables anything (`--yes` skips it). Passes (exit 0) if every
+step did; the report names what failed otherwise, one line each.
 """
 
 from __future__ import annotations
@@ -29,7 +30,8 @@ from common.actuator import open_actuator
 from common.errors import ActuatorError, ConfigError
 
 from common.motors import protocols
-from common.motors.cli_common import add_bus_arguments, config_from, protocol_of
+from common.motors.cli_common import (add_bus_arguments, add_confirm_argument, config_from,
+                                      confirm_motion, protocol_of)
 from common.runtime.signals import raise_on_sigterm
 
 TORQUE_CAP_NM = 1.0          # a check needs little torque; more is an identify or a run
@@ -62,6 +64,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="do not require motion (a blocked or heavily loaded joint)")
     p.add_argument("--skip-registers", action="store_true",
                    help="Damiao: do not read and compare the drive's registers")
+    add_confirm_argument(p)
     p.add_argument("--json", action="store_true")
 
 
@@ -220,6 +223,10 @@ def run(args: argparse.Namespace) -> int:
     if not args.skip_registers:
         read_registers(cfg, proto, report, problems)
     if not problems:
+        spec = protocols.get(proto)
+        confirm_motion(args, f"check will enable {spec.title} motor {spec.id_key} "
+                             f"{getattr(c, spec.id_key)} on {c.interface}:{c.channel} and push "
+                             f"it with up to {b.torque_nm:g} N·m, within {b.angle_deg:g} deg")
         with open_actuator(proto, cfg, "check") as m:
             report["motor"] = m.label
             loop = _Loop(m, args.period_s, 1.0 / c.position_deg_per_rad)

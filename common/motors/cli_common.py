@@ -4,9 +4,11 @@ bus. The config options are `common.cli.helpers.add_config_arguments`, as for ev
 from __future__ import annotations
 
 import argparse
+import sys
 
 from common.cli.helpers import add_config_arguments, resolve_config
 from common.config import Config
+from common.errors import ConfigError
 from common.motors import protocols
 
 
@@ -38,3 +40,25 @@ def protocol_of(args: argparse.Namespace, cfg: Config) -> str:
     if args.protocol:
         return args.protocol
     return cfg.actuator.kind if cfg.actuator.kind in protocols.PROTOCOLS else protocols.DEFAULT
+
+
+def add_confirm_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--yes", action="store_true",
+                   help="start the motion without asking for Enter first")
+
+
+def confirm_motion(args: argparse.Namespace, what: str) -> None:
+    """Before a command's first motion, with nothing enabled yet: say on stderr what will move
+    and wait for Enter on stdin (`--yes`: start at once). No line to read (no terminal, a closed
+    pipe) is a ConfigError: nothing moved."""
+    if args.yes:
+        return
+    print(f"{what}. Clear the joint; press Enter to start (Ctrl-C quits)", file=sys.stderr,
+          flush=True)
+    try:
+        line = sys.stdin.readline()
+    except (OSError, ValueError):          # no stdin at all (closed, or captured)
+        line = ""
+    if not line:
+        raise ConfigError("no Enter on stdin (closed, or not a terminal): nothing moved; give "
+                          "--yes to start without asking")

@@ -5,7 +5,9 @@ First a probe: a slow torque ramp from rest that stops at a third of the speed b
 breakaway torque and a rough inertia; from them the main pass — the relay excitation of
 `common.motors.identify` — picks torque levels that all beat the friction and make each phase
 long enough to fit well (a light rotor gets little torque, a heavy one more); the fit is on the
-main pass. Bounds enforced throughout: |torque| ≤ --torque-nm
+main pass, about PROBE_S + --duration-s in all. It asks for Enter before the first motion
+(`--yes` skips it) and, on a terminal, shows one progress line while it runs (`--progress`: the
+side's status line rules, `common.runtime.console`). Bounds enforced throughout: |torque| ≤ --torque-nm
 (≤ can.max_torque_nm), the joint within --max-angle-deg of where it started and below
 --max-speed-rad-s; the relay keeps inside them with a margin, and crossing one anyway stops the
 run (exit 1). On every exit path — done, a bound, a drive fault, Ctrl-C, SIGTERM — the motor is
@@ -25,6 +27,8 @@ import argparse
 import json
 import math
 import os
+import sys
+import threading
 import time
 from pathlib import Path
 
@@ -33,7 +37,9 @@ import numpy as np
 from common.actuator import open_actuator
 from common.errors import ActuatorError, ConfigError
 from common.motors import identify as ident, protocols
-from common.motors.cli_common import add_bus_arguments, config_from, protocol_of
+from common.motors.cli_common import (add_bus_arguments, add_confirm_argument, config_from,
+                                      confirm_motion, protocol_of)
+from common.runtime.console import CLEAR, STATUS_MODES, status_on
 from common.runtime.signals import raise_on_sigterm
 
 ANGLE_MARGIN = 0.6           # the relay aims at this share of the angle bound
@@ -44,6 +50,7 @@ PROBE_SPEED = 0.3           # the probe ends at this share of the relay's speed
 PROBE_MOVING = 0.03         # share of the relay's speed that counts as moving
 ACCEL_TIME_S = 0.2
 STALE_TICKS = 5             # ticks without a fresh state after which the torque is held at 0
+PROGRESS_S = (0.2, 1.0)     # the progress line's period: redrawn on a terminal, else a line
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -60,6 +67,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--period-s", type=float, default=0.001, help="command period")
     p.add_argument("--skip-registers", action="store_true",
                    help="Damiao: do not read and compare the drive's registers first")
+    add_confirm_argument(p)
+    p.add_argument("--progress", choices=STATUS_MODES, default="auto",
+                   help="a progress line on stderr while it runs: auto (on a terminal only, "
+                        "redrawn), always (also on a pipe: a line a second), never")
     p.add_argument("--json", action="store_true")
     p.add_argument("--write", metavar="FILE.toml",
                    help="also write the fragment ([identified], gains.derive) to this file, to "
@@ -108,6 +119,10 @@ class Run:
         self.next = time.perf_counter()
         self.x = self.v = 0.0
         self.stale = 0
+        self.stage = ("starting", time.perf_counter(), 0.0)     # (what, since, planned s)
+
+    def enter(self, what: str, planned_s: float) -> None:
+        self.stage = (what, time.perf_counter(), planned_s)
 
     def tick(self, tau_nm: float) -> None:
         fb = self.m.read()
@@ -205,22 +220,80 @@ class BoundReached(ActuatorError):
     pass
 
 
+class Progress:
+    """One line on stderr about a `Run`, from a thread of its own (a slow terminal never holds
+    the loop): the stage, its time, the joint's angle, speed and torque, the time so far of the
+    whole run's `total_s`. Redrawn on a terminal; a plain line a second on another stream."""
+
+    def __init__(self, run: Run, mode: str, total_s: float, stream=None) -> None:
+        self.run, self.total_s = run, total_s
+        self.stream = stream if stream is not None else sys.stderr
+        self.on = status_on(mode, self.stream, False)
+        self.redraw = self.on and bool(getattr(self.stream, "isatty", lambda: False)())
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="identify-progress", daemon=True)
+        self.t0 = time.perf_counter()
+
+    def __enter__(self) -> "Progress":
+        if self.on:
+            self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(1.0)
+
+    def text(self) -> str:
+        r = self.run
+        what, since, planned = r.stage
+        now = time.perf_counter()
+        kp = r.c.position_deg_per_rad
+        stage = f"{what} {now - since:.1f}" + (f"/{planned:.1f} s" if planned else " s")
+        tau = r.tau[-1] if r.tau else 0.0
+        return (f"identify: {stage} | angle {r.x * kp:+.1f} deg | speed {r.v:+.2f} rad/s | "
+                f"torque {tau:+.3f} N·m | {now - self.t0:.1f} s of about {self.total_s:.0f} s")
+
+    def _loop(self) -> None:
+        period = PROGRESS_S[0] if self.redraw else PROGRESS_S[1]
+        try:
+            while not self._stop.wait(period):
+                self.stream.write(CLEAR + self.text() if self.redraw else self.text() + "\n")
+                self.stream.flush()
+            if self.redraw:
+                self.stream.write(CLEAR)
+                self.stream.flush()
+        except (OSError, ValueError):           # stderr gone: nothing left to show
+            pass
+
+
 def identify(m, c, lim: Limits, args) -> dict:
     run = Run(m, c, lim, args.period_s)
+    with Progress(run, args.progress, PROBE_S + args.duration_s + 1.0):
+        return _identify(run, m, c, lim, args)
+
+
+def _identify(run: Run, m, c, lim: Limits, args) -> dict:
+    run.enter("enable", 0.0)
     m.enable()
     fb = m.read()
     run.x0 = fb.position * run.k
     try:
         p = ident.RelayParams(lim.torque_nm, ANGLE_MARGIN * lim.angle_rad,
                               SPEED_MARGIN * lim.speed_rad_s)
+        run.enter("probe ramp", PROBE_S)
         first = run.ramp(PROBE_S, PROBE_SPEED * p.speed_rad_s, 0.5 * p.angle_rad)
         last = len(run.t_cmd)
+        run.enter("braking", 0.0)
         run.brake(max(abs(run.tau[-1]), 1e-3))
         t_cmd, tau, t, _, v = run.arrays(first, last)
         probe = ident.probe_estimate(t_cmd, tau, t, v, PROBE_MOVING * p.speed_rad_s)
         main = ident.main_pass(probe, p, ACCEL_TIME_S, lim.torque_nm)
+        run.enter("main pass", args.duration_s)
         first = run.relay(main, args.duration_s)
+        run.enter("braking", 0.0)
         run.brake(main.torque_nm)
+        run.enter("fitting", 0.0)
         res = ident.fit(*run.arrays(first), window_s=args.window_s)
         _check_against_probe(res, probe)
         delay = _cycle_s(m)
@@ -297,6 +370,12 @@ def run(args: argparse.Namespace) -> int:
             print(json.dumps({"ok": False, "error": msg, "problems": problems}) if args.json
                   else "\n".join([msg, *problems[1:]]))
             return 1
+    spec = protocols.get(proto)
+    confirm_motion(args, f"identify will move {spec.title} motor {spec.id_key} "
+                         f"{getattr(c, spec.id_key)} on {c.interface}:{c.channel}: torque up to "
+                         f"{lim.torque_nm:g} N·m, within {args.max_angle_deg:g} deg of where it "
+                         f"is and below {lim.speed_rad_s:g} rad/s, for about "
+                         f"{PROBE_S + args.duration_s + 1.0:.0f} s")
     with open_actuator(proto, cfg, "identify") as m:
         try:
             rep = identify(m, c, lim, args)
