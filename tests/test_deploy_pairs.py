@@ -9,7 +9,14 @@ that a loaded 2-core CI host needs; the rest (ranges, profile, ids, scale, limit
 io mode, the motor's [identified] model and the gains derived from it) is the file's. The run is
 short: a 6 s run, a push into the wall and back (a short form of Table I), each simulated drive
 running the joint its file's [identified] block describes (DM-J4310: its datasheet inertia, 8×
-lighter than the paper's joint)."""
+lighter than the paper's joint).
+
+In `make realtime` the DM-J4310 pair is also judged against the in-process simulator of what it
+has (`sim.commands.demo.drive_reference_metrics`): that joint's plant, the MIT reply's 16/12-bit
+fields at the file's ranges, the reply's age of one sample (it answers the previous command), at
+the pair's Zenoh delay. The simulator with exact, current states on that plant comes out at
+0.4x the pair's max sync error: on a joint this light the one-sample age of the CAN measurement
+doubles it, and no tuning stands in for modelling it."""
 
 from __future__ import annotations
 
@@ -38,6 +45,9 @@ ATTEMPTS = 3
 # a tenth of that (the paper-plant simulator run: about 0.02°; MIT's 12-bit velocity field at the
 # AK80-6's ±76 rad/s range, 2.1 deg/s a step, is the coarsest)
 MAX_SYNC_DEG = 0.5
+# the issue's figure: the DM-J4310 pair within 25 % of the simulator of what it has
+WITHIN = 0.25
+REFERENCE_FAMILIES = ("dm4310",)
 # The simulated drives stand for hardware (these keys are theirs, not the motor's): their bus
 # thread at SCHED_FIFO above the sides' loops (10), no added reply latency and, for ODrive,
 # estimates only when polled (the files poll each tick): else the drive's thread wakes for its
@@ -63,7 +73,7 @@ def run_family(family: str, tmp_path_factory) -> tuple[dict, dict, list]:
     """Up to ATTEMPTS runs of the family's pair (`realtime_runs`): a stall of the loaded VM (tens
     of ms) at the wall's contact breaks a run, and the guard then stops it, rightly; the last
     run that passed, else the last completed one (a judged one first)."""
-    from sim.commands.demo import run_can_pair
+    from sim.commands.demo import drive_reference_metrics, run_can_pair
     from sim.logs.metrics import pair_metrics
     files = {r: motor_file(r, family) for r in ("master", "slave")}
     protocol = load_config(files["master"]).actuator.kind
@@ -81,18 +91,38 @@ def run_family(family: str, tmp_path_factory) -> tuple[dict, dict, list]:
                     kill_group(p)
         pm = pair_metrics([str(p) for p in pair["logs"].values()], cfg.runtime.period_s,
                           cfg.runtime.duration_s, truth=pair["truth"])
-        return pm["metrics"], pair
+        m = pm["metrics"]
+        if rr.JUDGING and family in REFERENCE_FAMILIES:       # a 6-s simulation: judged only
+            drive = load_config(files["master"], drive_sets(family)["master"])
+            m["reference"] = drive_reference_metrics(cfg, drive, m["one_way_delay_ms"],
+                                                     pair["summaries"])
+        return m, pair
 
-    tried = rr.attempts(run, passed, kept_up, lambda got: {
-        "max_sync_error_deg": got[0]["max_sync_error_deg"], "stable": got[0]["stable"],
-        "overruns": {r: s["loop"]["overruns"] for r, s in got[1]["summaries"].items()}},
-        deadlines=6000, n=ATTEMPTS)
+    tried = rr.attempts(run, passed, kept_up, figures, deadlines=6000, n=ATTEMPTS)
     m, pair = rr.completed(tried, f"{family} pair").result
     return m, pair, tried
 
 
 def passed(got) -> bool:
-    return bool(got[0]["stable"]) and got[0]["max_sync_error_deg"] < MAX_SYNC_DEG
+    m = got[0]
+    ok = bool(m["stable"]) and m["max_sync_error_deg"] < MAX_SYNC_DEG
+    if "reference" in m:
+        ref = m["reference"]["max_sync_error_deg"]
+        ok = ok and abs(m["max_sync_error_deg"] - ref) <= WITHIN * ref
+    return ok
+
+
+def figures(got) -> dict:
+    m, pair = got
+    out = {"max_sync_error_deg": m["max_sync_error_deg"], "stable": m["stable"],
+           "overruns": {r: s["loop"]["overruns"] for r, s in pair["summaries"].items()}}
+    if "reference" in m:
+        ref = m["reference"]
+        out.update(reference_max_sync_deg=ref["max_sync_error_deg"],
+                   ratio=m["max_sync_error_deg"] / ref["max_sync_error_deg"],
+                   reference_samples={"delay": ref["delay_samples"],
+                                      "measurement_age": ref["measurement_age_samples"]})
+    return out
 
 
 def kept_up(got) -> bool:
@@ -122,4 +152,6 @@ def test_each_shipped_motor_pair_runs_coupled_on_simulated_drives(family_run):
 @pytest.mark.realtime
 def test_each_shipped_motor_pair_tracks_within_its_bound(family_run):
     family, _, _, attempts = family_run
-    rr.judge(attempts, f"{family} pair within {MAX_SYNC_DEG} deg")
+    also = (f" and {WITHIN:.0%} of the simulator of its motor, its sensing and its link"
+            if family in REFERENCE_FAMILIES else "")
+    rr.judge(attempts, f"{family} pair within {MAX_SYNC_DEG} deg{also}")

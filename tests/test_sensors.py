@@ -362,3 +362,22 @@ def test_estimate_feeding_the_estimators_only_keeps_the_measurement_for_the_law(
         assert o.est == want                                 # the estimator: the estimate
         assert s.last[:2] == (xe1, xe2)
     assert r.packet.x2 != x2 and o.u != r.u
+
+
+def test_the_mit_fields_are_at_the_ranges_the_config_packs_with():
+    """A file that sets its drive's ranges (can.v_max_rad_s, can.p_max_rad: the drive's VMAX and
+    PMAX registers) reads through fields over those ranges when measurement.fields is its
+    can.profile; another profile's fields keep that profile's ranges."""
+    base = ['measurement.fields="dm-j4310"']
+    factory = measure_params(load_config(None, base))
+    shipped = measure_params(load_config(None, [*base, "can.v_max_rad_s=10", "can.p_max_rad=6"]))
+    other = measure_params(load_config(None, ['measurement.fields="dm-j6006"', "can.v_max_rad_s=10"]))
+    lim = PROFILES["dm-j4310"].limits
+    assert factory.v_max_dps == pytest.approx(lim.v_max * DEG_PER_RAD)
+    assert shipped.v_max_dps == pytest.approx(10 * DEG_PER_RAD)
+    assert shipped.p_max_deg == pytest.approx(6 * DEG_PER_RAD)
+    assert other.v_max_dps == pytest.approx(PROFILES["dm-j6006"].limits.v_max * DEG_PER_RAD)
+    # a velocity between two steps of the shipped field reads its lower step, not the factory's
+    v = 1.3 * 2 * 10 * DEG_PER_RAD / 4095 + 0.2
+    got = measure(shipped, measure_init(shipped, 0.0, v), 0.0, v, 1e-3)[2]
+    assert v - 2 * 10 * DEG_PER_RAD / 4095 < got <= v

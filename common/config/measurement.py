@@ -31,7 +31,8 @@ class MeasurementConfig:
                                     "filtered difference; Hz)", lo=0.0, lo_open=True)
     fields: str = fld("none", "the position and velocity reach the side through this MIT "
                       "profile's reply fields (16-bit position over ±P_MAX, 12-bit velocity "
-                      "over ±V_MAX, truncated as the firmware does); none = not quantised",
+                      "over ±V_MAX, truncated as the firmware does; at can.p_max_rad and "
+                      "can.v_max_rad_s when it is can.profile); none = not quantised",
                       choices=FIELD_PROFILES)
     delay_samples: int = fld(0, "age of the measurement in control samples (a CAN reply "
                              "answers the previous command)", lo=0, hi=100)

@@ -221,6 +221,10 @@ def measure_params(cfg: Config) -> MeasureParams:
     if m.fields != "none":
         from common.motors.protocols.mit.codec import PROFILES    # pure module
         lim = PROFILES[m.fields].limits
+        if m.fields == cfg.can.profile:
+            # the drive's ranges are what the config packs with (its registers: can.*)
+            lim = PROFILES[m.fields].with_limits(p_max=cfg.can.p_max_rad,
+                                                 v_max=cfg.can.v_max_rad_s).limits
         p_max, v_max = lim.p_max * DEG_PER_RAD, lim.v_max * DEG_PER_RAD
     return MeasureParams(quantized, res, alpha, m.fields != "none", p_max, v_max,
                          m.delay_samples)

@@ -313,9 +313,7 @@ def summarize(cfg: Config, pair: dict, out: Path, can: str | None = None) -> dic
     pm = logs_metrics(logs, dt, cfg.runtime.duration_s, truth=pair.get("truth"))
     two = pm["metrics"]
     delays = two.pop("one_way_delay_ms")
-    # two processes cannot use each other's values of the same sample (the simulator's delay 0):
-    # whatever the loops' phase, the newest remote value is at least one tick old
-    samples = {d: max(1, int(round(delays[d]["p50_ms"] * 1e-3 / dt))) for d in ("m2s", "s2m")}
+    samples = delay_samples(delays, dt)
     can_info = _can_info(cfg, pair) if can else None
     jobs: dict[str, tuple] = {"in_process": (_in_process_metrics, cfg, samples)}
     can_age_samples = None
@@ -412,6 +410,48 @@ def _in_process_sim_config(cfg: Config, samples: dict[str, int]) -> Config:
                                 f"link.s2m.delay_ms={samples['s2m'] * dt * 1e3}"])
 
 
+def delay_samples(delays: dict, dt: float) -> dict[str, int]:
+    """The pair's median one-way delays (`one_way_delay_ms`) in whole samples: at least one (two
+    processes cannot use each other's values of the same sample, the simulator's delay 0)."""
+    return {d: max(1, int(round(delays[d]["p50_ms"] * 1e-3 / dt))) for d in ("m2s", "s2m")}
+
+
+def drive_reference_config(cfg: Config, drive_cfg: Config, samples: dict[str, int],
+                           age_samples: int) -> Config:
+    """The in-process simulator of a pair on simulated drives, modelling what the pair has: the
+    drive's plant (`sim.drives.host.sim_plant`: its SI joint through the scale factors, or
+    plant.*), the side's sensing through its protocol's reply (`Protocol.reply_fields`: MIT's
+    16/12-bit fields at the config's ranges, truncated), that reply's age (`age_samples`: it
+    answers the previous command), at the pair's Zenoh delay of `samples`. `drive_cfg` is a
+    drive's configuration (the side's file and the drive's own keys); both sides' drives are
+    taken to be the joint it describes."""
+    from sim.drives.host import sim_plant
+    pl = sim_plant(drive_cfg)
+    fields = protocols.get(cfg.actuator.kind).reply_fields(cfg.can)
+    return with_overrides(_in_process_sim_config(cfg, samples), [
+        f"plant.mass={pl.mass}", f"plant.damping={pl.damping}", "plant.viscous_extra=0",
+        f"plant.force_coeff={pl.force_coeff}", "plant.force_coeff_error=0",
+        f"plant.coulomb={pl.coulomb}", f"plant.cogging={pl.cogging}",
+        f"plant.cogging_period_deg={pl.cogging_period_deg}", f"plant.load={pl.load}",
+        f'measurement.fields="{fields}"', f"measurement.delay_samples={age_samples}"])
+
+
+def drive_reference_metrics(cfg: Config, drive_cfg: Config, delays: dict,
+                            summaries: dict[str, dict]) -> dict:
+    """`drive_reference_config`'s run at the pair's measured delays (`one_way_delay_ms`) and
+    measurement age (the sides' median command → reply cycles, `summaries`); its metrics, with
+    the samples it used."""
+    from sim.batch.experiment import run as run_sim
+    from sim.drives.pair import can_measurement_age_s
+    dt = cfg.runtime.period_s
+    samples = delay_samples(delays, dt)
+    cycles = [s.get("actuator", {}).get("cycle_us", {}) for s in summaries.values()]
+    ages = [can_measurement_age_s(c["p50_us"], dt) for c in cycles if c.get("n")]
+    age = max(0, int(round(max(ages) / dt))) if ages else 1
+    m = run_sim(drive_reference_config(cfg, drive_cfg, samples, age)).metrics
+    return {**m, "delay_samples": samples, "measurement_age_samples": age}
+
+
 def _in_process_joint_metrics_at(cfg: Config, samples: dict[str, int], link: Any) -> list:
     """Each joint's metrics of the in-process simulator at the link the pair measured
     (`sim.logs.metrics.measured_link`) instead of a constant delay of `samples` (which still sets
@@ -497,7 +537,7 @@ def summarize_arm(cfg: Config, pair: dict, out: Path, how: str = "over Zenoh") -
     logs = load_pair([str(p) for p in pair["logs"].values()])
     per = [logs_metrics(logs, dt, cfg.runtime.duration_s, joint=0)]
     delays = per[0]["metrics"]["one_way_delay_ms"]
-    samples = {d: max(1, int(round(delays[d]["p50_ms"] * 1e-3 / dt))) for d in ("m2s", "s2m")}
+    samples = delay_samples(delays, dt)
     with side_by_side({"in_process": (_in_process_joint_metrics, cfg, samples),
                        "at_link": _measured_link_job(cfg, samples, logs)}) as done:
         per += [logs_metrics(logs, dt, cfg.runtime.duration_s, joint=k)

@@ -59,6 +59,9 @@ class Protocol:
     set_ids_arguments: Callable[[Any], None] | None = None
     set_ids: Callable[[Any, Any], int] | None = None
     no_set_ids: str = ""
+    # (c) -> `measurement.fields`: the reply fields a side's position and velocity come through
+    # (the simulator's model of a pair on these drives); "none": not quantised
+    reply_fields: Callable[[Any], str] = lambda c: "none"
 
 
 def names() -> tuple[str, ...]:

@@ -113,6 +113,6 @@ PROTOCOL = Protocol(
     actuator=_actuator, arm=_arm, arm_check=_arm_check, joint_frames=_joint_frames,
     fd_capable=_fd_capable, load_table=_load_table, scan_arguments=_scan_arguments, scan=_scan,
     zero=_zero, check_registers=_check_registers, regs=_regs, set_ids_arguments=_set_ids_arguments,
-    set_ids=_set_ids, keys=_keys, check_keys=_check_keys,
+    set_ids=_set_ids, reply_fields=lambda c: c.profile, keys=_keys, check_keys=_check_keys,
     drive=_drive, disable_frames=_disable_frames, drive_watchdog_s=_drive_watchdog_s,
     motor_file="deploy/master-can-dm4310.toml")
