@@ -37,15 +37,20 @@ def drive(ch: str, motor_id: int = 1):
                                                       f"can.motor_id={motor_id}"]))
 
 
+# a loaded host's simulated drive may answer later than the 10 ms a real one gets: a reply
+# missed in the scan before would hide a second drive on the id
+WAIT = ["--wait-s", "0.05"]
+
+
 def set_id(*args: str) -> list[str]:
-    return ["can", "set-id", "--config", str(DM), "--last-id", "4", *args]
+    return ["can", "set-id", "--config", str(DM), "--last-id", "4", *WAIT, *args]
 
 
 def scan_ids(capsys, ch: str, reply_id: int = -1) -> list[tuple[int, int]]:
     """`teleop can scan`'s (id, reply id) pairs, replies matched on `reply_id` (-1: the
     profile's, id + 0x10)."""
     capsys.readouterr()
-    main(["can", "scan", "--config", str(DM), "--last-id", "4", "--json",
+    main(["can", "scan", "--config", str(DM), "--last-id", "4", "--json", *WAIT,
           *sets(ch, f"can.reply_id={reply_id}")])
     return [(f["motor_id"], f["reply_id"]) for f in json.loads(capsys.readouterr().out)["found"]]
 
@@ -110,7 +115,7 @@ def test_an_arm_joint_gets_its_own_ids(capsys, tmp_path):
     arm = tmp_path / "arm.toml"
     arm.write_text("joints = 2\n[[joint]]\ncan.motor_id = 1\n[[joint]]\ncan.motor_id = 2\n"
                    "can.reply_id = 0x22\n")
-    base = ["can", "set-id", "--config", str(DM), "--config", str(arm), "--last-id", "4",
+    base = ["can", "set-id", "--config", str(DM), "--config", str(arm), "--last-id", "4", *WAIT,
             *sets(ch)]
     with drive(ch) as d:
         assert main(base) == 2
