@@ -6,7 +6,7 @@ motor and ticks in WAITING). One call of the side's step is made to stall, well 
 watchdog: the first call of all (the warm-up's, before the enable) does not trip it; one after
 the enable does, as a stalled host must.
 
-The stall and the watchdog are far apart (0.8 s against 0.25 s): a loaded host's own stalls
+The stall and the watchdog are far apart (1.2 s against 0.4 s): a loaded host's own stalls
 (tens of ms) change neither outcome."""
 
 from __future__ import annotations
@@ -28,9 +28,9 @@ from transport.link import InProcessLink
 pytestmark = [pytest.mark.system, pytest.mark.timeout(60)]
 
 DM = Path(__file__).resolve().parents[1] / "deploy" / "master-can-dm4310.toml"
-WATCHDOG_S = 0.25
-STALL_S = 0.8
-RUN_S = 2.0          # from the start to the stop: the stall, then a second of ticks
+WATCHDOG_S = 0.4
+STALL_S = 1.2
+RUN_S = 2.5          # from the start to the stop: the stall, then a second of ticks
 
 
 def run_master(tmp_path, monkeypatch, stall_on) -> tuple[dict, object]:
