@@ -50,11 +50,14 @@ def test_scan_honours_the_configured_reply_id(capsys):
 def test_scan_cubemars_and_odrive(capsys):
     ch = chan()
     with SimMitMotor(sim_cfg(ch, 'can.profile="ak80-6"', "can.motor_id=2")):
-        assert main(["can", "scan", "--channel", ch, "--profile", "ak80-6", "--json"]) == 0
+        # a reply wait beyond a loaded host's stalls of the drive's thread (the default 10 ms
+        # is a real bus's)
+        assert main(["can", "scan", "--channel", ch, "--profile", "ak80-6", "--wait-s", "0.3",
+                     "--last-id", "4", "--json"]) == 0
     assert [f["motor_id"] for f in json.loads(capsys.readouterr().out)["found"]] == [2]
     ch = chan()
     with SimOdrive(sim_cfg(ch, "can.node_id=7", "can.sim.heartbeat_period_s=0.02")):
-        assert main(["can", "scan", "--channel", ch, "--protocol", "odrive", "--listen-s", "0.1",
+        assert main(["can", "scan", "--channel", ch, "--protocol", "odrive", "--listen-s", "0.5",
                      "--json"]) == 0
     assert [f["node_id"] for f in json.loads(capsys.readouterr().out)["found"]] == [7]
 

@@ -173,16 +173,21 @@ def test_one_drive_host_thread_answers_two_buses_like_two_drives(group):
     SimMitMotor, SimOdrive = drive_class("mit"), drive_class("odrive")
 
     grp, port = group
-    cfgs = {"mit": udp_cfg(grp, port, profile="dm-j4310", reply_timeout_s=0.02),
-            "odrive": udp_cfg(grp, port + 1, profile="dm-j4310", reply_timeout_s=0.02)}
+    # a reply timeout beyond a loaded host's stalls: a missed reply then is one the host thread
+    # did not send, which is what this test is about
+    cfgs = {"mit": udp_cfg(grp, port, profile="dm-j4310", reply_timeout_s=0.3),
+            "odrive": udp_cfg(grp, port + 1, profile="dm-j4310", reply_timeout_s=0.3)}
     host = DriveHost([SimMitMotor(cfgs["mit"]), SimOdrive(cfgs["odrive"])]).start()
     try:
         with MitMotor(cfgs["mit"], "master") as a, OdriveMotor(cfgs["odrive"], "slave") as b:
             a.enable()
             b.enable()
             x0 = (a.read().position, b.read().position)
-            end = time.perf_counter() + 1.5
-            while time.perf_counter() < end:
+            # 1.5 s of a 1-kHz loop, or 600 commands each if a loaded host runs it slower
+            t0 = time.perf_counter()
+            end = t0 + 20.0
+            while time.perf_counter() < end and (time.perf_counter() < t0 + 1.5 or min(
+                    m.status()["sent"] for m in (a, b)) < 600):
                 for m, u in ((a, 0.25), (b, -0.25)):
                     m.read()
                     m.command(u)
