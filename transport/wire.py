@@ -15,8 +15,7 @@ Authentication: the MAC is keyed BLAKE2b-128, personalised (the same tag as
 choices per message (`teleop bench link --json` reports ``mac_us``; figures in docs/wire.md).
 Without a key (``link.allow_unauthenticated``, in-process links) the same function runs
 unkeyed: it still detects corruption, like the CRC of version 1, but proves nothing about the
-sender. `Decoder.decode` checks the MAC before it gives any other
-field a meaning.
+sender. `Decoder.decode` checks the MAC before it gives any other field a meaning.
 
 Epochs: every process draws a fresh 64-bit epoch at start (`new_epoch`: milliseconds of wall
 clock in the high bits, random low bits), so a later start has a larger epoch. ``seq`` orders
