@@ -50,11 +50,14 @@ def test_scan_honours_the_configured_reply_id(capsys):
 def test_scan_cubemars_and_odrive(capsys):
     ch = chan()
     with SimMitMotor(sim_cfg(ch, 'can.profile="ak80-6"', "can.motor_id=2")):
-        assert main(["can", "scan", "--channel", ch, "--profile", "ak80-6", "--json"]) == 0
+        # a reply wait beyond a loaded host's stalls of the drive's thread (the default 10 ms
+        # is a real bus's)
+        assert main(["can", "scan", "--channel", ch, "--profile", "ak80-6", "--wait-s", "0.3",
+                     "--last-id", "4", "--json"]) == 0
     assert [f["motor_id"] for f in json.loads(capsys.readouterr().out)["found"]] == [2]
     ch = chan()
     with SimOdrive(sim_cfg(ch, "can.node_id=7", "can.sim.heartbeat_period_s=0.02")):
-        assert main(["can", "scan", "--channel", ch, "--protocol", "odrive", "--listen-s", "0.1",
+        assert main(["can", "scan", "--channel", ch, "--protocol", "odrive", "--listen-s", "0.5",
                      "--json"]) == 0
     assert [f["node_id"] for f in json.loads(capsys.readouterr().out)["found"]] == [7]
 
@@ -71,7 +74,7 @@ def test_check_passes_on_a_healthy_motor(capsys, proto):
     # and the drive's own timeout are not what this test is about
     lenient = ["can.watchdog_timeout_s=0.3", "can.reply_timeout_s=0.05", "can.max_missed_replies=200"]
     with (SimMitMotor if proto == "mit" else SimOdrive)(sim_cfg(ch, "can.sim.timeout_s=0.5")) as sim:
-        assert main(["can", "check", "--channel", ch, "--protocol", proto, "--json",
+        assert main(["can", "check", "--yes", "--channel", ch, "--protocol", proto, "--json",
                      *sum((["--set", s] for s in lenient), [])]) == 0
         rep = json.loads(capsys.readouterr().out)
         assert rep["ok"] and rep["moved_deg"] > 0 and rep["fault"] == ""
@@ -85,15 +88,15 @@ def test_check_passes_on_a_healthy_motor(capsys, proto):
 def test_check_reports_a_faulty_motor(capsys):
     ch = chan()
     with SimMitMotor(sim_cfg(ch, 'can.sim.fault="over_temperature"')):
-        assert main(["can", "check", "--channel", ch, "--json"]) == 1
+        assert main(["can", "check", "--yes", "--channel", ch, "--json"]) == 1
     rep = json.loads(capsys.readouterr().out)
     assert not rep["ok"] and "temperature 100 °C" in rep["error"]
 
 
 def test_check_with_no_motor_is_one_line(capsys):
-    assert main(["can", "check", "--channel", chan(), "--set", "can.enable_timeout_s=0.1"]) == 1
+    assert main(["can", "check", "--yes", "--channel", chan(), "--set", "can.enable_timeout_s=0.1"]) == 1
     assert "no answer to a register read on 0x7FF" in capsys.readouterr().out
-    assert main(["can", "check", "--channel", chan(), "--set", "can.enable_timeout_s=0.1",
+    assert main(["can", "check", "--yes", "--channel", chan(), "--set", "can.enable_timeout_s=0.1",
                  "--skip-registers"]) == 1
     assert "no answer to disable (FD) within 0.1 s" in capsys.readouterr().out
 

@@ -176,7 +176,7 @@ impl PyEstimatorParams {
 }
 
 /// A column of exactly `n` values (a float stands for all joints).
-fn column_n(py: Python<'_>, x: &Bound<'_, PyAny>, n: usize, what: &str) -> PyResult<Vec<f64>> {
+pub(crate) fn column_n(py: Python<'_>, x: &Bound<'_, PyAny>, n: usize, what: &str) -> PyResult<Vec<f64>> {
     let c = column(py, x)?;
     if c.len() != 1 && c.len() != n {
         return Err(PyValueError::new_err(format!("{what}: {} values for {n} joints", c.len())));
@@ -462,5 +462,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(guard_step, m)?)?;
     m.add_class::<PySideState>()?;
     crate::bindings_batch::register(m)?;
+    crate::bindings_codec::register(m)?;
     Ok(())
 }
