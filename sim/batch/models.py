@@ -202,6 +202,9 @@ def integrate(p: PlantParams, x: Any, v: Any, u: Any, force: Callable[[Any, Any,
 
 # -- measurement --------------------------------------------------------------------------------
 
+P_FIELD_BITS, V_FIELD_BITS = 16, 12     # the MIT reply's (common.motors.protocols.mit.codec; plant.rs)
+
+
 @dataclass(frozen=True)
 class MeasureParams:
     quantized: bool
