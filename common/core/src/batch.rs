@@ -122,14 +122,10 @@ impl Group {
         Group { runs, master, slave, whole: false }
     }
 
-    fn all_runs(&self, _b: usize) -> bool {
-        self.whole
-    }
-
     /// The group's values of lanes `off + run`.
     fn cols<'a>(&self, y: &'a [f64], off: usize) -> Cow<'a, [f64]> {
         let b = y.len() / 2;
-        if self.all_runs(b) {
+        if self.whole {
             Cow::Borrowed(&y[off..off + b])
         } else {
             Cow::Owned(self.runs.iter().map(|&r| y[off + r]).collect())
@@ -138,7 +134,7 @@ impl Group {
 
     /// The group's columns of the packets its sides hold.
     fn packet<'a>(&self, held: &'a [Vec<f64>; PACKET_LEN]) -> Cow<'a, [Vec<f64>; PACKET_LEN]> {
-        if self.all_runs(held[0].len()) {
+        if self.whole {
             Cow::Borrowed(held)
         } else {
             Cow::Owned(std::array::from_fn(|k| self.runs.iter().map(|&r| held[k][r]).collect()))
