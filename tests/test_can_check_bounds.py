@@ -75,15 +75,19 @@ def test_expect_catches_a_wrong_direction(capsys, proto):
     # the simulated operator stands for a hand moving the joint + from the enable on, then
     # letting go
     hand = ('operator.kind="script"', "operator.script=[[0.0, 0.0], [0.3, 8.0], [0.5, 8.0]]",
-            "operator.stiffness=2.0", "operator.damping=0.1", "can.sim.operator=true", *HEAVY)
+            "operator.stiffness=2.0", "operator.damping=0.1", "can.sim.operator=true", *HEAVY,
+            # the drives' own watchdogs beyond a loaded host's stalls (an ODrive's, and the
+            # TIMEOUT a Damiao is given at enable)
+            "can.sim.timeout_s=0.5")
+    lenient = ("--set", "can.drive_timeout_ms=500")
     ch = chan()
     with sim(proto, ch, *hand):
-        rc, rep = check(capsys, ch, "--protocol", proto, "--expect", "+")
+        rc, rep = check(capsys, ch, "--protocol", proto, "--expect", "+", *lenient)
     assert rc == 0, rep["problems"]
     assert rep["hand_moved_deg"] >= 2.0
     ch = chan()
     with sim(proto, ch, *hand):
-        rc, rep = check(capsys, ch, "--protocol", proto, "--expect", "+",
+        rc, rep = check(capsys, ch, "--protocol", proto, "--expect", "+", *lenient,
                         "--set", "can.direction=-1")
     assert rc == 1
     assert len(rep["problems"]) == 1
