@@ -549,6 +549,36 @@ mod tests {
     }
 
     #[test]
+    fn each_lane_of_a_plant_moves_as_it_would_alone() {
+        // lanes of different joints and environments, operators with their own scale and
+        // phase: the stage loops give each lane the bits it gets alone
+        let ops = [Operator { scale: 0.8, phase_s: 0.3, ..op() }, Operator { scale: 1.0, phase_s: 0.0, ..op() }];
+        let env = vec![Env::Operator(ops[0]), Env::Operator(ops[1]),
+                       Env::Wall(Wall { position: 1.0, stiffness: 20.0, damping: 0.01 }),
+                       Env::Wall(Wall { position: 0.2, stiffness: 200.0, damping: 0.1 })];
+        let joints = vec![joint(), Joint { mass: 0.004, ..joint() }, Joint { damping: 0.1, ..joint() }, joint()];
+        for method in [Method::Rk4, Method::Euler] {
+            let p = Plant::new(joints.clone(), env.clone(), Profile::Table1, method, 3);
+            let (mut x, mut v) = (vec![4.0, 5.5, 1.05, 0.3], vec![1.0, -2.0, 30.0, -4.0]);
+            let u = [0.3, -0.1, 0.5, 0.0];
+            let alone: Vec<(f64, f64)> = (0..4).map(|i| {
+                let (mut xi, mut vi) = (x[i], v[i]);
+                for n in 0..50 {
+                    (xi, vi) = p.step_lane(i, xi, vi, u[i], 7.5 + n as f64 * 1e-3, 1e-3);
+                }
+                (xi, vi)
+            }).collect();
+            let mut sc = p.scratch();
+            for n in 0..50 {
+                p.step_with(&mut sc, &mut x, &mut v, &u, 7.5 + n as f64 * 1e-3, 1e-3, false);
+            }
+            for i in 0..4 {
+                assert_eq!((x[i], v[i]), alone[i], "{method:?} lane {i}");
+            }
+        }
+    }
+
+    #[test]
     fn friction_and_cogging_enter_the_acceleration() {
         let j = Joint { coulomb: 0.2, cogging: 0.1, ..joint() };
         let a = accel(&j, 1.0 / j.mass, 1.0, 2.0, 0.5, 0.0);
