@@ -282,8 +282,8 @@ impl Batch {
         // stage one of both sides, and the packets of sample n into the link
         let slot = (n % self.link.ring) * 2 * b;
         for ((g, (sm, ss)), (om, os)) in self.groups.iter().zip(&self.states).zip(self.sent_buf.iter_mut()) {
-            side::output_into(&g.master, sm, &g.cols(&y1, 0), &g.cols(&y2, 0), 0, om);
-            side::output_into(&g.slave, ss, &g.cols(&y1, b), &g.cols(&y2, b), 0, os);
+            side::output_into(&g.master, sm, &g.cols(&y1, 0), &g.cols(&y2, 0), 0, None, om);
+            side::output_into(&g.slave, ss, &g.cols(&y1, b), &g.cols(&y2, b), 0, None, os);
             for (j, &r) in g.runs.iter().enumerate() {
                 self.sent[slot + r] = om[j].packet;
                 self.sent[slot + b + r] = os[j].packet;
@@ -418,7 +418,7 @@ mod tests {
             se_gains: vec![se::Gains { a22: 1.0, a23: 0.0, b2: 0.0, l1: 0.0, l2: 0.0, l3: 0.0,
                                        accel_bound: 2000.0 }; n],
             se_to_law: true, se_force_fed: false, u_max: vec![20.0], safe_damping: vec![0.1], hold_stiffness: vec![1.0],
-            dt: 0.001, timeout_s: f64::INFINITY, ramp_s: 0.01, n,
+            dt: 0.001, timeout_s: f64::INFINITY, ramp_s: 0.01, n, load: false, load_interval: false,
         }
     }
 

@@ -278,12 +278,13 @@ impl PySide {
     #[allow(clippy::too_many_arguments)]
     #[pyo3(signature = (role, kind, est, mode, coupling, history_size, state_estimate, se_gains,
                         se_to_law, u_max, safe_damping, hold_stiffness, dt, timeout_s, ramp_s,
-                        joints, floats, se_force_fed=false))]
+                        joints, floats, se_force_fed=false, load=false, load_interval=false))]
     fn new(py: Python<'_>, role: &str, kind: usize, est: &PyEstimatorParams, mode: &str,
            coupling: &Bound<'_, PyTuple>, history_size: usize, state_estimate: &str,
            se_gains: &Bound<'_, PyTuple>, se_to_law: bool, u_max: &Bound<'_, PyAny>,
            safe_damping: &Bound<'_, PyAny>, hold_stiffness: &Bound<'_, PyAny>, dt: f64,
-           timeout_s: f64, ramp_s: f64, joints: usize, floats: bool, se_force_fed: bool) -> PyResult<Self> {
+           timeout_s: f64, ramp_s: f64, joints: usize, floats: bool, se_force_fed: bool, load: bool,
+           load_interval: bool) -> PyResult<Self> {
         let role = match role {
             "master" => side::Role::Master,
             "slave" => side::Role::Slave,
@@ -314,7 +315,7 @@ impl PySide {
                 u_max: column_n(py, u_max, n, "bilateral.u_max")?,
                 safe_damping: column_n(py, safe_damping, n, "runtime.safe_damping")?,
                 hold_stiffness: column_n(py, hold_stiffness, n, "runtime.hold_stiffness")?,
-                dt, timeout_s, ramp_s, n,
+                dt, timeout_s, ramp_s, n, load, load_interval: load && load_interval,
             },
             floats,
         })
@@ -332,15 +333,52 @@ impl PySide {
         Ok(self.state(side::peer_restarted(&self.p, &s.s, &x1)))
     }
 
+    /// The (x1, x2) the step lives on at this sample (the measurement through the state
+    /// estimate): where a coupled arm's modelled load is evaluated before `step`.
+    fn estimate<'py>(&self, py: Python<'py>, s: &PySideState, x1: &Bound<'py, PyAny>, x2: &Bound<'py, PyAny>)
+                     -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
+        let (x1, x2) = (self.joints_of(py, x1)?, self.joints_of(py, x2)?);
+        let (a, b) = side::estimate(&self.p, &s.s, &x1, &x2);
+        Ok((s.values(py, &a)?, s.values(py, &b)?))
+    }
+
+    /// Stage one alone: the packet this side sends for its sample, as `step` would send it (a
+    /// tuple of 6 floats, or a (6, n) array over joints); for a caller that exchanges the
+    /// packets of one sample before either side's command (the coupled arm's simulation).
+    #[pyo3(signature = (s, x1, x2, missed=0, load=None, redo=None))]
+    fn packet<'py>(&self, py: Python<'py>, s: &PySideState, x1: &Bound<'py, PyAny>, x2: &Bound<'py, PyAny>,
+                   missed: i64, load: Option<&Bound<'py, PyAny>>, redo: Option<&Bound<'py, PyAny>>)
+                   -> PyResult<Bound<'py, PyAny>> {
+        let (x1, x2) = (self.joints_of(py, x1)?, self.joints_of(py, x2)?);
+        let (lc, rc) = self.load_of(py, load, redo)?;
+        let l = lc.as_deref().map(|now| side::Load { now, redo: rc.as_deref() });
+        let out = side::output(&self.p, &s.s, &x1, &x2, missed.max(0) as u64, l.as_ref());
+        let n = self.p.n;
+        let mut flat = vec![0.0; side::PACKET_LEN * n];
+        for (i, j) in out.iter().enumerate() {
+            for (r, v) in j.packet.iter().enumerate() {
+                flat[r * n + i] = *v;
+            }
+        }
+        if self.floats {
+            Ok(PyTuple::new(py, flat)?.into_any())
+        } else {
+            array(py, side::PACKET_LEN, n, &flat)
+        }
+    }
+
     /// One tick: (new state, output). On floats the output is one tuple of (u, u_raw, the
     /// packet's 6, the estimator output's 9, the 3 diagnostics, event); over joints, a (20, n)
-    /// array of the same rows and the event.
+    /// array of the same rows and the event. `load`, `redo`: a coupled arm's modelled load
+    /// (`side::Load`), one value per joint; refused on a side made without one.
     #[allow(clippy::too_many_arguments)]
-    #[pyo3(signature = (s, x1, x2, remote, remote_age_s, missed))]
+    #[pyo3(signature = (s, x1, x2, remote, remote_age_s, missed, load=None, redo=None))]
     fn step<'py>(&self, py: Python<'py>, s: &PySideState, x1: &Bound<'py, PyAny>, x2: &Bound<'py, PyAny>,
-                 remote: Option<&Bound<'py, PyTuple>>, remote_age_s: Option<f64>, missed: i64)
+                 remote: Option<&Bound<'py, PyTuple>>, remote_age_s: Option<f64>, missed: i64,
+                 load: Option<&Bound<'py, PyAny>>, redo: Option<&Bound<'py, PyAny>>)
                  -> PyResult<(PySideState, Bound<'py, PyTuple>)> {
         let n = self.p.n;
+        let (lc, rc) = self.load_of(py, load, redo)?;
         let r = match remote {
             None => None,
             Some(t) => {
@@ -356,7 +394,10 @@ impl PySide {
         let (x1, x2) = (self.joints_of(py, x1)?, self.joints_of(py, x2)?);
         // the step touches no Python object: the log writer's and the link's threads may run
         let (p, st, missed) = (&self.p, &s.s, missed.max(0) as u64);
-        let (new, out) = py.allow_threads(|| side::step(p, st, &x1, &x2, r.as_ref(), remote_age_s, missed));
+        let (new, out) = py.allow_threads(|| {
+            let l = lc.as_deref().map(|now| side::Load { now, redo: rc.as_deref() });
+            side::step(p, st, &x1, &x2, r.as_ref(), remote_age_s, missed, l.as_ref())
+        });
         let rows = 2 + side::PACKET_LEN + est::OUTPUT_LEN + 3;
         let mut flat = Vec::with_capacity(rows * n);
         flat.extend_from_slice(&out.u);
@@ -388,6 +429,28 @@ impl PySide {
 impl PySide {
     fn joints_of(&self, py: Python<'_>, x: &Bound<'_, PyAny>) -> PyResult<Vec<f64>> {
         column_n(py, x, self.p.n, "measurement")
+    }
+
+    /// The modelled load's columns (`side::Load`), each of n values; a side made with a load
+    /// needs one each step, one made without refuses it.
+    #[allow(clippy::type_complexity)]
+    fn load_of(&self, py: Python<'_>, load: Option<&Bound<'_, PyAny>>, redo: Option<&Bound<'_, PyAny>>)
+               -> PyResult<(Option<Vec<f64>>, Option<Vec<f64>>)> {
+        let n = self.p.n;
+        let col = |x: &Bound<'_, PyAny>, what: &str| -> PyResult<Vec<f64>> {
+            let c = column(py, x)?;
+            if c.len() != n {
+                return Err(PyValueError::new_err(format!("{what}: {} values for {n} joints", c.len())));
+            }
+            Ok(c)
+        };
+        match (self.p.load, load) {
+            (false, None) => Ok((None, None)),
+            (false, Some(_)) => Err(PyValueError::new_err("a modelled load given to a side made without one")),
+            (true, None) => Err(PyValueError::new_err("a side with a modelled load (arm.urdf) needs it each step")),
+            (true, Some(l)) => Ok((Some(col(l, "modelled load")?),
+                                   redo.map(|r| col(r, "modelled load (re-run)")).transpose()?)),
+        }
     }
 
     fn state(&self, mut s: side::State) -> PySideState {

@@ -1,6 +1,6 @@
-//! One side's whole control step (`common/control/side.py`'s `side_step`), for the configs the
-//! crate covers: every delay mode (`coupling.rs`), every state estimate (`state_estimate.rs`),
-//! no modelled load. In the spec's step
+//! One side's whole control step (`common/control/side.py`'s `side_step`), for every
+//! configuration: every delay mode (`coupling.rs`), every state estimate (`state_estimate.rs`),
+//! and a coupled arm's modelled load as an input (`Load`). In the spec's step
 //! order: the estimator output from its state at n (first run over the deadlines the loop
 //! missed, `catch_up`), the role's half of (16) blended with its safe behaviour by the
 //! supervisor's coupling gain, saturation, and the estimator update with the *applied* command.
@@ -69,6 +69,22 @@ pub struct Params {
     pub timeout_s: f64,
     pub ramp_s: f64,
     pub n: usize,
+    // a coupled arm: the step takes its modelled load (`Load`); `load_interval`: the load holds
+    // the arm's dynamics too, and the last step is re-run with that interval's (`Load::redo`)
+    pub load: bool,
+    pub load_interval: bool,
+}
+
+/// A coupled arm's modelled load per joint in force units, computed by the caller (Pinocchio,
+/// `common/control/load.py`) before the step: `now` at this sample's (x1, x2) (the state the
+/// step lives on, `estimate`), without acceleration; `redo` (`load_interval` only) at the last
+/// sample's (x1, x2) with the acceleration over the interval since, for the re-run of the last
+/// step. It leaves at the estimator's input (u − load / k), so the force channel is the contact
+/// alone, and is fed forward into the command (gravity compensation).
+#[derive(Clone, Copy, Debug)]
+pub struct Load<'a> {
+    pub now: &'a [f64],
+    pub redo: Option<&'a [f64]>,
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -76,6 +92,7 @@ pub struct Last {
     pub x1: Vec<f64>,
     pub x2: Vec<f64>,
     pub u: Vec<f64>,
+    pub load: Vec<f64>, // the modelled load the step used (zeros without one)
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -89,6 +106,9 @@ pub struct State {
     pub coupling: Vec<JointState>,
     pub hist: Option<History>,
     pub obs: Vec<se::State>,  // the state estimate's own state, per joint
+    // (estimator state, output) each joint's last step started from, for its re-run over its
+    // interval (`Params::load_interval`); empty otherwise
+    pub prev: Vec<(StateVec, Output)>,
 }
 
 /// The delay mode's state at start, or once the other side is a new process.
@@ -178,6 +198,7 @@ pub fn init(p: &Params, x1: &[f64], x2: &[f64], phase: Phase) -> State {
         hold_x: (0..p.n).map(|i| at(x1, i)).collect(),
         last: None,
         est_len: p.kind.state_len(),
+        prev: Vec::new(),
     }
 }
 
@@ -196,16 +217,23 @@ pub fn peer_restarted(p: &Params, s: &State, x1: &[f64]) -> State {
 
 /// The estimator of joint `i` over `missed` samples the loop skipped since `last`: the plant
 /// kept the last command on meanwhile, so it is run with that command and measurements
-/// interpolated between the previous ones and these (docs/design.md).
+/// interpolated between the previous ones and these (docs/design.md). With a modelled load,
+/// the estimator's input is u − load / k there too, the load interpolated between the previous
+/// sample's and this one's: the load is a model of the arm (Pinocchio), which the crate cannot
+/// evaluate at the points in between, and calling it up to `MAX_CATCH_UP` times from the tick
+/// would make a late tick later still. Gravity is smooth in q, so over a catch-up (the
+/// positions interpolated linearly as well) the error is second order in the motion across it.
+#[allow(clippy::too_many_arguments)]
 fn catch_up(p: &Params, g: &est::Gains, mut s: StateVec, last: &Last, i: usize, x1: f64, x2: f64,
-            missed: u64) -> StateVec {
-    let (x1p, x2p, u) = (last.x1[i], last.x2[i], last.u[i]);
+            load: f64, missed: u64) -> StateVec {
+    let (x1p, x2p, u, lp) = (last.x1[i], last.x2[i], last.u[i], last.load[i]);
     let m = missed.min(MAX_CATCH_UP);
     for j in 1..=m {
         let f = j as f64 / (m + 1) as f64;
         let (xi1, xi2) = (x1p + f * (x1 - x1p), x2p + f * (x2 - x2p));
+        let ui = if p.load { u - (lp + f * (load - lp)) / g.force_coeff } else { u };
         let o = est::output(p.kind, g, &s, xi1, xi2);
-        s = est::update(p.kind, g, &s, &o, xi1, xi2, u, p.dt);
+        s = est::update(p.kind, g, &s, &o, xi1, xi2, ui, p.dt);
     }
     s
 }
@@ -219,6 +247,7 @@ pub struct JointOut {
     pub xe1: f64,        // the (x1, x2) the estimator lives on
     pub xe2: f64,
     pub packet: [f64; PACKET_LEN], // what to send for this sample
+    pub load: f64,       // the modelled load at this sample (0 without one)
 }
 
 /// What stage two gives of one joint.
@@ -234,9 +263,38 @@ pub struct JointCmd {
 /// sample n and the packet to send. Every field of the packet is known before the remote packet
 /// is read, so the batch simulator exchanges the packets of one sample between the two stages.
 #[inline(always)]
-fn output_joint(p: &Params, s: &State, i: usize, x1: &[f64], x2: &[f64], missed: u64) -> JointOut {
+fn output_joint(p: &Params, s: &State, i: usize, x1: &[f64], x2: &[f64], missed: u64,
+                load: Option<&Load>) -> JointOut {
     let g = p.est.get(i);
     let (y1, y2) = (at(x1, i), at(x2, i));
+    let (obs, xe1, xe2) = estimate_joint(p, s, i, y1, y2);
+    // the law and the packet: the estimate, or the measurement (`se_to_law`)
+    let (x1i, x2i) = if p.se_to_law { (xe1, xe2) } else { (y1, y2) };
+    let mut es = s.est[i];
+    let mut li = 0.0;
+    if let (true, Some(l)) = (p.load, load) {
+        li = at(l.now, i);
+        // the arm's dynamics belong to the interval the acceleration was measured over: the
+        // last step is re-run, from where it started, with that interval's load
+        if let (true, Some(redo), Some(last), Some((e0, o0))) =
+            (p.load_interval, l.redo, &s.last, s.prev.get(i)) {
+            es = est::update(p.kind, g, e0, o0, last.x1[i], last.x2[i],
+                             last.u[i] - at(redo, i) / g.force_coeff, p.dt);
+        }
+    }
+    if let (Some(l), true) = (&s.last, missed > 0) {
+        es = catch_up(p, g, es, l, i, xe1, xe2, li, missed);
+    }
+    let eo = est::output(p.kind, g, &es, xe1, xe2);
+    let [a0, a1, a2] = cp::aux(p.mode, &s.coupling[i]);
+    JointOut { obs, est: es, out: eo, xe1, xe2, packet: [x1i, x2i, eo.u_f, a0, a1, a2], load: li }
+}
+
+/// The state estimate of joint i at this sample: (its next state, x1, x2 the step lives on),
+/// driven by the command applied over the last period.
+#[inline(always)]
+fn estimate_joint(p: &Params, s: &State, i: usize, y1: f64, y2: f64) -> (se::State, f64, f64) {
+    let g = p.est.get(i);
     let sg = &p.se_gains[i];
     let u_prev = match &s.last {
         None => 0.0,
@@ -246,16 +304,16 @@ fn output_joint(p: &Params, s: &State, i: usize, x1: &[f64], x2: &[f64], missed:
         }
         Some(l) => l.u[i],
     };
-    let (obs, xe1, xe2) = se::step(p.se, sg, &s.obs[i], y1, y2, u_prev, p.dt);
-    // the law and the packet: the estimate, or the measurement (`se_to_law`)
-    let (x1i, x2i) = if p.se_to_law { (xe1, xe2) } else { (y1, y2) };
-    let es = match (&s.last, missed > 0) {
-        (Some(l), true) => catch_up(p, g, s.est[i], l, i, xe1, xe2, missed),
-        _ => s.est[i],
-    };
-    let eo = est::output(p.kind, g, &es, xe1, xe2);
-    let [a0, a1, a2] = cp::aux(p.mode, &s.coupling[i]);
-    JointOut { obs, est: es, out: eo, xe1, xe2, packet: [x1i, x2i, eo.u_f, a0, a1, a2] }
+    se::step(p.se, sg, &s.obs[i], y1, y2, u_prev, p.dt)
+}
+
+/// The (x1, x2) each joint's step lives on at this sample (the measurement through the state
+/// estimate): where a coupled arm's caller evaluates its modelled load (`Load::now`).
+pub fn estimate(p: &Params, s: &State, x1: &[f64], x2: &[f64]) -> (Vec<f64>, Vec<f64>) {
+    (0..p.n).map(|i| {
+        let (_, a, b) = estimate_joint(p, s, i, at(x1, i), at(x2, i));
+        (a, b)
+    }).unzip()
 }
 
 /// What the supervisor decided for this tick, for every joint's stage two.
@@ -292,8 +350,14 @@ fn command_joint(p: &Params, s: &State, hist: &mut Option<History>, d: Decision,
         let sf = safe(p.role, at(&p.safe_damping, i), at(&p.hold_stiffness, i), local.x1, local.x2, hold_x);
         if gain > 0.0 { gain * u_c + (1.0 - gain) * sf } else { sf }
     };
+    let g = p.est.get(i);
+    // gravity compensation: the modelled load fed forward, so that neither arm sags (only the
+    // static part: the dynamics of a measured acceleration fed forward is positive acceleration
+    // feedback); the estimator is driven by what is left for the contact
+    let fed = if p.load { j.load / g.force_coeff } else { 0.0 };
+    let u_raw = u_raw + fed;
     let u = saturate(u_raw, at(&p.u_max, i));
-    let e = est::update(p.kind, p.est.get(i), &j.est, &j.out, j.xe1, j.xe2, u, p.dt);
+    let e = est::update(p.kind, g, &j.est, &j.out, j.xe1, j.xe2, u - fed, p.dt);
     (e, hold_x, cs, JointCmd { u, u_raw, diag })
 }
 
@@ -305,15 +369,16 @@ fn decide(p: &Params, s: &State, remote: bool, remote_age_s: Option<f64>) -> (Ph
 }
 
 /// Stage one into `out` (one `JointOut` per joint, `output_joint`).
-pub fn output_into(p: &Params, s: &State, x1: &[f64], x2: &[f64], missed: u64, out: &mut Vec<JointOut>) {
+pub fn output_into(p: &Params, s: &State, x1: &[f64], x2: &[f64], missed: u64, load: Option<&Load>,
+                   out: &mut Vec<JointOut>) {
     out.clear();
-    out.extend((0..p.n).map(|i| output_joint(p, s, i, x1, x2, missed)));
+    out.extend((0..p.n).map(|i| output_joint(p, s, i, x1, x2, missed, load)));
 }
 
 /// Stage one as a pure function.
-pub fn output(p: &Params, s: &State, x1: &[f64], x2: &[f64], missed: u64) -> Vec<JointOut> {
+pub fn output(p: &Params, s: &State, x1: &[f64], x2: &[f64], missed: u64, load: Option<&Load>) -> Vec<JointOut> {
     let mut o = Vec::with_capacity(p.n);
-    output_into(p, s, x1, x2, missed, &mut o);
+    output_into(p, s, x1, x2, missed, load, &mut o);
     o
 }
 
@@ -326,9 +391,15 @@ pub fn command_into(p: &Params, s: &mut State, sent: &[JointOut], remote: Option
     let (phase, event, d) = decide(p, s, remote.is_some(), remote_age_s);
     out.clear();
     let mut hist = s.hist.take();
-    let mut last = s.last.take().unwrap_or_else(|| Last { x1: vec![0.0; n], x2: vec![0.0; n], u: vec![0.0; n] });
+    let mut last = s.last.take().unwrap_or_else(|| Last { x1: vec![0.0; n], x2: vec![0.0; n], u: vec![0.0; n],
+                                                              load: vec![0.0; n] });
+    if p.load_interval {
+        s.prev.clear();
+        s.prev.extend(sent.iter().take(n).map(|j| (j.est, j.out)));
+    }
     for (i, j) in sent.iter().enumerate().take(n) {
         let (e, hold_x, cs, cmd) = command_joint(p, s, &mut hist, d, i, j, remote);
+        last.load[i] = j.load;
         s.est[i] = e;
         s.obs[i] = j.obs;
         s.hold_x[i] = hold_x;
@@ -345,19 +416,25 @@ pub fn command_into(p: &Params, s: &mut State, sent: &[JointOut], remote: Option
 /// columns (None: nothing yet), its age; `missed` the deadlines the loop skipped since the
 /// last tick.
 pub fn step(p: &Params, s: &State, x1: &[f64], x2: &[f64], remote: Option<&[Vec<f64>; PACKET_LEN]>,
-            remote_age_s: Option<f64>, missed: u64) -> (State, Out) {
+            remote_age_s: Option<f64>, missed: u64, load: Option<&Load>) -> (State, Out) {
     let n = p.n;
     let (phase, event, d) = decide(p, s, remote.is_some(), remote_age_s);
     let mut new = State { est: Vec::with_capacity(n), phase, gain: d.gain, hold_x: Vec::with_capacity(n),
                           last: None, est_len: s.est_len, coupling: Vec::with_capacity(n),
-                          hist: s.hist.clone(), obs: Vec::with_capacity(n) };
-    let mut last = Last { x1: Vec::with_capacity(n), x2: Vec::with_capacity(n), u: Vec::with_capacity(n) };
+                          hist: s.hist.clone(), obs: Vec::with_capacity(n),
+                          prev: Vec::with_capacity(if p.load_interval { n } else { 0 }) };
+    let mut last = Last { x1: Vec::with_capacity(n), x2: Vec::with_capacity(n), u: Vec::with_capacity(n),
+                          load: Vec::with_capacity(n) };
     let mut out = Out { u: Vec::with_capacity(n), u_raw: Vec::with_capacity(n),
                         packet: std::array::from_fn(|_| Vec::with_capacity(n)), est: Vec::with_capacity(n),
                         diag: std::array::from_fn(|_| Vec::with_capacity(n)), event };
     for i in 0..n {
-        let j = output_joint(p, s, i, x1, x2, missed);
+        let j = output_joint(p, s, i, x1, x2, missed, load);
         let (e, hold_x, cs, cmd) = command_joint(p, s, &mut new.hist, d, i, &j, remote);
+        if p.load_interval {
+            new.prev.push((j.est, j.out));
+        }
+        last.load.push(j.load);
         new.est.push(e);
         new.obs.push(j.obs);
         new.hold_x.push(hold_x);
@@ -393,7 +470,7 @@ mod tests {
                                        accel_bound: 2000.0 }; n],
             se_to_law: true, se_force_fed: false, u_max: vec![20.0],
             safe_damping: vec![0.1], hold_stiffness: vec![1.0], dt: 0.001, timeout_s: 0.1,
-            ramp_s: 0.01, n,
+            ramp_s: 0.01, n, load: false, load_interval: false,
         }
     }
 
@@ -441,7 +518,7 @@ mod tests {
         let mut p = params(Role::Slave, 1);
         p.u_max = vec![0.5];
         let s = init(&p, &[0.0], &[0.0], Phase::Coupled);
-        let (s1, out) = step(&p, &s, &[0.0], &[0.0], Some(&remote(1.0, 0.0, 0.0)), Some(0.0), 0);
+        let (s1, out) = step(&p, &s, &[0.0], &[0.0], Some(&remote(1.0, 0.0, 0.0)), Some(0.0), 0, None);
         assert_eq!(out.u_raw, vec![2.0]);                     // k_p e_p = 2
         assert_eq!(out.u, vec![0.5]);
         assert_eq!(out.event, Event::None);
@@ -456,7 +533,7 @@ mod tests {
     fn waiting_the_slave_holds_and_an_old_packet_is_not_fresh() {
         let p = params(Role::Slave, 2);
         let s = init(&p, &[1.0, -1.0], &[0.0], Phase::Waiting);
-        let (s1, out) = step(&p, &s, &[0.5, -1.0], &[0.0], Some(&remote(3.0, 0.0, 0.0)), Some(0.5), 0);
+        let (s1, out) = step(&p, &s, &[0.5, -1.0], &[0.0], Some(&remote(3.0, 0.0, 0.0)), Some(0.5), 0, None);
         assert_eq!(s1.phase, Phase::Waiting);
         assert_eq!(out.u, vec![0.5, 0.0]);                    // k_h (hold − x1)
         assert_eq!(s1.hold_x, vec![1.0, -1.0]);
@@ -469,8 +546,8 @@ mod tests {
         let p = params(Role::Master, 1);
         let s = init(&p, &[0.0], &[0.0], Phase::Coupled);
         let r = remote(0.0, 0.0, 0.0);
-        let (s1, _) = step(&p, &s, &[0.0], &[1.0], Some(&r), Some(0.0), 0);
-        let (a, _) = step(&p, &s1, &[0.003], &[1.0], Some(&r), Some(0.0), 2);
+        let (s1, _) = step(&p, &s, &[0.0], &[1.0], Some(&r), Some(0.0), 0, None);
+        let (a, _) = step(&p, &s1, &[0.003], &[1.0], Some(&r), Some(0.0), 2, None);
         // by hand: two interpolated samples with the last command, then this one
         let g = p.est.at(0);
         let last = s1.last.clone().unwrap();
@@ -480,8 +557,71 @@ mod tests {
             let o = est::output(Kind::Asmado, &g, &e, y1, y2);
             e = est::update(Kind::Asmado, &g, &e, &o, y1, y2, last.u[0], p.dt);
         }
-        let (b, _) = step(&p, &State { est: vec![e], ..s1.clone() }, &[0.003], &[1.0], Some(&r), Some(0.0), 0);
+        let (b, _) = step(&p, &State { est: vec![e], ..s1.clone() }, &[0.003], &[1.0], Some(&r), Some(0.0), 0, None);
         assert_eq!(a.est, b.est);
+    }
+
+    #[test]
+    fn a_modelled_load_is_fed_forward_and_leaves_at_the_estimators_input() {
+        let mut p = params(Role::Slave, 2);
+        p.load = true;
+        p.est = est::Params::uniform(&est::Gains { force_coeff: 2.0, ..est::Gains::default() }, 2);
+        let s = init(&p, &[0.0], &[0.0], Phase::Coupled);
+        let load = [0.4, -1.0];
+        let l = Load { now: &load, redo: None };
+        let r = remote(1.0, 0.0, 0.0);
+        let (s1, out) = step(&p, &s, &[0.0], &[0.0], Some(&r), Some(0.0), 0, Some(&l));
+        let (s0, out0) = step(&Params { load: false, ..p.clone() }, &s, &[0.0], &[0.0], Some(&r), Some(0.0), 0, None);
+        let g = p.est.at(0);
+        for i in 0..2 {
+            assert_eq!(out.u_raw[i], out0.u_raw[i] + load[i] / 2.0);      // load / k fed forward
+            let o = est::output(Kind::Asmado, &g, &s.est[i], 0.0, 0.0);
+            assert_eq!(s1.est[i], est::update(Kind::Asmado, &g, &s.est[i], &o, 0.0, 0.0,
+                                              out.u[i] - load[i] / 2.0, p.dt));
+        }
+        // unsaturated, the estimator sees what it would without the load: the contact's command
+        for (x, y) in s1.est.iter().flatten().zip(s0.est.iter().flatten()) {
+            assert!((x - y).abs() <= 1e-12, "{:?} {:?}", s1.est, s0.est);   // (u + l/k) − l/k rounds
+        }
+        assert_eq!(s1.last.as_ref().unwrap().load, load.to_vec());
+        // a side with a load and none given: as without one (the binding refuses that)
+        let (_, none) = step(&p, &s, &[0.0], &[0.0], Some(&r), Some(0.0), 0, None);
+        assert_eq!(none.u_raw, out0.u_raw);
+    }
+
+    #[test]
+    fn catch_up_interpolates_the_load_and_the_interval_re_runs_the_last_step() {
+        let mut p = params(Role::Master, 1);
+        p.load = true;
+        let s = init(&p, &[0.0], &[0.0], Phase::Coupled);
+        let r = remote(0.0, 0.0, 0.0);
+        let (s1, _) = step(&p, &s, &[0.0], &[1.0], Some(&r), Some(0.0), 0, Some(&Load { now: &[0.3], redo: None }));
+        let (a, _) = step(&p, &s1, &[0.003], &[1.0], Some(&r), Some(0.0), 2, Some(&Load { now: &[0.6], redo: None }));
+        let g = p.est.at(0);
+        let last = s1.last.clone().unwrap();
+        let mut e = s1.est[0];
+        for (f, l) in [(1.0 / 3.0, 0.4), (2.0 / 3.0, 0.5)] {
+            let (y1, y2) = (f * 0.003, 1.0);
+            let o = est::output(Kind::Asmado, &g, &e, y1, y2);
+            e = est::update(Kind::Asmado, &g, &e, &o, y1, y2, last.u[0] - l, p.dt);
+        }
+        let (b, _) = step(&p, &State { est: vec![e], ..s1.clone() }, &[0.003], &[1.0], Some(&r), Some(0.0), 0,
+                          Some(&Load { now: &[0.6], redo: None }));
+        for (x, y) in a.est[0].iter().zip(b.est[0]) {
+            assert!((x - y).abs() <= 1e-12 * (1.0 + y.abs()), "{:?} {:?}", a.est, b.est);  // 0.3 + f·0.3 rounds
+        }
+        // interval: the last step again from where it started, with the redo's load
+        let q = Params { load_interval: true, ..p.clone() };
+        let (t1, _) = step(&q, &s, &[0.0], &[1.0], Some(&r), Some(0.0), 0, Some(&Load { now: &[0.3], redo: None }));
+        assert_eq!(t1.prev.len(), 1);
+        let (t2, _) = step(&q, &t1, &[0.001], &[1.0], Some(&r), Some(0.0), 0, Some(&Load { now: &[0.3], redo: Some(&[0.9]) }));
+        let (e0, o0) = t1.prev[0];
+        let redone = est::update(Kind::Asmado, &g, &e0, &o0, 0.0, 1.0, t1.last.as_ref().unwrap().u[0] - 0.9, p.dt);
+        let (t3, _) = step(&p, &State { est: vec![redone], ..t1.clone() }, &[0.001], &[1.0], Some(&r), Some(0.0), 0,
+                           Some(&Load { now: &[0.3], redo: None }));
+        assert_eq!(t2.est, t3.est);
+        assert_ne!(t2.est, step(&q, &t1, &[0.001], &[1.0], Some(&r), Some(0.0), 0,
+                                Some(&Load { now: &[0.3], redo: Some(&[0.3]) })).0.est);
     }
 
     #[test]
@@ -497,9 +637,9 @@ mod tests {
         for force in [0.5, -0.5] {
             let mut s = init(&p, &[0.0], &[0.0], Phase::Coupled);
             s.est[0][0] = force;                         // ζ
-            s.last = Some(Last { x1: vec![0.0], x2: vec![0.0], u: vec![0.0] });
-            let plain = output(&p, &s, &[0.0], &[0.0], 0);
-            let fed = output(&Params { se_force_fed: true, ..p.clone() }, &s, &[0.0], &[0.0], 0);
+            s.last = Some(Last { x1: vec![0.0], x2: vec![0.0], u: vec![0.0], load: vec![0.0] });
+            let plain = output(&p, &s, &[0.0], &[0.0], 0, None);
+            let fed = output(&Params { se_force_fed: true, ..p.clone() }, &s, &[0.0], &[0.0], 0, None);
             assert_eq!(plain[0].obs[1], 0.0);
             assert!(fed[0].obs[1] != 0.0 && fed[0].obs[1].signum() == force.signum(), "{:?}", fed[0].obs);
         }
