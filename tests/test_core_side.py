@@ -1,6 +1,6 @@
 """The crate's side step (common/core/src/side.rs, coupling.rs) against the Python `side_step` it
-replaces where it covers the config (`compiled_side`: the measured state, no load; every
-estimator and delay mode).
+replaces (`compiled_side`: every estimator, delay mode and state estimate, a coupled arm's
+modelled load).
 
 Both are fed the same ticks: measurements, remote packets fresh, stale and absent, missed
 deadlines (the estimator's catch-up), a restart of the peer; every output field and the state
@@ -58,7 +58,7 @@ def ticks(rng, steps, joints):
     return out
 
 
-def compare(cfg, role, steps=400, seed=0):
+def compare(cfg, role, steps=400, seed=0, catch_up=True):
     p = sd.side_params(cfg, role)
     assert p.core is not None
     q = dataclasses.replace(p, compile=False)
@@ -68,6 +68,7 @@ def compare(cfg, role, steps=400, seed=0):
     worst = 0.0
     phases = set()
     for x1, x2, remote, age, missed, restart in ticks(rng, steps, cfg.joints):
+        missed = missed if catch_up else 0
         if restart:
             s, r = sd.peer_restarted(p, s, x1), sd.peer_restarted(q, r, x1)
         s, o = sd.side_step(p, s, x1, x2, remote, age, missed)
@@ -128,8 +129,41 @@ def test_every_state_estimate_is_the_python_step(estimate, feeds, joints):
         assert compare(cfg, role, steps=300, seed=joints) <= 4.0
 
 
-def test_a_coupled_arms_load_stays_in_python():
+@pytest.mark.parametrize("model", ["gravity", "dynamics"])
+def test_a_coupled_arms_load_is_an_input_of_the_crates_step(model):
+    """The load Pinocchio computes before the step (`side_load`) is used where the Python step
+    uses it: on ticks without missed deadlines within 4 ulps."""
     from sim.batch.coupled_arm import ARM7_URDF
-    cfg = with_overrides(load_config(), arm_overrides(7) + [f"arm.urdf={ARM7_URDF}",
-                                                            "arm.load_model=gravity"])
-    assert sd.side_params(cfg, MASTER).core is None
+    cfg = with_overrides(load_config(), PLAIN + arm_overrides(7) + [f"arm.urdf={ARM7_URDF}",
+                                                                    f"arm.load_model={model}"])
+    assert sd.side_params(cfg, MASTER).core is not None
+    for role in (MASTER, SLAVE):
+        assert compare(cfg, role, steps=150, seed=7, catch_up=False) <= 4.0
+
+
+def test_a_coupled_arms_catch_up_interpolates_its_load():
+    """Over missed deadlines the crate interpolates the load between the previous sample's and
+    this one's where the Python step evaluates the model at each interpolated point. On an arm
+    moving as a hand moves it (20° at 1 Hz, 125 °/s), a tick over 1–10 missed deadlines sends a
+    force value (u_f) within 2e-3 of its largest of the Python's (6e-4 measured at 10 missed):
+    what the curvature of gravity over the interpolated motion gives. Each such tick is taken off the compared line, from
+    the same state, because the chaotic estimators let any difference grow after it."""
+    from sim.batch.coupled_arm import ARM7_URDF
+    cfg = with_overrides(load_config(), PLAIN + arm_overrides(7) + [f"arm.urdf={ARM7_URDF}",
+                                                                    "arm.load_model=gravity"])
+    p = sd.side_params(cfg, SLAVE)
+    q = dataclasses.replace(p, compile=False)
+    dt, ph = p.dt, np.linspace(0.0, 2.0, 7)
+    x = lambda t: (20.0 * np.sin(2 * np.pi * t + ph), 40 * np.pi * np.cos(2 * np.pi * t + ph))
+    s, r = sd.side_init(p, *x(0.0), phase=sd.COUPLED), sd.side_init(q, *x(0.0), phase=sd.COUPLED)
+    remote = Packet(*x(0.0), np.zeros(7))
+    rel = []
+    for n in range(1, 200):
+        if n % 10 == 0:
+            m = (1, 3, 10)[n // 10 % 3]
+            _, o = sd.side_step(p, s, *x((n + m) * dt), remote, 0.0, m)
+            _, w = sd.side_step(q, r, *x((n + m) * dt), remote, 0.0, m)
+            rel.append(np.max(np.abs(o.packet.u_f - w.packet.u_f)) / np.max(np.abs(w.packet.u_f)))
+        s, _ = sd.side_step(p, s, *x(n * dt), remote, 0.0)
+        r, _ = sd.side_step(q, r, *x(n * dt), remote, 0.0)
+    assert 0.0 < max(rel) <= 2e-3, rel

@@ -28,9 +28,11 @@ The supervisor, also pure, decides how much the side couples:
 A transition is reported in ``SideOutput.event`` (an `Event`), for the shell to log.
 
 Where the compiled core covers a side's configuration (`compiled_side`: any estimator, delay
-mode and state estimate, any number of joints; not yet a coupled arm's modelled load) `side_params` hands the
+mode and state estimate, any number of joints, a coupled arm's modelled load) `side_params` hands the
 step to it (`SideParams.core`), and `side_init`, `side_step` and `peer_restarted` run the
 crate's (`common/core/src/side.rs`), whose state is an immutable `common._core.SideState`.
+A coupled arm's modelled load is Pinocchio's (`load.py`): `side_load` evaluates it before the
+crate's step, at the state the step lives on, and the step takes it as an input.
 This is the one place that chooses; every other configuration runs the Python below.
 """
 
@@ -39,6 +41,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import Any, NamedTuple
+
+import numpy as np
 
 from common import _core
 from common.config import ESTIMATOR_KINDS, Config, joint_configs
@@ -140,8 +144,8 @@ def side_params(cfg: Config, role: Role, dt: float | None = None) -> SideParams:
 
 def compiled_side(p: SideParams) -> Any:
     """The crate's step for a side of these parameters, or None where the crate does not
-    cover them yet (a coupled arm's modelled load)."""
-    if (p.load is not None or ESTIMATORS.get(p.est.name) is not p.est
+    cover them (a role, estimator, mode or state estimate not of the tables)."""
+    if (ESTIMATORS.get(p.est.name) is not p.est
             or MODES.get(p.mode.name) is not p.mode
             or (p.se is not None and STATE_ESTIMATE_KINDS.get(p.se.name) is not p.se)
             or p.role.name not in ("master", "slave")):
@@ -157,7 +161,8 @@ def compiled_side(p: SideParams) -> Any:
                       gains, history_size(c), p.se.name if p.se is not None else "measured",
                       (sp.a22, sp.a23, sp.b2, sp.l1, sp.l2, sp.l3, sp.accel_bound), p.se_to_law,
                       p.u_max, p.safe_damping, p.hold_stiffness, p.dt,
-                      p.timeout_s, p.ramp_s, p.joints, p.joints == 1, se_force_fed=p.se_force_fed)
+                      p.timeout_s, p.ramp_s, p.joints, p.joints == 1, se_force_fed=p.se_force_fed,
+                      load=p.load is not None, load_interval=p.load_inertial == "interval")
 
 
 def _arm_load(cfg: Config) -> dict:
@@ -338,20 +343,48 @@ def side_command(p: SideParams, s: SideState, sent: Outgoing, remote: Packet | N
 
 
 def side_step(p: SideParams, s: SideState, x1: Any, x2: Any, remote: Packet | None,
-              remote_age_s: float | None, missed: int = 0) -> tuple[SideState, SideOutput]:
-    """One tick; `missed`: loop deadlines skipped since the previous step (see `catch_up`)."""
+              remote_age_s: float | None, missed: int = 0, load: dict | None = None
+              ) -> tuple[SideState, SideOutput]:
+    """One tick; `missed`: loop deadlines skipped since the previous step (see `catch_up`);
+    `load`: this sample's `side_load`, where the caller has it already (else made here)."""
     if p.core is not None:
-        return _compiled_step(p, s, x1, x2, remote, remote_age_s, missed)
+        return _compiled_step(p, s, x1, x2, remote, remote_age_s, missed, load)
     return side_command(p, s, side_output(p, s, x1, x2, missed), remote, remote_age_s)
+
+
+def side_load(p: SideParams, s: Any, x1: Any, x2: Any) -> dict:
+    """A coupled arm's modelled load for the crate's step of this sample ({} without one):
+    `load` at the (x1, x2) the step lives on (the state estimate's, `Side.estimate`); for the
+    interval model also `redo`, at the last sample's (x1, x2) with the acceleration over the
+    interval since, for the re-run of the last step (side_output's)."""
+    if p.load is None:
+        return {}
+    xe1, xe2 = p.core.estimate(s, x1, x2)
+    kw = {"load": np.asarray(modelled_load(p.load, xe1, xe2), dtype=float).reshape(-1)}
+    last = s.last
+    if p.load_inertial == "interval" and last:
+        kw["redo"] = np.asarray(modelled_load(p.load, last[0], last[1], (xe2 - last[1]) / p.dt),
+                                dtype=float).reshape(-1)
+    return kw
+
+
+def side_packet(p: SideParams, s: Any, x1: Any, x2: Any, load: dict) -> Packet:
+    """The crate's stage one alone: the packet this sample's `side_step` will send, for a
+    caller exchanging both sides' packets of one sample first (the coupled arm's simulation)."""
+    return Packet(*p.core.packet(s, x1, x2, 0, **load))
 
 
 _new = tuple.__new__
 
 
 def _compiled_step(p: SideParams, s: Any, x1: Any, x2: Any, remote: Packet | None,
-                   remote_age_s: float | None, missed: int) -> tuple[Any, SideOutput]:
+                   remote_age_s: float | None, missed: int, load: dict | None) -> tuple[Any, SideOutput]:
     """`side_step` by the crate: its rows as the output's types (one joint: floats)."""
-    s, t = p.core.step(s, x1, x2, remote, remote_age_s, missed)
+    if p.load is None:
+        s, t = p.core.step(s, x1, x2, remote, remote_age_s, missed)
+    else:
+        kw = side_load(p, s, x1, x2) if load is None else load
+        s, t = p.core.step(s, x1, x2, remote, remote_age_s, missed, **kw)
     if p.joints == 1:
         return s, _new(SideOutput, (t[0], t[1], _new(Packet, t[2:8]), _new(EstimatorOutput, t[8:17]),
                                     t[17:20], t[20]))

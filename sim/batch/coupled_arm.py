@@ -15,8 +15,6 @@ The arm ships as `ARM7_URDF` (sim/data/arm7.urdf, docs/coupled-arm.md).
 
 from __future__ import annotations
 
-import dataclasses
-
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, NamedTuple
@@ -118,7 +116,7 @@ def run_coupled(cfg: Any) -> Any:
     packets of the same sample; the operator model on every master joint, each slave joint's own
     wall. A `sim.batch.experiment.RunResult` with one metrics dict per joint."""
     from common.config import joint_configs
-    from common.control.side import COUPLED, side_command, side_init, side_output, side_params
+    from common.control.side import COUPLED, side_init, side_load, side_packet, side_params, side_step
     from common.control.stack import stack
     from master_side.role import MASTER
     from slave_side.role import SLAVE
@@ -134,10 +132,7 @@ def run_coupled(cfg: Any) -> Any:
     op = stack([operator_params(j) for j in jcs])
     wp = stack([wall_params(j) for j in jcs])
     pm, ps = plant_of(cfg), plant_of(cfg)
-    # the two stages of the Python step (side_output, then side_command with the other's
-    # packet of the same sample), as the batch simulator runs them: not the crate's step
-    spm, sps = (dataclasses.replace(side_params(cfg, role, dt), compile=False)
-                for role in (MASTER, SLAVE))
+    spm, sps = (side_params(cfg, role, dt) for role in (MASTER, SLAVE))
     z = np.zeros(n)
     sm, ss = ArmState(z.copy(), z.copy()), ArmState(z.copy(), z.copy())
     stm = side_init(spm, z.copy(), z.copy(), phase=COUPLED)
@@ -153,12 +148,15 @@ def run_coupled(cfg: Any) -> Any:
     with np.errstate(all="ignore"):
         for k in range(int(round(cfg.sim.duration_s / dt))):
             t = k * dt
-            om = side_output(spm, stm, sm.x_deg, sm.v_dps)
-            os_ = side_output(sps, sts, ss.x_deg, ss.v_dps)
-            stm, outm = side_command(spm, stm, om, os_.packet, 0.0)
-            sts, outs = side_command(sps, sts, os_, om.packet, 0.0)
+            # the crate's step of each side with the other's packet of the same sample (as the
+            # batch simulator exchanges them), each side's load evaluated once for both calls
+            lm, ls = side_load(spm, stm, sm.x_deg, sm.v_dps), side_load(sps, sts, ss.x_deg, ss.v_dps)
+            pkm = side_packet(spm, stm, sm.x_deg, sm.v_dps, lm)
+            pks = side_packet(sps, sts, ss.x_deg, ss.v_dps, ls)
+            stm, outm = side_step(spm, stm, sm.x_deg, sm.v_dps, pks, 0.0, load=lm)
+            sts, outs = side_step(sps, sts, ss.x_deg, ss.v_dps, pkm, 0.0, load=ls)
             metrics.add(sm.x_deg, ss.x_deg, sm.x_deg, f_op(sm.x_deg, sm.v_dps, t),
-                        f_wall(ss.x_deg, ss.v_dps, t), om.out.u_f, os_.out.u_f)
+                        f_wall(ss.x_deg, ss.v_dps, t), pkm.u_f, pks.u_f)
             if not (np.all(np.isfinite(sm.x_deg)) and np.all(np.isfinite(ss.x_deg))
                     and np.all(np.abs(sm.x_deg) <= 90.0) and np.all(np.abs(ss.x_deg) <= 90.0)):
                 break                    # gone (metrics hold it): the arm is left where it fell
