@@ -175,8 +175,11 @@ def test_one_drive_host_thread_answers_two_buses_like_two_drives(group):
     grp, port = group
     # a reply timeout beyond a loaded host's stalls: a missed reply then is one the host thread
     # did not send, which is what this test is about
-    cfgs = {"mit": udp_cfg(grp, port, profile="dm-j4310", reply_timeout_s=0.3),
-            "odrive": udp_cfg(grp, port + 1, profile="dm-j4310", reply_timeout_s=0.3)}
+    # (and the drives' own watchdogs, the host's and the Damiao TIMEOUT given at enable)
+    slow = dict(reply_timeout_s=0.3, sim__timeout_s=0.5, watchdog_timeout_s=0.5,
+                drive_timeout_ms=500)
+    cfgs = {"mit": udp_cfg(grp, port, profile="dm-j4310", **slow),
+            "odrive": udp_cfg(grp, port + 1, profile="dm-j4310", **slow)}
     host = DriveHost([SimMitMotor(cfgs["mit"]), SimOdrive(cfgs["odrive"])]).start()
     try:
         with MitMotor(cfgs["mit"], "master") as a, OdriveMotor(cfgs["odrive"], "slave") as b:

@@ -106,13 +106,16 @@ def test_a_stranger_and_replays_move_nothing(sides, tmp_path):
     session = "forge-test"
     rec = tmp_path / "recorded.jsonl"
     # an earlier run of the same pair (same key), which the stranger records
-    ports = start_pair(sides, session, 2.0, prefix="early-")
+    # (a run long enough for a stranger slow to start on a loaded host; stopped once it has
+    # recorded, by the stop a user gives, SIGTERM)
+    ports = start_pair(sides, session, 20.0, prefix="early-")
     for role in ("master", "slave"):
         wait_for_event(sides, f"early-{role}", role, lambda e: e["kind"] == "coupled", 30)
     got = forger_result(forger(tmp_path, session, 0.5, ports, "--record", str(rec)))
     # both sides' traffic (2000 messages a second at speed; 280 in 0.5 s in a slow spell of
     # this VM): enough to replay
     assert got["recorded"] > 100
+    sides.procs["early-master"].send_signal(signal.SIGTERM)
     for role in ("master", "slave"):
         assert sides.wait(f"early-{role}", 30) == 0, sides.stderr(f"early-{role}")
 

@@ -21,7 +21,8 @@ for the drive's own watchdog, to the simulated drive disabling itself. The fault
   the host watchdog out of the way (10 s).
 
 A run whose motor stops before the injection (a stall of the host past the file's limits during
-the enable or the warm-up) measures nothing: it is made again, up to `SPOILED_TRIES` times, and
+the enable or the warm-up), or whose loop then stalls past the host watchdog before the fault is
+detected, measures nothing: it is made again, up to `SPOILED_TRIES` times, and
 counted as spoiled in the output.
 """
 
@@ -49,6 +50,7 @@ FAULTS = ("replies stop", "bus errors", "disabled from elsewhere", "host loop st
 WARMUP_S = 0.2
 SPOILED_TRIES = 5             # runs a stall of the host stopped before the injection, at most
 LIMIT_S = 2.0                 # a fault not seen within this is reported as not stopped
+HOST_WATCHDOG = "no command for"   # the driver's watchdog reason (common/motors/driver.py)
 U = 0.5                       # force units: a small torque, held
 
 
@@ -140,6 +142,10 @@ def one_run(protocol: str, fault: str, period_s: float) -> dict[str, Any]:
         else:
             _foreign_disable(protocol, cfg)
         s, reason = _tick_until(motor, period_s)
+        if HOST_WATCHDOG in reason:
+            # the host's own watchdog came first: the loop stalled past it, and the injected
+            # fault's detection was not what stopped the motor
+            raise Spoiled(reason)
         return {"host_s": s, "reason": reason}
     finally:
         motor.close()
