@@ -34,7 +34,7 @@ import os
 import threading
 import time
 import weakref
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import can
 
@@ -102,6 +102,29 @@ def raise_if_bus_off(msg: can.Message) -> None:
     do); other error frames are the driver's to count."""
     if msg.is_error_frame and msg.arbitration_id & CAN_ERR_BUSOFF:
         raise BusOff(f"the controller reported bus-off (error frame 0x{msg.arbitration_id:X})")
+
+
+def send_request(bus: can.BusABC, f: Frame) -> None:
+    """Drop what the bus has queued, then send `f`: a command's own request, whose reply is
+    then the first that matches."""
+    while bus.recv(timeout=0.0) is not None:
+        pass
+    bus.send(to_message(f))
+
+
+def frames_within(bus: can.BusABC, wait_s: float) -> Iterator[can.Message]:
+    """A command's own receive loop: the data frames `bus` receives within `wait_s` (what the
+    caller does with each counts against it); remote and error frames are passed over, and a
+    bus-off ends it (`raise_if_bus_off`)."""
+    end = time.perf_counter() + wait_s
+    while (left := end - time.perf_counter()) > 0:
+        m = bus.recv(timeout=left)
+        if m is None or m.is_remote_frame:
+            continue
+        if m.is_error_frame:
+            raise_if_bus_off(m)
+            continue
+        yield m
 
 
 def bus_fix(c: CanConfig, err: BaseException | None = None, bus_off: bool = False) -> str:

@@ -18,7 +18,7 @@ import json
 import time
 
 from common.errors import ConfigError
-from common.motors.driver import bus_faults, open_bus, to_message
+from common.motors.driver import bus_faults, open_bus, send_request, to_message
 from common.motors.protocols.mit import codec as mit, registers as regs
 from common.motors.protocols.mit.keys import mit_profile, mit_reply_id
 from common.motors.protocols.mit.tools import has_registers
@@ -63,9 +63,7 @@ def scan_ids(bus, prof: mit.MitProfile, ids: list[int], wait_s: float) -> list[d
     counted too: two drives sending one id's reply at once collide on a real bus."""
     found = []
     for mid in ids:
-        while bus.recv(timeout=0.0) is not None:
-            pass
-        bus.send(to_message(mit.dm_refresh(mid)))
+        send_request(bus, mit.dm_refresh(mid))
         end = time.perf_counter() + wait_s
         errors = 0
         while (left := end - time.perf_counter()) > 0:

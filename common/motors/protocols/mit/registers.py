@@ -95,18 +95,10 @@ def _exchange(bus, motor_id: int, frame, op: int, rid: int, timeout_s: float
               ) -> RegisterReply | None:
     """Send one 0x7FF frame and wait for the drive's register reply, on any arbitration id
     (a wrong MST_ID is what a read must be able to find), or None at timeout."""
-    from common.motors.driver import raise_if_bus_off, to_message
-    while bus.recv(timeout=0.0) is not None:
-        pass
-    bus.send(to_message(frame))
-    end = time.perf_counter() + timeout_s
-    while (left := end - time.perf_counter()) > 0:
-        m = bus.recv(timeout=left)
-        if m is None or m.is_error_frame or m.is_remote_frame or m.is_extended_id:
-            if m is not None:
-                raise_if_bus_off(m)
-            continue
-        if m.arbitration_id == mit.DM_SERVICE_ID:
+    from common.motors.driver import frames_within, send_request
+    send_request(bus, frame)
+    for m in frames_within(bus, timeout_s):
+        if m.is_extended_id or m.arbitration_id == mit.DM_SERVICE_ID:
             continue                              # our own request, echoed (udp_multicast)
         svc = mit.dm_parse_service(bytes(m.data))
         if svc is not None and svc[0] == motor_id and svc[1] == op and svc[2] == rid:

@@ -17,7 +17,7 @@ import json
 import time
 
 from common.errors import ActuatorError, ConfigError
-from common.motors.driver import bus_faults, open_bus, raise_if_bus_off, to_message
+from common.motors.driver import bus_faults, frames_within, open_bus, send_request, to_message
 from common.motors.protocols.mit import codec as mit, registers as regs
 from common.motors.protocols.mit.keys import mit_profile, mit_reply_id
 
@@ -31,16 +31,8 @@ def scan_arguments(p: argparse.ArgumentParser) -> None:
 def mit_request(bus, prof: mit.MitProfile, mid: int, reply_id: int, req, wait_s: float
                 ) -> tuple[int, mit.MitFeedback] | None:
     """Send `req` to motor `mid` and wait for its state reply: (arbitration id, feedback)."""
-    while bus.recv(timeout=0.0) is not None:
-        pass
-    bus.send(to_message(req))
-    end = time.perf_counter() + wait_s
-    while (left := end - time.perf_counter()) > 0:
-        m = bus.recv(timeout=left)
-        if m is None or m.is_error_frame or m.is_remote_frame:
-            if m is not None:
-                raise_if_bus_off(m)
-            continue
+    send_request(bus, req)
+    for m in frames_within(bus, wait_s):
         data = bytes(m.data)
         if mit.reply_matches(prof, mid, reply_id, m.arbitration_id, data) and \
                 mit.dm_parse_service(data) is None:

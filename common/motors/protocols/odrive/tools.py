@@ -8,10 +8,9 @@ from __future__ import annotations
 
 import argparse
 import math
-import time
 
 from common.errors import ActuatorError
-from common.motors.driver import raise_if_bus_off, to_message
+from common.motors.driver import frames_within, to_message
 from common.motors.protocols.odrive import codec as od
 
 
@@ -22,12 +21,8 @@ def scan_arguments(p: argparse.ArgumentParser) -> None:
 
 def scan(bus, cfg, args: argparse.Namespace) -> tuple[str, list[dict]]:
     seen: dict[int, dict] = {}
-    end = time.perf_counter() + args.listen_s
-    while (left := end - time.perf_counter()) > 0:
-        m = bus.recv(timeout=left)
-        if m is None or m.is_error_frame or m.is_remote_frame or len(m.data) < 8:
-            if m is not None:
-                raise_if_bus_off(m)
+    for m in frames_within(bus, args.listen_s):
+        if len(m.data) < 8:
             continue
         node, cmd = od.split_id(m.arbitration_id)
         if cmd == od.Cmd.HEARTBEAT and not m.is_extended_id:
@@ -43,12 +38,8 @@ def zero(bus, cfg, wait_s: float, write: bool) -> tuple[float, dict]:
     node = cfg.can.node_id
     wait_s = max(wait_s, 0.05)
     bus.send(to_message(od.request(node, od.Cmd.GET_ENCODER_ESTIMATES)))
-    end = time.perf_counter() + wait_s
-    while (left := end - time.perf_counter()) > 0:
-        m = bus.recv(timeout=left)
-        if m is None or m.is_error_frame or m.is_remote_frame or len(m.data) < 8:
-            if m is not None:
-                raise_if_bus_off(m)
+    for m in frames_within(bus, wait_s):
+        if len(m.data) < 8:
             continue
         n, cmd = od.split_id(m.arbitration_id)
         if n == node and cmd == od.Cmd.GET_ENCODER_ESTIMATES:
