@@ -301,12 +301,58 @@ class Unwrapper:
 
 # -- the shared driver -----------------------------------------------------------------------
 
-class TripsOnce:
-    """The safe stop a CAN actuator (a single drive, an arm) shares: the first reason is kept
-    and wakes every waiter, then the disable frames go out at once; a later trip adds nothing.
-    Needs `_cond`, `_fault`, `disable()`; `_trip_log` / `_trip_what` name it in the log."""
+def enable_position_error(label: str, c: CanConfig, x_deg: float) -> str:
+    """Why a drive at `x_deg` may not be enabled (outside its soft limits), or ""."""
+    if c.position_min_deg <= x_deg <= c.position_max_deg:
+        return ""
+    return (f"{label}: position {x_deg:.3f} deg is outside the soft limits "
+            f"[{c.position_min_deg}, {c.position_max_deg}] deg; not enabling")
+
+
+def limit_breach(c: CanConfig, x_deg: float, v_rad_s: float, temperature_c: float | None,
+                 enabled: bool) -> str:
+    """Which of a reply's limits is broken, or "": the temperature always, the velocity and
+    the soft limits while enabled (the single driver's and the arm's safe stop)."""
+    if temperature_c is not None and temperature_c > c.max_temperature_c:
+        return (f"temperature {temperature_c:.0f} °C above max_temperature_c "
+                f"{c.max_temperature_c:g} °C")
+    if enabled and abs(v_rad_s) > c.max_velocity_rad_s:
+        return f"velocity {v_rad_s:.3f} rad/s beyond max_velocity_rad_s {c.max_velocity_rad_s:g}"
+    if enabled and not (c.position_min_deg <= x_deg <= c.position_max_deg):
+        return (f"position {x_deg:.3f} deg outside the soft limits "
+                f"[{c.position_min_deg:g}, {c.position_max_deg:g}] deg")
+    return ""
+
+
+def stop_receiver(name: str, bus: can.BusABC, own_bus: bool, rx_lock: threading.Lock,
+                  thread: threading.Thread | None) -> None:
+    """A bus's receive side ends: its bus thread is joined (unless this is it), then a bus of
+    our own is shut down while no poll-mode recv() runs (`rx_lock`); never raises."""
+    if thread is not None and thread.is_alive() and thread is not threading.current_thread():
+        thread.join(timeout=1.0)
+    got_rx = rx_lock.acquire(timeout=1.0)
+    if own_bus:
+        try:
+            bus.shutdown()
+        except Exception:      # noqa: BLE001 - exit path
+            log.exception("%s: bus shutdown failed", name)
+    if got_rx:
+        rx_lock.release()
+
+
+class CanSafety:
+    """What a CAN actuator (a single drive, an arm) shares around its safe stop: the first
+    reason is kept and wakes every waiter, then the disable frames go out at once, a later
+    trip adds nothing; the host watchdog and its thread; enable()'s first step. Needs `label`,
+    `_cond`, `_fault`, `_stop`, `_enabled`, `_last_cmd_ns`, `_closed`, `disable()`;
+    `_trip_log` / `_trip_what` name it in the log."""
+    label: str
     _cond: threading.Condition
     _fault: str
+    _stop: threading.Event
+    _enabled: bool
+    _last_cmd_ns: int
+    _closed: bool
     _trip_log = log
     _trip_what = "safe stop"
 
@@ -319,8 +365,34 @@ class TripsOnce:
         self._trip_log.error("%s: %s", self._trip_what, reason)
         self.disable()        # type: ignore[attr-defined]
 
+    def _begin_enable(self) -> None:
+        """ActuatorError after close() or a safe stop; else no host watchdog until it is up."""
+        if self._closed:
+            raise ActuatorError(f"{self.label}: enable() after close()")
+        if self._fault:
+            raise ActuatorError(self._fault)
+        with self._cond:
+            self._last_cmd_ns = 0
 
-class CanMotor(TripsOnce, ActuatorBase):
+    def _watch(self, now_ns: int, timeout_s: float) -> None:
+        """The host watchdog: a safe stop when no command came for `timeout_s`."""
+        last = self._last_cmd_ns
+        if last and now_ns - last > timeout_s * NS:
+            self._trip(f"{self.label}: no command for {(now_ns - last) / NS:.3f} s "
+                       f"(watchdog_timeout_s {timeout_s:g})")
+
+    def _watchdog_thread(self, period_s: float, timeout_s: float) -> None:
+        """A thread that runs the host watchdog every `period_s` while enabled."""
+        while not self._stop.wait(period_s):
+            try:
+                if self._enabled:
+                    self._watch(time.perf_counter_ns(), timeout_s)
+            except Exception as err:     # noqa: BLE001 - the monitor must not die silently
+                self._trip(f"{self.label}: watchdog thread failed: {type(err).__name__}: {err}")
+                self._trip_log.exception("%s: watchdog thread", self.label)
+
+
+class CanMotor(CanSafety, ActuatorBase):
     """What the protocols' drivers share: bus thread, limits, watchdog, safe stop."""
     kind = "can"
     # a reply holds the drive's state when the command it answers arrived (request/response),
@@ -379,21 +451,14 @@ class CanMotor(TripsOnce, ActuatorBase):
 
     def enable(self) -> None:
         """Bring the drive up (all-zero command first), or raise ActuatorError saying why."""
-        if self._closed:
-            raise ActuatorError(f"{self.label}: enable() after close()")
-        if self._fault:
-            raise ActuatorError(self._fault)
-        with self._cond:
-            self._last_cmd_ns = 0           # no host watchdog until the drive is up
+        self._begin_enable()
         self._enable_sequence()
         if self._fault:
             raise ActuatorError(self._fault)
-        x = self._fb[0]
-        if not (self.c.position_min_deg <= x <= self.c.position_max_deg):
+        why = enable_position_error(self.label, self.c, self._fb[0])
+        if why:
             self.disable()
-            raise ActuatorError(f"{self.label}: position {x:.3f} deg is outside the soft limits "
-                                f"[{self.c.position_min_deg}, {self.c.position_max_deg}] deg; "
-                                f"not enabling")
+            raise ActuatorError(why)
         with self._cond:
             self._last_cmd_ns = time.perf_counter_ns()
             self._consec_missed = 0
@@ -439,16 +504,7 @@ class CanMotor(TripsOnce, ActuatorBase):
 
     def _release(self) -> None:
         self._stop.set()
-        if self._thread.is_alive() and self._thread is not threading.current_thread():
-            self._thread.join(timeout=1.0)
-        got_rx = self._rx_lock.acquire(timeout=1.0)     # poll mode: no recv() during shutdown
-        if self._own_bus:
-            try:
-                self._bus.shutdown()
-            except Exception:      # noqa: BLE001 - exit path
-                log.exception("%s: bus shutdown failed", self.label)
-        if got_rx:
-            self._rx_lock.release()
+        stop_receiver(self.label, self._bus, self._own_bus, self._rx_lock, self._thread)
         _LIVE.discard(self)
 
     def status(self) -> dict[str, Any]:
@@ -518,16 +574,9 @@ class CanMotor(TripsOnce, ActuatorBase):
                 self.temperature_c = temperature_c
             enabled = self._enabled
             self._cond.notify_all()
-        c = self.c
-        if temperature_c is not None and temperature_c > c.max_temperature_c:
-            self._trip(f"{self.label}: temperature {temperature_c:.0f} °C above "
-                       f"max_temperature_c {c.max_temperature_c:g} °C")
-        elif enabled and abs(v_rad_s) > c.max_velocity_rad_s:
-            self._trip(f"{self.label}: velocity {v_rad_s:.3f} rad/s beyond "
-                       f"max_velocity_rad_s {c.max_velocity_rad_s:g}")
-        elif enabled and not (c.position_min_deg <= x <= c.position_max_deg):
-            self._trip(f"{self.label}: position {x:.3f} deg outside the soft limits "
-                       f"[{c.position_min_deg:g}, {c.position_max_deg:g}] deg")
+        why = limit_breach(self.c, x, v_rad_s, temperature_c, enabled)
+        if why:
+            self._trip(f"{self.label}: {why}")
 
     def _handle(self, msg: can.Message, now: int) -> None:
         """One received frame: an error frame counts as a bus error, the rest is the protocol's."""
@@ -535,12 +584,6 @@ class CanMotor(TripsOnce, ActuatorBase):
             self._bus_error(error_frame_text(self.c, msg))
         else:
             self._on_frame(msg, now)
-
-    def _check_watchdog(self, now: int) -> None:
-        last = self._last_cmd_ns
-        if last and now - last > self.c.watchdog_timeout_s * NS:
-            self._trip(f"{self.label}: no command for {(now - last) / NS:.3f} s "
-                       f"(watchdog_timeout_s {self.c.watchdog_timeout_s:g})")
 
     def _io_loop(self) -> None:
         bus_thread_priority(self.c.io_rt_priority, self.label)
@@ -559,7 +602,7 @@ class CanMotor(TripsOnce, ActuatorBase):
                 if msg is not None:
                     self._handle(msg, now)
                 if self._enabled:
-                    self._check_watchdog(now)
+                    self._watch(now, self.c.watchdog_timeout_s)
                     self._check_replies(now)
             except Exception as err:     # noqa: BLE001 - the monitor must not die silently
                 self._trip(f"{self.label}: bus thread failed: {type(err).__name__}: {err}")
@@ -617,14 +660,7 @@ class CanMotor(TripsOnce, ActuatorBase):
 
     def _watchdog_loop(self) -> None:
         """Poll mode's background thread: the host watchdog only; it never receives."""
-        period = self.c.io_watchdog_period_s
-        while not self._stop.wait(period):
-            try:
-                if self._enabled:
-                    self._check_watchdog(time.perf_counter_ns())
-            except Exception as err:     # noqa: BLE001 - the monitor must not die silently
-                self._trip(f"{self.label}: watchdog thread failed: {type(err).__name__}: {err}")
-                log.exception("%s: watchdog thread", self.label)
+        self._watchdog_thread(self.c.io_watchdog_period_s, self.c.watchdog_timeout_s)
 
 
 def arrival_ns(msg: can.Message, now_ns: int, wall_ns: int) -> int:

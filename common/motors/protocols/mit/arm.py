@@ -33,9 +33,10 @@ from common.actuator import ActuatorBase
 from common.config import CanConfig, Config
 from common.errors import ActuatorError, ConfigError
 from common.motors import busload
-from common.motors.driver import (NS, TripsOnce, Unwrapper, arrival_ns, bus_fix, bus_key,
+from common.motors.driver import (NS, CanSafety, Unwrapper, arrival_ns, bus_fix, bus_key,
                                   bus_thread_priority, check_commandable, clamp_torque_nm,
-                                  error_frame_text, open_bus, to_controller, to_message)
+                                  enable_position_error, error_frame_text, limit_breach,
+                                  open_bus, stop_receiver, to_controller, to_message)
 from common.motors.frame import Frame
 from common.motors.protocols.mit import codec as mit
 from common.motors.protocols.mit.keys import mit_profile, mit_reply_id
@@ -282,19 +283,10 @@ class ArmBus:
                 self.arm._stop.wait(poll)
 
     def stop(self) -> None:
-        if self._thread is not None and self._thread is not threading.current_thread():
-            self._thread.join(timeout=1.0)
-        got = self._rx_lock.acquire(timeout=1.0)
-        if self._own:
-            try:
-                self.bus.shutdown()
-            except Exception:      # noqa: BLE001 - exit path
-                log.exception("%s: bus shutdown failed", self.name)
-        if got:
-            self._rx_lock.release()
+        stop_receiver(self.name, self.bus, self._own, self._rx_lock, self._thread)
 
 
-class CanArm(TripsOnce, ActuatorBase):
+class CanArm(CanSafety, ActuatorBase):
     """N MIT joints on their buses as one actuator with array read/command (see module doc)."""
     kind = "can_arm"
     _trip_log = log
@@ -349,24 +341,17 @@ class CanArm(TripsOnce, ActuatorBase):
 
     def enable(self) -> None:
         """Bring every drive up (all-zero command first), or disable all and raise saying why."""
-        if self._closed:
-            raise ActuatorError(f"{self.label}: enable() after close()")
-        if self._fault:
-            raise ActuatorError(self._fault)
-        with self._cond:
-            self._last_cmd_ns = 0
+        self._begin_enable()
         try:
             self._enable_sequence()
         except ActuatorError:
             self.disable()
             raise
         for j in self.joints:
-            x = self.x[j.i]
-            if not (j.c.position_min_deg <= x <= j.c.position_max_deg):
+            why = enable_position_error(j.label, j.c, self.x[j.i])
+            if why:
                 self.disable()
-                raise ActuatorError(f"{j.label}: position {x:.3f} deg is outside the soft "
-                                    f"limits [{j.c.position_min_deg}, {j.c.position_max_deg}] "
-                                    f"deg; not enabling")
+                raise ActuatorError(why)
         with self._cond:
             self._last_cmd_ns = time.perf_counter_ns()
             for j in self.joints:
@@ -554,19 +539,10 @@ class CanArm(TripsOnce, ActuatorBase):
                     b.cycle.add_ns(now_ns - b.batch_ns)
             enabled = self._enabled
             self._cond.notify_all()
-        c = j.c
-        why = mit.describe_fault(j.prof, fb, enabled)
-        if why and enabled:
+        fault = mit.describe_fault(j.prof, fb, enabled) if enabled else ""
+        why = fault or limit_breach(j.c, x, fb.v, temp, enabled)
+        if why:
             self._trip(f"{j.label}: {why}")
-        elif temp is not None and temp > c.max_temperature_c:
-            self._trip(f"{j.label}: temperature {temp:.0f} °C above max_temperature_c "
-                       f"{c.max_temperature_c:g} °C")
-        elif enabled and abs(fb.v) > c.max_velocity_rad_s:
-            self._trip(f"{j.label}: velocity {fb.v:.3f} rad/s beyond max_velocity_rad_s "
-                       f"{c.max_velocity_rad_s:g}")
-        elif enabled and not (c.position_min_deg <= x <= c.position_max_deg):
-            self._trip(f"{j.label}: position {x:.3f} deg outside the soft limits "
-                       f"[{c.position_min_deg:g}, {c.position_max_deg:g}] deg")
 
     def _check_replies(self, joints: Sequence[_Joint], now_ns: int) -> None:
         worst: _Joint | None = None
@@ -590,17 +566,7 @@ class CanArm(TripsOnce, ActuatorBase):
         self._wait(done, wait_s)
 
     def _watchdog_loop(self) -> None:
-        period = min(j.c.io_watchdog_period_s for j in self.joints)
-        while not self._stop.wait(period):
-            try:
-                last = self._last_cmd_ns
-                now = time.perf_counter_ns()
-                if self._enabled and last and now - last > self.watchdog_s * NS:
-                    self._trip(f"{self.label}: no command for {(now - last) / NS:.3f} s "
-                               f"(watchdog_timeout_s {self.watchdog_s:g})")
-            except Exception as err:     # noqa: BLE001 - the monitor must not die silently
-                self._trip(f"{self.label}: watchdog thread failed: {type(err).__name__}: {err}")
-                log.exception("%s: watchdog thread", self.label)
+        self._watchdog_thread(min(j.c.io_watchdog_period_s for j in self.joints), self.watchdog_s)
 
 
 def make_arm(cfg: Config, role: str) -> CanArm:
