@@ -340,6 +340,36 @@ def stop_receiver(name: str, bus: can.BusABC, own_bus: bool, rx_lock: threading.
         rx_lock.release()
 
 
+def receive_loop(c: CanConfig, bus: can.BusABC, stop: threading.Event, name: str,
+                 handle: Callable[[can.Message, int], None], tick: Callable[[int], None],
+                 bus_error: Callable[[str], None], trip: Callable[[str], None],
+                 logger: logging.Logger = log) -> None:
+    """A bus thread's loop (`can.io_mode = "thread"`) until `stop`: a frame received is
+    `handle`d with its perf_counter time of receipt, `tick` runs the timers after every wake (a
+    frame, or `can.io_poll_s`); a failed receive is a `bus_error`, anything else raised is a
+    safe stop (`trip` a reason) and the loop goes on. `name` names the bus thread in the log."""
+    bus_thread_priority(c.io_rt_priority, name)
+    poll = c.io_poll_s
+    while not stop.is_set():
+        try:
+            try:
+                msg = bus.recv(timeout=poll)
+            except (can.CanError, OSError, ValueError) as err:
+                if stop.is_set():
+                    break
+                bus_error(f"receive failed: {err}{bus_fix(c, err)}")
+                stop.wait(poll)
+                continue
+            now = time.perf_counter_ns()
+            if msg is not None:
+                handle(msg, now)
+            tick(now)
+        except Exception as err:     # noqa: BLE001 - the monitor must not die silently
+            trip(f"bus thread failed: {type(err).__name__}: {err}")
+            logger.exception("%s: bus thread", name)
+            stop.wait(poll)
+
+
 class CanSafety:
     """What a CAN actuator (a single drive, an arm) shares around its safe stop: the first
     reason is kept and wakes every waiter, then the disable frames go out at once, a later
@@ -586,28 +616,12 @@ class CanMotor(CanSafety, ActuatorBase):
             self._on_frame(msg, now)
 
     def _io_loop(self) -> None:
-        bus_thread_priority(self.c.io_rt_priority, self.label)
-        poll = self.c.io_poll_s
-        while not self._stop.is_set():
-            try:
-                try:
-                    msg = self._bus.recv(timeout=poll)
-                except (can.CanError, OSError, ValueError) as err:
-                    if self._stop.is_set():
-                        break
-                    self._bus_error(f"receive failed: {err}{bus_fix(self.c, err)}")
-                    self._stop.wait(poll)
-                    continue
-                now = time.perf_counter_ns()
-                if msg is not None:
-                    self._handle(msg, now)
-                if self._enabled:
-                    self._watch(now, self.c.watchdog_timeout_s)
-                    self._check_replies(now)
-            except Exception as err:     # noqa: BLE001 - the monitor must not die silently
-                self._trip(f"{self.label}: bus thread failed: {type(err).__name__}: {err}")
-                log.exception("%s: bus thread", self.label)
-                self._stop.wait(poll)
+        def tick(now: int) -> None:
+            if self._enabled:
+                self._watch(now, self.c.watchdog_timeout_s)
+                self._check_replies(now)
+        receive_loop(self.c, self._bus, self._stop, self.label, self._handle, tick,
+                     self._bus_error, lambda why: self._trip(f"{self.label}: {why}"))
 
     # -- poll mode: the caller's thread owns the bus ------------------------------------------
 

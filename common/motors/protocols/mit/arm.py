@@ -34,9 +34,9 @@ from common.config import CanConfig, Config
 from common.errors import ActuatorError, ConfigError
 from common.motors import busload
 from common.motors.driver import (NS, CanSafety, Unwrapper, arrival_ns, bus_fix, bus_key,
-                                  bus_thread_priority, check_commandable, clamp_torque_nm,
-                                  enable_position_error, error_frame_text, limit_breach,
-                                  open_bus, stop_receiver, to_controller, to_message)
+                                  check_commandable, clamp_torque_nm, enable_position_error,
+                                  error_frame_text, limit_breach, open_bus, receive_loop,
+                                  stop_receiver, to_controller, to_message)
 from common.motors.frame import Frame
 from common.motors.protocols.mit import codec as mit
 from common.motors.protocols.mit.keys import mit_profile, mit_reply_id
@@ -260,27 +260,13 @@ class ArmBus:
         return n
 
     def _io_loop(self) -> None:
-        bus_thread_priority(self.c.io_rt_priority, self.name)
-        poll = self.c.io_poll_s
-        while not self.arm._stop.is_set():
-            try:
-                try:
-                    msg = self.bus.recv(timeout=poll)
-                except (can.CanError, OSError, ValueError) as err:
-                    if self.arm._stop.is_set():
-                        break
-                    self.bus_error(f"receive failed: {err}{bus_fix(self.c, err)}")
-                    self.arm._stop.wait(poll)
-                    continue
-                now = time.perf_counter_ns()
-                if msg is not None:
-                    self.handle(msg, arrival_ns(msg, now, time.time_ns()))
-                if self.arm._enabled:
-                    self.arm._check_replies(self.joints, now)
-            except Exception as err:     # noqa: BLE001 - the monitor must not die silently
-                self.arm._trip(f"bus {self.name}: bus thread failed: {type(err).__name__}: {err}")
-                log.exception("%s: bus thread", self.name)
-                self.arm._stop.wait(poll)
+        def tick(now: int) -> None:
+            if self.arm._enabled:
+                self.arm._check_replies(self.joints, now)
+        receive_loop(self.c, self.bus, self.arm._stop, self.name,
+                     lambda msg, now: self.handle(msg, arrival_ns(msg, now, time.time_ns())),
+                     tick, self.bus_error, lambda why: self.arm._trip(f"bus {self.name}: {why}"),
+                     log)
 
     def stop(self) -> None:
         stop_receiver(self.name, self.bus, self._own, self._rx_lock, self._thread)
