@@ -64,6 +64,24 @@ class Protocol:
     reply_fields: Callable[[Any], str] = lambda c: "none"
 
 
+def on_use(module: str, name: str) -> Callable[..., Any]:
+    """A `Protocol` callable that imports `module` when it is called, then calls its `name`
+    with the same arguments (a class: an instance), so a package loads its parts on first use."""
+    def call(*args: Any, **kwargs: Any) -> Any:
+        return getattr(importlib.import_module(module), name)(*args, **kwargs)
+    call.__name__ = call.__qualname__ = name
+    return call
+
+
+def loaded(module: str, name: str) -> Callable[[], Any]:
+    """A `Protocol` callable that imports `module` when it is called and returns its `name`
+    (the `keys` and `drive` classes)."""
+    def get() -> Any:
+        return getattr(importlib.import_module(module), name)
+    get.__name__ = get.__qualname__ = name
+    return get
+
+
 def names() -> tuple[str, ...]:
     return tuple(PROTOCOLS)
 

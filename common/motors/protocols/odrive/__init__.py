@@ -8,12 +8,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from common.motors.protocols import Protocol
+from common.motors.protocols import Protocol, loaded, on_use
 
-
-def _actuator(cfg: Any, role: str) -> Any:
-    from common.motors.protocols.odrive.driver import OdriveMotor
-    return OdriveMotor(cfg, role)
+PKG = __name__
 
 
 def _frames(poll: bool) -> tuple:
@@ -31,33 +28,8 @@ def _load_table() -> tuple:
     return (("ODrive torque + encoder", _frames(False), False),)     # CANSimple is classic CAN
 
 
-def _scan_arguments(p: Any) -> None:
-    from common.motors.protocols.odrive import tools
-    tools.scan_arguments(p)
-
-
-def _scan(bus: Any, cfg: Any, args: Any) -> tuple[str, list[dict]]:
-    from common.motors.protocols.odrive import tools
-    return tools.scan(bus, cfg, args)
-
-
-def _zero(bus: Any, cfg: Any, wait_s: float, write: bool) -> tuple[float, dict]:
-    from common.motors.protocols.odrive import tools
-    return tools.zero(bus, cfg, wait_s, write)
-
-
-def _keys() -> type:
-    from common.motors.protocols.odrive.keys import OdriveKeys
-    return OdriveKeys
-
-
 def _check_keys(c: Any) -> None:
     """Its keys are typed and ranged by the config's fields; nothing across them to check."""
-
-
-def _drive() -> type:
-    from common.motors.protocols.odrive.drive import OdriveDrive
-    return OdriveDrive
 
 
 def _disable_frames(c: Any) -> list:
@@ -72,9 +44,12 @@ def _drive_watchdog_s(c: Any) -> float:
 
 PROTOCOL = Protocol(
     name="odrive", title="ODrive", id_key="node_id", summary="ODrive CANSimple axes",
-    actuator=_actuator, joint_frames=_joint_frames, fd_capable=lambda c: False,
-    load_table=_load_table, scan_arguments=_scan_arguments, scan=_scan, zero=_zero,
-    check_registers=lambda cfg: None, keys=_keys, check_keys=_check_keys, drive=_drive,
+    actuator=on_use(f"{PKG}.driver", "OdriveMotor"), joint_frames=_joint_frames,
+    fd_capable=lambda c: False, load_table=_load_table,
+    scan_arguments=on_use(f"{PKG}.tools", "scan_arguments"), scan=on_use(f"{PKG}.tools", "scan"),
+    zero=on_use(f"{PKG}.tools", "zero"), check_registers=lambda cfg: None,
+    keys=loaded(f"{PKG}.keys", "OdriveKeys"), check_keys=_check_keys,
+    drive=loaded(f"{PKG}.drive", "OdriveDrive"),
     disable_frames=_disable_frames, drive_watchdog_s=_drive_watchdog_s,
     no_set_ids="an ODrive's node id is not set over CAN here: set axis0.config.can.node_id "
                "with odrivetool, then save_configuration()",
