@@ -31,7 +31,7 @@ from common.errors import ActuatorError, ConfigError
 
 from common.motors import protocols
 from common.motors.cli_common import (add_bus_arguments, add_confirm_argument, config_from,
-                                      confirm_motion, protocol_of)
+                                      confirm_motion, motor_text, protocol_of)
 from common.runtime.signals import raise_on_sigterm
 
 TORQUE_CAP_NM = 1.0          # a check needs little torque; more is an identify or a run
@@ -224,9 +224,8 @@ def run(args: argparse.Namespace) -> int:
         read_registers(cfg, proto, report, problems)
     if not problems:
         spec = protocols.get(proto)
-        confirm_motion(args, f"check will enable {spec.title} motor {spec.id_key} "
-                             f"{getattr(c, spec.id_key)} on {c.interface}:{c.channel} and push "
-                             f"it with up to {b.torque_nm:g} N·m, within {b.angle_deg:g} deg")
+        confirm_motion(args, f"check will enable {motor_text(spec, c)} and push it with up to "
+                             f"{b.torque_nm:g} N·m, within {b.angle_deg:g} deg")
         with open_actuator(proto, cfg, "check") as m:
             report["motor"] = m.label
             loop = _Loop(m, args.period_s, 1.0 / c.position_deg_per_rad)

@@ -42,6 +42,12 @@ def protocol_of(args: argparse.Namespace, cfg: Config) -> str:
     return cfg.actuator.kind if cfg.actuator.kind in protocols.PROTOCOLS else protocols.DEFAULT
 
 
+def motor_text(spec: protocols.Protocol, c) -> str:
+    """The drive a command acts on, for its messages: "MIT motor motor_id 1 on can0:…"."""
+    return (f"{spec.title} motor {spec.id_key} {getattr(c, spec.id_key)} on "
+            f"{c.interface}:{c.channel}")
+
+
 def add_confirm_argument(p: argparse.ArgumentParser) -> None:
     p.add_argument("--yes", action="store_true",
                    help="start the motion without asking for Enter first")

@@ -38,7 +38,7 @@ from common.actuator import open_actuator
 from common.errors import ActuatorError, ConfigError
 from common.motors import identify as ident, protocols
 from common.motors.cli_common import (add_bus_arguments, add_confirm_argument, config_from,
-                                      confirm_motion, protocol_of)
+                                      confirm_motion, motor_text, protocol_of)
 from common.runtime.console import CLEAR, STATUS_MODES, status_on
 from common.runtime.signals import raise_on_sigterm
 
@@ -371,8 +371,7 @@ def run(args: argparse.Namespace) -> int:
                   else "\n".join([msg, *problems[1:]]))
             return 1
     spec = protocols.get(proto)
-    confirm_motion(args, f"identify will move {spec.title} motor {spec.id_key} "
-                         f"{getattr(c, spec.id_key)} on {c.interface}:{c.channel}: torque up to "
+    confirm_motion(args, f"identify will move {motor_text(spec, c)}: torque up to "
                          f"{lim.torque_nm:g} N·m, within {args.max_angle_deg:g} deg of where it "
                          f"is and below {lim.speed_rad_s:g} rad/s, for about "
                          f"{PROBE_S + args.duration_s + 1.0:.0f} s")
