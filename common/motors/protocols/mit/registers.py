@@ -11,7 +11,6 @@ values; store them with the vendor's tool once they are right).
 
 from __future__ import annotations
 
-import time
 from typing import NamedTuple
 
 from common.config import CanConfig
