@@ -170,7 +170,7 @@ def test_thread_cpu_names_threads_and_sums_by_name():
 def test_bench_side_runs_both_real_loops_and_logs_every_tick(tmp_path):
     from sim.bench.side import WARMUP_TICKS, bench
     cfg = load_config(None, ["runtime.ramp_s=0.05"])
-    res = bench(cfg, 300, "inproc", tmp_path)
+    res = bench(cfg, 300, tmp_path)
     assert set(res["sides"]) == {"master", "slave"}
     for s in res["sides"].values():
         assert set(s) == {"tick_us", "tick_cpu_us", "side_step_us"}
@@ -185,7 +185,7 @@ def test_bench_side_runs_both_real_loops_and_logs_every_tick(tmp_path):
 def test_bench_side_parts_time_each_call_of_the_tick_and_leave_the_run_as_it_was(tmp_path):
     from sim.bench.side import INNER, PARTS, WARMUP_TICKS, bench
     cfg = load_config(None, ["runtime.ramp_s=0.05"])
-    res = bench(cfg, 300, "inproc", tmp_path, parts=True)
+    res = bench(cfg, 300, tmp_path, parts=True)
     for s in res["sides"].values():
         parts = s["parts_us"]
         # every part of PARTS was called (the in-process link has the transport calls too)
@@ -206,7 +206,7 @@ def test_bench_side_runs_an_arm_and_logs_every_joint(tmp_path):
     from sim.batch.arm import arm_overrides
     from sim.bench.side import WARMUP_TICKS, bench
     cfg = load_config(None, ["runtime.ramp_s=0.05", *arm_overrides(3)])
-    res = bench(cfg, 100, "inproc", tmp_path)
+    res = bench(cfg, 100, tmp_path)
     assert res["joints"] == 3
     for role in ("master", "slave"):
         ticks = read_log(tmp_path / f"{role}.mcap").arrays(f"/{role}/tick")

@@ -31,8 +31,10 @@ def process_cpu_s(pid: int | str = "self") -> float | None:
     return None if st is None else st[1]
 
 
-def thread_cpu_s(pid: int | str = "self") -> dict[int, tuple[str, float]]:
-    """tid → (thread name, CPU seconds) of every thread of the process now."""
+def thread_cpu_s(pid: int | str = "self", exact: bool = False) -> dict[int, tuple[str, float]]:
+    """tid → (thread name, CPU seconds) of every thread of the process now; `exact`: the
+    seconds to the nanosecond from schedstat (`thread_cpu_ns`) where the kernel has it, for
+    shares over a second or two, which stat's 10-ms clock ticks would round."""
     out: dict[int, tuple[str, float]] = {}
     try:
         tids = os.listdir(f"/proc/{pid}/task")
@@ -41,7 +43,8 @@ def thread_cpu_s(pid: int | str = "self") -> dict[int, tuple[str, float]]:
     for t in tids:
         st = _stat(f"/proc/{pid}/task/{t}/stat")
         if st is not None:
-            out[int(t)] = st
+            ns = thread_cpu_ns(int(t), pid) if exact else None
+            out[int(t)] = st if ns is None else (st[0], ns * 1e-9)
     return out
 
 

@@ -173,12 +173,14 @@ OpenStreams = Callable[[Config, str], list]
 
 def run_side(role: Role, cfg: Config, open_link: OpenLink, log_file: str | None = None,
              stop: StopFlag | None = None, quiet: bool = False, status: str = "auto",
-             open_streams: OpenStreams | None = None) -> dict[str, Any]:
+             open_streams: OpenStreams | None = None, pacer: Pacer | None = None
+             ) -> dict[str, Any]:
     """Run one side until its experiment ends or it is stopped; returns the summary.
     `open_link(cfg, role_name)` opens this side's end of the link; `open_streams(cfg,
     role_name)` its live streams (`common.runtime.stream`), before the motor is opened. Its
     events go to stderr as they happen, and a status line a second (`common.runtime.console`:
-    `status`, `quiet`)."""
+    `status`, `quiet`). `pacer`: the loop's, if not one of `runtime.period_s` (a bench's that
+    also times each tick, `sim.bench.side`)."""
     stop = stop if stop is not None else StopFlag()
     rt = cfg.runtime
     st = stepper(cfg, role)
@@ -186,7 +188,8 @@ def run_side(role: Role, cfg: Config, open_link: OpenLink, log_file: str | None 
     log = SideLog(cfg, role.name, log_path(cfg, role.name, log_file), console)
     summary: dict[str, Any] = {"role": role.name, "log": str(log.path), "joints": cfg.joints,
                                "step": st.kind}
-    pacer = Pacer(rt.period_s, rt.spin_us, rt.align_ticks, rt.spin_adaptive)
+    if pacer is None:
+        pacer = Pacer(rt.period_s, rt.spin_us, rt.align_ticks, rt.spin_adaptive)
     act = link = None
     try:
         # its config errors before the wait; the motor side reports its register check

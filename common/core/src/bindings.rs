@@ -461,5 +461,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PySide>()?;
     m.add_function(wrap_pyfunction!(guard_step, m)?)?;
     m.add_class::<PySideState>()?;
+    m.add_function(wrap_pyfunction!(crate::floor::floor_call, m)?)?;
     Ok(())
 }

@@ -9,3 +9,5 @@ pub mod state_estimate;
 
 #[cfg(feature = "python")]
 mod bindings;
+#[cfg(feature = "python")]
+mod floor;
