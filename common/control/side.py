@@ -354,5 +354,6 @@ def _compiled_step(p: SideParams, s: Any, x1: Any, x2: Any, remote: Packet | Non
         return s, _new(SideOutput, (t[0], t[1], _new(Packet, t[2:8]), _new(EstimatorOutput, t[8:17]),
                                     t[17:20], t[20]))
     rows, event = t
-    return s, _new(SideOutput, (rows[0], rows[1], _new(Packet, rows[2:8]),
-                                _new(EstimatorOutput, rows[8:17]), tuple(rows[17:20]), event))
+    r = list(rows)      # the (20, n) array's rows, made in one C loop (a view each)
+    return s, _new(SideOutput, (r[0], r[1], _new(Packet, r[2:8]), _new(EstimatorOutput, r[8:17]),
+                                tuple(r[17:20]), event))
