@@ -24,9 +24,9 @@ def bench_side(*args: str, timeout: float = 240) -> subprocess.CompletedProcess:
 def test_sixteen_joints_over_zenoh_report_each_side_beside_the_floor_and_end():
     from common.config import load_config
     from sim.batch.arm import arm_overrides
-    from sim.bench.side import _timed_ticks
+    from sim.bench.side import INNER, PARTS, _timed_ticks
     from transport import wire
-    r = bench_side("--link", "zenoh", "--json", "--joints", "16", "--duration", "1")
+    r = bench_side("--link", "zenoh", "--json", "--joints", "16", "--duration", "1", "--parts")
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)
     assert res["link"] == "zenoh" and res["joints"] == 16
@@ -46,6 +46,9 @@ def test_sixteen_joints_over_zenoh_report_each_side_beside_the_floor_and_end():
         for k in ("tick_cpu_us", "tick_us"):
             assert 0 < s[k]["p50"] <= s[k]["p99"] <= s[k]["max"]
         assert s["cpu"] > 0 and "mcap-writer" in s["threads_cpu"]
+        # each part of the tick was timed in the side's own process, Zenoh's calls inside it
+        assert set(s["parts_us"]) == {*PARTS, *INNER, "other"}
+        assert all(s["parts_us"][k]["mean"] > 0 for k in (*PARTS, *INNER)), s["parts_us"]
         assert s["over_floor_us"] == pytest.approx(s["tick_cpu_us"]["p50"] - fl["tick_cpu_us"]["p50"],
                                                    abs=0.11)
         pids.append(s["pid"])
@@ -57,7 +60,7 @@ def test_sixteen_joints_over_zenoh_report_each_side_beside_the_floor_and_end():
 @pytest.mark.parametrize("args, says", [
     (["--joints", "17"], "--joints: 17 is not in 1-16"),
     (["--link", "zenoh", "--duration", "0.2"], "--duration: 0.2 s leaves no ticks to time"),
-    (["--link", "zenoh", "--parts"], "--parts: only with --link inproc"),
+    (["--ticks", "0"], "--ticks: 0 must be ≥ 1"),
 ])
 def test_bad_arguments_are_refused_in_one_line(args, says):
     r = bench_side(*args, timeout=60)

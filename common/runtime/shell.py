@@ -173,14 +173,15 @@ OpenStreams = Callable[[Config, str], list]
 
 def run_side(role: Role, cfg: Config, open_link: OpenLink, log_file: str | None = None,
              stop: StopFlag | None = None, quiet: bool = False, status: str = "auto",
-             open_streams: OpenStreams | None = None, pacer: Pacer | None = None
-             ) -> dict[str, Any]:
+             open_streams: OpenStreams | None = None, pacer: Pacer | None = None,
+             on_loop: Callable[["SideLoop"], None] | None = None) -> dict[str, Any]:
     """Run one side until its experiment ends or it is stopped; returns the summary.
     `open_link(cfg, role_name)` opens this side's end of the link; `open_streams(cfg,
     role_name)` its live streams (`common.runtime.stream`), before the motor is opened. Its
     events go to stderr as they happen, and a status line a second (`common.runtime.console`:
-    `status`, `quiet`). `pacer`: the loop's, if not one of `runtime.period_s` (a bench's that
-    also times each tick, `sim.bench.side`)."""
+    `status`, `quiet`). `pacer`: the loop's, if not one of `runtime.period_s`; `on_loop(loop)`:
+    called with the `SideLoop` before its first tick (a bench's, `sim.bench.side`: one that
+    times each tick, and each part of it)."""
     stop = stop if stop is not None else StopFlag()
     rt = cfg.runtime
     st = stepper(cfg, role)
@@ -222,6 +223,8 @@ def run_side(role: Role, cfg: Config, open_link: OpenLink, log_file: str | None 
         if log.tap is not None:
             log.tap.gate(pacer)
         loop = SideLoop(role.name, cfg, st, act, link, log, pacer, io_prio, stop)
+        if on_loop is not None:
+            on_loop(loop)
         act.enable()
         fb = act.read()
         summary.update(loop.run(st.init(st.params, fb.position, fb.velocity)))

@@ -63,7 +63,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="both sides in this process on an in-process link (default), or two "
                         "processes over Zenoh on loopback, beside the floor of a bare loop")
     p.add_argument("--parts", action="store_true",
-                   help="--link inproc: also time each part of a tick (actuator, link receive and publish and "
+                   help="also time each part of a tick (actuator, link receive and publish and "
                         "the transport calls inside them, side step, record, log put); the "
                         "timers add about 1 µs a part to the tick")
     # one process of a --link zenoh run
@@ -335,14 +335,31 @@ def side_child(args: argparse.Namespace) -> dict[str, Any]:
     cfg = _child_config(args)
     role = MASTER if args.child == "master" else SLAVE
     pacer = TimedPacer(cfg, _skip_ticks(cfg), _timed_ticks(cfg, args.duration))
+    parts: list[dict[str, float]] = []
+
+    def time_parts(loop: SideLoop) -> None:
+        timer, tick = PartTimer(loop), loop.tick
+
+        def timed(state: Any) -> Any:
+            timer.take()
+            state = tick(state)
+            if 0 < pacer.ticks - pacer.skip <= pacer.size:    # a timed tick: one entry each
+                parts.append(timer.take())
+            return state
+        loop.tick = timed           # type: ignore[method-assign]
+
     with tempfile.TemporaryDirectory(prefix="bench-side-") as d:
         summary = run_side(role, cfg, lambda c, r: open_link("zenoh", c, r),
                            log_file=str(Path(d) / f"{role.name}.mcap"), quiet=True,
-                           status="never", pacer=pacer)
+                           status="never", pacer=pacer, on_loop=time_parts if args.parts else None)
     if summary.get("error"):
         raise TeleopError(summary["error"])
-    return {**pacer.figures(), "stop_reason": summary.get("stop_reason", ""),
-            "log_dropped": summary.get("log_dropped", 0)}
+    out = {**pacer.figures(), "stop_reason": summary.get("stop_reason", ""),
+           "log_dropped": summary.get("log_dropped", 0)}
+    if parts:
+        n = min(len(parts), out["ticks"])
+        out["parts_us"] = part_figures(parts[:n], pacer.wall_ns[:n] / 1e3)
+    return out
 
 
 def floor_child(args: argparse.Namespace) -> dict[str, Any]:
@@ -404,6 +421,7 @@ def _spawn(args: argparse.Namespace, child: str, port: int, env: dict[str, str]
            ) -> subprocess.Popen:
     argv = [sys.executable, "-m", "sim.bench.side", "--child", child, "--port", str(port),
             "--duration", repr(args.duration), "--joints", str(args.joints),
+            *(["--parts"] if args.parts else []),
             *sum((["--config", f] for f in args.config), []),
             *sum((["--set", o] for o in args.overrides), [])]
     return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -468,9 +486,6 @@ def _check(args: argparse.Namespace, cfg: Config) -> None:
         if args.ticks < 1:
             raise ConfigError(f"bench side --ticks: {args.ticks!r} must be ≥ 1")
         return
-    if args.parts:
-        raise ConfigError("bench side --parts: only with --link inproc (one process times the "
-                          "calls of both sides' ticks); --link zenoh times whole ticks")
     least = cfg.runtime.ramp_s + WARMUP_S + END_MARGIN_S + 100 * cfg.runtime.period_s
     if not args.duration >= least:
         raise ConfigError(f"bench side --duration: {args.duration!r} s leaves no ticks to time: "
@@ -507,10 +522,7 @@ def run(args: argparse.Namespace) -> int:
         rows.append([r, *(f"{s[k]['p50']:.1f} / {s[k]['p99']:.1f}"
                           for k in ("tick_us", "tick_cpu_us", "side_step_us"))])
     print(table(rows, ["side", "tick p50/p99 (µs)", "tick CPU p50/p99 (µs)", "side step p50/p99 (µs)"]))
-    for r, s in res["sides"].items():
-        if "parts_us" in s:
-            print(f"{r}, a tick's parts, mean / p50 / p99 µs (transport_*: inside link_*): " + "; ".join(
-                f"{k} {v['mean']:.1f}/{v['p50']:.1f}/{v['p99']:.1f}" for k, v in s["parts_us"].items()))
+    print_parts(res["sides"])
     print("threads' CPU (fraction of a core): " + ", ".join(
         f"{k} {v:.3f}" for k, v in res["threads_cpu"].items() if v >= 0.001))
     return 0
@@ -529,6 +541,14 @@ def print_pair(res: dict[str, Any]) -> None:
                      f"{s['cpu']:.3f}" if "cpu" in s else "-", f"{s['over_floor_us']:+.1f}"])
     print(table(rows, ["loop", "tick CPU p50/p99 (µs)", "tick p50/p99 (µs)", "cores",
                        "CPU p50 over the floor (µs)"]))
+    print_parts(res["sides"])
+
+
+def print_parts(sides: dict[str, dict]) -> None:
+    for r, s in sides.items():
+        if "parts_us" in s:
+            print(f"{r}, a tick's parts, mean / p50 / p99 µs (transport_*: inside link_*): " + "; ".join(
+                f"{k} {v['mean']:.1f}/{v['p50']:.1f}/{v['p99']:.1f}" for k, v in s["parts_us"].items()))
 
 
 def main(argv: list[str] | None = None) -> int:
