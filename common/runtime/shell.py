@@ -452,13 +452,21 @@ class SideLoop:
         """An arm's record: every per-joint field an array of its joints (a value the step
         keeps one of for all joints, such as an estimator's unused zero, repeated), as the
         tick schema says."""
-        vals = list(rec)
         n = self.joints
+        row, nd = (n,), np.ndarray
+        for i in JOINT_INDEX:
+            v = rec[i]
+            # orjson serialises contiguous arrays only
+            if type(v) is not nd or v.shape != row or not v.flags.c_contiguous:
+                break
+        else:
+            return rec              # every field a row already: the record as it is
+        vals = list(rec)
         for i in JOINT_INDEX:
             v = vals[i]
-            if not (isinstance(v, np.ndarray) and v.shape == (n,)):
+            if not (isinstance(v, np.ndarray) and v.shape == row):
                 vals[i] = np.full(n, v, dtype=float)
-            elif not v.flags.c_contiguous:      # orjson serialises contiguous arrays only
+            elif not v.flags.c_contiguous:
                 vals[i] = np.ascontiguousarray(v)
         return TickRecord._make(vals)
 
