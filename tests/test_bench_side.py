@@ -26,7 +26,9 @@ def test_sixteen_joints_over_zenoh_report_each_side_beside_the_floor_and_end():
     from sim.batch.arm import arm_overrides
     from sim.bench.side import INNER, PARTS, _timed_ticks
     from transport import wire
-    r = bench_side("--link", "zenoh", "--json", "--joints", "16", "--duration", "1", "--parts")
+    # a stall of the host is no lost link here (the run is judged on ending, not on timing)
+    r = bench_side("--link", "zenoh", "--json", "--joints", "16", "--duration", "1", "--parts",
+                   "--set", "link.timeout_ms=10000")
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)
     assert res["link"] == "zenoh" and res["joints"] == 16
