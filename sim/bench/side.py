@@ -265,8 +265,9 @@ CHILDREN = ("master", "slave", "floor-master", "floor-slave")
 class TimedPacer(Pacer):
     """A `Pacer` that reads the loop thread's CPU clock and the wall clock where each wait
     starts and ends: a tick is its wake-up to its next wait (what `Pacer.compute` times on the
-    wall clock). Ticks `skip` + 1 … `skip` + `size` are kept, in arrays made once; each of the
-    process's threads' CPU (/proc) is read where they start and end, inside the wait."""
+    wall clock). The ticks of deadlines `skip` + 1 … `skip` + `size` are kept (those of missed
+    deadlines are not there), in arrays made once; each of the process's threads' CPU (/proc) is
+    read where they start and end, inside a wait."""
 
     def __init__(self, cfg: Config, skip: int, size: int):
         rt = cfg.runtime
@@ -274,16 +275,22 @@ class TimedPacer(Pacer):
         self.skip, self.size = skip, size
         self.cpu_ns = np.zeros(size, dtype=np.int64)
         self.wall_ns = np.zeros(size, dtype=np.int64)
+        self.timed = 0                       # ticks kept
         self.marks: list[tuple[int, dict]] = []
+        self._timing = False
         self._c0 = self._w0 = 0
 
     def wait(self) -> int:
         c, w = time.thread_time_ns(), time.perf_counter_ns()
-        i = self.ticks - self.skip          # the tick that ends here, the first timed one 1
-        if 0 < i <= self.size:
-            self.cpu_ns[i - 1] = c - self._c0
-            self.wall_ns[i - 1] = w - self._w0
-        if i == 0 or i == self.size:
+        if self._timing:
+            self.cpu_ns[self.timed] = c - self._c0
+            self.wall_ns[self.timed] = w - self._w0
+            self.timed += 1
+            if self.timed == self.size or self.index - self.skip >= self.size:
+                self._timing = False
+                self.marks.append((time.perf_counter_ns(), thread_cpu_s(exact=True)))
+        elif not self.marks and self.ticks and self.index >= self.skip:
+            self._timing = True              # from the coming tick on
             self.marks.append((time.perf_counter_ns(), thread_cpu_s(exact=True)))
         now = super().wait()
         self._w0, self._c0 = now, time.thread_time_ns()
@@ -292,7 +299,7 @@ class TimedPacer(Pacer):
     def figures(self) -> dict[str, Any]:
         """The timed ticks' CPU and wall µs (p50, p99, max), and the process's share of a core
         over them, in all and per thread name."""
-        n = min(max(self.ticks - self.skip - 1, 0), self.size)
+        n = self.timed
         if n == 0:
             raise TeleopError("bench side: no tick was timed (the run ended in its warm-up)")
         out: dict[str, Any] = {"ticks": n, "tick_cpu_us": _pct(self.cpu_ns[:n] / 1e3),
@@ -312,8 +319,8 @@ def _skip_ticks(cfg: Config) -> int:
 
 
 def _timed_ticks(cfg: Config, duration_s: float) -> int:
-    """Ticks timed: the experiment's less the skipped and END_MARGIN_S (a side ends as soon as
-    its peer does, which may have started its experiment clock a few ticks earlier)."""
+    """Deadlines timed: the experiment's less the skipped and END_MARGIN_S (a side ends as soon
+    as its peer does, which may have started its experiment clock a few ticks earlier)."""
     return int(round((duration_s - END_MARGIN_S) / cfg.runtime.period_s)) - _skip_ticks(cfg)
 
 
@@ -343,7 +350,7 @@ def side_child(args: argparse.Namespace) -> dict[str, Any]:
         def timed(state: Any) -> Any:
             timer.take()
             state = tick(state)
-            if 0 < pacer.ticks - pacer.skip <= pacer.size:    # a timed tick: one entry each
+            if pacer._timing:            # a timed tick: one entry each, in order
                 parts.append(timer.take())
             return state
         loop.tick = timed           # type: ignore[method-assign]
