@@ -27,7 +27,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sweep": ("sim.commands.sweep", "a grid over config keys, run as one vectorised batch"),
     "config show": ("common.cli.config_cmd", "the whole resolved configuration as TOML"),
     "bench sim": ("sim.bench.sim", "cost of an estimator step and simulator throughput"),
-    "bench side": ("sim.bench.side", "cost of a whole side tick (link, log, plant) beside the "
+    "bench side": ("sim.bench.side", "cost of a whole side tick (link, log, plant): two "
+                   "processes over Zenoh beside a bare loop's floor, or one thread beside the "
                    "side step alone"),
     "bench link": ("sim.bench.link", "round-trip time over Zenoh against a UDP baseline"),
     "bench log": ("sim.bench.log", "what a tick record costs the log: encoding, each chunk "

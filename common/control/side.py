@@ -158,6 +158,11 @@ def compiled_side(p: SideParams) -> Any:
                       p.timeout_s, p.ramp_s, p.joints, p.joints == 1)
 
 
+# a call into the crate with no work in it (common/core/src/floor.rs): what crossing the Python
+# edge costs, the floor of `teleop bench side` beside the step's own call
+floor_call = _core.floor_call
+
+
 def _arm_load(cfg: Config) -> dict:
     """The coupled arm's fields of a side's parameters: its modelled load, and as command
     saturation each joint's motor effort limit in force units (the arm's weight alone exceeds

@@ -8,8 +8,9 @@ start of the next wait, on the loop thread's CPU clock (``tick_cpu_us``) and the
 first, with the same Zenoh configuration, two processes run the floor: a bare loop of
 zenoh-python alone, each period one ``put`` of the wire message's size (`transport.wire.size`),
 one ``try_recv`` (its payload read when a sample is there) and one call into the crate
-(`common._core.floor_call`), timed the same way (``floor``). Each process's share of a core over
-the timed ticks (all its threads, from /proc) is ``cpu``.
+(`common.control.side.floor_call`), timed the same way (``floor``). Each process's share of a
+core over the timed ticks (all its threads, from /proc) is ``cpu``; ``--parts`` times each call
+of a side's tick in its own process.
 
 ``--link inproc`` (the default): both sides in this process, each a real `SideLoop` with an
 in-process link, paced together by one `Pacer`: every period the master's tick, then the
@@ -58,7 +59,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="--link zenoh: experiment seconds of each case, the floor and the sides "
                         "(default 3; the ramp and %g s are not timed)" % WARMUP_S)
     p.add_argument("--joints", type=int, default=1,
-                   help="joints per side: the reference arm of N joints (sim/batch/arm.py; default 1)")
+                   help="joints per side, 1-%d: the reference arm of N joints (sim/batch/arm.py; "
+                        "default 1)" % MAX_JOINTS)
     p.add_argument("--link", choices=("inproc", "zenoh"), default="inproc",
                    help="both sides in this process on an in-process link (default), or two "
                         "processes over Zenoh on loopback, beside the floor of a bare loop")
@@ -375,7 +377,6 @@ def floor_child(args: argparse.Namespace) -> dict[str, Any]:
     (real-time priority, memory, collector) and the same timing as a side."""
     import zenoh
 
-    from common import _core
     from common.runtime.pacer import configure_process
     from transport import wire
     from transport.keys import peer_role, state_key
@@ -403,7 +404,7 @@ def floor_child(args: argparse.Namespace) -> dict[str, Any]:
         ThreadPriority(z.rt_priority, ZENOH_THREAD_PREFIXES).apply()
         skip, size = _skip_ticks(cfg), _timed_ticks(cfg, args.duration)
         pacer = TimedPacer(cfg, skip, size)
-        put, try_recv, call = pub.put, sub.try_recv, _core.floor_call
+        put, try_recv, call = pub.put, sub.try_recv, sd.floor_call
         apply_gc_policy(rt.gc)
         pacer.start()
         received = 0
