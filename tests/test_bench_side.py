@@ -64,6 +64,9 @@ def test_sixteen_joints_over_zenoh_report_each_side_beside_the_floor_and_end():
     (["--joints", "17"], "--joints: 17 is not in 1-16"),
     (["--link", "zenoh", "--duration", "0.2"], "--duration: 0.2 s leaves no ticks to time"),
     (["--ticks", "0"], "--ticks: 0 must be ≥ 1"),
+    # refused in a child (each opens its own Zenoh session): the other is ended, not waited for
+    (["--link", "zenoh", "--duration", "1", "--set", 'zenoh.config_file="/no/such.json5"'],
+     "process failed (exit 2): teleop: error: config key 'zenoh.config_file'"),
 ])
 def test_bad_arguments_are_refused_in_one_line(args, says):
     r = bench_side(*args, timeout=60)

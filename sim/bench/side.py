@@ -327,11 +327,13 @@ def _timed_ticks(cfg: Config, duration_s: float) -> int:
 
 
 def _child_config(args: argparse.Namespace) -> Config:
-    """A child's config: the invocation's, as the reference arm, on its end of the port."""
+    """A child's config: the invocation's, as the reference arm on simulated plants, on its
+    end of the port."""
     from sim.batch.arm import arm_overrides
     ep = f'["tcp/127.0.0.1:{args.port}"]'
     end = "listen" if args.child.endswith("master") else "connect"
-    return resolve_config(args, after=[*arm_overrides(args.joints), 'zenoh.scouting="off"',
+    return resolve_config(args, after=[*arm_overrides(args.joints), 'actuator.kind="sim"',
+                                       'zenoh.scouting="off"',
                                        f"zenoh.{end}={ep}", f"runtime.duration_s={args.duration}"])
 
 
@@ -425,46 +427,60 @@ def floor_child(args: argparse.Namespace) -> dict[str, Any]:
         session.close()
 
 
-def _spawn(args: argparse.Namespace, child: str, port: int, env: dict[str, str]
-           ) -> subprocess.Popen:
+def _spawn(args: argparse.Namespace, child: str, port: int, env: dict[str, str], out: Any,
+           err: Any) -> subprocess.Popen:
     argv = [sys.executable, "-m", "sim.bench.side", "--child", child, "--port", str(port),
             "--duration", repr(args.duration), "--joints", str(args.joints),
             *(["--parts"] if args.parts else []),
             *sum((["--config", f] for f in args.config), []),
             *sum((["--set", o] for o in args.overrides), [])]
-    return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            stdin=subprocess.DEVNULL, env=env, start_new_session=True)
+    return subprocess.Popen(argv, stdout=out, stderr=err, text=True, stdin=subprocess.DEVNULL,
+                            env=env, start_new_session=True)
+
+
+def _last_line(f: Any, default: str) -> str:
+    f.seek(0)
+    return (f.read().strip().splitlines() or [default])[-1]
 
 
 def _pair(args: argparse.Namespace, cfg: Config, kind: str) -> dict[str, dict]:
-    """Run the two processes of `kind` ("floor" or "side") to their end; each one's figures."""
+    """Run the two processes of `kind` ("floor" or "side") to their end; each one's figures.
+    One that fails ends the other at once (it would wait for its peer for
+    runtime.wait_for_peer_s); both are bounded by that wait, the run and CHILD_GRACE_S."""
     from sim.commands.demo import pair_env
     from transport.ports import free_port
     port, env = free_port(), pair_env(cfg)
     names = ("floor-master", "floor-slave") if kind == "floor" else ("master", "slave")
-    bound = (cfg.runtime.wait_for_peer_s + args.duration + cfg.runtime.linger_s + CHILD_GRACE_S)
-    procs = {n: _spawn(args, n, port, env) for n in names}
-    out: dict[str, dict] = {}
+    bound = cfg.runtime.wait_for_peer_s + args.duration + cfg.runtime.linger_s + CHILD_GRACE_S
     t_end = time.monotonic() + bound
-    try:
-        for n, p in procs.items():
-            try:
-                stdout, stderr = p.communicate(timeout=max(1.0, t_end - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                raise TeleopError(f"bench side: the {n} process did not end within {bound:.0f} s"
-                                  ) from None
-            lines = stdout.strip().splitlines()
-            if p.returncode != 0 or not lines:
-                tail = (stderr.strip().splitlines() or ["no output"])[-1]
-                raise TeleopError(f"bench side: the {n} process failed (exit {p.returncode}): "
-                                  f"{tail}")
-            out[n.removeprefix("floor-")] = json.loads(lines[-1])
-    finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.kill()
-                p.communicate()
-    return out
+    with tempfile.TemporaryDirectory(prefix="bench-side-") as d:
+        files = {n: (open(Path(d) / f"{n}.out", "w+"), open(Path(d) / f"{n}.err", "w+"))
+                 for n in names}
+        procs: dict[str, subprocess.Popen] = {}
+        try:
+            for n in names:
+                procs[n] = _spawn(args, n, port, env, *files[n])
+            while True:
+                codes = {n: p.poll() for n, p in procs.items()}
+                failed = next((n for n, c in codes.items() if c not in (None, 0)), None)
+                if failed:
+                    raise TeleopError(f"bench side: the {failed} process failed (exit "
+                                      f"{codes[failed]}): {_last_line(files[failed][1], 'no output')}")
+                if all(c == 0 for c in codes.values()):
+                    break
+                if time.monotonic() > t_end:
+                    raise TeleopError(f"bench side: the {kind} processes did not end within "
+                                      f"{bound:.0f} s")
+                time.sleep(0.1)
+            return {n.removeprefix("floor-"): json.loads(_last_line(files[n][0], "{}"))
+                    for n in names}
+        finally:
+            for p in procs.values():
+                if p.poll() is None:
+                    p.kill()
+                    p.wait()
+            for f in (f for pair in files.values() for f in pair):
+                f.close()
 
 
 def pair_bench(args: argparse.Namespace, cfg: Config) -> dict[str, Any]:
