@@ -53,6 +53,7 @@ from common.runtime.signals import StopFlag, exit_path
 from common.runtime.stream import StreamTap
 
 NAN = math.nan
+_new = tuple.__new__
 
 
 def numeric_stats(d: dict) -> dict[str, Any]:
@@ -430,22 +431,20 @@ class SideLoop:
     def record(self, fb: Any, truth: dict | None, rx: Any, state: sd.SideState,
                out: sd.SideOutput, missed: int, tx_seq: int, t_start: int, deadline_ns: int
                ) -> TickRecord:
-        o = out.est
-        r = rx.packet if rx is not None else None
-        pl = self.link.playout
-        rec = TickRecord(
+        pl, d = self.link.playout, out.diag
+        truths = ((truth["x"], truth["v"], truth["f_ext"], truth.get("x_h", NAN)) if truth
+                  else (NAN,) * 4)
+        # made as the tuple it is (a NamedTuple's __new__ is a Python call of 38 arguments);
+        # the fields in TickRecord's order: the estimator output's first seven, the packet's six
+        rec = _new(TickRecord, (
             self.exp_time() if self.exp_tick is not None else -1.0, self.n, missed, tx_seq,
-            fb.position, fb.velocity,
-            truth["x"] if truth else NAN, truth["v"] if truth else NAN,
-            truth["f_ext"] if truth else NAN, truth.get("x_h", NAN) if truth else NAN,
-            out.u, out.u_raw, o.u_f, o.t_hat, o.u_c, o.sigma, o.phi_hat, o.psi_hat, o.chi,
-            r.x1 if r else NAN, r.x2 if r else NAN, r.u_f if r else NAN,
-            r.a0 if r else NAN, r.a1 if r else NAN, r.a2 if r else NAN,
+            fb.position, fb.velocity, *truths, out.u, out.u_raw, *out.est[:7],
+            *(rx.packet if rx is not None else (NAN,) * 6),
             rx.seq if rx else -1, rx.age_s if rx else NAN,
             self.link.newest_seq, pl.late, pl.behind, state.gain, int(state.phase),
-            out.diag[0], out.diag[1], out.diag[2],
+            d[0], d[1], d[2],
             (time.perf_counter_ns() - t_start) / 1e3, (t_start - deadline_ns) / 1e3,
-            deadline_ns)
+            deadline_ns))
         return rec if self.joints == 1 else self.arm_record(rec)
 
     def arm_record(self, rec: TickRecord) -> TickRecord:
