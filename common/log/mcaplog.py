@@ -1,8 +1,8 @@
 """MCAP logging beside the loop, and reading logs back (also from a writer that was killed).
 
-`McapSink` owns an `mcap.writer.Writer` on its own thread, fed by a bounded queue: the control
-loop only does a non-blocking `put`, never waits on disk; when the queue is full a message is
-dropped and counted. Chunks are closed (``Writer.flush``) every `flush_interval_s`, so a SIGKILL
+`McapSink` owns an MCAP writer (foxglove-sdk's, in Rust) on its own thread, fed by a bounded
+queue: the control loop only does a non-blocking `put`, never waits on disk; when the queue is
+full a message is dropped and counted. Chunks are closed (``flush``) every `flush_interval_s`, so a SIGKILL
 loses at most that much and what is still queued (a few tens of messages; GATE_BACKLOG or more
 from a gated writer that fell behind), and what is on disk stays readable by a streaming reader
 (`read_log`). Messages are JSON with a JSON Schema per channel, which Foxglove can plot.

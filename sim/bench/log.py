@@ -128,14 +128,15 @@ def _best_us(fn: Any, n: int) -> float:
     return best
 
 
-def hot(records: list[TickRecord]) -> dict[str, Any]:
+def hot(records: list[TickRecord], joints: int = 1) -> dict[str, Any]:
     """The encoding and each compression's message write (the sink's writer), µs a record,
     and bytes a record."""
     import foxglove
     from foxglove.mcap import MCAPWriteOptions
     n = len(records)
     encode = mcaplog.encode
-    out: dict[str, Any] = {"encode_us": _best_us(lambda: [encode(r) for r in records], n)}
+    flat = joints == 1          # as the sink encodes a one-joint tick channel (all numbers)
+    out: dict[str, Any] = {"encode_us": _best_us(lambda: [encode(r, flat) for r in records], n)}
     blobs = [encode(r) for r in records]
     out["json_bytes"] = sum(map(len, blobs)) / n
     for name in COMPRESSIONS:
@@ -237,7 +238,7 @@ def run(args: argparse.Namespace) -> int:
     records, topic, joints = tick_records(args.log, args.records)
     if not records:
         raise LogError(f"{args.log!r}: {topic} holds no records")
-    h = hot(records)
+    h = hot(records, joints)
     alone = paced(records, joints, args.seconds, args.period_s)
     beside = paced(records, joints, args.seconds, args.period_s, args.tick_us)
     out = {"log": args.log, "topic": topic, "joints": joints, "records": len(records),
