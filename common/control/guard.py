@@ -60,6 +60,9 @@ def guard_params(cfg: Config, dt: float | None = None) -> GuardParams:
                        enabled=w > 0)
 
 
+_new = tuple.__new__
+
+
 def guard_init(u0: Any = 0.0) -> GuardState:
     return GuardState(mean=u0 * 1.0)
 
@@ -68,6 +71,9 @@ def _measures(p: GuardParams, s: GuardState, u: Any) -> tuple[GuardState, bool]:
     """The crate's tick (common/core/src/guard.rs): the measures after `u`, and whether they
     trip. Arrays of any shape run elementwise (flattened across the call)."""
     n = s.n + 1
+    if type(u) is float:        # one joint, every tick of a side: its params are the first five
+        m, tripped = _core.guard_step(p[:5], n, s[1:], u)
+        return _new(GuardState, (n, *m)), tripped
     shape = None
     if not isinstance(u, float):
         u = np.asarray(u, dtype=float)
