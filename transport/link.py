@@ -60,6 +60,7 @@ ARRIVALS_KEPT = 256         # newest-so-far messages kept for `Link.drain` (a qu
 
 
 _OPEN: "weakref.WeakSet[Link]" = weakref.WeakSet()
+_new = tuple.__new__
 
 
 def remote_limits(cfg: Config) -> Limits:
@@ -167,7 +168,11 @@ class Link:
             raise LinkError(f"{self.kind} link ({self.role}, session {self.session!r}) is closed")
         now = time.monotonic_ns() if now_ns is None else now_ns
         with self._lock:
-            self._advance(now)
+            if self._emu.active:
+                # only an emulated delay holds a message past the call that took it (without
+                # one, what a receive or a callback took was delivered there): a tick's publish
+                # has nothing to deliver then
+                self._advance(now)
             self._seq += 1
             seq = self._seq
             m = self._newest
@@ -239,8 +244,9 @@ class Link:
             age_ns = now - m.send_ns
         else:
             age_ns = now - delivered_ns + (self._srtt_ns or 0.0) / 2.0
-        return Received(m.packet, m.seq, m.send_ns, age_ns * 1e-9, m.flags, delivered_ns, gap,
-                        m.epoch)
+        # as the tuple it is: a NamedTuple's __new__ is a Python call (one or more a tick)
+        return _new(Received, (m.packet, m.seq, m.send_ns, age_ns * 1e-9, m.flags, delivered_ns,
+                               gap, m.epoch))
 
     def stats(self, reset: bool = False, delays: bool = True) -> dict[str, Any]:
         """Counters and measured delays since open (or the last reset). `delays=False` leaves

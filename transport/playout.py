@@ -158,11 +158,16 @@ class Playout:
         return _aged(chosen[1], chosen[2], now_ns)
 
 
+assert Received._fields[3] == "age_s"        # `_aged` makes a Received with a new fourth field
+
+
 def _aged(rx: Any, at_ns: int, now_ns: int) -> Any:
     """`rx` with its age (true at `at_ns`) brought to `now_ns`."""
     if at_ns == now_ns:     # taken this tick: its age is already at now (no copy a tick)
         return rx
-    return rx._replace(age_s=rx.age_s + (now_ns - at_ns) * 1e-9)
+    # a Received (age_s its fourth field) made as the tuple it is: _replace is a Python call
+    # of a few µs, on every tick without a new sample
+    return tuple.__new__(type(rx), (*rx[:3], rx.age_s + (now_ns - at_ns) * 1e-9, *rx[4:]))
 
 
 def playout_newest(arrival: np.ndarray, lost: np.ndarray, n_steps: int, p: PlayoutParams
