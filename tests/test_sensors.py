@@ -15,9 +15,11 @@ from common.control.state_estimate import (luenberger_init, luenberger_step, lev
 from common.errors import ConfigError
 from common.motors.protocols.mit.codec import PROFILES, f2u, u2f
 from common.packet import Packet
-from sim.batch.experiment import StackedPlant, run_batch
-from sim.batch.models import (DEG_PER_RAD, integrate, measure, measure_init, measure_params,
-                        mit_field, operator_force, operator_params, plant_params, wall_force,
+from sim.batch.experiment import batch_plant, run_batch
+from common.control import batch as core
+from sim.batch.actuator import joint_sensor
+from sim.batch.models import (DEG_PER_RAD, integrate, measure_params,
+                        operator_force, operator_params, plant_params, wall_force,
                         wall_params)
 
 pytestmark = pytest.mark.system
@@ -53,6 +55,15 @@ def test_unknown_preset_names_the_key():
 
 # -- sensor model -------------------------------------------------------------------------------
 
+def mit_field(x: float, span: float, bits: int) -> float:
+    """The crate's sensor with the MIT reply's fields alone (16 bits for a position, 12 for a
+    velocity): x through the field over ±span."""
+    p_span, v_span = (span, 1.0) if bits == 16 else (1.0, span)
+    y1, y2 = core.Sensor(False, True, 0, 1.0, 1.0, p_span, v_span, 0.0, 0.0).measure(
+        x if bits == 16 else 0.0, x if bits == 12 else 0.0, 0.001)
+    return y1 if bits == 16 else y2
+
+
 def test_mit_field_decodes_as_the_codec_does():
     rng = np.random.default_rng(3)
     lim = PROFILES["dm-j4310"].limits
@@ -69,11 +80,11 @@ def test_dm_j4310_preset_resolution_fields_and_age():
     mp = measure_params(cfg)
     assert mp.resolution_deg == pytest.approx(360.0 / (16384 * 10))
     p_lsb = 2 * 12.5 * DEG_PER_RAD / 65535
-    s = measure_init(mp, 0.0, 0.0)
+    sensor = joint_sensor(cfg)            # the crate's (common/core/src/plant.rs)
     outs = []
     for n in range(50):
         x = 1.0 + 0.5 * n          # deg
-        s, y1, y2 = measure(mp, s, x, 0.0, 0.001)
+        y1, y2 = sensor.measure(x, 0.0, 0.001)
         outs.append((x, y1, y2))
         assert type(y1) is float and type(y2) is float
     for n in range(1, 50):          # one sample old, then truncated to the 16-bit field
@@ -93,11 +104,11 @@ def test_real_joint_terms_are_off_by_default_and_act_when_set():
     cfg = load_config(overrides=["plant.cogging=0.05", "plant.cogging_period_deg=0.43",
                                  "plant.coulomb=0.1"])
     pp, op, wp = plant_params(cfg), operator_params(cfg), wall_params(cfg)
-    sp = StackedPlant(pp, op, wp, 3, 0.001, 2, "rk4")
+    sp = batch_plant([cfg] * 3)        # the crate's: 3 masters, then their 3 slaves
     x = np.array([1.0, 2.5, 4.0, 2.99, 3.05, 3.2])
     v = np.array([0.5, -3.0, 10.0, 20.0, -1.0, 0.0])
     u = np.array([0.1, -0.2, 0.3, 1.0, -1.0, 0.0])
-    xn, vn = sp.step(x, v, u, 6.3)
+    xn, vn = sp.step(x, v, u, 6.3, 0.001)
     for i in range(6):
         f = (lambda a, b, t: operator_force(op, a, b, t)) if i < 3 else (lambda a, b, t: wall_force(wp, a, b))
         xr, vr = integrate(pp, float(x[i]), float(v[i]), float(u[i]), f, 6.3, 0.001, 2, "rk4")
@@ -370,7 +381,8 @@ def test_the_mit_fields_are_at_the_ranges_the_config_packs_with():
     can.profile; another profile's fields keep that profile's ranges."""
     base = ['measurement.fields="dm-j4310"']
     factory = measure_params(load_config(None, base))
-    shipped = measure_params(load_config(None, [*base, "can.v_max_rad_s=10", "can.p_max_rad=6"]))
+    shipped_cfg = load_config(None, [*base, "can.v_max_rad_s=10", "can.p_max_rad=6"])
+    shipped = measure_params(shipped_cfg)
     other = measure_params(load_config(None, ['measurement.fields="dm-j6006"', "can.v_max_rad_s=10"]))
     lim = PROFILES["dm-j4310"].limits
     assert factory.v_max_dps == pytest.approx(lim.v_max * DEG_PER_RAD)
@@ -379,5 +391,5 @@ def test_the_mit_fields_are_at_the_ranges_the_config_packs_with():
     assert other.v_max_dps == pytest.approx(PROFILES["dm-j6006"].limits.v_max * DEG_PER_RAD)
     # a velocity between two steps of the shipped field reads its lower step, not the factory's
     v = 1.3 * 2 * 10 * DEG_PER_RAD / 4095 + 0.2
-    got = measure(shipped, measure_init(shipped, 0.0, v), 0.0, v, 1e-3)[2]
+    got = joint_sensor(shipped_cfg, 0.0, v).measure(0.0, v, 1e-3)[1]     # the crate's sensor
     assert v - 2 * 10 * DEG_PER_RAD / 4095 < got <= v

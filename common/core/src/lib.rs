@@ -1,11 +1,14 @@
 //! teleop's control core: the equations, as plain Rust over N joints (structure of arrays),
 //! and the binding modules that convert at the Python edge (`bindings` for the control core,
-//! `bindings_codec` for the CAN and wire codecs; feature `python`).
+//! `bindings_batch` for the simulated plants and the batch loop, `bindings_codec` for the CAN
+//! and wire codecs; feature `python`).
 
+pub mod batch;
 pub mod can_mit;
 pub mod can_odrive;
 pub mod estimators;
 pub mod guard;
+pub mod plant;
 pub mod coupling;
 pub mod side;
 pub mod state_estimate;
@@ -13,6 +16,8 @@ pub mod wire;
 
 #[cfg(feature = "python")]
 mod bindings;
+#[cfg(feature = "python")]
+mod bindings_batch;
 #[cfg(feature = "python")]
 mod bindings_codec;
 #[cfg(feature = "python")]
