@@ -463,5 +463,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PySideState>()?;
     crate::bindings_batch::register(m)?;
     crate::bindings_codec::register(m)?;
+    m.add_function(wrap_pyfunction!(crate::floor::floor_call, m)?)?;
     Ok(())
 }

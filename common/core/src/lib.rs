@@ -20,3 +20,5 @@ mod bindings;
 mod bindings_batch;
 #[cfg(feature = "python")]
 mod bindings_codec;
+#[cfg(feature = "python")]
+mod floor;
