@@ -165,6 +165,11 @@ def compiled_side(p: SideParams) -> Any:
                       load=p.load is not None, load_interval=p.load_inertial == "interval")
 
 
+# a call into the crate with no work in it (common/core/src/floor.rs): what crossing the Python
+# edge costs, the floor of `teleop bench side` beside the step's own call
+floor_call = _core.floor_call
+
+
 def _arm_load(cfg: Config) -> dict:
     """The coupled arm's fields of a side's parameters: its modelled load, and as command
     saturation each joint's motor effort limit in force units (the arm's weight alone exceeds
@@ -389,5 +394,6 @@ def _compiled_step(p: SideParams, s: Any, x1: Any, x2: Any, remote: Packet | Non
         return s, _new(SideOutput, (t[0], t[1], _new(Packet, t[2:8]), _new(EstimatorOutput, t[8:17]),
                                     t[17:20], t[20]))
     rows, event = t
-    return s, _new(SideOutput, (rows[0], rows[1], _new(Packet, rows[2:8]),
-                                _new(EstimatorOutput, rows[8:17]), tuple(rows[17:20]), event))
+    r = list(rows)      # the (20, n) array's rows, made in one C loop (a view each)
+    return s, _new(SideOutput, (r[0], r[1], _new(Packet, r[2:8]), _new(EstimatorOutput, r[8:17]),
+                                tuple(r[17:20]), event))

@@ -55,6 +55,7 @@ from common.runtime.signals import StopFlag, exit_path
 from common.runtime.stream import StreamTap
 
 NAN = math.nan
+_new = tuple.__new__
 WARMUP_S = 0.05      # the loop's ticks before the enable (`SideLoop.warm_up`)
 
 
@@ -176,12 +177,15 @@ OpenStreams = Callable[[Config, str], list]
 
 def run_side(role: Role, cfg: Config, open_link: OpenLink, log_file: str | None = None,
              stop: StopFlag | None = None, quiet: bool = False, status: str = "auto",
-             open_streams: OpenStreams | None = None) -> dict[str, Any]:
+             open_streams: OpenStreams | None = None, pacer: Pacer | None = None,
+             on_loop: Callable[["SideLoop"], None] | None = None) -> dict[str, Any]:
     """Run one side until its experiment ends or it is stopped; returns the summary.
     `open_link(cfg, role_name)` opens this side's end of the link; `open_streams(cfg,
     role_name)` its live streams (`common.runtime.stream`), before the motor is opened. Its
     events go to stderr as they happen, and a status line a second (`common.runtime.console`:
-    `status`, `quiet`)."""
+    `status`, `quiet`). `pacer`: the loop's, if not one of `runtime.period_s`; `on_loop(loop)`:
+    called with the `SideLoop` before its first tick (a bench's, `sim.bench.side`: one that
+    times each tick, and each part of it)."""
     stop = stop if stop is not None else StopFlag()
     rt = cfg.runtime
     st = stepper(cfg, role)
@@ -189,7 +193,8 @@ def run_side(role: Role, cfg: Config, open_link: OpenLink, log_file: str | None 
     log = SideLog(cfg, role.name, log_path(cfg, role.name, log_file), console)
     summary: dict[str, Any] = {"role": role.name, "log": str(log.path), "joints": cfg.joints,
                                "step": st.kind}
-    pacer = Pacer(rt.period_s, rt.spin_us, rt.align_ticks, rt.spin_adaptive)
+    if pacer is None:
+        pacer = Pacer(rt.period_s, rt.spin_us, rt.align_ticks, rt.spin_adaptive)
     act = link = None
     try:
         # its config errors before the wait; the motor side reports its register check
@@ -223,6 +228,8 @@ def run_side(role: Role, cfg: Config, open_link: OpenLink, log_file: str | None 
         if log.tap is not None:
             log.tap.gate(pacer)
         loop = SideLoop(role.name, cfg, st, act, link, log, pacer, io_prio, stop)
+        if on_loop is not None:
+            on_loop(loop)
         loop.warm_up(st.init)
         act.enable()
         fb = act.read()
@@ -449,35 +456,41 @@ class SideLoop:
     def record(self, fb: Any, truth: dict | None, rx: Any, state: sd.SideState,
                out: sd.SideOutput, missed: int, tx_seq: int, t_start: int, deadline_ns: int
                ) -> TickRecord:
-        o = out.est
-        r = rx.packet if rx is not None else None
-        pl = self.link.playout
-        rec = TickRecord(
+        pl, d = self.link.playout, out.diag
+        truths = ((truth["x"], truth["v"], truth["f_ext"], truth.get("x_h", NAN)) if truth
+                  else (NAN,) * 4)
+        # made as the tuple it is (a NamedTuple's __new__ is a Python call of 38 arguments);
+        # the fields in TickRecord's order: the estimator output's first seven, the packet's six
+        rec = _new(TickRecord, (
             self.exp_time() if self.exp_tick is not None else -1.0, self.n, missed, tx_seq,
-            fb.position, fb.velocity,
-            truth["x"] if truth else NAN, truth["v"] if truth else NAN,
-            truth["f_ext"] if truth else NAN, truth.get("x_h", NAN) if truth else NAN,
-            out.u, out.u_raw, o.u_f, o.t_hat, o.u_c, o.sigma, o.phi_hat, o.psi_hat, o.chi,
-            r.x1 if r else NAN, r.x2 if r else NAN, r.u_f if r else NAN,
-            r.a0 if r else NAN, r.a1 if r else NAN, r.a2 if r else NAN,
+            fb.position, fb.velocity, *truths, out.u, out.u_raw, *out.est[:7],
+            *(rx.packet if rx is not None else (NAN,) * 6),
             rx.seq if rx else -1, rx.age_s if rx else NAN,
             self.link.newest_seq, pl.late, pl.behind, state.gain, int(state.phase),
-            out.diag[0], out.diag[1], out.diag[2],
+            d[0], d[1], d[2],
             (time.perf_counter_ns() - t_start) / 1e3, (t_start - deadline_ns) / 1e3,
-            deadline_ns)
+            deadline_ns))
         return rec if self.joints == 1 else self.arm_record(rec)
 
     def arm_record(self, rec: TickRecord) -> TickRecord:
         """An arm's record: every per-joint field an array of its joints (a value the step
         keeps one of for all joints, such as an estimator's unused zero, repeated), as the
         tick schema says."""
-        vals = list(rec)
         n = self.joints
+        row, nd = (n,), np.ndarray
+        for i in JOINT_INDEX:
+            v = rec[i]
+            # orjson serialises contiguous arrays only
+            if type(v) is not nd or v.shape != row or not v.flags.c_contiguous:
+                break
+        else:
+            return rec              # every field a row already: the record as it is
+        vals = list(rec)
         for i in JOINT_INDEX:
             v = vals[i]
-            if not (isinstance(v, np.ndarray) and v.shape == (n,)):
+            if not (isinstance(v, np.ndarray) and v.shape == row):
                 vals[i] = np.full(n, v, dtype=float)
-            elif not v.flags.c_contiguous:      # orjson serialises contiguous arrays only
+            elif not v.flags.c_contiguous:
                 vals[i] = np.ascontiguousarray(v)
         return TickRecord._make(vals)
 
