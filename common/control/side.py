@@ -33,7 +33,9 @@ step to it (`SideParams.core`), and `side_init`, `side_step` and `peer_restarted
 crate's (`common/core/src/side.rs`), whose state is an immutable `common._core.SideState`.
 A coupled arm's modelled load is Pinocchio's (`load.py`): `side_load` evaluates it before the
 crate's step, at the state the step lives on, and the step takes it as an input.
-This is the one place that chooses; every other configuration runs the Python below.
+This is the one place that chooses. Every configuration of the tables runs in the crate; the
+Python step below runs only with `compile=False`, as the reference tests/test_core_side.py
+compares the crate with.
 """
 
 from __future__ import annotations
@@ -106,7 +108,7 @@ class SideParams:
     joints: int = 1
     se_force_fed: bool = False               # study only: the estimate driven by u + u_f/k
                                              # (`sim.studies.estimate_floor`; the crate's step)
-    compile: bool = True                     # False: the Python step even where the crate covers it
+    compile: bool = True                     # False: the Python step (tests' reference only)
     # the crate's step for these parameters (`compiled_side`), or None; made with them, so a
     # `dataclasses.replace` never keeps a stale one
     core: Any = field(default=None, init=False, repr=False, compare=False)
