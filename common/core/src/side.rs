@@ -415,6 +415,7 @@ pub fn command_into(p: &Params, s: &mut State, sent: &[JointOut], remote: Option
 /// One tick, the two stages in turn (a process's): `remote` the newest received packet's
 /// columns (None: nothing yet), its age; `missed` the deadlines the loop skipped since the
 /// last tick.
+#[allow(clippy::too_many_arguments)]
 pub fn step(p: &Params, s: &State, x1: &[f64], x2: &[f64], remote: Option<&[Vec<f64>; PACKET_LEN]>,
             remote_age_s: Option<f64>, missed: u64, load: Option<&Load>) -> (State, Out) {
     let n = p.n;
@@ -573,11 +574,11 @@ mod tests {
         let (s1, out) = step(&p, &s, &[0.0], &[0.0], Some(&r), Some(0.0), 0, Some(&l));
         let (s0, out0) = step(&Params { load: false, ..p.clone() }, &s, &[0.0], &[0.0], Some(&r), Some(0.0), 0, None);
         let g = p.est.at(0);
-        for i in 0..2 {
-            assert_eq!(out.u_raw[i], out0.u_raw[i] + load[i] / 2.0);      // load / k fed forward
+        for (i, l) in load.iter().enumerate() {
+            assert_eq!(out.u_raw[i], out0.u_raw[i] + l / 2.0);            // load / k fed forward
             let o = est::output(Kind::Asmado, &g, &s.est[i], 0.0, 0.0);
             assert_eq!(s1.est[i], est::update(Kind::Asmado, &g, &s.est[i], &o, 0.0, 0.0,
-                                              out.u[i] - load[i] / 2.0, p.dt));
+                                              out.u[i] - l / 2.0, p.dt));
         }
         // unsaturated, the estimator sees what it would without the load: the contact's command
         for (x, y) in s1.est.iter().flatten().zip(s0.est.iter().flatten()) {
