@@ -79,7 +79,10 @@ def test_expect_catches_a_wrong_direction(capsys, proto):
             # the drives' own watchdogs beyond a loaded host's stalls (an ODrive's, and the
             # TIMEOUT a Damiao is given at enable)
             "can.sim.timeout_s=0.5")
-    lenient = ("--set", "can.drive_timeout_ms=500")
+    # --no-motion: the torque ramp's own motion is judged in the tests above; here the hand's
+    # direction alone (on a loaded host the simulated drive loses plant time past its 50-ms
+    # stall bound, and the heavy joint moved 0.09 deg of the 0.3 the ramp check wants)
+    lenient = ("--set", "can.drive_timeout_ms=500", "--no-motion")
     ch = chan()
     with sim(proto, ch, *hand):
         rc, rep = check(capsys, ch, "--protocol", proto, "--expect", "+", *lenient)
