@@ -49,7 +49,10 @@ def check(capsys, ch: str, *extra: str) -> tuple[int, dict]:
 
 
 @pytest.mark.parametrize("proto", ["mit", "odrive"])
-@pytest.mark.parametrize("plant", [LIGHT, HEAVY], ids=["light", "heavy"])
+# the light rotor reaches a bound within tens of ms and must be braked at once: a deadline, which
+# a loaded host's stall misses (the joint ended 20.7 deg out beside two busy loops), so realtime
+@pytest.mark.parametrize("plant", [pytest.param(LIGHT, marks=pytest.mark.realtime), HEAVY],
+                         ids=["light", "heavy"])
 def test_check_passes_within_its_bounds(capsys, proto, plant):
     ch = chan()
     with sim(proto, ch, *plant):
