@@ -154,21 +154,3 @@ def test_log_times_are_the_wall_clock_read_once_so_a_step_of_it_cannot_send_them
     assert list(np.diff(t)) == [1000]                       # the monotonic time between them
     assert before <= t[0] <= time.time_ns()                 # a date of this run, not of the boot
     assert log.monotonic_ns(t[0]) == t0
-
-
-@pytest.mark.parametrize("hole", [math.nan, np.float64("nan"), None, math.inf, -math.inf])
-def test_a_flat_channels_encoding_leaves_out_what_the_general_one_does(hole):
-    # a one-joint tick channel's records take the flat path (NaN left out before the encoding);
-    # it must give the bytes the general path gives, whatever the missing value is
-    import orjson
-
-    from common.log.mcaplog import encode
-    from common.runtime.records import TickRecord
-    base = [float(i) + 0.5 for i in range(len(TickRecord._fields))]
-    for i in (0, 9, len(base) - 1):
-        vals = list(base)
-        vals[i] = hole
-        rec = TickRecord._make(vals)
-        got = encode(rec, flat=True)
-        assert got == encode(rec)
-        assert TickRecord._fields[i] not in orjson.loads(got) and len(orjson.loads(got)) == len(base) - 1

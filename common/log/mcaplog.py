@@ -1,8 +1,8 @@
 """MCAP logging beside the loop, and reading logs back (also from a writer that was killed).
 
-`McapSink` owns an MCAP writer (foxglove-sdk's, in Rust) on its own thread, fed by a bounded
-queue: the control loop only does a non-blocking `put`, never waits on disk; when the queue is
-full a message is dropped and counted. Chunks are closed (``flush``) every `flush_interval_s`, so a SIGKILL
+`McapSink` owns an `mcap.writer.Writer` on its own thread, fed by a bounded queue: the control
+loop only does a non-blocking `put`, never waits on disk; when the queue is full a message is
+dropped and counted. Chunks are closed (``Writer.flush``) every `flush_interval_s`, so a SIGKILL
 loses at most that much and what is still queued (a few tens of messages; GATE_BACKLOG or more
 from a gated writer that fell behind), and what is on disk stays readable by a streaming reader
 (`read_log`). Messages are JSON with a JSON Schema per channel, which Foxglove can plot.
@@ -70,7 +70,6 @@ def _default(o: Any) -> Any:
 
 
 _FLOATS = (float, np.floating)
-FLAT_TYPES = frozenset({"number", "integer", "string", "boolean"})    # a field that is no array
 
 
 _VALUE_BEFORE = frozenset(b":[,")       # what may precede a null that is a value ...
@@ -114,21 +113,11 @@ def _cut_nulls(out: bytes) -> bytes | None:
     return b"".join(pieces)
 
 
-def encode(record: Any, flat: bool = False) -> bytes:
-    """A record's JSON bytes, a field without a value left out. `flat`: its channel's fields
-    are all numbers or strings (a one-joint side's tick), none an array."""
+def encode(record: Any) -> bytes:
     # orjson: ~1 µs a tick record against 15-25 µs for json.dumps. A field without a value
     # (None, NaN, inf: orjson writes each as null) is left out (see the module docstring); the
     # filter costs more than the encoding, so it runs only on a record that needs it
     typed = isinstance(record, tuple)    # a typed record (`common.runtime.records`): its fields
-    if typed and flat:
-        # NaN fields left out before the encoding (v != v only for a NaN): 2.8 µs a one-joint
-        # record where the encoding and the cut of a null below took 3.8 (a slave's always lacks
-        # x_h); a null left (None, inf, a NaN of another type) takes the path below
-        out = orjson.dumps({k: v for k, v in zip(record._fields, record) if v == v},
-                           option=orjson.OPT_SERIALIZE_NUMPY, default=_default)
-        if b"null" not in out:
-            return out
     if typed:
         record = record._asdict()        # type: ignore[attr-defined]
     out = orjson.dumps(record, option=orjson.OPT_SERIALIZE_NUMPY, default=_default)
@@ -163,37 +152,25 @@ class McapSink:
     def __init__(self, path: str | Path, metadata: dict[str, dict[str, str]] | None = None,
                  chunk_size: int = 256 * 1024, flush_interval_s: float = 0.5,
                  queue_size: int = 20000, threaded: bool = True):
-        import foxglove
-        from foxglove import mcap as fmcap
+        from mcap.writer import CompressionType, Writer
         self.path = Path(path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            open(self.path, "wb").close()       # what stops a write says so here, in one line
+            self._f = open(self.path, "wb")
         except OSError as err:
             raise LogError(f"cannot write MCAP log {str(self.path)!r}: {err.strerror}") from err
-        # foxglove-sdk's MCAP writer (Rust): a message costs about 1 µs of the writer thread
-        # where mcap's Python writer took 5-16 (its records built in Python a field at a time).
-        # A context of its own: no other sink of the process, nor its channels, share it
-        self._ctx = foxglove.Context()
-        opts = fmcap.MCAPWriteOptions(profile=PROFILE, chunk_size=chunk_size,
-                                      compression=fmcap.MCAPCompression.Zstd)
-        try:
-            self._w = foxglove.open_mcap(self.path, allow_overwrite=True, context=self._ctx,
-                                         writer_options=opts)
-        except Exception as err:    # the SDK's own error type: the file could not be made
-            raise LogError(f"cannot write MCAP log {str(self.path)!r}: {err}") from err
+        self._w = Writer(self._f, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._w.start(profile=PROFILE, library="teleop")
         self.monotonic0_ns, self.realtime0_ns = clock_anchor()
         self.wall_offset_ns = self.realtime0_ns - self.monotonic0_ns
-        self._w.write_metadata(CLOCK_METADATA, {"realtime_ns": str(self.realtime0_ns),
-                                                "monotonic_ns": str(self.monotonic0_ns),
-                                                "log_time": CLOCK_NOTE})
+        self._w.add_metadata(CLOCK_METADATA, {"realtime_ns": str(self.realtime0_ns),
+                                              "monotonic_ns": str(self.monotonic0_ns),
+                                              "log_time": CLOCK_NOTE})
         for name, md in (metadata or {}).items():
-            self._w.write_metadata(name, {str(k): str(v) for k, v in md.items()})
-        self._w.flush()
-        self._schemas: dict[str, Any] = {}
+            self._w.add_metadata(name, {str(k): str(v) for k, v in md.items()})
+        self._f.flush()
+        self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
-        self._by_id: dict[int, Any] = {}
-        self._flat: set[int] = set()          # channels of numbers and strings only (`encode`)
         # a deque, not a queue.Queue: append/popleft are atomic and take no Python lock, and
         # the writer wakes every DRAIN_PERIOD_S instead of at each put (a Queue's put woke it
         # once a tick: a GIL hand-off and two context switches per tick in the control process)
@@ -220,20 +197,16 @@ class McapSink:
     def schema_channel(self, topic: str, schema: dict[str, Any]) -> int:
         """Register a JSON channel with a whole JSON Schema, named by its ``title`` (a Foxglove
         schema such as ``foxglove.Log`` is recognised by that name); returns its id."""
-        import foxglove
         schema_name = schema["title"]
         with self._lock:
             if topic in self._channels:
                 return self._channels[topic]
             if schema_name not in self._schemas:
-                self._schemas[schema_name] = foxglove.Schema(
+                self._schemas[schema_name] = self._w.register_schema(
                     name=schema_name, encoding="jsonschema", data=json.dumps(schema).encode())
-            ch = foxglove.Channel(topic, message_encoding="json",
-                                  schema=self._schemas[schema_name], context=self._ctx)
-            cid = ch.id()
-            self._channels[topic], self._by_id[cid] = cid, ch
-            if all(p.get("type") in FLAT_TYPES for p in schema.get("properties", {}).values()):
-                self._flat.add(cid)
+            cid = self._w.register_channel(topic=topic, message_encoding="json",
+                                           schema_id=self._schemas[schema_name])
+            self._channels[topic] = cid
             return cid
 
     def put(self, channel_id: int, monotonic_ns: int, record: dict) -> bool:
@@ -263,19 +236,19 @@ class McapSink:
             self._q.append(("meta", name, md))      # never dropped
         else:
             with self._lock:
-                self._w.write_metadata(name, md)
+                self._w.add_metadata(name, md)
 
     def attachment(self, name: str, media_type: str, data: bytes) -> None:
         now = time.time_ns()
         with self._lock:
-            self._w.attach(log_time=now, create_time=now, name=name, media_type=media_type,
-                           data=data)
+            self._w.add_attachment(create_time=now, log_time=now, name=name,
+                                   media_type=media_type, data=data)
 
     def _write(self, cid: int, t: int, record: dict) -> None:
         t0 = time.perf_counter_ns()
         with self._lock:
             t += self.wall_offset_ns
-            self._by_id[cid].log(encode(record, cid in self._flat), log_time=t)
+            self._w.add_message(channel_id=cid, log_time=t, publish_time=t, data=encode(record))
         self.written += 1
         # what a message takes to write, smoothed: the gap a writer that is behind needs. A
         # chunk's close (milliseconds, now and then) counts as at most 4 messages, so that it
@@ -336,6 +309,7 @@ class McapSink:
     def _flush(self) -> None:
         with self._lock:
             self._w.flush()
+            self._f.flush()
 
     def _drain_once(self, gated: bool = False) -> None:
         q = self._q
@@ -349,7 +323,7 @@ class McapSink:
             item = q.popleft()
             if item[0] == "meta":
                 with self._lock:
-                    self._w.write_metadata(item[1], item[2])
+                    self._w.add_metadata(item[1], item[2])
             else:
                 self._write(*item)
 
@@ -390,7 +364,8 @@ class McapSink:
             if not self._thread.is_alive():
                 self._drain_once()
         with self._lock:
-            self._w.close()
+            self._w.finish()
+            self._f.close()
 
     def __enter__(self) -> "McapSink":
         return self

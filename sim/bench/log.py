@@ -5,9 +5,9 @@ into the typed records the loop hands the log (`common.runtime.records.TickRecor
 value NaN, an arm's per-joint fields numpy arrays) and timed through the writer's own path:
 
 - **hot**: each part over all records in a tight loop, best of three: the encoding
-  (`common.log.mcaplog.encode`: the typed record to its JSON bytes) and the sink's writer,
-  foxglove-sdk's (`Channel.log` into `open_mcap`), with each chunk compression (zstd, what a side
-  writes; lz4; none), with the log's bytes per record for each;
+  (`common.log.mcaplog.encode`: the typed record to its JSON bytes) and `mcap`'s
+  `Writer.add_message` with each chunk compression (zstd, what a side writes; lz4; none), with the
+  log's bytes per record for each;
 - **paced**: a real `McapSink` (its writer thread, as a side runs it) fed one record every
   `--period-s` from this thread, paced by a loop's own `Pacer`, for `--seconds`; the
   writer thread's CPU over that time (/proc's schedstat, in ns) per record it wrote in it
@@ -27,6 +27,7 @@ is the floor of the code, the last one near what a side's ``mcap-writer`` thread
 from __future__ import annotations
 
 import argparse
+import io
 import math
 import tempfile
 import time
@@ -114,8 +115,9 @@ def _typed(msg: dict) -> tuple[TickRecord, int]:
 
 
 def _compression(name: str) -> Any:
-    from foxglove.mcap import MCAPCompression
-    return {"zstd": MCAPCompression.Zstd, "lz4": MCAPCompression.Lz4, "none": None}[name]
+    from mcap.writer import CompressionType
+    return {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+            "none": CompressionType.NONE}[name]
 
 
 def _best_us(fn: Any, n: int) -> float:
@@ -128,33 +130,29 @@ def _best_us(fn: Any, n: int) -> float:
     return best
 
 
-def hot(records: list[TickRecord], joints: int = 1) -> dict[str, Any]:
-    """The encoding and each compression's message write (the sink's writer), µs a record,
-    and bytes a record."""
-    import foxglove
-    from foxglove.mcap import MCAPWriteOptions
+def hot(records: list[TickRecord]) -> dict[str, Any]:
+    """The encoding and each compression's add_message, µs a record, and bytes a record."""
+    from mcap.writer import Writer
     n = len(records)
     encode = mcaplog.encode
-    flat = joints == 1          # as the sink encodes a one-joint tick channel (all numbers)
-    out: dict[str, Any] = {"encode_us": _best_us(lambda: [encode(r, flat) for r in records], n)}
+    out: dict[str, Any] = {"encode_us": _best_us(lambda: [encode(r) for r in records], n)}
     blobs = [encode(r) for r in records]
     out["json_bytes"] = sum(map(len, blobs)) / n
     for name in COMPRESSIONS:
         sizes = []
 
         def write() -> None:
-            with tempfile.TemporaryDirectory(prefix="bench-log-") as d:
-                path = Path(d) / "hot.mcap"
-                ctx = foxglove.Context()
-                w = foxglove.open_mcap(path, context=ctx, writer_options=MCAPWriteOptions(
-                    profile=mcaplog.PROFILE, chunk_size=256 * 1024, compression=_compression(name)))
-                ch = foxglove.Channel("/bench/tick", message_encoding="json", context=ctx,
-                                      schema=foxglove.Schema(name="teleop.Tick",
-                                                             encoding="jsonschema", data=b"{}"))
-                for i, b in enumerate(blobs):
-                    ch.log(b, log_time=i)
-                w.close()
-                sizes.append(path.stat().st_size)
+            buf = io.BytesIO()
+            w = Writer(buf, chunk_size=256 * 1024, compression=_compression(name))
+            w.start(profile=mcaplog.PROFILE, library="teleop bench log")
+            cid = w.register_channel(topic="/bench/tick", message_encoding="json",
+                                     schema_id=w.register_schema(name="teleop.Tick",
+                                                                 encoding="jsonschema",
+                                                                 data=b"{}"))
+            for i, b in enumerate(blobs):
+                w.add_message(channel_id=cid, log_time=i, publish_time=i, data=b)
+            w.finish()
+            sizes.append(len(buf.getvalue()))
 
         out[f"add_message_us_{name}"] = _best_us(write, n)
         out[f"file_bytes_{name}"] = sizes[-1] / n
@@ -238,7 +236,7 @@ def run(args: argparse.Namespace) -> int:
     records, topic, joints = tick_records(args.log, args.records)
     if not records:
         raise LogError(f"{args.log!r}: {topic} holds no records")
-    h = hot(records, joints)
+    h = hot(records)
     alone = paced(records, joints, args.seconds, args.period_s)
     beside = paced(records, joints, args.seconds, args.period_s, args.tick_us)
     out = {"log": args.log, "topic": topic, "joints": joints, "records": len(records),
@@ -250,7 +248,7 @@ def run(args: argparse.Namespace) -> int:
           f"{h['json_bytes']:.0f} B of JSON each)")
     rows = [["encode (typed record → JSON)", f"{h['encode_us']:.1f}", ""]]
     for name in COMPRESSIONS:
-        rows.append([f"a message written, {name} chunks", f"{h[f'add_message_us_{name}']:.1f}",
+        rows.append([f"add_message, {name} chunks", f"{h[f'add_message_us_{name}']:.1f}",
                      f"{h[f'file_bytes_{name}']:.0f}"])
     every = f"1 every {args.period_s * 1e3:g} ms"
     rows.append([f"writer thread, paced ({every})", f"{alone['writer_us_per_record']:.1f}", ""])
