@@ -35,7 +35,11 @@ def group():
 
 
 def start(args: list[str], duration_s: float = 15.0) -> subprocess.Popen:
-    p = subprocess.Popen(["timeout", "-s", "KILL", str(duration_s + 10), sys.executable, *args],
+    # --foreground: a signal to `timeout` reaches the child once (without it, once directly and
+    # once through the process group, and a second SIGTERM that lands after Python's own
+    # finalisation has restored the default action kills the child: exit -15 instead of 143)
+    p = subprocess.Popen(["timeout", "--foreground", "-s", "KILL", str(duration_s + 10),
+                          sys.executable, *args],
                          cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          env=dict(os.environ, PYTHONPATH=str(ROOT)))
     return p
