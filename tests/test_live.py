@@ -138,16 +138,13 @@ def test_a_bad_live_endpoint_is_one_line_and_exit_2(tmp_path):
     assert len(lines) == 1 and "--live 'localhost:http'" in lines[0], r.stderr
 
 
-# in make realtime until a defect is found: on a loaded host one side's ticks did not reach
-# the client in 2 of 4 suite runs although its channel was advertised (docs/foxglove.md)
-@pytest.mark.realtime
 def test_the_demo_serves_both_sides_on_one_server(tmp_path):
     port = free_port()
     with ThreadPoolExecutor(1) as pool:
         # bounds for a busy host: the demo's start-up and run (the reader ends when it does)
         reader = pool.submit(read_live, port, {"/master/tick", "/slave/tick"}, 150.0, 160.0)
-        # 3 s: a side's channel is advertised at its first datagram, and on a loaded host a
-        # 1-s run can end before the client's subscription to the later side arrives
+        # each side declares its channels before its loop starts, so the client subscribes
+        # while the sides wait for each other
         r = subprocess.run([*teleop_cmd(), "demo", "--duration", "3", "--json", "--out",
                             str(tmp_path), "--live", str(port)],
                            capture_output=True, text=True, timeout=170)

@@ -61,15 +61,24 @@ class FoxgloveServer:
         self.channels: dict[str, Any] = {}
         self.sent = 0
 
+    def declare(self, topic: str, schema: dict[str, Any]) -> Any:
+        """The topic's channel, advertised to clients from now on (made once)."""
+        ch = self.channels.get(topic)
+        if ch is None:
+            ch = self._fg.Channel(topic, message_encoding="json", context=self.context,
+                                  schema=self._fg.Schema(name=schema["title"], encoding="jsonschema",
+                                                         data=json.dumps(schema).encode()))
+            self.channels[topic] = ch
+        return ch
+
     def put(self, topic: str, schema: dict[str, Any] | None, t_ns: int, payload: bytes) -> bool:
         ch = self.channels.get(topic)
         if ch is None:
             if schema is None:
                 return False
-            ch = self._fg.Channel(topic, message_encoding="json", context=self.context,
-                                  schema=self._fg.Schema(name=schema["title"], encoding="jsonschema",
-                                                         data=json.dumps(schema).encode()))
-            self.channels[topic] = ch
+            ch = self.declare(topic, schema)
+        if not payload:             # a declaration alone (`Forward.declare`)
+            return False
         ch.log(payload, log_time=t_ns)
         self.sent += 1
         return True
@@ -112,6 +121,15 @@ class Forward:
             self._schema_ns[topic] = now
         self.sent += 1
         return True
+
+    def declare(self, topic: str, schema: dict[str, Any]) -> None:
+        """The topic and its schema without a message (an empty payload): the receiver's server
+        advertises the channel before its first message."""
+        tb, sch = topic.encode(), orjson.dumps(schema)
+        try:
+            self.sock.sendto(HEADER.pack(0, len(tb), len(sch)) + tb + sch, self.addr)
+        except OSError:
+            self.dropped += 1
 
     def summary(self) -> dict[str, Any]:
         return {"forward": f"{self.addr[0]}:{self.addr[1]}", "sent": self.sent,
@@ -158,6 +176,10 @@ class ForwardReceiver:
         except (struct.error, UnicodeDecodeError, orjson.JSONDecodeError):
             self.malformed += 1
             return
+        if not payload:             # a side declares its channel (`Forward.declare`)
+            if topic in self._schemas:
+                self.server.declare(topic, self._schemas[topic])
+            return
         if self.server.put(topic, self._schemas.get(topic), t_ns, payload):
             self.received += 1
         else:
@@ -185,6 +207,10 @@ class LiveView:
         self.tick_topic, self.log_topic = f"/{role}/tick", f"/{role}/log"
         self.tick_schema = tick_schema(cfg.joints)
         self._stats_schemas: dict[str, dict] = {}
+        # advertised before the loop starts: a client then subscribes while the side waits for
+        # its peer, not after the first tick (a short run on a loaded host could end first)
+        out.declare(self.tick_topic, self.tick_schema)
+        out.declare(self.log_topic, FOXGLOVE_LOG_SCHEMA)
 
     def tick(self, t_ns: int, rec: Any) -> None:
         self.out.put(self.tick_topic, self.tick_schema, t_ns, encode_record(rec))
