@@ -27,6 +27,9 @@ def test_the_queued_transport_keeps_publishing_and_the_lease_drops_the_frozen_pe
 
 
 @pytest.mark.timeout(120)
+# judged against the clock: the buffers fill within the 8-s window only at the rate asked for;
+# beside two busy loops the publisher ran too slowly to fill them
+@pytest.mark.realtime
 def test_the_lowlatency_transport_blocks_a_publish_once_a_frozen_peers_buffers_are_full():
     # 8 joints at 4 kHz (~1.9 MB/s) fill loopback's socket buffers in a few seconds, long before
     # a 30-s lease ends the session: the publish does not return, the watchdog reports it
