@@ -72,8 +72,10 @@ def test_check_passes_on_a_healthy_motor(capsys, proto):
     ch = chan()
     # a loaded test host stalls a loop for tens of ms: the host watchdog, the reply timeout
     # and the drive's own timeout are not what this test is about
-    lenient = ["can.watchdog_timeout_s=0.3", "can.reply_timeout_s=0.05", "can.max_missed_replies=200"]
-    with (SimMitMotor if proto == "mit" else SimOdrive)(sim_cfg(ch, "can.sim.timeout_s=0.5")) as sim:
+    # (a stall of 0.83 s was seen beside two busy loops)
+    lenient = ["can.watchdog_timeout_s=2.0", "can.reply_timeout_s=0.05", "can.max_missed_replies=200",
+               "can.drive_timeout_ms=2000"]
+    with (SimMitMotor if proto == "mit" else SimOdrive)(sim_cfg(ch, "can.sim.timeout_s=2.0")) as sim:
         assert main(["can", "check", "--yes", "--channel", ch, "--protocol", proto, "--json",
                      *sum((["--set", s] for s in lenient), [])]) == 0
         rep = json.loads(capsys.readouterr().out)

@@ -46,21 +46,34 @@ def check_pair(m, s):
         assert side["stats"]["rx"] > 0
 
 
-@pytest.mark.timeout(120)
-@pytest.mark.parametrize("receive", ["callback", "poll"])
-def test_two_processes_exchange_state(children, receive):
+def exchange(children, receive: str) -> tuple[dict, dict]:
     port = free_port()
     mode = (f'zenoh.receive="{receive}"',)
     m = children.start("link_peer.py", *peer_args("master", "pair-a", listen=ep("tcp", port),
                                                   extra=mode))
     s = children.start("link_peer.py", *peer_args("slave", "pair-a", connect=ep("tcp", port),
                                                   extra=mode))
-    rm, rs = children.result(m), children.result(s)
+    return children.result(m), children.result(s)
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("receive", ["callback", "poll"])
+def test_two_processes_exchange_state(children, receive):
+    rm, rs = exchange(children, receive)
     check_pair(rm, rs)
     for side in (rm, rs):
         assert sum(side["stats"]["rejections"].values()) == 0
         assert side["stats"]["rtt_ms"]["n"] > 0
-        # nearly every message the other side sent was delivered, in either receive mode
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("receive", ["callback", "poll"])
+# judged against the clock: a receiver that a loaded host stalls loses what came meanwhile (26 %
+# beside two busy loops, in poll mode)
+@pytest.mark.realtime
+def test_nearly_every_message_is_delivered(children, receive):
+    rm, rs = exchange(children, receive)
+    for side in (rm, rs):
         assert side["stats"]["loss"] < 0.2, side["stats"]
 
 
