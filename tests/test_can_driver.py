@@ -68,10 +68,12 @@ def rig(request):
 
 @pytest.mark.parametrize("kind,profile,fw", KINDS)
 def test_enable_torque_read_back_disable(rig, kind, profile, fw):
-    # the watchdogs have their own tests; here a 50 ms VM stall between two commands must not
-    # fire one (it did, once: "no command for 0.053 s")
+    # the watchdogs and the missed-reply limit have their own tests; here a VM stall between two
+    # commands must not fire one (it did: "no command for 0.053 s"; beside two busy loops "no
+    # encoder estimate for 0.344 s")
     cfg, sim, motor, spy = rig(kind, profile=profile, odrive_firmware=fw,
-                               watchdog_timeout_s=0.5, sim__timeout_s=0.5)
+                               watchdog_timeout_s=0.5, sim__timeout_s=0.5,
+                               reply_timeout_s=0.05, max_missed_replies=200)
     motor.enable()
     x0 = motor.read().position
     run_for(motor, 2.0, 0.15)
