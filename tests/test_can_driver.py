@@ -70,9 +70,9 @@ def rig(request):
 def test_enable_torque_read_back_disable(rig, kind, profile, fw):
     # the watchdogs and the missed-reply limit have their own tests; here a VM stall between two
     # commands must not fire one (it did: "no command for 0.053 s"; beside two busy loops "no
-    # encoder estimate for 0.344 s")
+    # encoder estimate for 0.344 s", "no command for 0.607 s")
     cfg, sim, motor, spy = rig(kind, profile=profile, odrive_firmware=fw,
-                               watchdog_timeout_s=0.5, sim__timeout_s=0.5,
+                               watchdog_timeout_s=5.0, sim__timeout_s=5.0,
                                reply_timeout_s=0.05, max_missed_replies=200)
     motor.enable()
     x0 = motor.read().position
