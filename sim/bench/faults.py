@@ -43,6 +43,8 @@ from common.config import load_config
 from common.errors import ActuatorError, TeleopError
 from common.motors import protocols
 from common.motors.driver import to_message
+from common.packet import FAULT_HOST_WATCHDOG
+from common.runtime.faults import classify
 
 ROOT = Path(__file__).resolve().parents[2]
 FAULTS = ("replies stop", "bus errors", "disabled from elsewhere", "host loop stalls",
@@ -50,7 +52,6 @@ FAULTS = ("replies stop", "bus errors", "disabled from elsewhere", "host loop st
 WARMUP_S = 0.2
 SPOILED_TRIES = 5             # runs a stall of the host stopped before the injection, at most
 LIMIT_S = 2.0                 # a fault not seen within this is reported as not stopped
-HOST_WATCHDOG = "no command for"   # the driver's watchdog reason (common/motors/driver.py)
 U = 0.5                       # force units: a small torque, held
 
 
@@ -142,7 +143,7 @@ def one_run(protocol: str, fault: str, period_s: float) -> dict[str, Any]:
         else:
             _foreign_disable(protocol, cfg)
         s, reason = _tick_until(motor, period_s)
-        if HOST_WATCHDOG in reason:
+        if classify(reason) == FAULT_HOST_WATCHDOG:
             # the host's own watchdog came first: the loop stalled past it, and the injected
             # fault's detection was not what stopped the motor
             raise Spoiled(reason)
