@@ -77,8 +77,6 @@ class FoxgloveServer:
             if schema is None:
                 return False
             ch = self.declare(topic, schema)
-        if not payload:             # a declaration alone (`Forward.declare`)
-            return False
         ch.log(payload, log_time=t_ns)
         self.sent += 1
         return True
