@@ -526,6 +526,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PySideState>()?;
     crate::bindings_batch::register(m)?;
     crate::bindings_codec::register(m)?;
+    crate::bindings_law::register(m)?;
     m.add_function(wrap_pyfunction!(crate::floor::floor_call, m)?)?;
     Ok(())
 }

@@ -1,6 +1,6 @@
-//! One side's half of the bilateral coupling through its delay mode (`common/control/coupling.py`,
-//! `delay_modes.py`, each role's end in `master_side/modes.py` and `slave_side/modes.py`):
-//! `plain` (the paper's (16)), `tdpa`, `wave`, `predict`, `filtered_tdpa` and `matched`
+//! One side's half of the bilateral coupling through its delay mode (the mode table and its
+//! parameters are `common/control/coupling.py`'s; each role's end of the asymmetric modes is its
+//! own module, `master.rs` and `slave.rs`): `plain` (the paper's (16)), `tdpa`, `wave`, `predict`, `filtered_tdpa` and `matched`
 //! (docs/delay-modes.md). Each mode gives the three values it adds to the packet of sample n
 //! (`aux`, from its state at n) and the unsaturated command from the local packet and the
 //! newest received one (`command`), with three diagnostics (energy in, energy out,
@@ -10,6 +10,7 @@
 use std::sync::Arc;
 
 use crate::side::{half, Role};
+use crate::{master, slave};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Mode {
@@ -184,7 +185,7 @@ pub fn history_size(history_ms: f64, dt: f64) -> usize {
 }
 
 #[inline]
-fn clip(x: f64, lo: f64, hi: f64) -> f64 {
+pub(crate) fn clip(x: f64, lo: f64, hi: f64) -> f64 {
     if x < lo { lo } else if x > hi { hi } else { x }
 }
 
@@ -265,7 +266,11 @@ pub fn command(mode: Mode, role: Role, g: &Gains, s: &JointState, hist: &mut Opt
             let u = law(local.x1, local.x2, remote.x1, remote.x2, f);
             (JointState { e_in, e_out, diss, ..*s }, u, [remote.a0, e_out, diss])
         }
-        Mode::Wave => wave_end(role, g, s, local, remote, gain, dt),
+        Mode::Wave => match role {
+            // each end of the wave channel is its role's own
+            Role::Master => master::wave_end(g, s, local, remote, gain, dt),
+            Role::Slave => slave::wave_end(g, s, local, remote, gain, dt),
+        },
         Mode::Predict => {
             let (new, wv) = predict(g, g.predict_cutoff_factor, s, remote, dt);
             let u = law(local.x1, local.x2, remote.x1, wv * remote.x2, new.f);
@@ -288,64 +293,19 @@ pub fn command(mode: Mode, role: Role, g: &Gains, s: &JointState, hist: &mut Opt
             let (x1_ref, x2_ref, cutoff) = match role {
                 Role::Master => {
                     let h = hist.as_mut().expect("matched mode keeps a history");
-                    h.put(s.n, joint, local.x1, local.x2);
-                    let (a, b) = h.lookup(s.n, remote.a1 + 1.0, joint, local.x1, local.x2);
-                    (a, b, g.matched_master_cutoff_factor)
+                    master::matched_reference(g, h, s.n, joint, local, remote)
                 }
-                Role::Slave => (local.x1, local.x2, g.matched_slave_cutoff_factor),
+                Role::Slave => slave::matched_reference(g, local),
             };
             let (pr, _) = predict(g, cutoff, s, remote, dt);
             let (f, e_out, diss) = passivity_controller(pr.f, local.x2, remote.a2, s.e_out, s.diss, dt);
             let e_in = s.e_in + energy_in(local, remote, dt);
             let f = match role {
-                Role::Master => contact_damping(g, f, pr.rtt, local.x2, dt),
+                Role::Master => master::contact_damping(g, f, pr.rtt, local.x2, dt),
                 Role::Slave => f,
             };
             let u = law(x1_ref, x2_ref, remote.x1, remote.x2, f);
             (JointState { e_in, e_out, diss, ..pr }, u, [remote.a2 + 0.0, e_out, diss])
-        }
-    }
-}
-
-/// The master's contact damping of the matched mode: in contact the slave's force would change
-/// by −K̂ per degree the master moves, heard one round trip later; the low-frequency part of
-/// that prediction, −K̂ · RTT · v_m, is a local damper, capped. Zero at zero delay.
-fn contact_damping(g: &Gains, f: f64, rtt: f64, x2: f64, dt: f64) -> f64 {
-    let contact = clip(-f / g.matched_contact_force, 0.0, 1.0);
-    let damp = clip(g.matched_env_stiffness * (rtt * dt), 0.0, g.matched_damping_max);
-    if rtt > 1.5 { f - contact * damp * x2 } else { f }
-}
-
-/// Each role's end of the wave channel (Niemeyer–Slotine wave variables with wave integrals).
-fn wave_end(role: Role, g: &Gains, s: &JointState, local: &Pk, remote: &Pk, gain: f64, dt: f64)
-            -> (JointState, f64, [f64; 3]) {
-    let b = g.wave_impedance;
-    let r = (2.0 * b).powf(0.5);
-    match role {
-        Role::Master => {
-            // the incoming wave is the received integral's increment
-            let v_in = (remote.a1 - s.v_int) / dt;
-            let tau = b * local.x2 - r * v_in;
-            let w = r * local.x2 - v_in;
-            let w_int = r * local.x1 - remote.a1;
-            let u = -gain * tau / g.force_coeff;
-            let e = (local.x2 * tau) * dt;
-            (JointState { w, w_int, v_int: remote.a1 + 0.0, ..*s }, u, [e, 0.0 * e, 0.0 * e])
-        }
-        Role::Slave => {
-            // x_sd from the wave integral, solved together with this sample's τ (implicit), so
-            // the slave end of the channel is passive in discrete time too
-            let a = (r * remote.a1 - s.mom) / b;
-            let tau = (g.kp * (a - local.x1) + g.kd * ((a - s.xsd) / dt - local.x2))
-                / (1.0 + (g.kp * dt + g.kd) / b);
-            let xsd = a - tau * dt / b;
-            let xsd_dot = (xsd - s.xsd) / dt;
-            let xd = (r * remote.a0 - tau) / b;
-            let w = (b * xd - tau) / r;
-            let w_int = r * xsd - remote.a1;
-            let u = gain * tau / g.force_coeff;
-            let e = (xsd_dot * tau) * dt;
-            (JointState { w, w_int, xsd, mom: s.mom + tau * dt, ..*s }, u, [0.0 * e, e, 0.0 * e])
         }
     }
 }

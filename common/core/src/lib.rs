@@ -1,16 +1,18 @@
 //! teleop's control core: the equations, as plain Rust over N joints (structure of arrays),
 //! and the binding modules that convert at the Python edge (`bindings` for the control core,
 //! `bindings_batch` for the simulated plants and the batch loop, `bindings_codec` for the CAN
-//! and wire codecs; feature `python`).
+//! and wire codecs, `bindings_law` for the law's pieces outside a side's step; feature `python`).
 
 pub mod batch;
 pub mod can_mit;
 pub mod can_odrive;
 pub mod estimators;
 pub mod guard;
+pub mod master;
 pub mod plant;
 pub mod coupling;
 pub mod side;
+pub mod slave;
 pub mod state_estimate;
 pub mod wire;
 
@@ -20,5 +22,7 @@ mod bindings;
 mod bindings_batch;
 #[cfg(feature = "python")]
 mod bindings_codec;
+#[cfg(feature = "python")]
+mod bindings_law;
 #[cfg(feature = "python")]
 mod floor;

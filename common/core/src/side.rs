@@ -1,9 +1,11 @@
-//! One side's whole control step (`common/control/side.py`'s `side_step`), for every
+//! One side's whole control step (`common/control/side.py`'s `side_step` calls it), for every
 //! configuration: every delay mode (`coupling.rs`), every state estimate (`state_estimate.rs`),
 //! and a coupled arm's modelled load as an input (`Load`). In the spec's step
 //! order: the estimator output from its state at n (first run over the deadlines the loop
 //! missed, `catch_up`), the role's half of (16) blended with its safe behaviour by the
 //! supervisor's coupling gain, saturation, and the estimator update with the *applied* command.
+//! What differs between the roles is each role's own module (`master.rs`, `slave.rs`); this one
+//! holds the step both share and chooses by `Role`.
 //!
 //! N joints share one supervisor (one message carries them all); every other value is a
 //! column (one value for all joints, or one per joint).
@@ -11,6 +13,7 @@
 use crate::coupling::{self as cp, History, JointState, Mode, Pk};
 use crate::estimators::{self as est, at, Kind, Output, StateVec};
 use crate::state_estimate as se;
+use crate::{master, slave};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Role {
@@ -152,31 +155,24 @@ pub fn supervise(p: &Params, was: Phase, gain: f64, fresh: bool) -> (Phase, f64,
     (phase, gain, event)
 }
 
-/// The role's half of (16), unsaturated: master u = (u_f(s) − k_p e_p − k_d ė_p) / k,
-/// slave u = (u_f(m) + k_p e_p + k_d ė_p) / k, e_p = x1(m) − x1(s).
+/// The role's half of (16), unsaturated (`master::half`, `slave::half`).
 #[allow(clippy::too_many_arguments)]
+#[inline(always)]
 pub fn half(role: Role, kp: f64, kd: f64, k: f64, x1: f64, x2: f64, x1r: f64, x2r: f64, ufr: f64,
             gain: f64) -> f64 {
     match role {
-        Role::Master => {
-            let e = x1 - x1r;
-            let ed = x2 - x2r;
-            gain * (ufr - kp * e - kd * ed) / k
-        }
-        Role::Slave => {
-            let e = x1r - x1;
-            let ed = x2r - x2;
-            gain * (ufr + kp * e + kd * ed) / k
-        }
+        Role::Master => master::half(kp, kd, k, x1, x2, x1r, x2r, ufr, gain),
+        Role::Slave => slave::half(kp, kd, k, x1, x2, x1r, x2r, ufr, gain),
     }
 }
 
-/// The role's safe behaviour: the master damps and leaves the operator's hand free, the slave
-/// holds the position it had with damping.
+/// The role's safe behaviour (`master::safe`, `slave::safe`): the master damps and leaves the
+/// operator's hand free, the slave holds the position it had with damping.
+#[inline(always)]
 pub fn safe(role: Role, damping: f64, stiffness: f64, x1: f64, x2: f64, hold_x: f64) -> f64 {
     match role {
-        Role::Master => -damping * x2,
-        Role::Slave => stiffness * (hold_x - x1) - damping * x2,
+        Role::Master => master::safe(damping, x2),
+        Role::Slave => slave::safe(damping, stiffness, x1, x2, hold_x),
     }
 }
 
