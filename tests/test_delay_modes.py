@@ -1,5 +1,8 @@
 """The delay-robust coupling modes: exactness at zero delay, TDPA's passivity under delay, jitter
-and loss, the wave transform's passivity, stability where the paper's law (16) fails."""
+and loss, the wave transform's passivity, stability where the paper's law (16) fails. The runs
+are the crate's (the batch simulator); the per-sample properties are shown on the oracle of the
+modes (tests/oracles/delay_modes.py, roles.py), which tests/test_core_side.py holds the crate's
+modes to within 4 ulps."""
 
 from __future__ import annotations
 
@@ -13,13 +16,12 @@ from hypothesis import strategies as st
 from common.packet import Packet
 from common.control.coupling import MODES, coupling_params, make_mode
 from common.config import DELAY_MODES, load_config
-from common.control.delay_modes import (History, ring_put, history_init, history_lookup,
-                                        measured_one_way_samples, smoothed_delay,
-                                        tdpa_passivity_controller)
-from master_side.modes import wave_master_port
-from slave_side.modes import wave_slave_port
 from common.errors import ConfigError
-from slave_side.role import SLAVE
+from oracles import delay_modes as oracle_modes
+from oracles.delay_modes import (History, ring_put, history_init, history_lookup,
+                                 measured_one_way_samples, smoothed_delay,
+                                 tdpa_passivity_controller)
+from oracles.roles import SLAVE, wave_master_port, wave_slave_port
 from sim.batch.experiment import run, run_batch
 
 pytestmark = pytest.mark.pure
@@ -138,7 +140,7 @@ def test_echo_measures_the_one_way_delay():
 
 def test_modes_run_on_python_floats_one_joint():
     p = coupling_params(load_config(None, ["link.delay_ms=0"]))
-    for name, mode in MODES.items():
+    for name, mode in oracle_modes.MODES.items():
         s = mode.init(p, 0.0)
         for n in range(5):
             aux = mode.aux(p, SLAVE, s)

@@ -8,9 +8,7 @@ from hypothesis import given, settings, strategies as st
 
 from common.config import ESTIMATOR_KINDS, load_config
 from common.control.estimators import estimator_params, make_estimator
-from common.control.law import law_params, saturate
-from master_side.law import master_command
-from slave_side.law import slave_command
+from common.control.law import half, law_params, saturate
 from sim.batch.models import PlantParams, integrate
 
 pytestmark = pytest.mark.pure
@@ -141,8 +139,8 @@ def test_law_with_perfect_estimates_gives_error_dynamics_17():
     es = []
     for n in range(600):
         es.append(xm - xs)
-        um = saturate(master_command(lp, xm, vm, xs, vs, 0.0), lp.u_max)
-        us = saturate(slave_command(lp, xs, vs, xm, vm, 0.0), lp.u_max)
+        um = saturate(half("master", lp, xm, vm, xs, vs, 0.0), lp.u_max)    # the crate's halves
+        us = saturate(half("slave", lp, xs, vs, xm, vm, 0.0), lp.u_max)
         zero = lambda x, v, t: 0.0  # noqa: E731
         xm, vm = integrate(PLANT, xm, vm, um, zero, n * DT, DT, 8, "rk4")
         xs, vs = integrate(PLANT, xs, vs, us, zero, n * DT, DT, 8, "rk4")

@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 from common.config import load_config
-from common.control.guard import guard_init, guard_params, guard_step, guard_trips, guard_update
+from common.control.guard import guard_init, guard_params, guard_step, guard_update
 from common.log.mcaplog import read_log
+from oracles.guard import guard_trips
 from sim.batch.experiment import run_batch
 
 from runtime_support import Sides, free_port

@@ -1,5 +1,5 @@
-"""The pieces that keep a side's tick light: the adaptive pacer, the gated log writer, the
-chunked history ring, per-thread CPU from /proc, and `teleop bench side` on real parts.
+"""The pieces that keep a side's tick light: the adaptive pacer, the gated log writer, per-thread
+CPU from /proc, and `teleop bench side` on real parts.
 None of these tests asserts on time."""
 
 from __future__ import annotations
@@ -11,63 +11,11 @@ import numpy as np
 import pytest
 
 from common.config import load_config
-from common.control.delay_modes import CHUNK, Chunks, RowChunks, ring_get, ring_put, history_init
 from common.log.mcaplog import McapSink, read_log
 from common.runtime.cpu import by_name, name_this_thread, process_cpu_s, thread_cpu_s
 from common.runtime.pacer import WAKE_MIN_NS, Pacer
 
 pytestmark = pytest.mark.system
-
-
-@pytest.mark.parametrize("size", [1, 8, CHUNK, CHUNK + 1, 501])
-def test_chunked_ring_reads_back_what_a_flat_ring_holds(size):
-    rng = random.Random(size)
-    chunked = history_init(size, 0.0).x1
-    assert type(chunked) is Chunks
-    flat = (0.0,) * size
-    for _ in range(400):
-        n = float(rng.randrange(0, 5000))
-        x = rng.uniform(-1e3, 1e3)
-        chunked = ring_put(chunked, n, x)
-        flat = ring_put(flat, n, x)
-        k = float(rng.randrange(0, 5000))
-        assert ring_get(chunked, k) == ring_get(flat, k)
-    assert [ring_get(chunked, float(i)) for i in range(size)] == list(flat)
-
-
-@pytest.mark.parametrize("size", [1, CHUNK, CHUNK + 1, 501])
-def test_an_arms_ring_of_row_chunks_reads_back_what_one_array_holds(size):
-    import numpy as np
-    rng = np.random.default_rng(size)
-    cols = 8
-    rows = history_init(size, np.zeros(cols)).x1
-    assert type(rows) is RowChunks
-    flat = np.zeros((size, cols))
-    idx = np.arange(cols)
-    for t in range(300):
-        # the joints' counters together (the arm's case), or apart (any other use)
-        n = np.full(cols, float(t)) if t % 3 else rng.integers(0, 5000, cols).astype(float)
-        x = rng.uniform(-1e3, 1e3, cols) if t % 5 else float(t)
-        before = rows
-        kept = [ring_get(before, np.full(cols, float(i))).copy() for i in range(size)]
-        rows = ring_put(rows, n, x)
-        flat = flat.copy()
-        flat[(n.astype(np.int64) % size) + 0 * idx, idx] = x
-        # the old ring is as it was
-        assert all(np.array_equal(ring_get(before, np.full(cols, float(i))), kept[i])
-                   for i in range(size))
-        for k in (np.full(cols, float(rng.integers(0, 5000))), rng.integers(0, 5000, cols) * 1.0,
-                  float(rng.integers(0, 5000))):
-            want = flat[(np.asarray(k, dtype=np.int64) % size) + 0 * idx, idx]
-            np.testing.assert_array_equal(ring_get(rows, k), want)
-    np.testing.assert_array_equal(
-        np.array([ring_get(rows, np.full(cols, float(i))) for i in range(size)]), flat)
-
-
-def test_a_ring_write_leaves_the_old_ring_as_it_was():
-    r0 = history_init(100, 0.0).x1
-    r1 = ring_put(r0, 37.0, 5.0)
-    assert ring_get(r0, 37.0) == 0.0 and ring_get(r1, 37.0) == 5.0
 
 
 def test_adaptive_spin_stays_between_its_floor_and_the_cap():
@@ -226,7 +174,8 @@ def test_the_guard_on_a_float_says_what_it_says_on_a_one_joint_array():
 
     import numpy as np
 
-    from common.control.guard import guard_init, guard_params, guard_step, guard_trips
+    from common.control.guard import guard_init, guard_params, guard_step
+    from oracles.guard import guard_trips
     cfg = load_config(None, [])
     p = guard_params(cfg)
     u_max, win = cfg.bilateral.u_max, p.arm_ticks
@@ -354,82 +303,3 @@ def test_the_process_plant_gives_what_the_reference_integrator_gives(role, runni
         # off by far more
         got = act.plant.step1(x, v, u, t0, act.dt, 1, not running)
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12, err_msg=f"step {i}")
-
-
-def test_an_arms_history_lookup_gives_what_the_per_joint_path_gives(monkeypatch):
-    """history_lookup's one-row answer for an arm (its joints' counters together) against its
-    own per-joint path (the clip and selects, taken when no counter is one value), over echoes
-    inside, before and beyond the ring. Both only select stored values, with no arithmetic on
-    them, so they agree bit for bit on any CPU."""
-    import numpy as np
-    from common.control import delay_modes as dm
-    cols, size = 8, 40
-    h = dm.history_init(size, np.zeros(cols))
-    rng = np.random.default_rng(3)
-    one_value = dm.one_value
-    for n in range(120):
-        h = dm.History(ring_put(h.x1, np.full(cols, float(n)), rng.normal(size=cols)),
-                       ring_put(h.x2, np.full(cols, float(n)), rng.normal(size=cols)))
-        now1, now2 = rng.normal(size=cols), rng.normal(size=cols)
-        for k in (n - 3, n, n + 2, -1.0, n - size - 5, n - size + 1, 0.0):
-            kk, nn = np.full(cols, float(k)), np.full(cols, float(n))
-            fast = dm.history_lookup(h, nn, kk, now1, now2)
-            monkeypatch.setattr(dm, "one_value", lambda v: None)
-            slow = dm.history_lookup(h, nn, kk, now1, now2)
-            monkeypatch.setattr(dm, "one_value", one_value)
-            np.testing.assert_array_equal(fast[0], slow[0])
-            np.testing.assert_array_equal(fast[1], slow[1])
-
-
-@pytest.mark.parametrize("mode", ["predict", "filtered_tdpa", "matched"])
-def test_an_arms_delay_bookkeeping_once_gives_what_each_joint_gives(mode):
-    """predict_command's and the master's matched_force's arm path (the delay counted once for
-    joints that count together) against their per-joint path, over a run of echoes that start
-    late, jump and stall, through every mode built on them, both roles. Each step starts both
-    paths from the same state and compares them within a few ulps (tests/tolerance.py): the two
-    paths reach numpy's kernels through different expressions, which round differently on some
-    CPUs, and a difference carried over 400 steps would grow with the run, not with the code."""
-    import numpy as np
-    import master_side.modes as mm
-    from common.config import Config, with_overrides
-    from common.control import delay_modes as dm
-    from common.control.coupling import coupling_params, make_mode
-    from common.packet import Packet
-    from master_side.role import MASTER
-    from slave_side.role import SLAVE
-    from sim.batch.arm import arm_overrides
-    from tolerance import assert_ulps_close
-    cols = 8
-    cfg = with_overrides(Config(), arm_overrides(cols))
-    cp = coupling_params(cfg, 0.001)
-    spec = make_mode(mode)
-    rng = np.random.default_rng(7)
-    real = dm._arm_delay
-    for role in (MASTER, SLAVE):
-        state = spec.init(cp, np.zeros(cols))
-        echo = -1.0
-        for n in range(400):
-            if n > 20:
-                echo = max(echo, n - rng.choice([1, 2, 5, 40]))
-            row = lambda: rng.normal(size=cols)
-            local = Packet(row(), row(), row(), *spec.aux(cp, role, state))
-            remote = Packet(row(), row(), row(), np.full(cols, float(n - 3)),
-                            np.full(cols, echo), row())
-            fast, uf, _ = spec.command(cp, role, state, local, remote, 1.0, 0.001)
-            try:
-                dm._arm_delay = mm.one_value = lambda *a: None
-                slow, us, _ = spec.command(cp, role, state, local, remote, 1.0, 0.001)
-            finally:
-                dm._arm_delay, mm.one_value = real, dm.one_value
-            assert_ulps_close(uf, us, what=f"{role.name} command at {n}")
-            for i, (a, b) in enumerate(zip(_leaves(fast), _leaves(slow))):
-                assert_ulps_close(a, b, what=f"{role.name} state leaf {i} at {n}")
-            state = fast
-
-
-def _leaves(state):
-    for v in state:
-        if isinstance(v, tuple) and not hasattr(v, "chunks"):
-            yield from _leaves(v)
-        elif not hasattr(v, "chunks"):
-            yield v

@@ -9,9 +9,8 @@ import pytest
 from slave_side.role import SLAVE
 from common.config import MEASUREMENT_PRESETS, MeasurementConfig, load_config, with_overrides
 from common.control.side import side_init, side_params, side_step
-from common.control.state_estimate import (luenberger_init, luenberger_step, levant_init,
-                                           levant_step, make_state_estimate,
-                                           state_estimate_params)
+from oracles.state_estimate import KINDS, luenberger_init, luenberger_step, levant_init, levant_step
+from common.control.state_estimate import make_state_estimate, state_estimate_params
 from common.errors import ConfigError
 from common.motors.protocols.mit.codec import PROFILES, f2u, u2f
 from common.packet import Packet
@@ -361,11 +360,12 @@ def test_estimate_feeding_the_estimators_only_keeps_the_measurement_for_the_law(
     both = load_config(overrides=["measurement.preset=encoder14"])
     p, q = side_params(cfg, SLAVE), side_params(both, SLAVE)
     s, t = side_init(p, 0.0, 0.0), side_init(q, 0.0, 0.0)
-    obs = p.se.init(p.sp, 0.0, 0.0)
+    se_init, se_step = KINDS[p.se.name]          # the oracle's (tests/oracles/state_estimate.py)
+    obs = se_init(p.sp, 0.0, 0.0)
     remote = Packet(0.5, 1.0, -0.2, 0.0, 0.0, 0.0)
     for n in range(100):
         x1, x2 = 0.022 * (n // 10), 3.0 * math.sin(0.05 * n)
-        obs, xe1, xe2 = p.se.step(p.sp, obs, x1, x2, s.last[2] if s.last else 0.0, p.dt)
+        obs, xe1, xe2 = se_step(p.sp, obs, x1, x2, s.last[2] if s.last else 0.0, p.dt)
         want = p.est.output(p.ep, s.est, xe1, xe2)
         s, o = side_step(p, s, x1, x2, remote, 0.001)
         t, r = side_step(q, t, x1, x2, remote, 0.001)

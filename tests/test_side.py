@@ -131,11 +131,12 @@ def test_a_peer_restart_goes_safe_holding_here_and_ramps_in_again():
     cfg = load_config(overrides=["runtime.ramp_s=0.01", "bilateral.delay_mode=tdpa"])
     p = side_params(cfg, SLAVE)
     s = side_init(p, 0.0, 0.0)
-    s, _ = steps(p, s, 20, Packet(1.0, 0.0, 0.5), 0.001, x1=0.5)
+    s, _ = steps(p, s, 20, Packet(1.0, 0.0, 0.5), 0.001, x1=0.5, x2=1.0)
     assert s.phase == COUPLED
     r = peer_restarted(p, s, 0.7)
     assert r.phase == SAFE and r.gain == 0.0 and r.hold_x == 0.7
-    assert r.coupling == p.mode.init(p.cp, 0.7)          # nothing of the old peer's energies
+    assert s.coupling != (0.0, 0.0, 0.0)                # the old peer's force did work here
+    assert r.coupling == (0.0, 0.0, 0.0)      # tdpa's energies: nothing of the old peer's
     assert r.est == s.est                                # the side's own observer goes on
     s2, outs = steps(p, r, 1, Packet(1.0, 0.0, 0.5), 0.001, x1=0.7)
     assert s2.phase == RAMP and outs[0].event == 4

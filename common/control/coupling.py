@@ -1,32 +1,27 @@
-"""One side's half of the bilateral coupling, with the network-delay modes behind one interface.
+"""One side's half of the bilateral coupling: the delay modes' table, their parameters.
 
 What a side sends each sample is a `Packet`: its measured position and velocity, its force value
 ``u_f`` and three mode-specific values ``aux`` (cumulative energies, wave variables, ...). Every
 field of the packet of sample n is known from the state at n alone, so at zero delay each side
 can use the other's packet of the same sample, as in the paper's single-computer experiment.
 
-A mode is three pure functions, chosen by name from `MODES` (config ``bilateral.delay_mode``):
-
-- ``init(p, like) -> state``  (``like``: a float or an array giving the batch shape)
-- ``aux(p, role, state) -> (a0, a1, a2)``: the mode's values of the packet of sample n
-- ``command(p, role, state, local, remote, gain, dt) -> (new state, u, diag)``: the unsaturated
-  command of sample n from the local packet and the newest received remote packet; ``diag`` is
-  a tuple of `DIAG_NAMES` values for logging.
-
-``plain`` is the paper's (16); the delay-robust modes are in `common.control.delay_modes`.
+The modes (config ``bilateral.delay_mode``) are the crate's (`common/core/src/coupling.rs`,
+each role's end of the asymmetric ones in `master.rs` and `slave.rs`): ``plain`` is the paper's
+(16); ``tdpa``, ``wave``, ``predict``, ``filtered_tdpa`` and ``matched`` are delay-robust
+(docs/delay-modes.md). `MODES` names them with what their packet's ``aux`` values hold;
+`CouplingParams` holds every mode's parameters.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
-from common.control import delay_modes as dm
 from common.config import DELAY_MODES, Config
 from common.errors import ConfigError
-from common.packet import Packet
 from common.control.law import LawParams, law_params
 
 
@@ -73,43 +68,26 @@ def stack_coupling_params(cps: list[CouplingParams], law: LawParams, dt: float) 
     return CouplingParams(law=law, dt=dt, **kw)
 
 
-# -- plain: the paper's (16) ---------------------------------------------------------------------
-
-def plain_init(p: CouplingParams, like: Any) -> tuple:
-    return ()
-
-
-def plain_aux(p: CouplingParams, role: Any, s: tuple) -> tuple[Any, Any, Any]:
-    return (0.0, 0.0, 0.0)
-
-
-def plain_command(p: CouplingParams, role: Any, s: tuple, local: Packet, remote: Packet,
-                  gain: Any, dt: float) -> tuple[tuple, Any, tuple]:
-    u = role.half(p.law, local.x1, local.x2, remote.x1, remote.x2, remote.u_f, gain)
-    return s, u, (0.0, 0.0, 0.0)
+def history_size(p: Any) -> int:
+    """Samples of the master's own states the matched mode keeps (`matched_history_ms`)."""
+    hist_ms = p.matched_history_ms if type(p.matched_history_ms) is float else max(p.matched_history_ms)
+    return max(2, int(math.ceil(hist_ms * 1e-3 / p.dt)) + 1)
 
 
 @dataclass(frozen=True)
 class ModeSpec:
     name: str
-    init: Callable[..., Any]
-    aux: Callable[..., tuple]
-    command: Callable[..., tuple]
     aux_names: tuple[str, str, str]     # what the packet's a0, a1, a2 hold in this mode
 
 
-MODES: dict[str, ModeSpec] = {
-    "plain": ModeSpec("plain", plain_init, plain_aux, plain_command, ("", "", "")),
-    "tdpa": ModeSpec("tdpa", dm.tdpa_init, dm.tdpa_aux, dm.tdpa_command, ("energy_in", "", "")),
-    "wave": ModeSpec("wave", dm.wave_init, dm.wave_aux, dm.wave_command,
-                     ("wave", "wave_integral", "")),
-    "predict": ModeSpec("predict", dm.predict_init, dm.predict_aux, dm.predict_command,
-                        ("sample", "echo", "")),
-    "filtered_tdpa": ModeSpec("filtered_tdpa", dm.filtered_tdpa_init, dm.filtered_tdpa_aux,
-                              dm.filtered_tdpa_command, ("sample", "echo", "energy_in")),
-    "matched": ModeSpec("matched", dm.matched_init, dm.matched_aux, dm.matched_command,
-                        ("sample", "echo", "energy_in")),
-}
+MODES: dict[str, ModeSpec] = {m.name: m for m in (
+    ModeSpec("plain", ("", "", "")),
+    ModeSpec("tdpa", ("energy_in", "", "")),
+    ModeSpec("wave", ("wave", "wave_integral", "")),
+    ModeSpec("predict", ("sample", "echo", "")),
+    ModeSpec("filtered_tdpa", ("sample", "echo", "energy_in")),
+    ModeSpec("matched", ("sample", "echo", "energy_in")),
+)}
 assert set(MODES) == set(DELAY_MODES)
 
 

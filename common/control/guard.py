@@ -18,7 +18,7 @@ The guard is fed the applied (saturated) command, so one wild sample cannot domi
 arms only once a full window has passed since ``guard_init``, so start-up and the ramp-in are
 judged on a full window. Pure: no clock, no I/O; the measures are the crate's
 (common/core/src/guard.rs), on floats or elementwise on numpy arrays (an arm's joints, a batch
-of runs), where `guard_trips` gives the mask; the reason, text, is built here on a trip only.
+of runs); the reason, text, is built here on a trip only, with the measure's figure it names.
 """
 
 from __future__ import annotations
@@ -100,16 +100,9 @@ MIN_CROSSINGS = 4
 
 
 def oscillation(p: GuardParams, s: GuardState) -> Any:
-    """RMS of the high-passed command as a fraction of u_max while it alternates (else 0)."""
+    """RMS of the high-passed command as a fraction of u_max while it alternates (else 0): the
+    figure a trip's reason names (whether it trips is the crate's `guard::trips`)."""
     return (s.hp2 ** 0.5) / p.u_max * (s.zc / p.a >= MIN_CROSSINGS)
-
-
-def guard_trips(p: GuardParams, s: GuardState) -> Any:
-    """Whether the measures are past their thresholds, or not a number (armed or not, as in
-    `guard_step`): a bool, or a mask on arrays."""
-    armed = s.n >= p.arm_ticks
-    osc = oscillation(p, s)
-    return (armed & ((s.sat > p.saturation_fraction) | (osc > p.oscillation_fraction))) | (osc != osc)
 
 
 def guard_step(p: GuardParams, s: GuardState, u: Any) -> tuple[GuardState, str]:

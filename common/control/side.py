@@ -1,41 +1,25 @@
-"""One side's whole control step, pure: estimator, coupling, supervisor, saturation.
+"""One side's whole control step, pure: estimator, coupling, supervisor, saturation, as the
+crate computes it (`common/core/src/side.rs`, each role's own half in `master.rs` and `slave.rs`).
 
 ``side_step(p, state, x1, x2, remote, remote_age_s, missed) -> (state, SideOutput)`` is what a
 process runs every tick, in the spec's step order: the estimator output from its state at n
-(first run over any deadlines the loop missed, `catch_up`), the side's half of the law (through
-the configured delay mode) blended with its safe behaviour by the coupling gain, saturation, and
-the estimator update with the *applied* command. The returned output holds the packet to send
-and everything the log needs.
+(first run over any deadlines the loop missed, the catch-up), the side's half of the law
+(through the configured delay mode) blended with its safe behaviour by the coupling gain,
+saturation, and the estimator update with the *applied* command. The returned output holds the
+packet to send and everything the log needs; the state is the crate's immutable
+`common._core.SideState`.
 
-It is two stages, because every field of the packet of sample n is known before the remote
-packet is read: `side_output` (estimator output and the packet to send) and `side_command` (the
-rest, given the remote packet). The processes and the replay call `side_step`, their
-composition; the batch simulator calls the two stages, so that at zero delay each side uses the
-other's packet of the same sample, as in the paper's single-computer experiment.
+What makes the side a master or a slave is the `Role` it is handed (`p.role`, by its name).
+The supervisor inside the step decides how much the side couples (`Phase`): ``WAITING`` (the
+other side not heard yet: safe behaviour), ``RAMP`` (the coupling gain rises to 1 over
+``ramp_s``), ``COUPLED``, ``SAFE`` (the newest remote state older than ``timeout_s``: master,
+force channel off and local damping; slave, hold the position it had with damping). A
+transition is reported in ``SideOutput.event`` (an `Event`), for the shell to log.
 
-What makes the side a master or a slave is the `Role` it is handed (`p.role`): its half of the
-law, its safe behaviour and its end of the asymmetric delay modes.
-
-The supervisor, also pure, decides how much the side couples:
-
-- ``WAITING``: the other side has not been heard yet; behave as in safe mode;
-- ``RAMP``: fresh remote data; the coupling gain rises linearly from where it is to 1 over
-  ``ramp_s``;
-- ``COUPLED``: the paper's law (or the configured delay mode) alone;
-- ``SAFE``: the newest remote state is older than ``timeout_s``: master, force channel off and
-  local damping; slave, hold the position it had with damping. Fresh data leads back to RAMP.
-
-A transition is reported in ``SideOutput.event`` (an `Event`), for the shell to log.
-
-Where the compiled core covers a side's configuration (`compiled_side`: any estimator, delay
-mode and state estimate, any number of joints, a coupled arm's modelled load) `side_params` hands the
-step to it (`SideParams.core`), and `side_init`, `side_step` and `peer_restarted` run the
-crate's (`common/core/src/side.rs`), whose state is an immutable `common._core.SideState`.
-A coupled arm's modelled load is Pinocchio's (`load.py`): `side_load` evaluates it before the
-crate's step, at the state the step lives on, and the step takes it as an input.
-This is the one place that chooses. Every configuration of the tables runs in the crate; the
-Python step below runs only with `compile=False`, as the reference tests/test_core_side.py
-compares the crate with.
+This module turns a configuration into the crate's parameters (`side_params`, `SideParams.core`)
+and the crate's rows into the output's types. A coupled arm's modelled load is Pinocchio's
+(`load.py`): `side_load` evaluates it before the crate's step, at the state the step lives on,
+and the step takes it as an input.
 """
 
 from __future__ import annotations
@@ -48,17 +32,16 @@ import numpy as np
 
 from common import _core
 from common.config import ESTIMATOR_KINDS, Config, joint_configs
-from common.control.coupling import (MODES, CouplingParams, ModeSpec, coupling_params, make_mode,
-                                     resolve_mode, stack_coupling_params)
-from common.control.delay_modes import history_size
+from common.control.coupling import (MODES, CouplingParams, ModeSpec, coupling_params, history_size,
+                                     make_mode, resolve_mode, stack_coupling_params)
 from common.control.load import LoadParams, load_params, modelled_load
 from common.control.stack import stack
 from common.control.estimators import (ESTIMATORS, EstimatorOutput, EstimatorParams, EstimatorSpec,
                                        compiled, estimator_params, make_estimator)
-from common.control.law import saturate
 from common.control.role import Role
 from common.control.state_estimate import (STATE_ESTIMATE_KINDS, StateEstimateParams, StateEstimateSpec,
                                            make_state_estimate, state_estimate_params)
+from common.errors import ConfigError
 from common.packet import Packet
 
 
@@ -108,13 +91,12 @@ class SideParams:
     joints: int = 1
     se_force_fed: bool = False               # study only: the estimate driven by u + u_f/k
                                              # (`sim.studies.estimate_floor`; the crate's step)
-    compile: bool = True                     # False: the Python step (tests' reference only)
-    # the crate's step for these parameters (`compiled_side`), or None; made with them, so a
+    # the crate's step for these parameters (`compiled_side`); made with them, so a
     # `dataclasses.replace` never keeps a stale one
     core: Any = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "core", compiled_side(self) if self.compile else None)
+        object.__setattr__(self, "core", compiled_side(self))
 
 
 def side_params(cfg: Config, role: Role, dt: float | None = None) -> SideParams:
@@ -145,13 +127,15 @@ def side_params(cfg: Config, role: Role, dt: float | None = None) -> SideParams:
 
 
 def compiled_side(p: SideParams) -> Any:
-    """The crate's step for a side of these parameters, or None where the crate does not
-    cover them (a role, estimator, mode or state estimate not of the tables)."""
-    if (ESTIMATORS.get(p.est.name) is not p.est
-            or MODES.get(p.mode.name) is not p.mode
-            or (p.se is not None and STATE_ESTIMATE_KINDS.get(p.se.name) is not p.se)
-            or p.role.name not in ("master", "slave")):
-        return None
+    """The crate's step for a side of these parameters; an estimator, delay mode, state estimate
+    or role not of the tables is refused, naming it."""
+    for what, name, table in (("estimator.kind", p.est.name, ESTIMATORS),
+                              ("bilateral.delay_mode", p.mode.name, MODES),
+                              ("measurement.state_estimate", p.se.name if p.se else "measured",
+                               STATE_ESTIMATE_KINDS),
+                              ("role", p.role.name, ("master", "slave"))):
+        if name not in table:
+            raise ConfigError(f"{what} {name!r} is not one of {', '.join(table)}")
     sp = p.sp if p.sp is not None else StateEstimateParams()
     c = p.cp
     law = c.law
@@ -190,36 +174,7 @@ def link_timeout_s(cfg: Config, role: Role) -> float:
     return (cfg.link.timeout_ms + ch.delay_ms + ch.jitter_ms) * 1e-3
 
 
-class SideState(NamedTuple):
-    est: Any
-    coupling: Any
-    phase: int
-    gain: float
-    hold_x: float
-    last: tuple = ()          # (x1, x2, u) of the previous step, for `catch_up`
-    obs: Any = ()             # the state estimate's own state
-    prev: tuple = ()          # (estimator state, output) the last step started from, for the
-                              # re-run over its interval (`SideParams.load_inertial`)
-
-
-MAX_CATCH_UP = 100            # most missed samples the estimator is run over (100 ms at 1 kHz)
-
-
-def catch_up(p: SideParams, est: Any, last: tuple, x1: float, x2: float, missed: int) -> Any:
-    """The estimator over `missed` samples the loop skipped since `last`: the plant kept the
-    last command on meanwhile (a motor does; `sim.batch.actuator` does), so the estimator is run
-    over those samples with that command and measurements interpolated between the previous
-    one and this one. Without it the estimator integrates one period while the plant moved
-    for several, and the sliding variable jumps, which excites the contact (docs/design.md)."""
-    x1p, x2p, u = last
-    m = min(missed, MAX_CATCH_UP)
-    for j in range(1, m + 1):
-        f = j / (m + 1)
-        xi1, xi2 = x1p + f * (x1 - x1p), x2p + f * (x2 - x2p)
-        o = p.est.output(p.ep, est, xi1, xi2)
-        ui = u if p.load is None else u - modelled_load(p.load, xi1, xi2) / p.ep.force_coeff
-        est = p.est.update(p.ep, est, o, xi1, xi2, ui, p.dt)
-    return est
+SideState = _core.SideState    # immutable: each step makes a new one
 
 
 class SideOutput(NamedTuple):
@@ -234,129 +189,23 @@ class SideOutput(NamedTuple):
 def side_init(p: SideParams, x1: Any, x2: Any, phase: Phase = WAITING) -> SideState:
     """The state before the first tick; `phase` COUPLED (gain 1) for a run that starts coupled,
     as the simulator's does."""
-    if p.core is not None:
-        return p.core.init(x1, x2, int(phase))
-    obs = p.se.init(p.sp, x1, x2) if p.se is not None else ()
-    return SideState(est=p.est.init(p.ep, x1, x2), coupling=p.mode.init(p.cp, x1),
-                     phase=phase, gain=1.0 if phase == COUPLED else 0.0, hold_x=x1, obs=obs)
-
-
-def supervise(p: SideParams, phase: int, gain: float, fresh: bool) -> tuple[int, float, int]:
-    """(phase, gain, event) of this tick from the previous phase and whether data is fresh."""
-    if phase in (WAITING, SAFE):
-        if not fresh:
-            return phase, 0.0, NO_EVENT
-        event = Event.PEER_HEARD if phase == WAITING else Event.LINK_BACK
-        phase, gain = RAMP, 0.0
-    elif not fresh:
-        return SAFE, 0.0, Event.LINK_LOST
-    else:
-        event = NO_EVENT
-    if phase == RAMP:
-        gain = min(1.0, gain + (p.dt / p.ramp_s if p.ramp_s > 0 else 1.0))
-        if gain >= 1.0:
-            return COUPLED, 1.0, Event.COUPLED if event == NO_EVENT else event
-    return phase, gain, event
-
-
-class Outgoing(NamedTuple):
-    """What `side_output` knows of sample n before the remote packet is read."""
-    est: Any                  # the estimator state the output is taken from (after catch-up)
-    out: EstimatorOutput
-    packet: Packet            # what to send for this sample (x1, x2: the state estimate's)
-    obs: Any = ()             # the state estimate's state after this sample
-    xe: tuple = ()            # the (x1, x2) the estimator used, when they differ from the packet's
-    load: Any = 0.0           # the modelled load at this sample (force units), with `p.load`
+    return p.core.init(x1, x2, int(phase))
 
 
 def peer_restarted(p: SideParams, s: SideState, x1: Any) -> SideState:
     """The state once the other side is a new process: the coupling state built with the old
     one is void, so the side behaves safely (holding where it is) until fresh data from the new
     process ramps the coupling in again, as at start."""
-    if p.core is not None:
-        return p.core.restarted(s, x1)
-    if s.phase in (WAITING, SAFE):
-        return s._replace(coupling=p.mode.init(p.cp, x1), gain=0.0)
-    return s._replace(coupling=p.mode.init(p.cp, x1), phase=SAFE, gain=0.0, hold_x=x1)
-
-
-def side_output(p: SideParams, s: SideState, x1: Any, x2: Any, missed: int = 0) -> Outgoing:
-    """Stage one: the state the step lives on (the measured one through the configured state
-    estimate, driven by the command applied over the last period), the estimator output of
-    sample n and the packet to send."""
-    obs = s.obs
-    y1, y2 = x1, x2
-    if p.se is not None:
-        obs, x1, x2 = p.se.step(p.sp, s.obs, x1, x2, s.last[2] if s.last else 0.0, p.dt)
-    est = s.est
-    load: Any = 0.0
-    if p.load is not None:
-        # the modelled load leaves at the estimator's input, so its estimate (the force
-        # channel) is the contact alone: an estimate with the load added after it follows the
-        # load through its bandwidth, and its lag reaches the other side (docs/coupled-arm.md)
-        if p.load_inertial == "interval" and s.prev:
-            # the arm's dynamics belong to the interval the acceleration was measured over:
-            # the last step is re-run, from where it started, with that interval's load
-            x1p, x2p, up = s.last
-            redo = modelled_load(p.load, x1p, x2p, (x2 - x2p) / p.dt)
-            est = p.est.update(p.ep, s.prev[0], s.prev[1], x1p, x2p,
-                               up - redo / p.ep.force_coeff, p.dt)
-        load = modelled_load(p.load, x1, x2)
-    est0 = catch_up(p, est, s.last, x1, x2, missed) if missed > 0 and s.last else est
-    o = p.est.output(p.ep, est0, x1, x2)
-    a0, a1, a2 = p.mode.aux(p.cp, p.role, s.coupling)
-    if p.se_to_law:
-        return Outgoing(est0, o, Packet(x1, x2, o.u_f, a0, a1, a2), obs, (), load)
-    return Outgoing(est0, o, Packet(y1, y2, o.u_f, a0, a1, a2), obs, (x1, x2), load)
-
-
-def side_command(p: SideParams, s: SideState, sent: Outgoing, remote: Packet | None,
-                 remote_age_s: float | None) -> tuple[SideState, SideOutput]:
-    """Stage two: supervisor, the role's half through the delay mode, saturation, estimator
-    update with the applied command."""
-    packet = sent.packet
-    x1, x2 = packet.x1, packet.x2
-    fresh = remote is not None and remote_age_s is not None and remote_age_s <= p.timeout_s
-    phase, gain, event = supervise(p, s.phase, s.gain, fresh)
-    hold_x = s.hold_x if phase in (WAITING, SAFE) and s.phase in (WAITING, SAFE) else x1
-    coupling = s.coupling
-    diag: tuple = (0.0, 0.0, 0.0)
-    if remote is not None:
-        # the mode runs on every tick with remote data, so its own state (sample counter and
-        # echo for delay measurement, energies, history) stays current in ramp and safe mode too
-        coupling, u_c, diag = p.mode.command(p.cp, p.role, s.coupling, packet, remote, 1.0, p.dt)
-    if gain >= 1.0:
-        u_raw = u_c
-    elif gain > 0.0:
-        u_raw = gain * u_c + (1.0 - gain) * p.role.safe(p, x1, x2, hold_x)
-    else:
-        u_raw = p.role.safe(p, x1, x2, hold_x)
-    xe1, xe2 = sent.xe if sent.xe else (x1, x2)
-    if p.load is None:
-        u = saturate(u_raw, p.u_max)
-        est = p.est.update(p.ep, sent.est, sent.out, xe1, xe2, u, p.dt)
-        prev: tuple = ()
-    else:
-        # gravity compensation: the modelled load fed forward, so that neither arm sags (only
-        # the static part: the dynamics of a measured acceleration fed forward is positive
-        # acceleration feedback); the estimator is driven by what is left for the contact
-        u_raw = u_raw + sent.load / p.ep.force_coeff
-        u = saturate(u_raw, p.u_max)
-        est = p.est.update(p.ep, sent.est, sent.out, xe1, xe2, u - sent.load / p.ep.force_coeff,
-                           p.dt)
-        prev = (sent.est, sent.out)
-    return (SideState(est, coupling, phase, gain, hold_x, (xe1, xe2, u), sent.obs, prev),
-            SideOutput(u, u_raw, packet, sent.out, diag, event))
+    return p.core.restarted(s, x1)
 
 
 def side_step(p: SideParams, s: SideState, x1: Any, x2: Any, remote: Packet | None,
               remote_age_s: float | None, missed: int = 0, load: dict | None = None
               ) -> tuple[SideState, SideOutput]:
-    """One tick; `missed`: loop deadlines skipped since the previous step (see `catch_up`);
-    `load`: this sample's `side_load`, where the caller has it already (else made here)."""
-    if p.core is not None:
-        return _compiled_step(p, s, x1, x2, remote, remote_age_s, missed, load)
-    return side_command(p, s, side_output(p, s, x1, x2, missed), remote, remote_age_s)
+    """One tick; `missed`: loop deadlines skipped since the previous step (the estimator is run
+    over them with the held command and interpolated measurements, at most 100); `load`: this
+    sample's `side_load`, where the caller has it already (else made here)."""
+    return _compiled_step(p, s, x1, x2, remote, remote_age_s, missed, load)
 
 
 def side_load(p: SideParams, s: Any, x1: Any, x2: Any) -> dict:

@@ -1,4 +1,5 @@
-"""The state (x1, x2) a side's estimator and law live on, from what its sensor gives, as pure steps.
+"""The state (x1, x2) a side's estimator and law live on, from what its sensor gives: the kinds and
+their coefficients (the steps are the crate's, `common/core/src/state_estimate.rs`).
 
 The paper's estimators take a measured velocity. A real joint's sensor gives a quantised position
 (and, from a drive, a velocity it differentiated itself); differencing a 2^14 encoder at 1 kHz
@@ -16,20 +17,19 @@ source (docs/real-sensors.md measures the choice):
 - ``levant``: Levant's first-order robust exact differentiator of the measured position, with the
   bound L on |ẍ|; model-free.
 
-Each kind is ``init(p, y1, y2) -> state`` and ``step(p, state, y1, y2, u_prev, dt) ->
-(state, x1, x2)``, on floats (one joint) or numpy arrays (a batch), like the estimators.
+`StateEstimateParams` holds every kind's coefficients, `luenberger_gains` places the observer's
+poles, `STATE_ESTIMATE_KINDS` names the kinds.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Callable, NamedTuple
+from typing import Any
 
 import numpy as np
 
 from common.config import STATE_ESTIMATES, Config
-from common.control.ops import ops
 from common.errors import ConfigError
 
 
@@ -69,79 +69,15 @@ def state_estimate_params(cfg: Config, dt: float) -> StateEstimateParams:
     return StateEstimateParams(a22, a23, b2, l1, l2, l3, m.levant_accel_bound)
 
 
-# -- measured -----------------------------------------------------------------------------------
-
-def measured_init(p: StateEstimateParams, y1: Any, y2: Any) -> tuple:
-    return ()
-
-
-def measured_step(p: StateEstimateParams, s: tuple, y1: Any, y2: Any, u_prev: Any, dt: float
-                  ) -> tuple[tuple, Any, Any]:
-    return s, y1, y2
-
-
-# -- Luenberger extended-state observer ---------------------------------------------------------
-
-class LuenbergerState(NamedTuple):
-    x: Any
-    v: Any
-    d: Any     # lumped force on the joint beyond the nominal model's k u − B_n v
-
-
-def luenberger_init(p: StateEstimateParams, y1: Any, y2: Any) -> LuenbergerState:
-    return LuenbergerState(y1 + 0.0, y2 + 0.0, y1 * 0.0)
-
-
-def luenberger_step(p: StateEstimateParams, s: LuenbergerState, y1: Any, y2: Any, u_prev: Any,
-                    dt: float) -> tuple[LuenbergerState, Any, Any]:
-    x = s.x + dt * s.v
-    v = p.a22 * s.v + p.a23 * s.d + p.b2 * u_prev
-    e = y1 - x
-    x = x + p.l1 * e
-    v = v + p.l2 * e
-    return LuenbergerState(x, v, s.d + p.l3 * e), y1, v
-
-
-# -- Levant's robust exact differentiator -------------------------------------------------------
-
-class LevantState(NamedTuple):
-    z0: Any
-    z1: Any
-
-
-LEVANT_L1, LEVANT_L0 = 1.5, 1.1     # Levant (2003): λ1 = 1.5, λ0 = 1.1 for the first order
-
-
-def levant_init(p: StateEstimateParams, y1: Any, y2: Any) -> LevantState:
-    return LevantState(y1 + 0.0, y2 + 0.0)
-
-
-def levant_step(p: StateEstimateParams, s: LevantState, y1: Any, y2: Any, u_prev: Any, dt: float
-                ) -> tuple[LevantState, Any, Any]:
-    sign = ops(y1)[0]
-    e = s.z0 - y1
-    se = sign(e)
-    z0 = s.z0 + dt * (s.z1 - LEVANT_L1 * (p.accel_bound * abs(e)) ** 0.5 * se)
-    z1 = s.z1 - dt * LEVANT_L0 * p.accel_bound * se
-    return LevantState(z0, z1), y1, z1
-
-
 # -- the table ----------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
 class StateEstimateSpec:
-    """One state estimate: its name and its two pure functions."""
+    """One state estimate, by its name (the crate's `state_estimate::Kind`)."""
     name: str
-    init: Callable[..., Any]
-    step: Callable[..., tuple]
 
 
-STATE_ESTIMATE_KINDS: dict[str, StateEstimateSpec] = {
-    "measured": StateEstimateSpec("measured", measured_init, measured_step),
-    "luenberger": StateEstimateSpec("luenberger", luenberger_init, luenberger_step),
-    "levant": StateEstimateSpec("levant", levant_init, levant_step),
-}
-assert tuple(STATE_ESTIMATE_KINDS) == STATE_ESTIMATES
+STATE_ESTIMATE_KINDS: dict[str, StateEstimateSpec] = {k: StateEstimateSpec(k) for k in STATE_ESTIMATES}
 
 
 def make_state_estimate(kind: str) -> StateEstimateSpec:

@@ -4,15 +4,16 @@ found it, so a gravity-loaded joint does not drop while the drive is still power
 ``hold_command(p, x1, x2) -> u``: a spring toward the held position and a damper, saturated;
 the same law as the slave's safe mode, for both roles (the master's safe mode only damps, which
 lets a loaded joint sink). ``hold_drop`` is how far the joint has left the held position, for the
-shell's report against `runtime.stop_max_drop_deg`. Pure.
+shell's report against `runtime.stop_max_drop_deg`. Pure; the command is the crate's (the slave's
+safe behaviour, `common/core/src/slave.rs`, saturated).
 """
 
 from __future__ import annotations
 
 from typing import Any, NamedTuple
 
+from common import _core
 from common.config import Config
-from common.control.law import saturate
 
 
 class HoldParams(NamedTuple):
@@ -32,7 +33,7 @@ def hold_params(cfg: Config, hold_x: float, dt: float | None = None) -> HoldPara
 
 
 def hold_command(p: HoldParams, x1: Any, x2: Any) -> Any:
-    return saturate(-p.stiffness * (x1 - p.hold_x) - p.damping * x2, p.u_max)
+    return _core.hold_command(p.hold_x, p.stiffness, p.damping, p.u_max, x1, x2)
 
 
 def hold_drop(p: HoldParams, x1: Any) -> Any:

@@ -1,10 +1,11 @@
 """A two-sided run of N joints per side, on the coupled URDF arm or on independent joints.
 
-A minimal loop of its own, until the N-joint side step lands: per control sample both sides
-call the project's pure estimator functions over arrays of joints (master and slave stacked,
-one call), the master's and the slave's half of the law (`master_side.law`, `slave_side.law`),
-and, on the arm, the modelled load (`common.control.load`) that is added to each side's force
-estimate (the force channel) and fed forward into its command (gravity compensation). The
+A loop of its own, for the load-handling alternatives the side step does not offer (where the
+modelled load leaves the estimate, with or without feed-forward, its dynamics a sample late):
+per control sample both sides call the crate's estimators over arrays of joints (master and
+slave stacked, one call), each role's half of the law (16) and the saturation (the crate's,
+`common.control.law`), and, on the arm, the modelled load (`common.control.load`) that is taken
+out of each side's force estimate and fed forward into its command (gravity compensation). The
 exchange is the batch simulator's at zero delay: each side uses the other's packet of the same
 sample.
 
@@ -26,10 +27,8 @@ import numpy as np
 
 from common.arm_model import ARM7_HOME_DEG, inertia_matched_units, load_arm
 from common.control.estimators import EstimatorParams, make_estimator
-from common.control.law import LawParams, saturate
+from common.control.law import LawParams, half, saturate
 from common.control.load import LoadParams, modelled_load
-from master_side.law import master_command
-from slave_side.law import slave_command
 
 from sim.batch.coupled_arm import ARM7_URDF, ArmState, CoupledArmPlant, arm_step
 from sim.batch.metrics import DEG_BOUND, OnlineMetrics
@@ -163,8 +162,8 @@ def run_arm(r: ArmRun) -> dict[str, Any]:
                 load = load_est = np.concatenate([modelled_load(lp, sm.x_deg, sm.v_dps),
                                                   modelled_load(lp, ss.x_deg, ss.v_dps)])
             uf = o.u_f + load if r.subtract == "output" else o.u_f
-            um = master_command(law, sm.x_deg, sm.v_dps, ss.x_deg, ss.v_dps, uf[n:])
-            us = slave_command(law, ss.x_deg, ss.v_dps, sm.x_deg, sm.v_dps, uf[:n])
+            um = half("master", law, sm.x_deg, sm.v_dps, ss.x_deg, ss.v_dps, uf[n:])
+            us = half("slave", law, ss.x_deg, ss.v_dps, sm.x_deg, sm.v_dps, uf[:n])
             u_raw = np.concatenate([um, us])
             if r.feedforward:
                 u_raw = u_raw + load / law.force_coeff

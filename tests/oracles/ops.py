@@ -1,9 +1,5 @@
-"""The few operations that differ between one joint's Python floats and numpy arrays.
-
-The control steps that stay in Python are written once for both: `ops(x)` gives (sign, clip,
-select) for the type of `x`. On floats they are plain comparisons (numpy's calls cost more
-than the arithmetic they serve on one joint).
-"""
+"""The few operations that differ between one joint's Python floats and numpy arrays, for the
+oracles (written once for both): `ops(x)` gives (sign, clip, select) for the type of `x`."""
 
 from __future__ import annotations
 

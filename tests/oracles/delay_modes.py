@@ -1,8 +1,15 @@
-"""Delay-robust bilateral coupling modes: TDPA, wave variables, delay-scheduled force filtering.
+"""The oracle of every delay mode (the crate's `common/core/src/coupling.rs`, each role's end in
+`master.rs` and `slave.rs`): plain (16), TDPA, wave variables, delay-scheduled force filtering,
+written independently of the crate on Python floats and numpy arrays alike.
 
-Each mode is the ``init/aux/command`` triple of `common.control.coupling` (see there), pure and written
-for Python floats (one joint, the real-time path) and numpy arrays (a simulated batch) alike.
-The study that chose between them is `docs/delay-modes.md` (`teleop study delay`).
+A mode is three pure functions, by name in `MODES`:
+
+- ``init(p, like) -> state``  (``like``: a float or an array giving the batch shape)
+- ``aux(p, role, state) -> (a0, a1, a2)``: the mode's values of the packet of sample n
+- ``command(p, role, state, local, remote, gain, dt) -> (new state, u, diag)``: the unsaturated
+  command of sample n from the local packet and the newest received remote packet.
+
+``p`` is the product's `CouplingParams`; ``role`` an oracle role (`oracles.roles`).
 
 All three modes keep the paper's four-channel structure in common: each side adds the other
 side's force value ``u_f`` and a PD on the position error. They differ in how the force channel
@@ -30,7 +37,8 @@ from __future__ import annotations
 import math
 from typing import Any, NamedTuple
 
-from common.control.ops import ops
+from common.control.coupling import history_size
+from oracles.ops import ops
 
 
 def _like(x: Any) -> Any:
@@ -267,76 +275,26 @@ def filtered_tdpa_command(p: Any, role: Any, s: FilteredTdpaState, local: Any, r
 # -- matched: delay-matched position error on the master, filtered_tdpa's force channel ----------
 
 class History(NamedTuple):
-    """A ring of a side's own recent (x1, x2), indexed by sample counter: `Chunks` of floats on
-    the real-time path, `RowChunks` for an arm, an (R, batch) array in the simulator (copied on
-    write: the state stays pure)."""
+    """A ring of a side's own recent (x1, x2), indexed by sample counter: a tuple of floats for
+    one joint, a (size, joints) array for several (copied on write: the state stays pure)."""
     x1: Any
     x2: Any
 
 
-class Chunks(NamedTuple):
-    """A ring of `size` floats as a tuple of CHUNK-long tuples: a write copies one chunk and the
-    outer tuple (about 2·√size items) instead of the whole ring, and the ring stays immutable."""
-    size: int
-    chunks: tuple
-
-
-CHUNK = 32
-
-
-class RowChunks(NamedTuple):
-    """A ring of `size` rows (an arm's joints) as a tuple of (CHUNK, columns) arrays: a write
-    copies one chunk and the outer tuple instead of the whole ring, which at 500 samples of 8
-    joints was the costliest line of an arm's step; the ring stays immutable. Wider rings (a
-    batch of runs) stay one array, whose per-column reads a tuple of chunks would slow."""
-    size: int
-    chunks: tuple
-
-
-ROW_CHUNKS_MAX_COLUMNS = 64
-
-
 def history_init(size: int, like: Any) -> History:
     if type(like) is float:
-        z = Chunks(size, ((0.0,) * CHUNK,) * -(-size // CHUNK))
+        z = (0.0,) * size
         return History(z, z)
     import numpy as np
-    if np.ndim(like) == 1 and np.size(like) <= ROW_CHUNKS_MAX_COLUMNS:
-        zc = np.zeros((CHUNK, np.size(like)))
-        r = RowChunks(size, (zc,) * -(-size // CHUNK))     # shared: a write copies its chunk
-        return History(r, r)
     z = np.zeros((size,) + np.shape(like))
     return History(z, z.copy())
 
 
 def ring_put(ring: Any, n: Any, x: Any) -> Any:
-    if type(ring) is Chunks:
-        c, o = divmod(int(n) % ring.size, CHUNK)
-        chunks = ring.chunks
-        old = chunks[c]
-        return Chunks(ring.size, chunks[:c] + (old[:o] + (x,) + old[o + 1:],) + chunks[c + 1:])
     if type(ring) is tuple:
         i = int(n) % len(ring)
         return ring[:i] + (x,) + ring[i + 1:]
     import numpy as np
-    if type(ring) is RowChunks:
-        chunks = ring.chunks
-        i = _one_index(n, ring.size)
-        if i is not None:
-            c, o = divmod(i, CHUNK)
-            new = chunks[c].copy()
-            new[o] = x
-            return RowChunks(ring.size, chunks[:c] + (new,) + chunks[c + 1:])
-        out = list(chunks)
-        copied: set = set()
-        xs = np.broadcast_to(x, chunks[0].shape[1:])
-        for j, i in enumerate((np.asarray(n, dtype=np.int64) % ring.size).tolist()):
-            c, o = divmod(i, CHUNK)
-            if c not in copied:
-                copied.add(c)
-                out[c] = out[c].copy()
-            out[c][o, j] = xs[j]
-        return RowChunks(ring.size, tuple(out))
     out = ring.copy()
     cols = np.arange(ring.shape[1])
     out[(np.asarray(n, dtype=np.int64) % ring.shape[0]) + 0 * cols, cols] = x
@@ -349,7 +307,7 @@ def one_value(n: Any) -> float | None:
     if getattr(n, "ndim", 0) == 0:
         v = float(n)
     elif n.ndim == 1:
-        vals = n.tolist()        # a list's count is ~8x cheaper than (n == n[0]).all() on 8
+        vals = n.tolist()
         v = vals[0]
         if vals.count(v) != len(vals):     # NaN equals nothing: not one value
             return None
@@ -358,26 +316,10 @@ def one_value(n: Any) -> float | None:
     return v if math.isfinite(v) else None
 
 
-def _one_index(n: Any, size: int) -> int | None:
-    """The ring index of a sample counter that is one finite number for every column, else
-    None."""
-    v = one_value(n)
-    return None if v is None else int(v) % size
-
-
 def ring_get(ring: Any, k: Any) -> Any:
-    if type(ring) is Chunks:
-        c, o = divmod(int(k) % ring.size, CHUNK)
-        return ring.chunks[c][o]
     if type(ring) is tuple:
         return ring[int(k) % len(ring)]
     import numpy as np
-    if type(ring) is RowChunks:
-        i = _one_index(k, ring.size)
-        if i is not None:
-            return ring.chunks[i // CHUNK][i % CHUNK]      # a view: chunks are never written
-        idx = (np.asarray(k, dtype=np.int64) % ring.size).tolist()
-        return np.array([ring.chunks[i // CHUNK][i % CHUNK, j] for j, i in enumerate(idx)])
     cols = np.arange(ring.shape[1])
     return ring[(np.asarray(k, dtype=np.int64) % ring.shape[0]) + 0 * cols, cols]
 
@@ -385,35 +327,20 @@ def ring_get(ring: Any, k: Any) -> Any:
 def history_lookup(h: History, n: Any, k: Any, x1_now: Any, x2_now: Any) -> tuple[Any, Any]:
     """Own (x1, x2) of sample k, with the ring already holding sample n: the current values for
     k ≥ n (or no echo yet), the oldest kept sample for k older than the ring."""
-    if type(h.x1) is RowChunks:
-        # an arm: its joints count together, so one row answers (the general path below gives
-        # the same values through a clip and two selects per joint)
-        kv, nv = one_value(k), one_value(n)
-        if kv is not None and nv is not None:
-            if kv >= nv or kv < 0.0:
-                return x1_now, x2_now
-            size = h.x1.size
-            i = int(min(max(kv, nv - (size - 1)), nv)) % size
-            return h.x1.chunks[i // CHUNK][i % CHUNK], h.x2.chunks[i // CHUNK][i % CHUNK]
+    import numpy as np
     _, clip, select = ops(x1_now)
-    size = h.x1.size if type(h.x1) in (Chunks, RowChunks) else (
-        len(h.x1) if type(h.x1) is tuple else h.x1.shape[0])
+    size = len(h.x1)
     kk = clip(k, n - (size - 1), n)
     x1 = ring_get(h.x1, kk)
     x2 = ring_get(h.x2, kk)
-    now = (k >= n) | (k < 0.0) if type(k) is not float else (k >= n or k < 0.0)
+    floats = type(k) is float and type(n) is float
+    now = (k >= n or k < 0.0) if floats else (np.asarray(k >= n) | np.asarray(k < 0.0))
     return select(now, x1_now, x1), select(now, x2_now, x2)
 
 
 class MatchedState(NamedTuple):
     ft: FilteredTdpaState
     hist: History
-
-
-def history_size(p: Any) -> int:
-    """Samples of the master's own states the matched mode keeps (`matched_history_ms`)."""
-    hist_ms = p.matched_history_ms if type(p.matched_history_ms) is float else max(p.matched_history_ms)
-    return max(2, int(math.ceil(hist_ms * 1e-3 / p.dt)) + 1)
 
 
 def matched_init(p: Any, like: Any) -> MatchedState:
@@ -457,3 +384,35 @@ def _with_cutoff(p: Any, factor: Any) -> _Cutoff:
     """The few fields predict_command reads, with another cut-off factor."""
     return _Cutoff(p.assumed_delay_ms, factor, p.predict_velocity_delay_s, p.delay_smoothing_s,
                    p.law)
+
+
+# -- plain: the paper's (16) ---------------------------------------------------------------------
+
+def plain_init(p: Any, like: Any) -> tuple:
+    return ()
+
+
+def plain_aux(p: Any, role: Any, s: tuple) -> tuple[Any, Any, Any]:
+    return (0.0, 0.0, 0.0)
+
+
+def plain_command(p: Any, role: Any, s: tuple, local: Any, remote: Any, gain: Any,
+                  dt: float) -> tuple[tuple, Any, tuple]:
+    u = role.half(p.law, local.x1, local.x2, remote.x1, remote.x2, remote.u_f, gain)
+    return s, u, (0.0, 0.0, 0.0)
+
+
+class Mode(NamedTuple):
+    init: Any
+    aux: Any
+    command: Any
+
+
+MODES: dict[str, Mode] = {
+    "plain": Mode(plain_init, plain_aux, plain_command),
+    "tdpa": Mode(tdpa_init, tdpa_aux, tdpa_command),
+    "wave": Mode(wave_init, wave_aux, wave_command),
+    "predict": Mode(predict_init, predict_aux, predict_command),
+    "filtered_tdpa": Mode(filtered_tdpa_init, filtered_tdpa_aux, filtered_tdpa_command),
+    "matched": Mode(matched_init, matched_aux, matched_command),
+}
