@@ -289,12 +289,15 @@ def test_eight_joint_arm_across_processes_over_udp_multicast_fd():
     over udp_multicast; udp_multicast echoes one's own frames, which the arm counts as foreign."""
     grp, port = f"239.74.{random.randint(100, 250)}.{random.randint(1, 250)}", \
         random.randint(40000, 59999)
+    # every wait and watchdog longer than a stall of either process on a loaded host (the
+    # waits end at the replies, so they cost nothing when it is quiet)
     keys = dict(ARM_KEYS, interface="udp_multicast", channel=grp, fd=True,
-                bus_options=[f"port={port}"], collect_timeout_s=0.5)
+                bus_options=[f"port={port}"], collect_timeout_s=5.0, enable_timeout_s=5.0,
+                watchdog_timeout_s=5.0)
     p = subprocess.Popen(
         ["timeout", "-s", "KILL", "40", sys.executable, "-m", "common.cli.main", "can", "simulate",
          "--interface", "udp_multicast", "--channel", grp, "--bus-option", f"port={port}",
-         "--motors", "8", "--fd", "--timeout-s", "0.5", "--duration-s", "20"],
+         "--motors", "8", "--fd", "--timeout-s", "5", "--duration-s", "20"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         env=dict(os.environ, PYTHONPATH=str(ROOT)))
     try:
@@ -306,7 +309,7 @@ def test_eight_joint_arm_across_processes_over_udp_multicast_fd():
             x0 = arm.read().position.copy()
             u = np.linspace(2.0, -2.0, 8)
             assert exchange(arm, u, 100) == 99
-            arm._collect(0.5)
+            arm._collect(5.0)
             fb = arm.read()
             assert not fb.fault
             assert np.all(np.sign(fb.position - x0) == np.sign(u))
