@@ -42,7 +42,7 @@ def sim(proto: str, ch: str, *sets: str):
 def check(capsys, ch: str, *extra: str) -> tuple[int, dict]:
     # a loaded 2-core test host can stall a loop for tens of ms: the host watchdog is not
     # what these tests are about
-    rc = main(["can", "check", "--yes", "--channel", ch, "--json", "--set", "can.watchdog_timeout_s=0.3",
+    rc = main(["can", "check", "--yes", "--channel", ch, "--json", "--set", "can.watchdog_timeout_s=2.0",
                "--set", "can.reply_timeout_s=0.05", "--set", "can.max_missed_replies=200",
                *extra])
     return rc, json.loads(capsys.readouterr().out)
@@ -156,7 +156,7 @@ def test_a_late_register_reply_is_not_taken_for_a_state():
     """A register reply on the drive's reply id while the driver runs (another tool's read
     answered late) must not read as "drive reports disabled"."""
     ch = chan()
-    cfg = load_config(None, [f'can.channel="{ch}"', "can.watchdog_timeout_s=0.3",
+    cfg = load_config(None, [f'can.channel="{ch}"', "can.watchdog_timeout_s=2.0",
                              "can.sim.inertia_kg_m2=0.0143", "can.reply_timeout_s=0.05",
                              "can.max_missed_replies=200"])
     spy = pycan.Bus(interface="virtual", channel=ch)

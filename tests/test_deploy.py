@@ -232,7 +232,7 @@ def test_each_motor_file_passes_can_check_on_a_simulated_drive(capsys, role, fam
     bus = ['can.interface="virtual"', f'can.channel="deploy-{uuid.uuid4().hex[:8]}"']
     # a loaded test host stalls threads for tens of ms: not what this test is about
     # (the drive's own timeout too: 50 ms in the DM files, which one such stall trips)
-    lenient = ["can.watchdog_timeout_s=0.3", "can.reply_timeout_s=0.05",
+    lenient = ["can.watchdog_timeout_s=2.0", "can.reply_timeout_s=0.05",
                "can.max_missed_replies=200", "can.drive_timeout_ms=500"]
     # the drive's joint is the one the file describes ([identified]: inertia and friction),
     # whose damping bounds how far a torque held through a stall carries it

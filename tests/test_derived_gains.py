@@ -144,7 +144,7 @@ def test_derived_gains_track_like_the_paper_on_other_joints_where_table_two_does
 # -- a pair on simulated drives, configured by identify ------------------------------------------
 
 PROTOCOL = "odrive"
-LENIENT = ["can.watchdog_timeout_s=0.3", "can.reply_timeout_s=0.05", "can.max_missed_replies=200"]
+LENIENT = ["can.watchdog_timeout_s=2.0", "can.reply_timeout_s=0.05", "can.max_missed_replies=200"]
 # a pair is compared only on runs whose loops each missed at most 2.5 % of their deadlines
 ATTEMPTS = 2         # a run that did not complete (a stall broke it) is run again
 
