@@ -38,41 +38,6 @@ def _se(p: Any) -> Any:
     return KINDS[p.se.name]
 
 
-MAX_CATCH_UP = 100            # most missed samples the estimator is run over (100 ms at 1 kHz)
-
-
-def catch_up(p: Any, est: Any, last: tuple, x1: float, x2: float, missed: int) -> Any:
-    """The estimator over `missed` samples the loop skipped since `last`, with the last command
-    and measurements interpolated between the previous one and this one."""
-    x1p, x2p, u = last
-    m = min(missed, MAX_CATCH_UP)
-    for j in range(1, m + 1):
-        f = j / (m + 1)
-        xi1, xi2 = x1p + f * (x1 - x1p), x2p + f * (x2 - x2p)
-        o = p.est.output(p.ep, est, xi1, xi2)
-        ui = u if p.load is None else u - modelled_load(p.load, xi1, xi2) / p.ep.force_coeff
-        est = p.est.update(p.ep, est, o, xi1, xi2, ui, p.dt)
-    return est
-
-
-def supervise(p: Any, phase: int, gain: float, fresh: bool) -> tuple[int, float, int]:
-    """(phase, gain, event) of this tick from the previous phase and whether data is fresh."""
-    if phase in (WAITING, SAFE):
-        if not fresh:
-            return phase, 0.0, NO_EVENT
-        event = Event.PEER_HEARD if phase == WAITING else Event.LINK_BACK
-        phase, gain = RAMP, 0.0
-    elif not fresh:
-        return SAFE, 0.0, Event.LINK_LOST
-    else:
-        event = NO_EVENT
-    if phase == RAMP:
-        gain = min(1.0, gain + (p.dt / p.ramp_s if p.ramp_s > 0 else 1.0))
-        if gain >= 1.0:
-            return COUPLED, 1.0, Event.COUPLED if event == NO_EVENT else event
-    return phase, gain, event
-
-
 class SideState(NamedTuple):
     est: Any
     coupling: Any
@@ -82,7 +47,7 @@ class SideState(NamedTuple):
     last: tuple = ()          # (x1, x2, u) of the previous step, for `catch_up`
     obs: Any = ()             # the state estimate's own state
     prev: tuple = ()          # (estimator state, output) the last step started from, for the
-                              # re-run over its interval (`Any.load_inertial`)
+                              # re-run over its interval (`SideParams.load_inertial`)
 
 
 MAX_CATCH_UP = 100            # most missed samples the estimator is run over (100 ms at 1 kHz)
