@@ -143,3 +143,24 @@ def feed_arrays(p, rows):
             why, n = w, i
     return why, n
 
+
+
+def test_the_crates_oscillation_measure_is_the_oracles():
+    """The figure a trip's reason names (`oscillation`, the crate's `guard::oscillation`) against
+    the oracle's line (tests/oracles/guard.py) on measures either side of the crossing count:
+    within 4 ulps (a square root and a division)."""
+    from common.control.guard import oscillation
+    from oracles.guard import oscillation as reference
+    p = guard_params(load_config())
+    rng = np.random.default_rng(5)
+    hp2, zc = rng.uniform(0, 40, 200), rng.uniform(0, 8 * p.a, 200)
+    got, want = oscillation(p, guard_init()._replace(hp2=hp2, zc=zc)), reference(p, _M(hp2, zc))
+    assert np.count_nonzero(want) and np.count_nonzero(want == 0.0)
+    np.testing.assert_array_max_ulp(got, want, maxulp=4)
+    one = oscillation(p, guard_init()._replace(hp2=4.0, zc=1.0))
+    assert type(one) is float and one == pytest.approx(reference(p, _M(4.0, 1.0)), rel=1e-15)
+
+
+class _M:
+    def __init__(self, hp2, zc):
+        self.hp2, self.zc = hp2, zc

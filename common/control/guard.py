@@ -8,10 +8,10 @@ numbers and the step has no history buffer):
 - the **saturated fraction**: the share of the window in which ``|u| >= u_max``;
 - the **oscillation**: the RMS of the command's high-passed part (the command minus its own
   average over the window), as a fraction of ``u_max``, counted only while that part changes
-  sign at least `MIN_CROSSINGS` times per window. A steady push, even a large one, has a small
-  high-passed part; a contact transient is one swing; the chattering of a sliding-mode
-  estimator crosses zero every tick but a few per cent of ``u_max`` high; a limit cycle of the
-  coupled pair is both large and alternating.
+  sign at least 4 times per window (the crate's `MIN_CROSSINGS`). A steady push, even a large
+  one, has a small high-passed part; a contact transient is one swing; the chattering of a
+  sliding-mode estimator crosses zero every tick but a few per cent of ``u_max`` high; a limit
+  cycle of the coupled pair is both large and alternating.
 
 The guard is fed the applied (saturated) command, so one wild sample cannot dominate the RMS.
 `why` is "" or the reason, naming the measure, its value and the key of its threshold. The guard
@@ -94,15 +94,10 @@ def guard_update(p: GuardParams, s: GuardState, u: Any) -> GuardState:
     return _measures(p, s, u)[0]
 
 
-# sign changes per window below which the high-passed command is not an oscillation: a
-# sustained one shows at least two periods inside the window
-MIN_CROSSINGS = 4
-
-
 def oscillation(p: GuardParams, s: GuardState) -> Any:
     """RMS of the high-passed command as a fraction of u_max while it alternates (else 0): the
-    figure a trip's reason names (whether it trips is the crate's `guard::trips`)."""
-    return (s.hp2 ** 0.5) / p.u_max * (s.zc / p.a >= MIN_CROSSINGS)
+    crate's measure (`guard::oscillation`), the figure a trip's reason names."""
+    return _core.guard_oscillation(p.a, p.u_max, s.hp2, s.zc)
 
 
 def guard_step(p: GuardParams, s: GuardState, u: Any) -> tuple[GuardState, str]:

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from common.control.guard import MIN_CROSSINGS
+# sign changes per window below which the high-passed command is not an oscillation
+MIN_CROSSINGS = 4
 
 
 def oscillation(p: Any, s: Any) -> Any:

@@ -1,6 +1,7 @@
 //! The Python edge of the law's pieces that run outside a side's step: a role's half of (16)
-//! and the saturation (the 7-DOF arm's study loop, `sim/batch/arm_experiment.py`), and the safe
-//! stop's hold (`common/control/stop_hold.py`). Elementwise over floats or 1-D arrays (a column
+//! and the saturation (the 7-DOF arm's study loop, `sim/batch/arm_experiment.py`), the safe
+//! stop's hold (`common/control/stop_hold.py`), and the instability guard's oscillation measure
+//! that a trip's reason names (`common/control/guard.py`). Elementwise over floats or 1-D arrays (a column
 //! of one value stands for every joint); floats in, a float out. Nothing here computes an
 //! equation: they are `master.rs`, `slave.rs` and `side.rs`'s.
 
@@ -10,6 +11,7 @@ use pyo3::types::PyFloat;
 
 use crate::bindings::{array, column};
 use crate::estimators::{at, joints_of};
+use crate::guard;
 use crate::side::{self, Role};
 use crate::slave;
 
@@ -60,9 +62,21 @@ fn hold_command<'py>(py: Python<'py>, hold_x: &Bound<'py, PyAny>, stiffness: &Bo
     })
 }
 
+/// The guard's oscillation measure (`guard::oscillation`) of measures (hp2, zc) at averaging
+/// weight `a` and `u_max`.
+#[pyfunction]
+fn guard_oscillation<'py>(py: Python<'py>, a: f64, u_max: f64, hp2: &Bound<'py, PyAny>,
+                          zc: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+    elementwise(py, [hp2, zc], |[hp2, zc]| {
+        let p = guard::Params { a, arm_ticks: 0, u_max, saturation_fraction: 0.0, oscillation_fraction: 0.0 };
+        guard::oscillation(&p, &guard::Measures { mean: 0.0, sat: 0.0, hp2, zc, sign: 0.0 })
+    })
+}
+
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(law_half, m)?)?;
     m.add_function(wrap_pyfunction!(saturate, m)?)?;
     m.add_function(wrap_pyfunction!(hold_command, m)?)?;
+    m.add_function(wrap_pyfunction!(guard_oscillation, m)?)?;
     Ok(())
 }
