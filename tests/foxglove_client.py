@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import re
 import socket
 import struct
 import threading
@@ -18,6 +19,8 @@ import websockets
 
 SUBPROTOCOL = "foxglove.sdk.v1"
 MESSAGE_DATA = 0x01
+UNKNOWN = re.compile(r"Unknown channel ID: (\d+)")   # the SDK's status text (connected_client.rs)
+MAX_RESUBSCRIBE = 5
 
 
 @dataclass
@@ -25,6 +28,7 @@ class Received:
     channels: dict[int, dict] = field(default_factory=dict)     # channel id -> its advertisement
     messages: dict[str, list[tuple[int, bytes]]] = field(default_factory=dict)  # topic -> (t, data)
     server_info: dict = field(default_factory=dict)
+    resubscribed: int = 0          # subscriptions the server refused at once and took again
 
     def topics(self) -> set[str]:
         return {c["topic"] for c in self.channels.values()}
@@ -62,6 +66,8 @@ async def _read(port: int, want: set[str], connect_s: float, bound_s: float,
                         rcvbuf=4096 if stalled is not None else 0)
     end = time.monotonic() + bound_s
     subs: dict[int, str] = {}
+    sub_channel: dict[int, int] = {}        # subscription id -> channel id
+    retries: dict[int, int] = {}            # channel id -> subscriptions sent again
     try:
         while time.monotonic() < end:
             try:
@@ -72,6 +78,19 @@ async def _read(port: int, want: set[str], connect_s: float, bound_s: float,
                 d = json.loads(m)
                 if d.get("op") == "serverInfo":
                     got.server_info = d
+                elif d.get("op") == "status" and (
+                        u := UNKNOWN.fullmatch(d.get("message", ""))) is not None:
+                    # the SDK advertises a channel before it records it for the client (its
+                    # `advertise_channels` sends, then registers): a subscription that comes
+                    # back at once can find it unknown; it is known a moment later
+                    cid = int(u.group(1))
+                    again = [{"id": sid, "channelId": cid} for sid, c in sub_channel.items()
+                             if c == cid]
+                    if again and retries.get(cid, 0) < MAX_RESUBSCRIBE:
+                        retries[cid] = retries.get(cid, 0) + 1
+                        got.resubscribed += 1
+                        await asyncio.sleep(0.01)
+                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": again}))
                 elif d.get("op") == "advertise":
                     new = []
                     for c in d["channels"]:
@@ -79,6 +98,7 @@ async def _read(port: int, want: set[str], connect_s: float, bound_s: float,
                         if c["topic"] in want:
                             sid = len(subs) + 1
                             subs[sid] = c["topic"]
+                            sub_channel[sid] = c["id"]
                             new.append({"id": sid, "channelId": c["id"]})
                     if new:
                         await ws.send(json.dumps({"op": "subscribe", "subscriptions": new}))

@@ -138,9 +138,6 @@ def test_a_bad_live_endpoint_is_one_line_and_exit_2(tmp_path):
     assert len(lines) == 1 and "--live 'localhost:http'" in lines[0], r.stderr
 
 
-# in make realtime until a defect is found: one side's ticks do not reach the client now and
-# then although its channel is advertised (1 of 4 runs on a quiet host; docs/foxglove.md)
-@pytest.mark.realtime
 def test_the_demo_serves_both_sides_on_one_server(tmp_path):
     port = free_port()
     with ThreadPoolExecutor(1) as pool:
