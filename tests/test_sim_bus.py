@@ -69,13 +69,14 @@ def test_the_driver_drives_a_registered_drive_in_its_own_thread(protocol, cls):
 
 
 def test_the_drives_watchdog_runs_while_the_driver_only_waits():
-    ch, cfg, drive = served("mit", "can.sim.timeout_s=0.05")
+    # a timeout longer than a stall of this process between the enable and the first check
+    ch, cfg, drive = served("mit", "can.sim.timeout_s=0.5")
     try:
         with MitMotor(cfg, "master") as m:
             m.enable()
             m.read()
             assert drive.is_enabled()
-            m._bus.recv(timeout=0.12)                     # no command for longer than its timeout
+            m._bus.recv(timeout=0.8)                      # no command for longer than its timeout
             assert not drive.is_enabled()
     finally:
         sim_bus.unregister(ch)
