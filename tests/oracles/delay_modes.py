@@ -174,10 +174,6 @@ def _maximum0(x: Any) -> Any:
 
 def predict_command(p: Any, role: Any, s: PredictState, local: Any, remote: Any, gain: Any,
                     dt: float) -> tuple[PredictState, Any, tuple]:
-    if type(local.x2) is not float and type(s.n) is not float:
-        arm = _arm_delay(p, s, remote)
-        if arm is not None:
-            return _predict_arm(p, role, s, local, remote, gain, dt, arm)
     _, clip, select = ops(local.x2)
     echoed = remote.a1 >= 0.0
     dh = smoothed_delay(p, s.dh, measured_one_way_samples(s.n, remote.a1), echoed, dt)
@@ -193,45 +189,6 @@ def predict_command(p: Any, role: Any, s: PredictState, local: Any, remote: Any,
     u = role.half(p.law, local.x1, local.x2, remote.x1, wv * remote.x2, f, gain)
     z = 0.0 * f
     return PredictState(s.n + 1.0, remote.a0 + 0.0, f, 2.0 * d + 1.0, dh), u, (z, z, z)
-
-
-_PREDICT_SCALARS = ("assumed_delay_ms", "predict_cutoff_factor", "predict_velocity_delay_s",
-                    "delay_smoothing_s")
-
-
-def _arm_delay(p: Any, s: PredictState, remote: Any) -> tuple[float, float, float] | None:
-    """An arm's (own counter, echo received, smoothed delay) as single numbers, where its
-    joints count together and share the delay parameters (the link's bookkeeping is the arm's,
-    not a joint's); else None, and the per-joint path runs."""
-    if s.n.ndim != 1 or not all(type(getattr(p, f)) is float for f in _PREDICT_SCALARS):
-        return None
-    n, e, dh = one_value(s.n), one_value(remote.a1), one_value(s.dh)
-    if n is None or e is None or dh is None:
-        return None
-    return n, e, dh
-
-
-def _predict_arm(p: Any, role: Any, s: PredictState, local: Any, remote: Any, gain: Any,
-                 dt: float, arm: tuple[float, float, float]) -> tuple[PredictState, Any, tuple]:
-    """predict_command for an arm whose joints count together: the delay bookkeeping once, on
-    floats (the one-joint path's operations), the force filter and the law per joint."""
-    import numpy as np
-    n, e, dh0 = arm
-    echoed = e >= 0.0
-    dh = smoothed_delay(p, dh0, measured_one_way_samples(n, e), echoed, dt)
-    d = dh if echoed else p.assumed_delay_ms * 1e-3 / dt
-    rtt_s = (2.0 * d + 1.0) * dt
-    if d > 0.25:
-        a = 1.0 - math.exp(-p.predict_cutoff_factor * dt / rtt_s)
-        f = s.f + a * (remote.u_f - s.f)
-        x2r = (1.0 / (1.0 + rtt_s / p.predict_velocity_delay_s)) * remote.x2
-    else:
-        f, x2r = 1.0 * remote.u_f, remote.x2       # a copy, as select gives
-    u = role.half(p.law, local.x1, local.x2, remote.x1, x2r, f, gain)
-    z = 0.0 * f
-    like = s.dh
-    return (PredictState(s.n + 1.0, remote.a0 + 0.0, f, np.full_like(like, 2.0 * d + 1.0),
-                         np.full_like(like, dh)), u, (z, z, z))
 
 
 def _exp(x: Any) -> Any:
@@ -299,21 +256,6 @@ def ring_put(ring: Any, n: Any, x: Any) -> Any:
     cols = np.arange(ring.shape[1])
     out[(np.asarray(n, dtype=np.int64) % ring.shape[0]) + 0 * cols, cols] = x
     return out
-
-
-def one_value(n: Any) -> float | None:
-    """A sample counter that is one finite number for every column (an arm's joints count
-    together) as that number, else None."""
-    if getattr(n, "ndim", 0) == 0:
-        v = float(n)
-    elif n.ndim == 1:
-        vals = n.tolist()
-        v = vals[0]
-        if vals.count(v) != len(vals):     # NaN equals nothing: not one value
-            return None
-    else:
-        return None
-    return v if math.isfinite(v) else None
 
 
 def ring_get(ring: Any, k: Any) -> Any:

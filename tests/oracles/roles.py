@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Any, NamedTuple
 
-from oracles.delay_modes import History, WaveState, history_lookup, one_value, ring_put
+from oracles.delay_modes import History, WaveState, history_lookup, ring_put
 from oracles.ops import ops
 
 
@@ -87,12 +87,6 @@ def master_matched_force(p: Any, f: Any, rtt: Any, local: Any) -> Any:
     prediction, −K̂ · RTT · v_m, is a local damper (no delay in its loop), capped for the
     discrete-time loop. Zero at zero delay (the measured round trip is then not used)."""
     _, clip, select = ops(local.x2)
-    if type(rtt) is not float:
-        r = one_value(rtt)          # an arm's joints share their round trip: one number
-        if r is not None:
-            if not r > 1.5:
-                return 1.0 * f       # a copy, as select gives
-            rtt = r
     contact = clip(-f / p.matched_contact_force, 0.0, 1.0)
     damp = clip(p.matched_env_stiffness * (rtt * p.dt), 0.0, p.matched_damping_max)
     return select(rtt > 1.5, f - contact * damp * local.x2, f)
