@@ -8,7 +8,7 @@ import pytest
 from common.arm_model import DEG_PER_RAD, gravity_nm, inertia_matched_units, load_arm, mass_matrix
 from common.control.load import LoadParams, modelled_load
 from common.errors import ConfigError
-from sim.batch.coupled_arm import ARM7_URDF, ArmState, CoupledArmPlant, arm_accel, arm_step
+from sim.batch.coupled_arm import ARM7_URDF, ArmState, arm_accel, arm_step, coupled_arm
 from sim.batch.arm_experiment import ARM7_HOME_DEG, ArmRun, run_arm
 
 pytestmark = pytest.mark.pure
@@ -47,11 +47,10 @@ def test_gravity_off_is_off():
 def test_inertia_matched_units(arm, units):
     """A unit command on one joint, every other joint free and gravity off, accelerates it at
     1 / M_n deg/s² at home: each joint reads as the nominal joint."""
-    p = CoupledArmPlant(load_arm(ARM7_URDF, gravity=False), units, damping=0.0)
+    p = coupled_arm(load_arm(ARM7_URDF, gravity=False), units, damping=0.0)
     z = np.zeros(7)
     for j in range(7):
-        ku = np.eye(7)[j]
-        a = arm_accel(p, z, z, ku, z)
+        a = arm_accel(p, z, z, np.eye(7)[j])
         assert a[j] == pytest.approx(1.0 / M_N, rel=1e-9)
     # and N·m ↔ units, deg ↔ rad round-trip
     assert np.allclose(units.to_units(units.to_nm([1.0] * 7)), 1.0)
@@ -68,13 +67,12 @@ def test_home_outside_limits_names_joint(arm):
 
 def test_modelled_load_holds_the_arm(arm, units):
     """Commanding the modelled load holds the arm at rest; commanding nothing lets it fall."""
-    p = CoupledArmPlant(arm, units, damping=0.04)
+    p = coupled_arm(arm, units, damping=0.04)
     lp = LoadParams(load_arm(ARM7_URDF), units)
-    none = lambda x, v, t: np.zeros(7)  # noqa: E731
     held = fell = ArmState(np.zeros(7), np.zeros(7))
     for k in range(200):
-        held = arm_step(p, held, modelled_load(lp, held.x_deg, held.v_dps), none, k * 1e-3, 1e-3)
-        fell = arm_step(p, fell, np.zeros(7), none, k * 1e-3, 1e-3)
+        held = arm_step(p, held, modelled_load(lp, held.x_deg, held.v_dps), k * 1e-3, 1e-3)
+        fell = arm_step(p, fell, np.zeros(7), k * 1e-3, 1e-3)
     assert np.max(np.abs(held.x_deg)) < 1e-6
     assert np.max(np.abs(fell.x_deg)) > 5.0
 
@@ -83,13 +81,13 @@ def test_modelled_load_with_acceleration_closes_each_joint(units):
     """Given the true acceleration, the modelled load is everything of the arm that a joint's
     nominal model M_n ẍ + B ẋ = u + T_f leaves out: the identity holds joint by joint."""
     arm = load_arm(ARM7_URDF)
-    p = CoupledArmPlant(arm, units, damping=0.04)
+    p = coupled_arm(arm, units, damping=0.04)
     lp = LoadParams(load_arm(ARM7_URDF), units, mass_n=M_N)
     rng = np.random.default_rng(3)
     for _ in range(5):
         x, v = rng.uniform(-10, 10, 7), rng.uniform(-50, 50, 7)
         u, f = rng.uniform(-5, 5, 7), rng.uniform(-2, 2, 7)
-        a = arm_accel(p, x, v, u, f)
+        a = arm_accel(p, x, v, u + f - 0.04 * v)
         assert np.allclose(M_N * a + 0.04 * v, u + f - modelled_load(lp, x, v, a), atol=1e-9)
 
 
@@ -99,6 +97,47 @@ def test_modelled_load_friction_terms(arm, units):
     q, qd = np.zeros(7), np.array([-10.0, -1.0, 0.0, 1.0, 10.0, 0.0, 0.0])
     d = modelled_load(lf, q, qd) - modelled_load(lp, q, qd)
     assert np.allclose(d, 0.5 * np.clip(qd / 2.0, -1, 1) + 0.1 * qd)
+
+
+@pytest.mark.parametrize("method", ["rk4", "euler"])
+def test_the_crates_arm_step_is_its_oracles(arm, units, method):
+    """The crate's arm step (`plant::arm_step`: each joint's k u + T_ext − B ẋ, the stages'
+    times, the sub-steps) against the oracle's integrator (tests/oracles/plant.py) over the
+    same rigid body (Pinocchio's ABA), the master's joints pushed by the operator (Table I,
+    each scaled and delayed), the slave's by their walls, from states in and out of contact.
+    Two writings of one integrator whose sums differ in order, the rigid body's terms up to
+    ~1e4 times the state's change: within 1e-10 of the state; a wrong force, sign or stage time
+    is off by far more."""
+    from oracles.operator import operator_force
+    from oracles.plant import integrate
+    from oracles.wall import wall_force
+    from sim.batch.models import OperatorParams, WallParams
+
+    scale, phase = np.linspace(1.0, 0.7, 7), np.linspace(0.0, 0.5, 7)
+    op = OperatorParams("table1", 1.0, 0.5, 0.0, 0.0, 0.0, scale=scale, phase_s=phase)
+    wp = WallParams(3.0, 200.0, 0.05)
+    b, k = np.linspace(0.03, 0.05, 7), np.linspace(0.9, 1.1, 7)
+    pm = coupled_arm(arm, units, b, k, 3, method, operator=op)
+    ps = coupled_arm(arm, units, b, k, 3, method, wall=wp)
+
+    def f_op(x, v, t):                 # the oracle's operator, joint by joint
+        ops = [OperatorParams("table1", 1.0, 0.5, 0.0, 0.0, 0.0, scale=s, phase_s=p)
+               for s, p in zip(scale, phase)]
+        return np.array([operator_force(o, float(a), float(c), t) for o, a, c in zip(ops, x, v)])
+
+    def accel(p, x, v, u, f):
+        return arm_accel(p, x, v, k * u + f - b * v)
+
+    rng = np.random.default_rng(5)
+    for t0 in (4.3, 6.1, 9.05):
+        x, v = rng.uniform(-1.0, 5.0, 7), rng.uniform(-30.0, 30.0, 7)
+        u = rng.uniform(-2.0, 2.0, 7)
+        for p, force in ((pm, f_op), (ps, lambda x, v, t: wall_force(wp, x, v))):
+            got = arm_step(p, ArmState(x, v), u, t0, 1e-3)
+            want = integrate(p, x, v, u, force, t0, 1e-3, 3, method, accel)
+            np.testing.assert_allclose(got.x_deg, want[0], rtol=1e-10, atol=1e-10)
+            np.testing.assert_allclose(got.v_dps, want[1], rtol=1e-10, atol=1e-10)
+    assert np.any(x > 3.0)             # some joint was inside its wall
 
 
 def test_two_sided_arm_gravity_subtracted():

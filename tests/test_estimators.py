@@ -9,7 +9,8 @@ from hypothesis import given, settings, strategies as st
 from common.config import ESTIMATOR_KINDS, load_config
 from common.control.estimators import estimator_params, make_estimator
 from common.control.law import half, law_params, saturate
-from sim.batch.models import PlantParams, integrate
+from sim.batch.models import PlantParams
+from oracles.plant import integrate
 
 pytestmark = pytest.mark.pure
 

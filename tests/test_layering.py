@@ -89,7 +89,7 @@ def _trees():
 
 
 def test_the_checkers_find_what_they_look_for(tmp_path):
-    src = ("from sim.batch.models import integrate\nimport transport.link\n"
+    src = ("from sim.batch.models import plant_params\nimport transport.link\n"
            "from common.log.mcaplog import _encode\nfrom common.log import mcaplog\n"
            "x = mcaplog._gate\ny = self._own\nimport os\nos._exit(0)\n"
            "from argparse import _SubParsersAction\nfrom common import _core\n")

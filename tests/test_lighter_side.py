@@ -273,14 +273,16 @@ def test_the_decoders_finite_check_rejects_what_the_per_value_check_does():
                                       ["sim.integrator=euler"]])
 def test_the_process_plant_gives_what_the_reference_integrator_gives(role, running, substeps,
                                                                       operator):
-    """SimActuator's plant (the crate's, `common/core/src/plant.rs`) against the Python
-    integrator the simulated CAN drives still use (`sim.batch.models.integrate`) on the same states, commands and times, for the
-    operator's and the wall's side, before and after the experiment's clock starts; the
+    """SimActuator's plant (the crate's, `common/core/src/plant.rs`) against its oracle
+    (tests/oracles/plant.py) on the same states, commands and times, for the operator's and
+    the wall's side, before and after the experiment's clock starts; the
     paper's operator, one scaled and delayed as an arm's joint is, a constant push, a rough
     joint and the Euler integrator."""
     from sim.batch.actuator import SimActuator
-    from sim.batch.models import (integrate, operator_force, operator_params, plant_params,
-                                  wall_force, wall_params)
+    from oracles.operator import operator_force
+    from oracles.plant import integrate
+    from oracles.wall import wall_force
+    from sim.batch.models import operator_params, plant_params, wall_params
     cfg = load_config(None, [f"sim.substeps={substeps}", "env.wall_position=2.0", *operator])
     act = SimActuator(cfg, role)
     pp, op, wp = plant_params(cfg), operator_params(cfg), wall_params(cfg)

@@ -17,9 +17,10 @@ from common.packet import Packet
 from sim.batch.experiment import batch_plant, run_batch
 from common.control import batch as core
 from sim.batch.actuator import joint_sensor
-from sim.batch.models import (DEG_PER_RAD, integrate, measure_params,
-                        operator_force, operator_params, plant_params, wall_force,
-                        wall_params)
+from sim.batch.models import DEG_PER_RAD, measure_params, operator_params, plant_params, wall_params
+from oracles.operator import operator_force
+from oracles.plant import integrate
+from oracles.wall import wall_force
 
 pytestmark = pytest.mark.system
 

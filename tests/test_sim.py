@@ -7,9 +7,11 @@ import pytest
 from common.config import load_config
 from sim.batch.experiment import batch_plant, run, run_batch
 from sim.batch.metrics import metrics_from_traces
-from sim.batch.actuator import joint_sensor
-from sim.batch.models import (integrate, measure_params, operator_force,
-                        operator_params, plant_params, table1_target, wall_force, wall_params)
+from sim.batch.actuator import joint_plant, joint_sensor
+from sim.batch.models import measure_params, operator_params, plant_params, wall_params
+from oracles.operator import operator_force
+from oracles.plant import integrate
+from oracles.wall import wall_force
 
 pytestmark = pytest.mark.pure
 
@@ -34,28 +36,31 @@ def test_metrics_from_traces_match_online_metrics(compare_results):
 
 
 def test_table1_is_continuous_and_operator_switches_on_and_off():
+    # the crate's operator (common/core/src/plant.rs): x_h of Table I, and its force (43)
+    op = joint_plant(load_config(), "master")
+    x_h = lambda t: op.force1(0.0, 0.0, t)[1]  # noqa: E731
     for t in (4.0, 8.0, 10.0, 14.0):
-        assert table1_target(t - 1e-9) == pytest.approx(table1_target(t + 1e-9), abs=1e-6)
-    assert table1_target(4.0 + 1e-9) == pytest.approx(0.0, abs=1e-6)
-    assert table1_target(9.0) == pytest.approx(5.76, abs=1e-9)
-    op = operator_params(load_config())
-    assert operator_force(op, 1.0, 0.0, 3.0) == 0.0 and operator_force(op, 1.0, 0.0, 15.0) == 0.0
-    assert operator_force(op, 0.0, 0.0, 6.0) == pytest.approx(table1_target(6.0))
+        assert x_h(t - 1e-9) == pytest.approx(x_h(t + 1e-9), abs=1e-6)
+    assert x_h(4.0 + 1e-9) == pytest.approx(0.0, abs=1e-6)
+    assert x_h(9.0) == pytest.approx(5.76, abs=1e-9)
+    assert x_h(6.0) == pytest.approx(6.0 - 0.24 * 9.0, abs=1e-12)
+    assert op.force1(1.0, 0.0, 3.0)[0] == 0.0 and op.force1(1.0, 0.0, 15.0)[0] == 0.0
+    k_h = operator_params(load_config()).stiffness
+    assert op.force1(0.0, 0.0, 6.0)[0] == pytest.approx(k_h * x_h(6.0))
 
 
 def test_wall_only_pushes():
-    w = wall_params(load_config())
-    assert wall_force(w, 2.9, 5.0) == 0.0
-    assert wall_force(w, 3.1, 0.0) == pytest.approx(-200 * 0.1)
-    assert wall_force(w, 3.01, -100.0) == 0.0          # leaving fast: no pull
-    xs = np.array([2.9, 3.1, 3.01])
-    vs = np.array([5.0, 0.0, -100.0])
-    np.testing.assert_allclose(wall_force(w, xs, vs), [0.0, -20.0, 0.0])
+    # the crate's wall (common/core/src/plant.rs) at 3 deg, K_e = 200
+    w = joint_plant(load_config(), "slave", lanes=3)
+    f, _ = w.force(np.array([2.9, 3.1, 3.01]), np.array([5.0, 0.0, -100.0]), 0.0)
+    # outside: nothing; inside at rest: the spring; leaving fast: no pull
+    np.testing.assert_allclose(f, [0.0, -200 * 0.1, 0.0], rtol=1e-12)
 
 
 def test_the_crates_plant_equals_the_reference_models():
-    # two implementations of (1) with RK4: the same operations in the same order but for
-    # k u + T_f summed the other way and 1/M as a factor, so within a few ulp (1e-12)
+    # the crate's (1) with RK4 against its oracle (tests/oracles/plant.py): the same equation
+    # written twice, its terms summed in another order and 1/M a factor in the crate, a divisor
+    # in the oracle, so within a few ulp of the terms (1e-12)
     cfg = load_config(overrides=["env.stiffness=2000"])
     pp, op, wp = plant_params(cfg), operator_params(cfg), wall_params(cfg)
     sp = batch_plant([cfg] * 3)        # the crate's: 3 masters, then their 3 slaves

@@ -6,6 +6,9 @@
   others by a wall each; `.step(x, v, u, t0, dt)` integrates one period with the command held,
   `.force(x, v, t)` gives the true external forces and the operator's x_h; `.step1` and
   `.force1` the same for a one-lane plant on floats (a process's joint).
+- `arm_step(plant, x, v, u, t0, dt, dynamics)`: a coupled arm's joints, the lanes of a `Plant`,
+  over one period with the command held, the accelerations from `dynamics(x, v, tau)` (the
+  arm's rigid body, Pinocchio's: `sim.batch.coupled_arm`).
 - `Batch(groups, plant, sensor, dt, n_steps, new_m2s, m2s_of, new_s2m, s2m_of, ring,
   oracle_force, fwd_delay, hp, record)`: B runs of both sides through the side step
   (`side.rs`), the link from the given tables; `.run(steps)` without the GIL, `.totals()`,
@@ -23,5 +26,6 @@ Batch = _core.Batch
 Plant = _core.Plant
 Metrics = _core.Metrics
 Sensor = _core.Sensor
+arm_step = _core.arm_step
 TRACE_SIGNALS: tuple[str, ...] = tuple(_core.TRACE_SIGNALS)
 METRIC_TOTALS: tuple[str, ...] = tuple(_core.METRIC_TOTALS)

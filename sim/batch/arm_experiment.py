@@ -20,7 +20,7 @@ baseline the arm is measured against (docs/coupled-arm.md).
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
@@ -30,10 +30,9 @@ from common.control.estimators import EstimatorParams, make_estimator
 from common.control.law import LawParams, half, saturate
 from common.control.load import LoadParams, modelled_load
 
-from sim.batch.coupled_arm import ARM7_URDF, ArmState, CoupledArmPlant, arm_step
+from sim.batch.coupled_arm import ARM7_URDF, ArmState, arm_step, coupled_arm, joint_lanes
 from sim.batch.metrics import DEG_BOUND, OnlineMetrics
-from sim.batch.models import PlantParams, WallParams, integrate, table1_target, wall_force
-
+from sim.batch.models import OperatorParams, PlantParams, WallParams
 
 
 @dataclass(frozen=True)
@@ -90,12 +89,21 @@ def run_arm(r: ArmRun) -> dict[str, Any]:
     arm_s = load_arm(r.urdf, gravity=r.gravity)
     n = arm_m.n
     units = inertia_matched_units(arm_m, r.home_deg, r.mass_n)
+    scale, phase = _operator(r, n)
+    # the operator drives every master joint along Table I from its table_start_s; each slave
+    # joint meets its wall (the crate's environments of the joints)
+    op = OperatorParams("table1", r.op_stiffness, r.op_damping, 0.0, 0.0, 0.0, scale=scale,
+                        phase_s=phase - r.table_start_s)
+    wp = WallParams(r.wall_deg, r.wall_stiffness, r.wall_damping)
     if r.plant == "arm":
-        pm = CoupledArmPlant(arm_m, units, r.damping_n, 1.0, r.substeps, r.integrator)
-        ps = replace(pm, arm=arm_s)
+        pm = coupled_arm(arm_m, units, r.damping_n, 1.0, r.substeps, r.integrator, operator=op)
+        ps = coupled_arm(arm_s, units, r.damping_n, 1.0, r.substeps, r.integrator, wall=wp)
+        env_m, env_s = pm.joints, ps.joints
         u_max = np.tile(units.to_units(arm_m.effort_nm), 2)   # each motor's torque limit
     elif r.plant == "independent":
         pj = PlantParams(mass=r.mass_n, damping=r.damping_n, force_coeff=1.0, coulomb=0.0)
+        env_m = joint_lanes(pj, n, r.integrator, r.substeps, operator=op)
+        env_s = joint_lanes(pj, n, r.integrator, r.substeps, wall=wp)
         u_max = law.u_max
     else:
         raise ValueError(f"plant {r.plant!r} is not one of arm, independent")
@@ -109,25 +117,6 @@ def run_arm(r: ArmRun) -> dict[str, Any]:
         r.subtract != "none" or r.feedforward)
     lp = (LoadParams(load_arm(r.urdf, gravity=r.gravity), units, mass_n=r.mass_n)
           if use_load else None)
-
-    scale, phase = _operator(r, n)
-    wp = WallParams(r.wall_deg, r.wall_stiffness, r.wall_damping)
-
-    def op_target(t: float) -> tuple[np.ndarray, np.ndarray]:
-        tt = r.table_start_s + t - phase
-        active = (tt > 4.0) & (tt <= 14.0)
-        xh = np.array([table1_target(float(a)) for a in tt]) * scale
-        return active * 1.0, np.where(active, xh, 0.0)
-
-    def f_op(x: np.ndarray, v: np.ndarray, t: float) -> np.ndarray:
-        active, xh = op_target(t)
-        return active * (r.op_stiffness * (xh - x) - r.op_damping * v)
-
-    def f_wall(x: np.ndarray, v: np.ndarray, t: float) -> np.ndarray:
-        return wall_force(wp, x, v)
-
-    def f_both(x: np.ndarray, v: np.ndarray, t: float) -> np.ndarray:
-        return np.concatenate([f_op(x[:n], v[:n], t), f_wall(x[n:], v[n:], t)])
 
     z = np.zeros(n)
     sm, ss = ArmState(z.copy(), z.copy()), ArmState(z.copy(), z.copy())
@@ -171,18 +160,18 @@ def run_arm(r: ArmRun) -> dict[str, Any]:
             u_est = u - load_est / law.force_coeff if r.subtract == "input" else u
             es_prev, o_prev, x1_prev, x2_prev, u_prev = es, o, x1, x2, u
             es = est.update(ep, es, o, x1, x2, u_est, r.dt_s)
-            fm, fs = f_op(sm.x_deg, sm.v_dps, t), f_wall(ss.x_deg, ss.v_dps, t)
+            fm, fs = env_m.force(sm.x_deg, sm.v_dps, t)[0], env_s.force(ss.x_deg, ss.v_dps, t)[0]
             if t >= r.settle_s:
                 metrics.add(sm.x_deg, ss.x_deg, sm.x_deg, fm, fs, uf[:n], uf[n:])
             if not np.all(np.abs(x1) <= DEG_BOUND) or not np.all(np.isfinite(uf)):
                 unstable = t
                 break
             if r.plant == "arm":
-                sm = arm_step(pm, sm, u[:n], f_op, t, r.dt_s)
-                ss = arm_step(ps, ss, u[n:], f_wall, t, r.dt_s)
+                sm = arm_step(pm, sm, u[:n], t, r.dt_s)
+                ss = arm_step(ps, ss, u[n:], t, r.dt_s)
             else:
-                x, v = integrate(pj, x1, x2, u, f_both, t, r.dt_s, r.substeps, r.integrator)
-                sm, ss = ArmState(x[:n], v[:n]), ArmState(x[n:], v[n:])
+                sm = ArmState(*env_m.step(sm.x_deg, sm.v_dps, u[:n], t, r.dt_s))
+                ss = ArmState(*env_s.step(ss.x_deg, ss.v_dps, u[n:], t, r.dt_s))
     per_joint = metrics.result()
     pooled = {key: _pool([m[key] for m in per_joint])
               for key in ("force_estimation_error_rms", "force_estimation_error_rms_master",

@@ -1,27 +1,34 @@
 """The coupled rigid-body arm as a simulated plant, in the controller's units.
 
-`arm_step(p, state, u, external, t0, dt) -> state` advances one arm over a control period with
-the command held (ZOH), by RK4 or semi-implicit Euler over sub-steps, as `sim.batch.models.integrate`
-does for one joint. Per joint, in force units,
+`arm_step(p, state, u, t0, dt) -> state` advances one arm over a control period with the command
+held (ZOH), by RK4 or semi-implicit Euler over sub-steps: the control core's
+(`common/core/src/plant.rs`, `arm_step`), its joints the lanes of a crate `Plant`. Per joint, in
+force units,
 
     τ = k u + T_ext(x, ẋ, t) − B ẋ        (then N·m through `ArmUnits`)
 
-and q̈ = ABA(q, q̇, τ) from Pinocchio, so gravity, the pose-dependent inertia and the coupling
-between joints come from the URDF, not from hand-written equations. ``external`` is the
-operator model (master) or the per-joint walls (slave), as a function of the joint states.
+and q̈ = ABA(q, q̇, τ) from Pinocchio (`arm_accel`, which the crate calls back), so gravity, the
+pose-dependent inertia and the coupling between joints come from the URDF, not from
+hand-written equations. T_ext is each joint's environment in the crate: the operator model
+(master), a wall each (slave), or nothing.
 
 The arm ships as `ARM7_URDF` (sim/data/arm7.urdf, docs/coupled-arm.md).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from common.arm_model import ArmModel, ArmUnits, forward_dynamics
+from common.control import batch as core
+
+from sim.batch.models import (OPERATOR_FIELDS, PLANT_FIELDS, WALL_FIELDS, OperatorParams,
+                              PlantParams, WallParams)
 
 ARM7_URDF = str(Path(__file__).resolve().parents[1] / "data" / "arm7.urdf")
 
@@ -31,67 +38,71 @@ class ArmState(NamedTuple):
     v_dps: np.ndarray
 
 
+def joint_lanes(pp: PlantParams, n: int, method: str = "rk4", substeps: int = 2,
+                operator: OperatorParams | None = None, wall: WallParams | None = None) -> Any:
+    """The crate's `Plant` of n joints (`pp`'s fields a value, or one per joint), each pushed by
+    the operator model (`operator`), or by its wall (`wall`), or by nothing."""
+    if operator is not None and wall is not None:
+        raise ValueError("a joint's environment is the operator or a wall, not both")
+    op = operator or OperatorParams("none", 0.0, 0.0, 0.0, 0.0, 0.0)
+    wp = wall or WallParams(0.0, 0.0, 0.0)
+    return core.Plant(n, 0 if wall is not None else n, _cols(pp, PLANT_FIELDS), op.kind,
+                      (list(op.script_t), list(op.script_x)), _cols(op, OPERATOR_FIELDS),
+                      _cols(wp, WALL_FIELDS), method, substeps)
+
+
+def _cols(p: Any, names: tuple[str, ...]) -> tuple:
+    """The crate's columns of `names`: a float each, or a float64 array over the joints."""
+    return tuple(np.asarray(v, dtype=float) if np.ndim(v) else float(v)
+                 for v in (getattr(p, f) for f in names))
+
+
 @dataclass(frozen=True, eq=False)
 class CoupledArmPlant:
-    """The true arm: its rigid body (gravity on or off), units, and joint friction."""
+    """The true arm: its rigid body (gravity on or off) and units, and its joints in the crate
+    (`joint_lanes`: each joint's viscous friction B, true k and environment, the integrator)."""
     arm: ArmModel
     units: ArmUnits
-    damping: Any = 0.04          # viscous friction B per joint (force per deg/s)
-    force_coeff: Any = 1.0       # true k
-    substeps: int = 2
-    method: str = "rk4"          # or "euler" (semi-implicit)
+    joints: Any
 
 
-# the external torque on each joint (force units) at (positions, velocities, time)
-External = Callable[[np.ndarray, np.ndarray, float], np.ndarray]
+def coupled_arm(arm: ArmModel, units: ArmUnits, damping: Any = 0.04, force_coeff: Any = 1.0,
+                substeps: int = 2, method: str = "rk4", operator: OperatorParams | None = None,
+                wall: WallParams | None = None) -> CoupledArmPlant:
+    """The arm with its joints' B (force per deg/s) and k, a value or one per joint, pushed by
+    `operator` or `wall` (or nothing); RK4 or semi-implicit Euler ("euler") over `substeps`."""
+    # the inertia is the rigid body's: the lanes' own mass does not enter the arm's step
+    pp = PlantParams(math.nan, damping, force_coeff, 0.0)
+    return CoupledArmPlant(arm, units, joint_lanes(pp, arm.n, method, substeps, operator, wall))
 
 
-def arm_accel(p: CoupledArmPlant, x: np.ndarray, v: np.ndarray, ku: np.ndarray,
-              f_ext: np.ndarray) -> np.ndarray:
-    """ẍ (deg/s²) of every joint under k u and the external torques (force units)."""
+def arm_accel(p: CoupledArmPlant, x: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """ẍ (deg/s²) of every joint under the joint forces τ (force units): the rigid body's."""
     u = p.units
-    tau = u.to_nm(ku + f_ext - p.damping * v)
-    return u.accel_dps2(forward_dynamics(p.arm, u.q_rad(x), u.qd_rad_s(v), tau))
+    return u.accel_dps2(forward_dynamics(p.arm, u.q_rad(x), u.qd_rad_s(v), u.to_nm(tau)))
 
 
-def arm_step(p: CoupledArmPlant, s: ArmState, u: np.ndarray, external: External, t0: float,
-             dt: float) -> ArmState:
+def arm_step(p: CoupledArmPlant, s: ArmState, u: np.ndarray, t0: float, dt: float) -> ArmState:
     """The arm over [t0, t0 + dt) with the command u (force units, per joint) held."""
-    x, v = s
-    ku = p.force_coeff * np.asarray(u, dtype=float)
-    h = dt / p.substeps
-    t = t0
-    for _ in range(p.substeps):
-        if p.method == "rk4":
-            a1 = arm_accel(p, x, v, ku, external(x, v, t))
-            xb, vb = x + 0.5 * h * v, v + 0.5 * h * a1
-            a2 = arm_accel(p, xb, vb, ku, external(xb, vb, t + 0.5 * h))
-            xc, vc = x + 0.5 * h * vb, v + 0.5 * h * a2
-            a3 = arm_accel(p, xc, vc, ku, external(xc, vc, t + 0.5 * h))
-            xd, vd = x + h * vc, v + h * a3
-            a4 = arm_accel(p, xd, vd, ku, external(xd, vd, t + h))
-            x = x + (h / 6.0) * (v + 2.0 * vb + 2.0 * vc + vd)
-            v = v + (h / 6.0) * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-        else:
-            v = v + h * arm_accel(p, x, v, ku, external(x, v, t))
-            x = x + h * v
-        t += h
+    x, v = core.arm_step(p.joints, s.x_deg, s.v_dps, np.asarray(u, dtype=float), t0, dt,
+                         lambda x, v, tau: arm_accel(p, x, v, tau))
     return ArmState(x, v)
 
 
 # -- a two-sided run of the coupled arm from a config ----------------------------------------------
 
-def plant_of(cfg: Any) -> CoupledArmPlant:
+def plant_of(cfg: Any, operator: OperatorParams | None = None,
+             wall: WallParams | None = None) -> CoupledArmPlant:
     """One side's true arm from the config's `arm` keys (its own Pinocchio workspace), with each
-    joint's `plant.damping` and `plant.force_coeff`."""
+    joint's `plant.damping` and `plant.force_coeff`, pushed by `operator` or `wall`."""
     from common.config import joint_configs
     from common.control.load import arm_units
 
     arm, units = arm_units(cfg)
     jcs = joint_configs(cfg)
-    return CoupledArmPlant(arm, units, np.array([j.plant.damping for j in jcs]),
-                           np.array([j.plant.force_coeff for j in jcs]), cfg.sim.substeps,
-                           cfg.sim.integrator)
+    return coupled_arm(arm, units, np.array([j.plant.damping for j in jcs]),
+                       np.array([j.plant.force_coeff for j in jcs]), cfg.sim.substeps,
+                       cfg.sim.integrator, operator, wall)
 
 
 def check_supported(cfg: Any) -> None:
@@ -123,27 +134,20 @@ def run_coupled(cfg: Any) -> Any:
 
     from sim.batch.experiment import RunResult
     from sim.batch.metrics import OnlineMetrics
-    from sim.batch.models import operator_force, operator_params, wall_force, wall_params
+    from sim.batch.models import operator_params, wall_params
 
     check_supported(cfg)
     dt = cfg.sim.dt_s
     n = cfg.joints
     jcs = joint_configs(cfg)
-    op = stack([operator_params(j) for j in jcs])
-    wp = stack([wall_params(j) for j in jcs])
-    pm, ps = plant_of(cfg), plant_of(cfg)
+    pm = plant_of(cfg, operator=stack([operator_params(j) for j in jcs]))
+    ps = plant_of(cfg, wall=stack([wall_params(j) for j in jcs]))
     spm, sps = (side_params(cfg, role, dt) for role in (MASTER, SLAVE))
     z = np.zeros(n)
     sm, ss = ArmState(z.copy(), z.copy()), ArmState(z.copy(), z.copy())
     stm = side_init(spm, z.copy(), z.copy(), phase=COUPLED)
     sts = side_init(sps, z.copy(), z.copy(), phase=COUPLED)
     metrics = OnlineMetrics(n, dt)
-
-    def f_op(x: np.ndarray, v: np.ndarray, t: float) -> np.ndarray:
-        return np.broadcast_to(operator_force(op, x, v, t), x.shape)
-
-    def f_wall(x: np.ndarray, v: np.ndarray, t: float) -> np.ndarray:
-        return np.broadcast_to(wall_force(wp, x, v), x.shape)
 
     with np.errstate(all="ignore"):
         for k in range(int(round(cfg.sim.duration_s / dt))):
@@ -155,12 +159,12 @@ def run_coupled(cfg: Any) -> Any:
             pks = side_packet(sps, sts, ss.x_deg, ss.v_dps, ls)
             stm, outm = side_step(spm, stm, sm.x_deg, sm.v_dps, pks, 0.0, load=lm)
             sts, outs = side_step(sps, sts, ss.x_deg, ss.v_dps, pkm, 0.0, load=ls)
-            metrics.add(sm.x_deg, ss.x_deg, sm.x_deg, f_op(sm.x_deg, sm.v_dps, t),
-                        f_wall(ss.x_deg, ss.v_dps, t), pkm.u_f, pks.u_f)
+            metrics.add(sm.x_deg, ss.x_deg, sm.x_deg, pm.joints.force(sm.x_deg, sm.v_dps, t)[0],
+                        ps.joints.force(ss.x_deg, ss.v_dps, t)[0], pkm.u_f, pks.u_f)
             if not (np.all(np.isfinite(sm.x_deg)) and np.all(np.isfinite(ss.x_deg))
                     and np.all(np.abs(sm.x_deg) <= 90.0) and np.all(np.abs(ss.x_deg) <= 90.0)):
                 break                    # gone (metrics hold it): the arm is left where it fell
-            sm = arm_step(pm, sm, outm.u, f_op, t, dt)
-            ss = arm_step(ps, ss, outs.u, f_wall, t, dt)
+            sm = arm_step(pm, sm, outm.u, t, dt)
+            ss = arm_step(ps, ss, outs.u, t, dt)
     per = metrics.result()
     return RunResult(cfg, {"joints": per}, None, {"m2s_loss": 0.0, "s2m_loss": 0.0}, joints=per)

@@ -527,6 +527,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     crate::bindings_batch::register(m)?;
     crate::bindings_codec::register(m)?;
     crate::bindings_law::register(m)?;
+    crate::bindings_plant::register(m)?;
     m.add_function(wrap_pyfunction!(crate::floor::floor_call, m)?)?;
     Ok(())
 }

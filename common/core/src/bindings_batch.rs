@@ -34,8 +34,8 @@ fn ints(py: Python<'_>, x: &Bound<'_, PyAny>) -> PyResult<Vec<i64>> {
 /// True joints with their environments (`plant::Plant`): lanes [0, masters) pushed by the
 /// operator, the rest by a wall each.
 #[pyclass(frozen, name = "Plant", module = "common._core")]
-struct PyPlant {
-    p: plant::Plant,
+pub(crate) struct PyPlant {
+    pub(crate) p: plant::Plant,
     masters: usize,
 }
 

@@ -1,7 +1,8 @@
 //! teleop's control core: the equations, as plain Rust over N joints (structure of arrays),
 //! and the binding modules that convert at the Python edge (`bindings` for the control core,
 //! `bindings_batch` for the simulated plants and the batch loop, `bindings_codec` for the CAN
-//! and wire codecs, `bindings_law` for the law's pieces outside a side's step; feature `python`).
+//! and wire codecs, `bindings_law` for the law's pieces outside a side's step, `bindings_plant`
+//! for the coupled arm's joints; feature `python`).
 
 pub mod batch;
 pub mod can_mit;
@@ -24,5 +25,7 @@ mod bindings_batch;
 mod bindings_codec;
 #[cfg(feature = "python")]
 mod bindings_law;
+#[cfg(feature = "python")]
+mod bindings_plant;
 #[cfg(feature = "python")]
 mod floor;

@@ -611,3 +611,109 @@ mod tests {
         assert_eq!(exact.measure(0, &mut exact.init(0, 0.0, 0.0), 0.123, 4.0, dt), (0.123, 4.0));
     }
 }
+
+// -- the coupled arm's joints ------------------------------------------------------------------
+
+/// The joints of a coupled arm, one a lane of `p`, over [t0, t0 + dt) with the commands `u`
+/// held (ZOH), in place, by `p`'s method over its sub-steps. Each joint's force is (1)'s
+/// without its inertia, τ = k u + T_ext(x, ẋ, t) − B ẋ in force units (T_ext the lane's
+/// operator or wall, `env_force`), and the accelerations are the rigid body's, ẍ =
+/// `dynamics(x, ẋ, τ)` for all joints together: the inertia, coupling and gravity between them
+/// (Pinocchio's articulated-body algorithm at the Python edge). A lane's mass, Coulomb friction,
+/// cogging and load are the independent joint's and do not enter. `dynamics` gives one
+/// acceleration per joint; its error ends the step.
+pub fn arm_step<E>(p: &Plant, x: &mut [f64], v: &mut [f64], u: &[f64], t0: f64, dt: f64,
+                   mut dynamics: impl FnMut(&[f64], &[f64], &[f64]) -> Result<Vec<f64>, E>)
+                   -> Result<(), E> {
+    let n = p.lanes();
+    assert!(x.len() == n && v.len() == n && u.len() == n);
+    let ku: Vec<f64> = (0..n).map(|i| p.joints[i].force_coeff * u[i]).collect();
+    let mut accel = |x: &[f64], v: &[f64], t: f64| -> Result<Vec<f64>, E> {
+        let tau: Vec<f64> = (0..n)
+            .map(|i| ku[i] + p.force(i, x[i], v[i], t) - p.joints[i].damping * v[i])
+            .collect();
+        let a = dynamics(x, v, &tau)?;
+        assert!(a.len() == n, "the arm's dynamics give one acceleration per joint");
+        Ok(a)
+    };
+    let along = |x: &[f64], h: f64, d: &[f64]| -> Vec<f64> { (0..n).map(|i| x[i] + h * d[i]).collect() };
+    let h = dt / p.substeps as f64;
+    let (hh, h6) = (0.5 * h, h / 6.0);
+    let mut t = t0;
+    for _ in 0..p.substeps {
+        match p.method {
+            Method::Rk4 => {
+                let a1 = accel(x, v, t)?;
+                let (xb, vb) = (along(x, hh, v), along(v, hh, &a1));
+                let a2 = accel(&xb, &vb, t + hh)?;
+                let (xc, vc) = (along(x, hh, &vb), along(v, hh, &a2));
+                let a3 = accel(&xc, &vc, t + hh)?;
+                let (xd, vd) = (along(x, h, &vc), along(v, h, &a3));
+                let a4 = accel(&xd, &vd, t + h)?;
+                for i in 0..n {
+                    x[i] += h6 * (v[i] + 2.0 * (vb[i] + vc[i]) + vd[i]);
+                    v[i] += h6 * (a1[i] + 2.0 * (a2[i] + a3[i]) + a4[i]);
+                }
+            }
+            Method::Euler => {
+                let a = accel(x, v, t)?;
+                for i in 0..n {
+                    v[i] += h * a[i];
+                    x[i] += h * v[i];
+                }
+            }
+        }
+        t += h;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod arm_tests {
+    use super::*;
+
+    fn joint(damping: f64) -> Joint {
+        Joint { mass: 0.0025, damping, force_coeff: 1.0, coulomb: 0.0, cogging: 0.0,
+                cogging_period_deg: 4.0, load: 0.0 }
+    }
+
+    #[test]
+    fn uncoupled_dynamics_move_each_joint_as_its_plant() {
+        // a rigid body of independent joints of mass M, ẍ = τ / M: the arm's step is the lane's
+        // own plant (1), to the rounding of dividing rather than multiplying by 1/M
+        let walls = vec![Env::Wall(Wall { position: 1.0, stiffness: 20.0, damping: 0.01 }),
+                         Env::Operator(Operator { stiffness: 0.1, damping: 0.001, target_deg: 0.0,
+                                                  start_s: 0.0, stop_s: 0.0, scale: 0.9, phase_s: 0.2 })];
+        for method in [Method::Rk4, Method::Euler] {
+            let p = Plant::new(vec![joint(0.04), joint(0.1)], walls.clone(), Profile::Table1, method, 2);
+            let (mut x, mut v) = (vec![1.02, 4.0], vec![3.0, -1.0]);
+            let (mut xr, mut vr) = (x.clone(), v.clone());
+            let u = [0.2, -0.3];
+            let mut calls = 0;
+            for k in 0..200 {
+                let t = 7.0 + k as f64 * 1e-3;
+                arm_step(&p, &mut x, &mut v, &u, t, 1e-3, |_x, _v, tau| {
+                    calls += 1;
+                    Ok::<_, ()>(tau.iter().map(|f| f / 0.0025).collect())
+                }).unwrap();
+                p.step(&mut xr, &mut vr, &u, t, 1e-3);
+            }
+            assert_eq!(calls, 200 * 2 * if method == Method::Rk4 { 4 } else { 1 });
+            for i in 0..2 {
+                assert!((x[i] - xr[i]).abs() < 1e-12 * (1.0 + xr[i].abs()), "{method:?} {i}: {} {}", x[i], xr[i]);
+                assert!((v[i] - vr[i]).abs() < 1e-10 * (1.0 + vr[i].abs()), "{method:?} {i}: {} {}", v[i], vr[i]);
+            }
+            assert!(x[0] > 1.0 && x[0] < 1.2, "the wall holds lane 0: {}", x[0]);
+        }
+    }
+
+    #[test]
+    fn the_dynamics_error_ends_the_step() {
+        let p = Plant::new(vec![joint(0.0)], vec![Env::Wall(Wall { position: 1.0, stiffness: 0.0, damping: 0.0 })],
+                           Profile::None, Method::Rk4, 2);
+        let (mut x, mut v) = ([0.5], [1.0]);
+        let r = arm_step(&p, &mut x, &mut v, &[0.0], 0.0, 1e-3, |_, _, _| Err("no model"));
+        assert_eq!(r, Err("no model"));
+        assert_eq!((x[0], v[0]), (0.5, 1.0));
+    }
+}
