@@ -19,20 +19,15 @@ from common.actuator import ActuatorBase, Feedback
 from common.config import Config
 from common.control import batch as core
 
-from sim.batch.models import (OPERATOR_FIELDS, PLANT_FIELDS, WALL_FIELDS, measure_params,
-                              operator_params, plant_params, wall_params)
+from sim.batch.models import joint_lanes, measure_params, operator_params, plant_params, wall_params
 
 
 def joint_plant(cfg: Config, role: str, lanes: int = 1) -> core.Plant:
     """The crate's plant of `lanes` joints of this side's configuration: the master's pushed by
     the operator, the slave's by the wall."""
-    pp, op, wp = plant_params(cfg), operator_params(cfg), wall_params(cfg)
-    return core.Plant(lanes, lanes if role == "master" else 0,
-                      tuple(float(getattr(pp, f)) for f in PLANT_FIELDS), op.kind,
-                      (list(op.script_t), list(op.script_x)),
-                      tuple(float(getattr(op, f)) for f in OPERATOR_FIELDS),
-                      tuple(float(getattr(wp, f)) for f in WALL_FIELDS),
-                      cfg.sim.integrator, cfg.sim.substeps)
+    master = role == "master"
+    return joint_lanes(plant_params(cfg), lanes, cfg.sim.integrator, cfg.sim.substeps,
+                       operator_params(cfg) if master else None, None if master else wall_params(cfg))
 
 
 def joint_sensor(cfg: Config, x: float = 0.0, v: float = 0.0) -> core.Sensor:

@@ -30,9 +30,9 @@ from common.control.estimators import EstimatorParams, make_estimator
 from common.control.law import LawParams, half, saturate
 from common.control.load import LoadParams, modelled_load
 
-from sim.batch.coupled_arm import ARM7_URDF, ArmState, arm_step, coupled_arm, joint_lanes
+from sim.batch.coupled_arm import ARM7_URDF, ArmState, arm_step, coupled_arm
 from sim.batch.metrics import DEG_BOUND, OnlineMetrics
-from sim.batch.models import OperatorParams, PlantParams, WallParams
+from sim.batch.models import OperatorParams, PlantParams, WallParams, joint_lanes
 
 
 @dataclass(frozen=True)

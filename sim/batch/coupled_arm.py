@@ -27,8 +27,7 @@ import numpy as np
 from common.arm_model import ArmModel, ArmUnits, forward_dynamics
 from common.control import batch as core
 
-from sim.batch.models import (OPERATOR_FIELDS, PLANT_FIELDS, WALL_FIELDS, OperatorParams,
-                              PlantParams, WallParams)
+from sim.batch.models import OperatorParams, PlantParams, WallParams, joint_lanes
 
 ARM7_URDF = str(Path(__file__).resolve().parents[1] / "data" / "arm7.urdf")
 
@@ -36,25 +35,6 @@ ARM7_URDF = str(Path(__file__).resolve().parents[1] / "data" / "arm7.urdf")
 class ArmState(NamedTuple):
     x_deg: np.ndarray        # joint positions relative to the home pose
     v_dps: np.ndarray
-
-
-def joint_lanes(pp: PlantParams, n: int, method: str = "rk4", substeps: int = 2,
-                operator: OperatorParams | None = None, wall: WallParams | None = None) -> Any:
-    """The crate's `Plant` of n joints (`pp`'s fields a value, or one per joint), each pushed by
-    the operator model (`operator`), or by its wall (`wall`), or by nothing."""
-    if operator is not None and wall is not None:
-        raise ValueError("a joint's environment is the operator or a wall, not both")
-    op = operator or OperatorParams("none", 0.0, 0.0, 0.0, 0.0, 0.0)
-    wp = wall or WallParams(0.0, 0.0, 0.0)
-    return core.Plant(n, 0 if wall is not None else n, _cols(pp, PLANT_FIELDS), op.kind,
-                      (list(op.script_t), list(op.script_x)), _cols(op, OPERATOR_FIELDS),
-                      _cols(wp, WALL_FIELDS), method, substeps)
-
-
-def _cols(p: Any, names: tuple[str, ...]) -> tuple:
-    """The crate's columns of `names`: a float each, or a float64 array over the joints."""
-    return tuple(np.asarray(v, dtype=float) if np.ndim(v) else float(v)
-                 for v in (getattr(p, f) for f in names))
 
 
 @dataclass(frozen=True, eq=False)

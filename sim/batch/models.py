@@ -17,6 +17,7 @@ from typing import Any, Callable
 import numpy as np
 
 from common.config import Config
+from common.control import batch as core
 
 DEG_PER_RAD = 180.0 / math.pi
 
@@ -147,6 +148,26 @@ class PlantParams:
 PLANT_FIELDS = ("mass", "damping", "force_coeff", "coulomb", "cogging", "cogging_period_deg", "load")
 OPERATOR_FIELDS = ("stiffness", "damping", "target_deg", "start_s", "stop_s", "scale", "phase_s")
 WALL_FIELDS = ("position", "stiffness", "damping")
+
+
+def joint_lanes(pp: PlantParams, n: int, method: str = "rk4", substeps: int = 2,
+                operator: OperatorParams | None = None, wall: WallParams | None = None) -> Any:
+    """The crate's `Plant` of n joints (each field of the parameters a value, or one per
+    joint), each pushed by the operator model (`operator`), or by its wall (`wall`), or by
+    nothing; RK4 or semi-implicit Euler ("euler") over `substeps`."""
+    if operator is not None and wall is not None:
+        raise ValueError("a joint's environment is the operator or a wall, not both")
+    op = operator or OperatorParams("none", 0.0, 0.0, 0.0, 0.0, 0.0)
+    wp = wall or WallParams(0.0, 0.0, 0.0)
+    return core.Plant(n, 0 if wall is not None else n, _cols(pp, PLANT_FIELDS), op.kind,
+                      (list(op.script_t), list(op.script_x)), _cols(op, OPERATOR_FIELDS),
+                      _cols(wp, WALL_FIELDS), method, substeps)
+
+
+def _cols(p: Any, names: tuple[str, ...]) -> tuple:
+    """The crate's columns of `names`: a float each, or a float64 array over the joints."""
+    return tuple(np.asarray(v, dtype=float) if np.ndim(v) else float(v)
+                 for v in (getattr(p, f) for f in names))
 
 
 def plant_params(cfg: Config) -> PlantParams:
