@@ -1,9 +1,9 @@
 """The simulator's plant, operator, environment and measurement parameters from a config, and
-the plant's Python forms the simulated CAN drives (sim/drives/host.py) and the arm studies still
-integrate.
+the plant's Python forms the simulated CAN drives (sim/drives/host.py) still integrate.
 
-The batch simulator and the processes' simulated joint run the control core's plant and sensor
-(common/core/src/plant.rs, through `common.control.batch`), built from these parameters. All in
+The batch simulator, the processes' simulated joint and the coupled arm run the control core's
+plant and sensor (common/core/src/plant.rs, through `common.control.batch`), built from these
+parameters (`joint_lanes`). All in
 the paper's units: degrees, deg/s, force units. Every function here works on floats or on numpy
 arrays; parameters may be floats or arrays.
 """
