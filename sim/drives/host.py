@@ -35,15 +35,16 @@ from typing import Any
 
 import can
 
+from common import _core
 from common.config import Config
 from common.config.can import FAULTS
 from common.errors import TeleopError
 from common.motors import protocols
-from common.motors.driver import bus_thread_priority, open_bus, to_drive, to_message
+from common.motors.driver import bus_thread_priority, open_bus, to_controller, to_message
 from common.motors.frame import Frame
 
-from sim.batch.models import (PlantParams, integrate, measure_params, operator_force, operator_params,
-                        operator_target, plant_params, quantize, wall_force, wall_params)
+from sim.batch.models import (OPERATOR_FIELDS, PLANT_FIELDS, WALL_FIELDS, PlantParams,
+                              measure_params, operator_params, plant_params, wall_params)
 
 def sim_plant(cfg: Config) -> PlantParams:
     """The drive's plant in controller units: plant.* (the paper's units), or, with
@@ -56,6 +57,28 @@ def sim_plant(cfg: Config) -> PlantParams:
     kt, kp = c.torque_nm_per_unit, c.position_deg_per_rad
     return PlantParams(c.sim.inertia_kg_m2 / (kt * kp), c.sim.damping_nm_s_rad / (kt * kp), 1.0,
                        c.sim.coulomb_nm / kt)
+
+
+def drive_rotor(cfg: Config) -> Any:
+    """The drive's rotor in the control core (`common/core/src/can_drive.rs`): `sim_plant`,
+    the wall (`can.sim.wall`) and/or the operator (`can.sim.operator`), the integrator of
+    `sim.*`, the driver's scale factors, and the encoder of `measurement.*` when it quantises."""
+    c = cfg.can
+    pl = sim_plant(cfg)
+    wall = wall_params(cfg) if c.sim.wall else None
+    op = operator_params(cfg) if c.sim.operator else None
+    mp = measure_params(cfg)
+    encoder = ((float(mp.resolution_deg), 2.0 * math.pi * cfg.measurement.velocity_cutoff_hz)
+               if mp.quantized else None)
+    return _core.DriveRotor(
+        tuple(float(getattr(pl, f)) for f in PLANT_FIELDS),
+        None if wall is None else tuple(float(getattr(wall, f)) for f in WALL_FIELDS),
+        None if op is None else (op.kind, (list(op.script_t), list(op.script_x)),
+                                 tuple(float(getattr(op, f)) for f in OPERATOR_FIELDS)),
+        cfg.sim.integrator, cfg.sim.substeps, cfg.sim.dt_s,
+        (float(c.direction), float(c.position_deg_per_rad), float(c.zero_offset_deg),
+         float(c.torque_nm_per_unit)),
+        encoder, time.perf_counter())
 
 
 ERROR_FRAME_ID = 0x20000004     # linux can/error.h: CAN_ERR_CRTL (controller problems)
@@ -93,21 +116,12 @@ class SimCanMotor(_Served):
         self.c = cfg.can
         self._own_bus = bus is None
         self.bus = open_bus(self.c) if bus is None else bus
-        self.plant = sim_plant(cfg)
-        self.wall = wall_params(cfg) if self.c.sim.wall else None
-        self.op = operator_params(cfg) if self.c.sim.operator else None
-        self.op_t0: float | None = None      # sim_t of the first enable: the profile's t = 0
-        self.x = 0.0          # controller units: deg, deg/s
-        self.v = 0.0
-        # the drive's own sensing (measurement.preset): its encoder's counts and the firmware's
-        # filtered difference; the reply's fields and age come from the codec and the bus
-        mp = measure_params(cfg)
-        self.encoder = mp if mp.quantized else None
-        self.enc_w = 2.0 * math.pi * cfg.measurement.velocity_cutoff_hz
-        self.enc_x = 0.0
-        self.enc_v = 0.0
-        self.t_last = time.perf_counter()
-        self.sim_t = 0.0
+        # the plant with its wall or operator, and the drive's own sensing (measurement.preset:
+        # its encoder's counts and the firmware's filtered difference); the reply's fields and
+        # age come from the codec and the bus
+        self.rotor = drive_rotor(cfg)
+        self.wall = self.c.sim.wall
+        self.op = self.c.sim.operator
         self.fault = self.c.sim.fault
         self.fault_after_s = self.c.sim.fault_after_s
         self.enabled_at: float | None = None
@@ -139,8 +153,8 @@ class SimCanMotor(_Served):
         # written from the bus thread itself (no writer thread: a normal-priority thread holding
         # the GIL would delay a SCHED_FIFO bus thread); ~10 µs a record, a chunk every ~2 s
         self._sink = McapSink(path, threaded=False, metadata={"drive": {
-            "kind": type(self).__name__, "wall": str(self.wall is not None),
-            "operator": str(self.op is not None)}})
+            "kind": type(self).__name__, "wall": str(self.wall),
+            "operator": str(self.op)}})
         self._truth_ch = self._sink.channel(TRUTH_TOPIC, "teleop.DriveTruth", TRUTH_FIELDS)
         self._held = [] if buffered else None
 
@@ -243,66 +257,56 @@ class SimCanMotor(_Served):
         return can.Message(arbitration_id=ERROR_FRAME_ID, is_error_frame=True,
                            is_extended_id=True, data=bytes(8))
 
+    def law(self) -> tuple | None:
+        """The drive's torque law now (subclasses): (p, v, kp, kd, t, t_max, p_zero) of
+        τ = kp (p − (p_meas − p_zero)) + kd (v − v_meas) + t within ±t_max, or None: no torque."""
+        return None
+
+    def tau_nm(self) -> float:
+        """The torque (N·m) the drive applies now."""
+        return self.rotor.tau_nm(self.law())
+
     def torque_units(self, now: float) -> float:
-        """Force units the drive applies now (subclasses)."""
-        return 0.0
+        """Force units the drive applies now."""
+        return to_controller(self.c, 0.0, 0.0, self.tau_nm())[2]
+
+    # the rotor's state, in controller units (deg, deg/s) and the plant's time
+    x = property(lambda self: self.rotor.x, lambda self, x: setattr(self.rotor, "x", x))
+    v = property(lambda self: self.rotor.v, lambda self, v: setattr(self.rotor, "v", v))
+    t_last = property(lambda self: self.rotor.t_last,
+                      lambda self, t: setattr(self.rotor, "t_last", t))
+    sim_t = property(lambda self: self.rotor.sim_t)
+    op_t0 = property(lambda self: self.rotor.op_t0)   # sim_t of the first enable: the profile's 0
 
     def op_time(self, sim_t: float) -> float:
         """The operator profile's time at plant time `sim_t` (0 until the first enable)."""
-        return 0.0 if self.op_t0 is None else sim_t - self.op_t0
+        t0 = self.rotor.op_t0
+        return 0.0 if t0 is None else sim_t - t0
 
     def env_force(self, x: float, v: float, sim_t: float) -> float:
         """External force on the plant (force units): the wall and/or the operator, or none."""
-        f = 0.0
-        if self.wall is not None:
-            f += wall_force(self.wall, x, v)
-        if self.op is not None:
-            f += operator_force(self.op, x, v, self.op_time(sim_t))
-        return float(f)
+        return self.rotor.force(x, v, sim_t)
 
     def started(self) -> None:
         """Called (under the lock) when the drive enables: the first one starts the operator."""
-        if self.op_t0 is None:
-            self.op_t0 = self.sim_t
+        self.rotor.start()
 
     def is_enabled(self) -> bool:
         return False
 
     def truth(self, now: float) -> dict[str, float]:
-        t_op = self.op_time(self.sim_t)
-        x_h = operator_target(self.op, t_op)[1] if self.op is not None else math.nan
-        return {"x": self.x, "v": self.v, "f_ext": self.env_force(self.x, self.v, self.sim_t),
-                "u": self.torque_units(now), "x_h": float(x_h), "t_op_s": t_op,
+        x, v, f, u, x_h, t_op = self.rotor.truth(self.law())
+        return {"x": x, "v": v, "f_ext": f, "u": u, "x_h": x_h, "t_op_s": t_op,
                 "enabled": int(self.is_enabled())}
 
     def _advance(self, now: float) -> None:
-        """Integrate the plant from the last call to now, the drive's torque law per step."""
-        dt_total = min(now - self.t_last, 0.05)     # a stalled thread must not blow up the plant
-        self.t_last = now
-        if dt_total <= 0:
-            return
-        h = self.cfg.sim.dt_s
-        n = max(1, math.ceil(dt_total / h))
-        h = dt_total / n
-        force = self.env_force
-        for _ in range(n):
-            u = self.torque_units(now)
-            self.x, self.v = integrate(self.plant, self.x, self.v, u, force, self.sim_t, h,
-                                       self.cfg.sim.substeps, self.cfg.sim.integrator)
-            self.sim_t += h
-            if self.encoder is not None:
-                q = float(quantize(self.encoder, self.x))
-                a = 1.0 - math.exp(-self.enc_w * h)
-                self.enc_v += a * ((q - self.enc_x) / h - self.enc_v)
-                self.enc_x = q
+        """Integrate the plant from the last call to now, the drive's torque law per step (at
+        most 50 ms at once: a stalled thread must not blow up the plant)."""
+        self.rotor.advance(now, self.law())
 
     def drive_state(self) -> tuple[float, float]:
         """(p rad, v rad/s) the drive's encoder reads."""
-        if self.encoder is not None:
-            p, v, _ = to_drive(self.c, self.enc_x, self.enc_v, 0.0)
-            return p, v
-        p, v, _ = to_drive(self.c, self.x, self.v, 0.0)
-        return p, v
+        return self.rotor.drive_state()
 
     def _handle(self, msg: can.Message, now: float) -> list[Frame]:
         raise NotImplementedError

@@ -582,5 +582,6 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(wire_plausible, m)?)?;
     m.add_class::<PyWireEncoder>()?;
     m.add_class::<PyWireDecoder>()?;
+    crate::bindings_drive::register(m)?;
     Ok(())
 }

@@ -4,6 +4,7 @@
 //! and wire codecs; feature `python`).
 
 pub mod batch;
+pub mod can_drive;
 pub mod can_mit;
 pub mod can_odrive;
 pub mod estimators;
@@ -20,5 +21,7 @@ mod bindings;
 mod bindings_batch;
 #[cfg(feature = "python")]
 mod bindings_codec;
+#[cfg(feature = "python")]
+mod bindings_drive;
 #[cfg(feature = "python")]
 mod floor;

@@ -7,7 +7,6 @@ from __future__ import annotations
 import can
 
 from common.config import Config
-from common.motors.driver import to_controller
 from common.motors.frame import Frame
 from common.motors.protocols import BROADCAST
 from common.motors.protocols.mit import codec as mit
@@ -87,17 +86,12 @@ class MitDrive:
             return self.registers[mit.DM_RID_TIMEOUT] * 50e-6
         return self.c.sim.timeout_s
 
-    def tau_nm(self) -> float:
+    def law(self) -> tuple | None:
+        """τ = kp (p − (p_meas − p_zero)) + kd (v − v_meas) + t within ±T_MAX while enabled."""
         if not self.enabled:
-            return 0.0
-        p, v = self.drive_state()
+            return None
         c = self.cmd
-        tau = c.kp * (c.p - (p - self.p_zero)) + c.kd * (c.v - v) + c.t
-        lim = self.prof.limits.t_max
-        return max(-lim, min(lim, tau))
-
-    def torque_units(self, now: float) -> float:
-        return to_controller(self.c, 0.0, 0.0, self.tau_nm())[2]
+        return (c.p, c.v, c.kp, c.kd, c.t, self.prof.limits.t_max, self.p_zero)
 
     def _fault_codes(self, now: float) -> tuple[int, float]:
         """(latched code or 0, temperature) after applying an active fault."""

@@ -10,7 +10,6 @@ import time
 import can
 
 from common.config import Config
-from common.motors.driver import to_controller
 from common.motors.frame import Frame
 from common.motors.protocols.odrive import codec as od
 
@@ -57,14 +56,12 @@ class OdriveDrive:
         nxt = min(self.next_hb, self.next_enc if self.c.sim.encoder_period_s > 0 else math.inf)
         return max(0.0, nxt - now)
 
-    def tau_nm(self) -> float:
+    def law(self) -> tuple | None:
+        """The input torque within the axis's own clamp, in closed-loop torque control."""
         if self.state != od.AxisState.CLOSED_LOOP_CONTROL or \
                 self.control_mode != od.ControlMode.TORQUE_CONTROL:
-            return 0.0
-        return max(-self.t_max, min(self.t_max, self.input_torque))
-
-    def torque_units(self, now: float) -> float:
-        return to_controller(self.c, 0.0, 0.0, self.tau_nm())[2]
+            return None
+        return (0.0, 0.0, 0.0, 0.0, self.input_torque, self.t_max, 0.0)
 
     def _disarm(self, bit: int) -> None:
         self.state = od.AxisState.IDLE
