@@ -17,7 +17,7 @@ from common.actuator import ACTUATORS, open_actuator
 from common.errors import ActuatorError, ConfigError
 from common.motors.protocols.mit import codec as mit
 from common.motors.protocols.odrive import codec as od
-from common.motors.driver import Unwrapper, to_controller, to_drive
+from common.motors.driver import to_controller, to_drive
 from common.motors.protocols.mit.driver import MitMotor
 from common.motors.protocols.odrive.driver import OdriveMotor
 from sim.drives.host import drive_class
@@ -141,9 +141,15 @@ def test_position_is_unwrapped_past_p_max(rig):
     assert sim.drive_state()[0] > 12.5
 
 
-def test_unwrapper_and_unit_round_trip():
-    u = Unwrapper(12.5)
-    assert [round(u(p), 3) for p in (12.0, 12.4, -12.4, -12.0, 12.4)] == [12.0, 12.4, 12.6, 13.0, 12.4]
+def test_unwrapping_receiver_and_unit_round_trip():
+    prof = mit.PROFILES["ak80-6"]                  # P_MAX 12.5 rad
+    rx = mit.receiver(prof, 1, prof.reply_id(1), unwrap=True)
+    got = [rx.receive(prof.reply_id(1), mit.pack_reply(prof, 1, p, 0.0, 0.0), False)
+           for p in (12.0, 12.4, -12.4, -12.0, 12.4)]
+    assert {k for k, *_ in got} == {mit.RX_STATE}
+    # each reply within one 16-bit LSB (0.0004 rad) of its position, then the turns counted
+    assert [round(p, 3) for _, _, p, _ in got] == [12.0, 12.4, 12.6, 13.0, 12.4]
+    assert [round(fb.p, 3) for _, fb, _, _ in got] == [12.0, 12.4, -12.4, -12.0, 12.4]
     cfg = can_cfg(direction=-1, zero_offset_deg=3.0, torque_nm_per_unit=0.2)
     x, v, t = to_controller(cfg.can, *to_drive(cfg.can, 12.0, -4.0, 1.5))
     assert (x, v, t) == pytest.approx((12.0, -4.0, 1.5))

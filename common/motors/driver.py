@@ -280,25 +280,6 @@ def check_commandable(label: str, fault: str, enabled: bool, what: str) -> None:
         raise ActuatorError(f"{label}: {what} while disabled; call enable() first")
 
 
-class Unwrapper:
-    """Counts wraps of a position confined to ±half_span (MIT: ±P_MAX)."""
-
-    def __init__(self, half_span: float) -> None:
-        self.half = half_span
-        self.turns = 0
-        self.last: float | None = None
-
-    def __call__(self, p: float) -> float:
-        if self.last is not None:
-            d = p - self.last
-            if d > self.half:
-                self.turns -= 1
-            elif d < -self.half:
-                self.turns += 1
-        self.last = p
-        return p + self.turns * 2.0 * self.half
-
-
 # -- the shared driver -----------------------------------------------------------------------
 
 def enable_position_error(label: str, c: CanConfig, x_deg: float) -> str:

@@ -44,9 +44,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "of this protocol (configs deploy/master-can-sim.toml, "
                    "deploy/slave-can-sim.toml; --config is ignored)")
     p.add_argument("--can-drives", choices=CAN_DRIVES, default="in-side",
-                   help="with --can: each drive in its side's process on a python-can virtual "
-                   "bus (in-side, the default: two busy processes in all; the only one for an "
-                   "arm), both drives in one process serving both buses over udp_multicast "
+                   help="with --can: each drive in its side's process, answering each frame "
+                   "as the side sends it (in-side, the default: two processes in all; an arm's "
+                   "on a python-can virtual bus, the only layout for an arm), both drives in one process serving both buses over udp_multicast "
                    "(shared), or one process each (separate)")
     p.add_argument("--live", metavar="[HOST:]PORT", help="serve both sides' channels live to "
                    "Foxglove on one WebSocket (loopback unless HOST is given; the sides forward "
@@ -206,7 +206,8 @@ def run_can_pair(protocol: str, overrides: list[str], out: Path, progress: Progr
                  side_args: list[str] | None = None) -> tuple[Config, dict]:
     """Both simulated drives, then slave and master driving them; the pair plus the drives' traces.
     `drives`: "shared" (both in one process, over udp_multicast), "separate" (a process each) or
-    "in-side" (each in its side's process, on a python-can virtual bus: `sim.drives.side`);
+    "in-side" (each in its side's process, `sim.drives.side`: one joint's on a `teleop_sim` bus,
+    answered in the side's thread, an arm's on a python-can virtual bus);
     `role_files`: more --config files of one side, after its simulated-drive file (e.g. the
     [identified] fragment of its own motor); `role_configs`: a side's file in place of
     deploy/ROLE-can-sim.toml, for its side and its drive; `drive_sets`: overrides of one drive
@@ -232,7 +233,8 @@ def run_can_pair(protocol: str, overrides: list[str], out: Path, progress: Progr
                           f"(--can {'|'.join(arms)}), each side's in its process (--can-drives "
                           f"in-side); got --can {protocol}, --can-drives {drives}")
     if drives == "in-side":
-        role_bus = {r: in_side_bus_sets(r, group, protocol) for r in ("master", "slave")}
+        role_bus = {r: in_side_bus_sets(r, group, protocol, answer_in_thread=arm == 1)
+                    for r in ("master", "slave")}
         if arm > 1:
             from sim.batch.arm import can_arm_overrides
             key = protocols.get(protocol).id_key

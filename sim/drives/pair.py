@@ -59,13 +59,17 @@ def bus_sets(role: str, group: str, port: int, protocol: str) -> list[str]:
             f'actuator.kind="{protocol}"']
 
 
-def in_side_bus_sets(role: str, tag: str, protocol: str) -> list[str]:
-    """Overrides putting `role` on a python-can virtual bus of its own, its drive served by a
-    thread of the side's process (`sim.drives.side`); `tag` keeps one run's channels apart from
-    another's. (`--set can.interface="teleop_sim"` answers in the side's own thread instead:
-    `sim.drives.teleop_sim`.)"""
+def in_side_bus_sets(role: str, tag: str, protocol: str, answer_in_thread: bool = True) -> list[str]:
+    """Overrides putting `role` on a bus of its own whose drive lives in the side's process
+    (`sim.drives.side`); `tag` keeps one run's channels apart from another's.
+    `answer_in_thread`: a `teleop_sim` bus, each frame answered in the side's own thread as it is
+    sent (`sim.drives.teleop_sim`: no drive thread taking the GIL mid-tick); else a python-can
+    virtual bus served by a thread of the side's process (an arm's: at 8 joints a side that
+    overran on teleop_sim never blocked, and at SCHED_FIFO starved its own Zenoh threads)."""
+    from sim.drives.teleop_sim import INTERFACE
     protocols.get(protocol)
-    return [f'can.channel="{role}-{tag}"', 'can.interface="virtual"',
+    interface = INTERFACE if answer_in_thread else "virtual"
+    return [f'can.channel="{role}-{tag}"', f'can.interface="{interface}"',
             f'actuator.kind="{protocol}"']
 
 

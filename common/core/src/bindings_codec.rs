@@ -150,6 +150,56 @@ impl PyMitCodec {
     }
 }
 
+/// One motor's receive side (`can_mit::Receiver`) and the unwrapping of its position: what a
+/// driver makes of each frame, in one call.
+#[pyclass(name = "MitReceiver", module = "common._core")]
+struct PyMitReceiver {
+    rx: mit::Receiver,
+    unwrap: Option<mit::Unwrap>,
+    feedback_type: Py<PyType>,
+}
+
+/// (kind: 0 foreign, 1 the awaited register reply, 2 a state; the state as the feedback type or
+/// None; its position unwrapped (rad, NaN if none); the highest temperature it holds or None).
+type Receipt<'py> = (u8, Option<Bound<'py, PyAny>>, f64, Option<f64>);
+
+#[pymethods]
+impl PyMitReceiver {
+    /// The replies of motor `motor_id` (commanded on `cmd_id`, answering on `reply_id`) framed
+    /// as `byte0` and `tail` say in `codec`'s ranges; `match_arbitration`: on the arbitration id
+    /// alone, else byte 0 too; `service`: register replies share the reply id (Damiao);
+    /// `unwrap`: count the position's wraps past ±P_MAX.
+    #[new]
+    #[allow(clippy::too_many_arguments)]
+    fn new(py: Python<'_>, codec: &PyMitCodec, byte0: &str, tail: &str, motor_id: u32, cmd_id: u32,
+           reply_id: u32, match_arbitration: bool, service: bool, unwrap: bool) -> PyResult<Self> {
+        let rx = mit::Receiver { lim: codec.lim, byte0: self::byte0(byte0)?, tail: self::tail(tail)?,
+                                 motor_id, cmd_id, reply_id, match_arbitration, service };
+        Ok(PyMitReceiver { rx, unwrap: unwrap.then(|| mit::Unwrap::new(codec.lim.p_max)),
+                           feedback_type: codec.feedback_type.clone_ref(py) })
+    }
+
+    /// What a standard data frame is to this motor (`reg_pending`: a register reply is awaited).
+    fn receive<'py>(&mut self, py: Python<'py>, arbitration_id: u32, data: &Bound<'py, PyAny>,
+                    reg_pending: bool) -> PyResult<Receipt<'py>> {
+        let d = bytes_of(data)?;
+        Ok(match self.rx.receive(arbitration_id, &d, reg_pending) {
+            mit::Received::Foreign => (0, None, f64::NAN, None),
+            mit::Received::Register => (1, None, f64::NAN, None),
+            mit::Received::State(r) => {
+                let p = self.unwrap.as_mut().map_or(r.p, |u| u.apply(r.p));
+                let temp = match (r.temperature_c, r.temperature2_c) {
+                    (Some(a), Some(b)) => Some(a.max(b)),
+                    (a, b) => a.or(b),
+                };
+                let items = (r.motor_id, r.status, r.p, r.v, r.t, r.temperature_c, r.temperature2_c,
+                             r.error).into_pyobject(py)?;
+                (2, Some(make(self.feedback_type.bind(py), items)?), p, temp)
+            }
+        })
+    }
+}
+
 #[pyfunction]
 fn mit_f2u(x: f64, lo: f64, hi: f64, bits: u32) -> PyResult<u32> {
     not_nan(&[x])?;
@@ -546,6 +596,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("MIT_BITS", (mit::P_BITS, mit::V_BITS, mit::K_BITS, mit::T_BITS))?;
     m.add("MIT_DM_OPS", (mit::OP_REFRESH, mit::OP_READ, mit::OP_WRITE, mit::OP_SAVE))?;
     m.add_class::<PyMitCodec>()?;
+    m.add_class::<PyMitReceiver>()?;
     m.add_function(wrap_pyfunction!(mit_f2u, m)?)?;
     m.add_function(wrap_pyfunction!(mit_u2f, m)?)?;
     m.add_function(wrap_pyfunction!(mit_lsb, m)?)?;

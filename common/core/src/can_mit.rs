@@ -245,6 +245,84 @@ pub fn register_value(raw: [u8; 4], is_uint: bool) -> f64 {
     if is_uint { u32::from_le_bytes(raw) as f64 } else { f32::from_le_bytes(raw) as f64 }
 }
 
+/// Counts the wraps of a position confined to ±half (a reply's ±P_MAX): the position beyond.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Unwrap {
+    pub half: f64,
+    pub turns: i64,
+    pub last: Option<f64>,
+}
+
+impl Unwrap {
+    pub fn new(half: f64) -> Unwrap {
+        Unwrap { half, turns: 0, last: None }
+    }
+
+    pub fn apply(&mut self, p: f64) -> f64 {
+        if let Some(last) = self.last {
+            let d = p - last;
+            if d > self.half {
+                self.turns -= 1;
+            } else if d < -self.half {
+                self.turns += 1;
+            }
+        }
+        self.last = Some(p);
+        p + self.turns as f64 * 2.0 * self.half
+    }
+}
+
+/// What one received frame is to a motor's driver (`Receiver::receive`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Received {
+    Foreign,             // not this motor's reply (our own command echoed, another drive's, ...)
+    Register,            // the register reply the driver waits for (Damiao 0x7FF service)
+    State(Reply),        // a state reply
+}
+
+/// One motor's side of the bus (§1.6): which frames are its replies, decoded.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Receiver {
+    pub lim: Limits,
+    pub byte0: Byte0,
+    pub tail: Tail,
+    pub motor_id: u32,
+    pub cmd_id: u32,
+    pub reply_id: u32,
+    pub match_arbitration: bool, // Damiao: match on the arbitration id alone (ids > 15)
+    pub service: bool,           // Damiao: register replies come on the reply id too
+}
+
+impl Receiver {
+    /// A standard data frame's meaning: `reg_pending`, a register read or write waits for its
+    /// reply. A Damiao register reply nobody waits for (a `teleop can regs` read answered late)
+    /// is foreign, not a state (its byte 0 would read as status 0, disabled).
+    pub fn receive(&self, arbitration_id: u32, d: &[u8], reg_pending: bool) -> Received {
+        let ours = |svc: Option<(u32, u8, u8, [u8; 4])>| svc.filter(|s| s.0 == self.motor_id);
+        if reg_pending && arbitration_id == self.reply_id {
+            if let Some((_, op, _, _)) = ours(parse_service(d)) {
+                if op == OP_READ || op == OP_WRITE {
+                    return Received::Register;
+                }
+            }
+        }
+        // our own command (udp_multicast echoes it), or no reply's length
+        if arbitration_id == self.cmd_id || (d.len() != 6 && d.len() != 8) || arbitration_id != self.reply_id {
+            return Received::Foreign;
+        }
+        if !self.match_arbitration && d[0] as u32 != (self.motor_id & 0xFF) {
+            return Received::Foreign;
+        }
+        if self.service && ours(parse_service(d)).is_some() {
+            return Received::Foreign;
+        }
+        match unpack_reply(&self.lim, self.byte0, self.tail, d) {
+            Ok(r) => Received::State(r),
+            Err(_) => Received::Foreign,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -291,6 +369,33 @@ mod tests {
         assert_eq!((id, op, rid, register_value(raw, false)), (1, OP_READ, 0x15, 12.5));
         assert_eq!(parse_service(&h("01 00 12 15 00 00 48 41")), None);
         assert_eq!(parse_service(&h("01 00 33 15 00 00 48")), None);
+    }
+
+    #[test]
+    fn a_receiver_takes_its_replies_only() {
+        let rx = Receiver { lim: DM_J4310, byte0: Byte0::StatusId, tail: Tail::Temps, motor_id: 1,
+                            cmd_id: 0x01, reply_id: 0x11, match_arbitration: true, service: true };
+        let state = h("11 85 1E 7B B8 32 20 1E");
+        assert!(matches!(rx.receive(0x11, &state, false), Received::State(r) if r.status == Some(1)));
+        assert_eq!(rx.receive(0x01, &state, false), Received::Foreign);     // our command echoed
+        assert_eq!(rx.receive(0x12, &state, false), Received::Foreign);     // another drive's
+        assert_eq!(rx.receive(0x11, &state[..7], false), Received::Foreign);
+        let reg = h("01 00 33 15 00 00 48 41");
+        assert_eq!(rx.receive(0x11, &reg, true), Received::Register);
+        assert_eq!(rx.receive(0x11, &reg, false), Received::Foreign);       // late: not a state
+        let ak = Receiver { lim: AK80_6, byte0: Byte0::Id, tail: Tail::TempErr, motor_id: 3, cmd_id: 3,
+                            reply_id: 0, match_arbitration: false, service: false };
+        assert!(matches!(ak.receive(0, &h("03 8A 3C 80 C8 88 23 00"), false), Received::State(_)));
+        assert_eq!(ak.receive(0, &h("04 8A 3C 80 C8 88 23 00"), false), Received::Foreign);
+    }
+
+    #[test]
+    fn unwrap_counts_the_turns() {
+        let mut u = Unwrap::new(12.5);
+        assert_eq!(u.apply(12.0), 12.0);
+        assert_eq!(u.apply(-12.0), 13.0);        // wrapped past +12.5
+        assert_eq!(u.apply(12.0), 12.0);         // and back
+        assert_eq!(u.apply(12.4), 12.4);
     }
 
     #[test]

@@ -33,7 +33,7 @@ from common.actuator import ActuatorBase
 from common.config import CanConfig, Config
 from common.errors import ActuatorError, ConfigError
 from common.motors import busload
-from common.motors.driver import (NS, CanSafety, Unwrapper, arrival_ns, bus_fix, bus_key,
+from common.motors.driver import (NS, CanSafety, arrival_ns, bus_fix, bus_key,
                                   check_commandable, clamp_torque_nm, enable_position_error,
                                   error_frame_text, limit_breach, open_bus, receive_loop,
                                   stop_receiver, to_controller, to_message)
@@ -139,7 +139,7 @@ class _Joint:
         self.reply_id = mit_reply_id(c, self.prof)
         self.label = (f"joint {index} {name!r} ({c.profile} id 0x{c.motor_id:02X} on "
                       f"{c.interface}:{c.channel})")
-        self.unwrap = Unwrapper(self.prof.limits.p_max) if c.unwrap_position else None
+        self.rx = mit.receiver(self.prof, c.motor_id, self.reply_id, c.unwrap_position)
         self.residual = 0.0
         self.pending: deque[int] = deque(maxlen=1024)
         self.consec_missed = 0
@@ -216,16 +216,13 @@ class ArmBus:
         if msg.is_remote_frame or msg.is_extended_id:
             self.foreign += 1
             return
-        data = bytes(msg.data)
         for j in self.by_reply.get(msg.arbitration_id, ()):
-            if j.reg_pending:
-                svc = mit.dm_parse_service(data)
-                if svc is not None and svc[0] == j.c.motor_id and \
-                        svc[1] in (mit.DM_OP_READ, mit.DM_OP_WRITE):
-                    self.arm._register_reply(j)
-                    return
-            if mit.reply_matches(j.prof, j.c.motor_id, j.reply_id, msg.arbitration_id, data):
-                self.arm._reply(self, j, mit.unpack_reply(j.prof, data), now_ns)
+            kind, fb, p, temp = j.rx.receive(msg.arbitration_id, msg.data, j.reg_pending)
+            if kind == mit.RX_REGISTER:
+                self.arm._register_reply(j)
+                return
+            if kind == mit.RX_STATE:
+                self.arm._reply(self, j, fb, p, temp, now_ns)
                 return
         self.foreign += 1
 
@@ -503,11 +500,11 @@ class CanArm(CanSafety, ActuatorBase):
             j.consec_missed = 0
             self._cond.notify_all()
 
-    def _reply(self, b: ArmBus, j: _Joint, fb: mit.MitFeedback, now_ns: int) -> None:
-        p = j.unwrap(fb.p) if j.unwrap else fb.p
+    def _reply(self, b: ArmBus, j: _Joint, fb: mit.MitFeedback, p: float, temp: float | None,
+               now_ns: int) -> None:
+        """Joint `j`'s state reply `fb` (`p` its position unwrapped, `temp` its highest
+        temperature)."""
         x, v, u = to_controller(j.c, p, fb.v, fb.t)
-        temps = [t for t in (fb.temperature_c, fb.temperature2_c) if t is not None]
-        temp = max(temps) if temps else None
         with self._cond:
             if j.pending:
                 j.pending.popleft()

@@ -239,6 +239,20 @@ def reply_matches(prof: MitProfile, motor_id: int, reply_id: int, arbitration_id
     return data[0] == (motor_id & 0xFF)
 
 
+RX_FOREIGN, RX_REGISTER, RX_STATE = 0, 1, 2       # what `receiver(...).receive` says a frame is
+
+
+def receiver(prof: MitProfile, motor_id: int, reply_id: int, unwrap: bool) -> "_core.MitReceiver":
+    """One motor's receive side: `.receive(arbitration_id, data, reg_pending)` is (kind, the
+    `MitFeedback` of a state, its position unwrapped past ±P_MAX when `unwrap`, the highest
+    temperature it holds or None) for a standard data frame, by `reply_matches`' rule, a
+    Damiao register reply nobody waits for not taken for a state (its byte 0 would read as
+    status 0, disabled)."""
+    return _core.MitReceiver(prof.limits.codec, prof.byte0, prof.tail, motor_id,
+                             prof.cmd_id(motor_id), reply_id, prof.match_arbitration,
+                             prof.vendor == "damiao", unwrap)
+
+
 # -- Damiao service frames (0x7FF) -----------------------------------------------------------
 
 def dm_service(motor_id: int, op: int, rid: int = 0, value: bytes = bytes(4)) -> Frame:

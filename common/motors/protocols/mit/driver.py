@@ -15,7 +15,7 @@ import can
 
 from common.config import Config
 from common.errors import ActuatorError
-from common.motors.driver import NS, CanMotor, Unwrapper
+from common.motors.driver import NS, CanMotor
 from common.motors.frame import Frame
 from common.motors.protocols.mit import codec as mit
 from common.motors.protocols.mit.keys import mit_profile, mit_reply_id
@@ -33,7 +33,7 @@ class MitMotor(CanMotor):
         self.reply_id = mit_reply_id(cfg.can, self.prof)
         self.cmd_id = self.prof.cmd_id(cfg.can.motor_id)
         self._pending: deque[int] = deque(maxlen=1024)
-        self._unwrap = Unwrapper(self.prof.limits.p_max) if cfg.can.unwrap_position else None
+        self._rx = mit.receiver(self.prof, cfg.can.motor_id, self.reply_id, cfg.can.unwrap_position)
         self.last_reply: mit.MitFeedback | None = None
         self._reg_pending = False
         self._t_residual = 0.0               # can.torque_rounding = dither: carried error (N·m)
@@ -103,37 +103,23 @@ class MitMotor(CanMotor):
                                 f"0x{self.last_reply.status:X}); is CTRL_MODE MIT?")
 
     def _on_frame(self, msg: can.Message, now_ns: int) -> None:
-        data = bytes(msg.data)
         if msg.is_remote_frame or msg.is_extended_id:
             self.counters["foreign"] += 1
             return
-        if self._reg_pending and msg.arbitration_id == self.reply_id:
-            svc = mit.dm_parse_service(data)
-            if svc is not None and svc[0] == self.c.motor_id and \
-                    svc[1] in (mit.DM_OP_READ, mit.DM_OP_WRITE):
+        kind, fb, p, temp = self._rx.receive(msg.arbitration_id, msg.data, self._reg_pending)
+        if kind != mit.RX_STATE:
+            if kind == mit.RX_REGISTER:
                 self._reg_pending = False
                 self._on_register_reply(now_ns)
-                return
-        if not mit.reply_matches(self.prof, self.c.motor_id, self.reply_id,
-                                 msg.arbitration_id, data):
-            self.counters["foreign"] += 1
-            return
-        if self.prof.vendor == "damiao":
-            svc = mit.dm_parse_service(data)
-            if svc is not None and svc[0] == self.c.motor_id:
-                # a register reply nobody waits for (a `teleop can regs` or `can check` read
-                # answered late): not a state, whose byte 0 would read as status 0 (disabled)
+            else:
                 self.counters["foreign"] += 1
-                return
-        fb = mit.unpack_reply(self.prof, data)
+            return
         with self._cond:
             if self._pending:
                 self.cycle.add_ns(now_ns - self._pending.popleft())
             self.last_reply = fb
             enabled = self._enabled
-        p = self._unwrap(fb.p) if self._unwrap else fb.p
-        temps = [t for t in (fb.temperature_c, fb.temperature2_c) if t is not None]
-        self._update(p, fb.v, fb.t, now_ns, max(temps) if temps else None)
+        self._update(p, fb.v, fb.t, now_ns, temp)
         why = mit.describe_fault(self.prof, fb, enabled)
         if why and enabled:
             self._trip(f"{self.label}: {why}")
