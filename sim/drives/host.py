@@ -226,6 +226,10 @@ class SimCanMotor(_Served):
     def _next_event_s(self) -> float:
         return self.c.io_poll_s
 
+    def cyclic_period_s(self) -> float:
+        """The shortest period of the frames the drive sends by itself (inf: none)."""
+        return math.inf
+
     def fault_active(self, now: float) -> str:
         """The injected fault in force now: `fault_after_s` counts from the last enable."""
         if self.fault == "none" or self.fault_after_s <= 0:
@@ -423,6 +427,9 @@ class SimBus(_Served):
             m.stop()                    # their traces; the bus is not theirs
         if self._own_bus:
             self.bus.shutdown()
+
+    def cyclic_period_s(self) -> float:
+        return min(m.cyclic_period_s() for m in self.motors)
 
     def _addressed(self, msg: can.Message) -> list[SimCanMotor]:
         to = self._route(msg)

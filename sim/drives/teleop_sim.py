@@ -23,11 +23,15 @@ import can
 
 INTERFACE = "teleop_sim"
 IDLE_S = 0.0002           # a recv with nothing queued lets this much time pass, then looks again
-TIMERS_S = 0.0005         # the drives' timers (heartbeats, watchdogs: 20 ms and up) at most this often
+TIMERS_S = 0.002          # the drives' timers (heartbeats 100 ms, watchdogs 50 ms and up) at most
+                          # this often, or at their cyclic frames' period if shorter: at 1 kHz not
+                          # on every tick's empty drain
 
 
 class Answers(Protocol):
     def answer(self, msg: can.Message | None, now: float) -> list[can.Message]: ...
+
+    def cyclic_period_s(self) -> float: ...
 
 
 _DRIVES: dict[str, Answers] = {}
@@ -70,6 +74,7 @@ class SimDriveBus(can.BusABC):
         self.drives = drives
         self._queue: deque[can.Message] = deque()
         self._timers_at = 0.0
+        self._timers_s = min(TIMERS_S, drives.cyclic_period_s())
         self.channel_info = f"{INTERFACE}:{channel}"
         super().__init__(channel=channel, **{k: v for k, v in kwargs.items()
                                              if k in ("can_filters", "state")})
@@ -87,7 +92,7 @@ class SimDriveBus(can.BusABC):
 
     def _timers(self) -> None:
         now = time.perf_counter()
-        if now - self._timers_at >= TIMERS_S:       # not on every empty drain of every tick
+        if now - self._timers_at >= self._timers_s:     # not on every empty drain of every tick
             self._timers_at = now
             self._queue.extend(self._stamped(self.drives.answer(None, now)))
 

@@ -14,6 +14,12 @@ from common.motors.frame import Frame
 from common.motors.protocols.odrive import codec as od
 
 
+# what a host sends an axis (anything else not a request is an axis's own frame)
+HOST_CMDS = frozenset((od.Cmd.ESTOP, od.Cmd.SET_AXIS_STATE, od.Cmd.SET_CONTROLLER_MODE,
+                       od.Cmd.SET_INPUT_POS, od.Cmd.SET_INPUT_VEL, od.Cmd.SET_INPUT_TORQUE,
+                       od.Cmd.SET_LIMITS, od.Cmd.CLEAR_ERRORS, od.Cmd.REBOOT))
+
+
 class OdriveDrive:
     """An ODrive axis on CANSimple (§2.8): cyclic heartbeat/encoder, RTR answers, watchdog. A
     mixin over the simulated drive's host class (`sim.drives.host.SimCanMotor`: the plant,
@@ -55,6 +61,11 @@ class OdriveDrive:
         now = time.perf_counter()
         nxt = min(self.next_hb, self.next_enc if self.c.sim.encoder_period_s > 0 else math.inf)
         return max(0.0, nxt - now)
+
+    def cyclic_period_s(self) -> float:
+        """The heartbeat's period, or the cyclic encoder estimates' when shorter."""
+        enc = self.c.sim.encoder_period_s
+        return min(self.c.sim.heartbeat_period_s, enc) if enc > 0 else self.c.sim.heartbeat_period_s
 
     def law(self) -> tuple | None:
         """The input torque within the axis's own clamp, in closed-loop torque control."""
@@ -101,10 +112,7 @@ class OdriveDrive:
             return []
         data = bytes(msg.data)
         is_request = msg.is_remote_frame or len(data) == 0
-        host_cmds = (od.Cmd.ESTOP, od.Cmd.SET_AXIS_STATE, od.Cmd.SET_CONTROLLER_MODE,
-                     od.Cmd.SET_INPUT_POS, od.Cmd.SET_INPUT_VEL, od.Cmd.SET_INPUT_TORQUE,
-                     od.Cmd.SET_LIMITS, od.Cmd.CLEAR_ERRORS, od.Cmd.REBOOT)
-        if not is_request and cmd not in host_cmds:
+        if not is_request and cmd not in HOST_CMDS:
             return []                    # our own cyclic frames, echoed by udp_multicast
         self.received += 1
         if od.feeds_watchdog(cmd, self.version):
