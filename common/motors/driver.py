@@ -245,6 +245,12 @@ def to_message(f: Frame, fd: bool = False) -> can.Message:
                        is_extended_id=f.is_extended_id)
 
 
+def frame_of(msg: can.Message) -> Frame:
+    """A python-can message as a frame (its one-line text: `Frame.hex`)."""
+    return Frame(msg.arbitration_id, bytes(msg.data), msg.is_extended_id, msg.is_remote_frame,
+                 msg.dlc if msg.is_remote_frame else None)
+
+
 # -- unit conversion (pure) ------------------------------------------------------------------
 
 def to_controller(c: CanConfig, p_rad: float, v_rad_s: float, t_nm: float
@@ -452,7 +458,8 @@ class CanMotor(CanSafety, ActuatorBase):
     def _disable_frames(self) -> list[Frame]:
         raise NotImplementedError
 
-    def _torque_frames(self, t_nm: float) -> list[Frame]:
+    def _torque_messages(self, t_nm: float) -> list[can.Message]:
+        """The messages of one torque command (a tick's: built without a `Frame` between)."""
         raise NotImplementedError
 
     def _enable_sequence(self) -> None:
@@ -491,7 +498,7 @@ class CanMotor(CanSafety, ActuatorBase):
         t_nm, clamped = clamp_torque_nm(self.c, u)
         if clamped:
             self.counters["clamped"] += 1
-        frames = self._torque_frames(t_nm)
+        msgs = self._torque_messages(t_nm)
         with self._send_lock:
             if self._fault or not self._enabled:    # the message is built only when it raises
                 check_commandable(self.label, self._fault, self._enabled, f"command({u!r})")
@@ -499,8 +506,8 @@ class CanMotor(CanSafety, ActuatorBase):
             with self._cond:
                 self._last_cmd_ns = now
                 self._note_request(now)
-            for f in frames:
-                self._send(f)
+            for m in msgs:
+                self._send_message(m)
 
     def disable(self) -> None:
         """Send the disable frames (always, even if already disabled); never raises.
@@ -534,17 +541,22 @@ class CanMotor(CanSafety, ActuatorBase):
         """Called (under _cond) when a command that expects a reply goes out."""
 
     def _send(self, f: Frame, count: bool = True) -> bool:
+        return self._send_message(to_message(f), count)
+
+    def _send_message(self, msg: can.Message, count: bool = True) -> bool:
+        """Send one message; a failure counts as a send error and (`count`) a bus error."""
         try:
-            self._bus.send(to_message(f), timeout=self.c.send_timeout_s)
+            self._bus.send(msg, timeout=self.c.send_timeout_s)
             self.counters["sent"] += 1
             return True
         except (can.CanError, OSError, ValueError) as err:
             self.counters["send_errors"] += 1
             self._last_send_error = f"{err}{bus_fix(self.c, err)}"
+            what = frame_of(msg).hex()
             if count:
-                self._bus_error(f"send of {f.hex()} failed: {err}{bus_fix(self.c, err)}")
+                self._bus_error(f"send of {what} failed: {err}{bus_fix(self.c, err)}")
             else:
-                log.warning("%s: send of %s failed: %s", self.label, f.hex(), err)
+                log.warning("%s: send of %s failed: %s", self.label, what, err)
             return False
 
     def _bus_error(self, what: str) -> None:

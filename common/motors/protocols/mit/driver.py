@@ -48,10 +48,11 @@ class MitMotor(CanMotor):
         return (f"motor {self.role!r} ({self.c.profile} id 0x{self.c.motor_id:02X} on "
                 f"{self.c.interface}:{self.c.channel})")
 
-    def _torque_frames(self, t_nm: float) -> list[Frame]:
-        f, self._t_residual = mit.torque_command(self.prof, self.c.motor_id, t_nm,
-                                                 self.c.torque_rounding, self._t_residual)
-        return [f]
+    def _torque_messages(self, t_nm: float) -> list[can.Message]:
+        # mit.torque_command's bytes, straight into the message (no Frame a tick)
+        data, self._t_residual = self.prof.limits.codec.torque_command(
+            t_nm, self.c.torque_rounding, self._t_residual)
+        return [can.Message(arbitration_id=self.cmd_id, data=data, is_extended_id=False)]
 
     def _disable_frames(self) -> list[Frame]:
         return [self._f_limp, self._f_disable]

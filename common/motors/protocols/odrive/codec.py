@@ -117,8 +117,11 @@ def set_controller_mode(node_id: int, control_mode: int = ControlMode.TORQUE_CON
                   _core.odrive_pack_u32x2(control_mode, input_mode))
 
 
+input_torque_data = _core.odrive_pack_f32     # Set_Input_Torque's payload: float32 N·m
+
+
 def set_input_torque(node_id: int, torque_nm: float) -> Frame:
-    return _frame(node_id, Cmd.SET_INPUT_TORQUE, _core.odrive_pack_f32(torque_nm))
+    return _frame(node_id, Cmd.SET_INPUT_TORQUE, input_torque_data(torque_nm))
 
 
 def set_input_pos(node_id: int, pos_turns: float, vel_ff_turns_s: float = 0.0,

@@ -15,7 +15,7 @@ import can
 
 from common.config import Config
 from common.errors import ActuatorError
-from common.motors.driver import NS, TWO_PI, CanMotor
+from common.motors.driver import NS, TWO_PI, CanMotor, to_message
 from common.motors.frame import Frame
 from common.motors.protocols.odrive import codec as od
 
@@ -37,15 +37,20 @@ class OdriveMotor(CanMotor):
         self._f_idle = od.set_axis_state(c.node_id, od.AxisState.IDLE)
         self._f_zero = od.set_input_torque(c.node_id, 0.0)
         self._f_poll = od.request(c.node_id, od.Cmd.GET_ENCODER_ESTIMATES)
+        self._m_poll = to_message(self._f_poll)
+        self._torque_id = od.arb_id(c.node_id, od.Cmd.SET_INPUT_TORQUE)
         super().__init__(cfg, role, bus)
 
     def _label(self) -> str:
         return (f"motor {self.role!r} (odrive node {self.c.node_id} on "
                 f"{self.c.interface}:{self.c.channel})")
 
-    def _torque_frames(self, t_nm: float) -> list[Frame]:
-        f = od.set_input_torque(self.node, t_nm)
-        return [f, self._f_poll] if self.c.odrive_poll_encoder else [f]
+    def _torque_messages(self, t_nm: float) -> list[can.Message]:
+        # od.set_input_torque's payload straight into the message (no Frame a tick); the poll
+        # request is one message sent each tick (a send does not change it)
+        m = can.Message(arbitration_id=self._torque_id, data=od.input_torque_data(t_nm),
+                        is_extended_id=False)
+        return [m, self._m_poll] if self.c.odrive_poll_encoder else [m]
 
     def _disable_frames(self) -> list[Frame]:
         return [self._f_zero, self._f_idle]
