@@ -87,6 +87,13 @@ TRUTH_FIELDS = {"x": "number", "v": "number", "f_ext": "number", "u": "number", 
                 "t_op_s": "number", "enabled": "integer"}
 
 
+def truth_record(values: tuple, enabled: bool) -> dict[str, float]:
+    """A `TRUTH_FIELDS` record from the rotor's truth (x, v, f_ext, u, x_h, t_op_s)."""
+    x, v, f, u, x_h, t_op = values
+    return {"x": x, "v": v, "f_ext": f, "u": u, "x_h": x_h, "t_op_s": t_op,
+            "enabled": int(enabled)}
+
+
 class _Served:
     """`start()` runs `self.run` in a daemon thread; `_join()` asks it to end and waits."""
     _thread_name = "sim-can"
@@ -141,8 +148,8 @@ class SimCanMotor(_Served):
         if self._own_bus:
             self.bus.shutdown()
         if self._sink is not None:
-            for t_ns, rec in self._held or ():
-                self._sink.put(self._truth_ch, t_ns, rec)
+            for t_ns, values, enabled in self._held or ():
+                self._sink.put(self._truth_ch, t_ns, truth_record(values, enabled))
             self._sink.close()
 
     def trace(self, path: str, buffered: bool = False) -> None:
@@ -204,8 +211,9 @@ class SimCanMotor(_Served):
                 not msg.is_error_frame else []
             cyclic = self._timers(now)
             if self._sink is not None and self.received != seen:
-                if self._held is not None:
-                    self._held.append((time.monotonic_ns(), self.truth(now)))
+                if self._held is not None:        # plain values now, the record at stop()
+                    self._held.append((time.monotonic_ns(), self.rotor.truth(self.law()),
+                                       self.is_enabled()))
                 else:
                     self._sink.put(self._truth_ch, time.monotonic_ns(), self.truth(now))
         return replies, cyclic
@@ -299,9 +307,7 @@ class SimCanMotor(_Served):
         return False
 
     def truth(self, now: float) -> dict[str, float]:
-        x, v, f, u, x_h, t_op = self.rotor.truth(self.law())
-        return {"x": x, "v": v, "f_ext": f, "u": u, "x_h": x_h, "t_op_s": t_op,
-                "enabled": int(self.is_enabled())}
+        return truth_record(self.rotor.truth(self.law()), self.is_enabled())
 
     def _advance(self, now: float) -> None:
         """Integrate the plant from the last call to now, the drive's torque law per step (at

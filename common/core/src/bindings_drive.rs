@@ -91,6 +91,13 @@ impl PyDriveRotor {
         self.r.drive_state()
     }
 
+    /// (p rad, v rad/s, τ N·m) a reply says: the position from `p_zero` wrapped into ±`half`,
+    /// and `law`'s torque.
+    #[pyo3(signature = (p_zero, half, law=None))]
+    fn reply_state(&self, p_zero: f64, half: f64, law: LawArgs) -> (f64, f64, f64) {
+        self.r.reply_state(p_zero, half, self::law(law).as_ref())
+    }
+
     /// The first enable starts the operator's clock.
     fn start(&mut self) {
         self.r.start()

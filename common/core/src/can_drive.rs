@@ -128,6 +128,14 @@ impl Rotor {
         tau.min(l.t_max).max(-l.t_max)
     }
 
+    /// What a reply says: the encoder's position from the drive's zero `p_zero`, wrapped into
+    /// ±`half` (the reply field's span, as the firmware's position wraps), its velocity, and
+    /// `law`'s torque.
+    pub fn reply_state(&self, p_zero: f64, half: f64, law: Option<&Law>) -> (f64, f64, f64) {
+        let (p, v) = self.drive_state();
+        ((p - p_zero + half).rem_euclid(2.0 * half) - half, v, self.tau_nm(law))
+    }
+
     fn accel(&self, x: f64, v: f64, ku: f64, t: f64) -> f64 {
         plant::accel(&self.joint, self.inv_m, x, v, ku, self.force(x, v, t).0)
     }
@@ -261,5 +269,17 @@ mod tests {
         assert!((r.enc_v - r.v).abs() < 2.0, "{} {}", r.enc_v, r.v);
         let (p, _) = r.drive_state();
         assert!((p * ONE.deg_per_rad - r.enc_x).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_reply_wraps_the_position_into_its_span() {
+        let mut r = rotor(None);
+        r.x = 14.0 * ONE.deg_per_rad;                  // 14 rad: past +12.5
+        let (p, _, tau) = r.reply_state(0.0, 12.5, None);
+        assert!((p - (14.0 - 25.0)).abs() < 1e-9 && tau == 0.0);
+        let (p, _, _) = r.reply_state(1.0, 12.5, None);
+        assert!((p - 13.0 + 25.0).abs() < 1e-9);
+        r.x = -3.0 * ONE.deg_per_rad;
+        assert!((r.reply_state(0.0, 12.5, None).0 + 3.0).abs() < 1e-9);
     }
 }

@@ -110,11 +110,8 @@ class MitDrive:
 
     def reply(self, now: float) -> Frame:
         code, temp = self._fault_codes(now)
-        p, v = self.drive_state()
-        p -= self.p_zero
-        half = self.prof.limits.p_max
-        p = (p + half) % (2 * half) - half                   # the drive's position wraps
-        tau = self.tau_nm()
+        # the drive's position wraps within its field's ±P_MAX
+        p, v, tau = self.rotor.reply_state(self.p_zero, self.prof.limits.p_max, self.law())
         if self.prof.vendor == "damiao":
             status = code or (mit.DM_ENABLED if self.enabled else mit.DM_DISABLED)
             data = mit.pack_reply(self.prof, self.id, p, v, tau, status=status,
