@@ -207,8 +207,9 @@ decode_set_controller_mode = _core.odrive_padded_u32x2
 decode_f32 = _core.odrive_padded_f32
 
 
+SETPOINTS = frozenset((Cmd.SET_INPUT_POS, Cmd.SET_INPUT_VEL, Cmd.SET_INPUT_TORQUE))
+
+
 def feeds_watchdog(cmd: int, version: str) -> bool:
     """0.5: every frame to the node feeds it; 0.6: only the Set_Input_* setpoints (§2.5)."""
-    if version == "0.5":
-        return True
-    return cmd in (Cmd.SET_INPUT_POS, Cmd.SET_INPUT_VEL, Cmd.SET_INPUT_TORQUE)
+    return version == "0.5" or cmd in SETPOINTS
