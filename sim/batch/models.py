@@ -1,6 +1,6 @@
 """The simulator's plant, operator, environment and measurement parameters from a config, and
-the plant's Python forms the simulated CAN drives (sim/drives/host.py) and the arm studies still
-integrate.
+the plant's Python forms the arm studies still integrate (and the tests' oracle of the simulated
+CAN drive's rotor, tests/test_drive_rotor.py).
 
 The batch simulator and the processes' simulated joint run the control core's plant and sensor
 (common/core/src/plant.rs, through `common.control.batch`), built from these parameters. All in

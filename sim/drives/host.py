@@ -1,7 +1,8 @@
 """Simulated CAN motors that answer exactly like the real drives (same frames, ids and replies).
 
-`SimCanMotor` is what every simulated drive shares: it listens on a python-can bus in a thread,
-drives the plant of `sim/batch/models.py` and answers after `can.sim.reply_latency_s`; what it answers
+`SimCanMotor` is what every simulated drive shares: it listens on a python-can bus in a thread
+(or answers in the sender's, `sim.drives.teleop_sim`), drives its rotor in the control core
+(`drive_rotor`: common/core/src/can_drive.rs) and answers after `can.sim.reply_latency_s`; what it answers
 is its protocol's (`Protocol.drive`, a mixin in the protocol's package decoding what it receives
 with the same pure codecs the drivers use; `drive_class(protocol)` puts the two together). They keep their own watchdog (`can.sim.timeout_s`),
 and faults can be injected (`can.sim.fault`, or `inject()` at run time): no reply, drive error
@@ -9,7 +10,8 @@ flags, over-temperature, bus error frames.
 
 The plant is the paper's (1), in controller units, seen through the same scale factors the
 driver uses (`common.motors.driver.to_drive`), so a CAN pair behaves like the in-process
-simulator. Optionally the env wall acts on it (`can.sim.wall`, a slave's drive), and/or the
+simulator; the protocol's mixin says the drive's torque law (`law()`), which the rotor applies
+at its encoder's reading each step. Optionally the env wall acts on it (`can.sim.wall`, a slave's drive), and/or the
 operator model of Table I (`can.sim.operator`, a master's drive). The operator's profile clock
 starts at the drive's first enable (MIT FC, ODrive closed loop): the drive cannot see the
 runtime's experiment clock, and the runtime enables its motor just before it starts waiting for

@@ -15,7 +15,8 @@ from common.motors.protocols.mit.keys import mit_profile, mit_reply_id
 class MitDrive:
     """An MIT-protocol drive: one reply per frame addressed to it (§1.11). A mixin over the
     simulated drive's host class (`sim.drives.host.SimCanMotor`: the plant, `drive_state()`,
-    `fault_active()`, `started()`), which calls `_handle` and `_timers`."""
+    `fault_active()`, `started()`), which calls `_handle` and `_timers` and integrates its rotor
+    under `law()`."""
 
     def __init__(self, cfg: Config, bus: can.BusABC | None = None) -> None:
         super().__init__(cfg, bus)  # type: ignore[call-arg]

@@ -23,7 +23,8 @@ HOST_CMDS = frozenset((od.Cmd.ESTOP, od.Cmd.SET_AXIS_STATE, od.Cmd.SET_CONTROLLE
 class OdriveDrive:
     """An ODrive axis on CANSimple (§2.8): cyclic heartbeat/encoder, RTR answers, watchdog. A
     mixin over the simulated drive's host class (`sim.drives.host.SimCanMotor`: the plant,
-    `drive_state()`, `fault_active()`, `started()`), which calls `_handle` and `_timers`."""
+    `drive_state()`, `fault_active()`, `started()`), which calls `_handle` and `_timers` and
+    integrates its rotor under `law()`."""
 
     def __init__(self, cfg: Config, bus: can.BusABC | None = None) -> None:
         super().__init__(cfg, bus)  # type: ignore[call-arg]
