@@ -204,14 +204,17 @@ class SimCanMotor(_Served):
         if cyclic:
             self._send(cyclic, delay=False)
 
-    def exchange(self, msg: can.Message | None, now: float) -> tuple[list[Frame], list[Frame]]:
-        """`step` without the sending: (replies, cyclic frames) for a host that sends them."""
+    def exchange(self, msg: can.Message | None, now: float, timers: bool = True
+                 ) -> tuple[list[Frame], list[Frame]]:
+        """`step` without the sending: (replies, cyclic frames) for a host that sends them.
+        `timers`: run the drive's timers too (a host that runs them on a clock of its own, as
+        a teleop_sim bus does, leaves them out of each frame)."""
         with self._lock:
             self._advance(now)
             seen = self.received
             replies = self._handle(msg, now) if msg is not None and \
                 not msg.is_error_frame else []
-            cyclic = self._timers(now)
+            cyclic = self._timers(now) if timers else []
             if self._sink is not None and self.received != seen:
                 if self._held is not None:        # plain values now, the record at stop()
                     self._held.append((time.monotonic_ns(), self.rotor.truth(self.law()),
@@ -223,8 +226,9 @@ class SimCanMotor(_Served):
     def answer(self, msg: can.Message | None, now: float) -> list[can.Message]:
         """`exchange` as the messages a bus hands back at once (the drive in its host's thread,
         `sim.drives.teleop_sim`): the replies, the cyclic frames, and an error frame while a bus_error
-        fault is on."""
-        replies, cyclic = self.exchange(msg, now)
+        fault is on. The timers run for `msg` None only: the bus runs them on its own clock
+        (`teleop_sim.TIMERS_S`), not on each frame as well."""
+        replies, cyclic = self.exchange(msg, now, timers=msg is None)
         out = [to_message(f) for f in (*replies, *cyclic)]
         self.replies += len(out)
         if (err := self.error_frame(now)) is not None:
