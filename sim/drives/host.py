@@ -2,21 +2,23 @@
 
 `SimCanMotor` is what every simulated drive shares: it listens on a python-can bus in a thread
 (or answers in the sender's, `sim.drives.teleop_sim`), drives its rotor in the control core
-(`drive_rotor`: common/core/src/can_drive.rs) and answers after `can.sim.reply_latency_s`; what it answers
-is its protocol's (`Protocol.drive`, a mixin in the protocol's package decoding what it receives
-with the same pure codecs the drivers use; `drive_class(protocol)` puts the two together). They keep their own watchdog (`can.sim.timeout_s`),
-and faults can be injected (`can.sim.fault`, or `inject()` at run time): no reply, drive error
-flags, over-temperature, bus error frames.
+(`drive_rotor`: common/core/src/can_drive.rs) and answers after `can.sim.reply_latency_s`; what
+it answers is its protocol's (`Protocol.drive`, a mixin in the protocol's package decoding what
+it receives with the same pure codecs the drivers use; `drive_class(protocol)` puts the two
+together). They keep their own watchdog (`can.sim.timeout_s`), and faults can be injected
+(`can.sim.fault`, or `inject()` at run time): no reply, drive error flags, over-temperature, bus
+error frames.
 
 The plant is the paper's (1), in controller units, seen through the same scale factors the
 driver uses (`common.motors.driver.to_drive`), so a CAN pair behaves like the in-process
 simulator; the protocol's mixin says the drive's torque law (`law()`), which the rotor applies
-at its encoder's reading each step. Optionally the env wall acts on it (`can.sim.wall`, a slave's drive), and/or the
-operator model of Table I (`can.sim.operator`, a master's drive). The operator's profile clock
-starts at the drive's first enable (MIT FC, ODrive closed loop): the drive cannot see the
-runtime's experiment clock, and the runtime enables its motor just before it starts waiting for
-the other side, so the profile runs ahead of the runtime's `t_s` by the (short) wait for the peer;
-Table I is at rest until 4 s, so this only shifts the run, it does not change it.
+at its encoder's reading each step. Optionally the env wall acts on it (`can.sim.wall`, a
+slave's drive), and/or the operator model of Table I (`can.sim.operator`, a master's drive). The
+operator's profile clock starts at the drive's first enable (MIT FC, ODrive closed loop): the
+drive cannot see the runtime's experiment clock, and the runtime enables its motor just before
+it starts waiting for the other side, so the profile runs ahead of the runtime's `t_s` by the
+(short) wait for the peer; Table I is at rest until 4 s, so this only shifts the run, it does
+not change it.
 
 `trace()` (the process's --trace FILE.mcap) records the drive's true state and external force on
 channel ``/drive/truth`` (`TRUTH_FIELDS`) at every frame addressed to it, stamped with
@@ -225,9 +227,9 @@ class SimCanMotor(_Served):
 
     def answer(self, msg: can.Message | None, now: float) -> list[can.Message]:
         """`exchange` as the messages a bus hands back at once (the drive in its host's thread,
-        `sim.drives.teleop_sim`): the replies, the cyclic frames, and an error frame while a bus_error
-        fault is on. The timers run for `msg` None only: the bus runs them on its own clock
-        (`teleop_sim.TIMERS_S`), not on each frame as well."""
+        `sim.drives.teleop_sim`): the replies, the cyclic frames, and an error frame while a
+        bus_error fault is on. The timers run for `msg` None only: the bus runs them on its own
+        clock (`teleop_sim.TIMERS_S`), not on each frame as well."""
         replies, cyclic = self.exchange(msg, now, timers=msg is None)
         out = [to_message(f) for f in (*replies, *cyclic)]
         self.replies += len(out)
