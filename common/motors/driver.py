@@ -424,7 +424,10 @@ class CanMotor(CanSafety, ActuatorBase):
         self._own_bus = bus is None
         self._bus = open_bus(self.c) if bus is None else bus
         self._send_lock = threading.Lock()
-        self._cond = threading.Condition()
+        # the feedback's lock; the loop's own paths take it directly (a Condition's `with` is two
+        # Python calls more, five times a tick), the waiters through `_cond`
+        self._state_lock = threading.RLock()
+        self._cond = threading.Condition(self._state_lock)
         self._enabled = False
         self._fault = ""
         self._stop = threading.Event()
@@ -485,7 +488,7 @@ class CanMotor(CanSafety, ActuatorBase):
     def read(self) -> Feedback:
         if self._poll and not self._stop.is_set():
             self._pump(0.0)
-        with self._cond:
+        with self._state_lock:
             x, v, u, t_ns = self._fb
             fresh, self._fresh = self._fresh, False
             return Feedback(x, v, u, t_ns, fresh, self._fault)
@@ -503,7 +506,7 @@ class CanMotor(CanSafety, ActuatorBase):
             if self._fault or not self._enabled:    # the message is built only when it raises
                 check_commandable(self.label, self._fault, self._enabled, f"command({u!r})")
             now = time.perf_counter_ns()
-            with self._cond:
+            with self._state_lock:
                 self._last_cmd_ns = now
                 self._note_request(now)
             for m in msgs:
@@ -588,7 +591,7 @@ class CanMotor(CanSafety, ActuatorBase):
     def _update(self, p_rad: float, v_rad_s: float, t_nm: float, now_ns: int,
                 temperature_c: float | None) -> None:
         x, v, u = to_controller(self.c, p_rad, v_rad_s, t_nm)
-        with self._cond:
+        with self._state_lock:
             self._fb = (x, v, u, now_ns)
             self._fresh = True
             self.counters["replies"] += 1

@@ -272,7 +272,7 @@ class SimCanMotor(_Served):
 
     def error_frame(self, now: float) -> can.Message | None:
         """The error frame the bus carries while a bus_error fault is on, else None."""
-        if self.fault_active(now) != "bus_error":
+        if self.fault != "bus_error" or self.fault_active(now) != "bus_error":
             return None
         return can.Message(arbitration_id=ERROR_FRAME_ID, is_error_frame=True,
                            is_extended_id=True, data=bytes(8))

@@ -115,7 +115,7 @@ class MitMotor(CanMotor):
             else:
                 self.counters["foreign"] += 1
             return
-        with self._cond:
+        with self._state_lock:
             if self._pending:
                 self.cycle.add_ns(now_ns - self._pending.popleft())
             self.last_reply = fb
@@ -135,7 +135,7 @@ class MitMotor(CanMotor):
 
     def _check_replies(self, now_ns: int) -> None:
         limit = self.c.reply_timeout_s * NS
-        with self._cond:
+        with self._state_lock:
             while self._pending and now_ns - self._pending[0] > limit:
                 self._pending.popleft()
                 self.counters["missed"] += 1

@@ -94,7 +94,7 @@ class OdriveMotor(CanMotor):
         if cmd == od.Cmd.GET_ENCODER_ESTIMATES:
             pos, vel = od.decode_encoder_estimates(data)
             self._last_enc_ns = now_ns
-            with self._cond:
+            with self._state_lock:
                 stale = now_ns - self.c.reply_timeout_s * NS      # requests that got no answer
                 while self._pending and self._pending[0] < stale:
                     self._pending.popleft()
@@ -139,7 +139,7 @@ class OdriveMotor(CanMotor):
         if not last:
             return
         n = int((now_ns - last) / (self.c.reply_timeout_s * NS))
-        with self._cond:
+        with self._state_lock:
             if n > self._consec_missed:
                 self.counters["missed"] += n - self._consec_missed
                 self._consec_missed = n
