@@ -1,5 +1,6 @@
 """The simulator's plant, operator, environment and measurement parameters from a config, and
-the plant's Python forms the simulated CAN drives (sim/drives/host.py) still integrate.
+the plant's Python forms the tests' oracle of the simulated CAN drive's rotor still integrates
+(tests/test_drive_rotor.py).
 
 The batch simulator, the processes' simulated joint and the coupled arm run the control core's
 plant and sensor (common/core/src/plant.rs, through `common.control.batch`), built from these

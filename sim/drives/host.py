@@ -1,20 +1,24 @@
 """Simulated CAN motors that answer exactly like the real drives (same frames, ids and replies).
 
-`SimCanMotor` is what every simulated drive shares: it listens on a python-can bus in a thread,
-drives the plant of `sim/batch/models.py` and answers after `can.sim.reply_latency_s`; what it answers
-is its protocol's (`Protocol.drive`, a mixin in the protocol's package decoding what it receives
-with the same pure codecs the drivers use; `drive_class(protocol)` puts the two together). They keep their own watchdog (`can.sim.timeout_s`),
-and faults can be injected (`can.sim.fault`, or `inject()` at run time): no reply, drive error
-flags, over-temperature, bus error frames.
+`SimCanMotor` is what every simulated drive shares: it listens on a python-can bus in a thread
+(or answers in the sender's, `sim.drives.teleop_sim`), drives its rotor in the control core
+(`drive_rotor`: common/core/src/can_drive.rs) and answers after `can.sim.reply_latency_s`; what
+it answers is its protocol's (`Protocol.drive`, a mixin in the protocol's package decoding what
+it receives with the same pure codecs the drivers use; `drive_class(protocol)` puts the two
+together). They keep their own watchdog (`can.sim.timeout_s`), and faults can be injected
+(`can.sim.fault`, or `inject()` at run time): no reply, drive error flags, over-temperature, bus
+error frames.
 
 The plant is the paper's (1), in controller units, seen through the same scale factors the
 driver uses (`common.motors.driver.to_drive`), so a CAN pair behaves like the in-process
-simulator. Optionally the env wall acts on it (`can.sim.wall`, a slave's drive), and/or the
-operator model of Table I (`can.sim.operator`, a master's drive). The operator's profile clock
-starts at the drive's first enable (MIT FC, ODrive closed loop): the drive cannot see the
-runtime's experiment clock, and the runtime enables its motor just before it starts waiting for
-the other side, so the profile runs ahead of the runtime's `t_s` by the (short) wait for the peer;
-Table I is at rest until 4 s, so this only shifts the run, it does not change it.
+simulator; the protocol's mixin says the drive's torque law (`law()`), which the rotor applies
+at its encoder's reading each step. Optionally the env wall acts on it (`can.sim.wall`, a
+slave's drive), and/or the operator model of Table I (`can.sim.operator`, a master's drive). The
+operator's profile clock starts at the drive's first enable (MIT FC, ODrive closed loop): the
+drive cannot see the runtime's experiment clock, and the runtime enables its motor just before
+it starts waiting for the other side, so the profile runs ahead of the runtime's `t_s` by the
+(short) wait for the peer; Table I is at rest until 4 s, so this only shifts the run, it does
+not change it.
 
 `trace()` (the process's --trace FILE.mcap) records the drive's true state and external force on
 channel ``/drive/truth`` (`TRUTH_FIELDS`) at every frame addressed to it, stamped with
@@ -35,15 +39,16 @@ from typing import Any
 
 import can
 
+from common import _core
 from common.config import Config
 from common.config.can import FAULTS
 from common.errors import TeleopError
 from common.motors import protocols
-from common.motors.driver import bus_thread_priority, open_bus, to_drive, to_message
+from common.motors.driver import bus_thread_priority, open_bus, to_controller, to_message
 from common.motors.frame import Frame
 
-from sim.batch.models import (PlantParams, integrate, measure_params, operator_force, operator_params,
-                        operator_target, plant_params, quantize, wall_force, wall_params)
+from sim.batch.models import (OPERATOR_FIELDS, PLANT_FIELDS, WALL_FIELDS, PlantParams,
+                              measure_params, operator_params, plant_params, wall_params)
 
 def sim_plant(cfg: Config) -> PlantParams:
     """The drive's plant in controller units: plant.* (the paper's units), or, with
@@ -58,10 +63,39 @@ def sim_plant(cfg: Config) -> PlantParams:
                        c.sim.coulomb_nm / kt)
 
 
+def drive_rotor(cfg: Config) -> Any:
+    """The drive's rotor in the control core (`common/core/src/can_drive.rs`): `sim_plant`,
+    the wall (`can.sim.wall`) and/or the operator (`can.sim.operator`), the integrator of
+    `sim.*`, the driver's scale factors, and the encoder of `measurement.*` when it quantises."""
+    c = cfg.can
+    pl = sim_plant(cfg)
+    wall = wall_params(cfg) if c.sim.wall else None
+    op = operator_params(cfg) if c.sim.operator else None
+    mp = measure_params(cfg)
+    encoder = ((float(mp.resolution_deg), 2.0 * math.pi * cfg.measurement.velocity_cutoff_hz)
+               if mp.quantized else None)
+    return _core.DriveRotor(
+        tuple(float(getattr(pl, f)) for f in PLANT_FIELDS),
+        None if wall is None else tuple(float(getattr(wall, f)) for f in WALL_FIELDS),
+        None if op is None else (op.kind, (list(op.script_t), list(op.script_x)),
+                                 tuple(float(getattr(op, f)) for f in OPERATOR_FIELDS)),
+        cfg.sim.integrator, cfg.sim.substeps, cfg.sim.dt_s,
+        (float(c.direction), float(c.position_deg_per_rad), float(c.zero_offset_deg),
+         float(c.torque_nm_per_unit)),
+        encoder, time.perf_counter())
+
+
 ERROR_FRAME_ID = 0x20000004     # linux can/error.h: CAN_ERR_CRTL (controller problems)
 TRUTH_TOPIC = "/drive/truth"
 TRUTH_FIELDS = {"x": "number", "v": "number", "f_ext": "number", "u": "number", "x_h": "number",
                 "t_op_s": "number", "enabled": "integer"}
+
+
+def truth_record(values: tuple, enabled: bool) -> dict[str, float]:
+    """A `TRUTH_FIELDS` record from the rotor's truth (x, v, f_ext, u, x_h, t_op_s)."""
+    x, v, f, u, x_h, t_op = values
+    return {"x": x, "v": v, "f_ext": f, "u": u, "x_h": x_h, "t_op_s": t_op,
+            "enabled": int(enabled)}
 
 
 class _Served:
@@ -93,21 +127,12 @@ class SimCanMotor(_Served):
         self.c = cfg.can
         self._own_bus = bus is None
         self.bus = open_bus(self.c) if bus is None else bus
-        self.plant = sim_plant(cfg)
-        self.wall = wall_params(cfg) if self.c.sim.wall else None
-        self.op = operator_params(cfg) if self.c.sim.operator else None
-        self.op_t0: float | None = None      # sim_t of the first enable: the profile's t = 0
-        self.x = 0.0          # controller units: deg, deg/s
-        self.v = 0.0
-        # the drive's own sensing (measurement.preset): its encoder's counts and the firmware's
-        # filtered difference; the reply's fields and age come from the codec and the bus
-        mp = measure_params(cfg)
-        self.encoder = mp if mp.quantized else None
-        self.enc_w = 2.0 * math.pi * cfg.measurement.velocity_cutoff_hz
-        self.enc_x = 0.0
-        self.enc_v = 0.0
-        self.t_last = time.perf_counter()
-        self.sim_t = 0.0
+        # the plant with its wall or operator, and the drive's own sensing (measurement.preset:
+        # its encoder's counts and the firmware's filtered difference); the reply's fields and
+        # age come from the codec and the bus
+        self.rotor = drive_rotor(cfg)
+        self.wall = self.c.sim.wall
+        self.op = self.c.sim.operator
         self.fault = self.c.sim.fault
         self.fault_after_s = self.c.sim.fault_after_s
         self.enabled_at: float | None = None
@@ -127,8 +152,8 @@ class SimCanMotor(_Served):
         if self._own_bus:
             self.bus.shutdown()
         if self._sink is not None:
-            for t_ns, rec in self._held or ():
-                self._sink.put(self._truth_ch, t_ns, rec)
+            for t_ns, values, enabled in self._held or ():
+                self._sink.put(self._truth_ch, t_ns, truth_record(values, enabled))
             self._sink.close()
 
     def trace(self, path: str, buffered: bool = False) -> None:
@@ -139,8 +164,8 @@ class SimCanMotor(_Served):
         # written from the bus thread itself (no writer thread: a normal-priority thread holding
         # the GIL would delay a SCHED_FIFO bus thread); ~10 µs a record, a chunk every ~2 s
         self._sink = McapSink(path, threaded=False, metadata={"drive": {
-            "kind": type(self).__name__, "wall": str(self.wall is not None),
-            "operator": str(self.op is not None)}})
+            "kind": type(self).__name__, "wall": str(self.wall),
+            "operator": str(self.op)}})
         self._truth_ch = self._sink.channel(TRUTH_TOPIC, "teleop.DriveTruth", TRUTH_FIELDS)
         self._held = [] if buffered else None
 
@@ -181,26 +206,31 @@ class SimCanMotor(_Served):
         if cyclic:
             self._send(cyclic, delay=False)
 
-    def exchange(self, msg: can.Message | None, now: float) -> tuple[list[Frame], list[Frame]]:
-        """`step` without the sending: (replies, cyclic frames) for a host that sends them."""
+    def exchange(self, msg: can.Message | None, now: float, timers: bool = True
+                 ) -> tuple[list[Frame], list[Frame]]:
+        """`step` without the sending: (replies, cyclic frames) for a host that sends them.
+        `timers`: run the drive's timers too (a host that runs them on a clock of its own, as
+        a teleop_sim bus does, leaves them out of each frame)."""
         with self._lock:
             self._advance(now)
             seen = self.received
             replies = self._handle(msg, now) if msg is not None and \
                 not msg.is_error_frame else []
-            cyclic = self._timers(now)
+            cyclic = self._timers(now) if timers else []
             if self._sink is not None and self.received != seen:
-                if self._held is not None:
-                    self._held.append((time.monotonic_ns(), self.truth(now)))
+                if self._held is not None:        # plain values now, the record at stop()
+                    self._held.append((time.monotonic_ns(), self.rotor.truth(self.law()),
+                                       self.is_enabled()))
                 else:
                     self._sink.put(self._truth_ch, time.monotonic_ns(), self.truth(now))
         return replies, cyclic
 
     def answer(self, msg: can.Message | None, now: float) -> list[can.Message]:
         """`exchange` as the messages a bus hands back at once (the drive in its host's thread,
-        `sim.drives.teleop_sim`): the replies, the cyclic frames, and an error frame while a bus_error
-        fault is on."""
-        replies, cyclic = self.exchange(msg, now)
+        `sim.drives.teleop_sim`): the replies, the cyclic frames, and an error frame while a
+        bus_error fault is on. The timers run for `msg` None only: the bus runs them on its own
+        clock (`teleop_sim.TIMERS_S`), not on each frame as well."""
+        replies, cyclic = self.exchange(msg, now, timers=msg is None)
         out = [to_message(f) for f in (*replies, *cyclic)]
         self.replies += len(out)
         if (err := self.error_frame(now)) is not None:
@@ -211,6 +241,10 @@ class SimCanMotor(_Served):
 
     def _next_event_s(self) -> float:
         return self.c.io_poll_s
+
+    def cyclic_period_s(self) -> float:
+        """The shortest period of the frames the drive sends by itself (inf: none)."""
+        return math.inf
 
     def fault_active(self, now: float) -> str:
         """The injected fault in force now: `fault_after_s` counts from the last enable."""
@@ -238,71 +272,59 @@ class SimCanMotor(_Served):
 
     def error_frame(self, now: float) -> can.Message | None:
         """The error frame the bus carries while a bus_error fault is on, else None."""
-        if self.fault_active(now) != "bus_error":
+        if self.fault != "bus_error" or self.fault_active(now) != "bus_error":
             return None
         return can.Message(arbitration_id=ERROR_FRAME_ID, is_error_frame=True,
                            is_extended_id=True, data=bytes(8))
 
+    def law(self) -> tuple | None:
+        """The drive's torque law now (subclasses): (p, v, kp, kd, t, t_max, p_zero) of
+        τ = kp (p − (p_meas − p_zero)) + kd (v − v_meas) + t within ±t_max, or None: no torque."""
+        return None
+
+    def tau_nm(self) -> float:
+        """The torque (N·m) the drive applies now."""
+        return self.rotor.tau_nm(self.law())
+
     def torque_units(self, now: float) -> float:
-        """Force units the drive applies now (subclasses)."""
-        return 0.0
+        """Force units the drive applies now."""
+        return to_controller(self.c, 0.0, 0.0, self.tau_nm())[2]
+
+    # the rotor's state, in controller units (deg, deg/s) and the plant's time
+    x = property(lambda self: self.rotor.x, lambda self, x: setattr(self.rotor, "x", x))
+    v = property(lambda self: self.rotor.v, lambda self, v: setattr(self.rotor, "v", v))
+    t_last = property(lambda self: self.rotor.t_last,
+                      lambda self, t: setattr(self.rotor, "t_last", t))
+    sim_t = property(lambda self: self.rotor.sim_t)
+    op_t0 = property(lambda self: self.rotor.op_t0)   # sim_t of the first enable: the profile's 0
 
     def op_time(self, sim_t: float) -> float:
         """The operator profile's time at plant time `sim_t` (0 until the first enable)."""
-        return 0.0 if self.op_t0 is None else sim_t - self.op_t0
+        t0 = self.rotor.op_t0
+        return 0.0 if t0 is None else sim_t - t0
 
     def env_force(self, x: float, v: float, sim_t: float) -> float:
         """External force on the plant (force units): the wall and/or the operator, or none."""
-        f = 0.0
-        if self.wall is not None:
-            f += wall_force(self.wall, x, v)
-        if self.op is not None:
-            f += operator_force(self.op, x, v, self.op_time(sim_t))
-        return float(f)
+        return self.rotor.force(x, v, sim_t)
 
     def started(self) -> None:
         """Called (under the lock) when the drive enables: the first one starts the operator."""
-        if self.op_t0 is None:
-            self.op_t0 = self.sim_t
+        self.rotor.start()
 
     def is_enabled(self) -> bool:
         return False
 
     def truth(self, now: float) -> dict[str, float]:
-        t_op = self.op_time(self.sim_t)
-        x_h = operator_target(self.op, t_op)[1] if self.op is not None else math.nan
-        return {"x": self.x, "v": self.v, "f_ext": self.env_force(self.x, self.v, self.sim_t),
-                "u": self.torque_units(now), "x_h": float(x_h), "t_op_s": t_op,
-                "enabled": int(self.is_enabled())}
+        return truth_record(self.rotor.truth(self.law()), self.is_enabled())
 
     def _advance(self, now: float) -> None:
-        """Integrate the plant from the last call to now, the drive's torque law per step."""
-        dt_total = min(now - self.t_last, 0.05)     # a stalled thread must not blow up the plant
-        self.t_last = now
-        if dt_total <= 0:
-            return
-        h = self.cfg.sim.dt_s
-        n = max(1, math.ceil(dt_total / h))
-        h = dt_total / n
-        force = self.env_force
-        for _ in range(n):
-            u = self.torque_units(now)
-            self.x, self.v = integrate(self.plant, self.x, self.v, u, force, self.sim_t, h,
-                                       self.cfg.sim.substeps, self.cfg.sim.integrator)
-            self.sim_t += h
-            if self.encoder is not None:
-                q = float(quantize(self.encoder, self.x))
-                a = 1.0 - math.exp(-self.enc_w * h)
-                self.enc_v += a * ((q - self.enc_x) / h - self.enc_v)
-                self.enc_x = q
+        """Integrate the plant from the last call to now, the drive's torque law per step (at
+        most 50 ms at once: a stalled thread must not blow up the plant)."""
+        self.rotor.advance(now, self.law())
 
     def drive_state(self) -> tuple[float, float]:
         """(p rad, v rad/s) the drive's encoder reads."""
-        if self.encoder is not None:
-            p, v, _ = to_drive(self.c, self.enc_x, self.enc_v, 0.0)
-            return p, v
-        p, v, _ = to_drive(self.c, self.x, self.v, 0.0)
-        return p, v
+        return self.rotor.drive_state()
 
     def _handle(self, msg: can.Message, now: float) -> list[Frame]:
         raise NotImplementedError
@@ -419,6 +441,9 @@ class SimBus(_Served):
             m.stop()                    # their traces; the bus is not theirs
         if self._own_bus:
             self.bus.shutdown()
+
+    def cyclic_period_s(self) -> float:
+        return min(m.cyclic_period_s() for m in self.motors)
 
     def _addressed(self, msg: can.Message) -> list[SimCanMotor]:
         to = self._route(msg)
