@@ -1,6 +1,7 @@
 """A simulated CAN drive's rotor (common/core/src/can_drive.rs, `sim.drives.host.drive_rotor`)
-against the paper's plant integrated in Python (`sim.batch.models.integrate`, what the arm
-studies integrate): the same joint, wall and operator, stepped over the same times."""
+against the oracle of the paper's plant (tests/oracles/plant.py, its operator and wall
+tests/oracles/operator.py and wall.py): the same joint, wall and operator, stepped over the same
+times."""
 
 from __future__ import annotations
 
@@ -10,8 +11,10 @@ import pytest
 
 from common.config import load_config
 from common.motors.driver import to_controller, to_drive
-from sim.batch.models import (integrate, operator_force, operator_params, wall_force,
-                              wall_params)
+from oracles.operator import operator_force
+from oracles.plant import integrate
+from oracles.wall import wall_force
+from sim.batch.models import operator_params, wall_params
 from sim.drives.host import drive_rotor, sim_plant
 
 pytestmark = pytest.mark.pure
@@ -22,7 +25,7 @@ TOL_DEG = 1e-8
 
 
 def reference(cfg, rotor_times, torque_nm, op_t0: float | None):
-    """(x, v) after integrating the config's drive plant in Python from rest over `rotor_times`
+    """(x, v) after integrating the config's drive plant by the oracle from rest over `rotor_times`
     (the host's clock at each frame), the torque held, as a drive would between frames."""
     pl, c = sim_plant(cfg), cfg.can
     wall = wall_params(cfg) if c.sim.wall else None
@@ -55,7 +58,7 @@ def reference(cfg, rotor_times, torque_nm, op_t0: float | None):
     ["can.sim.wall=true", "can.sim.operator=true", "env.wall_position=1.0", "sim.integrator=euler",
      "sim.substeps=3", "plant.coulomb=0.05"],
 ])
-def test_the_rotor_moves_as_the_plant_integrated_in_python(sets):
+def test_the_rotor_moves_as_the_plants_oracle(sets):
     cfg = load_config(overrides=["can.torque_nm_per_unit=0.1", "can.direction=-1", *sets])
     law = (0.0, 0.0, 0.0, 0.0, -0.3, 2.0, 0.0)      # a constant -0.3 N·m: +3 force units
     rotor = drive_rotor(cfg)
