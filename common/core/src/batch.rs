@@ -62,9 +62,22 @@ impl Metrics {
                   prev_uf: z(), hp, hx: vec![[0.0; 4]; b] }
     }
 
+    /// Every run's values at this sample as columns (`add` run by run); `next` ends it.
+    #[allow(clippy::too_many_arguments)]
+    pub fn add_all(&mut self, xm: &[f64], xs: &[f64], xmd: &[f64], tm: &[f64], ts: &[f64], ufm: &[f64],
+                   ufs: &[f64]) {
+        let b = self.alive.len();
+        let (xm, xs, xmd, tm, ts, ufm, ufs) = (&xm[..b], &xs[..b], &xmd[..b], &tm[..b], &ts[..b], &ufm[..b],
+                                               &ufs[..b]);
+        for i in 0..b {
+            self.add(i, xm[i], xs[i], xmd[i], tm[i], ts[i], ufm[i], ufs[i]);
+        }
+    }
+
     /// Run i's values at this sample: true positions, the master's of one nominal forward delay
     /// ago, true forces and both force values; `next` ends the sample.
     #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
     pub fn add(&mut self, i: usize, xm: f64, xs: f64, xmd: f64, tm: f64, ts: f64, ufm: f64, ufs: f64) {
         let ok = xm.abs() <= DEG_BOUND && xs.abs() <= DEG_BOUND && ufm.is_finite() && ufs.is_finite();
         self.alive[i] &= ok;
@@ -196,6 +209,8 @@ pub struct Batch {
     fwd_delay: Vec<usize>, // nominal forward delay (samples), for the compensated error
     xm_hist: Vec<f64>,     // the masters' true positions, rm × B
     rm: usize,             // the longest nominal forward delay + 1
+    xmd: Vec<f64>,         // each master's position one nominal forward delay ago
+    f: Vec<f64>,           // the lanes' true external forces
     pub metrics: Metrics,
     traces: Option<Vec<f64>>, // signals × n_steps × B
 }
@@ -254,6 +269,7 @@ impl Batch {
             held_m: std::array::from_fn(|_| vec![0.0; b]), held_s: std::array::from_fn(|_| vec![0.0; b]),
             y1: vec![0.0; 2 * b], y2: vec![0.0; 2 * b], u: vec![0.0; 2 * b], uf: vec![0.0; 2 * b],
             last_m: vec![-1; b], last_s: vec![-1; b], fwd_delay, xm_hist: vec![0.0; rm * b], rm,
+            xmd: vec![0.0; b], f: vec![0.0; 2 * b],
             metrics: Metrics::new(b, hp),
             traces: record.then(|| vec![0.0; TRACE_SIGNALS.len() * n_steps * b]),
         })
@@ -264,6 +280,7 @@ impl Batch {
     }
 
     /// Up to `steps` more samples (never past the experiment's end); the samples run.
+    #[inline(never)] // one call a chunk: a profiler's anchor (`Batch::run`)
     pub fn run(&mut self, steps: usize) -> usize {
         let todo = steps.min(self.n_steps - self.n);
         for _ in 0..todo {
@@ -276,8 +293,13 @@ impl Batch {
         let (b, n, dt) = (self.b, self.n, self.dt);
         let t = n as f64 * dt;
         let (mut y1, mut y2) = (std::mem::take(&mut self.y1), std::mem::take(&mut self.y2));
-        for i in 0..2 * b {
-            (y1[i], y2[i]) = self.sensor.measure(i, &mut self.sensed[i], self.x[i], self.v[i], dt);
+        if self.sensor.exact() {
+            y1.copy_from_slice(&self.x);
+            y2.copy_from_slice(&self.v);
+        } else {
+            for i in 0..2 * b {
+                (y1[i], y2[i]) = self.sensor.measure(i, &mut self.sensed[i], self.x[i], self.v[i], dt);
+            }
         }
         // stage one of both sides, and the packets of sample n into the link
         let slot = (n % self.link.ring) * 2 * b;
@@ -313,9 +335,7 @@ impl Batch {
                 }
             }
         }
-        for r in 0..b {
-            self.add_metrics(r, t, uf[r], uf[b + r]);
-        }
+        self.add_metrics(t, &uf);
         self.metrics.next();
         if tr_on {
             self.record(n, t, &y1, &y2, &rows);
@@ -360,21 +380,24 @@ impl Batch {
         }
     }
 
-    fn add_metrics(&mut self, r: usize, t: f64, ufm: f64, ufs: f64) {
-        let (b, n) = (self.b, self.n);
-        let (xm, vm, xs, vs) = (self.x[r], self.v[r], self.x[b + r], self.v[b + r]);
-        let fm = self.plant.force(r, xm, vm, t);
-        let fs = self.plant.force(b + r, xs, vs, t);
-        let rm = self.rm;
-        let xmd = if rm == 1 {
+    /// The metrics of sample n at time t, `uf` the force values of the lanes.
+    fn add_metrics(&mut self, t: f64, uf: &[f64]) {
+        let (b, n, rm) = (self.b, self.n, self.rm);
+        self.plant.forces(&mut self.scratch, &self.x, &self.v, t, &mut self.f);
+        let (xm, xs) = self.x.split_at(b);
+        let xmd: &[f64] = if rm == 1 {
             xm
         } else {
             let cur = n % rm;
-            self.xm_hist[cur * b + r] = xm;
-            let back = self.fwd_delay[r].min(n);  // < rm
-            self.xm_hist[(if back <= cur { cur - back } else { cur + rm - back }) * b + r]
+            self.xm_hist[cur * b..(cur + 1) * b].copy_from_slice(xm);
+            for r in 0..b {
+                let back = self.fwd_delay[r].min(n);  // < rm
+                self.xmd[r] = self.xm_hist[(if back <= cur { cur - back } else { cur + rm - back }) * b + r];
+            }
+            &self.xmd
         };
-        self.metrics.add(r, xm, xs, xmd, fm, fs, ufm, ufs);
+        let (fm, fs) = self.f.split_at(b);
+        self.metrics.add_all(xm, xs, xmd, fm, fs, &uf[..b], &uf[b..]);
     }
 
     fn record(&mut self, n: usize, t: f64, y1: &[f64], y2: &[f64], rows: &[[f64; 24]]) {

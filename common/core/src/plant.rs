@@ -164,6 +164,8 @@ pub struct Plant {
     rough: bool,      // some lane has Coulomb friction or cogging
     phase: Option<f64>, // the operators' common phase, if they share one
     ops: Vec<usize>,    // the operators' lanes
+    op_scale: Vec<f64>, // each operator's scale, in the order of `ops`
+    ops_first: bool,    // the operators are lanes 0..ops.len() (a batch's masters)
 }
 
 /// `Plant::step_with`'s work space: 14 columns of the lanes.
@@ -204,12 +206,16 @@ impl Plant {
             None => Some(0.0),
             _ => None,
         };
+        let ops: Vec<usize> = (0..env.len()).filter(|&i| matches!(env[i], Env::Operator(_))).collect();
         Plant {
             b: joints.iter().map(|j| j.damping).collect(),
             k: joints.iter().map(|j| j.force_coeff).collect(),
             load: joints.iter().map(|j| j.load).collect(),
             rough: joints.iter().any(|j| j.coulomb != 0.0 || j.cogging != 0.0),
-            ops: (0..env.len()).filter(|&i| matches!(env[i], Env::Operator(_))).collect(),
+            ops: ops.clone(),
+            op_scale: ops.iter().map(|&i| match &env[i] { Env::Operator(o) => o.scale, Env::Wall(_) => 1.0 })
+                .collect(),
+            ops_first: ops.iter().enumerate().all(|(k, &i)| k == i),
             joints, env, profile, method, substeps: substeps.max(1), inv_m, ke, de, wall, phase,
         }
     }
@@ -246,15 +252,42 @@ impl Plant {
             }
             _ => None,
         };
-        for &i in &self.ops {
-            if let Env::Operator(o) = &self.env[i] {
-                let (a, x) = match shared {
-                    Some((a, x)) => (a, if o.scale != 1.0 { x * o.scale } else { x }),
-                    None => operator_target(&self.profile, o, t),
-                };
-                x0[i] = x;
-                on[i] = if a { 1.0 } else { 0.0 };
+        match shared {
+            // the operators' scales as a column: `operator_target`'s last step, lane by lane
+            Some((a, x)) if self.ops_first => {
+                let m = self.ops.len();
+                for (x0, &c) in x0[..m].iter_mut().zip(&self.op_scale) {
+                    *x0 = if c != 1.0 { x * c } else { x };
+                }
+                on[..m].fill(if a { 1.0 } else { 0.0 });
             }
+            Some((a, x)) => {
+                for (&i, &c) in self.ops.iter().zip(&self.op_scale) {
+                    x0[i] = if c != 1.0 { x * c } else { x };
+                    on[i] = if a { 1.0 } else { 0.0 };
+                }
+            }
+            None => {
+                for &i in &self.ops {
+                    if let Env::Operator(o) = &self.env[i] {
+                        let (a, x) = operator_target(&self.profile, o, t);
+                        x0[i] = x;
+                        on[i] = if a { 1.0 } else { 0.0 };
+                    }
+                }
+            }
+        }
+    }
+
+    /// The true external force on every lane at (x, v, t) into `f` (`force` lane by lane, the
+    /// operators' targets found once): `sc` a work space from `scratch`.
+    pub fn forces(&self, sc: &mut Scratch, x: &[f64], v: &[f64], t: f64, f: &mut [f64]) {
+        let n = self.lanes();
+        let [.., x0, _, _, on, _] = &mut sc.v[..] else { unreachable!("the scratch holds 14 columns") };
+        self.anchors(t, x0, on);
+        let (x0, on, x, v, f) = (&x0[..n], &on[..n], &x[..n], &v[..n], &mut f[..n]);
+        for i in 0..n {
+            f[i] = env_force(&self.env[i], (on[i] != 0.0, x0[i]), x[i], v[i]);
         }
     }
 
@@ -458,9 +491,14 @@ impl Sensor {
         SensorState { q_prev: q, v_filt: z, queue: std::iter::repeat((q, z)).take(self.delay_samples).collect() }
     }
 
+    /// The reading is the true state itself (no quantisation, fields or delay).
+    pub fn exact(&self) -> bool {
+        !self.quantized && !self.fields && self.delay_samples == 0
+    }
+
     /// (measured position, measured velocity) from the true state; the state moves on.
     pub fn measure(&self, i: usize, s: &mut SensorState, x: f64, v: f64, dt: f64) -> (f64, f64) {
-        if !self.quantized && !self.fields && self.delay_samples == 0 {
+        if self.exact() {
             return (x, v);
         }
         let (q, v_f) = if self.quantized {
