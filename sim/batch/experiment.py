@@ -28,6 +28,7 @@ packet the processes' de-jitter buffer would pick instead, `transport.playout.pl
 from __future__ import annotations
 
 import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Callable
@@ -253,14 +254,22 @@ def _run_group(cfgs: list[Config], record: bool, tick: Callable[[int, int], None
                    oracle_force, record) for ix in parts]
     chunk = max(1, n_steps // 100)
     batches = [b for b, _ in built]
+    lock = threading.Lock()
+
+    def advance(batch: Any, runs: int) -> None:
+        # each part to its end on its own: a part its thread was not scheduled for holds no
+        # other part back (no step in lock-step)
+        while batch.n < n_steps:
+            steps = batch.run(chunk)
+            with lock:
+                tick(steps, runs)
+
     if len(batches) == 1:
-        while batches[0].n < n_steps:
-            tick(batches[0].run(chunk), B)
+        advance(batches[0], B)
     else:
         with ThreadPoolExecutor(len(batches)) as pool:
-            while batches[0].n < n_steps:
-                done = list(pool.map(lambda b: b.run(chunk), batches))
-                tick(done[0], B)
+            for f in [pool.submit(advance, b, len(ix)) for b, ix in zip(batches, parts)]:
+                f.result()
     out: list[RunResult | None] = [None] * B
     for ix, (batch, loss) in zip(parts, built):
         res = metrics_of_totals(*batch.totals(), dt)

@@ -283,12 +283,29 @@ impl Batch {
     #[inline(never)] // one call a chunk: a profiler's anchor (`Batch::run`)
     pub fn run(&mut self, steps: usize) -> usize {
         let todo = steps.min(self.n_steps - self.n);
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked just above)
+            unsafe { self.run_avx2(todo) };
+            return todo;
+        }
         for _ in 0..todo {
             self.sample();
         }
         todo
     }
 
+    /// `todo` samples compiled for AVX2: the same IEEE operations (Rust fuses no multiply-add),
+    /// the same bits, in wider registers where a loop runs over lanes.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn run_avx2(&mut self, todo: usize) {
+        for _ in 0..todo {
+            self.sample();
+        }
+    }
+
+    #[inline(always)]
     fn sample(&mut self) {
         let (b, n, dt) = (self.b, self.n, self.dt);
         let t = n as f64 * dt;
@@ -346,6 +363,7 @@ impl Batch {
     }
 
     /// What each side holds at sample n: the newest packet received, kept until a newer one.
+    #[inline(always)]
     fn receive(&mut self, n: usize, slot: usize) {
         let (b, ring) = (self.b, self.link.ring);
         let lk = &self.link;
@@ -381,6 +399,7 @@ impl Batch {
     }
 
     /// The metrics of sample n at time t, `uf` the force values of the lanes.
+    #[inline(always)]
     fn add_metrics(&mut self, t: f64, uf: &[f64]) {
         let (b, n, rm) = (self.b, self.n, self.rm);
         self.plant.forces(&mut self.scratch, &self.x, &self.v, t, &mut self.f);

@@ -252,6 +252,7 @@ fn predict(g: &Gains, cutoff: f64, s: &JointState, remote: &Pk, dt: f64) -> (Joi
 
 /// The mode's unsaturated command of sample n: (new state, u, diagnostics).
 #[allow(clippy::too_many_arguments)]
+#[inline(always)] // in a joint loop (side.rs): no call, and plain's state is not copied
 pub fn command(mode: Mode, role: Role, g: &Gains, s: &JointState, hist: &mut Option<History>, joint: usize,
                local: &Pk, remote: &Pk, gain: f64, dt: f64) -> (JointState, f64, [f64; 3]) {
     let law = |x1: f64, x2: f64, x1r: f64, x2r: f64, f: f64| {

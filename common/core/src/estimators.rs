@@ -273,11 +273,13 @@ pub fn dob_init(g: &Gains, _x1: f64, x2: f64) -> DobState {
     DobState { zeta: -g.dob_gain * g.mass * x2 }
 }
 
+#[inline(always)]
 pub fn dob_output(g: &Gains, s: &DobState, _x1: f64, x2: f64) -> Output {
     let t_hat = dob_estimate(g, s.zeta, x2);
     Output::lumped(external(g, t_hat, x2), t_hat)
 }
 
+#[inline(always)]
 pub fn dob_update(g: &Gains, s: &DobState, o: &Output, _x1: f64, x2: f64, u: f64, dt: f64) -> DobState {
     DobState { zeta: dob_zeta(g, s.zeta, o.t_hat, x2, g.force_coeff * u, dt) }
 }
@@ -295,6 +297,7 @@ pub fn smado_init(g: &Gains, x1: f64, x2: f64) -> SmadoState {
     SmadoState { zeta: -g.dob_gain * g.mass * x2, x1n: x1 + 0.0, x2n: x2 + 0.0 }
 }
 
+#[inline(always)]
 pub fn smado_output(g: &Gains, s: &SmadoState, x1: f64, x2: f64) -> Output {
     let t_hat = dob_estimate(g, s.zeta, x2);
     let (sigma, ed) = sliding(g, x1, x2, s.x1n, s.x2n);
@@ -305,6 +308,7 @@ pub fn smado_output(g: &Gains, s: &SmadoState, x1: f64, x2: f64) -> Output {
              chi: z, tau: z, r2: z }
 }
 
+#[inline(always)]
 pub fn smado_update(g: &Gains, s: &SmadoState, o: &Output, _x1: f64, x2: f64, u: f64, dt: f64) -> SmadoState {
     let ku = g.force_coeff * u;
     let (x1n, x2n) = nominal(g, s.x1n, s.x2n, ku, o, dt);
@@ -329,6 +333,7 @@ pub fn asmado_init(g: &Gains, x1: f64, x2: f64) -> AsmadoState {
                   x2n: x2 + 0.0, phi_hat: 2.0 * g.adapt_floor + z }
 }
 
+#[inline(always)]
 pub fn asmado_output(g: &Gains, s: &AsmadoState, x1: f64, x2: f64) -> Output {
     let chi = x2 - s.phi;                       // auxiliary error
     let t_hat = dob_estimate(g, s.zeta, x2);
@@ -340,6 +345,7 @@ pub fn asmado_output(g: &Gains, s: &AsmadoState, x1: f64, x2: f64) -> Output {
              psi_hat: s.psi, chi, tau, r2 }     // (15)
 }
 
+#[inline(always)]
 pub fn asmado_update(g: &Gains, s: &AsmadoState, o: &Output, _x1: f64, x2: f64, u: f64, dt: f64) -> AsmadoState {
     let ku = g.force_coeff * u;
     let (chi, tau, t_hat) = (o.chi, o.tau, o.t_hat);
@@ -381,6 +387,7 @@ pub fn asmo_init(_g: &Gains, _x1: f64, x2: f64) -> AsmoState {
     AsmoState { v_hat: x2 + 0.0, gain: z, force: z }
 }
 
+#[inline(always)]
 pub fn asmo_output(g: &Gains, s: &AsmoState, _x1: f64, x2: f64) -> Output {
     let err = x2 - s.v_hat;
     let inj = s.gain * sign(err) + g.asmo_c * err;
@@ -389,6 +396,7 @@ pub fn asmo_output(g: &Gains, s: &AsmoState, _x1: f64, x2: f64) -> Output {
              psi_hat: z, chi: err, tau: inj, r2: z }
 }
 
+#[inline(always)]
 pub fn asmo_update(g: &Gains, s: &AsmoState, o: &Output, _x1: f64, _x2: f64, u: f64, dt: f64) -> AsmoState {
     let inj = o.tau;
     AsmoState {
@@ -452,6 +460,7 @@ pub fn init(k: Kind, g: &Gains, x1: f64, x2: f64) -> StateVec {
     }
 }
 
+#[inline(always)] // a joint loop inlines the kind it runs (side.rs)
 pub fn output(k: Kind, g: &Gains, s: &[f64], x1: f64, x2: f64) -> Output {
     match k {
         Kind::Dob => dob_output(g, &DobState { zeta: s[0] }, x1, x2),
@@ -461,10 +470,12 @@ pub fn output(k: Kind, g: &Gains, s: &[f64], x1: f64, x2: f64) -> Output {
     }
 }
 
+#[inline(always)]
 fn asmado_state(s: &[f64]) -> AsmadoState {
     AsmadoState { phi: s[0], zeta: s[1], psi: s[2], x1n: s[3], x2n: s[4], phi_hat: s[5] }
 }
 
+#[inline(always)] // a joint loop inlines the kind it runs (side.rs)
 #[allow(clippy::too_many_arguments)]
 pub fn update(k: Kind, g: &Gains, s: &[f64], o: &Output, x1: f64, x2: f64, u: f64, dt: f64) -> StateVec {
     match k {

@@ -398,6 +398,13 @@ impl Plant {
     }
 
     #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn step_avx512(&self, sc: &mut Scratch, x: &mut [f64], v: &mut [f64], u: &[f64], t0: f64, dt: f64,
+                          held: bool) {
+        self.step_lanes(sc, x, v, u, t0, dt, held)
+    }
+
+    #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     unsafe fn step_avx2(&self, sc: &mut Scratch, x: &mut [f64], v: &mut [f64], u: &[f64], t0: f64, dt: f64,
                         held: bool) {
@@ -405,14 +412,19 @@ impl Plant {
     }
 
     /// Every lane over [t0, t0 + dt) under its command held, in place, in `sc` (from
-    /// `scratch`). AVX2 where the CPU has it: wider registers, the same IEEE operations (no
-    /// fused multiply-add), the same bits.
+    /// `scratch`). AVX-512 or AVX2 where the CPU has it: wider registers, the same IEEE
+    /// operations (no fused multiply-add), the same bits.
     /// `held`: the operator's profile held at t0 over the period (a process's plant before its
     /// experiment starts moves, its operator's profile does not).
     pub fn step_with(&self, sc: &mut Scratch, x: &mut [f64], v: &mut [f64], u: &[f64], t0: f64, dt: f64,
                      held: bool) {
         let n = self.lanes();
         assert!(x.len() == n && v.len() == n && u.len() == n && sc.v.iter().all(|c| c.len() == n));
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F (checked just above)
+            return unsafe { self.step_avx512(sc, x, v, u, t0, dt, held) };
+        }
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU has AVX2 (checked just above)

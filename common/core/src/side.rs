@@ -224,7 +224,7 @@ pub fn peer_restarted(p: &Params, s: &State, x1: &[f64]) -> State {
 /// would make a late tick later still. Gravity is smooth in q, so over a catch-up (the
 /// positions interpolated linearly as well) the error is second order in the motion across it.
 #[allow(clippy::too_many_arguments)]
-fn catch_up(p: &Params, g: &est::Gains, mut s: StateVec, last: &Last, i: usize, x1: f64, x2: f64,
+fn catch_up(kind: Kind, p: &Params, g: &est::Gains, mut s: StateVec, last: &Last, i: usize, x1: f64, x2: f64,
             load: f64, missed: u64) -> StateVec {
     let (x1p, x2p, u, lp) = (last.x1[i], last.x2[i], last.u[i], last.load[i]);
     let m = missed.min(MAX_CATCH_UP);
@@ -232,8 +232,8 @@ fn catch_up(p: &Params, g: &est::Gains, mut s: StateVec, last: &Last, i: usize, 
         let f = j as f64 / (m + 1) as f64;
         let (xi1, xi2) = (x1p + f * (x1 - x1p), x2p + f * (x2 - x2p));
         let ui = if p.load { u - (lp + f * (load - lp)) / g.force_coeff } else { u };
-        let o = est::output(p.kind, g, &s, xi1, xi2);
-        s = est::update(p.kind, g, &s, &o, xi1, xi2, ui, p.dt);
+        let o = est::output(kind, g, &s, xi1, xi2);
+        s = est::update(kind, g, &s, &o, xi1, xi2, ui, p.dt);
     }
     s
 }
@@ -263,11 +263,11 @@ pub struct JointCmd {
 /// sample n and the packet to send. Every field of the packet is known before the remote packet
 /// is read, so the batch simulator exchanges the packets of one sample between the two stages.
 #[inline(always)]
-fn output_joint(p: &Params, s: &State, i: usize, x1: &[f64], x2: &[f64], missed: u64,
+fn output_joint(kind: Kind, p: &Params, s: &State, i: usize, x1: &[f64], x2: &[f64], missed: u64,
                 load: Option<&Load>) -> JointOut {
     let g = p.est.get(i);
     let (y1, y2) = (at(x1, i), at(x2, i));
-    let (obs, xe1, xe2) = estimate_joint(p, s, i, y1, y2);
+    let (obs, xe1, xe2) = estimate_joint(kind, p, s, i, y1, y2);
     // the law and the packet: the estimate, or the measurement (`se_to_law`)
     let (x1i, x2i) = if p.se_to_law { (xe1, xe2) } else { (y1, y2) };
     let mut es = s.est[i];
@@ -278,14 +278,14 @@ fn output_joint(p: &Params, s: &State, i: usize, x1: &[f64], x2: &[f64], missed:
         // last step is re-run, from where it started, with that interval's load
         if let (true, Some(redo), Some(last), Some((e0, o0))) =
             (p.load_interval, l.redo, &s.last, s.prev.get(i)) {
-            es = est::update(p.kind, g, e0, o0, last.x1[i], last.x2[i],
+            es = est::update(kind, g, e0, o0, last.x1[i], last.x2[i],
                              last.u[i] - at(redo, i) / g.force_coeff, p.dt);
         }
     }
     if let (Some(l), true) = (&s.last, missed > 0) {
-        es = catch_up(p, g, es, l, i, xe1, xe2, li, missed);
+        es = catch_up(kind, p, g, es, l, i, xe1, xe2, li, missed);
     }
-    let eo = est::output(p.kind, g, &es, xe1, xe2);
+    let eo = est::output(kind, g, &es, xe1, xe2);
     let [a0, a1, a2] = cp::aux(p.mode, &s.coupling[i]);
     JointOut { obs, est: es, out: eo, xe1, xe2, packet: [x1i, x2i, eo.u_f, a0, a1, a2], load: li }
 }
@@ -293,13 +293,13 @@ fn output_joint(p: &Params, s: &State, i: usize, x1: &[f64], x2: &[f64], missed:
 /// The state estimate of joint i at this sample: (its next state, x1, x2 the step lives on),
 /// driven by the command applied over the last period.
 #[inline(always)]
-fn estimate_joint(p: &Params, s: &State, i: usize, y1: f64, y2: f64) -> (se::State, f64, f64) {
+fn estimate_joint(kind: Kind, p: &Params, s: &State, i: usize, y1: f64, y2: f64) -> (se::State, f64, f64) {
     let g = p.est.get(i);
     let sg = &p.se_gains[i];
     let u_prev = match &s.last {
         None => 0.0,
         Some(l) if p.se_force_fed => {
-            let f = est::output(p.kind, g, &s.est[i], l.x1[i], l.x2[i]).u_f;
+            let f = est::output(kind, g, &s.est[i], l.x1[i], l.x2[i]).u_f;
             l.u[i] + f * (sg.a23 / sg.b2)             // a23 / b2 = 1 / k
         }
         Some(l) => l.u[i],
@@ -311,7 +311,7 @@ fn estimate_joint(p: &Params, s: &State, i: usize, y1: f64, y2: f64) -> (se::Sta
 /// estimate): where a coupled arm's caller evaluates its modelled load (`Load::now`).
 pub fn estimate(p: &Params, s: &State, x1: &[f64], x2: &[f64]) -> (Vec<f64>, Vec<f64>) {
     (0..p.n).map(|i| {
-        let (_, a, b) = estimate_joint(p, s, i, at(x1, i), at(x2, i));
+        let (_, a, b) = estimate_joint(p.kind, p, s, i, at(x1, i), at(x2, i));
         (a, b)
     }).unzip()
 }
@@ -323,25 +323,26 @@ struct Decision {
     keep_hold: bool,
 }
 
-/// Stage two of joint i: the role's half through the delay mode blended with its safe
-/// behaviour, saturation, and the estimator update with the applied command: (the estimator's
-/// next state, the held position, the mode's next state, the command).
+/// Stage two of joint i, `held` its held position and `cs` its mode's state (moved on in
+/// place): the role's half through the delay mode blended with its safe behaviour, saturation,
+/// and the estimator update with the applied command: (the estimator's next state, the held
+/// position, the command).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn command_joint(p: &Params, s: &State, hist: &mut Option<History>, d: Decision, i: usize, j: &JointOut,
-                 remote: Option<&[Vec<f64>; PACKET_LEN]>) -> (StateVec, f64, JointState, JointCmd) {
+fn command_joint(kind: Kind, p: &Params, held: f64, cs: &mut JointState, hist: &mut Option<History>, d: Decision,
+                 i: usize, j: &JointOut, remote: Option<Pk>) -> (StateVec, f64, JointCmd) {
     let pk = &j.packet;
     let local = Pk { x1: pk[0], x2: pk[1], u_f: pk[2], a0: pk[3], a1: pk[4], a2: pk[5] };
-    let hold_x = if d.keep_hold { s.hold_x[i] } else { local.x1 };
+    let hold_x = if d.keep_hold { held } else { local.x1 };
     // the mode runs on every tick with remote data, so its own state (sample counter and
     // echo, energies, history) stays current in ramp and safe mode too
-    let (cs, u_c, diag) = match remote {
-        Some(r) => {
-            let rp = Pk { x1: at(&r[0], i), x2: at(&r[1], i), u_f: at(&r[2], i), a0: at(&r[3], i),
-                          a1: at(&r[4], i), a2: at(&r[5], i) };
-            cp::command(p.mode, p.role, &p.coupling[i], &s.coupling[i], hist, i, &local, &rp, 1.0, p.dt)
+    let (u_c, diag) = match remote {
+        Some(rp) => {
+            let (new, u_c, diag) = cp::command(p.mode, p.role, &p.coupling[i], cs, hist, i, &local, &rp, 1.0, p.dt);
+            *cs = new;
+            (u_c, diag)
         }
-        None => (s.coupling[i], 0.0, [0.0; 3]),
+        None => (0.0, [0.0; 3]),
     };
     let gain = d.gain;
     let u_raw = if gain >= 1.0 {
@@ -357,8 +358,15 @@ fn command_joint(p: &Params, s: &State, hist: &mut Option<History>, d: Decision,
     let fed = if p.load { j.load / g.force_coeff } else { 0.0 };
     let u_raw = u_raw + fed;
     let u = saturate(u_raw, at(&p.u_max, i));
-    let e = est::update(p.kind, g, &j.est, &j.out, j.xe1, j.xe2, u - fed, p.dt);
-    (e, hold_x, cs, JointCmd { u, u_raw, diag })
+    let e = est::update(kind, g, &j.est, &j.out, j.xe1, j.xe2, u - fed, p.dt);
+    (e, hold_x, JointCmd { u, u_raw, diag })
+}
+
+/// Joint i's values of the remote packet's columns.
+#[inline(always)]
+fn remote_at(r: &[Vec<f64>; PACKET_LEN], i: usize) -> Pk {
+    Pk { x1: at(&r[0], i), x2: at(&r[1], i), u_f: at(&r[2], i), a0: at(&r[3], i), a1: at(&r[4], i),
+         a2: at(&r[5], i) }
 }
 
 /// The supervisor's (phase, event) and every joint's `Decision`.
@@ -368,11 +376,30 @@ fn decide(p: &Params, s: &State, remote: bool, remote_age_s: Option<f64>) -> (Ph
     (phase, event, Decision { gain, keep_hold: phase.safe() && s.phase.safe() })
 }
 
+/// `$f::<K>($args)` with the estimator kind as the constant `K` (`Kind::ALL[K]`): a joint loop
+/// then holds one estimator's equations inlined, with no match per joint.
+macro_rules! by_kind {
+    ($kind:expr, $f:ident($($a:expr),*)) => {
+        match $kind {
+            Kind::Dob => $f::<0>($($a),*),
+            Kind::Asmo => $f::<1>($($a),*),
+            Kind::Smado => $f::<2>($($a),*),
+            Kind::Asmado => $f::<3>($($a),*),
+        }
+    };
+}
+
 /// Stage one into `out` (one `JointOut` per joint, `output_joint`).
 pub fn output_into(p: &Params, s: &State, x1: &[f64], x2: &[f64], missed: u64, load: Option<&Load>,
                    out: &mut Vec<JointOut>) {
+    by_kind!(p.kind, output_into_k(p, s, x1, x2, missed, load, out))
+}
+
+#[inline(always)] // into the batch's sample loop, compiled for its CPU (batch.rs)
+fn output_into_k<const K: usize>(p: &Params, s: &State, x1: &[f64], x2: &[f64], missed: u64,
+                                 load: Option<&Load>, out: &mut Vec<JointOut>) {
     out.clear();
-    out.extend((0..p.n).map(|i| output_joint(p, s, i, x1, x2, missed, load)));
+    out.extend((0..p.n).map(|i| output_joint(Kind::ALL[K], p, s, i, x1, x2, missed, load)));
 }
 
 /// Stage one as a pure function.
@@ -387,6 +414,13 @@ pub fn output(p: &Params, s: &State, x1: &[f64], x2: &[f64], missed: u64, load: 
 /// yet), `remote_age_s` its age; one `JointCmd` per joint into `out`.
 pub fn command_into(p: &Params, s: &mut State, sent: &[JointOut], remote: Option<&[Vec<f64>; PACKET_LEN]>,
                     remote_age_s: Option<f64>, out: &mut Vec<JointCmd>) -> Event {
+    by_kind!(p.kind, command_into_k(p, s, sent, remote, remote_age_s, out))
+}
+
+#[inline(always)]
+fn command_into_k<const K: usize>(p: &Params, s: &mut State, sent: &[JointOut],
+                                  remote: Option<&[Vec<f64>; PACKET_LEN]>, remote_age_s: Option<f64>,
+                                  out: &mut Vec<JointCmd>) -> Event {
     let n = p.n;
     let (phase, event, d) = decide(p, s, remote.is_some(), remote_age_s);
     out.clear();
@@ -397,14 +431,24 @@ pub fn command_into(p: &Params, s: &mut State, sent: &[JointOut], remote: Option
         s.prev.clear();
         s.prev.extend(sent.iter().take(n).map(|j| (j.est, j.out)));
     }
-    for (i, j) in sent.iter().enumerate().take(n) {
-        let (e, hold_x, cs, cmd) = command_joint(p, s, &mut hist, d, i, j, remote);
-        last.load[i] = j.load;
-        s.est[i] = e;
-        s.obs[i] = j.obs;
-        s.hold_x[i] = hold_x;
-        s.coupling[i] = cs;
-        (last.x1[i], last.x2[i], last.u[i]) = (j.xe1, j.xe2, cmd.u);
+    // every column as a slice of n: the loop carries no bounds checks
+    let (est, obs, held, coupling) = (&mut s.est[..n], &mut s.obs[..n], &mut s.hold_x[..n], &mut s.coupling[..n]);
+    let (lx1, lx2, lu, lload) = (&mut last.x1[..n], &mut last.x2[..n], &mut last.u[..n], &mut last.load[..n]);
+    // a packet of one value per joint (the batch's) as slices of n; else column by column
+    let whole = remote.filter(|r| r.iter().all(|c| c.len() == n));
+    let rc: [&[f64]; PACKET_LEN] = std::array::from_fn(|k| whole.map_or(&[][..], |r| &r[k][..n]));
+    for (i, j) in sent[..n].iter().enumerate() {
+        let rp = match (whole, remote) {
+            (Some(_), _) => Some(Pk { x1: rc[0][i], x2: rc[1][i], u_f: rc[2][i], a0: rc[3][i], a1: rc[4][i],
+                                      a2: rc[5][i] }),
+            (None, r) => r.map(|r| remote_at(r, i)),
+        };
+        let (e, hold_x, cmd) = command_joint(Kind::ALL[K], p, held[i], &mut coupling[i], &mut hist, d, i, j, rp);
+        lload[i] = j.load;
+        est[i] = e;
+        obs[i] = j.obs;
+        held[i] = hold_x;
+        (lx1[i], lx2[i], lu[i]) = (j.xe1, j.xe2, cmd.u);
         out.push(cmd);
     }
     (s.hist, s.last) = (hist, Some(last));
@@ -430,8 +474,10 @@ pub fn step(p: &Params, s: &State, x1: &[f64], x2: &[f64], remote: Option<&[Vec<
                         packet: std::array::from_fn(|_| Vec::with_capacity(n)), est: Vec::with_capacity(n),
                         diag: std::array::from_fn(|_| Vec::with_capacity(n)), event };
     for i in 0..n {
-        let j = output_joint(p, s, i, x1, x2, missed, load);
-        let (e, hold_x, cs, cmd) = command_joint(p, s, &mut new.hist, d, i, &j, remote);
+        let j = output_joint(p.kind, p, s, i, x1, x2, missed, load);
+        let mut cs = s.coupling[i];
+        let (e, hold_x, cmd) = command_joint(p.kind, p, s.hold_x[i], &mut cs, &mut new.hist, d, i, &j,
+                                             remote.map(|r| remote_at(r, i)));
         if p.load_interval {
             new.prev.push((j.est, j.out));
         }
