@@ -42,7 +42,7 @@ pub struct Metrics {
     pub ss_hp: Vec<f64>,
     prev_uf: Vec<f64>,
     hp: [f64; 5], // the high-pass's (b0, b1, b2, a1, a2)
-    hx: Vec<[f64; 4]>, // its (x1, x2, y1, y2)
+    hx: [Vec<f64>; 4], // its (x1, x2, y1, y2) of each run
 }
 
 /// Names of `Metrics::totals`' rows, in order.
@@ -51,7 +51,7 @@ pub const TOTAL_NAMES: [&str; 11] = ["max_sync", "ss_sync", "max_comp", "ss_comp
 
 #[inline]
 fn maximum(a: f64, b: f64) -> f64 {
-    if a.is_nan() || b.is_nan() { f64::NAN } else if b > a { b } else { a }
+    if a.is_nan() | b.is_nan() { f64::NAN } else if b > a { b } else { a }
 }
 
 impl Metrics {
@@ -59,51 +59,51 @@ impl Metrics {
         let z = || vec![0.0; b];
         Metrics { n: 0, alive: vec![true; b], max_sync: z(), ss_sync: z(), max_comp: z(), ss_comp: z(),
                   max_res: z(), ss_res: z(), ss_fe_m: z(), ss_fe_s: z(), tv: z(), ss_hp: z(),
-                  prev_uf: z(), hp, hx: vec![[0.0; 4]; b] }
+                  prev_uf: z(), hp, hx: std::array::from_fn(|_| z()) }
     }
 
-    /// Every run's values at this sample as columns (`add` run by run); `next` ends it.
+    /// Every run's values at this sample as columns of B: true positions, the master's of one
+    /// nominal forward delay ago, true forces and both force values; `next` ends the sample.
+    /// Column by column over the runs without a branch, so the loop vectorises.
     #[allow(clippy::too_many_arguments)]
-    pub fn add_all(&mut self, xm: &[f64], xs: &[f64], xmd: &[f64], tm: &[f64], ts: &[f64], ufm: &[f64],
-                   ufs: &[f64]) {
+    #[inline(always)]
+    pub fn add(&mut self, xm: &[f64], xs: &[f64], xmd: &[f64], tm: &[f64], ts: &[f64], ufm: &[f64],
+               ufs: &[f64]) {
         let b = self.alive.len();
         let (xm, xs, xmd, tm, ts, ufm, ufs) = (&xm[..b], &xs[..b], &xmd[..b], &tm[..b], &ts[..b], &ufm[..b],
                                                &ufs[..b]);
-        for i in 0..b {
-            self.add(i, xm[i], xs[i], xmd[i], tm[i], ts[i], ufm[i], ufs[i]);
-        }
-    }
-
-    /// Run i's values at this sample: true positions, the master's of one nominal forward delay
-    /// ago, true forces and both force values; `next` ends the sample.
-    #[allow(clippy::too_many_arguments)]
-    #[inline(always)]
-    pub fn add(&mut self, i: usize, xm: f64, xs: f64, xmd: f64, tm: f64, ts: f64, ufm: f64, ufs: f64) {
-        let ok = xm.abs() <= DEG_BOUND && xs.abs() <= DEG_BOUND && ufm.is_finite() && ufs.is_finite();
-        self.alive[i] &= ok;
-        // a run is cut where it first goes unstable: from there on it adds zeros
-        let (e, ec, r, fem, fes, u) = if self.alive[i] {
-            ((xm - xs).abs(), (xmd - xs).abs(), (tm + ts).abs(), ufm - tm, ufs - ts, ufs)
-        } else {
-            (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        };
-        self.max_sync[i] = maximum(self.max_sync[i], e);
-        self.ss_sync[i] += e * e;
-        self.max_comp[i] = maximum(self.max_comp[i], ec);
-        self.ss_comp[i] += ec * ec;
-        self.max_res[i] = maximum(self.max_res[i], r);
-        self.ss_res[i] += r * r;
-        self.ss_fe_m[i] += fem * fem;
-        self.ss_fe_s[i] += fes * fes;
-        if self.n > 0 {
-            self.tv[i] += (u - self.prev_uf[i]).abs();
-        }
-        self.prev_uf[i] = u;
+        let (alive, max_sync, ss_sync) = (&mut self.alive[..b], &mut self.max_sync[..b], &mut self.ss_sync[..b]);
+        let (max_comp, ss_comp) = (&mut self.max_comp[..b], &mut self.ss_comp[..b]);
+        let (max_res, ss_res) = (&mut self.max_res[..b], &mut self.ss_res[..b]);
+        let (ss_fe_m, ss_fe_s, tv) = (&mut self.ss_fe_m[..b], &mut self.ss_fe_s[..b], &mut self.tv[..b]);
+        let (ss_hp, prev_uf) = (&mut self.ss_hp[..b], &mut self.prev_uf[..b]);
+        let [hx1, hx2, hy1, hy2] = &mut self.hx;
+        let (hx1, hx2, hy1, hy2) = (&mut hx1[..b], &mut hx2[..b], &mut hy1[..b], &mut hy2[..b]);
         let [b0, b1, b2, a1, a2] = self.hp;
-        let [x1, x2, y1, y2] = self.hx[i];
-        let y = b0 * u + b1 * x1 + b2 * x2 - a1 * y1 - a2 * y2;
-        self.hx[i] = [u, x1, y, y1];
-        self.ss_hp[i] += y * y;
+        let later = self.n > 0;
+        for i in 0..b {
+            let ok = (xm[i].abs() <= DEG_BOUND) & (xs[i].abs() <= DEG_BOUND) & ufm[i].is_finite() & ufs[i].is_finite();
+            let a = alive[i] & ok;
+            alive[i] = a;
+            // a run is cut where it first goes unstable: from there on it adds zeros
+            let cut = |v: f64| if a { v } else { 0.0 };
+            let (e, ec, r) = (cut((xm[i] - xs[i]).abs()), cut((xmd[i] - xs[i]).abs()), cut((tm[i] + ts[i]).abs()));
+            let (fem, fes, u) = (cut(ufm[i] - tm[i]), cut(ufs[i] - ts[i]), cut(ufs[i]));
+            max_sync[i] = maximum(max_sync[i], e);
+            ss_sync[i] += e * e;
+            max_comp[i] = maximum(max_comp[i], ec);
+            ss_comp[i] += ec * ec;
+            max_res[i] = maximum(max_res[i], r);
+            ss_res[i] += r * r;
+            ss_fe_m[i] += fem * fem;
+            ss_fe_s[i] += fes * fes;
+            tv[i] += if later { (u - prev_uf[i]).abs() } else { 0.0 };  // 0 + 0 at the first
+            prev_uf[i] = u;
+            let (x1, x2, y1, y2) = (hx1[i], hx2[i], hy1[i], hy2[i]);
+            let y = b0 * u + b1 * x1 + b2 * x2 - a1 * y1 - a2 * y2;
+            (hx1[i], hx2[i], hy1[i], hy2[i]) = (u, x1, y, y1);
+            ss_hp[i] += y * y;
+        }
     }
 
     pub fn next(&mut self) {
@@ -416,7 +416,7 @@ impl Batch {
             &self.xmd
         };
         let (fm, fs) = self.f.split_at(b);
-        self.metrics.add_all(xm, xs, xmd, fm, fs, &uf[..b], &uf[b..]);
+        self.metrics.add(xm, xs, xmd, fm, fs, &uf[..b], &uf[b..]);
     }
 
     fn record(&mut self, n: usize, t: f64, y1: &[f64], y2: &[f64], rows: &[[f64; 24]]) {

@@ -282,10 +282,8 @@ impl PyMetrics {
         if let Some(v) = c.iter().find(|v| v.len() != 1 && v.len() != b) {
             return Err(err(format!("{} values for {b} runs", v.len())));
         }
-        for i in 0..b {
-            self.m.add(i, at(&c[0], i), at(&c[1], i), at(&c[2], i), at(&c[3], i), at(&c[4], i),
-                       at(&c[5], i), at(&c[6], i));
-        }
+        let c: Vec<Vec<f64>> = c.iter().map(|v| (0..b).map(|i| at(v, i)).collect()).collect();
+        self.m.add(&c[0], &c[1], &c[2], &c[3], &c[4], &c[5], &c[6]);
         self.m.next();
         Ok(())
     }
