@@ -191,7 +191,10 @@ impl Output {
 /// sign(x), sign(0) = 0; NaN stays NaN (a non-finite state is never hidden).
 #[inline]
 pub fn sign(x: f64) -> f64 {
-    if x > 0.0 { 1.0 } else if x < 0.0 { -1.0 } else { x * 0.0 }
+    // as selects, not branches: σ and χ change sign every few samples when they chatter
+    let z = x * 0.0;
+    let neg = if x < 0.0 { -1.0 } else { z };
+    if x > 0.0 { 1.0 } else { neg }
 }
 
 #[inline]
@@ -347,14 +350,16 @@ pub fn asmado_output(g: &Gains, s: &AsmadoState, x1: f64, x2: f64) -> Output {
 
 #[inline(always)]
 pub fn asmado_update(g: &Gains, s: &AsmadoState, o: &Output, _x1: f64, x2: f64, u: f64, dt: f64) -> AsmadoState {
-    let ku = g.force_coeff * u;
     let (chi, tau, t_hat) = (o.chi, o.tau, o.t_hat);
-    let sgn_chi = chi_switch(g, chi);
     let abs_tau = tau.abs();
+    // the powers first: little is live across their calls
+    let pow_tau = abs_tau.powf(g.alpha2);
     let sig_chi = if g.alpha1 == 1.0 { chi } else { chi.abs().powf(g.alpha1) * sign(chi) };
+    let ku = g.force_coeff * u;
+    let sgn_chi = chi_switch(g, chi);
     // in the layer τ = r̂2 sat(χ/δ_χ), and sign(τ) is smoothed the same way
     let sgn_tau = if g.chi_boundary_layer == 0.0 { sign(tau) } else { sgn_chi };
-    let sig_tau = abs_tau.powf(g.alpha2) * sgn_tau;
+    let sig_tau = pow_tau * sgn_tau;
     // (6)
     let phi = s.phi + dt * (ku + t_hat - g.damping * x2 + g.r1 * sig_chi + o.r2 * sgn_chi) / g.mass;
     // (8)

@@ -166,6 +166,7 @@ pub struct Plant {
     ops: Vec<usize>,    // the operators' lanes
     op_scale: Vec<f64>, // each operator's scale, in the order of `ops`
     ops_first: bool,    // the operators are lanes 0..ops.len() (a batch's masters)
+    unit_scale: bool,   // every operator's scale is 1
 }
 
 /// `Plant::step_with`'s work space: 14 columns of the lanes.
@@ -216,6 +217,7 @@ impl Plant {
             op_scale: ops.iter().map(|&i| match &env[i] { Env::Operator(o) => o.scale, Env::Wall(_) => 1.0 })
                 .collect(),
             ops_first: ops.iter().enumerate().all(|(k, &i)| k == i),
+            unit_scale: env.iter().all(|e| !matches!(e, Env::Operator(o) if o.scale != 1.0)),
             joints, env, profile, method, substeps: substeps.max(1), inv_m, ke, de, wall, phase,
         }
     }
@@ -256,8 +258,12 @@ impl Plant {
             // the operators' scales as a column: `operator_target`'s last step, lane by lane
             Some((a, x)) if self.ops_first => {
                 let m = self.ops.len();
-                for (x0, &c) in x0[..m].iter_mut().zip(&self.op_scale) {
-                    *x0 = if c != 1.0 { x * c } else { x };
+                if self.unit_scale {
+                    x0[..m].fill(x);
+                } else {
+                    for (x0, &c) in x0[..m].iter_mut().zip(&self.op_scale) {
+                        *x0 = if c != 1.0 { x * c } else { x };
+                    }
                 }
                 on[..m].fill(if a { 1.0 } else { 0.0 });
             }
