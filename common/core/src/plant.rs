@@ -635,6 +635,35 @@ mod tests {
     }
 
     #[test]
+    fn the_forces_of_all_lanes_are_each_lanes_force() {
+        // operators sharing a phase (scaled or not, first or not among the lanes), operators of
+        // their own phases, walls: `forces` finds the targets once and gives `force`'s bits
+        let o = op();
+        let wall = Env::Wall(Wall { position: 1.0, stiffness: 20.0, damping: 0.01 });
+        let lanes = [
+            vec![Env::Operator(o), Env::Operator(o), wall],
+            vec![Env::Operator(Operator { scale: 0.8, ..o }), Env::Operator(o), wall],
+            vec![wall, Env::Operator(Operator { scale: 1.5, ..o }), Env::Operator(o)],
+            vec![Env::Operator(Operator { phase_s: 0.4, ..o }), Env::Operator(o), wall],
+        ];
+        for env in lanes {
+            for profile in [Profile::Table1, Profile::Constant,
+                            Profile::Script { t: vec![0.0, 6.0, 12.0], x: vec![0.0, 3.0, 1.0] }] {
+                let p = Plant::new(vec![joint(); 3], env.clone(), profile, Method::Rk4, 2);
+                let mut sc = p.scratch();
+                let (x, v) = ([4.0, 5.5, 1.05], [1.0, -2.0, 3.0]);
+                for t in [1.5, 5.0, 9.3, 13.0] {
+                    let mut f = [0.0; 3];
+                    p.forces(&mut sc, &x, &v, t, &mut f);
+                    for i in 0..3 {
+                        assert_eq!(f[i], p.force(i, x[i], v[i], t), "lane {i} at {t}: {env:?}");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
     fn friction_and_cogging_enter_the_acceleration() {
         let j = Joint { coulomb: 0.2, cogging: 0.1, ..joint() };
         let a = accel(&j, 1.0 / j.mass, 1.0, 2.0, 0.5, 0.0);
