@@ -16,8 +16,6 @@
 //! and the one supervisor of a side is every run's). The plant's lanes are stacked
 //! [masters | slaves], lane r the master of run r and lane B + r its slave.
 
-use std::borrow::Cow;
-
 use crate::plant::{self, Plant, Sensor, SensorState};
 use crate::side::{self, Phase, PACKET_LEN};
 
@@ -128,31 +126,43 @@ pub struct Group {
     pub master: side::Params,
     pub slave: side::Params,
     whole: bool, // the runs are 0..B: a group's columns need no gathering
+    // otherwise gathered here each sample: the measured (y1, y2) of its masters, then of its
+    // slaves, and the packet columns each side holds
+    ys: [Vec<f64>; 4],
+    held: [[Vec<f64>; PACKET_LEN]; 2],
 }
 
 impl Group {
     pub fn new(runs: Vec<usize>, master: side::Params, slave: side::Params) -> Group {
-        Group { runs, master, slave, whole: false }
+        let cap = || Vec::with_capacity(runs.len());
+        let ys = std::array::from_fn(|_| cap());
+        let held = std::array::from_fn(|_| std::array::from_fn(|_| cap()));
+        Group { runs, master, slave, whole: false, ys, held }
     }
+}
 
-    /// The group's values of lanes `off + run`.
-    fn cols<'a>(&self, y: &'a [f64], off: usize) -> Cow<'a, [f64]> {
-        let b = y.len() / 2;
-        if self.whole {
-            Cow::Borrowed(&y[off..off + b])
-        } else {
-            Cow::Owned(self.runs.iter().map(|&r| y[off + r]).collect())
-        }
+/// A group's values of lanes `off + run`: `y`'s own slice for the whole batch, else gathered
+/// into `buf`.
+fn gather<'a>(whole: bool, runs: &[usize], y: &'a [f64], off: usize, buf: &'a mut Vec<f64>) -> &'a [f64] {
+    if whole {
+        return &y[off..off + runs.len()];
     }
+    buf.clear();
+    buf.extend(runs.iter().map(|&r| y[off + r]));
+    buf
+}
 
-    /// The group's columns of the packets its sides hold.
-    fn packet<'a>(&self, held: &'a [Vec<f64>; PACKET_LEN]) -> Cow<'a, [Vec<f64>; PACKET_LEN]> {
-        if self.whole {
-            Cow::Borrowed(held)
-        } else {
-            Cow::Owned(std::array::from_fn(|k| self.runs.iter().map(|&r| held[k][r]).collect()))
-        }
+/// A group's columns of the packets a side holds (`gather` column by column).
+fn gather_packet<'a>(whole: bool, runs: &[usize], held: &'a [Vec<f64>; PACKET_LEN],
+                     buf: &'a mut [Vec<f64>; PACKET_LEN]) -> &'a [Vec<f64>; PACKET_LEN] {
+    if whole {
+        return held;
     }
+    for (c, h) in buf.iter_mut().zip(held) {
+        c.clear();
+        c.extend(runs.iter().map(|&r| h[r]));
+    }
+    buf
 }
 
 /// The trace signals (`record`), in the order of `Batch::traces`' rows.
@@ -213,6 +223,7 @@ pub struct Batch {
     f: Vec<f64>,           // the lanes' true external forces
     pub metrics: Metrics,
     traces: Option<Vec<f64>>, // signals × n_steps × B
+    rows: Vec<[f64; 24]>,     // each run's stage values for its traces (recording only)
 }
 
 impl Batch {
@@ -272,6 +283,7 @@ impl Batch {
             xmd: vec![0.0; b], f: vec![0.0; 2 * b],
             metrics: Metrics::new(b, hp),
             traces: record.then(|| vec![0.0; TRACE_SIGNALS.len() * n_steps * b]),
+            rows: if record { vec![[0.0; 24]; b] } else { Vec::new() },
         })
     }
 
@@ -320,9 +332,11 @@ impl Batch {
         }
         // stage one of both sides, and the packets of sample n into the link
         let slot = (n % self.link.ring) * 2 * b;
-        for ((g, (sm, ss)), (om, os)) in self.groups.iter().zip(&self.states).zip(self.sent_buf.iter_mut()) {
-            side::output_into(&g.master, sm, &g.cols(&y1, 0), &g.cols(&y2, 0), 0, None, om);
-            side::output_into(&g.slave, ss, &g.cols(&y1, b), &g.cols(&y2, b), 0, None, os);
+        for ((g, (sm, ss)), (om, os)) in self.groups.iter_mut().zip(&self.states).zip(self.sent_buf.iter_mut()) {
+            let (w, runs) = (g.whole, &g.runs);
+            let [m1, m2, s1, s2] = &mut g.ys;
+            side::output_into(&g.master, sm, gather(w, runs, &y1, 0, m1), gather(w, runs, &y2, 0, m2), 0, None, om);
+            side::output_into(&g.slave, ss, gather(w, runs, &y1, b, s1), gather(w, runs, &y2, b, s2), 0, None, os);
             for (j, &r) in g.runs.iter().enumerate() {
                 self.sent[slot + r] = om[j].packet;
                 self.sent[slot + b + r] = os[j].packet;
@@ -333,11 +347,13 @@ impl Batch {
         let mut u = std::mem::take(&mut self.u);
         let mut uf = std::mem::take(&mut self.uf);
         let tr_on = self.traces.is_some();
-        let mut rows: Vec<[f64; 24]> = if tr_on { vec![[0.0; 24]; b] } else { Vec::new() };
-        let groups = self.groups.iter().zip(self.states.iter_mut()).zip(&self.sent_buf).zip(self.cmd_buf.iter_mut());
+        let mut rows = std::mem::take(&mut self.rows);
+        let groups = self.groups.iter_mut().zip(self.states.iter_mut()).zip(&self.sent_buf).zip(self.cmd_buf.iter_mut());
         for (((g, (sm, ss)), (om, os)), (cm, cs)) in groups {
-            side::command_into(&g.master, sm, om, Some(&g.packet(&self.held_m)), Some(0.0), cm);
-            side::command_into(&g.slave, ss, os, Some(&g.packet(&self.held_s)), Some(0.0), cs);
+            let (w, runs) = (g.whole, &g.runs);
+            let [hm, hs] = &mut g.held;
+            side::command_into(&g.master, sm, om, Some(gather_packet(w, runs, &self.held_m, hm)), Some(0.0), cm);
+            side::command_into(&g.slave, ss, os, Some(gather_packet(w, runs, &self.held_s, hs)), Some(0.0), cs);
             for (j, &r) in g.runs.iter().enumerate() {
                 let (mm, ms) = (&cm[j], &cs[j]);
                 u[r] = mm.u;
@@ -357,6 +373,7 @@ impl Batch {
         if tr_on {
             self.record(n, t, &y1, &y2, &rows);
         }
+        self.rows = rows;
         self.plant.step_with(&mut self.scratch, &mut self.x, &mut self.v, &u, t, dt, false);
         (self.y1, self.y2, self.u, self.uf) = (y1, y2, u, uf);
         self.n += 1;

@@ -405,6 +405,7 @@ impl Plant {
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
+    #[allow(clippy::too_many_arguments)]
     unsafe fn step_avx512(&self, sc: &mut Scratch, x: &mut [f64], v: &mut [f64], u: &[f64], t0: f64, dt: f64,
                           held: bool) {
         self.step_lanes(sc, x, v, u, t0, dt, held)
