@@ -258,6 +258,7 @@ pub struct JointCmd {
 /// estimate, driven by the command applied over the last period), the estimator output of
 /// sample n and the packet to send. Every field of the packet is known before the remote packet
 /// is read, so the batch simulator exchanges the packets of one sample between the two stages.
+#[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn output_joint(kind: Kind, p: &Params, s: &State, i: usize, x1: &[f64], x2: &[f64], missed: u64,
                 load: Option<&Load>) -> JointOut {
