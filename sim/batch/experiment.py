@@ -257,8 +257,8 @@ def _run_group(cfgs: list[Config], record: bool, tick: Callable[[int, int], None
     lock = threading.Lock()
 
     def advance(batch: Any, runs: int) -> None:
-        # each part to its end on its own: a part its thread was not scheduled for holds no
-        # other part back (no step in lock-step)
+        # each part runs to its end at its own pace (not chunk by chunk in step with the
+        # others): on a busy host, a part whose thread waits for a core holds no other back
         while batch.n < n_steps:
             steps = batch.run(chunk)
             with lock:

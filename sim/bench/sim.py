@@ -3,7 +3,8 @@
 An estimator step is output + update, as one side runs it every tick: on Python floats for one
 joint (the real-time path) and on numpy arrays of 6 joints. Throughput is simulated seconds per
 wall second: one run of the reference experiment, and a batch of 256 runs (counted as 256 × the
-duration).
+duration), which `sim.batch.experiment` runs in parts of the crate's batch loop, one a core, each
+on its own thread without the GIL.
 """
 
 from __future__ import annotations
