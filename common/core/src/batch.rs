@@ -16,8 +16,6 @@
 //! and the one supervisor of a side is every run's). The plant's lanes are stacked
 //! [masters | slaves], lane r the master of run r and lane B + r its slave.
 
-use std::borrow::Cow;
-
 use crate::plant::{self, Plant, Sensor, SensorState};
 use crate::side::{self, Phase, PACKET_LEN};
 
@@ -42,7 +40,7 @@ pub struct Metrics {
     pub ss_hp: Vec<f64>,
     prev_uf: Vec<f64>,
     hp: [f64; 5], // the high-pass's (b0, b1, b2, a1, a2)
-    hx: Vec<[f64; 4]>, // its (x1, x2, y1, y2)
+    hx: [Vec<f64>; 4], // its (x1, x2, y1, y2) of each run
 }
 
 /// Names of `Metrics::totals`' rows, in order.
@@ -51,7 +49,7 @@ pub const TOTAL_NAMES: [&str; 11] = ["max_sync", "ss_sync", "max_comp", "ss_comp
 
 #[inline]
 fn maximum(a: f64, b: f64) -> f64 {
-    if a.is_nan() || b.is_nan() { f64::NAN } else if b > a { b } else { a }
+    if a.is_nan() | b.is_nan() { f64::NAN } else if b > a { b } else { a }
 }
 
 impl Metrics {
@@ -59,38 +57,51 @@ impl Metrics {
         let z = || vec![0.0; b];
         Metrics { n: 0, alive: vec![true; b], max_sync: z(), ss_sync: z(), max_comp: z(), ss_comp: z(),
                   max_res: z(), ss_res: z(), ss_fe_m: z(), ss_fe_s: z(), tv: z(), ss_hp: z(),
-                  prev_uf: z(), hp, hx: vec![[0.0; 4]; b] }
+                  prev_uf: z(), hp, hx: std::array::from_fn(|_| z()) }
     }
 
-    /// Run i's values at this sample: true positions, the master's of one nominal forward delay
-    /// ago, true forces and both force values; `next` ends the sample.
+    /// Every run's values at this sample as columns of B: true positions, the master's of one
+    /// nominal forward delay ago, true forces and both force values; `next` ends the sample.
+    /// Column by column over the runs without a branch, so the loop vectorises.
     #[allow(clippy::too_many_arguments)]
-    pub fn add(&mut self, i: usize, xm: f64, xs: f64, xmd: f64, tm: f64, ts: f64, ufm: f64, ufs: f64) {
-        let ok = xm.abs() <= DEG_BOUND && xs.abs() <= DEG_BOUND && ufm.is_finite() && ufs.is_finite();
-        self.alive[i] &= ok;
-        // a run is cut where it first goes unstable: from there on it adds zeros
-        let (e, ec, r, fem, fes, u) = if self.alive[i] {
-            ((xm - xs).abs(), (xmd - xs).abs(), (tm + ts).abs(), ufm - tm, ufs - ts, ufs)
-        } else {
-            (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        };
-        self.max_sync[i] = maximum(self.max_sync[i], e);
-        self.ss_sync[i] += e * e;
-        self.max_comp[i] = maximum(self.max_comp[i], ec);
-        self.ss_comp[i] += ec * ec;
-        self.max_res[i] = maximum(self.max_res[i], r);
-        self.ss_res[i] += r * r;
-        self.ss_fe_m[i] += fem * fem;
-        self.ss_fe_s[i] += fes * fes;
-        if self.n > 0 {
-            self.tv[i] += (u - self.prev_uf[i]).abs();
-        }
-        self.prev_uf[i] = u;
+    #[inline(always)]
+    pub fn add(&mut self, xm: &[f64], xs: &[f64], xmd: &[f64], tm: &[f64], ts: &[f64], ufm: &[f64],
+               ufs: &[f64]) {
+        let b = self.alive.len();
+        let (xm, xs, xmd, tm, ts, ufm, ufs) = (&xm[..b], &xs[..b], &xmd[..b], &tm[..b], &ts[..b], &ufm[..b],
+                                               &ufs[..b]);
+        let (alive, max_sync, ss_sync) = (&mut self.alive[..b], &mut self.max_sync[..b], &mut self.ss_sync[..b]);
+        let (max_comp, ss_comp) = (&mut self.max_comp[..b], &mut self.ss_comp[..b]);
+        let (max_res, ss_res) = (&mut self.max_res[..b], &mut self.ss_res[..b]);
+        let (ss_fe_m, ss_fe_s, tv) = (&mut self.ss_fe_m[..b], &mut self.ss_fe_s[..b], &mut self.tv[..b]);
+        let (ss_hp, prev_uf) = (&mut self.ss_hp[..b], &mut self.prev_uf[..b]);
+        let [hx1, hx2, hy1, hy2] = &mut self.hx;
+        let (hx1, hx2, hy1, hy2) = (&mut hx1[..b], &mut hx2[..b], &mut hy1[..b], &mut hy2[..b]);
         let [b0, b1, b2, a1, a2] = self.hp;
-        let [x1, x2, y1, y2] = self.hx[i];
-        let y = b0 * u + b1 * x1 + b2 * x2 - a1 * y1 - a2 * y2;
-        self.hx[i] = [u, x1, y, y1];
-        self.ss_hp[i] += y * y;
+        let later = self.n > 0;
+        for i in 0..b {
+            let ok = (xm[i].abs() <= DEG_BOUND) & (xs[i].abs() <= DEG_BOUND) & ufm[i].is_finite() & ufs[i].is_finite();
+            let a = alive[i] & ok;
+            alive[i] = a;
+            // a run is cut where it first goes unstable: from there on it adds zeros
+            let cut = |v: f64| if a { v } else { 0.0 };
+            let (e, ec, r) = (cut((xm[i] - xs[i]).abs()), cut((xmd[i] - xs[i]).abs()), cut((tm[i] + ts[i]).abs()));
+            let (fem, fes, u) = (cut(ufm[i] - tm[i]), cut(ufs[i] - ts[i]), cut(ufs[i]));
+            max_sync[i] = maximum(max_sync[i], e);
+            ss_sync[i] += e * e;
+            max_comp[i] = maximum(max_comp[i], ec);
+            ss_comp[i] += ec * ec;
+            max_res[i] = maximum(max_res[i], r);
+            ss_res[i] += r * r;
+            ss_fe_m[i] += fem * fem;
+            ss_fe_s[i] += fes * fes;
+            tv[i] += if later { (u - prev_uf[i]).abs() } else { 0.0 };  // 0 + 0 at the first
+            prev_uf[i] = u;
+            let (x1, x2, y1, y2) = (hx1[i], hx2[i], hy1[i], hy2[i]);
+            let y = b0 * u + b1 * x1 + b2 * x2 - a1 * y1 - a2 * y2;
+            (hx1[i], hx2[i], hy1[i], hy2[i]) = (u, x1, y, y1);
+            ss_hp[i] += y * y;
+        }
     }
 
     pub fn next(&mut self) {
@@ -115,31 +126,43 @@ pub struct Group {
     pub master: side::Params,
     pub slave: side::Params,
     whole: bool, // the runs are 0..B: a group's columns need no gathering
+    // otherwise gathered here each sample: the measured (y1, y2) of its masters, then of its
+    // slaves, and the packet columns each side holds
+    ys: [Vec<f64>; 4],
+    held: [[Vec<f64>; PACKET_LEN]; 2],
 }
 
 impl Group {
     pub fn new(runs: Vec<usize>, master: side::Params, slave: side::Params) -> Group {
-        Group { runs, master, slave, whole: false }
+        let cap = || Vec::with_capacity(runs.len());
+        let ys = std::array::from_fn(|_| cap());
+        let held = std::array::from_fn(|_| std::array::from_fn(|_| cap()));
+        Group { runs, master, slave, whole: false, ys, held }
     }
+}
 
-    /// The group's values of lanes `off + run`.
-    fn cols<'a>(&self, y: &'a [f64], off: usize) -> Cow<'a, [f64]> {
-        let b = y.len() / 2;
-        if self.whole {
-            Cow::Borrowed(&y[off..off + b])
-        } else {
-            Cow::Owned(self.runs.iter().map(|&r| y[off + r]).collect())
-        }
+/// A group's values of lanes `off + run`: `y`'s own slice for the whole batch, else gathered
+/// into `buf`.
+fn gather<'a>(whole: bool, runs: &[usize], y: &'a [f64], off: usize, buf: &'a mut Vec<f64>) -> &'a [f64] {
+    if whole {
+        return &y[off..off + runs.len()];
     }
+    buf.clear();
+    buf.extend(runs.iter().map(|&r| y[off + r]));
+    buf
+}
 
-    /// The group's columns of the packets its sides hold.
-    fn packet<'a>(&self, held: &'a [Vec<f64>; PACKET_LEN]) -> Cow<'a, [Vec<f64>; PACKET_LEN]> {
-        if self.whole {
-            Cow::Borrowed(held)
-        } else {
-            Cow::Owned(std::array::from_fn(|k| self.runs.iter().map(|&r| held[k][r]).collect()))
-        }
+/// A group's columns of the packets a side holds (`gather` column by column).
+fn gather_packet<'a>(whole: bool, runs: &[usize], held: &'a [Vec<f64>; PACKET_LEN],
+                     buf: &'a mut [Vec<f64>; PACKET_LEN]) -> &'a [Vec<f64>; PACKET_LEN] {
+    if whole {
+        return held;
     }
+    for (c, h) in buf.iter_mut().zip(held) {
+        c.clear();
+        c.extend(runs.iter().map(|&r| h[r]));
+    }
+    buf
 }
 
 /// The trace signals (`record`), in the order of `Batch::traces`' rows.
@@ -196,8 +219,11 @@ pub struct Batch {
     fwd_delay: Vec<usize>, // nominal forward delay (samples), for the compensated error
     xm_hist: Vec<f64>,     // the masters' true positions, rm × B
     rm: usize,             // the longest nominal forward delay + 1
+    xmd: Vec<f64>,         // each master's position one nominal forward delay ago
+    f: Vec<f64>,           // the lanes' true external forces
     pub metrics: Metrics,
     traces: Option<Vec<f64>>, // signals × n_steps × B
+    rows: Vec<[f64; 24]>,     // each run's stage values for its traces (recording only)
 }
 
 impl Batch {
@@ -254,8 +280,10 @@ impl Batch {
             held_m: std::array::from_fn(|_| vec![0.0; b]), held_s: std::array::from_fn(|_| vec![0.0; b]),
             y1: vec![0.0; 2 * b], y2: vec![0.0; 2 * b], u: vec![0.0; 2 * b], uf: vec![0.0; 2 * b],
             last_m: vec![-1; b], last_s: vec![-1; b], fwd_delay, xm_hist: vec![0.0; rm * b], rm,
+            xmd: vec![0.0; b], f: vec![0.0; 2 * b],
             metrics: Metrics::new(b, hp),
             traces: record.then(|| vec![0.0; TRACE_SIGNALS.len() * n_steps * b]),
+            rows: if record { vec![[0.0; 24]; b] } else { Vec::new() },
         })
     }
 
@@ -264,26 +292,51 @@ impl Batch {
     }
 
     /// Up to `steps` more samples (never past the experiment's end); the samples run.
+    #[inline(never)] // one call a chunk: a profiler's anchor (`Batch::run`)
     pub fn run(&mut self, steps: usize) -> usize {
         let todo = steps.min(self.n_steps - self.n);
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked just above)
+            unsafe { self.run_avx2(todo) };
+            return todo;
+        }
         for _ in 0..todo {
             self.sample();
         }
         todo
     }
 
+    /// `todo` samples compiled for AVX2: the same IEEE operations (Rust fuses no multiply-add),
+    /// the same bits, in wider registers where a loop runs over lanes.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn run_avx2(&mut self, todo: usize) {
+        for _ in 0..todo {
+            self.sample();
+        }
+    }
+
+    #[inline(always)]
     fn sample(&mut self) {
         let (b, n, dt) = (self.b, self.n, self.dt);
         let t = n as f64 * dt;
         let (mut y1, mut y2) = (std::mem::take(&mut self.y1), std::mem::take(&mut self.y2));
-        for i in 0..2 * b {
-            (y1[i], y2[i]) = self.sensor.measure(i, &mut self.sensed[i], self.x[i], self.v[i], dt);
+        if self.sensor.exact() {
+            y1.copy_from_slice(&self.x);
+            y2.copy_from_slice(&self.v);
+        } else {
+            for i in 0..2 * b {
+                (y1[i], y2[i]) = self.sensor.measure(i, &mut self.sensed[i], self.x[i], self.v[i], dt);
+            }
         }
         // stage one of both sides, and the packets of sample n into the link
         let slot = (n % self.link.ring) * 2 * b;
-        for ((g, (sm, ss)), (om, os)) in self.groups.iter().zip(&self.states).zip(self.sent_buf.iter_mut()) {
-            side::output_into(&g.master, sm, &g.cols(&y1, 0), &g.cols(&y2, 0), 0, None, om);
-            side::output_into(&g.slave, ss, &g.cols(&y1, b), &g.cols(&y2, b), 0, None, os);
+        for ((g, (sm, ss)), (om, os)) in self.groups.iter_mut().zip(&self.states).zip(self.sent_buf.iter_mut()) {
+            let (w, runs) = (g.whole, &g.runs);
+            let [m1, m2, s1, s2] = &mut g.ys;
+            side::output_into(&g.master, sm, gather(w, runs, &y1, 0, m1), gather(w, runs, &y2, 0, m2), 0, None, om);
+            side::output_into(&g.slave, ss, gather(w, runs, &y1, b, s1), gather(w, runs, &y2, b, s2), 0, None, os);
             for (j, &r) in g.runs.iter().enumerate() {
                 self.sent[slot + r] = om[j].packet;
                 self.sent[slot + b + r] = os[j].packet;
@@ -294,11 +347,13 @@ impl Batch {
         let mut u = std::mem::take(&mut self.u);
         let mut uf = std::mem::take(&mut self.uf);
         let tr_on = self.traces.is_some();
-        let mut rows: Vec<[f64; 24]> = if tr_on { vec![[0.0; 24]; b] } else { Vec::new() };
-        let groups = self.groups.iter().zip(self.states.iter_mut()).zip(&self.sent_buf).zip(self.cmd_buf.iter_mut());
+        let mut rows = std::mem::take(&mut self.rows);
+        let groups = self.groups.iter_mut().zip(self.states.iter_mut()).zip(&self.sent_buf).zip(self.cmd_buf.iter_mut());
         for (((g, (sm, ss)), (om, os)), (cm, cs)) in groups {
-            side::command_into(&g.master, sm, om, Some(&g.packet(&self.held_m)), Some(0.0), cm);
-            side::command_into(&g.slave, ss, os, Some(&g.packet(&self.held_s)), Some(0.0), cs);
+            let (w, runs) = (g.whole, &g.runs);
+            let [hm, hs] = &mut g.held;
+            side::command_into(&g.master, sm, om, Some(gather_packet(w, runs, &self.held_m, hm)), Some(0.0), cm);
+            side::command_into(&g.slave, ss, os, Some(gather_packet(w, runs, &self.held_s, hs)), Some(0.0), cs);
             for (j, &r) in g.runs.iter().enumerate() {
                 let (mm, ms) = (&cm[j], &cs[j]);
                 u[r] = mm.u;
@@ -313,19 +368,19 @@ impl Batch {
                 }
             }
         }
-        for r in 0..b {
-            self.add_metrics(r, t, uf[r], uf[b + r]);
-        }
+        self.add_metrics(t, &uf);
         self.metrics.next();
         if tr_on {
             self.record(n, t, &y1, &y2, &rows);
         }
+        self.rows = rows;
         self.plant.step_with(&mut self.scratch, &mut self.x, &mut self.v, &u, t, dt, false);
         (self.y1, self.y2, self.u, self.uf) = (y1, y2, u, uf);
         self.n += 1;
     }
 
     /// What each side holds at sample n: the newest packet received, kept until a newer one.
+    #[inline(always)]
     fn receive(&mut self, n: usize, slot: usize) {
         let (b, ring) = (self.b, self.link.ring);
         let lk = &self.link;
@@ -360,21 +415,25 @@ impl Batch {
         }
     }
 
-    fn add_metrics(&mut self, r: usize, t: f64, ufm: f64, ufs: f64) {
-        let (b, n) = (self.b, self.n);
-        let (xm, vm, xs, vs) = (self.x[r], self.v[r], self.x[b + r], self.v[b + r]);
-        let fm = self.plant.force(r, xm, vm, t);
-        let fs = self.plant.force(b + r, xs, vs, t);
-        let rm = self.rm;
-        let xmd = if rm == 1 {
+    /// The metrics of sample n at time t, `uf` the force values of the lanes.
+    #[inline(always)]
+    fn add_metrics(&mut self, t: f64, uf: &[f64]) {
+        let (b, n, rm) = (self.b, self.n, self.rm);
+        self.plant.forces(&mut self.scratch, &self.x, &self.v, t, &mut self.f);
+        let (xm, xs) = self.x.split_at(b);
+        let xmd: &[f64] = if rm == 1 {
             xm
         } else {
             let cur = n % rm;
-            self.xm_hist[cur * b + r] = xm;
-            let back = self.fwd_delay[r].min(n);  // < rm
-            self.xm_hist[(if back <= cur { cur - back } else { cur + rm - back }) * b + r]
+            self.xm_hist[cur * b..(cur + 1) * b].copy_from_slice(xm);
+            for r in 0..b {
+                let back = self.fwd_delay[r].min(n);  // < rm
+                self.xmd[r] = self.xm_hist[(if back <= cur { cur - back } else { cur + rm - back }) * b + r];
+            }
+            &self.xmd
         };
-        self.metrics.add(r, xm, xs, xmd, fm, fs, ufm, ufs);
+        let (fm, fs) = self.f.split_at(b);
+        self.metrics.add(xm, xs, xmd, fm, fs, &uf[..b], &uf[b..]);
     }
 
     fn record(&mut self, n: usize, t: f64, y1: &[f64], y2: &[f64], rows: &[[f64; 24]]) {

@@ -164,6 +164,9 @@ pub struct Plant {
     rough: bool,      // some lane has Coulomb friction or cogging
     phase: Option<f64>, // the operators' common phase, if they share one
     ops: Vec<usize>,    // the operators' lanes
+    op_scale: Vec<f64>, // each operator's scale, in the order of `ops`
+    ops_first: bool,    // the operators are lanes 0..ops.len() (a batch's masters)
+    unit_scale: bool,   // every operator's scale is 1
 }
 
 /// `Plant::step_with`'s work space: 14 columns of the lanes.
@@ -204,12 +207,17 @@ impl Plant {
             None => Some(0.0),
             _ => None,
         };
+        let ops: Vec<usize> = (0..env.len()).filter(|&i| matches!(env[i], Env::Operator(_))).collect();
         Plant {
             b: joints.iter().map(|j| j.damping).collect(),
             k: joints.iter().map(|j| j.force_coeff).collect(),
             load: joints.iter().map(|j| j.load).collect(),
             rough: joints.iter().any(|j| j.coulomb != 0.0 || j.cogging != 0.0),
-            ops: (0..env.len()).filter(|&i| matches!(env[i], Env::Operator(_))).collect(),
+            ops: ops.clone(),
+            op_scale: ops.iter().map(|&i| match &env[i] { Env::Operator(o) => o.scale, Env::Wall(_) => 1.0 })
+                .collect(),
+            ops_first: ops.iter().enumerate().all(|(k, &i)| k == i),
+            unit_scale: env.iter().all(|e| !matches!(e, Env::Operator(o) if o.scale != 1.0)),
             joints, env, profile, method, substeps: substeps.max(1), inv_m, ke, de, wall, phase,
         }
     }
@@ -246,15 +254,46 @@ impl Plant {
             }
             _ => None,
         };
-        for &i in &self.ops {
-            if let Env::Operator(o) = &self.env[i] {
-                let (a, x) = match shared {
-                    Some((a, x)) => (a, if o.scale != 1.0 { x * o.scale } else { x }),
-                    None => operator_target(&self.profile, o, t),
-                };
-                x0[i] = x;
-                on[i] = if a { 1.0 } else { 0.0 };
+        match shared {
+            // the operators' scales as a column: `operator_target`'s last step, lane by lane
+            Some((a, x)) if self.ops_first => {
+                let m = self.ops.len();
+                if self.unit_scale {
+                    x0[..m].fill(x);
+                } else {
+                    for (x0, &c) in x0[..m].iter_mut().zip(&self.op_scale) {
+                        *x0 = if c != 1.0 { x * c } else { x };
+                    }
+                }
+                on[..m].fill(if a { 1.0 } else { 0.0 });
             }
+            Some((a, x)) => {
+                for (&i, &c) in self.ops.iter().zip(&self.op_scale) {
+                    x0[i] = if c != 1.0 { x * c } else { x };
+                    on[i] = if a { 1.0 } else { 0.0 };
+                }
+            }
+            None => {
+                for &i in &self.ops {
+                    if let Env::Operator(o) = &self.env[i] {
+                        let (a, x) = operator_target(&self.profile, o, t);
+                        x0[i] = x;
+                        on[i] = if a { 1.0 } else { 0.0 };
+                    }
+                }
+            }
+        }
+    }
+
+    /// The true external force on every lane at (x, v, t) into `f` (`force` lane by lane, the
+    /// operators' targets found once): `sc` a work space from `scratch`.
+    pub fn forces(&self, sc: &mut Scratch, x: &[f64], v: &[f64], t: f64, f: &mut [f64]) {
+        let n = self.lanes();
+        let [.., x0, _, _, on, _] = &mut sc.v[..] else { unreachable!("the scratch holds 14 columns") };
+        self.anchors(t, x0, on);
+        let (x0, on, x, v, f) = (&x0[..n], &on[..n], &x[..n], &v[..n], &mut f[..n]);
+        for i in 0..n {
+            f[i] = env_force(&self.env[i], (on[i] != 0.0, x0[i]), x[i], v[i]);
         }
     }
 
@@ -365,6 +404,14 @@ impl Plant {
     }
 
     #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn step_avx512(&self, sc: &mut Scratch, x: &mut [f64], v: &mut [f64], u: &[f64], t0: f64, dt: f64,
+                          held: bool) {
+        self.step_lanes(sc, x, v, u, t0, dt, held)
+    }
+
+    #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     unsafe fn step_avx2(&self, sc: &mut Scratch, x: &mut [f64], v: &mut [f64], u: &[f64], t0: f64, dt: f64,
                         held: bool) {
@@ -372,14 +419,19 @@ impl Plant {
     }
 
     /// Every lane over [t0, t0 + dt) under its command held, in place, in `sc` (from
-    /// `scratch`). AVX2 where the CPU has it: wider registers, the same IEEE operations (no
-    /// fused multiply-add), the same bits.
+    /// `scratch`). AVX-512 or AVX2 where the CPU has it: wider registers, the same IEEE
+    /// operations (no fused multiply-add), the same bits.
     /// `held`: the operator's profile held at t0 over the period (a process's plant before its
     /// experiment starts moves, its operator's profile does not).
     pub fn step_with(&self, sc: &mut Scratch, x: &mut [f64], v: &mut [f64], u: &[f64], t0: f64, dt: f64,
                      held: bool) {
         let n = self.lanes();
         assert!(x.len() == n && v.len() == n && u.len() == n && sc.v.iter().all(|c| c.len() == n));
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F (checked just above)
+            return unsafe { self.step_avx512(sc, x, v, u, t0, dt, held) };
+        }
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU has AVX2 (checked just above)
@@ -458,9 +510,14 @@ impl Sensor {
         SensorState { q_prev: q, v_filt: z, queue: std::iter::repeat((q, z)).take(self.delay_samples).collect() }
     }
 
+    /// The reading is the true state itself (no quantisation, fields or delay).
+    pub fn exact(&self) -> bool {
+        !self.quantized && !self.fields && self.delay_samples == 0
+    }
+
     /// (measured position, measured velocity) from the true state; the state moves on.
     pub fn measure(&self, i: usize, s: &mut SensorState, x: f64, v: f64, dt: f64) -> (f64, f64) {
-        if !self.quantized && !self.fields && self.delay_samples == 0 {
+        if self.exact() {
             return (x, v);
         }
         let (q, v_f) = if self.quantized {
@@ -574,6 +631,35 @@ mod tests {
             }
             for i in 0..4 {
                 assert_eq!((x[i], v[i]), alone[i], "{method:?} lane {i}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_forces_of_all_lanes_are_each_lanes_force() {
+        // operators sharing a phase (scaled or not, first or not among the lanes), operators of
+        // their own phases, walls: `forces` finds the targets once and gives `force`'s bits
+        let o = op();
+        let wall = Env::Wall(Wall { position: 1.0, stiffness: 20.0, damping: 0.01 });
+        let lanes = [
+            vec![Env::Operator(o), Env::Operator(o), wall],
+            vec![Env::Operator(Operator { scale: 0.8, ..o }), Env::Operator(o), wall],
+            vec![wall, Env::Operator(Operator { scale: 1.5, ..o }), Env::Operator(o)],
+            vec![Env::Operator(Operator { phase_s: 0.4, ..o }), Env::Operator(o), wall],
+        ];
+        for env in lanes {
+            for profile in [Profile::Table1, Profile::Constant,
+                            Profile::Script { t: vec![0.0, 6.0, 12.0], x: vec![0.0, 3.0, 1.0] }] {
+                let p = Plant::new(vec![joint(); 3], env.clone(), profile, Method::Rk4, 2);
+                let mut sc = p.scratch();
+                let (x, v) = ([4.0, 5.5, 1.05], [1.0, -2.0, 3.0]);
+                for t in [1.5, 5.0, 9.3, 13.0] {
+                    let mut f = [0.0; 3];
+                    p.forces(&mut sc, &x, &v, t, &mut f);
+                    for i in 0..3 {
+                        assert_eq!(f[i], p.force(i, x[i], v[i], t), "lane {i} at {t}: {env:?}");
+                    }
+                }
             }
         }
     }
