@@ -45,20 +45,16 @@ def run_master(tmp_path, monkeypatch, stall_on) -> tuple[dict, object]:
         "runtime.rt_priority=0", "runtime.lock_memory=false"])
     drive = make_sim_can_motor("mit", cfg).start()
     calls, stalled = [0], []
-    real = shell.stepper
+    real = shell.SideLoop.core_step         # the crate's tick: the side's step in it
 
-    def stalling_stepper(c, role, dt=None):
-        st = real(c, role, dt)
+    def stalling_step(*a):
+        calls[0] += 1
+        if not stalled and stall_on(calls[0], drive.is_enabled()):
+            stalled.append((calls[0], drive.is_enabled()))
+            time.sleep(STALL_S)
+        return real(*a)
 
-        def step(*a):
-            calls[0] += 1
-            if not stalled and stall_on(calls[0], drive.is_enabled()):
-                stalled.append((calls[0], drive.is_enabled()))
-                time.sleep(STALL_S)
-            return st.step(*a)
-        return st._replace(step=step)
-
-    monkeypatch.setattr(shell, "stepper", stalling_stepper)
+    monkeypatch.setattr(shell.SideLoop, "core_step", stalling_step)
     done = threading.Event()
 
     def hello_peer():

@@ -125,6 +125,19 @@ def guard_step(p: GuardParams, s: GuardState, u: Any) -> tuple[GuardState, str]:
     return s, _reasons(p, s, armed=s.n >= p.arm_ticks)
 
 
+def guard_core(p: GuardParams) -> tuple | None:
+    """The parameters the crate's tick runs the guard with (`common._core.Tick`), or None for
+    a guard that is off."""
+    return (p.a, p.arm_ticks, p.u_max, p.saturation_fraction, p.oscillation_fraction) if p.enabled else None
+
+
+def guard_reasons(p: GuardParams, values: tuple) -> str:
+    """Why the crate's tick tripped the guard, from its state's values (`GuardState.values()`
+    of `common._core`: this module's `GuardState` fields), as `guard_step` says it."""
+    s = GuardState(*values)
+    return _reasons(p, s, armed=s.n >= p.arm_ticks)
+
+
 def _reasons(p: GuardParams, s: GuardState, armed: bool) -> str:
     """Every trip of this tick, joined: the joints whose measures are not a number first, then
     the worst finite joint's saturation or oscillation (so a NaN joint never hides another

@@ -32,6 +32,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from common import _core
 from common.actuator import check_actuator, open_actuator
 from common.cli.helpers import jsonable
 from common.config import Config, flatten_keys, to_dict, to_toml
@@ -43,7 +44,8 @@ from common.control.role import Role
 from common.errors import ActuatorError, ConfigError, TeleopError
 from common.log.events import EventLog
 from common.log.mcaplog import McapSink
-from common.packet import FLAG_REMOTE_TIMEOUT, FLAG_SAFE, FLAG_STOPPING, fault_kind, tick_flags
+from common.packet import (FLAG_REMOTE_TIMEOUT, FLAG_SAFE, FLAG_STOPPING, Packet, fault_kind,
+                           tick_flags)
 from common.runtime import faults as ft
 from common.runtime.console import Console, Status, drive_temperature, torque_limit
 from common.runtime.gains_fit import gains_warning
@@ -57,6 +59,17 @@ from common.runtime.stream import StreamTap
 NAN = math.nan
 _new = tuple.__new__
 WARMUP_S = 0.05      # the loop's ticks before the enable (`SideLoop.warm_up`)
+# the crate's tick record's fields the shell fills in after the publish
+T_S, TX_SEQ, COMPUTE_US = _core.TICK_T_S, _core.TICK_TX_SEQ, _core.TICK_COMPUTE_US
+assert (TickRecord._fields[T_S], TickRecord._fields[TX_SEQ], TickRecord._fields[COMPUTE_US],
+        len(TickRecord._fields)) == ("t_s", "tx_seq", "compute_us", _core.TICK_RECORD_LEN)
+
+
+def _core_tick(p: Any, gp: gd.GuardParams) -> Any:
+    """The crate's tick for a side of these parameters, or None where the crate has no step
+    for them (`SideParams.core`)."""
+    core = getattr(p, "core", None)
+    return _core.Tick(core, gd.guard_core(gp)) if core is not None else None
 
 
 def numeric_stats(d: dict) -> dict[str, Any]:
@@ -314,7 +327,11 @@ class SideLoop:
         self.reason = ""
         self.warned_io = bool(io_prio.warning)    # said at start already
         self.joints = cfg.joints
-        self.gp, self.guard = gd.guard_params(cfg), gd.guard_init()
+        self.gp = gd.guard_params(cfg)
+        # the crate's tick (step, guard and record in one call) where the crate has the side's
+        # step; else the step and the guard one after the other, the record made here
+        self.core = _core_tick(self.p, self.gp)
+        self.guard = self.core.guard_init() if self.core is not None else gd.guard_init()
         self.fault = ""                           # this side's or its peer's fault, once known
         self.fault_stop: FaultStop | None = None  # announcing our own fault
         self.status_on = log.console is not None and log.console.status_on
@@ -331,7 +348,8 @@ class SideLoop:
         have a pacer of their own, so the run's loop statistics start at the enable."""
         pacer = Pacer(self.dt, self.cfg.runtime.spin_us, False, self.cfg.runtime.spin_adaptive)
         x0: Any = 0.0 if self.joints == 1 else np.zeros(self.joints)
-        state, guard = init(self.p, x0, x0), gd.guard_init()
+        state = init(self.p, x0, x0)
+        guard = self.core.guard_init() if self.core is not None else gd.guard_init()
         pacer.start()
         for _ in range(max(2, round(WARMUP_S / self.dt))):
             if self.stop:
@@ -339,6 +357,10 @@ class SideLoop:
             t_start = pacer.wait()
             fb = self.act.read()
             truth = self.act.truth()
+            if self.core is not None:
+                state, guard, *_ = self.core_step(state, guard, x0, x0 * 0.0, truth, None, 0,
+                                                  pacer.next_ns, t_start)
+                continue
             state, out = self.step(self.p, state, x0, x0 * 0.0, None, None, 0)
             guard, _ = gd.guard_step(self.gp, guard, out.u)
             self.record(fb, truth, None, state, out, 0, -1, t_start, pacer.next_ns)
@@ -398,25 +420,37 @@ class SideLoop:
             self.log.event(EventKind.ERROR.value, self.fault, self.exp_time())
             self.finished = True          # at once: the other side's motor is off already
             return state
-        state, out = self.step(self.p, state, fb.position, fb.velocity,
-                                  rx.packet if rx else None, rx.age_s if rx else None, missed)
-        self.guard, why = gd.guard_step(self.gp, self.guard, out.u)
+        if self.core is not None:
+            state, self.guard, u, packet, event, why, rec = self.core_step(
+                state, self.guard, fb.position, fb.velocity, truth, rx, missed, deadline_ns, t_start)
+        else:
+            state, out = self.step(self.p, state, fb.position, fb.velocity,
+                                   rx.packet if rx else None, rx.age_s if rx else None, missed)
+            self.guard, why = gd.guard_step(self.gp, self.guard, out.u)
+            u, packet, event, rec = out.u, out.packet, out.event, None
         try:
             if why:
                 raise ft.SafetyStop(f"{self.role}: {why}")
-            self.act.command(out.u)
+            self.act.command(u)
             if self.status_on:
-                self.u_peak = max(self.u_peak, abs(out.u) if self.joints == 1
-                                  else float(np.max(np.abs(out.u))))
+                self.u_peak = max(self.u_peak, abs(u) if self.joints == 1
+                                  else float(np.max(np.abs(u))))
         except ActuatorError as err:
-            self.fault_stop = FaultStop(self.cfg, self.role, err, out.packet, fb.position)
+            self.fault_stop = FaultStop(self.cfg, self.role, err, _new(Packet, packet), fb.position)
             self.fault = self.reason = self.fault_stop.reason
             self.log.event(EventKind.ERROR.value, self.fault, self.exp_time())
             return state
-        tx_seq = self.link.publish(out.packet, self.flags(state.phase) | tick_flags(tick))
-        if out.event:
-            self.on_event(state.phase, out.event)
-        rec = self.record(fb, truth, rx, state, out, missed, tx_seq, t_start, deadline_ns)
+        tx_seq = self.link.publish(packet, self.flags(state.phase) | tick_flags(tick))
+        if event:
+            self.on_event(state.phase, event)
+        if rec is None:
+            rec = self.record(fb, truth, rx, state, out, missed, tx_seq, t_start, deadline_ns)
+        else:
+            # the three fields known only now (the experiment clock starts at PEER_HEARD)
+            rec[T_S] = self.exp_time() if self.exp_tick is not None else -1.0
+            rec[TX_SEQ] = tx_seq
+            rec[COMPUTE_US] = (time.perf_counter_ns() - t_start) / 1e3
+            rec = _new(TickRecord, rec)
         self.log.sink.put(self.log.tick, deadline_ns, rec)
         if self.log.tap is not None:
             self.log.tap.tick(deadline_ns, rec)
@@ -452,6 +486,20 @@ class SideLoop:
         if event == sd.Event.LINK_LOST:
             detail += self.link.loss_cause()
         self.log.event(sd.PHASES[phase], detail, self.exp_time())
+
+    def core_step(self, state: Any, guard: Any, x1: Any, x2: Any, truth: dict | None, rx: Any,
+                  missed: int, deadline_ns: int, t_start: int) -> tuple:
+        """The crate's tick (`common._core.Tick.run`): (state, guard, u, packet, event, why,
+        record's values). A coupled arm's modelled load is Pinocchio's, evaluated first."""
+        pl = self.link.playout
+        load = sd.side_load(self.p, state, x1, x2) if self.p.load is not None else {}
+        state, guard, u, packet, event, tripped, rec = self.core.run(
+            state, guard, x1, x2, rx.packet if rx else None, rx.age_s if rx else None, missed,
+            self.n, (truth["x"], truth["v"], truth["f_ext"], truth.get("x_h", NAN)) if truth else None,
+            rx.seq if rx else -1, self.link.newest_seq, pl.late, pl.behind,
+            (t_start - deadline_ns) / 1e3, deadline_ns, **load)
+        why = gd.guard_reasons(self.gp, guard.values()) if tripped else ""
+        return state, guard, u, packet, event, why, rec
 
     def record(self, fb: Any, truth: dict | None, rx: Any, state: sd.SideState,
                out: sd.SideOutput, missed: int, tx_seq: int, t_start: int, deadline_ns: int

@@ -66,8 +66,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "processes over Zenoh on loopback, beside the floor of a bare loop")
     p.add_argument("--parts", action="store_true",
                    help="also time each part of a tick (actuator, link receive and publish and "
-                        "the transport calls inside them, side step, record, log put); the "
-                        "timers add about 1 µs a part to the tick")
+                        "the transport calls inside them, the crate's tick: side step, guard and "
+                        "record, log put); the timers add about 1 µs a part to the tick")
     # one process of a --link zenoh run
     p.add_argument("--child", choices=CHILDREN, help=argparse.SUPPRESS)
     p.add_argument("--port", type=int, help=argparse.SUPPRESS)
@@ -128,11 +128,14 @@ def step_alone_us(p: sd.SideParams, inputs: list[tuple], repeats: int = 3,
 
 
 # part of a tick -> (object attribute of the loop, method name); the transport's own calls are
-# inside the link's receive and publish (reported beside them, not added to the sum)
+# inside the link's receive and publish (reported beside them, not added to the sum).
+# side_step is the crate's tick (`SideLoop.core_step`: the step, the guard and the record's
+# values in one call); a side the crate has no step for times its Python step instead
 PARTS = {"actuator_read": ("act", "read"), "actuator_truth": ("act", "truth"),
          "actuator_command": ("act", "command"), "link_receive": ("link", "receive"),
-         "link_publish": ("link", "publish"), "side_step": (None, "step"),
-         "record": (None, "record"), "log_put": ("log.sink", "put")}
+         "link_publish": ("link", "publish"), "side_step": (None, "core_step"),
+         "log_put": ("log.sink", "put")}
+WITHOUT_CORE = {"side_step": (None, "step")}
 INNER = {"transport_pull": ("link", "_pull"), "transport_send": ("link", "_send")}
 
 
@@ -142,7 +145,8 @@ class PartTimer:
 
     def __init__(self, loop: SideLoop):
         self.us: dict[str, float] = {}
-        for name, (owner, meth) in {**PARTS, **INNER}.items():
+        parts = {**PARTS, **(WITHOUT_CORE if loop.core is None else {}), **INNER}
+        for name, (owner, meth) in parts.items():
             obj = loop
             for a in (owner.split(".") if owner else []):
                 obj = getattr(obj, a)

@@ -186,8 +186,8 @@ pub(crate) fn column_n(py: Python<'_>, x: &Bound<'_, PyAny>, n: usize, what: &st
 
 /// A side's state, immutable: each step makes a new one (the step stays a pure function).
 #[pyclass(frozen, name = "SideState", module = "common._core")]
-struct PySideState {
-    s: side::State,
+pub(crate) struct PySideState {
+    pub(crate) s: side::State,
     floats: bool,
     mode: coupling::Mode,
     obs_len: usize,
@@ -269,7 +269,7 @@ impl PySideState {
 #[pyclass(frozen, name = "Side", module = "common._core")]
 pub(crate) struct PySide {
     pub(crate) p: side::Params,
-    floats: bool,
+    pub(crate) floats: bool,
 }
 
 #[pymethods]
@@ -379,18 +379,7 @@ impl PySide {
                  -> PyResult<(PySideState, Bound<'py, PyTuple>)> {
         let n = self.p.n;
         let (lc, rc) = self.load_of(py, load, redo)?;
-        let r = match remote {
-            None => None,
-            Some(t) => {
-                let c = columns(py, t, side::PACKET_LEN, "remote packet")?;
-                joints(c.iter().map(|v| v.len()).chain([n]))?;
-                let mut a: [Vec<f64>; side::PACKET_LEN] = Default::default();
-                for (d, v) in a.iter_mut().zip(c) {
-                    *d = v;
-                }
-                Some(a)
-            }
-        };
+        let r = remote_of(py, remote, n)?;
         let (x1, x2) = (self.joints_of(py, x1)?, self.joints_of(py, x2)?);
         // the step touches no Python object: the log writer's and the link's threads may run
         let (p, st, missed) = (&self.p, &s.s, missed.max(0) as u64);
@@ -427,14 +416,14 @@ impl PySide {
 }
 
 impl PySide {
-    fn joints_of(&self, py: Python<'_>, x: &Bound<'_, PyAny>) -> PyResult<Vec<f64>> {
+    pub(crate) fn joints_of(&self, py: Python<'_>, x: &Bound<'_, PyAny>) -> PyResult<Vec<f64>> {
         column_n(py, x, self.p.n, "measurement")
     }
 
     /// The modelled load's columns (`side::Load`), each of n values; a side made with a load
     /// needs one each step, one made without refuses it.
     #[allow(clippy::type_complexity)]
-    fn load_of(&self, py: Python<'_>, load: Option<&Bound<'_, PyAny>>, redo: Option<&Bound<'_, PyAny>>)
+    pub(crate) fn load_of(&self, py: Python<'_>, load: Option<&Bound<'_, PyAny>>, redo: Option<&Bound<'_, PyAny>>)
                -> PyResult<(Option<Vec<f64>>, Option<Vec<f64>>)> {
         let n = self.p.n;
         let col = |x: &Bound<'_, PyAny>, what: &str| -> PyResult<Vec<f64>> {
@@ -453,10 +442,23 @@ impl PySide {
         }
     }
 
-    fn state(&self, mut s: side::State) -> PySideState {
+    pub(crate) fn state(&self, mut s: side::State) -> PySideState {
         s.est_len = self.p.kind.state_len();
         PySideState { s, floats: self.floats, mode: self.p.mode, obs_len: self.p.se.state_len() }
     }
+}
+
+/// A remote packet's columns (one value, or one per joint), or None.
+pub(crate) fn remote_of(py: Python<'_>, remote: Option<&Bound<'_, PyTuple>>, n: usize)
+                        -> PyResult<Option<[Vec<f64>; side::PACKET_LEN]>> {
+    let Some(t) = remote else { return Ok(None) };
+    let c = columns(py, t, side::PACKET_LEN, "remote packet")?;
+    joints(c.iter().map(|v| v.len()).chain([n]))?;
+    let mut a: [Vec<f64>; side::PACKET_LEN] = Default::default();
+    for (d, v) in a.iter_mut().zip(c) {
+        *d = v;
+    }
+    Ok(Some(a))
 }
 
 /// Each joint's values of parameter columns named `names`.
@@ -526,6 +528,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PySideState>()?;
     crate::bindings_batch::register(m)?;
     crate::bindings_codec::register(m)?;
+    crate::bindings_tick::register(m)?;
     m.add_function(wrap_pyfunction!(crate::floor::floor_call, m)?)?;
     Ok(())
 }

@@ -56,6 +56,33 @@ pub fn trips(p: &Params, s: &Measures, ticks: i64) -> bool {
     !(s.sat <= p.saturation_fraction && oscillation(p, s) <= p.oscillation_fraction)
 }
 
+/// A side's guard between ticks: the ticks seen and each joint's measures.
+#[derive(Clone, Debug, PartialEq)]
+pub struct State {
+    pub ticks: i64,
+    pub m: Vec<Measures>,
+}
+
+impl State {
+    /// Before the first tick (`guard_init`): every measure zero, for `n` joints.
+    pub fn new(n: usize) -> State {
+        State { ticks: 0, m: vec![Measures { mean: 0.0, sat: 0.0, hp2: 0.0, zc: 0.0, sign: 0.0 }; n] }
+    }
+}
+
+/// One tick on the applied command of each joint (`u`, one value per joint or one for all):
+/// the next state, and whether any joint trips.
+pub fn step(p: &Params, s: &State, u: &[f64]) -> (State, bool) {
+    let ticks = s.ticks + 1;
+    let mut tripped = false;
+    let m = s.m.iter().enumerate().map(|(i, m)| {
+        let next = update(p, m, if u.len() == 1 { u[0] } else { u[i] });
+        tripped |= trips(p, &next, ticks);
+        next
+    }).collect();
+    (State { ticks, m }, tripped)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -86,5 +113,18 @@ mod tests {
         assert!(!t && s.sat > 0.5);                     // not armed yet
         assert!(run(|_| 1.0, 400).1);
         assert!(run(|n| if n == 3 { f64::NAN } else { 0.0 }, 5).1);
+    }
+
+    #[test]
+    fn a_sides_step_runs_each_joint_and_trips_on_any() {
+        let mut s = State::new(2);
+        let mut tripped = false;
+        for n in 0..400 {
+            let (next, t) = step(&P, &s, &[0.1, if n % 2 == 0 { 0.9 } else { -0.9 }]);
+            (s, tripped) = (next, tripped | t);
+        }
+        assert!(tripped && s.ticks == 400);
+        assert_eq!(s.m[0], run(|_| 0.1, 400).0);                 // joint by joint as alone
+        assert!(!step(&P, &State::new(3), &[0.5]).1);          // one value: every joint's
     }
 }

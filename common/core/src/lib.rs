@@ -21,4 +21,6 @@ mod bindings_batch;
 #[cfg(feature = "python")]
 mod bindings_codec;
 #[cfg(feature = "python")]
+mod bindings_tick;
+#[cfg(feature = "python")]
 mod floor;
