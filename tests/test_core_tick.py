@@ -17,7 +17,7 @@ from common.config import load_config
 from common.control import guard as gd
 from common.control import side as sd
 from common.log.mcaplog import encode
-from common.packet import Packet
+from common.packet import Packet, Received
 from common.runtime.records import TickRecord
 from common.runtime.shell import COMPUTE_US, T_S, TX_SEQ, SideLoop
 from master_side.role import MASTER
@@ -36,6 +36,8 @@ def inputs(k: int, joints: int, rng: np.random.Generator) -> tuple:
         return float(x[0]) if joints == 1 else x
     x1, x2 = v(1.0), v(10.0)
     truth = {"x": x1, "v": x2, "f_ext": v(0.1), "x_h": NAN if k % 2 else v(1.0)}
+    if k % 5 == 0:
+        del truth["x_h"]                 # an actuator may have no operator target at all
     if k < 5:
         return x1, x2, truth, None, None
     swing = 30.0 * (-1.0) ** k
@@ -59,11 +61,9 @@ def test_the_crates_tick_is_the_step_the_guard_and_the_record_in_one_call(joints
         missed = 2 if k % 50 == 49 else 0
         s1, out = sd.side_step(p, s1, x1, x2, rp, age, missed)
         g1, why = gd.guard_step(gp, g1, out.u)
-        rx = None if rp is None else SimpleNamespace(packet=rp, age_s=age, seq=k - 2)
+        rx = None if rp is None else Received(rp, k - 2, 0, age, 0, 0, 0)
         s2, g2, u, packet, event, tripped, rec = tick.run(
-            s2, g2, x1, x2, rp, age, missed, k,
-            (truth["x"], truth["v"], truth["f_ext"], truth["x_h"]) if truth else None,
-            rx.seq if rx else -1, link.newest_seq, 3, 1, 12.5, 10**15 + k)
+            s2, g2, x1, x2, truth, rx, missed, k, link.newest_seq, link.playout, 12.5, 10**15 + k)
         assert np.array_equal(u, out.u) and event == out.event
         assert all(np.array_equal(a, b) for a, b in zip(packet, out.packet)) and len(packet) == 6
         assert (s2.phase, s2.gain) == (s1.phase, s1.gain)
@@ -97,7 +97,8 @@ def test_a_guard_that_is_off_never_trips_and_keeps_its_state():
     tick = _core.Tick(p.core, gd.guard_core(gd.guard_params(cfg)))
     s, g = sd.side_init(p, 0.0, 0.0), tick.guard_init()
     for k in range(50):
-        s, g, u, *_, tripped, _ = tick.run(s, g, 0.0, 0.0, Packet(80.0, 0, 0, 0, 0, 0), 0.0, 0, k,
-                                           None, k, k, 0, 0, 0.0, k)
+        rx = Received(Packet(80.0, 0.0, 0.0, 0.0, 0.0, 0.0), k, 0, 0.0, 0, 0, 0)
+        s, g, u, *_, tripped, _ = tick.run(s, g, 0.0, 0.0, None, rx, 0, k, k,
+                                           SimpleNamespace(late=0, behind=0), 0.0, k)
         assert not tripped
     assert g.values() == (0, 0.0, 0.0, 0.0, 0.0, 0.0) and abs(u) == cfg.bilateral.u_max

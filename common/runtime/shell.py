@@ -491,13 +491,10 @@ class SideLoop:
                   missed: int, deadline_ns: int, t_start: int) -> tuple:
         """The crate's tick (`common._core.Tick.run`): (state, guard, u, packet, event, why,
         record's values). A coupled arm's modelled load is Pinocchio's, evaluated first."""
-        pl = self.link.playout
         load = sd.side_load(self.p, state, x1, x2) if self.p.load is not None else {}
         state, guard, u, packet, event, tripped, rec = self.core.run(
-            state, guard, x1, x2, rx.packet if rx else None, rx.age_s if rx else None, missed,
-            self.n, (truth["x"], truth["v"], truth["f_ext"], truth.get("x_h", NAN)) if truth else None,
-            rx.seq if rx else -1, self.link.newest_seq, pl.late, pl.behind,
-            (t_start - deadline_ns) / 1e3, deadline_ns, **load)
+            state, guard, x1, x2, truth, rx, missed, self.n, self.link.newest_seq,
+            self.link.playout, (t_start - deadline_ns) / 1e3, deadline_ns, **load)
         why = gd.guard_reasons(self.gp, guard.values()) if tripped else ""
         return state, guard, u, packet, event, why, rec
 

@@ -6,7 +6,8 @@
 
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
-use pyo3::types::{PyFloat, PyList, PyTuple};
+use pyo3::intern;
+use pyo3::types::{PyDict, PyFloat, PyList, PyTuple};
 
 use crate::bindings::{array, column, PySide, PySideState};
 use crate::estimators::at;
@@ -72,18 +73,27 @@ impl PyTick {
     /// command, `packet` this sample's 6 values to publish (floats, or rows over the joints),
     /// `tripped` whether the guard stops the side (its reason is the caller's to word), `record`
     /// the `TickRecord`'s 38 values as a list, its `t_s`, `tx_seq` and `compute_us` left for
-    /// the caller (known after the publish and the event). `truth` (x, v, f_ext, x_h) or None; `remote` a packet
-    /// or None, with its `remote_seq` and age; the rest goes to the record as given.
+    /// the caller (known after the publish and the event). `truth` the actuator's dict (x, v,
+    /// f_ext and x_h if it has one) or None; `rx` the link's `Received` or None; `playout` the
+    /// link's buffer (its `late` and `behind`); the rest goes to the record as given.
     #[allow(clippy::too_many_arguments)]
-    #[pyo3(signature = (s, g, x1, x2, remote, remote_age_s, missed, n, truth, remote_seq,
-                        newest_seq, late, behind, lateness_us, deadline_ns, load=None, redo=None))]
+    #[pyo3(signature = (s, g, x1, x2, truth, rx, missed, n, newest_seq, playout, lateness_us,
+                        deadline_ns, load=None, redo=None))]
     fn run<'py>(&self, py: Python<'py>, s: &PySideState, g: &PyGuardState, x1: &Bound<'py, PyAny>,
-                x2: &Bound<'py, PyAny>, remote: Option<&Bound<'py, PyTuple>>, remote_age_s: Option<f64>,
-                missed: i64, n: i64, truth: Option<&Bound<'py, PyTuple>>, remote_seq: i64,
-                newest_seq: i64, late: i64, behind: i64, lateness_us: f64, deadline_ns: i64,
-                load: Option<&Bound<'py, PyAny>>, redo: Option<&Bound<'py, PyAny>>)
+                x2: &Bound<'py, PyAny>, truth: Option<&Bound<'py, PyDict>>, rx: Option<&Bound<'py, PyTuple>>,
+                missed: i64, n: i64, newest_seq: i64, playout: &Bound<'py, PyAny>, lateness_us: f64,
+                deadline_ns: i64, load: Option<&Bound<'py, PyAny>>, redo: Option<&Bound<'py, PyAny>>)
                 -> PyResult<(PySideState, PyGuardState, Bound<'py, PyAny>, Bound<'py, PyTuple>, u8, bool,
                              Bound<'py, PyList>)> {
+        // a `Received`: (packet, seq, send_ns, age_s, ...)
+        let (remote, remote_seq, remote_age_s) = match rx {
+            None => (None, -1, None),
+            Some(rx) => (Some(rx.get_item(0)?.downcast_into::<PyTuple>()?), rx.get_item(1)?.extract::<i64>()?,
+                         Some(rx.get_item(3)?.extract::<f64>()?)),
+        };
+        let remote = remote.as_ref();
+        let late: i64 = playout.getattr(intern!(py, "late"))?.extract()?;
+        let behind: i64 = playout.getattr(intern!(py, "behind"))?.extract()?;
         let side = self.side.get();
         let joints = side.p.n;
         let (lc, rc) = side.load_of(py, load, redo)?;
@@ -91,10 +101,18 @@ impl PyTick {
         let (c1, c2) = (side.joints_of(py, x1)?, side.joints_of(py, x2)?);
         let truth = match truth {
             None => None,
-            Some(t) if t.len() == 4 => {
-                Some((0..4).map(|i| column(py, &t.get_item(i)?)).collect::<PyResult<Vec<_>>>()?)
+            Some(t) => {
+                let mut cols = Vec::with_capacity(4);
+                for k in [intern!(py, "x"), intern!(py, "v"), intern!(py, "f_ext")] {
+                    let v = t.get_item(k)?.ok_or_else(|| PyValueError::new_err(format!("truth has no {k}")))?;
+                    cols.push(column(py, &v)?);
+                }
+                cols.push(match t.get_item(intern!(py, "x_h"))? {
+                    Some(v) => column(py, &v)?,
+                    None => vec![f64::NAN],
+                });
+                Some(cols)
             }
-            Some(t) => return Err(PyValueError::new_err(format!("truth: {} values, not 4", t.len()))),
         };
         let (p, st, gs, gp, m) = (&side.p, &s.s, &g.s, self.guard.as_ref(), missed.max(0) as u64);
         // the step and the guard touch no Python object: the log writer's and the link's
