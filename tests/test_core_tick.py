@@ -1,8 +1,10 @@
 """The crate's tick (`common._core.Tick`, common/core/src/bindings_tick.rs), what a process's loop
-calls once a tick: the side's step, the instability guard and the tick record in one call. It
-runs the same crate code as the step and the guard called one after the other, so on the same
-inputs every output is the same bit for bit, and the record it makes encodes to the same log
-bytes as the one `SideLoop.record` makes from their outputs (tests/test_replay.py replays logs)."""
+calls once a tick: the side's step, the instability guard, the tick record and the message to
+publish in one call. It runs the same crate code as the step, the guard and the link's encoder
+called one after the other, so on the same inputs every output is the same bit for bit, the
+record it makes encodes to the same log bytes as the one `SideLoop.record` makes from their
+outputs (tests/test_replay.py replays logs), and the message is the encoder's bytes of the
+same packet and flags."""
 
 from __future__ import annotations
 
@@ -17,12 +19,13 @@ from common.config import load_config
 from common.control import guard as gd
 from common.control import side as sd
 from common.log.mcaplog import encode
-from common.packet import Packet, Received
+from common.packet import Packet, Received, tick_flags
 from common.runtime.records import TickRecord
-from common.runtime.shell import COMPUTE_US, T_S, TX_SEQ, SideLoop
+from common.runtime.shell import COMPUTE_US, PHASE_FLAGS, T_S, TX_SEQ, SideLoop
 from master_side.role import MASTER
 from sim.batch.arm import arm_overrides
 from slave_side.role import SLAVE
+from transport.wire import Encoder
 
 pytestmark = pytest.mark.pure
 NAN = math.nan
@@ -49,7 +52,8 @@ def inputs(k: int, joints: int, rng: np.random.Generator) -> tuple:
 def test_the_crates_tick_is_the_step_the_guard_and_the_record_in_one_call(joints, role):
     cfg = load_config(None, [*arm_overrides(joints), "runtime.guard_window_s=0.05"])
     p, gp = sd.side_params(cfg, role), gd.guard_params(cfg)
-    tick = _core.Tick(p.core, gd.guard_core(gp))
+    encoder = Encoder(role.name, 7, b"k" * 32)
+    tick = _core.Tick(p.core, gd.guard_core(gp), encoder, PHASE_FLAGS)
     x0 = 0.0 if joints == 1 else np.zeros(joints)
     s1 = s2 = sd.side_init(p, x0, x0)
     g1, g2 = gd.guard_init(), tick.guard_init()
@@ -62,10 +66,15 @@ def test_the_crates_tick_is_the_step_the_guard_and_the_record_in_one_call(joints
         s1, out = sd.side_step(p, s1, x1, x2, rp, age, missed)
         g1, why = gd.guard_step(gp, g1, out.u)
         rx = None if rp is None else Received(rp, k - 2, 0, age, 0, 0, 0)
-        s2, g2, u, packet, event, tripped, rec = tick.run(
-            s2, g2, x1, x2, truth, rx, missed, k, link.newest_seq, link.playout, 12.5, 10**15 + k)
+        head = (k + 1, 10**12 + k, k, 10**12 - 5, 300, 11, 0 if k < 3 else 12)
+        flags = (1 << 16 if k % 11 == 0 else 0) | tick_flags(k)
+        s2, g2, u, packet, data, event, tripped, rec = tick.run(
+            s2, g2, x1, x2, truth, rx, missed, k, link.newest_seq, link.playout, 12.5, 10**15 + k,
+            head, flags)
         assert np.array_equal(u, out.u) and event == out.event
         assert all(np.array_equal(a, b) for a, b in zip(packet, out.packet)) and len(packet) == 6
+        # the message: the link's encoder's bytes of that packet, with the new phase's flags
+        assert data == encoder.encode(*head[:5], out.packet, flags | PHASE_FLAGS[s1.phase], *head[5:])
         assert (s2.phase, s2.gain) == (s1.phase, s1.gain)
         assert tripped == bool(why)
         if tripped:
@@ -98,7 +107,7 @@ def test_a_guard_that_is_off_never_trips_and_keeps_its_state():
     s, g = sd.side_init(p, 0.0, 0.0), tick.guard_init()
     for k in range(50):
         rx = Received(Packet(80.0, 0.0, 0.0, 0.0, 0.0, 0.0), k, 0, 0.0, 0, 0, 0)
-        s, g, u, *_, tripped, _ = tick.run(s, g, 0.0, 0.0, None, rx, 0, k, k,
-                                           SimpleNamespace(late=0, behind=0), 0.0, k)
-        assert not tripped
+        s, g, u, _, data, _, tripped, _ = tick.run(s, g, 0.0, 0.0, None, rx, 0, k, k,
+                                                   SimpleNamespace(late=0, behind=0), 0.0, k)
+        assert not tripped and data is None         # no encoder, no header: no message
     assert g.values() == (0, 0.0, 0.0, 0.0, 0.0, 0.0) and abs(u) == cfg.bilateral.u_max

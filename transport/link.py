@@ -104,7 +104,7 @@ class Link:
             *(np.zeros(cfg.joints) for _ in range(6)))
         self._rejected_at_accept = dict(self._decoder.rejections)
         self._rejected_seen = self._decoder.rejected
-        self._encoder = wire.Encoder(self.role, self._sid, self._key)
+        self.encoder = wire.Encoder(self.role, self._sid, self._key)   # this sender's messages
         incoming = RECEIVES[self.role]
         window = cfg.link.stats_window
         self._emu_args = (getattr(cfg.link, incoming), cfg.link.seed, incoming, window)
@@ -164,6 +164,19 @@ class Link:
 
     def publish(self, packet: Packet, flags: int = 0, now_ns: int | None = None) -> int:
         """Send own state; returns its sequence number. Never blocks."""
+        head = self.wire_header(now_ns)
+        try:
+            data = self.encoder.encode(head[0], head[1], head[2], head[3], head[4], packet, flags,
+                                       head[5], head[6])
+        except (TypeError, ValueError, OverflowError, struct.error) as err:
+            raise LinkError(f"cannot encode state {tuple(packet)!r} flags {flags!r}: {err}") from err
+        return self.send_encoded(data, head[0], head[1])
+
+    def wire_header(self, now_ns: int | None = None) -> tuple[int, int, int, int, int, int, int]:
+        """The next message's header: (seq, send_ns, echo_seq, echo_send_ns, hold_ns, epoch,
+        echo_epoch), as `encoder.encode` takes them, for a caller that encodes the message
+        itself (the crate's tick, `common._core.Tick`) and sends it with `send_encoded`. The
+        sequence number is taken only by that send."""
         if self.closed:
             raise LinkError(f"{self.kind} link ({self.role}, session {self.session!r}) is closed")
         now = time.monotonic_ns() if now_ns is None else now_ns
@@ -173,18 +186,18 @@ class Link:
                 # one, what a receive or a callback took was delivered there): a tick's publish
                 # has nothing to deliver then
                 self._advance(now)
-            self._seq += 1
-            seq = self._seq
             m = self._newest
-            echo = (m.seq, m.send_ns, max(0, now - self._newest_delivered_ns)) if m else (0, 0, 0)
-            peer_epoch = self._peer_epoch
-        try:
-            data = self._encoder.encode(seq, now, echo[0], echo[1], echo[2], packet, flags,
-                                        self.epoch, peer_epoch)
-        except (TypeError, ValueError, OverflowError, struct.error) as err:
-            raise LinkError(f"cannot encode state {tuple(packet)!r} flags {flags!r}: {err}") from err
+            if m is None:
+                return (self._seq + 1, now, 0, 0, 0, self.epoch, self._peer_epoch)
+            return (self._seq + 1, now, m.seq, m.send_ns, max(0, now - self._newest_delivered_ns),
+                    self.epoch, self._peer_epoch)
+
+    def send_encoded(self, data: bytes, seq: int, now_ns: int) -> int:
+        """Send a message encoded with `wire_header`'s fields (`seq` its sequence number,
+        `now_ns` its send time); returns `seq`."""
+        self._seq = seq
         self._tx += 1
-        self._send(data, now)
+        self._send(data, now_ns)
         return seq
 
     def handshake(self, now_ns: int | None = None) -> bool:

@@ -65,11 +65,20 @@ assert (TickRecord._fields[T_S], TickRecord._fields[TX_SEQ], TickRecord._fields[
         len(TickRecord._fields)) == ("t_s", "tx_seq", "compute_us", _core.TICK_RECORD_LEN)
 
 
-def _core_tick(p: Any, gp: gd.GuardParams) -> Any:
+# the status flags of the message a side sends in each phase (`sd.Phase`'s order): safe
+# behaviour in WAITING and SAFE, and in SAFE the remote not heard within link.timeout_ms
+PHASE_FLAGS = (FLAG_SAFE, 0, 0, FLAG_SAFE | FLAG_REMOTE_TIMEOUT)
+
+
+def _core_tick(p: Any, gp: gd.GuardParams, link: Any) -> Any:
     """The crate's tick for a side of these parameters, or None where the crate has no step
-    for them (`SideParams.core`)."""
+    for them (`SideParams.core`). It encodes the message too where the link takes encoded
+    ones (`transport.link.Link.wire_header`)."""
     core = getattr(p, "core", None)
-    return _core.Tick(core, gd.guard_core(gp)) if core is not None else None
+    if core is None:
+        return None
+    encoder = getattr(link, "encoder", None) if hasattr(link, "send_encoded") else None
+    return _core.Tick(core, gd.guard_core(gp), encoder, PHASE_FLAGS)
 
 
 def numeric_stats(d: dict) -> dict[str, Any]:
@@ -330,7 +339,8 @@ class SideLoop:
         self.gp = gd.guard_params(cfg)
         # the crate's tick (step, guard and record in one call) where the crate has the side's
         # step; else the step and the guard one after the other, the record made here
-        self.core = _core_tick(self.p, self.gp)
+        self.core = _core_tick(self.p, self.gp, link)
+        self.encodes = self.core is not None and hasattr(link, "send_encoded")
         self.guard = self.core.guard_init() if self.core is not None else gd.guard_init()
         self.fault = ""                           # this side's or its peer's fault, once known
         self.fault_stop: FaultStop | None = None  # announcing our own fault
@@ -359,7 +369,7 @@ class SideLoop:
             truth = self.act.truth()
             if self.core is not None:
                 state, guard, *_ = self.core_step(state, guard, x0, x0 * 0.0, truth, None, 0,
-                                                  pacer.next_ns, t_start)
+                                                  pacer.next_ns, t_start, None, 0)
                 continue
             state, out = self.step(self.p, state, x0, x0 * 0.0, None, None, 0)
             guard, _ = gd.guard_step(self.gp, guard, out.u)
@@ -420,9 +430,14 @@ class SideLoop:
             self.log.event(EventKind.ERROR.value, self.fault, self.exp_time())
             self.finished = True          # at once: the other side's motor is off already
             return state
+        head = data = None
         if self.core is not None:
-            state, self.guard, u, packet, event, why, rec = self.core_step(
-                state, self.guard, fb.position, fb.velocity, truth, rx, missed, deadline_ns, t_start)
+            # the message is encoded in the same call: its header now, its phase's flags there
+            head = self.link.wire_header() if self.encodes else None
+            flags = (FLAG_STOPPING if self.stopping_left is not None else 0) | tick_flags(tick)
+            state, self.guard, u, packet, data, event, why, rec = self.core_step(
+                state, self.guard, fb.position, fb.velocity, truth, rx, missed, deadline_ns, t_start,
+                head, flags)
         else:
             state, out = self.step(self.p, state, fb.position, fb.velocity,
                                    rx.packet if rx else None, rx.age_s if rx else None, missed)
@@ -440,7 +455,10 @@ class SideLoop:
             self.fault = self.reason = self.fault_stop.reason
             self.log.event(EventKind.ERROR.value, self.fault, self.exp_time())
             return state
-        tx_seq = self.link.publish(packet, self.flags(state.phase) | tick_flags(tick))
+        if data is not None:
+            tx_seq = self.link.send_encoded(data, head[0], head[1])
+        else:
+            tx_seq = self.link.publish(packet, self.flags(state.phase) | tick_flags(tick))
         if event:
             self.on_event(state.phase, event)
         if rec is None:
@@ -469,12 +487,7 @@ class SideLoop:
             self.stopping_left = 0
 
     def flags(self, phase: int) -> int:
-        flags = 0 if phase in (sd.RAMP, sd.COUPLED) else FLAG_SAFE
-        if phase == sd.SAFE:
-            flags |= FLAG_REMOTE_TIMEOUT
-        if self.stopping_left is not None:
-            flags |= FLAG_STOPPING
-        return flags
+        return PHASE_FLAGS[phase] | (FLAG_STOPPING if self.stopping_left is not None else 0)
 
     def on_event(self, phase: int, event: int) -> None:
         if event == sd.Event.PEER_HEARD and self.exp_tick is None:
@@ -488,15 +501,17 @@ class SideLoop:
         self.log.event(sd.PHASES[phase], detail, self.exp_time())
 
     def core_step(self, state: Any, guard: Any, x1: Any, x2: Any, truth: dict | None, rx: Any,
-                  missed: int, deadline_ns: int, t_start: int) -> tuple:
-        """The crate's tick (`common._core.Tick.run`): (state, guard, u, packet, event, why,
-        record's values). A coupled arm's modelled load is Pinocchio's, evaluated first."""
+                  missed: int, deadline_ns: int, t_start: int, head: tuple | None, flags: int
+                  ) -> tuple:
+        """The crate's tick (`common._core.Tick.run`): (state, guard, u, packet, message, event,
+        why, record's values); the message encoded with `head` (`Link.wire_header`), None
+        without. A coupled arm's modelled load is Pinocchio's, evaluated first."""
         load = sd.side_load(self.p, state, x1, x2) if self.p.load is not None else {}
-        state, guard, u, packet, event, tripped, rec = self.core.run(
+        state, guard, u, packet, data, event, tripped, rec = self.core.run(
             state, guard, x1, x2, truth, rx, missed, self.n, self.link.newest_seq,
-            self.link.playout, (t_start - deadline_ns) / 1e3, deadline_ns, **load)
+            self.link.playout, (t_start - deadline_ns) / 1e3, deadline_ns, head, flags, **load)
         why = gd.guard_reasons(self.gp, guard.values()) if tripped else ""
-        return state, guard, u, packet, event, why, rec
+        return state, guard, u, packet, data, event, why, rec
 
     def record(self, fb: Any, truth: dict | None, rx: Any, state: sd.SideState,
                out: sd.SideOutput, missed: int, tx_seq: int, t_start: int, deadline_ns: int

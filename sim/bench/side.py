@@ -129,13 +129,14 @@ def step_alone_us(p: sd.SideParams, inputs: list[tuple], repeats: int = 3,
 
 # part of a tick -> (object attribute of the loop, method name); the transport's own calls are
 # inside the link's receive and publish (reported beside them, not added to the sum).
-# side_step is the crate's tick (`SideLoop.core_step`: the step, the guard and the record's
-# values in one call); a side the crate has no step for times its Python step instead
+# side_step is the crate's tick (`SideLoop.core_step`: the step, the guard, the record's values
+# and the message's bytes in one call), link_publish then the send of those bytes; a side the
+# crate has no step for times its Python step and the link's publish instead
 PARTS = {"actuator_read": ("act", "read"), "actuator_truth": ("act", "truth"),
          "actuator_command": ("act", "command"), "link_receive": ("link", "receive"),
-         "link_publish": ("link", "publish"), "side_step": (None, "core_step"),
+         "link_publish": ("link", "send_encoded"), "side_step": (None, "core_step"),
          "log_put": ("log.sink", "put")}
-WITHOUT_CORE = {"side_step": (None, "step")}
+WITHOUT_CORE = {"side_step": (None, "step"), "link_publish": ("link", "publish")}
 INNER = {"transport_pull": ("link", "_pull"), "transport_send": ("link", "_send")}
 
 

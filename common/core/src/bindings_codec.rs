@@ -360,10 +360,25 @@ fn wire_plausible(py: Python<'_>, max_speed: f64, max_force: f64, slack_s: f64, 
 /// and a `Packet` of floats, or of arrays over N joints (a float is every joint's value).
 /// Immutable (each call builds its own buffer), so any thread may call it.
 #[pyclass(frozen, subclass, name = "WireEncoder", module = "common._core")]
-struct PyWireEncoder {
+pub(crate) struct PyWireEncoder {
     role: u8,
     session: u32,
     tagger: wire::Tagger,
+}
+
+impl PyWireEncoder {
+    /// The message of a header's fields and a packet's values (its 6 fields' columns of n
+    /// joints, one after the other): what `encode` writes.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn encode_values(&self, seq: u64, send_ns: u64, echo_seq: u64, echo_send_ns: u64,
+                                hold_ns: u64, flags: u32, epoch: u64, echo_epoch: u64, values: &[f64])
+                                -> PyResult<Vec<u8>> {
+        let h = wire::Header { role: self.role, session: self.session, flags, epoch, seq, send_ns,
+                               echo_epoch, echo_seq, echo_send_ns, hold_ns };
+        let mut buf = Vec::new();
+        wire::encode_into(&mut buf, &h, values, &self.tagger).map_err(PyValueError::new_err)?;
+        Ok(buf)
+    }
 }
 
 #[pymethods]
@@ -406,10 +421,8 @@ impl PyWireEncoder {
                 });
             }
         }
-        let h = wire::Header { role: self.role, session: self.session, flags, epoch, seq, send_ns,
-                               echo_epoch, echo_seq, echo_send_ns, hold_ns };
-        let mut buf = Vec::new();
-        wire::encode_into(&mut buf, &h, &values, &self.tagger).map_err(PyValueError::new_err)?;
+        let buf = self.encode_values(seq, send_ns, echo_seq, echo_send_ns, hold_ns, flags, epoch,
+                                     echo_epoch, &values)?;
         Ok(PyBytes::new(py, &buf))
     }
 }

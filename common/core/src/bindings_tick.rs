@@ -7,9 +7,10 @@
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::intern;
-use pyo3::types::{PyDict, PyFloat, PyList, PyTuple};
+use pyo3::types::{PyBytes, PyDict, PyFloat, PyList, PyTuple};
 
 use crate::bindings::{array, column, PySide, PySideState};
+use crate::bindings_codec::PyWireEncoder;
 use crate::estimators::at;
 use crate::guard;
 use crate::side;
@@ -46,21 +47,25 @@ const T_S: usize = 0;
 const TX_SEQ: usize = 3;
 const COMPUTE_US: usize = 35;
 
-/// A process's tick: the side's step (a `Side`) and its guard's parameters (None: no guard).
+/// A process's tick: the side's step (a `Side`), its guard's parameters (None: no guard) and,
+/// to encode the message it publishes, the link's `WireEncoder` with each phase's status flags.
 #[pyclass(frozen, name = "Tick", module = "common._core")]
 pub(crate) struct PyTick {
     side: Py<PySide>,
     guard: Option<guard::Params>,
+    wire: Option<(Py<PyWireEncoder>, [u32; 4])>,
 }
 
 #[pymethods]
 impl PyTick {
     #[new]
-    #[pyo3(signature = (side, guard))]
-    fn new(side: Py<PySide>, guard: Option<(f64, i64, f64, f64, f64)>) -> Self {
+    #[pyo3(signature = (side, guard, encoder=None, phase_flags=(0, 0, 0, 0)))]
+    fn new(side: Py<PySide>, guard: Option<(f64, i64, f64, f64, f64)>, encoder: Option<Py<PyWireEncoder>>,
+           phase_flags: (u32, u32, u32, u32)) -> Self {
         let guard = guard.map(|g| guard::Params { a: g.0, arm_ticks: g.1, u_max: g.2,
                                                   saturation_fraction: g.3, oscillation_fraction: g.4 });
-        PyTick { side, guard }
+        let (a, b, c, d) = phase_flags;
+        PyTick { side, guard, wire: encoder.map(|e| (e, [a, b, c, d])) }
     }
 
     /// The guard before the first tick (`guard_init`).
@@ -69,22 +74,25 @@ impl PyTick {
         PyGuardState { s: guard::State::new(side.p.n), floats: side.floats }
     }
 
-    /// One tick: (state, guard state, u, packet, event, tripped, record). `u` the applied
-    /// command, `packet` this sample's 6 values to publish (floats, or rows over the joints),
-    /// `tripped` whether the guard stops the side (its reason is the caller's to word), `record`
-    /// the `TickRecord`'s 38 values as a list, its `t_s`, `tx_seq` and `compute_us` left for
-    /// the caller (known after the publish and the event). `truth` the actuator's dict (x, v,
-    /// f_ext and x_h if it has one) or None; `rx` the link's `Received` or None; `playout` the
-    /// link's buffer (its `late` and `behind`); the rest goes to the record as given.
+    /// One tick: (state, guard state, u, packet, message, event, tripped, record). `u` the
+    /// applied command, `packet` this sample's 6 values to publish (floats, or rows over the
+    /// joints), `message` their wire bytes when `header` is given (the link's `wire_header`;
+    /// `flags` the status bits beside the new phase's), else None; `tripped` whether the guard
+    /// stops the side (its reason is the caller's to word), `record` the `TickRecord`'s 38
+    /// values as a list, its `t_s`, `tx_seq` and `compute_us` left for the caller (known after
+    /// the publish and the event). `truth` the actuator's dict (x, v, f_ext and x_h if it has
+    /// one) or None; `rx` the link's `Received` or None; `playout` the link's buffer (its
+    /// `late` and `behind`); the rest goes to the record as given.
     #[allow(clippy::too_many_arguments)]
     #[pyo3(signature = (s, g, x1, x2, truth, rx, missed, n, newest_seq, playout, lateness_us,
-                        deadline_ns, load=None, redo=None))]
+                        deadline_ns, header=None, flags=0, load=None, redo=None))]
     fn run<'py>(&self, py: Python<'py>, s: &PySideState, g: &PyGuardState, x1: &Bound<'py, PyAny>,
                 x2: &Bound<'py, PyAny>, truth: Option<&Bound<'py, PyDict>>, rx: Option<&Bound<'py, PyTuple>>,
                 missed: i64, n: i64, newest_seq: i64, playout: &Bound<'py, PyAny>, lateness_us: f64,
-                deadline_ns: i64, load: Option<&Bound<'py, PyAny>>, redo: Option<&Bound<'py, PyAny>>)
-                -> PyResult<(PySideState, PyGuardState, Bound<'py, PyAny>, Bound<'py, PyTuple>, u8, bool,
-                             Bound<'py, PyList>)> {
+                deadline_ns: i64, header: Option<(u64, u64, u64, u64, u64, u64, u64)>, flags: u32,
+                load: Option<&Bound<'py, PyAny>>, redo: Option<&Bound<'py, PyAny>>)
+                -> PyResult<(PySideState, PyGuardState, Bound<'py, PyAny>, Bound<'py, PyTuple>,
+                             Option<Bound<'py, PyBytes>>, u8, bool, Bound<'py, PyList>)> {
         // a `Received`: (packet, seq, send_ns, age_s, ...)
         let (remote, remote_seq, remote_age_s) = match rx {
             None => (None, -1, None),
@@ -170,8 +178,17 @@ impl PyTick {
         debug_assert_eq!(rec.len(), RECORD_LEN);
         let u = joint[6].clone();
         let event = out.event as u8;
+        let message = match (&self.wire, header) {
+            (Some((enc, phase_flags)), Some(h)) => {
+                let values: Vec<f64> = out.packet.iter().flat_map(|c| c.iter().copied()).collect();
+                let data = enc.get().encode_values(h.0, h.1, h.2, h.3, h.4, flags | phase_flags[new.phase as usize],
+                                                   h.5, h.6, &values)?;
+                Some(PyBytes::new(py, &data))
+            }
+            _ => None,
+        };
         Ok((side.state(new), PyGuardState { s: gnew, floats: side.floats }, u,
-            PyTuple::new(py, packet)?, event, tripped, PyList::new(py, rec)?))
+            PyTuple::new(py, packet)?, message, event, tripped, PyList::new(py, rec)?))
     }
 }
 
