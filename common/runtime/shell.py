@@ -1,7 +1,9 @@
 """The thin I/O shell around `side_step`: one process, one side, one actuator, one link, one log.
 
-Every tick: read the actuator, take the remote sample for this tick from the link, run the pure
-`side_step`, command the actuator, publish own state, hand a `TickRecord` to the MCAP sink.
+Every tick: read the actuator, take the remote sample for this tick from the link, make one call
+into the crate (`common._core.Tick`: the pure side step and the instability guard, the tick
+record's values and the message's bytes), command the actuator, send the message, hand the
+`TickRecord` to the MCAP sink.
 Nothing in the loop prints, formats text, waits on the network or touches the disk: its events
 and a status line a second reach stderr through the console's thread (`common.runtime.console`).
 
@@ -70,15 +72,12 @@ assert (TickRecord._fields[T_S], TickRecord._fields[TX_SEQ], TickRecord._fields[
 PHASE_FLAGS = (FLAG_SAFE, 0, 0, FLAG_SAFE | FLAG_REMOTE_TIMEOUT)
 
 
-def _core_tick(p: Any, gp: gd.GuardParams, link: Any) -> Any:
+def _core_tick(p: Any, gp: gd.GuardParams, encoder: Any) -> Any:
     """The crate's tick for a side of these parameters, or None where the crate has no step
-    for them (`SideParams.core`). It encodes the message too where the link takes encoded
-    ones (`transport.link.Link.wire_header`)."""
+    for them (`SideParams.core`). With the link's `encoder` it encodes the message too (a link
+    that takes encoded ones: `transport.link.Link.wire_header`)."""
     core = getattr(p, "core", None)
-    if core is None:
-        return None
-    encoder = getattr(link, "encoder", None) if hasattr(link, "send_encoded") else None
-    return _core.Tick(core, gd.guard_core(gp), encoder, PHASE_FLAGS)
+    return _core.Tick(core, gd.guard_core(gp), encoder, PHASE_FLAGS) if core is not None else None
 
 
 def numeric_stats(d: dict) -> dict[str, Any]:
@@ -337,10 +336,11 @@ class SideLoop:
         self.warned_io = bool(io_prio.warning)    # said at start already
         self.joints = cfg.joints
         self.gp = gd.guard_params(cfg)
-        # the crate's tick (step, guard and record in one call) where the crate has the side's
-        # step; else the step and the guard one after the other, the record made here
-        self.core = _core_tick(self.p, self.gp, link)
-        self.encodes = self.core is not None and hasattr(link, "send_encoded")
+        # the crate's tick (step, guard, record and message in one call) where the crate has the
+        # side's step; else the step and the guard one after the other, the record made here
+        self.encodes = hasattr(link, "send_encoded")
+        self.core = _core_tick(self.p, self.gp, link.encoder if self.encodes else None)
+        self.encodes = self.encodes and self.core is not None
         self.guard = self.core.guard_init() if self.core is not None else gd.guard_init()
         self.fault = ""                           # this side's or its peer's fault, once known
         self.fault_stop: FaultStop | None = None  # announcing our own fault
