@@ -245,6 +245,12 @@ def to_message(f: Frame, fd: bool = False) -> can.Message:
                        is_extended_id=f.is_extended_id)
 
 
+def frame_of(msg: can.Message) -> Frame:
+    """A python-can message as a frame (its one-line text: `Frame.hex`)."""
+    return Frame(msg.arbitration_id, bytes(msg.data), msg.is_extended_id, msg.is_remote_frame,
+                 msg.dlc if msg.is_remote_frame else None)
+
+
 # -- unit conversion (pure) ------------------------------------------------------------------
 
 def to_controller(c: CanConfig, p_rad: float, v_rad_s: float, t_nm: float
@@ -278,25 +284,6 @@ def check_commandable(label: str, fault: str, enabled: bool, what: str) -> None:
         raise ActuatorError(fault)
     if not enabled:
         raise ActuatorError(f"{label}: {what} while disabled; call enable() first")
-
-
-class Unwrapper:
-    """Counts wraps of a position confined to ±half_span (MIT: ±P_MAX)."""
-
-    def __init__(self, half_span: float) -> None:
-        self.half = half_span
-        self.turns = 0
-        self.last: float | None = None
-
-    def __call__(self, p: float) -> float:
-        if self.last is not None:
-            d = p - self.last
-            if d > self.half:
-                self.turns -= 1
-            elif d < -self.half:
-                self.turns += 1
-        self.last = p
-        return p + self.turns * 2.0 * self.half
 
 
 # -- the shared driver -----------------------------------------------------------------------
@@ -437,7 +424,10 @@ class CanMotor(CanSafety, ActuatorBase):
         self._own_bus = bus is None
         self._bus = open_bus(self.c) if bus is None else bus
         self._send_lock = threading.Lock()
-        self._cond = threading.Condition()
+        # the feedback's lock; the loop's own paths take it directly (a Condition's `with` is two
+        # Python calls more, five times a tick), the waiters through `_cond`
+        self._state_lock = threading.RLock()
+        self._cond = threading.Condition(self._state_lock)
         self._enabled = False
         self._fault = ""
         self._stop = threading.Event()
@@ -471,7 +461,8 @@ class CanMotor(CanSafety, ActuatorBase):
     def _disable_frames(self) -> list[Frame]:
         raise NotImplementedError
 
-    def _torque_frames(self, t_nm: float) -> list[Frame]:
+    def _torque_messages(self, t_nm: float) -> list[can.Message]:
+        """The messages of one torque command (a tick's: built without a `Frame` between)."""
         raise NotImplementedError
 
     def _enable_sequence(self) -> None:
@@ -497,7 +488,7 @@ class CanMotor(CanSafety, ActuatorBase):
     def read(self) -> Feedback:
         if self._poll and not self._stop.is_set():
             self._pump(0.0)
-        with self._cond:
+        with self._state_lock:
             x, v, u, t_ns = self._fb
             fresh, self._fresh = self._fresh, False
             return Feedback(x, v, u, t_ns, fresh, self._fault)
@@ -510,16 +501,16 @@ class CanMotor(CanSafety, ActuatorBase):
         t_nm, clamped = clamp_torque_nm(self.c, u)
         if clamped:
             self.counters["clamped"] += 1
-        frames = self._torque_frames(t_nm)
+        msgs = self._torque_messages(t_nm)
         with self._send_lock:
             if self._fault or not self._enabled:    # the message is built only when it raises
                 check_commandable(self.label, self._fault, self._enabled, f"command({u!r})")
             now = time.perf_counter_ns()
-            with self._cond:
+            with self._state_lock:
                 self._last_cmd_ns = now
                 self._note_request(now)
-            for f in frames:
-                self._send(f)
+            for m in msgs:
+                self._send_message(m)
 
     def disable(self) -> None:
         """Send the disable frames (always, even if already disabled); never raises.
@@ -553,17 +544,22 @@ class CanMotor(CanSafety, ActuatorBase):
         """Called (under _cond) when a command that expects a reply goes out."""
 
     def _send(self, f: Frame, count: bool = True) -> bool:
+        return self._send_message(to_message(f), count)
+
+    def _send_message(self, msg: can.Message, count: bool = True) -> bool:
+        """Send one message; a failure counts as a send error and (`count`) a bus error."""
         try:
-            self._bus.send(to_message(f), timeout=self.c.send_timeout_s)
+            self._bus.send(msg, timeout=self.c.send_timeout_s)
             self.counters["sent"] += 1
             return True
         except (can.CanError, OSError, ValueError) as err:
             self.counters["send_errors"] += 1
             self._last_send_error = f"{err}{bus_fix(self.c, err)}"
+            what = frame_of(msg).hex()
             if count:
-                self._bus_error(f"send of {f.hex()} failed: {err}{bus_fix(self.c, err)}")
+                self._bus_error(f"send of {what} failed: {err}{bus_fix(self.c, err)}")
             else:
-                log.warning("%s: send of %s failed: %s", self.label, f.hex(), err)
+                log.warning("%s: send of %s failed: %s", self.label, what, err)
             return False
 
     def _bus_error(self, what: str) -> None:
@@ -595,7 +591,7 @@ class CanMotor(CanSafety, ActuatorBase):
     def _update(self, p_rad: float, v_rad_s: float, t_nm: float, now_ns: int,
                 temperature_c: float | None) -> None:
         x, v, u = to_controller(self.c, p_rad, v_rad_s, t_nm)
-        with self._cond:
+        with self._state_lock:
             self._fb = (x, v, u, now_ns)
             self._fresh = True
             self.counters["replies"] += 1

@@ -7,7 +7,6 @@ from __future__ import annotations
 import can
 
 from common.config import Config
-from common.motors.driver import to_controller
 from common.motors.frame import Frame
 from common.motors.protocols import BROADCAST
 from common.motors.protocols.mit import codec as mit
@@ -16,7 +15,8 @@ from common.motors.protocols.mit.keys import mit_profile, mit_reply_id
 class MitDrive:
     """An MIT-protocol drive: one reply per frame addressed to it (§1.11). A mixin over the
     simulated drive's host class (`sim.drives.host.SimCanMotor`: the plant, `drive_state()`,
-    `fault_active()`, `started()`), which calls `_handle` and `_timers`."""
+    `fault_active()`, `started()`), which calls `_handle` and `_timers` and integrates its rotor
+    under `law()`."""
 
     def __init__(self, cfg: Config, bus: can.BusABC | None = None) -> None:
         super().__init__(cfg, bus)  # type: ignore[call-arg]
@@ -87,17 +87,12 @@ class MitDrive:
             return self.registers[mit.DM_RID_TIMEOUT] * 50e-6
         return self.c.sim.timeout_s
 
-    def tau_nm(self) -> float:
+    def law(self) -> tuple | None:
+        """τ = kp (p − (p_meas − p_zero)) + kd (v − v_meas) + t within ±T_MAX while enabled."""
         if not self.enabled:
-            return 0.0
-        p, v = self.drive_state()
+            return None
         c = self.cmd
-        tau = c.kp * (c.p - (p - self.p_zero)) + c.kd * (c.v - v) + c.t
-        lim = self.prof.limits.t_max
-        return max(-lim, min(lim, tau))
-
-    def torque_units(self, now: float) -> float:
-        return to_controller(self.c, 0.0, 0.0, self.tau_nm())[2]
+        return (c.p, c.v, c.kp, c.kd, c.t, self.prof.limits.t_max, self.p_zero)
 
     def _fault_codes(self, now: float) -> tuple[int, float]:
         """(latched code or 0, temperature) after applying an active fault."""
@@ -116,11 +111,8 @@ class MitDrive:
 
     def reply(self, now: float) -> Frame:
         code, temp = self._fault_codes(now)
-        p, v = self.drive_state()
-        p -= self.p_zero
-        half = self.prof.limits.p_max
-        p = (p + half) % (2 * half) - half                   # the drive's position wraps
-        tau = self.tau_nm()
+        # the drive's position wraps within its field's ±P_MAX
+        p, v, tau = self.rotor.reply_state(self.p_zero, self.prof.limits.p_max, self.law())
         if self.prof.vendor == "damiao":
             status = code or (mit.DM_ENABLED if self.enabled else mit.DM_DISABLED)
             data = mit.pack_reply(self.prof, self.id, p, v, tau, status=status,

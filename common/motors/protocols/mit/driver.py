@@ -15,7 +15,7 @@ import can
 
 from common.config import Config
 from common.errors import ActuatorError
-from common.motors.driver import NS, CanMotor, Unwrapper
+from common.motors.driver import NS, CanMotor
 from common.motors.frame import Frame
 from common.motors.protocols.mit import codec as mit
 from common.motors.protocols.mit.keys import mit_profile, mit_reply_id
@@ -33,7 +33,7 @@ class MitMotor(CanMotor):
         self.reply_id = mit_reply_id(cfg.can, self.prof)
         self.cmd_id = self.prof.cmd_id(cfg.can.motor_id)
         self._pending: deque[int] = deque(maxlen=1024)
-        self._unwrap = Unwrapper(self.prof.limits.p_max) if cfg.can.unwrap_position else None
+        self._rx = mit.receiver(self.prof, cfg.can.motor_id, self.reply_id, cfg.can.unwrap_position)
         self.last_reply: mit.MitFeedback | None = None
         self._reg_pending = False
         self._t_residual = 0.0               # can.torque_rounding = dither: carried error (N·m)
@@ -48,10 +48,11 @@ class MitMotor(CanMotor):
         return (f"motor {self.role!r} ({self.c.profile} id 0x{self.c.motor_id:02X} on "
                 f"{self.c.interface}:{self.c.channel})")
 
-    def _torque_frames(self, t_nm: float) -> list[Frame]:
-        f, self._t_residual = mit.torque_command(self.prof, self.c.motor_id, t_nm,
-                                                 self.c.torque_rounding, self._t_residual)
-        return [f]
+    def _torque_messages(self, t_nm: float) -> list[can.Message]:
+        # mit.torque_command's bytes, straight into the message (no Frame a tick)
+        data, self._t_residual = self.prof.limits.codec.torque_command(
+            t_nm, self.c.torque_rounding, self._t_residual)
+        return [can.Message(arbitration_id=self.cmd_id, data=data, is_extended_id=False)]
 
     def _disable_frames(self) -> list[Frame]:
         return [self._f_limp, self._f_disable]
@@ -103,37 +104,23 @@ class MitMotor(CanMotor):
                                 f"0x{self.last_reply.status:X}); is CTRL_MODE MIT?")
 
     def _on_frame(self, msg: can.Message, now_ns: int) -> None:
-        data = bytes(msg.data)
         if msg.is_remote_frame or msg.is_extended_id:
             self.counters["foreign"] += 1
             return
-        if self._reg_pending and msg.arbitration_id == self.reply_id:
-            svc = mit.dm_parse_service(data)
-            if svc is not None and svc[0] == self.c.motor_id and \
-                    svc[1] in (mit.DM_OP_READ, mit.DM_OP_WRITE):
+        kind, fb, p, temp = self._rx.receive(msg.arbitration_id, msg.data, self._reg_pending)
+        if kind != mit.RX_STATE:
+            if kind == mit.RX_REGISTER:
                 self._reg_pending = False
                 self._on_register_reply(now_ns)
-                return
-        if not mit.reply_matches(self.prof, self.c.motor_id, self.reply_id,
-                                 msg.arbitration_id, data):
-            self.counters["foreign"] += 1
-            return
-        if self.prof.vendor == "damiao":
-            svc = mit.dm_parse_service(data)
-            if svc is not None and svc[0] == self.c.motor_id:
-                # a register reply nobody waits for (a `teleop can regs` or `can check` read
-                # answered late): not a state, whose byte 0 would read as status 0 (disabled)
+            else:
                 self.counters["foreign"] += 1
-                return
-        fb = mit.unpack_reply(self.prof, data)
-        with self._cond:
+            return
+        with self._state_lock:
             if self._pending:
                 self.cycle.add_ns(now_ns - self._pending.popleft())
             self.last_reply = fb
             enabled = self._enabled
-        p = self._unwrap(fb.p) if self._unwrap else fb.p
-        temps = [t for t in (fb.temperature_c, fb.temperature2_c) if t is not None]
-        self._update(p, fb.v, fb.t, now_ns, max(temps) if temps else None)
+        self._update(p, fb.v, fb.t, now_ns, temp)
         why = mit.describe_fault(self.prof, fb, enabled)
         if why and enabled:
             self._trip(f"{self.label}: {why}")
@@ -148,7 +135,7 @@ class MitMotor(CanMotor):
 
     def _check_replies(self, now_ns: int) -> None:
         limit = self.c.reply_timeout_s * NS
-        with self._cond:
+        with self._state_lock:
             while self._pending and now_ns - self._pending[0] > limit:
                 self._pending.popleft()
                 self.counters["missed"] += 1

@@ -117,8 +117,11 @@ def set_controller_mode(node_id: int, control_mode: int = ControlMode.TORQUE_CON
                   _core.odrive_pack_u32x2(control_mode, input_mode))
 
 
+input_torque_data = _core.odrive_pack_f32     # Set_Input_Torque's payload: float32 N·m
+
+
 def set_input_torque(node_id: int, torque_nm: float) -> Frame:
-    return _frame(node_id, Cmd.SET_INPUT_TORQUE, _core.odrive_pack_f32(torque_nm))
+    return _frame(node_id, Cmd.SET_INPUT_TORQUE, input_torque_data(torque_nm))
 
 
 def set_input_pos(node_id: int, pos_turns: float, vel_ff_turns_s: float = 0.0,
@@ -204,8 +207,9 @@ decode_set_controller_mode = _core.odrive_padded_u32x2
 decode_f32 = _core.odrive_padded_f32
 
 
+SETPOINTS = frozenset((Cmd.SET_INPUT_POS, Cmd.SET_INPUT_VEL, Cmd.SET_INPUT_TORQUE))
+
+
 def feeds_watchdog(cmd: int, version: str) -> bool:
     """0.5: every frame to the node feeds it; 0.6: only the Set_Input_* setpoints (§2.5)."""
-    if version == "0.5":
-        return True
-    return cmd in (Cmd.SET_INPUT_POS, Cmd.SET_INPUT_VEL, Cmd.SET_INPUT_TORQUE)
+    return version == "0.5" or cmd in SETPOINTS
