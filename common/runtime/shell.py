@@ -1,7 +1,9 @@
 """The thin I/O shell around `side_step`: one process, one side, one actuator, one link, one log.
 
-Every tick: read the actuator, take the remote sample for this tick from the link, run the pure
-`side_step`, command the actuator, publish own state, hand a `TickRecord` to the MCAP sink.
+Every tick: read the actuator, take the remote sample for this tick from the link, make one call
+into the crate (`common._core.Tick`: the pure side step and the instability guard, the tick
+record's values and the message's bytes), command the actuator, send the message, hand the
+`TickRecord` to the MCAP sink.
 Nothing in the loop prints, formats text, waits on the network or touches the disk: its events
 and a status line a second reach stderr through the console's thread (`common.runtime.console`).
 
@@ -32,6 +34,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from common import _core
 from common.actuator import check_actuator, open_actuator
 from common.cli.helpers import jsonable
 from common.config import Config, flatten_keys, to_dict, to_toml
@@ -43,7 +46,8 @@ from common.control.role import Role
 from common.errors import ActuatorError, ConfigError, TeleopError
 from common.log.events import EventLog
 from common.log.mcaplog import McapSink
-from common.packet import FLAG_REMOTE_TIMEOUT, FLAG_SAFE, FLAG_STOPPING, fault_kind, tick_flags
+from common.packet import (FLAG_REMOTE_TIMEOUT, FLAG_SAFE, FLAG_STOPPING, Packet, fault_kind,
+                           tick_flags)
 from common.runtime import faults as ft
 from common.runtime.console import Console, Status, drive_temperature, torque_limit
 from common.runtime.gains_fit import gains_warning
@@ -57,6 +61,23 @@ from common.runtime.stream import StreamTap
 NAN = math.nan
 _new = tuple.__new__
 WARMUP_S = 0.05      # the loop's ticks before the enable (`SideLoop.warm_up`)
+# the crate's tick record's fields the shell fills in after the publish
+T_S, TX_SEQ, COMPUTE_US = _core.TICK_T_S, _core.TICK_TX_SEQ, _core.TICK_COMPUTE_US
+assert (TickRecord._fields[T_S], TickRecord._fields[TX_SEQ], TickRecord._fields[COMPUTE_US],
+        len(TickRecord._fields)) == ("t_s", "tx_seq", "compute_us", _core.TICK_RECORD_LEN)
+
+
+# the status flags of the message a side sends in each phase (`sd.Phase`'s order): safe
+# behaviour in WAITING and SAFE, and in SAFE the remote not heard within link.timeout_ms
+PHASE_FLAGS = (FLAG_SAFE, 0, 0, FLAG_SAFE | FLAG_REMOTE_TIMEOUT)
+
+
+def _core_tick(p: Any, gp: gd.GuardParams, encoder: Any) -> Any:
+    """The crate's tick for a side of these parameters, or None where the crate has no step
+    for them (`SideParams.core`). With the link's `encoder` it encodes the message too (a link
+    that takes encoded ones: `transport.link.Link.wire_header`)."""
+    core = getattr(p, "core", None)
+    return _core.Tick(core, gd.guard_core(gp), encoder, PHASE_FLAGS) if core is not None else None
 
 
 def numeric_stats(d: dict) -> dict[str, Any]:
@@ -314,7 +335,13 @@ class SideLoop:
         self.reason = ""
         self.warned_io = bool(io_prio.warning)    # said at start already
         self.joints = cfg.joints
-        self.gp, self.guard = gd.guard_params(cfg), gd.guard_init()
+        self.gp = gd.guard_params(cfg)
+        # the crate's tick (step, guard, record and message in one call) where the crate has the
+        # side's step; else the step and the guard one after the other, the record made here
+        self.encodes = hasattr(link, "send_encoded")
+        self.core = _core_tick(self.p, self.gp, link.encoder if self.encodes else None)
+        self.encodes = self.encodes and self.core is not None
+        self.guard = self.core.guard_init() if self.core is not None else gd.guard_init()
         self.fault = ""                           # this side's or its peer's fault, once known
         self.fault_stop: FaultStop | None = None  # announcing our own fault
         self.status_on = log.console is not None and log.console.status_on
@@ -331,7 +358,8 @@ class SideLoop:
         have a pacer of their own, so the run's loop statistics start at the enable."""
         pacer = Pacer(self.dt, self.cfg.runtime.spin_us, False, self.cfg.runtime.spin_adaptive)
         x0: Any = 0.0 if self.joints == 1 else np.zeros(self.joints)
-        state, guard = init(self.p, x0, x0), gd.guard_init()
+        state = init(self.p, x0, x0)
+        guard = self.core.guard_init() if self.core is not None else gd.guard_init()
         pacer.start()
         for _ in range(max(2, round(WARMUP_S / self.dt))):
             if self.stop:
@@ -339,6 +367,10 @@ class SideLoop:
             t_start = pacer.wait()
             fb = self.act.read()
             truth = self.act.truth()
+            if self.core is not None:
+                state, guard, *_ = self.core_step(state, guard, x0, x0 * 0.0, truth, None, 0,
+                                                  pacer.next_ns, t_start, None, 0)
+                continue
             state, out = self.step(self.p, state, x0, x0 * 0.0, None, None, 0)
             guard, _ = gd.guard_step(self.gp, guard, out.u)
             self.record(fb, truth, None, state, out, 0, -1, t_start, pacer.next_ns)
@@ -398,25 +430,45 @@ class SideLoop:
             self.log.event(EventKind.ERROR.value, self.fault, self.exp_time())
             self.finished = True          # at once: the other side's motor is off already
             return state
-        state, out = self.step(self.p, state, fb.position, fb.velocity,
-                                  rx.packet if rx else None, rx.age_s if rx else None, missed)
-        self.guard, why = gd.guard_step(self.gp, self.guard, out.u)
+        head = data = None
+        if self.core is not None:
+            # the message is encoded in the same call: its header now, its phase's flags there
+            head = self.link.wire_header() if self.encodes else None
+            flags = (FLAG_STOPPING if self.stopping_left is not None else 0) | tick_flags(tick)
+            state, self.guard, u, packet, data, event, why, rec = self.core_step(
+                state, self.guard, fb.position, fb.velocity, truth, rx, missed, deadline_ns, t_start,
+                head, flags)
+        else:
+            state, out = self.step(self.p, state, fb.position, fb.velocity,
+                                   rx.packet if rx else None, rx.age_s if rx else None, missed)
+            self.guard, why = gd.guard_step(self.gp, self.guard, out.u)
+            u, packet, event, rec = out.u, out.packet, out.event, None
         try:
             if why:
                 raise ft.SafetyStop(f"{self.role}: {why}")
-            self.act.command(out.u)
+            self.act.command(u)
             if self.status_on:
-                self.u_peak = max(self.u_peak, abs(out.u) if self.joints == 1
-                                  else float(np.max(np.abs(out.u))))
+                self.u_peak = max(self.u_peak, abs(u) if self.joints == 1
+                                  else float(np.max(np.abs(u))))
         except ActuatorError as err:
-            self.fault_stop = FaultStop(self.cfg, self.role, err, out.packet, fb.position)
+            self.fault_stop = FaultStop(self.cfg, self.role, err, _new(Packet, packet), fb.position)
             self.fault = self.reason = self.fault_stop.reason
             self.log.event(EventKind.ERROR.value, self.fault, self.exp_time())
             return state
-        tx_seq = self.link.publish(out.packet, self.flags(state.phase) | tick_flags(tick))
-        if out.event:
-            self.on_event(state.phase, out.event)
-        rec = self.record(fb, truth, rx, state, out, missed, tx_seq, t_start, deadline_ns)
+        if data is not None:
+            tx_seq = self.link.send_encoded(data, head[0], head[1])
+        else:
+            tx_seq = self.link.publish(packet, self.flags(state.phase) | tick_flags(tick))
+        if event:
+            self.on_event(state.phase, event)
+        if rec is None:
+            rec = self.record(fb, truth, rx, state, out, missed, tx_seq, t_start, deadline_ns)
+        else:
+            # the three fields known only now (the experiment clock starts at PEER_HEARD)
+            rec[T_S] = self.exp_time() if self.exp_tick is not None else -1.0
+            rec[TX_SEQ] = tx_seq
+            rec[COMPUTE_US] = (time.perf_counter_ns() - t_start) / 1e3
+            rec = _new(TickRecord, rec)
         self.log.sink.put(self.log.tick, deadline_ns, rec)
         if self.log.tap is not None:
             self.log.tap.tick(deadline_ns, rec)
@@ -435,12 +487,7 @@ class SideLoop:
             self.stopping_left = 0
 
     def flags(self, phase: int) -> int:
-        flags = 0 if phase in (sd.RAMP, sd.COUPLED) else FLAG_SAFE
-        if phase == sd.SAFE:
-            flags |= FLAG_REMOTE_TIMEOUT
-        if self.stopping_left is not None:
-            flags |= FLAG_STOPPING
-        return flags
+        return PHASE_FLAGS[phase] | (FLAG_STOPPING if self.stopping_left is not None else 0)
 
     def on_event(self, phase: int, event: int) -> None:
         if event == sd.Event.PEER_HEARD and self.exp_tick is None:
@@ -452,6 +499,19 @@ class SideLoop:
         if event == sd.Event.LINK_LOST:
             detail += self.link.loss_cause()
         self.log.event(sd.PHASES[phase], detail, self.exp_time())
+
+    def core_step(self, state: Any, guard: Any, x1: Any, x2: Any, truth: dict | None, rx: Any,
+                  missed: int, deadline_ns: int, t_start: int, head: tuple | None, flags: int
+                  ) -> tuple:
+        """The crate's tick (`common._core.Tick.run`): (state, guard, u, packet, message, event,
+        why, record's values); the message encoded with `head` (`Link.wire_header`), None
+        without. A coupled arm's modelled load is Pinocchio's, evaluated first."""
+        load = sd.side_load(self.p, state, x1, x2) if self.p.load is not None else {}
+        state, guard, u, packet, data, event, tripped, rec = self.core.run(
+            state, guard, x1, x2, truth, rx, missed, self.n, self.link.newest_seq,
+            self.link.playout, (t_start - deadline_ns) / 1e3, deadline_ns, head, flags, **load)
+        why = gd.guard_reasons(self.gp, guard.values()) if tripped else ""
+        return state, guard, u, packet, data, event, why, rec
 
     def record(self, fb: Any, truth: dict | None, rx: Any, state: sd.SideState,
                out: sd.SideOutput, missed: int, tx_seq: int, t_start: int, deadline_ns: int

@@ -2,7 +2,8 @@
 //! and the binding modules that convert at the Python edge (`bindings` for the control core,
 //! `bindings_batch` for the simulated plants and the batch loop, `bindings_codec` for the CAN
 //! and wire codecs, `bindings_drive` for a simulated drive's rotor, `bindings_law` for the law's
-//! pieces outside a side's step, `bindings_plant` for the coupled arm's joints; feature `python`).
+//! pieces outside a side's step, `bindings_plant` for the coupled arm's joints, `bindings_tick`
+//! for a process's tick in one call; feature `python`).
 
 pub mod batch;
 pub mod can_drive;
@@ -30,5 +31,7 @@ mod bindings_drive;
 mod bindings_law;
 #[cfg(feature = "python")]
 mod bindings_plant;
+#[cfg(feature = "python")]
+mod bindings_tick;
 #[cfg(feature = "python")]
 mod floor;
