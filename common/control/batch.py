@@ -16,6 +16,9 @@
 - `Metrics(runs, hp)`: the metrics' running sums for a loop that is not a `Batch`.
 - `Sensor(quantized, fields, delay_samples, resolution_deg, alpha, p_max_deg, v_max_dps, x, v)`:
   one joint's simulated sensor with its state; `.measure(x, v, dt)` its next reading.
+- `DriveRotor(joint, wall, operator, method, substeps, step_s, scale, encoder, t_last)`: a
+  simulated CAN drive's joint, its environment, torque scale and encoder (`can_drive.rs`),
+  which `sim.drives.host` builds from a drive's config.
 """
 
 from __future__ import annotations
@@ -27,5 +30,6 @@ Plant = _core.Plant
 Metrics = _core.Metrics
 Sensor = _core.Sensor
 arm_step = _core.arm_step
+DriveRotor = _core.DriveRotor
 TRACE_SIGNALS: tuple[str, ...] = tuple(_core.TRACE_SIGNALS)
 METRIC_TOTALS: tuple[str, ...] = tuple(_core.METRIC_TOTALS)

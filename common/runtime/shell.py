@@ -1,7 +1,7 @@
 """The thin I/O shell around `side_step`: one process, one side, one actuator, one link, one log.
 
 Every tick: read the actuator, take the remote sample for this tick from the link, make one call
-into the crate (`common._core.Tick`: the pure side step and the instability guard, the tick
+into the crate (`common.control.tick.Tick`: the pure side step and the instability guard, the tick
 record's values and the message's bytes), command the actuator, send the message, hand the
 `TickRecord` to the MCAP sink.
 Nothing in the loop prints, formats text, waits on the network or touches the disk: its events
@@ -34,7 +34,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from common import _core
+from common.control import tick as tk
 from common.actuator import check_actuator, open_actuator
 from common.cli.helpers import jsonable
 from common.config import Config, flatten_keys, to_dict, to_toml
@@ -62,9 +62,9 @@ NAN = math.nan
 _new = tuple.__new__
 WARMUP_S = 0.05      # the loop's ticks before the enable (`SideLoop.warm_up`)
 # the crate's tick record's fields the shell fills in after the publish
-T_S, TX_SEQ, COMPUTE_US = _core.TICK_T_S, _core.TICK_TX_SEQ, _core.TICK_COMPUTE_US
+T_S, TX_SEQ, COMPUTE_US = tk.T_S, tk.TX_SEQ, tk.COMPUTE_US
 assert (TickRecord._fields[T_S], TickRecord._fields[TX_SEQ], TickRecord._fields[COMPUTE_US],
-        len(TickRecord._fields)) == ("t_s", "tx_seq", "compute_us", _core.TICK_RECORD_LEN)
+        len(TickRecord._fields)) == ("t_s", "tx_seq", "compute_us", tk.RECORD_LEN)
 
 
 # the status flags of the message a side sends in each phase (`sd.Phase`'s order): safe
@@ -77,7 +77,7 @@ def _core_tick(p: Any, gp: gd.GuardParams, encoder: Any) -> Any:
     for them (`SideParams.core`). With the link's `encoder` it encodes the message too (a link
     that takes encoded ones: `transport.link.Link.wire_header`)."""
     core = getattr(p, "core", None)
-    return _core.Tick(core, gd.guard_core(gp), encoder, PHASE_FLAGS) if core is not None else None
+    return tk.Tick(core, gd.guard_core(gp), encoder, PHASE_FLAGS) if core is not None else None
 
 
 def numeric_stats(d: dict) -> dict[str, Any]:
@@ -503,7 +503,7 @@ class SideLoop:
     def core_step(self, state: Any, guard: Any, x1: Any, x2: Any, truth: dict | None, rx: Any,
                   missed: int, deadline_ns: int, t_start: int, head: tuple | None, flags: int
                   ) -> tuple:
-        """The crate's tick (`common._core.Tick.run`): (state, guard, u, packet, message, event,
+        """The crate's tick (`common.control.tick.Tick.run`): (state, guard, u, packet, message, event,
         why, record's values); the message encoded with `head` (`Link.wire_header`), None
         without. A coupled arm's modelled load is Pinocchio's, evaluated first."""
         load = sd.side_load(self.p, state, x1, x2) if self.p.load is not None else {}

@@ -39,8 +39,8 @@ from typing import Any
 
 import can
 
-from common import _core
 from common.config import Config
+from common.control.batch import DriveRotor
 from common.config.can import FAULTS
 from common.errors import TeleopError
 from common.motors import protocols
@@ -74,7 +74,7 @@ def drive_rotor(cfg: Config) -> Any:
     mp = measure_params(cfg)
     encoder = ((float(mp.resolution_deg), 2.0 * math.pi * cfg.measurement.velocity_cutoff_hz)
                if mp.quantized else None)
-    return _core.DriveRotor(
+    return DriveRotor(
         tuple(float(getattr(pl, f)) for f in PLANT_FIELDS),
         None if wall is None else tuple(float(getattr(wall, f)) for f in WALL_FIELDS),
         None if op is None else (op.kind, (list(op.script_t), list(op.script_x)),
