@@ -84,6 +84,9 @@ ACTUATORS: dict[str, str] = {
     "sim": "sim.batch.actuator:make_sim_actuator",
     **{name: f"{module}:PROTOCOL.actuator" for name, module in PROTOCOLS.items()},
 }
+# name -> "module:factory" of an actuator that is not a motor protocol and opens an arm's joints
+# (joints > 1) as one object, each joint with its own configuration
+ARMS: dict[str, str] = {"sim": "sim.batch.actuator:make_sim_actuator"}
 
 
 def _protocol(kind: str) -> Any:
@@ -130,11 +133,13 @@ def open_actuator(kind: str, cfg: Any, role: str) -> Actuator:
     # an arm (joints > 1): a protocol whose joints one object drives together (MIT: send all,
     # then collect; the bus-load check before any bus opens) opens them as one; any other kind
     # once per joint (each with that joint's configuration: its own plant, wall or operator,
-    # its own can.* entries) behind `JointsActuator`. The simulated plant is one of the others:
-    # N single-joint plants on floats cost less per tick than one over arrays of N (docs/arm.md)
+    # its own can.* entries) behind `JointsActuator`. The simulated plant opens its joints as
+    # one (`ARMS`: the lanes of one crate plant, one call a tick; docs/arm.md)
     spec = _protocol(kind)
     if spec is not None and spec.arm is not None:
         return spec.arm(cfg, role)
+    if kind in ARMS:
+        return _factory(ARMS[kind])(cfg, role)
     factory = _factory(target)
     from common.config import joint_configs
     opened: list[Any] = []

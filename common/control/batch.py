@@ -16,6 +16,10 @@
 - `Metrics(runs, hp)`: the metrics' running sums for a loop that is not a `Batch`.
 - `Sensor(quantized, fields, delay_samples, resolution_deg, alpha, p_max_deg, v_max_dps, x, v)`:
   one joint's simulated sensor with its state; `.measure(x, v, dt)` its next reading.
+- `SimJoints(plant, sensor, x, v, dt)`: a process's simulated joints, the lanes of `plant` with
+  their true state and sensor (`sensor` as `Batch`'s, over the lanes); `.hold(u, t0, dt,
+  periods, held)` steps and measures every joint over the periods (u None: the last command)
+  and gives the reading as a (2, joints) array, `.truth(t)` (x, v, f_ext, x_h) as (4, joints).
 - `DriveRotor(joint, wall, operator, method, substeps, step_s, scale, encoder, t_last)`: a
   simulated CAN drive's joint, its environment, torque scale and encoder (`can_drive.rs`),
   which `sim.drives.host` builds from a drive's config.
@@ -29,6 +33,7 @@ Batch = _core.Batch
 Plant = _core.Plant
 Metrics = _core.Metrics
 Sensor = _core.Sensor
+SimJoints = _core.SimJoints
 arm_step = _core.arm_step
 DriveRotor = _core.DriveRotor
 TRACE_SIGNALS: tuple[str, ...] = tuple(_core.TRACE_SIGNALS)

@@ -180,6 +180,113 @@ impl PySensor {
     }
 }
 
+/// A process's simulated joints (an arm's): the lanes of a `Plant` with their true state and
+/// their sensors (`plant::Sensor` with each lane's state), stepped and measured together, so a
+/// tick is one call for the command and one for the truth whatever the joints. Each lane gives
+/// the bits a one-lane `Plant.step1` and `Sensor.measure` give alone.
+#[pyclass(name = "SimJoints", module = "common._core")]
+struct PySimJoints {
+    p: plant::Plant,
+    sc: plant::Scratch,
+    sensor: plant::Sensor,
+    s: Vec<plant::SensorState>,
+    x: Vec<f64>,
+    v: Vec<f64>,
+    y: Vec<f64>,      // the last reading: positions, then velocities
+    u: Vec<f64>,      // the command held
+    floats: bool,     // one joint on floats, not arrays
+}
+
+#[pymethods]
+impl PySimJoints {
+    /// `plant` of the joints' lanes; `sensor` (quantized, fields, delay_samples,
+    /// (resolution_deg, alpha, p_max_deg, v_max_dps) over the lanes); every lane at rest at
+    /// (x, v), its first reading taken one sample of dt later. `floats`: a one-lane plant's
+    /// readings and truth as floats (a single-joint side's).
+    #[new]
+    #[allow(clippy::too_many_arguments)]
+    #[pyo3(signature = (plant, sensor, x, v, dt, floats=false))]
+    fn new(py: Python<'_>, plant: &PyPlant, sensor: (bool, bool, usize, Bound<'_, PyTuple>), x: f64, v: f64,
+           dt: f64, floats: bool) -> PyResult<Self> {
+        let n = plant.p.lanes();
+        if floats && n != 1 {
+            return Err(err(format!("floats are one joint's, not {n}")));
+        }
+        let sc = cols_n(py, &sensor.3, &["resolution_deg", "alpha", "p_max_deg", "v_max_dps"], n)?;
+        let mut sc = sc.into_iter();
+        let mut next = || sc.next().expect("four sensor columns");
+        let sensor = plant::Sensor { quantized: sensor.0, fields: sensor.1, delay_samples: sensor.2,
+                                     resolution_deg: next(), alpha: next(), p_max_deg: next(),
+                                     v_max_dps: next() };
+        let s = (0..n).map(|i| sensor.init(i, x, v)).collect();
+        let mut j = PySimJoints { sc: plant.p.scratch(), p: plant.p.clone(), sensor, s, x: vec![x; n],
+                                  v: vec![v; n], y: vec![0.0; 2 * n], u: vec![0.0; n], floats };
+        j.measure(dt);
+        Ok(j)
+    }
+
+    /// Every joint over `periods` periods of dt from t0 under the commands `u` held (a float
+    /// for all, one per joint, or None: the last ones again), each period's state measured: the last reading, a (2,
+    /// joints) array of positions and velocities. `held`: the operator's profile stays at t0.
+    #[allow(clippy::too_many_arguments)]
+    #[pyo3(signature = (u, t0, dt, periods, held))]
+    fn hold<'py>(&mut self, py: Python<'py>, u: Option<&Bound<'py, PyAny>>, t0: f64, dt: f64, periods: usize,
+                 held: bool) -> PyResult<Bound<'py, PyAny>> {
+        let n = self.p.lanes();
+        if let Some(u) = u {
+            self.u = match column(py, u)? {
+                c if c.len() == 1 => vec![c[0]; n],
+                c if c.len() == n => c,
+                c => return Err(err(format!("{} commands for {n} joints", c.len()))),
+            };
+        }
+        let mut t = t0;
+        for _ in 0..periods {
+            self.p.step_with(&mut self.sc, &mut self.x, &mut self.v, &self.u, t, dt, held);
+            if !held {
+                t += dt;                 // as the caller's clock sums its periods
+            }
+            self.measure(dt);
+        }
+        self.reading(py)
+    }
+
+    /// The last reading, as `hold` gives it ((position, velocity) on floats).
+    fn reading<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        if self.floats {
+            return Ok((self.y[0], self.y[1]).into_pyobject(py)?.into_any());
+        }
+        array(py, 2, self.p.lanes(), &self.y)
+    }
+
+    /// The true state at time t: a (4, joints) array of x, v, the external force and the
+    /// operator's x_h (0 on a wall's joint); on floats a tuple of the four.
+    fn truth<'py>(&mut self, py: Python<'py>, t: f64) -> PyResult<Bound<'py, PyAny>> {
+        let n = self.p.lanes();
+        if self.floats {
+            let (x, v) = (self.x[0], self.v[0]);
+            return Ok((x, v, self.p.force(0, x, v, t), self.p.target(0, t).1).into_pyobject(py)?.into_any());
+        }
+        let mut out = vec![0.0; 4 * n];
+        out[..n].copy_from_slice(&self.x);
+        out[n..2 * n].copy_from_slice(&self.v);
+        self.p.forces(&mut self.sc, &self.x, &self.v, t, &mut out[2 * n..3 * n]);
+        for i in 0..n {
+            out[3 * n + i] = self.p.target(i, t).1;
+        }
+        array(py, 4, n, &out)
+    }
+}
+
+impl PySimJoints {
+    fn measure(&mut self, dt: f64) {
+        let n = self.p.lanes();
+        for i in 0..n {
+            (self.y[i], self.y[n + i]) = self.sensor.measure(i, &mut self.s[i], self.x[i], self.v[i], dt);
+        }
+    }
+}
+
 /// A batch of runs of the experiment, both sides of each (`batch::Batch`).
 #[pyclass(name = "Batch", module = "common._core")]
 struct PyBatch {
@@ -299,6 +406,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyBatch>()?;
     m.add_class::<PyPlant>()?;
     m.add_class::<PySensor>()?;
+    m.add_class::<PySimJoints>()?;
     m.add_class::<PyMetrics>()?;
     Ok(())
 }
