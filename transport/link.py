@@ -240,7 +240,18 @@ class Link:
         """The remote sample to use at own loop deadline `tick`: what was delivered since the
         last call, through the playout buffer (`transport.playout`). Never waits."""
         now = time.monotonic_ns() if now_ns is None else now_ns
-        arrivals = self.drain(now)
+        with self._lock:
+            self._pull(now)
+            if self._emu.active:
+                self._advance(now)
+            held = self._arrivals
+            if not held:
+                arrivals: Any = ()
+            elif self._playout_params.steady:
+                arrivals = [self._received(m, due, gap, now) for m, due, gap in held]
+            else:       # the newest playout takes the last one only: make no others
+                arrivals = (self._received(*held[-1], now),)
+            held.clear()
         self.peer_restart = 0
         if arrivals:
             self.newest_seq = arrivals[-1].seq
@@ -373,46 +384,58 @@ class Link:
         if m.flags & FLAG_HELLO:
             self.hellos += 1        # the peer's actuator is not on yet: nothing to deliver
             return
-        self._emu.offer(m.seq, arrival_ns, m)
+        emu = self._emu
+        if emu.active:
+            emu.offer(m.seq, arrival_ns, m)
+        else:
+            # nothing to hold it for: delivered on arrival, without a pass through the queue
+            emu.offered += 1
+            self._deliver(m, arrival_ns, arrival_ns)
 
     def _pull(self, now_ns: int) -> None:
         """Receive what the transport holds, stamped `now_ns` (under the lock; a transport whose
         receive is polled by the loop overrides it, one with a callback has nothing to do)."""
 
     def _advance(self, now_ns: int) -> None:
+        """Deliver what the emulated delay held and is due by `now_ns` (under the lock)."""
         for due, arrival, m in self._emu.due(now_ns):
-            if m.echo_epoch != self.epoch:
-                # authentic, but the peer has not yet heard this process (or this is an old
-                # recording): its echo is not ours, it pairs nothing and couples nothing
-                self.unpaired += 1
-                continue
-            self._delivered += 1
-            if self._shared_clock:
-                self._owd_ns.append(due - m.send_ns)
-                self._arrival_ns.append(arrival - m.send_ns)
-            if m.echo_seq > self._last_echo:
-                self._last_echo = m.echo_seq
-                rtt = due - m.echo_send_ns - m.hold_ns
-                if rtt >= 0:
-                    self._rtt_ns.append(rtt)
-                    if not self._shared_clock:
-                        self._owd_ns.append(rtt / 2.0)
-                    self._srtt_ns = rtt if self._srtt_ns is None else (
-                        self._srtt_ns + RTT_SMOOTHING * (rtt - self._srtt_ns))
-            old = self._newest
-            if old is None or m.seq > old.seq:
-                gap = m.seq - old.seq - 1 if old is not None else 0
-                if gap > 0:
-                    self._gaps += 1
-                    self._missing += gap
-                    self._gap_max = max(self._gap_max, gap)
-                if self._base_seq is None:
-                    self._base_seq = m.seq - 1
-                self._newest, self._newest_delivered_ns = m, due
-                self._newest_arrival_ns, self._newest_gap = arrival, gap
-                self._arrivals.append((m, due, gap))
-            else:
-                self._reordered += 1
+            self._deliver(m, due, arrival)
+
+    def _deliver(self, m: Message, due: int, arrival: int) -> None:
+        """One message leaves the emulation at `due` (under the lock): the newest state, the
+        delay, round-trip and sequence statistics."""
+        if m.echo_epoch != self.epoch:
+            # authentic, but the peer has not yet heard this process (or this is an old
+            # recording): its echo is not ours, it pairs nothing and couples nothing
+            self.unpaired += 1
+            return
+        self._delivered += 1
+        if self._shared_clock:
+            self._owd_ns.append(due - m.send_ns)
+            self._arrival_ns.append(arrival - m.send_ns)
+        if m.echo_seq > self._last_echo:
+            self._last_echo = m.echo_seq
+            rtt = due - m.echo_send_ns - m.hold_ns
+            if rtt >= 0:
+                self._rtt_ns.append(rtt)
+                if not self._shared_clock:
+                    self._owd_ns.append(rtt / 2.0)
+                self._srtt_ns = rtt if self._srtt_ns is None else (
+                    self._srtt_ns + RTT_SMOOTHING * (rtt - self._srtt_ns))
+        old = self._newest
+        if old is None or m.seq > old.seq:
+            gap = m.seq - old.seq - 1 if old is not None else 0
+            if gap > 0:
+                self._gaps += 1
+                self._missing += gap
+                self._gap_max = max(self._gap_max, gap)
+            if self._base_seq is None:
+                self._base_seq = m.seq - 1
+            self._newest, self._newest_delivered_ns = m, due
+            self._newest_arrival_ns, self._newest_gap = arrival, gap
+            self._arrivals.append((m, due, gap))
+        else:
+            self._reordered += 1
 
     def _send(self, data: bytes, now_ns: int) -> None:
         raise NotImplementedError
