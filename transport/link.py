@@ -404,38 +404,47 @@ class Link:
     def _deliver(self, m: Message, due: int, arrival: int) -> None:
         """One message leaves the emulation at `due` (under the lock): the newest state, the
         delay, round-trip and sequence statistics."""
-        if m.echo_epoch != self.epoch:
+        # the fields as locals: this runs for every message, on the loop's thread when polled
+        _, _, seq, send_ns, echo_seq, echo_send_ns, hold_ns, _, _, _, echo_epoch = m
+        if echo_epoch != self.epoch:
             # authentic, but the peer has not yet heard this process (or this is an old
             # recording): its echo is not ours, it pairs nothing and couples nothing
             self.unpaired += 1
             return
         self._delivered += 1
-        if self._shared_clock:
-            self._owd_ns.append(due - m.send_ns)
-            self._arrival_ns.append(arrival - m.send_ns)
-        if m.echo_seq > self._last_echo:
-            self._last_echo = m.echo_seq
-            rtt = due - m.echo_send_ns - m.hold_ns
+        shared = self._shared_clock
+        if shared:
+            self._owd_ns.append(due - send_ns)
+            self._arrival_ns.append(arrival - send_ns)
+        if echo_seq > self._last_echo:
+            self._last_echo = echo_seq
+            rtt = due - echo_send_ns - hold_ns
             if rtt >= 0:
                 self._rtt_ns.append(rtt)
-                if not self._shared_clock:
+                if not shared:
                     self._owd_ns.append(rtt / 2.0)
-                self._srtt_ns = rtt if self._srtt_ns is None else (
-                    self._srtt_ns + RTT_SMOOTHING * (rtt - self._srtt_ns))
+                srtt = self._srtt_ns
+                self._srtt_ns = rtt if srtt is None else srtt + RTT_SMOOTHING * (rtt - srtt)
         old = self._newest
-        if old is None or m.seq > old.seq:
-            gap = m.seq - old.seq - 1 if old is not None else 0
+        if old is None:
+            gap = 0
+            if self._base_seq is None:
+                self._base_seq = seq - 1
+        elif seq > old.seq:
+            gap = seq - old.seq - 1
             if gap > 0:
                 self._gaps += 1
                 self._missing += gap
-                self._gap_max = max(self._gap_max, gap)
+                if gap > self._gap_max:
+                    self._gap_max = gap
             if self._base_seq is None:
-                self._base_seq = m.seq - 1
-            self._newest, self._newest_delivered_ns = m, due
-            self._newest_arrival_ns, self._newest_gap = arrival, gap
-            self._arrivals.append((m, due, gap))
+                self._base_seq = seq - 1
         else:
             self._reordered += 1
+            return
+        self._newest, self._newest_delivered_ns = m, due
+        self._newest_arrival_ns, self._newest_gap = arrival, gap
+        self._arrivals.append((m, due, gap))
 
     def _send(self, data: bytes, now_ns: int) -> None:
         raise NotImplementedError

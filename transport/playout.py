@@ -122,7 +122,9 @@ class Playout:
         if not p.steady:
             # the newest sample: no tick numbers, no window (this runs every tick)
             if arrivals:
-                self._held = (arrivals[-1], now_ns)
+                rx = arrivals[-1]
+                self._held = (rx, now_ns)
+                return rx           # taken now: its age is at now already
             return None if self._held is None else _aged(*self._held, now_ns)
         fallback = False
         for rx in arrivals:
