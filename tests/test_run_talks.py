@@ -104,8 +104,8 @@ def test_a_pair_says_each_event_in_order_and_the_status_line_only_on_a_terminal(
         slave.send_signal(signal.SIGSTOP)
         time.sleep(0.4)                     # 8 link timeouts: the master goes safe
         slave.send_signal(signal.SIGCONT)
-        assert slave.wait(60) == 0
-        assert master.wait(60) == 0
+        assert slave.wait(60) == 0, (tmp_path / "slave.stderr.txt").read_text()[-800:]
+        assert master.wait(60) == 0, tty.text()[-1500:]
         tty.thread.join(10)
     finally:
         for p in procs:

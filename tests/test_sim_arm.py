@@ -150,3 +150,13 @@ def test_a_wrong_number_of_commands_is_refused():
     act.enable()
     with pytest.raises(ValueError, match="2 commands for 3 joints"):
         act.command(np.zeros(2))
+
+
+@pytest.mark.parametrize("n", [1, 3])
+def test_the_status_line_reads_a_simulated_sides_temperature_as_none(n):
+    # the console's status line asks an actuator and its `joints` for a drive temperature; a
+    # simulated side has none (a crate object under that name once broke a terminal's run)
+    from common.runtime.console import drive_temperature
+    act = open_actuator("sim", with_overrides(load_config(), arm_overrides(n) if n > 1 else []),
+                        "master")
+    assert math.isnan(drive_temperature(act))

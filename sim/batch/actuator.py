@@ -83,12 +83,12 @@ class SimActuator(ActuatorBase):
         # the structural switches are the shared `measurement` section's; the coefficients
         # may differ by joint (a joint's drive ranges: its can.* entries)
         cols = tuple(np.array([float(getattr(m, f)) for m in mps]) for f in SENSOR_FIELDS)
-        self.joints = core.SimJoints(self.plant, (mps[0].quantized, mps[0].fields, mps[0].delay_samples,
+        self.sim = core.SimJoints(self.plant, (mps[0].quantized, mps[0].fields, mps[0].delay_samples,
                                                   cols), 0.0, 0.0, self.dt, self.n == 1)
         self.t = 0.0
         self.clock_running = False
         self.enabled = False
-        self.x1, self.x2 = self.joints.reading()
+        self.x1, self.x2 = self.sim.reading()
         self.nan: Any = math.nan if self.n == 1 else np.full(self.n, math.nan)
 
     def start_experiment(self) -> None:
@@ -115,13 +115,13 @@ class SimActuator(ActuatorBase):
     def _hold(self, u: Any, periods: int) -> None:
         # before the experiment starts the profile time stays at 0 but the plant still moves
         running = self.clock_running
-        self.x1, self.x2 = self.joints.hold(u, self.t, self.dt, periods, not running)
+        self.x1, self.x2 = self.sim.hold(u, self.t, self.dt, periods, not running)
         if running:
             for _ in range(periods):      # the clock sums its periods, as the crate's does
                 self.t += self.dt
 
     def truth(self) -> dict[str, Any]:
-        x, v, f, xh = self.joints.truth(self.t)
+        x, v, f, xh = self.sim.truth(self.t)
         # a slave has no operator target: one NaN, which the log leaves out
         return {"x": x, "v": v, "f_ext": f, "x_h": xh if self.role == "master" else math.nan,
                 **({"t": self.t} if self.n == 1 else {})}
