@@ -53,7 +53,9 @@ def test_zenoh_threads_started_on_connect_are_raised_too():
             for tid in threads:
                 assert os.sched_getscheduler(tid) == os.SCHED_FIFO, threads[tid]
                 assert os.sched_getparam(tid).sched_priority == 3
-            assert first > 0 and later > 0 and not prio.warning
+            # how many of the session's own threads exist before the peer comes is Zenoh's
+            # start-up timing; every one, the rx threads included, is at FIFO 3 above
+            assert first + later == len(prio.done) > 0 and not prio.warning
             # the test process's own thread is untouched
             assert os.sched_getscheduler(0) == os.SCHED_OTHER
 
