@@ -221,7 +221,8 @@ def test_bad_inputs_are_refused_with_one_line(runs, tmp_path):
 
 
 def test_an_arms_session_has_a_value_per_joint_in_each_feature(tmp_path):
-    r = subprocess.run([*teleop_cmd(), "demo", "--joints", "2", "--duration", "1",
+    # 2 s: a stall of a loaded host at a side's start must not leave the sides no common time
+    r = subprocess.run([*teleop_cmd(), "demo", "--joints", "2", "--duration", "2",
                         "--out", str(tmp_path / "arm"), *sum((["--set", x] for x in MOVING), [])],
                        capture_output=True, text=True, timeout=180)
     assert r.returncode == 0, r.stderr[-2000:]

@@ -10,17 +10,19 @@ import numpy as np
 from common.cli.main import main
 from common.log.mcaplog import McapSink, read_log
 from common.runtime.records import TICK_FIELDS
+from common.errors import LogError
 from sim.logs.metrics import measured_if_no_truth, pair_traces
 import pytest
 
 pytestmark = pytest.mark.pure
 
 
-def write_ticks(path, role: str, n: int = 200, truth: bool = False, phase: float = 0.0) -> None:
+def write_ticks(path, role: str, n: int = 200, truth: bool = False, phase: float = 0.0,
+                t0: float = 0.0) -> None:
     sink = McapSink(str(path), threaded=False)
     ch = sink.channel(f"/{role}/tick", "teleop.Tick", TICK_FIELDS)
     for i in range(n):
-        t = i * 1e-3
+        t = t0 + i * 1e-3
         x = math.sin(10 * t + phase)
         rec = {k: 0.0 for k, v in TICK_FIELDS.items() if v == "number"}
         rec.update({k: 0 for k, v in TICK_FIELDS.items() if v == "integer"})
@@ -52,3 +54,14 @@ def test_plot_of_a_motor_log_draws_its_measured_position(tmp_path, capsys):
     assert main(["plot", str(tmp_path / "m.mcap"), "--out", str(out)]) == 0
     assert out.stat().st_size > 10_000
     assert "wrote" in capsys.readouterr().out
+
+
+def test_logs_whose_experiments_do_not_overlap_are_one_line(tmp_path):
+    # a stall at a short run's start can leave the sides' experiment windows apart: the metrics
+    # then have no samples, which must read as what happened, not as an IndexError
+    write_ticks(tmp_path / "m.mcap", "master", truth=True)
+    write_ticks(tmp_path / "s.mcap", "slave", truth=True, t0=1.0)
+    m, s = read_log(tmp_path / "m.mcap"), read_log(tmp_path / "s.mcap")
+    with pytest.raises(LogError, match="share no experiment time") as err:
+        pair_traces(m, s, align="experiment")
+    assert "\n" not in str(err.value) and "--duration" in str(err.value)

@@ -199,7 +199,12 @@ def pair_traces(master: LogData, slave: LogData, duration_s: float | None = None
         ts = (s["log_time_ns"][sw] + shift - t0) * 1e-9
     else:
         tm, ts = m["t_s"][mw], s["t_s"][sw]
-    keep = (tm >= ts[0]) & (tm <= ts[-1])
+    keep = (tm >= ts[0]) & (tm <= ts[-1]) if len(tm) and len(ts) else np.zeros(len(tm), bool)
+    if not keep.any():
+        span = lambda t: f"{t[0]:.3f}-{t[-1]:.3f} s" if len(t) else "none"  # noqa: E731
+        raise LogError(f"{master.path} and {slave.path} share no experiment time (master "
+                       f"{span(tm)}, slave {span(ts)}, on the {align} axis): the sides' "
+                       f"experiments did not overlap; run longer (--duration)")
     interp = lambda k: np.interp(tm[keep], ts, s[k][sw])  # noqa: E731
     return {
         "t": m["t_s"][mw][keep], "x_m": m["x_true"][mw][keep], "x_s": interp("x_true"),
