@@ -222,7 +222,8 @@ def test_bad_inputs_are_refused_with_one_line(runs, tmp_path):
 
 def test_an_arms_session_has_a_value_per_joint_in_each_feature(tmp_path):
     # 2 s: a stall of a loaded host at a side's start must not leave the sides no common time
-    r = subprocess.run([*teleop_cmd(), "demo", "--joints", "2", "--duration", "2",
+    duration = 2.0
+    r = subprocess.run([*teleop_cmd(), "demo", "--joints", "2", "--duration", str(duration),
                         "--out", str(tmp_path / "arm"), *sum((["--set", x] for x in MOVING), [])],
                        capture_output=True, text=True, timeout=180)
     assert r.returncode == 0, r.stderr[-2000:]
@@ -243,7 +244,7 @@ def test_an_arms_session_has_a_value_per_joint_in_each_feature(tmp_path):
     # within the filter's lag, as in the single joint's test
     state = np.array(data.column("observation.state").to_pylist())
     a = read_log(tmp_path / "arm/slave.mcap").arrays("/slave/tick")
-    x1 = np.radians(a["x1"][(a["t_s"] >= 0) & (a["t_s"] < 1.0 - 1e-9)])
+    x1 = np.radians(a["x1"][(a["t_s"] >= 0) & (a["t_s"] < duration - 1e-9)])
     spans = np.abs(x1).max(axis=0)
     assert (spans > np.radians(1.0)).all()
     for j in range(2):
