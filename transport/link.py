@@ -225,33 +225,27 @@ class Link:
                 return None
             return self._received(m, self._newest_delivered_ns, self._newest_gap, now)
 
-    def drain(self, now_ns: int | None = None) -> list[Received]:
+    def drain(self, now_ns: int | None = None, newest_only: bool = False) -> list[Received]:
         """Every message that became the newest since the last call, oldest first (at most
-        `ARRIVALS_KEPT`), their ages at `now_ns`. Never waits."""
+        `ARRIVALS_KEPT`), their ages at `now_ns`; with `newest_only`, the last of them alone.
+        Never waits."""
         now = time.monotonic_ns() if now_ns is None else now_ns
         with self._lock:
             self._pull(now)
-            self._advance(now)
-            out = [self._received(m, due, gap, now) for m, due, gap in self._arrivals]
-            self._arrivals.clear()
+            if self._emu.active:        # an idle emulation holds nothing (`_take` delivered it)
+                self._advance(now)
+            held = self._arrivals
+            taken = (held[-1],) if newest_only and held else held
+            out = [self._received(m, due, gap, now) for m, due, gap in taken]
+            held.clear()
         return out
 
     def receive(self, tick: int, now_ns: int | None = None) -> Received | None:
         """The remote sample to use at own loop deadline `tick`: what was delivered since the
         last call, through the playout buffer (`transport.playout`). Never waits."""
         now = time.monotonic_ns() if now_ns is None else now_ns
-        with self._lock:
-            self._pull(now)
-            if self._emu.active:
-                self._advance(now)
-            held = self._arrivals
-            if not held:
-                arrivals: Any = ()
-            elif self._playout_params.steady:
-                arrivals = [self._received(m, due, gap, now) for m, due, gap in held]
-            else:       # the newest playout takes the last one only: make no others
-                arrivals = (self._received(*held[-1], now),)
-            held.clear()
+        # the newest playout takes the last arrival only: make no others
+        arrivals = self.drain(now, newest_only=not self._playout_params.steady)
         self.peer_restart = 0
         if arrivals:
             self.newest_seq = arrivals[-1].seq
