@@ -86,12 +86,12 @@ def joint_lanes(pp: PlantParams, n: int, method: str = "rk4", substeps: int = 2,
         raise ValueError("a joint's environment is the operator or a wall, not both")
     op = operator or OperatorParams("none", 0.0, 0.0, 0.0, 0.0, 0.0)
     wp = wall or WallParams(0.0, 0.0, 0.0)
-    return core.Plant(n, 0 if wall is not None else n, _cols(pp, PLANT_FIELDS), op.kind,
-                      (list(op.script_t), list(op.script_x)), _cols(op, OPERATOR_FIELDS),
-                      _cols(wp, WALL_FIELDS), method, substeps)
+    return core.Plant(n, 0 if wall is not None else n, columns(pp, PLANT_FIELDS), op.kind,
+                      (list(op.script_t), list(op.script_x)), columns(op, OPERATOR_FIELDS),
+                      columns(wp, WALL_FIELDS), method, substeps)
 
 
-def _cols(p: Any, names: tuple[str, ...]) -> tuple:
+def columns(p: Any, names: tuple[str, ...]) -> tuple:
     """The crate's columns of `names`: a float each, or a float64 array over the joints."""
     return tuple(np.asarray(v, dtype=float) if np.ndim(v) else float(v)
                  for v in (getattr(p, f) for f in names))

@@ -47,7 +47,7 @@ from common.motors import protocols
 from common.motors.driver import bus_thread_priority, open_bus, to_controller, to_message
 from common.motors.frame import Frame
 
-from sim.batch.models import (OPERATOR_FIELDS, PLANT_FIELDS, WALL_FIELDS, PlantParams,
+from sim.batch.models import (OPERATOR_FIELDS, PLANT_FIELDS, WALL_FIELDS, PlantParams, columns,
                               measure_params, operator_params, plant_params, wall_params)
 
 def sim_plant(cfg: Config) -> PlantParams:
@@ -75,10 +75,9 @@ def drive_rotor(cfg: Config) -> Any:
     encoder = ((float(mp.resolution_deg), 2.0 * math.pi * cfg.measurement.velocity_cutoff_hz)
                if mp.quantized else None)
     return DriveRotor(
-        tuple(float(getattr(pl, f)) for f in PLANT_FIELDS),
-        None if wall is None else tuple(float(getattr(wall, f)) for f in WALL_FIELDS),
+        columns(pl, PLANT_FIELDS), None if wall is None else columns(wall, WALL_FIELDS),
         None if op is None else (op.kind, (list(op.script_t), list(op.script_x)),
-                                 tuple(float(getattr(op, f)) for f in OPERATOR_FIELDS)),
+                                 columns(op, OPERATOR_FIELDS)),
         cfg.sim.integrator, cfg.sim.substeps, cfg.sim.dt_s,
         (float(c.direction), float(c.position_deg_per_rad), float(c.zero_offset_deg),
          float(c.torque_nm_per_unit)),
